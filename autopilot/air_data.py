@@ -1,0 +1,60 @@
+"""Air-data computer: Mach, dynamic pressure and true airspeed from pressures.
+
+Subsonic isentropic (Saint-Venant) relations for a pitot-static system:
+    q_c / P_s = (1 + (gamma-1)/2 M^2)^(gamma/(gamma-1)) - 1
+    p = gamma/2 P_s M^2 = 0.7 P_s M^2          (dynamic pressure, the paper's p)
+    V = M sqrt(gamma R T_s)
+The functions take floats or run arrays; pow and sqrt go through ``autopilot.ops``
+so in-process and over-the-wire runs compute identical bits.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from autopilot import ops, units
+from autopilot.atmosphere import GAMMA_AIR, speed_of_sound_m_s
+
+_K = (GAMMA_AIR - 1.0) / 2.0  # 0.2
+_E = GAMMA_AIR / (GAMMA_AIR - 1.0)  # 3.5
+
+
+def impact_pressure_pa(static_pa, mach):
+    """q_c, the pitot minus static pressure, at subsonic Mach ``mach``."""
+    return static_pa * (ops.power(1.0 + _K * mach * mach, _E) - 1.0)
+
+
+def mach_from_pressures(static_pa, impact_pa):
+    """Subsonic Mach from static pressure P_s and impact (differential) pressure q_c."""
+    return ops.sqrt((ops.power(impact_pa / static_pa + 1.0, 1.0 / _E) - 1.0) / _K)
+
+
+def dynamic_pressure_pa(static_pa, mach):
+    """p = gamma/2 P_s M^2."""
+    return (GAMMA_AIR / 2.0) * static_pa * mach * mach
+
+
+def true_airspeed_m_s(mach, temperature_k):
+    return mach * speed_of_sound_m_s(temperature_k)
+
+
+@dataclass(frozen=True)
+class AirData:
+    """What the air-data computer delivers to the gain scheduler (paper units for p)."""
+
+    p_psf: float
+    mach: float
+    true_airspeed_m_s: float
+    static_pa: float
+
+
+def compute_air_data(press_abs_hpa, press_diff_hpa, temperature_k) -> AirData:
+    """Air data from SCALED_PRESSURE-style inputs (hPa, hPa, K). Inputs must be valid."""
+    static_pa = units.hpa_to_pa(press_abs_hpa)
+    mach = mach_from_pressures(static_pa, units.hpa_to_pa(press_diff_hpa))
+    return AirData(
+        p_psf=units.pa_to_psf(dynamic_pressure_pa(static_pa, mach)),
+        mach=mach,
+        true_airspeed_m_s=true_airspeed_m_s(mach, temperature_k),
+        static_pa=static_pa,
+    )

@@ -1,0 +1,56 @@
+"""International Standard Atmosphere (ICAO Doc 7488), troposphere and lower stratosphere."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from autopilot import units
+
+GAMMA_AIR = 1.4
+R_AIR_J_KG_K = 287.05287
+T0_K = 288.15
+P0_PA = 101325.0
+LAPSE_K_M = 0.0065
+TROPOPAUSE_M = 11000.0
+T_TROPOPAUSE_K = T0_K - LAPSE_K_M * TROPOPAUSE_M
+_EXPONENT = units.G0_M_S2 / (R_AIR_J_KG_K * LAPSE_K_M)
+P_TROPOPAUSE_PA = P0_PA * (T_TROPOPAUSE_K / T0_K) ** _EXPONENT
+ISA_CEILING_M = 20000.0
+
+
+@dataclass(frozen=True)
+class IsaState:
+    """Static conditions at one geometric-pressure altitude."""
+
+    altitude_m: float
+    temperature_k: float
+    pressure_pa: float
+    density_kg_m3: float
+    speed_of_sound_m_s: float
+
+
+def isa(altitude_m: float) -> IsaState:
+    """ISA static temperature, pressure, density and speed of sound at ``altitude_m``."""
+    if not math.isfinite(altitude_m) or not -1000.0 <= altitude_m <= ISA_CEILING_M:
+        raise ValueError(f"altitude_m must be in [-1000, {ISA_CEILING_M:g}], got {altitude_m!r}")
+    if altitude_m <= TROPOPAUSE_M:
+        t = T0_K - LAPSE_K_M * altitude_m
+        p = P0_PA * (t / T0_K) ** _EXPONENT
+    else:
+        t = T_TROPOPAUSE_K
+        p = P_TROPOPAUSE_PA * math.exp(
+            -units.G0_M_S2 * (altitude_m - TROPOPAUSE_M) / (R_AIR_J_KG_K * t)
+        )
+    return IsaState(
+        altitude_m=altitude_m,
+        temperature_k=t,
+        pressure_pa=p,
+        density_kg_m3=p / (R_AIR_J_KG_K * t),
+        speed_of_sound_m_s=math.sqrt(GAMMA_AIR * R_AIR_J_KG_K * t),
+    )
+
+
+def speed_of_sound_m_s(temperature_k):
+    """a = sqrt(gamma R T)."""
+    return (GAMMA_AIR * R_AIR_J_KG_K * temperature_k) ** 0.5

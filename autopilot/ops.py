@@ -1,0 +1,78 @@
+"""Elementwise maths that works the same on Python floats and on numpy run arrays.
+
+Control laws are written once against these functions. A flight computer steps
+them on floats (fast, a few microseconds), the Monte Carlo runner on arrays with a
+run axis. Every function is exactly rounded IEEE arithmetic (or libm ``pow`` called
+elementwise on both paths), so the two paths give bit-identical numbers; that is
+what lets an in-process run and a run over the wire agree to the last bit.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TypeVar
+
+import numpy as np
+
+Num = TypeVar("Num", float, np.ndarray)
+
+
+def is_array(x: object) -> bool:
+    return isinstance(x, np.ndarray)
+
+
+def sign(x: Num) -> Num:
+    """sign(x) in {-1, 0, +1}; sign(0) = 0 as in the paper's laws."""
+    if is_array(x):
+        return np.sign(x)
+    return float((x > 0) - (x < 0))
+
+
+def sqrt(x: Num) -> Num:
+    return np.sqrt(x) if is_array(x) else math.sqrt(x)
+
+
+def minimum(a: Num, b: Num) -> Num:
+    if is_array(a) or is_array(b):
+        return np.minimum(a, b)
+    return a if a <= b else b
+
+
+def maximum(a: Num, b: Num) -> Num:
+    if is_array(a) or is_array(b):
+        return np.maximum(a, b)
+    return a if a >= b else b
+
+
+def clip(x: Num, lo: float, hi: float) -> Num:
+    return maximum(lo, minimum(x, hi))
+
+
+def where(cond, a: Num, b: Num) -> Num:
+    if is_array(cond) or is_array(a) or is_array(b):
+        return np.where(cond, a, b)
+    return a if cond else b
+
+
+def power(x: Num, y: float) -> Num:
+    """x ** y through libm's pow on both paths (numpy's SIMD pow may round differently)."""
+    if is_array(x):
+        return np.fromiter((math.pow(v, y) for v in x.ravel()), float, x.size).reshape(x.shape)
+    return math.pow(x, y)
+
+
+def exp(x: Num) -> Num:
+    if is_array(x):
+        return np.fromiter((math.exp(v) for v in x.ravel()), float, x.size).reshape(x.shape)
+    return math.exp(x)
+
+
+def isfinite(x) -> bool | np.ndarray:
+    return np.isfinite(x) if is_array(x) else math.isfinite(x)
+
+
+def like(value: float, template: Num) -> Num:
+    """``value`` broadcast to the shape of ``template`` (a float stays a float)."""
+    if is_array(template):
+        return np.full(template.shape, value, dtype=float)
+    return float(value)

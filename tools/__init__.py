@@ -1,0 +1,1 @@
+"""What people use pitchloop through: the CLI, the closed-loop runner, metrics, plots."""
