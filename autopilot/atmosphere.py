@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from autopilot import units
+from autopilot import ops, units
 
 GAMMA_AIR = 1.4
 R_AIR_J_KG_K = 287.05287
@@ -34,23 +34,32 @@ def isa(altitude_m: float) -> IsaState:
     """ISA static temperature, pressure, density and speed of sound at ``altitude_m``."""
     if not math.isfinite(altitude_m) or not -1000.0 <= altitude_m <= ISA_CEILING_M:
         raise ValueError(f"altitude_m must be in [-1000, {ISA_CEILING_M:g}], got {altitude_m!r}")
-    if altitude_m <= TROPOPAUSE_M:
-        t = T0_K - LAPSE_K_M * altitude_m
-        p = P0_PA * (t / T0_K) ** _EXPONENT
-    else:
-        t = T_TROPOPAUSE_K
-        p = P_TROPOPAUSE_PA * math.exp(
-            -units.G0_M_S2 * (altitude_m - TROPOPAUSE_M) / (R_AIR_J_KG_K * t)
-        )
+    t = temperature_k(altitude_m)
+    p = static_pressure_pa(altitude_m)
     return IsaState(
         altitude_m=altitude_m,
         temperature_k=t,
         pressure_pa=p,
         density_kg_m3=p / (R_AIR_J_KG_K * t),
-        speed_of_sound_m_s=math.sqrt(GAMMA_AIR * R_AIR_J_KG_K * t),
+        speed_of_sound_m_s=speed_of_sound_m_s(t),
     )
+
+
+def temperature_k(altitude_m):
+    """ISA static temperature; floats or run arrays."""
+    return ops.maximum(T0_K - LAPSE_K_M * altitude_m, T_TROPOPAUSE_K)
+
+
+def static_pressure_pa(altitude_m):
+    """ISA static pressure; floats or run arrays (pow/exp through ``ops`` for exact agreement)."""
+    tropo = P0_PA * ops.power(ops.maximum(T0_K - LAPSE_K_M * altitude_m, T_TROPOPAUSE_K) / T0_K,
+                              _EXPONENT)
+    strato = P_TROPOPAUSE_PA * ops.exp(
+        -units.G0_M_S2 * ops.maximum(altitude_m - TROPOPAUSE_M, 0.0) / (R_AIR_J_KG_K * T_TROPOPAUSE_K)
+    )
+    return ops.where(altitude_m <= TROPOPAUSE_M, tropo, strato)
 
 
 def speed_of_sound_m_s(temperature_k):
     """a = sqrt(gamma R T)."""
-    return (GAMMA_AIR * R_AIR_J_KG_K * temperature_k) ** 0.5
+    return ops.sqrt(GAMMA_AIR * R_AIR_J_KG_K * temperature_k)

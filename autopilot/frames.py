@@ -1,0 +1,80 @@
+"""The typed records that cross the sim link, in wire units and wire precision.
+
+A sensor frame is what ATTITUDE + SCALED_PRESSURE + VFR_HUD carry; an actuator
+frame what HIL_ACTUATOR_CONTROLS carries. MAVLink floats are float32, so every
+value is rounded to float32 here: the in-process runner and the MAVLink link then
+hand the controller the very same numbers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from autopilot import ops, units
+
+SERVO_LIMIT_RAD = 0.446
+"""Stepper-servo travel (25 deg); the normalised control +/-1 maps to +/-SERVO_LIMIT_RAD."""
+FRAME_RATE_HZ = 64
+FRAME_PERIOD_S = 1.0 / FRAME_RATE_HZ
+
+
+def to_float32(x):
+    """Round to the nearest float32 and return it as float64 (a float stays a float)."""
+    if ops.is_array(x):
+        return np.asarray(x, dtype=np.float32).astype(np.float64)
+    return float(np.float32(x))
+
+
+def frame_time_ms(frame_index: int) -> int:
+    """time_boot_ms of frame k at 64 Hz (whole milliseconds, as ATTITUDE carries it)."""
+    return (frame_index * 1000) // FRAME_RATE_HZ
+
+
+def frame_time_us(frame_index: int) -> int:
+    """Exact microseconds of frame k at 64 Hz (15625 us per frame)."""
+    return frame_index * 1_000_000 // FRAME_RATE_HZ
+
+
+@dataclass(frozen=True)
+class SensorFrame:
+    """One 64 Hz sensor frame as received: measured, delayed, noisy, float32-rounded."""
+
+    time_boot_ms: int
+    pitch_rad: object
+    pitchspeed_rad_s: object
+    press_abs_hpa: object
+    press_diff_hpa: object
+    temperature_cdegc: object
+    airspeed_m_s: object
+    alt_m: object
+    climb_m_s: object
+
+    @property
+    def time_s(self) -> float:
+        return self.time_boot_ms / 1000.0
+
+    @property
+    def temperature_k(self):
+        return units.cdegc_to_k(self.temperature_cdegc)
+
+
+def command_to_control(u_rad):
+    """Stabiliser command [rad] -> normalised HIL_ACTUATOR_CONTROLS value, float32, in [-1, 1]."""
+    return to_float32(ops.clip(u_rad / SERVO_LIMIT_RAD, -1.0, 1.0))
+
+
+def control_to_command(control):
+    """Normalised control -> stabiliser command [rad], what the servo receives."""
+    return control * SERVO_LIMIT_RAD
+
+
+def command_to_pwm_us(u_rad) -> int:
+    """SERVO_OUTPUT_RAW value: 1500 +/- 500 us over +/- SERVO_LIMIT_RAD."""
+    return int(round(1500.0 + 500.0 * max(-1.0, min(1.0, float(u_rad) / SERVO_LIMIT_RAD))))
+
+
+def pwm_us_to_command(pwm_us: float, trim_us: float = 1500.0, half_range_us: float = 500.0) -> float:
+    """Inverse of ``command_to_pwm_us`` for a channel with the given trim and half range."""
+    return (pwm_us - trim_us) / half_range_us * SERVO_LIMIT_RAD

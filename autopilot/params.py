@@ -1,0 +1,117 @@
+"""The parameter table: every tunable of the flight computer, declared once.
+
+The controller, the MAVLink parameter protocol, config overrides on the command
+line and ``docs/parameters.md`` all read this one table. Names are at most 16
+characters (MAVLink param_id). Paper symbols and equations are given per entry.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+
+from autopilot.validation import require_in_range
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    name: str
+    default: float
+    lo: float
+    hi: float
+    unit: str
+    description: str
+    group: str = "pitch"
+    integer: bool = False
+
+
+_P = ParamSpec
+PARAM_SPECS: tuple[ParamSpec, ...] = (
+    # --- hybrid 2-sliding pitch controller, eqs. (12)-(18)
+    _P("PTCH_LAMBDA", 7.0, 0.1, 50.0, "1/s", "Lambda in sigma = Lambda*(theta-theta_c) + (q-dtheta_c), eq. (12), (16)"),
+    _P("PTCH_ST_LAMBDA", 0.02, 0.0, 1.0, "", "lambda, gain of the continuous super-twisting term in u_func, eq. (14), (16)"),
+    _P("PTCH_MU", 0.05, 0.0, 1.0, "s", "mu, rate-error feedback in u_func, eq. (14), (16)"),
+    _P("PTCH_R1_B0", 0.01, 0.0, 1.0, "1/s", "beta01 in r1 = beta01 + min[beta11, max(beta21, gamma1|sigma|)], eq. (15), (17)"),
+    _P("PTCH_R1_B1", 0.25, 0.0, 2.0, "1/s", "beta11, upper bound of the sigma-dependent part of r1, eq. (17)"),
+    _P("PTCH_R1_B2", 0.03, 0.0, 2.0, "1/s", "beta21, lower bound of the sigma-dependent part of r1, eq. (17)"),
+    _P("PTCH_R1_GAMMA", 4.0, 0.0, 100.0, "1/s", "gamma1, slope of r1 in |sigma|, eq. (17)"),
+    _P("PTCH_R2_B0", 0.01, 0.0, 1.0, "1/s", "beta02 in r2 = beta02 + min[beta12, max(beta22, gamma2|sigma|)], eq. (15), (18)"),
+    _P("PTCH_R2_B1", 0.18, 0.0, 2.0, "1/s", "beta12, upper bound of the sigma-dependent part of r2, eq. (18)"),
+    _P("PTCH_R2_B2", 0.01, 0.0, 2.0, "1/s", "beta22, lower bound of the sigma-dependent part of r2, eq. (18)"),
+    _P("PTCH_R2_GAMMA", 3.0, 0.0, 100.0, "1/s", "gamma2, slope of r2 in |sigma|, eq. (18)"),
+    _P("PTCH_U_MAX", 0.209, 0.01, 0.446, "rad", "U_M, largest admissible control; above it du_dyn/dt = -K2 u, eq. (15)"),
+    _P("PTCH_RELAY_GAIN", 0.05, 0.0, 0.446, "rad", "amplitude/K1 of the relay law u = -K1*gain*sign(sigma), eq. (2)"),
+    _P("PTCH_K1_SCALE", 1.0, 0.1, 10.0, "", "multiplier on the scheduled K1, eq. (19)"),
+    _P("PTCH_K2_SCALE", 1.0, 0.1, 10.0, "", "multiplier on the scheduled K2, eq. (20)"),
+    # --- pitch command bounds (paper section III)
+    _P("PTCH_CMD_MAX", 0.21, 0.0, 0.5, "rad", "bound on |theta_c| (12 deg)", "command"),
+    _P("PTCH_CMD_RATE", 0.175, 0.0, 1.0, "rad/s", "bound on |dtheta_c/dt|", "command"),
+    # --- differentiators for the no-rate-sensor mode (Levant 1998)
+    _P("DIFF_THETA_L", 4.0, 0.01, 1000.0, "rad/s^2", "Lipschitz bound L of d2theta/dt2 for the pitch differentiator", "differentiator"),
+    _P("DIFF_CMD_L", 2.0, 0.01, 1000.0, "rad/s^2", "Lipschitz bound L of d2theta_c/dt2 for the command differentiator", "differentiator"),
+    # --- ArduPilot-style PID baseline (APM_Control AP_PitchController shape)
+    _P("PID_TCONST", 0.5, 0.1, 2.0, "s", "time constant: pitch-rate demand = angle error / TCONST", "pid"),
+    _P("PID_RATE_P", 0.0, 0.0, 5.0, "rad/(rad/s)", "rate P gain at the reference airspeed", "pid"),
+    _P("PID_RATE_I", 0.0, 0.0, 10.0, "rad/rad", "rate I gain at the reference airspeed", "pid"),
+    _P("PID_RATE_D", 0.0, 0.0, 1.0, "rad/(rad/s^2)", "rate D gain at the reference airspeed", "pid"),
+    _P("PID_RATE_FF", 0.0, 0.0, 5.0, "rad/(rad/s)", "rate feed-forward at the reference airspeed", "pid"),
+    _P("PID_IMAX", 0.1, 0.0, 0.446, "rad", "integrator limit", "pid"),
+    _P("PID_REF_TAS", 200.0, 50.0, 400.0, "m/s", "reference true airspeed of the gains (airspeed scaling)", "pid"),
+    _P("PID_SCALE_MIN", 0.2, 0.05, 1.0, "", "lower limit of the airspeed scaler", "pid"),
+    _P("PID_SCALE_MAX", 2.0, 1.0, 5.0, "", "upper limit of the airspeed scaler", "pid"),
+)
+PARAM_BY_NAME: dict[str, ParamSpec] = {p.name: p for p in PARAM_SPECS}
+assert all(len(p.name) <= 16 for p in PARAM_SPECS)
+
+
+class ParamTable(Mapping[str, float]):
+    """Current values of the table, validated on every write.
+
+    ``version`` increases on each accepted change so consumers can refresh cached
+    copies cheaply at their next frame (a PARAM_SET takes effect on the next frame).
+    """
+
+    def __init__(self, overrides: Mapping[str, float] | None = None) -> None:
+        self._values = {p.name: float(p.default) for p in PARAM_SPECS}
+        self.version = 0
+        for name, value in (overrides or {}).items():
+            self.set(name, value)
+
+    def set(self, name: str, value: float) -> float:
+        """Validate and store; raise KeyError for an unknown name, ValueError if out of range."""
+        spec = PARAM_BY_NAME.get(name.upper())
+        if spec is None:
+            raise KeyError(f"unknown parameter {name!r}")
+        v = require_in_range(spec.name, value, spec.lo, spec.hi, spec.unit)
+        if spec.integer:
+            v = float(round(v))
+        if self._values[spec.name] != v:
+            self._values[spec.name] = v
+            self.version += 1
+        return v
+
+    def __getitem__(self, name: str) -> float:
+        return self._values[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._values)
+
+    def __len__(self) -> int:
+        return len(self._values)
+
+    def index(self, name: str) -> int:
+        return list(self._values).index(name)
+
+
+def parse_overrides(items: list[str] | None) -> dict[str, float]:
+    """``["NAME=VALUE", ...]`` from the command line into a dict (validated later)."""
+    out: dict[str, float] = {}
+    for item in items or []:
+        name, sep, value = item.partition("=")
+        if not sep:
+            raise ValueError(f"parameter override must be NAME=VALUE, got {item!r}")
+        spec = PARAM_BY_NAME.get(name.strip().upper())
+        if spec is None:
+            raise ValueError(f"unknown parameter {name.strip()!r}")
+        out[spec.name] = require_in_range(spec.name, value, spec.lo, spec.hi, spec.unit)
+    return out

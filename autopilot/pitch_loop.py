@@ -1,0 +1,114 @@
+"""One frame of the flight computer's pitch loop, with no I/O.
+
+sensor frame -> air data -> gain schedule -> pitch command -> controller -> servo command.
+The MAVLink process, the in-process runner and tlog replay all step this object,
+so they compute the same numbers. Works on a float frame (one vehicle) or on a
+frame of run arrays (Monte Carlo); engagement is shared by all runs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from autopilot import ops
+from autopilot.air_data import AirData, compute_air_data
+from autopilot.command_profiles import CommandProfile, PaperRamp
+from autopilot.differentiator import FirstOrderDifferentiator
+from autopilot.frames import FRAME_PERIOD_S, SERVO_LIMIT_RAD, SensorFrame
+from autopilot.params import ParamTable
+from autopilot.pid import PitchPid
+from autopilot.pitch_controller import LAWS, PitchController, PitchStatus
+from autopilot.scheduler import ScheduledGains, fitted_gains
+
+CONTROLLERS = (*LAWS, "pid")
+DT_MIN_S = 0.001
+DT_MAX_S = 0.1
+
+
+@dataclass(frozen=True)
+class LoopStatus:
+    """Everything one frame decided, the record telemetry, the monitor and replay share."""
+
+    time_s: float
+    dt_s: float
+    engaged: bool
+    theta_rad: object
+    q_rad_s: object
+    theta_c_rad: object
+    dtheta_c_rad_s: object
+    air: AirData
+    gains: ScheduledGains
+    controller: PitchStatus | None
+    u_rad: object
+
+
+class PitchLoop:
+    """The pitch loop of the flight computer: ``step(frame, engaged)`` -> servo command [rad]."""
+
+    def __init__(self, params: ParamTable | None = None, controller: str = "hybrid",
+                 profile: CommandProfile | None = None, rate_sensors: bool = True) -> None:
+        if controller not in CONTROLLERS:
+            raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)}, got {controller!r}")
+        self.params = params if params is not None else ParamTable()
+        self.controller_name = controller
+        if controller == "pid":
+            self.controller = PitchPid(self.params)
+        else:
+            self.controller = PitchController(self.params, controller)
+        self.profile = profile if profile is not None else PaperRamp()
+        self.rate_sensors = rate_sensors
+        self.status: LoopStatus | None = None
+        self.reset()
+
+    def reset(self) -> None:
+        self._prev_ms: int | None = None
+        self._engaged = False
+        self._u_safe = 0.0
+        self.controller.reset()
+        self._theta_diff = FirstOrderDifferentiator(self.params["DIFF_THETA_L"])
+        self._cmd_diff = FirstOrderDifferentiator(self.params["DIFF_CMD_L"])
+
+    def frame_dt_s(self, time_boot_ms: int) -> float:
+        """dt from consecutive sample timestamps, bounded to [DT_MIN_S, DT_MAX_S]."""
+        prev, self._prev_ms = self._prev_ms, time_boot_ms
+        if prev is None:
+            return FRAME_PERIOD_S
+        return min(max((time_boot_ms - prev) / 1000.0, DT_MIN_S), DT_MAX_S)
+
+    def step(self, frame: SensorFrame, engaged: bool, command=None):
+        """Servo command [rad] for this frame; ``command`` = (theta_c, dtheta_c) overrides the profile."""
+        dt = self.frame_dt_s(frame.time_boot_ms)
+        t = frame.time_s
+        theta = frame.pitch_rad
+        air = compute_air_data(frame.press_abs_hpa, frame.press_diff_hpa, frame.temperature_k)
+        gains = fitted_gains(air.p_psf, air.mach)
+        theta_hat, q_est = self._theta_diff.step(theta, dt)
+        q = frame.pitchspeed_rad_s if self.rate_sensors else q_est
+
+        if engaged and not self._engaged:
+            self.controller.reset()
+            self.profile.start(theta, t)
+            self._cmd_diff.reset()
+        self._engaged = engaged
+        if not engaged:
+            self.status = LoopStatus(t, dt, False, theta, q, theta, 0.0 * theta, air, gains, None,
+                                     0.0 * theta)
+            self._u_safe = 0.0 * theta
+            return self._u_safe
+
+        theta_c, dtheta_c = command if command is not None else self.profile.at(t)
+        cmax, rmax = self.params["PTCH_CMD_MAX"], self.params["PTCH_CMD_RATE"]
+        theta_c = ops.clip(theta_c, -cmax, cmax)
+        dtheta_c = ops.clip(dtheta_c, -rmax, rmax)
+        if not self.rate_sensors:
+            _, dtheta_c = self._cmd_diff.step(theta_c, dt)
+        if self.controller_name == "pid":
+            u = self.controller.step(theta, q, theta_c, dtheta_c, air.true_airspeed_m_s, dt)
+        else:
+            u = self.controller.step(theta, q, theta_c, dtheta_c, gains.K1, gains.K2, dt)
+        # Non-finite output holds the last safe command; the servo only ever sees its range.
+        u = ops.clip(ops.where(ops.isfinite(u), u, self._u_safe), -SERVO_LIMIT_RAD, SERVO_LIMIT_RAD)
+        self._u_safe = u
+        self.status = LoopStatus(t, dt, True, theta, q, theta_c, dtheta_c, air, gains,
+                                 getattr(self.controller, "status", None), u)
+        return u

@@ -1,0 +1,36 @@
+"""External disturbances on the plant: pitching-moment bias and vertical gusts.
+
+The paper names both: a structural pitch asymmetry from manufacturing tolerances
+("may be large", an unknown constant moment) and gusts as future work.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from autopilot.validation import require_in_range
+
+
+@dataclass(frozen=True)
+class OneMinusCosineGust:
+    """Discrete vertical gust w(t) = A/2 (1 - cos(2 pi (t - t0)/L)) for t in [t0, t0 + L], in ft/s."""
+
+    amplitude_ft_s: float = 10.0
+    start_s: float = 6.0
+    length_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        require_in_range("amplitude_ft_s", self.amplitude_ft_s, -100.0, 100.0, "ft/s")
+        require_in_range("start_s", self.start_s, 0.0, 1e6, "s")
+        require_in_range("length_s", self.length_s, 1e-3, 1e3, "s")
+
+    def __call__(self, t_s: float) -> float:
+        tau = t_s - self.start_s
+        if tau < 0.0 or tau > self.length_s:
+            return 0.0
+        return 0.5 * self.amplitude_ft_s * (1.0 - math.cos(2.0 * math.pi * tau / self.length_s))
+
+
+def no_gust(t_s: float) -> float:
+    return 0.0
