@@ -1,0 +1,76 @@
+"""The closed loop in one process: one run, or N Monte Carlo runs vectorised over a run axis.
+
+Each frame: the world measures, the flight computer's pitch loop commands, the
+command is encoded and decoded exactly as HIL_ACTUATOR_CONTROLS carries it, and
+the world advances 1/64 s. The same seed gives identical results; a single run
+gives the same bits as the lockstep run over UDP.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from autopilot.frames import command_to_control, control_to_command
+from autopilot.params import ParamTable
+from autopilot.pitch_loop import PitchLoop
+from autopilot.scenario import PAPER, Scenario
+from sim_bridge.disturbances import no_gust
+from sim_bridge.envelope import FlightPoint
+from sim_bridge.world import SimWorld
+from tools.metrics import Metrics, compute_metrics
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """Traces as (runs, frames) arrays at the frame instants, plus the metrics."""
+
+    point: FlightPoint
+    scenario: Scenario
+    time_s: np.ndarray
+    theta_rad: np.ndarray
+    q_rad_s: np.ndarray
+    theta_c_rad: np.ndarray
+    dtheta_c_rad_s: np.ndarray
+    u_rad: np.ndarray
+    v_rad: np.ndarray
+    sigma: np.ndarray
+    x: np.ndarray
+    metrics: Metrics
+
+
+def run_closed_loop(point: FlightPoint, *, runs: int = 1, seed: int = 0, controller: str = "hybrid",
+                    noise: str = "paper-mc", bias_rad_s2: float = 0.0,
+                    gust: Callable[[float], float] = no_gust, rate_sensors: bool = True,
+                    scenario: Scenario = PAPER, params: ParamTable | None = None,
+                    on_frame: Callable[[int, int], None] | None = None) -> RunResult:
+    """Fly ``scenario`` at ``point`` for ``runs`` parallel runs and return traces and metrics."""
+    world = SimWorld(point, runs, noise, seed, bias_rad_s2, gust,
+                     np.broadcast_to(scenario.initial_state(), (runs, 5)))
+    loop = PitchLoop(params, controller, scenario.make_profile(), rate_sensors)
+    n = scenario.n_frames
+    theta_c = np.zeros((runs, n + 1))
+    dtheta_c = np.zeros((runs, n + 1))
+    u_cmd = np.zeros((runs, n + 1))
+    sigma = np.full((runs, n + 1), np.nan)
+    for k in range(n + 1):
+        frame = world.sensor_frame()
+        u = loop.step(frame, scenario.engaged(frame.time_s))
+        s = loop.status
+        theta_c[:, k] = s.theta_c_rad
+        dtheta_c[:, k] = s.dtheta_c_rad_s
+        u_cmd[:, k] = u
+        if s.controller is not None and hasattr(s.controller, "sigma"):
+            sigma[:, k] = s.controller.sigma
+        if k < n:
+            world.advance(control_to_command(command_to_control(u)))
+        if on_frame is not None:
+            on_frame(k, n)
+    log = world.log.arrays()
+    # Before engagement theta_c is the measured pitch: no tracking error is defined there.
+    metrics = compute_metrics(log["time_s"], log["theta_rad"], theta_c, log["q_rad_s"], dtheta_c,
+                              log["v_rad"], scenario.engage_s)
+    return RunResult(point, scenario, log["time_s"], log["theta_rad"], log["q_rad_s"], theta_c,
+                     dtheta_c, u_cmd, log["v_rad"], sigma, log["x"], metrics)

@@ -1,0 +1,93 @@
+"""Tracking metrics, defined once and used by simulate, envelope, demo, report and the tests.
+
+e = theta_true - theta_c and e_q = q_true - dtheta_c/dt at the 64 Hz frame instants.
+- ``rms_error_deg``, ``max_error_deg``: over t in [5, 10] s (the hold after the paper's ramp);
+- ``q_rms_error_deg_s``: the same for e_q;
+- ``servo_reversals_per_s``: sign changes of the servo's direction of motion (non-zero
+  differences of its output v at 64 Hz) per second in that window;
+- ``convergence_time_s``: time after engagement from which |e| < 0.1 deg holds to the end
+  (None if it never does);
+- a run diverges if |e| exceeds 10 deg at any time after engagement.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+WINDOW_S = (5.0, 10.0)
+CONVERGED_DEG = 0.1
+DIVERGED_DEG = 10.0
+METRIC_NAMES = ("rms_error_deg", "max_error_deg", "q_rms_error_deg_s", "servo_reversals_per_s",
+                "convergence_time_s")
+
+
+@dataclass(frozen=True)
+class Metrics:
+    """Per-run metric arrays, shape (runs,)."""
+
+    rms_error_deg: np.ndarray
+    max_error_deg: np.ndarray
+    q_rms_error_deg_s: np.ndarray
+    servo_reversals_per_s: np.ndarray
+    convergence_time_s: np.ndarray  # NaN where never converged
+    diverged: np.ndarray
+
+    def summary(self) -> dict:
+        """``{"metric": {"mean": x, "worst": y}, ..., "diverged_runs": n}`` over runs (JSON-ready)."""
+        out: dict = {}
+        for name in METRIC_NAMES:
+            values = np.asarray(getattr(self, name), dtype=float)
+            if np.isnan(values).any():
+                out[name] = {"mean": None, "worst": None}
+            else:
+                out[name] = {"mean": float(values.mean()), "worst": float(values.max())}
+        out["diverged_runs"] = int(np.count_nonzero(self.diverged))
+        return out
+
+
+def servo_reversals(v_rad: np.ndarray) -> np.ndarray:
+    """Direction reversals of a servo output sampled along the last axis."""
+    dv = np.sign(np.diff(v_rad, axis=-1))
+    count = np.zeros(v_rad.shape[:-1], dtype=np.int64)
+    last = np.zeros(v_rad.shape[:-1])
+    for k in range(dv.shape[-1]):
+        d = dv[..., k]
+        count += (d != 0) & (d == -last)
+        last = np.where(d != 0, d, last)
+    return count
+
+
+def compute_metrics(time_s: np.ndarray, theta_rad: np.ndarray, theta_c_rad: np.ndarray,
+                    q_rad_s: np.ndarray, dtheta_c_rad_s: np.ndarray, v_rad: np.ndarray,
+                    engage_s: float, window_s: tuple[float, float] = WINDOW_S) -> Metrics:
+    """Metrics from true-state traces, arrays (runs, frames) sampled at ``time_s`` (frames,)."""
+    theta_rad, theta_c_rad, q_rad_s, dtheta_c_rad_s, v_rad = (
+        np.atleast_2d(a) for a in (theta_rad, theta_c_rad, q_rad_s, dtheta_c_rad_s, v_rad))
+    t = np.asarray(time_s)
+    e_deg = np.degrees(theta_rad - theta_c_rad)
+    eq_deg = np.degrees(q_rad_s - dtheta_c_rad_s)
+    win = (t >= window_s[0] - 1e-9) & (t <= window_s[1] + 1e-9)
+    engaged = t >= engage_s - 1e-9
+    if not win.any():
+        raise ValueError(f"no samples in the metric window {window_s} s")
+    span = t[win][-1] - t[win][0]
+    abs_e = np.abs(e_deg)
+    bad = engaged & (abs_e >= CONVERGED_DEG)
+    conv = np.full(abs_e.shape[0], np.nan)
+    t_eng = t[engaged]
+    for r in range(abs_e.shape[0]):
+        idx = np.flatnonzero(bad[r])
+        if idx.size == 0:
+            conv[r] = 0.0
+        elif idx[-1] + 1 < t.size:
+            conv[r] = t[idx[-1] + 1] - t_eng[0]
+    return Metrics(
+        rms_error_deg=np.sqrt(np.mean(e_deg[:, win] ** 2, axis=1)),
+        max_error_deg=abs_e[:, win].max(axis=1),
+        q_rms_error_deg_s=np.sqrt(np.mean(eq_deg[:, win] ** 2, axis=1)),
+        servo_reversals_per_s=servo_reversals(v_rad[:, win]) / span if span > 0 else np.zeros(len(conv)),
+        convergence_time_s=conv,
+        diverged=(np.where(engaged, abs_e, 0.0) > DIVERGED_DEG).any(axis=1) | ~np.isfinite(e_deg).all(axis=1),
+    )
