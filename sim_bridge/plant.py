@@ -1,0 +1,135 @@
+"""The Delilah linear pitch plant, exactly discretised and vectorised over Monte Carlo runs.
+
+Continuous model (paper section III, plus the two disturbances the paper names):
+
+    dx/dt = G x + H v + e5 * bias + g_w * w_gust
+
+x = [x1 ft/s, x2 ft/s, x3 ft, theta rad, q rad/s], deviations from trim;
+v the stabiliser angle actually reached by the servo [rad]; bias a pitching-moment bias
+[rad/s^2] on dq/dt (structural asymmetry from manufacturing tolerances, section V);
+w_gust a gust velocity along the body x2 axis [ft/s] (the paper's future work).
+
+Discretisation is an exact zero-order hold: the stepper servo's output is piecewise
+constant between its 512 Hz samples, so with inputs held over each step the update
+x[k+1] = Ad x[k] + Bd u[k] is the exact solution, not an approximation.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import scipy.linalg
+
+from autopilot.validation import require_in_range
+from sim_bridge.envelope import N_STATES, FlightPoint
+
+N_INPUTS = 3
+INPUT_NAMES = ("v_rad", "bias_rad_s2", "gust_ft_s")
+_X2 = 1  # index of x2 (body "w" velocity)
+_H_DOT_ROW = 2  # row of G that is d(x3)/dt
+_Q = 4  # index of q
+
+
+def gust_column(G: np.ndarray) -> np.ndarray:
+    """Input column of a gust velocity w_gust along body x2 [ft/s].
+
+    Aerodynamic forces and moments depend on the velocity relative to the air,
+    x2 - w_gust, so a gust enters every aerodynamic row as -G[:, x2]. The h-dot row is
+    kinematic: height changes with the velocity relative to the ground (x2 itself), not
+    relative to the air, so that row's entry is zeroed. (Row 4, theta-dot = q, has no
+    x2 entry anyway.)
+    """
+    col = -np.asarray(G, dtype=np.float64)[:, _X2].copy()
+    col[_H_DOT_ROW] = 0.0
+    return col
+
+
+def zoh(A: np.ndarray, B: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretisation: expm([[A, B], [0, 0]] dt) = [[Ad, Bd], [0, I]]."""
+    n, m = B.shape
+    M = np.zeros((n + m, n + m))
+    M[:n, :n] = A
+    M[:n, n:] = B
+    E = scipy.linalg.expm(M * dt_s)
+    return E[:n, :n].copy(), E[:n, n:].copy()
+
+
+class Plant:
+    """Linear plant at one flight point, stepped with a fixed dt for ``n_runs`` runs at once.
+
+    ``x`` has shape (n_runs, 5). Inputs to ``step`` are floats or arrays of shape (n_runs,).
+    """
+
+    def __init__(self, point: FlightPoint, dt_s: float, n_runs: int = 1) -> None:
+        dt = require_in_range("dt_s", dt_s, 0.0, math.inf, unit="s")
+        if dt == 0.0:
+            raise ValueError(f"dt_s must be > 0 s, got {dt_s!r}")
+        n = require_in_range("n_runs", n_runs, 1, math.inf)
+        if n != int(n):
+            raise ValueError(f"n_runs must be a whole number >= 1, got {n_runs!r}")
+        self._point = point
+        self._dt_s = dt
+        self._n_runs = int(n)
+        e5 = np.zeros(N_STATES)
+        e5[_Q] = 1.0
+        self.Ac = np.array(point.G, dtype=np.float64)
+        self.Bc = np.column_stack([point.H, e5, gust_column(point.G)]).astype(np.float64)
+        self.Ad, self.Bd = zoh(self.Ac, self.Bc, dt)
+        for arr in (self.Ac, self.Bc, self.Ad, self.Bd):
+            arr.setflags(write=False)
+        self.x = np.zeros((self._n_runs, N_STATES))
+
+    @property
+    def point(self) -> FlightPoint:
+        return self._point
+
+    @property
+    def dt_s(self) -> float:
+        return self._dt_s
+
+    @property
+    def n_runs(self) -> int:
+        return self._n_runs
+
+    @property
+    def theta_rad(self) -> np.ndarray:
+        """Absolute pitch attitude, trim plus deviation [rad], shape (n_runs,)."""
+        return self._point.theta_trim_rad + self.x[:, 3]
+
+    @property
+    def q_rad_s(self) -> np.ndarray:
+        """Pitch rate [rad/s], shape (n_runs,)."""
+        return self.x[:, _Q]
+
+    def reset(self, x0: float | np.ndarray = 0.0) -> None:
+        """Set the deviation state; ``x0`` must broadcast to (n_runs, 5)."""
+        x = np.broadcast_to(np.asarray(x0, dtype=np.float64), (self._n_runs, N_STATES))
+        self.x = np.array(x, dtype=np.float64, copy=True)
+
+    def step(
+        self,
+        v_rad: float | np.ndarray,
+        bias_rad_s2: float | np.ndarray = 0.0,
+        gust_ft_s: float | np.ndarray = 0.0,
+    ) -> np.ndarray:
+        """Advance one dt with the inputs held constant; returns the new state (n_runs, 5).
+
+        Computes x <- x @ Ad.T + u @ Bd.T, spelled out as elementwise multiply-adds in a
+        fixed order. BLAS may pick different kernels (gemv vs gemm, FMA or not) for
+        different n_runs; this form gives each run the same bits whatever n_runs is.
+        """
+        shape = (self._n_runs,)
+        u = [
+            np.broadcast_to(np.asarray(v_rad, dtype=np.float64), shape),
+            np.broadcast_to(np.asarray(bias_rad_s2, dtype=np.float64), shape),
+            np.broadcast_to(np.asarray(gust_ft_s, dtype=np.float64), shape),
+        ]
+        x = self.x
+        acc = x[:, 0:1] * self.Ad[:, 0]
+        for j in range(1, N_STATES):
+            acc = acc + x[:, j : j + 1] * self.Ad[:, j]
+        for k in range(N_INPUTS):
+            acc = acc + u[k][:, None] * self.Bd[:, k]
+        self.x = acc
+        return acc
