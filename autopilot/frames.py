@@ -60,6 +60,37 @@ class SensorFrame:
         return units.cdegc_to_k(self.temperature_cdegc)
 
 
+COMMAND_RATE_MAX_RAD_S = 50.0
+"""Bound on the commanded ramp rate within a frame (far above anything the laws produce)."""
+
+
+@dataclass(frozen=True)
+class ActuatorCommand:
+    """The command for one frame: u(t_i) [rad] and its ramp rate du/dt [rad/s] over the frame.
+
+    The hybrid law's u_dyn integrates at a constant rate between samples (eq. 15),
+    so u ramps while the servo samples it at 512 Hz; the rate travels with the
+    command as HIL_ACTUATOR_CONTROLS controls[2]. Laws with a held output send rate 0.
+    """
+
+    u_rad: object
+    du_rad_s: object
+
+    def to_controls(self):
+        """(controls[1], controls[2]): both normalised by SERVO_LIMIT_RAD and float32-rounded."""
+        rate_max = COMMAND_RATE_MAX_RAD_S / SERVO_LIMIT_RAD
+        return (command_to_control(self.u_rad),
+                to_float32(ops.clip(self.du_rad_s / SERVO_LIMIT_RAD, -rate_max, rate_max)))
+
+    @classmethod
+    def from_controls(cls, control_u, control_rate) -> ActuatorCommand:
+        return cls(control_to_command(control_u), control_to_command(control_rate))
+
+    def at(self, tau_s: float):
+        """Servo input tau_s after the frame instant, within the servo's travel."""
+        return ops.clip(self.u_rad + self.du_rad_s * tau_s, -SERVO_LIMIT_RAD, SERVO_LIMIT_RAD)
+
+
 def command_to_control(u_rad):
     """Stabiliser command [rad] -> normalised HIL_ACTUATOR_CONTROLS value, float32, in [-1, 1]."""
     return to_float32(ops.clip(u_rad / SERVO_LIMIT_RAD, -1.0, 1.0))

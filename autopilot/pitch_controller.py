@@ -36,6 +36,8 @@ class PitchStatus:
     u: object
     r1: object
     r2: object
+    du_dyn: object
+    """du_dyn/dt over [t_i, t_{i+1}) [rad/s]: u ramps at this rate until the next sample."""
 
 
 class PitchController:
@@ -86,7 +88,7 @@ class PitchController:
 
         if self.law == "relay":
             u = -K1 * self._relay * s_sign  # (2)
-            self.status = PitchStatus(sigma, dsigma, u, 0.0 * u, u, 0.0, 0.0)
+            self.status = PitchStatus(sigma, dsigma, u, 0.0 * u, u, 0.0, 0.0, 0.0 * u)
             return u
 
         if self.law == "twisting":
@@ -108,5 +110,5 @@ class PitchController:
             twist = -r1 * s_sign - r2 * ops.sign(dsigma)
         du_dyn = K2 * ops.where(abs(u) > self._U_M, -u, twist)  # (15)
         self._u_dyn = u_dyn + dt_s * du_dyn
-        self.status = PitchStatus(sigma, dsigma, u_func, u_dyn, u, r1, r2)
+        self.status = PitchStatus(sigma, dsigma, u_func, u_dyn, u, r1, r2, du_dyn)
         return u

@@ -14,7 +14,7 @@ from autopilot import ops
 from autopilot.air_data import AirData, compute_air_data
 from autopilot.command_profiles import CommandProfile, PaperRamp
 from autopilot.differentiator import FirstOrderDifferentiator
-from autopilot.frames import FRAME_PERIOD_S, SERVO_LIMIT_RAD, SensorFrame
+from autopilot.frames import FRAME_PERIOD_S, SERVO_LIMIT_RAD, ActuatorCommand, SensorFrame
 from autopilot.params import ParamTable
 from autopilot.pid import PitchPid
 from autopilot.pitch_controller import LAWS, PitchController, PitchStatus
@@ -39,11 +39,11 @@ class LoopStatus:
     air: AirData
     gains: ScheduledGains
     controller: PitchStatus | None
-    u_rad: object
+    command: ActuatorCommand
 
 
 class PitchLoop:
-    """The pitch loop of the flight computer: ``step(frame, engaged)`` -> servo command [rad]."""
+    """The pitch loop of the flight computer: ``step(frame, engaged)`` -> the frame's ActuatorCommand."""
 
     def __init__(self, params: ParamTable | None = None, controller: str = "hybrid",
                  profile: CommandProfile | None = None, rate_sensors: bool = True) -> None:
@@ -65,8 +65,8 @@ class PitchLoop:
         self._engaged = False
         self._u_safe = 0.0
         self.controller.reset()
-        self._theta_diff = FirstOrderDifferentiator(self.params["DIFF_THETA_L"])
-        self._cmd_diff = FirstOrderDifferentiator(self.params["DIFF_CMD_L"])
+        self._theta_diff = FirstOrderDifferentiator(lipschitz_L=self.params["DIFF_THETA_L"])
+        self._cmd_diff = FirstOrderDifferentiator(lipschitz_L=self.params["DIFF_CMD_L"])
 
     def frame_dt_s(self, time_boot_ms: int) -> float:
         """dt from consecutive sample timestamps, bounded to [DT_MIN_S, DT_MAX_S]."""
@@ -75,8 +75,8 @@ class PitchLoop:
             return FRAME_PERIOD_S
         return min(max((time_boot_ms - prev) / 1000.0, DT_MIN_S), DT_MAX_S)
 
-    def step(self, frame: SensorFrame, engaged: bool, command=None):
-        """Servo command [rad] for this frame; ``command`` = (theta_c, dtheta_c) overrides the profile."""
+    def step(self, frame: SensorFrame, engaged: bool, command=None) -> ActuatorCommand:
+        """The servo command for this frame; ``command`` = (theta_c, dtheta_c) overrides the profile."""
         dt = self.frame_dt_s(frame.time_boot_ms)
         t = frame.time_s
         theta = frame.pitch_rad
@@ -91,10 +91,10 @@ class PitchLoop:
             self._cmd_diff.reset()
         self._engaged = engaged
         if not engaged:
-            self.status = LoopStatus(t, dt, False, theta, q, theta, 0.0 * theta, air, gains, None,
-                                     0.0 * theta)
             self._u_safe = 0.0 * theta
-            return self._u_safe
+            out = ActuatorCommand(self._u_safe, self._u_safe)
+            self.status = LoopStatus(t, dt, False, theta, q, theta, 0.0 * theta, air, gains, None, out)
+            return out
 
         theta_c, dtheta_c = command if command is not None else self.profile.at(t)
         cmax, rmax = self.params["PTCH_CMD_MAX"], self.params["PTCH_CMD_RATE"]
@@ -106,9 +106,12 @@ class PitchLoop:
             u = self.controller.step(theta, q, theta_c, dtheta_c, air.true_airspeed_m_s, dt)
         else:
             u = self.controller.step(theta, q, theta_c, dtheta_c, gains.K1, gains.K2, dt)
+        ctrl = self.controller.status
+        rate = getattr(ctrl, "du_dyn", 0.0 * u)
         # Non-finite output holds the last safe command; the servo only ever sees its range.
-        u = ops.clip(ops.where(ops.isfinite(u), u, self._u_safe), -SERVO_LIMIT_RAD, SERVO_LIMIT_RAD)
+        ok = ops.isfinite(u) & ops.isfinite(rate)
+        u = ops.clip(ops.where(ok, u, self._u_safe), -SERVO_LIMIT_RAD, SERVO_LIMIT_RAD)
         self._u_safe = u
-        self.status = LoopStatus(t, dt, True, theta, q, theta_c, dtheta_c, air, gains,
-                                 getattr(self.controller, "status", None), u)
-        return u
+        out = ActuatorCommand(u, ops.where(ok, rate, 0.0 * u))
+        self.status = LoopStatus(t, dt, True, theta, q, theta_c, dtheta_c, air, gains, ctrl, out)
+        return out

@@ -1,7 +1,7 @@
 """The simulated world, one 1/64 s frame at a time: servo -> plant -> sensors.
 
-``sensor_frame()`` gives frame k's measurements; ``advance(u)`` holds the command u
-for the frame while the servo samples it at 512 Hz and the plant advances by exact
+``sensor_frame()`` gives frame k's measurements; ``advance(command)`` ramps the command
+over the frame (u + du/dt * tau) while the servo samples it at 512 Hz and the plant advances by exact
 zero-order hold over each servo sample. The bridge process and the in-process
 runner both step this object, so they share every number. The true state is
 logged at each frame instant for analysis.
@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from autopilot.frames import FRAME_RATE_HZ, SensorFrame, frame_time_us
+from autopilot.frames import FRAME_RATE_HZ, ActuatorCommand, SensorFrame, frame_time_us
 from sim_bridge.disturbances import no_gust
 from sim_bridge.envelope import FlightPoint
 from sim_bridge.plant import Plant
@@ -88,13 +88,15 @@ class SimWorld:
             climb_ft_s=self._climb_ft_s,
         )
 
-    def advance(self, u_rad) -> None:
-        """Hold command ``u_rad`` (float or per-run array) for one frame and step to the next."""
-        u = np.broadcast_to(np.asarray(u_rad, dtype=float), (self.n_runs,))
-        self.log.u_rad.append(u.copy())
+    def advance(self, command: ActuatorCommand) -> None:
+        """Apply the frame's command (floats or per-run arrays) for 1/64 s and step to the next frame."""
+        u0 = np.broadcast_to(np.asarray(command.u_rad, dtype=float), (self.n_runs,))
+        du = np.broadcast_to(np.asarray(command.du_rad_s, dtype=float), (self.n_runs,))
+        cmd = ActuatorCommand(u0, du)
+        self.log.u_rad.append(u0.copy())
         t0 = self.time_s
         for j in range(SUBSTEPS):
-            v = self.servo.sample(u)
+            v = self.servo.sample(cmd.at(j / SERVO_RATE_HZ))
             self.plant.step(v, self.bias_rad_s2, self.gust(t0 + j / SERVO_RATE_HZ))
             self.sensors.record(self.plant.theta_rad, self.plant.q_rad_s)
         x3 = self.plant.x[:, 2]

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot.frames import command_to_control, control_to_command
+from autopilot.frames import ActuatorCommand
 from autopilot.params import ParamTable
 from autopilot.pitch_loop import PitchLoop
 from autopilot.scenario import PAPER, Scenario
@@ -57,15 +57,15 @@ def run_closed_loop(point: FlightPoint, *, runs: int = 1, seed: int = 0, control
     sigma = np.full((runs, n + 1), np.nan)
     for k in range(n + 1):
         frame = world.sensor_frame()
-        u = loop.step(frame, scenario.engaged(frame.time_s))
+        command = loop.step(frame, scenario.engaged(frame.time_s))
         s = loop.status
         theta_c[:, k] = s.theta_c_rad
         dtheta_c[:, k] = s.dtheta_c_rad_s
-        u_cmd[:, k] = u
+        u_cmd[:, k] = command.u_rad
         if s.controller is not None and hasattr(s.controller, "sigma"):
             sigma[:, k] = s.controller.sigma
         if k < n:
-            world.advance(control_to_command(command_to_control(u)))
+            world.advance(ActuatorCommand.from_controls(*command.to_controls()))
         if on_frame is not None:
             on_frame(k, n)
     log = world.log.arrays()

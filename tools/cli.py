@@ -1,0 +1,33 @@
+"""The ``pitchloop`` console entry point: one command, a subcommand per job."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from tools import simulate
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="pitchloop",
+        description="MAVLink pitch autopilot with the hybrid 2-sliding controller of Levant et al. (2000)")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    simulate.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, KeyError, OSError) as exc:
+        print(f"pitchloop {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"pitchloop {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

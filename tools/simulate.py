@@ -1,0 +1,123 @@
+"""``pitchloop simulate``, ``pitchloop envelope`` and ``pitchloop points``: in-process runs."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from autopilot.command_profiles import PROFILES
+from autopilot.params import ParamTable, parse_overrides
+from autopilot.pitch_loop import CONTROLLERS
+from autopilot.scenario import Scenario
+from sim_bridge.envelope import FlightPoint, get_point, grid_points
+from sim_bridge.sensors import NOISE_PROFILES
+from tools.closed_loop import RunResult, run_closed_loop
+
+
+def point_record(point: FlightPoint, result: RunResult) -> dict:
+    """The JSON record of one point: id, condition and the metric summary over runs."""
+    summary = result.metrics.summary()
+    diverged = summary.pop("diverged_runs")
+    return {"id": point.id, "p_psf": point.p_psf, "mach": point.mach,
+            "altitude_ft": point.altitude_ft, "runs": int(result.theta_rad.shape[0]),
+            "metrics": summary, "diverged_runs": diverged}
+
+
+def _add_run_options(p: argparse.ArgumentParser, runs_default: int) -> None:
+    p.add_argument("--runs", type=int, default=runs_default, help="Monte Carlo runs (vectorised)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--controller", choices=CONTROLLERS, default="hybrid")
+    p.add_argument("--no-rate-sensors", action="store_true",
+                   help="q and dtheta_c/dt from differentiators (the paper's primary problem)")
+    p.add_argument("--noise", choices=NOISE_PROFILES, default="paper-mc")
+    p.add_argument("--bias", type=float, default=0.0, metavar="RAD_S2",
+                   help="pitching-moment bias on dq/dt [rad/s^2]")
+    p.add_argument("--profile", choices=PROFILES, default="paper", help="pitch command profile")
+    p.add_argument("--duration", type=float, default=10.0, help="scenario length [s]")
+    p.add_argument("--param", action="append", metavar="NAME=VALUE",
+                   help="override a parameter of the table (repeatable)")
+    p.add_argument("--json", type=Path, metavar="FILE")
+    p.add_argument("--plot", type=Path, metavar="FILE")
+
+
+def _run(point: FlightPoint, args: argparse.Namespace) -> RunResult:
+    if args.runs < 1:
+        raise ValueError(f"--runs must be >= 1, got {args.runs}")
+    return run_closed_loop(
+        point, runs=args.runs, seed=args.seed, controller=args.controller, noise=args.noise,
+        bias_rad_s2=args.bias, rate_sensors=not args.no_rate_sensors,
+        scenario=Scenario(profile=args.profile, duration_s=args.duration),
+        params=ParamTable(parse_overrides(args.param)))
+
+
+def _fmt(v: float | None, spec: str = ".4f") -> str:
+    return "n/a" if v is None else format(v, spec)
+
+
+def print_point(rec: dict) -> None:
+    m = rec["metrics"]
+    print(f"point {rec['id']}: p = {rec['p_psf']:.0f} psf, M = {rec['mach']:.2f}, "
+          f"h = {rec['altitude_ft']:.0f} ft, {rec['runs']} run(s), diverged {rec['diverged_runs']}")
+    for name, stats in m.items():
+        print(f"  {name:24s} mean {_fmt(stats['mean']):>10s}   worst {_fmt(stats['worst']):>10s}")
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    point = get_point(args.point)
+    result = _run(point, args)
+    rec = point_record(point, result)
+    print_point(rec)
+    if args.json:
+        args.json.write_text(json.dumps(rec, indent=2) + "\n")
+    if args.plot:
+        from tools.plots import plot_run
+
+        plot_run(result, args.plot, f"point {point.id}, {args.controller}, noise {args.noise}")
+        print(f"plot written to {args.plot}")
+    return 1 if rec["diverged_runs"] else 0
+
+
+def cmd_envelope(args: argparse.Namespace) -> int:
+    records = []
+    for point in grid_points():
+        rec = point_record(point, _run(point, args))
+        records.append(rec)
+        m = rec["metrics"]["rms_error_deg"]
+        print(f"{rec['id']:8s} p {rec['p_psf']:5.0f} psf  M {rec['mach']:.2f}  "
+              f"RMS e mean {m['mean']:.4f} worst {m['worst']:.4f} deg  diverged {rec['diverged_runs']}")
+    means = np.array([r["metrics"]["rms_error_deg"]["mean"] for r in records])
+    worst = records[int(np.argmax(means))]
+    print(f"{len(records)} points: worst mean RMS e {means.max():.4f} deg at {worst['id']}, "
+          f"median {np.median(means):.4f} deg, diverged runs {sum(r['diverged_runs'] for r in records)}")
+    if args.json:
+        args.json.write_text(json.dumps({"points": records}, indent=2) + "\n")
+    if args.plot:
+        from tools.plots import plot_envelope
+
+        plot_envelope(records, args.plot, f"{args.controller}: mean RMS error, {args.runs} runs per point")
+        print(f"plot written to {args.plot}")
+    return 1 if any(r["diverged_runs"] for r in records) else 0
+
+
+def cmd_points(args: argparse.Namespace) -> int:
+    print(f"{'id':8s} {'altitude_ft':>11s} {'mach':>5s} {'p_psf':>6s} {'theta_trim_deg':>14s}  source")
+    for p in (get_point("a"), get_point("b"), *grid_points()):
+        src = "reconstructed" if p.reconstructed else "paper"
+        print(f"{p.id:8s} {p.altitude_ft:11.0f} {p.mach:5.2f} {p.p_psf:6.0f} "
+              f"{np.degrees(p.theta_trim_rad):14.2f}  {src}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("simulate", help="fly a scenario in-process at one envelope point")
+    p.add_argument("--point", default="a", help="a, b or a grid id (see `pitchloop points`)")
+    _add_run_options(p, runs_default=1)
+    p.set_defaults(func=cmd_simulate)
+    p = sub.add_parser("envelope", help="fly the scenario at all 42 envelope points")
+    _add_run_options(p, runs_default=20)
+    p.set_defaults(func=cmd_envelope)
+    p = sub.add_parser("points", help="list the envelope points and their ids")
+    p.set_defaults(func=cmd_points)
