@@ -25,7 +25,7 @@ def sign(x: Num) -> Num:
     """sign(x) in {-1, 0, +1}; sign(0) = 0 as in the paper's laws."""
     if is_array(x):
         return np.sign(x)
-    return float((x > 0) - (x < 0))
+    return float(x > 0) - float(x < 0)
 
 
 def sqrt(x: Num) -> Num:
