@@ -1,0 +1,147 @@
+"""A MAVLink 2 link (UDP, serial or tlog) with explicit dialect, ids, tlog and counters.
+
+Every process here opens its links through ``open_link``: the dialect is pymavlink's
+``common`` for MAVLink 2, chosen in code (never through the MAVLINK20 environment
+variable); the source system and component are set explicitly; both directions are
+recorded to the tlog; garbage, truncated and bad-CRC input is counted, not raised.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import select
+import time
+from dataclasses import dataclass
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink2
+
+from autopilot.tlog import TlogWriter
+
+MAVLINK = mavlink2
+
+
+@dataclass
+class LinkCounters:
+    rx_messages: int = 0
+    rx_bad: int = 0
+    tx_messages: int = 0
+    rx_rejected: int = 0
+
+
+def parse_url(url: str) -> str:
+    """pymavlink connection strings; ``DEV,BAUD`` (``/dev/ttyUSB0,921600``) for serial devices."""
+    if "," in url and not url.startswith(("udp", "tcp")):
+        dev, baud = url.rsplit(",", 1)
+        return f"{dev}:{int(baud)}"
+    return url
+
+
+def load_signing_key(path: str) -> bytes:
+    """A 32-byte key file as is; any other content is a passphrase hashed with SHA-256 (as MAVProxy)."""
+    with open(path, "rb") as f:
+        data = f.read()
+    if len(data) == 32:
+        return data
+    return hashlib.sha256(data.strip()).digest()
+
+
+class Link:
+    """One MAVLink connection with logging and counters."""
+
+    def __init__(self, url: str, source_system: int, source_component: int,
+                 tlog: TlogWriter | None = None, name: str = "") -> None:
+        self.url = url
+        self.name = name or url
+        device = parse_url(url)
+        baud = 115200
+        if ":" in device and device.startswith("/dev/"):
+            device, b = device.rsplit(":", 1)
+            baud = int(b)
+        self.conn = mavutil.mavlink_connection(device, baud=baud, source_system=source_system,
+                                               source_component=source_component, autoreconnect=False)
+        # MAVLink 2, chosen here: replace the encoder/decoder pymavlink picked from its globals.
+        self.conn.mav = MAVLINK.MAVLink(self.conn, srcSystem=source_system, srcComponent=source_component)
+        self.conn.mav.robust_parsing = True
+        self.conn.WIRE_PROTOCOL_VERSION = "2.0"
+        self.conn.first_byte = False
+        self.mav = self.conn.mav
+        self.tlog = tlog
+        self.counters = LinkCounters()
+        self._signing_key: bytes | None = None
+
+    # --- signing -------------------------------------------------------------
+    def setup_signing(self, key: bytes, allow_unsigned=None) -> None:
+        """Sign outgoing packets and check incoming ones (MAVLink 2 signing)."""
+        self._signing_key = key
+        self.conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=allow_unsigned,
+                                initial_timestamp=self._now_signing_timestamp())
+
+    @staticmethod
+    def _now_signing_timestamp() -> int:
+        """Signing timestamp: 10 us units since 2015-01-01 (MAVLink spec)."""
+        return int((time.time() - 1420070400) * 100000)
+
+    def _keep_signing_time(self) -> None:
+        # pymavlink never re-syncs its outgoing timestamp to the clock; a peer started later
+        # would reject us as replaying, so keep it at least at the current time.
+        signing = self.mav.signing
+        if self._signing_key is not None and signing.sign_outgoing:
+            signing.timestamp = max(signing.timestamp, self._now_signing_timestamp())
+
+    @property
+    def signed(self) -> bool:
+        return self._signing_key is not None
+
+    # --- I/O -------------------------------------------------------------------
+    def send(self, msg) -> None:
+        self._keep_signing_time()
+        self.mav.send(msg)
+        self.counters.tx_messages += 1
+        if self.tlog is not None:
+            self.tlog.write(msg.get_msgbuf())
+
+    def fileno(self) -> int | None:
+        port = getattr(self.conn, "port", None)
+        if port is not None and hasattr(port, "fileno"):
+            try:
+                return port.fileno()
+            except (OSError, ValueError):
+                return None
+        return getattr(self.conn, "fd", None)
+
+    def wait(self, timeout_s: float) -> bool:
+        """Block until input is readable or ``timeout_s`` passes; True if readable."""
+        fd = self.fileno()
+        if fd is None:
+            time.sleep(timeout_s)
+            return True
+        r, _, _ = select.select([fd], [], [], max(timeout_s, 0.0))
+        return bool(r)
+
+    def recv_all(self, limit: int = 1000) -> list:
+        """Every complete message available now (non-blocking); bad data is counted and dropped."""
+        out = []
+        for _ in range(limit):
+            try:
+                msg = self.conn.recv_msg()
+            except Exception:  # noqa: BLE001 - a malformed packet must never stop the process
+                self.counters.rx_bad += 1
+                continue
+            if msg is None:
+                break
+            if msg.get_type() == "BAD_DATA":
+                self.counters.rx_bad += 1
+                continue
+            self.counters.rx_messages += 1
+            if self.tlog is not None:
+                self.tlog.write(msg.get_msgbuf())
+            out.append(msg)
+        return out
+
+    def close(self) -> None:
+        try:
+            self.conn.close()
+        finally:
+            if self.tlog is not None:
+                self.tlog.close()

@@ -1,0 +1,45 @@
+"""What the flight computer knows about itself, shared with the ground-station side.
+
+The flight-computer process owns one ``VehicleState`` and updates it every frame;
+the ground-station link only reads it (telemetry) and returns requests.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from autopilot.modes import Mode
+from autopilot.pitch_loop import LoopStatus
+
+
+@dataclass
+class VehicleState:
+    mode: Mode = Mode.STANDBY
+    hil: bool = True
+    """Flying the simulator (HEARTBEAT base_mode HIL_ENABLED)."""
+    controller: str = "hybrid"
+    loop: LoopStatus | None = None
+    u_rad: float = 0.0
+    """The servo command last sent [rad]."""
+    failsafe_reason: str = ""
+    sensors_healthy: bool = False
+    counters: dict[str, int] = field(default_factory=dict)
+    """Named event counters (rejected frames, bad packets, unsigned commands, ...)."""
+
+    def count(self, name: str, n: int = 1) -> None:
+        self.counters[name] = self.counters.get(name, 0) + n
+
+
+@dataclass(frozen=True)
+class SetMode:
+    """A ground station asked for a mode."""
+
+    mode: Mode
+
+
+@dataclass(frozen=True)
+class SetAttitudeTarget:
+    """A ground station or companion set the pitch command (rate None: derive it as 0)."""
+
+    theta_c_rad: float
+    dtheta_c_rad_s: float | None
