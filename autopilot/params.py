@@ -49,6 +49,9 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     # --- differentiators for the no-rate-sensor mode (Levant 1998)
     _P("DIFF_THETA_L", 4.0, 0.01, 1000.0, "rad/s^2", "Lipschitz bound L of d2theta/dt2 for the pitch differentiator", "differentiator"),
     _P("DIFF_CMD_L", 2.0, 0.01, 1000.0, "rad/s^2", "Lipschitz bound L of d2theta_c/dt2 for the command differentiator", "differentiator"),
+    # --- failsafe (flight-computer process)
+    _P("FS_TIMEOUT_MS", 100.0, 20.0, 5000.0, "ms", "sensor frames older than this (wall clock) trigger failsafe: servo neutral", "failsafe", True),
+    _P("FS_RECOVER_N", 32.0, 1.0, 6400.0, "frames", "consecutive good sensor frames that end a failsafe and re-engage", "failsafe", True),
     # --- ArduPilot-style PID baseline (APM_Control AP_PitchController shape)
     _P("PID_TCONST", 0.5, 0.1, 2.0, "s", "time constant: pitch-rate demand = angle error / TCONST", "pid"),
     _P("PID_RATE_P", 0.0, 0.0, 5.0, "rad/(rad/s)", "rate P gain at the reference airspeed", "pid"),

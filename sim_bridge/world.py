@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from autopilot.frames import FRAME_RATE_HZ, ActuatorCommand, SensorFrame, frame_time_us
+from autopilot.frames import FRAME_RATE_HZ, ActuatorCommand, SensorFrame, frame_time_ms, frame_time_us
 from sim_bridge.disturbances import no_gust
 from sim_bridge.envelope import FlightPoint
 from sim_bridge.plant import Plant
@@ -77,6 +77,10 @@ class SimWorld:
         self.log.q_rad_s.append(self.plant.q_rad_s.copy())
         self.log.x.append(self.plant.x.copy())
         self.log.v_rad.append(self.servo.v_rad)
+
+    def sensor_frame_time_ms(self) -> int:
+        """time_boot_ms of the current frame, as its sensor frame carries it."""
+        return frame_time_ms(self.frame_index)
 
     def sensor_frame(self) -> SensorFrame:
         """Measurements of the current frame."""

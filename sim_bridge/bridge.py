@@ -1,0 +1,192 @@
+"""``pitchloop sim``: the simulator at the far end of the sim link.
+
+Lockstep: send frame k, wait for the HIL_ACTUATOR_CONTROLS that answers it (matched
+by time_usec), advance 1/64 s, repeat; optionally paced to N x real time. The result
+does not depend on the pacing. Free-running real time: advance on the wall clock at
+64 Hz with whatever command arrived last, as hardware would, optionally dropping
+frames in each direction to test the autopilot's robustness.
+
+The true state (not only what the sensors say) is written to a CSV log, flushed at
+least once a second; floats are written with repr, so they read back bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from autopilot.frames import FRAME_PERIOD_S, ActuatorCommand
+from autopilot.link import Link
+from autopilot.scenario import Scenario
+from sim_bridge.link import ActuatorFrame, decode_actuator_frame, send_sensor_frame
+from sim_bridge.world import SimWorld
+
+TRUE_LOG_COLUMNS = ("frame", "time_s", "theta_rad", "q_rad_s", "x1_ft_s", "x2_ft_s", "x3_ft", "x4_rad", "x5_rad_s",
+                    "v_rad", "u_rad", "du_rad_s", "theta_c_rad", "dtheta_c_rad_s", "command_frame")
+HELLO_TIMEOUT_S = 30.0
+RESEND_S = 0.25
+ANSWER_TIMEOUT_S = 10.0
+
+
+class BridgeError(RuntimeError):
+    pass
+
+
+@dataclass
+class BridgeStats:
+    frames: int = 0
+    sent_dropped: int = 0
+    received_dropped: int = 0
+    commands: int = 0
+    stale_commands: int = 0
+    resends: int = 0
+    bad_commands: int = 0
+
+
+class TrueStateLog:
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._f = open(self.path, "w")  # noqa: SIM115 - held for the run
+        self._f.write(",".join(TRUE_LOG_COLUMNS) + "\n")
+        self._last_flush = time.monotonic()
+
+    def write(self, values: list) -> None:
+        self._f.write(",".join(repr(float(v)) if isinstance(v, float) else str(v) for v in values) + "\n")
+        if time.monotonic() - self._last_flush >= 1.0:
+            self._f.flush()
+            self._last_flush = time.monotonic()
+
+    def close(self) -> None:
+        self._f.close()
+
+
+class Bridge:
+    """Runs one scenario on ``world`` against the autopilot at the other end of ``link``."""
+
+    def __init__(self, link: Link, world: SimWorld, scenario: Scenario, *, realtime: bool = False,
+                 speed: float | None = None, drop_rate: float = 0.0, drop_seed: int = 1,
+                 true_log: TrueStateLog | None = None, log=print) -> None:
+        if world.n_runs != 1:
+            raise ValueError("the bridge simulates one vehicle (n_runs = 1)")
+        if not 0.0 <= drop_rate < 1.0:
+            raise ValueError(f"drop_rate must be in [0, 1), got {drop_rate!r}")
+        if speed is not None and not (math.isfinite(speed) and speed > 0):
+            raise ValueError(f"speed must be > 0, got {speed!r}")
+        self.link, self.world, self.scenario = link, world, scenario
+        self.realtime, self.speed = realtime, speed
+        self.drop_rate = drop_rate
+        self._rng = random.Random(drop_seed)
+        self.true_log = true_log
+        self.stats = BridgeStats()
+        self.log = log
+        self._latest: ActuatorFrame | None = None
+
+    def _drop(self) -> bool:
+        return self.drop_rate > 0.0 and self._rng.random() < self.drop_rate
+
+    def _take_commands(self) -> None:
+        for msg in self.link.recv_all():
+            if msg.get_type() != "HIL_ACTUATOR_CONTROLS":
+                continue
+            frame = decode_actuator_frame(msg)
+            if frame is None:
+                self.stats.bad_commands += 1
+                continue
+            if self.realtime and self._drop():
+                self.stats.received_dropped += 1
+                continue
+            self.stats.commands += 1
+            if self._latest is None or frame.time_usec >= self._latest.time_usec:
+                self._latest = frame
+
+    def wait_for_autopilot(self, timeout_s: float = HELLO_TIMEOUT_S) -> None:
+        """udpin only replies to a peer that spoke first: wait for the autopilot's first message."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.link.wait(0.1) and self.link.recv_all():
+                return
+        raise BridgeError(f"no message from the autopilot on {self.link.url} within {timeout_s:g} s")
+
+    def _send_frame(self):
+        frame = self.world.sensor_frame()
+        if self.realtime and self._drop():
+            self.stats.sent_dropped += 1
+        else:
+            send_sensor_frame(self.link, frame)
+        return frame
+
+    def _log(self, k: int, command: ActuatorCommand, used: ActuatorFrame | None) -> None:
+        if self.true_log is None:
+            return
+        w = self.world
+        x = w.plant.x[0]
+        self.true_log.write([k, w.time_s, float(w.plant.theta_rad[0]), float(w.plant.q_rad_s[0]),
+                             *(float(v) for v in x), float(w.servo.v_rad[0]), float(command.u_rad),
+                             float(command.du_rad_s), float(used.theta_c_rad) if used else math.nan,
+                             float(used.dtheta_c_rad_s) if used else math.nan,
+                             (used.time_usec // 1000) if used else -1])
+
+    def _await_answer(self, frame) -> ActuatorFrame:
+        want = frame.time_boot_ms * 1000
+        deadline = time.monotonic() + ANSWER_TIMEOUT_S
+        next_resend = time.monotonic() + RESEND_S
+        while True:
+            self._take_commands()
+            if self._latest is not None and self._latest.time_usec == want:
+                return self._latest
+            now = time.monotonic()
+            if now >= deadline:
+                raise BridgeError(f"no actuator frame answered t = {frame.time_boot_ms} ms "
+                                  f"within {ANSWER_TIMEOUT_S:g} s")
+            if now >= next_resend:
+                send_sensor_frame(self.link, frame)
+                self.stats.resends += 1
+                next_resend = now + RESEND_S
+            self.link.wait(min(0.01, next_resend - now))
+
+    def run(self) -> BridgeStats:
+        n = self.scenario.n_frames
+        t_start = time.monotonic()
+        for k in range(n + 1):
+            if self.realtime or self.speed:
+                rate = 1.0 if self.realtime else self.speed
+                delay = t_start + k * FRAME_PERIOD_S / rate - time.monotonic()
+                if delay > 0:
+                    self._sleep_taking_commands(delay)
+            frame = self._send_frame()
+            if self.realtime:
+                # The servo's first sample comes 1/512 s after the frame: take what has arrived by then.
+                self._sleep_taking_commands(1.0 / 512.0)
+                used = self._latest
+                command = self._command_for(k, used)
+            else:
+                used = self._await_answer(frame)
+                command = used.command
+            self._log(k, command, used)
+            if k < n:
+                self.world.advance(command)
+            self.stats.frames += 1
+        return self.stats
+
+    def _command_for(self, k: int, used: ActuatorFrame | None) -> ActuatorCommand:
+        """The answer to this frame, or the last command held at the end of its ramp."""
+        if used is None:
+            return ActuatorCommand(0.0, 0.0)
+        answered_ms = used.time_usec // 1000
+        if answered_ms == self.world.sensor_frame_time_ms():
+            return used.command
+        self.stats.stale_commands += 1
+        return ActuatorCommand(float(used.command.at(FRAME_PERIOD_S)), 0.0)
+
+    def _sleep_taking_commands(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while True:
+            left = end - time.monotonic()
+            if left <= 0:
+                return
+            if self.link.wait(left):
+                self._take_commands()

@@ -1,0 +1,45 @@
+"""The bridge's side of the sim link: sensor frames out, actuator frames in."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from autopilot.frames import ActuatorCommand, SensorFrame
+from autopilot.link import MAVLINK, Link
+
+
+@dataclass(frozen=True)
+class ActuatorFrame:
+    """A decoded HIL_ACTUATOR_CONTROLS: which frame it answers and the command."""
+
+    time_usec: int
+    command: ActuatorCommand
+    theta_c_rad: float
+    dtheta_c_rad_s: float
+    mode: int
+
+
+def send_sensor_frame(link: Link, frame: SensorFrame) -> None:
+    """SCALED_PRESSURE and VFR_HUD, then ATTITUDE (which completes the frame), for run 0."""
+
+    def f(x) -> float:
+        return float(x[0]) if hasattr(x, "__len__") else float(x)
+
+    ms = int(frame.time_boot_ms)
+    link.send(MAVLINK.MAVLink_scaled_pressure_message(
+        ms, f(frame.press_abs_hpa), f(frame.press_diff_hpa), int(f(frame.temperature_cdegc)), 0))
+    link.send(MAVLINK.MAVLink_vfr_hud_message(
+        f(frame.airspeed_m_s), f(frame.airspeed_m_s), 0, 0, f(frame.alt_m), f(frame.climb_m_s)))
+    link.send(MAVLINK.MAVLink_attitude_message(
+        ms, 0.0, f(frame.pitch_rad), 0.0, 0.0, f(frame.pitchspeed_rad_s), 0.0))
+
+
+def decode_actuator_frame(msg) -> ActuatorFrame | None:
+    """The command in a HIL_ACTUATOR_CONTROLS, or None if it is not one or not finite."""
+    if msg.get_type() != "HIL_ACTUATOR_CONTROLS":
+        return None
+    c = msg.controls
+    if not all(math.isfinite(v) for v in c[1:5]) or abs(c[1]) > 1.0:
+        return None
+    return ActuatorFrame(msg.time_usec, ActuatorCommand.from_controls(c[1], c[2]), c[3], c[4], msg.mode)

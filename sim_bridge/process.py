@@ -1,0 +1,61 @@
+"""``pitchloop sim``: command-line front of the bridge."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from autopilot.link import Link
+from autopilot.scenario import Scenario
+from autopilot.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID
+from autopilot.tlog import TlogWriter
+from sim_bridge.bridge import Bridge, TrueStateLog
+from sim_bridge.disturbances import OneMinusCosineGust, no_gust
+from sim_bridge.envelope import get_point
+from sim_bridge.sensors import NOISE_PROFILES
+from sim_bridge.world import SimWorld
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    point = get_point(args.point)
+    scenario = Scenario(profile="paper", duration_s=args.duration)
+    gust = OneMinusCosineGust(args.gust, args.gust_start, args.gust_length) if args.gust else no_gust
+    world = SimWorld(point, 1, args.noise, args.seed, args.bias, gust, scenario.initial_state()[None, :])
+    tlog = TlogWriter(args.tlog) if args.tlog else None
+    link = Link(args.listen, SIM_SYSTEM_ID, SIM_COMPONENT_ID, tlog, "sim")
+    true_log = TrueStateLog(args.true_log) if args.true_log else None
+    bridge = Bridge(link, world, scenario, realtime=args.realtime, speed=args.speed, drop_rate=args.drop,
+                    drop_seed=args.seed + 1, true_log=true_log)
+    print(f"sim: point {point.id}, {'real time' if args.realtime else 'lockstep'}, listening on {args.listen}",
+          file=sys.stderr, flush=True)
+    try:
+        bridge.wait_for_autopilot()
+        stats = bridge.run()
+    finally:
+        link.close()
+        if true_log:
+            true_log.close()
+    print(f"sim: {stats.frames} frames, {stats.commands} commands, dropped {stats.sent_dropped} sent / "
+          f"{stats.received_dropped} received, {stats.stale_commands} stale, {stats.resends} resends",
+          file=sys.stderr, flush=True)
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sim", help="run the simulator bridge (plant, servo, sensors) on a sim link")
+    p.add_argument("--listen", default="udpin:127.0.0.1:14560", help="sim link connection string or DEV,BAUD")
+    p.add_argument("--point", default="a")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--noise", choices=NOISE_PROFILES, default="paper-mc")
+    p.add_argument("--bias", type=float, default=0.0, metavar="RAD_S2")
+    p.add_argument("--gust", type=float, default=0.0, metavar="FT_S", help="1-cosine vertical gust amplitude")
+    p.add_argument("--gust-start", type=float, default=6.0)
+    p.add_argument("--gust-length", type=float, default=1.0)
+    p.add_argument("--duration", type=float, default=10.0)
+    p.add_argument("--realtime", action="store_true", help="free-running at 64 Hz on the wall clock")
+    p.add_argument("--speed", type=float, help="lockstep paced at N x real time (default unpaced)")
+    p.add_argument("--drop", type=float, default=0.0, help="real-time mode: drop this fraction of frames each way")
+    p.add_argument("--true-log", type=Path, help="CSV of the true state per frame")
+    p.add_argument("--tlog", type=Path, help="tlog of the sim link")
+    p.set_defaults(func=cmd_sim)

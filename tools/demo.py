@@ -1,0 +1,171 @@
+"""``pitchloop demo``: the closed loop over UDP with both processes real, the README's main job.
+
+Starts ``pitchloop sim`` and ``pitchloop autopilot`` as two OS processes talking
+MAVLink over loopback UDP, flies the paper scenario, then reads the bridge's
+true-state log and prints the issue-2 metrics, writes the plot and keeps both
+processes' tlogs. A child that dies is reported; none is left running.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from autopilot.pitch_loop import CONTROLLERS
+from autopilot.scenario import Scenario
+from sim_bridge.envelope import get_point
+from sim_bridge.sensors import NOISE_PROFILES
+from tools.metrics import compute_metrics
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def read_true_log(path: str | Path) -> dict[str, np.ndarray]:
+    """The bridge's CSV as float arrays by column (values round-trip bit for bit)."""
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    if len(rows) < 2:
+        raise ValueError(f"{path}: no frames in the true-state log")
+    header, data = rows[0], rows[1:]
+    return {name: np.array([float(r[i]) for r in data]) for i, name in enumerate(header)}
+
+
+def true_log_metrics(log: dict[str, np.ndarray], engage_s: float):
+    """Issue-2 metrics from a bridge log; theta_c is what the autopilot commanded for each frame."""
+    theta_c = np.where(np.isfinite(log["theta_c_rad"]), log["theta_c_rad"], log["theta_rad"])
+    dtheta_c = np.where(np.isfinite(log["dtheta_c_rad_s"]), log["dtheta_c_rad_s"], 0.0)
+    return compute_metrics(log["time_s"], log["theta_rad"], theta_c, log["q_rad_s"], dtheta_c, log["v_rad"], engage_s)
+
+
+def _stop(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def run_demo(out: Path, point: str = "a", controller: str = "hybrid", seed: int = 0, noise: str = "paper-mc",
+             speed: float | None = None, realtime: bool = False, drop: float = 0.0, bias: float = 0.0,
+             gcs: list[str] | None = None, serial: tuple[str, str] | None = None,
+             timeout_s: float = 600.0) -> dict:
+    """Fly the paper scenario over loopback UDP (or a serial pair); return the summary record."""
+    out.mkdir(parents=True, exist_ok=True)
+    port = free_udp_port()
+    sim_url, ap_url = (f"udpin:127.0.0.1:{port}", f"udpout:127.0.0.1:{port}") if serial is None else serial
+    exe = [sys.executable, "-m", "tools.cli"]
+    sim_cmd = [*exe, "sim", "--listen", sim_url, "--point", point, "--seed", str(seed), "--noise", noise,
+               "--bias", repr(bias), "--true-log", str(out / "true_state.csv"), "--tlog", str(out / "sim.tlog")]
+    if realtime:
+        sim_cmd += ["--realtime", "--drop", repr(drop)]
+    elif speed:
+        sim_cmd += ["--speed", repr(speed)]
+    ap_cmd = [*exe, "autopilot", "--sim", ap_url, "--controller", controller, "--tlog-dir", str(out),
+              "--exit-idle", "2.0"]
+    for url in gcs or []:
+        ap_cmd += ["--gcs", url]
+    with open(out / "sim.log", "w") as sim_err, open(out / "autopilot.log", "w") as ap_err:
+        sim = subprocess.Popen(sim_cmd, stderr=sim_err)
+        ap = subprocess.Popen(ap_cmd, stderr=ap_err)
+        try:
+            deadline = time.monotonic() + timeout_s
+            while sim.poll() is None:
+                if ap.poll() is not None:
+                    raise RuntimeError(f"autopilot exited early with code {ap.returncode}; see {out / 'autopilot.log'}")
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"demo did not finish within {timeout_s:g} s")
+                time.sleep(0.05)
+            if sim.returncode != 0:
+                raise RuntimeError(f"sim exited with code {sim.returncode}; see {out / 'sim.log'}")
+        finally:
+            _stop(sim)
+            _stop(ap)
+    log = read_true_log(out / "true_state.csv")
+    metrics = true_log_metrics(log, Scenario().engage_s)
+    p = get_point(point)
+    summary = metrics.summary()
+    diverged = summary.pop("diverged_runs")
+    return {"id": p.id, "p_psf": p.p_psf, "mach": p.mach, "altitude_ft": p.altitude_ft, "runs": 1,
+            "metrics": summary, "diverged_runs": diverged, "frames": int(log["frame"].size),
+            "stale_commands": int(np.count_nonzero(log["command_frame"] != log["frame"] * 1000 // 64))}
+
+
+def plot_true_log(log: dict[str, np.ndarray], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t, d = log["time_s"], np.degrees
+    fig, ax = plt.subplots(3, 1, figsize=(7, 8), sharex=True)
+    ax[0].plot(t, d(log["theta_rad"]), label="theta (true)")
+    ax[0].plot(t, d(log["theta_c_rad"]), "--", label="theta_c (autopilot)")
+    ax[0].set_ylabel("pitch [deg]")
+    ax[1].plot(t, d(log["q_rad_s"]), label="q (true)")
+    ax[1].plot(t, d(log["dtheta_c_rad_s"]), "--", label="dtheta_c/dt")
+    ax[1].set_ylabel("pitch rate [deg/s]")
+    ax[2].plot(t, d(log["u_rad"]), label="u command (over the wire)")
+    ax[2].step(t, d(log["v_rad"]), where="post", label="servo v")
+    ax[2].set_ylabel("stabiliser [deg]")
+    ax[2].set_xlabel("time [s]")
+    for a in ax:
+        a.grid(True, alpha=0.3)
+        a.legend(fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    t0 = time.monotonic()
+    rec = run_demo(out, args.point, args.controller, args.seed, args.noise, args.speed, args.realtime,
+                   args.drop, args.bias, args.gcs)
+    wall = time.monotonic() - t0
+    m = rec["metrics"]
+    mode = "real time" if args.realtime else (f"lockstep {args.speed:g}x" if args.speed else "lockstep, unpaced")
+    print(f"pitchloop demo: point {rec['id']} (p {rec['p_psf']:.0f} psf, M {rec['mach']:.2f}), {args.controller}, "
+          f"{mode}, {rec['frames']} frames in {wall:.2f} s wall")
+    print(f"  RMS theta error, t in [5, 10] s: {m['rms_error_deg']['mean']:.4f} deg   "
+          f"max {m['max_error_deg']['mean']:.4f} deg")
+    print(f"  RMS q error:                     {m['q_rms_error_deg_s']['mean']:.4f} deg/s")
+    print(f"  servo reversals:                 {m['servo_reversals_per_s']['mean']:.2f} /s")
+    conv = m["convergence_time_s"]["mean"]
+    print(f"  convergence time:                {'never' if conv is None else f'{conv:.3f} s'} after engagement")
+    print(f"  diverged: {'YES' if rec['diverged_runs'] else 'no'}")
+    plot_true_log(read_true_log(out / "true_state.csv"), out / "demo.png",
+                  f"pitchloop demo over UDP: point {rec['id']}, {args.controller}")
+    (out / "summary.json").write_text(json.dumps(rec, indent=2) + "\n")
+    print(f"  wrote {out / 'demo.png'}, {out / 'summary.json'}, tlogs {', '.join(sorted(p.name for p in out.glob('*.tlog')))}")
+    return 1 if rec["diverged_runs"] else 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="fly the paper scenario with the bridge and the autopilot as two processes")
+    p.add_argument("--point", default="a")
+    p.add_argument("--controller", choices=CONTROLLERS, default="hybrid")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--noise", choices=NOISE_PROFILES, default="paper-mc")
+    p.add_argument("--bias", type=float, default=0.0)
+    p.add_argument("--speed", type=float, help="pace the lockstep at N x real time (default unpaced)")
+    p.add_argument("--realtime", action="store_true", help="free-running real time instead of lockstep")
+    p.add_argument("--drop", type=float, default=0.0, help="real time: fraction of frames dropped each way")
+    p.add_argument("--gcs", action="append", metavar="URL", help="also serve a ground station, e.g. udpout:127.0.0.1:14550")
+    p.add_argument("--out", default="out/demo", help="folder for tlogs, true-state log, plot, summary")
+    p.set_defaults(func=cmd_demo)
