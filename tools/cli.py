@@ -5,7 +5,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from tools import simulate
+from autopilot import process as autopilot_process
+from sim_bridge import process as sim_process
+from tools import demo, simulate
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -14,6 +16,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="MAVLink pitch autopilot with the hybrid 2-sliding controller of Levant et al. (2000)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     simulate.register(sub)
+    autopilot_process.register(sub)
+    sim_process.register(sub)
+    demo.register(sub)
     return parser
 
 

@@ -1,0 +1,216 @@
+"""``pitchloop autopilot``: the flight-computer process.
+
+It answers every sensor frame on the sim link with an actuator frame, runs the
+modes (standby / engaged / failsafe), and serves any number of ground-station
+links. Clocks live here and only here: the wall clock for failsafe timing and
+telemetry rates, the sensor timestamps for the control law.
+"""
+
+from __future__ import annotations
+
+import argparse
+import select
+import signal
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from autopilot.command_profiles import PROFILES
+from autopilot.link import MAVLINK, Link, load_signing_key
+from autopilot.modes import Mode
+from autopilot.params import ParamTable, parse_overrides
+from autopilot.pitch_loop import CONTROLLERS, PitchLoop
+from autopilot.scenario import Scenario
+from autopilot.sim_link import SIM_SYSTEM_ID, SensorFrameDecoder, send_actuator_frame
+from autopilot.tlog import TlogWriter
+from autopilot.vehicle import SetAttitudeTarget, SetMode, VehicleState
+
+if TYPE_CHECKING:
+    from autopilot.gcs_link import GroundStation
+
+AUTOPILOT_SYSTEM_ID = 1
+AUTOPILOT_COMPONENT_ID = 1  # MAV_COMP_ID_AUTOPILOT1
+SEVERITY = {"emergency": 0, "alert": 1, "critical": 2, "error": 3, "warning": 4, "notice": 5, "info": 6}
+
+
+class FlightComputer:
+    """Modes, failsafe and the per-frame pitch loop between a sim link and ground stations."""
+
+    def __init__(self, sim: Link, loop: PitchLoop, scenario: Scenario, params: ParamTable,
+                 gcs: list[GroundStation] | None = None, vehicle: VehicleState | None = None,
+                 engage_by_scenario: bool = True, sim_system_id: int = SIM_SYSTEM_ID) -> None:
+        self.sim, self.loop, self.scenario, self.params = sim, loop, scenario, params
+        self.gcs = gcs or []
+        self.vehicle = vehicle or VehicleState(controller=loop.controller_name)
+        self.decoder = SensorFrameDecoder(sim_system_id)
+        self.engage_by_scenario = engage_by_scenario
+        self._auto_engage_pending = engage_by_scenario
+        self._last_frame_wall: float | None = None
+        self._good_frames = 0
+        self._target: tuple[float, float] | None = None
+        self._next_sim_heartbeat = 0.0
+        self._clamped = False
+
+    # --- events ---------------------------------------------------------------
+    def say(self, severity: str, text: str) -> None:
+        for g in self.gcs:
+            g.statustext(SEVERITY[severity], text)
+
+    def set_mode(self, mode: Mode, why: str) -> None:
+        if mode == self.vehicle.mode:
+            return
+        self.vehicle.mode = mode
+        self.vehicle.failsafe_reason = why if mode == Mode.FAILSAFE else ""
+        self.vehicle.count(f"mode_{mode.name.lower()}")
+        self._good_frames = 0
+        self.say("critical" if mode == Mode.FAILSAFE else "info", f"mode {mode.name}: {why}")
+
+    def apply(self, request) -> None:
+        if isinstance(request, SetMode):
+            if request.mode == Mode.ENGAGED:
+                self._auto_engage_pending = False
+            self.set_mode(request.mode, "ground station command")
+        elif isinstance(request, SetAttitudeTarget):
+            rate = request.dtheta_c_rad_s if request.dtheta_c_rad_s is not None else 0.0
+            self._target = (request.theta_c_rad, rate)
+            self.vehicle.count("attitude_targets")
+
+    def on_frame(self, frame, now_s: float) -> None:
+        """One valid sensor frame: modes, pitch loop, actuator frame."""
+        self._last_frame_wall = now_s
+        self.vehicle.sensors_healthy = True
+        v = self.vehicle
+        if self._auto_engage_pending and v.mode == Mode.STANDBY and self.scenario.engaged(frame.time_s):
+            self._auto_engage_pending = False
+            self.set_mode(Mode.ENGAGED, f"scenario engagement at t = {frame.time_s:.3f} s")
+        if v.mode == Mode.FAILSAFE:
+            self._good_frames += 1
+            if self._good_frames >= self.params["FS_RECOVER_N"]:
+                self.set_mode(Mode.ENGAGED, f"sensors back for {self._good_frames} frames")
+        engaged = v.mode == Mode.ENGAGED
+        command = self.loop.step(frame, engaged, self._target if engaged else None)
+        status = self.loop.status
+        v.loop = status
+        v.u_rad = float(command.u_rad)
+        clamped = bool(status.gains.p_clamped or status.gains.mach_clamped)
+        if clamped and not self._clamped:
+            self.say("warning", f"air data outside envelope: p {status.air.p_psf:.0f} psf, "
+                                f"M {status.air.mach:.2f}; gains clamped")
+            v.count("clamping_events")
+        self._clamped = clamped
+        flags = MAVLINK.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAVLINK.MAV_MODE_FLAG_HIL_ENABLED
+        if engaged:
+            flags |= MAVLINK.MAV_MODE_FLAG_SAFETY_ARMED
+        send_actuator_frame(self.sim, frame.time_boot_ms, command, flags,
+                            float(status.theta_c_rad), float(status.dtheta_c_rad_s))
+
+    def check_failsafe(self, now_s: float) -> None:
+        last = self._last_frame_wall
+        if last is None:
+            return
+        timeout = self.params["FS_TIMEOUT_MS"] / 1000.0
+        if now_s - last > timeout:
+            self.vehicle.sensors_healthy = False
+            if self.vehicle.mode == Mode.ENGAGED:
+                self.set_mode(Mode.FAILSAFE, f"no sensor frame for {1000 * (now_s - last):.0f} ms")
+                self.vehicle.u_rad = 0.0
+
+    # --- loop ------------------------------------------------------------------
+    def poll(self, timeout_s: float) -> None:
+        """Wait up to ``timeout_s`` for input on any link, then handle everything pending."""
+        fds = [fd for fd in (link.fileno() for link in [self.sim, *(g.link for g in self.gcs)]) if fd is not None]
+        if fds:
+            select.select(fds, [], [], timeout_s)
+        now = time.monotonic()
+        for msg in self.sim.recv_all():
+            frame = self.decoder.feed(msg)
+            if frame is not None:
+                self.on_frame(frame, time.monotonic())
+        for g in self.gcs:
+            for request in g.handle(now):
+                self.apply(request)
+        now = time.monotonic()
+        self.check_failsafe(now)
+        d = self.decoder.stats
+        self.vehicle.counters.update(sensor_frames=d.frames, sensor_rejected=d.rejected,
+                                     sensor_foreign=d.foreign, sim_bad_packets=self.sim.counters.rx_bad)
+        for g in self.gcs:
+            g.publish(now)
+        if now >= self._next_sim_heartbeat:
+            # Lets a udpin bridge learn our address; also what a HIL simulator expects.
+            self.sim.send(MAVLINK.MAVLink_heartbeat_message(
+                MAVLINK.MAV_TYPE_FIXED_WING, MAVLINK.MAV_AUTOPILOT_GENERIC,
+                MAVLINK.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAVLINK.MAV_MODE_FLAG_HIL_ENABLED,
+                int(self.vehicle.mode), MAVLINK.MAV_STATE_ACTIVE, 3))
+            self._next_sim_heartbeat = now + 1.0
+
+    def run(self, should_stop: Callable[[], bool], idle_exit_s: float | None = None) -> None:
+        while not should_stop():
+            self.poll(0.005)
+            if (idle_exit_s is not None and self._last_frame_wall is not None
+                    and time.monotonic() - self._last_frame_wall > idle_exit_s):
+                return
+
+
+def cmd_autopilot(args: argparse.Namespace) -> int:
+    from autopilot.gcs_link import GroundStation
+
+    params = ParamTable(parse_overrides(args.param))
+    scenario = Scenario(profile=args.profile)
+    tlog_dir = Path(args.tlog_dir) if args.tlog_dir else None
+
+    def tlog(name: str) -> TlogWriter | None:
+        return TlogWriter(tlog_dir / f"{name}.tlog") if tlog_dir else None
+
+    sim = Link(args.sim, AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, tlog("autopilot-sim"), "sim")
+    vehicle = VehicleState(controller=args.controller)
+    key = load_signing_key(args.gcs_key) if args.gcs_key else None
+    stations = []
+    for i, url in enumerate(args.gcs or []):
+        link = Link(url, AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, tlog(f"autopilot-gcs{i}"), f"gcs{i}")
+        station = GroundStation(link, params, vehicle, require_signed=key is not None)
+        if key is not None:
+            link.setup_signing(key, allow_unsigned=station.allow_unsigned)
+        stations.append(station)
+    loop = PitchLoop(params, args.controller, scenario.make_profile(), not args.no_rate_sensors)
+    fc = FlightComputer(sim, loop, scenario, params, stations, vehicle,
+                        engage_by_scenario=args.engage == "scenario", sim_system_id=args.sim_sysid)
+    stop = {"flag": False}
+
+    def on_signal(signum, _frame) -> None:
+        stop["flag"] = True
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    print(f"autopilot: sim {args.sim}, gcs {', '.join(args.gcs or []) or 'none'}, "
+          f"controller {args.controller}", file=sys.stderr, flush=True)
+    try:
+        fc.run(lambda: stop["flag"], args.exit_idle)
+    finally:
+        for link in [sim, *(g.link for g in stations)]:
+            link.close()
+    c = vehicle.counters
+    print(f"autopilot: {c.get('sensor_frames', 0)} sensor frames, {c.get('sensor_rejected', 0)} rejected, "
+          f"{c.get('sim_bad_packets', 0)} bad packets, final mode {vehicle.mode.name}", file=sys.stderr, flush=True)
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("autopilot", help="run the flight computer on a sim link and ground-station links")
+    p.add_argument("--sim", default="udpout:127.0.0.1:14560",
+                   help="sim link: pymavlink connection string or DEV,BAUD for a serial device")
+    p.add_argument("--gcs", action="append", metavar="URL", help="ground-station link (repeatable)")
+    p.add_argument("--gcs-key", metavar="FILE", help="MAVLink 2 signing key: 32 bytes, or a passphrase")
+    p.add_argument("--controller", choices=CONTROLLERS, default="hybrid")
+    p.add_argument("--no-rate-sensors", action="store_true")
+    p.add_argument("--profile", choices=PROFILES, default="paper")
+    p.add_argument("--engage", choices=("scenario", "command"), default="scenario",
+                   help="engage at the scenario's time (2 s) or only by ground-station command")
+    p.add_argument("--param", action="append", metavar="NAME=VALUE")
+    p.add_argument("--tlog-dir", metavar="DIR", help="write one tlog per link here")
+    p.add_argument("--sim-sysid", type=int, default=SIM_SYSTEM_ID, help="system id of the simulator")
+    p.add_argument("--exit-idle", type=float, metavar="S",
+                   help="exit when the sim link has been silent this long after frames arrived")
+    p.set_defaults(func=cmd_autopilot)
