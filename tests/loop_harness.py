@@ -1,0 +1,112 @@
+"""Run the bridge and the flight computer for real over a link, each in its own thread
+with its own socket (or serial device), for the end-to-end tests."""
+
+from __future__ import annotations
+
+import os
+import select
+import socket
+import threading
+import tty
+from dataclasses import dataclass
+
+from autopilot.link import Link
+from autopilot.params import ParamTable
+from autopilot.pitch_loop import PitchLoop
+from autopilot.process import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, FlightComputer
+from autopilot.scenario import Scenario
+from autopilot.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID
+from autopilot.tlog import TlogWriter
+from sim_bridge.bridge import Bridge, BridgeStats, TrueStateLog
+from sim_bridge.envelope import get_point
+from sim_bridge.world import SimWorld
+from tools.demo import read_true_log
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class LoopRun:
+    stats: BridgeStats
+    log: dict
+    fc: FlightComputer
+
+
+class PtyNullModem:
+    """Two pseudo-terminals whose masters are cross-connected: a serial cable in software."""
+
+    def __init__(self) -> None:
+        self.m1, s1 = os.openpty()
+        self.m2, s2 = os.openpty()
+        for fd in (s1, s2):
+            tty.setraw(fd)
+        self.dev1, self.dev2 = os.ttyname(s1), os.ttyname(s2)
+        self._slaves = (s1, s2)
+        self._stop = False
+        self._thread = threading.Thread(target=self._relay, daemon=True)
+        self._thread.start()
+
+    def _relay(self) -> None:
+        peer = {self.m1: self.m2, self.m2: self.m1}
+        while not self._stop:
+            r, _, _ = select.select([self.m1, self.m2], [], [], 0.05)
+            for fd in r:
+                try:
+                    data = os.read(fd, 4096)
+                except OSError:
+                    continue
+                os.write(peer[fd], data)
+
+    def close(self) -> None:
+        self._stop = True
+        self._thread.join()
+        for fd in (self.m1, self.m2, *self._slaves):
+            os.close(fd)
+
+
+def fly(tmp_path, point: str = "a", seed: int = 0, noise: str = "paper-mc", controller: str = "hybrid",
+        scenario: Scenario | None = None, speed: float | None = None, realtime: bool = False,
+        drop: float = 0.0, urls: tuple[str, str] | None = None, params: ParamTable | None = None,
+        bias: float = 0.0, tlogs: bool = False) -> LoopRun:
+    """Fly one scenario with the bridge and the flight computer on their own links."""
+    scenario = scenario or Scenario()
+    if urls is None:
+        port = free_udp_port()
+        urls = (f"udpin:127.0.0.1:{port}", f"udpout:127.0.0.1:{port}")
+    params = params or ParamTable()
+    sim_tlog = TlogWriter(tmp_path / "sim.tlog") if tlogs else None
+    ap_tlog = TlogWriter(tmp_path / "autopilot-sim.tlog") if tlogs else None
+    sim_link = Link(urls[0], SIM_SYSTEM_ID, SIM_COMPONENT_ID, sim_tlog)
+    ap_link = Link(urls[1], AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, ap_tlog)
+    fc = FlightComputer(ap_link, PitchLoop(params, controller, scenario.make_profile()), scenario, params)
+    stop = threading.Event()
+    errors: list[BaseException] = []
+
+    def run_fc() -> None:
+        try:
+            fc.run(stop.is_set)
+        except BaseException as exc:  # reported to the test below
+            errors.append(exc)
+
+    thread = threading.Thread(target=run_fc, daemon=True)
+    thread.start()
+    world = SimWorld(get_point(point), 1, noise, seed, bias, x0=scenario.initial_state()[None, :])
+    true_log = TrueStateLog(tmp_path / "true_state.csv")
+    bridge = Bridge(sim_link, world, scenario, realtime=realtime, speed=speed, drop_rate=drop,
+                    drop_seed=seed + 1, true_log=true_log)
+    try:
+        bridge.wait_for_autopilot(10.0)
+        stats = bridge.run()
+    finally:
+        true_log.close()
+        stop.set()
+        thread.join(10.0)
+        sim_link.close()
+        ap_link.close()
+    if errors:
+        raise errors[0]
+    return LoopRun(stats, read_true_log(tmp_path / "true_state.csv"), fc)

@@ -1,0 +1,139 @@
+"""End-to-end: the bridge and the flight computer over real loopback UDP and a serial pty pair."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from loop_harness import PtyNullModem, fly, free_udp_port
+
+from autopilot.frames import command_to_control, control_to_command
+from autopilot.link import Link
+from autopilot.modes import Mode
+from autopilot.params import ParamTable
+from autopilot.pitch_loop import PitchLoop
+from autopilot.process import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, FlightComputer
+from autopilot.scenario import Scenario
+from autopilot.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID
+from sim_bridge.envelope import get_point
+from sim_bridge.link import decode_actuator_frame, send_sensor_frame
+from sim_bridge.world import SimWorld
+from tools.closed_loop import run_closed_loop
+from tools.demo import true_log_metrics
+
+STATE_COLUMNS = ("theta_rad", "q_rad_s", "x1_ft_s", "x2_ft_s", "x3_ft", "x4_rad", "x5_rad_s", "v_rad")
+
+
+def _assert_same_trajectory(log: dict, result) -> None:
+    assert np.array_equal(log["theta_rad"], result.theta_rad[0])
+    assert np.array_equal(log["q_rad_s"], result.q_rad_s[0])
+    assert np.array_equal(log["v_rad"], result.v_rad[0])
+    x = np.stack([log[c] for c in STATE_COLUMNS[2:7]], axis=1)
+    assert np.array_equal(x, result.x[0])
+    # The commands the bridge received are the in-process commands as the wire carries them
+    # (float32 of u / 0.446 rad); the final frame is measured only.
+    wire_u = control_to_command(command_to_control(result.u_rad[0]))
+    assert np.array_equal(log["u_rad"][:-1], wire_u[:-1])
+
+
+@pytest.mark.parametrize("point, bound_deg", [("a", 0.03), ("b", 0.06)])
+def test_lockstep_udp_run_is_bit_identical_to_in_process_run_and_tracks(tmp_path, point, bound_deg):
+    run = fly(tmp_path, point=point, seed=3)
+    result = run_closed_loop(get_point(point), runs=1, seed=3)
+    _assert_same_trajectory(run.log, result)
+    metrics = true_log_metrics(run.log, Scenario().engage_s).summary()
+    assert metrics["diverged_runs"] == 0
+    assert metrics["rms_error_deg"]["mean"] <= bound_deg
+    assert run.stats.frames == Scenario().n_frames + 1
+    assert run.stats.resends == 0
+    assert run.fc.vehicle.counters["sensor_rejected"] == 0
+
+
+def test_lockstep_result_does_not_depend_on_pacing(tmp_path):
+    short = Scenario(duration_s=2.5)
+    runs = {}
+    for label, speed in (("1x", 1.0), ("10x", 10.0), ("unpaced", None)):
+        d = tmp_path / label
+        d.mkdir()
+        runs[label] = fly(d, point="a", seed=5, scenario=short, speed=speed).log
+    for label in ("1x", "10x"):
+        for column in (*STATE_COLUMNS, "u_rad", "theta_c_rad"):
+            assert np.array_equal(runs[label][column], runs["unpaced"][column]), (label, column)
+
+
+def test_serial_link_over_a_pty_pair_completes_the_paper_scenario(tmp_path):
+    modem = PtyNullModem()
+    try:
+        run = fly(tmp_path, point="a", seed=1, urls=(f"{modem.dev1},115200", f"{modem.dev2},115200"))
+    finally:
+        modem.close()
+    result = run_closed_loop(get_point("a"), runs=1, seed=1)
+    _assert_same_trajectory(run.log, result)
+    assert run.stats.frames == Scenario().n_frames + 1
+
+
+def test_real_time_loop_with_20_percent_drops_each_way_holds_at_point_a(tmp_path):
+    run = fly(tmp_path, point="a", seed=2, realtime=True, drop=0.2, scenario=Scenario(duration_s=6.0))
+    # 385 frames with a 20 % chance each: far more than 30 are dropped each way (binomial mean 77).
+    assert run.stats.sent_dropped > 30
+    assert run.stats.received_dropped > 30
+    theta_c = np.where(np.isfinite(run.log["theta_c_rad"]), run.log["theta_c_rad"], run.log["theta_rad"])
+    engaged = run.log["time_s"] >= 2.5
+    err_deg = np.degrees(np.abs(run.log["theta_rad"] - theta_c))[engaged]
+    assert err_deg.max() < 1.0  # far from the 10 deg divergence limit; the nominal max is ~0.1 deg
+    assert run.fc.vehicle.counters["sensor_frames"] < Scenario(duration_s=6.0).n_frames
+
+
+def test_failsafe_on_stale_sensors_servo_neutral_then_recovers_after_good_frames(tmp_path):
+    """Frames stop for 250 ms (> FS_TIMEOUT_MS = 100): failsafe with a neutral servo; after
+    FS_RECOVER_N = 32 good frames the loop engages again."""
+    port = free_udp_port()
+    sim = Link(f"udpin:127.0.0.1:{port}", SIM_SYSTEM_ID, SIM_COMPONENT_ID)
+    ap = Link(f"udpout:127.0.0.1:{port}", AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID)
+    params = ParamTable()
+    fc = FlightComputer(ap, PitchLoop(params), Scenario(), params)
+    world = SimWorld(get_point("a"), 1, "none", 0, x0=Scenario().initial_state()[None, :])
+    fc.poll(0.0)  # heartbeat: the bridge side learns the autopilot's address
+    assert sim.wait(2.0) and sim.recv_all()
+
+    def exchange() -> float:
+        send_sensor_frame(sim, world.sensor_frame())
+        fc.poll(0.5)
+        while True:
+            frames = [decode_actuator_frame(m) for m in sim.recv_all()]
+            frames = [f for f in frames if f is not None]
+            if frames:
+                world.advance(frames[-1].command)
+                return float(frames[-1].command.u_rad)
+            assert sim.wait(2.0)
+
+    try:
+        for _ in range(150):
+            exchange()
+        assert fc.vehicle.mode == Mode.ENGAGED
+        time.sleep(0.25)
+        fc.poll(0.0)
+        assert fc.vehicle.mode == Mode.FAILSAFE
+        assert "no sensor frame" in fc.vehicle.failsafe_reason
+        u_failsafe = [exchange() for _ in range(31)]
+        assert u_failsafe == [0.0] * 31  # neutral until FS_RECOVER_N good frames
+        assert fc.vehicle.mode == Mode.FAILSAFE
+        exchange()
+        assert fc.vehicle.mode == Mode.ENGAGED
+        assert exchange() != 0.0
+    finally:
+        sim.close()
+        ap.close()
+
+
+def test_demo_runs_both_processes_over_udp_and_exits_cleanly(tmp_path):
+    out = tmp_path / "demo"
+    proc = subprocess.run([sys.executable, "-m", "tools.cli", "demo", "--point", "a", "--out", str(out)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "RMS theta error" in proc.stdout
+    for name in ("sim.tlog", "autopilot-sim.tlog", "true_state.csv", "demo.png", "summary.json"):
+        assert (out / name).stat().st_size > 0, name
