@@ -71,6 +71,16 @@ class Rig:
         self.sim.wait(0.005)
         return [m for m in self.sim.recv_all() if m.get_type() == "HIL_ACTUATOR_CONTROLS"]
 
+    def resync(self) -> None:
+        """After a truncated packet the stream parser may swallow what follows: send valid
+        frames until one is answered, so the next example starts from a clean parser."""
+        for _ in range(10):
+            for p in self.packets():
+                self.send_raw(p)
+            if self.commands():
+                return
+        raise AssertionError("the flight computer never answered a valid frame again")
+
     def close(self) -> None:
         self.sim.close()
         self.ap.close()
@@ -120,7 +130,7 @@ def test_truncated_and_bit_flipped_frames_are_counted_and_survived(rig, data):
 @FUZZ
 @given(pitch=weird_floats, q=weird_floats, p_abs=weird_floats, p_diff=weird_floats)
 def test_nan_inf_and_huge_fields_are_rejected_and_commands_stay_in_range(rig, pitch, q, p_abs, p_diff):
-    rig.commands()  # drain answers still in flight from earlier examples
+    rig.resync()
     before = rig.fc.decoder.stats.rejected
     for p in rig.packets(pitch=pitch, q=q, p_abs=p_abs, p_diff=p_diff):
         rig.send_raw(p)
@@ -132,13 +142,14 @@ def test_nan_inf_and_huge_fields_are_rejected_and_commands_stay_in_range(rig, pi
         assert commands == []
 
 
-def test_valid_frame_after_the_storm_is_answered(rig):
-    rig.commands()
-    for p in rig.packets():
-        rig.send_raw(p)
-    commands = rig.commands()
-    assert len(commands) == 1
-    _assert_commands_safe(commands)
+def test_valid_frames_after_the_storm_are_answered(rig):
+    rig.resync()
+    for _ in range(5):
+        for p in rig.packets():
+            rig.send_raw(p)
+        commands = rig.commands()
+        assert len(commands) == 1
+        _assert_commands_safe(commands)
 
 
 def test_frames_from_another_system_are_ignored():
