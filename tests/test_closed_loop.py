@@ -1,0 +1,158 @@
+"""The closed loop in simulated time: determinism, the paper's acceptance, float-vs-array agreement."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from autopilot.frames import SERVO_LIMIT_RAD, ActuatorCommand, SensorFrame
+from autopilot.params import ParamTable
+from autopilot.pitch_loop import PitchLoop
+from autopilot.scenario import PAPER, Scenario
+from sim_bridge.envelope import POINT_A, POINT_B
+from sim_bridge.servo import MAX_STEPS, STEP_RAD
+from sim_bridge.world import SimWorld
+from tools.closed_loop import run_closed_loop
+
+SHORT = Scenario(duration_s=5.25)  # the metric window starts at 5 s; a shorter run cannot be scored
+MC_RUNS = 20
+
+
+def _assert_servo_command_sane(result):
+    assert np.isfinite(result.u_rad).all()
+    assert np.abs(result.u_rad).max() <= SERVO_LIMIT_RAD
+    assert np.abs(result.v_rad).max() <= MAX_STEPS * STEP_RAD + 1e-12  # 0.4445 rad
+
+
+@pytest.fixture(scope="module")
+def mc_a():
+    return run_closed_loop(POINT_A, runs=MC_RUNS, seed=1, noise="paper-mc")
+
+
+@pytest.fixture(scope="module")
+def mc_b():
+    return run_closed_loop(POINT_B, runs=MC_RUNS, seed=1, noise="paper-mc")
+
+
+def test_same_seed_gives_identical_arrays():
+    r1 = run_closed_loop(POINT_A, runs=3, seed=5, scenario=SHORT)
+    r2 = run_closed_loop(POINT_A, runs=3, seed=5, scenario=SHORT)
+    for name in ("theta_rad", "q_rad_s", "theta_c_rad", "dtheta_c_rad_s", "u_rad", "v_rad", "x"):
+        np.testing.assert_array_equal(getattr(r1, name), getattr(r2, name), err_msg=name)
+    np.testing.assert_array_equal(r1.sigma, r2.sigma)  # NaN before engagement in both
+
+
+def test_different_seeds_give_different_runs():
+    r1 = run_closed_loop(POINT_A, runs=2, seed=5, scenario=SHORT)
+    r2 = run_closed_loop(POINT_A, runs=2, seed=6, scenario=SHORT)
+    assert not np.array_equal(r1.theta_rad, r2.theta_rad)
+    assert not np.array_equal(r1.u_rad, r2.u_rad)
+    # Runs inside one Monte Carlo batch see different noise too.
+    assert not np.array_equal(r1.u_rad[0], r1.u_rad[1])
+
+
+def test_shapes_and_time_base():
+    r = run_closed_loop(POINT_A, runs=2, scenario=SHORT)
+    n = SHORT.n_frames + 1  # 337 frame instants, 0..5.25 s
+    assert n == 337
+    assert r.time_s.shape == (n,) and r.time_s[-1] == 5.25
+    assert r.theta_rad.shape == r.u_rad.shape == r.v_rad.shape == (2, n)
+    assert r.x.shape == (2, n, 5)
+    pre = r.time_s < 2.0
+    assert (r.u_rad[:, pre] == 0.0).all()  # open loop, servo at neutral, before engagement
+
+
+@pytest.mark.parametrize(("which", "rms_bound"), [("a", 0.03), ("b", 0.06)])
+def test_paper_acceptance_hybrid_monte_carlo(which, rms_bound, mc_a, mc_b):
+    # Paper section V: 100 Monte Carlo runs track "remarkably well"; here 20 runs with the
+    # section V noise (q white 0.1 deg/s, theta Gauss-Markov 0.01 deg, 2 s) must not diverge and
+    # keep the mean RMS pitch error over the 5..10 s hold within 0.03 deg (a) / 0.06 deg (b).
+    r = mc_a if which == "a" else mc_b
+    m = r.metrics
+    assert r.theta_rad.shape[0] == MC_RUNS
+    assert not m.diverged.any()
+    assert m.rms_error_deg.mean() <= rms_bound
+    assert np.isfinite(m.rms_error_deg).all()
+    _assert_servo_command_sane(r)
+
+
+def test_monte_carlo_tracks_the_2_deg_hold(mc_a):
+    # After the ramp (reached at about 3.8 s) theta_c holds 2 deg; true pitch follows it.
+    hold = mc_a.time_s >= 5.0
+    np.testing.assert_array_equal(mc_a.theta_c_rad[:, hold], np.radians(2.0))
+    assert np.abs(np.degrees(mc_a.theta_rad[:, hold]) - 2.0).max() < 0.2
+
+
+@pytest.mark.parametrize("point", [POINT_A, POINT_B], ids=["a", "b"])
+def test_no_rate_sensors_does_not_diverge(point):
+    r = run_closed_loop(point, runs=1, seed=2, rate_sensors=False)
+    assert not r.metrics.diverged.any()
+    _assert_servo_command_sane(r)
+
+
+def test_pid_baseline_on_point_a_does_not_diverge():
+    r = run_closed_loop(POINT_A, runs=1, seed=2, controller="pid")
+    assert not r.metrics.diverged.any()
+    _assert_servo_command_sane(r)
+
+
+def test_pid_baseline_with_gains_tracks_on_point_a():
+    # Explicit small rate gains (independent of the table's defaults): the baseline must act and track.
+    params = ParamTable({"PID_RATE_P": 0.1, "PID_RATE_I": 0.1, "PID_RATE_FF": 0.05})
+    r = run_closed_loop(POINT_A, runs=1, seed=2, controller="pid", params=params)
+    assert not r.metrics.diverged.any()
+    assert np.abs(r.u_rad).max() > 0.01
+    assert r.metrics.rms_error_deg[0] < 1.0
+    _assert_servo_command_sane(r)
+
+
+@pytest.mark.xfail(strict=True, raises=ValueError, reason="doubtful: Scenario accepts duration_s >= 0.1 s but "
+                   "tools/metrics.py:74 raises for runs shorter than the 5 s metric-window start")
+def test_short_scenario_can_be_flown():
+    run_closed_loop(POINT_A, runs=1, scenario=Scenario(duration_s=4.0))
+
+
+def _float_frame(frame: SensorFrame) -> SensorFrame:
+    """Run 0 of a vectorised frame as the float frame one vehicle would send."""
+    values = {}
+    for f in dataclasses.fields(SensorFrame):
+        v = getattr(frame, f.name)
+        if f.name == "time_boot_ms":
+            values[f.name] = v
+        elif f.name == "temperature_cdegc":
+            values[f.name] = int(v[0])
+        else:
+            values[f.name] = float(v[0])
+    return SensorFrame(**values)
+
+
+@pytest.mark.parametrize("rate_sensors", [True, False])
+def test_one_run_vectorised_loop_equals_float_loop_bit_for_bit(rate_sensors):
+    world = SimWorld(POINT_A, 1, "paper-mc", 3, x0=PAPER.initial_state()[None, :])
+    loop_arr = PitchLoop(controller="hybrid", profile=PAPER.make_profile(), rate_sensors=rate_sensors)
+    loop_flt = PitchLoop(controller="hybrid", profile=PAPER.make_profile(), rate_sensors=rate_sensors)
+    n_frames = 400  # 2 s open loop + 4.25 s engaged
+    for _ in range(n_frames):
+        frame = world.sensor_frame()
+        engaged = PAPER.engaged(frame.time_s)
+        cmd_a = loop_arr.step(frame, engaged)
+        cmd_f = loop_flt.step(_float_frame(frame), engaged)
+        assert isinstance(cmd_f.u_rad, float)
+        u_a = np.broadcast_to(cmd_a.u_rad, (1,))[0]
+        du_a = np.broadcast_to(cmd_a.du_rad_s, (1,))[0]
+        assert np.float64(cmd_f.u_rad).tobytes() == np.float64(u_a).tobytes(), world.frame_index
+        assert np.float64(cmd_f.du_rad_s).tobytes() == np.float64(du_a).tobytes(), world.frame_index
+        ctrl_f, ctrl_a = loop_flt.status.controller, loop_arr.status.controller
+        if ctrl_f is not None:
+            assert np.float64(ctrl_f.sigma).tobytes() == np.float64(ctrl_a.sigma[0]).tobytes()
+        world.advance(ActuatorCommand.from_controls(*cmd_a.to_controls()))
+    assert world.frame_index == n_frames
+    assert np.abs(world.log.arrays()["u_rad"]).max() > 0.0  # the loop really commanded something
+
+
+def test_every_closed_loop_run_keeps_the_command_finite_and_in_travel(mc_a, mc_b):
+    for r in (mc_a, mc_b):
+        _assert_servo_command_sane(r)
+        assert np.isfinite(r.theta_rad).all()

@@ -1,0 +1,120 @@
+"""Tracking metrics on synthetic traces with known answers."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from tools.metrics import compute_metrics, servo_reversals
+
+T = np.arange(641) / 64.0  # 0..10 s at 64 Hz, the paper scenario's frame instants
+ENGAGE_S = 2.0
+D = math.radians
+
+
+def _metrics(e_deg, eq_deg=None, v=None, theta_c=0.03):
+    e = np.atleast_2d(e_deg) * np.ones((1, T.size))
+    n = e.shape[0]
+    theta_c_rad = np.full((n, T.size), theta_c)
+    eq = np.zeros_like(e) if eq_deg is None else np.atleast_2d(eq_deg) * np.ones((1, T.size))
+    v_rad = np.zeros_like(e) if v is None else np.atleast_2d(v)
+    return compute_metrics(T, theta_c_rad + np.radians(e), theta_c_rad, 0.01 + np.radians(eq),
+                           np.full((n, T.size), 0.01), v_rad, ENGAGE_S)
+
+
+def test_constant_error_gives_that_rms_and_max():
+    m = _metrics(np.full(T.size, 0.05), eq_deg=np.full(T.size, -0.2))
+    assert m.rms_error_deg[0] == pytest.approx(0.05, rel=1e-9)
+    assert m.max_error_deg[0] == pytest.approx(0.05, rel=1e-9)
+    assert m.q_rms_error_deg_s[0] == pytest.approx(0.2, rel=1e-9)
+    assert m.convergence_time_s[0] == 0.0  # |e| < 0.1 deg from engagement on
+    assert not m.diverged[0]
+
+
+def test_sine_error_rms_is_amplitude_over_root_two():
+    # 1 Hz sine of amplitude 0.04 deg over the [5, 10] s window: 5 whole periods sampled at
+    # 64 Hz plus one extra sample at t = 10 s where sin = 0. Exact: 0.04 sqrt(160/321) = 0.02824.
+    e = 0.04 * np.sin(2 * np.pi * T)
+    m = _metrics(e)
+    assert m.rms_error_deg[0] == pytest.approx(0.04 * math.sqrt(160 / 321), rel=1e-9)
+    assert m.rms_error_deg[0] == pytest.approx(0.04 / math.sqrt(2), rel=0.002)
+    assert m.max_error_deg[0] == pytest.approx(0.04, rel=1e-9)  # sin(pi/2) is sampled (t = 5.25 s)
+
+
+def test_metric_window_is_5_to_10_s():
+    e = np.where(T < 5.0, 3.0, 0.01)  # large error only before the window
+    m = _metrics(e)
+    assert m.rms_error_deg[0] == pytest.approx(0.01, rel=1e-9)
+    assert m.max_error_deg[0] == pytest.approx(0.01, rel=1e-9)
+
+
+def test_convergence_time_after_engagement():
+    # |e| = 1 deg until t = 4 s, then 0.05 deg: the last bad sample is t = 4 - 1/64, so the
+    # error stays below 0.1 deg from t = 4 s on, 2 s after engagement at 2 s.
+    e = np.where(T < 4.0, 1.0, 0.05)
+    assert _metrics(e).convergence_time_s[0] == pytest.approx(2.0, abs=1e-12)
+    # Before engagement the error does not count.
+    e2 = np.where(T < 2.0, 5.0, 0.05)
+    assert _metrics(e2).convergence_time_s[0] == 0.0
+
+
+def test_never_converged_is_nan_and_summary_says_none():
+    e = np.full(T.size, 0.05)
+    e[-1] = 0.2  # bad at the very last sample
+    m = _metrics(e)
+    assert math.isnan(m.convergence_time_s[0])
+    assert m.summary()["convergence_time_s"] == {"mean": None, "worst": None}
+
+
+def test_divergence_flag():
+    ok = np.full(T.size, 0.05)
+    big_after = ok.copy()
+    big_after[400] = 10.5  # > 10 deg after engagement
+    big_before = ok.copy()
+    big_before[64] = 50.0  # at t = 1 s, before engagement: not a divergence
+    at_limit = ok.copy()
+    at_limit[400] = 10.0  # "exceeds 10 deg": exactly 10 is not a divergence
+    nan = ok.copy()
+    nan[200] = np.nan
+    m = _metrics(np.vstack([ok, big_after, big_before, at_limit, nan]))
+    np.testing.assert_array_equal(m.diverged, [False, True, False, False, True])
+    assert m.summary()["diverged_runs"] == 2
+
+
+def test_summary_mean_and_worst_over_runs():
+    m = _metrics(np.vstack([np.full(T.size, 0.01), np.full(T.size, 0.03)]))
+    s = m.summary()
+    assert s["rms_error_deg"]["mean"] == pytest.approx(0.02, rel=1e-9)
+    assert s["rms_error_deg"]["worst"] == pytest.approx(0.03, rel=1e-9)
+    assert set(s) == {"rms_error_deg", "max_error_deg", "q_rms_error_deg_s", "servo_reversals_per_s",
+                      "convergence_time_s", "diverged_runs"}
+
+
+def test_servo_reversals_on_a_crafted_trace():
+    # steps: 0 1 2 1 0 0 1 1 2 2 3 -> diffs + + - - 0 + 0 + 0 +: reversals at +->- and -->+ (the
+    # pause of 0 in between does not reset the direction) = 2
+    v = np.array([0, 1, 2, 1, 0, 0, 1, 1, 2, 2, 3]) * 0.0035
+    assert servo_reversals(v) == 2
+    assert servo_reversals(np.array([0.0, 0.0, 0.0])) == 0
+    assert servo_reversals(np.array([0.0, 1.0, 0.0, 1.0, 0.0])) == 3
+    np.testing.assert_array_equal(servo_reversals(np.array([[0.0, 1, 0], [0, 1, 2]])), [1, 0])
+
+
+def test_servo_reversals_per_second_over_the_window():
+    # In [5, 10] s (321 samples, span 5 s): v goes up for 32 frames then down for 32, repeatedly;
+    # that is a reversal every 0.5 s, 10 in the window (at 5.5, 6.0, ..., 10.0 s) -> 2 per s.
+    k = np.arange(T.size) - 320
+    v = 0.0035 * np.abs(((k + 16) % 64) - 32)  # triangle wave, period 64 frames, peaks at k % 32 == 16
+    v = np.where(T >= 5.0, v, 0.0)
+    m = _metrics(np.zeros(T.size), v=v)
+    window = v[T >= 5.0]
+    assert servo_reversals(window) == 10
+    assert m.servo_reversals_per_s[0] == pytest.approx(10 / 5.0, rel=1e-12)
+
+
+def test_empty_window_is_an_error():
+    with pytest.raises(ValueError, match="no samples in the metric window"):
+        compute_metrics(T[:100], np.zeros(100), np.zeros(100), np.zeros(100), np.zeros(100), np.zeros(100),
+                        ENGAGE_S)

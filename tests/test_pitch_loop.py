@@ -1,0 +1,199 @@
+"""The flight computer's pitch loop: standby, non-finite inputs, dt from timestamps, command clipping."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from autopilot import units
+from autopilot.air_data import impact_pressure_pa
+from autopilot.atmosphere import isa
+from autopilot.frames import FRAME_PERIOD_S, SERVO_LIMIT_RAD, SensorFrame, frame_time_ms
+from autopilot.params import ParamTable
+from autopilot.pitch_loop import DT_MAX_S, DT_MIN_S, PitchLoop
+
+ALT_M = units.ft_to_m(4376.0)  # point a
+MACH = 0.4
+
+
+def _frame(k: int | None = None, theta: float = 0.1, q: float = 0.0, time_ms: int | None = None,
+           alt_m: float = ALT_M, mach: float = MACH) -> SensorFrame:
+    """A float sensor frame at the given ISA altitude and Mach (what one vehicle sends)."""
+    s = isa(alt_m)
+    return SensorFrame(
+        time_boot_ms=time_ms if time_ms is not None else frame_time_ms(k),
+        pitch_rad=theta, pitchspeed_rad_s=q,
+        press_abs_hpa=s.pressure_pa / 100.0,
+        press_diff_hpa=impact_pressure_pa(s.pressure_pa, mach) / 100.0,
+        temperature_cdegc=round(units.k_to_cdegc(s.temperature_k)),
+        airspeed_m_s=mach * s.speed_of_sound_m_s, alt_m=alt_m, climb_m_s=0.0)
+
+
+def test_standby_outputs_a_zero_command():
+    loop = PitchLoop()
+    for k in range(20):
+        cmd = loop.step(_frame(k, theta=0.2 * (-1) ** k, q=0.3), engaged=False)
+        assert cmd.u_rad == 0.0 and cmd.du_rad_s == 0.0
+        assert loop.status.engaged is False and loop.status.controller is None
+    # Air data and the schedule are still computed in standby: p = 0.7 * 86295 * 0.16 Pa = 201.9 psf.
+    assert loop.status.air.p_psf == pytest.approx(201.86, abs=0.01)
+    assert loop.status.air.mach == pytest.approx(0.4, rel=1e-12)
+    assert not loop.status.gains.p_clamped
+
+
+def test_standby_outputs_zero_on_run_arrays():
+    loop = PitchLoop()
+    f = _frame(0)
+    arr = SensorFrame(f.time_boot_ms, np.array([0.1, -0.2]), np.array([0.0, 0.1]),
+                      np.full(2, f.press_abs_hpa), np.full(2, f.press_diff_hpa),
+                      np.full(2, f.temperature_cdegc), np.full(2, f.airspeed_m_s), np.full(2, ALT_M), np.zeros(2))
+    cmd = loop.step(arr, engaged=False)
+    np.testing.assert_array_equal(cmd.u_rad, [0.0, 0.0])
+
+
+@pytest.mark.xfail(strict=True, reason="BUG autopilot/pitch_loop.py:94: standby command is 0.0 * theta, "
+                   "which is NaN when the pitch is NaN")
+def test_standby_outputs_zero_even_with_nan_pitch():
+    cmd = PitchLoop().step(_frame(0, theta=math.nan), engaged=False)
+    assert cmd.u_rad == 0.0 and cmd.du_rad_s == 0.0
+
+
+def test_engagement_starts_the_command_at_the_measured_pitch_bumplessly():
+    loop = PitchLoop()
+    for k in range(5):
+        loop.step(_frame(k, theta=0.1), engaged=False)
+    cmd = loop.step(_frame(5, theta=0.1), engaged=True)
+    s = loop.status
+    assert s.engaged and s.theta_c_rad == 0.1  # PaperRamp starts at the measured pitch
+    assert s.dtheta_c_rad_s == pytest.approx(-math.radians(3.52))  # toward 2 deg = 0.0349 rad
+    assert s.controller.u_dyn == 0.0  # u_dyn starts at 0 at engagement
+    # Only u_func: e = 0, sigma = q - dtheta_c = 0.061436 rad/s, K1 = fit (19) at 201.9 psf = 1.8597
+    # u = -K1 [0.05 * 0.061436 + 0.02 (sqrt(0.061436) + 0.061436)] = -1.85975 * 0.0092578 = -0.017217
+    sigma = math.radians(3.52)
+    k1 = s.gains.K1
+    assert k1 == pytest.approx(1.8597, abs=1e-4)
+    assert cmd.u_rad == pytest.approx(-k1 * (0.05 * sigma + 0.02 * (math.sqrt(sigma) + sigma)), rel=1e-12)
+    assert cmd.u_rad == pytest.approx(-0.017217, abs=1e-6)
+
+
+def test_nan_pitch_never_leaves_the_loop():
+    loop = PitchLoop()
+    last = None
+    for k in range(10):
+        last = loop.step(_frame(k, theta=0.15), engaged=True)
+    for k in range(10, 20):
+        cmd = loop.step(_frame(k, theta=math.nan), engaged=True)
+        assert math.isfinite(cmd.u_rad) and math.isfinite(cmd.du_rad_s)
+        assert abs(cmd.u_rad) <= SERVO_LIMIT_RAD
+        assert cmd.u_rad == last.u_rad  # holds the last safe command
+        assert cmd.du_rad_s == 0.0  # and does not ramp it
+
+
+def test_nan_pitch_on_one_run_holds_only_that_run():
+    loop = PitchLoop()
+    f = _frame(0)
+
+    def arr(k, th):
+        return SensorFrame(frame_time_ms(k), np.array(th), np.zeros(2), np.full(2, f.press_abs_hpa),
+                           np.full(2, f.press_diff_hpa), np.full(2, f.temperature_cdegc),
+                           np.full(2, f.airspeed_m_s), np.full(2, ALT_M), np.zeros(2))
+
+    for k in range(10):
+        prev = loop.step(arr(k, [0.15, 0.15]), engaged=True)
+    cmd = loop.step(arr(10, [np.nan, 0.15]), engaged=True)
+    assert np.isfinite(cmd.u_rad).all() and np.isfinite(cmd.du_rad_s).all()
+    assert cmd.u_rad[0] == prev.u_rad[0] and cmd.du_rad_s[0] == 0.0
+    assert cmd.u_rad[1] != prev.u_rad[1]
+
+
+@pytest.mark.xfail(strict=True, reason="BUG autopilot/pitch_loop.py:113 + pitch_controller.py:112: one NaN "
+                   "sample makes u_dyn (and sigma_prev) NaN for good; the loop then holds the last command "
+                   "until it is disengaged, even after the pitch is finite again")
+def test_loop_recovers_after_a_single_nan_pitch_sample():
+    loop = PitchLoop()
+    for k in range(10):
+        loop.step(_frame(k, theta=0.15), engaged=True)
+    held = loop.step(_frame(10, theta=math.nan), engaged=True)
+    for k in range(11, 40):
+        cmd = loop.step(_frame(k, theta=0.15), engaged=True)
+    assert cmd.u_rad != held.u_rad
+
+
+@pytest.mark.xfail(strict=True, reason="BUG autopilot/ops.py:35-44: float minimum/maximum map NaN to the bound "
+                   "(clip(nan) = hi) while numpy propagates it; with NaN pitch from standby on, the first "
+                   "engaged command is +SERVO_LIMIT_RAD (full nose-up)")
+def test_nan_pitch_at_engagement_commands_neutral_not_full_deflection():
+    loop = PitchLoop()
+    loop.step(_frame(0, theta=math.nan), engaged=False)
+    cmd = loop.step(_frame(1, theta=math.nan), engaged=True)
+    assert cmd.u_rad == 0.0
+
+
+def test_nan_air_data_never_leaves_the_loop():
+    loop = PitchLoop()
+    for k in range(5):
+        loop.step(_frame(k, theta=0.15), engaged=True)
+    bad = _frame(5, theta=0.15)
+    bad = SensorFrame(bad.time_boot_ms, bad.pitch_rad, 0.0, math.nan, math.nan, bad.temperature_cdegc,
+                      bad.airspeed_m_s, bad.alt_m, 0.0)
+    cmd = loop.step(bad, engaged=True)
+    assert math.isfinite(cmd.u_rad) and abs(cmd.u_rad) <= SERVO_LIMIT_RAD
+
+
+def test_dt_comes_from_timestamps_and_is_bounded():
+    loop = PitchLoop()
+    assert loop.frame_dt_s(1000) == FRAME_PERIOD_S  # first sample: the nominal 1/64 s
+    assert loop.frame_dt_s(1015) == pytest.approx(0.015, abs=1e-15)  # 64 Hz in whole ms: 15 or 16 ms
+    assert loop.frame_dt_s(1031) == pytest.approx(0.016, abs=1e-15)
+    assert loop.frame_dt_s(1031) == DT_MIN_S == 0.001  # repeated timestamp
+    assert loop.frame_dt_s(1000) == DT_MIN_S  # time going backwards
+    assert loop.frame_dt_s(6000) == DT_MAX_S == 0.1  # a 5 s gap
+    loop.reset()
+    assert loop.frame_dt_s(99999) == FRAME_PERIOD_S
+
+
+def test_loop_status_reports_the_bounded_dt():
+    loop = PitchLoop()
+    loop.step(_frame(time_ms=0), engaged=True)
+    loop.step(_frame(time_ms=2000), engaged=True)
+    assert loop.status.dt_s == DT_MAX_S
+    loop.step(_frame(time_ms=2000), engaged=True)
+    assert loop.status.dt_s == DT_MIN_S
+    cmd = loop.step(_frame(time_ms=2016), engaged=True)
+    assert loop.status.dt_s == pytest.approx(0.016) and math.isfinite(cmd.u_rad)
+
+
+@pytest.mark.parametrize(("command", "expected"), [
+    ((1.0, 5.0), (0.21, 0.175)),
+    ((-1.0, -5.0), (-0.21, -0.175)),
+    ((0.05, 0.01), (0.05, 0.01)),
+])
+def test_external_command_is_clipped_to_the_command_bounds(command, expected):
+    loop = PitchLoop()
+    loop.step(_frame(0), engaged=True, command=command)
+    assert loop.status.theta_c_rad == expected[0]
+    assert loop.status.dtheta_c_rad_s == expected[1]
+
+
+def test_command_bounds_are_the_parameters():
+    params = ParamTable({"PTCH_CMD_MAX": 0.1, "PTCH_CMD_RATE": 0.05})
+    loop = PitchLoop(params)
+    loop.step(_frame(0), engaged=True, command=(0.3, -0.3))
+    assert (loop.status.theta_c_rad, loop.status.dtheta_c_rad_s) == (0.1, -0.05)
+    params.set("PTCH_CMD_MAX", 0.2)  # a PARAM_SET takes effect on the next frame
+    loop.step(_frame(1), engaged=True, command=(0.3, -0.3))
+    assert loop.status.theta_c_rad == 0.2
+
+
+def test_command_within_servo_travel_for_extreme_inputs():
+    loop = PitchLoop()
+    for k in range(200):
+        cmd = loop.step(_frame(k, theta=3.0, q=50.0), engaged=True)
+        assert abs(cmd.u_rad) <= SERVO_LIMIT_RAD and math.isfinite(cmd.du_rad_s)
+
+
+def test_unknown_controller_is_rejected():
+    with pytest.raises(ValueError, match="controller must be one of hybrid"):
+        PitchLoop(controller="lqr")
