@@ -33,14 +33,20 @@ def sqrt(x: Num) -> Num:
 
 
 def minimum(a: Num, b: Num) -> Num:
+    """Elementwise min; NaN propagates, as numpy's does."""
     if is_array(a) or is_array(b):
         return np.minimum(a, b)
+    if a != a:
+        return a
     return a if a <= b else b
 
 
 def maximum(a: Num, b: Num) -> Num:
+    """Elementwise max; NaN propagates, as numpy's does."""
     if is_array(a) or is_array(b):
         return np.maximum(a, b)
+    if a != a:
+        return a
     return a if a >= b else b
 
 

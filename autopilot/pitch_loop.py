@@ -8,6 +8,7 @@ frame of run arrays (Monte Carlo); engagement is shared by all runs.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 from autopilot import ops
@@ -64,6 +65,7 @@ class PitchLoop:
         self._prev_ms: int | None = None
         self._engaged = False
         self._u_safe = 0.0
+        self._last_good = None
         self.controller.reset()
         self._theta_diff = FirstOrderDifferentiator(lipschitz_L=self.params["DIFF_THETA_L"])
         self._cmd_diff = FirstOrderDifferentiator(lipschitz_L=self.params["DIFF_CMD_L"])
@@ -79,11 +81,28 @@ class PitchLoop:
         """The servo command for this frame; ``command`` = (theta_c, dtheta_c) overrides the profile."""
         dt = self.frame_dt_s(frame.time_boot_ms)
         t = frame.time_s
-        theta = frame.pitch_rad
-        air = compute_air_data(frame.press_abs_hpa, frame.press_diff_hpa, frame.temperature_k)
+        # A non-finite sample is replaced by the last good one for the laws' state (so one bad
+        # sample cannot poison u_dyn or a differentiator), and the output holds the last safe command.
+        raw = (frame.pitch_rad, frame.pitchspeed_rad_s, frame.press_abs_hpa, frame.press_diff_hpa,
+               frame.temperature_k)
+        ok = ops.isfinite(raw[0])
+        for value in raw[1:]:
+            ok = ok & ops.isfinite(value)
+        if ok is False:
+            # One vehicle, one bad sample: nothing is stepped; the servo holds its last safe command.
+            hold = ActuatorCommand(self._u_safe, ops.like(0.0, self._u_safe))
+            if self.status is not None:
+                self.status = dataclasses.replace(self.status, time_s=t, dt_s=dt, command=hold)
+            return hold
+        if self._last_good is None:
+            self._last_good = raw
+        good = tuple(ops.where(ok, r, g) for r, g in zip(raw, self._last_good, strict=True))
+        self._last_good = good
+        theta, q_meas, p_abs, p_diff, temp_k = good
+        air = compute_air_data(p_abs, p_diff, temp_k)
         gains = fitted_gains(air.p_psf, air.mach)
         theta_hat, q_est = self._theta_diff.step(theta, dt)
-        q = frame.pitchspeed_rad_s if self.rate_sensors else q_est
+        q = q_meas if self.rate_sensors else q_est
 
         if engaged and not self._engaged:
             self.controller.reset()
@@ -91,7 +110,7 @@ class PitchLoop:
             self._cmd_diff.reset()
         self._engaged = engaged
         if not engaged:
-            self._u_safe = 0.0 * theta
+            self._u_safe = ops.like(0.0, theta)
             out = ActuatorCommand(self._u_safe, self._u_safe)
             self.status = LoopStatus(t, dt, False, theta, q, theta, 0.0 * theta, air, gains, None, out)
             return out
@@ -109,7 +128,7 @@ class PitchLoop:
         ctrl = self.controller.status
         rate = getattr(ctrl, "du_dyn", 0.0 * u)
         # Non-finite output holds the last safe command; the servo only ever sees its range.
-        ok = ops.isfinite(u) & ops.isfinite(rate)
+        ok = ok & ops.isfinite(u) & ops.isfinite(rate)
         u = ops.clip(ops.where(ok, u, self._u_safe), -SERVO_LIMIT_RAD, SERVO_LIMIT_RAD)
         self._u_safe = u
         out = ActuatorCommand(u, ops.where(ok, rate, 0.0 * u))

@@ -108,10 +108,9 @@ def test_pid_baseline_with_gains_tracks_on_point_a():
     _assert_servo_command_sane(r)
 
 
-@pytest.mark.xfail(strict=True, raises=ValueError, reason="doubtful: Scenario accepts duration_s >= 0.1 s but "
-                   "tools/metrics.py:74 raises for runs shorter than the 5 s metric-window start")
-def test_short_scenario_can_be_flown():
-    run_closed_loop(POINT_A, runs=1, scenario=Scenario(duration_s=4.0))
+def test_short_scenario_can_be_flown_and_has_no_metrics():
+    r = run_closed_loop(POINT_A, runs=1, scenario=Scenario(duration_s=4.0))
+    assert r.metrics is None and r.time_s[-1] == 4.0
 
 
 def _float_frame(frame: SensorFrame) -> SensorFrame:

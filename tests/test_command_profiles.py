@@ -107,8 +107,6 @@ def test_doublet_respects_rate_and_acceleration_bounds(amplitude, hold):
     assert pos[-1] == pytest.approx(-0.02, abs=1e-15)
 
 
-@pytest.mark.xfail(strict=True, reason="BUG autopilot/command_profiles.py:94: hold_s >= 0.5 s is accepted but a "
-                   "0.1 rad move takes 1.07 s, so legs overlap and accelerations add to 0.70 rad/s^2")
 def test_doublet_constructor_never_allows_overlapping_legs_that_break_the_bounds():
     try:
         profile = Doublet(0.1, 0.5, delay_s=0.0)
@@ -119,15 +117,14 @@ def test_doublet_constructor_never_allows_overlapping_legs_that_break_the_bounds
 
 
 def test_sine_sweep_respects_bounds_during_the_sweep():
-    sweep = SineSweep()  # A = 0.008 rad, 0.1 -> 1 Hz over 7 s: peak A w^2 = 0.316 rad/s^2
+    sweep = SineSweep()  # A = 0.006 rad, 0.1 -> 1 Hz over 7 s, 1 s fades at both ends
     t, pos, rate = _trace(sweep, 1.0, 1.0 + 7.0)
     _assert_within_bounds(pos, rate)
-    assert np.abs(rate).max() == pytest.approx(0.008 * 2 * math.pi, rel=0.05)  # A w at 1 Hz
+    # Full amplitude lasts until tau = 6 s, where f = 0.1 + 0.9 * 6/7 = 0.871 Hz: A w = 0.0329 rad/s;
+    # the fade can add at most A w / 2 + A pi/2 on top, never reaching A w at 1 Hz plus that.
+    assert 0.0329 * 0.9 <= np.abs(rate).max() <= 0.006 * 2 * math.pi + 0.006 * math.pi / 2
 
 
-@pytest.mark.xfail(strict=True, reason="BUG autopilot/command_profiles.py:132: at the end of the sweep the rate "
-                   "jumps from A cos(phase) w (0.0296 rad/s by default) to 0 and theta_c holds off theta0; "
-                   "the 64 Hz second difference is ~1.9 rad/s^2 > 0.35")
 def test_sine_sweep_respects_the_acceleration_bound_when_it_ends():
     _, pos, rate = _trace(SineSweep(), 0.0, 9.0)
     fd_accel_64hz = np.diff(pos[::8], 2) * 64.0**2
@@ -136,8 +133,10 @@ def test_sine_sweep_respects_the_acceleration_bound_when_it_ends():
 
 @pytest.mark.parametrize(("amplitude", "f1", "what"), [
     (0.05, 1.0, "rate"),  # A w = 0.05 * 6.28 = 0.314 > 0.175
-    (0.01, 1.0, "acceleration"),  # A w = 0.063 ok, A w^2 = 0.395 > 0.35
-    (0.0023, 2.0, "acceleration"),  # A w^2 = 0.0023 * 157.9 = 0.363 > 0.35
+    # full amplitude up to tau = 6 s, f = 0.871 Hz: A w = 0.082 ok, A w^2 = 0.015 * 29.9 = 0.45 > 0.35
+    (0.015, 1.0, "acceleration"),
+    # f1 = 2 Hz: at tau = 6 s f = 1.73 Hz, w^2 = 118: A w = 0.044 ok, A w^2 = 0.47 > 0.35
+    (0.004, 2.0, "acceleration"),
 ])
 def test_sine_sweep_rejects_amplitudes_that_break_the_bounds(amplitude, f1, what):
     with pytest.raises(ValueError, match=f"exceeds the command {what} bound"):
@@ -145,7 +144,7 @@ def test_sine_sweep_rejects_amplitudes_that_break_the_bounds(amplitude, f1, what
 
 
 def test_sine_sweep_accepts_amplitudes_just_inside_the_bounds():
-    # A w^2 = 0.35 exactly at 1 Hz: A = 0.35 / (2 pi)^2 = 0.008866 rad
+    # A w^2 = 0.35 at 1 Hz: A = 0.35 / (2 pi)^2 = 0.008866 rad; the fade keeps the real peak below it
     SineSweep(amplitude_rad=0.35 / (2 * math.pi) ** 2 * (1 - 1e-12), f0_hz=0.1, f1_hz=1.0)
 
 

@@ -53,8 +53,6 @@ def test_standby_outputs_zero_on_run_arrays():
     np.testing.assert_array_equal(cmd.u_rad, [0.0, 0.0])
 
 
-@pytest.mark.xfail(strict=True, reason="BUG autopilot/pitch_loop.py:94: standby command is 0.0 * theta, "
-                   "which is NaN when the pitch is NaN")
 def test_standby_outputs_zero_even_with_nan_pitch():
     cmd = PitchLoop().step(_frame(0, theta=math.nan), engaged=False)
     assert cmd.u_rad == 0.0 and cmd.du_rad_s == 0.0
@@ -108,9 +106,6 @@ def test_nan_pitch_on_one_run_holds_only_that_run():
     assert cmd.u_rad[1] != prev.u_rad[1]
 
 
-@pytest.mark.xfail(strict=True, reason="BUG autopilot/pitch_loop.py:113 + pitch_controller.py:112: one NaN "
-                   "sample makes u_dyn (and sigma_prev) NaN for good; the loop then holds the last command "
-                   "until it is disengaged, even after the pitch is finite again")
 def test_loop_recovers_after_a_single_nan_pitch_sample():
     loop = PitchLoop()
     for k in range(10):
@@ -121,9 +116,6 @@ def test_loop_recovers_after_a_single_nan_pitch_sample():
     assert cmd.u_rad != held.u_rad
 
 
-@pytest.mark.xfail(strict=True, reason="BUG autopilot/ops.py:35-44: float minimum/maximum map NaN to the bound "
-                   "(clip(nan) = hi) while numpy propagates it; with NaN pitch from standby on, the first "
-                   "engaged command is +SERVO_LIMIT_RAD (full nose-up)")
 def test_nan_pitch_at_engagement_commands_neutral_not_full_deflection():
     loop = PitchLoop()
     loop.step(_frame(0, theta=math.nan), engaged=False)

@@ -20,7 +20,7 @@ from autopilot.scenario import PAPER, Scenario
 from sim_bridge.disturbances import no_gust
 from sim_bridge.envelope import FlightPoint
 from sim_bridge.world import SimWorld
-from tools.metrics import Metrics, compute_metrics
+from tools.metrics import WINDOW_S, Metrics, compute_metrics
 
 
 @dataclass(frozen=True)
@@ -38,7 +38,8 @@ class RunResult:
     v_rad: np.ndarray
     sigma: np.ndarray
     x: np.ndarray
-    metrics: Metrics
+    metrics: Metrics | None
+    """None when the run ends before the metric window (t in [5, 10] s) begins."""
 
 
 def run_closed_loop(point: FlightPoint, *, runs: int = 1, seed: int = 0, controller: str = "hybrid",
@@ -70,7 +71,9 @@ def run_closed_loop(point: FlightPoint, *, runs: int = 1, seed: int = 0, control
             on_frame(k, n)
     log = world.log.arrays()
     # Before engagement theta_c is the measured pitch: no tracking error is defined there.
-    metrics = compute_metrics(log["time_s"], log["theta_rad"], theta_c, log["q_rad_s"], dtheta_c,
-                              log["v_rad"], scenario.engage_s)
+    metrics = None
+    if log["time_s"][-1] >= WINDOW_S[0]:
+        metrics = compute_metrics(log["time_s"], log["theta_rad"], theta_c, log["q_rad_s"], dtheta_c,
+                                  log["v_rad"], scenario.engage_s)
     return RunResult(point, scenario, log["time_s"], log["theta_rad"], log["q_rad_s"], theta_c,
                      dtheta_c, u_cmd, log["v_rad"], sigma, log["x"], metrics)

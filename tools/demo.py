@@ -152,7 +152,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     plot_true_log(read_true_log(out / "true_state.csv"), out / "demo.png",
                   f"pitchloop demo over UDP: point {rec['id']}, {args.controller}")
     (out / "summary.json").write_text(json.dumps(rec, indent=2) + "\n")
-    print(f"  wrote {out / 'demo.png'}, {out / 'summary.json'}, tlogs {', '.join(sorted(p.name for p in out.glob('*.tlog')))}")
+    tlogs = ", ".join(sorted(p.name for p in out.glob("*.tlog")))
+    print(f"  wrote {out / 'demo.png'}, {out / 'summary.json'}, tlogs {tlogs}")
     return 1 if rec["diverged_runs"] else 0
 
 
@@ -166,6 +167,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--speed", type=float, help="pace the lockstep at N x real time (default unpaced)")
     p.add_argument("--realtime", action="store_true", help="free-running real time instead of lockstep")
     p.add_argument("--drop", type=float, default=0.0, help="real time: fraction of frames dropped each way")
-    p.add_argument("--gcs", action="append", metavar="URL", help="also serve a ground station, e.g. udpout:127.0.0.1:14550")
+    p.add_argument("--gcs", action="append", metavar="URL",
+                   help="also serve a ground station, e.g. udpout:127.0.0.1:14550")
     p.add_argument("--out", default="out/demo", help="folder for tlogs, true-state log, plot, summary")
     p.set_defaults(func=cmd_demo)

@@ -19,6 +19,9 @@ from tools.closed_loop import RunResult, run_closed_loop
 
 def point_record(point: FlightPoint, result: RunResult) -> dict:
     """The JSON record of one point: id, condition and the metric summary over runs."""
+    if result.metrics is None:
+        raise ValueError(f"the run ends at {result.time_s[-1]:g} s, before the metric window "
+                         f"t in [5, 10] s: use --duration 10")
     summary = result.metrics.summary()
     diverged = summary.pop("diverged_runs")
     return {"id": point.id, "p_psf": point.p_psf, "mach": point.mach,
