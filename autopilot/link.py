@@ -38,12 +38,20 @@ def parse_url(url: str) -> str:
 
 
 def load_signing_key(path: str) -> bytes:
-    """A 32-byte key file as is; any other content is a passphrase hashed with SHA-256 (as MAVProxy)."""
+    """The 32-byte signing key from a file.
+
+    A file of exactly 32 bytes that is not plain text is the raw key. Anything else is a
+    passphrase: surrounding white space is stripped and the key is its SHA-256, as MAVProxy's
+    ``signing setup`` does. A 31-character passphrase and its newline therefore stays a passphrase.
+    """
     with open(path, "rb") as f:
         data = f.read()
-    if len(data) == 32:
+    if len(data) == 32 and not all(32 <= b < 127 or b in b"\t\r\n" for b in data):
         return data
-    return hashlib.sha256(data.strip()).digest()
+    passphrase = data.strip()
+    if not passphrase:
+        raise ValueError(f"signing key file {path} is empty")
+    return hashlib.sha256(passphrase).digest()
 
 
 class Link:
