@@ -147,6 +147,10 @@ class Link:
             out.append(msg)
         return out
 
+    def flush_log(self) -> None:
+        if self.tlog is not None:
+            self.tlog.flush_if_due()
+
     def close(self) -> None:
         try:
             self.conn.close()

@@ -138,6 +138,8 @@ class FlightComputer:
                                      sensor_foreign=d.foreign, sim_bad_packets=self.sim.counters.rx_bad)
         for g in self.gcs:
             g.publish(now)
+            g.link.flush_log()
+        self.sim.flush_log()
         if now >= self._next_sim_heartbeat:
             # Lets a udpin bridge learn our address; also what a HIL simulator expects.
             self.sim.send(MAVLINK.MAVLink_heartbeat_message(

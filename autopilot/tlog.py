@@ -27,6 +27,11 @@ class TlogWriter:
         t_us = int((time.time() if unix_time_s is None else unix_time_s) * 1e6)
         self._f.write(struct.pack(">Q", t_us) + bytes(packet))
         self.records += 1
+        self.flush_if_due()
+
+    def flush_if_due(self) -> None:
+        """Flush if the last flush is a second old; the owner calls this from its loop too,
+        so records never wait in the buffer longer than a second, writes or no writes."""
         now = time.monotonic()
         if now - self._last_flush >= FLUSH_INTERVAL_S:
             self._f.flush()

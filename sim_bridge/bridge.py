@@ -167,6 +167,7 @@ class Bridge:
                 used = self._await_answer(frame)
                 command = used.command
             self._log(k, command, used)
+            self.link.flush_log()
             if k < n:
                 self.world.advance(command)
             self.stats.frames += 1
