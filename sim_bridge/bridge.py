@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 import random
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from autopilot.frames import FRAME_PERIOD_S, ActuatorCommand
@@ -44,6 +44,10 @@ class BridgeStats:
     stale_commands: int = 0
     resends: int = 0
     bad_commands: int = 0
+    latency_s: list[float] = field(default_factory=list)
+    """Wall time from sending a sensor frame to receiving the actuator frame that answers it."""
+    answer_times_s: list[float] = field(default_factory=list)
+    """Wall (monotonic) time each answering actuator frame arrived: its spacing is the output period."""
 
 
 class TrueStateLog:
@@ -84,6 +88,7 @@ class Bridge:
         self.stats = BridgeStats()
         self.log = log
         self._latest: ActuatorFrame | None = None
+        self._sent: tuple[int, float] | None = None
 
     def _drop(self) -> bool:
         return self.drop_rate > 0.0 and self._rng.random() < self.drop_rate
@@ -100,6 +105,12 @@ class Bridge:
                 self.stats.received_dropped += 1
                 continue
             self.stats.commands += 1
+            sent = self._sent
+            if sent is not None and frame.time_usec == sent[0] * 1000:
+                now = time.monotonic()
+                self.stats.latency_s.append(now - sent[1])
+                self.stats.answer_times_s.append(now)
+                self._sent = None
             if self._latest is None or frame.time_usec >= self._latest.time_usec:
                 self._latest = frame
 
@@ -117,6 +128,7 @@ class Bridge:
             self.stats.sent_dropped += 1
         else:
             send_sensor_frame(self.link, frame)
+            self._sent = (frame.time_boot_ms, time.monotonic())
         return frame
 
     def _log(self, k: int, command: ActuatorCommand, used: ActuatorFrame | None) -> None:

@@ -1,0 +1,95 @@
+"""Benchmark of the MAVLink loop (issue 3): lockstep speed and real-time latency and jitter.
+
+The autopilot runs as its own OS process (`pitchloop autopilot`); the bridge runs in this
+process so it can time every frame. Loopback UDP.
+
+    python bench/bench_loop.py [--lockstep-runs 3] [--realtime-s 20] [--json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from autopilot.link import Link
+from autopilot.scenario import Scenario
+from autopilot.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID
+from sim_bridge.bridge import Bridge
+from sim_bridge.envelope import get_point
+from sim_bridge.world import SimWorld
+
+
+def _port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def fly(duration_s: float, realtime: bool) -> tuple[float, Bridge]:
+    port = _port()
+    ap = subprocess.Popen([sys.executable, "-m", "tools.cli", "autopilot", "--sim", f"udpout:127.0.0.1:{port}"],
+                          stderr=subprocess.DEVNULL)
+    link = Link(f"udpin:127.0.0.1:{port}", SIM_SYSTEM_ID, SIM_COMPONENT_ID)
+    scenario = Scenario(duration_s=duration_s)
+    world = SimWorld(get_point("a"), 1, "paper-mc", 0, x0=scenario.initial_state()[None, :])
+    bridge = Bridge(link, world, scenario, realtime=realtime)
+    try:
+        bridge.wait_for_autopilot(30.0)
+        t0 = time.perf_counter()
+        bridge.run()
+        wall = time.perf_counter() - t0
+    finally:
+        ap.send_signal(signal.SIGINT)
+        ap.wait(10)
+        link.close()
+    return wall, bridge
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--lockstep-runs", type=int, default=3)
+    ap.add_argument("--lockstep-s", type=float, default=10.0, help="simulated seconds per lockstep run")
+    ap.add_argument("--realtime-s", type=float, default=20.0)
+    ap.add_argument("--json", help="write the figures here")
+    args = ap.parse_args()
+    out: dict = {"machine": {"nproc": os.cpu_count(), "python": platform.python_version(),
+                             "numpy": np.__version__}}
+    factors = []
+    for _ in range(args.lockstep_runs):
+        wall, bridge = fly(args.lockstep_s, realtime=False)
+        factors.append(args.lockstep_s / wall)
+        rtt = np.array(bridge.stats.latency_s) * 1e6
+    out["lockstep"] = {"simulated_s": args.lockstep_s, "x_real_time_median": float(np.median(factors)),
+                       "x_real_time_all": factors, "round_trip_us_p50": float(np.percentile(rtt, 50)),
+                       "round_trip_us_p99": float(np.percentile(rtt, 99))}
+    print(f"lockstep unpaced: {np.median(factors):.1f} x real time (runs: {', '.join(f'{f:.1f}' for f in factors)}); "
+          f"sensor->command round trip p50 {np.percentile(rtt, 50):.0f} us, p99 {np.percentile(rtt, 99):.0f} us")
+    _, bridge = fly(args.realtime_s, realtime=True)
+    lat = np.array(bridge.stats.latency_s) * 1e3
+    period = np.diff(bridge.stats.answer_times_s) * 1e3
+    jitter = np.abs(period - 1000.0 / 64.0)
+    out["realtime"] = {"seconds": args.realtime_s, "frames": len(lat),
+                       "latency_ms_p50": float(np.percentile(lat, 50)), "latency_ms_p99": float(np.percentile(lat, 99)),
+                       "latency_ms_max": float(lat.max()), "period_jitter_ms_p99": float(np.percentile(jitter, 99)),
+                       "stale_commands": bridge.stats.stale_commands}
+    r = out["realtime"]
+    print(f"real time 64 Hz, {r['frames']} frames: latency p50 {r['latency_ms_p50']:.3f} ms, "
+          f"p99 {r['latency_ms_p99']:.3f} ms, max {r['latency_ms_max']:.3f} ms; "
+          f"output period jitter p99 {r['period_jitter_ms_p99']:.3f} ms; stale commands {r['stale_commands']}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
