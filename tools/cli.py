@@ -7,7 +7,7 @@ import sys
 
 from autopilot import process as autopilot_process
 from sim_bridge import process as sim_process
-from tools import demo, simulate
+from tools import demo, params_doc, simulate
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -19,6 +19,7 @@ def build_parser() -> argparse.ArgumentParser:
     autopilot_process.register(sub)
     sim_process.register(sub)
     demo.register(sub)
+    params_doc.register(sub)
     return parser
 
 
