@@ -18,10 +18,10 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from autopilot.frames import FRAME_PERIOD_S, ActuatorCommand
+from autopilot.frames import FRAME_PERIOD_S, ActuatorCommand, frame_time_us
 from autopilot.link import Link
 from autopilot.scenario import Scenario
-from sim_bridge.link import ActuatorFrame, decode_actuator_frame, send_sensor_frame
+from sim_bridge.link import ActuatorFrame, decode_actuator_frame, send_sensor_frame, send_true_state
 from sim_bridge.world import SimWorld
 
 TRUE_LOG_COLUMNS = ("frame", "time_s", "theta_rad", "q_rad_s", "x1_ft_s", "x2_ft_s", "x3_ft", "x4_rad", "x5_rad_s",
@@ -127,6 +127,9 @@ class Bridge:
         if self.realtime and self._drop():
             self.stats.sent_dropped += 1
         else:
+            w = self.world
+            send_true_state(self.link, frame_time_us(w.frame_index), float(w.plant.theta_rad[0]),
+                            float(w.plant.q_rad_s[0]), float(w.servo.v_rad[0]), float(frame.alt_m[0]))
             send_sensor_frame(self.link, frame)
             self._sent = (frame.time_boot_ms, time.monotonic())
         return frame

@@ -35,6 +35,21 @@ def send_sensor_frame(link: Link, frame: SensorFrame) -> None:
         ms, 0.0, f(frame.pitch_rad), 0.0, 0.0, f(frame.pitchspeed_rad_s), 0.0))
 
 
+def send_true_state(link: Link, time_usec: int, theta_rad: float, q_rad_s: float, v_rad: float,
+                    alt_m: float) -> None:
+    """The simulator's truth for this frame, before its sensor frame: SIM_STATE (true pitch and
+    pitch rate, as ArduPilot's SITL sends it) and ACTUATOR_OUTPUT_STATUS (actuator[0] = servo
+    output v [rad]). The autopilot ignores both; they make its tlog a complete record for
+    ``pitchloop report``."""
+    half = 0.5 * theta_rad
+    link.send(MAVLINK.MAVLink_sim_state_message(
+        math.cos(half), 0.0, math.sin(half), 0.0, 0.0, theta_rad, 0.0, 0.0, 0.0, 0.0,
+        0.0, q_rad_s, 0.0, 0.0, 0.0, alt_m, 0.0, 0.0, 0.0, 0.0, 0.0))
+    actuators = [0.0] * 32
+    actuators[0] = v_rad
+    link.send(MAVLINK.MAVLink_actuator_output_status_message(time_usec, 1, actuators))
+
+
 def decode_actuator_frame(msg) -> ActuatorFrame | None:
     """The command in a HIL_ACTUATOR_CONTROLS, or None if it is not one or not finite."""
     if msg.get_type() != "HIL_ACTUATOR_CONTROLS":

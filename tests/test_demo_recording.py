@@ -1,0 +1,25 @@
+"""The demo's recordings are complete, readable tlogs (the fixture every replay test uses)."""
+
+from pymavlink import mavutil
+
+
+def _types(path) -> dict[str, int]:
+    log = mavutil.mavlink_connection(str(path))
+    kinds: dict[str, int] = {}
+    while (m := log.recv_match()) is not None:
+        kinds[m.get_type()] = kinds.get(m.get_type(), 0) + 1
+    return kinds
+
+
+def test_autopilot_sim_tlog_holds_both_directions_of_every_frame(demo_recording):
+    kinds = _types(demo_recording / "autopilot-sim.tlog")
+    frames = 641  # 10 s at 64 Hz, frames 0..640
+    for name in ("ATTITUDE", "SCALED_PRESSURE", "VFR_HUD", "SIM_STATE", "ACTUATOR_OUTPUT_STATUS",
+                 "HIL_ACTUATOR_CONTROLS", "SERVO_OUTPUT_RAW"):
+        assert kinds.get(name) == frames, (name, kinds.get(name))
+
+
+def test_gcs_tlog_holds_telemetry(demo_recording):
+    kinds = _types(demo_recording / "autopilot-gcs0.tlog")
+    assert kinds.get("HEARTBEAT", 0) >= 1
+    assert kinds.get("NAMED_VALUE_FLOAT", 0) > 0 and kinds.get("ATTITUDE", 0) > 0
