@@ -7,6 +7,8 @@ import json
 from pathlib import Path
 
 import numpy as np
+from rich import box
+from rich.table import Table
 
 from autopilot.command_profiles import PROFILES
 from autopilot.params import ParamTable, parse_overrides
@@ -15,6 +17,7 @@ from autopilot.scenario import Scenario
 from sim_bridge.envelope import FlightPoint, get_point, grid_points
 from sim_bridge.sensors import NOISE_PROFILES
 from tools.closed_loop import RunResult, run_closed_loop
+from tools.progress import console, progress
 
 
 def point_record(point: FlightPoint, result: RunResult) -> dict:
@@ -46,14 +49,14 @@ def _add_run_options(p: argparse.ArgumentParser, runs_default: int) -> None:
     p.add_argument("--plot", type=Path, metavar="FILE")
 
 
-def _run(point: FlightPoint, args: argparse.Namespace) -> RunResult:
+def _run(point: FlightPoint, args: argparse.Namespace, on_frame=None) -> RunResult:
     if args.runs < 1:
         raise ValueError(f"--runs must be >= 1, got {args.runs}")
     return run_closed_loop(
         point, runs=args.runs, seed=args.seed, controller=args.controller, noise=args.noise,
         bias_rad_s2=args.bias, rate_sensors=not args.no_rate_sensors,
         scenario=Scenario(profile=args.profile, duration_s=args.duration),
-        params=ParamTable(parse_overrides(args.param)))
+        params=ParamTable(parse_overrides(args.param)), on_frame=on_frame)
 
 
 def _fmt(v: float | None, spec: str = ".4f") -> str:
@@ -61,16 +64,23 @@ def _fmt(v: float | None, spec: str = ".4f") -> str:
 
 
 def print_point(rec: dict) -> None:
-    m = rec["metrics"]
+    """The summary table of one point: each metric's mean and worst over the runs."""
     print(f"point {rec['id']}: p = {rec['p_psf']:.0f} psf, M = {rec['mach']:.2f}, "
-          f"h = {rec['altitude_ft']:.0f} ft, {rec['runs']} run(s), diverged {rec['diverged_runs']}")
-    for name, stats in m.items():
-        print(f"  {name:24s} mean {_fmt(stats['mean']):>10s}   worst {_fmt(stats['worst']):>10s}")
+          f"h = {rec['altitude_ft']:.0f} ft, {rec['runs']} run(s), diverged {rec['diverged_runs']}", flush=True)
+    table = Table(box=box.SIMPLE_HEAD)
+    table.add_column("metric")
+    table.add_column("mean", justify="right")
+    table.add_column("worst", justify="right")
+    for name, stats in rec["metrics"].items():
+        table.add_row(name, _fmt(stats["mean"]), _fmt(stats["worst"]))
+    console().print(table)
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     point = get_point(args.point)
-    result = _run(point, args)
+    frames = Scenario(profile=args.profile, duration_s=args.duration).n_frames + 1
+    with progress(f"simulate {point.id}, {args.runs} run(s)", frames, "frames") as advance:
+        result = _run(point, args, on_frame=lambda k, n: advance(1))
     rec = point_record(point, result)
     print_point(rec)
     if args.json:
@@ -85,12 +95,21 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 def cmd_envelope(args: argparse.Namespace) -> int:
     records = []
-    for point in grid_points():
-        rec = point_record(point, _run(point, args))
-        records.append(rec)
-        m = rec["metrics"]["rms_error_deg"]
-        print(f"{rec['id']:8s} p {rec['p_psf']:5.0f} psf  M {rec['mach']:.2f}  "
-              f"RMS e mean {m['mean']:.4f} worst {m['worst']:.4f} deg  diverged {rec['diverged_runs']}")
+    points = grid_points()
+    with progress(f"envelope, {args.runs} run(s) per point", len(points), "points") as advance:
+        for point in points:
+            records.append(point_record(point, _run(point, args)))
+            advance(1)
+    table = Table(box=box.SIMPLE_HEAD)
+    for col in ("id", "p_psf", "mach", "alt_ft", "RMS e mean", "RMS e worst", "q RMS mean", "rev/s", "diverged"):
+        table.add_column(col, justify="left" if col == "id" else "right")
+    for rec in records:
+        m = rec["metrics"]
+        table.add_row(rec["id"], f"{rec['p_psf']:.0f}", f"{rec['mach']:.2f}", f"{rec['altitude_ft']:.0f}",
+                      _fmt(m["rms_error_deg"]["mean"]), _fmt(m["rms_error_deg"]["worst"]),
+                      _fmt(m["q_rms_error_deg_s"]["mean"], ".3f"), _fmt(m["servo_reversals_per_s"]["mean"], ".1f"),
+                      str(rec["diverged_runs"]))
+    console().print(table)
     means = np.array([r["metrics"]["rms_error_deg"]["mean"] for r in records])
     worst = records[int(np.argmax(means))]
     print(f"{len(records)} points: worst mean RMS e {means.max():.4f} deg at {worst['id']}, "
