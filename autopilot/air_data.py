@@ -1,9 +1,10 @@
-"""Air-data computer: Mach, dynamic pressure and true airspeed from pressures.
+"""Air-data computer: Mach, dynamic pressure, true and equivalent airspeed from pressures.
 
 Subsonic isentropic (Saint-Venant) relations for a pitot-static system:
     q_c / P_s = (1 + (gamma-1)/2 M^2)^(gamma/(gamma-1)) - 1
     p = gamma/2 P_s M^2 = 0.7 P_s M^2          (dynamic pressure, the paper's p)
-    V = M sqrt(gamma R T_s)
+    V = M sqrt(gamma R T_s)                    (true airspeed)
+    EAS = sqrt(2 p / rho0) = V sqrt(rho/rho0)  (equivalent airspeed, rho0 the ISA sea-level density)
 The functions take floats or run arrays; pow and sqrt go through ``autopilot.ops``
 so in-process and over-the-wire runs compute identical bits.
 """
@@ -13,8 +14,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from autopilot import ops, units
-from autopilot.atmosphere import GAMMA_AIR, speed_of_sound_m_s
+from autopilot.atmosphere import GAMMA_AIR, isa, speed_of_sound_m_s
 
+RHO0_KG_M3 = isa(0.0).density_kg_m3  # ISA sea-level density, p0 / (R T0) = 1.2250 kg/m3
 _K = (GAMMA_AIR - 1.0) / 2.0  # 0.2
 _E = GAMMA_AIR / (GAMMA_AIR - 1.0)  # 3.5
 
@@ -38,6 +40,15 @@ def true_airspeed_m_s(mach, temperature_k):
     return mach * speed_of_sound_m_s(temperature_k)
 
 
+def equivalent_airspeed_m_s(p_pa):
+    """EAS = sqrt(2 p / rho0): the sea-level airspeed with the same dynamic pressure p [Pa].
+
+    Aerodynamic forces and control power go with p, so a gain scaled by EAS tracks them at
+    every altitude; one scaled by TAS does so only at sea level, where EAS = TAS.
+    """
+    return ops.sqrt(2.0 * p_pa / RHO0_KG_M3)
+
+
 @dataclass(frozen=True)
 class AirData:
     """What the air-data computer delivers to the gain scheduler (paper units for p)."""
@@ -46,15 +57,18 @@ class AirData:
     mach: float
     true_airspeed_m_s: float
     static_pa: float
+    equivalent_airspeed_m_s: float
 
 
 def compute_air_data(press_abs_hpa, press_diff_hpa, temperature_k) -> AirData:
     """Air data from SCALED_PRESSURE-style inputs (hPa, hPa, K). Inputs must be valid."""
     static_pa = units.hpa_to_pa(press_abs_hpa)
     mach = mach_from_pressures(static_pa, units.hpa_to_pa(press_diff_hpa))
+    p_pa = dynamic_pressure_pa(static_pa, mach)
     return AirData(
-        p_psf=units.pa_to_psf(dynamic_pressure_pa(static_pa, mach)),
+        p_psf=units.pa_to_psf(p_pa),
         mach=mach,
         true_airspeed_m_s=true_airspeed_m_s(mach, temperature_k),
         static_pa=static_pa,
+        equivalent_airspeed_m_s=equivalent_airspeed_m_s(p_pa),
     )

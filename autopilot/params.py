@@ -59,7 +59,7 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     _P("PID_RATE_D", 0.003, 0.0, 1.0, "rad/(rad/s^2)", "rate D gain at the reference airspeed", "pid"),
     _P("PID_RATE_FF", 0.05, 0.0, 5.0, "rad/(rad/s)", "rate feed-forward at the reference airspeed", "pid"),
     _P("PID_IMAX", 0.1, 0.0, 0.446, "rad", "integrator limit", "pid"),
-    _P("PID_REF_TAS", 204.2, 50.0, 400.0, "m/s", "reference true airspeed of the gains (airspeed scaling)", "pid"),
+    _P("PID_REF_EAS", 204.2, 50.0, 400.0, "m/s", "reference equivalent airspeed of the gains (airspeed scaling)", "pid"),
     _P("PID_SCALE_MIN", 0.2, 0.05, 1.0, "", "lower limit of the airspeed scaler", "pid"),
     _P("PID_SCALE_MAX", 2.0, 1.0, 5.0, "", "upper limit of the airspeed scaler", "pid"),
 )

@@ -1,12 +1,14 @@
 """An ArduPilot-style pitch PID baseline (the shape of APM_Control's AP_PitchController).
 
 Angle error / time constant -> desired pitch rate (plus the command's own rate as
-feed-forward), then a rate PID with feed-forward. Gains are for the reference true
-airspeed; they are scaled by (V_ref/V)^2 because control effectiveness grows with
-dynamic pressure (ArduPilot scales by EAS; here the scaler is clamped to
-[PID_SCALE_MIN, PID_SCALE_MAX]). The integrator is clamped to +/-PID_IMAX and
-frozen while the output saturates (anti-windup). Positive u pitches the nose up
-(h5 > 0 in every Delilah model).
+feed-forward), then a rate PID with feed-forward. Gains are for the reference
+equivalent airspeed PID_REF_EAS and are scaled by (EAS_ref/EAS)^2, clamped to
+[PID_SCALE_MIN, PID_SCALE_MAX]. Control effectiveness grows with dynamic pressure p,
+and EAS = sqrt(2 p / rho0), so the scaler is p_ref/p at every altitude: this is what
+ArduPilot does (speed_scaler = SCALING_SPEED / EAS). A scaler on true airspeed would
+follow p only at sea level. The integrator is clamped to +/-PID_IMAX and frozen while
+the output saturates (anti-windup). Positive u pitches the nose up (h5 > 0 in every
+Delilah model).
 """
 
 from __future__ import annotations
@@ -43,9 +45,9 @@ class PitchPid:
         self._prev_error = None
         self.status = None
 
-    def step(self, theta_rad, q_rad_s, theta_c_rad, dtheta_c_rad_s, tas_m_s, dt_s: float):
+    def step(self, theta_rad, q_rad_s, theta_c_rad, dtheta_c_rad_s, eas_m_s, dt_s: float):
         P = self.params
-        scaler = ops.clip((P["PID_REF_TAS"] / tas_m_s) ** 2, P["PID_SCALE_MIN"], P["PID_SCALE_MAX"])
+        scaler = ops.clip((P["PID_REF_EAS"] / eas_m_s) ** 2, P["PID_SCALE_MIN"], P["PID_SCALE_MAX"])
         rate_demand = (theta_c_rad - theta_rad) / P["PID_TCONST"] + dtheta_c_rad_s
         error = rate_demand - q_rad_s
         prev = self._prev_error

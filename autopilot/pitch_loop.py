@@ -122,7 +122,7 @@ class PitchLoop:
         if not self.rate_sensors:
             _, dtheta_c = self._cmd_diff.step(theta_c, dt)
         if self.controller_name == "pid":
-            u = self.controller.step(theta, q, theta_c, dtheta_c, air.true_airspeed_m_s, dt)
+            u = self.controller.step(theta, q, theta_c, dtheta_c, air.equivalent_airspeed_m_s, dt)
         else:
             u = self.controller.step(theta, q, theta_c, dtheta_c, gains.K1, gains.K2, dt)
         ctrl = self.controller.status

@@ -11,6 +11,7 @@ from autopilot import units
 from autopilot.air_data import (
     compute_air_data,
     dynamic_pressure_pa,
+    equivalent_airspeed_m_s,
     impact_pressure_pa,
     mach_from_pressures,
     true_airspeed_m_s,
@@ -134,6 +135,41 @@ def test_compute_air_data_from_hpa_inputs_at_sea_level_mach_half():
     assert air.p_psf == pytest.approx(370.34, abs=0.01)
     # V = 0.5 * 340.294 m/s
     assert air.true_airspeed_m_s == pytest.approx(170.147, abs=1e-3)
+
+
+def _isa_air_data(h_m, mach):
+    """compute_air_data fed the ISA static pressure, impact pressure and temperature at (h_m, mach)."""
+    s = isa(h_m)
+    return s, compute_air_data(s.pressure_pa / 100.0, impact_pressure_pa(s.pressure_pa, mach) / 100.0, s.temperature_k)
+
+
+@pytest.mark.parametrize("mach", [0.4, 0.6, 0.75])
+def test_equivalent_airspeed_equals_true_airspeed_at_isa_sea_level(mach):
+    # rho = rho0 at sea level, so sqrt(2 p / rho0) = sqrt(rho0 V^2 / rho0) = V.
+    # M 0.6: V = 0.6 * 340.294 = 204.18 m/s (the PID's PID_REF_EAS default, 204.2).
+    _, air = _isa_air_data(0.0, mach)
+    assert air.equivalent_airspeed_m_s == pytest.approx(air.true_airspeed_m_s, rel=1e-12)
+    assert air.equivalent_airspeed_m_s == pytest.approx(mach * 340.294, abs=1e-3)
+
+
+def test_equivalent_airspeed_at_24000_ft_is_tas_times_sqrt_density_ratio():
+    # 24000 ft = 7315.2 m: T = 288.15 - 0.0065 * 7315.2 = 240.60 K, P = 39271 Pa,
+    # rho = 39271 / (287.053 * 240.60) = 0.56861 kg/m3, rho/rho0 = 0.56861 / 1.2250 = 0.46417,
+    # sqrt = 0.68130. M 0.6: TAS = 0.6 * 310.95 = 186.57 m/s, EAS = 186.57 * 0.68130 = 127.11 m/s;
+    # also p = 0.7 * 39271 * 0.36 = 9896.3 Pa and sqrt(2 * 9896.3 / 1.2250) = 127.11 m/s.
+    s, air = _isa_air_data(7315.2, 0.6)
+    sigma = s.density_kg_m3 / isa(0.0).density_kg_m3
+    assert sigma == pytest.approx(0.46417, abs=1e-5)
+    assert air.true_airspeed_m_s == pytest.approx(186.57, abs=0.01)
+    assert air.equivalent_airspeed_m_s == pytest.approx(air.true_airspeed_m_s * math.sqrt(sigma), rel=1e-12)
+    assert air.equivalent_airspeed_m_s == pytest.approx(127.11, abs=0.01)
+
+
+def test_equivalent_airspeed_float_and_array_paths_are_bit_identical():
+    p = np.array([0.0, 9896.286467923845, 25532.0, 43000.0])
+    eas = equivalent_airspeed_m_s(p)
+    for i, pi in enumerate(p):
+        assert equivalent_airspeed_m_s(float(pi)) == eas[i]
 
 
 def test_unit_conversions_match_definitions():

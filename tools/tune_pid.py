@@ -3,8 +3,8 @@
 The procedure is deterministic (fixed seed, fixed grids) and prints the chosen gains:
 
 1. Tuning point: the grid point nearest the middle of the envelope in (p, M), each axis
-   normalised by its envelope span (p 200..900 psf, M 0.40..0.85). PID_REF_TAS is set to
-   that point's ISA true airspeed, so the airspeed scaler is 1 there.
+   normalised by its envelope span (p 200..900 psf, M 0.40..0.85). PID_REF_EAS is set to
+   that point's ISA equivalent airspeed sqrt(2 p / rho0), so the airspeed scaler is 1 there.
 2. Cost of a gain set: mean over runs of the RMS theta error over t in [5, 10] s [deg]
    plus ``reversal_weight`` [deg per reversal/s] times the mean servo reversals per second;
    infinite if any run diverges. Paper scenario, paper-mc noise, rate sensors on.
@@ -27,7 +27,7 @@ from collections.abc import Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 
 from autopilot import units
-from autopilot.air_data import true_airspeed_m_s
+from autopilot.air_data import dynamic_pressure_pa, equivalent_airspeed_m_s
 from autopilot.atmosphere import isa
 from autopilot.params import PARAM_BY_NAME, ParamTable
 from sim_bridge.envelope import ENVELOPE_MACH, ENVELOPE_P_PSF, FlightPoint, get_point, grid_points
@@ -60,29 +60,29 @@ def mid_envelope_point() -> FlightPoint:
     return min(grid_points(), key=distance)
 
 
-def reference_tas_m_s(point: FlightPoint) -> float:
-    """ISA true airspeed at the point [m/s], rounded to 0.1 m/s."""
-    temperature = isa(units.ft_to_m(point.altitude_ft)).temperature_k
-    return round(float(true_airspeed_m_s(point.mach, temperature)), 1)
+def reference_eas_m_s(point: FlightPoint) -> float:
+    """ISA equivalent airspeed at the point [m/s], rounded to 0.1 m/s (at sea level EAS = TAS)."""
+    static_pa = isa(units.ft_to_m(point.altitude_ft)).pressure_pa
+    return round(float(equivalent_airspeed_m_s(dynamic_pressure_pa(static_pa, point.mach))), 1)
 
 
-def params_for(gains: Gains, ref_tas_m_s: float) -> ParamTable:
-    return ParamTable({**dict(zip(GAINS, gains, strict=True)), "PID_REF_TAS": ref_tas_m_s})
+def params_for(gains: Gains, ref_eas_m_s: float) -> ParamTable:
+    return ParamTable({**dict(zip(GAINS, gains, strict=True)), "PID_REF_EAS": ref_eas_m_s})
 
 
-def evaluate(point_id: str, gains: Gains, ref_tas_m_s: float, runs: int, seed: int,
+def evaluate(point_id: str, gains: Gains, ref_eas_m_s: float, runs: int, seed: int,
              reversal_weight: float) -> float:
     """The cost of ``gains`` at one point (infinite on any diverged run)."""
     s = run_closed_loop(get_point(point_id), runs=runs, seed=seed, controller="pid",
-                        params=params_for(gains, ref_tas_m_s)).metrics.summary()
+                        params=params_for(gains, ref_eas_m_s)).metrics.summary()
     if s["diverged_runs"]:
         return math.inf
     return s["rms_error_deg"]["mean"] + reversal_weight * s["servo_reversals_per_s"]["mean"]
 
 
-def diverged_runs(point_id: str, gains: Gains, ref_tas_m_s: float, runs: int, seed: int) -> int:
+def diverged_runs(point_id: str, gains: Gains, ref_eas_m_s: float, runs: int, seed: int) -> int:
     s = run_closed_loop(get_point(point_id), runs=runs, seed=seed, controller="pid",
-                        params=params_for(gains, ref_tas_m_s)).metrics.summary()
+                        params=params_for(gains, ref_eas_m_s)).metrics.summary()
     return int(s["diverged_runs"])
 
 
@@ -105,17 +105,17 @@ def neighbours(gains: Gains, factor: float) -> list[Gains]:
 class Tuner:
     """Caches costs at the tuning point and runs the closed loops on a process pool."""
 
-    def __init__(self, pool: ProcessPoolExecutor, point_id: str, ref_tas_m_s: float, runs: int,
+    def __init__(self, pool: ProcessPoolExecutor, point_id: str, ref_eas_m_s: float, runs: int,
                  seed: int, reversal_weight: float) -> None:
         self.pool = pool
-        self.point_id, self.ref_tas_m_s, self.runs, self.seed = point_id, ref_tas_m_s, runs, seed
+        self.point_id, self.ref_eas_m_s, self.runs, self.seed = point_id, ref_eas_m_s, runs, seed
         self.reversal_weight = reversal_weight
         self.costs: dict[Gains, float] = {}
 
     def costs_of(self, candidates: Iterable[Gains]) -> list[float]:
         todo = [g for g in dict.fromkeys(candidates) if g not in self.costs]
         n = len(todo)
-        results = self.pool.map(evaluate, [self.point_id] * n, todo, [self.ref_tas_m_s] * n,
+        results = self.pool.map(evaluate, [self.point_id] * n, todo, [self.ref_eas_m_s] * n,
                                 [self.runs] * n, [self.seed] * n, [self.reversal_weight] * n)
         self.costs.update(zip(todo, results, strict=True))
         return [self.costs[g] for g in candidates]
@@ -142,7 +142,7 @@ class Tuner:
     def envelope_diverged(self, gains: Gains) -> int:
         ids = [pt.id for pt in grid_points()]
         n = len(ids)
-        return sum(self.pool.map(diverged_runs, ids, [gains] * n, [self.ref_tas_m_s] * n,
+        return sum(self.pool.map(diverged_runs, ids, [gains] * n, [self.ref_eas_m_s] * n,
                                  [self.runs] * n, [self.seed] * n))
 
 
@@ -152,13 +152,13 @@ def fmt(gains: Gains) -> str:
 
 def tune(runs: int = 5, seed: int = 0, workers: int = 2,
          reversal_weight: float = REVERSAL_WEIGHT) -> tuple[FlightPoint, float, Gains]:
-    """Steps 1-5 of the module docstring; returns (tuning point, PID_REF_TAS, gains)."""
+    """Steps 1-5 of the module docstring; returns (tuning point, PID_REF_EAS, gains)."""
     point = mid_envelope_point()
-    ref_tas = reference_tas_m_s(point)
+    ref_eas = reference_eas_m_s(point)
     print(f"tuning point {point.id}: p = {point.p_psf:.0f} psf, M = {point.mach:.2f}, "
-          f"h = {point.altitude_ft:.0f} ft; PID_REF_TAS = {ref_tas} m/s", flush=True)
+          f"h = {point.altitude_ft:.0f} ft; PID_REF_EAS = {ref_eas} m/s", flush=True)
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        tuner = Tuner(pool, point.id, ref_tas, runs, seed, reversal_weight)
+        tuner = Tuner(pool, point.id, ref_eas, runs, seed, reversal_weight)
         best = tuner.coarse()
         print(f"coarse grid ({len(tuner.costs)} sets): {fmt(best)}  cost {tuner.costs[best]:.5f}", flush=True)
         best = tuner.refine(best)
@@ -169,7 +169,7 @@ def tune(runs: int = 5, seed: int = 0, workers: int = 2,
             bad = tuner.envelope_diverged(gains)
             print(f"envelope check {fmt(gains)}: {bad} diverged run(s) over 42 points", flush=True)
             if bad == 0:
-                return point, ref_tas, gains
+                return point, ref_eas, gains
     raise RuntimeError(f"no candidate among the best {MAX_ENVELOPE_TRIES} passed the envelope check")
 
 
@@ -181,12 +181,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--reversal-weight", type=float, default=REVERSAL_WEIGHT,
                         help="cost of one servo reversal/s, in deg of RMS error")
     args = parser.parse_args(argv)
-    point, ref_tas, gains = tune(args.runs, args.seed, args.workers, args.reversal_weight)
+    point, ref_eas, gains = tune(args.runs, args.seed, args.workers, args.reversal_weight)
     print(f"chosen gains (tuned at {point.id}):")
-    for name, v in (*zip(GAINS, gains, strict=True), ("PID_REF_TAS", ref_tas)):
+    for name, v in (*zip(GAINS, gains, strict=True), ("PID_REF_EAS", ref_eas)):
         print(f"  {name:12s} {v:g}")
     print("pitchloop flags: " + " ".join(f"--param {n}={v:g}"
-                                         for n, v in (*zip(GAINS, gains, strict=True), ("PID_REF_TAS", ref_tas))))
+                                         for n, v in (*zip(GAINS, gains, strict=True), ("PID_REF_EAS", ref_eas))))
     return 0
 
 
