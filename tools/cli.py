@@ -7,7 +7,7 @@ import sys
 
 from autopilot import process as autopilot_process
 from sim_bridge import process as sim_process
-from tools import demo, params_doc, simulate
+from tools import demo, monitor, params_doc, replay, report, simulate
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -20,6 +20,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim_process.register(sub)
     demo.register(sub)
     params_doc.register(sub)
+    monitor.register(sub)
+    replay.register(sub)
+    report.register(sub)
     return parser
 
 

@@ -1,0 +1,926 @@
+"""``pitchloop monitor LINK``: a live terminal dashboard of one vehicle on a MAVLink link.
+
+Two layers, as everywhere in pitchloop:
+
+- ``MonitorState`` is pure: ``feed(msg, now_s)`` takes any decoded MAVLink message and
+  the time it was received; nothing reads a clock or a socket. It never raises on a
+  message it does not expect or on missing, non-finite or malformed fields, so an
+  ArduPilot or PX4 vehicle shows what it sends and "—" for the rest.
+- ``render(state, now_s)`` turns the state into a rich renderable (a ``Group`` of
+  panels and tables); ``cmd_monitor`` is the thin shell that opens the link through
+  ``autopilot.link.Link`` (as a ground station: sysid 255, compid 190), feeds the
+  state and redraws it with ``rich.live.Live`` on a terminal.
+
+Which vehicle: ``--sysid N``, or else the first HEARTBEAT that looks like a vehicle
+(not a ground station, gimbal, ADS-B receiver or onboard computer, autopilot not
+``MAV_AUTOPILOT_INVALID``). Everything shown comes from that system id.
+
+Losses per message type: MAVLink gives every packet of a (sysid, compid) stream a
+sequence number, one byte, incremented per packet sent. A received packet whose
+sequence is not the last one + 1 (mod 256) follows a gap of ``(seq - last - 1) mod 256``
+lost packets. The type of a lost packet cannot be known, so the gap is charged to
+the type of the packet received after it ("losses before a HEARTBEAT"); with random
+loss this charges each type roughly in proportion to its share of the traffic. The
+same sequence number twice counts as a duplicate, not as 255 losses. Unknown message
+ids count (they used a sequence number); undecodable data does not.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import math
+import os
+import signal
+import sys
+import time
+from collections import deque
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+from pymavlink import mavutil
+from rich.console import Console, ConsoleOptions, Group, RenderableType, RenderResult
+from rich.panel import Panel
+from rich.table import Table
+from rich.text import Text
+
+from autopilot.frames import SERVO_LIMIT_RAD, pwm_us_to_command
+from autopilot.link import MAVLINK, Link
+from autopilot.modes import Mode
+from autopilot.scheduler import ENVELOPE_MACH, ENVELOPE_P_PSF
+
+M = MAVLINK
+GCS_SYSTEM_ID = 255
+GCS_COMPONENT_ID = 190  # MAV_COMP_ID_MISSIONPLANNER: what ground stations use
+DEFAULT_LINK = "udpin:0.0.0.0:14550"
+
+DASH = "—"
+RATE_WINDOW_S = 5.0
+TREND_WINDOW_S = 10.0
+TREND_WIDTH = 60
+STATUSTEXT_LINES = 8
+STALE_S = 3.0
+"""A value older than this is shown dim; a vehicle silent this long is flagged."""
+TARGET_MAX_AGE_S = 1.0
+"""The tracking error pairs an ATTITUDE with the latest ATTITUDE_TARGET at most this old."""
+SPARK_BLOCKS = "▁▂▃▄▅▆▇█"
+
+NOT_VEHICLE_TYPES = frozenset({M.MAV_TYPE_GCS, M.MAV_TYPE_GIMBAL, M.MAV_TYPE_ADSB, M.MAV_TYPE_ONBOARD_CONTROLLER,
+                               M.MAV_TYPE_CAMERA, M.MAV_TYPE_SERVO, M.MAV_TYPE_FLARM, M.MAV_TYPE_ODID})
+PITCHLOOP_NAMES = ("sigma", "u_func", "u_dyn", "K1", "K2", "p_psf", "mach")
+"""NAMED_VALUE_FLOAT names shown in their own rows; any others are listed as extra values."""
+SEVERITY_STYLE = {0: "bold white on red", 1: "bold red", 2: "bold red", 3: "red", 4: "yellow", 5: "cyan",
+                  6: "green", 7: "dim"}
+
+
+# --- small helpers: every field read goes through these, so nothing raises ----------------------
+def _finite(x: Any) -> float | None:
+    try:
+        v = float(x)
+    except (TypeError, ValueError, OverflowError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+def _int(x: Any) -> int | None:
+    try:
+        return int(x)
+    except (TypeError, ValueError, OverflowError):
+        return None
+
+
+def _text(x: Any) -> str:
+    """A MAVLink char[] as pymavlink gives it (str or bytes), up to the first NUL, printable only."""
+    if isinstance(x, bytes | bytearray):
+        x = bytes(x).split(b"\0", 1)[0].decode("utf-8", errors="replace")
+    s = str(x if x is not None else "").split("\0", 1)[0]
+    return "".join(c if c.isprintable() else "?" for c in s)
+
+
+def _call(msg: Any, method: str) -> Any:
+    try:
+        return getattr(msg, method)()
+    except Exception:  # noqa: BLE001 - a foreign or broken object simply lacks the header field
+        return None
+
+
+def _enum_name(enum: str, value: int | None, prefix: str) -> str:
+    if value is None:
+        return DASH
+    entry = M.enums.get(enum, {}).get(value)
+    if entry is None:
+        return str(value)
+    name = entry.name
+    return name[len(prefix):] if name.startswith(prefix) else name
+
+
+def pitch_from_quaternion(q: Any) -> float | None:
+    """Pitch of a (w, x, y, z) quaternion (ZYX Euler), None if missing or degenerate."""
+    try:
+        w, x, y, z = (float(c) for c in q)
+    except (TypeError, ValueError):
+        return None
+    n2 = w * w + x * x + y * y + z * z
+    if not math.isfinite(n2) or n2 < 1e-12:
+        return None
+    return math.asin(max(-1.0, min(1.0, 2.0 * (w * y - x * z) / n2)))
+
+
+# --- formatting: the renderer and the tests use the same functions ------------------------------
+def fmt_deg(rad: float | None, digits: int = 2) -> str:
+    """An angle [rad] shown in degrees, or "—"."""
+    v = _finite(rad)
+    return DASH if v is None else f"{math.degrees(v):.{digits}f}"
+
+
+def fmt_num(x: float | None, digits: int = 4) -> str:
+    """A plain value with ``digits`` decimals, or "—"."""
+    v = _finite(x)
+    return DASH if v is None else f"{v:.{digits}f}"
+
+
+def fmt_age(age_s: float | None) -> str:
+    if age_s is None:
+        return DASH
+    return f"{age_s:.1f} s" if age_s >= 0.1 else f"{1000 * age_s:.0f} ms"
+
+
+# --- the state ----------------------------------------------------------------------------------
+@dataclass
+class Sample:
+    """A value and the time it was received."""
+
+    value: Any
+    t_s: float
+
+
+@dataclass
+class StreamStats:
+    """Per (sysid, compid, message type): count, arrival times in the rate window, losses."""
+
+    count: int = 0
+    lost: int = 0
+    duplicates: int = 0
+    first_s: float | None = None
+    times: deque = field(default_factory=deque)
+
+    def rate_hz(self, now_s: float, window_s: float) -> float | None:
+        while self.times and self.times[0] < now_s - window_s:
+            self.times.popleft()
+        if self.first_s is None:
+            return None
+        span = now_s - self.first_s
+        if span >= window_s:
+            return len(self.times) / window_s
+        if len(self.times) < 2 or span <= 0.0:
+            return None
+        return (len(self.times) - 1) / span
+
+
+@dataclass
+class StatusLine:
+    t_s: float
+    severity: int
+    text: str
+
+
+class MonitorState:
+    """What the dashboard shows, built only from the messages fed to it."""
+
+    def __init__(self, sysid: int | None = None, rate_window_s: float = RATE_WINDOW_S,
+                 trend_window_s: float = TREND_WINDOW_S, statustext_lines: int = STATUSTEXT_LINES) -> None:
+        self.wanted_sysid = sysid
+        self.rate_window_s = rate_window_s
+        self.trend_window_s = trend_window_s
+        self.vehicle_sysid: int | None = sysid
+        self.vehicle_compid: int | None = None
+        self.heartbeat: Sample | None = None  # dict of the HEARTBEAT fields
+        self.sys_status: Sample | None = None
+        self.pitch: Sample | None = None
+        self.q: Sample | None = None
+        self.pitch_cmd: Sample | None = None
+        self.rate_cmd: Sample | None = None
+        self.servo_pwm: Sample | None = None
+        self.servo_cmd: Sample | None = None
+        self.airspeed: Sample | None = None
+        self.alt: Sample | None = None
+        self.named: dict[str, Sample] = {}
+        self.statustext: deque[StatusLine] = deque(maxlen=statustext_lines)
+        self.failsafe_reason = ""
+        self.trend: deque[tuple[float, float]] = deque()
+        self.streams: dict[tuple[int, int, str], StreamStats] = {}
+        self.last_seq: dict[tuple[int, int], int] = {}
+        self.last_vehicle_s: float | None = None
+        self.last_any_s: float | None = None
+        self.other_systems: dict[int, int] = {}
+        self.total = 0
+        self.bad_data = 0
+        self.errors = 0
+        self.notes: list[str] = []
+        """Remarks of the shell (e.g. a damaged tlog), shown under the title."""
+        self._chunks: dict[tuple[int, int, int], tuple[int, list[str]]] = {}
+
+    # --- input -------------------------------------------------------------------------------
+    def feed(self, msg: Any, now_s: float) -> None:
+        """One received message; never raises (a failure to read one is counted in ``errors``)."""
+        try:
+            t = _finite(now_s)
+            self._feed(msg, t if t is not None else (self.last_any_s or 0.0))  # a broken clock holds
+        except Exception:  # noqa: BLE001 - a monitor must survive any input
+            self.errors += 1
+
+    def _feed(self, msg: Any, now_s: float) -> None:
+        self.total += 1
+        self.last_any_s = now_s
+        kind = _call(msg, "get_type")
+        if not isinstance(kind, str) or kind == "BAD_DATA":
+            self.bad_data += 1
+            return
+        sysid, compid, seq = _int(_call(msg, "get_srcSystem")), _int(_call(msg, "get_srcComponent")), \
+            _int(_call(msg, "get_seq"))
+        if sysid is None or compid is None:
+            self.bad_data += 1
+            return
+        lost, duplicate = self._sequence(sysid, compid, seq)
+        stats = self.streams.get((sysid, compid, kind))
+        if stats is None:
+            stats = self.streams[(sysid, compid, kind)] = StreamStats(first_s=now_s)
+        stats.count += 1
+        stats.lost += lost
+        stats.duplicates += duplicate
+        stats.times.append(now_s)
+        stats.rate_hz(now_s, self.rate_window_s)  # prunes the window
+
+        if kind == "HEARTBEAT" and self.vehicle_compid is None:
+            self._maybe_choose_vehicle(msg, sysid, compid)
+        if sysid != self.vehicle_sysid:
+            self.other_systems[sysid] = self.other_systems.get(sysid, 0) + 1
+            return
+        self.last_vehicle_s = now_s
+        handler = getattr(self, f"_on_{kind.lower()}", None)
+        if handler is not None:
+            handler(msg, compid, now_s)
+
+    def _sequence(self, sysid: int, compid: int, seq: int | None) -> tuple[int, int]:
+        """(lost, duplicate) before this packet of the (sysid, compid) stream."""
+        if seq is None:
+            return 0, 0
+        key = (sysid, compid)
+        last = self.last_seq.get(key)
+        self.last_seq[key] = seq & 0xFF
+        if last is None:
+            return 0, 0
+        gap = (seq - last - 1) & 0xFF
+        if gap == 0xFF:
+            return 0, 1
+        return gap, 0
+
+    def _maybe_choose_vehicle(self, msg: Any, sysid: int, compid: int) -> None:
+        """The first vehicle HEARTBEAT (of ``--sysid`` if given) fixes the vehicle's sysid and compid."""
+        if self.wanted_sysid is not None and sysid != self.wanted_sysid:
+            return
+        kind, autopilot = _int(getattr(msg, "type", None)), _int(getattr(msg, "autopilot", None))
+        if kind is None or kind in NOT_VEHICLE_TYPES or compid == M.MAV_COMP_ID_GIMBAL:
+            return
+        if self.wanted_sysid is None and autopilot in (None, M.MAV_AUTOPILOT_INVALID):
+            return
+        self.vehicle_sysid, self.vehicle_compid = sysid, compid
+
+    # --- handlers: one per message type the dashboard uses --------------------------------------
+    def _on_heartbeat(self, msg: Any, compid: int, now_s: float) -> None:
+        if compid != self.vehicle_compid:
+            return
+        fields = {name: _int(getattr(msg, name, None))
+                  for name in ("type", "autopilot", "base_mode", "custom_mode", "system_status")}
+        self.heartbeat = Sample(fields, now_s)
+
+    def _on_sys_status(self, msg: Any, compid: int, now_s: float) -> None:
+        fields = {name: _int(getattr(msg, name, None))
+                  for name in ("onboard_control_sensors_present", "onboard_control_sensors_enabled",
+                               "onboard_control_sensors_health", "drop_rate_comm", "errors_comm")}
+        self.sys_status = Sample(fields, now_s)
+
+    def _on_attitude(self, msg: Any, compid: int, now_s: float) -> None:
+        pitch, q = _finite(getattr(msg, "pitch", None)), _finite(getattr(msg, "pitchspeed", None))
+        self.pitch, self.q = Sample(pitch, now_s), Sample(q, now_s)
+        target = self.pitch_cmd
+        if (pitch is not None and target is not None and target.value is not None
+                and now_s - target.t_s <= TARGET_MAX_AGE_S):
+            self.trend.append((now_s, pitch - target.value))
+        while self.trend and (self.trend[0][0] < now_s - self.trend_window_s or self.trend[0][0] > now_s):
+            self.trend.popleft()
+
+    def _on_attitude_target(self, msg: Any, compid: int, now_s: float) -> None:
+        mask = _int(getattr(msg, "type_mask", 0)) or 0
+        pitch = None if mask & M.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE else \
+            pitch_from_quaternion(getattr(msg, "q", None))
+        rate = None if mask & M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE else \
+            _finite(getattr(msg, "body_pitch_rate", None))
+        self.pitch_cmd, self.rate_cmd = Sample(pitch, now_s), Sample(rate, now_s)
+
+    def _on_servo_output_raw(self, msg: Any, compid: int, now_s: float) -> None:
+        if (_int(getattr(msg, "port", 0)) or 0) != 0:
+            return
+        pwm = _int(getattr(msg, "servo2_raw", None))
+        if pwm is None or pwm in (0, 0xFFFF):  # 0 (and UINT16_MAX) = channel not in use
+            pwm = None
+        self.servo_pwm = Sample(pwm, now_s)
+        self.servo_cmd = Sample(None if pwm is None else pwm_us_to_command(pwm), now_s)
+
+    def _on_hil_actuator_controls(self, msg: Any, compid: int, now_s: float) -> None:
+        # The sim link's actuator frame (a tlog of the sim link): controls[1] * SERVO_LIMIT_RAD.
+        controls = getattr(msg, "controls", None)
+        try:
+            u = _finite(controls[1])
+        except (TypeError, IndexError, KeyError):
+            u = None
+        if self.servo_pwm is None or self.servo_pwm.value is None:
+            self.servo_cmd = Sample(None if u is None else u * SERVO_LIMIT_RAD, now_s)
+
+    def _on_vfr_hud(self, msg: Any, compid: int, now_s: float) -> None:
+        self.airspeed = Sample(_finite(getattr(msg, "airspeed", None)), now_s)
+        self.alt = Sample(_finite(getattr(msg, "alt", None)), now_s)
+
+    def _on_named_value_float(self, msg: Any, compid: int, now_s: float) -> None:
+        name = _text(getattr(msg, "name", "")).strip()
+        if not name:
+            return
+        if name not in self.named and len(self.named) >= 64:
+            return  # bounded: a vehicle inventing names cannot grow the state forever
+        self.named[name] = Sample(_finite(getattr(msg, "value", None)), now_s)
+
+    def _on_statustext(self, msg: Any, compid: int, now_s: float) -> None:
+        severity = _int(getattr(msg, "severity", None))
+        severity = 6 if severity is None else max(0, min(7, severity))
+        chunk = _text(getattr(msg, "text", ""))
+        text_id = _int(getattr(msg, "id", 0)) or 0
+        if text_id == 0:
+            self._add_status(now_s, severity, chunk)
+            return
+        # Multi-chunk text (MAVLink 2): same id, chunk_seq 0, 1, ...; a chunk shorter than 50 ends it.
+        key = (self.vehicle_sysid or 0, compid, text_id)
+        seq = _int(getattr(msg, "chunk_seq", 0)) or 0
+        _, parts = self._chunks.get(key, (severity, []))
+        if seq == 0:
+            parts = []
+        parts.append(chunk)
+        if len(chunk) < 50 or len(parts) >= 5:
+            self._chunks.pop(key, None)
+            self._add_status(now_s, severity, "".join(parts))
+        else:
+            if len(self._chunks) >= 16:
+                self._chunks.clear()
+            self._chunks[key] = (severity, parts)
+
+    def _add_status(self, now_s: float, severity: int, text: str) -> None:
+        self.statustext.append(StatusLine(now_s, severity, text))
+        if text.startswith("mode FAILSAFE:"):
+            self.failsafe_reason = text.split(":", 1)[1].strip()
+
+    # --- derived values ----------------------------------------------------------------------
+    @property
+    def is_pitchloop(self) -> bool:
+        """A MAV_AUTOPILOT_GENERIC vehicle: its custom_mode is pitchloop's STANDBY/ENGAGED/FAILSAFE."""
+        hb = self.heartbeat
+        return hb is not None and hb.value.get("autopilot") == M.MAV_AUTOPILOT_GENERIC
+
+    def mode_text(self) -> str:
+        hb = self.heartbeat
+        if hb is None:
+            return DASH
+        custom = hb.value.get("custom_mode")
+        if custom is None:
+            return DASH
+        if self.is_pitchloop:
+            try:
+                return Mode(custom).name
+            except ValueError:
+                return f"custom mode {custom}"
+        name = self._foreign_mode_name(hb.value)
+        return f"{custom} ({name})" if name else str(custom)
+
+    @staticmethod
+    def _foreign_mode_name(fields: dict[str, int | None]) -> str:
+        """ArduPilot / PX4 mode name through pymavlink's tables, "" when it has none."""
+        try:
+            class _Hb:
+                def get_type(self) -> str:
+                    return "HEARTBEAT"
+
+            hb = _Hb()
+            for name, value in fields.items():
+                setattr(hb, name, value or 0)
+            name = mavutil.mode_string_v10(hb)
+        except Exception:  # noqa: BLE001 - a name is a nicety
+            return ""
+        return "" if name.startswith("Mode(") else str(name)
+
+    def armed(self) -> bool | None:
+        hb = self.heartbeat
+        base = None if hb is None else hb.value.get("base_mode")
+        return None if base is None else bool(base & M.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    def failsafe_text(self, now_s: float) -> tuple[str, str]:
+        """(text, style) of the failsafe state."""
+        hb = self.heartbeat
+        if hb is None:
+            return DASH, ""
+        if now_s - hb.t_s > STALE_S:
+            return f"no HEARTBEAT for {now_s - hb.t_s:.1f} s", "bold red"
+        status = hb.value.get("system_status")
+        if self.is_pitchloop and hb.value.get("custom_mode") == Mode.FAILSAFE:
+            return "FAILSAFE" + (f": {self.failsafe_reason}" if self.failsafe_reason else ""), "bold red"
+        if status in (M.MAV_STATE_CRITICAL, M.MAV_STATE_EMERGENCY):
+            return f"system {_enum_name('MAV_STATE', status, 'MAV_STATE_')}", "bold red"
+        return "none", "green"
+
+    def value(self, name: str) -> Sample | None:
+        return self.named.get(name)
+
+    def clamping(self) -> tuple[str, str]:
+        """Whether K1/K2 are scheduled from (p, M) clamped to the design envelope, from p_psf and mach."""
+        p, mach = self.named.get("p_psf"), self.named.get("mach")
+        if (p is None or p.value is None) and (mach is None or mach.value is None):
+            return DASH, ""
+        reasons = []
+        for sample, (lo, hi), label, unit in ((p, ENVELOPE_P_PSF, "p", " psf"), (mach, ENVELOPE_MACH, "M", "")):
+            v = None if sample is None else sample.value
+            if v is None:
+                continue
+            if v < lo:
+                reasons.append(f"{label} < {lo:g}{unit}")
+            elif v > hi:
+                reasons.append(f"{label} > {hi:g}{unit}")
+        if reasons:
+            return "clamped: " + ", ".join(reasons), "bold yellow"
+        return "no (inside envelope)", "green"
+
+    def vehicle_streams(self) -> list[tuple[tuple[int, int, str], StreamStats]]:
+        return sorted(((k, s) for k, s in self.streams.items() if k[0] == self.vehicle_sysid),
+                      key=lambda item: (item[0][1], item[0][2]))
+
+
+def feed_all(state: MonitorState, messages: Iterable[tuple[Any, float]]) -> MonitorState:
+    """Feed (message, time) pairs; handy for tests and offline use."""
+    for msg, t in messages:
+        state.feed(msg, t)
+    return state
+
+
+# --- rendering ----------------------------------------------------------------------------------
+def _cell(sample: Sample | None, fmt, now_s: float) -> Text:
+    if sample is None:
+        return Text(DASH, style="dim")
+    s = fmt(sample.value)
+    return Text(s, style="dim" if s == DASH or now_s - sample.t_s > STALE_S else "bold")
+
+
+def _diff(a: Sample | None, b: Sample | None) -> float | None:
+    if a is None or b is None or a.value is None or b.value is None:
+        return None
+    return a.value - b.value
+
+
+def sparkline(values: list[float | None]) -> str:
+    """Unicode blocks from the minimum to the maximum of the values; " " where there is none."""
+    finite = [v for v in values if v is not None]
+    if not finite:
+        return ""
+    lo, hi = min(finite), max(finite)
+    span = hi - lo
+    out = []
+    for v in values:
+        if v is None:
+            out.append(" ")
+        elif span <= 1e-12:
+            out.append(SPARK_BLOCKS[len(SPARK_BLOCKS) // 2])
+        else:
+            out.append(SPARK_BLOCKS[min(len(SPARK_BLOCKS) - 1, int((v - lo) / span * len(SPARK_BLOCKS)))])
+    return "".join(out)
+
+
+def trend_bins(state: MonitorState, now_s: float, width: int = TREND_WIDTH) -> list[float | None]:
+    """Mean tracking error per bin over the last ``trend_window_s``, oldest first."""
+    sums, counts = [0.0] * width, [0] * width
+    t0 = now_s - state.trend_window_s
+    for t, err in state.trend:
+        k = int((t - t0) / state.trend_window_s * width)
+        if 0 <= k < width:
+            sums[k] += err
+            counts[k] += 1
+        elif k == width:
+            sums[-1] += err
+            counts[-1] += 1
+    return [s / c if c else None for s, c in zip(sums, counts, strict=True)]
+
+
+def _mode_panel(state: MonitorState, now_s: float) -> Panel:
+    hb = state.heartbeat
+    t = Table.grid(padding=(0, 1))
+    t.add_column(style="cyan", no_wrap=True)
+    t.add_column()
+    mode = state.mode_text()
+    mode_style = {"ENGAGED": "bold green", "STANDBY": "bold", "FAILSAFE": "bold white on red"}.get(mode, "bold")
+    t.add_row("mode", Text(mode, style=mode_style if mode != DASH else "dim"))
+    armed = state.armed()
+    t.add_row("armed", Text(DASH if armed is None else ("ARMED" if armed else "disarmed"),
+                            style="bold green" if armed else "dim"))
+    t.add_row("failsafe", Text(*state.failsafe_text(now_s)))
+    status = None if hb is None else hb.value.get("system_status")
+    t.add_row("system_status", Text(_enum_name("MAV_STATE", status, "MAV_STATE_")))
+    t.add_row("sensors", _sensors_text(state, now_s))
+    if hb is not None:
+        kind = _enum_name("MAV_TYPE", hb.value.get("type"), "MAV_TYPE_")
+        ap = _enum_name("MAV_AUTOPILOT", hb.value.get("autopilot"), "MAV_AUTOPILOT_")
+        who = f"{state.vehicle_sysid}/{state.vehicle_compid} {kind}, {ap}" + (" (pitchloop)" if state.is_pitchloop
+                                                                             else "")
+    else:
+        who = DASH if state.wanted_sysid is None else f"{state.wanted_sysid} (waiting for its HEARTBEAT)"
+    t.add_row("vehicle", Text(who))
+    age = None if state.last_vehicle_s is None else now_s - state.last_vehicle_s
+    hb_age = None if hb is None else now_s - hb.t_s
+    t.add_row("last message", Text(fmt_age(age), style="bold red" if age is not None and age > STALE_S else ""))
+    t.add_row("last HEARTBEAT", Text(fmt_age(hb_age), style="bold red" if hb_age is not None and hb_age > STALE_S
+                                     else ""))
+    return Panel(t, title="vehicle", border_style="blue")
+
+
+def _sensors_text(state: MonitorState, now_s: float) -> Text:
+    s = state.sys_status
+    if s is None:
+        return Text(DASH, style="dim")
+    f = s.value
+    present, enabled, health = (f.get("onboard_control_sensors_present"), f.get("onboard_control_sensors_enabled"),
+                                f.get("onboard_control_sensors_health"))
+    if present is None or health is None:
+        return Text(DASH, style="dim")
+    bad = present & (enabled if enabled is not None else present) & ~health
+    if not bad:
+        text = Text("all healthy", style="green")
+    else:
+        names = [_enum_name("MAV_SYS_STATUS_SENSOR", 1 << i, "MAV_SYS_STATUS_SENSOR_") for i in range(32)
+                 if bad & (1 << i)]
+        text = Text("unhealthy: " + ", ".join(names), style="bold red")
+    drop = f.get("drop_rate_comm")
+    if drop:
+        text.append(f"  comm drop {drop / 100:.2f} %", style="yellow")
+    return text
+
+
+def _air_panel(state: MonitorState, now_s: float) -> Panel:
+    t = Table.grid(padding=(0, 1))
+    t.add_column(style="cyan", no_wrap=True)
+    t.add_column(justify="right", no_wrap=True)
+    t.add_column(style="dim")
+    t.add_row("p (dynamic)", _cell(state.value("p_psf"), lambda v: fmt_num(v, 1), now_s), "psf")
+    t.add_row("Mach", _cell(state.value("mach"), lambda v: fmt_num(v, 3), now_s), "")
+    t.add_row("K1", _cell(state.value("K1"), fmt_num, now_s), "")
+    t.add_row("K2", _cell(state.value("K2"), fmt_num, now_s), "")
+    t.add_row("airspeed", _cell(state.airspeed, lambda v: fmt_num(v, 1), now_s), "m/s")
+    t.add_row("altitude", _cell(state.alt, lambda v: fmt_num(v, 0), now_s), "m")
+    notes = Table.grid(padding=(0, 1))
+    notes.add_column(style="cyan", no_wrap=True)
+    notes.add_column()
+    text, style = state.clamping()
+    notes.add_row("gains clamped", Text(text, style=style or "dim"))
+    notes.add_row("envelope", Text(f"p {ENVELOPE_P_PSF[0]:g}..{ENVELOPE_P_PSF[1]:g} psf, "
+                                   f"M {ENVELOPE_MACH[0]:g}..{ENVELOPE_MACH[1]:g}", style="dim"))
+    return Panel(Group(t, notes), title="air data and gains", border_style="blue")
+
+
+def _loop_panel(state: MonitorState, now_s: float) -> Panel:
+    t = Table(box=None, padding=(0, 1), show_edge=False)
+    t.add_column("", style="cyan", no_wrap=True)
+    t.add_column("measured", justify="right")
+    t.add_column("command", justify="right")
+    t.add_column("error", justify="right")
+    pitch_err, q_err = _diff(state.pitch, state.pitch_cmd), _diff(state.q, state.rate_cmd)
+    t.add_row(Text("pitch [deg]"), _cell(state.pitch, fmt_deg, now_s), _cell(state.pitch_cmd, fmt_deg, now_s),
+              Text(fmt_deg(pitch_err), style="dim" if pitch_err is None else "bold"))
+    t.add_row(Text("q [deg/s]"), _cell(state.q, fmt_deg, now_s), _cell(state.rate_cmd, fmt_deg, now_s),
+              Text(fmt_deg(q_err), style="dim" if q_err is None else "bold"))
+    t.add_row("")
+    t.add_row(Text("sigma"), _cell(state.value("sigma"), fmt_num, now_s), "", "")
+    t.add_row(Text("u_func [deg]"), _cell(state.value("u_func"), fmt_deg, now_s), "", "")
+    t.add_row(Text("u_dyn [deg]"), _cell(state.value("u_dyn"), fmt_deg, now_s), "", "")
+    t.add_row(Text("servo [deg]"), _cell(state.servo_cmd, fmt_deg, now_s),
+              _cell(state.servo_pwm, lambda v: DASH if v is None else f"{v} us", now_s), "")
+    extra = [(n, s) for n, s in sorted(state.named.items()) if n not in PITCHLOOP_NAMES]
+    for name, sample in extra[:8]:
+        t.add_row(Text(name), _cell(sample, fmt_num, now_s), "", "")
+    return Panel(t, title="pitch loop", border_style="blue")
+
+
+def _messages_panel(state: MonitorState, now_s: float) -> Panel:
+    t = Table(box=None, padding=(0, 1), show_edge=False)
+    streams = state.vehicle_streams()
+    several = len({k[1] for k, _ in streams}) > 1
+    t.add_column("message", no_wrap=True)
+    t.add_column("count", justify="right")
+    t.add_column("Hz", justify="right")
+    t.add_column("lost", justify="right")
+    t.add_column("loss", justify="right")
+    total_count = total_lost = 0
+    for (_sys, comp, kind), s in streams[:20]:
+        rate = s.rate_hz(now_s, state.rate_window_s)
+        loss = s.lost / (s.count + s.lost) if s.count + s.lost else 0.0
+        label = f"{kind} ({comp})" if several else kind
+        t.add_row(Text(label), str(s.count), DASH if rate is None else f"{rate:.1f}", str(s.lost),
+                  Text(f"{100 * loss:.1f}%", style="yellow" if s.lost else "dim"))
+    for _key, s in streams:
+        total_count += s.count
+        total_lost += s.lost
+    if not streams:
+        t.add_row(Text(DASH, style="dim"), "", "", "", "")
+    else:
+        loss = total_lost / (total_count + total_lost) if total_count + total_lost else 0.0
+        t.add_row(Text("all", style="bold"), str(total_count), "", str(total_lost), f"{100 * loss:.1f}%")
+    notes = []
+    if state.other_systems:
+        notes.append("other systems: " + ", ".join(f"{sysid} ({n})" for sysid, n in sorted(state.other_systems.items())
+                                                  [:6]))
+    if state.bad_data:
+        notes.append(f"undecodable: {state.bad_data}")
+    body: RenderableType = t if not notes else Group(t, Text("; ".join(notes), style="dim"))
+    return Panel(body, title=f"messages (rates over {state.rate_window_s:g} s)", border_style="blue")
+
+
+def _trend_panel(state: MonitorState, now_s: float) -> Panel:
+    bins = trend_bins(state, now_s)
+    finite = [v for v in bins if v is not None]
+    if not finite:
+        body = Text(DASH, style="dim")
+    else:
+        body = Text()
+        body.append(f"{math.degrees(min(finite)):+6.2f} ", style="dim")
+        body.append(sparkline(bins), style="magenta")
+        body.append(f" {math.degrees(max(finite)):+6.2f} deg", style="dim")
+        errs = [e for _, e in state.trend]
+        rms = math.sqrt(sum(e * e for e in errs) / len(errs))
+        body.append(f"   RMS {math.degrees(rms):.2f} deg", style="bold")
+    return Panel(body, title=f"tracking error pitch - command, last {state.trend_window_s:g} s", border_style="blue")
+
+
+def _status_panel(state: MonitorState, now_s: float) -> Panel:
+    if not state.statustext:
+        body: RenderableType = Text(DASH, style="dim")
+    else:
+        t = Table.grid(padding=(0, 1))
+        t.add_column(justify="right", style="dim", no_wrap=True)
+        t.add_column(no_wrap=True)
+        t.add_column()
+        for line in state.statustext:
+            style = SEVERITY_STYLE.get(line.severity, "")
+            t.add_row(f"-{max(0.0, now_s - line.t_s):.1f} s",
+                      Text(_enum_name("MAV_SEVERITY", line.severity, "MAV_SEVERITY_"), style=style),
+                      Text(line.text, style=style))
+        body = t
+    return Panel(body, title="STATUSTEXT", border_style="blue")
+
+
+class _Pair:
+    """Two panels side by side when there is room (>= 100 columns), else one above the other."""
+
+    def __init__(self, left: RenderableType, right: RenderableType, min_width: int = 100) -> None:
+        self.left, self.right, self.min_width = left, right, min_width
+
+    def __rich_console__(self, console: Console, options: ConsoleOptions) -> RenderResult:
+        if options.max_width < self.min_width:
+            yield self.left
+            yield self.right
+            return
+        grid = Table.grid(expand=True)
+        grid.add_column(ratio=1)
+        grid.add_column(ratio=1)
+        grid.add_row(self.left, self.right)
+        yield grid
+
+
+def render(state: MonitorState, now_s: float, title: str = "") -> RenderableType:
+    """The dashboard for ``state`` at time ``now_s`` (the clock ``feed`` was given)."""
+    header = Text("pitchloop monitor", style="bold")
+    if title:
+        header.append(f"  {title}", style="dim")
+    if state.errors:
+        header.append(f"  ({state.errors} messages could not be read)", style="yellow")
+    parts: list[RenderableType] = [header]
+    parts += [Text(note, style="yellow") for note in state.notes]
+    return Group(*parts,
+                 _Pair(_mode_panel(state, now_s), _air_panel(state, now_s)),
+                 _Pair(_loop_panel(state, now_s), _messages_panel(state, now_s)),
+                 _trend_panel(state, now_s),
+                 _status_panel(state, now_s))
+
+
+# --- the shell: sources, the live loop, the command ---------------------------------------------
+def is_log_path(url: str) -> bool:
+    return url.lower().endswith((".tlog", ".mavlink", ".raw")) or os.path.isfile(url)
+
+
+class LiveSource:
+    """A UDP, TCP or serial link; the clock is the monotonic wall clock."""
+
+    finished = False
+
+    def __init__(self, url: str) -> None:
+        self.link = Link(url, GCS_SYSTEM_ID, GCS_COMPONENT_ID, name="monitor")
+        self._next_heartbeat = 0.0
+
+    def clock(self) -> float:
+        return time.monotonic()
+
+    def poll(self, timeout_s: float) -> list[tuple[Any, float]]:
+        now = time.monotonic()
+        if now >= self._next_heartbeat:
+            # A ground station's heartbeat: a vehicle on ``udpin`` only answers peers it has heard.
+            with contextlib.suppress(OSError):
+                self.link.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
+            self._next_heartbeat = now + 1.0
+        self.link.wait(timeout_s)
+        t = time.monotonic()
+        return [(m, t) for m in self.link.recv_all()]
+
+    def close(self) -> None:
+        self.link.close()
+
+
+def _tlog_messages(path: str, summaries: list) -> Iterator[tuple[Any, float]]:
+    """(message, recorded Unix time) from a tlog, in file order.
+
+    ``tools.tlog.iter_records`` (streaming, CRC-checked, reports damage into ``summaries``)
+    when it is there, else pymavlink's own log reader through ``Link``.
+    """
+    try:
+        from tools.tlog import iter_records
+    except ImportError:
+        iter_records = None
+    if iter_records is not None:
+        for t, m in iter_records(path, summary_out=summaries):
+            yield m, t
+        return
+    link = Link(path, GCS_SYSTEM_ID, GCS_COMPONENT_ID, name="tlog")
+    try:
+        while True:
+            batch = link.recv_all(256)
+            if not batch:
+                return
+            for m in batch:
+                t = _finite(getattr(m, "_timestamp", None))
+                yield m, (0.0 if t is None else t)
+    finally:
+        link.close()
+
+
+class TlogSource:
+    """A tlog played at its recorded pace (times ``speed``); the clock is the recorded time."""
+
+    def __init__(self, path: str, speed: float = 1.0) -> None:
+        if not os.path.isfile(path):
+            raise OSError(f"{path}: no such tlog")
+        if os.path.getsize(path) == 0:
+            raise ValueError(f"{path}: the tlog is empty")
+        self.speed = max(float(speed), 1e-6)
+        self._summaries: list = []
+        self._it = iter(_tlog_messages(path, self._summaries))
+        self._next: tuple[Any, float] | None = next(self._it, None)
+        self.finished = self._next is None
+        self._t0_rec = self._next[1] if self._next is not None else 0.0
+        self._t0_wall = time.monotonic()
+        self._t_rec = self._t0_rec
+
+    def clock(self) -> float:
+        """Recorded time now: it runs at ``speed`` x the wall clock and stops at the end of the log."""
+        if self.finished:
+            return self._t_rec
+        return self._t0_rec + (time.monotonic() - self._t0_wall) * self.speed
+
+    def elapsed_s(self) -> float:
+        """Recorded time since the first record."""
+        return self._t_rec - self._t0_rec
+
+    def poll(self, timeout_s: float) -> list[tuple[Any, float]]:
+        out: list[tuple[Any, float]] = []
+        deadline = time.monotonic() + max(timeout_s, 0.0)
+        while self._next is not None:
+            msg, t_rec = self._next
+            now_rec = self.clock()
+            if t_rec > now_rec:
+                if out:
+                    return out
+                wait = (t_rec - now_rec) / self.speed
+                left = deadline - time.monotonic()
+                if left <= 0.0:
+                    return out
+                time.sleep(min(wait, left))
+                continue
+            out.append((msg, max(t_rec, self._t_rec)))  # recorded time never runs backwards here
+            self._t_rec = max(t_rec, self._t_rec)
+            self._next = next(self._it, None)
+            if len(out) >= 1000:
+                return out
+        self.finished = True
+        return out
+
+    def problems(self) -> list[str]:
+        """What the tlog reader found wrong with the file (complete once the file has ended)."""
+        out: list[str] = []
+        for summary in self._summaries:
+            out.extend(getattr(summary, "problems", list)())
+        return out
+
+    def close(self) -> None:
+        close = getattr(self._it, "close", None)
+        if close is not None:
+            close()
+
+
+def run_monitor(url: str, sysid: int | None = None, refresh_hz: float = 4.0, duration_s: float | None = None,
+                console: Console | None = None, speed: float = 1.0) -> MonitorState:
+    """Watch ``url`` until ``duration_s`` passes, the log ends, or Ctrl-C; returns the final state.
+
+    On a terminal the dashboard is redrawn ``refresh_hz`` times a second with ``rich.live.Live``;
+    otherwise (headless) it is printed once, at the end.
+    """
+    console = console or Console()
+    source: LiveSource | TlogSource = TlogSource(url, speed) if is_log_path(url) else LiveSource(url)
+    state = MonitorState(sysid)
+    period = 1.0 / max(refresh_hz, 0.1)
+    start = time.monotonic()
+    title = f"{url}  (Ctrl-C to quit)"
+
+    def done() -> bool:
+        return source.finished or (duration_s is not None and time.monotonic() - start >= duration_s)
+
+    def pump(until_wall: float) -> None:
+        while not done():
+            left = until_wall - time.monotonic()
+            if duration_s is not None:
+                left = min(left, start + duration_s - time.monotonic())
+            for msg, t in source.poll(max(0.0, min(left, period))):
+                state.feed(msg, t)
+            if time.monotonic() >= until_wall:
+                return
+
+    def screen(final: bool = False) -> RenderableType:
+        if isinstance(source, TlogSource) and source.finished:
+            state.notes = [f"end of tlog at {source.elapsed_s():.1f} s", *source.problems()]
+        return render(state, source.clock(), url if final else title)
+
+    try:
+        if console.is_terminal:
+            from rich.live import Live
+
+            with Live(screen(), console=console, auto_refresh=False, redirect_stdout=False,
+                      redirect_stderr=False) as live:
+                try:
+                    while not done():
+                        pump(time.monotonic() + period)
+                        live.update(screen(), refresh=True)
+                except KeyboardInterrupt:
+                    pass
+                live.update(screen(final=True), refresh=True)
+        else:
+            try:
+                while not done():
+                    pump(time.monotonic() + period)
+            except KeyboardInterrupt:
+                pass
+            console.print(screen(final=True))
+    finally:
+        source.close()
+    return state
+
+
+def cmd_monitor(args: argparse.Namespace) -> int:
+    if args.refresh <= 0:
+        raise ValueError(f"--refresh must be > 0 Hz, got {args.refresh}")
+    previous = signal.getsignal(signal.SIGTERM)
+    # SIGTERM ends the monitor as Ctrl-C does: a clean exit with the last screen left in place.
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    try:
+        run_monitor(args.link, args.sysid, args.refresh, args.duration, speed=args.speed)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("monitor", help="live terminal dashboard of a vehicle on a MAVLink link or tlog")
+    p.add_argument("link", nargs="?", default=DEFAULT_LINK,
+                   help=f"pymavlink connection string, DEV,BAUD for a serial device, or a .tlog file "
+                        f"(default {DEFAULT_LINK})")
+    p.add_argument("--sysid", type=int, help="vehicle system id (default: the first vehicle HEARTBEAT)")
+    p.add_argument("--refresh", type=float, default=4.0, metavar="HZ", help="screen refresh rate (default 4)")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
+    p.add_argument("--speed", type=float, default=1.0, metavar="X",
+                   help="tlog only: play X times faster than recorded (default 1)")
+    p.set_defaults(func=cmd_monitor)
+
+
+if __name__ == "__main__":
+    from tools.cli import main
+
+    sys.exit(main(["monitor", *sys.argv[1:]]))
