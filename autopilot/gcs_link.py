@@ -551,6 +551,9 @@ class GroundStation:
         c = self.link.counters
         received = c.rx_messages + c.rx_bad
         drop_c_pct = int(round(10000 * c.rx_bad / received)) if received else 0
+        # No fence, but MAVProxy (like ArduPilot's own SYS_STATUS) reads a clear GEOFENCE health
+        # bit as a breach whether or not a fence is present: report the fence healthy.
+        health |= M.MAV_SYS_STATUS_GEOFENCE
         return M.MAVLink_sys_status_message(PRESENT_BITS, PRESENT_BITS, health, 0, 0xFFFF, -1, -1,
                                             drop_c_pct, min(c.rx_bad, 0xFFFF), 0, 0, 0, 0)
 

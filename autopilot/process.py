@@ -23,6 +23,7 @@ from autopilot.modes import Mode
 from autopilot.params import ParamTable, parse_overrides
 from autopilot.pitch_loop import CONTROLLERS, PitchLoop
 from autopilot.scenario import Scenario
+from autopilot.scheduler import clamped_notably
 from autopilot.sim_link import SIM_SYSTEM_ID, SensorFrameDecoder, send_actuator_frame
 from autopilot.tlog import TlogWriter
 from autopilot.vehicle import SetAttitudeTarget, SetMode, VehicleState
@@ -94,7 +95,7 @@ class FlightComputer:
         status = self.loop.status
         v.loop = status
         v.u_rad = float(command.u_rad)
-        clamped = bool(status.gains.p_clamped or status.gains.mach_clamped)
+        clamped = clamped_notably(status.gains)
         if clamped and not self._clamped:
             self.say("warning", f"air data outside envelope: p {status.air.p_psf:.0f} psf, "
                                 f"M {status.air.mach:.2f}; gains clamped")

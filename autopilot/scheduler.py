@@ -29,6 +29,8 @@ class ScheduledGains:
     mach: object
     p_clamped: object
     mach_clamped: object
+    p_in_psf: object
+    mach_in: object
 
 
 def fitted_gains(p_psf, mach) -> ScheduledGains:
@@ -37,7 +39,19 @@ def fitted_gains(p_psf, mach) -> ScheduledGains:
     m = ops.clip(mach, *ENVELOPE_MACH)
     K1 = 221.0 / (p - 80.0) + 1.821e-4 * p + 0.1394 / (1.1 - m) - 0.9151 * m + 0.1763  # (19)
     K2 = 57.05 / (p - 80.0) + 2.4181e-4 * p + 0.2333 / (1.1 - m) - 1.114 * m + 0.1695  # (20)
-    return ScheduledGains(K1, K2, p, m, p != p_psf, m != mach)
+    return ScheduledGains(K1, K2, p, m, p != p_psf, m != mach, p_psf, mach)
+
+
+REPORT_MARGIN_P_PSF = 2.0
+REPORT_MARGIN_MACH = 0.005
+"""Clamping smaller than this is float32 rounding at an envelope edge (points a and b sit on
+it), not worth a ground-station warning."""
+
+
+def clamped_notably(gains: ScheduledGains) -> bool:
+    """True when (p, M) had to move to the envelope by more than the report margins."""
+    return bool(abs(gains.p_psf - gains.p_in_psf) > REPORT_MARGIN_P_PSF
+                or abs(gains.mach - gains.mach_in) > REPORT_MARGIN_MACH)
 
 
 def model_gains(G: np.ndarray, H: np.ndarray) -> tuple[float, float]:

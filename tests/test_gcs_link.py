@@ -148,7 +148,9 @@ def test_heartbeat_follows_mode(rig, mode, status, armed):
     assert bool(hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED) == armed
     assert not hb.base_mode & M.MAV_MODE_FLAG_HIL_ENABLED
     st = rig.wait_for("SYS_STATUS")[0]
-    expected = gcs_link.PRESENT_BITS
+    # GEOFENCE is reported healthy though absent: MAVProxy calls a clear bit a fence breach.
+    expected = gcs_link.PRESENT_BITS | M.MAV_SYS_STATUS_GEOFENCE
+    assert not st.onboard_control_sensors_present & M.MAV_SYS_STATUS_GEOFENCE
     if mode == Mode.FAILSAFE:
         expected &= ~M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
     assert st.onboard_control_sensors_health == expected
