@@ -59,6 +59,12 @@ class Plant:
     """Linear plant at one flight point, stepped with a fixed dt for ``n_runs`` runs at once.
 
     ``x`` has shape (n_runs, 5). Inputs to ``step`` are floats or arrays of shape (n_runs,).
+
+    Two spellings of one update, row i of x <- Ad x + Bd u summed left to right
+    (x1..x5, then v, bias, gust): ``step`` on arrays, ``_run_one`` on Python floats
+    for a single run with float inputs. IEEE multiplies and adds in the same order give
+    the same bits (tests/test_world_fast_path.py checks it). On that path the state is
+    kept as five floats and ``x`` is built from them when it is read.
     """
 
     def __init__(self, point: FlightPoint, dt_s: float, n_runs: int = 1) -> None:
@@ -78,7 +84,31 @@ class Plant:
         self.Ad, self.Bd = zoh(self.Ac, self.Bc, dt)
         for arr in (self.Ac, self.Bc, self.Ad, self.Bd):
             arr.setflags(write=False)
+        # row i: Ad[i, 0..4], Bd[i, 0..2] as Python floats, for _run_one
+        self._rows = tuple(tuple(self.Ad[i].tolist()) + tuple(self.Bd[i].tolist()) for i in range(N_STATES))
+        self._theta_trim_rad = point.theta_trim_rad
         self.x = np.zeros((self._n_runs, N_STATES))
+
+    @property
+    def x(self) -> np.ndarray:
+        """Deviation state, shape (n_runs, 5)."""
+        if self._x is None:
+            # Built from the floats of the single-run path. Whoever holds it may change it in
+            # place, so from now on it, not the floats, is the state.
+            self._x = np.array([self._x_one])
+            self._x_one = None
+        return self._x
+
+    @x.setter
+    def x(self, value: np.ndarray) -> None:
+        self._x = value
+        self._x_one = None
+
+    def columns(self) -> tuple:
+        """The state as five values x1..x5: floats for a single run, else (n_runs,) column views."""
+        if self._n_runs == 1:
+            return self._x_one if self._x_one is not None else tuple(self._x[0].tolist())
+        return tuple(self.x.T)
 
     @property
     def point(self) -> FlightPoint:
@@ -95,7 +125,7 @@ class Plant:
     @property
     def theta_rad(self) -> np.ndarray:
         """Absolute pitch attitude, trim plus deviation [rad], shape (n_runs,)."""
-        return self._point.theta_trim_rad + self.x[:, 3]
+        return self._theta_trim_rad + self.x[:, 3]
 
     @property
     def q_rad_s(self) -> np.ndarray:
@@ -119,6 +149,9 @@ class Plant:
         fixed order. BLAS may pick different kernels (gemv vs gemm, FMA or not) for
         different n_runs; this form gives each run the same bits whatever n_runs is.
         """
+        if self._n_runs == 1 and _is_number(v_rad) and _is_number(bias_rad_s2) and _is_number(gust_ft_s):
+            self._run_one((float(v_rad),), bias_rad_s2, (float(gust_ft_s),))
+            return self.x
         shape = (self._n_runs,)
         u = [
             np.broadcast_to(np.asarray(v_rad, dtype=np.float64), shape),
@@ -133,3 +166,53 @@ class Plant:
             acc = acc + u[k][:, None] * self.Bd[:, k]
         self.x = acc
         return acc
+
+    def run(self, v_rad, bias_rad_s2, gust_ft_s) -> list[tuple]:
+        """``step`` for each entry of ``v_rad`` and ``gust_ft_s`` in turn, the bias held.
+
+        Returns (theta [rad], q [rad/s]) after each step: floats for a single run whose
+        inputs are Python floats (``_run_one``), else (n_runs,) arrays.
+        """
+        if self._n_runs == 1 and _is_number(bias_rad_s2):
+            out = self._run_one(v_rad, bias_rad_s2, gust_ft_s)
+            if out is not None:
+                return out
+        out = []
+        for v, g in zip(v_rad, gust_ft_s, strict=True):
+            x = self.step(v, bias_rad_s2, g)
+            out.append((self._theta_trim_rad + x[:, 3], x[:, _Q]))
+        return out
+
+    def _run_one(self, v_rad, bias_rad_s2: float, gust_ft_s) -> list[tuple[float, float]] | None:
+        """``step`` for one run on Python floats, each sum in the order ``step`` uses.
+
+        Returns None, the state untouched, if a v or gust is not a Python float.
+        """
+        (a00, a01, a02, a03, a04, b00, b01, b02), (a10, a11, a12, a13, a14, b10, b11, b12), \
+            (a20, a21, a22, a23, a24, b20, b21, b22), (a30, a31, a32, a33, a34, b30, b31, b32), \
+            (a40, a41, a42, a43, a44, b40, b41, b42) = self._rows
+        x0, x1, x2, x3, x4 = self.columns()
+        bias = float(bias_rad_s2)
+        # the bias terms bias * Bd[i, 1], the same products each step
+        c0, c1, c2, c3, c4 = bias * b01, bias * b11, bias * b21, bias * b31, bias * b41
+        trim = self._theta_trim_rad
+        out = []
+        append = out.append
+        for v, g in zip(v_rad, gust_ft_s, strict=True):
+            if type(v) is not float or type(g) is not float:
+                return None
+            y0 = x0 * a00 + x1 * a01 + x2 * a02 + x3 * a03 + x4 * a04 + v * b00 + c0 + g * b02
+            y1 = x0 * a10 + x1 * a11 + x2 * a12 + x3 * a13 + x4 * a14 + v * b10 + c1 + g * b12
+            y2 = x0 * a20 + x1 * a21 + x2 * a22 + x3 * a23 + x4 * a24 + v * b20 + c2 + g * b22
+            y3 = x0 * a30 + x1 * a31 + x2 * a32 + x3 * a33 + x4 * a34 + v * b30 + c3 + g * b32
+            x4 = x0 * a40 + x1 * a41 + x2 * a42 + x3 * a43 + x4 * a44 + v * b40 + c4 + g * b42
+            x0, x1, x2, x3 = y0, y1, y2, y3
+            append((trim + x3, x4))
+        self._x = None
+        self._x_one = (x0, x1, x2, x3, x4)
+        return out
+
+
+def _is_number(value) -> bool:
+    """A Python int or float (numpy float64 included), which ``_run_one`` takes as a float."""
+    return isinstance(value, (float, int))

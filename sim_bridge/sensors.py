@@ -12,11 +12,17 @@ Noise profiles:
 - ``bounded``: the design bounds of section III: |theta error| <= 0.1 deg,
   |q error| <= 0.02 rad/s, uniform.
 - ``none``.
+
+For a single run the history holds Python floats and ``measure`` computes on floats
+(the atmosphere and air-data maths are written once, for floats and arrays, through
+``autopilot.ops``), then rounds all float32 fields in one numpy call: the same IEEE
+operations as the array path, so the same bits, at a fraction of numpy's per-call cost.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 
 import numpy as np
 
@@ -35,6 +41,8 @@ GM_TAU_S = 2.0
 Q_WHITE_SIGMA_RAD_S = units.deg_to_rad(0.1)
 BOUNDED_THETA_RAD = units.deg_to_rad(0.1)
 BOUNDED_Q_RAD_S = 0.02
+_GM_PHI = math.exp(-FRAME_PERIOD_S / GM_TAU_S)  # Gauss-Markov decay over one frame
+_GM_DRIVE = GM_SIGMA_RAD * math.sqrt(1.0 - _GM_PHI * _GM_PHI)  # its white-noise gain (stationary sigma)
 
 
 class Sensors:
@@ -51,64 +59,142 @@ class Sensors:
                   require_in_range("q_delay_s", q_delay_s, 0.0, 0.5, "s"))
         self._delay_samples = [d * HISTORY_RATE_HZ for d in delays]
         self._depth = int(math.ceil(max(self._delay_samples))) + 2
+        # interpolation taps (i0, frac) of theta and q, by history length
+        self._taps = [((0, 0.0), (0, 0.0))] + [tuple(self._tap(length, d) for d in self._delay_samples)
+                               for length in range(1, self._depth + 1)]
         self.reset()
+
+    @staticmethod
+    def _tap(length: int, delay_samples: float) -> tuple[int, float]:
+        """Where the sample ``delay_samples`` before the newest of ``length`` lies: (index, fraction)."""
+        pos = max(length - 1 - delay_samples, 0.0)
+        i0 = int(math.floor(pos))
+        return i0, pos - i0
 
     def reset(self) -> None:
         self._rng = np.random.default_rng(self.seed)
-        self._history: list[tuple[np.ndarray, np.ndarray]] = []
+        self._history: deque[tuple] = deque(maxlen=self._depth)
         self._gm = None
 
-    def record(self, theta_rad: np.ndarray, q_rad_s: np.ndarray) -> None:
-        """Append one 512 Hz sample of the true pitch and pitch rate."""
-        self._history.append((theta_rad.copy(), q_rad_s.copy()))
-        if len(self._history) > self._depth:
-            del self._history[0]
+    def record(self, theta_rad, q_rad_s) -> None:
+        """Append one 512 Hz sample of the true pitch and pitch rate (arrays, or floats for one run)."""
+        self._history.append((self._stored(theta_rad), self._stored(q_rad_s)))
 
-    def _delayed(self, which: int, delay_samples: float) -> np.ndarray:
-        newest = len(self._history) - 1
-        pos = max(newest - delay_samples, 0.0)
-        i0 = int(math.floor(pos))
-        frac = pos - i0
-        a = self._history[i0][which]
-        if frac == 0.0:
-            return a
-        return a + frac * (self._history[i0 + 1][which] - a)
+    def record_many(self, samples: list[tuple]) -> None:
+        """``record`` each (theta, q) pair of ``samples`` in turn."""
+        if self.n_runs == 1:
+            for th, q in samples:
+                if type(th) is not float or type(q) is not float:
+                    break
+            else:  # all floats: nothing to copy
+                self._history.extend(samples)
+                return
+        for th, q in samples:
+            self.record(th, q)
 
-    def _noise(self) -> tuple[np.ndarray | float, np.ndarray | float]:
-        n = self.n_runs
+    def _stored(self, value):
+        """A history entry: a copy of an array; a float for one run (from a float64 array of one)."""
+        if not isinstance(value, np.ndarray):
+            return value
+        if self.n_runs == 1 and value.shape == (1,) and value.dtype == np.float64:
+            return float(value[0])
+        return value.copy()
+
+    def _delayed(self):
+        """(theta, q) delayed by their delays, interpolated linearly in the history."""
+        h = self._history
+        out = []
+        for which, (i0, frac) in enumerate(self._taps[len(h)]):
+            a = h[i0][which]
+            out.append(a if frac == 0.0 else a + frac * (h[i0 + 1][which] - a))
+        return out
+
+    def _noise(self, n: int | None) -> tuple[np.ndarray | float, np.ndarray | float]:
+        """This frame's (theta, q) errors: (n,) arrays, or floats for n None (the same draws)."""
         if self.noise == "paper-mc":
-            phi = math.exp(-FRAME_PERIOD_S / GM_TAU_S)
             w_theta = self._rng.standard_normal(n)
             w_q = self._rng.standard_normal(n)
             if self._gm is None:
                 self._gm = GM_SIGMA_RAD * w_theta
             else:
-                self._gm = phi * self._gm + GM_SIGMA_RAD * math.sqrt(1.0 - phi * phi) * w_theta
+                self._gm = _GM_PHI * self._gm + _GM_DRIVE * w_theta
             return self._gm, Q_WHITE_SIGMA_RAD_S * w_q
         if self.noise == "bounded":
             return (self._rng.uniform(-BOUNDED_THETA_RAD, BOUNDED_THETA_RAD, n),
                     self._rng.uniform(-BOUNDED_Q_RAD_S, BOUNDED_Q_RAD_S, n))
         return 0.0, 0.0
 
-    def measure(self, frame_index: int, altitude_ft: np.ndarray, airspeed_ft_s: np.ndarray,
-                climb_ft_s: np.ndarray) -> SensorFrame:
-        """The sensor frame of frame k (time k/64 s), from the history recorded so far."""
-        e_theta, e_q = self._noise()
-        theta = self._delayed(0, self._delay_samples[0]) + e_theta
-        q = self._delayed(1, self._delay_samples[1]) + e_q
+    @staticmethod
+    def _float_path(*values) -> tuple[float, ...] | None:
+        """(theta, q, altitude, airspeed, climb) as floats if one run's frame can take the float path.
+
+        Not for a NaN altitude: the atmosphere's ops.maximum/where differ from numpy's on NaN.
+        """
+        if not type(values[0]) is type(values[1]) is type(values[2]) is type(values[3]) is type(values[4]) is float:
+            values = _floats(values)
+        return values if values is not None and math.isfinite(values[2]) else None
+
+    def measure(self, frame_index: int, altitude_ft, airspeed_ft_s, climb_ft_s) -> SensorFrame:
+        """The sensor frame of frame k (time k/64 s), from the history recorded so far.
+
+        Inputs are (n_runs,) arrays (or floats for one run); every field but time_boot_ms
+        is an (n_runs,) array.
+        """
+        theta, q = self._delayed()
+        scalar = False
+        if self.n_runs == 1:
+            values = self._float_path(theta, q, altitude_ft, airspeed_ft_s, climb_ft_s)
+            scalar = values is not None
+            if scalar:
+                theta, q, altitude_ft, airspeed_ft_s, climb_ft_s = values
+            else:  # the array path, on (1,) arrays
+                theta, q, altitude_ft, airspeed_ft_s, climb_ft_s = (
+                    v if isinstance(v, np.ndarray) else np.full(1, v)
+                    for v in (theta, q, altitude_ft, airspeed_ft_s, climb_ft_s))
+        e_theta, e_q = self._noise(None if scalar else self.n_runs)
+        theta = theta + e_theta
+        q = q + e_q
         alt_m = units.ft_to_m(altitude_ft)
         t_k = temperature_k(alt_m)
         ps_pa = static_pressure_pa(alt_m)
         v_m_s = units.ft_s_to_m_s(airspeed_ft_s)
         mach = v_m_s / speed_of_sound_m_s(t_k)
+        wire = (theta, q, units.pa_to_hpa(ps_pa), units.pa_to_hpa(impact_pressure_pa(ps_pa, mach)), v_m_s, alt_m,
+                units.ft_s_to_m_s(climb_ft_s))
+        t_cdegc = units.k_to_cdegc(t_k)
+        if scalar:
+            # float32 rounding of all seven values in one call; each row is a (1,) array
+            wire = np.array(wire, dtype=np.float32).astype(np.float64).reshape(len(wire), 1)
+            temperature = (np.array([round(t_cdegc)], dtype=np.int64) if abs(t_cdegc) < 2.0**62
+                           else np.round(np.full(1, t_cdegc)).astype(np.int64))
+        else:
+            wire = [to_float32(v) for v in wire]
+            temperature = np.round(t_cdegc).astype(np.int64)
+        pitch, pitchspeed, press_abs, press_diff, airspeed, alt, climb = wire
         return SensorFrame(
             time_boot_ms=frame_time_ms(frame_index),
-            pitch_rad=to_float32(theta),
-            pitchspeed_rad_s=to_float32(q),
-            press_abs_hpa=to_float32(units.pa_to_hpa(ps_pa)),
-            press_diff_hpa=to_float32(units.pa_to_hpa(impact_pressure_pa(ps_pa, mach))),
-            temperature_cdegc=np.round(units.k_to_cdegc(t_k)).astype(np.int64),
-            airspeed_m_s=to_float32(v_m_s),
-            alt_m=to_float32(alt_m),
-            climb_m_s=to_float32(units.ft_s_to_m_s(climb_ft_s)),
+            pitch_rad=pitch,
+            pitchspeed_rad_s=pitchspeed,
+            press_abs_hpa=press_abs,
+            press_diff_hpa=press_diff,
+            temperature_cdegc=temperature,
+            airspeed_m_s=airspeed,
+            alt_m=alt,
+            climb_m_s=climb,
         )
+
+
+def _floats(values) -> tuple[float, ...] | None:
+    """``values`` as Python floats if each is a number or a float64 array of one element, else None."""
+    out = []
+    for v in values:
+        if isinstance(v, np.ndarray):
+            if v.shape != (1,) or v.dtype != np.float64:
+                return None
+            v = float(v[0])
+        elif isinstance(v, (float, int)):
+            v = float(v)
+        else:
+            return None
+        out.append(v)
+    return tuple(out)

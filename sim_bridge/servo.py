@@ -8,9 +8,19 @@ A chain of effects applied at every 512 Hz input sample, in this order:
 3. move: unless stopped, v moves one step of 0.2 deg (0.0035 rad) in direction d;
 4. saturation: |v| stays within the travel of 0.446 rad (whole steps: 127 steps, 0.4445 rad).
 v is kept as an integer step count so it never drifts off the step grid.
+
+``sample`` applies one sample to every run (numpy, any n_runs). ``run`` applies a
+frame's worth of samples; for one run with Python-float commands it steps the same
+chain on Python ints in a tight loop (``_run_one``), which gives the same steps,
+directions, stops and reversal counts as ``sample``: the logic is integer, and the
+only float operations (u - steps*step, compared with half a step) are the same IEEE
+operations on both paths. A NaN command takes the numpy path, whose (odd) handling
+of it is kept as it is.
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -59,3 +69,42 @@ class StepperServo:
         self.stop_left = np.where(moving, 0, self.stop_left - 1)
         self.steps = np.clip(self.steps + np.where(moving, d, 0), -self.max_steps, self.max_steps)  # 3, 4
         return self.v_rad
+
+    def run(self, u_rad: Sequence[float] | np.ndarray) -> list[float] | np.ndarray:
+        """Apply successive 512 Hz samples and return v [rad] after each.
+
+        ``u_rad`` is a list of floats for a single run (returns a list of floats) or an
+        array of shape (samples, n_runs) (returns an array of that shape).
+        """
+        if isinstance(u_rad, np.ndarray) or self.n_runs != 1:
+            return np.stack([self.sample(u) for u in u_rad])
+        v = self._run_one(u_rad)
+        if v is None:  # a NaN or non-float command, or a state _run_one does not model: the numpy path
+            v = [float(self.sample(u)[0]) for u in u_rad]
+        return v
+
+    def _run_one(self, u_rad: Sequence[float]) -> list[float] | None:
+        """``sample`` for one run on Python numbers, effect by effect in the same order (1-4)."""
+        top, step, stop_samples = self.max_steps, self.step_rad, self.stop_samples
+        steps, last, stop_left = self.steps.item(), self.last_direction.item(), self.stop_left.item()
+        if not (-top <= steps <= top and -1 <= last <= 1 and stop_left >= 0):
+            return None
+        half, reversals, v = 0.5 * step, 0, []
+        for u in u_rad:
+            if type(u) is not float or u != u:
+                return None  # nothing has been changed yet
+            gap = u - steps * step
+            d = 0 if abs(gap) < half else (1 if gap > 0.0 else -1)  # 1
+            if d != 0:
+                if d == -last:  # 2
+                    stop_left = stop_samples
+                    reversals += 1
+                last = d
+            if stop_left != 0:
+                stop_left -= 1
+            elif -top <= steps + d <= top:  # 3, 4 (steps is within the travel: clip = do not move)
+                steps += d
+            v.append(steps * step)
+        self.steps[0], self.last_direction[0], self.stop_left[0] = steps, last, stop_left
+        self.reversals[0] += reversals
+        return v

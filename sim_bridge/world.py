@@ -9,12 +9,13 @@ logged at each frame instant for analysis.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from autopilot.frames import FRAME_RATE_HZ, ActuatorCommand, SensorFrame, frame_time_ms, frame_time_us
+from autopilot.frames import FRAME_RATE_HZ, SERVO_LIMIT_RAD, ActuatorCommand, SensorFrame, frame_time_ms, frame_time_us
 from sim_bridge.disturbances import no_gust
 from sim_bridge.envelope import FlightPoint
 from sim_bridge.plant import Plant
@@ -26,27 +27,41 @@ SUBSTEPS = SERVO_RATE_HZ // FRAME_RATE_HZ
 
 @dataclass
 class TrueLog:
-    """True state at each frame instant, arrays grown frame by frame ((frames, runs))."""
+    """True state at each frame instant, one entry per frame.
+
+    An entry is an (n_runs,) array ((n_runs, 5) for x), or for a single run on the float
+    path a float (a 5-tuple for x); ``arrays`` stacks either kind the same way.
+    """
 
     time_s: list[float] = field(default_factory=list)
-    theta_rad: list[np.ndarray] = field(default_factory=list)
-    q_rad_s: list[np.ndarray] = field(default_factory=list)
-    x: list[np.ndarray] = field(default_factory=list)
-    v_rad: list[np.ndarray] = field(default_factory=list)
-    u_rad: list[np.ndarray] = field(default_factory=list)
+    theta_rad: list = field(default_factory=list)
+    q_rad_s: list = field(default_factory=list)
+    x: list = field(default_factory=list)
+    v_rad: list = field(default_factory=list)
+    u_rad: list = field(default_factory=list)
 
     def arrays(self) -> dict[str, np.ndarray]:
         """Stacked as (runs, frames) arrays (x as (runs, frames, 5)); u has one fewer frame at most."""
         out = {"time_s": np.asarray(self.time_s)}
         for name in ("theta_rad", "q_rad_s", "v_rad", "u_rad"):
             values = getattr(self, name)
-            out[name] = np.stack(values, axis=1) if values else np.zeros((0, 0))
-        out["x"] = np.stack(self.x, axis=1) if self.x else np.zeros((0, 0, 5))
+            out[name] = (np.stack([np.array(v, dtype=np.float64, ndmin=1) for v in values], axis=1) if values
+                         else np.zeros((0, 0)))
+        out["x"] = (np.stack([np.array(v, dtype=np.float64, ndmin=2) for v in self.x], axis=1) if self.x
+                    else np.zeros((0, 0, 5)))
         return out
 
 
 class SimWorld:
-    """Plant, stepper servo, sensors and disturbances for ``n_runs`` parallel runs."""
+    """Plant, stepper servo, sensors and disturbances for ``n_runs`` parallel runs.
+
+    A single run with finite commands runs on Python floats: ``StepperServo.run``,
+    ``Plant.run`` and ``Sensors.measure`` each take their float path, which does the
+    same IEEE operations in the same order as the array path and so gives the same bits,
+    without numpy's per-call overhead (tens of microseconds per frame, not a millisecond).
+    Within a frame the gust is evaluated at the substep times before the servo and the
+    plant are stepped (the servo does not depend on the plant).
+    """
 
     def __init__(self, point: FlightPoint, n_runs: int = 1, noise: str = "paper-mc", seed: int = 0,
                  bias_rad_s2: float = 0.0, gust: Callable[[float], float] = no_gust,
@@ -60,23 +75,32 @@ class SimWorld:
         self.sensors = Sensors(n_runs, noise, seed)
         self.frame_index = 0
         self.log = TrueLog()
+        self._trim: tuple = ()
         if x0 is not None:
             self.plant.reset(x0)
-        self._prev_x3 = self.plant.x[:, 2].copy()
+        self._prev_x3 = self._x3()
         self._climb_ft_s = np.zeros(n_runs)
-        self.sensors.record(self.plant.theta_rad, self.plant.q_rad_s)
-        self._log_frame()
+        theta, q = self.plant.theta_rad, self.plant.q_rad_s
+        self.sensors.record(theta, q)
+        self._log_frame(theta.copy(), q.copy(), self.servo.v_rad)
 
     @property
     def time_s(self) -> float:
         return frame_time_us(self.frame_index) / 1e6
 
-    def _log_frame(self) -> None:
-        self.log.time_s.append(self.time_s)
-        self.log.theta_rad.append(self.plant.theta_rad.copy())
-        self.log.q_rad_s.append(self.plant.q_rad_s.copy())
-        self.log.x.append(self.plant.x.copy())
-        self.log.v_rad.append(self.servo.v_rad)
+    def _x3(self):
+        """Height deviation x3 [ft]: a float for one run, else a copy of the (n_runs,) column."""
+        x3 = self.plant.columns()[2]
+        return x3 if self.n_runs == 1 else x3.copy()
+
+    def _log_frame(self, theta, q, v) -> None:
+        """Log the frame instant; ``theta``, ``q``, ``v`` are floats or arrays the log may keep."""
+        log = self.log
+        log.time_s.append(self.time_s)
+        log.theta_rad.append(theta)
+        log.q_rad_s.append(q)
+        log.x.append(self.plant.columns() if self.n_runs == 1 else self.plant.x.copy())
+        log.v_rad.append(v)
 
     def sensor_frame_time_ms(self) -> int:
         """time_boot_ms of the current frame, as its sensor frame carries it."""
@@ -84,27 +108,80 @@ class SimWorld:
 
     def sensor_frame(self) -> SensorFrame:
         """Measurements of the current frame."""
-        x = self.plant.x
+        if not self._trim or self._trim[0] is not self.point:
+            self._trim = (self.point, self.point.altitude_ft, self.point.airspeed_ft_s)
+        _, altitude_ft, airspeed_ft_s = self._trim
+        x = self.plant.columns()
         return self.sensors.measure(
             self.frame_index,
-            altitude_ft=self.point.altitude_ft + x[:, 2],
-            airspeed_ft_s=self.point.airspeed_ft_s + x[:, 0],
+            altitude_ft=altitude_ft + x[2],
+            airspeed_ft_s=airspeed_ft_s + x[0],
             climb_ft_s=self._climb_ft_s,
         )
 
+    def _command(self, command: ActuatorCommand) -> tuple:
+        """(u, du/dt): two floats (one run, finite values) or two (n_runs,) float64 arrays."""
+        if self.n_runs == 1:
+            u0, du = _finite_float(command.u_rad), _finite_float(command.du_rad_s)
+            if u0 is not None and du is not None:
+                return u0, du
+        shape = (self.n_runs,)
+        return (np.broadcast_to(np.asarray(command.u_rad, dtype=float), shape),
+                np.broadcast_to(np.asarray(command.du_rad_s, dtype=float), shape))
+
     def advance(self, command: ActuatorCommand) -> None:
         """Apply the frame's command (floats or per-run arrays) for 1/64 s and step to the next frame."""
-        u0 = np.broadcast_to(np.asarray(command.u_rad, dtype=float), (self.n_runs,))
-        du = np.broadcast_to(np.asarray(command.du_rad_s, dtype=float), (self.n_runs,))
-        cmd = ActuatorCommand(u0, du)
-        self.log.u_rad.append(u0.copy())
+        u0, du = self._command(command)
         t0 = self.time_s
-        for j in range(SUBSTEPS):
-            v = self.servo.sample(cmd.at(j / SERVO_RATE_HZ))
-            self.plant.step(v, self.bias_rad_s2, self.gust(t0 + j / SERVO_RATE_HZ))
-            self.sensors.record(self.plant.theta_rad, self.plant.q_rad_s)
-        x3 = self.plant.x[:, 2]
+        if type(u0) is float:
+            self.log.u_rad.append(u0)
+            u = _servo_inputs(u0, du)
+        else:
+            self.log.u_rad.append(u0.copy())
+            u = ActuatorCommand(u0, du).at(_TAUS[:, None])  # (substeps, n_runs)
+        v = self.servo.run(u)
+        gust = _NO_GUST if self.gust is no_gust else [self.gust(t0 + tau) for tau in _TAU_LIST]
+        pitch = self.plant.run(v, self.bias_rad_s2, gust)
+        self.sensors.record_many(pitch)
+        x3 = self._x3()
         self._climb_ft_s = (x3 - self._prev_x3) * FRAME_RATE_HZ
-        self._prev_x3 = x3.copy()
+        self._prev_x3 = x3
         self.frame_index += 1
-        self._log_frame()
+        theta, q = pitch[-1]
+        self._log_frame(theta, q if type(q) is float else q.copy(), v[-1])
+
+
+_TAUS = np.arange(SUBSTEPS) / SERVO_RATE_HZ
+"""Substep times within a frame, j / 512 s."""
+_TAU_LIST = _TAUS.tolist()
+_NO_GUST = [no_gust(0.0)] * SUBSTEPS
+
+
+def _servo_inputs(u_rad: float, du_rad_s: float) -> list[float]:
+    """``ActuatorCommand(u_rad, du_rad_s).at(tau)`` at the substep times, for finite floats.
+
+    The same ramp and clip on Python floats (for non-NaN x, ops.clip(x, -L, L) is x inside
+    (-L, L), else the bound) at a fraction of numpy's cost; tests/test_world_fast_path.py
+    checks it against ``at``.
+    """
+    hi = SERVO_LIMIT_RAD
+    lo = -hi
+    out = []
+    for tau in _TAU_LIST:
+        x = u_rad + du_rad_s * tau
+        out.append(x if lo < x < hi else (hi if x > 0.0 else lo))
+    return out
+
+
+def _finite_float(value) -> float | None:
+    """``value`` as a float if it is a finite number or a numeric array of one element, else None."""
+    if type(value) is float:
+        return value if math.isfinite(value) else None
+    if isinstance(value, np.ndarray):
+        if value.shape not in ((), (1,)) or value.dtype.kind not in "fiu":
+            return None
+        value = value.reshape(())[()]
+    elif not isinstance(value, (float, int)):
+        return None
+    value = float(value)
+    return value if math.isfinite(value) else None
