@@ -87,6 +87,8 @@ class Plant:
         # row i: Ad[i, 0..4], Bd[i, 0..2] as Python floats, for _run_one
         self._rows = tuple(tuple(self.Ad[i].tolist()) + tuple(self.Bd[i].tolist()) for i in range(N_STATES))
         self._theta_trim_rad = point.theta_trim_rad
+        self._ad_columns = [self.Ad[:, j].copy() for j in range(N_STATES)]
+        self._bd_columns = [self.Bd[:, k].copy() for k in range(N_INPUTS)]
         self.x = np.zeros((self._n_runs, N_STATES))
 
     @property
@@ -153,17 +155,17 @@ class Plant:
             self._run_one((float(v_rad),), bias_rad_s2, (float(gust_ft_s),))
             return self.x
         shape = (self._n_runs,)
-        u = [
-            np.broadcast_to(np.asarray(v_rad, dtype=np.float64), shape),
-            np.broadcast_to(np.asarray(bias_rad_s2, dtype=np.float64), shape),
-            np.broadcast_to(np.asarray(gust_ft_s, dtype=np.float64), shape),
-        ]
         x = self.x
-        acc = x[:, 0:1] * self.Ad[:, 0]
+        acc = x[:, 0:1] * self._ad_columns[0]
         for j in range(1, N_STATES):
-            acc = acc + x[:, j : j + 1] * self.Ad[:, j]
-        for k in range(N_INPUTS):
-            acc = acc + u[k][:, None] * self.Bd[:, k]
+            acc = acc + x[:, j : j + 1] * self._ad_columns[j]
+        for u, column in zip((v_rad, bias_rad_s2, gust_ft_s), self._bd_columns, strict=True):
+            if _is_number(u):  # the same product u * Bd[i, k] for every run
+                acc = acc + float(u) * column
+            else:
+                if not (isinstance(u, np.ndarray) and u.shape == shape and u.dtype == np.float64):
+                    u = np.broadcast_to(np.asarray(u, dtype=np.float64), shape)
+                acc = acc + u[:, None] * column
         self.x = acc
         return acc
 

@@ -67,7 +67,8 @@ class StepperServo:
         self.last_direction = np.where(d != 0, d, self.last_direction)
         moving = self.stop_left == 0
         self.stop_left = np.where(moving, 0, self.stop_left - 1)
-        self.steps = np.clip(self.steps + np.where(moving, d, 0), -self.max_steps, self.max_steps)  # 3, 4
+        self.steps = np.minimum(np.maximum(self.steps + np.where(moving, d, 0), -self.max_steps),  # 3, 4 (clip)
+                                self.max_steps)
         return self.v_rad
 
     def run(self, u_rad: Sequence[float] | np.ndarray) -> list[float] | np.ndarray:
