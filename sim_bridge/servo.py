@@ -2,7 +2,7 @@
 
 A chain of effects applied at every 512 Hz input sample, in this order:
 1. required direction d = sign(u - v); inside half a step of u it is 0 (no move
-   brings v closer to u by more than it overshoots);
+   brings v closer to u by more than it overshoots), and for a non-finite u it is 0 (hold);
 2. reversal: if d is non-zero and opposite to the last non-zero direction, a stop
    of 1/32 s (16 samples, this sample counted) starts, or restarts if one is running;
 3. move: unless stopped, v moves one step of 0.2 deg (0.0035 rad) in direction d;
@@ -14,8 +14,8 @@ frame's worth of samples; for one run with Python-float commands it steps the sa
 chain on Python ints in a tight loop (``_run_one``), which gives the same steps,
 directions, stops and reversal counts as ``sample``: the logic is integer, and the
 only float operations (u - steps*step, compared with half a step) are the same IEEE
-operations on both paths. A NaN command takes the numpy path, whose (odd) handling
-of it is kept as it is.
+operations on both paths. A non-finite command (NaN, inf) has no direction on either
+path: the servo holds.
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ STEP_RAD = 0.0035
 STOP_S = 1.0 / 32.0
 STOP_SAMPLES = round(STOP_S * SERVO_RATE_HZ)
 MAX_STEPS = int(SERVO_LIMIT_RAD / STEP_RAD)
+_INF = float("inf")
 
 
 class StepperServo:
@@ -60,7 +61,9 @@ class StepperServo:
     def sample(self, u_rad) -> np.ndarray:
         """Apply one 512 Hz command sample; return the new output v [rad]."""
         gap = np.asarray(u_rad, dtype=float) - self.steps * self.step_rad
-        d = np.where(np.abs(gap) < 0.5 * self.step_rad, 0, np.sign(gap)).astype(np.int64)  # 1
+        # A non-finite command has no direction: the servo holds (it never reaches v).
+        hold = ~np.isfinite(gap) | (np.abs(gap) < 0.5 * self.step_rad)
+        d = np.where(hold, 0.0, np.sign(np.where(hold, 0.0, gap))).astype(np.int64)  # 1
         reversal = (d != 0) & (d == -self.last_direction)  # 2
         self.stop_left = np.where(reversal, self.stop_samples, self.stop_left)
         self.reversals += reversal
@@ -80,7 +83,7 @@ class StepperServo:
         if isinstance(u_rad, np.ndarray) or self.n_runs != 1:
             return np.stack([self.sample(u) for u in u_rad])
         v = self._run_one(u_rad)
-        if v is None:  # a NaN or non-float command, or a state _run_one does not model: the numpy path
+        if v is None:  # a non-float command, or a state _run_one does not model: the numpy path
             v = [float(self.sample(u)[0]) for u in u_rad]
         return v
 
@@ -92,10 +95,11 @@ class StepperServo:
             return None
         half, reversals, v = 0.5 * step, 0, []
         for u in u_rad:
-            if type(u) is not float or u != u:
+            if type(u) is not float:
                 return None  # nothing has been changed yet
             gap = u - steps * step
-            d = 0 if abs(gap) < half else (1 if gap > 0.0 else -1)  # 1
+            # 1; a non-finite command has no direction, as in ``sample``
+            d = 0 if not abs(gap) < _INF or abs(gap) < half else (1 if gap > 0.0 else -1)
             if d != 0:
                 if d == -last:  # 2
                     stop_left = stop_samples

@@ -109,15 +109,16 @@ def test_nan_command_never_puts_nan_on_the_output():
             assert abs(v[0]) <= 0.4445 + 1e-12
 
 
-@pytest.mark.xfail(strict=True, reason="BUG sim_bridge/servo.py:53: sign(NaN) cast to int64 is INT64_MIN; "
-                   "v is clipped to -127 steps (-0.4445 rad) in one sample and last_direction is corrupted")
-def test_nan_command_holds_the_output():
+def test_non_finite_commands_hold_the_output_and_do_not_count_as_a_direction():
     s = StepperServo()
     _steps(s, [0.035] * 10)
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        s.sample(np.nan)
-    assert s.steps[0] == 10
+        warnings.simplefilter("error", RuntimeWarning)  # no invalid-cast warning either
+        for bad in (np.nan, np.inf, -np.inf):
+            s.sample(bad)
+    assert s.steps[0] == 10 and s.last_direction[0] == 1 and s.stop_left[0] == 0
+    s.sample(0.0)  # the next real reversal still stops the servo for 1/32 s
+    assert s.steps[0] == 10 and s.stop_left[0] == 15
 
 
 def test_runs_are_independent():

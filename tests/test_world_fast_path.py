@@ -195,10 +195,10 @@ def test_servo_float_loop_matches_numpy_sample(seq, stop_samples):
     assert fast.reversals[0] > 0 or stop_samples == 3
 
 
-def test_servo_run_with_a_nan_takes_the_numpy_path():
+def test_servo_run_with_a_nan_matches_the_numpy_path():
     fast, ref = StepperServo(1), StepperServo(1)
     seq = [0.035] * 8 + [0.01, math.nan, 0.02, 0.0, 0.0, -0.1, 0.1, 0.2] + [0.05] * 16
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid="raise"):
         for i in range(0, len(seq), SUBSTEPS):
             v = fast.run(seq[i : i + SUBSTEPS])
             v_ref = [float(ref.sample(u)[0]) for u in seq[i : i + SUBSTEPS]]
