@@ -7,7 +7,7 @@ import sys
 
 from autopilot import process as autopilot_process
 from sim_bridge import process as sim_process
-from tools import demo, monitor, params_doc, simulate
+from tools import demo, monitor, params_doc, replay, report, simulate
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -21,6 +21,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.register(sub)
     params_doc.register(sub)
     monitor.register(sub)
+    replay.register(sub)
+    report.register(sub)
     return parser
 
 
