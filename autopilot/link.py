@@ -54,6 +54,16 @@ def load_signing_key(path: str) -> bytes:
     return hashlib.sha256(passphrase).digest()
 
 
+class _Collect:
+    """Stands in for the connection while a batch is packed."""
+
+    def __init__(self, parts: list[bytes]) -> None:
+        self.parts = parts
+
+    def write(self, buf: bytes) -> None:
+        self.parts.append(bytes(buf))
+
+
 class Link:
     """One MAVLink connection with logging and counters."""
 
@@ -108,6 +118,25 @@ class Link:
         self.counters.tx_messages += 1
         if self.tlog is not None:
             self.tlog.write(msg.get_msgbuf())
+
+    def send_many(self, msgs) -> None:
+        """Send several messages as one write (one UDP datagram): a frame's messages cost one
+        system call and one wake-up of the peer instead of one each. pymavlink still packs
+        every message (sequence numbers, signing); only the writes are joined."""
+        self._keep_signing_time()
+        parts: list[bytes] = []
+        collect = _Collect(parts)
+        real, self.mav.file = self.mav.file, collect
+        try:
+            for msg in msgs:
+                self.mav.send(msg)
+        finally:
+            self.mav.file = real
+        self.conn.write(b"".join(parts))
+        self.counters.tx_messages += len(parts)
+        if self.tlog is not None:
+            for part in parts:
+                self.tlog.write(part)
 
     def fileno(self) -> int | None:
         port = getattr(self.conn, "port", None)

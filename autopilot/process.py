@@ -53,6 +53,7 @@ class FlightComputer:
         self._target: tuple[float, float] | None = None
         self._next_sim_heartbeat = 0.0
         self._clamped = False
+        self._fds: list[int] | None = None
 
     # --- events ---------------------------------------------------------------
     def say(self, severity: str, text: str) -> None:
@@ -121,9 +122,11 @@ class FlightComputer:
     # --- loop ------------------------------------------------------------------
     def poll(self, timeout_s: float) -> None:
         """Wait up to ``timeout_s`` for input on any link, then handle everything pending."""
-        fds = [fd for fd in (link.fileno() for link in [self.sim, *(g.link for g in self.gcs)]) if fd is not None]
-        if fds:
-            select.select(fds, [], [], timeout_s)
+        if self._fds is None:
+            self._fds = [fd for fd in (link.fileno() for link in [self.sim, *(g.link for g in self.gcs)])
+                         if fd is not None]
+        if self._fds:
+            select.select(self._fds, [], [], timeout_s)
         now = time.monotonic()
         for msg in self.sim.recv_all():
             frame = self.decoder.feed(msg)

@@ -111,7 +111,9 @@ def send_actuator_frame(link: Link, time_boot_ms: int, command: ActuatorCommand,
     controls = [0.0] * 16
     controls[1], controls[2] = c_u, c_rate
     controls[3], controls[4] = float(theta_c_rad), float(dtheta_c_rad_s)
-    link.send(MAVLINK.MAVLink_hil_actuator_controls_message(time_boot_ms * 1000, controls, mode_flags, 1))
     pwm = command_to_pwm_us(command.u_rad)
-    link.send(MAVLINK.MAVLink_servo_output_raw_message(time_boot_ms * 1000 & 0xFFFFFFFF, 0, 1500, pwm,
-                                                       1500, 1500, 1500, 1500, 1500, 1500))
+    link.send_many([
+        MAVLINK.MAVLink_hil_actuator_controls_message(time_boot_ms * 1000, controls, mode_flags, 1),
+        MAVLINK.MAVLink_servo_output_raw_message(time_boot_ms * 1000 & 0xFFFFFFFF, 0, 1500, pwm,
+                                                 1500, 1500, 1500, 1500, 1500, 1500),
+    ])

@@ -21,7 +21,7 @@ from pathlib import Path
 from autopilot.frames import FRAME_PERIOD_S, ActuatorCommand, frame_time_us
 from autopilot.link import Link
 from autopilot.scenario import Scenario
-from sim_bridge.link import ActuatorFrame, decode_actuator_frame, send_sensor_frame, send_true_state
+from sim_bridge.link import ActuatorFrame, decode_actuator_frame, send_sensor_frame, true_state_messages
 from sim_bridge.world import SimWorld
 
 TRUE_LOG_COLUMNS = ("frame", "time_s", "theta_rad", "q_rad_s", "x1_ft_s", "x2_ft_s", "x3_ft", "x4_rad", "x5_rad_s",
@@ -73,7 +73,7 @@ class Bridge:
 
     def __init__(self, link: Link, world: SimWorld, scenario: Scenario, *, realtime: bool = False,
                  speed: float | None = None, drop_rate: float = 0.0, drop_seed: int = 1,
-                 true_log: TrueStateLog | None = None, log=print) -> None:
+                 true_log: TrueStateLog | None = None, send_truth: bool = False, log=print) -> None:
         if world.n_runs != 1:
             raise ValueError("the bridge simulates one vehicle (n_runs = 1)")
         if not 0.0 <= drop_rate < 1.0:
@@ -85,6 +85,7 @@ class Bridge:
         self.drop_rate = drop_rate
         self._rng = random.Random(drop_seed)
         self.true_log = true_log
+        self.send_truth = send_truth
         self.stats = BridgeStats()
         self.log = log
         self._latest: ActuatorFrame | None = None
@@ -127,10 +128,13 @@ class Bridge:
         if self.realtime and self._drop():
             self.stats.sent_dropped += 1
         else:
-            w = self.world
-            send_true_state(self.link, frame_time_us(w.frame_index), float(w.plant.theta_rad[0]),
-                            float(w.plant.q_rad_s[0]), float(w.servo.v_rad[0]), float(frame.alt_m[0]))
-            send_sensor_frame(self.link, frame)
+            truth = None
+            if self.send_truth:
+                w = self.world
+                truth = true_state_messages(frame_time_us(w.frame_index), float(w.plant.theta_rad[0]),
+                                            float(w.plant.q_rad_s[0]), float(w.servo.v_rad[0]),
+                                            float(frame.alt_m[0]))
+            send_sensor_frame(self.link, frame, before=truth)
             self._sent = (frame.time_boot_ms, time.monotonic())
         return frame
 

@@ -20,34 +20,42 @@ class ActuatorFrame:
     mode: int
 
 
-def send_sensor_frame(link: Link, frame: SensorFrame) -> None:
-    """SCALED_PRESSURE and VFR_HUD, then ATTITUDE (which completes the frame), for run 0."""
+def send_sensor_frame(link: Link, frame: SensorFrame, before: list | None = None) -> None:
+    """SCALED_PRESSURE and VFR_HUD, then ATTITUDE (which completes the frame), for run 0,
+    in one write; ``before`` are messages to put first in the same write."""
 
     def f(x) -> float:
         return float(x[0]) if hasattr(x, "__len__") else float(x)
 
     ms = int(frame.time_boot_ms)
-    link.send(MAVLINK.MAVLink_scaled_pressure_message(
-        ms, f(frame.press_abs_hpa), f(frame.press_diff_hpa), int(f(frame.temperature_cdegc)), 0))
-    link.send(MAVLINK.MAVLink_vfr_hud_message(
-        f(frame.airspeed_m_s), f(frame.airspeed_m_s), 0, 0, f(frame.alt_m), f(frame.climb_m_s)))
-    link.send(MAVLINK.MAVLink_attitude_message(
-        ms, 0.0, f(frame.pitch_rad), 0.0, 0.0, f(frame.pitchspeed_rad_s), 0.0))
+    link.send_many([
+        *(before or []),
+        MAVLINK.MAVLink_scaled_pressure_message(
+            ms, f(frame.press_abs_hpa), f(frame.press_diff_hpa), int(f(frame.temperature_cdegc)), 0),
+        MAVLINK.MAVLink_vfr_hud_message(
+            f(frame.airspeed_m_s), f(frame.airspeed_m_s), 0, 0, f(frame.alt_m), f(frame.climb_m_s)),
+        MAVLINK.MAVLink_attitude_message(ms, 0.0, f(frame.pitch_rad), 0.0, 0.0, f(frame.pitchspeed_rad_s), 0.0),
+    ])
 
 
-def send_true_state(link: Link, time_usec: int, theta_rad: float, q_rad_s: float, v_rad: float,
-                    alt_m: float) -> None:
+def true_state_messages(time_usec: int, theta_rad: float, q_rad_s: float, v_rad: float, alt_m: float) -> list:
     """The simulator's truth for this frame, before its sensor frame: SIM_STATE (true pitch and
     pitch rate, as ArduPilot's SITL sends it) and ACTUATOR_OUTPUT_STATUS (actuator[0] = servo
     output v [rad]). The autopilot ignores both; they make its tlog a complete record for
     ``pitchloop report``."""
     half = 0.5 * theta_rad
-    link.send(MAVLINK.MAVLink_sim_state_message(
-        math.cos(half), 0.0, math.sin(half), 0.0, 0.0, theta_rad, 0.0, 0.0, 0.0, 0.0,
-        0.0, q_rad_s, 0.0, 0.0, 0.0, alt_m, 0.0, 0.0, 0.0, 0.0, 0.0))
     actuators = [0.0] * 32
     actuators[0] = v_rad
-    link.send(MAVLINK.MAVLink_actuator_output_status_message(time_usec, 1, actuators))
+    return [MAVLINK.MAVLink_sim_state_message(
+                math.cos(half), 0.0, math.sin(half), 0.0, 0.0, theta_rad, 0.0, 0.0, 0.0, 0.0,
+                0.0, q_rad_s, 0.0, 0.0, 0.0, alt_m, 0.0, 0.0, 0.0, 0.0, 0.0),
+            MAVLINK.MAVLink_actuator_output_status_message(time_usec, 1, actuators)]
+
+
+def send_true_state(link: Link, time_usec: int, theta_rad: float, q_rad_s: float, v_rad: float,
+                    alt_m: float) -> None:
+    """``true_state_messages`` sent on their own."""
+    link.send_many(true_state_messages(time_usec, theta_rad, q_rad_s, v_rad, alt_m))
 
 
 def decode_actuator_frame(msg) -> ActuatorFrame | None:

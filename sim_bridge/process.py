@@ -26,7 +26,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     link = Link(args.listen, SIM_SYSTEM_ID, SIM_COMPONENT_ID, tlog, "sim")
     true_log = TrueStateLog(args.true_log) if args.true_log else None
     bridge = Bridge(link, world, scenario, realtime=args.realtime, speed=args.speed, drop_rate=args.drop,
-                    drop_seed=args.seed + 1, true_log=true_log)
+                    drop_seed=args.seed + 1, true_log=true_log, send_truth=args.truth)
     print(f"sim: point {point.id}, {'real time' if args.realtime else 'lockstep'}, listening on {args.listen}",
           file=sys.stderr, flush=True)
     try:
@@ -58,4 +58,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--drop", type=float, default=0.0, help="real-time mode: drop this fraction of frames each way")
     p.add_argument("--true-log", type=Path, help="CSV of the true state per frame")
     p.add_argument("--tlog", type=Path, help="tlog of the sim link")
+    p.add_argument("--truth", action="store_true",
+                   help="also send the true state each frame (SIM_STATE, ACTUATOR_OUTPUT_STATUS), so the "
+                        "tlogs hold it for `pitchloop report`")
     p.set_defaults(func=cmd_sim)

@@ -70,7 +70,8 @@ def run_demo(out: Path, point: str = "a", controller: str = "hybrid", seed: int 
     sim_url, ap_url = (f"udpin:127.0.0.1:{port}", f"udpout:127.0.0.1:{port}") if serial is None else serial
     exe = [sys.executable, "-m", "tools.cli"]
     sim_cmd = [*exe, "sim", "--listen", sim_url, "--point", point, "--seed", str(seed), "--noise", noise,
-               "--bias", repr(bias), "--true-log", str(out / "true_state.csv"), "--tlog", str(out / "sim.tlog")]
+               "--bias", repr(bias), "--true-log", str(out / "true_state.csv"), "--tlog", str(out / "sim.tlog"),
+               "--truth"]
     if realtime:
         sim_cmd += ["--realtime", "--drop", repr(drop)]
     elif speed:
