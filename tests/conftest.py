@@ -14,12 +14,13 @@ from loop_harness import free_udp_port  # noqa: E402
 
 @pytest.fixture(scope="session")
 def demo_recording(tmp_path_factory) -> Path:
-    """One two-process demo flight (point a, seed 0, lockstep, with a ground-station link),
-    recorded once per test session. The folder holds sim.tlog (the bridge's link),
+    """One two-process demo flight (point a, seed 0, lockstep paced at 4x real time so the
+    records are spaced as a flight's are, with a ground-station link), recorded once per
+    test session. The folder holds sim.tlog (the bridge's link),
     autopilot-sim.tlog and autopilot-gcs0.tlog (the autopilot's links), true_state.csv and
     summary.json."""
     from tools.demo import run_demo
 
     out = tmp_path_factory.mktemp("demo")
-    run_demo(out, point="a", seed=0, gcs=[f"udpout:127.0.0.1:{free_udp_port()}"])
+    run_demo(out, point="a", seed=0, speed=4.0, gcs=[f"udpout:127.0.0.1:{free_udp_port()}"])
     return out

@@ -1,0 +1,100 @@
+"""``pitchloop replay play TLOG --out LINK``: a recorded flight back onto a link, headless.
+
+Only the vehicle's own messages are played (records whose source system is the vehicle:
+in an autopilot's tlog that is what it sent, not what it received), as the raw recorded
+packets (sequence numbers and signatures intact), at the recorded timing or ``--speed``
+times faster. ``--seek``/``--until`` choose a window by time offset from the log's start;
+``--pause-at T --pause-for S`` holds the playback S seconds when it reaches offset T. A
+ground station or ``pitchloop monitor`` on the other end sees the flight as it was.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import dataclass
+
+from autopilot.link import Link
+from tools.tlog import choose_system, iter_records, scan
+
+GCS_IDS = (255, 190)
+
+
+@dataclass
+class PlayStats:
+    sent: int = 0
+    first_offset_s: float | None = None
+    last_offset_s: float | None = None
+    wall_s: float = 0.0
+
+
+def play(path: str, link: Link, sysid: int, speed: float = 1.0, seek_s: float = 0.0,
+         until_s: float | None = None, pause_at_s: float | None = None, pause_for_s: float = 0.0,
+         sleep=time.sleep, clock=time.monotonic) -> PlayStats:
+    """Send ``sysid``'s recorded packets from offset ``seek_s`` to ``until_s`` at ``speed`` x."""
+    if not speed > 0:
+        raise ValueError(f"--speed must be > 0, got {speed!r}")
+    stats = PlayStats()
+    t_log0 = None
+    t_wall0 = t_rec0 = None
+    paused = pause_at_s is None
+    for t_s, msg in iter_records(path, sysids=(sysid,)):
+        if t_log0 is None:
+            t_log0 = t_s
+        offset = t_s - t_log0
+        if offset < seek_s:
+            continue
+        if until_s is not None and offset > until_s:
+            break
+        if t_wall0 is None:
+            t_wall0, t_rec0 = clock(), t_s
+        if not paused and offset >= pause_at_s:
+            paused = True
+            sleep(pause_for_s)
+            t_wall0 += pause_for_s
+        delay = t_wall0 + (t_s - t_rec0) / speed - clock()
+        if delay > 0:
+            sleep(delay)
+        link.conn.write(msg.get_msgbuf())
+        link.counters.tx_messages += 1
+        stats.sent += 1
+        if stats.first_offset_s is None:
+            stats.first_offset_s = offset
+        stats.last_offset_s = offset
+    stats.wall_s = clock() - t_wall0 if t_wall0 is not None else 0.0
+    return stats
+
+
+def cmd_play(args: argparse.Namespace) -> int:
+    summary = scan(args.tlog)
+    sysid, why = choose_system(summary, args.sysid)
+    for line in summary.problems():
+        print(f"pitchloop replay play: warning: {line}", file=sys.stderr)
+    mine = summary.systems[sysid].messages
+    print(f"replay play: {args.tlog}: vehicle {why}; {mine} of its messages "
+          f"over {summary.duration_s:.1f} s, to {args.out} at {args.speed:g}x", file=sys.stderr, flush=True)
+    link = Link(args.out, *GCS_IDS)
+    try:
+        stats = play(args.tlog, link, sysid, args.speed, args.seek, args.until, args.pause_at, args.pause_for)
+    except KeyboardInterrupt:
+        print("replay play: interrupted", file=sys.stderr)
+        return 130
+    finally:
+        link.close()
+    span = (stats.last_offset_s or 0.0) - (stats.first_offset_s or 0.0)
+    print(f"replay play: sent {stats.sent} messages covering {span:.2f} s of the log in {stats.wall_s:.2f} s")
+    return 0 if stats.sent else 1
+
+
+def register(replay_sub: argparse._SubParsersAction) -> None:
+    p = replay_sub.add_parser("play", help="play a tlog's vehicle messages onto a link at the recorded timing")
+    p.add_argument("tlog")
+    p.add_argument("--out", required=True, metavar="LINK", help="e.g. udpout:127.0.0.1:14550")
+    p.add_argument("--speed", type=float, default=1.0, help="times faster than recorded")
+    p.add_argument("--sysid", type=int, help="the vehicle to play (default: the autopilot, or the only vehicle)")
+    p.add_argument("--seek", type=float, default=0.0, metavar="S", help="start at this offset from the log start")
+    p.add_argument("--until", type=float, metavar="S", help="stop at this offset")
+    p.add_argument("--pause-at", type=float, metavar="S", help="pause when the playback reaches this offset")
+    p.add_argument("--pause-for", type=float, default=0.0, metavar="S", help="how long to pause")
+    p.set_defaults(func=cmd_play)
