@@ -1,0 +1,163 @@
+"""``pitchloop replay refly`` on the demo's real tlogs: exact for pitchloop logs, side by side for
+foreign ones, clear about damaged ones (run through ``tools.cli.main``)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import pytest
+from test_tlog_reader import (
+    CUT_RECORD,
+    FRAMES,
+    UNKNOWN_ID,
+    cut_mid_record,
+    with_second_vehicle,
+    with_unknown_ids,
+)
+
+from autopilot.frames import SERVO_LIMIT_RAD
+from autopilot.pitch_loop import CONTROLLERS, PitchLoop
+from autopilot.sim_link import SensorFrameDecoder
+from tools import cli
+from tools.replay import ReflyOptions, refly
+from tools.tlog import iter_records
+
+ENGAGED = FRAMES - 128  # engaged from t = 2 s: frames 128..640
+PWM_STEP_DEG = math.degrees(SERVO_LIMIT_RAD / 500.0)  # one microsecond of PWM
+
+
+def _run(capsys, tmp_path, *argv: str) -> tuple[int, dict, str, str]:
+    out_json = tmp_path / "refly.json"
+    rc = cli.main(["replay", "refly", *argv, "--json", str(out_json)])
+    captured = capsys.readouterr()
+    assert "Traceback" not in captured.err
+    return rc, json.loads(out_json.read_text()) if out_json.exists() else {}, captured.out, captured.err
+
+
+@pytest.mark.parametrize("name", ["autopilot-sim.tlog", "sim.tlog"])
+def test_pitchloop_tlog_reflies_bit_for_bit(demo_recording, capsys, tmp_path, name):
+    rc, rec, out, err = _run(capsys, tmp_path, str(demo_recording / name))
+    assert rc == 0, err
+    assert rec["kind"] == "pitchloop" and rec["exact"] is True
+    assert rec["compared"] == FRAMES and rec["mismatches"] == 0 and rec["frames"] == FRAMES
+    assert rec["engaged_frames"] == ENGAGED
+    assert rec["unanswered"] == 0 and rec["unmatched_answers"] == 0
+    assert rec["diff_max_deg"] == 0.0 and rec["vehicle_sysid"] == 1
+    assert "mismatches (bit for bit)" in out and "SensorFrameDecoder" in out
+    assert err.strip().startswith(f"refly {name}:")  # the one final line when not on a terminal
+
+
+def test_refly_api_keeps_traces_and_plots(demo_recording, tmp_path):
+    result = refly(demo_recording / "autopilot-sim.tlog", ReflyOptions(keep_traces=True))
+    assert result.exact and len(result.traces.time_s) == FRAMES
+    assert result.traces.recorded_u_rad == result.traces.reflown_u_rad
+    assert sum(result.traces.engaged) == ENGAGED and result.traces.time_s[128] == 2.0
+    rc = cli.main(["replay", "refly", str(demo_recording / "autopilot-sim.tlog"), "--plot", str(tmp_path / "r.png")])
+    assert rc == 0 and (tmp_path / "r.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_changed_parameter_is_seen_as_mismatches(demo_recording, capsys, tmp_path):
+    rc, rec, _, _ = _run(capsys, tmp_path, str(demo_recording / "autopilot-sim.tlog"), "--param", "PTCH_LAMBDA=8")
+    assert rc == 1
+    assert rec["compared"] == FRAMES and 0 < rec["mismatches"] <= ENGAGED
+    assert rec["first_mismatch"]["time_boot_ms"] >= 2000 and rec["diff_max_deg"] > 0
+
+
+def test_foreign_path_on_servo_pwm_is_within_pwm_quantisation(demo_recording, capsys, tmp_path):
+    """The demo log treated as another autopilot's: SERVO_OUTPUT_RAW channel 2, PWM 1000-2000."""
+    rc, rec, out, _ = _run(capsys, tmp_path, str(demo_recording / "autopilot-sim.tlog"), "--foreign",
+                           "--channel", "2", "--pwm-min", "1000", "--pwm-max", "2000", "--engage-at", "2")
+    assert rc == 0
+    assert rec["kind"] == "foreign" and rec["exact"] is None
+    assert rec["frames"] == FRAMES and rec["engaged_frames"] == ENGAGED and rec["compared"] == ENGAGED
+    assert rec["diff_max_deg"] <= PWM_STEP_DEG  # within 0.446/500 rad
+    assert rec["diff_max_deg"] <= PWM_STEP_DEG / 2 + 1e-9  # rounded to the nearest microsecond
+    assert rec["correlation"] > 0.999
+    used = " ".join(rec["used"])
+    assert "SERVO_OUTPUT_RAW servo2_raw (--channel)" in used and "SCALED_PRESSURE" in used
+    assert "zero-order hold" in used and "engaged from t = 2 s (--engage-at)" in used
+    assert "64 Hz ticks stepped" in out
+
+
+def test_foreign_path_on_hil_controls_and_on_vfr_hud_air_data(demo_recording, capsys, tmp_path):
+    path = str(demo_recording / "autopilot-sim.tlog")
+    rc, rec, _, _ = _run(capsys, tmp_path, path, "--foreign", "--engage-at", "2")
+    assert rc == 0 and rec["compared"] == ENGAGED
+    assert rec["diff_max_deg"] < 1e-6  # float32 of the same command
+    rc, rec, _, _ = _run(capsys, tmp_path, path, "--foreign", "--engage-at", "2", "--air-data", "vfr")
+    assert rc == 0 and "VFR_HUD airspeed (taken as true airspeed) and alt" in " ".join(rec["used"])
+    assert rec["compared"] == ENGAGED and rec["correlation"] > 0.99
+    # Without --engage-at the vehicle never reports SAFETY_ARMED on the sim link: engaged from the start.
+    rc, rec, _, _ = _run(capsys, tmp_path, path, "--foreign")
+    assert rc == 0 and rec["engaged_frames"] == FRAMES and "engaged from the start" in " ".join(rec["used"])
+
+
+def test_ground_station_tlog_is_a_foreign_log_at_its_own_rates(demo_recording, capsys, tmp_path):
+    rc, rec, _, _ = _run(capsys, tmp_path, str(demo_recording / "autopilot-gcs0.tlog"))
+    assert rc == 0 and rec["kind"] == "foreign"
+    used = " ".join(rec["used"])
+    assert "VFR_HUD airspeed" in used and "ATTITUDE_TARGET" in used and "SERVO_OUTPUT_RAW servo2_raw" in used
+    assert "armed (HEARTBEAT base_mode SAFETY_ARMED)" in used
+    assert rec["frames"] > 0 and rec["compared"] > 0
+
+
+def test_truncated_tlog_gives_the_frames_before_the_cut_and_says_where(demo_recording, capsys, tmp_path):
+    cut = tmp_path / "cut.tlog"
+    start = cut_mid_record(demo_recording / "autopilot-sim.tlog", cut)
+    rc, rec, _, err = _run(capsys, tmp_path, str(cut))
+    assert rc == 0
+    assert "warning: cut.tlog: truncated: cut in the middle of a record" in err
+    assert f"starting at byte {start}" in err
+    frames_before = CUT_RECORD // 7
+    assert rec["mismatches"] == 0 and frames_before - 1 <= rec["compared"] <= frames_before + 1
+    assert rec["log"]["truncation"]["offset_bytes"] == start
+
+
+def test_unknown_ids_are_skipped_with_a_message(demo_recording, capsys, tmp_path):
+    path = tmp_path / "unknown.tlog"
+    n = with_unknown_ids(demo_recording / "autopilot-sim.tlog", path)
+    rc, rec, _, err = _run(capsys, tmp_path, str(path))
+    assert rc == 0
+    assert f"warning: unknown.tlog: unknown message ids skipped: {UNKNOWN_ID} x{n}" in err
+    assert rec["compared"] == FRAMES and rec["mismatches"] == 0
+
+
+def test_two_vehicles_default_to_the_autopilot_and_sysid_picks_the_other(demo_recording, capsys, tmp_path):
+    path = tmp_path / "two.tlog"
+    with_second_vehicle(demo_recording / "autopilot-sim.tlog", path)
+    rc, rec, out, err = _run(capsys, tmp_path, str(path))
+    assert rc == 0
+    assert "note: two.tlog: 2 vehicles: 1 (FIXED_WING/GENERIC" in err and "choose one with --sysid" in err
+    assert rec["vehicle_sysid"] == 1 and "the pitchloop autopilot id" in out
+    assert rec["compared"] == FRAMES and rec["mismatches"] == 0
+    rc, rec, _, _ = _run(capsys, tmp_path, str(path), "--sysid", "3", "--sim-sysid", "4")
+    assert rc == 0 and rec["vehicle_sysid"] == 3
+    assert rec["compared"] == FRAMES and rec["mismatches"] == 0
+    rc, _, _, err = _run(capsys, tmp_path, str(path), "--sysid", "9")
+    assert rc == 2 and "no messages from system id 9" in err
+
+
+def test_empty_and_missing_tlogs_exit_2_with_a_clear_message(capsys, tmp_path):
+    empty = tmp_path / "empty.tlog"
+    empty.write_bytes(b"")
+    rc, rec, out, err = _run(capsys, tmp_path, str(empty))
+    assert rc == 2 and rec == {}
+    assert "pitchloop replay: error:" in err and "empty.tlog: empty file (0 bytes)" in err
+    rc, _, _, err = _run(capsys, tmp_path, str(tmp_path / "missing.tlog"))
+    assert rc == 2 and "missing.tlog: no such file" in err
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_the_loop_ignores_the_vfr_hud_fields_refly_does_not_decode(demo_recording, controller):
+    """refly skips VFR_HUD (airspeed, alt, climb) in pitchloop logs: the loop must not read them."""
+    decoder = SensorFrameDecoder()
+    frames = [f for _, m in iter_records(demo_recording / "autopilot-sim.tlog") if (f := decoder.feed(m)) is not None]
+    assert len(frames) == FRAMES and all(math.isfinite(f.airspeed_m_s) for f in frames)
+    with_hud, without = PitchLoop(controller=controller), PitchLoop(controller=controller)
+    for f in frames:
+        bare = dataclasses.replace(f, airspeed_m_s=math.nan, alt_m=math.nan, climb_m_s=math.nan)
+        a = with_hud.step(f, f.time_s >= 2.0).to_controls()
+        b = without.step(bare, f.time_s >= 2.0).to_controls()
+        assert a == b

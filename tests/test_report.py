@@ -1,0 +1,113 @@
+"""``pitchloop report`` on the demo's real tlogs: its metrics are the in-process run's."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from test_tlog_reader import FRAMES, cut_mid_record
+
+from sim_bridge.envelope import get_point
+from tools import cli
+from tools.closed_loop import run_closed_loop
+from tools.metrics import METRIC_NAMES, compute_metrics
+from tools.report import build_report
+
+# SIM_STATE and HIL_ACTUATOR_CONTROLS carry float32: |theta|, |theta_c| < 0.0625 rad, so each is
+# within half a float32 ulp (2^-29 rad) of the in-process float64, and one sample's error within 2^-28.
+F32_ERROR_DEG = math.degrees(2.0**-28)
+
+
+@pytest.fixture(scope="module")
+def in_process():
+    """The demo's default flight in process: point a, one run, seed 0."""
+    return run_closed_loop(get_point("a"), runs=1, seed=0)
+
+
+def _report(capsys, tmp_path, *argv: str) -> tuple[int, dict, str, str]:
+    out_json = tmp_path / "report.json"
+    rc = cli.main(["report", *argv, "--json", str(out_json)])
+    captured = capsys.readouterr()
+    assert "Traceback" not in captured.err
+    return rc, json.loads(out_json.read_text()) if out_json.exists() else {}, captured.out, captured.err
+
+
+def test_report_metrics_agree_with_the_in_process_run(demo_recording, in_process, capsys, tmp_path):
+    png = tmp_path / "report.png"
+    rc, rec, out, _ = _report(capsys, tmp_path, str(demo_recording / "autopilot-sim.tlog"), "--plot", str(png))
+    assert rc == 0
+    assert rec["samples"] == FRAMES and rec["engage_s"] == 2.0 and rec["kind"] == "pitchloop"
+    assert rec["sources"]["theta, q"].startswith("true state: SIM_STATE")
+    assert rec["sources"]["servo v"] == "ACTUATOR_OUTPUT_STATUS actuator[0]"
+    assert rec["sources"]["theta_c, dtheta_c"] == "HIL_ACTUATOR_CONTROLS controls[3], controls[4]"
+    assert "recomputed" in rec["sources"]["sigma"] and "recomputed" in rec["sources"]["K1"]
+    ref = in_process.metrics.summary()
+    got = rec["metrics"]
+    assert got["diverged"] is False and ref["diverged_runs"] == 0
+    for name in ("rms_error_deg", "q_rms_error_deg_s", "servo_reversals_per_s", "convergence_time_s"):
+        assert got[name] == pytest.approx(ref[name]["mean"], rel=1e-6, abs=0.0), name
+    # The maximum is one sample's error, so float32 rounding shows in full there (2.6e-6 relative).
+    assert abs(got["max_error_deg"] - ref["max_error_deg"]["mean"]) <= F32_ERROR_DEG
+    assert "rms_error_deg" in out and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_report_metrics_equal_the_in_process_metrics_of_float32_traces(demo_recording, in_process):
+    """What the tlog holds is the in-process traces rounded to float32: the same metrics, exactly."""
+    def f32(a):
+        return np.asarray(a, dtype=np.float32).astype(np.float64)
+
+    r = in_process
+    ref = compute_metrics(r.time_s, f32(r.theta_rad), f32(r.theta_c_rad), f32(r.q_rad_s), f32(r.dtheta_c_rad_s),
+                          f32(r.v_rad), r.scenario.engage_s).summary()
+    rep = build_report(demo_recording / "autopilot-sim.tlog")
+    assert np.array_equal(rep.time_s, r.time_s)
+    got = rep.metrics.summary()
+    for name in METRIC_NAMES:
+        assert got[name]["mean"] == ref[name]["mean"], name
+    s = rep.series
+    engaged = s["engaged"]
+    assert np.isfinite(s["sigma"][engaged]).all() and np.isnan(s["sigma"][~engaged]).all()
+    assert np.all((s["p_psf"] > 195.0) & (s["p_psf"] < 230.0)) and np.all(abs(s["mach"] - 0.4) < 0.02)
+    assert np.all((s["K1"] > 0) & (s["K2"] > 0))
+
+
+def test_ground_station_tlog_reports_from_measured_attitude_and_named_values(demo_recording, capsys, tmp_path):
+    rc, rec, out, _ = _report(capsys, tmp_path, str(demo_recording / "autopilot-gcs0.tlog"))
+    assert rc == 0 and rec["kind"] == "foreign"
+    src = rec["sources"]
+    assert src["theta, q"].startswith("measured: ATTITUDE")
+    assert src["sigma"] == "NAMED_VALUE_FLOAT sigma" and src["K1"] == "NAMED_VALUE_FLOAT K1"
+    assert src["p"] == "NAMED_VALUE_FLOAT p_psf" and src["Mach"] == "NAMED_VALUE_FLOAT mach"
+    assert src["theta_c, dtheta_c"].startswith("ATTITUDE_TARGET")
+    assert src["servo v"].startswith("the command") and src["command u"].startswith("SERVO_OUTPUT_RAW servo2_raw")
+    assert src["engagement"] == "first HEARTBEAT with SAFETY_ARMED"
+    assert "measured attitude and the command (not the true state)" in rec["metrics_note"]
+    assert rec["metrics"]["rms_error_deg"] < 0.5
+
+
+def test_truncated_tlog_reports_what_remains_and_warns(demo_recording, capsys, tmp_path):
+    cut = tmp_path / "cut.tlog"
+    start = cut_mid_record(demo_recording / "autopilot-sim.tlog", cut, record=4000)
+    rc, rec, _, err = _report(capsys, tmp_path, str(cut))
+    assert rc == 0
+    assert "warning: cut.tlog: truncated: cut in the middle of a record" in err and f"byte {start}" in err
+    assert 560 <= rec["samples"] < FRAMES and rec["metrics"] is not None
+
+
+def test_a_log_that_ends_before_the_window_has_no_metrics_but_a_report(demo_recording, capsys, tmp_path):
+    cut = tmp_path / "short.tlog"
+    cut_mid_record(demo_recording / "autopilot-sim.tlog", cut, record=1000)
+    rc, rec, out, _ = _report(capsys, tmp_path, str(cut))
+    assert rc == 0 and rec["metrics"] is None
+    assert "metrics not computed: no samples in the metric window" in rec["metrics_note"]
+    rc, rec, _, _ = _report(capsys, tmp_path, str(cut), "--window", "1", "2")
+    assert rc == 0 and rec["metrics"] is not None
+
+
+def test_empty_tlog_exits_2(capsys, tmp_path):
+    empty = tmp_path / "empty.tlog"
+    empty.write_bytes(b"")
+    rc, rec, _, err = _report(capsys, tmp_path, str(empty))
+    assert rc == 2 and rec == {} and "pitchloop report: error:" in err and "empty file (0 bytes)" in err

@@ -1,0 +1,288 @@
+"""The streaming tlog reader (tools/tlog.py) on the demo's real tlogs and on damaged copies of them.
+
+The damaged files are derived here from the real recordings: cut in the middle of a record,
+records with unknown message ids spliced in, a second vehicle made by re-encoding every
+message with other system ids (pymavlink), a flipped byte, an empty file. The helpers are
+imported by test_refly.py and test_report.py too.
+"""
+
+from __future__ import annotations
+
+import struct
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from autopilot.link import MAVLINK
+from tools.tlog import TlogError, TlogReader, choose_system, iter_records, require_records, scan
+
+FRAMES = 641
+UNKNOWN_ID = 60_000  # not in the common dialect
+CUT_RECORD = 2000
+
+
+# --- deriving damaged files from a real recording ------------------------------------------
+def record_offsets(data: bytes) -> list[int]:
+    """Start of every record of a clean tlog (8-byte time, MAVLink 2 packet), walked by hand."""
+    offsets, pos = [], 0
+    while pos < len(data):
+        offsets.append(pos)
+        assert data[pos + 8] == 0xFD
+        pos += 8 + 12 + data[pos + 9] + (13 if data[pos + 10] & 1 else 0)
+    assert pos == len(data)
+    return offsets
+
+
+def cut_mid_record(src: Path, dst: Path, record: int = CUT_RECORD, into_bytes: int = 20) -> int:
+    """Copy ``src`` cut ``into_bytes`` into record number ``record``; return where that record starts."""
+    data = src.read_bytes()
+    start = record_offsets(data)[record]
+    dst.write_bytes(data[:start + into_bytes])
+    return start
+
+
+def unknown_record(t_us: int, seq: int) -> bytes:
+    """A well-formed MAVLink 2 record whose message id the dialect does not know."""
+    payload = bytes(range(12))
+    header = bytes([0xFD, len(payload), 0, 0, seq & 0xFF, 7, 1]) + UNKNOWN_ID.to_bytes(3, "little")
+    return struct.pack(">Q", t_us) + header + payload + b"\x12\x34"
+
+
+def with_unknown_ids(src: Path, dst: Path, every: int = 500) -> int:
+    """Copy ``src`` with an unknown-id record after every ``every`` records and one at the end."""
+    data = src.read_bytes()
+    offsets = record_offsets(data) + [len(data)]
+    out, n = bytearray(), 0
+    for i in range(len(offsets) - 1):
+        rec = data[offsets[i]:offsets[i + 1]]
+        out += rec
+        if (i + 1) % every == 0 or i == len(offsets) - 2:
+            out += unknown_record(struct.unpack(">Q", rec[:8])[0] + 1, n)
+            n += 1
+    dst.write_bytes(bytes(out))
+    return n
+
+
+def with_second_vehicle(src: Path, dst: Path, id_map: dict[int, int] | None = None) -> None:
+    """Merge ``src`` with a copy of itself whose messages are re-encoded by pymavlink under other
+    system ids (1 -> 3, 2 -> 4), each copy 1 us after its original: two vehicles in one log."""
+    id_map = id_map or {1: 3, 2: 4}
+    encoders = {new: MAVLINK.MAVLink(None, srcSystem=new, srcComponent=1) for new in id_map.values()}
+    log = mavutil.mavlogfile(str(src))
+    out = bytearray()
+    data = src.read_bytes()
+    offsets = record_offsets(data) + [len(data)]
+    i = 0
+    while (msg := log.recv_msg()) is not None:
+        original = data[offsets[i]:offsets[i + 1]]
+        i += 1
+        t_us = struct.unpack(">Q", original[:8])[0]
+        out += original
+        mav = encoders[id_map[msg.get_srcSystem()]]
+        mav.srcComponent = msg.get_srcComponent()
+        out += struct.pack(">Q", t_us + 1) + msg.pack(mav)
+    assert i == len(offsets) - 1
+    dst.write_bytes(bytes(out))
+
+
+def flip_byte(src: Path, dst: Path, record: int = 1000) -> None:
+    """Copy ``src`` with one payload byte of record ``record`` inverted (a CRC error)."""
+    data = bytearray(src.read_bytes())
+    data[record_offsets(bytes(data))[record] + 8 + 12] ^= 0xFF
+    dst.write_bytes(bytes(data))
+
+
+def clean_records(path: Path) -> int:
+    """Records in a clean tlog, as pymavlink counts them (7 a frame plus 1 Hz heartbeats)."""
+    log = mavutil.mavlogfile(str(path))
+    n = 0
+    while log.recv_msg() is not None:
+        n += 1
+    return n
+
+
+@pytest.fixture(scope="module")
+def sim_tlog(demo_recording) -> Path:
+    return demo_recording / "autopilot-sim.tlog"
+
+
+@pytest.fixture(scope="module")
+def n_records(sim_tlog) -> int:
+    n = clean_records(sim_tlog)
+    assert 7 * FRAMES + 1 <= n <= 7 * FRAMES + 30  # heartbeats at 1 Hz of wall time
+    return n
+
+
+# --- clean recordings ----------------------------------------------------------------------
+def test_reader_yields_what_pymavlink_reads_in_order_with_time_and_source(sim_tlog, n_records):
+    log = mavutil.mavlogfile(str(sim_tlog))
+    expected = []
+    while (m := log.recv_msg()) is not None:
+        expected.append((m._timestamp, m.get_type(), m.get_srcSystem(), m.get_srcComponent(), m.to_dict()))
+    got = [(t, m.get_type(), m.get_srcSystem(), m.get_srcComponent(), m.to_dict()) for t, m in iter_records(sim_tlog)]
+    assert got == expected
+    assert len(got) == n_records
+
+
+@pytest.mark.parametrize("name", ["autopilot-sim.tlog", "sim.tlog", "autopilot-gcs0.tlog"])
+def test_fast_decoder_builds_the_same_objects_as_pymavlink_decode(demo_recording, name):
+    path = demo_recording / name
+    ours = list(TlogReader(path))
+    theirs = list(TlogReader(path, decoder="pymavlink"))
+    assert len(ours) == len(theirs) > 0
+    for (t1, a), (t2, b) in zip(ours, theirs, strict=True):
+        assert t1 == t2 and type(a) is type(b)
+        assert {k: v for k, v in vars(a).items() if k != "_header"} == {
+            k: v for k, v in vars(b).items() if k != "_header"}
+        assert vars(a._header) == vars(b._header)
+
+
+def test_fast_decoder_on_signed_and_mavlink1_packets(tmp_path):
+    key = bytes(range(32))
+    signer = MAVLINK.MAVLink(None, srcSystem=1, srcComponent=1)
+    signer.signing.secret_key = key
+    signer.signing.sign_outgoing = True
+    signer.signing.timestamp = 1
+    plain = MAVLINK.MAVLink(None, srcSystem=9, srcComponent=3)
+    msgs = [
+        (signer, MAVLINK.MAVLink_statustext_message(6, b"signed text", 0, 0), False),
+        (signer, MAVLINK.MAVLink_named_value_float_message(10, b"sigma", 0.25), False),
+        (plain, MAVLINK.MAVLink_attitude_message(20, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6), True),
+        (plain, MAVLINK.MAVLink_heartbeat_message(1, 8, 0, 0, 0, 3), True),
+        (plain, MAVLINK.MAVLink_hil_actuator_controls_message(5, [0.5] * 16, 128, 1), False),
+    ]
+    path = tmp_path / "mixed.tlog"
+    with open(path, "wb") as f:
+        for i, (mav, msg, v1) in enumerate(msgs):
+            f.write(struct.pack(">Q", 1_800_000_000_000_000 + i) + msg.pack(mav, force_mavlink1=v1))
+    ours = list(TlogReader(path))
+    theirs = list(TlogReader(path, decoder="pymavlink"))
+    assert [m.get_type() for _, m in ours] == ["STATUSTEXT", "NAMED_VALUE_FLOAT", "ATTITUDE", "HEARTBEAT",
+                                               "HIL_ACTUATOR_CONTROLS"]
+    for (_, a), (_, b) in zip(ours, theirs, strict=True):
+        assert {k: v for k, v in vars(a).items() if k != "_header"} == {
+            k: v for k, v in vars(b).items() if k != "_header"}
+        assert vars(a._header) == vars(b._header)
+    assert ours[0][1].text == "signed text" and ours[1][1].name == "sigma"
+    signed = ours[0][1].get_msgbuf()
+    assert signed[2] & 1 and len(signed) == 10 + 1 + len(b"signed text") + 2 + 13  # header, payload, CRC, signature
+
+
+def test_summary_counts_systems_and_choice(sim_tlog, n_records):
+    s = scan(sim_tlog)
+    assert s.records == n_records and s.bytes_consumed == s.size_bytes == sim_tlog.stat().st_size
+    for name in ("ATTITUDE", "SCALED_PRESSURE", "VFR_HUD", "SIM_STATE", "ACTUATOR_OUTPUT_STATUS",
+                 "HIL_ACTUATOR_CONTROLS", "SERVO_OUTPUT_RAW"):
+        assert s.counts[name] == FRAMES
+    assert sorted(s.systems) == [1, 2]
+    assert s.systems[1].mav_type == MAVLINK.MAV_TYPE_FIXED_WING and s.systems[2].mav_type is None
+    assert s.vehicles() == [1]
+    assert choose_system(s) == (1, "system 1 (the pitchloop autopilot id)")
+    assert not s.damaged and s.problems() == []
+    assert s.duration_s > 0 and s.first_time_s > 1.7e9
+
+
+def test_filters_decode_only_what_is_asked(sim_tlog, n_records):
+    reader = TlogReader(sim_tlog, types=["ATTITUDE", "HIL_ACTUATOR_CONTROLS"], sysids=[2])
+    got = [m.get_type() for _, m in reader]
+    assert got == ["ATTITUDE"] * FRAMES
+    assert reader.summary.decoded == FRAMES
+    assert reader.summary.records == n_records  # every record is still framed and counted
+    with pytest.raises(KeyError, match="NO_SUCH"):
+        TlogReader(sim_tlog, types=["NO_SUCH"])
+
+
+def test_small_chunks_give_the_same_records(sim_tlog):
+    whole = [(t, bytes(m.get_msgbuf())) for t, m in TlogReader(sim_tlog)]
+    chunked = [(t, bytes(m.get_msgbuf())) for t, m in TlogReader(sim_tlog, chunk_bytes=1)]  # 4 records' worth
+    assert chunked == whole
+
+
+# --- damaged copies ------------------------------------------------------------------------
+def test_cut_in_the_middle_of_a_record_gives_the_data_before_and_says_where(sim_tlog, tmp_path):
+    cut = tmp_path / "cut.tlog"
+    start = cut_mid_record(sim_tlog, cut)
+    reader = TlogReader(cut)
+    got = [bytes(m.get_msgbuf()) for _, m in reader]
+    clean = [bytes(m.get_msgbuf()) for _, m in TlogReader(sim_tlog)]
+    assert got == clean[:CUT_RECORD]
+    s = reader.summary
+    assert s.records == CUT_RECORD and s.bytes_consumed == start and s.size_bytes == start + 20
+    assert s.truncation is not None and s.truncation.offset_bytes == start and s.truncation.present_bytes == 20
+    assert s.truncation.needed_bytes > 20
+    text = " ".join(s.problems())
+    assert "cut in the middle of a record" in text and f"starting at byte {start}" in text
+    assert f"{CUT_RECORD} complete records before the cut" in text
+
+
+def test_cut_inside_the_timestamp_is_truncation_too(sim_tlog, tmp_path):
+    cut = tmp_path / "cut5.tlog"
+    start = cut_mid_record(sim_tlog, cut, record=10, into_bytes=5)
+    s = scan(cut)
+    assert s.records == 10 and s.truncation.offset_bytes == start and s.truncation.needed_bytes == 0
+
+
+def test_unknown_message_ids_are_counted_and_skipped(sim_tlog, n_records, tmp_path):
+    path = tmp_path / "unknown.tlog"
+    n = with_unknown_ids(sim_tlog, path)
+    reader = TlogReader(path)
+    kinds = [m.get_type() for _, m in reader]
+    assert len(kinds) == n_records and "UNKNOWN" not in " ".join(kinds)
+    s = reader.summary
+    assert s.unknown_ids == {UNKNOWN_ID: n} and s.records == n_records + n
+    assert s.bad_records == 0 and s.truncation is None
+    assert s.problems() == [f"unknown message ids skipped: {UNKNOWN_ID} x{n}"]
+
+
+def test_two_vehicles_are_listed_and_chosen(sim_tlog, tmp_path):
+    path = tmp_path / "two.tlog"
+    with_second_vehicle(sim_tlog, path)
+    s = scan(path)
+    assert sorted(s.systems) == [1, 2, 3, 4]
+    assert s.vehicles() == [1, 3]
+    sysid, why = choose_system(s)
+    assert sysid == 1 and "2 vehicles in the log" in why and "choose with --sysid" in why
+    assert choose_system(s, 3)[0] == 3
+    with pytest.raises(TlogError, match="no messages from system id 7; the log has 1 .*, 2 .*, 3 .*, 4 "):
+        choose_system(s, 7)
+    # Without system 1, the busiest vehicle is chosen, and the reason says so.
+    other = tmp_path / "two-no-1.tlog"
+    with_second_vehicle(sim_tlog, other, {1: 5, 2: 6})
+    only = tmp_path / "renumbered.tlog"
+    data = other.read_bytes()
+    offs = record_offsets(data) + [len(data)]
+    only.write_bytes(b"".join(data[a:b] for a, b in zip(offs, offs[1:], strict=False) if data[a + 13] in (5, 6)))
+    assert choose_system(scan(only)) == (5, "system 5 (the only vehicle)")
+
+
+def test_a_flipped_byte_is_one_bad_stretch_and_the_rest_is_read(sim_tlog, n_records, tmp_path):
+    path = tmp_path / "flip.tlog"
+    flip_byte(sim_tlog, path)
+    s = scan(path)
+    assert s.bad_records == 1 and s.records == n_records - 1 and s.truncation is None
+    assert "bad data skipped: 1 stretch(es)" in s.problems()[0]
+
+
+def test_garbage_between_records_is_skipped(sim_tlog, n_records, tmp_path):
+    data = sim_tlog.read_bytes()
+    at = record_offsets(data)[500]
+    path = tmp_path / "garbage.tlog"
+    path.write_bytes(data[:at] + bytes([0xFD, 0xFE, 0x00] * 40) + data[at:])
+    s = scan(path)
+    assert s.records == n_records and s.bad_records == 1 and s.bad_bytes == 120 and s.bad_offsets == [at]
+
+
+def test_empty_and_missing_files_are_clear_errors(tmp_path):
+    empty = tmp_path / "empty.tlog"
+    empty.write_bytes(b"")
+    s = scan(empty)
+    assert s.empty and s.records == 0 and s.describe() == ["empty.tlog: empty file (0 bytes)"]
+    with pytest.raises(TlogError, match="empty file"):
+        require_records(s)
+    junk = tmp_path / "junk.tlog"
+    junk.write_bytes(b"not a tlog at all\n" * 10)
+    with pytest.raises(TlogError, match="no MAVLink records in 180 bytes"):
+        require_records(scan(junk))
+    with pytest.raises(TlogError, match="no such file"):
+        TlogReader(tmp_path / "missing.tlog")
