@@ -137,3 +137,30 @@ def test_demo_runs_both_processes_over_udp_and_exits_cleanly(tmp_path):
     assert "RMS theta error" in proc.stdout
     for name in ("sim.tlog", "autopilot-sim.tlog", "true_state.csv", "demo.png", "summary.json"):
         assert (out / name).stat().st_size > 0, name
+
+
+def test_ctrl_c_on_the_demo_stops_both_children(tmp_path):
+    """SIGINT to the demo's process group (what a terminal's Ctrl-C does) leaves nothing running."""
+    import os
+    import signal
+
+    proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "demo", "--speed", "1", "--out", str(tmp_path / "d")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    deadline = time.monotonic() + 60
+    while not (tmp_path / "d" / "true_state.csv").exists() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    time.sleep(1.0)
+    os.killpg(proc.pid, signal.SIGINT)
+    proc.wait(30)
+    time.sleep(0.5)
+    with pytest.raises(ProcessLookupError):
+        os.killpg(proc.pid, 0)  # no process of the group is left
+
+
+def test_demo_reports_a_child_that_dies(tmp_path):
+    """A sim that cannot start (unknown point) is reported in one line, exit code 1."""
+    proc = subprocess.run([sys.executable, "-m", "tools.cli", "demo", "--point", "zz", "--out", str(tmp_path)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0
+    assert "Traceback" not in proc.stderr
+    assert "pitchloop demo: error:" in proc.stderr

@@ -27,6 +27,10 @@ from sim_bridge.sensors import NOISE_PROFILES
 from tools.metrics import compute_metrics
 
 
+class DemoError(RuntimeError):
+    """A child process died or the flight did not finish: said plainly, never a traceback."""
+
+
 def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
@@ -87,12 +91,12 @@ def run_demo(out: Path, point: str = "a", controller: str = "hybrid", seed: int 
             deadline = time.monotonic() + timeout_s
             while sim.poll() is None:
                 if ap.poll() is not None:
-                    raise RuntimeError(f"autopilot exited early with code {ap.returncode}; see {out / 'autopilot.log'}")
+                    raise DemoError(f"autopilot exited early with code {ap.returncode}; see {out / 'autopilot.log'}")
                 if time.monotonic() > deadline:
-                    raise RuntimeError(f"demo did not finish within {timeout_s:g} s")
+                    raise DemoError(f"demo did not finish within {timeout_s:g} s")
                 time.sleep(0.05)
             if sim.returncode != 0:
-                raise RuntimeError(f"sim exited with code {sim.returncode}; see {out / 'sim.log'}")
+                raise DemoError(f"sim exited with code {sim.returncode}; see {out / 'sim.log'}")
         finally:
             _stop(sim)
             _stop(ap)
@@ -136,8 +140,12 @@ def plot_true_log(log: dict[str, np.ndarray], path: Path, title: str) -> None:
 def cmd_demo(args: argparse.Namespace) -> int:
     out = Path(args.out)
     t0 = time.monotonic()
-    rec = run_demo(out, args.point, args.controller, args.seed, args.noise, args.speed, args.realtime,
-                   args.drop, args.bias, args.gcs)
+    try:
+        rec = run_demo(out, args.point, args.controller, args.seed, args.noise, args.speed, args.realtime,
+                       args.drop, args.bias, args.gcs)
+    except DemoError as exc:
+        print(f"pitchloop demo: error: {exc}", file=sys.stderr)
+        return 1
     wall = time.monotonic() - t0
     m = rec["metrics"]
     mode = "real time" if args.realtime else (f"lockstep {args.speed:g}x" if args.speed else "lockstep, unpaced")
