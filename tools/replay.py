@@ -641,7 +641,7 @@ def _refly_foreign(path: Path, opts: ReflyOptions, result: ReflyResult, vehicle:
     _finish_stats(result, stats, traces)
     span_s = None if grid["last_att_us"] is None else (grid["last_att_us"] - grid["origin_us"]) / 1e6
     if att.seen and span_s:
-        result.notes.append(f"ATTITUDE at {att.seen / span_s:.1f} Hz over {span_s:.1f} s, "
+        result.notes.append(f"ATTITUDE at {(att.seen - 1) / span_s:.1f} Hz over {span_s:.1f} s, "
                             f"{air.seen} air-data samples, {rec.seen} recorded commands")
     if counters["gaps"]:
         result.notes.append(f"{counters['gaps']} gaps over {GAP_RESTART_S:g} s or clock jumps: the 64 Hz grid "
