@@ -8,11 +8,13 @@ import json
 import math
 
 import pytest
+from pymavlink import mavutil
 from test_tlog_reader import (
     CUT_RECORD,
     FRAMES,
     UNKNOWN_ID,
     cut_mid_record,
+    record_offsets,
     with_second_vehicle,
     with_unknown_ids,
 )
@@ -161,3 +163,34 @@ def test_the_loop_ignores_the_vfr_hud_fields_refly_does_not_decode(demo_recordin
         a = with_hud.step(f, f.time_s >= 2.0).to_controls()
         b = without.step(bare, f.time_s >= 2.0).to_controls()
         assert a == b
+
+
+def _decimate(src, dst, keep_every: int) -> None:
+    """Copy ``src`` keeping the sensor and command messages of every ``keep_every``-th frame only:
+    a log at 64 / keep_every Hz, as another autopilot's telemetry would be."""
+    data = src.read_bytes()
+    offsets = record_offsets(data) + [len(data)]
+    log = mavutil.mavlogfile(str(src))
+    out, i = bytearray(), 0
+    while (msg := log.recv_msg()) is not None:
+        record = data[offsets[i]:offsets[i + 1]]
+        i += 1
+        ms = getattr(msg, "time_boot_ms", None)
+        if ms is None and msg.get_type() in ("SERVO_OUTPUT_RAW", "HIL_ACTUATOR_CONTROLS", "ACTUATOR_OUTPUT_STATUS"):
+            ms = msg.time_usec // 1000
+        frame = -(-ms * 64 // 1000) if ms is not None else None  # ms = floor(k * 1000 / 64)
+        if frame is None or frame % keep_every == 0:
+            out += record
+    dst.write_bytes(bytes(out))
+
+
+def test_foreign_log_at_16_hz_is_resampled_to_64_hz(demo_recording, capsys, tmp_path):
+    path = tmp_path / "16hz.tlog"
+    _decimate(demo_recording / "autopilot-sim.tlog", path, 4)
+    rc, rec, _, _ = _run(capsys, tmp_path, str(path), "--foreign", "--channel", "2", "--engage-at", "2")
+    assert rc == 0
+    assert rec["frames"] == FRAMES and rec["compared"] == ENGAGED  # 64 Hz ticks from 16 Hz samples
+    assert "ATTITUDE at 16.0 Hz over 10.0 s, 161 air-data samples, 161 recorded commands" in rec["notes"]
+    # Open loop: the re-flown u_dyn integrates on held samples and nothing pulls it back to the
+    # recorded flight, so the commands drift apart (RMS about 5 deg here) but stay correlated.
+    assert rec["correlation"] > 0.5

@@ -15,6 +15,9 @@ can, and compares its commands with the recorded ones.
   and what pitchloop would have commanded is set beside what was flown
   (HIL_ACTUATOR_CONTROLS, or SERVO_OUTPUT_RAW on ``--channel`` with its PWM range).
 
+What the log is (pitchloop or foreign, which vehicle) is decided from its first 20,000
+records; a foreign log is then scanned whole (headers only) for its senders and arming time.
+
 ``pitchloop replay play`` lives in ``tools/replay_play.py`` and registers itself on the
 same ``replay`` sub-command group (see ``register``).
 """
@@ -592,7 +595,7 @@ def _refly_foreign(path: Path, opts: ReflyOptions, result: ReflyResult, vehicle:
                 g["t0_us"] = g["origin_us"] = t_us
                 g["k"] = 0
             elif t_us < last or t_us - last > GAP_RESTART_S * 1e6:
-                add_ticks(last, inclusive=True)
+                add_ticks(last + TICK_US - 1, inclusive=True)  # the last sample holds to its tick
                 run_ticks(final=True)
                 counters["gaps"] += 1
                 if t_us < last:
@@ -631,7 +634,7 @@ def _refly_foreign(path: Path, opts: ReflyOptions, result: ReflyResult, vehicle:
         if stop:
             break
     if grid["last_att_us"] is not None:
-        add_ticks(grid["last_att_us"], inclusive=True)
+        add_ticks(grid["last_att_us"] + TICK_US - 1, inclusive=True)
     for h in (att, air, rec, target, armed):
         h.ended = True
     run_ticks(final=True)
@@ -664,6 +667,11 @@ def refly(path: str | Path, opts: ReflyOptions | None = None,
     require_records(head)
     vehicle, reason = choose_system(head, opts.sysid)
     pitchloop = not opts.foreign and is_pitchloop_log(head, vehicle, opts.sim_sysid)
+    if not pitchloop and head.records >= PROBE_RECORDS:
+        # A foreign log's sources, senders and arming time come from the whole file: a vehicle
+        # may sit disarmed on the ground for longer than the probe.
+        head = scan(path)
+        vehicle, reason = choose_system(head, opts.sysid)
     result = ReflyResult(str(path), "pitchloop" if pitchloop else "foreign", vehicle, reason, [], [])
     params = ", ".join(f"{k}={v:g}" for k, v in sorted(opts.params.items())) or "defaults"
     result.used.append(f"controller {opts.controller}, parameters: {params}"
