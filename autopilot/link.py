@@ -19,6 +19,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 from autopilot.tlog import TlogWriter
 
 MAVLINK = mavlink2
+RECV_BYTES = 4096
+"""Largest read per call: a whole UDP datagram, or what a serial port has waiting."""
 
 
 @dataclass
@@ -157,23 +159,31 @@ class Link:
         return bool(r)
 
     def recv_all(self, limit: int = 1000) -> list:
-        """Every complete message available now (non-blocking); bad data is counted and dropped."""
+        """Every complete message available now (non-blocking); bad data is counted and dropped.
+
+        Reads what the connection has (a datagram, or the serial bytes waiting) and hands it
+        to pymavlink's parser, which frames, checks and decodes it. mavfile's ``recv_msg``
+        bookkeeping (a copy of every message for ``conn.messages``) is skipped: nothing here
+        reads it, and it was a third of the bridge's time per frame.
+        """
         out = []
         for _ in range(limit):
             try:
-                msg = self.conn.recv_msg()
+                data = self.conn.recv(RECV_BYTES)
+                msgs = self.mav.parse_buffer(data) if data else None
             except Exception:  # noqa: BLE001 - a malformed packet must never stop the process
                 self.counters.rx_bad += 1
                 continue
-            if msg is None:
+            if not data:
                 break
-            if msg.get_type() == "BAD_DATA":
-                self.counters.rx_bad += 1
-                continue
-            self.counters.rx_messages += 1
-            if self.tlog is not None:
-                self.tlog.write(msg.get_msgbuf())
-            out.append(msg)
+            for msg in msgs or ():
+                if msg.get_type() == "BAD_DATA":
+                    self.counters.rx_bad += 1
+                    continue
+                self.counters.rx_messages += 1
+                if self.tlog is not None:
+                    self.tlog.write(msg.get_msgbuf())
+                out.append(msg)
         return out
 
     def flush_log(self) -> None:
