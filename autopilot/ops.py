@@ -17,24 +17,27 @@ import numpy as np
 Num = TypeVar("Num", float, np.ndarray)
 
 
+_ARRAY = np.ndarray
+
+
 def is_array(x: object) -> bool:
-    return isinstance(x, np.ndarray)
+    return isinstance(x, _ARRAY)
 
 
 def sign(x: Num) -> Num:
     """sign(x) in {-1, 0, +1}; sign(0) = 0 as in the paper's laws."""
-    if is_array(x):
+    if isinstance(x, _ARRAY):
         return np.sign(x)
     return float(x > 0) - float(x < 0)
 
 
 def sqrt(x: Num) -> Num:
-    return np.sqrt(x) if is_array(x) else math.sqrt(x)
+    return np.sqrt(x) if isinstance(x, _ARRAY) else math.sqrt(x)
 
 
 def minimum(a: Num, b: Num) -> Num:
     """Elementwise min; NaN propagates, as numpy's does."""
-    if is_array(a) or is_array(b):
+    if isinstance(a, _ARRAY) or isinstance(b, _ARRAY):
         return np.minimum(a, b)
     if a != a:
         return a
@@ -43,7 +46,7 @@ def minimum(a: Num, b: Num) -> Num:
 
 def maximum(a: Num, b: Num) -> Num:
     """Elementwise max; NaN propagates, as numpy's does."""
-    if is_array(a) or is_array(b):
+    if isinstance(a, _ARRAY) or isinstance(b, _ARRAY):
         return np.maximum(a, b)
     if a != a:
         return a
@@ -55,30 +58,30 @@ def clip(x: Num, lo: float, hi: float) -> Num:
 
 
 def where(cond, a: Num, b: Num) -> Num:
-    if is_array(cond) or is_array(a) or is_array(b):
+    if isinstance(cond, _ARRAY) or isinstance(a, _ARRAY) or isinstance(b, _ARRAY):
         return np.where(cond, a, b)
     return a if cond else b
 
 
 def power(x: Num, y: float) -> Num:
     """x ** y through libm's pow on both paths (numpy's SIMD pow may round differently)."""
-    if is_array(x):
+    if isinstance(x, _ARRAY):
         return np.fromiter((math.pow(v, y) for v in x.ravel()), float, x.size).reshape(x.shape)
     return math.pow(x, y)
 
 
 def exp(x: Num) -> Num:
-    if is_array(x):
+    if isinstance(x, _ARRAY):
         return np.fromiter((math.exp(v) for v in x.ravel()), float, x.size).reshape(x.shape)
     return math.exp(x)
 
 
 def isfinite(x) -> bool | np.ndarray:
-    return np.isfinite(x) if is_array(x) else math.isfinite(x)
+    return np.isfinite(x) if isinstance(x, _ARRAY) else math.isfinite(x)
 
 
 def like(value: float, template: Num) -> Num:
     """``value`` broadcast to the shape of ``template`` (a float stays a float)."""
-    if is_array(template):
+    if isinstance(template, _ARRAY):
         return np.full(template.shape, value, dtype=float)
     return float(value)

@@ -96,7 +96,8 @@ class PitchLoop:
             return hold
         if self._last_good is None:
             self._last_good = raw
-        good = tuple(ops.where(ok, r, g) for r, g in zip(raw, self._last_good, strict=True))
+        good = raw if ok is True else tuple(ops.where(ok, r, g)
+                                            for r, g in zip(raw, self._last_good, strict=True))
         self._last_good = good
         theta, q_meas, p_abs, p_diff, temp_k = good
         air = compute_air_data(p_abs, p_diff, temp_k)
