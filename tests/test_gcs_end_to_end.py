@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import signal
 import subprocess
 import sys
 import time
@@ -14,6 +13,7 @@ from pymavlink import mavutil
 
 from autopilot.link import MAVLINK, Link
 from autopilot.params import PARAM_SPECS
+from tools.demo import stop_child
 
 GCS_SYSID = 255
 
@@ -43,12 +43,7 @@ def flying(tmp_path):
         yield gcs, tmp_path
     finally:
         for p in (sim, ap):
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-                try:
-                    p.wait(5)
-                except subprocess.TimeoutExpired:
-                    p.kill()
+            stop_child(p)
         gcs.close()
 
 

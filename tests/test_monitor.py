@@ -23,6 +23,7 @@ from autopilot.link import MAVLINK as M
 from autopilot.link import Link
 from autopilot.tlog import TlogWriter
 from tools.cli import main
+from tools.demo import stop_child
 from tools.monitor import (
     DASH,
     MonitorState,
@@ -90,12 +91,7 @@ def live_loop(tmp_path):
         yield gcs, tmp_path / "monitor.tlog"
     finally:
         for p in (sim, ap):
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-                try:
-                    p.wait(5)
-                except subprocess.TimeoutExpired:
-                    p.kill()
+            stop_child(p)
         gcs.close()
 
 

@@ -54,7 +54,8 @@ def true_log_metrics(log: dict[str, np.ndarray], engage_s: float):
     return compute_metrics(log["time_s"], log["theta_rad"], theta_c, log["q_rad_s"], dtheta_c, log["v_rad"], engage_s)
 
 
-def _stop(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
+def stop_child(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
+    """SIGINT (a clean stop), then SIGKILL if it has not exited within ``timeout_s``."""
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)
         try:
@@ -98,8 +99,8 @@ def run_demo(out: Path, point: str = "a", controller: str = "hybrid", seed: int 
             if sim.returncode != 0:
                 raise DemoError(f"sim exited with code {sim.returncode}; see {out / 'sim.log'}")
         finally:
-            _stop(sim)
-            _stop(ap)
+            stop_child(sim)
+            stop_child(ap)
     log = read_true_log(out / "true_state.csv")
     metrics = true_log_metrics(log, Scenario().engage_s)
     p = get_point(point)
