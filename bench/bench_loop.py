@@ -3,7 +3,7 @@
 The autopilot runs as its own OS process (`pitchloop autopilot`); the bridge runs in this
 process so it can time every frame. Loopback UDP.
 
-    python bench/bench_loop.py [--lockstep-runs 3] [--realtime-s 20] [--json FILE]
+    python bench/bench_loop.py [--lockstep-runs 3] [--realtime-s 20] [--cpu] [--json FILE]
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ def _port() -> int:
         return s.getsockname()[1]
 
 
-def fly(duration_s: float, realtime: bool) -> tuple[float, Bridge]:
+def fly(duration_s: float, realtime: bool, cpu: dict | None = None) -> tuple[float, Bridge]:
     port = _port()
     ap = subprocess.Popen([sys.executable, "-m", "tools.cli", "autopilot", "--sim", f"udpout:127.0.0.1:{port}"],
                           stderr=subprocess.DEVNULL)
@@ -44,14 +44,30 @@ def fly(duration_s: float, realtime: bool) -> tuple[float, Bridge]:
     bridge = Bridge(link, world, scenario, realtime=realtime)
     try:
         bridge.wait_for_autopilot(30.0)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         bridge.run()
         wall = time.perf_counter() - t0
+        if cpu is not None:
+            cpu["bridge_s"] = time.process_time() - c0
     finally:
         ap.send_signal(signal.SIGINT)
-        ap.wait(10)
+        _, _, usage = os.wait4(ap.pid, 0)
         link.close()
+    if cpu is not None:
+        cpu["autopilot_s"] = usage.ru_utime + usage.ru_stime
     return wall, bridge
+
+
+def cpu_split(short_s: float = 2.0, long_s: float = 32.0) -> dict[str, float]:
+    """CPU per lockstep frame of each process: a long flight minus a short one (start-up cancels)."""
+    a: dict = {}
+    b: dict = {}
+    wall_a, _ = fly(short_s, False, a)
+    wall_b, _ = fly(long_s, False, b)
+    frames = (long_s - short_s) * 64
+    return {"wall_us": (wall_b - wall_a) / frames * 1e6,
+            "bridge_cpu_us": (b["bridge_s"] - a["bridge_s"]) / frames * 1e6,
+            "autopilot_cpu_us": (b["autopilot_s"] - a["autopilot_s"]) / frames * 1e6}
 
 
 def main() -> int:
@@ -60,6 +76,7 @@ def main() -> int:
     ap.add_argument("--lockstep-s", type=float, default=10.0, help="simulated seconds per lockstep run")
     ap.add_argument("--realtime-s", type=float, default=20.0)
     ap.add_argument("--json", help="write the figures here")
+    ap.add_argument("--cpu", action="store_true", help="also split the lockstep frame time into each process's CPU")
     args = ap.parse_args()
     out: dict = {"machine": {"nproc": os.cpu_count(), "python": platform.python_version(),
                              "numpy": np.__version__}}
@@ -85,6 +102,10 @@ def main() -> int:
     print(f"real time 64 Hz, {r['frames']} frames: latency p50 {r['latency_ms_p50']:.3f} ms, "
           f"p99 {r['latency_ms_p99']:.3f} ms, max {r['latency_ms_max']:.3f} ms; "
           f"output period jitter p99 {r['period_jitter_ms_p99']:.3f} ms; stale commands {r['stale_commands']}")
+    if args.cpu:
+        out["cpu_per_frame"] = c = cpu_split()
+        print(f"lockstep per frame: wall {c['wall_us']:.0f} us, bridge CPU {c['bridge_cpu_us']:.0f} us, "
+              f"autopilot CPU {c['autopilot_cpu_us']:.0f} us")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(out, f, indent=2)
