@@ -32,7 +32,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 DEFAULT_TLOG = Path("/tmp/pitchloop-bench/refly-1h.tlog")
-KINDS = ("scan", "reader-refly-types", "reader-all", "reader-all-pymavlink", "pymavlink-decode", "mavlogfile",
+KINDS = ("scan", "reader-refly-types", "reader-all", "pymavlink-parse", "pymavlink-decode", "mavlogfile",
          "mavlink_connection")
 REFERENCE_RECORDS = 200_000
 """pymavlink's own readers are timed on the file's first records (mavlogfile would take minutes)."""
@@ -151,21 +151,31 @@ def child(kind: str, path: str) -> dict:
         reader = tlog.TlogReader(path, types=replay.PITCHLOOP_TYPES, sysids=(1, 2))
         n = sum(1 for _ in reader)
         out.update(records=reader.summary.records, decoded=n)
-    elif kind in ("reader-all", "reader-all-pymavlink"):
-        reader = tlog.TlogReader(path, decoder="fast" if kind == "reader-all" else "pymavlink")
+    elif kind == "reader-all":
+        reader = tlog.TlogReader(path)
         n = sum(1 for _ in reader)
         out.update(records=reader.summary.records, decoded=n)
-    elif kind == "pymavlink-decode":
-        # pymavlink's MAVLink.decode alone on the file's first packets (held in memory, untimed).
+    elif kind in ("pymavlink-parse", "pymavlink-decode"):
+        # pymavlink alone on the file's first packets (held in memory, untimed, no tlog container):
+        # its parser fed each packet as it asks (bytes_needed, parse_char), which is what the
+        # reader does per record, or MAVLink.decode on the packet already cut out.
         buffers = []
         for _, msg in tlog.TlogReader(path):
             buffers.append(bytes(msg.get_msgbuf()))
             if len(buffers) >= REFERENCE_RECORDS:
                 break
         mav = MAVLINK.MAVLink(None)
+        mav.robust_parsing = True
         t0 = time.perf_counter()
-        for b in buffers:
-            mav.decode(bytearray(b))
+        if kind == "pymavlink-decode":
+            for b in buffers:
+                mav.decode(bytearray(b))
+        else:
+            needed, parse = mav.bytes_needed, mav.parse_char
+            for b in buffers:
+                p = 0
+                while parse(b[p:p + (k := needed())]) is None:
+                    p += k
         out.update(records=len(buffers))
     elif kind in ("mavlogfile", "mavlink_connection"):
         log = mavutil.mavlogfile(path) if kind == "mavlogfile" else mavutil.mavlink_connection(path)

@@ -125,20 +125,40 @@ def test_reader_yields_what_pymavlink_reads_in_order_with_time_and_source(sim_tl
     assert len(got) == n_records
 
 
+MAVFILE_ATTRIBUTES = {"_posted", "_link", "_timestamp"}
+"""What ``mavutil.mavlogfile`` adds to a message after the parser built it."""
+
+
+def _same_message(ours, theirs) -> None:
+    """Field for field, header and buffers included, the same pymavlink message (mavlogfile
+    parses with pymavlink's "all" dialect, a superset of the common one used here)."""
+    assert type(ours).__name__ == type(theirs).__name__
+    skip = MAVFILE_ATTRIBUTES | {"_header"}
+    assert {k: v for k, v in vars(ours).items() if k not in skip} == {
+        k: v for k, v in vars(theirs).items() if k not in skip}
+    assert vars(ours._header) == vars(theirs._header)
+
+
+def _mavlogfile_messages(path: Path) -> list:
+    log = mavutil.mavlogfile(str(path))
+    out = []
+    while (m := log.recv_msg()) is not None:
+        out.append(m)
+    return out
+
+
 @pytest.mark.parametrize("name", ["autopilot-sim.tlog", "sim.tlog", "autopilot-gcs0.tlog"])
-def test_fast_decoder_builds_the_same_objects_as_pymavlink_decode(demo_recording, name):
+def test_messages_are_the_objects_pymavlinks_parser_builds(demo_recording, name):
     path = demo_recording / name
     ours = list(TlogReader(path))
-    theirs = list(TlogReader(path, decoder="pymavlink"))
+    theirs = _mavlogfile_messages(path)
     assert len(ours) == len(theirs) > 0
-    for (t1, a), (t2, b) in zip(ours, theirs, strict=True):
-        assert t1 == t2 and type(a) is type(b)
-        assert {k: v for k, v in vars(a).items() if k != "_header"} == {
-            k: v for k, v in vars(b).items() if k != "_header"}
-        assert vars(a._header) == vars(b._header)
+    for (t, a), b in zip(ours, theirs, strict=True):
+        assert t == a._timestamp == b._timestamp
+        _same_message(a, b)
 
 
-def test_fast_decoder_on_signed_and_mavlink1_packets(tmp_path):
+def test_signed_and_mavlink1_packets(tmp_path):
     key = bytes(range(32))
     signer = MAVLINK.MAVLink(None, srcSystem=1, srcComponent=1)
     signer.signing.secret_key = key
@@ -156,17 +176,17 @@ def test_fast_decoder_on_signed_and_mavlink1_packets(tmp_path):
     with open(path, "wb") as f:
         for i, (mav, msg, v1) in enumerate(msgs):
             f.write(struct.pack(">Q", 1_800_000_000_000_000 + i) + msg.pack(mav, force_mavlink1=v1))
-    ours = list(TlogReader(path))
-    theirs = list(TlogReader(path, decoder="pymavlink"))
+    reader = TlogReader(path)
+    ours = list(reader)
     assert [m.get_type() for _, m in ours] == ["STATUSTEXT", "NAMED_VALUE_FLOAT", "ATTITUDE", "HEARTBEAT",
                                                "HIL_ACTUATOR_CONTROLS"]
-    for (_, a), (_, b) in zip(ours, theirs, strict=True):
-        assert {k: v for k, v in vars(a).items() if k != "_header"} == {
-            k: v for k, v in vars(b).items() if k != "_header"}
-        assert vars(a._header) == vars(b._header)
+    for (_, a), b in zip(ours, _mavlogfile_messages(path), strict=True):
+        _same_message(a, b)
     assert ours[0][1].text == "signed text" and ours[1][1].name == "sigma"
     signed = ours[0][1].get_msgbuf()
     assert signed[2] & 1 and len(signed) == 10 + 1 + len(b"signed text") + 2 + 13  # header, payload, CRC, signature
+    assert ours[2][1].get_msgbuf()[0] == 0xFE  # MAVLink 1
+    assert sorted(reader.summary.systems) == [1, 9] and not reader.summary.damaged
 
 
 def test_summary_counts_systems_and_choice(sim_tlog, n_records):
@@ -183,12 +203,12 @@ def test_summary_counts_systems_and_choice(sim_tlog, n_records):
     assert s.duration_s > 0 and s.first_time_s > 1.7e9
 
 
-def test_filters_decode_only_what_is_asked(sim_tlog, n_records):
+def test_filters_choose_what_is_yielded(sim_tlog, n_records):
     reader = TlogReader(sim_tlog, types=["ATTITUDE", "HIL_ACTUATOR_CONTROLS"], sysids=[2])
     got = [m.get_type() for _, m in reader]
     assert got == ["ATTITUDE"] * FRAMES
     assert reader.summary.decoded == FRAMES
-    assert reader.summary.records == n_records  # every record is still framed and counted
+    assert reader.summary.records == n_records  # every record is still parsed and counted
     with pytest.raises(KeyError, match="NO_SUCH"):
         TlogReader(sim_tlog, types=["NO_SUCH"])
 
@@ -262,6 +282,38 @@ def test_a_flipped_byte_is_one_bad_stretch_and_the_rest_is_read(sim_tlog, n_reco
     s = scan(path)
     assert s.bad_records == 1 and s.records == n_records - 1 and s.truncation is None
     assert "bad data skipped: 1 stretch(es)" in s.problems()[0]
+
+
+def test_the_crc_verdict_is_pymavlinks(sim_tlog, n_records, tmp_path, monkeypatch):
+    """With pymavlink told to ignore CRCs (its MAV_IGNORE_CRC switch) the flipped record is read:
+    the reader has no CRC check of its own."""
+    path = tmp_path / "flip.tlog"
+    flip_byte(sim_tlog, path)
+    monkeypatch.setattr(MAVLINK, "MAVLINK_IGNORE_CRC", 1)
+    s = scan(path)
+    assert s.records == n_records and s.bad_records == 0
+
+
+def test_bad_incompat_flags_are_bad_data(sim_tlog, n_records, tmp_path):
+    data = bytearray(sim_tlog.read_bytes())
+    at = record_offsets(bytes(data))[300]
+    data[at + 8 + 2] |= 0x02  # an incompatibility flag pymavlink does not know
+    path = tmp_path / "flags.tlog"
+    path.write_bytes(bytes(data))
+    s = scan(path)
+    assert s.records == n_records - 1 and s.bad_records == 1 and s.bad_offsets == [at]
+
+
+@pytest.mark.parametrize("into_bytes", [8 + 2, 8 + 3, 8 + 11])
+def test_a_cut_record_has_its_length_once_pymavlink_could_size_it(sim_tlog, tmp_path, into_bytes):
+    cut = tmp_path / "cut.tlog"
+    start = cut_mid_record(sim_tlog, cut, record=40, into_bytes=into_bytes)
+    s = scan(cut)
+    data = sim_tlog.read_bytes()
+    full = record_offsets(data)[41] - start
+    assert s.records == 40 and s.truncation.offset_bytes == start and s.truncation.present_bytes == into_bytes
+    assert s.truncation.needed_bytes == (0 if into_bytes < 8 + 3 else full)
+    assert not s.bad_records
 
 
 def test_garbage_between_records_is_skipped(sim_tlog, n_records, tmp_path):

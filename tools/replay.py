@@ -16,7 +16,7 @@ can, and compares its commands with the recorded ones.
   (HIL_ACTUATOR_CONTROLS, or SERVO_OUTPUT_RAW on ``--channel`` with its PWM range).
 
 What the log is (pitchloop or foreign, which vehicle) is decided from its first 20,000
-records; a foreign log is then scanned whole (headers only) for its senders and arming time.
+records; a foreign log is then scanned whole for its senders and arming time.
 
 ``pitchloop replay play`` lives in ``tools/replay_play.py`` and registers itself on the
 same ``replay`` sub-command group (see ``register``).
@@ -50,8 +50,8 @@ from tools.tlog import BootClock, TlogReader, TlogSummary, choose_system, requir
 
 SENSOR_TYPES = ("ATTITUDE", "SCALED_PRESSURE", "VFR_HUD")
 PITCHLOOP_TYPES = ("SCALED_PRESSURE", "ATTITUDE", "HIL_ACTUATOR_CONTROLS")
-"""What a pitchloop refly decodes. VFR_HUD (airspeed, alt, climb) is display data the pitch loop
-never reads (its air data comes from SCALED_PRESSURE), so it is not decoded and the decoder's
+"""What a pitchloop refly reads. VFR_HUD (airspeed, alt, climb) is display data the pitch loop
+never reads (its air data comes from SCALED_PRESSURE), so it is not used and the decoder's
 frames carry NaN there; tests/test_refly.py checks that the loop's commands ignore those fields."""
 PROBE_RECORDS = 20_000
 """Records read first to decide what the log is (pitchloop or foreign, which systems)."""
@@ -679,7 +679,7 @@ def refly(path: str | Path, opts: ReflyOptions | None = None,
     if pitchloop:
         result.used.append(f"pitchloop tlog: sensor frames SCALED_PRESSURE + ATTITUDE from the simulator "
                            f"(system {opts.sim_sysid}) through the autopilot's SensorFrameDecoder (VFR_HUD, "
-                           "display data the loop does not read, is not decoded)")
+                           "display data the loop does not read, is not used)")
         result.used.append(f"engagement per frame: SAFETY_ARMED in the mode of the recorded HIL_ACTUATOR_CONTROLS "
                            f"answering it (system {vehicle}, time_usec = time_boot_ms x 1000)")
         result.used.append("pitch command: " + ("recorded controls[3], controls[4] while engaged"

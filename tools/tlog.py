@@ -1,23 +1,37 @@
 """A streaming tlog reader: records in file order with their time and source, and a diagnosis.
 
 A tlog record is an 8-byte big-endian uint64 (microseconds since the Unix epoch) then one
-raw MAVLink 1 or 2 packet, signature included (``docs/`` and ``autopilot/tlog.py``). The
-reader walks the file in fixed-size chunks, so memory does not grow with the file. It frames
-every record itself, checks its CRC with pymavlink's CRC-16/MCRF4XX and CRC_EXTRA table, and
-hands only the message types asked for to pymavlink's ``MAVLink.decode``, which is where the
-time goes (about 20 us a message here; framing and CRC about 1.5 us). Nothing in a damaged
-file raises: bad bytes are skipped and counted, unknown message ids are counted, a record
-cut off at the end of the file is reported with its byte offset, and the summary says so.
+raw MAVLink 1 or 2 packet, signature included (``docs/`` and ``autopilot/tlog.py``). That
+timestamp is the only thing this module reads itself. Everything MAVLink (where a packet
+ends, its CRC with CRC_EXTRA, its flags, its decoding into a message object) is pymavlink's
+``MAVLink`` parser, fed exactly the bytes it asks for (``bytes_needed()`` then
+``parse_char()``), as ``mavutil.mavlogfile`` feeds it, without mavfile's per-message
+bookkeeping. The file is read into an in-memory buffer in large chunks (1 MiB), so it
+streams and memory does not grow with the file.
+
+The parser runs with ``robust_parsing`` on, and its verdicts are the diagnosis: a
+``MAVLink_bad_data`` (bad CRC, bad marker, bad flags, a packet it cannot decode) is bad data;
+a ``MAVLink_unknown`` is a record with an id the dialect does not know, counted and skipped
+(pymavlink cannot check its CRC, so it must at least be followed by a plausible record).
+Running out of bytes inside a record at the end of the file is a truncation, reported with
+the byte offset where the cut record starts. Resynchronisation after bad data is pymavlink's
+(the next MAVLink start marker) plus the container's own check: a record's timestamp must
+fall in [2000, 2100) and within a day of the previous good one, which is what tells a real
+record start from a marker byte inside garbage. Nothing in a damaged file raises.
+
+Every record is decoded by pymavlink whatever the ``types`` filter asks for (that is what
+framing by pymavlink costs: about 20 us a record here, ``docs/benchmarks.md``). Signed
+packets are read with their CRC checked; their signatures are not verified (the reader has
+no key, and pymavlink only checks signatures when it has one).
 
 Why not ``mavutil.mavlink_connection(path)``: for a ``.tlog`` it returns ``mavmmaplog``,
-which indexes the whole file on open (offset lists that grow with the file), decodes every
-message, and stops silently at a truncated record. The messages yielded here are the same
-pymavlink message objects (``get_type()``, ``get_srcSystem()``, ``_timestamp``).
+which indexes the whole file on open (offset lists that grow with the file) and stops
+silently at a truncated record. The messages yielded here are the pymavlink message
+objects ``MAVLink.decode`` builds (``get_type()``, ``get_srcSystem()``, ``_timestamp``).
 """
 
 from __future__ import annotations
 
-import operator
 import os
 import struct
 from collections.abc import Iterable, Iterator
@@ -26,22 +40,14 @@ from pathlib import Path
 
 from autopilot.link import MAVLINK
 
-try:  # pymavlink's own fast CRC when installed (it is a pymavlink dependency)
-    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
-except ImportError:  # pragma: no cover - pure-Python fallback, same checksum
-    def _mcrf4xx(data: bytes, initial: int = 0xFFFF) -> int:
-        crc = MAVLINK.x25crc()
-        crc.crc = initial
-        crc.accumulate(bytes(data))
-        return crc.crc
-
-MARKER_V1 = 0xFE
-MARKER_V2 = 0xFD
-HEADER_V1_BYTES = 6
-HEADER_V2_BYTES = 10
-SIGNATURE_BYTES = 13
 TIMESTAMP_BYTES = 8
-MAX_RECORD_BYTES = TIMESTAMP_BYTES + HEADER_V2_BYTES + 255 + 2 + SIGNATURE_BYTES
+MARKERS = (MAVLINK.PROTOCOL_MARKER_V1, MAVLINK.PROTOCOL_MARKER_V2)
+"""The MAVLink start markers, where pymavlink's parser resynchronises after bad data."""
+MAX_RECORD_BYTES = TIMESTAMP_BYTES + MAVLINK.HEADER_LEN_V2 + 255 + 2 + MAVLINK.MAVLINK_SIGNATURE_BLOCK_LEN
+"""The longest record."""
+READ_AHEAD_BYTES = MAX_RECORD_BYTES + TIMESTAMP_BYTES + 1
+"""The buffer always holds this much ahead unless the file ends sooner: a whole record and the
+start of the next."""
 CHUNK_BYTES = 1 << 20
 # A record's timestamp must fall in [2000, 2100) and within a day of the previous good one;
 # that is what tells a real record start from a marker byte inside garbage.
@@ -50,33 +56,23 @@ TIME_MAX_US = 4_102_444_800 * 1_000_000
 TIME_JUMP_MAX_US = 86_400 * 1_000_000
 HEARTBEAT_ID = MAVLINK.MAVLINK_MSG_ID_HEARTBEAT
 KEEP_BAD_OFFSETS = 10
+SIZED_AFTER_BYTES = 3
+"""pymavlink sizes a packet from its first three bytes (marker, length, incompat flags)."""
 
 _MSG_CLASSES = MAVLINK.mavlink_map
 _NAME_TO_ID = {cls.msgname: msg_id for msg_id, cls in _MSG_CLASSES.items()}
-_CRC_EXTRA = {msg_id: bytes((cls.crc_extra,)) for msg_id, cls in _MSG_CLASSES.items()}
 _TS = struct.Struct(">Q")
-_U16 = struct.Struct("<H")
-DECODERS = ("fast", "pymavlink")
+_BAD_DATA = MAVLINK.MAVLink_bad_data
+_UNKNOWN = MAVLINK.MAVLink_unknown
+_MARKER_BYTES = tuple(bytes((m,)) for m in MARKERS)
+_RAISED = _BAD_DATA(b"", "pymavlink's parser raised")
 
 
-def _decode_plan(cls) -> tuple:
-    """How to turn a payload into ``cls(*fields)``: what ``MAVLink.decode`` works out on every call."""
-    lengths, orders = cls.lengths, cls.orders
-    if all(length == 1 for length in lengths):
-        if len(orders) > 1:
-            pick = operator.itemgetter(*orders)
-        else:
-            def pick(t, o=orders[0]):
-                return (t[o],)
-    else:
-        spec = [(sum(lengths[:o]), lengths[o]) for o in orders]
-
-        def pick(t, spec=spec):
-            return [t[a] if n == 1 else list(t[a:a + n]) for a, n in spec]
-    return cls, cls.unpacker.size, cls.unpacker.unpack, pick, "char" in cls.fieldtypes
-
-
-_PLANS = {msg_id: _decode_plan(cls) for msg_id, cls in _MSG_CLASSES.items()}
+def _parser():
+    """A fresh pymavlink parser that returns bad data instead of raising."""
+    mav = MAVLINK.MAVLink(None)
+    mav.robust_parsing = True
+    return mav
 
 
 class TlogError(ValueError):
@@ -98,7 +94,7 @@ class Truncation:
     offset_bytes: int
     """Where the cut record starts."""
     needed_bytes: int
-    """Its full length (0 when even the header is missing)."""
+    """Its full length (0 when the cut leaves pymavlink too little of the packet to size it)."""
     present_bytes: int
 
     def describe(self) -> str:
@@ -148,8 +144,9 @@ class TlogSummary:
     bytes_consumed: int = 0
     """File offset just after the last complete record (or skipped garbage)."""
     records: int = 0
-    """Complete records with a valid frame (known or unknown message id)."""
+    """Complete records pymavlink parsed (known or unknown message id)."""
     decoded: int = 0
+    """Messages yielded (pymavlink decodes every record; the filters choose what is yielded)."""
     counts: dict[str, int] = field(default_factory=dict)
     """Records per message type, all systems."""
     counts_by_system: dict[int, dict[str, int]] = field(default_factory=dict)
@@ -157,7 +154,8 @@ class TlogSummary:
     unknown_ids: dict[int, int] = field(default_factory=dict)
     """Records whose message id the dialect does not know (skipped, CRC not checkable)."""
     bad_records: int = 0
-    """Stretches of bad data skipped: CRC errors, bad markers, implausible timestamps, decode errors."""
+    """Stretches of bad data skipped: pymavlink's bad data (CRC, marker, flags, payload) and
+    implausible timestamps."""
     bad_bytes: int = 0
     bad_offsets: list[int] = field(default_factory=list)
     """Byte offsets of the first few bad stretches."""
@@ -255,25 +253,17 @@ class TlogSummary:
 class TlogReader:
     """Iterate ``(time_s, msg)`` over a tlog in file order, streaming; ``summary`` fills as it goes.
 
-    ``types``: message names to decode and yield (None: all known types). ``sysids``: only
-    yield messages from these systems. ``time_s`` is the record's Unix time in seconds
-    (also set as ``msg._timestamp``, as pymavlink does). Every record is framed, CRC-checked
-    and counted whatever the filters, so ``summary`` always describes the whole file once the
-    iteration ends. ``bytes_consumed`` can be read during iteration for a progress bar.
-
-    ``decoder="fast"`` (the default) builds each message with its pymavlink class from the
-    dialect's own unpacker and field order, which is what ``MAVLink.decode`` does minus the
-    work it repeats per call (header re-parse, second CRC, layout arithmetic): the same
-    message objects, field for field (``tests/test_tlog_reader.py`` checks every record of
-    the demo's tlogs), in half the time. ``decoder="pymavlink"`` calls ``MAVLink.decode``.
+    ``types``: message names to yield (None: every known type). ``sysids``: only yield
+    messages from these systems. The filters only choose what is yielded: pymavlink frames,
+    CRC-checks and decodes every record, and every record is counted, so ``summary`` always
+    describes the whole file once the iteration ends. ``time_s`` is the record's Unix time in
+    seconds (also set as ``msg._timestamp``, as pymavlink's log readers do).
+    ``bytes_consumed`` can be read during iteration for a progress bar. ``chunk_bytes``: how
+    much is read from the file at a time (at least four of the longest records).
     """
 
     def __init__(self, path: str | Path, types: Iterable[str] | None = None,
-                 sysids: Iterable[int] | None = None, chunk_bytes: int = CHUNK_BYTES,
-                 decoder: str = "fast") -> None:
-        if decoder not in DECODERS:
-            raise ValueError(f"decoder must be one of {', '.join(DECODERS)}, got {decoder!r}")
-        self.decoder = decoder
+                 sysids: Iterable[int] | None = None, chunk_bytes: int = CHUNK_BYTES) -> None:
         self.path = Path(path)
         if not self.path.is_file():
             raise TlogError(f"{self.path}: no such file")
@@ -282,8 +272,6 @@ class TlogReader:
         self.sysids: frozenset[int] | None = None if sysids is None else frozenset(sysids)
         self.chunk_bytes = max(int(chunk_bytes), 4 * MAX_RECORD_BYTES)
         self.summary = TlogSummary(str(self.path), size_bytes=os.path.getsize(self.path))
-        self._mav = MAVLINK.MAVLink(None)
-        self._mav.robust_parsing = True
         self._info: dict[int, SystemInfo] = {}
         self._max_records: int | None = None
 
@@ -298,7 +286,7 @@ class TlogReader:
         """Read the file (or its first ``max_records`` records) without yielding; return the summary."""
         self._max_records = max_records
         try:
-            for _ in self._records(decode=False):
+            for _ in self._records(yield_msgs=False):
                 pass
         finally:
             self._max_records = None
@@ -312,73 +300,86 @@ class TlogReader:
         if len(s.bad_offsets) < KEEP_BAD_OFFSETS:
             s.bad_offsets.append(offset)
 
-    def _records(self, decode: bool = True) -> Iterator[tuple[float, object]]:  # noqa: C901 - one hot loop
-        """The record loop. The common record (MAVLink 2, known id, good CRC, plausible time)
-        takes the short path; everything else goes through ``_frame_slow``."""
+    def _records(self, yield_msgs: bool = True) -> Iterator[tuple[float, object]]:  # noqa: C901 - one hot loop
+        """The record loop: the container (timestamps, resynchronisation, the end of the file)
+        here, each packet through pymavlink's parser."""
         s = self.summary
         want, sysids = self.want_ids, self.sysids
-        crc_extra, crc16 = _CRC_EXTRA, _mcrf4xx
-        ts_unpack, u16_unpack = _TS.unpack_from, _U16.unpack_from
+        ts_unpack = _TS.unpack_from
+        bad_data, unknown = _BAD_DATA, _UNKNOWN
         counts: dict[int, int] = {}  # (sysid << 32 | compid << 24 | msg_id) -> records
-        mav = self._mav
-        fast = self.decoder == "fast"
-        decode_fast = self._decode_fast
         heartbeat = HEARTBEAT_ID
         records = 0
         max_records = self._max_records if self._max_records is not None else -1
         first_us = last_us = -1
         bad_start = -1  # file offset where the current stretch of bad bytes began
+        cut: Truncation | None = None
         chunk = self.chunk_bytes
+        mav = _parser()
+        bytes_needed, parse_char = mav.bytes_needed, mav.parse_char
+        ts_bytes, jump_us, t_min, t_max = TIMESTAMP_BYTES, TIME_JUMP_MAX_US, TIME_MIN_US, TIME_MAX_US
+        t_lo, t_hi = t_min, t_max  # within a day of the previous good record (once there is one)
         with open(self.path, "rb") as f:
             buf = f.read(chunk)
             base = 0  # file offset of buf[0]
-            pos = 0
-            eof = len(buf) < chunk
+            pos = 0  # the record being read starts at buf[pos]
             n = len(buf)
+            eof = n < chunk
+            refill_at = n if eof else n - READ_AHEAD_BYTES  # read on when pos passes this
             try:
                 while True:
-                    if n - pos < MAX_RECORD_BYTES and not eof:
+                    if pos > refill_at:
                         more = f.read(chunk)
                         eof = len(more) < chunk
                         buf = buf[pos:] + more
                         base += pos
                         pos = 0
                         n = len(buf)
+                        refill_at = n if eof else n - READ_AHEAD_BYTES
                         s.bytes_consumed = base
-                    if pos >= n:
+                    if n - pos < ts_bytes:
+                        if pos < n:  # the file ends inside a timestamp
+                            cut = Truncation(base + pos, 0, n - pos)
                         break
-                    # -- fast path: a whole MAVLink 2 record with a known id, good CRC and time
-                    if pos + 18 <= n and buf[pos + 8] == MARKER_V2:
-                        body_end = pos + 18 + buf[pos + 9]
-                        end = body_end + (15 if buf[pos + 10] & 1 else 2)
-                        msg_id = buf[pos + 15] | buf[pos + 16] << 8 | buf[pos + 17] << 16
-                        t_us = ts_unpack(buf, pos)[0]
-                        extra = crc_extra.get(msg_id)
-                        if (end <= n and extra is not None and TIME_MIN_US <= t_us < TIME_MAX_US
-                                and (last_us < 0 or -TIME_JUMP_MAX_US <= t_us - last_us <= TIME_JUMP_MAX_US)
-                                and crc16(extra, crc16(buf[pos + 9:body_end])) == u16_unpack(buf, body_end)[0]):
-                            key = buf[pos + 13] << 32 | buf[pos + 14] << 24 | msg_id
-                            known = True
-                        else:
-                            known = None
-                    else:
-                        known = None
-                    if known is None:
-                        # -- slow path: MAVLink 1, unknown ids, damage, the end of the file
-                        verdict, end, msg_id, key, t_us = self._frame_slow(buf, pos, n, eof, last_us)
-                        if verdict == "truncated":
-                            if bad_start >= 0:
-                                self._bad(bad_start, base + pos - bad_start)
-                                bad_start = -1
-                            s.truncation = Truncation(base + pos, end, n - pos)
-                            s.bytes_consumed = base + pos
-                            break
-                        if verdict == "bad":
-                            if bad_start < 0:
-                                bad_start = base + pos
-                            pos = end
-                            continue
-                        known = verdict == "known"
+                    t_us = ts_unpack(buf, pos)[0]
+                    if not (t_lo <= t_us <= t_hi and t_min <= t_us < t_max):
+                        if bad_start < 0:
+                            bad_start = base + pos
+                        pos = self._resync(buf, pos + 1, eof)
+                        continue
+                    # -- the packet: pymavlink's parser, given exactly the bytes it asks for
+                    p = pos + ts_bytes
+                    msg = None
+                    try:
+                        while msg is None:
+                            need = bytes_needed()
+                            if p + need > n:
+                                break
+                            msg = parse_char(buf[p:p + need])
+                            p += need
+                        if msg is None and p < n:
+                            # Out of bytes inside the record. The buffer always holds a whole
+                            # record ahead unless the file ends, so this is the end of the file:
+                            # give the parser what is left (bad data, or still a packet short).
+                            msg = parse_char(buf[p:n])
+                            p = n
+                    except Exception:  # noqa: BLE001 - robust parsing should not raise; if it does, bad data
+                        msg = _RAISED
+                    if msg is None:  # the file ends inside the packet
+                        fed = n - pos - ts_bytes
+                        needed = ts_bytes + fed + bytes_needed() if fed >= SIZED_AFTER_BYTES else 0
+                        cut = Truncation(base + pos, needed, n - pos)
+                        break
+                    if msg.__class__ is bad_data or (msg.__class__ is unknown and not (
+                            p == n and eof or self._looks_like_record(buf, p, t_us))):
+                        # pymavlink's verdict (bad CRC, marker, flags or payload), or an unknown
+                        # id (pymavlink cannot check its CRC) not followed by a record
+                        if bad_start < 0:
+                            bad_start = base + pos
+                        mav = _parser()  # drop what the parser holds of the bad bytes
+                        bytes_needed, parse_char = mav.bytes_needed, mav.parse_char
+                        pos = self._resync(buf, pos + 1, eof)
+                        continue
                     # -- a good record
                     if bad_start >= 0:
                         self._bad(bad_start, base + pos - bad_start)
@@ -386,126 +387,53 @@ class TlogReader:
                     records += 1
                     if t_us < last_us:
                         s.time_backwards += 1
-                    last_us = t_us
-                    if first_us < 0:
+                    elif first_us < 0:
                         first_us = t_us
+                    last_us = t_us
+                    t_lo, t_hi = t_us - jump_us, t_us + jump_us
+                    pos = p
+                    h = msg._header
+                    if msg.__class__ is unknown:
+                        key = self._unknown_key(mav, msg)
+                        counts[key] = counts.get(key, 0) + 1
+                        if records == max_records:
+                            break
+                        continue
+                    msg_id, sysid = h.msgId, h.srcSystem
+                    key = sysid << 32 | h.srcComponent << 24 | msg_id
                     counts[key] = counts.get(key, 0) + 1
-                    pkt_start = pos + TIMESTAMP_BYTES
-                    pos = end
                     if records == max_records:
-                        s.bytes_consumed = base + pos
                         break
-                    if not known:
-                        continue
-                    yield_it = decode and (want is None or msg_id in want) and (
-                        sysids is None or key >> 32 in sysids)
-                    if not yield_it and msg_id != heartbeat:
-                        continue
-                    try:
-                        if fast:
-                            msg = decode_fast(buf, pkt_start, end, msg_id)
-                        else:
-                            msg = mav.decode(bytearray(buf[pkt_start:end]))
-                    except Exception:  # noqa: BLE001 - a packet pymavlink cannot decode is bad data
-                        self._bad(base + pkt_start - TIMESTAMP_BYTES, end - pkt_start + TIMESTAMP_BYTES)
-                        continue
                     time_s = t_us * 1e-6
                     if msg_id == heartbeat:
-                        self._heartbeat(key >> 32, msg, time_s)
-                    if yield_it:
+                        self._heartbeat(sysid, msg, time_s)
+                    if yield_msgs and (want is None or msg_id in want) and (sysids is None or sysid in sysids):
                         msg._timestamp = time_s
                         s.decoded += 1
                         s.bytes_consumed = base + pos
                         yield time_s, msg
                 if bad_start >= 0:
                     self._bad(bad_start, base + pos - bad_start)
-                if s.truncation is None:
-                    s.bytes_consumed = base + pos
+                s.truncation = cut
+                s.bytes_consumed = base + pos
             finally:
                 s.records = records
                 if first_us >= 0:
                     s.first_time_s, s.last_time_s = first_us * 1e-6, last_us * 1e-6
                 self._finish_counts(counts)
 
-    def _frame_slow(self, buf: bytes, pos: int, n: int, eof: bool,
-                    last_us: int) -> tuple[str, int, int, int, int]:
-        """Frame the record at ``pos`` the careful way.
-
-        Returns (verdict, end, msg_id, key, t_us): verdict "known" or "unknown" (a good record
-        ending at ``end``), "bad" (``end`` = where to look for the next record) or "truncated"
-        (``end`` = the record's full length, 0 if its header is cut too).
-        """
-        total = -1
-        if pos + TIMESTAMP_BYTES + 2 <= n:
-            marker = buf[pos + 8]
-            if marker == MARKER_V2:
-                hdr = HEADER_V2_BYTES
-                if pos + TIMESTAMP_BYTES + hdr <= n:
-                    total = hdr + buf[pos + 9] + 2 + (SIGNATURE_BYTES if buf[pos + 10] & 1 else 0)
-                    msg_id = buf[pos + 15] | buf[pos + 16] << 8 | buf[pos + 17] << 16
-                    sysid, compid = buf[pos + 13], buf[pos + 14]
-                else:
-                    total = 0
-            elif marker == MARKER_V1:
-                hdr = HEADER_V1_BYTES
-                if pos + TIMESTAMP_BYTES + hdr <= n:
-                    total = hdr + buf[pos + 9] + 2
-                    msg_id = buf[pos + 13]
-                    sysid, compid = buf[pos + 11], buf[pos + 12]
-                else:
-                    total = 0
-            else:
-                return "bad", self._resync(buf, pos + 1, eof), 0, 0, 0
-        else:
-            total = 0
-        end = pos + TIMESTAMP_BYTES + total
-        if total == 0 or end > n:
-            # After a refill a chunk always holds a whole record, so this is the end of the file.
-            return "truncated", TIMESTAMP_BYTES + total if total else 0, 0, 0, 0
-        t_us = _TS.unpack_from(buf, pos)[0]
-        if not (TIME_MIN_US <= t_us < TIME_MAX_US and (last_us < 0 or abs(t_us - last_us) <= TIME_JUMP_MAX_US)):
-            return "bad", self._resync(buf, pos + 1, eof), 0, 0, 0
-        key = sysid << 32 | compid << 24 | msg_id
-        extra = _CRC_EXTRA.get(msg_id)
-        if extra is None:
-            # An unknown id cannot be CRC-checked: it must at least be followed by a record.
-            if end == n and eof or self._looks_like_record(buf, end, t_us):
-                return "unknown", end, msg_id, key, t_us
-            return "bad", self._resync(buf, pos + 1, eof), 0, 0, 0
-        body_end = pos + TIMESTAMP_BYTES + hdr + buf[pos + 9]
-        if _mcrf4xx(extra, _mcrf4xx(buf[pos + 9:body_end])) != _U16.unpack_from(buf, body_end)[0]:
-            return "bad", self._resync(buf, pos + 1, eof), 0, 0, 0
-        return "known", end, msg_id, key, t_us
-
     @staticmethod
-    def _decode_fast(buf: bytes, start: int, end: int, msg_id: int):
-        """The packet buf[start:end] (framed and CRC-checked) as its pymavlink message object."""
-        cls, size, unpack, pick, has_str = _PLANS[msg_id]
-        if buf[start] == MARKER_V2:
-            hdr = HEADER_V2_BYTES
-            incompat, compat, seq, sysid, compid = buf[start + 2], buf[start + 3], buf[start + 4], \
-                buf[start + 5], buf[start + 6]
+    def _unknown_key(mav, msg) -> int:
+        """The count key of a record pymavlink returned as ``MAVLink_unknown``, whose header it
+        leaves empty: read from the packet with the parser's own header layouts, as
+        ``MAVLink.decode`` reads it."""
+        data = msg.get_msgbuf()
+        if data[0] == MAVLINK.PROTOCOL_MARKER_V1:
+            _, _, _, sysid, compid, msg_id = mav.mav10_unpacker.unpack_from(data)
         else:
-            hdr = HEADER_V1_BYTES
-            incompat = compat = 0
-            seq, sysid, compid = buf[start + 2], buf[start + 3], buf[start + 4]
-        mlen = buf[start + 1]
-        body_end = start + hdr + mlen
-        payload = buf[start + hdr:body_end]
-        if mlen != size:  # MAVLink 2 drops trailing zeros; newer dialects may append fields
-            payload = payload[:size] if mlen > size else payload + bytes(size - mlen)
-        fields = pick(unpack(payload))
-        if has_str:
-            fields = [v.rstrip(b"\x00") if type(v) is bytes else v for v in fields]
-        msg = cls(*fields)
-        packet = bytearray(buf[start:end])
-        msg._msgbuf = packet
-        msg._payload = packet[6:body_end - start]
-        msg._crc = buf[body_end] | buf[body_end + 1] << 8
-        h = msg._header  # the constructor's MAVLink_header(msg_id): fill in the rest
-        h.incompat_flags, h.compat_flags, h.mlen, h.seq, h.srcSystem, h.srcComponent = (
-            incompat, compat, mlen, seq, sysid, compid)
-        return msg
+            _, _, _, _, _, sysid, compid, low, high = mav.mav20_unpacker.unpack_from(data)
+            msg_id = low | high << 16
+        return sysid << 32 | compid << 24 | msg_id
 
     def _heartbeat(self, sysid: int, msg, time_s: float) -> None:
         info = self._info.get(sysid)
@@ -537,21 +465,21 @@ class TlogReader:
 
     @staticmethod
     def _looks_like_record(buf: bytes, pos: int, t_us: int) -> bool:
-        """A plausible record header at ``pos``: a marker after a timestamp near ``t_us``."""
+        """A plausible record at ``pos``: a timestamp near ``t_us``, then a MAVLink start marker."""
         if pos + TIMESTAMP_BYTES + 1 > len(buf):
-            return True  # cannot tell at the edge of the chunk: give it the benefit of the doubt
-        if buf[pos + 8] not in (MARKER_V1, MARKER_V2):
+            return True  # the file ends there (the buffer holds a record's reach ahead otherwise)
+        if buf[pos + TIMESTAMP_BYTES] not in MARKERS:
             return False
-        t = _TS.unpack_from(buf, pos)[0]
-        return abs(t - t_us) <= TIME_JUMP_MAX_US
+        return abs(_TS.unpack_from(buf, pos)[0] - t_us) <= TIME_JUMP_MAX_US
 
     @staticmethod
     def _resync(buf: bytes, start: int, eof: bool) -> int:
-        """The next candidate record start >= ``start``: a MAVLink marker 8 bytes on. Without
-        one in the chunk, keep the last 8 bytes (a timestamp whose marker is in the next chunk)."""
+        """The next candidate record start >= ``start``: 8 bytes before a MAVLink start marker,
+        where pymavlink's parser picks up after bad data. Without one in the buffer, keep the
+        last 8 bytes (a timestamp whose marker is in the next chunk)."""
         n = len(buf)
-        found = [i for i in (buf.find(b"\xfd", start + TIMESTAMP_BYTES), buf.find(b"\xfe", start + TIMESTAMP_BYTES))
-                 if i != -1]
+        at = start + TIMESTAMP_BYTES
+        found = [i for i in (buf.find(m, at) for m in _MARKER_BYTES) if i != -1]
         if found:
             return min(found) - TIMESTAMP_BYTES
         return n if eof else max(start, n - TIMESTAMP_BYTES)
@@ -610,8 +538,10 @@ def iter_records(path: str | Path, types: Iterable[str] | None = None, sysids: I
 
 
 def scan(path: str | Path, max_records: int | None = None) -> TlogSummary:
-    """Counts, systems, span and damage of a tlog (or of its first ``max_records`` records),
-    decoding only HEARTBEATs (fast)."""
+    """Counts, systems, span and damage of a tlog (or of its first ``max_records`` records).
+
+    Every record goes through pymavlink's parser as in iteration (pymavlink has no header-only
+    parse that also checks the CRC); nothing is yielded."""
     return TlogReader(path, types=()).scan(max_records)
 
 
