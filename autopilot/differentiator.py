@@ -32,9 +32,8 @@ from dataclasses import dataclass
 
 from autopilot import ops
 from autopilot.ops import Num
-from autopilot.validation import require_in_range
+from autopilot.validation import DT_RANGE_S, require_in_range
 
-DT_RANGE_S = (1e-9, 10.0)  # any sane sample step; the flight computer clamps dt before this
 GAIN_RANGE = (1e-9, 1e12)  # strictly positive, finite; L of a fast signal can be large
 
 # Levant's standard gains lambda_0..lambda_n for order n (Levant 2003, 2005): 1.1, 1.5, 2,

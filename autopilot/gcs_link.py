@@ -34,7 +34,7 @@ import numpy as np
 from autopilot import units
 from autopilot.atmosphere import LAPSE_K_M, P0_PA, P_TROPOPAUSE_PA, R_AIR_J_KG_K, T0_K, T_TROPOPAUSE_K, TROPOPAUSE_M
 from autopilot.frames import command_to_pwm_us
-from autopilot.link import MAVLINK, Link
+from autopilot.link import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, MAVLINK, Link
 from autopilot.modes import Mode
 from autopilot.params import ParamTable
 from autopilot.pid import PidStatus
@@ -42,8 +42,6 @@ from autopilot.pitch_controller import PitchStatus
 from autopilot.vehicle import SetAttitudeTarget, SetMode, VehicleState
 
 M = MAVLINK
-SYSTEM_ID = 1
-COMPONENT_ID = 1  # MAV_COMP_ID_AUTOPILOT1
 
 HEARTBEAT_PERIOD_S = 1.0
 DEFAULT_RATES_HZ: dict[str, float] = {
@@ -283,7 +281,7 @@ class GroundStation:
 
     def _dispatch(self, msg, now_s: float) -> Request | None:
         kind = msg.get_type()
-        if (msg.get_srcSystem(), msg.get_srcComponent()) == (SYSTEM_ID, COMPONENT_ID):
+        if (msg.get_srcSystem(), msg.get_srcComponent()) == (AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID):
             self.vehicle.count("gcs_own_echo")
             return None
         self.last_heard_s = now_s
@@ -304,7 +302,7 @@ class GroundStation:
     def _addressed_to_us(msg) -> bool:
         system = getattr(msg, "target_system", None)
         component = getattr(msg, "target_component", None)
-        return system in (None, 0, SYSTEM_ID) and component in (None, 0, COMPONENT_ID)
+        return system in (None, 0, AUTOPILOT_SYSTEM_ID) and component in (None, 0, AUTOPILOT_COMPONENT_ID)
 
     def _send(self, msg) -> None:
         self.link.send(msg)

@@ -19,6 +19,10 @@ from pymavlink.dialects.v20 import common as mavlink2
 from autopilot.tlog import TlogWriter
 
 MAVLINK = mavlink2
+AUTOPILOT_SYSTEM_ID = 1
+AUTOPILOT_COMPONENT_ID = 1  # MAV_COMP_ID_AUTOPILOT1 (mavutil's default 255/0 reads as a ground station)
+GCS_SYSTEM_ID = 255
+GCS_COMPONENT_ID = 190  # MAV_COMP_ID_MISSIONPLANNER: what ground stations use
 RECV_BYTES = 4096
 """Largest read per call: a whole UDP datagram, or what a serial port has waiting."""
 

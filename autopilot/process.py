@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from autopilot.command_profiles import PROFILES
-from autopilot.link import MAVLINK, Link, load_signing_key
+from autopilot.link import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, MAVLINK, Link, load_signing_key
 from autopilot.modes import Mode
 from autopilot.params import ParamTable, parse_overrides
 from autopilot.pitch_loop import CONTROLLERS, PitchLoop
@@ -31,8 +31,6 @@ from autopilot.vehicle import SetAttitudeTarget, SetMode, VehicleState
 if TYPE_CHECKING:
     from autopilot.gcs_link import GroundStation
 
-AUTOPILOT_SYSTEM_ID = 1
-AUTOPILOT_COMPONENT_ID = 1  # MAV_COMP_ID_AUTOPILOT1
 SEVERITY = {"emergency": 0, "alert": 1, "critical": 2, "error": 3, "warning": 4, "notice": 5, "info": 6}
 
 

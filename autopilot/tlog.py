@@ -15,12 +15,26 @@ from pathlib import Path
 FLUSH_INTERVAL_S = 1.0
 
 
+class SecondFlusher:
+    """Flushes a file when its last flush is a second old: at most a second of records is lost."""
+
+    def __init__(self, f) -> None:
+        self._f = f
+        self._last_flush = time.monotonic()
+
+    def flush_if_due(self) -> None:
+        now = time.monotonic()
+        if now - self._last_flush >= FLUSH_INTERVAL_S:
+            self._f.flush()
+            self._last_flush = now
+
+
 class TlogWriter:
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._f = open(self.path, "wb")  # noqa: SIM115 - held open for the process lifetime
-        self._last_flush = time.monotonic()
+        self._flusher = SecondFlusher(self._f)
         self.records = 0
 
     def write(self, packet: bytes, unix_time_s: float | None = None) -> None:
@@ -32,10 +46,7 @@ class TlogWriter:
     def flush_if_due(self) -> None:
         """Flush if the last flush is a second old; the owner calls this from its loop too,
         so records never wait in the buffer longer than a second, writes or no writes."""
-        now = time.monotonic()
-        if now - self._last_flush >= FLUSH_INTERVAL_S:
-            self._f.flush()
-            self._last_flush = now
+        self._flusher.flush_if_due()
 
     def close(self) -> None:
         if not self._f.closed:

@@ -4,6 +4,11 @@ from __future__ import annotations
 
 import math
 
+DT_RANGE_S = (1e-9, 10.0)
+"""Any sane sample step for a control law; the flight computer clamps dt before this."""
+GAIN_RANGE = (1e-9, 1e9)
+"""A strictly positive, finite gain."""
+
 
 def require_in_range(name: str, value: float, lo: float, hi: float, unit: str = "") -> float:
     """Return ``value`` as a float if it is finite and in [lo, hi]; else raise ValueError.

@@ -13,7 +13,6 @@ import json
 import os
 import platform
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -26,16 +25,11 @@ from autopilot.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID
 from sim_bridge.bridge import Bridge
 from sim_bridge.envelope import get_point
 from sim_bridge.world import SimWorld
-
-
-def _port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from tools.demo import free_udp_port
 
 
 def fly(duration_s: float, realtime: bool, cpu: dict | None = None) -> tuple[float, Bridge]:
-    port = _port()
+    port = free_udp_port()
     ap = subprocess.Popen([sys.executable, "-m", "tools.cli", "autopilot", "--sim", f"udpout:127.0.0.1:{port}"],
                           stderr=subprocess.DEVNULL)
     link = Link(f"udpin:127.0.0.1:{port}", SIM_SYSTEM_ID, SIM_COMPONENT_ID)

@@ -21,6 +21,7 @@ from pathlib import Path
 from autopilot.frames import FRAME_PERIOD_S, ActuatorCommand, frame_time_us
 from autopilot.link import Link
 from autopilot.scenario import Scenario
+from autopilot.tlog import SecondFlusher
 from sim_bridge.link import ActuatorFrame, decode_actuator_frame, send_sensor_frame, true_state_messages
 from sim_bridge.world import SimWorld
 
@@ -56,13 +57,11 @@ class TrueStateLog:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._f = open(self.path, "w")  # noqa: SIM115 - held for the run
         self._f.write(",".join(TRUE_LOG_COLUMNS) + "\n")
-        self._last_flush = time.monotonic()
+        self._flusher = SecondFlusher(self._f)
 
     def write(self, values: list) -> None:
         self._f.write(",".join(repr(float(v)) if isinstance(v, float) else str(v) for v in values) + "\n")
-        if time.monotonic() - self._last_flush >= 1.0:
-            self._f.flush()
-            self._last_flush = time.monotonic()
+        self._flusher.flush_if_due()
 
     def close(self) -> None:
         self._f.close()

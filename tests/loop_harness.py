@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import os
 import select
-import socket
 import threading
 import tty
 from dataclasses import dataclass
@@ -20,13 +19,7 @@ from autopilot.tlog import TlogWriter
 from sim_bridge.bridge import Bridge, BridgeStats, TrueStateLog
 from sim_bridge.envelope import get_point
 from sim_bridge.world import SimWorld
-from tools.demo import read_true_log
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from tools.demo import free_udp_port, read_true_log
 
 
 @dataclass

@@ -46,13 +46,11 @@ from rich.table import Table
 from rich.text import Text
 
 from autopilot.frames import SERVO_LIMIT_RAD, pwm_us_to_command
-from autopilot.link import MAVLINK, Link
+from autopilot.link import GCS_COMPONENT_ID, GCS_SYSTEM_ID, MAVLINK, Link
 from autopilot.modes import Mode
 from autopilot.scheduler import ENVELOPE_MACH, ENVELOPE_P_PSF
 
 M = MAVLINK
-GCS_SYSTEM_ID = 255
-GCS_COMPONENT_ID = 190  # MAV_COMP_ID_MISSIONPLANNER: what ground stations use
 DEFAULT_LINK = "udpin:0.0.0.0:14550"
 
 DASH = "—"

@@ -15,10 +15,8 @@ import sys
 import time
 from dataclasses import dataclass
 
-from autopilot.link import Link
+from autopilot.link import GCS_COMPONENT_ID, GCS_SYSTEM_ID, Link
 from tools.tlog import choose_system, iter_records, scan
-
-GCS_IDS = (255, 190)
 
 
 @dataclass
@@ -74,7 +72,7 @@ def cmd_play(args: argparse.Namespace) -> int:
     mine = summary.systems[sysid].messages
     print(f"replay play: {args.tlog}: vehicle {why}; {mine} of its messages "
           f"over {summary.duration_s:.1f} s, to {args.out} at {args.speed:g}x", file=sys.stderr, flush=True)
-    link = Link(args.out, *GCS_IDS)
+    link = Link(args.out, GCS_SYSTEM_ID, GCS_COMPONENT_ID)
     try:
         stats = play(args.tlog, link, sysid, args.speed, args.seek, args.until, args.pause_at, args.pause_for)
     except KeyboardInterrupt:

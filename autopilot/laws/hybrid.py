@@ -23,9 +23,7 @@ from autopilot import ops
 from autopilot.laws.super_twisting import super_twisting_term, validate_super_twisting_gains
 from autopilot.laws.twisting import make_variable_step, twisting_rate, validate_twisting_gains
 from autopilot.ops import Num
-from autopilot.validation import require_in_range
-
-DT_RANGE_S = (1e-9, 10.0)  # any sane sample step; the flight computer clamps dt before this
+from autopilot.validation import DT_RANGE_S, require_in_range
 
 
 @dataclass(frozen=True, slots=True)

@@ -22,10 +22,7 @@ from dataclasses import dataclass
 
 from autopilot import ops
 from autopilot.ops import Num
-from autopilot.validation import require_in_range
-
-DT_RANGE_S = (1e-9, 10.0)  # any sane sample step; the flight computer clamps dt before this
-GAIN_RANGE = (1e-9, 1e9)  # strictly positive, finite
+from autopilot.validation import DT_RANGE_S, GAIN_RANGE, require_in_range
 
 
 def twisting_rate(sigma: Num, dsigma: Num, u: Num, alpha_m: float, alpha_M: float,
