@@ -23,6 +23,8 @@ AUTOPILOT_SYSTEM_ID = 1
 AUTOPILOT_COMPONENT_ID = 1  # MAV_COMP_ID_AUTOPILOT1 (mavutil's default 255/0 reads as a ground station)
 GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = 190  # MAV_COMP_ID_MISSIONPLANNER: what ground stations use
+LOCKSTEP_SPIN_S = 0.0005
+"""How long a lockstep peer polls before sleeping: longer than a frame's round trip (0.2-0.3 ms)."""
 RECV_BYTES = 4096
 """Largest read per call: a whole UDP datagram, or what a serial port has waiting."""
 
@@ -58,6 +60,18 @@ def load_signing_key(path: str) -> bytes:
     if not passphrase:
         raise ValueError(f"signing key file {path} is empty")
     return hashlib.sha256(passphrase).digest()
+
+
+def wait_readable(fds: list[int], timeout_s: float, spin_s: float = 0.0) -> bool:
+    """select() on ``fds`` for up to ``timeout_s``, polling without sleeping for the first ``spin_s``."""
+    if spin_s > 0.0:
+        end = time.perf_counter() + min(spin_s, timeout_s)
+        while True:
+            if select.select(fds, [], [], 0.0)[0]:
+                return True
+            if time.perf_counter() >= end:
+                break
+    return bool(select.select(fds, [], [], max(timeout_s, 0.0))[0])
 
 
 class _Collect:
@@ -153,24 +167,33 @@ class Link:
                 return None
         return getattr(self.conn, "fd", None)
 
-    def wait(self, timeout_s: float) -> bool:
-        """Block until input is readable or ``timeout_s`` passes; True if readable."""
+    def wait(self, timeout_s: float, spin_s: float = 0.0) -> bool:
+        """Block until input is readable or ``timeout_s`` passes; True if readable.
+
+        With ``spin_s``, poll without sleeping for up to that long first: when the peer answers
+        within microseconds (an unpaced lockstep loop), this saves the cost of going to sleep
+        and being woken, about 20 us a frame on each side."""
         fd = self.fileno()
         if fd is None:
             time.sleep(timeout_s)
             return True
-        r, _, _ = select.select([fd], [], [], max(timeout_s, 0.0))
-        return bool(r)
+        return wait_readable([fd], timeout_s, spin_s)
 
     def recv_all(self, limit: int = 1000) -> list:
-        """Every complete message available now (non-blocking); bad data is counted and dropped.
+        """Every complete message available now (non-blocking); see ``recv_reads``."""
+        return [msg for msgs in self.recv_reads(limit) for msg in msgs]
 
-        Reads what the connection has (a datagram, or the serial bytes waiting) and hands it
-        to pymavlink's parser, which frames, checks and decodes it. mavfile's ``recv_msg``
-        bookkeeping (a copy of every message for ``conn.messages``) is skipped: nothing here
-        reads it, and it was a third of the bridge's time per frame.
+    def recv_reads(self, limit: int = 1000):
+        """The complete messages available now (non-blocking), a list per read; bad data is
+        counted and dropped.
+
+        Each read (a datagram, or the serial bytes waiting) goes to pymavlink's parser, which
+        frames, checks and decodes it. A read's messages are yielded before the next read, so
+        a caller can answer a frame before the read that finds the socket empty, or stop
+        after it without losing a message. mavfile's ``recv_msg`` bookkeeping (a copy of
+        every message for ``conn.messages``) is skipped: nothing here reads it, and it was
+        a third of the bridge's time per frame.
         """
-        out = []
         for _ in range(limit):
             try:
                 data = self.conn.recv(RECV_BYTES)
@@ -179,16 +202,18 @@ class Link:
                 self.counters.rx_bad += 1
                 continue
             if not data:
-                break
+                return
+            good = []
             for msg in msgs or ():
                 if msg.get_type() == "BAD_DATA":
                     self.counters.rx_bad += 1
                     continue
-                self.counters.rx_messages += 1
                 if self.tlog is not None:
                     self.tlog.write(msg.get_msgbuf())
-                out.append(msg)
-        return out
+                good.append(msg)
+            self.counters.rx_messages += len(good)
+            if good:
+                yield good
 
     def flush_log(self) -> None:
         if self.tlog is not None:

@@ -9,7 +9,6 @@ telemetry rates, the sensor timestamps for the control law.
 from __future__ import annotations
 
 import argparse
-import select
 import signal
 import sys
 import time
@@ -18,7 +17,16 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from autopilot.command_profiles import PROFILES
-from autopilot.link import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, MAVLINK, Link, load_signing_key
+from autopilot.frames import SIM_SERVO_RAW_RATE_HZ, SensorTimeRate
+from autopilot.link import (
+    AUTOPILOT_COMPONENT_ID,
+    AUTOPILOT_SYSTEM_ID,
+    LOCKSTEP_SPIN_S,
+    MAVLINK,
+    Link,
+    load_signing_key,
+    wait_readable,
+)
 from autopilot.modes import Mode
 from autopilot.params import ParamTable, parse_overrides
 from autopilot.pitch_loop import CONTROLLERS, PitchLoop
@@ -31,6 +39,8 @@ from autopilot.vehicle import SetAttitudeTarget, SetMode, VehicleState
 if TYPE_CHECKING:
     from autopilot.gcs_link import GroundStation
 
+BACK_TO_BACK_S = 0.002
+"""Sensor frames closer than this (wall time) are an unpaced lockstep run: poll before sleeping."""
 SEVERITY = {"emergency": 0, "alert": 1, "critical": 2, "error": 3, "warning": 4, "notice": 5, "info": 6}
 
 
@@ -52,6 +62,7 @@ class FlightComputer:
         self._next_sim_heartbeat = 0.0
         self._clamped = False
         self._fds: list[int] | None = None
+        self._servo_raw_rate = SensorTimeRate(SIM_SERVO_RAW_RATE_HZ)
 
     # --- events ---------------------------------------------------------------
     def say(self, severity: str, text: str) -> None:
@@ -104,7 +115,8 @@ class FlightComputer:
         if engaged:
             flags |= MAVLINK.MAV_MODE_FLAG_SAFETY_ARMED
         send_actuator_frame(self.sim, frame.time_boot_ms, command, flags,
-                            float(status.theta_c_rad), float(status.dtheta_c_rad_s))
+                            float(status.theta_c_rad), float(status.dtheta_c_rad_s),
+                            servo_raw=self._servo_raw_rate.due(frame.time_boot_ms))
 
     def check_failsafe(self, now_s: float) -> None:
         last = self._last_frame_wall
@@ -124,12 +136,16 @@ class FlightComputer:
             self._fds = [fd for fd in (link.fileno() for link in [self.sim, *(g.link for g in self.gcs)])
                          if fd is not None]
         if self._fds:
-            select.select(self._fds, [], [], timeout_s)
+            # Frames back to back (unpaced lockstep): the next comes within a round trip, so poll first.
+            last = self._last_frame_wall
+            back_to_back = last is not None and time.monotonic() - last < BACK_TO_BACK_S
+            wait_readable(self._fds, timeout_s, LOCKSTEP_SPIN_S if back_to_back else 0.0)
         now = time.monotonic()
-        for msg in self.sim.recv_all():
-            frame = self.decoder.feed(msg)
-            if frame is not None:
-                self.on_frame(frame, time.monotonic())
+        for msgs in self.sim.recv_reads():  # answers each frame before reading on
+            for msg in msgs:
+                frame = self.decoder.feed(msg)
+                if frame is not None:
+                    self.on_frame(frame, time.monotonic())
         for g in self.gcs:
             for request in g.handle(now):
                 self.apply(request)

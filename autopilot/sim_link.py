@@ -1,9 +1,11 @@
 """The autopilot's side of the sim link: sensor messages in, actuator frames out.
 
-A sensor frame is SCALED_PRESSURE and VFR_HUD followed by ATTITUDE with the same
-time_boot_ms; ATTITUDE completes it. Every field is checked before anything reaches
-the controller: non-finite or out-of-range values reject the whole frame (counted
-by reason), and frames from any system id but the simulator's are ignored.
+A sensor frame is SCALED_PRESSURE (and at display rate VFR_HUD) followed by ATTITUDE
+with the same time_boot_ms; ATTITUDE completes it. VFR_HUD is display data: the latest
+one fills the frame's airspeed, alt and climb, which the loop does not read.
+Every field is checked before anything reaches the controller: non-finite or
+out-of-range values reject the whole frame (counted by reason), and frames from any
+system id but the simulator's are ignored.
 """
 
 from __future__ import annotations
@@ -100,8 +102,9 @@ class SensorFrameDecoder:
 
 
 def send_actuator_frame(link: Link, time_boot_ms: int, command: ActuatorCommand, mode_flags: int,
-                        theta_c_rad: float = 0.0, dtheta_c_rad_s: float = 0.0) -> None:
-    """HIL_ACTUATOR_CONTROLS answering the sensor frame at ``time_boot_ms``, then SERVO_OUTPUT_RAW.
+                        theta_c_rad: float = 0.0, dtheta_c_rad_s: float = 0.0, servo_raw: bool = True) -> None:
+    """HIL_ACTUATOR_CONTROLS answering the sensor frame at ``time_boot_ms``, then SERVO_OUTPUT_RAW
+    if ``servo_raw``.
 
     controls[1] = u/0.446 rad, controls[2] = du/dt/0.446 rad (ramp over the frame),
     controls[3] = theta_c [rad], controls[4] = dtheta_c/dt [rad/s] (for the bridge's log);
@@ -111,9 +114,9 @@ def send_actuator_frame(link: Link, time_boot_ms: int, command: ActuatorCommand,
     controls = [0.0] * 16
     controls[1], controls[2] = c_u, c_rate
     controls[3], controls[4] = float(theta_c_rad), float(dtheta_c_rad_s)
-    pwm = command_to_pwm_us(command.u_rad)
-    link.send_many([
-        MAVLINK.MAVLink_hil_actuator_controls_message(time_boot_ms * 1000, controls, mode_flags, 1),
-        MAVLINK.MAVLink_servo_output_raw_message(time_boot_ms * 1000 & 0xFFFFFFFF, 0, 1500, pwm,
-                                                 1500, 1500, 1500, 1500, 1500, 1500),
-    ])
+    msgs = [MAVLINK.MAVLink_hil_actuator_controls_message(time_boot_ms * 1000, controls, mode_flags, 1)]
+    if servo_raw:
+        msgs.append(MAVLINK.MAVLink_servo_output_raw_message(time_boot_ms * 1000 & 0xFFFFFFFF, 0, 1500,
+                                                             command_to_pwm_us(command.u_rad),
+                                                             1500, 1500, 1500, 1500, 1500, 1500))
+    link.send_many(msgs)

@@ -18,8 +18,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from autopilot.frames import FRAME_PERIOD_S, ActuatorCommand, frame_time_us
-from autopilot.link import Link
+from autopilot.frames import FRAME_PERIOD_S, SIM_HUD_RATE_HZ, ActuatorCommand, SensorTimeRate, frame_time_us
+from autopilot.link import LOCKSTEP_SPIN_S, Link
 from autopilot.scenario import Scenario
 from autopilot.tlog import SecondFlusher
 from sim_bridge.link import ActuatorFrame, decode_actuator_frame, send_sensor_frame, true_state_messages
@@ -89,30 +89,43 @@ class Bridge:
         self.log = log
         self._latest: ActuatorFrame | None = None
         self._sent: tuple[int, float] | None = None
+        self._hud_rate = SensorTimeRate(SIM_HUD_RATE_HZ)
+        self._spin_s = LOCKSTEP_SPIN_S if not realtime and speed is None else 0.0
 
     def _drop(self) -> bool:
         return self.drop_rate > 0.0 and self._rng.random() < self.drop_rate
 
-    def _take_commands(self) -> None:
-        for msg in self.link.recv_all():
-            if msg.get_type() != "HIL_ACTUATOR_CONTROLS":
-                continue
-            frame = decode_actuator_frame(msg)
-            if frame is None:
-                self.stats.bad_commands += 1
-                continue
-            if self.realtime and self._drop():
-                self.stats.received_dropped += 1
-                continue
-            self.stats.commands += 1
-            sent = self._sent
-            if sent is not None and frame.time_usec == sent[0] * 1000:
-                now = time.monotonic()
-                self.stats.latency_s.append(now - sent[1])
-                self.stats.answer_times_s.append(now)
-                self._sent = None
-            if self._latest is None or frame.time_usec >= self._latest.time_usec:
-                self._latest = frame
+    def _take_commands(self, answering_ms: int | None = None) -> None:
+        """Take the actuator frames that have arrived; with ``answering_ms``, stop after the read
+        holding the one that answers that sensor frame (later reads are taken next time)."""
+        for msgs in self.link.recv_reads():
+            answered = False
+            for msg in msgs:
+                answered = self._take(msg, answering_ms) or answered
+            if answered:
+                return
+
+    def _take(self, msg, answering_ms: int | None) -> bool:
+        """One message; True if it is the actuator frame answering ``answering_ms``."""
+        if msg.get_type() != "HIL_ACTUATOR_CONTROLS":
+            return False
+        frame = decode_actuator_frame(msg)
+        if frame is None:
+            self.stats.bad_commands += 1
+            return False
+        if self.realtime and self._drop():
+            self.stats.received_dropped += 1
+            return False
+        self.stats.commands += 1
+        sent = self._sent
+        if sent is not None and frame.time_usec == sent[0] * 1000:
+            now = time.monotonic()
+            self.stats.latency_s.append(now - sent[1])
+            self.stats.answer_times_s.append(now)
+            self._sent = None
+        if self._latest is None or frame.time_usec >= self._latest.time_usec:
+            self._latest = frame
+        return answering_ms is not None and frame.time_usec == answering_ms * 1000
 
     def wait_for_autopilot(self, timeout_s: float = HELLO_TIMEOUT_S) -> None:
         """udpin only replies to a peer that spoke first: wait for the autopilot's first message."""
@@ -133,7 +146,7 @@ class Bridge:
                 truth = true_state_messages(frame_time_us(w.frame_index), float(w.plant.theta_rad[0]),
                                             float(w.plant.q_rad_s[0]), float(w.servo.v_rad[0]),
                                             float(frame.alt_m[0]))
-            send_sensor_frame(self.link, frame, before=truth)
+            send_sensor_frame(self.link, frame, before=truth, hud=self._hud_rate.due(frame.time_boot_ms))
             self._sent = (frame.time_boot_ms, time.monotonic())
         return frame
 
@@ -150,21 +163,22 @@ class Bridge:
 
     def _await_answer(self, frame) -> ActuatorFrame:
         want = frame.time_boot_ms * 1000
-        deadline = time.monotonic() + ANSWER_TIMEOUT_S
-        next_resend = time.monotonic() + RESEND_S
+        now = time.monotonic()
+        deadline = now + ANSWER_TIMEOUT_S
+        next_resend = now + RESEND_S
         while True:
-            self._take_commands()
-            if self._latest is not None and self._latest.time_usec == want:
-                return self._latest
+            if self.link.wait(min(0.01, next_resend - now), self._spin_s):
+                self._take_commands(frame.time_boot_ms)
+                if self._latest is not None and self._latest.time_usec == want:
+                    return self._latest
             now = time.monotonic()
             if now >= deadline:
                 raise BridgeError(f"no actuator frame answered t = {frame.time_boot_ms} ms "
                                   f"within {ANSWER_TIMEOUT_S:g} s")
             if now >= next_resend:
-                send_sensor_frame(self.link, frame)
+                send_sensor_frame(self.link, frame, hud=False)
                 self.stats.resends += 1
                 next_resend = now + RESEND_S
-            self.link.wait(min(0.01, next_resend - now))
 
     def run(self) -> BridgeStats:
         n = self.scenario.n_frames

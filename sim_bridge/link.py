@@ -20,22 +20,22 @@ class ActuatorFrame:
     mode: int
 
 
-def send_sensor_frame(link: Link, frame: SensorFrame, before: list | None = None) -> None:
-    """SCALED_PRESSURE and VFR_HUD, then ATTITUDE (which completes the frame), for run 0,
+def send_sensor_frame(link: Link, frame: SensorFrame, before: list | None = None, hud: bool = True) -> None:
+    """SCALED_PRESSURE, VFR_HUD if ``hud``, then ATTITUDE (which completes the frame), for run 0,
     in one write; ``before`` are messages to put first in the same write."""
 
     def f(x) -> float:
         return float(x[0]) if hasattr(x, "__len__") else float(x)
 
     ms = int(frame.time_boot_ms)
-    link.send_many([
-        *(before or []),
-        MAVLINK.MAVLink_scaled_pressure_message(
-            ms, f(frame.press_abs_hpa), f(frame.press_diff_hpa), int(f(frame.temperature_cdegc)), 0),
-        MAVLINK.MAVLink_vfr_hud_message(
-            f(frame.airspeed_m_s), f(frame.airspeed_m_s), 0, 0, f(frame.alt_m), f(frame.climb_m_s)),
-        MAVLINK.MAVLink_attitude_message(ms, 0.0, f(frame.pitch_rad), 0.0, 0.0, f(frame.pitchspeed_rad_s), 0.0),
-    ])
+    msgs = [*(before or []), MAVLINK.MAVLink_scaled_pressure_message(
+        ms, f(frame.press_abs_hpa), f(frame.press_diff_hpa), int(f(frame.temperature_cdegc)), 0)]
+    if hud:
+        msgs.append(MAVLINK.MAVLink_vfr_hud_message(
+            f(frame.airspeed_m_s), f(frame.airspeed_m_s), 0, 0, f(frame.alt_m), f(frame.climb_m_s)))
+    msgs.append(MAVLINK.MAVLink_attitude_message(ms, 0.0, f(frame.pitch_rad), 0.0, 0.0, f(frame.pitchspeed_rad_s),
+                                                 0.0))
+    link.send_many(msgs)
 
 
 def true_state_messages(time_usec: int, theta_rad: float, q_rad_s: float, v_rad: float, alt_m: float) -> list:

@@ -14,9 +14,10 @@ def _types(path) -> dict[str, int]:
 def test_autopilot_sim_tlog_holds_both_directions_of_every_frame(demo_recording):
     kinds = _types(demo_recording / "autopilot-sim.tlog")
     frames = 641  # 10 s at 64 Hz, frames 0..640
-    for name in ("ATTITUDE", "SCALED_PRESSURE", "VFR_HUD", "SIM_STATE", "ACTUATOR_OUTPUT_STATUS",
-                 "HIL_ACTUATOR_CONTROLS", "SERVO_OUTPUT_RAW"):
+    for name in ("ATTITUDE", "SCALED_PRESSURE", "SIM_STATE", "ACTUATOR_OUTPUT_STATUS", "HIL_ACTUATOR_CONTROLS"):
         assert kinds.get(name) == frames, (name, kinds.get(name))
+    # display data at display rates over t = 0..10 s: one per 250 ms (0..40) and per 100 ms (0..100)
+    assert kinds.get("VFR_HUD") == 41 and kinds.get("SERVO_OUTPUT_RAW") == 101
 
 
 def test_gcs_tlog_holds_telemetry(demo_recording):

@@ -192,9 +192,9 @@ def test_signed_and_mavlink1_packets(tmp_path):
 def test_summary_counts_systems_and_choice(sim_tlog, n_records):
     s = scan(sim_tlog)
     assert s.records == n_records and s.bytes_consumed == s.size_bytes == sim_tlog.stat().st_size
-    for name in ("ATTITUDE", "SCALED_PRESSURE", "VFR_HUD", "SIM_STATE", "ACTUATOR_OUTPUT_STATUS",
-                 "HIL_ACTUATOR_CONTROLS", "SERVO_OUTPUT_RAW"):
+    for name in ("ATTITUDE", "SCALED_PRESSURE", "SIM_STATE", "ACTUATOR_OUTPUT_STATUS", "HIL_ACTUATOR_CONTROLS"):
         assert s.counts[name] == FRAMES
+    assert s.counts["VFR_HUD"] == 41 and s.counts["SERVO_OUTPUT_RAW"] == 101  # 4 Hz and 10 Hz over 10 s
     assert sorted(s.systems) == [1, 2]
     assert s.systems[1].mav_type == MAVLINK.MAV_TYPE_FIXED_WING and s.systems[2].mav_type is None
     assert s.vehicles() == [1]
