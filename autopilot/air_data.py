@@ -49,7 +49,7 @@ def equivalent_airspeed_m_s(p_pa):
     return ops.sqrt(2.0 * p_pa / RHO0_KG_M3)
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # per-frame record, not frozen: see autopilot/frames.py
 class AirData:
     """What the air-data computer delivers to the gain scheduler (paper units for p)."""
 

@@ -4,11 +4,18 @@ A sensor frame is what ATTITUDE + SCALED_PRESSURE (+ VFR_HUD at display rate) ca
 an actuator frame what HIL_ACTUATOR_CONTROLS carries. MAVLink floats are float32, so every
 value is rounded to float32 here: the in-process runner and the MAVLink link then
 hand the controller the very same numbers.
+
+The records built every frame (here, and AirData, ScheduledGains, PitchStatus, PidStatus,
+LoopStatus, ActuatorFrame) are slotted dataclasses, not frozen ones: a frozen dataclass
+pays an ``object.__setattr__`` per field (about 2.3 us for eight fields against 0.5 us),
+and the lockstep loop builds nine a frame. Treat them as values: nothing mutates one after
+it is built (``dataclasses.replace`` makes a changed copy).
 """
 
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,11 +28,20 @@ FRAME_RATE_HZ = 64
 FRAME_PERIOD_S = 1.0 / FRAME_RATE_HZ
 
 
+_F32 = struct.Struct("<f")
+
+
 def to_float32(x):
-    """Round to the nearest float32 and return it as float64 (a float stays a float)."""
+    """Round to the nearest float32 and return it as float64 (a float stays a float).
+
+    A float goes through struct's IEEE single conversion (round to nearest even, as numpy's
+    cast); one beyond the float32 range becomes +/-inf, as numpy makes it."""
     if ops.is_array(x):
         return np.asarray(x, dtype=np.float32).astype(np.float64)
-    return float(np.float32(x))
+    try:
+        return _F32.unpack(_F32.pack(x))[0]
+    except OverflowError:
+        return float(np.float32(x))
 
 
 def frame_time_ms(frame_index: int) -> int:
@@ -38,7 +54,7 @@ def frame_time_us(frame_index: int) -> int:
     return frame_index * 1_000_000 // FRAME_RATE_HZ
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # per-frame record, not frozen: see autopilot/frames.py
 class SensorFrame:
     """One 64 Hz sensor frame as received: measured, delayed, noisy, float32-rounded."""
 
@@ -65,7 +81,7 @@ COMMAND_RATE_MAX_RAD_S = 50.0
 """Bound on the commanded ramp rate within a frame (far above anything the laws produce)."""
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # per-frame record, not frozen: see autopilot/frames.py
 class ActuatorCommand:
     """The command for one frame: u(t_i) [rad] and its ramp rate du/dt [rad/s] over the frame.
 

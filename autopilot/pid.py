@@ -19,7 +19,7 @@ from autopilot import ops
 from autopilot.params import ParamTable
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # per-frame record, not frozen: see autopilot/frames.py
 class PidStatus:
     rate_demand: object
     rate_error: object

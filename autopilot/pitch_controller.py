@@ -25,7 +25,7 @@ from autopilot.validation import require_in_range
 LAWS = ("hybrid", "super-twisting", "twisting", "relay")
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # per-frame record, not frozen: see autopilot/frames.py
 class PitchStatus:
     """Internals of the last step, for telemetry, the monitor and replay."""
 

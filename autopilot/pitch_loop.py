@@ -26,7 +26,7 @@ DT_MIN_S = 0.001
 DT_MAX_S = 0.1
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # per-frame record, not frozen: see autopilot/frames.py
 class LoopStatus:
     """Everything one frame decided, the record telemetry, the monitor and replay share."""
 
@@ -102,8 +102,7 @@ class PitchLoop:
         theta, q_meas, p_abs, p_diff, temp_k = good
         air = compute_air_data(p_abs, p_diff, temp_k)
         gains = fitted_gains(air.p_psf, air.mach)
-        theta_hat, q_est = self._theta_diff.step(theta, dt)
-        q = q_meas if self.rate_sensors else q_est
+        q = q_meas if self.rate_sensors else self._theta_diff.step(theta, dt)[1]
 
         if engaged and not self._engaged:
             self.controller.reset()

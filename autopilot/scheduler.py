@@ -19,7 +19,7 @@ ENVELOPE_P_PSF = (200.0, 900.0)
 ENVELOPE_MACH = (0.40, 0.85)
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # per-frame record, not frozen: see autopilot/frames.py
 class ScheduledGains:
     """K1, K2 and whether the inputs had to be clamped to the envelope."""
 

@@ -27,7 +27,11 @@ FIELD_RANGES = {
     "press_diff_hpa": (0.0, 1000.0),
     "temperature_cdegc": (-9000, 6000),
 }
+_CHECKS = tuple(FIELD_RANGES.items())
+"""(name, range) in the order ``SensorFrameDecoder.feed`` checks the fields."""
 PRESSURE_MAX_AGE_MS = 200
+_NO_HUD = (math.nan, math.nan, math.nan)
+"""(airspeed, alt, climb) before a valid VFR_HUD has come."""
 
 
 @dataclass
@@ -46,7 +50,7 @@ class SensorFrameDecoder:
         self.stats = SimLinkStats()
         self.reject_reasons: dict[str, int] = {}
         self._pressure = None
-        self._hud = None
+        self._hud = _NO_HUD
 
     def _reject(self, reason: str) -> None:
         self.stats.rejected += 1
@@ -64,29 +68,19 @@ class SensorFrameDecoder:
             self._pressure = msg
             return None
         if kind == "VFR_HUD":
-            self._hud = msg
+            hud = (msg.airspeed, msg.alt, msg.climb)
+            self._hud = hud if all(math.isfinite(v) for v in hud) else _NO_HUD
             return None
         p = self._pressure
         if p is None or not 0 <= msg.time_boot_ms - p.time_boot_ms <= PRESSURE_MAX_AGE_MS:
             self.stats.incomplete += 1
             return None
-        hud = self._hud
-        values = {
-            "pitch_rad": msg.pitch,
-            "pitchspeed_rad_s": msg.pitchspeed,
-            "press_abs_hpa": p.press_abs,
-            "press_diff_hpa": p.press_diff,
-            "temperature_cdegc": p.temperature,
-        }
-        for name, value in values.items():
-            lo, hi = FIELD_RANGES[name]
-            if not math.isfinite(value):
-                self._reject(f"{name} not finite")
+        values = (msg.pitch, msg.pitchspeed, p.press_abs, p.press_diff, p.temperature)
+        for (name, (lo, hi)), value in zip(_CHECKS, values, strict=True):
+            if not lo <= value <= hi:  # False for NaN too
+                self._reject(f"{name} {'not finite' if not math.isfinite(value) else 'out of range'}")
                 return None
-            if not lo <= value <= hi:
-                self._reject(f"{name} out of range")
-                return None
-        hud_ok = hud is not None and all(math.isfinite(v) for v in (hud.airspeed, hud.alt, hud.climb))
+        airspeed, alt, climb = self._hud
         self.stats.frames += 1
         return SensorFrame(
             time_boot_ms=msg.time_boot_ms,
@@ -95,9 +89,9 @@ class SensorFrameDecoder:
             press_abs_hpa=p.press_abs,
             press_diff_hpa=p.press_diff,
             temperature_cdegc=p.temperature,
-            airspeed_m_s=hud.airspeed if hud_ok else math.nan,
-            alt_m=hud.alt if hud_ok else math.nan,
-            climb_m_s=hud.climb if hud_ok else math.nan,
+            airspeed_m_s=airspeed,
+            alt_m=alt,
+            climb_m_s=climb,
         )
 
 

@@ -9,7 +9,7 @@ from autopilot.frames import ActuatorCommand, SensorFrame
 from autopilot.link import MAVLINK, Link
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # per-frame record, not frozen: see autopilot/frames.py
 class ActuatorFrame:
     """A decoded HIL_ACTUATOR_CONTROLS: which frame it answers and the command."""
 
@@ -25,11 +25,12 @@ def send_sensor_frame(link: Link, frame: SensorFrame, before: list | None = None
     in one write; ``before`` are messages to put first in the same write."""
 
     def f(x) -> float:
-        return float(x[0]) if hasattr(x, "__len__") else float(x)
+        return x if type(x) is float else float(x[0]) if hasattr(x, "__len__") else float(x)
 
     ms = int(frame.time_boot_ms)
-    msgs = [*(before or []), MAVLINK.MAVLink_scaled_pressure_message(
-        ms, f(frame.press_abs_hpa), f(frame.press_diff_hpa), int(f(frame.temperature_cdegc)), 0)]
+    msgs = [*before] if before else []
+    msgs.append(MAVLINK.MAVLink_scaled_pressure_message(
+        ms, f(frame.press_abs_hpa), f(frame.press_diff_hpa), int(f(frame.temperature_cdegc)), 0))
     if hud:
         msgs.append(MAVLINK.MAVLink_vfr_hud_message(
             f(frame.airspeed_m_s), f(frame.airspeed_m_s), 0, 0, f(frame.alt_m), f(frame.climb_m_s)))
@@ -63,6 +64,7 @@ def decode_actuator_frame(msg) -> ActuatorFrame | None:
     if msg.get_type() != "HIL_ACTUATOR_CONTROLS":
         return None
     c = msg.controls
-    if not all(math.isfinite(v) for v in c[1:5]) or abs(c[1]) > 1.0:
+    c_u, c_rate, theta_c, dtheta_c = c[1], c[2], c[3], c[4]
+    if not (-1.0 <= c_u <= 1.0 and math.isfinite(c_rate) and math.isfinite(theta_c) and math.isfinite(dtheta_c)):
         return None
-    return ActuatorFrame(msg.time_usec, ActuatorCommand.from_controls(c[1], c[2]), c[3], c[4], msg.mode)
+    return ActuatorFrame(msg.time_usec, ActuatorCommand.from_controls(c_u, c_rate), theta_c, dtheta_c, msg.mode)

@@ -12,6 +12,7 @@ from pymavlink import mavutil
 from test_tlog_reader import (
     CUT_RECORD,
     FRAMES,
+    RECORDS,
     UNKNOWN_ID,
     cut_mid_record,
     record_offsets,
@@ -19,7 +20,8 @@ from test_tlog_reader import (
     with_unknown_ids,
 )
 
-from autopilot.frames import SERVO_LIMIT_RAD
+from autopilot.frames import SERVO_LIMIT_RAD, command_to_pwm_us
+from autopilot.link import MAVLINK
 from autopilot.pitch_loop import CONTROLLERS, PitchLoop
 from autopilot.sim_link import SensorFrameDecoder
 from tools import cli
@@ -67,9 +69,34 @@ def test_a_changed_parameter_is_seen_as_mismatches(demo_recording, capsys, tmp_p
     assert rec["first_mismatch"]["time_boot_ms"] >= 2000 and rec["diff_max_deg"] > 0
 
 
+def _servo_every_frame(src, dst) -> None:
+    """Copy ``src`` as the log of an autopilot that sends SERVO_OUTPUT_RAW with every answer: after
+    each HIL_ACTUATOR_CONTROLS record, a SERVO_OUTPUT_RAW (packed by pymavlink as system 1) with
+    its command as PWM on channel 2; the recorded 10 Hz SERVO_OUTPUT_RAW records are left out."""
+    data = src.read_bytes()
+    offsets = record_offsets(data) + [len(data)]
+    log = mavutil.mavlogfile(str(src))
+    mav = MAVLINK.MAVLink(None, srcSystem=1, srcComponent=1)
+    out, i = bytearray(), 0
+    while (msg := log.recv_msg()) is not None:
+        record = data[offsets[i]:offsets[i + 1]]
+        i += 1
+        if msg.get_type() == "SERVO_OUTPUT_RAW":
+            continue
+        out += record
+        if msg.get_type() == "HIL_ACTUATOR_CONTROLS":
+            pwm = command_to_pwm_us(msg.controls[1] * SERVO_LIMIT_RAD)
+            servo = MAVLINK.MAVLink_servo_output_raw_message(msg.time_usec & 0xFFFFFFFF, 0, 1500, pwm,
+                                                             1500, 1500, 1500, 1500, 1500, 1500)
+            out += record[:8] + servo.pack(mav)
+    dst.write_bytes(bytes(out))
+
+
 def test_foreign_path_on_servo_pwm_is_within_pwm_quantisation(demo_recording, capsys, tmp_path):
-    """The demo log treated as another autopilot's: SERVO_OUTPUT_RAW channel 2, PWM 1000-2000."""
-    rc, rec, out, _ = _run(capsys, tmp_path, str(demo_recording / "autopilot-sim.tlog"), "--foreign",
+    """The demo log as another autopilot's, with SERVO_OUTPUT_RAW each frame: channel 2, PWM 1000-2000."""
+    path = tmp_path / "pwm.tlog"
+    _servo_every_frame(demo_recording / "autopilot-sim.tlog", path)
+    rc, rec, out, _ = _run(capsys, tmp_path, str(path), "--foreign",
                            "--channel", "2", "--pwm-min", "1000", "--pwm-max", "2000", "--engage-at", "2")
     assert rc == 0
     assert rec["kind"] == "foreign" and rec["exact"] is None
@@ -112,7 +139,7 @@ def test_truncated_tlog_gives_the_frames_before_the_cut_and_says_where(demo_reco
     assert rc == 0
     assert "warning: cut.tlog: truncated: cut in the middle of a record" in err
     assert f"starting at byte {start}" in err
-    frames_before = CUT_RECORD // 7
+    frames_before = round(CUT_RECORD * FRAMES / RECORDS)
     assert rec["mismatches"] == 0 and frames_before - 1 <= rec["compared"] <= frames_before + 1
     assert rec["log"]["truncation"]["offset_bytes"] == start
 
@@ -185,8 +212,9 @@ def _decimate(src, dst, keep_every: int) -> None:
 
 
 def test_foreign_log_at_16_hz_is_resampled_to_64_hz(demo_recording, capsys, tmp_path):
-    path = tmp_path / "16hz.tlog"
-    _decimate(demo_recording / "autopilot-sim.tlog", path, 4)
+    pwm, path = tmp_path / "pwm.tlog", tmp_path / "16hz.tlog"
+    _servo_every_frame(demo_recording / "autopilot-sim.tlog", pwm)
+    _decimate(pwm, path, 4)
     rc, rec, _, _ = _run(capsys, tmp_path, str(path), "--foreign", "--channel", "2", "--engage-at", "2")
     assert rc == 0
     assert rec["frames"] == FRAMES and rec["compared"] == ENGAGED  # 64 Hz ticks from 16 Hz samples

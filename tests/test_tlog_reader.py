@@ -19,6 +19,10 @@ from tools.tlog import TlogError, TlogReader, choose_system, iter_records, requi
 
 FRAMES = 641
 UNKNOWN_ID = 60_000  # not in the common dialect
+RECORDS = 5 * FRAMES + 41 + 101
+"""Records of the demo's autopilot-sim.tlog besides heartbeats: five a frame (SIM_STATE,
+ACTUATOR_OUTPUT_STATUS, SCALED_PRESSURE, ATTITUDE, HIL_ACTUATOR_CONTROLS), VFR_HUD at 4 Hz and
+SERVO_OUTPUT_RAW at 10 Hz of sensor time over t = 0..10 s."""
 CUT_RECORD = 2000
 
 
@@ -110,7 +114,7 @@ def sim_tlog(demo_recording) -> Path:
 @pytest.fixture(scope="module")
 def n_records(sim_tlog) -> int:
     n = clean_records(sim_tlog)
-    assert 7 * FRAMES + 1 <= n <= 7 * FRAMES + 30  # heartbeats at 1 Hz of wall time
+    assert RECORDS + 1 <= n <= RECORDS + 30  # heartbeats at 1 Hz of wall time
     return n
 
 
