@@ -107,6 +107,7 @@ class Link:
         self.tlog = tlog
         self.counters = LinkCounters()
         self._signing_key: bytes | None = None
+        self._wait_fds: list[int] | None = None
 
     # --- signing -------------------------------------------------------------
     def setup_signing(self, key: bytes, allow_unsigned=None) -> None:
@@ -173,11 +174,14 @@ class Link:
         With ``spin_s``, poll without sleeping for up to that long first: when the peer answers
         within microseconds (an unpaced lockstep loop), this saves the cost of going to sleep
         and being woken, about 20 us a frame on each side."""
-        fd = self.fileno()
-        if fd is None:
+        fds = self._wait_fds
+        if fds is None:
+            fd = self.fileno()
+            fds = self._wait_fds = [fd] if fd is not None else []
+        if not fds:
             time.sleep(timeout_s)
             return True
-        return wait_readable([fd], timeout_s, spin_s)
+        return wait_readable(fds, timeout_s, spin_s)
 
     def recv_all(self, limit: int = 1000) -> list:
         """Every complete message available now (non-blocking); see ``recv_reads``."""

@@ -102,21 +102,6 @@ def bench_monte_carlo(point, runs: int, repeat: int) -> dict:
 
 # --------------------------------------------------------------------------- traces for (b), (c)
 
-def float_frame(frame: SensorFrame) -> SensorFrame:
-    """The single-run array frame as the flight computer receives it: Python floats (and an int)."""
-    return SensorFrame(
-        time_boot_ms=int(frame.time_boot_ms),
-        pitch_rad=float(frame.pitch_rad[0]),
-        pitchspeed_rad_s=float(frame.pitchspeed_rad_s[0]),
-        press_abs_hpa=float(frame.press_abs_hpa[0]),
-        press_diff_hpa=float(frame.press_diff_hpa[0]),
-        temperature_cdegc=int(frame.temperature_cdegc[0]),
-        airspeed_m_s=float(frame.airspeed_m_s[0]),
-        alt_m=float(frame.alt_m[0]),
-        climb_m_s=float(frame.climb_m_s[0]),
-    )
-
-
 def record_flight(point, seed: int) -> tuple[list[tuple[SensorFrame, bool]], list[tuple]]:
     """Fly the paper scenario once with a float pitch loop; return its frames and controller inputs."""
     world = SimWorld(point, 1, "paper-mc", seed, 0.0, x0=np.broadcast_to(PAPER.initial_state(), (1, 5)))
@@ -125,7 +110,7 @@ def record_flight(point, seed: int) -> tuple[list[tuple[SensorFrame, bool]], lis
     inputs: list[tuple] = []
     n = PAPER.n_frames
     for k in range(n + 1):
-        frame = float_frame(world.sensor_frame())
+        frame = world.sensor_frame()  # one run: Python floats, as the flight computer receives them
         engaged = PAPER.engaged(frame.time_s)
         command = loop.step(frame, engaged)
         frames.append((frame, engaged))

@@ -22,7 +22,7 @@ from autopilot.frames import FRAME_PERIOD_S, SIM_HUD_RATE_HZ, ActuatorCommand, S
 from autopilot.link import LOCKSTEP_SPIN_S, Link
 from autopilot.scenario import Scenario
 from autopilot.tlog import SecondFlusher
-from sim_bridge.link import ActuatorFrame, decode_actuator_frame, send_sensor_frame, true_state_messages
+from sim_bridge.link import ActuatorFrame, decode_actuator_frame, run0, send_sensor_frame, true_state_messages
 from sim_bridge.world import SimWorld
 
 TRUE_LOG_COLUMNS = ("frame", "time_s", "theta_rad", "q_rad_s", "x1_ft_s", "x2_ft_s", "x3_ft", "x4_rad", "x5_rad_s",
@@ -145,7 +145,7 @@ class Bridge:
                 w = self.world
                 truth = true_state_messages(frame_time_us(w.frame_index), float(w.plant.theta_rad[0]),
                                             float(w.plant.q_rad_s[0]), float(w.servo.v_rad[0]),
-                                            float(frame.alt_m[0]))
+                                            run0(frame.alt_m))
             send_sensor_frame(self.link, frame, before=truth, hud=self._hud_rate.due(frame.time_boot_ms))
             self._sent = (frame.time_boot_ms, time.monotonic())
         return frame

@@ -20,21 +20,22 @@ class ActuatorFrame:
     mode: int
 
 
+def run0(x) -> float:
+    """Run 0's value as a float: a frame field is a float (one run) or an (n_runs,) array."""
+    return x if type(x) is float else float(x[0]) if hasattr(x, "__len__") else float(x)
+
+
 def send_sensor_frame(link: Link, frame: SensorFrame, before: list | None = None, hud: bool = True) -> None:
     """SCALED_PRESSURE, VFR_HUD if ``hud``, then ATTITUDE (which completes the frame), for run 0,
     in one write; ``before`` are messages to put first in the same write."""
-
-    def f(x) -> float:
-        return x if type(x) is float else float(x[0]) if hasattr(x, "__len__") else float(x)
-
     ms = int(frame.time_boot_ms)
     msgs = [*before] if before else []
     msgs.append(MAVLINK.MAVLink_scaled_pressure_message(
-        ms, f(frame.press_abs_hpa), f(frame.press_diff_hpa), int(f(frame.temperature_cdegc)), 0))
+        ms, run0(frame.press_abs_hpa), run0(frame.press_diff_hpa), int(run0(frame.temperature_cdegc)), 0))
     if hud:
         msgs.append(MAVLINK.MAVLink_vfr_hud_message(
-            f(frame.airspeed_m_s), f(frame.airspeed_m_s), 0, 0, f(frame.alt_m), f(frame.climb_m_s)))
-    msgs.append(MAVLINK.MAVLink_attitude_message(ms, 0.0, f(frame.pitch_rad), 0.0, 0.0, f(frame.pitchspeed_rad_s),
+            run0(frame.airspeed_m_s), run0(frame.airspeed_m_s), 0, 0, run0(frame.alt_m), run0(frame.climb_m_s)))
+    msgs.append(MAVLINK.MAVLink_attitude_message(ms, 0.0, run0(frame.pitch_rad), 0.0, 0.0, run0(frame.pitchspeed_rad_s),
                                                  0.0))
     link.send_many(msgs)
 

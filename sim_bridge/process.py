@@ -21,7 +21,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
     point = get_point(args.point)
     scenario = Scenario(profile="paper", duration_s=args.duration)
     gust = OneMinusCosineGust(args.gust, args.gust_start, args.gust_length) if args.gust else no_gust
-    world = SimWorld(point, 1, args.noise, args.seed, args.bias, gust, scenario.initial_state()[None, :])
+    world = SimWorld(point, 1, args.noise, args.seed, args.bias, gust, scenario.initial_state()[None, :],
+                     keep_log=False)
     tlog = TlogWriter(args.tlog) if args.tlog else None
     link = Link(args.listen, SIM_SYSTEM_ID, SIM_COMPONENT_ID, tlog, "sim")
     true_log = TrueStateLog(args.true_log) if args.true_log else None

@@ -15,13 +15,15 @@ Noise profiles:
 
 For a single run the history holds Python floats and ``measure`` computes on floats
 (the atmosphere and air-data maths are written once, for floats and arrays, through
-``autopilot.ops``), then rounds all float32 fields in one numpy call: the same IEEE
-operations as the array path, so the same bits, at a fraction of numpy's per-call cost.
+``autopilot.ops``), then rounds all float32 fields in one struct call, and the frame
+holds Python floats (and an int temperature): the same IEEE operations as the array
+path, so the same bits, at a fraction of numpy's per-call cost.
 """
 
 from __future__ import annotations
 
 import math
+import struct
 from collections import deque
 
 import numpy as np
@@ -33,6 +35,8 @@ from autopilot.frames import FRAME_PERIOD_S, SensorFrame, frame_time_ms, to_floa
 from autopilot.validation import require_in_range
 
 NOISE_PROFILES = ("paper-mc", "bounded", "none")
+_F32_WIRE = struct.Struct("<7f")
+"""The seven float32 fields of a frame (pitch, pitchspeed, press_abs, press_diff, airspeed, alt, climb)."""
 THETA_DELAY_S = 0.016
 Q_DELAY_S = 0.005
 HISTORY_RATE_HZ = 512
@@ -137,8 +141,9 @@ class Sensors:
     def measure(self, frame_index: int, altitude_ft, airspeed_ft_s, climb_ft_s) -> SensorFrame:
         """The sensor frame of frame k (time k/64 s), from the history recorded so far.
 
-        Inputs are (n_runs,) arrays (or floats for one run); every field but time_boot_ms
-        is an (n_runs,) array.
+        Inputs are (n_runs,) arrays (or floats for one run). Every field but time_boot_ms is an
+        (n_runs,) array, or for one run on the float path a Python float (temperature an int),
+        as a decoded MAVLink frame has them.
         """
         theta, q = self._delayed()
         scalar = False
@@ -163,10 +168,12 @@ class Sensors:
                 units.ft_s_to_m_s(climb_ft_s))
         t_cdegc = units.k_to_cdegc(t_k)
         if scalar:
-            # float32 rounding of all seven values in one call; each row is a (1,) array
-            wire = np.array(wire, dtype=np.float32).astype(np.float64).reshape(len(wire), 1)
-            temperature = (np.array([round(t_cdegc)], dtype=np.int64) if abs(t_cdegc) < 2.0**62
-                           else np.round(np.full(1, t_cdegc)).astype(np.int64))
+            try:
+                wire = _F32_WIRE.unpack(_F32_WIRE.pack(*wire))
+            except OverflowError:  # beyond the float32 range: inf, as numpy's cast on the array path
+                wire = np.array(wire, dtype=np.float32).astype(np.float64).tolist()
+            temperature = (round(t_cdegc) if abs(t_cdegc) < 2.0**62
+                           else int(np.round(np.full(1, t_cdegc)).astype(np.int64)[0]))
         else:
             wire = [to_float32(v) for v in wire]
             temperature = np.round(t_cdegc).astype(np.int64)

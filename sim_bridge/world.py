@@ -65,7 +65,9 @@ class SimWorld:
 
     def __init__(self, point: FlightPoint, n_runs: int = 1, noise: str = "paper-mc", seed: int = 0,
                  bias_rad_s2: float = 0.0, gust: Callable[[float], float] = no_gust,
-                 x0: np.ndarray | None = None) -> None:
+                 x0: np.ndarray | None = None, keep_log: bool = True) -> None:
+        """``keep_log=False`` keeps no ``TrueLog`` (``log`` is None): a bridge that may fly for
+        hours writes its true state to its own file instead of holding every frame in memory."""
         self.point = point
         self.n_runs = n_runs
         self.bias_rad_s2 = bias_rad_s2
@@ -74,7 +76,7 @@ class SimWorld:
         self.servo = StepperServo(n_runs)
         self.sensors = Sensors(n_runs, noise, seed)
         self.frame_index = 0
-        self.log = TrueLog()
+        self.log: TrueLog | None = TrueLog() if keep_log else None
         self._trim: tuple = ()
         if x0 is not None:
             self.plant.reset(x0)
@@ -96,6 +98,8 @@ class SimWorld:
     def _log_frame(self, theta, q, v) -> None:
         """Log the frame instant; ``theta``, ``q``, ``v`` are floats or arrays the log may keep."""
         log = self.log
+        if log is None:
+            return
         log.time_s.append(self.time_s)
         log.theta_rad.append(theta)
         log.q_rad_s.append(q)
@@ -133,11 +137,14 @@ class SimWorld:
         """Apply the frame's command (floats or per-run arrays) for 1/64 s and step to the next frame."""
         u0, du = self._command(command)
         t0 = self.time_s
+        log = self.log
         if type(u0) is float:
-            self.log.u_rad.append(u0)
+            if log is not None:
+                log.u_rad.append(u0)
             u = _servo_inputs(u0, du)
         else:
-            self.log.u_rad.append(u0.copy())
+            if log is not None:
+                log.u_rad.append(u0.copy())
             u = ActuatorCommand(u0, du).at(_TAUS[:, None])  # (substeps, n_runs)
         v = self.servo.run(u)
         gust = _NO_GUST if self.gust is no_gust else [self.gust(t0 + tau) for tau in _TAU_LIST]

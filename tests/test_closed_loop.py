@@ -113,17 +113,15 @@ def test_short_scenario_can_be_flown_and_has_no_metrics():
     assert r.metrics is None and r.time_s[-1] == 4.0
 
 
-def _float_frame(frame: SensorFrame) -> SensorFrame:
-    """Run 0 of a vectorised frame as the float frame one vehicle would send."""
+def _array_frame(frame: SensorFrame) -> SensorFrame:
+    """A one-vehicle float frame as a vectorised frame of one run ((1,) arrays)."""
     values = {}
     for f in dataclasses.fields(SensorFrame):
         v = getattr(frame, f.name)
         if f.name == "time_boot_ms":
             values[f.name] = v
-        elif f.name == "temperature_cdegc":
-            values[f.name] = int(v[0])
         else:
-            values[f.name] = float(v[0])
+            values[f.name] = np.array([v], dtype=np.int64 if f.name == "temperature_cdegc" else np.float64)
     return SensorFrame(**values)
 
 
@@ -136,8 +134,9 @@ def test_one_run_vectorised_loop_equals_float_loop_bit_for_bit(rate_sensors):
     for _ in range(n_frames):
         frame = world.sensor_frame()
         engaged = PAPER.engaged(frame.time_s)
-        cmd_a = loop_arr.step(frame, engaged)
-        cmd_f = loop_flt.step(_float_frame(frame), engaged)
+        assert isinstance(frame.pitch_rad, float)  # one run: the world measures on floats
+        cmd_a = loop_arr.step(_array_frame(frame), engaged)
+        cmd_f = loop_flt.step(frame, engaged)
         assert isinstance(cmd_f.u_rad, float)
         u_a = np.broadcast_to(cmd_a.u_rad, (1,))[0]
         du_a = np.broadcast_to(cmd_a.du_rad_s, (1,))[0]

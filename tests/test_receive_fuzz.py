@@ -54,12 +54,12 @@ class Rig:
             return msg.pack(mav)
 
         def v(given, default):
-            return float(default[0]) if given is None else given
+            return float(default) if given is None else given
 
         return [
             pack(MAVLINK.MAVLink_scaled_pressure_message(self.ms, v(p_abs, frame.press_abs_hpa),
                                                          v(p_diff, frame.press_diff_hpa),
-                                                         int(frame.temperature_cdegc[0]) if temp is None else temp, 0)),
+                                                         frame.temperature_cdegc if temp is None else temp, 0)),
             pack(MAVLINK.MAVLink_vfr_hud_message(100.0, 100.0, 0, 0, 1000.0, 0.0)),
             pack(MAVLINK.MAVLink_attitude_message(self.ms, 0.0, v(pitch, frame.pitch_rad), 0.0, 0.0,
                                                   v(q, frame.pitchspeed_rad_s), 0.0)),

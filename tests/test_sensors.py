@@ -48,8 +48,8 @@ def test_measurements_lag_a_ramp_by_the_paper_delays():
         s.record(np.array([0.1 * t]), np.array([0.2 * t]))
     f = _measure(s)
     t_now = n / HISTORY_RATE_HZ
-    lag_theta = t_now - f.pitch_rad[0] / 0.1
-    lag_q = t_now - f.pitchspeed_rad_s[0] / 0.2
+    lag_theta = t_now - f.pitch_rad / 0.1
+    lag_q = t_now - f.pitchspeed_rad_s / 0.2
     # float32 rounding of ~0.06 rad is ~4e-9 rad, i.e. 4e-8 s of lag at 0.1 rad/s.
     assert lag_theta == pytest.approx(0.016, abs=1e-6)
     assert lag_q == pytest.approx(0.005, abs=1e-6)
@@ -61,36 +61,39 @@ def test_delay_is_not_rounded_to_whole_history_samples():
     for j in range(20):
         s.record(np.array([float(j)]), np.array([float(j)]))  # value = sample index
     f = _measure(s)
-    assert f.pitch_rad[0] == pytest.approx(19 - 8.192, abs=1e-5)
-    assert f.pitchspeed_rad_s[0] == 19.0  # zero delay: the newest sample
+    assert f.pitch_rad == pytest.approx(19 - 8.192, abs=1e-5)
+    assert f.pitchspeed_rad_s == 19.0  # zero delay: the newest sample
 
 
 def test_short_history_returns_the_oldest_sample():
     s = Sensors(1, "none")
     s.record(np.array([0.25]), np.array([-0.5]))
     f = _measure(s)
-    assert f.pitch_rad[0] == 0.25 and f.pitchspeed_rad_s[0] == -0.5
+    assert f.pitch_rad == 0.25 and f.pitchspeed_rad_s == -0.5
 
 
 def test_values_are_rounded_to_float32_like_the_wire():
     s = Sensors(1, "none")
     s.record(np.array([0.1]), np.array([0.3]))
     f = _measure(s)
-    assert f.pitch_rad[0] == float(np.float32(0.1)) != 0.1
-    assert f.pitchspeed_rad_s[0] == float(np.float32(0.3))
+    assert f.pitch_rad == float(np.float32(0.1)) != 0.1
+    assert f.pitchspeed_rad_s == float(np.float32(0.3))
     for name in ("press_abs_hpa", "press_diff_hpa", "airspeed_m_s", "alt_m", "climb_m_s"):
         value = getattr(f, name)
         np.testing.assert_array_equal(value, to_float32(value))
-    assert f.temperature_cdegc.dtype == np.int64  # SCALED_PRESSURE carries whole cdegC
+    assert type(f.temperature_cdegc) is int  # SCALED_PRESSURE carries whole cdegC
+    many = Sensors(3, "none")
+    many.record(np.full(3, 0.1), np.full(3, 0.3))
+    assert many.measure(0, np.zeros(3), np.zeros(3), np.zeros(3)).temperature_cdegc.dtype == np.int64
 
 
 def test_air_data_follows_isa_at_the_altitude():
     s = Sensors(1, "none")
     s.record(np.zeros(1), np.zeros(1))
     f = s.measure(0, np.zeros(1), np.zeros(1), np.zeros(1))
-    assert f.press_abs_hpa[0] == pytest.approx(1013.25, abs=1e-4)  # ISA sea level
-    assert f.temperature_cdegc[0] == 1500  # 288.15 K
-    assert f.press_diff_hpa[0] == 0.0  # at rest there is no impact pressure
+    assert f.press_abs_hpa == pytest.approx(1013.25, abs=1e-4)  # ISA sea level
+    assert f.temperature_cdegc == 1500  # 288.15 K
+    assert f.press_diff_hpa == 0.0  # at rest there is no impact pressure
     assert f.time_boot_ms == 0
     assert s.measure(64, np.zeros(1), np.zeros(1), np.zeros(1)).time_boot_ms == 1000
 

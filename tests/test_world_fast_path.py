@@ -47,11 +47,20 @@ def _same(a, b) -> bool:
     return type(a) is type(b) and np.asarray(a).tobytes() == np.asarray(b).tobytes()
 
 
+def _as_run_array(name: str, value):
+    """A one-run float-path field (a Python float, or int for the temperature) as the (1,) array the
+    array path gives; checks it is that Python type."""
+    if name == "time_boot_ms" or isinstance(value, np.ndarray):
+        return value
+    assert type(value) is (int if name == "temperature_cdegc" else float), (name, value)
+    return np.array([value], dtype=np.int64 if name == "temperature_cdegc" else np.float64)
+
+
 def _assert_frames_same(frames, ref_frames, run=None):
     assert len(frames) == len(ref_frames)
     for k, (f, r) in enumerate(zip(frames, ref_frames, strict=True)):
         for name in FIELDS:
-            got, want = getattr(f, name), getattr(r, name)
+            got, want = _as_run_array(name, getattr(f, name)), getattr(r, name)
             if run is not None and name != "time_boot_ms":
                 want = want[run : run + 1]
             assert _same(got, want), (k, name, got, want)
@@ -362,7 +371,7 @@ def _digest(frames, log) -> str:
     h = hashlib.sha256()
     for f in frames:
         for name in FIELDS:
-            a = np.asarray(getattr(f, name))
+            a = np.asarray(_as_run_array(name, getattr(f, name)))
             h.update(f"{name}:{a.dtype.str}:{a.shape}".encode())
             h.update(a.tobytes())
     for name in sorted(log):
