@@ -144,6 +144,9 @@ class Link:
         """Send several messages as one write (one UDP datagram): a frame's messages cost one
         system call and one wake-up of the peer instead of one each. pymavlink still packs
         every message (sequence numbers, signing); only the writes are joined."""
+        if len(msgs) == 1:
+            self.send(msgs[0])
+            return
         self._keep_signing_time()
         parts: list[bytes] = []
         collect = _Collect(parts)

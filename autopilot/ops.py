@@ -16,6 +16,9 @@ import numpy as np
 
 Num = TypeVar("Num", float, np.ndarray)
 
+# Each function tests ``type(x) is float`` first: the flight computer's path, at about half the
+# cost of the isinstance tests that sort arrays from other numbers.
+
 
 _ARRAY = np.ndarray
 
@@ -26,18 +29,20 @@ def is_array(x: object) -> bool:
 
 def sign(x: Num) -> Num:
     """sign(x) in {-1, 0, +1}; sign(0) = 0 as in the paper's laws."""
-    if isinstance(x, _ARRAY):
+    if type(x) is not float and isinstance(x, _ARRAY):
         return np.sign(x)
     return float(x > 0) - float(x < 0)
 
 
 def sqrt(x: Num) -> Num:
+    if type(x) is float:
+        return math.sqrt(x)
     return np.sqrt(x) if isinstance(x, _ARRAY) else math.sqrt(x)
 
 
 def minimum(a: Num, b: Num) -> Num:
     """Elementwise min; NaN propagates, as numpy's does."""
-    if isinstance(a, _ARRAY) or isinstance(b, _ARRAY):
+    if not (type(a) is float and type(b) is float) and (isinstance(a, _ARRAY) or isinstance(b, _ARRAY)):
         return np.minimum(a, b)
     if a != a:
         return a
@@ -46,7 +51,7 @@ def minimum(a: Num, b: Num) -> Num:
 
 def maximum(a: Num, b: Num) -> Num:
     """Elementwise max; NaN propagates, as numpy's does."""
-    if isinstance(a, _ARRAY) or isinstance(b, _ARRAY):
+    if not (type(a) is float and type(b) is float) and (isinstance(a, _ARRAY) or isinstance(b, _ARRAY)):
         return np.maximum(a, b)
     if a != a:
         return a
@@ -58,25 +63,28 @@ def clip(x: Num, lo: float, hi: float) -> Num:
 
 
 def where(cond, a: Num, b: Num) -> Num:
-    if isinstance(cond, _ARRAY) or isinstance(a, _ARRAY) or isinstance(b, _ARRAY):
+    if not (type(cond) is bool and type(a) is float and type(b) is float) and (
+            isinstance(cond, _ARRAY) or isinstance(a, _ARRAY) or isinstance(b, _ARRAY)):
         return np.where(cond, a, b)
     return a if cond else b
 
 
 def power(x: Num, y: float) -> Num:
     """x ** y through libm's pow on both paths (numpy's SIMD pow may round differently)."""
-    if isinstance(x, _ARRAY):
+    if type(x) is not float and isinstance(x, _ARRAY):
         return np.fromiter((math.pow(v, y) for v in x.ravel()), float, x.size).reshape(x.shape)
     return math.pow(x, y)
 
 
 def exp(x: Num) -> Num:
-    if isinstance(x, _ARRAY):
+    if type(x) is not float and isinstance(x, _ARRAY):
         return np.fromiter((math.exp(v) for v in x.ravel()), float, x.size).reshape(x.shape)
     return math.exp(x)
 
 
 def isfinite(x) -> bool | np.ndarray:
+    if type(x) is float:
+        return math.isfinite(x)
     return np.isfinite(x) if isinstance(x, _ARRAY) else math.isfinite(x)
 
 
