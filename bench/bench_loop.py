@@ -3,7 +3,7 @@
 The autopilot runs as its own OS process (`pitchloop autopilot`); the bridge runs in this
 process so it can time every frame. Loopback UDP.
 
-    python bench/bench_loop.py [--lockstep-runs 3] [--realtime-s 20] [--cpu] [--json FILE]
+    python bench/bench_loop.py [--lockstep-runs 3] [--realtime-s 20] [--cpu] [--truth] [--json FILE]
 """
 
 from __future__ import annotations
@@ -28,14 +28,14 @@ from sim_bridge.world import SimWorld
 from tools.demo import free_udp_port
 
 
-def fly(duration_s: float, realtime: bool, cpu: dict | None = None) -> tuple[float, Bridge]:
+def fly(duration_s: float, realtime: bool, cpu: dict | None = None, truth: bool = False) -> tuple[float, Bridge]:
     port = free_udp_port()
     ap = subprocess.Popen([sys.executable, "-m", "tools.cli", "autopilot", "--sim", f"udpout:127.0.0.1:{port}"],
                           stderr=subprocess.DEVNULL)
     link = Link(f"udpin:127.0.0.1:{port}", SIM_SYSTEM_ID, SIM_COMPONENT_ID)
     scenario = Scenario(duration_s=duration_s)
     world = SimWorld(get_point("a"), 1, "paper-mc", 0, x0=scenario.initial_state()[None, :], keep_log=False)
-    bridge = Bridge(link, world, scenario, realtime=realtime)
+    bridge = Bridge(link, world, scenario, realtime=realtime, send_truth=truth)
     try:
         bridge.wait_for_autopilot(30.0)
         t0, c0 = time.perf_counter(), time.process_time()
@@ -71,6 +71,8 @@ def main() -> int:
     ap.add_argument("--realtime-s", type=float, default=20.0)
     ap.add_argument("--json", help="write the figures here")
     ap.add_argument("--cpu", action="store_true", help="also split the lockstep frame time into each process's CPU")
+    ap.add_argument("--truth", action="store_true",
+                    help="lockstep also with SIM_STATE + ACTUATOR_OUTPUT_STATUS each frame (as the demo flies)")
     args = ap.parse_args()
     out: dict = {"machine": {"nproc": os.cpu_count(), "python": platform.python_version(),
                              "numpy": np.__version__}}
@@ -84,6 +86,12 @@ def main() -> int:
                        "round_trip_us_p99": float(np.percentile(rtt, 99))}
     print(f"lockstep unpaced: {np.median(factors):.1f} x real time (runs: {', '.join(f'{f:.1f}' for f in factors)}); "
           f"sensor->command round trip p50 {np.percentile(rtt, 50):.0f} us, p99 {np.percentile(rtt, 99):.0f} us")
+    if args.truth:
+        truth = [args.lockstep_s / fly(args.lockstep_s, realtime=False, truth=True)[0]
+                 for _ in range(args.lockstep_runs)]
+        out["lockstep_truth"] = {"x_real_time_median": float(np.median(truth)), "x_real_time_all": truth}
+        print(f"lockstep unpaced with --truth: {np.median(truth):.1f} x real time "
+              f"(runs: {', '.join(f'{f:.1f}' for f in truth)})")
     _, bridge = fly(args.realtime_s, realtime=True)
     lat = np.array(bridge.stats.latency_s) * 1e3
     period = np.diff(bridge.stats.answer_times_s) * 1e3
