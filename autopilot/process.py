@@ -39,8 +39,6 @@ from autopilot.vehicle import SetAttitudeTarget, SetMode, VehicleState
 if TYPE_CHECKING:
     from autopilot.gcs_link import GroundStation
 
-BACK_TO_BACK_S = 0.002
-"""Sensor frames closer than this (wall time) are an unpaced lockstep run: poll before sleeping."""
 SEVERITY = {"emergency": 0, "alert": 1, "critical": 2, "error": 3, "warning": 4, "notice": 5, "info": 6}
 
 
@@ -57,6 +55,8 @@ class FlightComputer:
         self.engage_by_scenario = engage_by_scenario
         self._auto_engage_pending = engage_by_scenario
         self._last_frame_wall: float | None = None
+        self._answered_wall: float | None = None
+        self._spin_s = 0.0
         self._good_frames = 0
         self._target: tuple[float, float] | None = None
         self._next_sim_heartbeat = 0.0
@@ -91,6 +91,10 @@ class FlightComputer:
     def on_frame(self, frame, now_s: float) -> None:
         """One valid sensor frame: modes, pitch loop, actuator frame."""
         self._last_frame_wall = now_s
+        # The next frame came within the polling window of the last answer (an unpaced lockstep
+        # bridge): poll before sleeping while waiting for the one after. Paced or real time: sleep.
+        answered = self._answered_wall
+        self._spin_s = LOCKSTEP_SPIN_S if answered is not None and now_s - answered < LOCKSTEP_SPIN_S else 0.0
         self.vehicle.sensors_healthy = True
         v = self.vehicle
         if self._auto_engage_pending and v.mode == Mode.STANDBY and self.scenario.engaged(frame.time_s):
@@ -117,6 +121,7 @@ class FlightComputer:
         send_actuator_frame(self.sim, frame.time_boot_ms, command, flags,
                             float(status.theta_c_rad), float(status.dtheta_c_rad_s),
                             servo_raw=self._servo_raw_rate.due(frame.time_boot_ms))
+        self._answered_wall = time.monotonic()
 
     def check_failsafe(self, now_s: float) -> None:
         last = self._last_frame_wall
@@ -136,10 +141,7 @@ class FlightComputer:
             self._fds = [fd for fd in (link.fileno() for link in [self.sim, *(g.link for g in self.gcs)])
                          if fd is not None]
         if self._fds:
-            # Frames back to back (unpaced lockstep): the next comes within a round trip, so poll first.
-            last = self._last_frame_wall
-            back_to_back = last is not None and time.monotonic() - last < BACK_TO_BACK_S
-            wait_readable(self._fds, timeout_s, LOCKSTEP_SPIN_S if back_to_back else 0.0)
+            wait_readable(self._fds, timeout_s, self._spin_s)
         now = time.monotonic()
         for msgs in self.sim.recv_reads():  # answers each frame before reading on
             for msg in msgs:
