@@ -4,11 +4,16 @@ from __future__ import annotations
 
 import math
 import socket
+import time
 
 import pytest
 
 from autopilot.frames import SIM_HUD_RATE_HZ, SIM_SERVO_RAW_RATE_HZ, ActuatorCommand, SensorTimeRate, frame_time_ms
-from autopilot.link import MAVLINK, Link, wait_readable
+from autopilot.link import LOCKSTEP_SPIN_S, MAVLINK, Link, wait_readable
+from autopilot.params import ParamTable
+from autopilot.pitch_loop import PitchLoop
+from autopilot.process import FlightComputer
+from autopilot.scenario import Scenario
 from autopilot.sim_link import SIM_SYSTEM_ID, SensorFrameDecoder, send_actuator_frame
 from sim_bridge.envelope import get_point
 from sim_bridge.link import send_sensor_frame
@@ -124,3 +129,15 @@ def test_wait_readable_with_spin_sees_waiting_data_and_times_out_without():
     finally:
         rx.close()
         tx.close()
+
+
+def test_autopilot_polls_only_while_frames_come_right_after_its_answers(pair):
+    params = ParamTable()
+    fc = FlightComputer(pair.autopilot, PitchLoop(params), Scenario(), params)
+    frame = SimWorld(get_point("a"), 1, "none", 0).sensor_frame()
+    fc.on_frame(frame, time.monotonic())
+    assert fc._spin_s == 0.0  # nothing answered yet
+    fc.on_frame(frame, fc._answered_wall + 0.0001)  # an unpaced lockstep bridge: back within 0.1 ms
+    assert fc._spin_s == LOCKSTEP_SPIN_S
+    fc.on_frame(frame, fc._answered_wall + 0.0156)  # real time or paced: a frame period later
+    assert fc._spin_s == 0.0
