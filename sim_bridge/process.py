@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 
 from autopilot.link import Link
@@ -32,12 +33,16 @@ def cmd_sim(args: argparse.Namespace) -> int:
           file=sys.stderr, flush=True)
     try:
         bridge.wait_for_autopilot()
+        t0 = time.monotonic()
         stats = bridge.run()
+        loop_s = time.monotonic() - t0
     finally:
         link.close()
         if true_log:
             true_log.close()
-    print(f"sim: {stats.frames} frames, {stats.commands} commands, dropped {stats.sent_dropped} sent / "
+    simulated_s = max(stats.frames - 1, 0) / 64.0
+    print(f"sim: {stats.frames} frames in {loop_s:.3f} s ({simulated_s / max(loop_s, 1e-9):.1f} x real time), "
+          f"{stats.commands} commands, dropped {stats.sent_dropped} sent / "
           f"{stats.received_dropped} received, {stats.stale_commands} stale, {stats.resends} resends",
           file=sys.stderr, flush=True)
     return 0

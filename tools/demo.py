@@ -151,7 +151,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     m = rec["metrics"]
     mode = "real time" if args.realtime else (f"lockstep {args.speed:g}x" if args.speed else "lockstep, unpaced")
     print(f"pitchloop demo: point {rec['id']} (p {rec['p_psf']:.0f} psf, M {rec['mach']:.2f}), {args.controller}, "
-          f"{mode}, {rec['frames']} frames in {wall:.2f} s wall")
+          f"{mode}, {rec['frames']} frames in {wall:.2f} s wall (start-up included)")
     print(f"  RMS theta error, t in [5, 10] s: {m['rms_error_deg']['mean']:.4f} deg   "
           f"max {m['max_error_deg']['mean']:.4f} deg")
     print(f"  RMS q error:                     {m['q_rms_error_deg_s']['mean']:.4f} deg/s")
