@@ -28,20 +28,26 @@ FRAME_RATE_HZ = 64
 FRAME_PERIOD_S = 1.0 / FRAME_RATE_HZ
 
 
-_F32 = struct.Struct("<f")
-
-
 def to_float32(x):
-    """Round to the nearest float32 and return it as float64 (a float stays a float).
-
-    A float goes through struct's IEEE single conversion (round to nearest even, as numpy's
-    cast); one beyond the float32 range becomes +/-inf, as numpy makes it."""
+    """Round to the nearest float32 and return it as float64 (a float stays a float)."""
     if ops.is_array(x):
         return np.asarray(x, dtype=np.float32).astype(np.float64)
+    return floats_to_float32((x,))[0]
+
+
+def floats_to_float32(values: tuple) -> tuple[float, ...]:
+    """Python floats rounded to float32, in one struct call: IEEE single conversion (round to
+    nearest even, as numpy's cast); one beyond the float32 range becomes +/-inf, as numpy makes it."""
+    fmt = _F32_STRUCTS.get(len(values))
+    if fmt is None:
+        fmt = _F32_STRUCTS[len(values)] = struct.Struct(f"<{len(values)}f")
     try:
-        return _F32.unpack(_F32.pack(x))[0]
+        return fmt.unpack(fmt.pack(*values))
     except OverflowError:
-        return float(np.float32(x))
+        return tuple(np.array(values, dtype=np.float32).astype(np.float64).tolist())
+
+
+_F32_STRUCTS: dict[int, struct.Struct] = {}
 
 
 def frame_time_ms(frame_index: int) -> int:

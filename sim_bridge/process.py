@@ -40,8 +40,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         link.close()
         if true_log:
             true_log.close()
-    simulated_s = max(stats.frames - 1, 0) / 64.0
-    print(f"sim: {stats.frames} frames in {loop_s:.3f} s ({simulated_s / max(loop_s, 1e-9):.1f} x real time), "
+    print(f"sim: {stats.frames} frames in {loop_s:.3f} s ({world.time_s / max(loop_s, 1e-9):.1f} x real time), "
           f"{stats.commands} commands, dropped {stats.sent_dropped} sent / "
           f"{stats.received_dropped} received, {stats.stale_commands} stale, {stats.resends} resends",
           file=sys.stderr, flush=True)

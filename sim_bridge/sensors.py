@@ -23,7 +23,6 @@ path, so the same bits, at a fraction of numpy's per-call cost.
 from __future__ import annotations
 
 import math
-import struct
 from collections import deque
 
 import numpy as np
@@ -31,12 +30,10 @@ import numpy as np
 from autopilot import units
 from autopilot.air_data import impact_pressure_pa
 from autopilot.atmosphere import speed_of_sound_m_s, static_pressure_pa, temperature_k
-from autopilot.frames import FRAME_PERIOD_S, SensorFrame, frame_time_ms, to_float32
+from autopilot.frames import FRAME_PERIOD_S, SensorFrame, floats_to_float32, frame_time_ms, to_float32
 from autopilot.validation import require_in_range
 
 NOISE_PROFILES = ("paper-mc", "bounded", "none")
-_F32_WIRE = struct.Struct("<7f")
-"""The seven float32 fields of a frame (pitch, pitchspeed, press_abs, press_diff, airspeed, alt, climb)."""
 THETA_DELAY_S = 0.016
 Q_DELAY_S = 0.005
 HISTORY_RATE_HZ = 512
@@ -168,10 +165,7 @@ class Sensors:
                 units.ft_s_to_m_s(climb_ft_s))
         t_cdegc = units.k_to_cdegc(t_k)
         if scalar:
-            try:
-                wire = _F32_WIRE.unpack(_F32_WIRE.pack(*wire))
-            except OverflowError:  # beyond the float32 range: inf, as numpy's cast on the array path
-                wire = np.array(wire, dtype=np.float32).astype(np.float64).tolist()
+            wire = floats_to_float32(wire)
             temperature = (round(t_cdegc) if abs(t_cdegc) < 2.0**62
                            else int(np.round(np.full(1, t_cdegc)).astype(np.int64)[0]))
         else:
