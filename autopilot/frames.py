@@ -44,7 +44,8 @@ def floats_to_float32(values: tuple) -> tuple[float, ...]:
     try:
         return fmt.unpack(fmt.pack(*values))
     except OverflowError:
-        return tuple(np.array(values, dtype=np.float32).astype(np.float64).tolist())
+        with np.errstate(over="ignore"):  # inf is the intended result, as on the wire
+            return tuple(np.array(values, dtype=np.float32).astype(np.float64).tolist())
 
 
 _F32_STRUCTS: dict[int, struct.Struct] = {}

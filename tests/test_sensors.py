@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from autopilot.frames import to_float32
+from autopilot.frames import floats_to_float32, to_float32
 from sim_bridge.sensors import (
     BOUNDED_Q_RAD_S,
     BOUNDED_THETA_RAD,
@@ -158,3 +158,15 @@ def test_bad_configuration_is_rejected():
         Sensors(1, "loud")
     with pytest.raises(ValueError, match="theta_delay_s"):
         Sensors(1, "none", theta_delay_s=-0.1)
+
+
+def test_float32_rounding_of_floats_is_numpys_cast_bit_for_bit():
+    rng = np.random.default_rng(5)
+    values = [float(v) for v in rng.standard_normal(2000) * 10.0 ** rng.integers(-46, 40, 2000)]
+    values += [math.nan, math.inf, -math.inf, 0.0, -0.0, 3.4028235e38, 3.5e38, -3.5e38, 1e-46, -1e-46]
+    with np.errstate(over="ignore"):
+        want = np.array(values).astype(np.float32).astype(np.float64)
+    got = [to_float32(v) for v in values]
+    assert all(type(g) is float for g in got)
+    assert np.array(got).tobytes() == want.tobytes()
+    assert np.array(floats_to_float32(tuple(values))).tobytes() == want.tobytes()
