@@ -46,9 +46,11 @@ class BridgeStats:
     resends: int = 0
     bad_commands: int = 0
     latency_s: list[float] = field(default_factory=list)
-    """Wall time from sending a sensor frame to receiving the actuator frame that answers it."""
+    """Wall time from sending a sensor frame to receiving the actuator frame that answers it
+    (kept only with ``Bridge(keep_timing=True)``: two floats a frame, for benchmarks)."""
     answer_times_s: list[float] = field(default_factory=list)
-    """Wall (monotonic) time each answering actuator frame arrived: its spacing is the output period."""
+    """Wall (monotonic) time each answering actuator frame arrived: its spacing is the output
+    period (only with ``keep_timing``)."""
 
 
 class TrueStateLog:
@@ -72,7 +74,8 @@ class Bridge:
 
     def __init__(self, link: Link, world: SimWorld, scenario: Scenario, *, realtime: bool = False,
                  speed: float | None = None, drop_rate: float = 0.0, drop_seed: int = 1,
-                 true_log: TrueStateLog | None = None, send_truth: bool = False, log=print) -> None:
+                 true_log: TrueStateLog | None = None, send_truth: bool = False, keep_timing: bool = False,
+                 log=print) -> None:
         if world.n_runs != 1:
             raise ValueError("the bridge simulates one vehicle (n_runs = 1)")
         if not 0.0 <= drop_rate < 1.0:
@@ -88,6 +91,7 @@ class Bridge:
         self.stats = BridgeStats()
         self.log = log
         self._latest: ActuatorFrame | None = None
+        self.keep_timing = keep_timing
         self._sent: tuple[int, float] | None = None
         self._hud_rate = SensorTimeRate(SIM_HUD_RATE_HZ)
         self._spin_s = LOCKSTEP_SPIN_S if not realtime and speed is None else 0.0
@@ -147,7 +151,8 @@ class Bridge:
                                             float(w.plant.q_rad_s[0]), float(w.servo.v_rad[0]),
                                             run0(frame.alt_m))
             send_sensor_frame(self.link, frame, before=truth, hud=self._hud_rate.due(frame.time_boot_ms))
-            self._sent = (frame.time_boot_ms, time.monotonic())
+            if self.keep_timing:
+                self._sent = (frame.time_boot_ms, time.monotonic())
         return frame
 
     def _log(self, k: int, command: ActuatorCommand, used: ActuatorFrame | None) -> None:
