@@ -8,14 +8,13 @@ import json
 import math
 
 import pytest
-from pymavlink import mavutil
 from test_tlog_reader import (
     CUT_RECORD,
     FRAMES,
     RECORDS,
     UNKNOWN_ID,
     cut_mid_record,
-    record_offsets,
+    records_and_messages,
     with_second_vehicle,
     with_unknown_ids,
 )
@@ -73,14 +72,9 @@ def _servo_every_frame(src, dst) -> None:
     """Copy ``src`` as the log of an autopilot that sends SERVO_OUTPUT_RAW with every answer: after
     each HIL_ACTUATOR_CONTROLS record, a SERVO_OUTPUT_RAW (packed by pymavlink as system 1) with
     its command as PWM on channel 2; the recorded 10 Hz SERVO_OUTPUT_RAW records are left out."""
-    data = src.read_bytes()
-    offsets = record_offsets(data) + [len(data)]
-    log = mavutil.mavlogfile(str(src))
     mav = MAVLINK.MAVLink(None, srcSystem=1, srcComponent=1)
-    out, i = bytearray(), 0
-    while (msg := log.recv_msg()) is not None:
-        record = data[offsets[i]:offsets[i + 1]]
-        i += 1
+    out = bytearray()
+    for record, msg in records_and_messages(src):
         if msg.get_type() == "SERVO_OUTPUT_RAW":
             continue
         out += record
@@ -195,13 +189,8 @@ def test_the_loop_ignores_the_vfr_hud_fields_refly_does_not_decode(demo_recordin
 def _decimate(src, dst, keep_every: int) -> None:
     """Copy ``src`` keeping the sensor and command messages of every ``keep_every``-th frame only:
     a log at 64 / keep_every Hz, as another autopilot's telemetry would be."""
-    data = src.read_bytes()
-    offsets = record_offsets(data) + [len(data)]
-    log = mavutil.mavlogfile(str(src))
-    out, i = bytearray(), 0
-    while (msg := log.recv_msg()) is not None:
-        record = data[offsets[i]:offsets[i + 1]]
-        i += 1
+    out = bytearray()
+    for record, msg in records_and_messages(src):
         ms = getattr(msg, "time_boot_ms", None)
         if ms is None and msg.get_type() in ("SERVO_OUTPUT_RAW", "HIL_ACTUATOR_CONTROLS", "ACTUATOR_OUTPUT_STATUS"):
             ms = msg.time_usec // 1000

@@ -38,6 +38,18 @@ def record_offsets(data: bytes) -> list[int]:
     return offsets
 
 
+def records_and_messages(src: Path):
+    """(record bytes, message as pymavlink's mavlogfile reads it) for each record of a clean tlog."""
+    data = src.read_bytes()
+    offsets = record_offsets(data) + [len(data)]
+    log = mavutil.mavlogfile(str(src))
+    i = 0
+    while (msg := log.recv_msg()) is not None:
+        yield data[offsets[i]:offsets[i + 1]], msg
+        i += 1
+    assert i == len(offsets) - 1
+
+
 def cut_mid_record(src: Path, dst: Path, record: int = CUT_RECORD, into_bytes: int = 20) -> int:
     """Copy ``src`` cut ``into_bytes`` into record number ``record``; return where that record starts."""
     data = src.read_bytes()
@@ -73,20 +85,13 @@ def with_second_vehicle(src: Path, dst: Path, id_map: dict[int, int] | None = No
     system ids (1 -> 3, 2 -> 4), each copy 1 us after its original: two vehicles in one log."""
     id_map = id_map or {1: 3, 2: 4}
     encoders = {new: MAVLINK.MAVLink(None, srcSystem=new, srcComponent=1) for new in id_map.values()}
-    log = mavutil.mavlogfile(str(src))
     out = bytearray()
-    data = src.read_bytes()
-    offsets = record_offsets(data) + [len(data)]
-    i = 0
-    while (msg := log.recv_msg()) is not None:
-        original = data[offsets[i]:offsets[i + 1]]
-        i += 1
+    for original, msg in records_and_messages(src):
         t_us = struct.unpack(">Q", original[:8])[0]
         out += original
         mav = encoders[id_map[msg.get_srcSystem()]]
         mav.srcComponent = msg.get_srcComponent()
         out += struct.pack(">Q", t_us + 1) + msg.pack(mav)
-    assert i == len(offsets) - 1
     dst.write_bytes(bytes(out))
 
 
