@@ -28,6 +28,10 @@ FRAME_RATE_HZ = 64
 FRAME_PERIOD_S = 1.0 / FRAME_RATE_HZ
 
 
+_F32_STRUCTS: dict[int, struct.Struct] = {}
+"""struct formats for n float32 values, made on first use."""
+
+
 def to_float32(x):
     """Round to the nearest float32 and return it as float64 (a float stays a float)."""
     if ops.is_array(x):
@@ -47,8 +51,6 @@ def floats_to_float32(values: tuple) -> tuple[float, ...]:
         with np.errstate(over="ignore"):  # inf is the intended result, as on the wire
             return tuple(np.array(values, dtype=np.float32).astype(np.float64).tolist())
 
-
-_F32_STRUCTS: dict[int, struct.Struct] = {}
 
 
 def frame_time_ms(frame_index: int) -> int:

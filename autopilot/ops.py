@@ -18,8 +18,6 @@ Num = TypeVar("Num", float, np.ndarray)
 
 # Each function tests ``type(x) is float`` first: the flight computer's path, at about half the
 # cost of the isinstance tests that sort arrays from other numbers.
-
-
 _ARRAY = np.ndarray
 
 
