@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import math
 
-from autopilot import ops, units
-from autopilot.validation import require_in_range
+from autopilot.core import ops, units
+from autopilot.core.validation import require_in_range
 
 RATE_MAX_RAD_S = 0.175
 ACCEL_MAX_RAD_S2 = 0.35

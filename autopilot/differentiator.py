@@ -30,9 +30,9 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from autopilot import ops
-from autopilot.ops import Num
-from autopilot.validation import DT_RANGE_S, require_in_range
+from autopilot.core import ops
+from autopilot.core.ops import Num
+from autopilot.core.validation import DT_RANGE_S, require_in_range
 
 GAIN_RANGE = (1e-9, 1e12)  # strictly positive, finite; L of a fast signal can be large
 

@@ -31,15 +31,23 @@ from importlib import metadata
 
 import numpy as np
 
-from autopilot import units
-from autopilot.atmosphere import LAPSE_K_M, P0_PA, P_TROPOPAUSE_PA, R_AIR_J_KG_K, T0_K, T_TROPOPAUSE_K, TROPOPAUSE_M
-from autopilot.frames import command_to_pwm_us
-from autopilot.link import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, MAVLINK, Link
+from autopilot.core import units
+from autopilot.core.atmosphere import (
+    LAPSE_K_M,
+    P0_PA,
+    P_TROPOPAUSE_PA,
+    R_AIR_J_KG_K,
+    T0_K,
+    T_TROPOPAUSE_K,
+    TROPOPAUSE_M,
+)
 from autopilot.modes import Mode
 from autopilot.params import ParamTable
 from autopilot.pid import PidStatus
 from autopilot.pitch_controller import PitchStatus
 from autopilot.vehicle import SetAttitudeTarget, SetMode, VehicleState
+from autopilot.wire.frames import command_to_pwm_us
+from autopilot.wire.link import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, MAVLINK, Link
 
 M = MAVLINK
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 
-from autopilot.validation import require_in_range
+from autopilot.core.validation import require_in_range
 
 
 @dataclass(frozen=True)

@@ -15,11 +15,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from autopilot import ops
+from autopilot.core import ops
 from autopilot.params import ParamTable
 
 
-@dataclass(slots=True)  # per-frame record, not frozen: see autopilot/frames.py
+@dataclass(slots=True)  # per-frame record, not frozen: see autopilot/wire/frames.py
 class PidStatus:
     rate_demand: object
     rate_error: object

@@ -11,21 +11,21 @@ ArduPilot's APM_Control the caller passes the airspeed scaler):
 - ``relay``          eq. (2): u = -K1 * PTCH_RELAY_GAIN * sign(sigma).
 
 State is floats (a flight computer) or arrays with a run axis (Monte Carlo); the
-arithmetic goes through ``autopilot.ops`` so both give identical bits.
+arithmetic goes through ``autopilot.core.ops`` so both give identical bits.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-from autopilot import ops
+from autopilot.core import ops
+from autopilot.core.validation import require_in_range
 from autopilot.params import ParamTable
-from autopilot.validation import require_in_range
 
 LAWS = ("hybrid", "super-twisting", "twisting", "relay")
 
 
-@dataclass(slots=True)  # per-frame record, not frozen: see autopilot/frames.py
+@dataclass(slots=True)  # per-frame record, not frozen: see autopilot/wire/frames.py
 class PitchStatus:
     """Internals of the last step, for telemetry, the monitor and replay."""
 

@@ -11,22 +11,23 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from autopilot import ops
-from autopilot.air_data import AirData, compute_air_data
 from autopilot.command_profiles import CommandProfile, PaperRamp
+from autopilot.core import ops
+from autopilot.core.air_data import AirData, compute_air_data
+from autopilot.core.timing import FRAME_PERIOD_S
 from autopilot.differentiator import FirstOrderDifferentiator
-from autopilot.frames import FRAME_PERIOD_S, SERVO_LIMIT_RAD, ActuatorCommand, SensorFrame
 from autopilot.params import ParamTable
 from autopilot.pid import PitchPid
 from autopilot.pitch_controller import LAWS, PitchController, PitchStatus
 from autopilot.scheduler import ScheduledGains, fitted_gains
+from autopilot.wire.frames import SERVO_LIMIT_RAD, ActuatorCommand, SensorFrame
 
 CONTROLLERS = (*LAWS, "pid")
 DT_MIN_S = 0.001
 DT_MAX_S = 0.1
 
 
-@dataclass(slots=True)  # per-frame record, not frozen: see autopilot/frames.py
+@dataclass(slots=True)  # per-frame record, not frozen: see autopilot/wire/frames.py
 class LoopStatus:
     """Everything one frame decided, the record telemetry, the monitor and replay share."""
 

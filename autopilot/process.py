@@ -16,9 +16,15 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from autopilot.command_profiles import PROFILES
-from autopilot.frames import SIM_SERVO_RAW_RATE_HZ, SensorTimeRate
-from autopilot.link import (
+from autopilot.command_profiles import PROFILES, make_profile
+from autopilot.core.scenario import Scenario
+from autopilot.modes import Mode
+from autopilot.params import ParamTable, parse_overrides
+from autopilot.pitch_loop import CONTROLLERS, PitchLoop
+from autopilot.scheduler import clamped_notably
+from autopilot.vehicle import SetAttitudeTarget, SetMode, VehicleState
+from autopilot.wire.frames import SIM_SERVO_RAW_RATE_HZ, SensorTimeRate
+from autopilot.wire.link import (
     AUTOPILOT_COMPONENT_ID,
     AUTOPILOT_SYSTEM_ID,
     LOCKSTEP_SPIN_S,
@@ -27,14 +33,8 @@ from autopilot.link import (
     load_signing_key,
     wait_readable,
 )
-from autopilot.modes import Mode
-from autopilot.params import ParamTable, parse_overrides
-from autopilot.pitch_loop import CONTROLLERS, PitchLoop
-from autopilot.scenario import Scenario
-from autopilot.scheduler import clamped_notably
-from autopilot.sim_link import SIM_SYSTEM_ID, SensorFrameDecoder, send_actuator_frame
-from autopilot.tlog import TlogWriter
-from autopilot.vehicle import SetAttitudeTarget, SetMode, VehicleState
+from autopilot.wire.sim_link import SIM_SYSTEM_ID, SensorFrameDecoder, send_actuator_frame
+from autopilot.wire.tlog import TlogWriter
 
 if TYPE_CHECKING:
     from autopilot.gcs_link import GroundStation
@@ -196,7 +196,7 @@ def cmd_autopilot(args: argparse.Namespace) -> int:
         if key is not None:
             link.setup_signing(key, allow_unsigned=station.allow_unsigned)
         stations.append(station)
-    loop = PitchLoop(params, args.controller, scenario.make_profile(), not args.no_rate_sensors)
+    loop = PitchLoop(params, args.controller, make_profile(scenario.profile), not args.no_rate_sensors)
     fc = FlightComputer(sim, loop, scenario, params, stations, vehicle,
                         engage_by_scenario=args.engage == "scenario", sim_system_id=args.sim_sysid)
     stop = {"flag": False}

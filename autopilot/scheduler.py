@@ -13,13 +13,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot import ops
+from autopilot.core import ops
 
 ENVELOPE_P_PSF = (200.0, 900.0)
 ENVELOPE_MACH = (0.40, 0.85)
 
 
-@dataclass(slots=True)  # per-frame record, not frozen: see autopilot/frames.py
+@dataclass(slots=True)  # per-frame record, not frozen: see autopilot/wire/frames.py
 class ScheduledGains:
     """K1, K2 and whether the inputs had to be clamped to the envelope."""
 

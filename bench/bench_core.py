@@ -35,10 +35,11 @@ import time
 
 import numpy as np
 
-from autopilot.frames import ActuatorCommand, SensorFrame
+from autopilot.command_profiles import make_profile
+from autopilot.core.scenario import PAPER
 from autopilot.pitch_controller import PitchController
 from autopilot.pitch_loop import PitchLoop
-from autopilot.scenario import PAPER
+from autopilot.wire.frames import ActuatorCommand, SensorFrame
 from sim_bridge.envelope import get_point
 from sim_bridge.world import SimWorld
 from tools.closed_loop import run_closed_loop
@@ -105,7 +106,7 @@ def bench_monte_carlo(point, runs: int, repeat: int) -> dict:
 def record_flight(point, seed: int) -> tuple[list[tuple[SensorFrame, bool]], list[tuple]]:
     """Fly the paper scenario once with a float pitch loop; return its frames and controller inputs."""
     world = SimWorld(point, 1, "paper-mc", seed, 0.0, x0=np.broadcast_to(PAPER.initial_state(), (1, 5)))
-    loop = PitchLoop(None, "hybrid", PAPER.make_profile(), True)
+    loop = PitchLoop(None, "hybrid", make_profile(PAPER.profile), True)
     frames: list[tuple[SensorFrame, bool]] = []
     inputs: list[tuple] = []
     n = PAPER.n_frames
@@ -190,7 +191,7 @@ def bench_controller_step(flights: list[list[tuple]], calls: int) -> dict:
 # --------------------------------------------------------------------------- (c) PitchLoop.step
 
 def bench_pitch_loop(flight_frames: list[list[tuple[SensorFrame, bool]]], min_calls: int) -> dict:
-    loop = PitchLoop(None, "hybrid", PAPER.make_profile(), True)
+    loop = PitchLoop(None, "hybrid", make_profile(PAPER.profile), True)
     clock = time.perf_counter_ns
     all_ns: list[int] = []
     engaged_ns: list[int] = []
@@ -202,7 +203,7 @@ def bench_pitch_loop(flight_frames: list[list[tuple[SensorFrame, bool]]], min_ca
         while len(all_ns) < min_calls:
             for frames in flight_frames:
                 loop.reset()
-                loop.profile = PAPER.make_profile()
+                loop.profile = make_profile(PAPER.profile)
                 for frame, engaged in frames:
                     t0 = clock()
                     loop.step(frame, engaged)

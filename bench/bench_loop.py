@@ -19,9 +19,9 @@ import time
 
 import numpy as np
 
-from autopilot.link import Link
-from autopilot.scenario import Scenario
-from autopilot.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID
+from autopilot.core.scenario import Scenario
+from autopilot.wire.link import Link
+from autopilot.wire.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID
 from sim_bridge.bridge import Bridge
 from sim_bridge.envelope import get_point
 from sim_bridge.world import SimWorld

@@ -42,7 +42,7 @@ class _TlogSender:
     """Stands in for a Link: packs each message with real pymavlink and records it, stamped."""
 
     def __init__(self, writer, source_system: int, source_component: int = 1) -> None:
-        from autopilot.link import MAVLINK
+        from autopilot.wire.link import MAVLINK
 
         self.mav = MAVLINK.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
         self.writer = writer
@@ -60,12 +60,14 @@ def generate(path: Path, hours: float) -> dict:
     """Write the long pitchloop tlog at ``path``; return what was written."""
     import numpy as np
 
-    from autopilot.frames import SensorFrame, frame_time_ms, frame_time_us
-    from autopilot.link import MAVLINK
+    from autopilot.command_profiles import make_profile
+    from autopilot.core.scenario import PAPER
+    from autopilot.core.timing import frame_time_ms, frame_time_us
     from autopilot.pitch_loop import PitchLoop
-    from autopilot.scenario import PAPER
-    from autopilot.sim_link import send_actuator_frame
-    from autopilot.tlog import TlogWriter
+    from autopilot.wire.frames import SensorFrame
+    from autopilot.wire.link import MAVLINK
+    from autopilot.wire.sim_link import send_actuator_frame
+    from autopilot.wire.tlog import TlogWriter
     from sim_bridge.envelope import get_point
     from sim_bridge.link import send_sensor_frame, send_true_state
     from sim_bridge.world import SimWorld
@@ -73,7 +75,7 @@ def generate(path: Path, hours: float) -> dict:
     t0 = time.perf_counter()
     # 1. A real 10 s flight, in process: the sensor frames and true state of each frame.
     world = SimWorld(get_point("a"), 1, "paper-mc", 0, x0=PAPER.initial_state()[None, :])
-    fly = PitchLoop(profile=PAPER.make_profile())
+    fly = PitchLoop(profile=make_profile(PAPER.profile))
     source = []
     for k in range(PAPER.n_frames + 1):
         frame = world.sensor_frame()
@@ -85,7 +87,7 @@ def generate(path: Path, hours: float) -> dict:
         source.append((f, temp, truth))
         command = fly.step(frame, PAPER.engaged(frame.time_s))
         if k < PAPER.n_frames:
-            from autopilot.frames import ActuatorCommand
+            from autopilot.wire.frames import ActuatorCommand
 
             world.advance(ActuatorCommand.from_controls(*command.to_controls()))
     # 2. Cycle it for the requested length and record both directions as the processes do.
@@ -93,7 +95,7 @@ def generate(path: Path, hours: float) -> dict:
     path.parent.mkdir(parents=True, exist_ok=True)
     writer = TlogWriter(path)
     sim, ap = _TlogSender(writer, 2), _TlogSender(writer, 1)
-    loop = PitchLoop(profile=PAPER.make_profile())
+    loop = PitchLoop(profile=make_profile(PAPER.profile))
     unix0_s = 1_800_000_000.0
     base_flags = MAVLINK.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAVLINK.MAV_MODE_FLAG_HIL_ENABLED
     for k in range(n_frames):
@@ -127,7 +129,7 @@ def child(kind: str, path: str) -> dict:
 
     from pymavlink import mavutil
 
-    from autopilot.link import MAVLINK
+    from autopilot.wire.link import MAVLINK
     from tools import replay, tlog
 
     out: dict = {"kind": kind, "rss_before_mib": _rss_mib()}

@@ -18,10 +18,11 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from autopilot.frames import FRAME_PERIOD_S, SIM_HUD_RATE_HZ, ActuatorCommand, SensorTimeRate, frame_time_us
-from autopilot.link import LOCKSTEP_SPIN_S, Link
-from autopilot.scenario import Scenario
-from autopilot.tlog import SecondFlusher
+from autopilot.core.scenario import Scenario
+from autopilot.core.timing import FRAME_PERIOD_S, frame_time_us
+from autopilot.wire.frames import SIM_HUD_RATE_HZ, ActuatorCommand, SensorTimeRate
+from autopilot.wire.link import LOCKSTEP_SPIN_S, Link
+from autopilot.wire.tlog import SecondFlusher
 from sim_bridge.link import ActuatorFrame, decode_actuator_frame, run0, send_sensor_frame, true_state_messages
 from sim_bridge.world import SimWorld
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from autopilot.validation import require_in_range
+from autopilot.core.validation import require_in_range
 
 
 @dataclass(frozen=True)

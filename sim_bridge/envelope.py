@@ -57,10 +57,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot import units
-from autopilot.air_data import dynamic_pressure_pa
-from autopilot.atmosphere import isa
-from autopilot.validation import require_in_range
+from autopilot.core import units
+from autopilot.core.air_data import dynamic_pressure_pa
+from autopilot.core.atmosphere import isa
+from autopilot.core.validation import require_in_range
 
 N_STATES = 5
 STATE_NAMES = ("x1_ft_s", "x2_ft_s", "x3_ft", "theta_rad", "q_rad_s")

@@ -5,11 +5,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from autopilot.frames import ActuatorCommand, SensorFrame
-from autopilot.link import MAVLINK, Link
+from autopilot.wire.frames import ActuatorCommand, SensorFrame
+from autopilot.wire.link import MAVLINK, Link
 
 
-@dataclass(slots=True)  # per-frame record, not frozen: see autopilot/frames.py
+@dataclass(slots=True)  # per-frame record, not frozen: see autopilot/wire/frames.py
 class ActuatorFrame:
     """A decoded HIL_ACTUATOR_CONTROLS: which frame it answers and the command."""
 

@@ -21,7 +21,7 @@ import math
 import numpy as np
 import scipy.linalg
 
-from autopilot.validation import require_in_range
+from autopilot.core.validation import require_in_range
 from sim_bridge.envelope import N_STATES, FlightPoint
 
 N_INPUTS = 3

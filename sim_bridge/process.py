@@ -7,10 +7,10 @@ import sys
 import time
 from pathlib import Path
 
-from autopilot.link import Link
-from autopilot.scenario import Scenario
-from autopilot.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID
-from autopilot.tlog import TlogWriter
+from autopilot.core.scenario import Scenario
+from autopilot.wire.link import Link
+from autopilot.wire.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID
+from autopilot.wire.tlog import TlogWriter
 from sim_bridge.bridge import Bridge, TrueStateLog
 from sim_bridge.disturbances import OneMinusCosineGust, no_gust
 from sim_bridge.envelope import get_point

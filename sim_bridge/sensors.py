@@ -15,7 +15,7 @@ Noise profiles:
 
 For a single run the history holds Python floats and ``measure`` computes on floats
 (the atmosphere and air-data maths are written once, for floats and arrays, through
-``autopilot.ops``), then rounds all float32 fields in one struct call, and the frame
+``autopilot.core.ops``), then rounds all float32 fields in one struct call, and the frame
 holds Python floats (and an int temperature): the same IEEE operations as the array
 path, so the same bits, at a fraction of numpy's per-call cost.
 """
@@ -27,11 +27,12 @@ from collections import deque
 
 import numpy as np
 
-from autopilot import units
-from autopilot.air_data import impact_pressure_pa
-from autopilot.atmosphere import speed_of_sound_m_s, static_pressure_pa, temperature_k
-from autopilot.frames import FRAME_PERIOD_S, SensorFrame, floats_to_float32, frame_time_ms, to_float32
-from autopilot.validation import require_in_range
+from autopilot.core import units
+from autopilot.core.air_data import impact_pressure_pa
+from autopilot.core.atmosphere import speed_of_sound_m_s, static_pressure_pa, temperature_k
+from autopilot.core.timing import FRAME_PERIOD_S, frame_time_ms
+from autopilot.core.validation import require_in_range
+from autopilot.wire.frames import SensorFrame, floats_to_float32, to_float32
 
 NOISE_PROFILES = ("paper-mc", "bounded", "none")
 THETA_DELAY_S = 0.016

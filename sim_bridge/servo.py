@@ -24,8 +24,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from autopilot.frames import SERVO_LIMIT_RAD
-from autopilot.validation import require_in_range
+from autopilot.core.validation import require_in_range
+from autopilot.wire.frames import SERVO_LIMIT_RAD
 
 SERVO_RATE_HZ = 512
 STEP_RAD = 0.0035

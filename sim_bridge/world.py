@@ -15,7 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from autopilot.frames import FRAME_RATE_HZ, SERVO_LIMIT_RAD, ActuatorCommand, SensorFrame, frame_time_ms, frame_time_us
+from autopilot.core.timing import FRAME_RATE_HZ, frame_time_ms, frame_time_us
+from autopilot.wire.frames import SERVO_LIMIT_RAD, ActuatorCommand, SensorFrame
 from sim_bridge.disturbances import no_gust
 from sim_bridge.envelope import FlightPoint
 from sim_bridge.plant import Plant

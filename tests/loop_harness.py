@@ -9,13 +9,14 @@ import threading
 import tty
 from dataclasses import dataclass
 
-from autopilot.link import Link
+from autopilot.command_profiles import make_profile
+from autopilot.core.scenario import Scenario
 from autopilot.params import ParamTable
 from autopilot.pitch_loop import PitchLoop
 from autopilot.process import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, FlightComputer
-from autopilot.scenario import Scenario
-from autopilot.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID
-from autopilot.tlog import TlogWriter
+from autopilot.wire.link import Link
+from autopilot.wire.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID
+from autopilot.wire.tlog import TlogWriter
 from sim_bridge.bridge import Bridge, BridgeStats, TrueStateLog
 from sim_bridge.envelope import get_point
 from sim_bridge.world import SimWorld
@@ -75,7 +76,7 @@ def fly(tmp_path, point: str = "a", seed: int = 0, noise: str = "paper-mc", cont
     ap_tlog = TlogWriter(tmp_path / "autopilot-sim.tlog") if tlogs else None
     sim_link = Link(urls[0], SIM_SYSTEM_ID, SIM_COMPONENT_ID, sim_tlog)
     ap_link = Link(urls[1], AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, ap_tlog)
-    fc = FlightComputer(ap_link, PitchLoop(params, controller, scenario.make_profile()), scenario, params)
+    fc = FlightComputer(ap_link, PitchLoop(params, controller, make_profile(scenario.profile)), scenario, params)
     stop = threading.Event()
     errors: list[BaseException] = []
 

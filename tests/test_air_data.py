@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from autopilot import units
-from autopilot.air_data import (
+from autopilot.core import units
+from autopilot.core.air_data import (
     compute_air_data,
     dynamic_pressure_pa,
     equivalent_airspeed_m_s,
@@ -16,7 +16,7 @@ from autopilot.air_data import (
     mach_from_pressures,
     true_airspeed_m_s,
 )
-from autopilot.atmosphere import (
+from autopilot.core.atmosphere import (
     R_AIR_J_KG_K,
     isa,
     speed_of_sound_m_s,

@@ -7,10 +7,11 @@ import dataclasses
 import numpy as np
 import pytest
 
-from autopilot.frames import SERVO_LIMIT_RAD, ActuatorCommand, SensorFrame
+from autopilot.command_profiles import make_profile
+from autopilot.core.scenario import PAPER, Scenario
 from autopilot.params import ParamTable
 from autopilot.pitch_loop import PitchLoop
-from autopilot.scenario import PAPER, Scenario
+from autopilot.wire.frames import SERVO_LIMIT_RAD, ActuatorCommand, SensorFrame
 from sim_bridge.envelope import POINT_A, POINT_B
 from sim_bridge.servo import MAX_STEPS, STEP_RAD
 from sim_bridge.world import SimWorld
@@ -128,8 +129,8 @@ def _array_frame(frame: SensorFrame) -> SensorFrame:
 @pytest.mark.parametrize("rate_sensors", [True, False])
 def test_one_run_vectorised_loop_equals_float_loop_bit_for_bit(rate_sensors):
     world = SimWorld(POINT_A, 1, "paper-mc", 3, x0=PAPER.initial_state()[None, :])
-    loop_arr = PitchLoop(controller="hybrid", profile=PAPER.make_profile(), rate_sensors=rate_sensors)
-    loop_flt = PitchLoop(controller="hybrid", profile=PAPER.make_profile(), rate_sensors=rate_sensors)
+    loop_arr = PitchLoop(controller="hybrid", profile=make_profile(PAPER.profile), rate_sensors=rate_sensors)
+    loop_flt = PitchLoop(controller="hybrid", profile=make_profile(PAPER.profile), rate_sensors=rate_sensors)
     n_frames = 400  # 2 s open loop + 4.25 s engaged
     for _ in range(n_frames):
         frame = world.sensor_frame()

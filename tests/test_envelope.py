@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from autopilot import units
-from autopilot.air_data import dynamic_pressure_pa
-from autopilot.atmosphere import isa
+from autopilot.core import units
+from autopilot.core.air_data import dynamic_pressure_pa
+from autopilot.core.atmosphere import isa
 from sim_bridge import envelope
 from sim_bridge.envelope import (
     ENVELOPE_MACH,

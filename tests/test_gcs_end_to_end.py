@@ -11,8 +11,8 @@ import pytest
 from loop_harness import free_udp_port
 from pymavlink import mavutil
 
-from autopilot.link import MAVLINK, Link
 from autopilot.params import PARAM_SPECS
+from autopilot.wire.link import MAVLINK, Link
 from tools.demo import stop_child
 
 GCS_SYSID = 255

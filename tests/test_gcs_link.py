@@ -22,17 +22,17 @@ import pytest
 from pymavlink import mavftp
 
 from autopilot import gcs_link
-from autopilot.air_data import impact_pressure_pa
-from autopilot.atmosphere import isa
-from autopilot.frames import SensorFrame, command_to_pwm_us
+from autopilot.core.air_data import impact_pressure_pa
+from autopilot.core.atmosphere import isa
+from autopilot.core.units import pa_to_hpa
 from autopilot.gcs_link import GroundStation
-from autopilot.link import MAVLINK as M
-from autopilot.link import Link
 from autopilot.modes import Mode
 from autopilot.params import PARAM_SPECS, ParamTable
 from autopilot.pitch_loop import PitchLoop
-from autopilot.units import pa_to_hpa
 from autopilot.vehicle import SetAttitudeTarget, SetMode, VehicleState
+from autopilot.wire.frames import SensorFrame, command_to_pwm_us
+from autopilot.wire.link import MAVLINK as M
+from autopilot.wire.link import Link
 
 KEY = hashlib.sha256(b"pitchloop test key").digest()
 GCS_SYS, GCS_COMP = 255, 190

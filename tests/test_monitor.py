@@ -19,9 +19,9 @@ from loop_harness import free_udp_port
 from pymavlink.generator import mavcrc
 from rich.console import Console
 
-from autopilot.link import MAVLINK as M
-from autopilot.link import Link
-from autopilot.tlog import TlogWriter
+from autopilot.wire.link import MAVLINK as M
+from autopilot.wire.link import Link
+from autopilot.wire.tlog import TlogWriter
 from tools.cli import main
 from tools.demo import stop_child
 from tools.monitor import (

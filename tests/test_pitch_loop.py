@@ -7,12 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from autopilot import units
-from autopilot.air_data import impact_pressure_pa
-from autopilot.atmosphere import isa
-from autopilot.frames import FRAME_PERIOD_S, SERVO_LIMIT_RAD, SensorFrame, frame_time_ms
+from autopilot.core import units
+from autopilot.core.air_data import impact_pressure_pa
+from autopilot.core.atmosphere import isa
+from autopilot.core.timing import FRAME_PERIOD_S, frame_time_ms
 from autopilot.params import ParamTable
 from autopilot.pitch_loop import DT_MAX_S, DT_MIN_S, PitchLoop
+from autopilot.wire.frames import SERVO_LIMIT_RAD, SensorFrame
 
 ALT_M = units.ft_to_m(4376.0)  # point a
 MACH = 0.4

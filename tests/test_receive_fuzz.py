@@ -11,12 +11,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from loop_harness import free_udp_port
 
-from autopilot.link import MAVLINK, Link
+from autopilot.core.scenario import Scenario
 from autopilot.params import ParamTable
 from autopilot.pitch_loop import PitchLoop
 from autopilot.process import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, FlightComputer
-from autopilot.scenario import Scenario
-from autopilot.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID, SensorFrameDecoder
+from autopilot.wire.link import MAVLINK, Link
+from autopilot.wire.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID, SensorFrameDecoder
 from sim_bridge.envelope import get_point
 from sim_bridge.world import SimWorld
 

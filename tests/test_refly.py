@@ -19,10 +19,10 @@ from test_tlog_reader import (
     with_unknown_ids,
 )
 
-from autopilot.frames import SERVO_LIMIT_RAD, command_to_pwm_us
-from autopilot.link import MAVLINK
 from autopilot.pitch_loop import CONTROLLERS, PitchLoop
-from autopilot.sim_link import SensorFrameDecoder
+from autopilot.wire.frames import SERVO_LIMIT_RAD, command_to_pwm_us
+from autopilot.wire.link import MAVLINK
+from autopilot.wire.sim_link import SensorFrameDecoder
 from tools import cli
 from tools.replay import ReflyOptions, refly
 from tools.tlog import iter_records

@@ -8,7 +8,7 @@ import time
 import pytest
 from loop_harness import free_udp_port
 
-from autopilot.link import Link
+from autopilot.wire.link import Link
 from tools import cli
 from tools.replay_play import play
 from tools.tlog import iter_records

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from autopilot.frames import floats_to_float32, to_float32
+from autopilot.wire.frames import floats_to_float32, to_float32
 from sim_bridge.sensors import (
     BOUNDED_Q_RAD_S,
     BOUNDED_THETA_RAD,

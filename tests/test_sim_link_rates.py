@@ -8,13 +8,14 @@ import time
 
 import pytest
 
-from autopilot.frames import SIM_HUD_RATE_HZ, SIM_SERVO_RAW_RATE_HZ, ActuatorCommand, SensorTimeRate, frame_time_ms
-from autopilot.link import LOCKSTEP_SPIN_S, MAVLINK, Link, wait_readable
+from autopilot.core.scenario import Scenario
+from autopilot.core.timing import frame_time_ms
 from autopilot.params import ParamTable
 from autopilot.pitch_loop import PitchLoop
 from autopilot.process import FlightComputer
-from autopilot.scenario import Scenario
-from autopilot.sim_link import SIM_SYSTEM_ID, SensorFrameDecoder, send_actuator_frame
+from autopilot.wire.frames import SIM_HUD_RATE_HZ, SIM_SERVO_RAW_RATE_HZ, ActuatorCommand, SensorTimeRate
+from autopilot.wire.link import LOCKSTEP_SPIN_S, MAVLINK, Link, wait_readable
+from autopilot.wire.sim_link import SIM_SYSTEM_ID, SensorFrameDecoder, send_actuator_frame
 from sim_bridge.envelope import get_point
 from sim_bridge.link import send_sensor_frame
 from sim_bridge.world import SimWorld

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
-from autopilot.link import MAVLINK
+from autopilot.wire.link import MAVLINK
 from tools.tlog import TlogError, TlogReader, choose_system, iter_records, require_records, scan
 
 FRAMES = 641

@@ -10,14 +10,14 @@ import numpy as np
 import pytest
 from loop_harness import PtyNullModem, fly, free_udp_port
 
-from autopilot.frames import command_to_control, control_to_command
-from autopilot.link import Link
+from autopilot.core.scenario import Scenario
 from autopilot.modes import Mode
 from autopilot.params import ParamTable
 from autopilot.pitch_loop import PitchLoop
 from autopilot.process import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, FlightComputer
-from autopilot.scenario import Scenario
-from autopilot.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID
+from autopilot.wire.frames import command_to_control, control_to_command
+from autopilot.wire.link import Link
+from autopilot.wire.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID
 from sim_bridge.envelope import get_point
 from sim_bridge.link import decode_actuator_frame, send_sensor_frame
 from sim_bridge.world import SimWorld

@@ -23,7 +23,7 @@ import math
 import numpy as np
 import pytest
 
-from autopilot.frames import SERVO_LIMIT_RAD, ActuatorCommand
+from autopilot.wire.frames import SERVO_LIMIT_RAD, ActuatorCommand
 from sim_bridge.disturbances import OneMinusCosineGust, no_gust
 from sim_bridge.envelope import POINT_A, POINT_B
 from sim_bridge.plant import Plant

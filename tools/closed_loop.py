@@ -13,10 +13,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot.frames import ActuatorCommand
+from autopilot.command_profiles import make_profile
+from autopilot.core.scenario import PAPER, Scenario
 from autopilot.params import ParamTable
 from autopilot.pitch_loop import PitchLoop
-from autopilot.scenario import PAPER, Scenario
+from autopilot.wire.frames import ActuatorCommand
 from sim_bridge.disturbances import no_gust
 from sim_bridge.envelope import FlightPoint
 from sim_bridge.world import SimWorld
@@ -50,7 +51,7 @@ def run_closed_loop(point: FlightPoint, *, runs: int = 1, seed: int = 0, control
     """Fly ``scenario`` at ``point`` for ``runs`` parallel runs and return traces and metrics."""
     world = SimWorld(point, runs, noise, seed, bias_rad_s2, gust,
                      np.broadcast_to(scenario.initial_state(), (runs, 5)))
-    loop = PitchLoop(params, controller, scenario.make_profile(), rate_sensors)
+    loop = PitchLoop(params, controller, make_profile(scenario.profile), rate_sensors)
     n = scenario.n_frames
     theta_c = np.zeros((runs, n + 1))
     dtheta_c = np.zeros((runs, n + 1))

@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from autopilot.core.scenario import Scenario
 from autopilot.pitch_loop import CONTROLLERS
-from autopilot.scenario import Scenario
 from sim_bridge.envelope import get_point
 from sim_bridge.sensors import NOISE_PROFILES
 from tools.metrics import compute_metrics

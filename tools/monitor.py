@@ -8,7 +8,7 @@ Two layers, as everywhere in pitchloop:
   ArduPilot or PX4 vehicle shows what it sends and "—" for the rest.
 - ``render(state, now_s)`` turns the state into a rich renderable (a ``Group`` of
   panels and tables); ``cmd_monitor`` is the thin shell that opens the link through
-  ``autopilot.link.Link`` (as a ground station: sysid 255, compid 190), feeds the
+  ``autopilot.wire.link.Link`` (as a ground station: sysid 255, compid 190), feeds the
   state and redraws it with ``rich.live.Live`` on a terminal.
 
 Which vehicle: ``--sysid N``, or else the first HEARTBEAT that looks like a vehicle
@@ -45,10 +45,10 @@ from rich.panel import Panel
 from rich.table import Table
 from rich.text import Text
 
-from autopilot.frames import SERVO_LIMIT_RAD, pwm_us_to_command
-from autopilot.link import GCS_COMPONENT_ID, GCS_SYSTEM_ID, MAVLINK, Link
 from autopilot.modes import Mode
 from autopilot.scheduler import ENVELOPE_MACH, ENVELOPE_P_PSF
+from autopilot.wire.frames import SERVO_LIMIT_RAD, pwm_us_to_command
+from autopilot.wire.link import GCS_COMPONENT_ID, GCS_SYSTEM_ID, MAVLINK, Link
 
 M = MAVLINK
 DEFAULT_LINK = "udpin:0.0.0.0:14550"

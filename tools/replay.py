@@ -36,16 +36,16 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from autopilot import atmosphere, units
-from autopilot.air_data import impact_pressure_pa
-from autopilot.command_profiles import PROFILES
-from autopilot.frames import FRAME_RATE_HZ, SERVO_LIMIT_RAD, SensorFrame, to_float32
+from autopilot.command_profiles import PROFILES, make_profile
+from autopilot.core import atmosphere, units
+from autopilot.core.air_data import impact_pressure_pa
+from autopilot.core.timing import FRAME_RATE_HZ
 from autopilot.gcs_link import pitch_from_quaternion
-from autopilot.link import MAVLINK
 from autopilot.params import ParamTable, parse_overrides
 from autopilot.pitch_loop import CONTROLLERS, PitchLoop
-from autopilot.scenario import Scenario
-from autopilot.sim_link import FIELD_RANGES, SIM_SYSTEM_ID, SensorFrameDecoder
+from autopilot.wire.frames import SERVO_LIMIT_RAD, SensorFrame, to_float32
+from autopilot.wire.link import MAVLINK
+from autopilot.wire.sim_link import FIELD_RANGES, SIM_SYSTEM_ID, SensorFrameDecoder
 from tools.tlog import BootClock, TlogReader, TlogSummary, choose_system, require_records, scan
 
 SENSOR_TYPES = ("ATTITUDE", "SCALED_PRESSURE", "VFR_HUD")
@@ -112,7 +112,7 @@ class ReflyOptions:
         return (self.start_s is None or t_s >= self.start_s - 1e-9) and (self.end_s is None or t_s <= self.end_s + 1e-9)
 
     def make_loop(self) -> PitchLoop:
-        return PitchLoop(ParamTable(self.params), self.controller, Scenario(profile=self.profile).make_profile(),
+        return PitchLoop(ParamTable(self.params), self.controller, make_profile(self.profile),
                          self.rate_sensors)
 
 

@@ -15,7 +15,7 @@ import sys
 import time
 from dataclasses import dataclass
 
-from autopilot.link import GCS_COMPONENT_ID, GCS_SYSTEM_ID, Link
+from autopilot.wire.link import GCS_COMPONENT_ID, GCS_SYSTEM_ID, Link
 from tools.tlog import choose_system, iter_records, scan
 
 

@@ -10,7 +10,7 @@ what the log holds, and the report says which source each quantity came from:
   ATTITUDE_TARGET (quaternion pitch, body_pitch_rate), else NAV_CONTROLLER_OUTPUT nav_pitch.
 - command u: HIL_ACTUATOR_CONTROLS controls[1] x 0.446 rad, else SERVO_OUTPUT_RAW.
 - sigma, K1, K2, p, Mach: NAMED_VALUE_FLOAT when the log has them (a ground-station tlog);
-  else recomputed: air data from SCALED_PRESSURE (``autopilot.air_data``), K1, K2 by the
+  else recomputed: air data from SCALED_PRESSURE (``autopilot.core.air_data``), K1, K2 by the
   fits (19)-(20) (``autopilot.scheduler.fitted_gains``), sigma by eq. (12) with PTCH_LAMBDA
   from the measured pitch and rate the controller saw.
 
@@ -28,14 +28,14 @@ from pathlib import Path
 
 import numpy as np
 
-from autopilot import units
-from autopilot.air_data import compute_air_data
-from autopilot.frames import SERVO_LIMIT_RAD
+from autopilot.core import units
+from autopilot.core.air_data import compute_air_data
 from autopilot.gcs_link import pitch_from_quaternion
-from autopilot.link import MAVLINK
 from autopilot.params import ParamTable, parse_overrides
 from autopilot.scheduler import fitted_gains
-from autopilot.sim_link import SIM_SYSTEM_ID
+from autopilot.wire.frames import SERVO_LIMIT_RAD
+from autopilot.wire.link import MAVLINK
+from autopilot.wire.sim_link import SIM_SYSTEM_ID
 from tools.metrics import METRIC_NAMES, WINDOW_S, Metrics, compute_metrics
 from tools.replay import PWM_UNUSED, is_pitchloop_log, pwm_to_rad, warn_log
 from tools.tlog import BootClock, TlogReader, TlogSummary, choose_system, require_records, scan
@@ -301,7 +301,7 @@ def build_report(path: str | Path, opts: ReportOptions | None = None) -> FlightR
             sources[label] = f"NAMED_VALUE_FLOAT {NAMED[name]}"
         elif recomputed_air is not None:
             out[name] = recomputed_air[0 if name == "p_psf" else 1]
-            sources[label] = "recomputed from SCALED_PRESSURE (autopilot.air_data)"
+            sources[label] = "recomputed from SCALED_PRESSURE (autopilot.core.air_data)"
         else:
             out[name] = np.full(base.shape, np.nan)
             sources[label] = "none in the log"

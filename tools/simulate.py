@@ -11,9 +11,9 @@ from rich import box
 from rich.table import Table
 
 from autopilot.command_profiles import PROFILES
+from autopilot.core.scenario import Scenario
 from autopilot.params import ParamTable, parse_overrides
 from autopilot.pitch_loop import CONTROLLERS
-from autopilot.scenario import Scenario
 from sim_bridge.envelope import FlightPoint, get_point, grid_points
 from sim_bridge.sensors import NOISE_PROFILES
 from tools.closed_loop import RunResult, run_closed_loop

@@ -1,7 +1,7 @@
 """A streaming tlog reader: records in file order with their time and source, and a diagnosis.
 
 A tlog record is an 8-byte big-endian uint64 (microseconds since the Unix epoch) then one
-raw MAVLink 1 or 2 packet, signature included (``docs/`` and ``autopilot/tlog.py``). That
+raw MAVLink 1 or 2 packet, signature included (``docs/`` and ``autopilot/wire/tlog.py``). That
 timestamp is the only thing this module reads itself. Everything MAVLink (where a packet
 ends, its CRC with CRC_EXTRA, its flags, its decoding into a message object) is pymavlink's
 ``MAVLink`` parser, fed exactly the bytes it asks for (``bytes_needed()`` then
@@ -38,7 +38,7 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from autopilot.link import MAVLINK
+from autopilot.wire.link import MAVLINK
 
 TIMESTAMP_BYTES = 8
 MARKERS = (MAVLINK.PROTOCOL_MARKER_V1, MAVLINK.PROTOCOL_MARKER_V2)

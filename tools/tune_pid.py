@@ -26,9 +26,9 @@ import math
 from collections.abc import Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 
-from autopilot import units
-from autopilot.air_data import dynamic_pressure_pa, equivalent_airspeed_m_s
-from autopilot.atmosphere import isa
+from autopilot.core import units
+from autopilot.core.air_data import dynamic_pressure_pa, equivalent_airspeed_m_s
+from autopilot.core.atmosphere import isa
 from autopilot.params import PARAM_BY_NAME, ParamTable
 from sim_bridge.envelope import ENVELOPE_MACH, ENVELOPE_P_PSF, FlightPoint, get_point, grid_points
 from tools.closed_loop import run_closed_loop

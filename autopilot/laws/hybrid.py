@@ -19,11 +19,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from autopilot import ops
+from autopilot.core import ops
+from autopilot.core.ops import Num
+from autopilot.core.validation import DT_RANGE_S, require_in_range
 from autopilot.laws.super_twisting import super_twisting_term, validate_super_twisting_gains
 from autopilot.laws.twisting import make_variable_step, twisting_rate, validate_twisting_gains
-from autopilot.ops import Num
-from autopilot.validation import DT_RANGE_S, require_in_range
 
 
 @dataclass(frozen=True, slots=True)

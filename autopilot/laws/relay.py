@@ -9,9 +9,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from autopilot import ops
-from autopilot.ops import Num
-from autopilot.validation import DT_RANGE_S, GAIN_RANGE, require_in_range
+from autopilot.core import ops
+from autopilot.core.ops import Num
+from autopilot.core.validation import DT_RANGE_S, GAIN_RANGE, require_in_range
 
 
 @dataclass(frozen=True, slots=True)

@@ -16,9 +16,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from autopilot import ops
-from autopilot.ops import Num
-from autopilot.validation import DT_RANGE_S, GAIN_RANGE, require_in_range
+from autopilot.core import ops
+from autopilot.core.ops import Num
+from autopilot.core.validation import DT_RANGE_S, GAIN_RANGE, require_in_range
 
 RHO_RANGE = (1e-9, 0.5)  # 0 < rho <= 1/2 (paper, below eq. 6)
 

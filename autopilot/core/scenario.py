@@ -12,9 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot.command_profiles import PROFILES, CommandProfile, make_profile
-from autopilot.frames import FRAME_RATE_HZ
-from autopilot.validation import require_in_range
+from autopilot.core.timing import FRAME_RATE_HZ
+from autopilot.core.validation import require_in_range
 
 
 @dataclass(frozen=True)
@@ -26,8 +25,6 @@ class Scenario:
     q_dev_rad_s: float = -0.05
 
     def __post_init__(self) -> None:
-        if self.profile not in PROFILES:
-            raise ValueError(f"profile must be one of {', '.join(PROFILES)}, got {self.profile!r}")
         require_in_range("duration_s", self.duration_s, 0.1, 24 * 3600.0, "s")
         require_in_range("engage_s", self.engage_s, 0.0, self.duration_s, "s")
         require_in_range("theta_dev_rad", self.theta_dev_rad, -0.2, 0.2, "rad")
@@ -44,9 +41,6 @@ class Scenario:
 
     def engaged(self, t_s: float) -> bool:
         return t_s >= self.engage_s
-
-    def make_profile(self) -> CommandProfile:
-        return make_profile(self.profile)
 
 
 PAPER = Scenario()

@@ -20,12 +20,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot import ops, units
+from autopilot.core import ops, units
 
 SERVO_LIMIT_RAD = 0.446
 """Stepper-servo travel (25 deg); the normalised control +/-1 maps to +/-SERVO_LIMIT_RAD."""
-FRAME_RATE_HZ = 64
-FRAME_PERIOD_S = 1.0 / FRAME_RATE_HZ
 
 
 _F32_STRUCTS: dict[int, struct.Struct] = {}
@@ -53,17 +51,7 @@ def floats_to_float32(values: tuple) -> tuple[float, ...]:
 
 
 
-def frame_time_ms(frame_index: int) -> int:
-    """time_boot_ms of frame k at 64 Hz (whole milliseconds, as ATTITUDE carries it)."""
-    return (frame_index * 1000) // FRAME_RATE_HZ
-
-
-def frame_time_us(frame_index: int) -> int:
-    """Exact microseconds of frame k at 64 Hz (15625 us per frame)."""
-    return frame_index * 1_000_000 // FRAME_RATE_HZ
-
-
-@dataclass(slots=True)  # per-frame record, not frozen: see autopilot/frames.py
+@dataclass(slots=True)  # per-frame record, not frozen: see autopilot/wire/frames.py
 class SensorFrame:
     """One 64 Hz sensor frame as received: measured, delayed, noisy, float32-rounded."""
 
@@ -90,7 +78,7 @@ COMMAND_RATE_MAX_RAD_S = 50.0
 """Bound on the commanded ramp rate within a frame (far above anything the laws produce)."""
 
 
-@dataclass(slots=True)  # per-frame record, not frozen: see autopilot/frames.py
+@dataclass(slots=True)  # per-frame record, not frozen: see autopilot/wire/frames.py
 class ActuatorCommand:
     """The command for one frame: u(t_i) [rad] and its ramp rate du/dt [rad/s] over the frame.
 

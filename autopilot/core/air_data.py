@@ -5,7 +5,7 @@ Subsonic isentropic (Saint-Venant) relations for a pitot-static system:
     p = gamma/2 P_s M^2 = 0.7 P_s M^2          (dynamic pressure, the paper's p)
     V = M sqrt(gamma R T_s)                    (true airspeed)
     EAS = sqrt(2 p / rho0) = V sqrt(rho/rho0)  (equivalent airspeed, rho0 the ISA sea-level density)
-The functions take floats or run arrays; pow and sqrt go through ``autopilot.ops``
+The functions take floats or run arrays; pow and sqrt go through ``autopilot.core.ops``
 so in-process and over-the-wire runs compute identical bits.
 """
 
@@ -13,8 +13,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from autopilot import ops, units
-from autopilot.atmosphere import GAMMA_AIR, isa, speed_of_sound_m_s
+from autopilot.core import ops, units
+from autopilot.core.atmosphere import GAMMA_AIR, isa, speed_of_sound_m_s
 
 RHO0_KG_M3 = isa(0.0).density_kg_m3  # ISA sea-level density, p0 / (R T0) = 1.2250 kg/m3
 _K = (GAMMA_AIR - 1.0) / 2.0  # 0.2
@@ -49,7 +49,7 @@ def equivalent_airspeed_m_s(p_pa):
     return ops.sqrt(2.0 * p_pa / RHO0_KG_M3)
 
 
-@dataclass(slots=True)  # per-frame record, not frozen: see autopilot/frames.py
+@dataclass(slots=True)  # per-frame record, not frozen: see autopilot/wire/frames.py
 class AirData:
     """What the air-data computer delivers to the gain scheduler (paper units for p)."""
 

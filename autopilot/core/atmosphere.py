@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from autopilot import ops, units
+from autopilot.core import ops, units
 
 GAMMA_AIR = 1.4
 R_AIR_J_KG_K = 287.05287

@@ -13,8 +13,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from autopilot.frames import ActuatorCommand, SensorFrame, command_to_pwm_us
-from autopilot.link import MAVLINK, Link
+from autopilot.wire.frames import ActuatorCommand, SensorFrame, command_to_pwm_us
+from autopilot.wire.link import MAVLINK, Link
 
 SIM_SYSTEM_ID = 2
 SIM_COMPONENT_ID = 1

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
-from autopilot.tlog import TlogWriter
+from autopilot.wire.tlog import TlogWriter
 
 MAVLINK = mavlink2
 AUTOPILOT_SYSTEM_ID = 1
