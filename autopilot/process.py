@@ -2,13 +2,28 @@
 
 It answers every sensor frame on the sim link with an actuator frame, runs the
 modes (standby / engaged / failsafe), and serves any number of ground-station
-links. Clocks live here and only here: the wall clock for failsafe timing and
-telemetry rates, the sensor timestamps for the control law.
+links. Clocks live here and only here: the sensor timestamps for the control law
+and, in lockstep, for the failsafe; the wall clock for telemetry rates and, against a
+free-running simulator, for the failsafe too.
+
+Failsafe (FS_TIMEOUT_MS, FS_RECOVER_N):
+- no good sensor frame for FS_TIMEOUT_MS: of sensor time always (frames that come but are
+  refused), and of wall time unless the simulator says it runs in lockstep (a lockstep
+  world stands still while the autopilot is stalled, so a stall is not an outage);
+- the servo report says the servo applies a command more than FS_TIMEOUT_MS old: the
+  autopilot-to-simulator direction is lost;
+- in FAILSAFE every answer is neutral; the simulator's own command timeout puts its servo
+  at neutral when no answer reaches it at all;
+- re-engaged after FS_RECOVER_N consecutive good frames (no refused frame, no gap longer
+  than the timeout, the servo report fresh); every transition goes to stderr, to the sim
+  link (so its tlog and the simulator's log hold it) and to every ground station.
+A resend of the frame last answered gets the same answer again, not a second step.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 import time
@@ -18,12 +33,13 @@ from typing import TYPE_CHECKING
 
 from autopilot.command_profiles import PROFILES, make_profile
 from autopilot.core.scenario import Scenario
+from autopilot.core.timing import FRAME_PERIOD_S
 from autopilot.modes import Mode
 from autopilot.params import ParamTable, parse_overrides
 from autopilot.pitch_loop import CONTROLLERS, PitchLoop
 from autopilot.scheduler import clamped_notably
 from autopilot.vehicle import SetAttitudeTarget, SetMode, VehicleState
-from autopilot.wire.frames import SIM_SERVO_RAW_RATE_HZ, SensorTimeRate
+from autopilot.wire.frames import ActuatorCommand
 from autopilot.wire.link import (
     AUTOPILOT_COMPONENT_ID,
     AUTOPILOT_SYSTEM_ID,
@@ -33,7 +49,17 @@ from autopilot.wire.link import (
     load_signing_key,
     wait_readable,
 )
-from autopilot.wire.sim_link import SIM_SYSTEM_ID, SensorFrameDecoder, send_actuator_frame
+from autopilot.wire.sim_link import (
+    SIM_COMPONENT_ID,
+    SIM_SERVO_RAW_RATE_HZ,
+    SIM_SYSTEM_ID,
+    Duplicate,
+    Rejected,
+    SensorFrameDecoder,
+    SensorTimeRate,
+    actuator_frame_messages,
+)
+from autopilot.wire.statustext import StatusTexts
 from autopilot.wire.tlog import TlogWriter
 
 if TYPE_CHECKING:
@@ -47,25 +73,36 @@ class FlightComputer:
 
     def __init__(self, sim: Link, loop: PitchLoop, scenario: Scenario, params: ParamTable,
                  gcs: list[GroundStation] | None = None, vehicle: VehicleState | None = None,
-                 engage_by_scenario: bool = True, sim_system_id: int = SIM_SYSTEM_ID) -> None:
+                 engage_by_scenario: bool = True, sim_system_id: int = SIM_SYSTEM_ID,
+                 sim_component_id: int = SIM_COMPONENT_ID, log=None) -> None:
         self.sim, self.loop, self.scenario, self.params = sim, loop, scenario, params
         self.gcs = gcs or []
         self.vehicle = vehicle or VehicleState(controller=loop.controller_name)
-        self.decoder = SensorFrameDecoder(sim_system_id)
+        self.decoder = SensorFrameDecoder(sim_system_id, sim_component_id)
         self.engage_by_scenario = engage_by_scenario
+        self.log = log if log is not None else (lambda text: print(f"autopilot: {text}", file=sys.stderr,
+                                                                   flush=True))
         self._auto_engage_pending = engage_by_scenario
         self._last_frame_wall: float | None = None
         self._answered_wall: float | None = None
         self._spin_s = 0.0
         self._good_frames = 0
+        self._last_good_ms: int | None = None
+        self._answer: tuple[int, list] | None = None
+        """(time_boot_ms, messages) of the last answer, sent again for a resend of that frame."""
+        self._held = ActuatorCommand(0.0, 0.0)
         self._target: tuple[float, float] | None = None
         self._next_sim_heartbeat = 0.0
         self._clamped = False
         self._fds: list[int] | None = None
         self._servo_raw_rate = SensorTimeRate(SIM_SERVO_RAW_RATE_HZ)
+        self._texts = StatusTexts()
 
     # --- events ---------------------------------------------------------------
     def say(self, severity: str, text: str) -> None:
+        """An event for everyone who keeps a record: stderr, the sim link (its tlog) and ground stations."""
+        self.log(text)
+        self.sim.send_many(self._texts.messages(SEVERITY[severity], text))
         for g in self.gcs:
             g.statustext(SEVERITY[severity], text)
 
@@ -78,6 +115,14 @@ class FlightComputer:
         self._good_frames = 0
         self.say("critical" if mode == Mode.FAILSAFE else "info", f"mode {mode.name}: {why}")
 
+    def fail(self, why: str) -> None:
+        """Sensors or the actuator link failed: FAILSAFE if engaged; a recovery starts counting anew."""
+        self._good_frames = 0
+        self.vehicle.sensors_healthy = False
+        if self.vehicle.mode == Mode.ENGAGED:
+            self.set_mode(Mode.FAILSAFE, why)
+            self.vehicle.u_rad = 0.0
+
     def apply(self, request) -> None:
         if isinstance(request, SetMode):
             if request.mode == Mode.ENGAGED:
@@ -88,6 +133,48 @@ class FlightComputer:
             self._target = (request.theta_c_rad, rate)
             self.vehicle.count("attitude_targets")
 
+    def _sensor_gap(self, time_boot_ms: int) -> None:
+        """Sensor-clock outage: no good frame for longer than the timeout before this one."""
+        last = self._last_good_ms
+        if last is not None and time_boot_ms - last > self.params["FS_TIMEOUT_MS"]:
+            self.fail(f"no good sensor frame for {time_boot_ms - last} ms (sensor time)")
+
+    def _actuator_link(self, time_boot_ms: int) -> bool:
+        """False if this frame's servo report says the servo applies a command older than the timeout."""
+        report = self.decoder.servo_report
+        if report is None or report.frame_time_boot_ms != time_boot_ms:
+            return True
+        age_ms = time_boot_ms - report.applied_time_boot_ms
+        if age_ms <= self.params["FS_TIMEOUT_MS"]:
+            return True
+        if self.vehicle.mode != Mode.STANDBY:
+            self.fail(f"actuator link lost: the servo applies a command {age_ms} ms old")
+        return False
+
+    def on_event(self, event, now_s: float) -> None:
+        """What the decoder made of a message: a frame, a resend, a refused frame, or nothing."""
+        if event is None:
+            return
+        if type(event) is Duplicate:
+            answer = self._answer
+            if answer is not None and answer[0] == event.time_boot_ms:
+                self.sim.send_many(answer[1])
+                self.vehicle.count("resends_answered")
+            return
+        if type(event) is Rejected:
+            self.on_rejected(event, now_s)
+            return
+        self.on_frame(event, now_s)
+
+    def on_rejected(self, event: Rejected, now_s: float) -> None:
+        """A frame in sequence with a bad field: not flown; answered with the held command, or
+        neutral once the sensors have been bad for longer than the timeout."""
+        self._last_frame_wall = now_s
+        self._good_frames = 0
+        self._sensor_gap(event.time_boot_ms)
+        command = self._held if self.vehicle.mode == Mode.ENGAGED else ActuatorCommand(0.0, 0.0)
+        self._answer_frame(event.time_boot_ms, command, self.vehicle.mode == Mode.ENGAGED)
+
     def on_frame(self, frame, now_s: float) -> None:
         """One valid sensor frame: modes, pitch loop, actuator frame."""
         self._last_frame_wall = now_s
@@ -95,15 +182,19 @@ class FlightComputer:
         # bridge): poll before sleeping while waiting for the one after. Paced or real time: sleep.
         answered = self._answered_wall
         self._spin_s = LOCKSTEP_SPIN_S if answered is not None and now_s - answered < LOCKSTEP_SPIN_S else 0.0
+        t_ms = frame.time_boot_ms
+        self._sensor_gap(t_ms)
+        self._last_good_ms = t_ms
+        link_ok = self._actuator_link(t_ms)
         self.vehicle.sensors_healthy = True
         v = self.vehicle
         if self._auto_engage_pending and v.mode == Mode.STANDBY and self.scenario.engaged(frame.time_s):
             self._auto_engage_pending = False
             self.set_mode(Mode.ENGAGED, f"scenario engagement at t = {frame.time_s:.3f} s")
-        if v.mode == Mode.FAILSAFE:
+        if v.mode == Mode.FAILSAFE and link_ok:
             self._good_frames += 1
             if self._good_frames >= self.params["FS_RECOVER_N"]:
-                self.set_mode(Mode.ENGAGED, f"sensors back for {self._good_frames} frames")
+                self.set_mode(Mode.ENGAGED, f"sensors and actuator link good for {self._good_frames} frames")
         engaged = v.mode == Mode.ENGAGED
         command = self.loop.step(frame, engaged, self._target if engaged else None)
         status = self.loop.status
@@ -115,24 +206,32 @@ class FlightComputer:
                                 f"M {status.air.mach:.2f}; gains clamped")
             v.count("clamping_events")
         self._clamped = clamped
+        self._held = ActuatorCommand(float(command.at(FRAME_PERIOD_S)), 0.0)
+        self._answer_frame(t_ms, command, engaged, float(status.theta_c_rad), float(status.dtheta_c_rad_s))
+
+    def _answer_frame(self, time_boot_ms: int, command: ActuatorCommand, engaged: bool,
+                      theta_c_rad: float = math.nan, dtheta_c_rad_s: float = math.nan) -> None:
         flags = MAVLINK.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAVLINK.MAV_MODE_FLAG_HIL_ENABLED
         if engaged:
             flags |= MAVLINK.MAV_MODE_FLAG_SAFETY_ARMED
-        send_actuator_frame(self.sim, frame.time_boot_ms, command, flags,
-                            float(status.theta_c_rad), float(status.dtheta_c_rad_s),
-                            servo_raw=self._servo_raw_rate.due(frame.time_boot_ms))
+        if not math.isfinite(theta_c_rad):
+            theta_c_rad = dtheta_c_rad_s = 0.0
+        msgs = actuator_frame_messages(time_boot_ms, command, flags, theta_c_rad, dtheta_c_rad_s,
+                                       servo_raw=self._servo_raw_rate.due(time_boot_ms),
+                                       lockstep=self.decoder.lockstep is True)
+        self.sim.send_many(msgs)
+        self._answer = (time_boot_ms, msgs)
         self._answered_wall = time.monotonic()
 
     def check_failsafe(self, now_s: float) -> None:
+        """Wall-clock outage, against a free-running simulator only: in lockstep the world waits."""
         last = self._last_frame_wall
-        if last is None:
+        if last is None or self.decoder.lockstep:
             return
-        timeout = self.params["FS_TIMEOUT_MS"] / 1000.0
-        if now_s - last > timeout:
-            self.vehicle.sensors_healthy = False
-            if self.vehicle.mode == Mode.ENGAGED:
-                self.set_mode(Mode.FAILSAFE, f"no sensor frame for {1000 * (now_s - last):.0f} ms")
-                self.vehicle.u_rad = 0.0
+        if now_s - last > self.params["FS_TIMEOUT_MS"] / 1000.0:
+            if self.vehicle.sensors_healthy or self.vehicle.mode == Mode.ENGAGED:
+                self.fail(f"no sensor frame for {1000 * (now_s - last):.0f} ms")
+            self._good_frames = 0
 
     # --- loop ------------------------------------------------------------------
     def poll(self, timeout_s: float) -> None:
@@ -143,11 +242,12 @@ class FlightComputer:
         if self._fds:
             wait_readable(self._fds, timeout_s, self._spin_s)
         now = time.monotonic()
+        feed = self.decoder.feed
         for msgs in self.sim.recv_reads():  # answers each frame before reading on
             for msg in msgs:
-                frame = self.decoder.feed(msg)
-                if frame is not None:
-                    self.on_frame(frame, time.monotonic())
+                event = feed(msg)
+                if event is not None:
+                    self.on_event(event, time.monotonic())
         for g in self.gcs:
             for request in g.handle(now):
                 self.apply(request)
@@ -155,7 +255,9 @@ class FlightComputer:
         self.check_failsafe(now)
         d = self.decoder.stats
         self.vehicle.counters.update(sensor_frames=d.frames, sensor_rejected=d.rejected,
-                                     sensor_foreign=d.foreign, sim_bad_packets=self.sim.counters.rx_bad)
+                                     sensor_foreign=d.foreign, sensor_duplicates=d.duplicates,
+                                     sensor_out_of_sequence=d.out_of_sequence,
+                                     sim_bad_packets=self.sim.counters.rx_bad)
         for g in self.gcs:
             g.publish(now)
             g.link.flush_log()

@@ -3,8 +3,8 @@
 The long tlog is made the way the two processes make one, only faster than real time: a 10 s
 flight at point a is flown in process (SimWorld + PitchLoop), its 641 sensor frames are
 cycled for an hour (230,400 frames, frame k stamped time_boot_ms = floor(k * 1000 / 64)),
-and every frame is written with the project's own senders (``send_true_state``,
-``send_sensor_frame`` as system 2, ``send_actuator_frame`` as system 1 with a PitchLoop's
+and every frame is written with the project's own senders (``true_state_messages``,
+``sensor_frame_messages`` as system 2, ``actuator_frame_messages`` as system 1 with a PitchLoop's
 answer, HEARTBEAT at 1 Hz) through real pymavlink encoding into a ``TlogWriter``, stamped at
 real-time Unix times. So refly must match it bit for bit, which the benchmark checks.
 
@@ -66,10 +66,9 @@ def generate(path: Path, hours: float) -> dict:
     from autopilot.pitch_loop import PitchLoop
     from autopilot.wire.frames import SensorFrame
     from autopilot.wire.link import MAVLINK
-    from autopilot.wire.sim_link import send_actuator_frame
+    from autopilot.wire.sim_link import actuator_frame_messages, sensor_frame_messages, true_state_messages
     from autopilot.wire.tlog import TlogWriter
     from sim_bridge.envelope import get_point
-    from sim_bridge.link import send_sensor_frame, send_true_state
     from sim_bridge.world import SimWorld
 
     t0 = time.perf_counter()
@@ -105,15 +104,16 @@ def generate(path: Path, hours: float) -> dict:
         if k % 64 == 0:
             ap.send(MAVLINK.MAVLink_heartbeat_message(MAVLINK.MAV_TYPE_FIXED_WING, MAVLINK.MAV_AUTOPILOT_GENERIC,
                                                       base_flags, 0, MAVLINK.MAV_STATE_ACTIVE, 3))
-        send_true_state(sim, frame_time_us(k), theta, q_true, v, alt)
+        sim.send_many(true_state_messages(frame_time_us(k), theta, q_true, v, alt))
         frame = SensorFrame(ms, pitch, q, p_abs, p_diff, temp, tas, alt, climb)
-        send_sensor_frame(sim, frame)
+        sim.send_many(sensor_frame_messages(frame))
         engaged = PAPER.engaged(frame.time_s)
         command = loop.step(frame, engaged)
         s = loop.status
         ap.unix_time_s += 0.0002
-        send_actuator_frame(ap, ms, command, base_flags | (MAVLINK.MAV_MODE_FLAG_SAFETY_ARMED if engaged else 0),
-                            float(s.theta_c_rad), float(s.dtheta_c_rad_s))
+        ap.send_many(actuator_frame_messages(
+            ms, command, base_flags | (MAVLINK.MAV_MODE_FLAG_SAFETY_ARMED if engaged else 0),
+            float(s.theta_c_rad), float(s.dtheta_c_rad_s)))
     writer.close()
     return {"path": str(path), "frames": n_frames, "bytes": path.stat().st_size,
             "generate_s": time.perf_counter() - t0}

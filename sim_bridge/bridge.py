@@ -2,9 +2,12 @@
 
 Lockstep: send frame k, wait for the HIL_ACTUATOR_CONTROLS that answers it (matched
 by time_usec), advance 1/64 s, repeat; optionally paced to N x real time. The result
-does not depend on the pacing. Free-running real time: advance on the wall clock at
-64 Hz with whatever command arrived last, as hardware would, optionally dropping
-frames in each direction to test the autopilot's robustness.
+does not depend on the pacing. A frame not answered within ``resend_s`` is sent again,
+whole: the autopilot answers a resend with the answer it gave, so loss costs time, not
+the result. Free-running real time: advance on the wall clock at 64 Hz with whatever
+command arrived last, as hardware would, optionally dropping frames in each direction
+to test the autopilot's robustness; a command older than ``command_timeout_ms`` of
+simulated time is not held: the servo goes to neutral, as a servo whose PWM stops would.
 
 The true state (not only what the sensors say) is written to a CSV log, flushed at
 least once a second; floats are written with repr, so they read back bit for bit.
@@ -20,17 +23,32 @@ from pathlib import Path
 
 from autopilot.core.scenario import Scenario
 from autopilot.core.timing import FRAME_PERIOD_S, frame_time_us
-from autopilot.wire.frames import SIM_HUD_RATE_HZ, ActuatorCommand, SensorTimeRate
-from autopilot.wire.link import LOCKSTEP_SPIN_S, Link
+from autopilot.wire.frames import ActuatorCommand
+from autopilot.wire.link import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, LOCKSTEP_SPIN_S, Link
+from autopilot.wire.sim_link import (
+    SIM_HEARTBEAT_RATE_HZ,
+    SIM_HUD_RATE_HZ,
+    SIM_SERVO_RAW_RATE_HZ,
+    ActuatorFrame,
+    ActuatorFrameDecoder,
+    SensorTimeRate,
+    run0,
+    sensor_frame_messages,
+    servo_report_message,
+    sim_heartbeat_message,
+    true_state_messages,
+)
 from autopilot.wire.tlog import SecondFlusher
-from sim_bridge.link import ActuatorFrame, decode_actuator_frame, run0, send_sensor_frame, true_state_messages
 from sim_bridge.world import SimWorld
 
 TRUE_LOG_COLUMNS = ("frame", "time_s", "theta_rad", "q_rad_s", "x1_ft_s", "x2_ft_s", "x3_ft", "x4_rad", "x5_rad_s",
                     "v_rad", "u_rad", "du_rad_s", "theta_c_rad", "dtheta_c_rad_s", "command_frame")
 HELLO_TIMEOUT_S = 30.0
-RESEND_S = 0.25
+RESEND_S = 0.02
+"""Lockstep: send a frame again when its answer has not come in this long (a round trip is 0.2-0.5 ms)."""
 ANSWER_TIMEOUT_S = 10.0
+COMMAND_TIMEOUT_MS = 100
+"""Real time: a command answering a frame older than this (simulated time) is not held: neutral."""
 
 
 class BridgeError(RuntimeError):
@@ -44,8 +62,14 @@ class BridgeStats:
     received_dropped: int = 0
     commands: int = 0
     stale_commands: int = 0
+    neutral_commands: int = 0
+    """Real-time frames flown with the servo at neutral: no command, or none fresh enough."""
     resends: int = 0
     bad_commands: int = 0
+    """Actuator messages refused (see ``refused``)."""
+    refused: dict[str, int] = field(default_factory=dict)
+    """Refused actuator messages by reason: foreign ids, not finite, answering no frame sent, repeats."""
+    autopilot_texts: int = 0
     latency_s: list[float] = field(default_factory=list)
     """Wall time from sending a sensor frame to receiving the actuator frame that answers it
     (kept only with ``Bridge(keep_timing=True)``: two floats a frame, for benchmarks)."""
@@ -76,7 +100,9 @@ class Bridge:
     def __init__(self, link: Link, world: SimWorld, scenario: Scenario, *, realtime: bool = False,
                  speed: float | None = None, drop_rate: float = 0.0, drop_seed: int = 1,
                  true_log: TrueStateLog | None = None, send_truth: bool = False, keep_timing: bool = False,
-                 log=print) -> None:
+                 log=print, autopilot_ids: tuple[int, int] = (AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID),
+                 command_timeout_ms: float = COMMAND_TIMEOUT_MS, resend_s: float = RESEND_S,
+                 answer_timeout_s: float = ANSWER_TIMEOUT_S) -> None:
         if world.n_runs != 1:
             raise ValueError("the bridge simulates one vehicle (n_runs = 1)")
         if not 0.0 <= drop_rate < 1.0:
@@ -91,10 +117,16 @@ class Bridge:
         self.send_truth = send_truth
         self.stats = BridgeStats()
         self.log = log
-        self._latest: ActuatorFrame | None = None
+        self.actuators = ActuatorFrameDecoder(*autopilot_ids)
+        self.autopilot_ids = autopilot_ids
+        self.command_timeout_ms = command_timeout_ms
+        self.resend_s, self.answer_timeout_s = resend_s, answer_timeout_s
         self.keep_timing = keep_timing
         self._sent: tuple[int, float] | None = None
         self._hud_rate = SensorTimeRate(SIM_HUD_RATE_HZ)
+        self._heartbeat_rate = SensorTimeRate(SIM_HEARTBEAT_RATE_HZ)
+        self._report_rate = SensorTimeRate(SIM_SERVO_RAW_RATE_HZ)
+        self._frame_msgs: list = []
         self._spin_s = LOCKSTEP_SPIN_S if not realtime and speed is None else 0.0
 
     def _drop(self) -> bool:
@@ -110,27 +142,42 @@ class Bridge:
             if answered:
                 return
 
+    @property
+    def _latest(self) -> ActuatorFrame | None:
+        return self.actuators.latest
+
     def _take(self, msg, answering_ms: int | None) -> bool:
         """One message; True if it is the actuator frame answering ``answering_ms``."""
-        if msg.get_type() != "HIL_ACTUATOR_CONTROLS":
+        kind = msg.get_type()
+        if kind == "STATUSTEXT":
+            self._autopilot_text(msg)
             return False
-        frame = decode_actuator_frame(msg)
-        if frame is None:
-            self.stats.bad_commands += 1
+        if kind != "HIL_ACTUATOR_CONTROLS":
             return False
         if self.realtime and self._drop():
             self.stats.received_dropped += 1
             return False
-        self.stats.commands += 1
+        frame = self.actuators.feed(msg)
+        s = self.stats
+        s.bad_commands, s.refused = self.actuators.stats.refused, self.actuators.stats.reasons
+        if frame is None:
+            return False
+        s.commands += 1
         sent = self._sent
         if sent is not None and frame.time_usec == sent[0] * 1000:
             now = time.monotonic()
-            self.stats.latency_s.append(now - sent[1])
-            self.stats.answer_times_s.append(now)
+            s.latency_s.append(now - sent[1])
+            s.answer_times_s.append(now)
             self._sent = None
-        if self._latest is None or frame.time_usec >= self._latest.time_usec:
-            self._latest = frame
         return answering_ms is not None and frame.time_usec == answering_ms * 1000
+
+    def _autopilot_text(self, msg) -> None:
+        """The autopilot's mode changes and failsafes, in the simulator's log too."""
+        if (msg.get_srcSystem(), msg.get_srcComponent()) != self.autopilot_ids:
+            return
+        self.stats.autopilot_texts += 1
+        text = msg.text if isinstance(msg.text, str) else bytes(msg.text).split(b"\0", 1)[0].decode("ascii", "replace")
+        self.log(f"autopilot [{msg.severity}]: {text.rstrip(chr(0))}")
 
     def wait_for_autopilot(self, timeout_s: float = HELLO_TIMEOUT_S) -> None:
         """udpin only replies to a peer that spoke first: wait for the autopilot's first message."""
@@ -141,19 +188,29 @@ class Bridge:
         raise BridgeError(f"no message from the autopilot on {self.link.url} within {timeout_s:g} s")
 
     def _send_frame(self):
-        frame = self.world.sensor_frame()
+        """Frame k's datagram (see ``autopilot.wire.sim_link``), kept whole for a resend."""
+        w = self.world
+        frame = w.sensor_frame()
+        ms = frame.time_boot_ms
+        msgs = []
+        if self.send_truth:
+            msgs += true_state_messages(frame_time_us(w.frame_index), float(w.plant.theta_rad[0]),
+                                        float(w.plant.q_rad_s[0]), float(w.servo.v_rad[0]), run0(frame.alt_m))
+        if self._heartbeat_rate.due(ms):
+            msgs.append(sim_heartbeat_message(lockstep=not self.realtime))
+        if self._report_rate.due(ms):
+            latest = self._latest
+            msgs.append(servo_report_message(latest.answered_ms if latest is not None else 0,
+                                             float(w.servo.v_rad[0])))
+        msgs += sensor_frame_messages(frame, hud=self._hud_rate.due(ms))
+        self._frame_msgs = msgs
+        self.actuators.sent_ms = ms
         if self.realtime and self._drop():
             self.stats.sent_dropped += 1
         else:
-            truth = None
-            if self.send_truth:
-                w = self.world
-                truth = true_state_messages(frame_time_us(w.frame_index), float(w.plant.theta_rad[0]),
-                                            float(w.plant.q_rad_s[0]), float(w.servo.v_rad[0]),
-                                            run0(frame.alt_m))
-            send_sensor_frame(self.link, frame, before=truth, hud=self._hud_rate.due(frame.time_boot_ms))
+            self.link.send_many(msgs)
             if self.keep_timing:
-                self._sent = (frame.time_boot_ms, time.monotonic())
+                self._sent = (ms, time.monotonic())
         return frame
 
     def _log(self, k: int, command: ActuatorCommand, used: ActuatorFrame | None) -> None:
@@ -170,21 +227,22 @@ class Bridge:
     def _await_answer(self, frame) -> ActuatorFrame:
         want = frame.time_boot_ms * 1000
         now = time.monotonic()
-        deadline = now + ANSWER_TIMEOUT_S
-        next_resend = now + RESEND_S
+        deadline = now + self.answer_timeout_s
+        next_resend = now + self.resend_s
         while True:
-            if self.link.wait(min(0.01, next_resend - now), self._spin_s):
+            if self.link.wait(max(0.0, min(0.01, next_resend - now)), self._spin_s):
                 self._take_commands(frame.time_boot_ms)
-                if self._latest is not None and self._latest.time_usec == want:
-                    return self._latest
+                latest = self._latest
+                if latest is not None and latest.time_usec == want:
+                    return latest
             now = time.monotonic()
             if now >= deadline:
                 raise BridgeError(f"no actuator frame answered t = {frame.time_boot_ms} ms "
-                                  f"within {ANSWER_TIMEOUT_S:g} s")
+                                  f"within {self.answer_timeout_s:g} s: is the autopilot running?")
             if now >= next_resend:
-                send_sensor_frame(self.link, frame, hud=False)
+                self.link.send_many(self._frame_msgs)
                 self.stats.resends += 1
-                next_resend = now + RESEND_S
+                next_resend = now + self.resend_s
 
     def run(self) -> BridgeStats:
         n = self.scenario.n_frames
@@ -212,11 +270,13 @@ class Bridge:
         return self.stats
 
     def _command_for(self, k: int, used: ActuatorFrame | None) -> ActuatorCommand:
-        """The answer to this frame, or the last command held at the end of its ramp."""
-        if used is None:
+        """The answer to this frame; else the last command held at the end of its ramp while it is
+        younger than ``command_timeout_ms``; else neutral."""
+        now_ms = self.world.sensor_frame_time_ms()
+        if used is None or now_ms - used.answered_ms > self.command_timeout_ms:
+            self.stats.neutral_commands += 1
             return ActuatorCommand(0.0, 0.0)
-        answered_ms = used.time_usec // 1000
-        if answered_ms == self.world.sensor_frame_time_ms():
+        if used.answered_ms == now_ms:
             return used.command
         self.stats.stale_commands += 1
         return ActuatorCommand(float(used.command.at(FRAME_PERIOD_S)), 0.0)

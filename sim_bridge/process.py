@@ -8,10 +8,10 @@ import time
 from pathlib import Path
 
 from autopilot.core.scenario import Scenario
-from autopilot.wire.link import Link
+from autopilot.wire.link import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, Link
 from autopilot.wire.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID
 from autopilot.wire.tlog import TlogWriter
-from sim_bridge.bridge import Bridge, TrueStateLog
+from sim_bridge.bridge import Bridge, BridgeError, TrueStateLog
 from sim_bridge.disturbances import OneMinusCosineGust, no_gust
 from sim_bridge.envelope import get_point
 from sim_bridge.sensors import NOISE_PROFILES
@@ -25,24 +25,32 @@ def cmd_sim(args: argparse.Namespace) -> int:
     world = SimWorld(point, 1, args.noise, args.seed, args.bias, gust, scenario.initial_state()[None, :],
                      keep_log=False)
     tlog = TlogWriter(args.tlog) if args.tlog else None
-    link = Link(args.listen, SIM_SYSTEM_ID, SIM_COMPONENT_ID, tlog, "sim")
+    link = Link(args.listen, SIM_SYSTEM_ID, SIM_COMPONENT_ID, tlog, "sim", peers={args.autopilot_sysid})
     true_log = TrueStateLog(args.true_log) if args.true_log else None
+
+    def log(text: str) -> None:
+        print(f"sim: {text}", file=sys.stderr, flush=True)
+
     bridge = Bridge(link, world, scenario, realtime=args.realtime, speed=args.speed, drop_rate=args.drop,
-                    drop_seed=args.seed + 1, true_log=true_log, send_truth=args.truth)
-    print(f"sim: point {point.id}, {'real time' if args.realtime else 'lockstep'}, listening on {args.listen}",
-          file=sys.stderr, flush=True)
+                    drop_seed=args.seed + 1, true_log=true_log, send_truth=args.truth, log=log,
+                    autopilot_ids=(args.autopilot_sysid, AUTOPILOT_COMPONENT_ID))
+    log(f"point {point.id}, {'real time' if args.realtime else 'lockstep'}, listening on {args.listen}")
     try:
         bridge.wait_for_autopilot()
         t0 = time.monotonic()
         stats = bridge.run()
         loop_s = time.monotonic() - t0
+    except BridgeError as exc:
+        log(f"error: {exc}")
+        return 1
     finally:
         link.close()
         if true_log:
             true_log.close()
     print(f"sim: {stats.frames} frames in {loop_s:.3f} s ({world.time_s / max(loop_s, 1e-9):.1f} x real time), "
           f"{stats.commands} commands, dropped {stats.sent_dropped} sent / "
-          f"{stats.received_dropped} received, {stats.stale_commands} stale, {stats.resends} resends",
+          f"{stats.received_dropped} received, {stats.stale_commands} stale, {stats.neutral_commands} neutral, "
+          f"{stats.resends} resends, {stats.bad_commands} refused {dict(stats.refused) or ''}",
           file=sys.stderr, flush=True)
     return 0
 
@@ -63,6 +71,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--drop", type=float, default=0.0, help="real-time mode: drop this fraction of frames each way")
     p.add_argument("--true-log", type=Path, help="CSV of the true state per frame")
     p.add_argument("--tlog", type=Path, help="tlog of the sim link")
+    p.add_argument("--autopilot-sysid", type=int, default=AUTOPILOT_SYSTEM_ID,
+                   help="system id of the autopilot: actuator frames from any other are refused")
     p.add_argument("--truth", action="store_true",
                    help="also send the true state each frame (SIM_STATE, ACTUATOR_OUTPUT_STATUS), so the "
                         "tlogs hold it for `pitchloop report`")

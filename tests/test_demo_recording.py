@@ -3,11 +3,12 @@
 from pymavlink import mavutil
 
 
-def _types(path) -> dict[str, int]:
+def _types(path, sysid: int | None = None) -> dict[str, int]:
     log = mavutil.mavlink_connection(str(path))
     kinds: dict[str, int] = {}
     while (m := log.recv_match()) is not None:
-        kinds[m.get_type()] = kinds.get(m.get_type(), 0) + 1
+        if sysid is None or m.get_srcSystem() == sysid:
+            kinds[m.get_type()] = kinds.get(m.get_type(), 0) + 1
     return kinds
 
 
@@ -16,8 +17,13 @@ def test_autopilot_sim_tlog_holds_both_directions_of_every_frame(demo_recording)
     frames = 641  # 10 s at 64 Hz, frames 0..640
     for name in ("ATTITUDE", "SCALED_PRESSURE", "SIM_STATE", "ACTUATOR_OUTPUT_STATUS", "HIL_ACTUATOR_CONTROLS"):
         assert kinds.get(name) == frames, (name, kinds.get(name))
-    # display data at display rates over t = 0..10 s: one per 250 ms (0..40) and per 100 ms (0..100)
-    assert kinds.get("VFR_HUD") == 41 and kinds.get("SERVO_OUTPUT_RAW") == 101
+    # display data at display rates over t = 0..10 s: one per 250 ms (0..40) and per 100 ms (0..100);
+    # SERVO_OUTPUT_RAW both ways: the autopilot's PWM (system 1), the simulator's servo report (system 2)
+    assert kinds.get("VFR_HUD") == 41
+    assert _types(demo_recording / "autopilot-sim.tlog", 1).get("SERVO_OUTPUT_RAW") == 101
+    assert _types(demo_recording / "autopilot-sim.tlog", 2).get("SERVO_OUTPUT_RAW") == 101
+    # the simulator's heartbeat at 1 Hz of sensor time (t = 0..10 s) says it runs in lockstep
+    assert _types(demo_recording / "autopilot-sim.tlog", 2).get("HEARTBEAT") == 11
 
 
 def test_gcs_tlog_holds_telemetry(demo_recording):

@@ -71,15 +71,14 @@ class Rig:
         self.sim.wait(0.005)
         return [m for m in self.sim.recv_all() if m.get_type() == "HIL_ACTUATOR_CONTROLS"]
 
-    def resync(self) -> None:
-        """After a truncated packet the stream parser may swallow what follows: send valid
-        frames until one is answered, so the next example starts from a clean parser."""
-        for _ in range(10):
-            for p in self.packets():
-                self.send_raw(p)
-            if self.commands():
-                return
-        raise AssertionError("the flight computer never answered a valid frame again")
+    def assert_next_frame_answered(self) -> None:
+        """Each datagram is parsed on its own: whatever came before, the next valid frame is
+        answered at once (no resync, no frame lost)."""
+        for p in self.packets():
+            self.send_raw(p)
+        commands = self.commands()
+        assert len(commands) == 1
+        _assert_commands_safe(commands)
 
     def close(self) -> None:
         self.sim.close()
@@ -105,9 +104,10 @@ FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthChe
 
 @FUZZ
 @given(st.binary(min_size=1, max_size=600))
-def test_random_bytes_never_raise_and_never_command(rig, garbage):
+def test_random_bytes_never_raise_never_command_and_cost_no_frame(rig, garbage):
     rig.send_raw(garbage)
     _assert_commands_safe(rig.commands())
+    rig.assert_next_frame_answered()
 
 
 @FUZZ
@@ -125,12 +125,12 @@ def test_truncated_and_bit_flipped_frames_are_counted_and_survived(rig, data):
     for p in packets:
         rig.send_raw(p)
     _assert_commands_safe(rig.commands())
+    rig.assert_next_frame_answered()
 
 
 @FUZZ
 @given(pitch=weird_floats, q=weird_floats, p_abs=weird_floats, p_diff=weird_floats)
 def test_nan_inf_and_huge_fields_are_rejected_and_commands_stay_in_range(rig, pitch, q, p_abs, p_diff):
-    rig.resync()
     before = rig.fc.decoder.stats.rejected
     for p in rig.packets(pitch=pitch, q=q, p_abs=p_abs, p_diff=p_diff):
         rig.send_raw(p)
@@ -138,12 +138,12 @@ def test_nan_inf_and_huge_fields_are_rejected_and_commands_stay_in_range(rig, pi
     _assert_commands_safe(commands)
     values = (pitch, q, p_abs, p_diff)
     if not all(math.isfinite(x) for x in values):
+        # Refused, but answered (the held command), so a lockstep simulator is never left waiting.
         assert rig.fc.decoder.stats.rejected == before + 1
-        assert commands == []
+        assert len(commands) == 1
 
 
 def test_valid_frames_after_the_storm_are_answered(rig):
-    rig.resync()
     for _ in range(5):
         for p in rig.packets():
             rig.send_raw(p)

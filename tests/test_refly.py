@@ -20,7 +20,7 @@ from test_tlog_reader import (
 )
 
 from autopilot.pitch_loop import CONTROLLERS, PitchLoop
-from autopilot.wire.frames import SERVO_LIMIT_RAD, command_to_pwm_us
+from autopilot.wire.frames import SERVO_LIMIT_RAD, SensorFrame, command_to_pwm_us
 from autopilot.wire.link import MAVLINK
 from autopilot.wire.sim_link import SensorFrameDecoder
 from tools import cli
@@ -176,7 +176,8 @@ def test_empty_and_missing_tlogs_exit_2_with_a_clear_message(capsys, tmp_path):
 def test_the_loop_ignores_the_vfr_hud_fields_refly_does_not_decode(demo_recording, controller):
     """refly skips VFR_HUD (airspeed, alt, climb) in pitchloop logs: the loop must not read them."""
     decoder = SensorFrameDecoder()
-    frames = [f for _, m in iter_records(demo_recording / "autopilot-sim.tlog") if (f := decoder.feed(m)) is not None]
+    frames = [f for _, m in iter_records(demo_recording / "autopilot-sim.tlog")
+              if isinstance(f := decoder.feed(m), SensorFrame)]  # not resends
     assert len(frames) == FRAMES and all(math.isfinite(f.airspeed_m_s) for f in frames)
     with_hud, without = PitchLoop(controller=controller), PitchLoop(controller=controller)
     for f in frames:

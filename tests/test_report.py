@@ -89,7 +89,7 @@ def test_ground_station_tlog_reports_from_measured_attitude_and_named_values(dem
 
 def test_truncated_tlog_reports_what_remains_and_warns(demo_recording, capsys, tmp_path):
     cut = tmp_path / "cut.tlog"
-    start = cut_mid_record(demo_recording / "autopilot-sim.tlog", cut, record=3000)  # about frame 574 of 641
+    start = cut_mid_record(demo_recording / "autopilot-sim.tlog", cut, record=3100)  # about frame 574 of 641
     rc, rec, _, err = _report(capsys, tmp_path, str(cut))
     assert rc == 0
     assert "warning: cut.tlog: truncated: cut in the middle of a record" in err and f"byte {start}" in err

@@ -13,11 +13,18 @@ from autopilot.core.timing import frame_time_ms
 from autopilot.params import ParamTable
 from autopilot.pitch_loop import PitchLoop
 from autopilot.process import FlightComputer
-from autopilot.wire.frames import SIM_HUD_RATE_HZ, SIM_SERVO_RAW_RATE_HZ, ActuatorCommand, SensorTimeRate
+from autopilot.wire.frames import ActuatorCommand
 from autopilot.wire.link import LOCKSTEP_SPIN_S, MAVLINK, Link, wait_readable
-from autopilot.wire.sim_link import SIM_SYSTEM_ID, SensorFrameDecoder, send_actuator_frame
+from autopilot.wire.sim_link import (
+    SIM_HUD_RATE_HZ,
+    SIM_SERVO_RAW_RATE_HZ,
+    SIM_SYSTEM_ID,
+    SensorFrameDecoder,
+    SensorTimeRate,
+    actuator_frame_messages,
+    sensor_frame_messages,
+)
 from sim_bridge.envelope import get_point
-from sim_bridge.link import send_sensor_frame
 from sim_bridge.world import SimWorld
 from tools.demo import free_udp_port
 
@@ -70,7 +77,7 @@ def test_a_frame_without_vfr_hud_keeps_the_last_hud_values(pair):
     decoder = SensorFrameDecoder()
     frames = []
     for k in range(3):
-        send_sensor_frame(pair.bridge, world.sensor_frame(), hud=k == 0)
+        pair.bridge.send_many(sensor_frame_messages(world.sensor_frame(), hud=k == 0))
         assert pair.autopilot.wait(2.0)
         kinds = []
         for msg in pair.autopilot.recv_all():
@@ -86,7 +93,7 @@ def test_a_frame_without_vfr_hud_keeps_the_last_hud_values(pair):
 
 
 def test_a_frame_before_any_vfr_hud_has_nan_display_fields(pair):
-    send_sensor_frame(pair.bridge, SimWorld(get_point("a"), 1, "none", 0).sensor_frame(), hud=False)
+    pair.bridge.send_many(sensor_frame_messages(SimWorld(get_point("a"), 1, "none", 0).sensor_frame(), hud=False))
     assert pair.autopilot.wait(2.0)
     decoder = SensorFrameDecoder()
     frames = [f for m in pair.autopilot.recv_all() if (f := decoder.feed(m)) is not None]
@@ -96,8 +103,8 @@ def test_a_frame_before_any_vfr_hud_has_nan_display_fields(pair):
 
 def test_actuator_frame_carries_servo_output_raw_only_when_asked(pair):
     command = ActuatorCommand(0.1, 0.0)
-    send_actuator_frame(pair.autopilot, 15, command, 0, servo_raw=False)
-    send_actuator_frame(pair.autopilot, 31, command, 0, servo_raw=True)
+    pair.autopilot.send_many(actuator_frame_messages(15, command, 0, servo_raw=False))
+    pair.autopilot.send_many(actuator_frame_messages(31, command, 0, servo_raw=True))
     got = []
     while len(got) < 3 and pair.bridge.wait(2.0):
         got += [m.get_type() for m in pair.bridge.recv_all()]
@@ -107,7 +114,7 @@ def test_actuator_frame_carries_servo_output_raw_only_when_asked(pair):
 def test_recv_reads_yields_each_datagram_before_reading_the_next(pair):
     world = SimWorld(get_point("a"), 1, "none", 0)
     for _ in range(2):
-        send_sensor_frame(pair.bridge, world.sensor_frame(), hud=False)
+        pair.bridge.send_many(sensor_frame_messages(world.sensor_frame(), hud=False))
     assert pair.autopilot.wait(2.0)
     reads = pair.autopilot.recv_reads()
     first = next(reads)

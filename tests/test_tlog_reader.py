@@ -19,10 +19,11 @@ from tools.tlog import TlogError, TlogReader, choose_system, iter_records, requi
 
 FRAMES = 641
 UNKNOWN_ID = 60_000  # not in the common dialect
-RECORDS = 5 * FRAMES + 41 + 101
-"""Records of the demo's autopilot-sim.tlog besides heartbeats: five a frame (SIM_STATE,
-ACTUATOR_OUTPUT_STATUS, SCALED_PRESSURE, ATTITUDE, HIL_ACTUATOR_CONTROLS), VFR_HUD at 4 Hz and
-SERVO_OUTPUT_RAW at 10 Hz of sensor time over t = 0..10 s."""
+RECORDS = 5 * FRAMES + 41 + 2 * 101 + 11 + 1
+"""Records of the demo's autopilot-sim.tlog besides the autopilot's heartbeats: five a frame
+(SIM_STATE, ACTUATOR_OUTPUT_STATUS, SCALED_PRESSURE, ATTITUDE, HIL_ACTUATOR_CONTROLS), VFR_HUD at
+4 Hz, SERVO_OUTPUT_RAW at 10 Hz each way and the simulator's HEARTBEAT at 1 Hz, all of sensor time
+over t = 0..10 s, and the one STATUSTEXT of the engagement at 2 s."""
 CUT_RECORD = 2000
 
 
@@ -203,9 +204,10 @@ def test_summary_counts_systems_and_choice(sim_tlog, n_records):
     assert s.records == n_records and s.bytes_consumed == s.size_bytes == sim_tlog.stat().st_size
     for name in ("ATTITUDE", "SCALED_PRESSURE", "SIM_STATE", "ACTUATOR_OUTPUT_STATUS", "HIL_ACTUATOR_CONTROLS"):
         assert s.counts[name] == FRAMES
-    assert s.counts["VFR_HUD"] == 41 and s.counts["SERVO_OUTPUT_RAW"] == 101  # 4 Hz and 10 Hz over 10 s
+    assert s.counts["VFR_HUD"] == 41 and s.counts["SERVO_OUTPUT_RAW"] == 2 * 101  # 4 Hz, and 10 Hz each way, over 10 s
     assert sorted(s.systems) == [1, 2]
-    assert s.systems[1].mav_type == MAVLINK.MAV_TYPE_FIXED_WING and s.systems[2].mav_type is None
+    assert s.systems[1].mav_type == MAVLINK.MAV_TYPE_FIXED_WING
+    assert s.systems[2].mav_type == MAVLINK.MAV_TYPE_GENERIC and s.systems[2].autopilot == MAVLINK.MAV_AUTOPILOT_INVALID
     assert s.vehicles() == [1]
     assert choose_system(s) == (1, "system 1 (the pitchloop autopilot id)")
     assert not s.damaged and s.problems() == []

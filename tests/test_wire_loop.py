@@ -17,9 +17,8 @@ from autopilot.pitch_loop import PitchLoop
 from autopilot.process import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, FlightComputer
 from autopilot.wire.frames import command_to_control, control_to_command
 from autopilot.wire.link import Link
-from autopilot.wire.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID
+from autopilot.wire.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID, decode_actuator_frame, sensor_frame_messages
 from sim_bridge.envelope import get_point
-from sim_bridge.link import decode_actuator_frame, send_sensor_frame
 from sim_bridge.world import SimWorld
 from tools.closed_loop import run_closed_loop
 from tools.demo import true_log_metrics
@@ -100,7 +99,7 @@ def test_failsafe_on_stale_sensors_servo_neutral_then_recovers_after_good_frames
     assert sim.wait(2.0) and sim.recv_all()
 
     def exchange() -> float:
-        send_sensor_frame(sim, world.sensor_frame())
+        sim.send_many(sensor_frame_messages(world.sensor_frame()))
         fc.poll(0.5)
         while True:
             frames = [decode_actuator_frame(m) for m in sim.recv_all()]

@@ -45,7 +45,7 @@ from autopilot.params import ParamTable, parse_overrides
 from autopilot.pitch_loop import CONTROLLERS, PitchLoop
 from autopilot.wire.frames import SERVO_LIMIT_RAD, SensorFrame, to_float32
 from autopilot.wire.link import MAVLINK
-from autopilot.wire.sim_link import FIELD_RANGES, SIM_SYSTEM_ID, SensorFrameDecoder
+from autopilot.wire.sim_link import FIELD_RANGES, SIM_SYSTEM_ID, Rejected, SensorFrameDecoder
 from tools.tlog import BootClock, TlogReader, TlogSummary, choose_system, require_records, scan
 
 SENSOR_TYPES = ("ATTITUDE", "SCALED_PRESSURE", "VFR_HUD")
@@ -273,10 +273,15 @@ def _refly_pitchloop(path: Path, opts: ReflyOptions, result: ReflyResult, vehicl
     windowed = opts.start_s is not None or end_s is not None
     # running statistics of (recorded, re-flown) u [rad], Welford co-moments
     n_stats, sum_d2, max_abs, mx, my, cxx, cyy, cxy = 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    last_us = -1
+    held: deque = deque(maxlen=PENDING_MAX)
+    """Refused frames: the autopilot answered them with a held command without stepping its loop."""
     for _, msg in reader:
         if msg.__class__ is not answer_cls:
             frame = feed(msg)
-            if frame is None:
+            if frame.__class__ is not SensorFrame:  # nothing, a resend, or a refused frame: not stepped
+                if frame.__class__ is Rejected:
+                    held.append(frame.time_boot_ms * 1000)
                 continue
             if windowed:
                 if end_s is not None and frame.time_s > end_s + 1e-9:
@@ -291,10 +296,13 @@ def _refly_pitchloop(path: Path, opts: ReflyOptions, result: ReflyResult, vehicl
             if on_progress is not None and not frames % 256:
                 on_progress(reader.bytes_consumed)
             continue
+        t_us = msg.time_usec
+        if t_us <= last_us or t_us in held:  # the answer again (to a resend), or the answer to a refused frame
+            continue
         if msg._header.srcSystem != vehicle or not pending:
             unmatched += msg._header.srcSystem == vehicle
             continue
-        t_us = msg.time_usec
+        last_us = t_us
         if pending[0].time_boot_ms * 1000 == t_us:
             frame = popleft()
         else:

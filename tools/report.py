@@ -56,6 +56,10 @@ class _Series:
         self.values: list[float] = []
 
     def add(self, t_us: int, value: float) -> None:
+        """A sample at the time of the last one replaces it: a resent frame is one sample."""
+        if self.t_us and self.t_us[-1] == t_us:
+            self.values[-1] = value
+            return
         self.t_us.append(t_us)
         self.values.append(value)
 

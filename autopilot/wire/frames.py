@@ -14,7 +14,6 @@ it is built (``dataclasses.replace`` makes a changed copy).
 
 from __future__ import annotations
 
-import math
 import struct
 from dataclasses import dataclass
 
@@ -103,32 +102,6 @@ class ActuatorCommand:
     def at(self, tau_s: float):
         """Servo input tau_s after the frame instant, within the servo's travel."""
         return ops.clip(self.u_rad + self.du_rad_s * tau_s, -SERVO_LIMIT_RAD, SERVO_LIMIT_RAD)
-
-
-SIM_HUD_RATE_HZ = 4.0
-"""VFR_HUD on the sim link (bridge -> autopilot): display data the loop does not read."""
-SIM_SERVO_RAW_RATE_HZ = 10.0
-"""SERVO_OUTPUT_RAW on the sim link (autopilot -> bridge): display data; the bridge reads
-HIL_ACTUATOR_CONTROLS."""
-
-
-class SensorTimeRate:
-    """Says yes once per 1/rate_hz of sensor time (time_boot_ms): display-only messages on
-    the sim link go at display rates, not with every 64 Hz frame, and the choice depends
-    only on the frame's timestamp, so every run of a scenario sends the same messages."""
-
-    def __init__(self, rate_hz: float) -> None:
-        if not (math.isfinite(rate_hz) and rate_hz > 0):
-            raise ValueError(f"rate_hz must be > 0, got {rate_hz!r}")
-        self.period_ms = 1000.0 / rate_hz
-        self._last: int | None = None
-
-    def due(self, time_boot_ms: int) -> bool:
-        slot = int(time_boot_ms // self.period_ms)
-        if slot == self._last:
-            return False
-        self._last = slot
-        return True
 
 
 def command_to_control(u_rad):

@@ -1,9 +1,19 @@
 """A MAVLink 2 link (UDP, serial or tlog) with explicit dialect, ids, tlog and counters.
 
-Every process here opens its links through ``open_link``: the dialect is pymavlink's
+Every process here opens its links through ``Link``: the dialect is pymavlink's
 ``common`` for MAVLink 2, chosen in code (never through the MAVLINK20 environment
 variable); the source system and component are set explicitly; both directions are
 recorded to the tlog; garbage, truncated and bad-CRC input is counted, not raised.
+
+pymavlink frames and checks every packet; this module decides only where its parser
+starts again, so that bad input costs no good frame:
+- on a datagram link each datagram is parsed on its own: a partial frame left at its end
+  is dropped (``rx_partial``), never joined to the next datagram;
+- a candidate frame that fails its CRC (or its length) is rescanned from its second byte
+  (``rx_resync``), so an inserted or corrupted byte costs at most the frame it lands in,
+  not the ~265 bytes its false length field would claim;
+- a UDP server (``udpin:``) replies only to addresses that sent a valid message from an
+  accepted peer (``peers``), so a stray datagram cannot redirect or fan out its output.
 """
 
 from __future__ import annotations
@@ -11,6 +21,7 @@ from __future__ import annotations
 import hashlib
 import select
 import time
+from collections.abc import Collection, Iterator
 from dataclasses import dataclass
 
 from pymavlink import mavutil
@@ -26,15 +37,28 @@ GCS_COMPONENT_ID = 190  # MAV_COMP_ID_MISSIONPLANNER: what ground stations use
 LOCKSTEP_SPIN_S = 0.0005
 """How long a lockstep peer polls before sleeping: longer than a frame's round trip (0.2-0.3 ms)."""
 RECV_BYTES = 4096
-"""Largest read per call: a whole UDP datagram, or what a serial port has waiting."""
+"""Largest serial read per call."""
+DATAGRAM_BYTES = 65535
+"""Largest UDP datagram: read whole, so a datagram is never split across reads."""
+_MAGIC = (mavlink2.PROTOCOL_MARKER_V1, mavlink2.PROTOCOL_MARKER_V2)
+_FRESH_EXPECTED_LENGTH = mavlink2.HEADER_LEN_V1 + 2
+"""pymavlink's parser state when it waits for a new frame."""
 
 
 @dataclass
 class LinkCounters:
     rx_messages: int = 0
     rx_bad: int = 0
+    """BAD_DATA verdicts of pymavlink's parser (bad prefix, CRC, signature, length)."""
     tx_messages: int = 0
     rx_rejected: int = 0
+    rx_datagrams: int = 0
+    rx_partial: int = 0
+    """Datagrams that ended inside a frame: the partial frame was dropped, not carried over."""
+    rx_resync: int = 0
+    """Rejected candidate frames rescanned from their second byte."""
+    rx_stray_datagrams: int = 0
+    """Datagrams with no valid message from an accepted peer (their sender is not replied to)."""
 
 
 def parse_url(url: str) -> str:
@@ -88,7 +112,9 @@ class Link:
     """One MAVLink connection with logging and counters."""
 
     def __init__(self, url: str, source_system: int, source_component: int,
-                 tlog: TlogWriter | None = None, name: str = "") -> None:
+                 tlog: TlogWriter | None = None, name: str = "", peers: Collection[int] | None = None) -> None:
+        """``peers``: the system ids whose messages make a UDP server (``udpin:``) reply to their
+        sender's address (None: any valid message does)."""
         self.url = url
         self.name = name or url
         device = parse_url(url)
@@ -108,6 +134,8 @@ class Link:
         self.counters = LinkCounters()
         self._signing_key: bytes | None = None
         self._wait_fds: list[int] | None = None
+        self.peers = frozenset(peers) if peers is not None else None
+        self._udp = self.conn if isinstance(self.conn, mavutil.mavudp) else None
 
     # --- signing -------------------------------------------------------------
     def setup_signing(self, key: bytes, allow_unsigned=None) -> None:
@@ -190,7 +218,7 @@ class Link:
         """Every complete message available now (non-blocking); see ``recv_reads``."""
         return [msg for msgs in self.recv_reads(limit) for msg in msgs]
 
-    def recv_reads(self, limit: int = 1000):
+    def recv_reads(self, limit: int = 1000) -> Iterator[list]:
         """The complete messages available now (non-blocking), a list per read; bad data is
         counted and dropped.
 
@@ -203,24 +231,80 @@ class Link:
         """
         for _ in range(limit):
             try:
-                data = self.conn.recv(RECV_BYTES)
-                msgs = self.mav.parse_buffer(data) if data else None
-            except Exception:  # noqa: BLE001 - a malformed packet must never stop the process
+                data, sender = self._read()
+            except OSError:
                 self.counters.rx_bad += 1
                 continue
             if not data:
                 return
-            good = []
-            for msg in msgs or ():
-                if msg.get_type() == "BAD_DATA":
-                    self.counters.rx_bad += 1
-                    continue
-                if self.tlog is not None:
+            good = self._parse(data)
+            if self._udp is not None:
+                self._end_datagram(good, sender)
+            if self.tlog is not None:
+                for msg in good:
                     self.tlog.write(msg.get_msgbuf())
-                good.append(msg)
             self.counters.rx_messages += len(good)
             if good:
                 yield good
+
+    def _read(self) -> tuple[bytes, object]:
+        udp = self._udp
+        if udp is None:
+            return self.conn.recv(RECV_BYTES), None
+        try:
+            return udp.port.recvfrom(DATAGRAM_BYTES)
+        except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+            # Refused: an ICMP answer to an earlier send (the peer is not up yet); nothing to read.
+            return b"", None
+
+    def _parse(self, data: bytes) -> list:
+        """pymavlink's verdicts on one read; a rejected candidate frame is rescanned from its second byte."""
+        mav = self.mav
+        good = []
+        try:
+            msg = mav.parse_char(data)
+            while msg is not None:
+                if msg.get_type() != "BAD_DATA":
+                    good.append(msg)
+                else:
+                    self.counters.rx_bad += 1
+                    raw = msg.data
+                    # A frame refused for its signature was intact (its CRC held): nothing to rescan.
+                    if len(raw) > 1 and raw[0] in _MAGIC and msg.reason != "Invalid signature":
+                        mav.buf = bytearray(raw[1:]) + mav.buf[mav.buf_index:]
+                        mav.buf_index = 0
+                        mav.expected_length = _FRESH_EXPECTED_LENGTH
+                        self.counters.rx_resync += 1
+                msg = mav.parse_char(b"")
+        except Exception:  # noqa: BLE001 - a malformed packet must never stop the process
+            self.counters.rx_bad += 1
+            self._reset_parser()
+        return good
+
+    def _reset_parser(self) -> None:
+        mav = self.mav
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = _FRESH_EXPECTED_LENGTH
+
+    def _end_datagram(self, good: list, sender) -> None:
+        """A datagram is parsed on its own: drop a partial frame at its end; learn its sender only
+        if it held a valid message from an accepted peer."""
+        c = self.counters
+        c.rx_datagrams += 1
+        if self.mav.buf_len():
+            c.rx_partial += 1
+            self._reset_parser()
+        peers = self.peers
+        if good and (peers is None or any(m.get_srcSystem() in peers for m in good)):
+            udp = self._udp
+            if udp.udp_server and sender is not None:
+                udp.clients.add(sender)
+                udp.clients_last_alive[sender] = time.time()
+            elif udp.broadcast:
+                udp.last_address = sender
+        else:
+            c.rx_stray_datagrams += 1
 
     def flush_log(self) -> None:
         if self.tlog is not None:

@@ -1,23 +1,57 @@
-"""The autopilot's side of the sim link: sensor messages in, actuator frames out.
+"""The sim-link contract, both directions: the one place that encodes and decodes it.
 
-A sensor frame is SCALED_PRESSURE (and at display rate VFR_HUD) followed by ATTITUDE
-with the same time_boot_ms; ATTITUDE completes it. VFR_HUD is display data: the latest
-one fills the frame's airspeed, alt and climb, which the loop does not read.
-Every field is checked before anything reaches the controller: non-finite or
-out-of-range values reject the whole frame (counted by reason), and frames from any
-system id but the simulator's are ignored.
+Bridge -> autopilot, one datagram per 64 Hz frame:
+  [SIM_STATE, ACTUATOR_OUTPUT_STATUS]  truth, only with ``--truth`` (for logs; the autopilot ignores it)
+  [HEARTBEAT]                          the simulator's, at 1 Hz of sensor time: custom_mode bit 0 = lockstep
+  [SERVO_OUTPUT_RAW]                   servo report at 10 Hz of sensor time: which command the servo applies
+  SCALED_PRESSURE                      static and impact pressure, temperature
+  [VFR_HUD]                            display data at 4 Hz of sensor time
+  ATTITUDE                             pitch, pitch rate, time_boot_ms: completes the frame
+Autopilot -> bridge, one datagram answering each frame:
+  HIL_ACTUATOR_CONTROLS                time_usec = the answered frame's time_boot_ms * 1000, controls[] below
+  [SERVO_OUTPUT_RAW]                   PWM for display, at 10 Hz of sensor time
+  [STATUSTEXT]                         the autopilot's mode changes and failsafes (the bridge logs them)
+
+Only the paired peer is believed: sensor frames from the simulator's system and component id,
+with ``time_boot_ms`` strictly increasing by a plausible step; actuator frames from the
+autopilot's ids, answering a frame the bridge has sent. Everything refused is counted by reason.
+MAVLink floats are float32: ``autopilot.wire.frames`` rounds every value the same way in process.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
-from autopilot.wire.frames import ActuatorCommand, SensorFrame, command_to_pwm_us
-from autopilot.wire.link import MAVLINK, Link
+from autopilot.wire.frames import ActuatorCommand, SensorFrame, command_to_pwm_us, pwm_us_to_command
+from autopilot.wire.link import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, MAVLINK
 
 SIM_SYSTEM_ID = 2
 SIM_COMPONENT_ID = 1
+
+# HIL_ACTUATOR_CONTROLS.controls[] indices (normalised by SERVO_LIMIT_RAD where said)
+CONTROL_U = 1
+"""u(t_i) / SERVO_LIMIT_RAD, in [-1, 1]: the stabiliser command."""
+CONTROL_DU = 2
+"""du/dt / SERVO_LIMIT_RAD [1/s]: the command's ramp over the frame (eq. 15)."""
+CONTROL_THETA_C = 3
+"""theta_c [rad], for the bridge's true-state log."""
+CONTROL_DTHETA_C = 4
+"""dtheta_c/dt [rad/s], for the bridge's true-state log."""
+FLAG_LOCKSTEP = 1
+"""HIL_ACTUATOR_CONTROLS.flags bit 0, and the simulator HEARTBEAT's custom_mode bit 0."""
+
+SIM_HUD_RATE_HZ = 4.0
+"""VFR_HUD on the sim link (bridge -> autopilot): display data the loop does not read."""
+SIM_SERVO_RAW_RATE_HZ = 10.0
+"""SERVO_OUTPUT_RAW, both ways: PWM display (autopilot -> bridge) and the servo report (bridge -> autopilot)."""
+SIM_HEARTBEAT_RATE_HZ = 1.0
+
+PRESSURE_MAX_AGE_MS = 200
+MAX_FRAME_STEP_MS = 2000
+"""A sensor frame more than this after the last one is implausible: the simulator restarted, or
+a spoofer. It is refused until RESYNC_FRAMES such frames in a row establish the new clock."""
+RESYNC_FRAMES = 32
 
 # Plausible physical ranges, far wider than the envelope: a value outside is a bad sensor.
 FIELD_RANGES = {
@@ -28,10 +62,101 @@ FIELD_RANGES = {
     "temperature_cdegc": (-9000, 6000),
 }
 _CHECKS = tuple(FIELD_RANGES.items())
-"""(name, range) in the order ``SensorFrameDecoder.feed`` checks the fields."""
-PRESSURE_MAX_AGE_MS = 200
+"""(name, range) in the order ``SensorFrameDecoder`` checks the fields."""
 _NO_HUD = (math.nan, math.nan, math.nan)
 """(airspeed, alt, climb) before a valid VFR_HUD has come."""
+
+
+class SensorTimeRate:
+    """Says yes once per 1/rate_hz of sensor time (time_boot_ms): display-only messages on
+    the sim link go at display rates, not with every 64 Hz frame, and the choice depends
+    only on the frame's timestamp, so every run of a scenario sends the same messages."""
+
+    def __init__(self, rate_hz: float) -> None:
+        if not (math.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"rate_hz must be > 0, got {rate_hz!r}")
+        self.period_ms = 1000.0 / rate_hz
+        self._last: int | None = None
+
+    def due(self, time_boot_ms: int) -> bool:
+        slot = int(time_boot_ms // self.period_ms)
+        if slot == self._last:
+            return False
+        self._last = slot
+        return True
+
+
+def run0(x) -> float:
+    """Run 0's value as a float: a frame field is a float (one run) or an (n_runs,) array."""
+    return x if type(x) is float else float(x[0]) if hasattr(x, "__len__") else float(x)
+
+
+# --- bridge -> autopilot ------------------------------------------------------------------------
+def sensor_frame_messages(frame: SensorFrame, hud: bool = True) -> list:
+    """SCALED_PRESSURE, VFR_HUD if ``hud``, then ATTITUDE (which completes the frame), for run 0."""
+    ms = int(frame.time_boot_ms)
+    msgs = [MAVLINK.MAVLink_scaled_pressure_message(
+        ms, run0(frame.press_abs_hpa), run0(frame.press_diff_hpa), int(run0(frame.temperature_cdegc)), 0)]
+    if hud:
+        msgs.append(MAVLINK.MAVLink_vfr_hud_message(
+            run0(frame.airspeed_m_s), run0(frame.airspeed_m_s), 0, 0, run0(frame.alt_m), run0(frame.climb_m_s)))
+    msgs.append(MAVLINK.MAVLink_attitude_message(ms, 0.0, run0(frame.pitch_rad), 0.0, 0.0,
+                                                 run0(frame.pitchspeed_rad_s), 0.0))
+    return msgs
+
+
+def sim_heartbeat_message(lockstep: bool):
+    """The simulator's HEARTBEAT: not a vehicle (MAV_AUTOPILOT_INVALID), custom_mode bit 0 = lockstep,
+    which tells the autopilot to time its failsafe on the sensor clock."""
+    return MAVLINK.MAVLink_heartbeat_message(
+        MAVLINK.MAV_TYPE_GENERIC, MAVLINK.MAV_AUTOPILOT_INVALID, MAVLINK.MAV_MODE_FLAG_HIL_ENABLED,
+        FLAG_LOCKSTEP if lockstep else 0, MAVLINK.MAV_STATE_ACTIVE, 3)
+
+
+def servo_report_message(applied_time_boot_ms: int, v_rad: float):
+    """SERVO_OUTPUT_RAW from the simulator: time_usec = the answered frame of the command the servo is
+    applying (its time_boot_ms * 1000; 0 before any), servo2_raw = the servo position v as PWM."""
+    return MAVLINK.MAVLink_servo_output_raw_message(
+        (applied_time_boot_ms * 1000) & 0xFFFFFFFF, 0, 1500, command_to_pwm_us(v_rad), 1500, 1500, 1500, 1500,
+        1500, 1500)
+
+
+def true_state_messages(time_usec: int, theta_rad: float, q_rad_s: float, v_rad: float, alt_m: float) -> list:
+    """The simulator's truth for this frame, before its sensor frame: SIM_STATE (true pitch and
+    pitch rate, as ArduPilot's SITL sends it) and ACTUATOR_OUTPUT_STATUS (actuator[0] = servo
+    output v [rad]). The autopilot ignores both; they make its tlog a complete record for
+    ``pitchloop report``."""
+    half = 0.5 * theta_rad
+    actuators = [0.0] * 32
+    actuators[0] = v_rad
+    return [MAVLINK.MAVLink_sim_state_message(
+                math.cos(half), 0.0, math.sin(half), 0.0, 0.0, theta_rad, 0.0, 0.0, 0.0, 0.0,
+                0.0, q_rad_s, 0.0, 0.0, 0.0, alt_m, 0.0, 0.0, 0.0, 0.0, 0.0),
+            MAVLINK.MAVLink_actuator_output_status_message(time_usec, 1, actuators)]
+
+
+@dataclass(slots=True)
+class Duplicate:
+    """A sensor frame with the time_boot_ms already answered: a resend, to be answered again."""
+
+    time_boot_ms: int
+
+
+@dataclass(slots=True)
+class Rejected:
+    """A sensor frame in sequence but with a bad field: answered (held or neutral), not flown."""
+
+    time_boot_ms: int
+    reason: str
+
+
+@dataclass(slots=True)
+class ServoReport:
+    """What the simulator said its servo applies, and with which frame it said so."""
+
+    frame_time_boot_ms: int
+    applied_time_boot_ms: int
+    v_rad: float
 
 
 @dataclass
@@ -40,29 +165,52 @@ class SimLinkStats:
     rejected: int = 0
     foreign: int = 0
     incomplete: int = 0
+    duplicates: int = 0
+    out_of_sequence: int = 0
+    resyncs: int = 0
+    reasons: dict[str, int] = field(default_factory=dict)
+    """Refused messages and frames by reason."""
+
+    def refuse(self, reason: str) -> None:
+        self.reasons[reason] = self.reasons.get(reason, 0) + 1
 
 
 class SensorFrameDecoder:
-    """Turns the sim link's messages into validated ``SensorFrame`` records."""
+    """The autopilot's side: the sim link's messages -> validated ``SensorFrame`` records.
 
-    def __init__(self, sim_system_id: int = SIM_SYSTEM_ID) -> None:
+    ``feed`` returns a ``SensorFrame`` for a new valid frame, ``Duplicate`` for a resend of the
+    frame last answered, ``Rejected`` for a frame in sequence with a bad field, and None otherwise
+    (a message that does not complete a frame, or one refused: foreign ids, out of sequence).
+    """
+
+    def __init__(self, sim_system_id: int = SIM_SYSTEM_ID, sim_component_id: int = SIM_COMPONENT_ID) -> None:
         self.sim_system_id = sim_system_id
+        self.sim_component_id = sim_component_id
         self.stats = SimLinkStats()
-        self.reject_reasons: dict[str, int] = {}
+        self.lockstep: bool | None = None
+        """What the simulator's HEARTBEAT last said (None before one came)."""
+        self.servo_report: ServoReport | None = None
         self._pressure = None
         self._hud = _NO_HUD
+        self._report: tuple[int, float] | None = None
+        self._last_ms: int | None = None
+        self._resync: list[int] = []
 
-    def _reject(self, reason: str) -> None:
-        self.stats.rejected += 1
-        self.reject_reasons[reason] = self.reject_reasons.get(reason, 0) + 1
+    @property
+    def reject_reasons(self) -> dict[str, int]:
+        return self.stats.reasons
 
-    def feed(self, msg) -> SensorFrame | None:
-        """Consume one message; return a complete, valid frame when ATTITUDE closes one."""
+    def _refuse(self, reason: str) -> None:
+        self.stats.refuse(reason)
+
+    def feed(self, msg) -> SensorFrame | Duplicate | Rejected | None:
+        """Consume one message; see the class docstring for what comes back."""
         kind = msg.get_type()
-        if kind not in ("ATTITUDE", "SCALED_PRESSURE", "VFR_HUD"):
+        if kind not in ("ATTITUDE", "SCALED_PRESSURE", "VFR_HUD", "HEARTBEAT", "SERVO_OUTPUT_RAW"):
             return None
-        if msg.get_srcSystem() != self.sim_system_id:
+        if msg.get_srcSystem() != self.sim_system_id or msg.get_srcComponent() != self.sim_component_id:
             self.stats.foreign += 1
+            self._refuse(f"{kind} from {msg.get_srcSystem()}:{msg.get_srcComponent()}, not the simulator")
             return None
         if kind == "SCALED_PRESSURE":
             self._pressure = msg
@@ -71,19 +219,64 @@ class SensorFrameDecoder:
             hud = (msg.airspeed, msg.alt, msg.climb)
             self._hud = hud if all(math.isfinite(v) for v in hud) else _NO_HUD
             return None
-        p = self._pressure
-        if p is None or not 0 <= msg.time_boot_ms - p.time_boot_ms <= PRESSURE_MAX_AGE_MS:
-            self.stats.incomplete += 1
+        if kind == "HEARTBEAT":
+            self.lockstep = bool(msg.custom_mode & FLAG_LOCKSTEP)
             return None
+        if kind == "SERVO_OUTPUT_RAW":
+            self._report = (msg.time_usec // 1000, pwm_us_to_command(msg.servo2_raw))
+            return None
+        return self._attitude(msg)
+
+    def _sequence(self, t_ms: int) -> str | None:
+        """None if ``t_ms`` is the next frame in sequence; else why not ("duplicate" for a resend)."""
+        last = self._last_ms
+        if last is None or 0 < t_ms - last <= MAX_FRAME_STEP_MS:
+            self._resync.clear()
+            return None
+        if t_ms == last:
+            return "duplicate"
+        chain = self._resync
+        if chain and 0 < t_ms - chain[-1] <= MAX_FRAME_STEP_MS:
+            chain.append(t_ms)
+        else:
+            chain[:] = [t_ms]
+        if len(chain) >= RESYNC_FRAMES:
+            chain.clear()
+            self.stats.resyncs += 1
+            self._refuse("time_boot_ms re-established after a jump")
+            return None
+        return "time_boot_ms went back" if t_ms < last else "time_boot_ms jumped ahead"
+
+    def _attitude(self, msg) -> SensorFrame | Duplicate | Rejected | None:
+        t_ms = msg.time_boot_ms
+        report, self._report = self._report, None
+        why = self._sequence(t_ms)
+        if why == "duplicate":
+            self.stats.duplicates += 1
+            return Duplicate(t_ms)
+        if why is not None:
+            self.stats.out_of_sequence += 1
+            self._refuse(why)
+            return None
+        self._last_ms = t_ms
+        if report is not None:
+            self.servo_report = ServoReport(t_ms, report[0], report[1])
+        p = self._pressure
+        if p is None or not 0 <= t_ms - p.time_boot_ms <= PRESSURE_MAX_AGE_MS:
+            self.stats.incomplete += 1
+            self._refuse("no SCALED_PRESSURE for the frame")
+            return Rejected(t_ms, "no SCALED_PRESSURE for the frame")
         values = (msg.pitch, msg.pitchspeed, p.press_abs, p.press_diff, p.temperature)
         for (name, (lo, hi)), value in zip(_CHECKS, values, strict=True):
             if not lo <= value <= hi:  # False for NaN too
-                self._reject(f"{name} {'not finite' if not math.isfinite(value) else 'out of range'}")
-                return None
+                reason = f"{name} {'not finite' if not math.isfinite(value) else 'out of range'}"
+                self.stats.rejected += 1
+                self._refuse(reason)
+                return Rejected(t_ms, reason)
         airspeed, alt, climb = self._hud
         self.stats.frames += 1
         return SensorFrame(
-            time_boot_ms=msg.time_boot_ms,
+            time_boot_ms=t_ms,
             pitch_rad=msg.pitch,
             pitchspeed_rad_s=msg.pitchspeed,
             press_abs_hpa=p.press_abs,
@@ -95,22 +288,94 @@ class SensorFrameDecoder:
         )
 
 
-def send_actuator_frame(link: Link, time_boot_ms: int, command: ActuatorCommand, mode_flags: int,
-                        theta_c_rad: float = 0.0, dtheta_c_rad_s: float = 0.0, servo_raw: bool = True) -> None:
-    """HIL_ACTUATOR_CONTROLS answering the sensor frame at ``time_boot_ms``, then SERVO_OUTPUT_RAW
-    if ``servo_raw``.
+# --- autopilot -> bridge ------------------------------------------------------------------------
+@dataclass(slots=True)  # per-frame record, not frozen: see autopilot/wire/frames.py
+class ActuatorFrame:
+    """A decoded HIL_ACTUATOR_CONTROLS: which frame it answers and the command."""
 
-    controls[1] = u/0.446 rad, controls[2] = du/dt/0.446 rad (ramp over the frame),
-    controls[3] = theta_c [rad], controls[4] = dtheta_c/dt [rad/s] (for the bridge's log);
-    flags bit 0 = LOCKSTEP.
-    """
+    time_usec: int
+    command: ActuatorCommand
+    theta_c_rad: float
+    dtheta_c_rad_s: float
+    mode: int
+
+    @property
+    def answered_ms(self) -> int:
+        return self.time_usec // 1000
+
+
+def actuator_frame_messages(time_boot_ms: int, command: ActuatorCommand, mode_flags: int,
+                            theta_c_rad: float = 0.0, dtheta_c_rad_s: float = 0.0, servo_raw: bool = True,
+                            lockstep: bool = True) -> list:
+    """HIL_ACTUATOR_CONTROLS answering the sensor frame at ``time_boot_ms``, then SERVO_OUTPUT_RAW
+    if ``servo_raw``."""
     c_u, c_rate = command.to_controls()
     controls = [0.0] * 16
-    controls[1], controls[2] = c_u, c_rate
-    controls[3], controls[4] = float(theta_c_rad), float(dtheta_c_rad_s)
-    msgs = [MAVLINK.MAVLink_hil_actuator_controls_message(time_boot_ms * 1000, controls, mode_flags, 1)]
+    controls[CONTROL_U], controls[CONTROL_DU] = c_u, c_rate
+    controls[CONTROL_THETA_C], controls[CONTROL_DTHETA_C] = float(theta_c_rad), float(dtheta_c_rad_s)
+    msgs = [MAVLINK.MAVLink_hil_actuator_controls_message(time_boot_ms * 1000, controls, mode_flags,
+                                                          FLAG_LOCKSTEP if lockstep else 0)]
     if servo_raw:
         msgs.append(MAVLINK.MAVLink_servo_output_raw_message(time_boot_ms * 1000 & 0xFFFFFFFF, 0, 1500,
                                                              command_to_pwm_us(command.u_rad),
                                                              1500, 1500, 1500, 1500, 1500, 1500))
-    link.send_many(msgs)
+    return msgs
+
+
+def decode_actuator_frame(msg) -> ActuatorFrame | None:
+    """The command in a HIL_ACTUATOR_CONTROLS, or None if it is not one or not finite and in range."""
+    if msg.get_type() != "HIL_ACTUATOR_CONTROLS":
+        return None
+    c = msg.controls
+    c_u, c_rate, theta_c, dtheta_c = c[CONTROL_U], c[CONTROL_DU], c[CONTROL_THETA_C], c[CONTROL_DTHETA_C]
+    if not (-1.0 <= c_u <= 1.0 and math.isfinite(c_rate) and math.isfinite(theta_c) and math.isfinite(dtheta_c)):
+        return None
+    return ActuatorFrame(msg.time_usec, ActuatorCommand.from_controls(c_u, c_rate), theta_c, dtheta_c, msg.mode)
+
+
+@dataclass
+class ActuatorStats:
+    commands: int = 0
+    reasons: dict[str, int] = field(default_factory=dict)
+
+    def refuse(self, reason: str) -> None:
+        self.reasons[reason] = self.reasons.get(reason, 0) + 1
+
+    @property
+    def refused(self) -> int:
+        return sum(self.reasons.values())
+
+
+class ActuatorFrameDecoder:
+    """The bridge's side: HIL_ACTUATOR_CONTROLS -> ``ActuatorFrame``, only from the paired
+    autopilot, only answering a frame the bridge has sent, never older than the newest taken."""
+
+    def __init__(self, autopilot_system_id: int = AUTOPILOT_SYSTEM_ID,
+                 autopilot_component_id: int = AUTOPILOT_COMPONENT_ID) -> None:
+        self.ids = (autopilot_system_id, autopilot_component_id)
+        self.stats = ActuatorStats()
+        self.sent_ms: int | None = None
+        """time_boot_ms of the newest sensor frame sent: no answer may be for a later one."""
+        self.latest: ActuatorFrame | None = None
+
+    def feed(self, msg) -> ActuatorFrame | None:
+        """The frame if it is a new, valid answer from the autopilot (it becomes ``latest``)."""
+        if msg.get_type() != "HIL_ACTUATOR_CONTROLS":
+            return None
+        if (msg.get_srcSystem(), msg.get_srcComponent()) != self.ids:
+            self.stats.refuse(f"from {msg.get_srcSystem()}:{msg.get_srcComponent()}, not the autopilot")
+            return None
+        frame = decode_actuator_frame(msg)
+        if frame is None:
+            self.stats.refuse("not finite or out of range")
+            return None
+        if self.sent_ms is None or frame.time_usec % 1000 or frame.answered_ms > self.sent_ms:
+            self.stats.refuse("answers no frame sent")
+            return None
+        latest = self.latest
+        if latest is not None and frame.time_usec <= latest.time_usec:
+            self.stats.refuse("duplicate or older answer")
+            return None
+        self.stats.commands += 1
+        self.latest = frame
+        return frame
