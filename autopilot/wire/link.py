@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
+from autopilot.wire.signing import VerifyingMAVLink
 from autopilot.wire.tlog import TlogWriter
 
 MAVLINK = mavlink2
@@ -99,7 +100,7 @@ class Link:
         self.conn = mavutil.mavlink_connection(device, baud=baud, source_system=source_system,
                                                source_component=source_component, autoreconnect=False)
         # MAVLink 2, chosen here: replace the encoder/decoder pymavlink picked from its globals.
-        self.conn.mav = MAVLINK.MAVLink(self.conn, srcSystem=source_system, srcComponent=source_component)
+        self.conn.mav = VerifyingMAVLink(self.conn, srcSystem=source_system, srcComponent=source_component)
         self.conn.mav.robust_parsing = True
         self.conn.WIRE_PROTOCOL_VERSION = "2.0"
         self.conn.first_byte = False
