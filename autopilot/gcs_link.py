@@ -18,14 +18,23 @@ message, which ``Link.recv_all`` counts in ``rx_bad`` and drops, so a rejected
 packet never reaches ``handle``. The callback is also consulted for packets whose
 signature is wrong or replayed, not only for unsigned ones. ``handle`` checks
 ``msg.get_signed()`` again for the signed-only types, so nothing unsigned is acted
-on even if the link was not set up for signing.
+on even if the link was not set up for signing. ``Link`` parses with
+``autopilot.wire.signing.VerifyingMAVLink``, which verifies a signature before it
+records the packet's timestamp (pymavlink records it first).
+
+Control: requests that change the flight (``CONTROL_TYPES``, and every command but
+the read-only ``READ_ONLY_COMMANDS``) are taken only from the system ids in
+``gcs_sysids`` (default 255); others are refused as MAVLink says and counted in
+``gcs_denied_sysid``. A system id is no authentication: anyone can claim one, so a
+link reachable from beyond this host needs signing (``unsigned_control_warning``).
 """
 
 from __future__ import annotations
 
+import ipaddress
 import math
 import struct
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from functools import cache
 from importlib import metadata
 
@@ -78,6 +87,21 @@ SIGNED_ONLY_IDS = frozenset({
     M.MAVLINK_MSG_ID_SET_MODE,
 })
 """With ``require_signed``, these are acted on only when validly signed."""
+
+DEFAULT_GCS_SYSIDS = frozenset({255})
+"""Ground-station system ids allowed to control by default: MAVProxy's and QGroundControl's."""
+
+CONTROL_TYPES = frozenset({"PARAM_SET", "COMMAND_LONG", "COMMAND_INT", "SET_MODE", "SET_ATTITUDE_TARGET",
+                           "MISSION_COUNT", "MISSION_CLEAR_ALL"})
+"""Messages that can change the flight: taken only from ``gcs_sysids`` (commands: see ``READ_ONLY_COMMANDS``)."""
+
+READ_ONLY_COMMANDS = frozenset({M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+                                M.MAV_CMD_GET_MESSAGE_INTERVAL})
+"""Commands answered for any system id: they only read. Every other command needs control
+(SET_MESSAGE_INTERVAL too: it could silence the controlling station's telemetry)."""
+
+LOOPBACK_NAMES = frozenset({"localhost", "localhost.localdomain", "ip6-localhost"})
+NETWORK_SCHEMES = frozenset({"udp", "udpin", "udpout", "udpbcast", "tcp", "tcpin"})
 
 CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
                 | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET)
@@ -191,6 +215,54 @@ def split_statustext(text: str) -> list[bytes]:
     return chunks
 
 
+def link_host(url: str) -> str | None:
+    """The host part of a network connection string (``udpin:0.0.0.0:14550`` -> ``0.0.0.0``); None for a
+    serial device or a file. A bracketed IPv6 address loses its brackets."""
+    scheme, sep, rest = url.partition(":")
+    if not sep or scheme.lower() not in NETWORK_SCHEMES:
+        return None
+    host = rest.rsplit(":", 1)[0] if ":" in rest else rest
+    return host.strip().strip("[]")
+
+
+def is_loopback_host(host: str) -> bool:
+    """127.0.0.0/8, ::1 or a loopback name; an empty host (every interface) or any other name is not."""
+    if host.lower() in LOOPBACK_NAMES:
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def unsigned_control_warning(url: str, signed: bool) -> str | None:
+    """The warning due for a ground-station link ``url``: None when signed or on loopback only.
+
+    Unsigned control is accepted from any peer that claims an allowed system id, so it is
+    safe only where no one else can send: this host. A serial device is warned about too,
+    since a ground-station serial link is usually a telemetry radio.
+    """
+    if signed:
+        return None
+    host = link_host(url)
+    if host is None:
+        return f"unsigned control on serial link {url}: anyone on the radio can command; use --gcs-key"
+    if is_loopback_host(host):
+        return None
+    return f"unsigned control on {url}: anyone who can reach it can command; use --gcs-key"
+
+
+def _sysids(ids: Iterable[int] | None) -> frozenset[int]:
+    """The control allowlist: system ids 1..255, at least one."""
+    if ids is None:
+        return DEFAULT_GCS_SYSIDS
+    out = frozenset(int(i) for i in ids)
+    bad = sorted(i for i in out if not 1 <= i <= 255)
+    if not out or bad:
+        raise ValueError(f"ground-station system ids must be 1..255 (at least one), got {sorted(out) or 'none'}")
+    return out
+
+
 def _f(x) -> float:
     """A telemetry value as a float (NaN when it is not a scalar)."""
     try:
@@ -211,11 +283,17 @@ class GroundStation:
     """One ground-station link: protocol answers, telemetry and the requests it carries."""
 
     def __init__(self, link: Link, params: ParamTable, vehicle: VehicleState,
-                 rates_hz: Mapping[str, float] | None = None, require_signed: bool = False) -> None:
+                 rates_hz: Mapping[str, float] | None = None, require_signed: bool = False,
+                 gcs_sysids: Iterable[int] | None = None, connect_warning: str | None = None) -> None:
+        """``gcs_sysids``: the system ids whose requests may change the flight (default 255).
+        ``connect_warning``: a STATUSTEXT WARNING sent once to each new peer system id."""
         self.link = link
         self.params = params
         self.vehicle = vehicle
         self.require_signed = require_signed
+        self.gcs_sysids = _sysids(gcs_sysids)
+        self.connect_warning = connect_warning
+        self._warned: set[int] = set()
         self.last_heard_s: float | None = None
         """``now_s`` of the last message from a peer (for a link-loss monitor)."""
         self._next_due: dict[str, float] = {}
@@ -239,6 +317,16 @@ class GroundStation:
             "MISSION_CLEAR_ALL": self._on_mission_clear_all,
             "FILE_TRANSFER_PROTOCOL": self._on_ftp,
         }
+        self._refusals: dict[str, Callable[[object], None]] = {
+            "PARAM_SET": self._refuse_param_set,
+            "COMMAND_LONG": self._refuse_command,
+            "COMMAND_INT": self._refuse_command,
+            "SET_MODE": self._refuse_set_mode,
+            "SET_ATTITUDE_TARGET": lambda msg: None,  # the protocol has no answer
+            "MISSION_COUNT": self._refuse_mission,
+            "MISSION_CLEAR_ALL": self._refuse_mission,
+        }
+        assert set(self._refusals) == CONTROL_TYPES
         self._builders: dict[str, Callable[[float], list]] = {
             "ATTITUDE": self._attitude,
             "VFR_HUD": self._vfr_hud,
@@ -294,17 +382,54 @@ class GroundStation:
             return None
         self.last_heard_s = now_s
         self.vehicle.count(f"gcs_rx_{kind}")
+        self._warn_new_peer(msg.get_srcSystem())
         if not self._addressed_to_us(msg):
             self.vehicle.count("gcs_not_for_us")
             return None
         if self.require_signed and msg.get_msgId() in SIGNED_ONLY_IDS and not msg.get_signed():
             self.vehicle.count("unsigned_rejected")
             return None
+        if not self.may_control(msg):
+            self.vehicle.count("gcs_denied_sysid")
+            self._refusals[kind](msg)
+            return None
         handler = self._handlers.get(kind)
         if handler is None:
             self.vehicle.count(f"gcs_ignored_{kind}")
             return None
         return handler(msg)
+
+    def may_control(self, msg) -> bool:
+        """False for a request that would change the flight from a system id not in ``gcs_sysids``."""
+        kind = msg.get_type()
+        if kind not in CONTROL_TYPES or msg.get_srcSystem() in self.gcs_sysids:
+            return True
+        return kind in ("COMMAND_LONG", "COMMAND_INT") and msg.command in READ_ONLY_COMMANDS
+
+    def _warn_new_peer(self, system: int) -> None:
+        if self.connect_warning and system not in self._warned:
+            self._warned.add(system)
+            self.statustext(M.MAV_SEVERITY_WARNING, self.connect_warning)
+
+    # --- refusals: a request from a system id that may not control --------------------------
+    def _refuse_param_set(self, msg) -> None:
+        """The parameter protocol's answer to a rejected PARAM_SET: PARAM_VALUE with the unchanged value."""
+        name = decode_param_id(msg.param_id)
+        if name in self.params:
+            self._send(self._param_value(name))
+
+    def _refuse_command(self, msg) -> None:
+        self._send(M.MAVLink_command_ack_message(msg.command, M.MAV_RESULT_DENIED, 0, 0,
+                                                 msg.get_srcSystem(), msg.get_srcComponent()))
+
+    def _refuse_set_mode(self, msg) -> None:
+        # Answered as an invalid SET_MODE is: a COMMAND_ACK for command 11, DENIED.
+        self._send(M.MAVLink_command_ack_message(M.MAVLINK_MSG_ID_SET_MODE, M.MAV_RESULT_DENIED, 0, 0,
+                                                 msg.get_srcSystem(), msg.get_srcComponent()))
+
+    def _refuse_mission(self, msg) -> None:
+        self._send(M.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                 M.MAV_MISSION_DENIED, msg.mission_type))
 
     @staticmethod
     def _addressed_to_us(msg) -> bool:

@@ -177,7 +177,7 @@ class FlightComputer:
 
 
 def cmd_autopilot(args: argparse.Namespace) -> int:
-    from autopilot.gcs_link import GroundStation
+    from autopilot.gcs_link import GroundStation, unsigned_control_warning
 
     params = ParamTable(parse_overrides(args.param))
     scenario = Scenario(profile=args.profile)
@@ -192,7 +192,11 @@ def cmd_autopilot(args: argparse.Namespace) -> int:
     stations = []
     for i, url in enumerate(args.gcs or []):
         link = Link(url, AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, tlog(f"autopilot-gcs{i}"), f"gcs{i}")
-        station = GroundStation(link, params, vehicle, require_signed=key is not None)
+        warning = unsigned_control_warning(url, key is not None)
+        if warning:
+            print(f"autopilot: WARNING: {warning}", file=sys.stderr, flush=True)
+        station = GroundStation(link, params, vehicle, require_signed=key is not None,
+                                gcs_sysids=args.gcs_sysid, connect_warning=warning)
         if key is not None:
             link.setup_signing(key, allow_unsigned=station.allow_unsigned)
         stations.append(station)
@@ -225,6 +229,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="sim link: pymavlink connection string or DEV,BAUD for a serial device")
     p.add_argument("--gcs", action="append", metavar="URL", help="ground-station link (repeatable)")
     p.add_argument("--gcs-key", metavar="FILE", help="MAVLink 2 signing key: 32 bytes, or a passphrase")
+    p.add_argument("--gcs-sysid", action="append", type=int, metavar="ID",
+                   help="ground-station system id allowed to change the flight (repeatable; default 255)")
     p.add_argument("--controller", choices=CONTROLLERS, default="hybrid")
     p.add_argument("--no-rate-sensors", action="store_true")
     p.add_argument("--profile", choices=PROFILES, default="paper")
