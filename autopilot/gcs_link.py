@@ -85,8 +85,10 @@ SIGNED_ONLY_IDS = frozenset({
     M.MAVLINK_MSG_ID_COMMAND_INT,
     M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET,
     M.MAVLINK_MSG_ID_SET_MODE,
+    M.MAVLINK_MSG_ID_MISSION_COUNT,
+    M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL,
 })
-"""With ``require_signed``, these are acted on only when validly signed."""
+"""With ``require_signed``, these are acted on only when validly signed: the ids of ``CONTROL_TYPES``."""
 
 DEFAULT_GCS_SYSIDS = frozenset({255})
 """Ground-station system ids allowed to control by default: MAVProxy's and QGroundControl's."""
@@ -326,7 +328,7 @@ class GroundStation:
             "MISSION_COUNT": self._refuse_mission,
             "MISSION_CLEAR_ALL": self._refuse_mission,
         }
-        assert set(self._refusals) == CONTROL_TYPES
+        assert set(self._refusals) == CONTROL_TYPES == {M.mavlink_map[i].msgname for i in SIGNED_ONLY_IDS}
         self._builders: dict[str, Callable[[float], list]] = {
             "ATTITUDE": self._attitude,
             "VFR_HUD": self._vfr_hud,

@@ -338,3 +338,16 @@ def test_warning_reaches_each_new_ground_station_once(rig):
     assert "".join(t.text for t in texts[:2]) == rig.gs.connect_warning
     rig.sentinel()
     assert len(rig.of("STATUSTEXT")) == 4
+
+
+def test_signing_covers_every_flight_changing_type():
+    link = Link("udpin:127.0.0.1:0", 1, 1)
+    try:
+        vehicle = VehicleState()
+        gs = GroundStation(link, ParamTable(), vehicle, require_signed=True)
+        for msg_id in (M.MAVLINK_MSG_ID_MISSION_COUNT, M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL):
+            assert not gs.allow_unsigned(None, msg_id)
+        assert gs.allow_unsigned(None, M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST)
+        assert {M.mavlink_map[i].msgname for i in gcs_link.SIGNED_ONLY_IDS} == gcs_link.CONTROL_TYPES
+    finally:
+        link.close()
