@@ -57,6 +57,7 @@ from autopilot.pitch_controller import PitchStatus
 from autopilot.vehicle import SetAttitudeTarget, SetMode, VehicleState
 from autopilot.wire.frames import command_to_pwm_us
 from autopilot.wire.link import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, MAVLINK, Link
+from autopilot.wire.statustext import StatusTexts
 
 M = MAVLINK
 
@@ -109,7 +110,6 @@ CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_P
                 | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET)
 """AUTOPILOT_VERSION capabilities; no FTP and no mission bits: those protocols are answered empty."""
 
-STATUSTEXT_CHUNK = 50
 NAME_MAX = 10  # NAMED_VALUE_FLOAT name length
 
 # SYS_STATUS sensor bits. Gyro and pressures are the sim's (or real) sensors, attitude
@@ -202,21 +202,6 @@ def ftp_nak_payload(request_payload: Sequence[int], error: int) -> bytes:
     return (header + bytes([error])).ljust(FTP_PAYLOAD_LEN, b"\0")
 
 
-def split_statustext(text: str) -> list[bytes]:
-    """<= 50-byte ASCII chunks; a text of exactly k*50 bytes gets an empty terminating chunk.
-
-    A receiver knows a chunked text ended when a chunk contains a NUL, i.e. is shorter
-    than 50 bytes (MAVLink STATUSTEXT.chunk_seq).
-    """
-    data = text.encode("ascii", errors="replace")
-    if len(data) <= STATUSTEXT_CHUNK:
-        return [data]
-    chunks = [data[i:i + STATUSTEXT_CHUNK] for i in range(0, len(data), STATUSTEXT_CHUNK)]
-    if len(chunks[-1]) == STATUSTEXT_CHUNK:
-        chunks.append(b"")
-    return chunks
-
-
 def link_host(url: str) -> str | None:
     """The host part of a network connection string (``udpin:0.0.0.0:14550`` -> ``0.0.0.0``); None for a
     serial device or a file. A bracketed IPv6 address loses its brackets."""
@@ -303,7 +288,7 @@ class GroundStation:
         for name, rate in (rates_hz or {}).items():
             self.set_rate(name, rate)
         self._t0_s: float | None = None
-        self._text_id = 0
+        self._texts = StatusTexts()
         self._badsig_seen = 0
         self._handlers: dict[str, Callable[[object], Request | None]] = {
             "HEARTBEAT": lambda msg: None,
@@ -626,14 +611,8 @@ class GroundStation:
     # --- output --------------------------------------------------------------------------
     def statustext(self, severity: int, text: str) -> None:
         """STATUSTEXT in <= 50-char chunks; a multi-chunk text shares one nonzero id, chunk_seq 0, 1, ..."""
-        severity = max(M.MAV_SEVERITY_EMERGENCY, min(M.MAV_SEVERITY_DEBUG, int(severity)))
-        chunks = split_statustext(text)
-        text_id = 0
-        if len(chunks) > 1:
-            self._text_id = self._text_id % 0xFFFF + 1
-            text_id = self._text_id
-        for seq, chunk in enumerate(chunks):
-            self._send(M.MAVLink_statustext_message(severity, chunk, text_id, seq))
+        for msg in self._texts.messages(severity, text):
+            self._send(msg)
 
     def publish(self, now_s: float) -> None:
         """HEARTBEAT and SYS_STATUS at 1 Hz, telemetry at ``rates_hz``; call it often (e.g. each poll)."""
