@@ -396,7 +396,8 @@ def test_a_realtime_bridge_puts_the_servo_at_neutral_when_commands_stop(tmp_path
     port = free_udp_port()
     link = Link(f"udpin:127.0.0.1:{port}", SIM_SYSTEM_ID, SIM_COMPONENT_ID)
     try:
-        bridge = Bridge(link, World(get_point("a"), 1, "none", 0), Scenario(duration_s=1.0, engage_s=0.0), realtime=True)
+        bridge = Bridge(link, World(get_point("a"), 1, "none", 0), Scenario(duration_s=1.0, engage_s=0.0),
+                        realtime=True)
         bridge.actuators.sent_ms = 0
         ap = MAVLINK.MAVLink(None, srcSystem=AUTOPILOT_SYSTEM_ID, srcComponent=AUTOPILOT_COMPONENT_ID)
         bridge.actuators.feed(_actuator(0, 0.1, ap))
