@@ -301,10 +301,23 @@ def test_empty_and_truncated_tlogs_give_a_message_not_a_traceback(tmp_path, caps
     assert "truncated" in out and "end of tlog" in out
 
 
+def _wait_until_bound(port: int, timeout_s: float = 60.0) -> None:
+    """Until a UDP socket is bound to ``port`` (``/proc/net/udp``): the monitor is up, its imports done."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with open("/proc/net/udp") as f:
+            if any(line.split()[1].endswith(f":{port:04X}") for line in f.readlines()[1:]):
+                return
+        time.sleep(0.05)
+    raise AssertionError(f"nothing bound UDP port {port}")
+
+
 def test_ctrl_c_exits_cleanly():
-    proc = subprocess.Popen([*EXE, "monitor", f"udpin:127.0.0.1:{free_udp_port()}"],
+    port = free_udp_port()
+    proc = subprocess.Popen([*EXE, "monitor", f"udpin:127.0.0.1:{port}"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(1.5)
+    _wait_until_bound(port)  # Ctrl-C once it runs (a fixed sleep raced the imports on a loaded machine)
+    time.sleep(0.3)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=10)
     assert proc.returncode == 0, err

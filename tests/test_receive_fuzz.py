@@ -16,7 +16,7 @@ from autopilot.params import ParamTable
 from autopilot.pitch_loop import PitchLoop
 from autopilot.process import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, FlightComputer
 from autopilot.wire.link import MAVLINK, Link
-from autopilot.wire.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID, SensorFrameDecoder
+from autopilot.wire.sim_link import CONTROL_DU, CONTROL_U, SIM_COMPONENT_ID, SIM_SYSTEM_ID, SensorFrameDecoder
 from sim_bridge.envelope import get_point
 from sim_bridge.world import SimWorld
 
@@ -94,9 +94,9 @@ def rig():
 
 def _assert_commands_safe(commands) -> None:
     for m in commands:
-        u = m.controls[1]
+        u = m.controls[CONTROL_U]
         assert math.isfinite(u) and abs(u) <= 1.0, m
-        assert math.isfinite(m.controls[2])
+        assert math.isfinite(m.controls[CONTROL_DU])
 
 
 FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])

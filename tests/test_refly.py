@@ -22,7 +22,7 @@ from test_tlog_reader import (
 from autopilot.pitch_loop import CONTROLLERS, PitchLoop
 from autopilot.wire.frames import SERVO_LIMIT_RAD, SensorFrame, command_to_pwm_us
 from autopilot.wire.link import MAVLINK
-from autopilot.wire.sim_link import SensorFrameDecoder
+from autopilot.wire.sim_link import CONTROL_U, SensorFrameDecoder
 from tools import cli
 from tools.replay import ReflyOptions, refly
 from tools.tlog import iter_records
@@ -79,7 +79,7 @@ def _servo_every_frame(src, dst) -> None:
             continue
         out += record
         if msg.get_type() == "HIL_ACTUATOR_CONTROLS":
-            pwm = command_to_pwm_us(msg.controls[1] * SERVO_LIMIT_RAD)
+            pwm = command_to_pwm_us(msg.controls[CONTROL_U] * SERVO_LIMIT_RAD)
             servo = MAVLINK.MAVLink_servo_output_raw_message(msg.time_usec & 0xFFFFFFFF, 0, 1500, pwm,
                                                              1500, 1500, 1500, 1500, 1500, 1500)
             out += record[:8] + servo.pack(mav)

@@ -49,6 +49,7 @@ from autopilot.modes import Mode
 from autopilot.scheduler import ENVELOPE_MACH, ENVELOPE_P_PSF
 from autopilot.wire.frames import SERVO_LIMIT_RAD, pwm_us_to_command
 from autopilot.wire.link import GCS_COMPONENT_ID, GCS_SYSTEM_ID, MAVLINK, Link
+from autopilot.wire.sim_link import CONTROL_U
 
 M = MAVLINK
 DEFAULT_LINK = "udpin:0.0.0.0:14550"
@@ -330,7 +331,7 @@ class MonitorState:
         # The sim link's actuator frame (a tlog of the sim link): controls[1] * SERVO_LIMIT_RAD.
         controls = getattr(msg, "controls", None)
         try:
-            u = _finite(controls[1])
+            u = _finite(controls[CONTROL_U])
         except (TypeError, IndexError, KeyError):
             u = None
         if self.servo_pwm is None or self.servo_pwm.value is None:

@@ -45,7 +45,16 @@ from autopilot.params import ParamTable, parse_overrides
 from autopilot.pitch_loop import CONTROLLERS, PitchLoop
 from autopilot.wire.frames import SERVO_LIMIT_RAD, SensorFrame, to_float32
 from autopilot.wire.link import MAVLINK
-from autopilot.wire.sim_link import FIELD_RANGES, SIM_SYSTEM_ID, Rejected, SensorFrameDecoder
+from autopilot.wire.sim_link import (
+    CONTROL_DTHETA_C,
+    CONTROL_DU,
+    CONTROL_THETA_C,
+    CONTROL_U,
+    FIELD_RANGES,
+    SIM_SYSTEM_ID,
+    Rejected,
+    SensorFrameDecoder,
+)
 from tools.tlog import BootClock, TlogReader, TlogSummary, choose_system, require_records, scan
 
 SENSOR_TYPES = ("ATTITUDE", "SCALED_PRESSURE", "VFR_HUD")
@@ -316,20 +325,21 @@ def _refly_pitchloop(path: Path, opts: ReflyOptions, result: ReflyResult, vehicl
                 unanswered += 1
             frame = popleft()
         c = msg.controls
+        recorded = (c[CONTROL_U], c[CONTROL_DU], c[CONTROL_THETA_C], c[CONTROL_DTHETA_C])
         engaged = (msg.mode & ARMED) != 0
-        command = step(frame, engaged, (c[3], c[4]) if recorded_target and engaged else None)
+        command = step(frame, engaged, recorded[2:] if recorded_target and engaged else None)
         frames += 1
         engaged_frames += engaged
         s = loop.status
         c_u, c_rate = command.to_controls()
         theta_c, dtheta_c = s.theta_c_rad, s.dtheta_c_rad_s
         compared += 1
-        if _PACK4(c_u, c_rate, theta_c, dtheta_c) != _PACK4(c[1], c[2], c[3], c[4]):
+        if _PACK4(c_u, c_rate, theta_c, dtheta_c) != _PACK4(*recorded):
             mismatches += 1
             if first_mismatch is None:
-                first_mismatch = {"time_boot_ms": frame.time_boot_ms, "recorded": list(c[1:5]),
+                first_mismatch = {"time_boot_ms": frame.time_boot_ms, "recorded": list(recorded),
                                   "reflown": [c_u, c_rate, to_float32(theta_c), to_float32(dtheta_c)]}
-        x, y = c[1] * limit, c_u * limit
+        x, y = recorded[0] * limit, c_u * limit
         d = y - x
         n_stats += 1
         sum_d2 += d * d
@@ -624,7 +634,7 @@ def _refly_foreign(path: Path, opts: ReflyOptions, result: ReflyResult, vehicle:
         elif src != vehicle:
             pass
         elif kind == "HIL_ACTUATOR_CONTROLS":
-            rec.add(t_us, msg.controls[1] * SERVO_LIMIT_RAD)
+            rec.add(t_us, msg.controls[CONTROL_U] * SERVO_LIMIT_RAD)
         elif kind == "SERVO_OUTPUT_RAW":
             pwm = getattr(msg, servo_field)
             rec.add(t_us, None if pwm in PWM_UNUSED else pwm_to_rad(pwm, pwm_lo, pwm_trim, pwm_hi))

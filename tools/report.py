@@ -35,7 +35,7 @@ from autopilot.params import ParamTable, parse_overrides
 from autopilot.scheduler import fitted_gains
 from autopilot.wire.frames import SERVO_LIMIT_RAD
 from autopilot.wire.link import MAVLINK
-from autopilot.wire.sim_link import SIM_SYSTEM_ID
+from autopilot.wire.sim_link import CONTROL_DTHETA_C, CONTROL_THETA_C, CONTROL_U, SIM_SYSTEM_ID
 from tools.metrics import METRIC_NAMES, WINDOW_S, Metrics, compute_metrics
 from tools.replay import PWM_UNUSED, is_pitchloop_log, pwm_to_rad, warn_log
 from tools.tlog import BootClock, TlogReader, TlogSummary, choose_system, require_records, scan
@@ -192,9 +192,9 @@ def build_report(path: str | Path, opts: ReportOptions | None = None) -> FlightR
             s["temp"].add(t_us, msg.temperature)
         elif kind == "HIL_ACTUATOR_CONTROLS":
             c = msg.controls
-            s["hil_u"].add(t_us, c[1] * SERVO_LIMIT_RAD)
-            s["hil_theta_c"].add(t_us, c[3])
-            s["hil_dtheta_c"].add(t_us, c[4])
+            s["hil_u"].add(t_us, c[CONTROL_U] * SERVO_LIMIT_RAD)
+            s["hil_theta_c"].add(t_us, c[CONTROL_THETA_C])
+            s["hil_dtheta_c"].add(t_us, c[CONTROL_DTHETA_C])
             s["hil_armed"].add(t_us, 1.0 if msg.mode & ARMED else 0.0)
         elif kind == "SERVO_OUTPUT_RAW":
             pwm = getattr(msg, servo_field)
