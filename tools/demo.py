@@ -106,8 +106,11 @@ def run_demo(out: Path, point: str = "a", controller: str = "hybrid", seed: int 
     p = get_point(point)
     summary = metrics.summary()
     diverged = summary.pop("diverged_runs")
+    events = [line.removeprefix("autopilot: ").strip() for line in (out / "autopilot.log").read_text().splitlines()
+              if line.startswith("autopilot: mode ")]
     return {"id": p.id, "p_psf": p.p_psf, "mach": p.mach, "altitude_ft": p.altitude_ft, "runs": 1,
             "metrics": summary, "diverged_runs": diverged, "frames": int(log["frame"].size),
+            "autopilot_modes": events,
             "stale_commands": int(np.count_nonzero(log["command_frame"] != log["frame"] * 1000 // 64))}
 
 
@@ -159,6 +162,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     conv = m["convergence_time_s"]["mean"]
     print(f"  convergence time:                {'never' if conv is None else f'{conv:.3f} s'} after engagement")
     print(f"  diverged: {'YES' if rec['diverged_runs'] else 'no'}")
+    for event in rec["autopilot_modes"]:
+        print(f"  autopilot: {event}")
     plot_true_log(read_true_log(out / "true_state.csv"), out / "demo.png",
                   f"pitchloop demo over UDP: point {rec['id']}, {args.controller}")
     (out / "summary.json").write_text(json.dumps(rec, indent=2) + "\n")
