@@ -30,3 +30,13 @@ def test_gcs_tlog_holds_telemetry(demo_recording):
     kinds = _types(demo_recording / "autopilot-gcs0.tlog")
     assert kinds.get("HEARTBEAT", 0) >= 1
     assert kinds.get("NAMED_VALUE_FLOAT", 0) > 0 and kinds.get("ATTITUDE", 0) > 0
+
+
+def test_mode_changes_are_in_the_sim_tlog_and_the_simulators_log(demo_recording):
+    log = mavutil.mavlink_connection(str(demo_recording / "autopilot-sim.tlog"))
+    texts = []
+    while (m := log.recv_match(type="STATUSTEXT")) is not None:
+        texts.append((m.get_srcSystem(), m.severity, m.text))
+    assert texts == [(1, 6, "mode ENGAGED: scenario engagement at t = 2.000 s")]
+    sim_log = (demo_recording / "sim.log").read_text()
+    assert "sim: autopilot [6]: mode ENGAGED: scenario engagement at t = 2.000 s" in sim_log
