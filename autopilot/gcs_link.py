@@ -93,7 +93,7 @@ SENSOR_BITS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_ABSOLUT
 PRESENT_BITS = SENSOR_BITS | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
 
 SYSTEM_STATUS = {Mode.STANDBY: M.MAV_STATE_STANDBY, Mode.ENGAGED: M.MAV_STATE_ACTIVE,
-                 Mode.FAILSAFE: M.MAV_STATE_CRITICAL}
+                 Mode.FAILSAFE: M.MAV_STATE_CRITICAL, Mode.LOST_CONTROL: M.MAV_STATE_CRITICAL}
 
 # MAVLink FTP (https://mavlink.io/en/services/ftp.html): payload header
 # seq u16, session u8, opcode u8, size u8, req_opcode u8, burst_complete u8, padding u8, offset u32.

@@ -379,7 +379,7 @@ class MonitorState:
     # --- derived values ----------------------------------------------------------------------
     @property
     def is_pitchloop(self) -> bool:
-        """A MAV_AUTOPILOT_GENERIC vehicle: its custom_mode is pitchloop's STANDBY/ENGAGED/FAILSAFE."""
+        """A MAV_AUTOPILOT_GENERIC vehicle: its custom_mode is a pitchloop Mode (autopilot/modes.py)."""
         hb = self.heartbeat
         return hb is not None and hb.value.get("autopilot") == M.MAV_AUTOPILOT_GENERIC
 
@@ -519,7 +519,8 @@ def _mode_panel(state: MonitorState, now_s: float) -> Panel:
     t.add_column(style="cyan", no_wrap=True)
     t.add_column()
     mode = state.mode_text()
-    mode_style = {"ENGAGED": "bold green", "STANDBY": "bold", "FAILSAFE": "bold white on red"}.get(mode, "bold")
+    mode_style = {"ENGAGED": "bold green", "STANDBY": "bold", "FAILSAFE": "bold white on red",
+                  "LOST_CONTROL": "bold white on red"}.get(mode, "bold")
     t.add_row("mode", Text(mode, style=mode_style if mode != DASH else "dim"))
     armed = state.armed()
     t.add_row("armed", Text(DASH if armed is None else ("ARMED" if armed else "disarmed"),
