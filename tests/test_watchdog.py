@@ -1,0 +1,181 @@
+"""The loss-of-control watchdog: unit facts of its leaky timer, then the closed loop in simulated time."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from autopilot.command_profiles import make_profile
+from autopilot.core.scenario import PAPER, Scenario
+from autopilot.core.timing import frame_time_ms
+from autopilot.params import PARAM_BY_NAME, ParamTable
+from autopilot.pitch_loop import PitchLoop
+from autopilot.watchdog import DT_MAX_US, LossOfControlWatchdog, WatchdogStatus
+from autopilot.wire.frames import ActuatorCommand
+from sim_bridge.envelope import get_point
+from sim_bridge.world import SimWorld
+
+ERR_MAX = PARAM_BY_NAME["WD_ERR_MAX"].default
+PITCH_MAX = PARAM_BY_NAME["WD_PITCH_MAX"].default
+BAD_ERR = ERR_MAX + 0.1  # theta_c = 0, theta = this: |e| beyond the bound, |theta| within PITCH_MAX
+assert BAD_ERR < PITCH_MAX
+K0 = 128  # engagement frame of the unit tests (t = 2 s)
+
+
+def _t(k: int) -> float:
+    """Sensor time of 64 Hz frame k, as the flight computer gets it (whole milliseconds)."""
+    return frame_time_ms(k) / 1000.0
+
+
+def _feed(wd: LossOfControlWatchdog, pattern: list[bool], k0: int = K0, engaged: bool = True,
+          theta_bad: float = BAD_ERR) -> list[WatchdogStatus]:
+    """One frame per entry from 64 Hz frame k0: theta beyond the bound where True, 0 where False."""
+    return [wd.step(_t(k0 + i), theta_bad if bad else 0.0, 0.0, engaged) for i, bad in enumerate(pattern)]
+
+
+def test_a_sustained_error_trips_exactly_after_wd_time_ms_not_before():
+    # 500 ms is 32 frames of 15.625 ms exactly, so time_boot_ms(k + 32) - time_boot_ms(k) = 500 for any k;
+    # 31 frames span 484 or 485 ms. The first violating frame has held 0 ms.
+    wd = LossOfControlWatchdog()
+    statuses = _feed(wd, [True] * 40)
+    assert [s.tripped for s in statuses] == [False] * 32 + [True] * 8
+    assert statuses[0].held_s == 0.0
+    assert statuses[31].held_s in (0.484, 0.485) and statuses[32].held_s == 0.5
+    assert "pitch error" in statuses[32].reason and "0.50 s" in statuses[32].reason
+    assert statuses[32].error_rad == pytest.approx(BAD_ERR)
+
+
+def test_the_same_from_an_odd_frame_and_for_the_pitch_bound():
+    # |theta| beyond WD_PITCH_MAX with theta_c following it: only the pitch bound is violated.
+    wd = LossOfControlWatchdog()
+    theta = PITCH_MAX + 0.05
+    statuses = [wd.step(_t(K0 + 3 + i), theta, theta - 0.01, True) for i in range(33)]
+    assert [s.tripped for s in statuses].index(True) == 32
+    assert statuses[32].reason.startswith("pitch ") and "error" not in statuses[32].reason
+
+
+@pytest.mark.parametrize("theta, theta_c", [(math.nan, 0.0), (0.0, math.nan), (math.inf, 0.0)])
+def test_non_finite_input_counts_as_a_violation(theta, theta_c):
+    wd = LossOfControlWatchdog()
+    statuses = [wd.step(_t(K0 + i), theta, theta_c, True) for i in range(33)]
+    assert not statuses[31].tripped and statuses[32].tripped
+    assert "non-finite" in statuses[32].reason
+
+
+def test_a_violation_shorter_than_wd_time_ms_does_not_trip():
+    wd = LossOfControlWatchdog()
+    statuses = _feed(wd, [True] * 31 + [False] * 200)
+    assert not any(s.tripped for s in statuses)
+    assert statuses[-1].held_s == 0.0  # 484 ms up, then 200 frames down: back to zero
+
+
+def test_the_leaky_timer_trips_a_pattern_that_violates_three_quarters_of_the_time():
+    # 10 ms frames, 3 violating then 1 clear: each 4-frame cycle adds +3 - 1 = 2 intervals = 20 ms.
+    # At violating frame 4c + 2 the timer holds 20 c + 20 ms: 500 ms first at c = 24, frame 98.
+    wd = LossOfControlWatchdog()
+    statuses = [wd.step(0.01 * i, BAD_ERR if i % 4 != 3 else 0.0, 0.0, True) for i in range(120)]
+    assert [s.tripped for s in statuses].index(True) == 98
+    assert statuses[98].held_s == pytest.approx(0.5)
+
+
+def test_a_pattern_violating_half_the_time_never_trips():
+    # 1 on, 1 off: the timer goes 0, 10 ms, 0, 10 ms, ... forever.
+    wd = LossOfControlWatchdog()
+    statuses = [wd.step(0.01 * i, BAD_ERR if i % 2 == 0 else 0.0, 0.0, True) for i in range(2000)]
+    assert not any(s.tripped for s in statuses)
+    assert max(s.held_s for s in statuses) == pytest.approx(0.01)
+
+
+def test_not_engaged_never_trips_and_engaging_starts_the_timer_at_zero():
+    wd = LossOfControlWatchdog()
+    assert not any(s.tripped or s.held_s for s in _feed(wd, [True] * 400, engaged=False))
+    statuses = _feed(wd, [True] * 33, k0=K0 + 400)
+    assert [s.tripped for s in statuses].index(True) == 32
+
+
+def test_disengaging_clears_the_timer():
+    wd = LossOfControlWatchdog()
+    _feed(wd, [True] * 31)
+    _feed(wd, [True], k0=K0 + 31, engaged=False)
+    statuses = _feed(wd, [True] * 31, k0=K0 + 32)
+    assert not any(s.tripped for s in statuses)
+
+
+def test_a_trip_latches_until_reset():
+    wd = LossOfControlWatchdog()
+    _feed(wd, [True] * 33)
+    after = _feed(wd, [False] * 100, k0=K0 + 33) + _feed(wd, [False] * 10, k0=K0 + 133, engaged=False)
+    assert all(s.tripped and "pitch error" in s.reason for s in after)
+    wd.reset()
+    statuses = _feed(wd, [False] * 5 + [True] * 32, k0=K0 + 143)
+    assert not any(s.tripped for s in statuses) and statuses[0].reason == ""
+
+
+def test_a_frame_gap_counts_at_most_dt_max():
+    # Two violating frames 5 s apart: the gap counts as DT_MAX_US (0.1 s), not as 5 s.
+    wd = LossOfControlWatchdog()
+    wd.step(2.0, BAD_ERR, 0.0, True)
+    s = wd.step(7.0, BAD_ERR, 0.0, True)
+    assert not s.tripped and s.held_s == DT_MAX_US / 1e6
+
+
+def test_parameter_changes_take_effect_at_the_next_step():
+    params = ParamTable()
+    wd = LossOfControlWatchdog(params)
+    theta = 0.2  # within the default 0.26 rad
+    assert not any(s.held_s for s in [wd.step(_t(K0 + i), theta, 0.0, True) for i in range(40)])
+    params.set("WD_ERR_MAX", 0.1)
+    params.set("WD_TIME_MS", 100)  # 100 ms = 6.4 frames: 7 intervals (109 ms) from the first violation
+    statuses = [wd.step(_t(K0 + 40 + i), theta, 0.0, True) for i in range(8)]
+    assert [s.tripped for s in statuses] == [False] * 7 + [True]
+    params.set("WD_ENABLE", 0)
+    wd.reset()
+    assert not any(s.tripped for s in [wd.step(_t(K0 + 48 + i), theta, 0.0, True) for i in range(100)])
+
+
+def _fly(point_id: str, scenario: Scenario, bias_rad_s2: float = 0.0, seed: int = 0) -> list[WatchdogStatus]:
+    """Fly one run in simulated time, stepping the watchdog on the loop's per-frame measured theta and
+    theta_c as the flight computer does (tools/closed_loop.py's frame loop, one vehicle)."""
+    params = ParamTable()
+    world = SimWorld(get_point(point_id), 1, "paper-mc", seed, bias_rad_s2,
+                     x0=np.broadcast_to(scenario.initial_state(), (1, 5)))
+    loop = PitchLoop(params, "hybrid", make_profile(scenario.profile))
+    wd = LossOfControlWatchdog(params)
+    out = []
+    for k in range(scenario.n_frames + 1):
+        frame = world.sensor_frame()
+        engaged = scenario.engaged(frame.time_s)
+        command = loop.step(frame, engaged)
+        out.append(wd.step(frame.time_s, loop.status.theta_rad, loop.status.theta_c_rad, engaged))
+        if k < scenario.n_frames:
+            world.advance(ActuatorCommand.from_controls(*command.to_controls()))
+    return out
+
+
+def test_closed_loop_a_bias_beyond_the_controls_authority_trips_within_a_second():
+    # PTCH_K1_SCALE=10 (the issue's probe) depends on that parameter's range; a pitching-moment bias
+    # depends on no parameter. The law keeps |u| <= PTCH_U_MAX = 0.209 rad (eq. 15); at point a that
+    # is H[4] * 0.209 = 4.86 rad/s^2 of pitch acceleration, so a 10 rad/s^2 bias leaves at least
+    # 5.1 rad/s^2 uncancelled: from trim, 1/2 * 5.1 * t^2 reaches 15 deg (0.26 rad) at t = 0.32 s
+    # (sooner than that only with help from the initial q and the command ramping away; later with
+    # the airframe's damping). Engaged from t = 0, the error then stays beyond the bound, so the
+    # watchdog trips WD_TIME_MS = 0.5 s later: within 1 s of engagement.
+    point = get_point("a")
+    assert point.H[4] * PARAM_BY_NAME["PTCH_U_MAX"].default < 5.0
+    statuses = _fly("a", Scenario(engage_s=0.0, duration_s=2.0), bias_rad_s2=10.0)
+    beyond = [abs(s.error_rad) > ERR_MAX for s in statuses]
+    first, trip = beyond.index(True), [s.tripped for s in statuses].index(True)
+    assert all(beyond[first:trip + 1])  # monotonic loss: the condition holds throughout
+    assert statuses[trip].time_s - statuses[first].time_s == pytest.approx(0.5)
+    assert statuses[trip].time_s < 1.0
+
+
+@pytest.mark.parametrize("point_id", ["a", "b"])
+def test_closed_loop_the_paper_scenario_never_trips_nor_starts_the_timer(point_id):
+    # The paper's scenario errs by tenths of a degree (docs/results.md), far inside 15 deg.
+    statuses = _fly(point_id, PAPER)
+    assert not any(s.tripped for s in statuses)
+    assert max(s.held_s for s in statuses) == 0.0
+    assert max(abs(s.error_rad) for s in statuses) < 0.1 * ERR_MAX
