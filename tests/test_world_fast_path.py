@@ -12,7 +12,11 @@ shape and bytes, so -0.0 against 0.0 counts as a difference):
   (``_reference_run``), for every noise profile, with a bias and a gust;
 - n_runs = 1 against each run of an n_runs = 3 world (and closed loop) given identical
   inputs, which holds where the runs draw no noise (noise "none");
-- golden digests recorded with the numpy implementation before the float path.
+- golden digests recorded with the numpy implementation before the float path. Those are
+  figures from another machine, so the one input that depends on the CPU, the plant's
+  zero-order hold (``scipy.linalg.expm``, whose last bits come from the BLAS kernel), is
+  pinned for them (tests/pinned_zoh.py): downstream of it everything is IEEE arithmetic in
+  a fixed order, so the digests hold bit for bit on any x86-64 CPU.
 """
 
 from __future__ import annotations
@@ -22,7 +26,9 @@ import math
 
 import numpy as np
 import pytest
+from pinned_zoh import load_pinned, make_pinned_zoh
 
+import sim_bridge.plant
 from autopilot.wire.frames import SERVO_LIMIT_RAD, ActuatorCommand
 from sim_bridge.disturbances import OneMinusCosineGust, no_gust
 from sim_bridge.envelope import POINT_A, POINT_B
@@ -31,6 +37,10 @@ from sim_bridge.sensors import Sensors
 from sim_bridge.servo import SERVO_RATE_HZ, STEP_RAD, StepperServo
 from sim_bridge.world import SUBSTEPS, SimWorld, _servo_inputs
 from tools.closed_loop import run_closed_loop
+
+# Every figure here is computed from Plant's Ad and Bd, whose last bits depend on the BLAS
+# kernel: CI runs this module again under a second kernel (.ci/run).
+pytestmark = pytest.mark.float_sensitive
 
 FIELDS = ("time_boot_ms", "pitch_rad", "pitchspeed_rad_s", "press_abs_hpa", "press_diff_hpa",
           "temperature_cdegc", "airspeed_m_s", "alt_m", "climb_m_s")
@@ -384,7 +394,10 @@ def _digest(frames, log) -> str:
 # Recorded with the all-numpy SimWorld before the float path (commit ca6184e): the float
 # path exists for speed and must not move a bit of what the world computes. Change these
 # only together with an intended change of the world's numbers (plant, servo, sensors,
-# atmosphere, wire rounding), regenerating them with _digest as below.
+# atmosphere, wire rounding), regenerating them with _digest as below and the pinned
+# matrices with tests/pinned_zoh.py. The recording machine's expm gave the pinned Ad and Bd
+# (OpenBLAS's Haswell kernel reproduces them; the AVX-512 and SSE3 kernels do not), so
+# the digests are checked with those matrices injected, the same on every CPU.
 GOLDEN = {
     ("a", 1, "paper-mc", 0): "9da32d10614df48682cba9c5a81ae10320a1b9a636dacb71f3fcfcbb3f964682",
     ("b", 1, "bounded", 1): "38ed87664e0b67ef48c25ac9a3d4b4b4b518203624f8de267e10d577019732a2",
@@ -392,10 +405,36 @@ GOLDEN = {
 }
 
 
-@pytest.mark.parametrize("key", list(GOLDEN), ids=lambda k: "-".join(map(str, k)))
-def test_world_matches_the_numbers_recorded_before_the_float_path(key):
+def _golden_run(key):
     point, n, noise, seed = key
     commands = [_command(c, k, n) for k, c in enumerate(_commands(seed=seed))]
-    world, frames = _world_run(POINT_A if point == "a" else POINT_B, n, noise, seed, 0.05, GUST,
-                               np.broadcast_to(X0[0], (n, 5)), commands)
+    return _world_run(POINT_A if point == "a" else POINT_B, n, noise, seed, 0.05, GUST,
+                      np.broadcast_to(X0[0], (n, 5)), commands)
+
+
+@pytest.mark.parametrize("key", list(GOLDEN), ids=lambda k: "-".join(map(str, k)))
+def test_world_matches_the_numbers_recorded_before_the_float_path(key, monkeypatch):
+    monkeypatch.setattr(sim_bridge.plant, "zoh", make_pinned_zoh())
+    world, frames = _golden_run(key)
+    pinned = load_pinned()[key[0]]
+    assert _same(world.plant.Ad, pinned["Ad"]) and _same(world.plant.Bd, pinned["Bd"])  # the pin took
     assert _digest(frames, world.log.arrays()) == GOLDEN[key]
+
+
+# Spread of Ad and Bd between OpenBLAS kernels, measured on an AVX-512 Xeon with
+# OPENBLAS_CORETYPE unset (SkylakeX), Prescott, Nehalem, Sandybridge and Haswell: four
+# different results, at most 0.74 eps * max|entry| apart (the largest, point b's Bd). A
+# stale or mistyped fixture would be off by far more than rounding; 100 eps * max|entry|
+# is two orders above the measured spread, so no kernel trips it.
+ZOH_KERNEL_TOL_EPS = 100.0
+
+
+@pytest.mark.parametrize("point", [POINT_A, POINT_B], ids=["a", "b"])
+def test_pinned_matrices_are_this_machines_zoh_up_to_kernel_rounding(point):
+    pinned = load_pinned()[point.id]
+    plant = Plant(point, 1.0 / SERVO_RATE_HZ)
+    assert _same(plant.Ac, pinned["A"]) and _same(plant.Bc, pinned["B"]) and plant.dt_s == pinned["dt_s"]
+    eps = np.finfo(np.float64).eps
+    for name in ("Ad", "Bd"):
+        here, pin = getattr(plant, name), pinned[name]
+        assert np.max(np.abs(here - pin)) <= ZOH_KERNEL_TOL_EPS * eps * np.max(np.abs(pin)), name
