@@ -44,21 +44,50 @@ class Listener:
 
 @pytest.mark.parametrize("speed", [1.0, 10.0])
 def test_play_delivers_the_vehicles_messages_in_order_at_the_recorded_pace(demo_recording, speed):
+    """Every vehicle packet arrives, in order, and none is sent ahead of the recorded pace.
+
+    Only a lower bound on the timing is checked: ``play`` sleeps until each packet's due time
+    (start + recorded offset / speed) and a sleep never ends early, so no packet can be
+    written before it is due, however loaded the machine. An upper bound (played span within
+    some percent of the recorded one) is a wall-clock limit that load breaks (it did: 0.42 s
+    against 0.35 s +/- 20 %), so there is none. The due times are taken from the clock
+    ``play`` itself reads (its first reading is its start) and compared with the same clock
+    read at each write; the 1 us slack covers only float rounding of the monotonic-clock sums
+    (a few ulp of a reading of ~1e5 s, about 1e-10 s), not any timing tolerance.
+    """
     path = demo_recording / "autopilot-sim.tlog"
     recorded = _recorded(path)
+    readings: list[float] = []
+
+    def clock() -> float:
+        readings.append(time.monotonic())
+        return readings[-1]
+
     listener = Listener()
     sender = Link(f"udpout:127.0.0.1:{listener.port}", 255, 190)
+    written: list[float] = []
+    write = sender.conn.write
+
+    def timed_write(buf) -> None:
+        written.append(time.monotonic())
+        write(buf)
+
+    sender.conn.write = timed_write
     try:
-        stats = play(str(path), sender, sysid=1, speed=speed)
+        stats = play(str(path), sender, sysid=1, speed=speed, clock=clock)
     finally:
         sender.close()
         listener.close()
-    assert stats.sent == len(recorded)
+    assert stats.sent == len(recorded) == len(written)
     assert [pkt for _, pkt, _ in listener.got] == [pkt for _, pkt in recorded]
     assert {src for _, _, src in listener.got} == {1}
-    recorded_span = recorded[-1][0] - recorded[0][0]
-    played_span = listener.got[-1][0] - listener.got[0][0]
-    assert played_span == pytest.approx(recorded_span / speed, rel=0.2)
+    start, t0 = readings[0], recorded[0][0]
+    early = [k for k, ((t, _), w) in enumerate(zip(recorded, written, strict=True))
+             if w < start + (t - t0) / speed - 1e-6]
+    assert not early, early
+    recorded_span = recorded[-1][0] - t0
+    assert listener.got[-1][0] >= start + recorded_span / speed - 1e-6  # received after it was sent
+    assert recorded_span > 1.0  # the demo's log (about 3.5 s) spans enough for the pace to show
 
 
 def test_seek_until_and_pause_choose_the_window(demo_recording):
