@@ -59,8 +59,10 @@ def test_bad_parameter_override_exits_2_naming_it(capsys):
 
 
 def test_zero_runs_exits_2(capsys):
-    assert cli.main(["simulate", "--runs", "0"]) == 2
-    assert "--runs must be >= 1" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["simulate", "--runs", "0"])
+    assert exc.value.code == 2
+    assert "argument --runs: must be a whole number >= 1, got '0'" in capsys.readouterr().err
 
 
 def test_unknown_subcommand_is_an_argparse_error(capsys):

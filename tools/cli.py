@@ -6,12 +6,13 @@ import argparse
 import sys
 
 from autopilot import process as autopilot_process
+from autopilot.core.cli_args import OneLineArgumentParser
 from sim_bridge import process as sim_process
 from tools import demo, monitor, params_doc, replay, report, simulate
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineArgumentParser(
         prog="pitchloop",
         description="MAVLink pitch autopilot with the hybrid 2-sliding controller of Levant et al. (2000)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -31,7 +32,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except (ValueError, KeyError, OSError) as exc:
-        print(f"pitchloop {args.command}: error: {exc}", file=sys.stderr)
+        name = " ".join(filter(None, (args.command, getattr(args, "replay_command", None))))
+        print(f"pitchloop {name}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"pitchloop {args.command}: interrupted", file=sys.stderr)

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from autopilot.core import cli_args
 from autopilot.core.scenario import Scenario
 from autopilot.pitch_loop import CONTROLLERS
 from sim_bridge.envelope import get_point
@@ -70,6 +71,10 @@ def run_demo(out: Path, point: str = "a", controller: str = "hybrid", seed: int 
              gcs: list[str] | None = None, serial: tuple[str, str] | None = None,
              timeout_s: float = 600.0) -> dict:
     """Fly the paper scenario over loopback UDP (or a serial pair); return the summary record."""
+    if drop and not realtime:
+        raise ValueError(f"--drop {drop:g} needs --realtime: the lockstep loses no frames")
+    if speed is not None and realtime:
+        raise ValueError(f"--speed {speed:g} paces the lockstep and would be ignored with --realtime (1x real time)")
     out.mkdir(parents=True, exist_ok=True)
     port = free_udp_port()
     sim_url, ap_url = (f"udpin:127.0.0.1:{port}", f"udpout:127.0.0.1:{port}") if serial is None else serial
@@ -171,12 +176,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="fly the paper scenario with the bridge and the autopilot as two processes")
     p.add_argument("--point", default="a")
     p.add_argument("--controller", choices=CONTROLLERS, default="hybrid")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=cli_args.non_negative_int, default=0)
     p.add_argument("--noise", choices=NOISE_PROFILES, default="paper-mc")
-    p.add_argument("--bias", type=float, default=0.0)
-    p.add_argument("--speed", type=float, help="pace the lockstep at N x real time (default unpaced)")
+    p.add_argument("--bias", type=cli_args.finite_float, default=0.0, metavar="RAD_S2")
+    p.add_argument("--speed", type=cli_args.positive_float, help="pace the lockstep at N x real time (default unpaced)")
     p.add_argument("--realtime", action="store_true", help="free-running real time instead of lockstep")
-    p.add_argument("--drop", type=float, default=0.0, help="real time: fraction of frames dropped each way")
+    p.add_argument("--drop", type=cli_args.fraction, default=0.0, help="real time: fraction of frames dropped each way")
     p.add_argument("--gcs", action="append", metavar="URL",
                    help="also serve a ground station, e.g. udpout:127.0.0.1:14550")
     p.add_argument("--out", default="out/demo", help="folder for tlogs, true-state log, plot, summary")

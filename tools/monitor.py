@@ -45,6 +45,7 @@ from rich.panel import Panel
 from rich.table import Table
 from rich.text import Text
 
+from autopilot.core import cli_args
 from autopilot.modes import Mode
 from autopilot.scheduler import ENVELOPE_MACH, ENVELOPE_P_PSF
 from autopilot.wire.frames import SERVO_LIMIT_RAD, pwm_us_to_command
@@ -910,10 +911,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("link", nargs="?", default=DEFAULT_LINK,
                    help=f"pymavlink connection string, DEV,BAUD for a serial device, or a .tlog file "
                         f"(default {DEFAULT_LINK})")
-    p.add_argument("--sysid", type=int, help="vehicle system id (default: the first vehicle HEARTBEAT)")
-    p.add_argument("--refresh", type=float, default=4.0, metavar="HZ", help="screen refresh rate (default 4)")
-    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
-    p.add_argument("--speed", type=float, default=1.0, metavar="X",
+    p.add_argument("--sysid", type=cli_args.sysid, help="vehicle system id (default: the first vehicle HEARTBEAT)")
+    p.add_argument("--refresh", type=cli_args.positive_float, default=4.0, metavar="HZ",
+                   help="screen refresh rate (default 4)")
+    p.add_argument("--duration", type=cli_args.positive_float, metavar="S",
+                   help="stop after S seconds (default: until Ctrl-C)")
+    p.add_argument("--speed", type=cli_args.positive_float, default=1.0, metavar="X",
                    help="tlog only: play X times faster than recorded (default 1)")
     p.set_defaults(func=cmd_monitor)
 

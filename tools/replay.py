@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from autopilot.command_profiles import PROFILES, make_profile
-from autopilot.core import atmosphere, units
+from autopilot.core import atmosphere, cli_args, units
 from autopilot.core.air_data import impact_pressure_pa
 from autopilot.core.timing import FRAME_RATE_HZ
 from autopilot.gcs_link import pitch_from_quaternion
@@ -840,17 +840,23 @@ def _add_refly(sub: argparse._SubParsersAction) -> None:
                    help="pitch command theta_c: the profile, or the recorded target (auto: the recorded one for "
                         "foreign logs that have one, the profile for pitchloop logs)")
     p.add_argument("--no-rate-sensors", action="store_true", help="q from the differentiator, as the autopilot can")
-    p.add_argument("--start", type=float, metavar="S", help="window start, s of flight time from the log start")
-    p.add_argument("--end", type=float, metavar="S", help="window end, s of flight time from the log start")
-    p.add_argument("--sysid", type=int, help="the vehicle (default: 1 if present, else the only/busiest vehicle)")
-    p.add_argument("--sim-sysid", type=int, default=SIM_SYSTEM_ID, help="the simulator's system id in pitchloop logs")
+    p.add_argument("--start", type=cli_args.non_negative_float, metavar="S",
+                   help="window start, s of flight time from the log start")
+    p.add_argument("--end", type=cli_args.non_negative_float, metavar="S",
+                   help="window end, s of flight time from the log start")
+    p.add_argument("--sysid", type=cli_args.sysid,
+                   help="the vehicle (default: 1 if present, else the only/busiest vehicle)")
+    p.add_argument("--sim-sysid", type=cli_args.sysid, default=SIM_SYSTEM_ID,
+                   help="the simulator's system id in pitchloop logs")
     p.add_argument("--foreign", action="store_true", help="treat the log as a foreign one even if it is pitchloop's")
-    p.add_argument("--channel", type=int, metavar="N",
+    p.add_argument("--channel", type=cli_args.int_in(1, 16), metavar="N",
                    help="foreign: recorded command from SERVO_OUTPUT_RAW servoN_raw")
-    p.add_argument("--pwm-min", type=float, default=1000.0, metavar="US", help="PWM at -25 deg (default 1000)")
-    p.add_argument("--pwm-max", type=float, default=2000.0, metavar="US", help="PWM at +25 deg (default 2000)")
-    p.add_argument("--pwm-trim", type=float, metavar="US", help="PWM at 0 (default: midway)")
-    p.add_argument("--engage-at", type=float, metavar="S",
+    p.add_argument("--pwm-min", type=cli_args.finite_float, default=1000.0, metavar="US",
+                   help="PWM at -25 deg (default 1000)")
+    p.add_argument("--pwm-max", type=cli_args.finite_float, default=2000.0, metavar="US",
+                   help="PWM at +25 deg (default 2000)")
+    p.add_argument("--pwm-trim", type=cli_args.finite_float, metavar="US", help="PWM at 0 (default: midway)")
+    p.add_argument("--engage-at", type=cli_args.non_negative_float, metavar="S",
                    help="foreign: engage at this flight time (default: while armed per HEARTBEAT, else from the start)")
     p.add_argument("--air-data", choices=("auto", "pressure", "vfr"), default="auto",
                    help="foreign: SCALED_PRESSURE, or VFR_HUD airspeed and alt with the ISA "

@@ -11,10 +11,12 @@ ground station or ``pitchloop monitor`` on the other end sees the flight as it w
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from dataclasses import dataclass
 
+from autopilot.core import cli_args
 from autopilot.wire.link import GCS_COMPONENT_ID, GCS_SYSTEM_ID, Link
 from tools.tlog import choose_system, iter_records, scan
 
@@ -27,12 +29,22 @@ class PlayStats:
     wall_s: float = 0.0
 
 
+def check_options(speed: float, seek_s: float, until_s: float | None, pause_at_s: float | None,
+                  pause_for_s: float) -> None:
+    """Refuse options that are out of range or could not act (ValueError naming the option)."""
+    if not (math.isfinite(speed) and speed > 0):
+        raise ValueError(f"--speed must be a finite number > 0, got {speed!r}")
+    if until_s is not None and not until_s > seek_s:
+        raise ValueError(f"--until ({until_s:g} s) must be after --seek ({seek_s:g} s)")
+    if pause_for_s and pause_at_s is None:
+        raise ValueError(f"--pause-for {pause_for_s:g} needs --pause-at: there is no pause to hold")
+
+
 def play(path: str, link: Link, sysid: int, speed: float = 1.0, seek_s: float = 0.0,
          until_s: float | None = None, pause_at_s: float | None = None, pause_for_s: float = 0.0,
          sleep=time.sleep, clock=time.monotonic) -> PlayStats:
     """Send ``sysid``'s recorded packets from offset ``seek_s`` to ``until_s`` at ``speed`` x."""
-    if not speed > 0:
-        raise ValueError(f"--speed must be > 0, got {speed!r}")
+    check_options(speed, seek_s, until_s, pause_at_s, pause_for_s)
     stats = PlayStats()
     t_log0 = None
     t_wall0 = t_rec0 = None
@@ -65,6 +77,7 @@ def play(path: str, link: Link, sysid: int, speed: float = 1.0, seek_s: float = 
 
 
 def cmd_play(args: argparse.Namespace) -> int:
+    check_options(args.speed, args.seek, args.until, args.pause_at, args.pause_for)
     summary = scan(args.tlog)
     sysid, why = choose_system(summary, args.sysid)
     for line in summary.problems():
@@ -89,10 +102,13 @@ def register(replay_sub: argparse._SubParsersAction) -> None:
     p = replay_sub.add_parser("play", help="play a tlog's vehicle messages onto a link at the recorded timing")
     p.add_argument("tlog")
     p.add_argument("--out", required=True, metavar="LINK", help="e.g. udpout:127.0.0.1:14550")
-    p.add_argument("--speed", type=float, default=1.0, help="times faster than recorded")
-    p.add_argument("--sysid", type=int, help="the vehicle to play (default: the autopilot, or the only vehicle)")
-    p.add_argument("--seek", type=float, default=0.0, metavar="S", help="start at this offset from the log start")
-    p.add_argument("--until", type=float, metavar="S", help="stop at this offset")
-    p.add_argument("--pause-at", type=float, metavar="S", help="pause when the playback reaches this offset")
-    p.add_argument("--pause-for", type=float, default=0.0, metavar="S", help="how long to pause")
+    p.add_argument("--speed", type=cli_args.positive_float, default=1.0, help="times faster than recorded")
+    p.add_argument("--sysid", type=cli_args.sysid,
+                   help="the vehicle to play (default: the autopilot, or the only vehicle)")
+    p.add_argument("--seek", type=cli_args.non_negative_float, default=0.0, metavar="S",
+                   help="start at this offset from the log start")
+    p.add_argument("--until", type=cli_args.non_negative_float, metavar="S", help="stop at this offset")
+    p.add_argument("--pause-at", type=cli_args.non_negative_float, metavar="S",
+                   help="pause when the playback reaches this offset")
+    p.add_argument("--pause-for", type=cli_args.non_negative_float, default=0.0, metavar="S", help="how long to pause")
     p.set_defaults(func=cmd_play)

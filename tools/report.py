@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from autopilot.core import units
+from autopilot.core import cli_args, units
 from autopilot.core.air_data import compute_air_data
 from autopilot.gcs_link import pitch_from_quaternion
 from autopilot.params import ParamTable, parse_overrides
@@ -87,6 +87,17 @@ class ReportOptions:
     pwm_trim_us: float | None = None
     engage_at_s: float | None = None
     window_s: tuple[float, float] = WINDOW_S
+
+    def __post_init__(self) -> None:
+        if self.channel is not None and not 1 <= self.channel <= 16:
+            raise ValueError(f"--channel must be in 1..16, got {self.channel}")
+        trim = self.trim_us
+        if not self.pwm_min_us < trim < self.pwm_max_us:
+            raise ValueError(f"PWM range must satisfy min < trim < max, got {self.pwm_min_us:g} / {trim:g} / "
+                             f"{self.pwm_max_us:g} us")
+        t0, t1 = self.window_s
+        if not (math.isfinite(t0) and math.isfinite(t1) and 0.0 <= t0 < t1):
+            raise ValueError(f"--window T0 T1 must satisfy 0 <= T0 < T1 (finite, s), got {t0:g} {t1:g}")
 
     @property
     def trim_us(self) -> float:
@@ -444,15 +455,18 @@ def cmd_report(args: argparse.Namespace) -> int:
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("report", help="tracking metrics, plot and JSON summary of a recorded flight (tlog)")
     p.add_argument("tlog", help="a .tlog file")
-    p.add_argument("--sysid", type=int, help="the vehicle (default: 1 if present, else the only/busiest vehicle)")
-    p.add_argument("--sim-sysid", type=int, default=SIM_SYSTEM_ID, help="the simulator's system id")
+    p.add_argument("--sysid", type=cli_args.sysid,
+                   help="the vehicle (default: 1 if present, else the only/busiest vehicle)")
+    p.add_argument("--sim-sysid", type=cli_args.sysid, default=SIM_SYSTEM_ID, help="the simulator's system id")
     p.add_argument("--param", action="append", metavar="NAME=VALUE", help="PTCH_LAMBDA for a recomputed sigma")
-    p.add_argument("--channel", type=int, metavar="N", help="command from SERVO_OUTPUT_RAW servoN_raw")
-    p.add_argument("--pwm-min", type=float, default=1000.0, metavar="US")
-    p.add_argument("--pwm-max", type=float, default=2000.0, metavar="US")
-    p.add_argument("--pwm-trim", type=float, metavar="US")
-    p.add_argument("--engage-at", type=float, metavar="S", help="engagement time, s from the first sample")
-    p.add_argument("--window", type=float, nargs=2, metavar=("T0", "T1"),
+    p.add_argument("--channel", type=cli_args.int_in(1, 16), metavar="N",
+                   help="command from SERVO_OUTPUT_RAW servoN_raw")
+    p.add_argument("--pwm-min", type=cli_args.finite_float, default=1000.0, metavar="US")
+    p.add_argument("--pwm-max", type=cli_args.finite_float, default=2000.0, metavar="US")
+    p.add_argument("--pwm-trim", type=cli_args.finite_float, metavar="US")
+    p.add_argument("--engage-at", type=cli_args.non_negative_float, metavar="S",
+                   help="engagement time, s from the first sample")
+    p.add_argument("--window", type=cli_args.non_negative_float, nargs=2, metavar=("T0", "T1"),
                    help=f"metric window, s from the first sample (default {WINDOW_S[0]:g} {WINDOW_S[1]:g})")
     p.add_argument("--json", metavar="FILE", help="write the summary as JSON")
     p.add_argument("--plot", metavar="FILE", help="write the multi-panel plot")

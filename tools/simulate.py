@@ -11,12 +11,14 @@ from rich import box
 from rich.table import Table
 
 from autopilot.command_profiles import PROFILES
+from autopilot.core import cli_args
 from autopilot.core.scenario import Scenario
 from autopilot.params import ParamTable, parse_overrides
 from autopilot.pitch_loop import CONTROLLERS
 from sim_bridge.envelope import FlightPoint, get_point, grid_points
 from sim_bridge.sensors import NOISE_PROFILES
 from tools.closed_loop import RunResult, run_closed_loop
+from tools.metrics import WINDOW_S
 from tools.progress import console, progress
 
 
@@ -32,17 +34,22 @@ def point_record(point: FlightPoint, result: RunResult) -> dict:
             "metrics": summary, "diverged_runs": diverged}
 
 
+_DURATION_S = cli_args.float_in(WINDOW_S[0], 24 * 3600.0)
+"""--duration: the run must reach the metric window (point_record needs metrics), up to Scenario's day."""
+
+
 def _add_run_options(p: argparse.ArgumentParser, runs_default: int) -> None:
-    p.add_argument("--runs", type=int, default=runs_default, help="Monte Carlo runs (vectorised)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--runs", type=cli_args.positive_int, default=runs_default, help="Monte Carlo runs (vectorised)")
+    p.add_argument("--seed", type=cli_args.non_negative_int, default=0)
     p.add_argument("--controller", choices=CONTROLLERS, default="hybrid")
     p.add_argument("--no-rate-sensors", action="store_true",
                    help="q and dtheta_c/dt from differentiators (the paper's primary problem)")
     p.add_argument("--noise", choices=NOISE_PROFILES, default="paper-mc")
-    p.add_argument("--bias", type=float, default=0.0, metavar="RAD_S2",
+    p.add_argument("--bias", type=cli_args.finite_float, default=0.0, metavar="RAD_S2",
                    help="pitching-moment bias on dq/dt [rad/s^2]")
     p.add_argument("--profile", choices=PROFILES, default="paper", help="pitch command profile")
-    p.add_argument("--duration", type=float, default=10.0, help="scenario length [s]")
+    p.add_argument("--duration", type=_DURATION_S, default=10.0,
+                   help=f"scenario length [s], at least to the start of the metric window ({WINDOW_S[0]:g} s)")
     p.add_argument("--param", action="append", metavar="NAME=VALUE",
                    help="override a parameter of the table (repeatable)")
     p.add_argument("--json", type=Path, metavar="FILE")
