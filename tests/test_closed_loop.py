@@ -17,6 +17,10 @@ from sim_bridge.servo import MAX_STEPS, STEP_RAD
 from sim_bridge.world import SimWorld
 from tools.closed_loop import run_closed_loop
 
+# Every trajectory runs through the plant's Ad and Bd (expm, BLAS-dependent last bits), and the
+# float-vs-array and 1-vs-n checks are bit for bit: CI runs them again under a second kernel.
+pytestmark = pytest.mark.float_sensitive
+
 SHORT = Scenario(duration_s=5.25)  # the metric window starts at 5 s; a shorter run cannot be scored
 MC_RUNS = 20
 

@@ -23,6 +23,9 @@ from sim_bridge.envelope import (
     synthesise,
 )
 
+# The modes are LAPACK eigenvalues: CI runs this module again under a second BLAS kernel (.ci/run).
+pytestmark = pytest.mark.float_sensitive
+
 # Golden copies of the matrices in shared/spec/paper-digest.md section 2, typed in again
 # here (not imported) so a slip in the module cannot hide behind itself.
 DIGEST_G_A = [

@@ -10,6 +10,10 @@ from scipy.integrate import solve_ivp
 from sim_bridge.envelope import POINT_A, POINT_B, get_point
 from sim_bridge.plant import Plant, gust_column
 
+# Ad and Bd come from scipy.linalg.expm, and the steady states from np.linalg.solve: their last
+# bits depend on the BLAS kernel, so CI runs this module again under a second kernel (.ci/run).
+pytestmark = pytest.mark.float_sensitive
+
 DT_S = 1.0 / 512.0  # the servo's sample rate: the plant's natural step
 
 

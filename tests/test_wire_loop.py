@@ -24,6 +24,10 @@ from sim_bridge.world import SimWorld
 from tools.closed_loop import run_closed_loop
 from tools.demo import true_log_metrics
 
+# In-process against over-the-wire, bit for bit, through the plant's expm-derived matrices:
+# CI runs this module again under a second BLAS kernel (.ci/run).
+pytestmark = pytest.mark.float_sensitive
+
 STATE_COLUMNS = ("theta_rad", "q_rad_s", "x1_ft_s", "x2_ft_s", "x3_ft", "x4_rad", "x5_rad_s", "v_rad")
 
 
