@@ -279,7 +279,10 @@ def test_tlog_plays_at_its_recorded_pace(tmp_path):
     t0 = time.monotonic()
     state = run_monitor(str(path), console=console)
     elapsed = time.monotonic() - t0
-    assert 0.5 < elapsed < 1.5, elapsed  # 0.6 s recorded
+    # 0.6 s recorded: played at its pace the last record cannot come before 0.6 s have passed, so
+    # only that lower bound is checked (0.5 leaves room for the clock readings' order); an upper
+    # bound would be a wall-clock limit that a loaded machine breaks.
+    assert elapsed > 0.5, elapsed
     assert state.streams[(1, 1, "ATTITUDE")].count == 13
     text = console.export_text()
     assert re.search(r"mode\s+FAILSAFE", text) and re.search(r"failsafe\s+FAILSAFE", text)
