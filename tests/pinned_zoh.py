@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import re
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -46,7 +47,7 @@ def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
     return a.shape == b.shape and a.tobytes() == b.tobytes()
 
 
-def make_pinned_zoh():
+def make_pinned_zoh() -> Callable[[np.ndarray, np.ndarray, float], tuple[np.ndarray, np.ndarray]]:
     """A drop-in for ``sim_bridge.plant.zoh`` that returns the pinned matrices.
 
     It answers only for inputs equal bit for bit to a pinned (A, B, dt) and raises otherwise,
