@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from autopilot.command_profiles import PROFILES, make_profile
+from autopilot.core import cli_args
 from autopilot.core.scenario import Scenario
 from autopilot.core.timing import FRAME_PERIOD_S
 from autopilot.modes import Mode
@@ -327,11 +328,12 @@ def cmd_autopilot(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("autopilot", help="run the flight computer on a sim link and ground-station links")
-    p.add_argument("--sim", default="udpout:127.0.0.1:14560",
+    p.add_argument("--sim", default="udpout:127.0.0.1:14560", type=cli_args.link_url,
                    help="sim link: pymavlink connection string or DEV,BAUD for a serial device")
-    p.add_argument("--gcs", action="append", metavar="URL", help="ground-station link (repeatable)")
+    p.add_argument("--gcs", action="append", metavar="URL", type=cli_args.link_url,
+                   help="ground-station link (repeatable)")
     p.add_argument("--gcs-key", metavar="FILE", help="MAVLink 2 signing key: 32 bytes, or a passphrase")
-    p.add_argument("--gcs-sysid", action="append", type=int, metavar="ID",
+    p.add_argument("--gcs-sysid", action="append", type=cli_args.sysid, metavar="ID",
                    help="ground-station system id allowed to change the flight (repeatable; default 255)")
     p.add_argument("--controller", choices=CONTROLLERS, default="hybrid")
     p.add_argument("--no-rate-sensors", action="store_true")
@@ -340,7 +342,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="engage at the scenario's time (2 s) or only by ground-station command")
     p.add_argument("--param", action="append", metavar="NAME=VALUE")
     p.add_argument("--tlog-dir", metavar="DIR", help="write one tlog per link here")
-    p.add_argument("--sim-sysid", type=int, default=SIM_SYSTEM_ID, help="system id of the simulator")
-    p.add_argument("--exit-idle", type=float, metavar="S",
+    p.add_argument("--sim-sysid", type=cli_args.sysid, default=SIM_SYSTEM_ID, help="system id of the simulator")
+    p.add_argument("--exit-idle", type=cli_args.positive_float, metavar="S",
                    help="exit when the sim link has been silent this long after frames arrived")
     p.set_defaults(func=cmd_autopilot)

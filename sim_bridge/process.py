@@ -7,6 +7,7 @@ import sys
 import time
 from pathlib import Path
 
+from autopilot.core import cli_args
 from autopilot.core.scenario import Scenario
 from autopilot.wire.link import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, Link
 from autopilot.wire.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID
@@ -19,6 +20,10 @@ from sim_bridge.world import SimWorld
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
+    if args.drop and not args.realtime:
+        raise ValueError("--drop needs --realtime: a lockstep bridge resends what is lost")
+    if args.speed is not None and args.realtime:
+        raise ValueError("--speed paces the lockstep; --realtime runs at 1 x: give one of them")
     point = get_point(args.point)
     scenario = Scenario(profile="paper", duration_s=args.duration)
     gust = OneMinusCosineGust(args.gust, args.gust_start, args.gust_length) if args.gust else no_gust
@@ -57,21 +62,24 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sim", help="run the simulator bridge (plant, servo, sensors) on a sim link")
-    p.add_argument("--listen", default="udpin:127.0.0.1:14560", help="sim link connection string or DEV,BAUD")
+    p.add_argument("--listen", default="udpin:127.0.0.1:14560", type=cli_args.link_url,
+                   help="sim link connection string or DEV,BAUD")
     p.add_argument("--point", default="a")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=cli_args.non_negative_int, default=0)
     p.add_argument("--noise", choices=NOISE_PROFILES, default="paper-mc")
-    p.add_argument("--bias", type=float, default=0.0, metavar="RAD_S2")
-    p.add_argument("--gust", type=float, default=0.0, metavar="FT_S", help="1-cosine vertical gust amplitude")
-    p.add_argument("--gust-start", type=float, default=6.0)
-    p.add_argument("--gust-length", type=float, default=1.0)
-    p.add_argument("--duration", type=float, default=10.0)
+    p.add_argument("--bias", type=cli_args.finite_float, default=0.0, metavar="RAD_S2")
+    p.add_argument("--gust", type=cli_args.finite_float, default=0.0, metavar="FT_S",
+                   help="1-cosine vertical gust amplitude")
+    p.add_argument("--gust-start", type=cli_args.non_negative_float, default=6.0)
+    p.add_argument("--gust-length", type=cli_args.positive_float, default=1.0)
+    p.add_argument("--duration", type=cli_args.positive_float, default=10.0)
     p.add_argument("--realtime", action="store_true", help="free-running at 64 Hz on the wall clock")
-    p.add_argument("--speed", type=float, help="lockstep paced at N x real time (default unpaced)")
-    p.add_argument("--drop", type=float, default=0.0, help="real-time mode: drop this fraction of frames each way")
+    p.add_argument("--speed", type=cli_args.positive_float, help="lockstep paced at N x real time (default unpaced)")
+    p.add_argument("--drop", type=cli_args.fraction, default=0.0,
+                   help="real-time mode: drop this fraction of frames each way")
     p.add_argument("--true-log", type=Path, help="CSV of the true state per frame")
     p.add_argument("--tlog", type=Path, help="tlog of the sim link")
-    p.add_argument("--autopilot-sysid", type=int, default=AUTOPILOT_SYSTEM_ID,
+    p.add_argument("--autopilot-sysid", type=cli_args.sysid, default=AUTOPILOT_SYSTEM_ID,
                    help="system id of the autopilot: actuator frames from any other are refused")
     p.add_argument("--truth", action="store_true",
                    help="also send the true state each frame (SIM_STATE, ACTUATOR_OUTPUT_STATUS), so the "

@@ -106,3 +106,24 @@ class OneLineArgumentParser(argparse.ArgumentParser):
         message = " ".join(message.split())
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
+
+
+_URL_SCHEMES = ("udp:", "udpin:", "udpout:", "udpbcast:", "tcp:", "tcpin:")
+
+
+def link_url(text: str) -> str:
+    """An argparse ``type``: a link as pymavlink names it (``udpin:HOST:PORT``, ``udpout:...``,
+    ``tcp:...``), with a port in 1..65535, or a serial device as ``DEV,BAUD`` / ``DEV``."""
+    if text.startswith(_URL_SCHEMES):
+        host, sep, port_text = text.split(":", 1)[1].rpartition(":")
+        if not sep or not host:
+            raise argparse.ArgumentTypeError(f"must be SCHEME:HOST:PORT, got {text!r}")
+        port(port_text)
+        return text
+    if text.startswith(("/dev/", "COM")):
+        dev, sep, baud = text.partition(",")
+        if sep:
+            int_in(1)(baud)
+        return text
+    raise argparse.ArgumentTypeError(
+        f"must be udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or a serial DEV,BAUD, got {text!r}")
