@@ -526,14 +526,12 @@ class GroundStation:
 
     @staticmethod
     def _mode_from(base_mode: float, custom_mode: float) -> Mode | None:
-        """A mode request is valid only with CUSTOM_MODE_ENABLED and a known custom mode number."""
+        """A mode request is valid only with CUSTOM_MODE_ENABLED and custom mode 0, 1 or 2 (not LOST_CONTROL)."""
         base, custom = _int_param(base_mode), _int_param(custom_mode)
         if base is None or custom is None or not base & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return None
-        try:
-            return Mode(custom)
-        except ValueError:
-            return None
+        # LOST_CONTROL is the watchdog's verdict, never a request.
+        return {int(m): m for m in Mode if m != Mode.LOST_CONTROL}.get(custom)
 
     def _interval_us(self, msg_id: int) -> int:
         if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:

@@ -14,6 +14,8 @@ Failsafe (FS_TIMEOUT_MS, FS_RECOVER_N):
   autopilot-to-simulator direction is lost;
 - in FAILSAFE every answer is neutral; the simulator's own command timeout puts its servo
   at neutral when no answer reaches it at all;
+- loss of control (the watchdog, ``autopilot/watchdog.py``): LOST_CONTROL, servo neutral, left only
+  by a ground station's mode command;
 - re-engaged after FS_RECOVER_N consecutive good frames (no refused frame, no gap longer
   than the timeout, the servo report fresh); every transition goes to stderr, to the sim
   link (so its tlog and the simulator's log hold it) and to every ground station.
@@ -40,6 +42,7 @@ from autopilot.params import ParamTable, parse_overrides
 from autopilot.pitch_loop import CONTROLLERS, PitchLoop
 from autopilot.scheduler import clamped_notably
 from autopilot.vehicle import SetAttitudeTarget, SetMode, VehicleState
+from autopilot.watchdog import LossOfControlWatchdog
 from autopilot.wire.frames import ActuatorCommand
 from autopilot.wire.link import (
     AUTOPILOT_COMPONENT_ID,
@@ -98,6 +101,7 @@ class FlightComputer:
         self._fds: list[int] | None = None
         self._servo_raw_rate = SensorTimeRate(SIM_SERVO_RAW_RATE_HZ)
         self._texts = StatusTexts()
+        self.watchdog = LossOfControlWatchdog(params)
 
     # --- events ---------------------------------------------------------------
     def say(self, severity: str, text: str) -> None:
@@ -110,11 +114,12 @@ class FlightComputer:
     def set_mode(self, mode: Mode, why: str) -> None:
         if mode == self.vehicle.mode:
             return
+        bad = mode in (Mode.FAILSAFE, Mode.LOST_CONTROL)
         self.vehicle.mode = mode
-        self.vehicle.failsafe_reason = why if mode == Mode.FAILSAFE else ""
+        self.vehicle.failsafe_reason = why if bad else ""
         self.vehicle.count(f"mode_{mode.name.lower()}")
         self._good_frames = 0
-        self.say("critical" if mode == Mode.FAILSAFE else "info", f"mode {mode.name}: {why}")
+        self.say("critical" if bad else "info", f"mode {mode.name}: {why}")
 
     def fail(self, why: str) -> None:
         """Sensors or the actuator link failed: FAILSAFE if engaged; a recovery starts counting anew."""
@@ -128,6 +133,7 @@ class FlightComputer:
         if isinstance(request, SetMode):
             if request.mode == Mode.ENGAGED:
                 self._auto_engage_pending = False
+                self.watchdog.reset()
             self.set_mode(request.mode, "ground station command")
         elif isinstance(request, SetAttitudeTarget):
             rate = request.dtheta_c_rad_s if request.dtheta_c_rad_s is not None else 0.0
@@ -200,6 +206,11 @@ class FlightComputer:
         command = self.loop.step(frame, engaged, self._target if engaged else None)
         status = self.loop.status
         v.loop = status
+        watch = self.watchdog.step(frame.time_s, status.theta_rad, status.theta_c_rad, engaged)
+        if watch.tripped and engaged:
+            self.set_mode(Mode.LOST_CONTROL, watch.reason)
+            engaged = False
+            command = ActuatorCommand(0.0, 0.0)  # neutral from this very frame
         v.u_rad = float(command.u_rad)
         clamped = clamped_notably(status.gains)
         if clamped and not self._clamped:

@@ -179,3 +179,39 @@ def test_closed_loop_the_paper_scenario_never_trips_nor_starts_the_timer(point_i
     assert not any(s.tripped for s in statuses)
     assert max(s.held_s for s in statuses) == 0.0
     assert max(abs(s.error_rad) for s in statuses) < 0.1 * ERR_MAX
+
+
+def test_the_flight_computer_goes_to_lost_control_with_a_critical_text_and_a_neutral_servo():
+    """Wired into FlightComputer: a sustained pitch error trips LOST_CONTROL on that very frame
+    (the answer is neutral), a CRITICAL STATUSTEXT goes out, and only a ground station re-engages."""
+    from test_link_trust import _Wire
+
+    from autopilot.modes import Mode
+    from autopilot.vehicle import SetMode
+
+    w = _Wire()
+    try:
+        t = 0
+        for _ in range(10):
+            t += 16
+            w.frame(t)
+        assert w.fc.vehicle.mode == Mode.ENGAGED
+        answers = []
+        for _ in range(40):  # pitch 0.5 rad (28.6 deg) against a command of about 0: beyond 15 deg
+            t += 16
+            answers.append(w.frame(t, pitch=0.5))
+            if w.fc.vehicle.mode != Mode.ENGAGED:
+                break
+        assert w.fc.vehicle.mode == Mode.LOST_CONTROL
+        assert len(answers) == 33 and answers[-1] == 0.0  # tripped after 32 frames = 500 ms
+        assert any(text.startswith("mode LOST_CONTROL: pitch error") for text in w.texts)
+        for _ in range(40):  # good frames again: no recovery by itself
+            t += 16
+            assert w.frame(t) == 0.0
+        assert w.fc.vehicle.mode == Mode.LOST_CONTROL
+        w.fc.apply(SetMode(Mode.ENGAGED))
+        t += 16
+        w.frame(t)
+        assert w.fc.vehicle.mode == Mode.ENGAGED and not w.fc.watchdog.status.tripped
+    finally:
+        w.close()
