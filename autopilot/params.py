@@ -50,8 +50,8 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     _P("DIFF_THETA_L", 4.0, 0.01, 1000.0, "rad/s^2", "Lipschitz bound L of d2theta/dt2 for the pitch differentiator", "differentiator"),
     _P("DIFF_CMD_L", 2.0, 0.01, 1000.0, "rad/s^2", "Lipschitz bound L of d2theta_c/dt2 for the command differentiator", "differentiator"),
     # --- failsafe (flight-computer process)
-    _P("FS_TIMEOUT_MS", 100.0, 20.0, 5000.0, "ms", "sensor frames older than this (wall clock) trigger failsafe: servo neutral", "failsafe", True),
-    _P("FS_RECOVER_N", 32.0, 1.0, 6400.0, "frames", "consecutive good sensor frames that end a failsafe and re-engage", "failsafe", True),
+    _P("FS_TIMEOUT_MS", 100.0, 20.0, 5000.0, "ms", "no good sensor frame for this long (sensor time; wall time too unless the simulator runs in lockstep), or a servo report this old: failsafe, servo neutral", "failsafe", True),
+    _P("FS_RECOVER_N", 32.0, 1.0, 6400.0, "frames", "consecutive good sensor frames (no refused frame, no gap over FS_TIMEOUT_MS, servo report fresh) that end a failsafe and re-engage", "failsafe", True),
     # --- ArduPilot-style PID baseline (APM_Control AP_PitchController shape)
     _P("PID_TCONST", 0.35, 0.1, 2.0, "s", "time constant: pitch-rate demand = angle error / TCONST", "pid"),
     _P("PID_RATE_P", 0.2, 0.0, 5.0, "rad/(rad/s)", "rate P gain at the reference airspeed", "pid"),
