@@ -1,16 +1,22 @@
 """Parameter ranges that mean something (issue 8): how far each flight parameter can move.
 
-    python -m bench.param_ranges [--runs 20] [--seed 0] [--jobs 2] [--json docs/param_ranges.json]
+    python -m bench.param_ranges [--runs 1] [--confirm-runs 20] [--seed 0] [--jobs 2] [--json docs/param_ranges.json]
 
 Run it from the repository root (``-m`` puts the working tree first on ``sys.path``).
-Every evaluation is one call of the in-process vectorised runner, exactly what
-``pitchloop simulate --point P --runs 20 --seed 0 --param NAME=VALUE`` computes: the
+Every evaluation is one call of the in-process runner, exactly what
+``pitchloop simulate --point P --runs R --seed 0 --param NAME=VALUE`` computes: the
 paper scenario (10 s, engaged at 1 s, ramp to 2 deg), ``paper-mc`` noise, no bias, no
 gust. The mode follows the parameter: ``PID_*`` fly ``--controller pid``, ``DIFF_*``
 fly the hybrid law with ``--no-rate-sensors`` (the differentiators only run then),
 ``PTCH_RELAY_GAIN`` flies ``--controller relay`` (the only law that reads it), every
 other ``PTCH_*`` flies the hybrid law with rate sensors. ``FS_*`` are not flight
 parameters and are left alone.
+
+Steps 1 to 4 fly ``--runs`` runs per value (default 1: a one-run world takes the float
+path, about ten times cheaper than a vectorised call, whose cost hardly depends on the
+number of runs). Every value of a step is flown with the same seed as the nominal it is
+compared with, so both see the same noise. Step 5 confirms the result with the
+``--confirm-runs``-run Monte Carlo (default 20).
 
 1. **Nominal**: each mode with the default table at every point: mean RMS error
    over t in [5, 10] s, ``nominal``.
@@ -36,6 +42,9 @@ parameters and are left alone.
    when a run diverges. Each failure pulls the range end(s) it used 80 % of the way toward
    the default (a corner: both of its ends; a hypercube sample: the end of the
    parameter sitting farthest out), and the whole set is flown again until none fails.
+5. **Confirmation** with the ``--confirm-runs`` Monte Carlo at a and b: every end one at
+   a time (accepted as in step 3) and every corner of step 4 (no run diverges). A failing
+   end or corner is pulled in as in steps 3 and 4 and everything is confirmed again.
 
 This is a benchmark, not a test: nothing here asserts. It writes the JSON that
 ``tools/params_doc.py`` turns into the "How the ranges were found" section of
@@ -235,11 +244,12 @@ def _search_task(args: tuple[str, str, str, float, Settings]) -> tuple[str, str,
 
 # --------------------------------------------------------------------------- step 3: range ends
 
-def check_end(name: str, value: float, nominal: dict, settings: Settings) -> dict:
+def check_end(name: str, value: float, nominal: dict, settings: Settings,
+              points: tuple[str, ...] = CHECK_POINTS) -> dict:
     """The end at every check point: RMS ratio and diverged runs, and whether it is accepted."""
     mode = mode_of(name)
     out = {}
-    for pid in CHECK_POINTS:
+    for pid in points:
         ev = evaluate(pid, mode, {name: value}, settings)
         out[pid] = {"rms_ratio": _ratio(ev, nominal[mode][pid]), "diverged_runs": ev["diverged"]}
     ok = all(r["diverged_runs"] == 0 and r["rms_ratio"] <= ACCEPT_RATIO for r in out.values())
@@ -259,6 +269,11 @@ def choose_end(name: str, side: str, limit: float, limit_is_search_bound: bool, 
             break
         candidate = round_toward(way(default, candidate, WAY), default)
     return {"end": tried[-1]["value"], "tried": tried}
+
+
+def _check_task(args: tuple) -> tuple[str, str, dict]:
+    name, side, value, nominal, settings, points = args
+    return name, side, check_end(name, value, nominal, settings, points)
 
 
 def _end_task(args: tuple) -> tuple[str, str, dict]:
@@ -318,13 +333,26 @@ def _nominal_task(args: tuple[str, str, Settings]) -> tuple[str, str, float]:
     return mode, point_id, ev["rms_deg"]
 
 
-def run(settings: Settings, jobs: int, log=print) -> dict:
-    t0 = time.monotonic()
+def _nominals(pool: ProcessPoolExecutor, settings: Settings, points: tuple[str, ...]) -> dict[str, dict[str, float]]:
     nominal: dict[str, dict[str, float]] = {m: {} for m in MODES}
+    for mode, pid, rms in pool.map(_nominal_task, [(m, p, settings) for m in MODES for p in points]):
+        nominal[mode][pid] = rms
+    return nominal
+
+
+def _fly_cases(pool: ProcessPoolExecutor, cases: list[dict], nominal: dict, settings: Settings) -> list[dict]:
+    """Fly each combination at the search points; return those where a run diverged."""
+    tasks = [(i, p, c, nominal, settings) for i, c in enumerate(cases) for p in SEARCH_POINTS]
+    for i, pid, res in pool.map(_combo_task, tasks):
+        cases[i].setdefault("points", {})[pid] = res
+    return [c for c in cases if any(r["diverged_runs"] for r in c["points"].values())]
+
+
+def run(settings: Settings, confirm: Settings, jobs: int, log=print) -> dict:
+    t0 = time.monotonic()
     with ProcessPoolExecutor(max_workers=jobs) as pool:
-        for mode, pid, rms in pool.map(_nominal_task, [(m, p, settings) for m in MODES for p in CHECK_POINTS]):
-            nominal[mode][pid] = rms
-        log(f"nominal done, {time.monotonic() - t0:.0f} s")
+        nominal = _nominals(pool, settings, CHECK_POINTS)
+        log(f"1. nominal done, {time.monotonic() - t0:.0f} s")
 
         searches: dict[str, dict[str, dict[str, dict]]] = {n: {"lo": {}, "hi": {}} for n in FLIGHT_PARAMS}
         tasks = [(n, s, p, nominal[mode_of(n)][p], settings) for n in FLIGHT_PARAMS for s in ("lo", "hi")
@@ -333,7 +361,7 @@ def run(settings: Settings, jobs: int, log=print) -> dict:
             searches[name][side][pid] = res
             log(f"  {name} {side} @ {pid}: limit {res['limit']:g} (first fail {res['first_fail']}), "
                 f"{len(res['trail'])} runs")
-        log(f"limits done, {time.monotonic() - t0:.0f} s")
+        log(f"2. limits done, {time.monotonic() - t0:.0f} s")
 
         end_tasks = []
         for name in FLIGHT_PARAMS:
@@ -347,24 +375,39 @@ def run(settings: Settings, jobs: int, log=print) -> dict:
         for name, side, res in pool.map(_end_task, end_tasks):
             ends[name][side] = res
             log(f"  {name} {side}: end {res['end']:g} after {len(res['tried'])} check(s)")
-        log(f"ends done, {time.monotonic() - t0:.0f} s")
+        log(f"3. ends done, {time.monotonic() - t0:.0f} s")
 
         ranges = {n: (ends[n]["lo"]["end"], ends[n]["hi"]["end"]) for n in FLIGHT_PARAMS}
         rounds = []
         for _ in range(8):
             cases = corner_cases(ranges) + lhs_cases(ranges, settings.seed)
-            tasks = [(i, p, c, nominal, settings) for i, c in enumerate(cases) for p in SEARCH_POINTS]
-            for i, pid, res in pool.map(_combo_task, tasks):
-                cases[i].setdefault("points", {})[pid] = res
-            failed = [c for c in cases if any(r["diverged_runs"] for r in c["points"].values())]
+            failed = _fly_cases(pool, cases, nominal, settings)
             rounds.append({"ranges": dict(ranges), "cases": cases, "failed": len(failed)})
-            log(f"combinations: {len(cases)} cases x {len(SEARCH_POINTS)} points, {len(failed)} failed, "
+            log(f"4. combinations: {len(cases)} cases x {len(SEARCH_POINTS)} points, {len(failed)} failed, "
                 f"{time.monotonic() - t0:.0f} s")
             if not failed:
                 break
             ranges = _tighten(ranges, failed)
-    return {"nominal_rms_deg": nominal, "searches": searches, "ends": ends, "combination_rounds": rounds,
-            "ranges": ranges, "elapsed_s": time.monotonic() - t0}
+
+        nominal_confirm = _nominals(pool, confirm, SEARCH_POINTS)
+        confirm_rounds = []
+        for _ in range(6):
+            tasks = [(n, s, ranges[n][s == "hi"], nominal_confirm, confirm, SEARCH_POINTS)
+                     for n in FLIGHT_PARAMS for s in ("lo", "hi")]
+            checks = {(n, s): res for n, s, res in pool.map(_check_task, tasks)}
+            cases = corner_cases(ranges)
+            failed = _fly_cases(pool, cases, nominal_confirm, confirm)
+            failed += [{"sides": {n: s}} for (n, s), res in checks.items() if not res["accepted"]]
+            confirm_rounds.append({"ranges": dict(ranges), "ends": {f"{n} {s}": r for (n, s), r in checks.items()},
+                                   "corners": cases, "failed": len(failed)})
+            log(f"5. confirmation ({confirm.runs} runs): {len(checks)} ends, {len(cases)} corners, "
+                f"{len(failed)} failed, {time.monotonic() - t0:.0f} s")
+            if not failed:
+                break
+            ranges = _tighten(ranges, failed)
+    return {"nominal_rms_deg": nominal, "nominal_confirm_rms_deg": nominal_confirm, "searches": searches,
+            "ends": ends, "combination_rounds": rounds, "confirm_rounds": confirm_rounds, "ranges": ranges,
+            "elapsed_s": time.monotonic() - t0}
 
 
 def _tighten(ranges: dict[str, tuple[float, float]], failed: list[dict]) -> dict[str, tuple[float, float]]:
@@ -384,9 +427,10 @@ def _tighten(ranges: dict[str, tuple[float, float]], failed: list[dict]) -> dict
     return out
 
 
-def summarise(res: dict, settings: Settings, jobs: int) -> dict:
+def summarise(res: dict, settings: Settings, confirm: Settings, jobs: int) -> dict:
     """The JSON document: settings, nominal, and per parameter its limits, range and checks."""
     final_round = res["combination_rounds"][-1]
+    final_confirm = res["confirm_rounds"][-1]
     params = {}
     for name in FLIGHT_PARAMS:
         spec = PARAM_BY_NAME[name]
@@ -401,6 +445,7 @@ def summarise(res: dict, settings: Settings, jobs: int) -> dict:
                              for p, r in per_point.items()},
                 "end_checks": end_checks,
                 "one_at_a_time_end": res["ends"][name][side]["end"],
+                "confirmed": final_confirm["ends"][f"{name} {side}"],
             }
         lo, hi = res["ranges"][name]
         params[name] = {"default": spec.default, "unit": spec.unit, "mode": mode_of(name),
@@ -408,21 +453,29 @@ def summarise(res: dict, settings: Settings, jobs: int) -> dict:
     combos = [{"kind": c["kind"], "mode": c["mode"], "values": c["values"], "points": c["points"]}
               for c in final_round["cases"]]
     return {
-        "command": f"python -m bench.param_ranges --runs {settings.runs} --seed {settings.seed} --jobs {jobs}",
+        "command": (f"python -m bench.param_ranges --runs {settings.runs} --confirm-runs {confirm.runs} "
+                    f"--seed {settings.seed} --jobs {jobs}"),
         "code": _git_rev(),
         "python": platform.python_version(),
-        "settings": {"runs": settings.runs, "seed": settings.seed, "search_points": list(SEARCH_POINTS),
+        "settings": {"runs": settings.runs, "confirm_runs": confirm.runs, "seed": settings.seed,
+                     "search_points": list(SEARCH_POINTS),
                      "check_points": list(CHECK_POINTS), "scenario": "paper, 10 s", "noise": "paper-mc",
                      "fail_ratio": FAIL_RATIO, "accept_ratio": ACCEPT_RATIO, "way": WAY,
                      "bisections": BISECTIONS, "max_halvings": MAX_HALVINGS, "lhs_samples": LHS_SAMPLES,
                      "pairs": [list(p) for p in PAIRS]},
         "nominal_rms_deg": res["nominal_rms_deg"],
+        "nominal_confirm_rms_deg": res["nominal_confirm_rms_deg"],
         "params": params,
         "combinations": {"rounds": len(res["combination_rounds"]),
                          "failed_per_round": [r["failed"] for r in res["combination_rounds"]],
                          "tightened": _tightened(res),
                          "max_rms_ratio": max(r["rms_ratio"] for c in combos for r in c["points"].values()),
                          "final": combos},
+        "confirmation": {"rounds": len(res["confirm_rounds"]),
+                         "failed_per_round": [r["failed"] for r in res["confirm_rounds"]],
+                         "corners": [{"values": c["values"], "points": c["points"]} for c in final_confirm["corners"]],
+                         "max_corner_rms_ratio": max(r["rms_ratio"] for c in final_confirm["corners"]
+                                                     for r in c["points"].values())},
         "elapsed_s": round(res["elapsed_s"], 1),
     }
 
@@ -455,20 +508,24 @@ def print_table(doc: dict) -> None:
         lim = {s: "; ".join(f"{p[s]['measured'][pt]['limit']:.3g}" for pt in SEARCH_POINTS) for s in ("lo", "hi")}
         print(f"{name:16s} {p['default']:8g} {lim['lo']:>22s} {lim['hi']:>22s} "
               f"{'[' + format(p['range'][0], 'g') + ', ' + format(p['range'][1], 'g') + ']':>20s}")
-    c = doc["combinations"]
+    c, k = doc["combinations"], doc["confirmation"]
+    print(f"confirmation: failed per round {k['failed_per_round']}, worst corner RMS ratio "
+          f"{k['max_corner_rms_ratio']:.2f}")
     print(f"combinations: {len(c['final'])} cases at {len(SEARCH_POINTS)} points, failed per round "
           f"{c['failed_per_round']}, worst RMS ratio {c['max_rms_ratio']:.2f}; {doc['elapsed_s']:.0f} s in all")
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, default=20)
+    ap.add_argument("--runs", type=int, default=1, help="runs per value in steps 1 to 4")
+    ap.add_argument("--confirm-runs", type=int, default=20, help="runs per value in step 5")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--jobs", type=int, default=2, help="worker processes")
     ap.add_argument("--json", type=Path, default=Path("docs/param_ranges.json"))
     args = ap.parse_args(argv)
-    settings = Settings(args.runs, args.seed)
-    doc = summarise(run(settings, args.jobs, log=lambda s: print(s, flush=True)), settings, args.jobs)
+    settings, confirm = Settings(args.runs, args.seed), Settings(args.confirm_runs, args.seed)
+    res = run(settings, confirm, args.jobs, log=lambda s: print(s, flush=True))
+    doc = summarise(res, settings, confirm, args.jobs)
     args.json.write_text(json.dumps(doc, indent=1) + "\n")
     print_table(doc)
     print(f"written to {args.json}")
