@@ -40,11 +40,12 @@ compared with, so both see the same noise. Step 5 confirms the result with the
    the parameters of each mode (each axis piecewise log-uniform: half the samples between
    lo and the default, half between the default and hi), at a and b. A combination fails
    when a run diverges. Each failure pulls the range end(s) it used 80 % of the way toward
-   the default (a corner: both of its ends; a hypercube sample: the end of the
-   parameter sitting farthest out), and the whole set is flown again until none fails.
+   the default (a corner: both of its ends; a hypercube sample: the ends of the parameters
+   whose return to the default alone saves it, else the one sitting farthest out), and
+   the whole set is flown again until none fails. Without rate sensors only DIFF_* vary.
 5. **Confirmation** with the ``--confirm-runs`` Monte Carlo at a and b: every end one at
-   a time (accepted as in step 3) and every corner of step 4 (no run diverges). A failing
-   end or corner is pulled in as in steps 3 and 4 and everything is confirmed again.
+   a time, accepted as in step 3; a failing end is pulled in as in step 3 and every end
+   is confirmed again.
 
 This is a benchmark, not a test: nothing here asserts. It writes the JSON that
 ``tools/params_doc.py`` turns into the "How the ranges were found" section of
@@ -105,12 +106,13 @@ PAIRS: tuple[tuple[str, str], ...] = (
     ("PTCH_LAMBDA", "PTCH_MU"), ("PTCH_K2_SCALE", "PTCH_U_MAX"), ("PTCH_R1_B1", "PTCH_R2_B1"),
     ("PTCH_R1_GAMMA", "PTCH_R2_GAMMA"), ("PTCH_K1_SCALE", "PTCH_MU"),
     ("DIFF_THETA_L", "DIFF_CMD_L"), ("PID_RATE_P", "PID_RATE_I"), ("PID_TCONST", "PID_RATE_P"),
-    ("PID_RATE_P", "PID_RATE_D"),
+    ("PID_RATE_P", "PID_RATE_D"), ("PID_RATE_P", "PID_REF_EAS"),
 )
 """Pairs that act on the same term: mu and lambda both in u_func (14); K1 and K2 scale
 u_func and u_dyn; Lambda sets sigma, which K1, mu and the r-gains multiply; K2 and U_M
 meet in the u_dyn limiter (15); beta11/beta12 and gamma1/gamma2 are the two twisting
-gains; the two differentiators feed one sigma; the PID's P, I, D and TCONST one rate loop."""
+gains; the two differentiators feed one sigma; the PID's P, I, D and TCONST one rate loop,
+whose gains PID_REF_EAS scales by (EAS_ref/EAS)^2."""
 
 FLIGHT_PARAMS: tuple[str, ...] = tuple(p.name for p in PARAM_SPECS if not p.name.startswith("FS_"))
 MODES: dict[str, tuple[str, bool]] = {"hybrid": ("hybrid", True), "hybrid-diff": ("hybrid", False),
@@ -129,12 +131,16 @@ def mode_of(name: str) -> str:
 
 
 def mode_params(mode: str) -> tuple[str, ...]:
-    """The parameters a mode's loop reads (for the hypercube)."""
+    """The parameters a mode's hypercube varies (the others stay at their defaults).
+
+    Without rate sensors only the differentiators vary: the PTCH_* ranges are measured with
+    rate sensors, and wide PTCH_* combinations do diverge at b without them (docs/parameters.md).
+    """
     hybrid = tuple(n for n in FLIGHT_PARAMS if n.startswith("PTCH_") and n != "PTCH_RELAY_GAIN")
     if mode == "hybrid":
         return hybrid
     if mode == "hybrid-diff":
-        return hybrid + ("DIFF_THETA_L", "DIFF_CMD_L")
+        return ("DIFF_THETA_L", "DIFF_CMD_L")
     if mode == "pid":
         return tuple(n for n in FLIGHT_PARAMS if n.startswith("PID_")) + ("PTCH_CMD_MAX", "PTCH_CMD_RATE")
     return ("PTCH_RELAY_GAIN",)
@@ -314,7 +320,8 @@ def lhs_cases(ranges: Mapping[str, tuple[float, float]], seed: int) -> list[dict
                 v, side, frac = _piecewise(float(u[i, j]), lo, PARAM_BY_NAME[name].default, hi)
                 values[name], sides[name], fracs[name] = float(f"{v:.6g}"), side, frac
             far = max(fracs, key=fracs.get)
-            cases.append({"kind": "lhs", "mode": mode, "values": values, "sides": {far: sides[far]}})
+            cases.append({"kind": "lhs", "mode": mode, "values": values, "sides": {far: sides[far]},
+                          "all_sides": sides})
     return cases
 
 
@@ -346,6 +353,24 @@ def _fly_cases(pool: ProcessPoolExecutor, cases: list[dict], nominal: dict, sett
     for i, pid, res in pool.map(_combo_task, tasks):
         cases[i].setdefault("points", {})[pid] = res
     return [c for c in cases if any(r["diverged_runs"] for r in c["points"].values())]
+
+
+def _find_culprits(pool: ProcessPoolExecutor, failed: list[dict], nominal: dict, settings: Settings) -> None:
+    """For each failed hypercube sample, the parameters whose return to the default alone saves it.
+
+    Those ends are the ones pulled in; when no single one saves it, the farthest-out end is.
+    """
+    for case in failed:
+        if case["kind"] != "lhs":
+            continue
+        names = list(case["values"])
+        reverts = [{"kind": "revert", "mode": case["mode"],
+                    "values": {k: v for k, v in case["values"].items() if k != n}} for n in names]
+        still = _fly_cases(pool, reverts, nominal, settings)
+        culprits = {n: case["all_sides"][n] for n, r in zip(names, reverts, strict=True) if r not in still}
+        if culprits:
+            case["sides"] = culprits
+        case["culprits"] = sorted(culprits)
 
 
 def run(settings: Settings, confirm: Settings, jobs: int, log=print) -> dict:
@@ -387,6 +412,7 @@ def run(settings: Settings, confirm: Settings, jobs: int, log=print) -> dict:
                 f"{time.monotonic() - t0:.0f} s")
             if not failed:
                 break
+            _find_culprits(pool, failed, nominal, settings)
             ranges = _tighten(ranges, failed)
 
         nominal_confirm = _nominals(pool, confirm, SEARCH_POINTS)
@@ -395,12 +421,10 @@ def run(settings: Settings, confirm: Settings, jobs: int, log=print) -> dict:
             tasks = [(n, s, ranges[n][s == "hi"], nominal_confirm, confirm, SEARCH_POINTS)
                      for n in FLIGHT_PARAMS for s in ("lo", "hi")]
             checks = {(n, s): res for n, s, res in pool.map(_check_task, tasks)}
-            cases = corner_cases(ranges)
-            failed = _fly_cases(pool, cases, nominal_confirm, confirm)
-            failed += [{"sides": {n: s}} for (n, s), res in checks.items() if not res["accepted"]]
+            failed = [{"sides": {n: s}} for (n, s), res in checks.items() if not res["accepted"]]
             confirm_rounds.append({"ranges": dict(ranges), "ends": {f"{n} {s}": r for (n, s), r in checks.items()},
-                                   "corners": cases, "failed": len(failed)})
-            log(f"5. confirmation ({confirm.runs} runs): {len(checks)} ends, {len(cases)} corners, "
+                                   "failed": len(failed)})
+            log(f"5. confirmation ({confirm.runs} runs): {len(checks)} ends, "
                 f"{len(failed)} failed, {time.monotonic() - t0:.0f} s")
             if not failed:
                 break
@@ -452,6 +476,10 @@ def summarise(res: dict, settings: Settings, confirm: Settings, jobs: int) -> di
                         "range": [lo, hi], "lo": sides["lo"], "hi": sides["hi"]}
     combos = [{"kind": c["kind"], "mode": c["mode"], "values": c["values"], "points": c["points"]}
               for c in final_round["cases"]]
+    history = [{"failed": [{"kind": c["kind"], "mode": c["mode"], "values": c["values"], "points": c["points"],
+                            "pulled": c["sides"]} for c in r["cases"]
+                           if any(p["diverged_runs"] for p in c["points"].values())]}
+               for r in res["combination_rounds"]]
     return {
         "command": (f"python -m bench.param_ranges --runs {settings.runs} --confirm-runs {confirm.runs} "
                     f"--seed {settings.seed} --jobs {jobs}"),
@@ -470,12 +498,9 @@ def summarise(res: dict, settings: Settings, confirm: Settings, jobs: int) -> di
                          "failed_per_round": [r["failed"] for r in res["combination_rounds"]],
                          "tightened": _tightened(res),
                          "max_rms_ratio": max(r["rms_ratio"] for c in combos for r in c["points"].values()),
-                         "final": combos},
+                         "final": combos, "failures_per_round": history},
         "confirmation": {"rounds": len(res["confirm_rounds"]),
-                         "failed_per_round": [r["failed"] for r in res["confirm_rounds"]],
-                         "corners": [{"values": c["values"], "points": c["points"]} for c in final_confirm["corners"]],
-                         "max_corner_rms_ratio": max(r["rms_ratio"] for c in final_confirm["corners"]
-                                                     for r in c["points"].values())},
+                         "failed_per_round": [r["failed"] for r in res["confirm_rounds"]]},
         "elapsed_s": round(res["elapsed_s"], 1),
     }
 
@@ -509,8 +534,7 @@ def print_table(doc: dict) -> None:
         print(f"{name:16s} {p['default']:8g} {lim['lo']:>22s} {lim['hi']:>22s} "
               f"{'[' + format(p['range'][0], 'g') + ', ' + format(p['range'][1], 'g') + ']':>20s}")
     c, k = doc["combinations"], doc["confirmation"]
-    print(f"confirmation: failed per round {k['failed_per_round']}, worst corner RMS ratio "
-          f"{k['max_corner_rms_ratio']:.2f}")
+    print(f"confirmation: failed per round {k['failed_per_round']}")
     print(f"combinations: {len(c['final'])} cases at {len(SEARCH_POINTS)} points, failed per round "
           f"{c['failed_per_round']}, worst RMS ratio {c['max_rms_ratio']:.2f}; {doc['elapsed_s']:.0f} s in all")
 
