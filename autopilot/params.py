@@ -26,42 +26,47 @@ class ParamSpec:
 
 
 _P = ParamSpec
+# Flight-parameter ranges (all but FS_*) are measured, not chosen: `python -m bench.param_ranges`
+# flies each one from its default at points a and b until a run diverges or the RMS error doubles,
+# puts each end 80 % of the way (log scale) to that limit where the RMS error stays <= 1.5 x nominal
+# at four envelope points, and checks coupled pairs and a Latin hypercube of combinations
+# (docs/param_ranges.json, "How the ranges were found" in docs/parameters.md).
 PARAM_SPECS: tuple[ParamSpec, ...] = (
     # --- hybrid 2-sliding pitch controller, eqs. (12)-(18)
-    _P("PTCH_LAMBDA", 7.0, 0.1, 50.0, "1/s", "Lambda in sigma = Lambda*(theta-theta_c) + (q-dtheta_c), eq. (12), (16)"),
-    _P("PTCH_ST_LAMBDA", 0.02, 0.0, 1.0, "", "lambda, gain of the continuous super-twisting term in u_func, eq. (14), (16)"),
-    _P("PTCH_MU", 0.05, 0.0, 1.0, "s", "mu, rate-error feedback in u_func, eq. (14), (16)"),
-    _P("PTCH_R1_B0", 0.01, 0.0, 1.0, "1/s", "beta01 in r1 = beta01 + min[beta11, max(beta21, gamma1|sigma|)], eq. (15), (17)"),
-    _P("PTCH_R1_B1", 0.25, 0.0, 2.0, "1/s", "beta11, upper bound of the sigma-dependent part of r1, eq. (17)"),
-    _P("PTCH_R1_B2", 0.03, 0.0, 2.0, "1/s", "beta21, lower bound of the sigma-dependent part of r1, eq. (17)"),
-    _P("PTCH_R1_GAMMA", 4.0, 0.0, 100.0, "1/s", "gamma1, slope of r1 in |sigma|, eq. (17)"),
-    _P("PTCH_R2_B0", 0.01, 0.0, 1.0, "1/s", "beta02 in r2 = beta02 + min[beta12, max(beta22, gamma2|sigma|)], eq. (15), (18)"),
+    _P("PTCH_LAMBDA", 7.0, 4.1, 10.0, "1/s", "Lambda in sigma = Lambda*(theta-theta_c) + (q-dtheta_c), eq. (12), (16)"),
+    _P("PTCH_ST_LAMBDA", 0.02, 0.013, 0.069, "", "lambda, gain of the continuous super-twisting term in u_func, eq. (14), (16)"),
+    _P("PTCH_MU", 0.05, 0.01, 0.23, "s", "mu, rate-error feedback in u_func, eq. (14), (16)"),
+    _P("PTCH_R1_B0", 0.01, 0.0, 0.049, "1/s", "beta01 in r1 = beta01 + min[beta11, max(beta21, gamma1|sigma|)], eq. (15), (17)"),
+    _P("PTCH_R1_B1", 0.25, 0.025, 2.0, "1/s", "beta11, upper bound of the sigma-dependent part of r1, eq. (17)"),
+    _P("PTCH_R1_B2", 0.03, 0.0, 0.076, "1/s", "beta21, lower bound of the sigma-dependent part of r1, eq. (17)"),
+    _P("PTCH_R1_GAMMA", 4.0, 0.0, 5.6, "1/s", "gamma1, slope of r1 in |sigma|, eq. (17)"),
+    _P("PTCH_R2_B0", 0.01, 0.0, 0.091, "1/s", "beta02 in r2 = beta02 + min[beta12, max(beta22, gamma2|sigma|)], eq. (15), (18)"),
     _P("PTCH_R2_B1", 0.18, 0.0, 2.0, "1/s", "beta12, upper bound of the sigma-dependent part of r2, eq. (18)"),
-    _P("PTCH_R2_B2", 0.01, 0.0, 2.0, "1/s", "beta22, lower bound of the sigma-dependent part of r2, eq. (18)"),
-    _P("PTCH_R2_GAMMA", 3.0, 0.0, 100.0, "1/s", "gamma2, slope of r2 in |sigma|, eq. (18)"),
-    _P("PTCH_U_MAX", 0.209, 0.01, 0.446, "rad", "U_M, largest admissible control; above it du_dyn/dt = -K2 u, eq. (15)"),
-    _P("PTCH_RELAY_GAIN", 0.05, 0.0, 0.446, "rad", "amplitude/K1 of the relay law u = -K1*gain*sign(sigma), eq. (2)"),
-    _P("PTCH_K1_SCALE", 1.0, 0.1, 10.0, "", "multiplier on the scheduled K1, eq. (19)"),
-    _P("PTCH_K2_SCALE", 1.0, 0.1, 10.0, "", "multiplier on the scheduled K2, eq. (20)"),
+    _P("PTCH_R2_B2", 0.01, 0.0, 0.082, "1/s", "beta22, lower bound of the sigma-dependent part of r2, eq. (18)"),
+    _P("PTCH_R2_GAMMA", 3.0, 0.0, 28.0, "1/s", "gamma2, slope of r2 in |sigma|, eq. (18)"),
+    _P("PTCH_U_MAX", 0.209, 0.046, 0.446, "rad", "U_M, largest admissible control; above it du_dyn/dt = -K2 u, eq. (15)"),
+    _P("PTCH_RELAY_GAIN", 0.05, 0.013, 0.054, "rad", "amplitude/K1 of the relay law u = -K1*gain*sign(sigma), eq. (2)"),
+    _P("PTCH_K1_SCALE", 1.0, 0.77, 2.4, "", "multiplier on the scheduled K1, eq. (19)"),
+    _P("PTCH_K2_SCALE", 1.0, 0.62, 1.3, "", "multiplier on the scheduled K2, eq. (20)"),
     # --- pitch command bounds (paper section III)
     _P("PTCH_CMD_MAX", 0.21, 0.0, 0.5, "rad", "bound on |theta_c| (12 deg)", "command"),
     _P("PTCH_CMD_RATE", 0.175, 0.0, 1.0, "rad/s", "bound on |dtheta_c/dt|", "command"),
     # --- differentiators for the no-rate-sensor mode (Levant 1998)
-    _P("DIFF_THETA_L", 4.0, 0.01, 1000.0, "rad/s^2", "Lipschitz bound L of d2theta/dt2 for the pitch differentiator", "differentiator"),
-    _P("DIFF_CMD_L", 2.0, 0.01, 1000.0, "rad/s^2", "Lipschitz bound L of d2theta_c/dt2 for the command differentiator", "differentiator"),
+    _P("DIFF_THETA_L", 4.0, 3.1, 6.1, "rad/s^2", "Lipschitz bound L of d2theta/dt2 for the pitch differentiator", "differentiator"),
+    _P("DIFF_CMD_L", 2.0, 0.01, 3.4, "rad/s^2", "Lipschitz bound L of d2theta_c/dt2 for the command differentiator", "differentiator"),
     # --- failsafe (flight-computer process)
     _P("FS_TIMEOUT_MS", 100.0, 20.0, 5000.0, "ms", "sensor frames older than this (wall clock) trigger failsafe: servo neutral", "failsafe", True),
     _P("FS_RECOVER_N", 32.0, 1.0, 6400.0, "frames", "consecutive good sensor frames that end a failsafe and re-engage", "failsafe", True),
     # --- ArduPilot-style PID baseline (APM_Control AP_PitchController shape)
-    _P("PID_TCONST", 0.35, 0.1, 2.0, "s", "time constant: pitch-rate demand = angle error / TCONST", "pid"),
-    _P("PID_RATE_P", 0.2, 0.0, 5.0, "rad/(rad/s)", "rate P gain at the reference airspeed", "pid"),
-    _P("PID_RATE_I", 2.0, 0.0, 10.0, "rad/rad", "rate I gain at the reference airspeed", "pid"),
-    _P("PID_RATE_D", 0.003, 0.0, 1.0, "rad/(rad/s^2)", "rate D gain at the reference airspeed", "pid"),
-    _P("PID_RATE_FF", 0.05, 0.0, 5.0, "rad/(rad/s)", "rate feed-forward at the reference airspeed", "pid"),
-    _P("PID_IMAX", 0.1, 0.0, 0.446, "rad", "integrator limit", "pid"),
-    _P("PID_REF_EAS", 204.2, 50.0, 400.0, "m/s", "reference equivalent airspeed of the gains (airspeed scaling)", "pid"),
+    _P("PID_TCONST", 0.35, 0.13, 0.51, "s", "time constant: pitch-rate demand = angle error / TCONST", "pid"),
+    _P("PID_RATE_P", 0.2, 0.13, 0.37, "rad/(rad/s)", "rate P gain at the reference airspeed", "pid"),
+    _P("PID_RATE_I", 2.0, 1.5, 3.2, "rad/rad", "rate I gain at the reference airspeed", "pid"),
+    _P("PID_RATE_D", 0.003, 0.00083, 0.0079, "rad/(rad/s^2)", "rate D gain at the reference airspeed", "pid"),
+    _P("PID_RATE_FF", 0.05, 0.0, 0.45, "rad/(rad/s)", "rate feed-forward at the reference airspeed", "pid"),
+    _P("PID_IMAX", 0.1, 0.029, 0.446, "rad", "integrator limit", "pid"),
+    _P("PID_REF_EAS", 204.2, 160.0, 260.0, "m/s", "reference equivalent airspeed of the gains (airspeed scaling)", "pid"),
     _P("PID_SCALE_MIN", 0.2, 0.05, 1.0, "", "lower limit of the airspeed scaler", "pid"),
-    _P("PID_SCALE_MAX", 2.0, 1.0, 5.0, "", "upper limit of the airspeed scaler", "pid"),
+    _P("PID_SCALE_MAX", 2.0, 1.6, 5.0, "", "upper limit of the airspeed scaler", "pid"),
 )
 PARAM_BY_NAME: dict[str, ParamSpec] = {p.name: p for p in PARAM_SPECS}
 assert all(len(p.name) <= 16 for p in PARAM_SPECS)

@@ -48,6 +48,10 @@ def _worst_ratio(side: dict) -> str:
     return f"{ratio:.2f}"
 
 
+def _over(cases: list[dict], ratio: float) -> int:
+    return sum(any(r["rms_ratio"] >= ratio for r in c["points"].values()) for c in cases)
+
+
 def ranges_markdown(doc: dict) -> list[str]:
     """The "How the ranges were found" section, from the JSON of ``bench/param_ranges.py``."""
     s = doc["settings"]
@@ -106,6 +110,9 @@ def ranges_markdown(doc: dict) -> list[str]:
         f"Combinations: {len(c['final'])} at {' and '.join(pts)} (the corners of {pairs};",
         f"and the hypercube); diverged combinations per round {c['failed_per_round']}, worst mean RMS ratio",
         f"in the last round {c['max_rms_ratio']:.2f}. Confirmation: ends failing per round {k['failed_per_round']}.",
+        f"A combination is only required not to diverge: {_over(c['final'], s['fail_ratio'])} of the last round's",
+        f"reach {s['fail_ratio']:g} x the nominal RMS error (one run each), so extremes of several parameters at once",
+        "cost tracking accuracy even where they stay below 10 deg of error.",
     ]
     tightened = c["tightened"]
     if tightened:
