@@ -55,7 +55,7 @@ def test_bad_point_id_exits_2_and_lists_the_valid_ids(capsys):
 def test_bad_parameter_override_exits_2_naming_it(capsys):
     rc = cli.main(["simulate", "--runs", "1", "--param", "PTCH_LAMBDA=500"])
     assert rc == 2
-    assert "PTCH_LAMBDA must be in [0.1, 50] 1/s, got '500'" in capsys.readouterr().err
+    assert "PTCH_LAMBDA must be in [4.1, 10] 1/s, got '500'" in capsys.readouterr().err
 
 
 def test_zero_runs_exits_2(capsys):

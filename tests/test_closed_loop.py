@@ -100,8 +100,9 @@ def test_pid_baseline_on_point_a_does_not_diverge():
 
 
 def test_pid_baseline_with_gains_tracks_on_point_a():
-    # Explicit small rate gains (independent of the table's defaults): the baseline must act and track.
-    params = ParamTable({"PID_RATE_P": 0.1, "PID_RATE_I": 0.1, "PID_RATE_FF": 0.05})
+    # Explicit small rate gains (independent of the table's defaults, the low ends of their ranges):
+    # the baseline must act and track.
+    params = ParamTable({"PID_RATE_P": 0.13, "PID_RATE_I": 1.5, "PID_RATE_FF": 0.05})
     r = run_closed_loop(POINT_A, runs=1, seed=2, controller="pid", params=params)
     assert not r.metrics.diverged.any()
     assert np.abs(r.u_rad).max() > 0.01

@@ -24,9 +24,9 @@ def test_sigma_is_lambda_e_plus_e_dot():
     c = _ctrl()
     c.step(0.03, 0.05, 0.01, 0.02, K1, K2, DT)
     assert c.status.sigma == pytest.approx(0.17, abs=1e-15)
-    c2 = _ctrl(PTCH_LAMBDA=2.0)
+    c2 = _ctrl(PTCH_LAMBDA=5.0)
     c2.step(0.03, 0.05, 0.01, 0.02, K1, K2, DT)
-    assert c2.status.sigma == pytest.approx(2 * 0.02 + 0.03, abs=1e-15)
+    assert c2.status.sigma == pytest.approx(5 * 0.02 + 0.03, abs=1e-15)
 
 
 def test_u_func_hand_example():
@@ -102,11 +102,11 @@ def test_r1_r2_saturation_eqs_17_18(sigma, r1, r2):
 
 
 def test_k_scales_multiply_the_scheduled_gains():
-    base, scaled = _ctrl(), _ctrl(PTCH_K1_SCALE=2.0, PTCH_K2_SCALE=3.0)
+    base, scaled = _ctrl(), _ctrl(PTCH_K1_SCALE=2.0, PTCH_K2_SCALE=1.25)
     base.step(0.01, 0.02, 0.0, 0.01, K1, K2, DT)
     scaled.step(0.01, 0.02, 0.0, 0.01, K1, K2, DT)
     assert scaled.status.u_func == pytest.approx(2.0 * base.status.u_func, rel=1e-15)
-    assert scaled.status.du_dyn == pytest.approx(3.0 * base.status.du_dyn, rel=1e-15)
+    assert scaled.status.du_dyn == pytest.approx(1.25 * base.status.du_dyn, rel=1e-15)
 
 
 @pytest.mark.parametrize("law", LAWS)
@@ -136,10 +136,10 @@ def test_parameter_validation_message_names_parameter_range_and_value():
     with pytest.raises(ValueError) as exc:
         ParamTable({"PTCH_LAMBDA": 100.0})
     msg = str(exc.value)
-    assert "PTCH_LAMBDA" in msg and "[0.1, 50]" in msg and "1/s" in msg and "100" in msg
-    with pytest.raises(ValueError, match=r"PTCH_U_MAX must be in \[0.01, 0.446\] rad, got nan"):
+    assert "PTCH_LAMBDA" in msg and "[4.1, 10]" in msg and "1/s" in msg and "100" in msg
+    with pytest.raises(ValueError, match=r"PTCH_U_MAX must be in \[0.046, 0.446\] rad, got nan"):
         ParamTable().set("PTCH_U_MAX", math.nan)
-    with pytest.raises(ValueError, match=r"PTCH_MU must be a number in \[0, 1\] s, got 'abc'"):
+    with pytest.raises(ValueError, match=r"PTCH_MU must be a number in \[0.01, 0.23\] s, got 'abc'"):
         parse_overrides(["PTCH_MU=abc"])
     with pytest.raises(KeyError, match="NOPE"):
         ParamTable().set("NOPE", 1.0)
@@ -162,11 +162,11 @@ def test_param_change_takes_effect_on_the_next_step():
     c.step(0.01, 0.0, 0.0, 0.0, K1, K2, DT)
     assert c.status.sigma == pytest.approx(0.07, abs=1e-15)  # 7 * 0.01
     v0 = params.version
-    params.set("PTCH_LAMBDA", 14.0)
+    params.set("PTCH_LAMBDA", 9.0)
     assert params.version == v0 + 1
     c.step(0.01, 0.0, 0.0, 0.0, K1, K2, DT)
-    assert c.status.sigma == pytest.approx(0.14, abs=1e-15)  # 14 * 0.01
-    params.set("ptch_lambda", 14.0)  # same value, case-insensitive: no new version
+    assert c.status.sigma == pytest.approx(0.09, abs=1e-15)  # 9 * 0.01
+    params.set("ptch_lambda", 9.0)  # same value, case-insensitive: no new version
     assert params.version == v0 + 1
 
 
