@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import io
 import math
 import random
 import re
 import signal
+import socket
 import struct
 import subprocess
 import sys
@@ -19,8 +21,8 @@ from loop_harness import free_udp_port
 from pymavlink.generator import mavcrc
 from rich.console import Console
 
+from autopilot.wire.link import GCS_SYSTEM_ID, Link
 from autopilot.wire.link import MAVLINK as M
-from autopilot.wire.link import Link
 from autopilot.wire.tlog import TlogWriter
 from tools.cli import main
 from tools.demo import stop_child
@@ -305,9 +307,24 @@ def test_empty_and_truncated_tlogs_give_a_message_not_a_traceback(tmp_path, caps
 
 
 def test_ctrl_c_exits_cleanly():
-    proc = subprocess.Popen([*EXE, "monitor", f"udpin:127.0.0.1:{free_udp_port()}"],
+    port = free_udp_port()
+    proc = subprocess.Popen([*EXE, "monitor", f"udpin:127.0.0.1:{port}"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(1.5)
+    # Ctrl-C once the monitor is watching, not after a fixed sleep that a loaded machine outlasts
+    # mid-import: play a vehicle to it until its ground-station heartbeat (sent from its polling
+    # loop, once a second, to the peer it has heard) comes back. The 60 s only ends a wait for a
+    # monitor that never answers; it is no limit on how fast it starts.
+    plane = Vehicle()
+    hb = M.MAVLink_heartbeat_message(M.MAV_TYPE_FIXED_WING, M.MAV_AUTOPILOT_GENERIC, 0, 0, M.MAV_STATE_ACTIVE, 3)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.settimeout(0.1)
+        answered, deadline = False, time.monotonic() + 60.0
+        while not answered and proc.poll() is None and time.monotonic() < deadline:
+            s.sendto(plane.pack(hb), ("127.0.0.1", port))
+            with contextlib.suppress(TimeoutError):
+                got = decode([s.recv(512)])
+                answered = any(m.get_type() == "HEARTBEAT" and m.get_srcSystem() == GCS_SYSTEM_ID for m in got)
+    assert answered, "the monitor never answered"
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=10)
     assert proc.returncode == 0, err

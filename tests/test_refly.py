@@ -167,7 +167,7 @@ def test_empty_and_missing_tlogs_exit_2_with_a_clear_message(capsys, tmp_path):
     empty.write_bytes(b"")
     rc, rec, out, err = _run(capsys, tmp_path, str(empty))
     assert rc == 2 and rec == {}
-    assert "pitchloop replay: error:" in err and "empty.tlog: empty file (0 bytes)" in err
+    assert "pitchloop replay refly: error:" in err and "empty.tlog: empty file (0 bytes)" in err
     rc, _, _, err = _run(capsys, tmp_path, str(tmp_path / "missing.tlog"))
     assert rc == 2 and "missing.tlog: no such file" in err
 
