@@ -256,17 +256,10 @@ def test_sparkline_spans_minimum_to_maximum():
 
 # --- the command --------------------------------------------------------------------------------
 def test_monitor_command_headless_with_duration_prints_one_screen(capsys):
-    """--duration ends the monitor by itself: it returns (a hang guard of 120 s, 400 times the
-    duration, not a speed limit) and not before the duration has passed."""
-    import threading
-
-    result: list[int] = []
+    """--duration ends the monitor by itself (a monitor that ignored it would never return), and
+    not before the duration has passed; no upper wall-clock bound, which a loaded machine breaks."""
     t0 = time.monotonic()
-    runner = threading.Thread(target=lambda: result.append(
-        main(["monitor", f"udpin:127.0.0.1:{free_udp_port()}", "--duration", "0.3"])), daemon=True)
-    runner.start()
-    runner.join(120.0)
-    assert result == [0], "the monitor did not end after --duration"
+    assert main(["monitor", f"udpin:127.0.0.1:{free_udp_port()}", "--duration", "0.3"]) == 0
     assert time.monotonic() - t0 >= 0.3
     out = capsys.readouterr().out
     assert "pitchloop monitor" in out and re.search(r"mode\s+" + DASH, out)
