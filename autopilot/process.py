@@ -69,6 +69,8 @@ from autopilot.wire.tlog import TlogWriter
 if TYPE_CHECKING:
     from autopilot.gcs_link import GroundStation
 
+STALE_REPORTS = 2
+"""Servo reports in a row older than FS_TIMEOUT_MS that mean the autopilot-to-simulator direction is lost."""
 SEVERITY = {"emergency": 0, "alert": 1, "critical": 2, "error": 3, "warning": 4, "notice": 5, "info": 6}
 
 
@@ -95,6 +97,7 @@ class FlightComputer:
         self._answer: tuple[int, list] | None = None
         """(time_boot_ms, messages) of the last answer, sent again for a resend of that frame."""
         self._held = ActuatorCommand(0.0, 0.0)
+        self._stale_reports = 0
         self._target: tuple[float, float] | None = None
         self._next_sim_heartbeat = 0.0
         self._clamped = False
@@ -147,12 +150,17 @@ class FlightComputer:
             self.fail(f"no good sensor frame for {time_boot_ms - last} ms (sensor time)")
 
     def _actuator_link(self, time_boot_ms: int) -> bool:
-        """False if this frame's servo report says the servo applies a command older than the timeout."""
+        """False once STALE_REPORTS servo reports in a row say the servo applies a command older than
+        the timeout (two, so that one stray report cannot trip the failsafe); the last verdict between reports."""
         report = self.decoder.servo_report
         if report is None or report.frame_time_boot_ms != time_boot_ms:
-            return True
+            return self._stale_reports < STALE_REPORTS
         age_ms = time_boot_ms - report.applied_time_boot_ms
         if age_ms <= self.params["FS_TIMEOUT_MS"]:
+            self._stale_reports = 0
+            return True
+        self._stale_reports += 1
+        if self._stale_reports < STALE_REPORTS:
             return True
         if self.vehicle.mode != Mode.STANDBY:
             self.fail(f"actuator link lost: the servo applies a command {age_ms} ms old")

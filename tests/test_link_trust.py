@@ -367,6 +367,17 @@ def test_lockstep_failsafe_runs_on_the_sensor_clock_neutral_then_n_consecutive_g
         w.close()
 
 
+def test_one_stray_stale_servo_report_does_not_trip_the_failsafe():
+    w = _Wire()
+    try:
+        for k in range(1, 21):  # frame 15's report is a stray one: the command of t = 0, 240 ms old
+            applied = 0 if k == 15 else 16 * k - 16
+            w.frame(16 * k, before=[servo_report_message(applied, 0.0)])
+        assert w.fc.vehicle.mode == Mode.ENGAGED and "mode_failsafe" not in w.fc.vehicle.counters
+    finally:
+        w.close()
+
+
 def test_loss_of_the_autopilot_to_simulator_direction_is_detected_from_the_servo_report():
     w = _Wire()
     try:
@@ -381,7 +392,10 @@ def test_loss_of_the_autopilot_to_simulator_direction_is_detected_from_the_servo
             w.frame(t, before=[servo_report_message(stuck, 0.0)])
         assert w.fc.vehicle.mode == Mode.ENGAGED
         t += 16
-        assert w.frame(t, before=[servo_report_message(stuck, 0.0)]) == 0.0
+        w.frame(t, before=[servo_report_message(stuck, 0.0)])  # 112 ms: one stale report is not enough
+        assert w.fc.vehicle.mode == Mode.ENGAGED
+        t += 16
+        assert w.frame(t, before=[servo_report_message(stuck, 0.0)]) == 0.0  # the second in a row
         assert w.fc.vehicle.mode == Mode.FAILSAFE
         assert w.fc.vehicle.failsafe_reason == f"actuator link lost: the servo applies a command {t - stuck} ms old"
     finally:

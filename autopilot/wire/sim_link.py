@@ -48,9 +48,10 @@ SIM_SERVO_RAW_RATE_HZ = 10.0
 SIM_HEARTBEAT_RATE_HZ = 1.0
 
 PRESSURE_MAX_AGE_MS = 200
-MAX_FRAME_STEP_MS = 2000
-"""A sensor frame more than this after the last one is implausible: the simulator restarted, or
-a spoofer. It is refused until RESYNC_FRAMES such frames in a row establish the new clock."""
+MAX_FRAME_STEP_MS = 250
+"""A sensor frame more than this after the last one (16 frames; more than the failsafe timeout)
+is implausible: the simulator restarted, the link was out, or a spoofer. It is refused until
+RESYNC_FRAMES such frames in a row, each in sequence with the one before, establish the new clock."""
 RESYNC_FRAMES = 32
 
 # Plausible physical ranges, far wider than the envelope: a value outside is a bad sensor.
