@@ -470,6 +470,8 @@ class FuzzBridge(Bridge):
                     ap.send(data, self.ap_addr)
                 else:
                     br.send(data, (HOST, p["sim_port"]))
+            if k == p.get("probe_at"):
+                ap.send(PROBES[p["link"]](fz), self.ap_addr)
             if k in p["in_seq_at"]:
                 ap.send(fz.in_sequence_nan(), self.ap_addr)
                 self.in_seq_frames.add(k)
@@ -487,6 +489,20 @@ class FuzzBridge(Bridge):
             g.drain(True)
         self.fuzz_s += time.perf_counter() - t0
         return super()._send_frame()
+
+
+PROBES = {
+    "probe:ahead": lambda fz: fz.packer.pack(
+        M.MAVLink_attitude_message(fz.t_next + 1, 0.0, math.nan, 0.0, 0.0, 0.0, 0.0), SIM_ID),
+    "probe:servo_report": lambda fz: fz.packer.pack(
+        M.MAVLink_servo_output_raw_message(0, 0, 1500, 1500, 1500, 1500, 1500, 1500, 1500, 1500), SIM_ID),
+}
+"""One datagram from the simulator's ids, once, in a flight of its own (the sim link cannot tell it from
+the simulator): an ATTITUDE 1 ms after the frame about to be sent, NaN pitch; a SERVO_OUTPUT_RAW
+saying the servo applies no command (time_usec 0), in a datagram of its own."""
+PROBE_FRAME = 260
+"""Not a frame that carries the simulator's own 10 Hz servo report (which would overwrite the probe's)."""
+PROBE_DURATION_S = 8.0
 
 
 def udp_rcvbuf_errors() -> int | None:
@@ -595,7 +611,10 @@ def fly(link_kind: str, n: int, duration_s: float, seed: int, out: Path, in_seq:
     else:
         plan["fuzzer"] = SimFuzzer(seed, SIM_CLASSES)
         plan["ap_sock"], plan["br_sock"] = Replies(), Replies()
-    bridge = FuzzBridge(link, world, scenario, true_log=true_log, log=texts.append, plan=plan)
+    if link_kind.startswith("probe"):
+        plan["probe_at"] = PROBE_FRAME
+    bridge = FuzzBridge(link, world, scenario, true_log=true_log, log=texts.append, plan=plan,
+                        answer_timeout_s=3.0 if link_kind.startswith("probe") else 10.0)
     rec: dict = {"link": link_kind, "datagrams": plan["n"], "duration_s": duration_s, "frames": frames_total}
     drops0 = udp_rcvbuf_errors()
     t0 = time.monotonic()
@@ -735,6 +754,7 @@ def main() -> int:
     ap.add_argument("--links", default="sim,gcs")
     ap.add_argument("--in-sequence", type=int, default=16,
                     help="sim link: in-sequence NaN ATTITUDE frames from the simulator's ids (each displaces one)")
+    ap.add_argument("--no-probes", action="store_true", help="skip the two one-datagram probe flights")
     ap.add_argument("--out", type=Path, default=Path("out/bench_reliability"))
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
@@ -754,6 +774,13 @@ def main() -> int:
         compare(rec, clean, clean_csv, (args.out / kind / "true_state.csv").read_bytes())
         results[kind] = rec
         print(describe(rec), flush=True)
+    if not args.no_probes:
+        for kind in PROBES:
+            rec = fly(kind, 0, PROBE_DURATION_S, args.seed, args.out / kind.replace(":", "_"), 0)
+            results[kind] = rec
+            print(f"== {kind} (one datagram at frame {PROBE_FRAME}, {PROBE_DURATION_S:g} s flight): frames flown "
+                  f"{rec['frames_flown']}/{rec['frames']}, bridge error {rec['bridge_error']!r}, failsafes "
+                  f"{rec['failsafes']}, texts {rec['autopilot_texts'][1:4]}", flush=True)
     results["total_wall_s"] = time.monotonic() - t0
     print(f"total wall time {results['total_wall_s']:.1f} s", flush=True)
     if args.json:
