@@ -178,13 +178,29 @@ def test_a_new_clock_is_believed_only_after_a_run_of_consistent_frames():
     assert decoder.stats.resyncs == 1 and isinstance(results[-1], SensorFrame)
 
 
-def test_a_frame_with_a_bad_field_is_rejected_but_keeps_its_place_in_the_sequence():
+def test_a_frame_with_a_bad_field_is_rejected_and_does_not_move_the_sequence():
     decoder = SensorFrameDecoder()
     assert isinstance(_feed(decoder, 16), SensorFrame)
     bad = _feed(decoder, 32, pitch=float("nan"))
     assert bad == Rejected(32, "pitch_rad not finite")
-    assert _feed(decoder, 32) == Duplicate(32)  # its resend gets the same (held) answer
+    assert _feed(decoder, 32, pitch=float("nan")) == bad  # its resend is judged (and answered) again
+    assert isinstance(_feed(decoder, 32), SensorFrame)  # a good copy of that frame is taken
     assert isinstance(_feed(decoder, 48), SensorFrame)
+
+
+def test_one_intruding_frame_from_the_simulators_ids_cannot_stop_the_flight():
+    """The reliability probe's datagram: ATTITUDE 1 ms after the frame the autopilot waits for,
+    from 2:1. With a NaN pitch it is refused and moves nothing; with valid values it is taken, and
+    the genuine frame then comes as the lockstep simulator's resend: taken at its second copy."""
+    decoder = SensorFrameDecoder()
+    assert isinstance(_feed(decoder, 1000), SensorFrame)
+    assert isinstance(_feed(decoder, 1017, pitch=float("nan")), Rejected)
+    assert isinstance(_feed(decoder, 1016), SensorFrame)
+    assert isinstance(_feed(decoder, 1033), SensorFrame)  # the intruder, valid this time
+    assert _feed(decoder, 1032) is None  # the genuine frame, first copy: older than the last taken
+    assert isinstance(_feed(decoder, 1032), SensorFrame)  # its resend: contested, taken
+    assert decoder.stats.contested == 1
+    assert isinstance(_feed(decoder, 1047), SensorFrame)  # and the flight goes on
 
 
 def test_the_simulators_heartbeat_and_servo_report_are_read():

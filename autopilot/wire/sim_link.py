@@ -169,6 +169,7 @@ class SimLinkStats:
     duplicates: int = 0
     out_of_sequence: int = 0
     resyncs: int = 0
+    contested: int = 0
     reasons: dict[str, int] = field(default_factory=dict)
     """Refused messages and frames by reason."""
 
@@ -180,8 +181,9 @@ class SensorFrameDecoder:
     """The autopilot's side: the sim link's messages -> validated ``SensorFrame`` records.
 
     ``feed`` returns a ``SensorFrame`` for a new valid frame, ``Duplicate`` for a resend of the
-    frame last answered, ``Rejected`` for a frame in sequence with a bad field, and None otherwise
-    (a message that does not complete a frame, or one refused: foreign ids, out of sequence).
+    frame last taken, ``Rejected`` for a frame in sequence with a bad field (it does not move the
+    sequence), and None otherwise (a message that does not complete a frame, or one refused:
+    foreign ids, out of sequence).
     """
 
     def __init__(self, sim_system_id: int = SIM_SYSTEM_ID, sim_component_id: int = SIM_COMPONENT_ID) -> None:
@@ -195,6 +197,9 @@ class SensorFrameDecoder:
         self._hud = _NO_HUD
         self._report: tuple[int, float] | None = None
         self._last_ms: int | None = None
+        self._prev_ms: int | None = None
+        self._seen_ms: int | None = None
+        self._contest: int | None = None
         self._resync: list[int] = []
 
     @property
@@ -231,11 +236,15 @@ class SensorFrameDecoder:
     def _sequence(self, t_ms: int) -> str | None:
         """None if ``t_ms`` is the next frame in sequence; else why not ("duplicate" for a resend)."""
         last = self._last_ms
-        if last is None or 0 < t_ms - last <= MAX_FRAME_STEP_MS:
+        # After the last frame taken, and within a plausible step of the last frame seen in
+        # sequence (taken or refused for a bad field: a sensor bad for a while is not a jump).
+        if last is None or (t_ms > last and t_ms - self._seen_ms <= MAX_FRAME_STEP_MS):
             self._resync.clear()
             return None
         if t_ms == last:
             return "duplicate"
+        if self._contested(t_ms):
+            return None
         chain = self._resync
         if chain and 0 < t_ms - chain[-1] <= MAX_FRAME_STEP_MS:
             chain.append(t_ms)
@@ -248,6 +257,21 @@ class SensorFrameDecoder:
             return None
         return "time_boot_ms went back" if t_ms < last else "time_boot_ms jumped ahead"
 
+    def _contested(self, t_ms: int) -> bool:
+        """A frame between the last two accepted ones, sent again: the last one accepted was an
+        intruder's (or a stray), and the simulator is resending the frame it is waiting for. Taken
+        at its second copy, so one datagram cannot stop a lockstep flight."""
+        prev = self._prev_ms
+        if not ((prev is None or prev < t_ms) and t_ms < self._last_ms):
+            return False
+        if self._contest != t_ms:
+            self._contest = t_ms
+            return False
+        self._contest = None
+        self.stats.contested += 1
+        self._refuse("time_boot_ms contested: a resent frame older than the last taken")
+        return True
+
     def _attitude(self, msg) -> SensorFrame | Duplicate | Rejected | None:
         t_ms = msg.time_boot_ms
         report, self._report = self._report, None
@@ -259,9 +283,9 @@ class SensorFrameDecoder:
             self.stats.out_of_sequence += 1
             self._refuse(why)
             return None
-        self._last_ms = t_ms
-        if report is not None:
-            self.servo_report = ServoReport(t_ms, report[0], report[1])
+        # A refused frame does not move the sequence: a frame with a bad field (a fault, or an
+        # intruder's) cannot push the genuine frames out; its resend is judged, and answered, again.
+        self._seen_ms = t_ms if self._seen_ms is None else max(self._seen_ms, t_ms)
         p = self._pressure
         if p is None or not 0 <= t_ms - p.time_boot_ms <= PRESSURE_MAX_AGE_MS:
             self.stats.incomplete += 1
@@ -274,6 +298,9 @@ class SensorFrameDecoder:
                 self.stats.rejected += 1
                 self._refuse(reason)
                 return Rejected(t_ms, reason)
+        self._prev_ms, self._last_ms = self._last_ms, t_ms
+        if report is not None:
+            self.servo_report = ServoReport(t_ms, report[0], report[1])
         airspeed, alt, climb = self._hud
         self.stats.frames += 1
         return SensorFrame(
