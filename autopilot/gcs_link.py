@@ -368,7 +368,7 @@ class GroundStation:
             self.vehicle.count("gcs_own_echo")
             return None
         self.last_heard_s = now_s
-        self.vehicle.count(f"gcs_rx_{kind}")
+        self.vehicle.count("gcs_rx_unknown" if kind.startswith("UNKNOWN_") else f"gcs_rx_{kind}")
         self._warn_new_peer(msg.get_srcSystem())
         if not self._addressed_to_us(msg):
             self.vehicle.count("gcs_not_for_us")

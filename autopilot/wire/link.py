@@ -297,7 +297,10 @@ class Link:
             c.rx_partial += 1
             self._reset_parser()
         peers = self.peers
-        if good and (peers is None or any(m.get_srcSystem() in peers for m in good)):
+        # A message of an id the dialect does not know had no CRC check (pymavlink has no CRC_EXTRA
+        # for it): it may be a corrupted packet, so it does not pair its sender.
+        known = [m for m in good if not isinstance(m, mavlink2.MAVLink_unknown)]
+        if known and (peers is None or any(m.get_srcSystem() in peers for m in known)):
             udp = self._udp
             if udp.udp_server and sender is not None:
                 udp.clients.add(sender)
