@@ -43,6 +43,7 @@ DATAGRAM_BYTES = 65535
 """Largest UDP datagram: read whole, so a datagram is never split across reads."""
 _MAGIC = (mavlink2.PROTOCOL_MARKER_V1, mavlink2.PROTOCOL_MARKER_V2)
 _FRESH_EXPECTED_LENGTH = mavlink2.HEADER_LEN_V1 + 2
+_UNKNOWN = mavlink2.MAVLink_unknown
 """pymavlink's parser state when it waits for a new frame."""
 
 
@@ -297,18 +298,21 @@ class Link:
             c.rx_partial += 1
             self._reset_parser()
         peers = self.peers
-        # A message of an id the dialect does not know had no CRC check (pymavlink has no CRC_EXTRA
-        # for it): it may be a corrupted packet, so it does not pair its sender.
-        known = [m for m in good if not isinstance(m, mavlink2.MAVLink_unknown)]
-        if known and (peers is None or any(m.get_srcSystem() in peers for m in known)):
-            udp = self._udp
-            if udp.udp_server and sender is not None:
-                udp.clients.add(sender)
-                udp.clients_last_alive[sender] = time.time()
-            elif udp.broadcast:
-                udp.last_address = sender
+        udp = self._udp
+        for m in good:
+            # A message of an id the dialect does not know had no CRC check (pymavlink has no
+            # CRC_EXTRA for it): it may be a corrupted packet, so it does not pair its sender.
+            if m.__class__ is not _UNKNOWN and (peers is None or m._header.srcSystem in peers):
+                break
         else:
             c.rx_stray_datagrams += 1
+            return
+        if udp.udp_server:
+            if sender not in udp.clients:
+                udp.clients.add(sender)
+                udp.clients_last_alive[sender] = time.time()
+        elif udp.broadcast:
+            udp.last_address = sender
 
     def flush_log(self) -> None:
         if self.tlog is not None:
