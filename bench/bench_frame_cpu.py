@@ -1,0 +1,63 @@
+"""CPU a lockstep frame costs both ends together, measured in one process (issue 8).
+
+The bridge and the flight computer run in this one thread over real loopback UDP, one frame
+each in turn, so ``process_time`` over N frames is the CPU of a frame without the scheduling
+noise of two processes on a shared machine. Compare two versions of the code back to back:
+
+    python -m bench.bench_frame_cpu [--frames 3000]     # from the repository root
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from autopilot.command_profiles import make_profile
+from autopilot.core.scenario import Scenario
+from autopilot.params import ParamTable
+from autopilot.pitch_loop import PitchLoop
+from autopilot.process import FlightComputer
+from autopilot.wire.link import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, Link
+from autopilot.wire.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID
+from sim_bridge.bridge import Bridge
+from sim_bridge.envelope import get_point
+from sim_bridge.world import SimWorld
+from tools.demo import free_udp_port
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=3000)
+    n = parser.parse_args().frames
+    port = free_udp_port()
+    sim = Link(f"udpin:127.0.0.1:{port}", SIM_SYSTEM_ID, SIM_COMPONENT_ID, peers={AUTOPILOT_SYSTEM_ID})
+    ap = Link(f"udpout:127.0.0.1:{port}", AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID)
+    scenario = Scenario(duration_s=(n + 200) / 64.0)
+    params = ParamTable()
+    fc = FlightComputer(ap, PitchLoop(params, "hybrid", make_profile(scenario.profile)), scenario, params,
+                        log=lambda text: None)
+    world = SimWorld(get_point("a"), 1, "paper-mc", 0, x0=scenario.initial_state()[None, :], keep_log=False)
+    bridge = Bridge(sim, world, scenario, log=lambda text: None)
+    fc.poll(0.0)
+    bridge.wait_for_autopilot(5.0)
+
+    def frames(count: int) -> None:
+        for _ in range(count):
+            frame = bridge._send_frame()
+            fc.poll(0.0)
+            sim.wait(0.01)
+            bridge._take_commands(frame.time_boot_ms)
+            world.advance(bridge._latest.command)
+
+    frames(100)
+    c0 = time.process_time()
+    frames(n)
+    cpu_us = 1e6 * (time.process_time() - c0) / n
+    print(f"{n} lockstep frames: {cpu_us:.1f} us CPU a frame, both ends "
+          f"(at most {1e6 / 64 / cpu_us:.1f} x real time on one core)")
+    sim.close()
+    ap.close()
+
+
+if __name__ == "__main__":
+    main()
