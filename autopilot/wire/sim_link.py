@@ -161,7 +161,21 @@ class ServoReport:
 
 
 @dataclass
-class SimLinkStats:
+class Refusals:
+    """What one end of the sim link refused, by reason (both decoders count this way)."""
+
+    reasons: dict[str, int] = field(default_factory=dict)
+
+    def refuse(self, reason: str) -> None:
+        self.reasons[reason] = self.reasons.get(reason, 0) + 1
+
+    @property
+    def refused(self) -> int:
+        return sum(self.reasons.values())
+
+
+@dataclass
+class SimLinkStats(Refusals):
     frames: int = 0
     rejected: int = 0
     foreign: int = 0
@@ -170,11 +184,6 @@ class SimLinkStats:
     out_of_sequence: int = 0
     resyncs: int = 0
     contested: int = 0
-    reasons: dict[str, int] = field(default_factory=dict)
-    """Refused messages and frames by reason."""
-
-    def refuse(self, reason: str) -> None:
-        self.reasons[reason] = self.reasons.get(reason, 0) + 1
 
 
 class SensorFrameDecoder:
@@ -362,16 +371,8 @@ def decode_actuator_frame(msg) -> ActuatorFrame | None:
 
 
 @dataclass
-class ActuatorStats:
+class ActuatorStats(Refusals):
     commands: int = 0
-    reasons: dict[str, int] = field(default_factory=dict)
-
-    def refuse(self, reason: str) -> None:
-        self.reasons[reason] = self.reasons.get(reason, 0) + 1
-
-    @property
-    def refused(self) -> int:
-        return sum(self.reasons.values())
 
 
 class ActuatorFrameDecoder:
