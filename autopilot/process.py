@@ -25,7 +25,6 @@ A resend of the frame last answered gets the same answer again, not a second ste
 from __future__ import annotations
 
 import argparse
-import math
 import signal
 import sys
 import time
@@ -230,12 +229,10 @@ class FlightComputer:
         self._answer_frame(t_ms, command, engaged, float(status.theta_c_rad), float(status.dtheta_c_rad_s))
 
     def _answer_frame(self, time_boot_ms: int, command: ActuatorCommand, engaged: bool,
-                      theta_c_rad: float = math.nan, dtheta_c_rad_s: float = math.nan) -> None:
+                      theta_c_rad: float = 0.0, dtheta_c_rad_s: float = 0.0) -> None:
         flags = MAVLINK.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAVLINK.MAV_MODE_FLAG_HIL_ENABLED
         if engaged:
             flags |= MAVLINK.MAV_MODE_FLAG_SAFETY_ARMED
-        if not math.isfinite(theta_c_rad):
-            theta_c_rad = dtheta_c_rad_s = 0.0
         msgs = actuator_frame_messages(time_boot_ms, command, flags, theta_c_rad, dtheta_c_rad_s,
                                        servo_raw=self._servo_raw_rate.due(time_boot_ms),
                                        lockstep=self.decoder.lockstep is True)

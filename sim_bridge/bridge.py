@@ -65,10 +65,9 @@ class BridgeStats:
     neutral_commands: int = 0
     """Real-time frames flown with the servo at neutral: no command, or none fresh enough."""
     resends: int = 0
-    bad_commands: int = 0
-    """Actuator messages refused (see ``refused``)."""
     refused: dict[str, int] = field(default_factory=dict)
-    """Refused actuator messages by reason: foreign ids, not finite, answering no frame sent, repeats."""
+    """Refused actuator messages by reason (foreign ids, not finite, answering no frame sent, repeats):
+    the bridge's ``ActuatorFrameDecoder`` counts, the same record."""
     autopilot_texts: int = 0
     latency_s: list[float] = field(default_factory=list)
     """Wall time from sending a sensor frame to receiving the actuator frame that answers it
@@ -118,6 +117,7 @@ class Bridge:
         self.stats = BridgeStats()
         self.log = log
         self.actuators = ActuatorFrameDecoder(*autopilot_ids)
+        self.stats.refused = self.actuators.stats.reasons
         self.autopilot_ids = autopilot_ids
         self.command_timeout_ms = command_timeout_ms
         self.resend_s, self.answer_timeout_s = resend_s, answer_timeout_s
@@ -158,10 +158,9 @@ class Bridge:
             self.stats.received_dropped += 1
             return False
         frame = self.actuators.feed(msg)
-        s = self.stats
-        s.bad_commands, s.refused = self.actuators.stats.refused, self.actuators.stats.reasons
         if frame is None:
             return False
+        s = self.stats
         s.commands += 1
         sent = self._sent
         if sent is not None and frame.time_usec == sent[0] * 1000:

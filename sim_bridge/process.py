@@ -55,7 +55,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     print(f"sim: {stats.frames} frames in {loop_s:.3f} s ({world.time_s / max(loop_s, 1e-9):.1f} x real time), "
           f"{stats.commands} commands, dropped {stats.sent_dropped} sent / "
           f"{stats.received_dropped} received, {stats.stale_commands} stale, {stats.neutral_commands} neutral, "
-          f"{stats.resends} resends, {stats.bad_commands} refused {dict(stats.refused) or ''}",
+          f"{stats.resends} resends, {sum(stats.refused.values())} refused {dict(stats.refused) or ''}",
           file=sys.stderr, flush=True)
     return 0
 

@@ -104,12 +104,7 @@ class ReflyOptions:
     def __post_init__(self) -> None:
         if self.controller not in CONTROLLERS:
             raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)}, got {self.controller!r}")
-        if self.channel is not None and not 1 <= self.channel <= 16:
-            raise ValueError(f"--channel must be in 1..16, got {self.channel}")
-        trim = self.trim_us
-        if not self.pwm_min_us < trim < self.pwm_max_us:
-            raise ValueError(f"PWM range must satisfy min < trim < max, got {self.pwm_min_us:g} / {trim:g} / "
-                             f"{self.pwm_max_us:g} us")
+        check_servo_channel(self.channel, self.pwm_min_us, self.trim_us, self.pwm_max_us)
         if self.start_s is not None and self.end_s is not None and self.end_s <= self.start_s:
             raise ValueError(f"--end ({self.end_s:g} s) must be after --start ({self.start_s:g} s)")
 
@@ -241,6 +236,15 @@ class ReflyResult:
             "wall_s": self.wall_s, "records_per_s": self.records_per_s,
             "log": self.summary.to_dict() if self.summary is not None else None,
         }
+
+
+def check_servo_channel(channel: int | None, pwm_min_us: float, trim_us: float, pwm_max_us: float) -> None:
+    """A SERVO_OUTPUT_RAW channel (1..16, or None) and a PWM range with min < trim < max, or ValueError."""
+    if channel is not None and not 1 <= channel <= 16:
+        raise ValueError(f"--channel must be in 1..16, got {channel}")
+    if not pwm_min_us < trim_us < pwm_max_us:
+        raise ValueError(f"PWM range must satisfy min < trim < max, got {pwm_min_us:g} / {trim_us:g} / "
+                         f"{pwm_max_us:g} us")
 
 
 # --- deciding what the log is ----------------------------------------------------------------

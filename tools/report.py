@@ -37,7 +37,7 @@ from autopilot.wire.frames import SERVO_LIMIT_RAD
 from autopilot.wire.link import MAVLINK
 from autopilot.wire.sim_link import CONTROL_DTHETA_C, CONTROL_THETA_C, CONTROL_U, SIM_SYSTEM_ID
 from tools.metrics import METRIC_NAMES, WINDOW_S, Metrics, compute_metrics
-from tools.replay import PWM_UNUSED, is_pitchloop_log, pwm_to_rad, warn_log
+from tools.replay import PWM_UNUSED, check_servo_channel, is_pitchloop_log, pwm_to_rad, warn_log
 from tools.tlog import BootClock, TlogReader, TlogSummary, choose_system, require_records, scan
 
 REPORT_TYPES = ("SIM_STATE", "ACTUATOR_OUTPUT_STATUS", "ATTITUDE", "SCALED_PRESSURE", "VFR_HUD",
@@ -93,12 +93,7 @@ class ReportOptions:
     window_s: tuple[float, float] = WINDOW_S
 
     def __post_init__(self) -> None:
-        if self.channel is not None and not 1 <= self.channel <= 16:
-            raise ValueError(f"--channel must be in 1..16, got {self.channel}")
-        trim = self.trim_us
-        if not self.pwm_min_us < trim < self.pwm_max_us:
-            raise ValueError(f"PWM range must satisfy min < trim < max, got {self.pwm_min_us:g} / {trim:g} / "
-                             f"{self.pwm_max_us:g} us")
+        check_servo_channel(self.channel, self.pwm_min_us, self.trim_us, self.pwm_max_us)
         t0, t1 = self.window_s
         if not (math.isfinite(t0) and math.isfinite(t1) and 0.0 <= t0 < t1):
             raise ValueError(f"--window T0 T1 must satisfy 0 <= T0 < T1 (finite, s), got {t0:g} {t1:g}")

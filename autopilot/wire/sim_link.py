@@ -21,6 +21,7 @@ MAVLink floats are float32: ``autopilot.wire.frames`` rounds every value the sam
 from __future__ import annotations
 
 import math
+from collections import Counter
 from dataclasses import dataclass, field
 
 from autopilot.wire.frames import ActuatorCommand, SensorFrame, command_to_pwm_us, pwm_us_to_command
@@ -164,14 +165,14 @@ class ServoReport:
 class Refusals:
     """What one end of the sim link refused, by reason (both decoders count this way)."""
 
-    reasons: dict[str, int] = field(default_factory=dict)
+    reasons: Counter[str] = field(default_factory=Counter)
 
     def refuse(self, reason: str) -> None:
-        self.reasons[reason] = self.reasons.get(reason, 0) + 1
+        self.reasons[reason] += 1
 
     @property
     def refused(self) -> int:
-        return sum(self.reasons.values())
+        return self.reasons.total()
 
 
 @dataclass
@@ -215,9 +216,6 @@ class SensorFrameDecoder:
     def reject_reasons(self) -> dict[str, int]:
         return self.stats.reasons
 
-    def _refuse(self, reason: str) -> None:
-        self.stats.refuse(reason)
-
     def feed(self, msg) -> SensorFrame | Duplicate | Rejected | None:
         """Consume one message; see the class docstring for what comes back."""
         kind = msg.get_type()
@@ -225,7 +223,7 @@ class SensorFrameDecoder:
             return None
         if msg.get_srcSystem() != self.sim_system_id or msg.get_srcComponent() != self.sim_component_id:
             self.stats.foreign += 1
-            self._refuse(f"{kind} from {msg.get_srcSystem()}:{msg.get_srcComponent()}, not the simulator")
+            self.stats.refuse(f"{kind} from {msg.get_srcSystem()}:{msg.get_srcComponent()}, not the simulator")
             return None
         if kind == "SCALED_PRESSURE":
             self._pressure = msg
@@ -262,7 +260,7 @@ class SensorFrameDecoder:
         if len(chain) >= RESYNC_FRAMES:
             chain.clear()
             self.stats.resyncs += 1
-            self._refuse("time_boot_ms re-established after a jump")
+            self.stats.refuse("time_boot_ms re-established after a jump")
             return None
         return "time_boot_ms went back" if t_ms < last else "time_boot_ms jumped ahead"
 
@@ -278,7 +276,7 @@ class SensorFrameDecoder:
             return False
         self._contest = None
         self.stats.contested += 1
-        self._refuse("time_boot_ms contested: a resent frame older than the last taken")
+        self.stats.refuse("time_boot_ms contested: a resent frame older than the last taken")
         return True
 
     def _attitude(self, msg) -> SensorFrame | Duplicate | Rejected | None:
@@ -290,7 +288,7 @@ class SensorFrameDecoder:
             return Duplicate(t_ms)
         if why is not None:
             self.stats.out_of_sequence += 1
-            self._refuse(why)
+            self.stats.refuse(why)
             return None
         # A refused frame does not move the sequence: a frame with a bad field (a fault, or an
         # intruder's) cannot push the genuine frames out; its resend is judged, and answered, again.
@@ -298,14 +296,14 @@ class SensorFrameDecoder:
         p = self._pressure
         if p is None or not 0 <= t_ms - p.time_boot_ms <= PRESSURE_MAX_AGE_MS:
             self.stats.incomplete += 1
-            self._refuse("no SCALED_PRESSURE for the frame")
+            self.stats.refuse("no SCALED_PRESSURE for the frame")
             return Rejected(t_ms, "no SCALED_PRESSURE for the frame")
         values = (msg.pitch, msg.pitchspeed, p.press_abs, p.press_diff, p.temperature)
         for (name, (lo, hi)), value in zip(_CHECKS, values, strict=True):
             if not lo <= value <= hi:  # False for NaN too
                 reason = f"{name} {'not finite' if not math.isfinite(value) else 'out of range'}"
                 self.stats.rejected += 1
-                self._refuse(reason)
+                self.stats.refuse(reason)
                 return Rejected(t_ms, reason)
         self._prev_ms, self._last_ms = self._last_ms, t_ms
         if report is not None:
