@@ -368,11 +368,6 @@ def decode_actuator_frame(msg) -> ActuatorFrame | None:
     return ActuatorFrame(msg.time_usec, ActuatorCommand.from_controls(c_u, c_rate), theta_c, dtheta_c, msg.mode)
 
 
-@dataclass
-class ActuatorStats(Refusals):
-    commands: int = 0
-
-
 class ActuatorFrameDecoder:
     """The bridge's side: HIL_ACTUATOR_CONTROLS -> ``ActuatorFrame``, only from the paired
     autopilot, only answering a frame the bridge has sent, never older than the newest taken."""
@@ -380,7 +375,7 @@ class ActuatorFrameDecoder:
     def __init__(self, autopilot_system_id: int = AUTOPILOT_SYSTEM_ID,
                  autopilot_component_id: int = AUTOPILOT_COMPONENT_ID) -> None:
         self.ids = (autopilot_system_id, autopilot_component_id)
-        self.stats = ActuatorStats()
+        self.stats = Refusals()
         self.sent_ms: int | None = None
         """time_boot_ms of the newest sensor frame sent: no answer may be for a later one."""
         self.latest: ActuatorFrame | None = None
@@ -403,6 +398,5 @@ class ActuatorFrameDecoder:
         if latest is not None and frame.time_usec <= latest.time_usec:
             self.stats.refuse("duplicate or older answer")
             return None
-        self.stats.commands += 1
         self.latest = frame
         return frame
