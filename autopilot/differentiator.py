@@ -1,27 +1,35 @@
-"""Levant's robust exact differentiator (Levant 1998, 2003), used for q and dtheta_c/dt.
+"""Levant's robust exact differentiator of arbitrary order, discretised without lag.
 
-First order (Levant 1998), for an input f with |f''| <= L:
+Continuous form (Levant 2003, non-recursive): for an input f with |f^(n+1)| <= L,
 
-    dz0/dt = v0 = -lambda0 |z0 - f|^(1/2) sign(z0 - f) + z1
-    dz1/dt = -lambda1 sign(z0 - f),          lambda0 = 1.5 L^(1/2), lambda1 = 1.1 L
+    dz_j/dt = -kappa_j L^((j+1)/(n+1)) psi_j(z_0 - f) + z_{j+1},     j = 0..n,  z_{n+1} = 0,
+    psi_j(e) = |e|^((n-j)/(n+1)) sign(e),   psi_n(e) = Sign(e) (set-valued at 0),
 
-z1 -> f' in finite time. Under input noise of magnitude eps the derivative error is
-proportional to (eps L)^(1/2); with sampling step tau and no noise it is O(L tau).
+and z_j -> f^(j) in finite time; under noise of magnitude eps the error is
+|z_j - f^(j)| ~ L^(j/(n+1)) eps^((n+1-j)/(n+1)).
 
-Arbitrary order n (Levant 2003, recursive form), for |f^(n+1)| <= L:
+Sampling at steps tau (one form for both discretisations here): with c_j = -k_j psi_j(e),
+k_j = kappa_j L^((j+1)/(n+1)) and Phi(tau) the Taylor transition of the chain of
+integrators (z_j <- sum_s tau^s/s! z_{j+s}, exact on polynomials of degree n),
 
-    dz_j/dt = v_j = -lambda_j L^(1/(n+1-j)) |e_j|^((n-j)/(n+1-j)) sign(e_j) + z_{j+1}
-    dz_n/dt = -lambda_n L sign(e_n),         e_j = z_j - v_{j-1},  v_{-1} = f,
+    z(t_i) = Phi(tau) [ z(t_{i-1}) + tau c(e) ].
 
-with z_j -> f^(j). Both are discretised by explicit Euler at the sample rate, with
-the time convention of the control laws: ``step(f(t_i), dt_s = t_i - t_{i-1})`` first
-moves z from t_{i-1} to t_i with the rates evaluated at t_{i-1} (state and sample
-f(t_{i-1})), then returns z(t_i) and evaluates the rates for the next interval against
-f(t_i). So the returned estimate belongs to t_i (z0 - f = O(tau^2) on smooth inputs)
-rather than being a one-step-ahead prediction. Explicit Euler limits every derivative
-estimate to O(tau) accuracy whatever the order (a Taylor-corrected discretisation
-would do better). The first sample after ``reset`` initialises z0 = f and the
-derivatives to 0. Floats and run arrays alike.
+- ``implicit`` (the default; Brogliato, Acary and Polyakov; Carvajal-Rubio et al.): e is
+  the error *after* the step, e = z_0(t_i) - f(t_i), solved exactly. The equation is
+  e = a - sum_j tau^(j+1)/j! k_j psi_j(e), with a = (Phi z(t_{i-1}))_0 - f(t_i) the
+  prediction error: for |a| <= tau^(n+1)/n! k_n the solution is e = 0 with
+  Sign(e) = a / (tau^(n+1)/n! k_n); otherwise r = |e|^(1/(n+1)) is the one positive root of
+  a polynomial with positive coefficients (Newton from an upper bound). The discontinuous
+  term then takes its set value instead of +-k_n, so there is no numerical chattering: a
+  polynomial of degree n is followed exactly after convergence, and a constant input
+  gives derivative estimates of exactly 0.
+- ``explicit`` (Livne and Levant 2014, homogeneous discretisation): e = a, the prediction
+  error. Same homogeneous accuracy |z_j - f^(j)| <= mu_j L tau^(n+1-j) without noise, but
+  the top term chatters by +-k_n tau.
+
+No lag: the estimate returned by ``step(f(t_i), dt_s)`` belongs to t_i and uses f(t_i)
+(``dt_s`` is t_i - t_{i-1}). Floats and run arrays alike, through ``autopilot.core.ops``,
+with identical bits; L may change every step (gain scheduling) and may be a run array.
 """
 
 from __future__ import annotations
@@ -35,139 +43,174 @@ from autopilot.core.ops import Num
 from autopilot.core.validation import DT_RANGE_S, require_in_range
 
 GAIN_RANGE = (1e-9, 1e12)  # strictly positive, finite; L of a fast signal can be large
+MAX_ORDER = 4
+METHODS = ("implicit", "explicit")
+NEWTON_MAX = 40
+"""Newton iterations at most for the implicit step's root; it stops when r stops decreasing."""
 
-# Levant's standard gains lambda_0..lambda_n for order n (Levant 2003, 2005): 1.1, 1.5, 2,
-# 3, 5, 8 read from the last equation up. lambda_0 belongs to the z0 equation.
-STANDARD_LAMBDAS: dict[int, tuple[float, ...]] = {
+# kappa_0..kappa_n of the non-recursive form for order n (Levant 2003, 2018): the recursive
+# form's 1.5, 2, 3, 5 with 1.1 on the last equation, multiplied out.
+STANDARD_KAPPAS: dict[int, tuple[float, ...]] = {
     1: (1.5, 1.1),
-    2: (2.0, 1.5, 1.1),
-    3: (3.0, 2.0, 1.5, 1.1),
-    4: (5.0, 3.0, 2.0, 1.5, 1.1),
-    5: (8.0, 5.0, 3.0, 2.0, 1.5, 1.1),
+    2: (2.0, 2.12, 1.1),
+    3: (3.0, 4.16, 3.06, 1.1),
+    4: (5.0, 10.03, 9.30, 4.57, 1.1),
 }
 
 
-def _root(x: Num, k: int, m: int) -> Num:
-    """x^(k/m) for x >= 0; sqrt when k/m = 1/2 (correctly rounded, unlike pow)."""
-    if 2 * k == m:
-        return ops.sqrt(x)
-    if k == m:
-        return x
-    return ops.power(x, k / m)
+def _backward_difference_map(n: int) -> tuple[tuple[float, ...], ...]:
+    """Rows j of the map from backward differences to derivatives, for polynomials of degree n.
+
+    In its sliding regime (e = 0 at every sample) the implicit scheme's z_m is the m-th
+    backward difference of f over tau^m, which lags: (f_i - f_{i-1})/tau = f'(t_i) - tau/2 f''.
+    From tau D = -ln(1 - nabla) = nabla + nabla^2/2 + nabla^3/3 + ...,
+    tau^j f^(j)(t_i) = sum_m C[j][m] nabla^m f_i with C[j] the series of (-ln(1 - x))^j; the
+    estimate of f^(j) is then sum_{m >= j} C[j][m] tau^(m-j) z_m, exact for degree n.
+    """
+    log_series = [0.0] + [1.0 / m for m in range(1, n + 1)]
+    rows, power = [], [1.0] + [0.0] * n  # (-ln(1 - x))^0
+    for _ in range(n + 1):
+        rows.append(tuple(power))
+        power = [sum(power[i] * log_series[m - i] for i in range(m + 1)) for m in range(n + 1)]
+    return tuple(rows)
 
 
-@dataclass(frozen=True, slots=True)
-class DifferentiatorComponents:
-    """Last estimates, for telemetry: z = (f_hat, df_hat, ...) and the error z0 - f."""
+@dataclass(slots=True)  # per-frame record, not frozen: see autopilot/wire/frames.py
+class DifferentiatorState:
+    """The last step, for telemetry: the sample f, the error e = z_0 - f and z = (f_hat, df_hat, ...)."""
 
     f: Num
-    error: Num
+    e: Num
     z: tuple[Num, ...]
 
 
-class FirstOrderDifferentiator:
-    """Levant's robust exact first-order differentiator (Levant 1998, super-twisting based)."""
+class RobustDifferentiator:
+    """Levant's arbitrary-order robust exact differentiator, implicit or explicit, lag-free."""
 
-    def __init__(self, *, lipschitz_L: float, lambda0: float | None = None,
-                 lambda1: float | None = None) -> None:
-        """``lipschitz_L`` bounds |f''| (the Lipschitz constant of f'), in f units / s^2."""
-        self.lipschitz_L = require_in_range("lipschitz_L", lipschitz_L, *GAIN_RANGE)
-        if lambda0 is None:
-            lambda0 = 1.5 * math.sqrt(self.lipschitz_L)
-        if lambda1 is None:
-            lambda1 = 1.1 * self.lipschitz_L
-        self.lambda0 = require_in_range("lambda0", lambda0, *GAIN_RANGE)
-        self.lambda1 = require_in_range("lambda1", lambda1, *GAIN_RANGE)
+    def __init__(self, *, order: int, method: str = "implicit",
+                 kappas: Sequence[float] | None = None) -> None:
+        """``order`` n in 1..4: estimates f', ..., f^(n) for |f^(n+1)| <= L."""
+        if order != int(require_in_range("order", order, 1, MAX_ORDER)):
+            raise ValueError(f"order must be an integer in [1, {MAX_ORDER}], got {order!r}")
+        if method not in METHODS:
+            raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+        n = self.order = int(order)
+        self.method = method
+        kappas = STANDARD_KAPPAS[n] if kappas is None else tuple(kappas)
+        if len(kappas) != n + 1:
+            raise ValueError(f"kappas must have order + 1 = {n + 1} entries, got {len(kappas)}")
+        self.kappas = tuple(require_in_range(f"kappas[{j}]", k, *GAIN_RANGE)
+                            for j, k in enumerate(kappas))
+        self._l_exp = tuple((j + 1) / (n + 1) for j in range(n + 1))  # exponent of L in k_j
+        # transition coefficients c_m of the chain, z_j <- sum_m c_m tau^m z_{j+m}: Taylor 1/m!
+        # (explicit), backward Euler's (I - tau A)^-1 = sum_m tau^m A^m (implicit)
+        self._coef = tuple(1.0 / math.factorial(m) if method == "explicit" else 1.0
+                           for m in range(n + 1))
+        self._out = _backward_difference_map(n) if method == "implicit" else None
+        self._cache: tuple | None = None
         self.reset()
 
     def reset(self) -> None:
-        """Forget the state; the next sample initialises z0 = f, z1 = 0."""
-        self._z0: Num = 0.0
-        self._z1: Num = 0.0
-        self._dz0: Num = 0.0
-        self._dz1: Num = 0.0
-        self._f: Num = 0.0
-        self._e: Num = 0.0
-        self._primed = False
+        """Forget the state; the next sample sets z_0 = f and the derivatives to 0."""
+        self._z: tuple[Num, ...] = ()
+        self.state: DifferentiatorState | None = None
 
-    def step(self, f: Num, dt_s: float) -> tuple[Num, Num]:
-        """(f_hat, df_hat) at the sample ``f``; ``dt_s`` is the time since the previous one."""
-        require_in_range("dt_s", dt_s, *DT_RANGE_S, "s")
-        if self._primed:
-            self._z0 = self._z0 + dt_s * self._dz0
-            self._z1 = self._z1 + dt_s * self._dz1
-        else:
-            self._z0, self._z1, self._primed = f + ops.like(0.0, f), ops.like(0.0, f), True
-        e = self._z0 - f
-        s = ops.sign(e)
-        self._dz0 = -self.lambda0 * ops.sqrt(abs(e)) * s + self._z1  # dz0/dt (Levant 1998)
-        self._dz1 = -self.lambda1 * s  # dz1/dt (Levant 1998)
-        self._f, self._e = f, e
-        return self._z0, self._z1
+    def _gains(self, L: Num, tau: float) -> tuple[tuple[Num, ...], tuple[Num, ...]]:
+        """k_j = kappa_j L^((j+1)/(n+1)) and alpha_j = tau^(j+1)/j! k_j; cached for float L, tau."""
+        cache = self._cache
+        if cache is not None and type(L) is float and cache[0] == L and cache[1] == tau:
+            return cache[2], cache[3]
+        for bound in ((L,) if type(L) is float else (float(L.min()), float(L.max()))):
+            require_in_range("lipschitz_L", bound, *GAIN_RANGE)
+        k = tuple(kj * ops.power(L, e) for kj, e in zip(self.kappas, self._l_exp, strict=True))
+        alpha = tuple(math.pow(tau, j + 1) * self._coef[j] * kj for j, kj in enumerate(k))
+        if type(L) is float:
+            self._cache = (L, tau, k, alpha)
+        return k, alpha
 
-    @property
-    def components(self) -> DifferentiatorComponents:
-        return DifferentiatorComponents(f=self._f, error=self._e, z=(self._z0, self._z1))
+    def _predict(self, z: Sequence[Num], tau: float) -> list[Num]:
+        """The chain's transition: z_j <- sum_m c_m tau^m z_{j+m}."""
+        n, inv = self.order, self._coef
+        out = []
+        for j in range(n + 1):
+            v = z[j]
+            tk = 1.0
+            for m in range(1, n + 1 - j):
+                tk *= tau
+                v = v + (tk * inv[m]) * z[j + m]
+            out.append(v)
+        return out
 
-
-class ArbitraryOrderDifferentiator:
-    """Levant's arbitrary-order robust exact differentiator (Levant 2003, recursive form).
-
-    ``order`` n in 1..5 estimates f', ..., f^(n) for |f^(n+1)| <= ``lipschitz_L``.
-    ``lambdas`` (lambda_0..lambda_n, unscaled) default to ``STANDARD_LAMBDAS[order]``;
-    lambda_j is scaled by L^(1/(n+1-j)).
-
-    In floating point z_j - v_{j-1} is evaluated as the negated correction term of
-    equation j-1 (v_{j-1} minus z_j), which it equals in real arithmetic; this avoids
-    cancellation and makes order 1 reproduce ``FirstOrderDifferentiator`` bit for bit.
-    """
-
-    def __init__(self, *, order: int, lipschitz_L: float,
-                 lambdas: Sequence[float] | None = None) -> None:
-        self.order = int(require_in_range("order", order, 1, 5))
-        if self.order != order:
-            raise ValueError(f"order must be an integer in [1, 5], got {order!r}")
-        self.lipschitz_L = require_in_range("lipschitz_L", lipschitz_L, *GAIN_RANGE)
+    def _implicit_root(self, b: Num, alpha: Sequence[Num]) -> Num:
+        """The r > 0 with r^(n+1) + sum_{j<n} alpha_j r^(n-j) = b, for b > 0 (0 where b <= 0)."""
         n = self.order
-        if lambdas is None:
-            lambdas = STANDARD_LAMBDAS[n]
-        if len(lambdas) != n + 1:
-            raise ValueError(f"lambdas must have order + 1 = {n + 1} entries, got {len(lambdas)}")
-        self.lambdas = tuple(require_in_range(f"lambdas[{j}]", lam, *GAIN_RANGE)
-                             for j, lam in enumerate(lambdas))
-        # k_j = lambda_j L^(1/(n+1-j)); exponent of |e_j| is (n-j)/(n+1-j)
-        self._gains = tuple(lam * _root(self.lipschitz_L, 1, n + 1 - j)
-                            for j, lam in enumerate(self.lambdas))
-        self.reset()
-
-    def reset(self) -> None:
-        """Forget the state; the next sample initialises z0 = f and the derivatives to 0."""
-        self._z: list[Num] = [0.0] * (self.order + 1)
-        self._dz: list[Num] = [0.0] * (self.order + 1)
-        self._f: Num = 0.0
-        self._e: Num = 0.0
-        self._primed = False
-
-    def step(self, f: Num, dt_s: float) -> tuple[Num, ...]:
-        """(f_hat, df_hat, ..., d^n f_hat) at the sample ``f``; ``dt_s`` since the previous one."""
-        require_in_range("dt_s", dt_s, *DT_RANGE_S, "s")
-        n = self.order
-        if self._primed:
-            z = [zj + dt_s * dzj for zj, dzj in zip(self._z, self._dz, strict=True)]
-        else:
-            z = [f + ops.like(0.0, f)] + [ops.like(0.0, f) for _ in range(n)]
-            self._primed = True
-        e = z[0] - f  # e_0 = z_0 - v_{-1}
-        self._f, self._e = f, e
-        dz = []
+        b = ops.maximum(b, 0.0)
+        r = ops.power(b, 1.0 / (n + 1))  # each term alone bounds the root from above
         for j in range(n):
-            c = -self._gains[j] * _root(abs(e), n - j, n + 1 - j) * ops.sign(e)  # Levant (2003)
-            dz.append(c + z[j + 1])  # dz_j/dt = v_j (Levant 2003)
-            e = -c  # e_{j+1} = z_{j+1} - v_j
-        dz.append(-self._gains[n] * ops.sign(e))  # dz_n/dt (Levant 2003)
-        self._z, self._dz = z, dz
-        return tuple(z)
+            r = ops.minimum(r, ops.power(b / alpha[j], 1.0 / (n - j)))
+        is_float = type(r) is float
+        for _ in range(NEWTON_MAX):
+            p, dp = r - r, r - r  # Horner on sum_p beta_p r^p - b, beta_{n+1} = 1, beta_p = alpha_{n-p}
+            for c in (1.0, *alpha[:n]):
+                dp = dp * r + p
+                p = p * r + c
+            p, dp = p * r - b, dp * r + p
+            step = ops.where(dp > 0.0, p / ops.where(dp > 0.0, dp, 1.0), 0.0 * r)
+            nxt = r - step
+            if is_float:
+                if not nxt < r:
+                    break
+                r = nxt
+            else:
+                r = ops.where(nxt < r, nxt, r)
+        return r
 
-    @property
-    def components(self) -> DifferentiatorComponents:
-        return DifferentiatorComponents(f=self._f, error=self._e, z=tuple(self._z))
+    def step(self, f: Num, dt_s: float, lipschitz_L: Num) -> tuple[Num, ...]:
+        """(f_hat, df_hat, ..., d^n f_hat) at the instant of the sample ``f``.
+
+        ``dt_s`` is the time since the previous sample, ``lipschitz_L`` bounds |f^(n+1)| in
+        f units / s^(n+1).
+        """
+        tau = require_in_range("dt_s", dt_s, *DT_RANGE_S, "s")
+        n = self.order
+        if not self._z:
+            zero = ops.like(0.0, f)
+            self._z = (f + zero,) + (zero,) * n
+            self.state = DifferentiatorState(f, zero, self._z)
+            return self._z
+        k, alpha = self._gains(lipschitz_L, tau)
+        pred = self._predict(self._z, tau)
+        a = pred[0] - f  # prediction error
+        sg = ops.sign(a)
+        if self.method == "explicit":
+            mag = abs(a)
+            c = [-k[j] * ops.power(mag, (n - j) / (n + 1)) * sg for j in range(n)] + [-k[n] * sg]
+            e = a
+        else:
+            b = abs(a) - alpha[n]
+            r = self._implicit_root(b, alpha)
+            outside = b > 0.0
+            top = ops.where(outside, sg, a / alpha[n])  # Sign(e): its set value inside the band
+            c, rp = [], 1.0
+            for j in range(n - 1, -1, -1):  # psi_j(e) = sign(e) r^(n-j)
+                rp = rp * r
+                c.append(-k[j] * rp * sg)
+            c = c[::-1] + [-k[n] * top]
+            e = sg * rp * r
+        corrected = [zj + tau * cj for zj, cj in zip(self._z, c, strict=True)]
+        self._z = z = tuple(self._predict(corrected, tau))
+        if self._out is not None:
+            z = self._derivatives(z, tau)
+        self.state = DifferentiatorState(f, e, z)
+        return z
+
+    def _derivatives(self, z: Sequence[Num], tau: float) -> tuple[Num, ...]:
+        """The implicit state (backward differences) mapped to derivative estimates at t_i."""
+        n, out = self.order, []
+        for j, row in enumerate(self._out):
+            v, tk = z[j], 1.0
+            for m in range(j + 1, n + 1):
+                tk *= tau
+                v = v + (row[m] * tk) * z[m]
+            out.append(v)
+        return tuple(out)

@@ -52,8 +52,11 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     _P("PTCH_CMD_MAX", 0.21, 0.0, 0.5, "rad", "bound on |theta_c| (12 deg)", "command"),
     _P("PTCH_CMD_RATE", 0.175, 0.0, 1.0, "rad/s", "bound on |dtheta_c/dt|", "command"),
     # --- differentiators for the no-rate-sensor mode (Levant 1998)
-    _P("DIFF_THETA_L", 4.0, 3.1, 6.1, "rad/s^2", "Lipschitz bound L of d2theta/dt2 for the pitch differentiator", "differentiator"),
-    _P("DIFF_CMD_L", 2.0, 0.01, 3.4, "rad/s^2", "Lipschitz bound L of d2theta_c/dt2 for the command differentiator", "differentiator"),
+    _P("DIFF_ORDER", 2.0, 1.0, 4.0, "", "order of the pitch differentiator", "differentiator", True),
+    _P("DIFF_FILTER", 0.0, 0.0, 2.0, "", "filtering order of the pitch differentiator", "differentiator", True),
+    _P("DIFF_UDOT", 0.7, 0.01, 100.0, "rad/s", "L = DIFF_UDOT * 44/K1", "differentiator"),
+    _P("DIFF_LEAD_S", 0.016, 0.0, 0.05, "s", "lead", "differentiator"),
+    _P("DIFF_CMD_L", 0.35, 0.01, 100, "rad/s^2", "Lipschitz bound L of d2theta_c/dt2 for the command differentiator", "differentiator"),
     # --- failsafe (flight-computer process)
     _P("FS_TIMEOUT_MS", 100.0, 20.0, 5000.0, "ms", "no good sensor frame for this long (sensor time; wall time too unless the simulator runs in lockstep), or a servo report this old: failsafe, servo neutral", "failsafe", True),
     _P("FS_RECOVER_N", 32.0, 1.0, 6400.0, "frames", "consecutive good sensor frames (no refused frame, no gap over FS_TIMEOUT_MS, servo report fresh) that end a failsafe and re-engage", "failsafe", True),

@@ -15,7 +15,7 @@ from autopilot.command_profiles import CommandProfile, PaperRamp
 from autopilot.core import ops
 from autopilot.core.air_data import AirData, compute_air_data
 from autopilot.core.timing import FRAME_PERIOD_S
-from autopilot.differentiator import FirstOrderDifferentiator
+from autopilot.differentiator import RobustDifferentiator
 from autopilot.params import ParamTable
 from autopilot.pid import PitchPid
 from autopilot.pitch_controller import LAWS, PitchController, PitchStatus
@@ -68,8 +68,10 @@ class PitchLoop:
         self._u_safe = 0.0
         self._last_good = None
         self.controller.reset()
-        self._theta_diff = FirstOrderDifferentiator(lipschitz_L=self.params["DIFF_THETA_L"])
-        self._cmd_diff = FirstOrderDifferentiator(lipschitz_L=self.params["DIFF_CMD_L"])
+        P = self.params
+        import os
+        self._theta_diff = RobustDifferentiator(order=int(P["DIFF_ORDER"]), method=os.environ.get("DM", "implicit"))
+        self._cmd_diff = RobustDifferentiator(order=1, method=os.environ.get("DMC", "implicit"))
 
     def frame_dt_s(self, time_boot_ms: int) -> float:
         """dt from consecutive sample timestamps, bounded to [DT_MIN_S, DT_MAX_S]."""
@@ -77,6 +79,17 @@ class PitchLoop:
         if prev is None:
             return FRAME_PERIOD_S
         return min(max((time_boot_ms - prev) / 1000.0, DT_MIN_S), DT_MAX_S)
+
+    def _estimate_q(self, theta_rad, gains: ScheduledGains, dt_s: float):
+        """q from the pitch differentiator, L = DIFF_UDOT * h5 with h5 = 44/K1 (the schedule's control power)."""
+        P = self.params
+        L = P["DIFF_UDOT"] * 44.0 / gains.K1
+        z = self._theta_diff.step(theta_rad, dt_s, L)
+        lead = P["DIFF_LEAD_S"]
+        q = z[1]
+        if len(z) > 2 and lead > 0.0:
+            q = q + lead * z[2]
+        return q
 
     def step(self, frame: SensorFrame, engaged: bool, command=None) -> ActuatorCommand:
         """The servo command for this frame; ``command`` = (theta_c, dtheta_c) overrides the profile."""
@@ -103,7 +116,7 @@ class PitchLoop:
         theta, q_meas, p_abs, p_diff, temp_k = good
         air = compute_air_data(p_abs, p_diff, temp_k)
         gains = fitted_gains(air.p_psf, air.mach)
-        q = q_meas if self.rate_sensors else self._theta_diff.step(theta, dt)[1]
+        q = q_meas if self.rate_sensors else self._estimate_q(theta, gains, dt)
 
         if engaged and not self._engaged:
             self.controller.reset()
@@ -121,7 +134,7 @@ class PitchLoop:
         theta_c = ops.clip(theta_c, -cmax, cmax)
         dtheta_c = ops.clip(dtheta_c, -rmax, rmax)
         if not self.rate_sensors:
-            _, dtheta_c = self._cmd_diff.step(theta_c, dt)
+            dtheta_c = self._cmd_diff.step(theta_c, dt, self.params["DIFF_CMD_L"])[1]
         if self.controller_name == "pid":
             u = self.controller.step(theta, q, theta_c, dtheta_c, air.equivalent_airspeed_m_s, dt)
         else:
