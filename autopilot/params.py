@@ -51,12 +51,10 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     # --- pitch command bounds (paper section III)
     _P("PTCH_CMD_MAX", 0.21, 0.0, 0.5, "rad", "bound on |theta_c| (12 deg)", "command"),
     _P("PTCH_CMD_RATE", 0.175, 0.0, 1.0, "rad/s", "bound on |dtheta_c/dt|", "command"),
-    # --- differentiators for the no-rate-sensor mode (Levant 1998)
-    _P("DIFF_ORDER", 2.0, 1.0, 4.0, "", "order of the pitch differentiator", "differentiator", True),
-    _P("DIFF_FILTER", 0.0, 0.0, 2.0, "", "filtering order of the pitch differentiator", "differentiator", True),
-    _P("DIFF_UDOT", 0.7, 0.01, 100.0, "rad/s", "L = DIFF_UDOT * 44/K1", "differentiator"),
-    _P("DIFF_LEAD_S", 0.016, 0.0, 0.05, "s", "lead", "differentiator"),
-    _P("DIFF_CMD_L", 0.35, 0.01, 100, "rad/s^2", "Lipschitz bound L of d2theta_c/dt2 for the command differentiator", "differentiator"),
+    # --- differentiators for the no-rate-sensor mode (Levant 2003, implicit discretisation)
+    _P("DIFF_U_RATE", 0.7, 0.3, 5.0, "rad/s", "bound on abs(du/dt) that, times the control power h5 = 44/K1 (eq. 19), gives the pitch differentiator's L >= abs(d3theta/dt3)", "differentiator"),
+    _P("DIFF_DELAY_S", 0.016, 0.0, 0.03, "s", "pitch measurement delay the estimated q is carried forward by (q = z1 + delay*z2; the paper's 0.016 s)", "differentiator"),
+    _P("DIFF_CMD_L", 0.35, 0.01, 5.0, "rad/s^2", "L of the command differentiator, a bound on abs(d2theta_c/dt2) (the paper's 0.35)", "differentiator"),
     # --- failsafe (flight-computer process)
     _P("FS_TIMEOUT_MS", 100.0, 20.0, 5000.0, "ms", "no good sensor frame for this long (sensor time; wall time too unless the simulator runs in lockstep), or a servo report this old: failsafe, servo neutral", "failsafe", True),
     _P("FS_RECOVER_N", 32.0, 1.0, 6400.0, "frames", "consecutive good sensor frames (no refused frame, no gap over FS_TIMEOUT_MS, servo report fresh) that end a failsafe and re-engage", "failsafe", True),

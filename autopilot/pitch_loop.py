@@ -23,6 +23,10 @@ from autopilot.scheduler import ScheduledGains, fitted_gains
 from autopilot.wire.frames import SERVO_LIMIT_RAD, ActuatorCommand, SensorFrame
 
 CONTROLLERS = (*LAWS, "pid")
+THETA_DIFF_ORDER = 2
+"""Order of the pitch differentiator: its L is a bound on d3theta/dt3, which the schedule's
+control power and the servo's rate give (order 3 would need a bound on d2u/dt2, which a
+stepper servo does not have); docs/primary_problem.md measures orders 1 to 3."""
 DT_MIN_S = 0.001
 DT_MAX_S = 0.1
 
@@ -68,10 +72,8 @@ class PitchLoop:
         self._u_safe = 0.0
         self._last_good = None
         self.controller.reset()
-        P = self.params
-        import os
-        self._theta_diff = RobustDifferentiator(order=int(P["DIFF_ORDER"]), method=os.environ.get("DM", "implicit"))
-        self._cmd_diff = RobustDifferentiator(order=1, method=os.environ.get("DMC", "implicit"))
+        self._theta_diff = RobustDifferentiator(order=THETA_DIFF_ORDER)
+        self._cmd_diff = RobustDifferentiator(order=1)
 
     def frame_dt_s(self, time_boot_ms: int) -> float:
         """dt from consecutive sample timestamps, bounded to [DT_MIN_S, DT_MAX_S]."""
@@ -81,15 +83,17 @@ class PitchLoop:
         return min(max((time_boot_ms - prev) / 1000.0, DT_MIN_S), DT_MAX_S)
 
     def _estimate_q(self, theta_rad, gains: ScheduledGains, dt_s: float):
-        """q from the pitch differentiator, L = DIFF_UDOT * h5 with h5 = 44/K1 (the schedule's control power)."""
+        """q at the present instant from the delayed pitch samples (the primary problem).
+
+        L bounds |d3theta/dt3|, which the elevator drives: d3theta/dt3 ~ h5 du/dt with the
+        control power h5 = 44/K1 (K1 = 44/h5 per model, fitted as eq. 19), so
+        L = DIFF_U_RATE * 44/K1 follows the flight condition. The estimate belongs to the
+        sample's instant, DIFF_DELAY_S (the pitch sensor's delay) ago: it is carried to now
+        by the Taylor step q = z1 + delay * z2.
+        """
         P = self.params
-        L = P["DIFF_UDOT"] * 44.0 / gains.K1
-        z = self._theta_diff.step(theta_rad, dt_s, L)
-        lead = P["DIFF_LEAD_S"]
-        q = z[1]
-        if len(z) > 2 and lead > 0.0:
-            q = q + lead * z[2]
-        return q
+        z = self._theta_diff.step(theta_rad, dt_s, P["DIFF_U_RATE"] * 44.0 / gains.K1)
+        return z[1] + P["DIFF_DELAY_S"] * z[2]
 
     def step(self, frame: SensorFrame, engaged: bool, command=None) -> ActuatorCommand:
         """The servo command for this frame; ``command`` = (theta_c, dtheta_c) overrides the profile."""

@@ -93,7 +93,7 @@ SEARCH_LIMITS: dict[str, tuple[float, float]] = {
     "PTCH_R2_B0": (0.0, 1.0), "PTCH_R2_B1": (0.0, 2.0), "PTCH_R2_B2": (0.0, 2.0), "PTCH_R2_GAMMA": (0.0, 100.0),
     "PTCH_U_MAX": (0.01, 0.446), "PTCH_RELAY_GAIN": (0.0, 0.446), "PTCH_K1_SCALE": (0.1, 10.0),
     "PTCH_K2_SCALE": (0.1, 10.0), "PTCH_CMD_MAX": (0.0, 0.5), "PTCH_CMD_RATE": (0.0, 1.0),
-    "DIFF_THETA_L": (0.01, 1000.0), "DIFF_CMD_L": (0.01, 1000.0),
+    "DIFF_U_RATE": (0.01, 100.0), "DIFF_DELAY_S": (0.0, 0.05), "DIFF_CMD_L": (0.01, 1000.0),
     "PID_TCONST": (0.1, 2.0), "PID_RATE_P": (0.0, 5.0), "PID_RATE_I": (0.0, 10.0), "PID_RATE_D": (0.0, 1.0),
     "PID_RATE_FF": (0.0, 5.0), "PID_IMAX": (0.0, 0.446), "PID_REF_EAS": (50.0, 400.0),
     "PID_SCALE_MIN": (0.05, 1.0), "PID_SCALE_MAX": (1.0, 5.0),
@@ -105,7 +105,7 @@ PAIRS: tuple[tuple[str, str], ...] = (
     ("PTCH_MU", "PTCH_ST_LAMBDA"), ("PTCH_K1_SCALE", "PTCH_K2_SCALE"), ("PTCH_LAMBDA", "PTCH_K1_SCALE"),
     ("PTCH_LAMBDA", "PTCH_MU"), ("PTCH_K2_SCALE", "PTCH_U_MAX"), ("PTCH_R1_B1", "PTCH_R2_B1"),
     ("PTCH_R1_GAMMA", "PTCH_R2_GAMMA"), ("PTCH_K1_SCALE", "PTCH_MU"),
-    ("DIFF_THETA_L", "DIFF_CMD_L"), ("PID_RATE_P", "PID_RATE_I"), ("PID_TCONST", "PID_RATE_P"),
+    ("DIFF_U_RATE", "DIFF_DELAY_S"), ("DIFF_U_RATE", "DIFF_CMD_L"), ("PID_RATE_P", "PID_RATE_I"), ("PID_TCONST", "PID_RATE_P"),
     ("PID_RATE_P", "PID_RATE_D"), ("PID_RATE_P", "PID_REF_EAS"),
 )
 """Pairs that act on the same term: mu and lambda both in u_func (14); K1 and K2 scale
@@ -140,7 +140,7 @@ def mode_params(mode: str) -> tuple[str, ...]:
     if mode == "hybrid":
         return hybrid
     if mode == "hybrid-diff":
-        return ("DIFF_THETA_L", "DIFF_CMD_L")
+        return ("DIFF_U_RATE", "DIFF_DELAY_S", "DIFF_CMD_L")
     if mode == "pid":
         return tuple(n for n in FLIGHT_PARAMS if n.startswith("PID_")) + ("PTCH_CMD_MAX", "PTCH_CMD_RATE")
     return ("PTCH_RELAY_GAIN",)

@@ -106,7 +106,7 @@ def _random_inside(rng: np.random.Generator, names: tuple[str, ...]) -> dict[str
 HYBRID = tuple(n for n in FLIGHT if n.startswith("PTCH_") and n != "PTCH_RELAY_GAIN")
 COMBINATIONS = (
     *(("hybrid", HYBRID, seed) for seed in (1, 2, 3, 4)),
-    ("hybrid-diff", HYBRID + ("DIFF_THETA_L", "DIFF_CMD_L"), 5),
+    ("hybrid-diff", HYBRID + ("DIFF_U_RATE", "DIFF_DELAY_S", "DIFF_CMD_L"), 5),
     ("pid", tuple(n for n in FLIGHT if n.startswith("PID_")), 6),
 )
 
