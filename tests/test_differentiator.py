@@ -1,4 +1,13 @@
-"""Levant's robust exact differentiator: exactness, noise scaling, the arbitrary-order form."""
+"""Levant's robust exact differentiator: no lag, exactness, the error scalings the theory gives.
+
+Facts worked out by hand from the scheme in ``autopilot/differentiator.py``:
+- lag: the estimate returned for f(t_i) must change when f(t_i) does;
+- exactness: after convergence the implicit scheme follows a polynomial of degree n exactly
+  (its prediction error is 0, so no correction acts), to rounding;
+- without noise the error of z_j is O(L tau^(n+1-j)): halving tau divides it by 2^(n+1-j);
+- with bounded noise eps (and tau small) it is O(L^(j/(n+1)) eps^((n+1-j)/(n+1))): ten times
+  the noise multiplies it by 10^((n+1-j)/(n+1)).
+"""
 
 from __future__ import annotations
 
@@ -9,127 +18,131 @@ import numpy as np
 import pytest
 
 from autopilot.differentiator import (
-    STANDARD_LAMBDAS,
-    ArbitraryOrderDifferentiator,
-    FirstOrderDifferentiator,
+    METHODS,
+    STANDARD_KAPPAS,
+    RobustDifferentiator,
+    _backward_difference_map,
 )
 
 
-def run(diff, samples, dt_s):
-    """Step ``diff`` through ``samples`` (floats or rows of a run array); stack the outputs."""
-    return np.array([diff.step(f, dt_s) for f in samples])
+def sine_errors(order: int, tau: float, *, method: str = "implicit", L: float = 1.0,
+                eps: float = 0.0, duration_s: float = 30.0) -> np.ndarray:
+    """max |z_j - f^(j)| over the second half of a run on f = sin t (|f^(n+1)| <= 1 = L)."""
+    rng = np.random.default_rng(0)
+    diff = RobustDifferentiator(order=order, method=method)
+    t = np.arange(round(duration_s / tau)) * tau
+    noise = eps * rng.uniform(-1.0, 1.0, t.size)
+    truth = np.array([np.sin(t), np.cos(t), -np.sin(t), -np.cos(t)])[: order + 1].T
+    est = np.array([diff.step(float(f), tau, L) for f in np.sin(t) + noise])
+    return np.abs(est - truth)[t >= duration_s / 2].max(axis=0)
 
 
-def test_first_order_derivative_of_sine_converges():
-    tau = 1e-3  # 1 kHz sampling
-    t = np.arange(round(10.0 / tau)) * tau
-    out = run(FirstOrderDifferentiator(lipschitz_L=1.0), np.sin(t).tolist(), tau)  # |f''| <= 1
-    err = np.abs(out[:, 1] - np.cos(t))
-    # starts with z1 = 0 against f'(0) = 1; below 5 % for good after 2.2 s (measured)
-    assert err[0] == 1.0
-    assert t[np.nonzero(err > 0.05)[0][-1]] < 3.0
-    # sampled accuracy is mu1 L tau with mu1 a few units for the standard gains:
-    # 10 L tau = 0.01 allowed, 0.0035 measured
-    assert err[t >= 3.0].max() < 10 * 1.0 * tau
-    # the value estimate belongs to the sample time: z0 - f = O(tau^2), 5.1 tau^2 measured
-    assert np.abs(out[t >= 3.0, 0] - np.sin(t[t >= 3.0])).max() < 10 * tau**2
+@pytest.mark.parametrize("method", METHODS)
+def test_the_estimate_at_a_sample_uses_that_sample(method):
+    a, b = RobustDifferentiator(order=2, method=method), RobustDifferentiator(order=2, method=method)
+    tau = 1 / 64
+    for i in range(200):
+        f = math.sin(i * tau)
+        assert a.step(f, tau, 5.0) == b.step(f, tau, 5.0)
+    ours, moved = a.step(math.sin(200 * tau), tau, 5.0), b.step(math.sin(200 * tau) + 1e-3, tau, 5.0)
+    # f(t_i) reaches the value and rate estimates at t_i (the explicit top term sees only its sign)
+    assert ours[0] != moved[0] and ours[1] != moved[1]
+    if method == "implicit":
+        assert ours[2] != moved[2]
 
 
-def test_derivative_error_scales_like_square_root_of_noise():
-    # Both noise levels run at once as a run array: one element per eps.
-    eps = np.array([1e-4, 1e-2])
-    tau = 2e-4  # sampling error ~3.5 L tau = 7e-4, a twentieth of the smaller noise error
-    t = np.arange(round(8.0 / tau)) * tau
-    rng = np.random.default_rng(20000)  # seeded uniform noise of magnitude eps
-    f = np.sin(t)[:, None] + eps[None, :] * rng.uniform(-1.0, 1.0, (t.size, 2))
-    out = run(FirstOrderDifferentiator(lipschitz_L=1.0), list(f), tau)
-    settled = t >= 3.0  # converged by 2.2 s without noise, see above
-    err = np.abs(out[settled, 1, :] - np.cos(t[settled])[:, None]).max(axis=0)
-    # theory: err ~ mu (eps L)^(1/2), so 100x the noise gives 10x the error;
-    # accepted 4 to 25 (exponent 0.3 to 0.7). Measured ratio 9.2 (exponent 0.48).
-    assert 4.0 <= err[1] / err[0] <= 25.0
-    # and the constant is of order one: err / sqrt(eps L) measured 1.46 and 1.34
-    assert np.all(err / np.sqrt(eps) < 5.0)
+@pytest.mark.parametrize("order", [1, 2, 3])
+def test_implicit_scheme_follows_a_polynomial_of_its_order_exactly_after_convergence(order):
+    coeffs = [0.3, -0.5, 0.2, 0.01][: order + 1]  # f = sum c_k t^k, degree = order
+    poly = np.polynomial.Polynomial(coeffs)
+    tau = 1 / 64
+    diff = RobustDifferentiator(order=order)
+    for i in range(64 * 20):
+        t = i * tau
+        z = diff.step(float(poly(t)), tau, 1.0)
+    for j in range(order + 1):
+        truth = float(poly.deriv(j)(t)) if j else float(poly(t))
+        # exact up to rounding: an ulp of f (|f| <= 100) over tau^j, times the 2^j of a j-th difference
+        rounding = 10 * np.finfo(float).eps * 100.0 * 2**j / tau**j
+        assert z[j] == pytest.approx(truth, rel=1e-12, abs=rounding), j
 
 
-def test_order_one_arbitrary_form_matches_first_order_class():
-    tau = 1e-3
-    t = np.arange(5000) * tau
-    rng = np.random.default_rng(7)
-    f = (np.sin(2.0 * t) + 1e-3 * rng.uniform(-1.0, 1.0, t.size)).tolist()  # noisy, |f''| <= 4
-    first = run(FirstOrderDifferentiator(lipschitz_L=4.0), f, tau)
-    arbitrary = run(ArbitraryOrderDifferentiator(order=1, lipschitz_L=4.0), f, tau)
-    # same equations, same gains 1.5 L^(1/2), 1.1 L, same operation order: same bits
-    assert np.array_equal(first, arbitrary)
+@pytest.mark.parametrize("order", [1, 2])
+def test_after_a_step_a_constant_gives_derivatives_at_the_rounding_floor_where_explicit_chatters(order):
+    tau, L, level = 1 / 64, 0.35, 1.0
+    explicit, implicit = (RobustDifferentiator(order=order, method=m) for m in ("explicit", "implicit"))
+    for d in (explicit, implicit):
+        d.step(0.0, tau, L)  # then a step to `level`, held for 60 s
+    tail = [(explicit.step(level, tau, L), implicit.step(level, tau, L)) for _ in range(64 * 60)][-64:]
+    k_top = STANDARD_KAPPAS[order][-1] * L
+    # explicit: the top estimate switches by about k_n tau every step
+    assert max(abs(e[order]) for e, _ in tail) > 0.1 * k_top * tau
+    # implicit: the correction takes its set value; what is left is below an ulp of f per tau^j
+    for _, z in tail:
+        for j in range(order + 1):
+            assert abs(z[j] - (level if j == 0 else 0.0)) <= 2 * np.spacing(level) / tau**j, (j, z)
 
 
-def test_order_two_estimates_second_derivative_of_sine():
-    tau = 1e-3
-    t = np.arange(round(12.0 / tau)) * tau
-    out = run(ArbitraryOrderDifferentiator(order=2, lipschitz_L=1.0), np.sin(t).tolist(), tau)
-    settled = t >= 8.0  # order 2 from z = (f, 0, 0) settles in about 5.3 s (measured)
-    # both derivatives to O(tau) (explicit Euler): 5e-4 and 3.5e-3 measured, 0.01 allowed
-    assert np.abs(out[settled, 1] - np.cos(t[settled])).max() < 0.01
-    assert np.abs(out[settled, 2] + np.sin(t[settled])).max() < 0.01
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("order", [1, 2, 3])
+def test_error_without_noise_scales_as_tau_to_the_homogeneous_order(method, order):
+    coarse, fine = sine_errors(order, 1 / 64, method=method), sine_errors(order, 1 / 128, method=method)
+    for j in range(1, order + 1):  # the implicit z0 equals f at every sample: no ratio there
+        theory = 2.0 ** (order + 1 - j)
+        assert coarse[j] / fine[j] == pytest.approx(theory, rel=0.15), (j, coarse, fine)
+    if method == "implicit":
+        assert coarse[1] < 1.1 * 0.5 * (1 / 64) ** (order)  # order 1: the tau/2 lag of a backward difference
 
 
-def test_order_two_is_exact_up_to_sampling_on_a_parabola():
-    tau = 1e-3
-    t = np.arange(round(8.0 / tau)) * tau
-    f = 0.5 * t * t - t  # f'' = 1, f''' = 0 <= L for any L
-    out = run(ArbitraryOrderDifferentiator(order=2, lipschitz_L=1.0), f.tolist(), tau)
-    settled = t >= 5.0  # settles in 3.6 s (measured)
-    # explicit Euler leaves O(tau) in the derivatives: z1 ~ the backward difference, off by
-    # tau/2 * f'' = 5e-4 (measured 5e-4); z2 measured 2.3e-3; 5 tau = 5e-3 allowed
-    assert np.abs(out[settled, 1] - (t[settled] - 1.0)).max() < 5 * tau
-    assert np.abs(out[settled, 2] - 1.0).max() < 5 * tau
-
-
-@pytest.mark.parametrize("order", [3, 4, 5])
-def test_higher_orders_estimate_all_derivatives_of_sine(order):
-    tau = 1e-3
-    t = np.arange(round(15.0 / tau)) * tau
-    out = run(ArbitraryOrderDifferentiator(order=order, lipschitz_L=1.0), np.sin(t).tolist(), tau)
-    settled = t >= 8.0
+@pytest.mark.parametrize("order", [1, 2])
+def test_error_under_noise_scales_as_noise_to_the_homogeneous_power(order):
+    tau = 1 / 1024  # small enough that the noise term dominates the sampling term
+    low, high = (sine_errors(order, tau, eps=e, duration_s=20.0) for e in (1e-4, 1e-3))
     for j in range(1, order + 1):
-        exact = np.sin(t[settled] + j * math.pi / 2)  # d^j sin t
-        # O(tau) per derivative; measured 5e-4 (j=1) up to 1.8e-2 (j=5 of order 5)
-        assert np.abs(out[settled, j] - exact).max() < 0.05
+        theory = 10.0 ** ((order + 1 - j) / (order + 1))
+        # one noise realisation: the sup of the error is a random variable, within 15 % measured
+        assert high[j] / low[j] == pytest.approx(theory, rel=0.2), (j, low, high)
+
+
+def test_backward_difference_map_makes_derivatives_of_a_cubic_exact():
+    # tau D = -ln(1 - nabla): f'(t) = (nabla + nabla^2/2 + nabla^3/3) f / tau for a cubic
+    assert _backward_difference_map(3) == ((1.0, 0.0, 0.0, 0.0), (0.0, 1.0, 0.5, 1 / 3),
+                                           (0.0, 0.0, 1.0, 1.0), (0.0, 0.0, 0.0, 1.0))
 
 
 def test_first_sample_initialises_value_and_zero_derivatives_and_reset_repeats():
-    diff = ArbitraryOrderDifferentiator(order=3, lipschitz_L=2.0)
-    assert diff.step(0.7, 0.01) == (0.7, 0.0, 0.0, 0.0)
-    second = diff.step(0.8, 0.01)
-    # e = z0 - f was 0 at the first sample, so every rate was 0: nothing has moved yet
-    assert second == (0.7, 0.0, 0.0, 0.0)
-    assert diff.components.error == pytest.approx(-0.1)
+    diff = RobustDifferentiator(order=3)
+    assert diff.step(0.7, 0.01, 2.0) == (0.7, 0.0, 0.0, 0.0)
+    assert diff.step(0.8, 0.01, 2.0) != (0.7, 0.0, 0.0, 0.0)
     diff.reset()
-    assert diff.step(0.8, 0.01) == (0.8, 0.0, 0.0, 0.0)
+    assert diff.step(0.8, 0.01, 2.0) == (0.8, 0.0, 0.0, 0.0)
+    assert diff.state.z == (0.8, 0.0, 0.0, 0.0)
 
 
-def test_standard_gains_table():
-    assert STANDARD_LAMBDAS[1] == (1.5, 1.1)
-    assert STANDARD_LAMBDAS[5] == (8.0, 5.0, 3.0, 2.0, 1.5, 1.1)
-    first = FirstOrderDifferentiator(lipschitz_L=4.0)
-    assert (first.lambda0, first.lambda1) == (1.5 * 2.0, 1.1 * 4.0)  # 1.5 L^(1/2), 1.1 L
+def test_standard_gains_are_the_recursive_ones_multiplied_out():
+    # kappa_1 of order 2: lambda_1 (lambda_0)^(1/2) = 1.5 * 2^(1/2) = 2.12 (Levant 2003)
+    assert STANDARD_KAPPAS[2] == (2.0, 2.12, 1.1)
+    assert STANDARD_KAPPAS[2][1] == pytest.approx(1.5 * math.sqrt(2.0), abs=0.005)
+    assert STANDARD_KAPPAS[1] == (1.5, 1.1)
 
 
-@pytest.mark.parametrize("cls", ["first", "arbitrary"])
-def test_float_and_array_paths_are_bit_identical(cls):
-    def make():
-        if cls == "first":
-            return FirstOrderDifferentiator(lipschitz_L=1.0)
-        return ArbitraryOrderDifferentiator(order=3, lipschitz_L=1.0)
-
-    tau = 1e-3
-    t = np.arange(3000) * tau
+@pytest.mark.parametrize("method", METHODS)
+def test_float_and_array_paths_are_bit_identical_with_a_scheduled_L(method):
+    tau = 1 / 64
     rng = np.random.default_rng(3)
-    f = np.sin(t) + 1e-3 * rng.uniform(-1.0, 1.0, t.size)
-    on_floats = run(make(), f.tolist(), tau)
-    on_arrays = run(make(), [np.full(3, x) for x in f.tolist()], tau)
+    t = np.arange(640) * tau
+    f = np.sin(3 * t) + 1e-4 * rng.uniform(-1.0, 1.0, t.size)
+    L = 20.0 + 10.0 * np.sin(t)  # L changes every step, as the schedule makes it
+    on_floats = np.array([d for d in _steps(RobustDifferentiator(order=2, method=method), f.tolist(), L.tolist(), tau)])
+    on_arrays = np.array(list(_steps(RobustDifferentiator(order=2, method=method),
+                                     [np.full(3, x) for x in f.tolist()], [np.full(3, x) for x in L], tau)))
     assert on_arrays.shape == (*on_floats.shape, 3)
     assert np.array_equal(on_arrays, np.repeat(on_floats[..., None], 3, axis=-1))
+
+
+def _steps(diff, samples, Ls, tau):
+    for f, L in zip(samples, Ls, strict=True):
+        yield diff.step(f, tau, L)
 
 
 def _raises_naming(name: str, value: str):
@@ -139,16 +152,12 @@ def _raises_naming(name: str, value: str):
 @pytest.mark.parametrize(
     ("make", "name", "value"),
     [
-        (lambda: FirstOrderDifferentiator(lipschitz_L=0.0), "lipschitz_L", "0.0"),
-        (lambda: FirstOrderDifferentiator(lipschitz_L=1.0, lambda0=-1.0), "lambda0", "-1.0"),
-        (lambda: FirstOrderDifferentiator(lipschitz_L=1.0, lambda1=math.inf), "lambda1", "inf"),
-        (lambda: ArbitraryOrderDifferentiator(order=6, lipschitz_L=1.0), "order", "6"),
-        (lambda: ArbitraryOrderDifferentiator(order=2.5, lipschitz_L=1.0), "order", "2.5"),
-        (lambda: ArbitraryOrderDifferentiator(order=2, lipschitz_L=-3.0), "lipschitz_L", "-3.0"),
-        (lambda: ArbitraryOrderDifferentiator(order=2, lipschitz_L=1.0, lambdas=(2.0, 1.5)),
-         "lambdas", "2"),
-        (lambda: ArbitraryOrderDifferentiator(order=1, lipschitz_L=1.0, lambdas=(1.5, 0.0)),
-         "lambdas[1]", "0.0"),
+        (lambda: RobustDifferentiator(order=0), "order", "0"),
+        (lambda: RobustDifferentiator(order=5), "order", "5"),
+        (lambda: RobustDifferentiator(order=2.5), "order", "2.5"),
+        (lambda: RobustDifferentiator(order=2, method="euler"), "method", "euler"),
+        (lambda: RobustDifferentiator(order=2, kappas=(2.0, 1.5)), "kappas", "2"),
+        (lambda: RobustDifferentiator(order=1, kappas=(1.5, 0.0)), "kappas[1]", "0.0"),
     ],
 )
 def test_bad_parameters_are_rejected_naming_parameter_and_value(make, name, value):
@@ -156,8 +165,17 @@ def test_bad_parameters_are_rejected_naming_parameter_and_value(make, name, valu
         make()
 
 
-def test_non_positive_dt_is_rejected():
-    for diff in (FirstOrderDifferentiator(lipschitz_L=1.0),
-                 ArbitraryOrderDifferentiator(order=2, lipschitz_L=1.0)):
-        with _raises_naming("dt_s", "0.0"):
-            diff.step(0.0, 0.0)
+@pytest.mark.parametrize(("dt", "L", "name", "value"), [
+    (0.0, 1.0, "dt_s", "0.0"), (math.nan, 1.0, "dt_s", "nan"),
+    (0.01, 0.0, "lipschitz_L", "0.0"), (0.01, -3.0, "lipschitz_L", "-3.0"),
+    (0.01, math.nan, "lipschitz_L", "nan"), (0.01, math.inf, "lipschitz_L", "inf"),
+])
+def test_bad_step_arguments_are_rejected_and_leave_the_state_alone(dt, L, name, value):
+    diff = RobustDifferentiator(order=2)
+    diff.step(0.1, 0.01, 1.0)
+    before = diff.step(0.1, 0.01, 1.0)
+    with _raises_naming(name, value):
+        diff.step(0.2, dt, L)
+    assert diff.state.z == before
+    with _raises_naming("lipschitz_L", "nan"):
+        diff.step(np.array([0.1, 0.2]), 0.01, np.array([1.0, math.nan]))
