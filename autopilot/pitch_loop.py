@@ -17,16 +17,13 @@ from autopilot.core.air_data import AirData, compute_air_data
 from autopilot.core.timing import FRAME_PERIOD_S
 from autopilot.differentiator import RobustDifferentiator
 from autopilot.params import ParamTable
+from autopilot.rate_estimate import DifferentiatorRate, PitchRateEstimator
 from autopilot.pid import PitchPid
 from autopilot.pitch_controller import LAWS, PitchController, PitchStatus
 from autopilot.scheduler import ScheduledGains, fitted_gains
 from autopilot.wire.frames import SERVO_LIMIT_RAD, ActuatorCommand, SensorFrame
 
 CONTROLLERS = (*LAWS, "pid")
-THETA_DIFF_ORDER = 2
-"""Order of the pitch differentiator: its L is a bound on d3theta/dt3, which the schedule's
-control power and the servo's rate give (order 3 would need a bound on d2u/dt2, which a
-stepper servo does not have); docs/primary_problem.md measures orders 1 to 3."""
 DT_MIN_S = 0.001
 DT_MAX_S = 0.1
 
@@ -52,7 +49,10 @@ class PitchLoop:
     """The pitch loop of the flight computer: ``step(frame, engaged)`` -> the frame's ActuatorCommand."""
 
     def __init__(self, params: ParamTable | None = None, controller: str = "hybrid",
-                 profile: CommandProfile | None = None, rate_sensors: bool = True) -> None:
+                 profile: CommandProfile | None = None, rate_sensors: bool = True,
+                 rate_estimator: PitchRateEstimator | None = None) -> None:
+        """``rate_sensors=False``: q from ``rate_estimator`` (default ``DifferentiatorRate``) and
+        dtheta_c/dt from a differentiator of theta_c, neither measured (the primary problem)."""
         if controller not in CONTROLLERS:
             raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)}, got {controller!r}")
         self.params = params if params is not None else ParamTable()
@@ -63,6 +63,8 @@ class PitchLoop:
             self.controller = PitchController(self.params, controller)
         self.profile = profile if profile is not None else PaperRamp()
         self.rate_sensors = rate_sensors
+        self.rate_estimator = (None if rate_sensors else
+                               rate_estimator if rate_estimator is not None else DifferentiatorRate(self.params))
         self.status: LoopStatus | None = None
         self.reset()
 
@@ -72,7 +74,8 @@ class PitchLoop:
         self._u_safe = 0.0
         self._last_good = None
         self.controller.reset()
-        self._theta_diff = RobustDifferentiator(order=THETA_DIFF_ORDER)
+        if self.rate_estimator is not None:
+            self.rate_estimator.reset()
         self._cmd_diff = RobustDifferentiator(order=1)
 
     def frame_dt_s(self, time_boot_ms: int) -> float:
@@ -81,19 +84,6 @@ class PitchLoop:
         if prev is None:
             return FRAME_PERIOD_S
         return min(max((time_boot_ms - prev) / 1000.0, DT_MIN_S), DT_MAX_S)
-
-    def _estimate_q(self, theta_rad, gains: ScheduledGains, dt_s: float):
-        """q at the present instant from the delayed pitch samples (the primary problem).
-
-        L bounds |d3theta/dt3|, which the elevator drives: d3theta/dt3 ~ h5 du/dt with the
-        control power h5 = 44/K1 (K1 = 44/h5 per model, fitted as eq. 19), so
-        L = DIFF_U_RATE * 44/K1 follows the flight condition. The estimate belongs to the
-        sample's instant, DIFF_DELAY_S (the pitch sensor's delay) ago: it is carried to now
-        by the Taylor step q = z1 + delay * z2.
-        """
-        P = self.params
-        z = self._theta_diff.step(theta_rad, dt_s, P["DIFF_U_RATE"] * 44.0 / gains.K1)
-        return z[1] + P["DIFF_DELAY_S"] * z[2]
 
     def step(self, frame: SensorFrame, engaged: bool, command=None) -> ActuatorCommand:
         """The servo command for this frame; ``command`` = (theta_c, dtheta_c) overrides the profile."""
@@ -120,7 +110,7 @@ class PitchLoop:
         theta, q_meas, p_abs, p_diff, temp_k = good
         air = compute_air_data(p_abs, p_diff, temp_k)
         gains = fitted_gains(air.p_psf, air.mach)
-        q = q_meas if self.rate_sensors else self._estimate_q(theta, gains, dt)
+        q = q_meas if self.rate_estimator is None else self.rate_estimator.step(theta, self._u_safe, gains, dt)
 
         if engaged and not self._engaged:
             self.controller.reset()
