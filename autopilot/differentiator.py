@@ -107,63 +107,61 @@ class RobustDifferentiator:
         self._coef = tuple(1.0 / math.factorial(m) if method == "explicit" else 1.0
                            for m in range(n + 1))
         self._out = _backward_difference_map(n) if method == "implicit" else None
-        self._cache: tuple | None = None
+        self._tau_tables: dict[float, tuple] = {}
+        self._gain_cache: tuple | None = None
         self.reset()
 
     def reset(self) -> None:
         """Forget the state; the next sample sets z_0 = f and the derivatives to 0."""
         self._z: tuple[Num, ...] = ()
-        self.state: DifferentiatorState | None = None
+        self._last: tuple | None = None
 
-    def _gains(self, L: Num, tau: float) -> tuple[tuple[Num, ...], tuple[Num, ...]]:
-        """k_j = kappa_j L^((j+1)/(n+1)) and alpha_j = tau^(j+1)/j! k_j; cached for float L, tau."""
-        cache = self._cache
-        if cache is not None and type(L) is float and cache[0] == L and cache[1] == tau:
-            return cache[2], cache[3]
-        for bound in ((L,) if type(L) is float else (float(L.min()), float(L.max()))):
-            require_in_range("lipschitz_L", bound, *GAIN_RANGE)
-        k = tuple(kj * ops.power(L, e) for kj, e in zip(self.kappas, self._l_exp, strict=True))
-        alpha = tuple(math.pow(tau, j + 1) * self._coef[j] * kj for j, kj in enumerate(k))
-        if type(L) is float:
-            self._cache = (L, tau, k, alpha)
-        return k, alpha
+    @property
+    def state(self) -> DifferentiatorState | None:
+        """The last step (None before the first sample)."""
+        return None if self._last is None else DifferentiatorState(*self._last)
 
-    def _predict(self, z: Sequence[Num], tau: float) -> list[Num]:
-        """The chain's transition: z_j <- sum_m c_m tau^m z_{j+m}."""
-        n, inv = self.order, self._coef
-        out = []
-        for j in range(n + 1):
-            v = z[j]
-            tk = 1.0
-            for m in range(1, n + 1 - j):
-                tk *= tau
-                v = v + (tk * inv[m]) * z[j + m]
-            out.append(v)
-        return out
-
-    def _implicit_root(self, b: Num, alpha: Sequence[Num]) -> Num:
-        """The r > 0 with r^(n+1) + sum_{j<n} alpha_j r^(n-j) = b, for b > 0 (0 where b <= 0)."""
+    def _tables(self, tau: float) -> tuple:
+        """Per step tau: the transition rows, the output rows and tau^(j+1) c_j (cached; frames from
+        millisecond stamps alternate between a few steps, 15 and 16 ms at 64 Hz)."""
+        cached = self._tau_tables.get(tau)
+        if cached is not None:
+            return cached
+        if len(self._tau_tables) >= 16:
+            self._tau_tables.clear()
         n = self.order
-        b = ops.maximum(b, 0.0)
-        r = ops.power(b, 1.0 / (n + 1))  # each term alone bounds the root from above
-        for j in range(n):
-            r = ops.minimum(r, ops.power(b / alpha[j], 1.0 / (n - j)))
-        is_float = type(r) is float
-        for _ in range(NEWTON_MAX):
-            p, dp = r - r, r - r  # Horner on sum_p beta_p r^p - b, beta_{n+1} = 1, beta_p = alpha_{n-p}
-            for c in (1.0, *alpha[:n]):
-                dp = dp * r + p
-                p = p * r + c
-            p, dp = p * r - b, dp * r + p
-            step = ops.where(dp > 0.0, p / ops.where(dp > 0.0, dp, 1.0), 0.0 * r)
-            nxt = r - step
-            if is_float:
-                if not nxt < r:
-                    break
-                r = nxt
-            else:
-                r = ops.where(nxt < r, nxt, r)
-        return r
+        powers = [math.pow(tau, m) for m in range(n + 2)]
+        pred = tuple(tuple((m, powers[m - j] * self._coef[m - j]) for m in range(j + 1, n + 1))
+                     for j in range(n + 1))
+        out = None if self._out is None else tuple(
+            tuple((m, self._out[j][m] * powers[m - j]) for m in range(j + 1, n + 1)) for j in range(n + 1))
+        alpha_tau = tuple(powers[j + 1] * self._coef[j] for j in range(n + 1))
+        cached = self._tau_tables[tau] = (tau, pred, out, alpha_tau)
+        return cached
+
+    def _gains(self, L: Num, alpha_tau: tuple[float, ...]) -> tuple[tuple[Num, ...], tuple[Num, ...]]:
+        """k_j = kappa_j L^((j+1)/(n+1)) (cached for one float L) and alpha_j = tau^(j+1) c_j k_j."""
+        cache = self._gain_cache
+        if cache is not None and type(L) is float and cache[0] == L:
+            k = cache[1]
+        else:
+            for bound in ((L,) if type(L) is float else (float(L.min()), float(L.max()))):
+                require_in_range("lipschitz_L", bound, *GAIN_RANGE)
+            k = tuple(kj * ops.power(L, e) for kj, e in zip(self.kappas, self._l_exp, strict=True))
+            if type(L) is float:
+                self._gain_cache = (L, k)
+        return k, tuple([at * kj for at, kj in zip(alpha_tau, k, strict=True)])
+
+    @staticmethod
+    def _apply(rows: tuple, z: Sequence[Num]) -> tuple[Num, ...]:
+        """z_j + sum over the row's (m, coefficient) of coefficient * z_m, for every j."""
+        out = []
+        for j, row in enumerate(rows):
+            v = z[j]
+            for m, c in row:
+                v = v + c * z[m]
+            out.append(v)
+        return tuple(out)
 
     def step(self, f: Num, dt_s: float, lipschitz_L: Num) -> tuple[Num, ...]:
         """(f_hat, df_hat, ..., d^n f_hat) at the instant of the sample ``f``.
@@ -176,41 +174,84 @@ class RobustDifferentiator:
         if not self._z:
             zero = ops.like(0.0, f)
             self._z = (f + zero,) + (zero,) * n
-            self.state = DifferentiatorState(f, zero, self._z)
+            self._last = (f, zero, self._z)
             return self._z
-        k, alpha = self._gains(lipschitz_L, tau)
-        pred = self._predict(self._z, tau)
-        a = pred[0] - f  # prediction error
+        _, pred_rows, out_rows, alpha_tau = self._tables(tau)
+        k, alpha = self._gains(lipschitz_L, alpha_tau)
+        if type(f) is float and type(lipschitz_L) is float and type(self._z[0]) is float:
+            c, e = self._corrections_float(f, pred_rows[0], k, alpha)
+        else:
+            c, e = self._corrections(f, pred_rows[0], k, alpha)
+        z = self._apply(pred_rows, [zj + tau * cj for zj, cj in zip(self._z, c, strict=True)])
+        self._z = z
+        if out_rows is not None:
+            z = self._apply(out_rows, z)
+        self._last = (f, e, z)
+        return z
+
+    def _corrections(self, f: Num, row0: tuple, k: tuple, alpha: tuple) -> tuple[list, Num]:
+        """c_j = -k_j psi_j(e) and e, for floats or run arrays (through ``ops``)."""
+        n, z = self.order, self._z
+        a = z[0]
+        for m, cm in row0:
+            a = a + cm * z[m]
+        a = a - f  # prediction error
         sg = ops.sign(a)
         if self.method == "explicit":
             mag = abs(a)
-            c = [-k[j] * ops.power(mag, (n - j) / (n + 1)) * sg for j in range(n)] + [-k[n] * sg]
-            e = a
-        else:
-            b = abs(a) - alpha[n]
-            r = self._implicit_root(b, alpha)
-            outside = b > 0.0
-            top = ops.where(outside, sg, a / alpha[n])  # Sign(e): its set value inside the band
-            c, rp = [], 1.0
-            for j in range(n - 1, -1, -1):  # psi_j(e) = sign(e) r^(n-j)
-                rp = rp * r
-                c.append(-k[j] * rp * sg)
-            c = c[::-1] + [-k[n] * top]
-            e = sg * rp * r
-        corrected = [zj + tau * cj for zj, cj in zip(self._z, c, strict=True)]
-        self._z = z = tuple(self._predict(corrected, tau))
-        if self._out is not None:
-            z = self._derivatives(z, tau)
-        self.state = DifferentiatorState(f, e, z)
-        return z
+            return [-k[j] * ops.power(mag, (n - j) / (n + 1)) * sg for j in range(n)] + [-k[n] * sg], a
+        b = ops.maximum(abs(a) - alpha[n], 0.0)
+        r = ops.power(b, 1.0 / (n + 1))  # each term alone bounds the root from above
+        for j in range(n):
+            r = ops.minimum(r, ops.power(b / alpha[j], 1.0 / (n - j)))
+        for _ in range(NEWTON_MAX):  # Horner on r^(n+1) + sum_{j<n} alpha_j r^(n-j) - b
+            p, dp = r - r, r - r
+            for cj in (1.0, *alpha[:n]):
+                dp = dp * r + p
+                p = p * r + cj
+            p, dp = p * r - b, dp * r + p
+            nxt = r - ops.where(dp > 0.0, p / ops.where(dp > 0.0, dp, 1.0), 0.0 * r)
+            r = ops.where(nxt < r, nxt, r)
+        top = ops.where(b > 0.0, sg, a / alpha[n])  # Sign(e): its set value inside the band
+        c, rp = [], 1.0
+        for j in range(n - 1, -1, -1):  # psi_j(e) = sign(e) r^(n-j)
+            rp = rp * r
+            c.append(-k[j] * rp * sg)
+        return c[::-1] + [-k[n] * top], sg * rp * r
 
-    def _derivatives(self, z: Sequence[Num], tau: float) -> tuple[Num, ...]:
-        """The implicit state (backward differences) mapped to derivative estimates at t_i."""
-        n, out = self.order, []
-        for j, row in enumerate(self._out):
-            v, tk = z[j], 1.0
-            for m in range(j + 1, n + 1):
-                tk *= tau
-                v = v + (row[m] * tk) * z[m]
-            out.append(v)
-        return tuple(out)
+    def _corrections_float(self, f: float, row0: tuple, k: tuple, alpha: tuple) -> tuple[list, float]:
+        """``_corrections`` for one vehicle: the same IEEE operations in the same order (so the
+        same bits, tested) without the ops dispatch; Newton stops once r stops decreasing."""
+        n, z = self.order, self._z
+        a = z[0]
+        for m, cm in row0:
+            a = a + cm * z[m]
+        a = a - f
+        sg = float(a > 0.0) - float(a < 0.0)
+        if self.method == "explicit":
+            mag = abs(a)
+            return [-k[j] * math.pow(mag, (n - j) / (n + 1)) * sg for j in range(n)] + [-k[n] * sg], a
+        b = abs(a) - alpha[n]
+        if b > 0.0:
+            r = math.pow(b, 1.0 / (n + 1))
+            for j in range(n):
+                x = math.pow(b / alpha[j], 1.0 / (n - j))
+                r = r if r <= x else x
+            for _ in range(NEWTON_MAX):
+                p, dp = 0.0, 0.0
+                for cj in (1.0, *alpha[:n]):
+                    dp = dp * r + p
+                    p = p * r + cj
+                p, dp = p * r - b, dp * r + p
+                nxt = r - (p / dp if dp > 0.0 else 0.0)
+                if not nxt < r:
+                    break
+                r = nxt
+            top = sg
+        else:
+            r, top = 0.0, a / alpha[n]
+        c, rp = [], 1.0
+        for j in range(n - 1, -1, -1):
+            rp = rp * r
+            c.append(-k[j] * rp * sg)
+        return c[::-1] + [-k[n] * top], sg * rp * r
