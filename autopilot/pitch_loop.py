@@ -17,9 +17,9 @@ from autopilot.core.air_data import AirData, compute_air_data
 from autopilot.core.timing import FRAME_PERIOD_S
 from autopilot.differentiator import RobustDifferentiator
 from autopilot.params import ParamTable
-from autopilot.rate_estimate import DifferentiatorRate, PitchRateEstimator
 from autopilot.pid import PitchPid
 from autopilot.pitch_controller import LAWS, PitchController, PitchStatus
+from autopilot.rate_estimate import DifferentiatorRate, PitchRateEstimator
 from autopilot.scheduler import ScheduledGains, fitted_gains
 from autopilot.wire.frames import SERVO_LIMIT_RAD, ActuatorCommand, SensorFrame
 

@@ -105,13 +105,15 @@ PAIRS: tuple[tuple[str, str], ...] = (
     ("PTCH_MU", "PTCH_ST_LAMBDA"), ("PTCH_K1_SCALE", "PTCH_K2_SCALE"), ("PTCH_LAMBDA", "PTCH_K1_SCALE"),
     ("PTCH_LAMBDA", "PTCH_MU"), ("PTCH_K2_SCALE", "PTCH_U_MAX"), ("PTCH_R1_B1", "PTCH_R2_B1"),
     ("PTCH_R1_GAMMA", "PTCH_R2_GAMMA"), ("PTCH_K1_SCALE", "PTCH_MU"),
-    ("DIFF_U_RATE", "DIFF_DELAY_S"), ("DIFF_U_RATE", "DIFF_CMD_L"), ("PID_RATE_P", "PID_RATE_I"), ("PID_TCONST", "PID_RATE_P"),
+    ("DIFF_U_RATE", "DIFF_DELAY_S"), ("DIFF_U_RATE", "DIFF_CMD_L"),
+    ("PID_RATE_P", "PID_RATE_I"), ("PID_TCONST", "PID_RATE_P"),
     ("PID_RATE_P", "PID_RATE_D"), ("PID_RATE_P", "PID_REF_EAS"),
 )
 """Pairs that act on the same term: mu and lambda both in u_func (14); K1 and K2 scale
 u_func and u_dyn; Lambda sets sigma, which K1, mu and the r-gains multiply; K2 and U_M
 meet in the u_dyn limiter (15); beta11/beta12 and gamma1/gamma2 are the two twisting
-gains; the two differentiators feed one sigma; the PID's P, I, D and TCONST one rate loop,
+gains; the pitch differentiator's L and the delay it is carried over shape one q estimate,
+and both differentiators feed one sigma; the PID's P, I, D and TCONST one rate loop,
 whose gains PID_REF_EAS scales by (EAS_ref/EAS)^2."""
 
 FLIGHT_PARAMS: tuple[str, ...] = FLIGHT_PARAM_NAMES
