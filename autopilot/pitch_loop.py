@@ -37,8 +37,12 @@ class LoopStatus:
     engaged: bool
     theta_rad: object
     q_rad_s: object
+    """The pitch rate the law was given: measured, or estimated without rate sensors."""
     theta_c_rad: object
     dtheta_c_rad_s: object
+    """The command's own rate (the profile's or the ground station's): the truth for metrics."""
+    dtheta_c_used_rad_s: object
+    """The command rate the law was given: dtheta_c_rad_s, or its estimate without rate sensors."""
     air: AirData
     gains: ScheduledGains
     controller: PitchStatus | None
@@ -120,19 +124,21 @@ class PitchLoop:
         if not engaged:
             self._u_safe = ops.like(0.0, theta)
             out = ActuatorCommand(self._u_safe, self._u_safe)
-            self.status = LoopStatus(t, dt, False, theta, q, theta, 0.0 * theta, air, gains, None, out)
+            self.status = LoopStatus(t, dt, False, theta, q, theta, 0.0 * theta, 0.0 * theta, air, gains,
+                                     None, out)
             return out
 
         theta_c, dtheta_c = command if command is not None else self.profile.at(t)
         cmax, rmax = self.params["PTCH_CMD_MAX"], self.params["PTCH_CMD_RATE"]
         theta_c = ops.clip(theta_c, -cmax, cmax)
         dtheta_c = ops.clip(dtheta_c, -rmax, rmax)
+        used = dtheta_c
         if not self.rate_sensors:
-            dtheta_c = self._cmd_diff.step(theta_c, dt, self.params["DIFF_CMD_L"])[1]
+            used = self._cmd_diff.step(theta_c, dt, self.params["DIFF_CMD_L"])[1]
         if self.controller_name == "pid":
-            u = self.controller.step(theta, q, theta_c, dtheta_c, air.equivalent_airspeed_m_s, dt)
+            u = self.controller.step(theta, q, theta_c, used, air.equivalent_airspeed_m_s, dt)
         else:
-            u = self.controller.step(theta, q, theta_c, dtheta_c, gains.K1, gains.K2, dt)
+            u = self.controller.step(theta, q, theta_c, used, gains.K1, gains.K2, dt)
         ctrl = self.controller.status
         rate = getattr(ctrl, "du_dyn", 0.0 * u)
         # Non-finite output holds the last safe command; the servo only ever sees its range.
@@ -140,5 +146,5 @@ class PitchLoop:
         u = ops.clip(ops.where(ok, u, self._u_safe), -SERVO_LIMIT_RAD, SERVO_LIMIT_RAD)
         self._u_safe = u
         out = ActuatorCommand(u, ops.where(ok, rate, 0.0 * u))
-        self.status = LoopStatus(t, dt, True, theta, q, theta_c, dtheta_c, air, gains, ctrl, out)
+        self.status = LoopStatus(t, dt, True, theta, q, theta_c, dtheta_c, used, air, gains, ctrl, out)
         return out

@@ -97,6 +97,32 @@ def test_no_rate_sensors_does_not_diverge(point):
     _assert_servo_command_sane(r)
 
 
+@pytest.mark.parametrize("point", [POINT_A, POINT_B], ids=["a", "b"])
+@pytest.mark.parametrize("controller", ["hybrid", "pid"])
+def test_without_rate_sensors_tracking_is_within_a_tenth_of_a_degree(point, controller):
+    # Issue 9: the primary problem (no q, no dtheta_c/dt measured) within 0.10 deg RMS at a and b;
+    # the 100-run means are 0.018 / 0.045 deg for hybrid (docs/primary_problem.md).
+    r = run_closed_loop(point, runs=1, seed=2, controller=controller, rate_sensors=False)
+    assert not r.metrics.diverged.any()
+    assert r.metrics.rms_error_deg[0] < 0.10
+
+
+def test_without_rate_sensors_metrics_use_the_true_command_rate_and_keep_the_estimates():
+    r = run_closed_loop(POINT_A, runs=1, seed=2, rate_sensors=False)
+    ramp = np.radians(3.52)
+    engaged = r.time_s >= r.scenario.engage_s
+    # the profile's rate: -3.52 deg/s on the ramp down from the trim pitch, then 0; never an estimate
+    assert set(np.round(r.dtheta_c_rad_s[0, engaged] / ramp, 12)) == {-1.0, 0.0}
+    est_err = r.dtheta_c_used_rad_s[0] - r.dtheta_c_rad_s[0]
+    first = np.flatnonzero(engaged)[0]
+    assert est_err[first] == pytest.approx(ramp)  # the estimate starts from 0 at engagement
+    assert np.abs(est_err[r.time_s >= 5.0]).max() < 1e-12  # and is exact on the hold (implicit scheme)
+    window = (r.time_s >= 5.0) & (r.time_s <= 10.0)
+    q_metric = np.sqrt(np.mean(np.degrees(r.q_rad_s - r.dtheta_c_rad_s)[0, window] ** 2))
+    assert r.metrics.q_rms_error_deg_s[0] == pytest.approx(q_metric, rel=1e-12)
+    assert not np.array_equal(r.q_used_rad_s, r.q_rad_s)
+
+
 def test_pid_baseline_on_point_a_does_not_diverge():
     r = run_closed_loop(POINT_A, runs=1, seed=2, controller="pid")
     assert not r.metrics.diverged.any()

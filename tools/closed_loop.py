@@ -35,6 +35,11 @@ class RunResult:
     q_rad_s: np.ndarray
     theta_c_rad: np.ndarray
     dtheta_c_rad_s: np.ndarray
+    """The command's own rate (the truth)."""
+    q_used_rad_s: np.ndarray
+    """The pitch rate the law was given: the rate sensor's, or the estimate without rate sensors."""
+    dtheta_c_used_rad_s: np.ndarray
+    """The command rate the law was given: dtheta_c_rad_s, or its estimate without rate sensors."""
     u_rad: np.ndarray
     v_rad: np.ndarray
     sigma: np.ndarray
@@ -55,6 +60,8 @@ def run_closed_loop(point: FlightPoint, *, runs: int = 1, seed: int = 0, control
     n = scenario.n_frames
     theta_c = np.zeros((runs, n + 1))
     dtheta_c = np.zeros((runs, n + 1))
+    q_used = np.zeros((runs, n + 1))
+    dtheta_c_used = np.zeros((runs, n + 1))
     u_cmd = np.zeros((runs, n + 1))
     sigma = np.full((runs, n + 1), np.nan)
     for k in range(n + 1):
@@ -63,6 +70,8 @@ def run_closed_loop(point: FlightPoint, *, runs: int = 1, seed: int = 0, control
         s = loop.status
         theta_c[:, k] = s.theta_c_rad
         dtheta_c[:, k] = s.dtheta_c_rad_s
+        q_used[:, k] = s.q_rad_s
+        dtheta_c_used[:, k] = s.dtheta_c_used_rad_s
         u_cmd[:, k] = command.u_rad
         if s.controller is not None and hasattr(s.controller, "sigma"):
             sigma[:, k] = s.controller.sigma
@@ -77,4 +86,4 @@ def run_closed_loop(point: FlightPoint, *, runs: int = 1, seed: int = 0, control
         metrics = compute_metrics(log["time_s"], log["theta_rad"], theta_c, log["q_rad_s"], dtheta_c,
                                   log["v_rad"], scenario.engage_s)
     return RunResult(point, scenario, log["time_s"], log["theta_rad"], log["q_rad_s"], theta_c,
-                     dtheta_c, u_cmd, log["v_rad"], sigma, log["x"], metrics)
+                     dtheta_c, q_used, dtheta_c_used, u_cmd, log["v_rad"], sigma, log["x"], metrics)

@@ -7,7 +7,9 @@ e = theta_true - theta_c and e_q = q_true - dtheta_c/dt at the 64 Hz frame insta
   differences of its output v at 64 Hz) per second in that window;
 - ``convergence_time_s``: time after engagement from which |e| < 0.1 deg holds to the end
   (None if it never does);
-- a run diverges if |e| exceeds 10 deg at any time after engagement.
+- a run diverges if |e| exceeds 10 deg at any time after engagement;
+- ``estimate_rms_error``: the RMS of an estimate against its truth over the same window (the
+  differentiator's own error without rate sensors: q and dtheta_c/dt as the law saw them).
 """
 
 from __future__ import annotations
@@ -91,3 +93,12 @@ def compute_metrics(time_s: np.ndarray, theta_rad: np.ndarray, theta_c_rad: np.n
         convergence_time_s=conv,
         diverged=(np.where(engaged, abs_e, 0.0) > DIVERGED_DEG).any(axis=1) | ~np.isfinite(e_deg).all(axis=1),
     )
+
+
+def estimate_rms_error(time_s: np.ndarray, estimate: np.ndarray, truth: np.ndarray,
+                       window_s: tuple[float, float] = WINDOW_S) -> np.ndarray:
+    """Per-run RMS of ``estimate - truth`` (runs, frames) over the metric window, in their units."""
+    t = np.asarray(time_s)
+    win = (t >= window_s[0] - 1e-9) & (t <= window_s[1] + 1e-9)
+    err = np.atleast_2d(estimate)[:, win] - np.atleast_2d(truth)[:, win]
+    return np.sqrt(np.mean(err**2, axis=1))

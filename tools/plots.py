@@ -27,6 +27,10 @@ def plot_run(result: RunResult, path: str | Path, title: str = "") -> Path:
     ax[0].set_ylabel("pitch [deg]")
     ax[1].plot(t, d(result.q_rad_s[0]), label="q (true)")
     ax[1].plot(t, d(result.dtheta_c_rad_s[0]), "--", label="dtheta_c/dt")
+    if not np.array_equal(result.q_used_rad_s, result.q_rad_s):  # measured q is the truth plus noise
+        ax[1].plot(t, d(result.q_used_rad_s[0]), ":", label="q as the law saw it")
+    if not np.array_equal(result.dtheta_c_used_rad_s, result.dtheta_c_rad_s):
+        ax[1].plot(t, d(result.dtheta_c_used_rad_s[0]), "-.", label="dtheta_c/dt estimate")
     ax[1].set_ylabel("pitch rate [deg/s]")
     ax[2].plot(t, d(result.u_rad[0]), label="u command")
     ax[2].step(t, d(result.v_rad[0]), where="post", label="servo v")
