@@ -52,8 +52,6 @@ from autopilot.core.atmosphere import (
 )
 from autopilot.modes import Mode
 from autopilot.params import ParamTable
-from autopilot.pid import PidStatus
-from autopilot.pitch_controller import PitchStatus
 from autopilot.vehicle import SetAttitudeTarget, SetMode, VehicleState
 from autopilot.wire.frames import command_to_pwm_us
 from autopilot.wire.link import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, MAVLINK, Link
@@ -701,20 +699,14 @@ class GroundStation:
                                                    0, 0, 0, 0, 0, 0)]
 
     def named_values(self) -> dict[str, float]:
-        """The controller internals NAMED_VALUE_FLOAT carries now (names <= 10 chars)."""
+        """What NAMED_VALUE_FLOAT carries now (names <= 10 chars): the engaged law's own terms
+        (``ControlStatus.terms``, whichever law it is), then the loop's gain schedule K1, K2
+        (eqs. 19-20) and air data, engaged or not."""
         loop = self.vehicle.loop
         if loop is None:
             return {}
-        out: dict[str, float] = {}
-        ctrl = loop.controller
-        if isinstance(ctrl, PitchStatus):
-            out.update(sigma=ctrl.sigma, u_func=ctrl.u_func, u_dyn=ctrl.u_dyn)
-        elif isinstance(ctrl, PidStatus):
-            out.update(rate_dem=ctrl.rate_demand, rate_err=ctrl.rate_error, pid_p=ctrl.p, pid_i=ctrl.i,
-                       pid_d=ctrl.d, pid_ff=ctrl.ff, scaler=ctrl.scaler)
-        if not isinstance(ctrl, PidStatus) and self.vehicle.controller != "pid":
-            out.update(K1=loop.gains.K1, K2=loop.gains.K2)
-        out.update(p_psf=loop.air.p_psf, mach=loop.air.mach)
+        out = dict(loop.controller.terms) if loop.controller is not None else {}
+        out.update(K1=loop.gains.K1, K2=loop.gains.K2, p_psf=loop.air.p_psf, mach=loop.air.mach)
         return {name: _f(value) for name, value in out.items()}
 
     def _named_values(self, t_s: float) -> list:

@@ -16,13 +16,13 @@ from autopilot.core import ops
 from autopilot.core.air_data import AirData, compute_air_data
 from autopilot.core.timing import FRAME_PERIOD_S
 from autopilot.differentiator import FirstOrderDifferentiator
+from autopilot.laws import LAWS, make_law
+from autopilot.laws.base import ControlInputs, ControlStatus
 from autopilot.params import ParamTable
-from autopilot.pid import PitchPid
-from autopilot.pitch_controller import LAWS, PitchController, PitchStatus
 from autopilot.scheduler import ScheduledGains, fitted_gains
 from autopilot.wire.frames import SERVO_LIMIT_RAD, ActuatorCommand, SensorFrame
 
-CONTROLLERS = (*LAWS, "pid")
+CONTROLLERS = tuple(LAWS)
 DT_MIN_S = 0.001
 DT_MAX_S = 0.1
 
@@ -40,7 +40,8 @@ class LoopStatus:
     dtheta_c_rad_s: object
     air: AirData
     gains: ScheduledGains
-    controller: PitchStatus | None
+    controller: ControlStatus | None
+    """What the law reported; None in standby."""
     command: ActuatorCommand
 
 
@@ -49,14 +50,9 @@ class PitchLoop:
 
     def __init__(self, params: ParamTable | None = None, controller: str = "hybrid",
                  profile: CommandProfile | None = None, rate_sensors: bool = True) -> None:
-        if controller not in CONTROLLERS:
-            raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)}, got {controller!r}")
         self.params = params if params is not None else ParamTable()
         self.controller_name = controller
-        if controller == "pid":
-            self.controller = PitchPid(self.params)
-        else:
-            self.controller = PitchController(self.params, controller)
+        self.law = make_law(controller, self.params)
         self.profile = profile if profile is not None else PaperRamp()
         self.rate_sensors = rate_sensors
         self.status: LoopStatus | None = None
@@ -67,7 +63,7 @@ class PitchLoop:
         self._engaged = False
         self._u_safe = 0.0
         self._last_good = None
-        self.controller.reset()
+        self.law.reset()
         self._theta_diff = FirstOrderDifferentiator(lipschitz_L=self.params["DIFF_THETA_L"])
         self._cmd_diff = FirstOrderDifferentiator(lipschitz_L=self.params["DIFF_CMD_L"])
 
@@ -106,7 +102,7 @@ class PitchLoop:
         q = q_meas if self.rate_sensors else self._theta_diff.step(theta, dt)[1]
 
         if engaged and not self._engaged:
-            self.controller.reset()
+            self.law.reset()
             self.profile.start(theta, t)
             self._cmd_diff.reset()
         self._engaged = engaged
@@ -122,12 +118,9 @@ class PitchLoop:
         dtheta_c = ops.clip(dtheta_c, -rmax, rmax)
         if not self.rate_sensors:
             _, dtheta_c = self._cmd_diff.step(theta_c, dt)
-        if self.controller_name == "pid":
-            u = self.controller.step(theta, q, theta_c, dtheta_c, air.equivalent_airspeed_m_s, dt)
-        else:
-            u = self.controller.step(theta, q, theta_c, dtheta_c, gains.K1, gains.K2, dt)
-        ctrl = self.controller.status
-        rate = getattr(ctrl, "du_dyn", 0.0 * u)
+        u = self.law.step(ControlInputs(theta, q, theta_c, dtheta_c, air, gains), dt)
+        ctrl = self.law.status
+        rate = ctrl.du_dt_rad_s
         # Non-finite output holds the last safe command; the servo only ever sees its range.
         ok = ok & ops.isfinite(u) & ops.isfinite(rate)
         u = ops.clip(ops.where(ok, u, self._u_safe), -SERVO_LIMIT_RAD, SERVO_LIMIT_RAD)

@@ -6,9 +6,9 @@ Measures
   (a) wall time of ``run_closed_loop(point a, runs=R)`` for R = 1, 100, 1000 (the 10 s
       paper scenario: 640 frames at 64 Hz, 8 servo/plant substeps per frame); one
       warm-up call, then N timed repeats; median and min reported;
-  (b) one scalar ``PitchController(law="hybrid").step`` on floats: median and p99 over
+  (b) one scalar ``Hybrid().step(inputs, dt_s)`` on floats: median and p99 over
       >= 100k calls, each timed with ``time.perf_counter_ns``; the inputs are the
-      (theta, q, theta_c, dtheta_c, K1, K2, dt) a float pitch loop actually saw while
+      ``ControlInputs`` and dt a float pitch loop actually passed while
       flying the paper scenario at point a (several noise seeds), so the law takes
       every branch it takes in flight. A batch mean (total / calls, no per-call timer)
       and the timer's own overhead are reported alongside;
@@ -37,7 +37,8 @@ import numpy as np
 
 from autopilot.command_profiles import make_profile
 from autopilot.core.scenario import PAPER
-from autopilot.pitch_controller import PitchController
+from autopilot.laws.base import ControlInputs
+from autopilot.laws.pitch import Hybrid
 from autopilot.pitch_loop import PitchLoop
 from autopilot.wire.frames import ActuatorCommand, SensorFrame
 from sim_bridge.envelope import get_point
@@ -117,8 +118,8 @@ def record_flight(point, seed: int) -> tuple[list[tuple[SensorFrame, bool]], lis
         frames.append((frame, engaged))
         s = loop.status
         if s.engaged:
-            inputs.append((s.theta_rad, s.q_rad_s, s.theta_c_rad, s.dtheta_c_rad_s,
-                           s.gains.K1, s.gains.K2, s.dt_s))
+            inputs.append((ControlInputs(s.theta_rad, s.q_rad_s, s.theta_c_rad, s.dtheta_c_rad_s, s.air, s.gains),
+                           s.dt_s))
         if k < n:
             world.advance(ActuatorCommand.from_controls(*command.to_controls()))
     return frames, inputs
@@ -141,18 +142,19 @@ def timer_overhead_ns(n: int = 200_000) -> float:
 # --------------------------------------------------------------------------- (b) scalar controller step
 
 def bench_controller_step(flights: list[list[tuple]], calls: int) -> dict:
-    """Per-call latency of PitchController.step over the recorded flights, cycled to ``calls`` calls."""
+    """Per-call latency of Hybrid.step over the recorded flights, cycled to ``calls`` calls."""
     for inputs in flights:
-        for x in inputs:
-            if not all(type(v) is float for v in x):
-                raise TypeError(f"controller inputs must be Python floats, got {[type(v) for v in x]}")
-    ctrl = PitchController(law="hybrid")
+        for x, dt in inputs:
+            values = (x.theta_rad, x.q_rad_s, x.theta_c_rad, x.dtheta_c_rad_s, x.gains.K1, x.gains.K2, dt)
+            if not all(type(v) is float for v in values):
+                raise TypeError(f"controller inputs must be Python floats, got {[type(v) for v in values]}")
+    ctrl = Hybrid()
     step = ctrl.step
     clock = time.perf_counter_ns
     per_call: list[int] = []
     # warm-up: one flight untimed
-    for x in flights[0]:
-        step(*x)
+    for x, dt in flights[0]:
+        step(x, dt)
     gc_was_enabled = gc.isenabled()
     gc.disable()
     try:
@@ -160,9 +162,9 @@ def bench_controller_step(flights: list[list[tuple]], calls: int) -> dict:
         while done < calls:
             for inputs in flights:
                 ctrl.reset()  # every flight starts at engagement, as in the loop
-                for th, q, thc, dthc, k1, k2, dt in inputs:
+                for x, dt in inputs:
                     t0 = clock()
-                    step(th, q, thc, dthc, k1, k2, dt)
+                    step(x, dt)
                     per_call.append(clock() - t0)
                 done += len(inputs)
                 if done >= calls:
@@ -173,8 +175,8 @@ def bench_controller_step(flights: list[list[tuple]], calls: int) -> dict:
         while batch_calls < calls:
             for inputs in flights:
                 ctrl.reset()
-                for th, q, thc, dthc, k1, k2, dt in inputs:
-                    step(th, q, thc, dthc, k1, k2, dt)
+                for x, dt in inputs:
+                    step(x, dt)
                 batch_calls += len(inputs)
         batch_ns = clock() - t0
     finally:
@@ -266,7 +268,7 @@ def main(argv: list[str] | None = None) -> int:
         mark = verdict_mc if r["runs"] == 100 else ""
         print(f"{'Monte Carlo runs=' + str(r['runs']) + ' wall [s] (min)':<46} {r['median_s']:>10.3f} "
               f"{r['min_s']:>10.3f} {target:>10} {mark:>5}")
-    print(f"{'PitchController.step scalar [us] (p99)':<46} {ctrl['median_us']:>10.2f} {ctrl['p99_us']:>10.2f} "
+    print(f"{'Hybrid.step scalar [us] (p99)':<46} {ctrl['median_us']:>10.2f} {ctrl['p99_us']:>10.2f} "
           f"{'<= ' + format(STEP_TARGET_US, 'g') + ' us':>10} {verdict_step:>5}")
     print(f"{'  batch mean, no per-call timer [us]':<46} {ctrl['batch_mean_us']:>10.2f}")
     print(f"{'PitchLoop.step float frame, all [us] (p99)':<46} {loop['median_us']:>10.2f} {loop['p99_us']:>10.2f}")

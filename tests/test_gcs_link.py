@@ -198,13 +198,19 @@ def test_telemetry_contents():
 def test_named_values_follow_the_controller():
     link = Link("udpin:127.0.0.1:0", 1, 1)
     try:
-        pid = GroundStation(link, ParamTable(), flying_vehicle("pid")).named_values()
-        assert {"pid_p", "pid_i", "pid_d", "pid_ff", "scaler", "p_psf", "mach"} <= set(pid)
-        assert "K1" not in pid and "sigma" not in pid
+        pid_vehicle = flying_vehicle("pid")
+        pid = GroundStation(link, ParamTable(), pid_vehicle).named_values()
+        # The PID's own terms (ArduPilot's PID_TUNING: desired rate, error, P, I, D, FF, and the
+        # airspeed scaler), then what the loop sends whatever law flies: the gain schedule and air data.
+        assert list(pid) == ["rate_dem", "rate_err", "pid_p", "pid_i", "pid_d", "pid_ff", "scaler",
+                             "K1", "K2", "p_psf", "mach"]
+        assert pid["pid_i"] == pytest.approx(float(pid_vehicle.loop.controller.terms["pid_i"]), rel=1e-6)
         assert all(len(n) <= gcs_link.NAME_MAX for n in pid)
         standby = flying_vehicle()
         standby.loop = dataclasses.replace(standby.loop, controller=None)
         assert set(GroundStation(link, ParamTable(), standby).named_values()) == {"K1", "K2", "p_psf", "mach"}
+        pid_vehicle.loop = dataclasses.replace(pid_vehicle.loop, controller=None)  # the same for every law
+        assert set(GroundStation(link, ParamTable(), pid_vehicle).named_values()) == {"K1", "K2", "p_psf", "mach"}
         assert GroundStation(link, ParamTable(), VehicleState()).named_values() == {}
     finally:
         link.close()

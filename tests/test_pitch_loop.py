@@ -11,8 +11,9 @@ from autopilot.core import units
 from autopilot.core.air_data import impact_pressure_pa
 from autopilot.core.atmosphere import isa
 from autopilot.core.timing import FRAME_PERIOD_S, frame_time_ms
+from autopilot.laws.base import ControlStatus
 from autopilot.params import ParamTable
-from autopilot.pitch_loop import DT_MAX_S, DT_MIN_S, PitchLoop
+from autopilot.pitch_loop import CONTROLLERS, DT_MAX_S, DT_MIN_S, PitchLoop
 from autopilot.wire.frames import SERVO_LIMIT_RAD, SensorFrame
 
 ALT_M = units.ft_to_m(4376.0)  # point a
@@ -67,7 +68,7 @@ def test_engagement_starts_the_command_at_the_measured_pitch_bumplessly():
     s = loop.status
     assert s.engaged and s.theta_c_rad == 0.1  # PaperRamp starts at the measured pitch
     assert s.dtheta_c_rad_s == pytest.approx(-math.radians(3.52))  # toward 2 deg = 0.0349 rad
-    assert s.controller.u_dyn == 0.0  # u_dyn starts at 0 at engagement
+    assert s.controller.terms["u_dyn"] == 0.0  # u_dyn starts at 0 at engagement
     # Only u_func: e = 0, sigma = q - dtheta_c = 0.061436 rad/s, K1 = fit (19) at 201.9 psf = 1.8597
     # u = -K1 [0.05 * 0.061436 + 0.02 (sqrt(0.061436) + 0.061436)] = -1.85975 * 0.0092578 = -0.017217
     sigma = math.radians(3.52)
@@ -185,6 +186,16 @@ def test_command_within_servo_travel_for_extreme_inputs():
     for k in range(200):
         cmd = loop.step(_frame(k, theta=3.0, q=50.0), engaged=True)
         assert abs(cmd.u_rad) <= SERVO_LIMIT_RAD and math.isfinite(cmd.du_rad_s)
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_the_command_is_what_the_law_reports(controller):
+    loop = PitchLoop(controller=controller)
+    for k in range(3):
+        command = loop.step(_frame(k, theta=0.1, q=0.02), engaged=True)
+        s = loop.status.controller
+        assert type(s) is ControlStatus
+        assert command.u_rad == s.u_rad and command.du_rad_s == s.du_dt_rad_s
 
 
 def test_unknown_controller_is_rejected():

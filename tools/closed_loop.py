@@ -38,6 +38,7 @@ class RunResult:
     u_rad: np.ndarray
     v_rad: np.ndarray
     sigma: np.ndarray
+    """The law's sliding variable (``ControlStatus.sigma``, eq. (12)); NaN where not engaged."""
     x: np.ndarray
     metrics: Metrics | None
     """None when the run ends before the metric window (t in [5, 10] s) begins."""
@@ -64,7 +65,7 @@ def run_closed_loop(point: FlightPoint, *, runs: int = 1, seed: int = 0, control
         theta_c[:, k] = s.theta_c_rad
         dtheta_c[:, k] = s.dtheta_c_rad_s
         u_cmd[:, k] = command.u_rad
-        if s.controller is not None and hasattr(s.controller, "sigma"):
+        if s.controller is not None:
             sigma[:, k] = s.controller.sigma
         if k < n:
             world.advance(ActuatorCommand.from_controls(*command.to_controls()))

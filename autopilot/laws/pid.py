@@ -9,52 +9,50 @@ ArduPilot does (speed_scaler = SCALING_SPEED / EAS). A scaler on true airspeed w
 follow p only at sea level. The integrator is clamped to +/-PID_IMAX and frozen while
 the output saturates (anti-windup). Positive u pitches the nose up (h5 > 0 in every
 Delilah model).
+
+The angle loop's rate error is minus a sliding variable (12) with Lambda = 1/PID_TCONST:
+rate_dem - q = -[(theta - theta_c)/PID_TCONST + (q - dtheta_c)], so the status reports
+sigma = q - rate_dem, as comparable with the sliding laws' sigma as the two laws are.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 from autopilot.core import ops
+from autopilot.core.validation import require_in_range
+from autopilot.laws.base import ControlInputs, ControlStatus, PitchLaw
 from autopilot.params import ParamTable
 
-
-@dataclass(slots=True)  # per-frame record, not frozen: see autopilot/wire/frames.py
-class PidStatus:
-    rate_demand: object
-    rate_error: object
-    p: object
-    i: object
-    d: object
-    ff: object
-    scaler: object
-    u: object
+TERMS = ("rate_dem", "rate_err", "pid_p", "pid_i", "pid_d", "pid_ff", "scaler")
+"""What the PID reports by name (``ControlStatus.terms``), as ArduPilot's PID_TUNING: desired
+rate, its error, the P, I, D and FF contributions [rad] and the airspeed scaler."""
 
 
-class PitchPid:
-    """Stepped with explicit dt like every controller here; ``reset`` zeroes I and D memory."""
+class Pid(PitchLaw):
+    """Stepped with explicit dt like every law here; ``reset`` zeroes I and D memory."""
+
+    name = "pid"
 
     def __init__(self, params: ParamTable | None = None, u_limit_rad: float = 0.209) -> None:
-        self.params = params if params is not None else ParamTable()
         self.u_limit_rad = u_limit_rad
-        self.status: PidStatus | None = None
-        self.reset()
+        super().__init__(params)
 
     def reset(self) -> None:
         self._integrator = 0.0
         self._prev_error = None
         self.status = None
 
-    def step(self, theta_rad, q_rad_s, theta_c_rad, dtheta_c_rad_s, eas_m_s, dt_s: float):
+    def step(self, inputs: ControlInputs, dt_s: float):
+        require_in_range("dt_s", dt_s, 1e-6, 1.0, "s")
         P = self.params
-        scaler = ops.clip((P["PID_REF_EAS"] / eas_m_s) ** 2, P["PID_SCALE_MIN"], P["PID_SCALE_MAX"])
-        rate_demand = (theta_c_rad - theta_rad) / P["PID_TCONST"] + dtheta_c_rad_s
-        error = rate_demand - q_rad_s
+        scaler = ops.clip((P["PID_REF_EAS"] / inputs.air.equivalent_airspeed_m_s) ** 2,
+                          P["PID_SCALE_MIN"], P["PID_SCALE_MAX"])
+        rate_demand = (inputs.theta_c_rad - inputs.theta_rad) / P["PID_TCONST"] + inputs.dtheta_c_rad_s
+        error = rate_demand - inputs.q_rad_s
         prev = self._prev_error
-        derror = (error - prev) / dt_s if prev is not None else error - error
+        de = error - prev if prev is not None else error - error
         self._prev_error = error
         p = P["PID_RATE_P"] * error * scaler
-        d = P["PID_RATE_D"] * derror * scaler
+        d = P["PID_RATE_D"] * (de / dt_s) * scaler
         ff = P["PID_RATE_FF"] * rate_demand * scaler
         unsat = ff + p + self._integrator + d
         u = ops.clip(unsat, -self.u_limit_rad, self.u_limit_rad)
@@ -63,5 +61,6 @@ class PitchPid:
         imax = P["PID_IMAX"]
         self._integrator = ops.where(saturating, self._integrator + 0.0 * error,
                                      ops.clip(i_new, -imax, imax))
-        self.status = PidStatus(rate_demand, error, p, self._integrator, d, ff, scaler, u)
+        self.status = ControlStatus(u, 0.0 * u, -error, -de, TERMS,
+                                    (rate_demand, error, p, self._integrator, d, ff, scaler))
         return u
