@@ -5,7 +5,7 @@ an actuator frame what HIL_ACTUATOR_CONTROLS carries. MAVLink floats are float32
 value is rounded to float32 here: the in-process runner and the MAVLink link then
 hand the controller the very same numbers.
 
-The records built every frame (here, and AirData, ScheduledGains, PitchStatus, PidStatus,
+The records built every frame (here, and AirData, ScheduledGains, ControlInputs, ControlStatus,
 LoopStatus, ActuatorFrame) are slotted dataclasses, not frozen ones: a frozen dataclass
 pays an ``object.__setattr__`` per field (about 2.3 us for eight fields against 0.5 us),
 and the lockstep loop builds nine a frame. Treat them as values: nothing mutates one after
