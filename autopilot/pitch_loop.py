@@ -16,14 +16,14 @@ from autopilot.core import ops
 from autopilot.core.air_data import AirData, compute_air_data
 from autopilot.core.timing import FRAME_PERIOD_S
 from autopilot.differentiator import RobustDifferentiator
+from autopilot.laws import LAWS, make_law
+from autopilot.laws.base import ControlInputs, ControlStatus
 from autopilot.params import ParamTable
-from autopilot.pid import PitchPid
-from autopilot.pitch_controller import LAWS, PitchController, PitchStatus
 from autopilot.rate_estimate import DifferentiatorRate, PitchRateEstimator
 from autopilot.scheduler import ScheduledGains, fitted_gains
 from autopilot.wire.frames import SERVO_LIMIT_RAD, ActuatorCommand, SensorFrame
 
-CONTROLLERS = (*LAWS, "pid")
+CONTROLLERS = tuple(LAWS)
 DT_MIN_S = 0.001
 DT_MAX_S = 0.1
 
@@ -45,7 +45,8 @@ class LoopStatus:
     """The command rate the law was given: dtheta_c_rad_s, or its estimate without rate sensors."""
     air: AirData
     gains: ScheduledGains
-    controller: PitchStatus | None
+    controller: ControlStatus | None
+    """What the law reported; None in standby."""
     command: ActuatorCommand
 
 
@@ -54,21 +55,19 @@ class PitchLoop:
 
     def __init__(self, params: ParamTable | None = None, controller: str = "hybrid",
                  profile: CommandProfile | None = None, rate_sensors: bool = True,
-                 rate_estimator: PitchRateEstimator | None = None) -> None:
+                 rate_estimator: PitchRateEstimator | None = None,
+                 command_differentiator: RobustDifferentiator | None = None) -> None:
         """``rate_sensors=False``: q from ``rate_estimator`` (default ``DifferentiatorRate``) and
-        dtheta_c/dt from a differentiator of theta_c, neither measured (the primary problem)."""
-        if controller not in CONTROLLERS:
-            raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)}, got {controller!r}")
+        dtheta_c/dt from ``command_differentiator`` (default: Levant's, first order, implicit)
+        applied to theta_c, neither measured (the primary problem)."""
         self.params = params if params is not None else ParamTable()
         self.controller_name = controller
-        if controller == "pid":
-            self.controller = PitchPid(self.params)
-        else:
-            self.controller = PitchController(self.params, controller)
+        self.law = make_law(controller, self.params)
         self.profile = profile if profile is not None else PaperRamp()
         self.rate_sensors = rate_sensors
         self.rate_estimator = (None if rate_sensors else
                                rate_estimator if rate_estimator is not None else DifferentiatorRate(self.params))
+        self._cmd_diff = command_differentiator if command_differentiator is not None else RobustDifferentiator(order=1)
         self.status: LoopStatus | None = None
         self.reset()
 
@@ -77,10 +76,10 @@ class PitchLoop:
         self._engaged = False
         self._u_safe = 0.0
         self._last_good = None
-        self.controller.reset()
+        self.law.reset()
         if self.rate_estimator is not None:
             self.rate_estimator.reset()
-        self._cmd_diff = RobustDifferentiator(order=1)
+        self._cmd_diff.reset()
 
     def frame_dt_s(self, time_boot_ms: int) -> float:
         """dt from consecutive sample timestamps, bounded to [DT_MIN_S, DT_MAX_S]."""
@@ -117,7 +116,7 @@ class PitchLoop:
         q = q_meas if self.rate_estimator is None else self.rate_estimator.step(theta, self._u_safe, gains, dt)
 
         if engaged and not self._engaged:
-            self.controller.reset()
+            self.law.reset()
             self.profile.start(theta, t)
             self._cmd_diff.reset()
         self._engaged = engaged
@@ -135,12 +134,9 @@ class PitchLoop:
         used = dtheta_c
         if not self.rate_sensors:
             used = self._cmd_diff.step(theta_c, dt, self.params["DIFF_CMD_L"])[1]
-        if self.controller_name == "pid":
-            u = self.controller.step(theta, q, theta_c, used, air.equivalent_airspeed_m_s, dt)
-        else:
-            u = self.controller.step(theta, q, theta_c, used, gains.K1, gains.K2, dt)
-        ctrl = self.controller.status
-        rate = getattr(ctrl, "du_dyn", 0.0 * u)
+        u = self.law.step(ControlInputs(theta, q, theta_c, used, air, gains), dt)
+        ctrl = self.law.status
+        rate = ctrl.du_dt_rad_s
         # Non-finite output holds the last safe command; the servo only ever sees its range.
         ok = ok & ops.isfinite(u) & ops.isfinite(rate)
         u = ops.clip(ops.where(ok, u, self._u_safe), -SERVO_LIMIT_RAD, SERVO_LIMIT_RAD)
