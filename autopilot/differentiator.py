@@ -142,14 +142,18 @@ class RobustDifferentiator:
     def _gains(self, L: Num, alpha_tau: tuple[float, ...]) -> tuple[tuple[Num, ...], tuple[Num, ...]]:
         """k_j = kappa_j L^((j+1)/(n+1)) (cached for one float L) and alpha_j = tau^(j+1) c_j k_j."""
         cache = self._gain_cache
-        if cache is not None and type(L) is float and cache[0] == L:
-            k = cache[1]
+        if type(L) is float:
+            if cache is not None and cache[0] == L:
+                k = cache[1]
+            else:
+                if not GAIN_RANGE[0] <= L <= GAIN_RANGE[1]:
+                    require_in_range("lipschitz_L", L, *GAIN_RANGE)
+                k = tuple([kj * math.pow(L, e) for kj, e in zip(self.kappas, self._l_exp)])
+                self._gain_cache = (L, k)
         else:
-            for bound in ((L,) if type(L) is float else (float(L.min()), float(L.max()))):
+            for bound in (float(L.min()), float(L.max())):
                 require_in_range("lipschitz_L", bound, *GAIN_RANGE)
             k = tuple(kj * ops.power(L, e) for kj, e in zip(self.kappas, self._l_exp, strict=True))
-            if type(L) is float:
-                self._gain_cache = (L, k)
         return k, tuple([at * kj for at, kj in zip(alpha_tau, k, strict=True)])
 
     @staticmethod
@@ -169,6 +173,9 @@ class RobustDifferentiator:
         ``dt_s`` is the time since the previous sample, ``lipschitz_L`` bounds |f^(n+1)| in
         f units / s^(n+1).
         """
+        if type(f) is float and type(lipschitz_L) is float and type(dt_s) is float and self._z \
+                and type(self._z[0]) is float:
+            return self._step_float(f, dt_s, lipschitz_L)
         tau = require_in_range("dt_s", dt_s, *DT_RANGE_S, "s")
         n = self.order
         if not self._z:
@@ -178,10 +185,7 @@ class RobustDifferentiator:
             return self._z
         _, pred_rows, out_rows, alpha_tau = self._tables(tau)
         k, alpha = self._gains(lipschitz_L, alpha_tau)
-        if type(f) is float and type(lipschitz_L) is float and type(self._z[0]) is float:
-            c, e = self._corrections_float(f, pred_rows[0], k, alpha)
-        else:
-            c, e = self._corrections(f, pred_rows[0], k, alpha)
+        c, e = self._corrections(f, pred_rows[0], k, alpha)
         z = self._apply(pred_rows, [zj + tau * cj for zj, cj in zip(self._z, c, strict=True)])
         self._z = z
         if out_rows is not None:
@@ -219,39 +223,68 @@ class RobustDifferentiator:
             c.append(-k[j] * rp * sg)
         return c[::-1] + [-k[n] * top], sg * rp * r
 
-    def _corrections_float(self, f: float, row0: tuple, k: tuple, alpha: tuple) -> tuple[list, float]:
-        """``_corrections`` for one vehicle: the same IEEE operations in the same order (so the
-        same bits, tested) without the ops dispatch; Newton stops once r stops decreasing."""
+    def _step_float(self, f: float, tau: float, L: float) -> tuple[float, ...]:
+        """``step`` for one vehicle: the same IEEE operations in the same order as the run-array
+        path (so the same bits, tested) without the ops dispatch; Newton stops once r stops
+        decreasing. The flight computer's path (docs/benchmarks.md has its cost)."""
+        if not DT_RANGE_S[0] <= tau <= DT_RANGE_S[1]:
+            require_in_range("dt_s", tau, *DT_RANGE_S, "s")
+        tables = self._tau_tables.get(tau)
+        _, pred_rows, out_rows, alpha_tau = tables if tables is not None else self._tables(tau)
+        cache = self._gain_cache
+        k = cache[1] if cache is not None and cache[0] == L else self._gains(L, alpha_tau)[0]
         n, z = self.order, self._z
         a = z[0]
-        for m, cm in row0:
+        for m, cm in pred_rows[0]:
             a = a + cm * z[m]
-        a = a - f
+        a = a - f  # prediction error
         sg = float(a > 0.0) - float(a < 0.0)
         if self.method == "explicit":
             mag = abs(a)
-            return [-k[j] * math.pow(mag, (n - j) / (n + 1)) * sg for j in range(n)] + [-k[n] * sg], a
-        b = abs(a) - alpha[n]
-        if b > 0.0:
-            r = math.pow(b, 1.0 / (n + 1))
-            for j in range(n):
-                x = math.pow(b / alpha[j], 1.0 / (n - j))
-                r = r if r <= x else x
-            for _ in range(NEWTON_MAX):
-                p, dp = 0.0, 0.0
-                for cj in (1.0, *alpha[:n]):
-                    dp = dp * r + p
-                    p = p * r + cj
-                p, dp = p * r - b, dp * r + p
-                nxt = r - (p / dp if dp > 0.0 else 0.0)
-                if not nxt < r:
-                    break
-                r = nxt
-            top = sg
+            c = [-k[j] * math.pow(mag, (n - j) / (n + 1)) * sg for j in range(n)] + [-k[n] * sg]
+            e = a
         else:
-            r, top = 0.0, a / alpha[n]
-        c, rp = [], 1.0
-        for j in range(n - 1, -1, -1):
-            rp = rp * r
-            c.append(-k[j] * rp * sg)
-        return c[::-1] + [-k[n] * top], sg * rp * r
+            alpha = [at * kj for at, kj in zip(alpha_tau, k)]
+            b = abs(a) - alpha[n]
+            if b > 0.0:
+                r = math.pow(b, 1.0 / (n + 1))
+                for j in range(n):
+                    x = math.pow(b / alpha[j], 1.0 / (n - j))
+                    r = r if r <= x else x
+                for _ in range(NEWTON_MAX):
+                    p, dp = 0.0, 0.0
+                    for cj in (1.0, *alpha[:n]):
+                        dp = dp * r + p
+                        p = p * r + cj
+                    p, dp = p * r - b, dp * r + p
+                    nxt = r - (p / dp if dp > 0.0 else 0.0)
+                    if not nxt < r:
+                        break
+                    r = nxt
+                top = sg
+            else:
+                r, top = 0.0, a / alpha[n]
+            c, rp = [0.0] * (n + 1), 1.0
+            for j in range(n - 1, -1, -1):
+                rp = rp * r
+                c[j] = -k[j] * rp * sg
+            c[n] = -k[n] * top
+            e = sg * rp * r
+        corrected = [zj + tau * cj for zj, cj in zip(z, c)]
+        new = []
+        for j, row in enumerate(pred_rows):
+            v = corrected[j]
+            for m, cm in row:
+                v = v + cm * corrected[m]
+            new.append(v)
+        self._z = out = tuple(new)
+        if out_rows is not None:
+            est = []
+            for j, row in enumerate(out_rows):
+                v = out[j]
+                for m, cm in row:
+                    v = v + cm * out[m]
+                est.append(v)
+            out = tuple(est)
+        self._last = (f, e, out)
+        return out

@@ -14,9 +14,14 @@ Measures
       and the timer's own overhead are reported alongside;
   (c) one ``PitchLoop.step`` on float ``SensorFrame``s (air data + schedule +
       differentiator + controller), recorded from the same flights: median over all
-      frames and over the engaged frames only.
+      frames and over the engaged frames only;
+  (d) without rate sensors (issue 9): the controller step of that mode, i.e. what replaces
+      the two rate sensors plus the law, ``DifferentiatorRate.step`` (q from theta) +
+      the command differentiator's step (dtheta_c/dt from theta_c) + ``Hybrid.step``,
+      timed together per engaged frame on floats recorded from no-rate-sensor flights;
+      and (c) again in that mode.
 
-Targets (issue 2 acceptance): (a) runs=100 <= 2 s wall; (b) median <= 20 us.
+Targets: (a) runs=100 <= 2 s wall (issue 2); (b) and (d) median <= 20 us (issues 2, 9).
 This is a benchmark, not a test: nothing here asserts; the verdict is printed.
 It does not change OPENBLAS_CORETYPE or any thread setting; it reports what it found.
 """
@@ -37,9 +42,12 @@ import numpy as np
 
 from autopilot.command_profiles import make_profile
 from autopilot.core.scenario import PAPER
+from autopilot.differentiator import RobustDifferentiator
 from autopilot.laws.base import ControlInputs
 from autopilot.laws.pitch import Hybrid
+from autopilot.params import ParamTable
 from autopilot.pitch_loop import PitchLoop
+from autopilot.rate_estimate import DifferentiatorRate
 from autopilot.wire.frames import ActuatorCommand, SensorFrame
 from sim_bridge.envelope import get_point
 from sim_bridge.world import SimWorld
@@ -104,10 +112,14 @@ def bench_monte_carlo(point, runs: int, repeat: int) -> dict:
 
 # --------------------------------------------------------------------------- traces for (b), (c)
 
-def record_flight(point, seed: int) -> tuple[list[tuple[SensorFrame, bool]], list[tuple]]:
-    """Fly the paper scenario once with a float pitch loop; return its frames and controller inputs."""
+def record_flight(point, seed: int, rate_sensors: bool = True) -> tuple[list[tuple[SensorFrame, bool]], list[tuple]]:
+    """Fly the paper scenario once with a float pitch loop; return its frames and controller inputs.
+
+    Without rate sensors each input also carries what the estimators were given: the measured
+    pitch, the previous servo command and the scheduled gains."""
     world = SimWorld(point, 1, "paper-mc", seed, 0.0, x0=np.broadcast_to(PAPER.initial_state(), (1, 5)))
-    loop = PitchLoop(None, "hybrid", make_profile(PAPER.profile), True)
+    loop = PitchLoop(None, "hybrid", make_profile(PAPER.profile), rate_sensors)
+    u_prev = 0.0
     frames: list[tuple[SensorFrame, bool]] = []
     inputs: list[tuple] = []
     n = PAPER.n_frames
@@ -118,8 +130,9 @@ def record_flight(point, seed: int) -> tuple[list[tuple[SensorFrame, bool]], lis
         frames.append((frame, engaged))
         s = loop.status
         if s.engaged:
-            inputs.append((ControlInputs(s.theta_rad, s.q_rad_s, s.theta_c_rad, s.dtheta_c_rad_s, s.air, s.gains),
-                           s.dt_s))
+            x = ControlInputs(s.theta_rad, s.q_rad_s, s.theta_c_rad, s.dtheta_c_used_rad_s, s.air, s.gains)
+            inputs.append((x, s.dt_s) if rate_sensors else (x, s.dt_s, u_prev))
+        u_prev = command.u_rad
         if k < n:
             world.advance(ActuatorCommand.from_controls(*command.to_controls()))
     return frames, inputs
@@ -192,8 +205,44 @@ def bench_controller_step(flights: list[list[tuple]], calls: int) -> dict:
 
 # --------------------------------------------------------------------------- (c) PitchLoop.step
 
-def bench_pitch_loop(flight_frames: list[list[tuple[SensorFrame, bool]]], min_calls: int) -> dict:
-    loop = PitchLoop(None, "hybrid", make_profile(PAPER.profile), True)
+def bench_estimated_step(flights: list[list[tuple]], calls: int) -> dict:
+    """(d): q estimate + command-rate estimate + law per engaged frame, as the loop steps them."""
+    params = ParamTable()
+    rate, cmd, law = DifferentiatorRate(params), RobustDifferentiator(order=1), Hybrid(params)
+    L_cmd = params["DIFF_CMD_L"]
+    clock = time.perf_counter_ns
+    per_call: list[int] = []
+
+    def fly(inputs, timed: bool) -> None:
+        rate.reset()
+        cmd.reset()
+        law.reset()
+        for x, dt, u_prev in inputs:
+            t0 = clock()
+            q = rate.step(x.theta_rad, u_prev, x.gains, dt)
+            dtheta_c = cmd.step(x.theta_c_rad, dt, L_cmd)[1]
+            law.step(ControlInputs(x.theta_rad, q, x.theta_c_rad, dtheta_c, x.air, x.gains), dt)
+            if timed:
+                per_call.append(clock() - t0)
+
+    fly(flights[0], False)  # warm-up
+    gc_was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        while len(per_call) < calls:
+            for inputs in flights:
+                fly(inputs, True)
+    finally:
+        if gc_was_enabled:
+            gc.enable()
+    us = sorted(v / 1000.0 for v in per_call)
+    return {"calls": len(us), "median_us": statistics.median(us), "p99_us": percentile(us, 99.0),
+            "max_us": us[-1]}
+
+
+def bench_pitch_loop(flight_frames: list[list[tuple[SensorFrame, bool]]], min_calls: int,
+                     rate_sensors: bool = True) -> dict:
+    loop = PitchLoop(None, "hybrid", make_profile(PAPER.profile), rate_sensors)
     clock = time.perf_counter_ns
     all_ns: list[int] = []
     engaged_ns: list[int] = []
@@ -254,11 +303,15 @@ def main(argv: list[str] | None = None) -> int:
     traces = [record_flight(point, seed) for seed in TRACE_SEEDS]
     ctrl = bench_controller_step([inputs for _, inputs in traces], args.calls)
     loop = bench_pitch_loop([frames for frames, _ in traces], 20_000)
+    traces_nr = [record_flight(point, seed, rate_sensors=False) for seed in TRACE_SEEDS]
+    est = bench_estimated_step([inputs for _, inputs in traces_nr], args.calls // 2)
+    loop_nr = bench_pitch_loop([frames for frames, _ in traces_nr], 20_000, rate_sensors=False)
     overhead = timer_overhead_ns()
 
     mc100 = next(r for r in mc if r["runs"] == 100)
     verdict_mc = "PASS" if mc100["median_s"] <= MC_TARGET_S else "FAIL"
     verdict_step = "PASS" if ctrl["median_us"] <= STEP_TARGET_US else "FAIL"
+    verdict_est = "PASS" if est["median_us"] <= STEP_TARGET_US else "FAIL"
 
     print()
     print(f"{'measure':<46} {'median':>10} {'min/p99':>10} {'target':>10} {'':>5}")
@@ -274,6 +327,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'PitchLoop.step float frame, all [us] (p99)':<46} {loop['median_us']:>10.2f} {loop['p99_us']:>10.2f}")
     print(f"{'PitchLoop.step float frame, engaged [us] (p99)':<46} {loop['engaged_median_us']:>10.2f} "
           f"{loop['engaged_p99_us']:>10.2f}")
+    print(f"{'no rate sensors: estimators + Hybrid.step [us]':<46} {est['median_us']:>10.2f} {est['p99_us']:>10.2f} "
+          f"{'<= ' + format(STEP_TARGET_US, 'g') + ' us':>10} {verdict_est:>5}")
+    print(f"{'no rate sensors: PitchLoop.step, engaged [us]':<46} {loop_nr['engaged_median_us']:>10.2f} "
+          f"{loop_nr['engaged_p99_us']:>10.2f}")
     print("-" * 85)
     print(f"scalar step: {ctrl['calls']} timed calls over {ctrl['distinct_inputs']} distinct recorded inputs "
           f"({len(TRACE_SEEDS)} flights); perf_counter_ns overhead {overhead:.0f} ns per call (included)")
@@ -282,8 +339,10 @@ def main(argv: list[str] | None = None) -> int:
     result = {"environment": env, "point": POINT, "repeat": args.repeat,
               "targets": {"mc_runs100_wall_s": MC_TARGET_S, "controller_step_median_us": STEP_TARGET_US},
               "monte_carlo": mc, "controller_step": ctrl, "pitch_loop_step": loop,
+              "no_rate_sensors_controller_step": est, "no_rate_sensors_pitch_loop_step": loop_nr,
               "timer_overhead_ns": overhead,
-              "verdict": {"mc_runs100": verdict_mc, "controller_step": verdict_step}}
+              "verdict": {"mc_runs100": verdict_mc, "controller_step": verdict_step,
+                          "no_rate_sensors_controller_step": verdict_est}}
     if args.json:
         with open(args.json, "w") as f:
             json.dump(result, f, indent=2)
