@@ -148,7 +148,7 @@ class RobustDifferentiator:
             else:
                 if not GAIN_RANGE[0] <= L <= GAIN_RANGE[1]:
                     require_in_range("lipschitz_L", L, *GAIN_RANGE)
-                k = tuple([kj * math.pow(L, e) for kj, e in zip(self.kappas, self._l_exp)])
+                k = tuple([kj * math.pow(L, e) for kj, e in zip(self.kappas, self._l_exp, strict=True)])
                 self._gain_cache = (L, k)
         else:
             for bound in (float(L.min()), float(L.max())):
@@ -244,7 +244,7 @@ class RobustDifferentiator:
             c = [-k[j] * math.pow(mag, (n - j) / (n + 1)) * sg for j in range(n)] + [-k[n] * sg]
             e = a
         else:
-            alpha = [at * kj for at, kj in zip(alpha_tau, k)]
+            alpha = [at * kj for at, kj in zip(alpha_tau, k, strict=True)]
             b = abs(a) - alpha[n]
             if b > 0.0:
                 r = math.pow(b, 1.0 / (n + 1))
@@ -270,7 +270,7 @@ class RobustDifferentiator:
                 c[j] = -k[j] * rp * sg
             c[n] = -k[n] * top
             e = sg * rp * r
-        corrected = [zj + tau * cj for zj, cj in zip(z, c)]
+        corrected = [zj + tau * cj for zj, cj in zip(z, c, strict=True)]
         new = []
         for j, row in enumerate(pred_rows):
             v = corrected[j]
