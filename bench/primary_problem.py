@@ -226,8 +226,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     runs = 2 if args.quick else args.runs
     t_start = time.perf_counter()
-    doc: dict = {"command": "python -m bench.primary_problem" + (f" --runs {args.runs} --envelope-runs "
-                                                                 f"{args.envelope_runs}" if not args.quick else " --quick"),
+    options = " --quick" if args.quick else f" --runs {args.runs} --envelope-runs {args.envelope_runs}"
+    doc: dict = {"command": "python -m bench.primary_problem" + options,
                  "code": subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                                         cwd=ROOT).stdout.strip(),
                  "runs": runs, "envelope_runs": args.envelope_runs}
