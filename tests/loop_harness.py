@@ -65,7 +65,7 @@ class PtyNullModem:
 def fly(tmp_path, point: str = "a", seed: int = 0, noise: str = "paper-mc", controller: str = "hybrid",
         scenario: Scenario | None = None, speed: float | None = None, realtime: bool = False,
         drop: float = 0.0, urls: tuple[str, str] | None = None, params: ParamTable | None = None,
-        bias: float = 0.0, tlogs: bool = False) -> LoopRun:
+        bias: float = 0.0, tlogs: bool = False, rate_sensors: bool = True) -> LoopRun:
     """Fly one scenario with the bridge and the flight computer on their own links."""
     scenario = scenario or Scenario()
     if urls is None:
@@ -76,7 +76,7 @@ def fly(tmp_path, point: str = "a", seed: int = 0, noise: str = "paper-mc", cont
     ap_tlog = TlogWriter(tmp_path / "autopilot-sim.tlog") if tlogs else None
     sim_link = Link(urls[0], SIM_SYSTEM_ID, SIM_COMPONENT_ID, sim_tlog)
     ap_link = Link(urls[1], AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, ap_tlog)
-    fc = FlightComputer(ap_link, PitchLoop(params, controller, make_profile(scenario.profile)), scenario, params)
+    fc = FlightComputer(ap_link, PitchLoop(params, controller, make_profile(scenario.profile), rate_sensors), scenario, params)
     stop = threading.Event()
     errors: list[BaseException] = []
 

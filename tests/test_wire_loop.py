@@ -55,6 +55,15 @@ def test_lockstep_udp_run_is_bit_identical_to_in_process_run_and_tracks(tmp_path
     assert run.fc.vehicle.counters["sensor_rejected"] == 0
 
 
+def test_lockstep_udp_run_without_rate_sensors_is_bit_identical_to_in_process_and_keeps_the_true_rate(tmp_path):
+    run = fly(tmp_path, point="b", seed=3, rate_sensors=False)
+    result = run_closed_loop(get_point("b"), runs=1, seed=3, rate_sensors=False)
+    _assert_same_trajectory(run.log, result)
+    # the sim link carries the command's own rate, so the bridge's true log scores against the truth
+    assert np.array_equal(run.log["dtheta_c_rad_s"][:-1], result.dtheta_c_rad_s[0, :-1].astype(np.float32))
+    assert true_log_metrics(run.log, Scenario().engage_s).summary()["rms_error_deg"]["mean"] <= 0.10
+
+
 def test_lockstep_result_does_not_depend_on_pacing(tmp_path):
     short = Scenario(duration_s=2.5)
     runs = {}

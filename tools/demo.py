@@ -69,7 +69,7 @@ def stop_child(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
 def run_demo(out: Path, point: str = "a", controller: str = "hybrid", seed: int = 0, noise: str = "paper-mc",
              speed: float | None = None, realtime: bool = False, drop: float = 0.0, bias: float = 0.0,
              gcs: list[str] | None = None, serial: tuple[str, str] | None = None,
-             timeout_s: float = 600.0) -> dict:
+             timeout_s: float = 600.0, rate_sensors: bool = True) -> dict:
     """Fly the paper scenario over loopback UDP (or a serial pair); return the summary record."""
     if drop and not realtime:
         raise ValueError(f"--drop {drop:g} needs --realtime: the lockstep loses no frames")
@@ -88,6 +88,8 @@ def run_demo(out: Path, point: str = "a", controller: str = "hybrid", seed: int 
         sim_cmd += ["--speed", repr(speed)]
     ap_cmd = [*exe, "autopilot", "--sim", ap_url, "--controller", controller, "--tlog-dir", str(out),
               "--exit-idle", "2.0"]
+    if not rate_sensors:
+        ap_cmd.append("--no-rate-sensors")
     for url in gcs or []:
         ap_cmd += ["--gcs", url]
     with open(out / "sim.log", "w") as sim_err, open(out / "autopilot.log", "w") as ap_err:
@@ -151,13 +153,15 @@ def cmd_demo(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     try:
         rec = run_demo(out, args.point, args.controller, args.seed, args.noise, args.speed, args.realtime,
-                       args.drop, args.bias, args.gcs)
+                       args.drop, args.bias, args.gcs, rate_sensors=not args.no_rate_sensors)
     except DemoError as exc:
         print(f"pitchloop demo: error: {exc}", file=sys.stderr)
         return 1
     wall = time.monotonic() - t0
     m = rec["metrics"]
     mode = "real time" if args.realtime else (f"lockstep {args.speed:g}x" if args.speed else "lockstep, unpaced")
+    if args.no_rate_sensors:
+        mode += ", no rate sensors"
     print(f"pitchloop demo: point {rec['id']} (p {rec['p_psf']:.0f} psf, M {rec['mach']:.2f}), {args.controller}, "
           f"{mode}, {rec['frames']} frames in {wall:.2f} s wall (start-up included)")
     print(f"  RMS theta error, t in [5, 10] s: {m['rms_error_deg']['mean']:.4f} deg   "
@@ -183,6 +187,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--controller", choices=CONTROLLERS, default="hybrid")
     p.add_argument("--seed", type=cli_args.non_negative_int, default=0)
     p.add_argument("--noise", choices=NOISE_PROFILES, default="paper-mc")
+    p.add_argument("--no-rate-sensors", action="store_true",
+                   help="the autopilot estimates q and dtheta_c/dt (the paper's primary problem)")
     p.add_argument("--bias", type=cli_args.finite_float, default=0.0, metavar="RAD_S2")
     p.add_argument("--speed", type=cli_args.positive_float, help="pace the lockstep at N x real time (default unpaced)")
     p.add_argument("--realtime", action="store_true", help="free-running real time instead of lockstep")
