@@ -76,7 +76,8 @@ def fly(tmp_path, point: str = "a", seed: int = 0, noise: str = "paper-mc", cont
     ap_tlog = TlogWriter(tmp_path / "autopilot-sim.tlog") if tlogs else None
     sim_link = Link(urls[0], SIM_SYSTEM_ID, SIM_COMPONENT_ID, sim_tlog)
     ap_link = Link(urls[1], AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, ap_tlog)
-    fc = FlightComputer(ap_link, PitchLoop(params, controller, make_profile(scenario.profile), rate_sensors), scenario, params)
+    loop = PitchLoop(params, controller, make_profile(scenario.profile), rate_sensors)
+    fc = FlightComputer(ap_link, loop, scenario, params)
     stop = threading.Event()
     errors: list[BaseException] = []
 
