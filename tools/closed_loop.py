@@ -17,6 +17,7 @@ from autopilot.command_profiles import make_profile
 from autopilot.core.scenario import PAPER, Scenario
 from autopilot.params import ParamTable
 from autopilot.pitch_loop import PitchLoop
+from autopilot.rate_estimate import PitchRateEstimator
 from autopilot.wire.frames import ActuatorCommand
 from sim_bridge.disturbances import no_gust
 from sim_bridge.envelope import FlightPoint
@@ -41,22 +42,35 @@ class RunResult:
     x: np.ndarray
     metrics: Metrics | None
     """None when the run ends before the metric window (t in [5, 10] s) begins."""
+    q_loop_rad_s: np.ndarray | None = None
+    """The q the loop used at each frame, measured or estimated (runs, frames)."""
 
 
 def run_closed_loop(point: FlightPoint, *, runs: int = 1, seed: int = 0, controller: str = "hybrid",
                     noise: str = "paper-mc", bias_rad_s2: float = 0.0,
                     gust: Callable[[float], float] = no_gust, rate_sensors: bool = True,
                     scenario: Scenario = PAPER, params: ParamTable | None = None,
-                    on_frame: Callable[[int, int], None] | None = None) -> RunResult:
-    """Fly ``scenario`` at ``point`` for ``runs`` parallel runs and return traces and metrics."""
+                    on_frame: Callable[[int, int], None] | None = None,
+                    rate_estimator: Callable[[], PitchRateEstimator] | PitchRateEstimator | None = None,
+                    ) -> RunResult:
+    """Fly ``scenario`` at ``point`` for ``runs`` parallel runs and return traces and metrics.
+
+    ``rate_estimator`` (with ``rate_sensors=False`` only): the q estimator the loop steps in
+    place of its default differentiator, a zero-argument factory (called once, so the flight
+    starts from fresh state) or an instance (the loop resets it).
+    """
+    if rate_estimator is not None and rate_sensors:
+        raise ValueError("rate_estimator replaces the rate sensor: give it with rate_sensors=False")
+    estimator = rate_estimator() if callable(rate_estimator) else rate_estimator
     world = SimWorld(point, runs, noise, seed, bias_rad_s2, gust,
                      np.broadcast_to(scenario.initial_state(), (runs, 5)))
-    loop = PitchLoop(params, controller, make_profile(scenario.profile), rate_sensors)
+    loop = PitchLoop(params, controller, make_profile(scenario.profile), rate_sensors, estimator)
     n = scenario.n_frames
     theta_c = np.zeros((runs, n + 1))
     dtheta_c = np.zeros((runs, n + 1))
     u_cmd = np.zeros((runs, n + 1))
     sigma = np.full((runs, n + 1), np.nan)
+    q_loop = np.zeros((runs, n + 1))
     for k in range(n + 1):
         frame = world.sensor_frame()
         command = loop.step(frame, scenario.engaged(frame.time_s))
@@ -64,6 +78,7 @@ def run_closed_loop(point: FlightPoint, *, runs: int = 1, seed: int = 0, control
         theta_c[:, k] = s.theta_c_rad
         dtheta_c[:, k] = s.dtheta_c_rad_s
         u_cmd[:, k] = command.u_rad
+        q_loop[:, k] = s.q_rad_s
         if s.controller is not None and hasattr(s.controller, "sigma"):
             sigma[:, k] = s.controller.sigma
         if k < n:
@@ -77,4 +92,4 @@ def run_closed_loop(point: FlightPoint, *, runs: int = 1, seed: int = 0, control
         metrics = compute_metrics(log["time_s"], log["theta_rad"], theta_c, log["q_rad_s"], dtheta_c,
                                   log["v_rad"], scenario.engage_s)
     return RunResult(point, scenario, log["time_s"], log["theta_rad"], log["q_rad_s"], theta_c,
-                     dtheta_c, u_cmd, log["v_rad"], sigma, log["x"], metrics)
+                     dtheta_c, u_cmd, log["v_rad"], sigma, log["x"], metrics, q_loop)
