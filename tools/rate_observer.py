@@ -139,6 +139,29 @@ class ObserverDesign:
         return float(math.sqrt(self.P_post[_Q, _Q]))
 
 
+def _discretised_plant(model: FlightPoint, T: float, residual_s: float):
+    """[x; d] over one frame: (Ad, Bd, W, c_theta).
+
+    Exact ZOH of dx/dt = G x + H u + e5 d, dd/dt = 0 over T (Bd as a vector); W its response to
+    a unit input held over each servo sample (columns sum to Bd); c_theta the row that gives
+    theta residual_s before the frame instant, expm(-A r)[theta] (the input over r ignored).
+    """
+    Ac = np.zeros((N_PLANT + 1, N_PLANT + 1))
+    Ac[:N_PLANT, :N_PLANT] = model.G
+    Ac[_Q, _D] = 1.0
+    Bc = np.zeros((N_PLANT + 1, 1))
+    Bc[:N_PLANT, 0] = model.H
+    Ad, Bd = zoh(Ac, Bc, T)
+    substeps = max(int(round(SERVO_RATE_HZ * T)), 1)
+    Ad_sub, Bd_sub = zoh(Ac, Bc, T / substeps)
+    W = np.zeros((N_PLANT + 1, substeps))
+    column = Bd_sub[:, 0]
+    for j in range(substeps - 1, -1, -1):  # sample j acts through the substeps after it
+        W[:, j] = column
+        column = Ad_sub @ column
+    return Ad, Bd[:, 0], W, scipy.linalg.expm(-Ac * residual_s)[_THETA]
+
+
 def design_observer(model: FlightPoint, noise: ObserverNoise | None = None, delay_s: float = THETA_DELAY_S,
                     frame_period_s: float = FRAME_PERIOD_S) -> ObserverDesign:
     """Discretise ``model`` with its disturbance, sensor-error and delay states, and solve for K."""
@@ -151,26 +174,13 @@ def design_observer(model: FlightPoint, noise: ObserverNoise | None = None, dela
     names = [*("x1_ft_s", "x2_ft_s", "x3_ft", "theta_rad", "q_rad_s", "d_rad_s2"),
              *(("b_rad",) if gm else ()), *(f"theta_lag{j + 1}_rad" for j in range(n_delay))]
     n = len(names)
-    # [x; d] continuous, d a constant moment on dq/dt; exact ZOH over the frame
-    Ac = np.zeros((N_PLANT + 1, N_PLANT + 1))
-    Ac[:N_PLANT, :N_PLANT] = model.G
-    Ac[_Q, _D] = 1.0
-    Bc = np.zeros((N_PLANT + 1, 1))
-    Bc[:N_PLANT, 0] = model.H
-    Ad, Bd = zoh(Ac, Bc, T)
-    substeps = max(int(round(SERVO_RATE_HZ * T)), 1)
-    Ad_sub, Bd_sub = zoh(Ac, Bc, T / substeps)
-    W = np.zeros((n, substeps))
-    column = Bd_sub[:, 0]
-    for j in range(substeps - 1, -1, -1):  # sample j acts through the substeps after it
-        W[:6, j] = column
-        column = Ad_sub @ column
-    # theta at (frame instant - residual): row theta of expm(-A r), the input over r ignored
-    c_theta = scipy.linalg.expm(-Ac * residual_s)[_THETA]
+    Ad, Bd, W6, c_theta = _discretised_plant(model, T, residual_s)
     F = np.zeros((n, n))
     F[:6, :6] = Ad
     B = np.zeros(n)
-    B[:6] = Bd[:, 0]
+    B[:6] = Bd
+    W = np.zeros((n, W6.shape[1]))
+    W[:6] = W6
     C = np.zeros(n)
     lag0 = 6 + int(gm)
     if gm:
