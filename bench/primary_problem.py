@@ -81,10 +81,11 @@ class Variant:
 
 
 def variants() -> list[Variant]:
-    L_a = 0.7 * H5_PER_K1 / 1.887  # the flown schedule's L at a and at b [rad/s^3] (K1 there, eq. 19)
-    L_b = 0.7 * H5_PER_K1 / 0.389
+    u_rate = ParamTable()["DIFF_U_RATE"]
+    L_a = u_rate * H5_PER_K1 / 1.887  # the flown schedule's L at a and at b [rad/s^3] (K1 there, eq. 19)
+    L_b = u_rate * H5_PER_K1 / 0.389
     return [
-        Variant("flown: implicit, order 2, L = 0.7 * 44/K1, q carried over 16 ms"),
+        Variant(f"flown: implicit, order 2, L = {u_rate:g} * 44/K1, q carried over 16 ms"),
         Variant("explicit (Livne-Levant) discretisation of both differentiators",
                 lambda p: VariantRate(p, method="explicit"),
                 lambda: RobustDifferentiator(order=1, method="explicit")),
@@ -94,10 +95,11 @@ def variants() -> list[Variant]:
         Variant("no delay compensation (q = z1)", lambda p: VariantRate(p, delay_s=0.0)),
         Variant(f"L fixed at point a's value ({L_a:.0f} rad/s^3)", lambda p: VariantRate(p, fixed_L=L_a)),
         Variant(f"L fixed at point b's value ({L_b:.0f} rad/s^3)", lambda p: VariantRate(p, fixed_L=L_b)),
-        Variant("L scheduled with DIFF_U_RATE = 0.15 (too small)", lambda p: VariantRate(p, u_rate=0.15)),
-        Variant("L scheduled with DIFF_U_RATE = 5", lambda p: VariantRate(p, u_rate=5.0)),
+        Variant("L scheduled with DIFF_U_RATE = 0.15 rad/s (too small)", lambda p: VariantRate(p, u_rate=0.15)),
+        Variant("L scheduled with DIFF_U_RATE = 0.7 rad/s", lambda p: VariantRate(p, u_rate=0.7)),
+        Variant("L scheduled with DIFF_U_RATE = 10 rad/s", lambda p: VariantRate(p, u_rate=10.0)),
         Variant("order 1, L = 4 rad/s^2 (issue 8's L), lag-free", lambda p: VariantRate(p, order=1, fixed_L=4.0)),
-        Variant("order 3, L = 10 * 44/K1 rad/s^4", lambda p: VariantRate(p, order=3, u_rate=10.0)),
+        Variant("order 3, L = 30 * 44/K1 rad/s^4", lambda p: VariantRate(p, order=3, u_rate=30.0)),
     ]
 
 
