@@ -29,7 +29,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from tools.rate_observer import KalmanRate
 
 from autopilot.differentiator import RobustDifferentiator
 from autopilot.params import ParamTable
@@ -38,6 +37,7 @@ from autopilot.scheduler import ScheduledGains
 from sim_bridge.envelope import FlightPoint, get_point, grid_points
 from tools.closed_loop import RunResult, run_closed_loop
 from tools.metrics import estimate_rms_error
+from tools.rate_observer import KalmanRate
 
 ROOT = Path(__file__).resolve().parent.parent
 DOC = ROOT / "docs" / "primary_problem.md"
