@@ -201,3 +201,34 @@ def test_the_command_is_what_the_law_reports(controller):
 def test_unknown_controller_is_rejected():
     with pytest.raises(ValueError, match="controller must be one of hybrid"):
         PitchLoop(controller="lqr")
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_without_rate_sensors_hostile_frames_never_reach_the_servo(controller):
+    # Pitch jumps of up to 3 rad, NaN samples, repeated, backward and 2 s forward timestamps,
+    # Mach and altitude anywhere: the estimators' state must never turn the command non-finite.
+    rng = np.random.default_rng(9)
+    loop = PitchLoop(controller=controller, rate_sensors=False)
+    t_ms = 0
+    for k in range(600):
+        t_ms = max(0, t_ms + int(rng.choice([16, 15, 0, -40, 2000], p=[0.6, 0.3, 0.04, 0.03, 0.03])))
+        theta = float(rng.choice([0.05, 3.0 * rng.uniform(-1, 1), math.nan], p=[0.7, 0.25, 0.05]))
+        frame = _frame(theta=theta, time_ms=t_ms, alt_m=rng.uniform(0.0, 15000.0), mach=rng.uniform(0.1, 1.5))
+        cmd = loop.step(frame, engaged=k > 20)
+        assert math.isfinite(cmd.u_rad) and math.isfinite(cmd.du_rad_s)
+        assert abs(cmd.u_rad) <= SERVO_LIMIT_RAD
+        assert math.isfinite(loop.status.q_rad_s) or not math.isfinite(theta)
+
+
+def test_without_rate_sensors_the_rate_estimate_recovers_after_a_gap_and_a_pitch_jump():
+    loop = PitchLoop(rate_sensors=False)
+    t_ms, q_true = 0, 0.02  # a steady pitch-up at 0.02 rad/s
+    for k in range(200):
+        t_ms = frame_time_ms(k)
+        loop.step(_frame(theta=0.05 + q_true * t_ms / 1000.0, time_ms=t_ms), engaged=False)
+    assert loop.status.q_rad_s == pytest.approx(q_true, abs=1e-9)  # exact on a ramp
+    gap_ms = t_ms + 100  # one lost frame burst, then the pitch is 0.3 rad off (a re-levelled AHRS)
+    for k in range(64):
+        t = gap_ms + frame_time_ms(k)
+        loop.step(_frame(theta=0.35 + q_true * t / 1000.0, time_ms=t), engaged=False)
+    assert loop.status.q_rad_s == pytest.approx(q_true, abs=1e-6)  # within a second
