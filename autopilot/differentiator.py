@@ -38,6 +38,8 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
 from autopilot.core import ops
 from autopilot.core.ops import Num
 from autopilot.core.validation import DT_RANGE_S, require_in_range
@@ -56,6 +58,26 @@ STANDARD_KAPPAS: dict[int, tuple[float, ...]] = {
     3: (3.0, 4.16, 3.06, 1.1),
     4: (5.0, 10.03, 9.30, 4.57, 1.1),
 }
+
+
+def _root(x: Num, m: int) -> Num:
+    """x^(1/m) for x >= 0: x itself, a correctly rounded sqrt, or libm's pow (the same bits on
+    floats and run arrays)."""
+    if m == 1:
+        return x
+    if m == 2:
+        return ops.sqrt(x)
+    return ops.power(x, 1.0 / m)
+
+
+def _gain_powers(L: Num, kappas: tuple[float, ...]) -> tuple[Num, ...]:
+    """k_j = kappa_j L^((j+1)/(n+1)) as kappa_j s^(j+1), s = L^(1/(n+1)): one root per L."""
+    s = _root(L, len(kappas))
+    out, sp = [], 1.0
+    for kj in kappas:
+        sp = sp * s
+        out.append(kj * sp)
+    return tuple(out)
 
 
 def _backward_difference_map(n: int) -> tuple[tuple[float, ...], ...]:
@@ -101,7 +123,6 @@ class RobustDifferentiator:
             raise ValueError(f"kappas must have order + 1 = {n + 1} entries, got {len(kappas)}")
         self.kappas = tuple(require_in_range(f"kappas[{j}]", k, *GAIN_RANGE)
                             for j, k in enumerate(kappas))
-        self._l_exp = tuple((j + 1) / (n + 1) for j in range(n + 1))  # exponent of L in k_j
         # transition coefficients c_m of the chain, z_j <- sum_m c_m tau^m z_{j+m}: Taylor 1/m!
         # (explicit), backward Euler's (I - tau A)^-1 = sum_m tau^m A^m (implicit)
         self._coef = tuple(1.0 / math.factorial(m) if method == "explicit" else 1.0
@@ -148,12 +169,12 @@ class RobustDifferentiator:
             else:
                 if not GAIN_RANGE[0] <= L <= GAIN_RANGE[1]:
                     require_in_range("lipschitz_L", L, *GAIN_RANGE)
-                k = tuple([kj * math.pow(L, e) for kj, e in zip(self.kappas, self._l_exp, strict=True)])
+                k = _gain_powers(L, self.kappas)
                 self._gain_cache = (L, k)
         else:
             for bound in (float(L.min()), float(L.max())):
                 require_in_range("lipschitz_L", bound, *GAIN_RANGE)
-            k = tuple(kj * ops.power(L, e) for kj, e in zip(self.kappas, self._l_exp, strict=True))
+            k = _gain_powers(L, self.kappas)
         return k, tuple([at * kj for at, kj in zip(alpha_tau, k, strict=True)])
 
     @staticmethod
@@ -205,9 +226,9 @@ class RobustDifferentiator:
             mag = abs(a)
             return [-k[j] * ops.power(mag, (n - j) / (n + 1)) * sg for j in range(n)] + [-k[n] * sg], a
         b = ops.maximum(abs(a) - alpha[n], 0.0)
-        r = ops.power(b, 1.0 / (n + 1))  # each term alone bounds the root from above
+        r = _root(b, n + 1)  # each term alone bounds the root from above
         for j in range(n):
-            r = ops.minimum(r, ops.power(b / alpha[j], 1.0 / (n - j)))
+            r = ops.minimum(r, _root(b / alpha[j], n - j))
         for _ in range(NEWTON_MAX):  # Horner on r^(n+1) + sum_{j<n} alpha_j r^(n-j) - b
             p, dp = r - r, r - r
             for cj in (1.0, *alpha[:n]):
@@ -215,7 +236,10 @@ class RobustDifferentiator:
                 p = p * r + cj
             p, dp = p * r - b, dp * r + p
             nxt = r - ops.where(dp > 0.0, p / ops.where(dp > 0.0, dp, 1.0), 0.0 * r)
-            r = ops.where(nxt < r, nxt, r)
+            better = nxt < r
+            if not np.any(better):  # no element moves any more: further steps would not move it either
+                break
+            r = ops.where(better, nxt, r)
         top = ops.where(b > 0.0, sg, a / alpha[n])  # Sign(e): its set value inside the band
         c, rp = [], 1.0
         for j in range(n - 1, -1, -1):  # psi_j(e) = sign(e) r^(n-j)
@@ -247,9 +271,9 @@ class RobustDifferentiator:
             alpha = [at * kj for at, kj in zip(alpha_tau, k, strict=True)]
             b = abs(a) - alpha[n]
             if b > 0.0:
-                r = math.pow(b, 1.0 / (n + 1))
+                r = _root(b, n + 1)
                 for j in range(n):
-                    x = math.pow(b / alpha[j], 1.0 / (n - j))
+                    x = _root(b / alpha[j], n - j)
                     r = r if r <= x else x
                 for _ in range(NEWTON_MAX):
                     p, dp = 0.0, 0.0
