@@ -107,7 +107,11 @@ def summarise(result: RunResult, wall_s: float) -> dict:
     """The metrics over runs plus the estimates' own RMS errors against the truth."""
     s = result.metrics.summary()
     q_err = np.degrees(estimate_rms_error(result.time_s, result.q_used_rad_s, result.q_rad_s))
-    c_err = np.degrees(estimate_rms_error(result.time_s, result.dtheta_c_used_rad_s, result.dtheta_c_rad_s))
+    # the command's rate is constant over the metric window (the hold), where the implicit
+    # estimate is exact: its error shows over the engaged flight, ramp corners included
+    engaged = (result.scenario.engage_s, result.scenario.duration_s)
+    c_err = np.degrees(estimate_rms_error(result.time_s, result.dtheta_c_used_rad_s, result.dtheta_c_rad_s,
+                                          window_s=engaged))
     return {
         "rms_e_mean_deg": s["rms_error_deg"]["mean"], "rms_e_worst_deg": s["rms_error_deg"]["worst"],
         "max_e_worst_deg": s["max_error_deg"]["worst"],
@@ -161,12 +165,12 @@ def tables(doc: dict) -> dict[str, str]:
                      f"{b['q_estimate_error_deg_s']:.3f} | {a['reversals_per_s']:.1f} / {b['reversals_per_s']:.1f} |")
     out["choices"] = "\n".join(lines)
     lines = ["| law | q from | point | RMS e mean / worst [deg] | max e [deg] | q estimate error [deg/s] "
-             "| dtheta_c/dt estimate error [deg/s] | reversals/s |", "|---|---|---|---:|---:|---:|---:|---:|"]
+             "| dtheta_c/dt estimate error, engaged [deg/s] | reversals/s |", "|---|---|---|---:|---:|---:|---:|---:|"]
     for row in doc["laws"]:
         r = row["result"]
         lines.append(f"| {row['law']} | {row['mode']} | {row['point']}{' + bias 0.5' if row['bias'] else ''} "
                      f"| {_cell(r)} | {r['max_e_worst_deg']:.3f} | {r['q_estimate_error_deg_s']:.3f} "
-                     f"| {r['dtheta_c_estimate_error_deg_s']:.4f} | {r['reversals_per_s']:.1f} |")
+                     f"| {r['dtheta_c_estimate_error_deg_s']:.3f} | {r['reversals_per_s']:.1f} |")
     out["laws"] = "\n".join(lines)
     lines = ["| law | q from | worst point: mean RMS e [deg] | median over 42 [deg] | diverged runs "
              "| median q estimate error [deg/s] |", "|---|---|---:|---:|---:|---:|"]
@@ -182,10 +186,10 @@ def write_tables(doc: dict, path: Path = DOC) -> None:
     """Replace the text between each ``<!-- primary:NAME -->`` and ``<!-- /primary:NAME -->``."""
     text = path.read_text()
     for name, table in tables(doc).items():
-        pattern = re.compile(rf"(<!-- primary:{name} -->\n).*?(\n<!-- /primary:{name} -->)", re.S)
+        pattern = re.compile(rf"(<!-- primary:{name} -->\n)(?:.*?\n)?(<!-- /primary:{name} -->)", re.S)
         if not pattern.search(text):
             raise SystemExit(f"{path}: no <!-- primary:{name} --> markers")
-        text = pattern.sub(lambda m, t=table: m.group(1) + t + m.group(2), text)
+        text = pattern.sub(lambda m, t=table: m.group(1) + t + "\n" + m.group(2), text)
     path.write_text(text)
 
 
@@ -225,7 +229,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--runs", type=int, default=20, help="Monte Carlo runs per cell at a and b")
     ap.add_argument("--envelope-runs", type=int, default=10, help="runs per envelope point")
     ap.add_argument("--quick", action="store_true", help="2 runs, no envelope, no document update")
+    ap.add_argument("--from-json", action="store_true",
+                    help=f"fly nothing: rewrite the tables and the figure from {JSON.relative_to(ROOT)}")
     args = ap.parse_args(argv)
+    if args.from_json:
+        write_tables(json.loads(JSON.read_text()))
+        plot_traces(FIGURES / "primary_rates.png")
+        print(f"rewrote the tables of {DOC.relative_to(ROOT)} and docs/figures/primary_rates.png")
+        return 0
     runs = 2 if args.quick else args.runs
     t_start = time.perf_counter()
     options = " --quick" if args.quick else f" --runs {args.runs} --envelope-runs {args.envelope_runs}"
