@@ -9,23 +9,28 @@ and z_j -> f^(j) in finite time; under noise of magnitude eps the error is
 |z_j - f^(j)| ~ L^(j/(n+1)) eps^((n+1-j)/(n+1)).
 
 Sampling at steps tau (one form for both discretisations here): with c_j = -k_j psi_j(e),
-k_j = kappa_j L^((j+1)/(n+1)) and Phi(tau) the Taylor transition of the chain of
-integrators (z_j <- sum_s tau^s/s! z_{j+s}, exact on polynomials of degree n),
+k_j = kappa_j L^((j+1)/(n+1)) and M(tau) a transition of the chain of integrators,
+z_j <- sum_m c_m tau^m z_{j+m},
 
-    z(t_i) = Phi(tau) [ z(t_{i-1}) + tau c(e) ].
+    z(t_i) = M(tau) [ z(t_{i-1}) + tau c(e) ],   a = (M z(t_{i-1}))_0 - f(t_i) the prediction error.
 
-- ``implicit`` (the default; Brogliato, Acary and Polyakov; Carvajal-Rubio et al.): e is
-  the error *after* the step, e = z_0(t_i) - f(t_i), solved exactly. The equation is
-  e = a - sum_j tau^(j+1)/j! k_j psi_j(e), with a = (Phi z(t_{i-1}))_0 - f(t_i) the
-  prediction error: for |a| <= tau^(n+1)/n! k_n the solution is e = 0 with
-  Sign(e) = a / (tau^(n+1)/n! k_n); otherwise r = |e|^(1/(n+1)) is the one positive root of
-  a polynomial with positive coefficients (Newton from an upper bound). The discontinuous
-  term then takes its set value instead of +-k_n, so there is no numerical chattering: a
-  polynomial of degree n is followed exactly after convergence, and a constant input
-  gives derivative estimates of exactly 0.
-- ``explicit`` (Livne and Levant 2014, homogeneous discretisation): e = a, the prediction
-  error. Same homogeneous accuracy |z_j - f^(j)| <= mu_j L tau^(n+1-j) without noise, but
-  the top term chatters by +-k_n tau.
+- ``implicit`` (the default; Brogliato, Acary and Polyakov's implicit discretisation of
+  sliding modes, as Carvajal-Rubio et al. and Mojallizadeh et al. apply it to differentiators):
+  backward Euler on the chain, M = (I - tau A)^-1 (c_m = 1), and e is the error *after* the
+  step, e = z_0(t_i) - f(t_i), solved exactly from e = a - sum_j tau^(j+1) k_j psi_j(e). For
+  |a| <= tau^(n+1) k_n the solution is e = 0 with Sign(e) = a / (tau^(n+1) k_n); otherwise
+  r = |e|^(1/(n+1)) is the one positive root of a polynomial with positive coefficients (Newton
+  from an upper bound). The discontinuous term then takes its set value instead of +-k_n: no
+  numerical chattering. Inside that band (e = 0 at every sample) the states are the backward
+  differences of f over tau^m, and the output is mapped to derivatives at t_i by
+  tau D = -ln(1 - nabla) (``_backward_difference_map``): with a constant step, a polynomial of
+  degree n is then followed exactly to rounding, and a constant input gives derivative
+  estimates at the rounding floor. In the band the estimate does not depend on L; L acts on
+  transients, where it bounds how fast the estimate may move.
+- ``explicit``: homogeneous explicit Euler with Taylor terms (M = Phi(tau), c_m = 1/m!, as in
+  Livne and Levant's 2014 discretisation), with the correction driven by the prediction error
+  a against f(t_i) rather than by the last sample's error. The same homogeneous accuracy
+  |z_j - f^(j)| <= mu_j L tau^(n+1-j) without noise, but the top term chatters by +-k_n tau.
 
 No lag: the estimate returned by ``step(f(t_i), dt_s)`` belongs to t_i and uses f(t_i)
 (``dt_s`` is t_i - t_{i-1}). Floats and run arrays alike, through ``autopilot.core.ops``,
@@ -42,9 +47,10 @@ import numpy as np
 
 from autopilot.core import ops
 from autopilot.core.ops import Num
-from autopilot.core.validation import DT_RANGE_S, require_in_range
+from autopilot.core.validation import DT_RANGE_S, GAIN_RANGE, require_in_range
 
-GAIN_RANGE = (1e-9, 1e12)  # strictly positive, finite; L of a fast signal can be large
+L_RANGE = (1e-9, 1e12)
+"""Any strictly positive, finite L [f units / s^(n+1)]; L of a fast signal can be large."""
 MAX_ORDER = 4
 METHODS = ("implicit", "explicit")
 NEWTON_MAX = 40
@@ -157,25 +163,23 @@ class RobustDifferentiator:
         out = None if self._out is None else tuple(
             tuple((m, self._out[j][m] * powers[m - j]) for m in range(j + 1, n + 1)) for j in range(n + 1))
         alpha_tau = tuple(powers[j + 1] * self._coef[j] for j in range(n + 1))
-        cached = self._tau_tables[tau] = (tau, pred, out, alpha_tau)
+        cached = self._tau_tables[tau] = (pred, out, alpha_tau)
         return cached
 
-    def _gains(self, L: Num, alpha_tau: tuple[float, ...]) -> tuple[tuple[Num, ...], tuple[Num, ...]]:
-        """k_j = kappa_j L^((j+1)/(n+1)) (cached for one float L) and alpha_j = tau^(j+1) c_j k_j."""
-        cache = self._gain_cache
-        if type(L) is float:
-            if cache is not None and cache[0] == L:
-                k = cache[1]
-            else:
-                if not GAIN_RANGE[0] <= L <= GAIN_RANGE[1]:
-                    require_in_range("lipschitz_L", L, *GAIN_RANGE)
-                k = _gain_powers(L, self.kappas)
-                self._gain_cache = (L, k)
-        else:
-            for bound in (float(L.min()), float(L.max())):
-                require_in_range("lipschitz_L", bound, *GAIN_RANGE)
+    def _gains(self, L: Num) -> tuple[Num, ...]:
+        """k_j = kappa_j L^((j+1)/(n+1)), checked, and cached for one float L."""
+        if not ops.is_array(L):
+            cache = self._gain_cache
+            if type(L) is float and cache is not None and cache[0] == L:
+                return cache[1]
+            if type(L) is not float or not L_RANGE[0] <= L <= L_RANGE[1]:
+                L = require_in_range("lipschitz_L", L, *L_RANGE)
             k = _gain_powers(L, self.kappas)
-        return k, tuple([at * kj for at, kj in zip(alpha_tau, k, strict=True)])
+            self._gain_cache = (L, k)
+            return k
+        for bound in (float(L.min()), float(L.max())):
+            require_in_range("lipschitz_L", bound, *L_RANGE)
+        return _gain_powers(L, self.kappas)
 
     @staticmethod
     def _apply(rows: tuple, z: Sequence[Num]) -> tuple[Num, ...]:
@@ -204,8 +208,9 @@ class RobustDifferentiator:
             self._z = (f + zero,) + (zero,) * n
             self._last = (f, zero, self._z)
             return self._z
-        _, pred_rows, out_rows, alpha_tau = self._tables(tau)
-        k, alpha = self._gains(lipschitz_L, alpha_tau)
+        pred_rows, out_rows, alpha_tau = self._tables(tau)
+        k = self._gains(lipschitz_L)
+        alpha = tuple([at * kj for at, kj in zip(alpha_tau, k, strict=True)])
         c, e = self._corrections(f, pred_rows[0], k, alpha)
         z = self._apply(pred_rows, [zj + tau * cj for zj, cj in zip(self._z, c, strict=True)])
         self._z = z
@@ -254,9 +259,9 @@ class RobustDifferentiator:
         if not DT_RANGE_S[0] <= tau <= DT_RANGE_S[1]:
             require_in_range("dt_s", tau, *DT_RANGE_S, "s")
         tables = self._tau_tables.get(tau)
-        _, pred_rows, out_rows, alpha_tau = tables if tables is not None else self._tables(tau)
+        pred_rows, out_rows, alpha_tau = tables if tables is not None else self._tables(tau)
         cache = self._gain_cache
-        k = cache[1] if cache is not None and cache[0] == L else self._gains(L, alpha_tau)[0]
+        k = cache[1] if cache is not None and cache[0] == L else self._gains(L)
         n, z = self.order, self._z
         a = z[0]
         for m, cm in pred_rows[0]:

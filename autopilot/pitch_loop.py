@@ -9,6 +9,7 @@ frame of run arrays (Monte Carlo); engagement is shared by all runs.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 from autopilot.command_profiles import CommandProfile, PaperRamp
@@ -64,6 +65,9 @@ class PitchLoop:
         self.controller_name = controller
         self.law = make_law(controller, self.params)
         self.profile = profile if profile is not None else PaperRamp()
+        if rate_sensors and (rate_estimator is not None or command_differentiator is not None):
+            raise ValueError("rate_estimator and command_differentiator replace the rate sensors: "
+                             "give them with rate_sensors=False")
         self.rate_sensors = rate_sensors
         self.rate_estimator = (None if rate_sensors else
                                rate_estimator if rate_estimator is not None else DifferentiatorRate(self.params))
@@ -88,19 +92,27 @@ class PitchLoop:
             return FRAME_PERIOD_S
         return min(max((time_boot_ms - prev) / 1000.0, DT_MIN_S), DT_MAX_S)
 
-    def step(self, frame: SensorFrame, engaged: bool, command=None) -> ActuatorCommand:
-        """The servo command for this frame; ``command`` = (theta_c, dtheta_c) overrides the profile."""
+    def step(self, frame: SensorFrame, engaged: bool,
+             command: tuple[float, float] | None = None) -> ActuatorCommand:
+        """The servo command for this frame; ``command`` = (theta_c, dtheta_c) [rad, rad/s], finite,
+        overrides the profile."""
+        if command is not None and not all(ops.is_array(c) or math.isfinite(c) for c in command):
+            raise ValueError(f"command (theta_c, dtheta_c) must be finite, got {command!r}")
+        prev_ms = self._prev_ms
         dt = self.frame_dt_s(frame.time_boot_ms)
         t = frame.time_s
         # A non-finite sample is replaced by the last good one for the laws' state (so one bad
         # sample cannot poison u_dyn or a differentiator), and the output holds the last safe command.
-        raw = (frame.pitch_rad, frame.pitchspeed_rad_s, frame.press_abs_hpa, frame.press_diff_hpa,
-               frame.temperature_k)
+        # Without rate sensors the rate field is not read, so a dead gyro does not stop the loop.
+        q_field = frame.pitchspeed_rad_s if self.rate_estimator is None else ops.like(0.0, frame.pitch_rad)
+        raw = (frame.pitch_rad, q_field, frame.press_abs_hpa, frame.press_diff_hpa, frame.temperature_k)
         ok = ops.isfinite(raw[0])
         for value in raw[1:]:
             ok = ok & ops.isfinite(value)
         if ok is False:
-            # One vehicle, one bad sample: nothing is stepped; the servo holds its last safe command.
+            # One vehicle, one bad sample: nothing is stepped; the servo holds its last safe command,
+            # and the next good sample's dt runs from the last good one (the estimators see it so).
+            self._prev_ms = prev_ms
             hold = ActuatorCommand(self._u_safe, ops.like(0.0, self._u_safe))
             if self.status is not None:
                 self.status = dataclasses.replace(self.status, time_s=t, dt_s=dt, command=hold)
@@ -132,8 +144,8 @@ class PitchLoop:
         theta_c = ops.clip(theta_c, -cmax, cmax)
         dtheta_c = ops.clip(dtheta_c, -rmax, rmax)
         used = dtheta_c
-        if not self.rate_sensors:
-            used = self._cmd_diff.step(theta_c, dt, self.params["DIFF_CMD_L"])[1]
+        if not self.rate_sensors:  # the estimate within the same bound as a given rate
+            used = ops.clip(self._cmd_diff.step(theta_c, dt, self.params["DIFF_CMD_L"])[1], -rmax, rmax)
         u = self.law.step(ControlInputs(theta, q, theta_c, used, air, gains), dt)
         ctrl = self.law.status
         rate = ctrl.du_dt_rad_s

@@ -83,7 +83,7 @@ class FlightComputer:
         self.sim, self.loop, self.scenario, self.params = sim, loop, scenario, params
         self.gcs = gcs or []
         self.vehicle = vehicle or VehicleState(controller=loop.controller_name)
-        self.decoder = SensorFrameDecoder(sim_system_id, sim_component_id)
+        self.decoder = SensorFrameDecoder(sim_system_id, sim_component_id, rate_required=loop.rate_sensors)
         self.engage_by_scenario = engage_by_scenario
         self.log = log if log is not None else (lambda text: print(f"autopilot: {text}", file=sys.stderr,
                                                                    flush=True))

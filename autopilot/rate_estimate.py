@@ -20,7 +20,7 @@ THETA_DIFF_ORDER = 2
 """Order of the pitch differentiator. Its L bounds |d3theta/dt3|, which the schedule's control
 power and the servo's rate give; order 3 would need a bound on d2u/dt2, which a stepper servo
 does not have (docs/primary_problem.md measures orders 1 to 3)."""
-H5_PER_K1 = 44.0
+K1_TIMES_H5 = 44.0
 """K1 = 44/h5 for every model (section IV): the schedule's K1 gives the control power h5 [1/s^2]."""
 
 
@@ -51,5 +51,5 @@ class DifferentiatorRate:
 
     def step(self, theta_rad: Num, u_prev_rad: Num, gains: ScheduledGains, dt_s: float) -> Num:
         P = self.params
-        z = self.differentiator.step(theta_rad, dt_s, P["DIFF_U_RATE"] * H5_PER_K1 / gains.K1)
+        z = self.differentiator.step(theta_rad, dt_s, P["DIFF_U_RATE"] * K1_TIMES_H5 / gains.K1)
         return z[1] + P["DIFF_DELAY_S"] * z[2]

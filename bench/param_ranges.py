@@ -172,15 +172,26 @@ class Settings:
     seed: int
 
 
-def evaluate(point_id: str, mode: str, overrides: Mapping[str, float], settings: Settings) -> dict:
-    """One Monte Carlo call: mean RMS error [deg] and diverged runs."""
-    controller, rate_sensors = MODES[mode]
+def _fly(point_id: str, controller: str, rate_sensors: bool, overrides: Mapping[str, float],
+         settings: Settings) -> dict:
     result = run_closed_loop(get_point(point_id), runs=settings.runs, seed=settings.seed, controller=controller,
                              noise="paper-mc", rate_sensors=rate_sensors,
                              scenario=Scenario(profile="paper", duration_s=10.0), params=SearchTable(overrides))
-    summary = result.metrics.summary()
+    return result.metrics.summary()
+
+
+def evaluate(point_id: str, mode: str, overrides: Mapping[str, float], settings: Settings) -> dict:
+    """One Monte Carlo call: mean RMS error [deg] and diverged runs.
+
+    Without rate sensors the PID flies the same estimates too (issue 9): its runs count toward
+    the diverged runs, so a differentiator setting that loses the PID is refused, while the RMS
+    criterion stays the hybrid law's."""
+    controller, rate_sensors = MODES[mode]
+    summary = _fly(point_id, controller, rate_sensors, overrides, settings)
     rms = summary["rms_error_deg"]["mean"]
     diverged = summary["diverged_runs"]
+    if mode == "hybrid-diff":
+        diverged += _fly(point_id, "pid", False, overrides, settings)["diverged_runs"]
     if rms is None or not math.isfinite(rms):
         rms, diverged = math.inf, max(diverged, 1)
     return {"rms_deg": rms, "diverged": diverged}

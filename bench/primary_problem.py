@@ -32,7 +32,7 @@ import numpy as np
 
 from autopilot.differentiator import RobustDifferentiator
 from autopilot.params import ParamTable
-from autopilot.rate_estimate import H5_PER_K1
+from autopilot.rate_estimate import K1_TIMES_H5
 from autopilot.scheduler import ScheduledGains
 from sim_bridge.envelope import FlightPoint, get_point, grid_points
 from tools.closed_loop import RunResult, run_closed_loop
@@ -62,7 +62,7 @@ class VariantRate:
         self.differentiator.reset()
 
     def step(self, theta_rad, u_prev_rad, gains: ScheduledGains, dt_s: float):
-        L = self.fixed_L if self.fixed_L is not None else self.u_rate * H5_PER_K1 / gains.K1
+        L = self.fixed_L if self.fixed_L is not None else self.u_rate * K1_TIMES_H5 / gains.K1
         z = self.differentiator.step(theta_rad, dt_s, L)
         q, term = z[1], 1.0
         for j in range(2, len(z)):  # the Taylor step over the delay, as far as the order allows
@@ -82,8 +82,8 @@ class Variant:
 
 def variants() -> list[Variant]:
     u_rate = ParamTable()["DIFF_U_RATE"]
-    L_a = u_rate * H5_PER_K1 / 1.887  # the flown schedule's L at a and at b [rad/s^3] (K1 there, eq. 19)
-    L_b = u_rate * H5_PER_K1 / 0.389
+    L_a = u_rate * K1_TIMES_H5 / 1.887  # the flown schedule's L at a and at b [rad/s^3] (K1 there, eq. 19)
+    L_b = u_rate * K1_TIMES_H5 / 0.389
     return [
         Variant(f"flown: implicit, order 2, L = {u_rate:g} * 44/K1, q carried over 16 ms"),
         Variant("explicit (Livne-Levant) discretisation of both differentiators",

@@ -127,21 +127,31 @@ def test_standard_gains_are_the_recursive_ones_multiplied_out():
 
 
 @pytest.mark.parametrize("method", METHODS)
-def test_float_and_array_paths_are_bit_identical_with_a_scheduled_L(method):
-    tau = 1 / 64
-    rng = np.random.default_rng(3)
-    t = np.arange(640) * tau
+@pytest.mark.parametrize("order", [1, 2, 3, 4])
+def test_float_and_array_paths_are_bit_identical_with_a_scheduled_L_and_uneven_steps(order, method):
+    rng = np.random.default_rng(3 + order)
+    taus = rng.choice([0.015, 0.016, 0.001, 0.1], size=640, p=[0.48, 0.48, 0.02, 0.02]).tolist()
+    t = np.cumsum(taus)
     f = np.sin(3 * t) + 1e-4 * rng.uniform(-1.0, 1.0, t.size)
+    f[300] += 0.5  # a jump: runs leave the implicit band and come back
     L = 20.0 + 10.0 * np.sin(t)  # L changes every step, as the schedule makes it
-    on_floats = np.array([d for d in _steps(RobustDifferentiator(order=2, method=method), f.tolist(), L.tolist(), tau)])
-    on_arrays = np.array(list(_steps(RobustDifferentiator(order=2, method=method),
-                                     [np.full(3, x) for x in f.tolist()], [np.full(3, x) for x in L], tau)))
+    on_floats = np.array(list(_steps(RobustDifferentiator(order=order, method=method), f.tolist(), L.tolist(),
+                                     taus)))
+    on_arrays = np.array(list(_steps(RobustDifferentiator(order=order, method=method),
+                                     [np.full(3, x) for x in f.tolist()], [np.full(3, x) for x in L], taus)))
     assert on_arrays.shape == (*on_floats.shape, 3)
     assert np.array_equal(on_arrays, np.repeat(on_floats[..., None], 3, axis=-1))
 
 
-def _steps(diff, samples, Ls, tau):
-    for f, L in zip(samples, Ls, strict=True):
+def test_an_integer_L_or_step_is_taken_as_a_float():
+    a, b = RobustDifferentiator(order=2), RobustDifferentiator(order=2)
+    for k in range(100):
+        assert a.step(math.sin(k / 64), 1 / 64, 20) == b.step(math.sin(k / 64), 1 / 64, 20.0)
+    assert a.step(0.5, 1, 20) == b.step(0.5, 1.0, 20.0)
+
+
+def _steps(diff, samples, Ls, taus):
+    for f, L, tau in zip(samples, Ls, taus, strict=True):
         yield diff.step(f, tau, L)
 
 

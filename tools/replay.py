@@ -271,8 +271,8 @@ def _refly_pitchloop(path: Path, opts: ReflyOptions, result: ReflyResult, vehicl
     sim = opts.sim_sysid
     reader = TlogReader(path, types=PITCHLOOP_TYPES, sysids=(vehicle, sim))
     result.summary = reader.summary
-    decoder = SensorFrameDecoder(sim)
     loop = opts.make_loop()
+    decoder = SensorFrameDecoder(sim, rate_required=loop.rate_sensors)
     recorded_target = opts.target == "recorded"
     traces = ReflyTraces() if opts.keep_traces else None
     pending: deque = deque()

@@ -196,9 +196,13 @@ class SensorFrameDecoder:
     foreign ids, out of sequence).
     """
 
-    def __init__(self, sim_system_id: int = SIM_SYSTEM_ID, sim_component_id: int = SIM_COMPONENT_ID) -> None:
+    def __init__(self, sim_system_id: int = SIM_SYSTEM_ID, sim_component_id: int = SIM_COMPONENT_ID,
+                 rate_required: bool = True) -> None:
+        """``rate_required=False`` (a loop without rate sensors): a bad or missing pitch rate does
+        not refuse the frame; the frame carries it as NaN, which that loop never reads."""
         self.sim_system_id = sim_system_id
         self.sim_component_id = sim_component_id
+        self.rate_required = rate_required
         self.stats = SimLinkStats()
         self.lockstep: bool | None = None
         """What the simulator's HEARTBEAT last said (None before one came)."""
@@ -298,7 +302,12 @@ class SensorFrameDecoder:
             self.stats.incomplete += 1
             self.stats.refuse("no SCALED_PRESSURE for the frame")
             return Rejected(t_ms, "no SCALED_PRESSURE for the frame")
-        values = (msg.pitch, msg.pitchspeed, p.press_abs, p.press_diff, p.temperature)
+        pitchspeed = checked = msg.pitchspeed
+        if not self.rate_required:
+            lo_q, hi_q = FIELD_RANGES["pitchspeed_rad_s"]
+            if not lo_q <= pitchspeed <= hi_q:
+                pitchspeed, checked = math.nan, 0.0  # a dead gyro, which this loop does not read
+        values = (msg.pitch, checked, p.press_abs, p.press_diff, p.temperature)
         for (name, (lo, hi)), value in zip(_CHECKS, values, strict=True):
             if not lo <= value <= hi:  # False for NaN too
                 reason = f"{name} {'not finite' if not math.isfinite(value) else 'out of range'}"
@@ -313,7 +322,7 @@ class SensorFrameDecoder:
         return SensorFrame(
             time_boot_ms=t_ms,
             pitch_rad=msg.pitch,
-            pitchspeed_rad_s=msg.pitchspeed,
+            pitchspeed_rad_s=pitchspeed,
             press_abs_hpa=p.press_abs,
             press_diff_hpa=p.press_diff,
             temperature_cdegc=p.temperature,
