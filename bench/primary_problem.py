@@ -86,7 +86,7 @@ def variants() -> list[Variant]:
     L_b = u_rate * K1_TIMES_H5 / 0.389
     return [
         Variant(f"flown: implicit, order 2, L = {u_rate:g} * 44/K1, q carried over 16 ms"),
-        Variant("explicit (Livne-Levant) discretisation of both differentiators",
+        Variant("explicit (homogeneous Euler with Taylor terms) discretisation of both differentiators",
                 lambda p: VariantRate(p, method="explicit"),
                 lambda: RobustDifferentiator(order=1, method="explicit")),
         Variant("explicit pitch differentiator only", lambda p: VariantRate(p, method="explicit")),
