@@ -59,7 +59,6 @@ import argparse
 import json
 import math
 import platform
-import subprocess
 import time
 from collections.abc import Mapping
 from concurrent.futures import ProcessPoolExecutor
@@ -71,6 +70,7 @@ import numpy as np
 from autopilot.core.scenario import Scenario
 from autopilot.core.validation import require_in_range
 from autopilot.params import FLIGHT_PARAM_NAMES, PARAM_BY_NAME, ParamTable
+from bench.provenance import git_rev
 from sim_bridge.envelope import get_point
 from tools.closed_loop import run_closed_loop
 
@@ -496,7 +496,7 @@ def summarise(res: dict, settings: Settings, confirm: Settings, jobs: int) -> di
     return {
         "command": (f"python -m bench.param_ranges --runs {settings.runs} --confirm-runs {confirm.runs} "
                     f"--seed {settings.seed} --jobs {jobs}"),
-        "code": _git_rev(),
+        "code": git_rev(),
         "python": platform.python_version(),
         "settings": {"runs": settings.runs, "confirm_runs": confirm.runs, "seed": settings.seed,
                      "search_points": list(SEARCH_POINTS),
@@ -530,14 +530,6 @@ def _tightened(res: dict) -> dict:
     first = res["combination_rounds"][0]["ranges"]
     return {n: {"before": list(first[n]), "after": list(res["ranges"][n])}
             for n in FLIGHT_PARAMS if tuple(first[n]) != tuple(res["ranges"][n])}
-
-
-def _git_rev() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                              check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def print_table(doc: dict) -> None:

@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import re
-import subprocess
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -34,6 +33,7 @@ from autopilot.differentiator import RobustDifferentiator
 from autopilot.params import ParamTable
 from autopilot.rate_estimate import K1_TIMES_H5
 from autopilot.scheduler import ScheduledGains
+from bench.provenance import git_rev
 from sim_bridge.envelope import FlightPoint, get_point, grid_points
 from tools.closed_loop import RunResult, run_closed_loop
 from tools.metrics import estimate_rms_error
@@ -241,8 +241,7 @@ def main(argv: list[str] | None = None) -> int:
     t_start = time.perf_counter()
     options = " --quick" if args.quick else f" --runs {args.runs} --envelope-runs {args.envelope_runs}"
     doc: dict = {"command": "python -m bench.primary_problem" + options,
-                 "code": subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                                        cwd=ROOT).stdout.strip(),
+                 "code": git_rev(),
                  "runs": runs, "envelope_runs": args.envelope_runs}
     doc["choices"] = []
     for v in variants():

@@ -35,7 +35,6 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import subprocess
 import time
 import timeit
 from collections.abc import Callable
@@ -48,6 +47,7 @@ from autopilot.core.timing import FRAME_PERIOD_S
 from autopilot.params import ParamTable
 from autopilot.rate_estimate import DifferentiatorRate
 from autopilot.scheduler import fitted_gains
+from bench.provenance import git_rev
 from sim_bridge.envelope import FlightPoint, get_point, grid_points
 from tools.closed_loop import run_closed_loop
 from tools.metrics import WINDOW_S
@@ -143,14 +143,6 @@ def step_cost_us() -> dict[str, float]:
     return out
 
 
-def _git_rev() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                              check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
 HEADER = (f"{'point':5} {'ctrl':6} {'case':34} {'rms deg':>8} {'worst':>7} {'q rms':>7} {'q est':>7} "
           f"{'rev/s':>6} {'div':>3}")
 
@@ -185,7 +177,7 @@ def main() -> None:
     print("\nstep cost, median us:", ", ".join(f"{k} {v}" for k, v in cost.items()))
     doc = {
         "what": "bench/rate_observer.py: KalmanRate against DifferentiatorRate and rate sensors",
-        "code": _git_rev(), "python": platform.python_version(), "numpy": np.__version__,
+        "code": git_rev(), "python": platform.python_version(), "numpy": np.__version__,
         "runs": args.runs, "seed": args.seed, "window_s": list(WINDOW_S), "noise": "paper-mc",
         "rows": rows, "design": design, "step_cost_us": cost,
     }
