@@ -57,6 +57,7 @@ def test_lockstep_udp_run_is_bit_identical_to_in_process_run_and_tracks(tmp_path
 
 def test_lockstep_udp_run_without_rate_sensors_is_bit_identical_to_in_process_and_keeps_the_true_rate(tmp_path):
     run = fly(tmp_path, point="b", seed=3, rate_sensors=False)
+    assert run.fc.decoder.rate_required is False  # a dead gyro would not reject this autopilot's frames
     result = run_closed_loop(get_point("b"), runs=1, seed=3, rate_sensors=False)
     _assert_same_trajectory(run.log, result)
     # the sim link carries the command's own rate, so the bridge's true log scores against the truth
