@@ -52,9 +52,9 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     _P("PTCH_CMD_MAX", 0.21, 0.0, 0.5, "rad", "bound on |theta_c| (12 deg)", "command"),
     _P("PTCH_CMD_RATE", 0.175, 0.0, 1.0, "rad/s", "bound on |dtheta_c/dt|", "command"),
     # --- differentiators for the no-rate-sensor mode (Levant 2003, implicit discretisation)
-    _P("DIFF_U_RATE", 1.79, 0.37, 100.0, "rad/s", "bound on abs(du/dt), the servo's top rate (0.2 deg x 512 Hz): times the control power h5 = 44/K1 (eq. 19) it gives the pitch differentiator's L >= abs(d3theta/dt3)", "differentiator"),
-    _P("DIFF_DELAY_S", 0.016, 0.0084, 0.039, "s", "pitch measurement delay the estimated q is carried forward by (q = z1 + delay*z2; the paper's 0.016 s)", "differentiator"),
-    _P("DIFF_CMD_L", 0.35, 0.067, 1000.0, "rad/s^2", "L of the command differentiator, a bound on abs(d2theta_c/dt2) (the paper's 0.35)", "differentiator"),
+    _P("DIFF_U_RATE", 1.79, 1.3, 100.0, "rad/s", "bound on abs(du/dt), the servo's top rate (0.2 deg x 512 Hz): times the control power h5 = 44/K1 (eq. 19) it gives the pitch differentiator's L >= abs(d3theta/dt3)", "differentiator"),
+    _P("DIFF_DELAY_S", 0.016, 0.0084, 0.024, "s", "pitch measurement delay the estimated q is carried forward by (q = z1 + delay*z2; the paper's 0.016 s)", "differentiator"),
+    _P("DIFF_CMD_L", 0.35, 0.094, 1000.0, "rad/s^2", "L of the command differentiator, a bound on abs(d2theta_c/dt2) (the paper's 0.35)", "differentiator"),
     # --- failsafe (flight-computer process)
     _P("FS_TIMEOUT_MS", 100.0, 20.0, 5000.0, "ms", "no good sensor frame for this long (sensor time; wall time too unless the simulator runs in lockstep), or a servo report this old: failsafe, servo neutral", "failsafe", True),
     _P("FS_RECOVER_N", 32.0, 1.0, 6400.0, "frames", "consecutive good sensor frames (no refused frame, no gap over FS_TIMEOUT_MS, servo report fresh) that end a failsafe and re-engage", "failsafe", True),

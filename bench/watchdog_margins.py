@@ -30,6 +30,7 @@ from autopilot.core.timing import frame_time_ms
 from autopilot.params import ParamTable
 from autopilot.pitch_loop import CONTROLLERS
 from autopilot.watchdog import LossOfControlWatchdog
+from bench.param_ranges import SearchTable
 from sim_bridge.disturbances import OneMinusCosineGust
 from sim_bridge.envelope import get_point, grid_points
 from sim_bridge.sensors import THETA_DELAY_S
@@ -113,7 +114,7 @@ def nominal_cases(runs: int, params: ParamTable):
 def probe_cases(runs: int):
     """The issue's probe: PTCH_K1_SCALE=10 at a and b, flown 30 s (the limit cycle builds up)."""
     for pid in "ab":
-        params = ParamTable({"PTCH_K1_SCALE": 10.0})
+        params = SearchTable({"PTCH_K1_SCALE": 10.0})  # outside the flight range, on purpose
         yield f"{pid} hybrid paper PTCH_K1_SCALE=10", params, run_closed_loop(
             get_point(pid), runs=runs, params=params, scenario=Scenario(duration_s=30.0))
 
