@@ -7,7 +7,8 @@ Every evaluation is one call of the in-process runner, exactly what
 ``pitchloop simulate --point P --runs R --seed 0 --param NAME=VALUE`` computes: the
 paper scenario (10 s, engaged at 1 s, ramp to 2 deg), ``paper-mc`` noise, no bias, no
 gust. The mode follows the parameter: ``PID_*`` fly ``--controller pid``, ``DIFF_*``
-fly the hybrid law with ``--no-rate-sensors`` (the differentiators only run then),
+fly the hybrid law with ``--no-rate-sensors`` (the differentiators only run then), and the
+PID on the same estimates, whose diverged runs count too (issue 9),
 ``PTCH_RELAY_GAIN`` flies ``--controller relay`` (the only law that reads it), every
 other ``PTCH_*`` flies the hybrid law with rate sensors. ``FS_*`` are not flight
 parameters and are left alone.

@@ -29,7 +29,7 @@ POINTS = ("a", "b")
 FAIL_RATIO = 2.0
 """The sweep's failure criterion (mean RMS error 2 x nominal); its ends were chosen at <= 1.5 x."""
 MODES = {"hybrid": ("hybrid", True), "hybrid-diff": ("hybrid", False), "pid": ("pid", True),
-         "relay": ("relay", True)}
+         "relay": ("relay", True), "pid-diff": ("pid", False)}
 
 
 def mode_of(name: str) -> str:
@@ -87,6 +87,8 @@ def test_each_end_of_the_range_flies_one_at_a_time_at_a_and_b(name):
             rms, diverged = fly(point_id, mode, {name: value})
             assert diverged == 0, (name, value, point_id)
             assert rms < FAIL_RATIO * nominal_rms_deg(point_id, mode), (name, value, point_id, rms)
+            if mode == "hybrid-diff":  # the PID flies the same estimates and must keep control (issue 9)
+                assert fly(point_id, "pid-diff", {name: value})[1] == 0, (name, value, point_id)
 
 
 def _random_inside(rng: np.random.Generator, names: tuple[str, ...]) -> dict[str, float]:
