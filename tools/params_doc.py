@@ -69,7 +69,8 @@ def ranges_markdown(doc: dict) -> list[str]:
         "Each value is flown by the in-process runner as `pitchloop simulate --seed "
         f"{s['seed']} --param NAME=VALUE` flies it:",
         f"the {s['scenario']} scenario, `{s['noise']}` noise; `PID_*` with `--controller pid`, `DIFF_*` with",
-        "`--no-rate-sensors` (the hybrid law, and the PID's diverged runs count too), `PTCH_RELAY_GAIN` with `--controller relay`, the other `PTCH_*` with the",
+        "`--no-rate-sensors` (the hybrid law, and the PID's diverged runs count too),",
+        "`PTCH_RELAY_GAIN` with `--controller relay`, the other `PTCH_*` with the",
         "hybrid law and rate sensors. The `FS_*` (process timing) and `WD_*` (the watchdog, see",
         "`docs/watchdog.md`) parameters are not flight parameters and keep their declared ranges.",
         "",
