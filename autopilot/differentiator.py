@@ -135,6 +135,9 @@ class RobustDifferentiator:
                            for m in range(n + 1))
         self._out = _backward_difference_map(n) if method == "implicit" else None
         self._tau_tables: dict[float, tuple] = {}
+        # the flown cases, written out: the pitch (order 2) and command (order 1) differentiators
+        self._unrolled = {1: self._step_float_implicit1, 2: self._step_float_implicit2}.get(n) \
+            if method == "implicit" else None
         self._gain_cache: tuple | None = None
         self.reset()
 
@@ -160,8 +163,9 @@ class RobustDifferentiator:
         powers = [math.pow(tau, m) for m in range(n + 2)]
         pred = tuple(tuple((m, powers[m - j] * self._coef[m - j]) for m in range(j + 1, n + 1))
                      for j in range(n + 1))
-        out = None if self._out is None else tuple(
-            tuple((m, self._out[j][m] * powers[m - j]) for m in range(j + 1, n + 1)) for j in range(n + 1))
+        out = None if self._out is None else tuple(  # only the non-zero terms of the map
+            tuple((m, self._out[j][m] * powers[m - j]) for m in range(j + 1, n + 1) if self._out[j][m] != 0.0)
+            for j in range(n + 1))
         alpha_tau = tuple(powers[j + 1] * self._coef[j] for j in range(n + 1))
         cached = self._tau_tables[tau] = (pred, out, alpha_tau)
         return cached
@@ -200,6 +204,8 @@ class RobustDifferentiator:
         """
         if type(f) is float and type(lipschitz_L) is float and type(dt_s) is float and self._z \
                 and type(self._z[0]) is float:
+            if self._unrolled is not None:
+                return self._unrolled(f, dt_s, lipschitz_L)
             return self._step_float(f, dt_s, lipschitz_L)
         tau = require_in_range("dt_s", dt_s, *DT_RANGE_S, "s")
         n = self.order
@@ -251,6 +257,83 @@ class RobustDifferentiator:
             rp = rp * r
             c.append(-k[j] * rp * sg)
         return c[::-1] + [-k[n] * top], sg * rp * r
+
+    def _step_float_implicit1(self, f: float, tau: float, L: float) -> tuple[float, float]:
+        """``_step_float`` written out for order 1, implicit (see ``_step_float_implicit2``)."""
+        if not DT_RANGE_S[0] <= tau <= DT_RANGE_S[1]:
+            require_in_range("dt_s", tau, *DT_RANGE_S, "s")
+        tables = self._tau_tables.get(tau) or self._tables(tau)
+        (((_, c01),), _), _, (at0, at1) = tables
+        cache = self._gain_cache
+        k0, k1 = cache[1] if cache is not None and cache[0] == L else self._gains(L)
+        z0, z1 = self._z
+        a = (z0 + c01 * z1) - f
+        sg = float(a > 0.0) - float(a < 0.0)
+        al0, al1 = at0 * k0, at1 * k1
+        b = abs(a) - al1
+        if b > 0.0:
+            r = math.sqrt(b)
+            x = b / al0
+            r = r if r <= x else x
+            for _ in range(NEWTON_MAX):
+                q1 = r + al0
+                p = q1 * r - b
+                dp = r + q1
+                nxt = r - (p / dp if dp > 0.0 else 0.0)
+                if not nxt < r:
+                    break
+                r = nxt
+            top = sg
+        else:
+            r, top = 0.0, a / al1
+        c0 = -k0 * r * sg
+        e = sg * r * r
+        y0, y1 = z0 + tau * c0, z1 + tau * (-k1 * top)
+        out = self._z = ((y0 + c01 * y1), y1)
+        self._last = (f, e, out)
+        return out
+
+    def _step_float_implicit2(self, f: float, tau: float, L: float) -> tuple[float, float, float]:
+        """``_step_float`` unrolled for the flown case, order 2 and implicit: every operation as the
+        general paths do it, in the same order (the same bits, tested), without their loops.
+        The flight computer steps it every frame (docs/benchmarks.md)."""
+        if not DT_RANGE_S[0] <= tau <= DT_RANGE_S[1]:
+            require_in_range("dt_s", tau, *DT_RANGE_S, "s")
+        tables = self._tau_tables.get(tau) or self._tables(tau)
+        (((_, c01), (_, c02)), ((_, c12),), _), (_, ((_, o12),), _), (at0, at1, at2) = tables
+        cache = self._gain_cache
+        k0, k1, k2 = cache[1] if cache is not None and cache[0] == L else self._gains(L)
+        z0, z1, z2 = self._z
+        a = ((z0 + c01 * z1) + c02 * z2) - f
+        sg = float(a > 0.0) - float(a < 0.0)
+        al0, al1, al2 = at0 * k0, at1 * k1, at2 * k2
+        b = abs(a) - al2
+        if b > 0.0:
+            r = math.pow(b, 1.0 / 3)
+            x = math.sqrt(b / al0)
+            r = r if r <= x else x
+            x = b / al1
+            r = r if r <= x else x
+            for _ in range(NEWTON_MAX):  # the Horner evaluation of the general path, written out
+                q1 = r + al0
+                p = (q1 * r + al1) * r - b
+                dp = (r + q1) * r + (q1 * r + al1)
+                nxt = r - (p / dp if dp > 0.0 else 0.0)
+                if not nxt < r:
+                    break
+                r = nxt
+            top = sg
+        else:
+            r, top = 0.0, a / al2
+        rr = r * r
+        c1, c0 = -k1 * r * sg, -k0 * rr * sg
+        e = sg * rr * r
+        y0, y1, y2 = z0 + tau * c0, z1 + tau * c1, z2 + tau * (-k2 * top)
+        n0, n1 = (y0 + c01 * y1) + c02 * y2, y1 + c12 * y2
+        self._z = (n0, n1, y2)
+        out = (n0, n1 + o12 * y2, y2)
+        self._last = (f, e, out)
+        return out
 
     def _step_float(self, f: float, tau: float, L: float) -> tuple[float, ...]:
         """``step`` for one vehicle: the same IEEE operations in the same order as the run-array
