@@ -224,6 +224,30 @@ def plot_traces(path: Path) -> None:
     plt.close(fig)
 
 
+def plot_envelope(doc: dict, path: Path) -> None:
+    """Mean RMS error at each of the 42 points, each law with rate sensors and without, from the JSON."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(12, 4.5))
+    styles = {"rate sensors": "-", "differentiator": "--"}
+    for row in doc["envelope"]:
+        pts = row["result"]["points"]
+        ax.semilogy(range(len(pts)), [p["rms_e_mean_deg"] for p in pts], styles[row["mode"]], marker=".",
+                    label=f"{row['law']}, q from {row['mode']}")
+    pts = doc["envelope"][0]["result"]["points"]
+    ax.set_xticks(range(len(pts)), [p["id"] for p in pts], rotation=90, fontsize=7)
+    ax.set_ylabel("mean RMS e [deg]")
+    ax.set_title(f"the 42 envelope points, {doc['envelope_runs']} runs each: with rate sensors and without")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8, ncol=3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=20, help="Monte Carlo runs per cell at a and b")
@@ -233,9 +257,11 @@ def main(argv: list[str] | None = None) -> int:
                     help=f"fly nothing: rewrite the tables and the figure from {JSON.relative_to(ROOT)}")
     args = ap.parse_args(argv)
     if args.from_json:
-        write_tables(json.loads(JSON.read_text()))
+        doc = json.loads(JSON.read_text())
+        write_tables(doc)
+        plot_envelope(doc, FIGURES / "primary_envelope.png")
         plot_traces(FIGURES / "primary_rates.png")
-        print(f"rewrote the tables of {DOC.relative_to(ROOT)} and docs/figures/primary_rates.png")
+        print(f"rewrote the tables of {DOC.relative_to(ROOT)} and the figures docs/figures/primary_*.png")
         return 0
     runs = 2 if args.quick else args.runs
     t_start = time.perf_counter()
@@ -275,9 +301,10 @@ def main(argv: list[str] | None = None) -> int:
     JSON.write_text(json.dumps(doc, indent=1) + "\n")
     write_tables(doc)
     FIGURES.mkdir(exist_ok=True)
+    plot_envelope(doc, FIGURES / "primary_envelope.png")
     plot_traces(FIGURES / "primary_rates.png")
     print(f"written {JSON.relative_to(ROOT)}, the tables of {DOC.relative_to(ROOT)} and "
-          f"docs/figures/primary_rates.png ({doc['elapsed_s']} s)")
+          f"docs/figures/primary_*.png ({doc['elapsed_s']} s)")
     return 0
 
 
