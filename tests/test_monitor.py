@@ -328,7 +328,7 @@ def test_ctrl_c_exits_cleanly():
                 answered = any(m.get_type() == "HEARTBEAT" and m.get_srcSystem() == GCS_SYSTEM_ID for m in got)
     assert answered, "the monitor never answered"
     proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=10)
+    out, err = proc.communicate(timeout=60)  # a hang guard: CI once took over 10 s here under load
     assert proc.returncode == 0, err
     assert "Traceback" not in err and "pitchloop monitor" in out
 
