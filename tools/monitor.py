@@ -35,7 +35,7 @@ import signal
 import sys
 import time
 from collections import deque
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -837,8 +837,10 @@ class TlogSource:
 
 
 def run_monitor(url: str, sysid: int | None = None, refresh_hz: float = 4.0, duration_s: float | None = None,
-                console: Console | None = None, speed: float = 1.0) -> MonitorState:
-    """Watch ``url`` until ``duration_s`` passes, the log ends, or Ctrl-C; returns the final state.
+                console: Console | None = None, speed: float = 1.0,
+                stop: Callable[[], bool] | None = None) -> MonitorState:
+    """Watch ``url`` until ``duration_s`` passes, the log ends, ``stop()`` says so, or Ctrl-C;
+    returns the final state.
 
     On a terminal the dashboard is redrawn ``refresh_hz`` times a second with ``rich.live.Live``;
     otherwise (headless) it is printed once, at the end.
@@ -851,7 +853,8 @@ def run_monitor(url: str, sysid: int | None = None, refresh_hz: float = 4.0, dur
     title = f"{url}  (Ctrl-C to quit)"
 
     def done() -> bool:
-        return source.finished or (duration_s is not None and time.monotonic() - start >= duration_s)
+        return (source.finished or (stop is not None and stop())
+                or (duration_s is not None and time.monotonic() - start >= duration_s))
 
     def pump(until_wall: float) -> None:
         while not done():
@@ -896,15 +899,21 @@ def run_monitor(url: str, sysid: int | None = None, refresh_hz: float = 4.0, dur
 def cmd_monitor(args: argparse.Namespace) -> int:
     if args.refresh <= 0:
         raise ValueError(f"--refresh must be > 0 Hz, got {args.refresh}")
-    previous = signal.getsignal(signal.SIGTERM)
-    # SIGTERM ends the monitor as Ctrl-C does: a clean exit with the last screen left in place.
-    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    # Ctrl-C and SIGTERM set a flag the loop reads (a clean exit with the last screen left in
+    # place) rather than raising KeyboardInterrupt, which third-party code with a bare ``except:``
+    # (pymavlink has some) can swallow, leaving the monitor running.
+    stopping: list[int] = []
+    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    for sig in previous:
+        signal.signal(sig, lambda signum, _frame: stopping.append(signum))
     try:
-        run_monitor(args.link, args.sysid, args.refresh, args.duration, speed=args.speed)
+        run_monitor(args.link, args.sysid, args.refresh, args.duration, speed=args.speed,
+                    stop=lambda: bool(stopping))
     except KeyboardInterrupt:
         pass
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return 0
 
 
