@@ -50,7 +50,7 @@ from autopilot.scheduler import fitted_gains
 from bench.provenance import git_rev
 from sim_bridge.envelope import FlightPoint, get_point, grid_points
 from tools.closed_loop import run_closed_loop
-from tools.metrics import WINDOW_S
+from tools.metrics import WINDOW_S, estimate_rms_error
 from tools.rate_observer import KalmanRate, ObserverNoise, perturbed_point
 
 POINTS = ("a", "b")
@@ -113,8 +113,7 @@ def fly(point: FlightPoint, controller: str, case: Case, runs: int, seed: int) -
     r = run_closed_loop(point, runs=runs, seed=seed, controller=controller, rate_sensors=case.rate_sensors,
                         bias_rad_s2=case.bias_rad_s2, rate_estimator=case.estimator)
     s = r.metrics.summary()
-    w = (r.time_s >= WINDOW_S[0] - 1e-9) & (r.time_s <= WINDOW_S[1] + 1e-9)
-    q_est = float(np.degrees(np.sqrt(np.mean((r.q_used_rad_s - r.q_rad_s)[:, w] ** 2))))
+    q_est = float(np.degrees(estimate_rms_error(r.time_s, r.q_used_rad_s, r.q_rad_s)).mean())
     return {
         "point": point.id, "controller": controller, "case": case.label,
         "rms_error_deg": s["rms_error_deg"]["mean"], "rms_error_worst_deg": s["rms_error_deg"]["worst"],
