@@ -21,7 +21,7 @@ from autopilot.laws import LAWS, make_law
 from autopilot.laws.base import ControlInputs, ControlStatus
 from autopilot.params import ParamTable
 from autopilot.rate_estimate import DifferentiatorRate, PitchRateEstimator
-from autopilot.scheduler import ScheduledGains, fitted_gains
+from autopilot.scheduler import PAPER_SCHEDULE, GainSchedule, ScheduledGains
 from autopilot.wire.frames import SERVO_LIMIT_RAD, ActuatorCommand, SensorFrame
 
 CONTROLLERS = tuple(LAWS)
@@ -57,10 +57,13 @@ class PitchLoop:
     def __init__(self, params: ParamTable | None = None, controller: str = "hybrid",
                  profile: CommandProfile | None = None, rate_sensors: bool = True,
                  rate_estimator: PitchRateEstimator | None = None,
-                 command_differentiator: RobustDifferentiator | None = None) -> None:
+                 command_differentiator: RobustDifferentiator | None = None,
+                 schedule: GainSchedule | None = None) -> None:
         """``rate_sensors=False``: q from ``rate_estimator`` (default ``DifferentiatorRate``) and
         dtheta_c/dt from ``command_differentiator`` (default: Levant's, first order, implicit)
-        applied to theta_c, neither measured (the primary problem)."""
+        applied to theta_c, neither measured (the primary problem). ``schedule``: K1(p, M),
+        K2(p, M) (default: the paper's fits (19)-(20))."""
+        self.schedule = schedule if schedule is not None else PAPER_SCHEDULE
         self.params = params if params is not None else ParamTable()
         self.controller_name = controller
         self.law = make_law(controller, self.params)
@@ -124,7 +127,7 @@ class PitchLoop:
         self._last_good = good
         theta, q_meas, p_abs, p_diff, temp_k = good
         air = compute_air_data(p_abs, p_diff, temp_k)
-        gains = fitted_gains(air.p_psf, air.mach)
+        gains = self.schedule.gains(air.p_psf, air.mach)
         q = q_meas if self.rate_estimator is None else self.rate_estimator.step(theta, self._u_safe, gains, dt)
 
         if engaged and not self._engaged:

@@ -39,7 +39,7 @@ from autopilot.core.timing import FRAME_PERIOD_S
 from autopilot.modes import Mode
 from autopilot.params import ParamTable, parse_overrides
 from autopilot.pitch_loop import CONTROLLERS, PitchLoop
-from autopilot.scheduler import clamped_notably
+from autopilot.scheduler import PAPER_SCHEDULE, clamped_notably, load_schedule
 from autopilot.vehicle import SetAttitudeTarget, SetMode, VehicleState
 from autopilot.watchdog import LossOfControlWatchdog
 from autopilot.wire.frames import ActuatorCommand
@@ -299,6 +299,7 @@ def cmd_autopilot(args: argparse.Namespace) -> int:
     from autopilot.gcs_link import GroundStation, unsigned_control_warning
 
     params = ParamTable(parse_overrides(args.param))
+    schedule = load_schedule(args.schedule)
     scenario = Scenario(profile=args.profile)
     tlog_dir = Path(args.tlog_dir) if args.tlog_dir else None
 
@@ -319,7 +320,8 @@ def cmd_autopilot(args: argparse.Namespace) -> int:
         if key is not None:
             link.setup_signing(key, allow_unsigned=station.allow_unsigned)
         stations.append(station)
-    loop = PitchLoop(params, args.controller, make_profile(scenario.profile), not args.no_rate_sensors)
+    loop = PitchLoop(params, args.controller, make_profile(scenario.profile), not args.no_rate_sensors,
+                     schedule=schedule)
     fc = FlightComputer(sim, loop, scenario, params, stations, vehicle,
                         engage_by_scenario=args.engage == "scenario", sim_system_id=args.sim_sysid)
     stop = {"flag": False}
@@ -330,7 +332,7 @@ def cmd_autopilot(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     print(f"autopilot: sim {args.sim}, gcs {', '.join(args.gcs or []) or 'none'}, "
-          f"controller {args.controller}", file=sys.stderr, flush=True)
+          f"controller {args.controller}, gain schedule {schedule.name}", file=sys.stderr, flush=True)
     try:
         fc.run(lambda: stop["flag"], args.exit_idle)
     finally:
@@ -353,6 +355,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="ground-station system id allowed to change the flight (repeatable; default 255)")
     p.add_argument("--controller", choices=CONTROLLERS, default="hybrid")
     p.add_argument("--no-rate-sensors", action="store_true")
+    p.add_argument("--schedule", default=PAPER_SCHEDULE.name, metavar="FILE|NAME",
+                   help="K1, K2 gain schedule: a `pitchloop design` file or a shipped name "
+                        "(default: the paper's fits (19)-(20), levant2000)")
     p.add_argument("--profile", choices=PROFILES, default="paper")
     p.add_argument("--engage", choices=("scenario", "command"), default="scenario",
                    help="engage at the scenario's time (2 s) or only by ground-station command")

@@ -2,21 +2,31 @@
 
 Proportionality principle (section IV): K1 scales with sup|u_eq|, K2 with
 sup|du_eq/dt|. Per model this gives K1 = 44/h5 and the K2 formula below; the
-flight computer uses the least-squares fits (19)-(20) from measured (p, M).
-The fits are singular at p = 80 psf and M = 1.1, so (p, M) is clamped to the
-envelope of the 42 design models and the clamping is reported.
+flight computer uses least-squares fits of those per-model gains on the basis of
+(19)-(20) from measured (p, M). The basis is singular at p = p_pole and M = M_pole
+(80 psf and 1.1 in the paper), so (p, M) is clamped to the design envelope of the
+schedule and the clamping is reported.
+
+A ``GainSchedule`` is that basis with its coefficients and envelope: the paper's fit
+(``PAPER_SCHEDULE``, the default) or one that ``pitchloop design`` wrote for another
+airframe (``load_schedule``).
 """
 
 from __future__ import annotations
 
+import json
+import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from autopilot.core import ops
 
-ENVELOPE_P_PSF = (200.0, 900.0)
-ENVELOPE_MACH = (0.40, 0.85)
+SCHEDULE_FORMAT = "pitchloop-gain-schedule"
+SCHEDULE_VERSION = 1
+SCHEDULES_DIR = Path(__file__).with_name("schedules")
+"""Schedules shipped with pitchloop, loadable by name (``T38`` is ``schedules/T38.json``)."""
 
 
 @dataclass(slots=True)  # per-frame record, not frozen: see autopilot/wire/frames.py
@@ -33,15 +43,121 @@ class ScheduledGains:
     mach_in: object
 
 
+BASIS_TERMS = ("1/(p - p_pole)", "p", "1/(M_pole - M)", "M", "1")
+"""The basis of (19)-(20): K = c0/(p - p_pole) + c1 p + c2/(M_pole - M) + c3 M + c4."""
+
+
+def basis_matrix(p_psf, mach, p_pole_psf: float, mach_pole: float) -> np.ndarray:
+    """Rows [1/(p - p_pole), p, 1/(M_pole - M), M, 1] for least-squares fits of (19)-(20)."""
+    p = np.asarray(p_psf, dtype=np.float64)
+    m = np.asarray(mach, dtype=np.float64)
+    return np.column_stack([1.0 / (p - p_pole_psf), p, 1.0 / (mach_pole - m), m, np.ones_like(p)])
+
+
+@dataclass(frozen=True)
+class GainSchedule:
+    """K1(p, M), K2(p, M) on the basis of (19)-(20), valid on [p_lo, p_hi] x [M_lo, M_hi]."""
+
+    name: str
+    k1: tuple[float, float, float, float, float]
+    k2: tuple[float, float, float, float, float]
+    p_pole_psf: float = 80.0
+    mach_pole: float = 1.1
+    p_range_psf: tuple[float, float] = (200.0, 900.0)
+    mach_range: tuple[float, float] = (0.40, 0.85)
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        values = (*self.k1, *self.k2, self.p_pole_psf, self.mach_pole, *self.p_range_psf, *self.mach_range)
+        if len(self.k1) != 5 or len(self.k2) != 5:
+            raise ValueError(f"schedule {self.name!r}: k1 and k2 need 5 coefficients ({', '.join(BASIS_TERMS)})")
+        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in values):
+            raise ValueError(f"schedule {self.name!r}: every coefficient and bound must be a finite number")
+        (p_lo, p_hi), (m_lo, m_hi) = self.p_range_psf, self.mach_range
+        if not (0.0 < p_lo < p_hi and 0.0 < m_lo < m_hi):
+            raise ValueError(f"schedule {self.name!r}: empty envelope p {self.p_range_psf}, M {self.mach_range}")
+        if not (self.p_pole_psf < p_lo and self.mach_pole > m_hi):
+            raise ValueError(f"schedule {self.name!r}: the poles p = {self.p_pole_psf:g} psf, M = {self.mach_pole:g} "
+                             "must lie outside the envelope (p_pole < p_lo, M_pole > M_hi)")
+        p, m = np.meshgrid(np.linspace(p_lo, p_hi, 41), np.linspace(m_lo, m_hi, 41))
+        g = self.gains(p.ravel(), m.ravel())
+        if not (np.all(g.K1 > 0.0) and np.all(g.K2 > 0.0)):
+            raise ValueError(f"schedule {self.name!r}: K1 and K2 must be > 0 over the whole envelope "
+                             f"(min K1 {g.K1.min():.4g}, min K2 {g.K2.min():.4g})")
+
+    def gains(self, p_psf, mach) -> ScheduledGains:
+        """K1, K2 at (p, M) clamped to the envelope (floats or arrays)."""
+        p = ops.clip(p_psf, *self.p_range_psf)
+        m = ops.clip(mach, *self.mach_range)
+        a, b = self.k1, self.k2
+        pp, mp = self.p_pole_psf, self.mach_pole
+        K1 = a[0] / (p - pp) + a[1] * p + a[2] / (mp - m) + a[3] * m + a[4]  # (19)
+        K2 = b[0] / (p - pp) + b[1] * p + b[2] / (mp - m) + b[3] * m + b[4]  # (20)
+        return ScheduledGains(K1, K2, p, m, p != p_psf, m != mach, p_psf, mach)
+
+    def to_json(self) -> dict:
+        return {"format": SCHEDULE_FORMAT, "version": SCHEDULE_VERSION, "name": self.name,
+                "basis": list(BASIS_TERMS), "k1": list(self.k1), "k2": list(self.k2),
+                "p_pole_psf": self.p_pole_psf, "mach_pole": self.mach_pole,
+                "p_range_psf": list(self.p_range_psf), "mach_range": list(self.mach_range), "source": self.source}
+
+    @classmethod
+    def from_json(cls, data: dict, where: str = "schedule") -> GainSchedule:
+        if not isinstance(data, dict) or data.get("format") != SCHEDULE_FORMAT:
+            raise ValueError(f"{where}: not a pitchloop gain schedule (no \"format\": \"{SCHEDULE_FORMAT}\")")
+        if data.get("version") != SCHEDULE_VERSION:
+            raise ValueError(f"{where}: schedule version {data.get('version')!r}, this pitchloop reads "
+                             f"{SCHEDULE_VERSION}")
+        try:
+            return cls(name=str(data["name"]), k1=tuple(data["k1"]), k2=tuple(data["k2"]),
+                       p_pole_psf=data["p_pole_psf"], mach_pole=data["mach_pole"],
+                       p_range_psf=tuple(data["p_range_psf"]), mach_range=tuple(data["mach_range"]),
+                       source=str(data.get("source", "")))
+        except (KeyError, TypeError) as exc:
+            raise ValueError(f"{where}: malformed schedule ({type(exc).__name__}: {exc})") from None
+
+
+PAPER_SCHEDULE = GainSchedule(
+    "levant2000",
+    (221.0, 1.821e-4, 0.1394, -0.9151, 0.1763),
+    (57.05, 2.4181e-4, 0.2333, -1.114, 0.1695),
+    source="Levant et al. (2000), eqs. (19)-(20): the fit over Delilah's 42 models",
+)
+ENVELOPE_P_PSF = PAPER_SCHEDULE.p_range_psf
+ENVELOPE_MACH = PAPER_SCHEDULE.mach_range
+
+
+def load_schedule(name_or_path: str | Path) -> GainSchedule:
+    """A schedule by file path, or by the name of a shipped one (``levant2000``, ``T38``).
+
+    A ``pitchloop design`` output holds the schedule under its ``"schedule"`` key; that
+    file is read too.
+    """
+    text = str(name_or_path)
+    if text.lower() == PAPER_SCHEDULE.name:
+        return PAPER_SCHEDULE
+    path = Path(text)
+    if not path.exists() and path.suffix == "" and (SCHEDULES_DIR / f"{text}.json").exists():
+        path = SCHEDULES_DIR / f"{text}.json"
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        shipped = ", ".join([PAPER_SCHEDULE.name, *shipped_schedule_names()])
+        raise ValueError(f"no schedule file {text!r} (shipped schedules: {shipped})") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: not JSON ({exc})") from None
+    if isinstance(data, dict) and "schedule" in data:
+        data = data["schedule"]
+    return GainSchedule.from_json(data, str(path))
+
+
+def shipped_schedule_names() -> tuple[str, ...]:
+    return tuple(sorted(p.stem for p in SCHEDULES_DIR.glob("*.json")))
+
+
 def fitted_gains(p_psf, mach) -> ScheduledGains:
-    """K1, K2 by the fits (19)-(20) at (p, M) clamped to the design envelope."""
-    p = ops.clip(p_psf, *ENVELOPE_P_PSF)
-    m = ops.clip(mach, *ENVELOPE_MACH)
-    K1 = 221.0 / (p - 80.0) + 1.821e-4 * p + 0.1394 / (1.1 - m) - 0.9151 * m + 0.1763  # (19)
-    K2 = 57.05 / (p - 80.0) + 2.4181e-4 * p + 0.2333 / (1.1 - m) - 1.114 * m + 0.1695  # (20)
-    return ScheduledGains(K1, K2, p, m, p != p_psf, m != mach, p_psf, mach)
-
-
+    """K1, K2 by the paper's fits (19)-(20) at (p, M) clamped to the design envelope."""
+    return PAPER_SCHEDULE.gains(p_psf, mach)
 REPORT_MARGIN_P_PSF = 2.0
 REPORT_MARGIN_MACH = 0.005
 """Clamping smaller than this is float32 rounding at an envelope edge (points a and b sit on

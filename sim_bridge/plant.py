@@ -87,6 +87,7 @@ class Plant:
         # row i: Ad[i, 0..4], Bd[i, 0..2] as Python floats, for _run_one
         self._rows = tuple(tuple(self.Ad[i].tolist()) + tuple(self.Bd[i].tolist()) for i in range(N_STATES))
         self._theta_trim_rad = point.theta_trim_rad
+        self._altitude_ft, self._airspeed_ft_s = point.altitude_ft, point.airspeed_ft_s
         self._ad_columns = [self.Ad[:, j].copy() for j in range(N_STATES)]
         self._bd_columns = [self.Bd[:, k].copy() for k in range(N_INPUTS)]
         self.x = np.zeros((self._n_runs, N_STATES))
@@ -133,6 +134,11 @@ class Plant:
     def q_rad_s(self) -> np.ndarray:
         """Pitch rate [rad/s], shape (n_runs,)."""
         return self.x[:, _Q]
+
+    def air_state(self) -> tuple:
+        """(altitude [ft], airspeed [ft/s]): the trim's plus x3 and x1 (floats for one run, else arrays)."""
+        x = self.columns()
+        return self._altitude_ft + x[2], self._airspeed_ft_s + x[0]
 
     def reset(self, x0: float | np.ndarray = 0.0) -> None:
         """Set the deviation state; ``x0`` must broadcast to (n_runs, 5)."""

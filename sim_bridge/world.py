@@ -19,6 +19,7 @@ from autopilot.core.timing import FRAME_RATE_HZ, frame_time_ms, frame_time_us
 from autopilot.wire.frames import SERVO_LIMIT_RAD, ActuatorCommand, SensorFrame
 from sim_bridge.disturbances import no_gust
 from sim_bridge.envelope import FlightPoint
+from sim_bridge.jsbsim_plant import JsbsimPlant, JsbsimPoint
 from sim_bridge.plant import Plant
 from sim_bridge.sensors import Sensors
 from sim_bridge.servo import SERVO_RATE_HZ, StepperServo
@@ -53,6 +54,17 @@ class TrueLog:
         return out
 
 
+PlantPoint = FlightPoint | JsbsimPoint
+"""What a world can fly: a linear Delilah model or a JSBSim aircraft's trim condition."""
+
+
+def make_plant(point: PlantPoint, dt_s: float, n_runs: int) -> Plant | JsbsimPlant:
+    """The plant a point describes: the exact-ZOH linear model, or a JSBSim airframe."""
+    if isinstance(point, JsbsimPoint):
+        return JsbsimPlant(point, dt_s, n_runs)
+    return Plant(point, dt_s, n_runs)
+
+
 class SimWorld:
     """Plant, stepper servo, sensors and disturbances for ``n_runs`` parallel runs.
 
@@ -64,7 +76,7 @@ class SimWorld:
     plant are stepped (the servo does not depend on the plant).
     """
 
-    def __init__(self, point: FlightPoint, n_runs: int = 1, noise: str = "paper-mc", seed: int = 0,
+    def __init__(self, point: PlantPoint, n_runs: int = 1, noise: str = "paper-mc", seed: int = 0,
                  bias_rad_s2: float = 0.0, gust: Callable[[float], float] = no_gust,
                  x0: np.ndarray | None = None, keep_log: bool = True) -> None:
         """``keep_log=False`` keeps no ``TrueLog`` (``log`` is None): a bridge that may fly for
@@ -73,12 +85,11 @@ class SimWorld:
         self.n_runs = n_runs
         self.bias_rad_s2 = bias_rad_s2
         self.gust = gust
-        self.plant = Plant(point, 1.0 / SERVO_RATE_HZ, n_runs)
+        self.plant = make_plant(point, 1.0 / SERVO_RATE_HZ, n_runs)
         self.servo = StepperServo(n_runs)
         self.sensors = Sensors(n_runs, noise, seed)
         self.frame_index = 0
         self.log: TrueLog | None = TrueLog() if keep_log else None
-        self._trim: tuple = ()
         if x0 is not None:
             self.plant.reset(x0)
         self._prev_x3 = self._x3()
@@ -113,16 +124,9 @@ class SimWorld:
 
     def sensor_frame(self) -> SensorFrame:
         """Measurements of the current frame."""
-        if not self._trim or self._trim[0] is not self.point:
-            self._trim = (self.point, self.point.altitude_ft, self.point.airspeed_ft_s)
-        _, altitude_ft, airspeed_ft_s = self._trim
-        x = self.plant.columns()
-        return self.sensors.measure(
-            self.frame_index,
-            altitude_ft=altitude_ft + x[2],
-            airspeed_ft_s=airspeed_ft_s + x[0],
-            climb_ft_s=self._climb_ft_s,
-        )
+        altitude_ft, airspeed_ft_s = self.plant.air_state()
+        return self.sensors.measure(self.frame_index, altitude_ft=altitude_ft, airspeed_ft_s=airspeed_ft_s,
+                                    climb_ft_s=self._climb_ft_s)
 
     def _command(self, command: ActuatorCommand) -> tuple:
         """(u, du/dt): two floats (one run, finite values) or two (n_runs,) float64 arrays."""

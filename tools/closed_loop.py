@@ -19,6 +19,7 @@ from autopilot.differentiator import RobustDifferentiator
 from autopilot.params import ParamTable
 from autopilot.pitch_loop import PitchLoop
 from autopilot.rate_estimate import PitchRateEstimator
+from autopilot.scheduler import GainSchedule
 from autopilot.wire.frames import ActuatorCommand
 from sim_bridge.disturbances import no_gust
 from sim_bridge.envelope import FlightPoint
@@ -58,13 +59,14 @@ def run_closed_loop(point: FlightPoint, *, runs: int = 1, seed: int = 0, control
                     on_frame: Callable[[int, int], None] | None = None,
                     rate_estimator: Callable[[], PitchRateEstimator] | PitchRateEstimator | None = None,
                     command_differentiator: Callable[[], RobustDifferentiator] | None = None,
-                    ) -> RunResult:
+                    schedule: GainSchedule | None = None) -> RunResult:
     """Fly ``scenario`` at ``point`` for ``runs`` parallel runs and return traces and metrics.
 
     ``rate_estimator`` (with ``rate_sensors=False`` only): the q estimator the loop steps in
     place of its default differentiator, a zero-argument factory (called once, so the flight
     starts from fresh state) or an instance (the loop resets it). ``command_differentiator``
     likewise: a factory of the differentiator of theta_c (default: first order, implicit).
+    ``schedule``: the flight computer's K1, K2 schedule (default: the paper's fits).
     """
     if (rate_estimator is not None or command_differentiator is not None) and rate_sensors:
         raise ValueError("rate_estimator and command_differentiator replace the rate sensors: "
@@ -73,7 +75,7 @@ def run_closed_loop(point: FlightPoint, *, runs: int = 1, seed: int = 0, control
     world = SimWorld(point, runs, noise, seed, bias_rad_s2, gust,
                      np.broadcast_to(scenario.initial_state(), (runs, 5)))
     loop = PitchLoop(params, controller, make_profile(scenario.profile), rate_sensors, estimator,
-                     None if command_differentiator is None else command_differentiator())
+                     None if command_differentiator is None else command_differentiator(), schedule)
     n = scenario.n_frames
     theta_c = np.zeros((runs, n + 1))
     dtheta_c = np.zeros((runs, n + 1))

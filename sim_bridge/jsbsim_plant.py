@@ -1,0 +1,333 @@
+"""A nonlinear 6-DOF airframe on JSBSim behind the same servo, sensors and sim link.
+
+JSBSim (the flight-dynamics engine of FlightGear and ArduPilot SITL) flies one of its
+shipped aircraft, trimmed for level flight at the requested altitude and Mach, at the
+servo's 512 Hz. ``JsbsimPlant`` has the linear ``Plant``'s interface, so ``SimWorld``,
+the bridge and the in-process runner step it unchanged.
+
+Mapping between the two worlds (docs/jsbsim.md):
+
+- The stepper servo's output v [rad] (its travel +/-0.446 rad) moves the elevator away
+  from its trim: ``fcs/elevator-cmd-norm = -v / 0.446``, on top of the trim JSBSim found
+  (``fcs/pitch-trim-cmd-norm``). The sign makes positive v pitch the nose up, as the
+  paper's u does (h5 > 0); JSBSim's positive elevator is trailing edge down. The
+  aircraft's own FCS then shapes and clips it (for the T-38: the pitch-feel gain with
+  Mach and the asymmetric stabilator range).
+- The plant's ``x`` is the paper's deviation state about the trim: [u - u0, w - w0
+  (body axes, w positive down), h - h0, theta - theta0, q]; ``theta_rad`` is the true
+  absolute pitch.
+- Axes the pitch loop does not fly are held by ``HeldAxes``, stepped at the 64 Hz frame
+  rate: a wing leveller, a yaw damper and an auto-throttle that holds the trim Mach.
+- A gust (ft/s, along body x2) is a downward wind ``atmosphere/wind-down-fps``: the same
+  thing to small pitch angles. A pitching-moment bias has no input in JSBSim's aircraft
+  files, so it is refused.
+- The terrain is put 10,000 ft below sea level so that the grid's sea-level points fly in
+  free air, as the paper's air-launched decoy does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from autopilot.core import units
+from autopilot.core.air_data import dynamic_pressure_pa
+from autopilot.core.atmosphere import isa
+from autopilot.core.validation import require_in_range
+from autopilot.wire.frames import SERVO_LIMIT_RAD
+from sim_bridge.envelope import N_STATES
+
+AIRCRAFT = ("T38",)
+"""JSBSim aircraft pitchloop knows how to hold and map (see ``AircraftConfig``)."""
+TERRAIN_FT = -10000.0
+ALTITUDE_FT = (0.0, 45000.0)
+MACH = (0.2, 0.95)
+
+
+@dataclass(frozen=True)
+class AircraftConfig:
+    """How pitchloop drives one JSBSim aircraft: control properties and held-axis gains."""
+
+    name: str
+    elevator_norm_per_rad: float
+    """fcs/elevator-cmd-norm per radian of servo output (negative: nose up is trailing edge up)."""
+    throttles: tuple[str, ...]
+    aileron_per_rad: float = 1.0
+    """Wing leveller: aileron-cmd-norm = -(aileron_per_rad phi + aileron_per_rad_s p)."""
+    aileron_per_rad_s: float = 0.3
+    rudder_per_rad_s: float = 1.0
+    """Yaw damper: rudder-cmd-norm = -rudder_per_rad_s r (on top of the aircraft's own SAS)."""
+    throttle_per_mach: float = 5.0
+    """Auto-throttle: throttle = trim + throttle_per_mach e_M + integral of throttle_per_mach_s e_M."""
+    throttle_per_mach_s: float = 1.0
+
+
+CONFIGS = {
+    "T38": AircraftConfig("T38", -1.0 / SERVO_LIMIT_RAD,
+                          ("fcs/throttle-cmd-norm", "fcs/throttle-cmd-norm[1]")),
+}
+
+
+def aircraft_config(name: str) -> AircraftConfig:
+    try:
+        return CONFIGS[str(name).upper()]
+    except KeyError:
+        raise ValueError(f"unknown JSBSim aircraft {name!r}; pitchloop flies: {', '.join(AIRCRAFT)}") from None
+
+
+@dataclass(frozen=True, eq=False)
+class JsbsimPoint:
+    """A trim condition of a JSBSim aircraft: what ``FlightPoint`` is to the linear plant."""
+
+    aircraft: str
+    altitude_ft: float
+    mach: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "aircraft", aircraft_config(self.aircraft).name)
+        require_in_range("altitude_ft", self.altitude_ft, *ALTITUDE_FT, unit="ft")
+        require_in_range("mach", self.mach, *MACH)
+
+    @property
+    def id(self) -> str:
+        return f"{self.aircraft}-h{self.altitude_ft / 1000.0:04.1f}-m{self.mach * 100:02.0f}"
+
+    @property
+    def p_psf(self) -> float:
+        """ISA dynamic pressure 0.7 P_s M^2 at the condition [psf]."""
+        static_pa = isa(units.ft_to_m(self.altitude_ft)).pressure_pa
+        return units.pa_to_psf(dynamic_pressure_pa(static_pa, self.mach))
+
+    @property
+    def reconstructed(self) -> bool:
+        return False
+
+
+class JsbsimError(ValueError):
+    """JSBSim cannot fly the request: not installed, no such aircraft, no trim."""
+
+
+def _jsbsim():
+    try:
+        import jsbsim
+    except ImportError as exc:  # pragma: no cover - jsbsim is a dependency
+        raise JsbsimError(f"the JSBSim plant needs the jsbsim package ({exc})") from None
+    jsbsim.FGJSBBase().debug_lvl = 0  # no start-up banner on stdout
+    return jsbsim
+
+
+@dataclass(frozen=True)
+class Trim:
+    """The trimmed state and controls JSBSim found for level flight."""
+
+    u_ft_s: float
+    w_ft_s: float
+    h_ft: float
+    theta_rad: float
+    alpha_rad: float
+    mach: float
+    qbar_psf: float
+    elevator_trim_norm: float
+    throttle_norm: float
+
+
+class Airframe:
+    """One JSBSim instance of an aircraft, trimmed at a point; stepped at ``dt_s``."""
+
+    def __init__(self, point: JsbsimPoint, dt_s: float) -> None:
+        jsbsim = _jsbsim()
+        self.config = aircraft_config(point.aircraft)
+        self.point = point
+        fdm = jsbsim.FGFDMExec(jsbsim.get_default_root_dir(), None)
+        fdm.set_debug_level(0)
+        if not fdm.load_model(self.config.name):
+            raise JsbsimError(f"JSBSim could not load the aircraft {self.config.name!r}")
+        fdm.set_dt(dt_s)
+        self.fdm = fdm
+        fdm["ic/terrain-elevation-ft"] = TERRAIN_FT
+        fdm["ic/h-sl-ft"] = point.altitude_ft
+        fdm["ic/mach"] = point.mach
+        fdm["ic/gamma-deg"] = 0.0
+        fdm["ic/psi-true-deg"] = 0.0
+        fdm["ic/phi-deg"] = 0.0
+        fdm["gear/gear-cmd-norm"] = 0.0
+        fdm["propulsion/set-running"] = -1
+        fdm.run_ic()
+        try:
+            fdm.do_trim(1)  # full trim: level, steady, wings level
+        except jsbsim.TrimFailureError:
+            raise JsbsimError(f"JSBSim cannot trim the {self.config.name} for level flight at "
+                              f"{point.altitude_ft:g} ft, Mach {point.mach:g}") from None
+        self.trim = Trim(fdm["velocities/u-fps"], fdm["velocities/w-fps"], fdm["position/h-sl-ft"],
+                         fdm["attitude/theta-rad"], fdm["aero/alpha-rad"], fdm["velocities/mach"],
+                         fdm["aero/qbar-psf"], fdm["fcs/pitch-trim-cmd-norm"],
+                         fdm[self.config.throttles[0]])
+        self.held = HeldAxes(self.config, self.trim)
+
+    def set_state(self, x_dev) -> None:
+        """Start from the trim plus a paper deviation state [du, dw, dh, dtheta, q] (wings level)."""
+        t, fdm = self.trim, self.fdm
+        dx = [float(v) for v in x_dev]
+        fdm["ic/h-sl-ft"] = t.h_ft + dx[2]
+        fdm["ic/phi-rad"] = 0.0
+        fdm["ic/theta-rad"] = t.theta_rad + dx[3]
+        fdm["ic/psi-true-rad"] = 0.0
+        fdm["ic/u-fps"] = t.u_ft_s + dx[0]
+        fdm["ic/v-fps"] = 0.0
+        fdm["ic/w-fps"] = t.w_ft_s + dx[1]
+        fdm["ic/p-rad_sec"] = 0.0
+        fdm["ic/q-rad_sec"] = dx[4]
+        fdm["ic/r-rad_sec"] = 0.0
+        fdm["fcs/elevator-cmd-norm"] = 0.0
+        fdm.run_ic()
+        self.held.reset()
+
+    def derivatives(self, x_dev, v_rad: float) -> np.ndarray:
+        """d/dt of the paper's state [u, w, h, theta, q] at trim + ``x_dev`` with servo output v.
+
+        Evaluated by JSBSim's initialisation pass (the model run with integration held), the
+        way its own trim routine evaluates accelerations; the state is left at that point.
+        """
+        self.set_state(x_dev)
+        fdm = self.fdm
+        fdm["fcs/elevator-cmd-norm"] = self.config.elevator_norm_per_rad * float(v_rad)
+        fdm.run_ic()
+        return np.array([fdm["accelerations/udot-ft_sec2"], fdm["accelerations/wdot-ft_sec2"],
+                         fdm["velocities/h-dot-fps"], fdm["velocities/thetadot-rad_sec"],
+                         fdm["accelerations/qdot-rad_sec2"]])
+
+    def state(self) -> tuple[float, float, float, float, float]:
+        """The paper's deviation state [u - u0, w - w0, h - h0, theta - theta0, q]."""
+        fdm, t = self.fdm, self.trim
+        return (fdm["velocities/u-fps"] - t.u_ft_s, fdm["velocities/w-fps"] - t.w_ft_s,
+                fdm["position/h-sl-ft"] - t.h_ft, fdm["attitude/theta-rad"] - t.theta_rad,
+                fdm["velocities/q-rad_sec"])
+
+    def run(self, v_rad, gust_ft_s) -> list[tuple[float, float]]:
+        """One frame: the held axes once, then each servo sample; (theta, q) after each."""
+        fdm = self.fdm
+        self.held.step(fdm, self.dt_frame_s(len(v_rad)))
+        k = self.config.elevator_norm_per_rad
+        out = []
+        for v, g in zip(v_rad, gust_ft_s, strict=True):
+            fdm["fcs/elevator-cmd-norm"] = k * v
+            fdm["atmosphere/wind-down-fps"] = g
+            fdm.run()
+            out.append((fdm["attitude/theta-rad"], fdm["velocities/q-rad_sec"]))
+        return out
+
+    def dt_frame_s(self, samples: int) -> float:
+        return samples * self.fdm.get_delta_t()
+
+    def air_state(self) -> tuple[float, float]:
+        """(altitude above sea level [ft], true airspeed [ft/s])."""
+        return self.fdm["position/h-sl-ft"], self.fdm["velocities/vt-fps"]
+
+
+class HeldAxes:
+    """The loops that hold what the pitch loop does not fly (the paper tests pitch alone).
+
+    Wing leveller on roll angle and rate, yaw damper on yaw rate, and an auto-throttle that
+    holds the trim Mach by proportional plus integral action; stepped once a frame.
+    """
+
+    def __init__(self, config: AircraftConfig, trim: Trim) -> None:
+        self.config, self.trim = config, trim
+        self.reset()
+
+    def reset(self) -> None:
+        self._integral = 0.0
+
+    def step(self, fdm, dt_s: float) -> None:
+        c = self.config
+        fdm["fcs/aileron-cmd-norm"] = _clip(-(c.aileron_per_rad * fdm["attitude/phi-rad"]
+                                              + c.aileron_per_rad_s * fdm["velocities/p-rad_sec"]), -1.0, 1.0)
+        fdm["fcs/rudder-cmd-norm"] = _clip(-c.rudder_per_rad_s * fdm["velocities/r-rad_sec"], -1.0, 1.0)
+        e = self.trim.mach - fdm["velocities/mach"]
+        unclipped = self.trim.throttle_norm + c.throttle_per_mach * e + self._integral
+        throttle = _clip(unclipped, 0.0, 1.0)
+        if throttle == unclipped:  # anti-windup: no integration against the stop
+            self._integral += c.throttle_per_mach_s * e * dt_s
+        for name in c.throttles:
+            fdm[name] = throttle
+
+
+def _clip(x: float, lo: float, hi: float) -> float:
+    return lo if x < lo else hi if x > hi else x
+
+
+class JsbsimPlant:
+    """``n_runs`` JSBSim airframes with the linear ``Plant``'s interface (see sim_bridge/plant.py).
+
+    A single run with float inputs returns floats; otherwise (n_runs,) arrays. Each run is
+    its own JSBSim instance, so runs are independent and a run's bits do not depend on
+    ``n_runs``.
+    """
+
+    def __init__(self, point: JsbsimPoint, dt_s: float, n_runs: int = 1) -> None:
+        dt = require_in_range("dt_s", dt_s, 1e-4, 0.1, unit="s")
+        if n_runs < 1 or n_runs != int(n_runs):
+            raise ValueError(f"n_runs must be a whole number >= 1, got {n_runs!r}")
+        self._point = point
+        self._dt_s = dt
+        self._n_runs = int(n_runs)
+        self.airframes = [Airframe(point, dt) for _ in range(self._n_runs)]
+        self.trim = self.airframes[0].trim
+        self.reset(0.0)
+
+    @property
+    def point(self) -> JsbsimPoint:
+        return self._point
+
+    @property
+    def dt_s(self) -> float:
+        return self._dt_s
+
+    @property
+    def n_runs(self) -> int:
+        return self._n_runs
+
+    @property
+    def x(self) -> np.ndarray:
+        """Deviation state about the trim, shape (n_runs, 5) (a copy: JSBSim holds the state)."""
+        return np.array([a.state() for a in self.airframes])
+
+    def columns(self) -> tuple:
+        if self._n_runs == 1:
+            return self.airframes[0].state()
+        return tuple(self.x.T)
+
+    @property
+    def theta_rad(self) -> np.ndarray:
+        return np.array([a.fdm["attitude/theta-rad"] for a in self.airframes])
+
+    @property
+    def q_rad_s(self) -> np.ndarray:
+        return np.array([a.fdm["velocities/q-rad_sec"] for a in self.airframes])
+
+    def reset(self, x0: float | np.ndarray = 0.0) -> None:
+        x = np.broadcast_to(np.asarray(x0, dtype=np.float64), (self._n_runs, N_STATES))
+        for a, row in zip(self.airframes, x, strict=True):
+            a.set_state(row)
+
+    def air_state(self):
+        """(altitude [ft], true airspeed [ft/s]): floats for one run, else (n_runs,) arrays."""
+        if self._n_runs == 1:
+            return self.airframes[0].air_state()
+        h, v = zip(*(a.air_state() for a in self.airframes), strict=True)
+        return np.array(h), np.array(v)
+
+    def run(self, v_rad, bias_rad_s2, gust_ft_s) -> list[tuple]:
+        """Each servo sample of a frame in turn; (theta, q) after each (floats for one run)."""
+        if np.any(np.asarray(bias_rad_s2) != 0.0):
+            raise ValueError("a pitching-moment bias has no input on the JSBSim plant")
+        gusts = [float(g) for g in gust_ft_s]
+        if self._n_runs == 1:
+            v = v_rad if isinstance(v_rad, list) else [float(np.asarray(s).reshape(-1)[0]) for s in v_rad]
+            return self.airframes[0].run(v, gusts)
+        v = np.asarray(v_rad, dtype=np.float64)  # (samples, n_runs)
+        per_run = [a.run(v[:, r].tolist(), gusts) for r, a in enumerate(self.airframes)]
+        return [(np.array([per_run[r][j][0] for r in range(self._n_runs)]),
+                 np.array([per_run[r][j][1] for r in range(self._n_runs)])) for j in range(len(gusts))]
+
