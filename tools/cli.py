@@ -8,7 +8,7 @@ import sys
 from autopilot import process as autopilot_process
 from autopilot.core.cli_args import OneLineArgumentParser
 from sim_bridge import process as sim_process
-from tools import demo, monitor, params_doc, replay, report, simulate
+from tools import demo, design, monitor, params_doc, replay, report, simulate
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -20,6 +20,7 @@ def build_parser() -> argparse.ArgumentParser:
     autopilot_process.register(sub)
     sim_process.register(sub)
     demo.register(sub)
+    design.register(sub)
     params_doc.register(sub)
     monitor.register(sub)
     replay.register(sub)

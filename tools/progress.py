@@ -12,8 +12,12 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 
 def console() -> Console:
-    """The console every command prints its tables to (stdout, as print() would)."""
-    return Console(file=sys.stdout)
+    """The console every command prints its tables to (stdout, as print() would).
+
+    Off a terminal (a pipe, a log file) rich would assume 80 columns and cut wide tables'
+    cells; there it is 200 wide so every figure is printed whole.
+    """
+    return Console(file=sys.stdout, width=None if sys.stdout.isatty() else 200)
 
 
 @contextmanager

@@ -1,0 +1,300 @@
+"""``pitchloop design``: the paper's gain-scheduling method carried to another airframe.
+
+For each point of an altitude x Mach grid (kept where the ISA dynamic pressure lies in
+the paper's 200..900 psf): trim for level flight, linearise about the trim by central
+finite differences into the paper's five-state form
+
+    d/dt [x1 x2 x3 theta q] = G [x1 x2 x3 theta q] + H v
+
+(x1, x2 body-axis velocities u, w [ft/s], w positive down; x3 height [ft]; v the servo
+output [rad]), check the model (stability, short-period and phugoid modes), compute the
+per-model gains by the proportionality principle (``autopilot.scheduler.model_gains``:
+K1 = 44/h5, K2 from the bound on du_eq/dt, as the paper derived them for Delilah), and fit
+the basis of (19)-(20) to them by least squares. The output file holds the schedule
+(``pitchloop autopilot --schedule FILE``) and every model, gain and residual.
+
+The poles of the basis follow the paper's proportions: p_pole = 0.4 p_min (80 psf for
+200 psf) and M_pole = M_max + 0.25 (1.1 for 0.85). ``--aircraft delilah`` runs the same
+pipeline on the 42 linear Delilah models (the plant is linear, so the finite differences
+give back G and H to rounding, and K1 = 44/h5 per model).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from rich import box
+from rich.table import Table
+
+from autopilot.core import cli_args
+from autopilot.scheduler import BASIS_TERMS, GainSchedule, basis_matrix, fitted_gains, model_gains
+from sim_bridge.envelope import ENVELOPE_P_PSF, N_STATES, grid_points
+from sim_bridge.jsbsim_plant import AIRCRAFT, Airframe, JsbsimPoint
+from tools.progress import console, progress
+
+DESIGN_FORMAT = "pitchloop-design"
+DELILAH = "delilah"
+DEFAULT_ALTITUDES_FT = tuple(float(h) for h in range(0, 40001, 5000))
+DEFAULT_MACHS = tuple(round(0.40 + 0.05 * i, 2) for i in range(11))  # 0.40 .. 0.90
+STATE_STEPS = (1.0, 0.5, 10.0, 0.002, 0.002)
+"""Central-difference half steps for x1..x5 [ft/s, ft/s, ft, rad, rad/s]: small against trim
+(u ~ 600 ft/s, alpha ~ 0.05 rad) yet far above JSBSim's rounding."""
+SERVO_STEP_RAD = 0.005
+P_POLE_FRACTION = 0.4
+MACH_POLE_MARGIN = 0.25
+
+
+@dataclass(frozen=True)
+class Model:
+    """One linearisation and what the method makes of it."""
+
+    id: str
+    altitude_ft: float
+    mach: float
+    p_psf: float
+    G: np.ndarray
+    H: np.ndarray
+    theta0_rad: float
+    alpha0_rad: float
+    elevator_trim_norm: float | None
+    throttle_norm: float | None
+
+    @property
+    def eigenvalues(self) -> np.ndarray:
+        ev = np.linalg.eigvals(self.G)
+        return ev[np.argsort(-np.abs(ev), kind="stable")]
+
+    @property
+    def stable(self) -> bool:
+        return bool(np.max(self.eigenvalues.real) < 0.0)
+
+    def modes(self) -> dict:
+        """Short period (the fastest oscillatory pair) and phugoid (the slowest): omega_n, zeta."""
+        pairs = sorted((ev for ev in self.eigenvalues if ev.imag > 0.0), key=abs)
+        out = {}
+        picks = (("short_period", pairs[-1] if pairs else None), ("phugoid", pairs[0] if len(pairs) > 1 else None))
+        for name, ev in picks:
+            out[name] = None if ev is None else {"omega_rad_s": float(abs(ev)), "zeta": float(-ev.real / abs(ev))}
+        return out
+
+
+def central_differences(f: Callable[[np.ndarray, float], np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """G = df/dx and H = df/dv at x = 0, v = 0 by central differences."""
+    G = np.zeros((N_STATES, N_STATES))
+    for j, step in enumerate(STATE_STEPS):
+        e = np.zeros(N_STATES)
+        e[j] = step
+        G[:, j] = (f(e, 0.0) - f(-e, 0.0)) / (2.0 * step)
+    zero = np.zeros(N_STATES)
+    H = (f(zero, SERVO_STEP_RAD) - f(zero, -SERVO_STEP_RAD)) / (2.0 * SERVO_STEP_RAD)
+    return G, H
+
+
+def jsbsim_model(point: JsbsimPoint) -> Model:
+    """Trim the aircraft at the point and linearise it (raises JsbsimError where it cannot trim)."""
+    airframe = Airframe(point, 1.0 / 512.0)
+    t = airframe.trim
+    G, H = central_differences(airframe.derivatives)
+    return Model(point.id, point.altitude_ft, point.mach, point.p_psf, G, H, t.theta_rad, t.alpha_rad,
+                 t.elevator_trim_norm, t.throttle_norm)
+
+
+def delilah_models() -> list[Model]:
+    """The 42 Delilah grid models, put through the same finite differences."""
+    out = []
+    for pt in grid_points():
+        G, H = central_differences(lambda x, v, pt=pt: pt.G @ x + pt.H * v)
+        out.append(Model(pt.id, pt.altitude_ft, pt.mach, pt.p_psf, G, H, pt.theta_trim_rad, math.nan, None, None))
+    return out
+
+
+def grid(altitudes_ft: Sequence[float], machs: Sequence[float], p_range_psf: tuple[float, float],
+         aircraft: str) -> list[JsbsimPoint]:
+    """The grid points whose ISA dynamic pressure lies in ``p_range_psf``, by altitude then Mach."""
+    lo, hi = p_range_psf
+    points = [JsbsimPoint(aircraft, float(h), float(m)) for h in altitudes_ft for m in machs]
+    return [p for p in points if lo <= p.p_psf <= hi]
+
+
+def fit_schedule(models: Sequence[Model], name: str, source: str,
+                 p_min_psf: float) -> tuple[GainSchedule, np.ndarray]:
+    """Least-squares fit of the (19)-(20) basis to the per-model K1, K2; returns (schedule, K per model).
+
+    ``p_min_psf``: the grid's lower dynamic-pressure limit, which places the p pole.
+    """
+    if len(models) < len(BASIS_TERMS):
+        raise ValueError(f"{len(models)} model(s): the fit of {len(BASIS_TERMS)} coefficients needs at least "
+                         f"{len(BASIS_TERMS)}")
+    K = np.array([model_gains(m.G, m.H) for m in models])
+    p = np.array([m.p_psf for m in models])
+    mach = np.array([m.mach for m in models])
+    p_pole = P_POLE_FRACTION * p_min_psf
+    mach_pole = mach.max() + MACH_POLE_MARGIN
+    A = basis_matrix(p, mach, p_pole, mach_pole)
+    k1 = np.linalg.lstsq(A, K[:, 0], rcond=None)[0]
+    k2 = np.linalg.lstsq(A, K[:, 1], rcond=None)[0]
+    schedule = GainSchedule(name, tuple(float(c) for c in k1), tuple(float(c) for c in k2), float(p_pole),
+                            float(mach_pole), (float(p.min()), float(p.max())), (float(mach.min()), float(mach.max())),
+                            source)
+    return schedule, K
+
+
+def design(models: Sequence[Model], name: str, source: str, p_min_psf: float) -> dict:
+    """The design record: schedule, per-model gains, modes and residuals of the fit."""
+    bad = [m.id for m in models if not m.H[4] > 0.0]
+    if bad:
+        raise ValueError(f"h5 <= 0 at {', '.join(bad)}: positive servo output must pitch the nose up")
+    schedule, K = fit_schedule(models, name, source, p_min_psf)
+    fit = schedule.gains(np.array([m.p_psf for m in models]), np.array([m.mach for m in models]))
+    records = []
+    for i, m in enumerate(models):
+        records.append({
+            "id": m.id, "altitude_ft": m.altitude_ft, "mach": m.mach, "p_psf": m.p_psf,
+            "theta0_rad": m.theta0_rad, "alpha0_rad": None if math.isnan(m.alpha0_rad) else m.alpha0_rad,
+            "elevator_trim_norm": m.elevator_trim_norm, "throttle_norm": m.throttle_norm,
+            "G": m.G.tolist(), "H": m.H.tolist(), "h5": float(m.H[4]),
+            "eigenvalues": [[float(ev.real), float(ev.imag)] for ev in m.eigenvalues],
+            "stable": m.stable, **m.modes(),
+            "K1": float(K[i, 0]), "K2": float(K[i, 1]),
+            "K1_fit": float(fit.K1[i]), "K2_fit": float(fit.K2[i]),
+        })
+    rel1 = np.array([r["K1_fit"] / r["K1"] - 1.0 for r in records])
+    rel2 = np.array([r["K2_fit"] / r["K2"] - 1.0 for r in records])
+    return {"format": DESIGN_FORMAT, "aircraft": name, "schedule": schedule.to_json(), "points": records,
+            "fit": {"K1_max_rel_residual": float(np.max(np.abs(rel1))),
+                    "K1_rms_rel_residual": float(np.sqrt(np.mean(rel1 ** 2))),
+                    "K2_max_rel_residual": float(np.max(np.abs(rel2))),
+                    "K2_rms_rel_residual": float(np.sqrt(np.mean(rel2 ** 2)))},
+            "unstable_models": [r["id"] for r in records if not r["stable"]],
+            "method": {"state_steps": list(STATE_STEPS), "servo_step_rad": SERVO_STEP_RAD,
+                       "p_pole_fraction": P_POLE_FRACTION, "mach_pole_margin": MACH_POLE_MARGIN}}
+
+
+def delilah_check(record: dict) -> dict:
+    """How the Delilah design compares with the paper: K1 against 44/h5 of each model, the fit against (19)-(20)."""
+    by_id = {pt.id: pt for pt in grid_points()}
+    pts = record["points"]
+    k1_exact = np.array([44.0 / by_id[r["id"]].H[4] for r in pts])
+    k1 = np.array([r["K1"] for r in pts])
+    paper = fitted_gains(np.array([r["p_psf"] for r in pts]), np.array([r["mach"] for r in pts]))
+    k1_fit = np.array([r["K1_fit"] for r in pts])
+    k2_fit = np.array([r["K2_fit"] for r in pts])
+    return {"K1_vs_44_over_h5_max_rel": float(np.max(np.abs(k1 / k1_exact - 1.0))),
+            "K1_fit_vs_paper_19_max_rel": float(np.max(np.abs(k1_fit / paper.K1 - 1.0))),
+            "K2_fit_vs_paper_20_max_rel": float(np.max(np.abs(k2_fit / paper.K2 - 1.0))),
+            "paper_19_vs_44_over_h5_max_rel": float(np.max(np.abs(paper.K1 / k1_exact - 1.0)))}
+
+
+def plot_design(record: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pts = record["points"]
+    p = np.array([r["p_psf"] for r in pts])
+    mach = np.array([r["mach"] for r in pts])
+    fig, ax = plt.subplots(2, 2, figsize=(10, 7))
+    for row, name in enumerate(("K1", "K2")):
+        k = np.array([r[name] for r in pts])
+        kf = np.array([r[f"{name}_fit"] for r in pts])
+        sc = ax[row, 0].scatter(p, k, c=mach, cmap="viridis", label=f"{name} per model")
+        ax[row, 0].scatter(p, kf, marker="x", color="k", s=18, label="fit (19)-(20) basis")
+        ax[row, 0].set_xlabel("dynamic pressure p [psf]")
+        ax[row, 0].set_ylabel(name)
+        ax[row, 0].legend(fontsize=8)
+        fig.colorbar(sc, ax=ax[row, 0], label="Mach")
+        ax[row, 1].scatter(p, 100.0 * (kf / k - 1.0), c=mach, cmap="viridis")
+        ax[row, 1].axhline(0.0, color="k", lw=0.5)
+        ax[row, 1].set_xlabel("dynamic pressure p [psf]")
+        ax[row, 1].set_ylabel(f"{name} fit residual [%]")
+    for a in ax.ravel():
+        a.grid(True, alpha=0.3)
+    fig.suptitle(f"pitchloop design: {record['aircraft']}, {len(pts)} models")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def print_design(record: dict) -> None:
+    table = Table(box=box.SIMPLE_HEAD)
+    for col in ("id", "alt_ft", "M", "p_psf", "theta0", "SP wn", "SP zeta", "ph wn", "stable", "h5",
+                "K1", "K1 fit", "K2", "K2 fit"):
+        table.add_column(col, justify="left" if col == "id" else "right")
+    for r in record["points"]:
+        sp, ph = r["short_period"], r["phugoid"]
+        table.add_row(r["id"], f"{r['altitude_ft']:.0f}", f"{r['mach']:.2f}", f"{r['p_psf']:.0f}",
+                      f"{math.degrees(r['theta0_rad']):.2f}",
+                      "-" if sp is None else f"{sp['omega_rad_s']:.2f}", "-" if sp is None else f"{sp['zeta']:.2f}",
+                      "-" if ph is None else f"{ph['omega_rad_s']:.3f}", "yes" if r["stable"] else "NO",
+                      f"{r['h5']:.3f}", f"{r['K1']:.4f}", f"{r['K1_fit']:.4f}", f"{r['K2']:.4f}", f"{r['K2_fit']:.4f}")
+    console().print(table)
+    s, f = record["schedule"], record["fit"]
+    unstable = ", ".join(record["unstable_models"]) or "none"
+    print(f"{record['aircraft']}: {len(record['points'])} models, unstable: {unstable}")
+    print(f"fit on {', '.join(BASIS_TERMS)} with p_pole {s['p_pole_psf']:.4g} psf, M_pole {s['mach_pole']:.4g}:")
+    print(f"  K1 = {_formula(s['k1'], s)}   residual max {100 * f['K1_max_rel_residual']:.2f} %, "
+          f"RMS {100 * f['K1_rms_rel_residual']:.2f} %")
+    print(f"  K2 = {_formula(s['k2'], s)}   residual max {100 * f['K2_max_rel_residual']:.2f} %, "
+          f"RMS {100 * f['K2_rms_rel_residual']:.2f} %")
+    for key, value in record.get("check", {}).items():
+        print(f"  check {key}: {100 * value:.3g} %")
+    print(f"  valid for p in [{s['p_range_psf'][0]:.1f}, {s['p_range_psf'][1]:.1f}] psf, "
+          f"M in [{s['mach_range'][0]:.2f}, {s['mach_range'][1]:.2f}]")
+
+
+def _formula(c: Sequence[float], s: dict) -> str:
+    return (f"{c[0]:.5g}/(p - {s['p_pole_psf']:.4g}) + {c[1]:.5g} p + {c[2]:.5g}/({s['mach_pole']:.4g} - M) "
+            f"+ {c[3]:.5g} M + {c[4]:.5g}")
+
+
+def cmd_design(args: argparse.Namespace) -> int:
+    if args.aircraft.lower() == DELILAH:
+        models = delilah_models()
+        source = "pitchloop design --aircraft delilah: the 42 reconstructed Delilah models"
+        name = DELILAH
+    else:
+        points = grid(args.altitudes or DEFAULT_ALTITUDES_FT, args.machs or DEFAULT_MACHS, tuple(args.p_range),
+                      args.aircraft)
+        if not points:
+            raise ValueError(f"no grid point has a dynamic pressure in [{args.p_range[0]:g}, {args.p_range[1]:g}] psf")
+        models = []
+        with progress(f"design {args.aircraft}: trim and linearise", len(points), "points") as advance:
+            for pt in points:
+                models.append(jsbsim_model(pt))
+                advance(1)
+        name = points[0].aircraft
+        source = (f"pitchloop design --aircraft {name}: JSBSim trim and central-difference linearisation at "
+                  f"{len(models)} points")
+    record = design(models, name, source, args.p_range[0])
+    if name == DELILAH:
+        record["check"] = delilah_check(record)
+    print_design(record)
+    if args.json:
+        args.json.write_text(json.dumps(record, indent=1) + "\n")
+        print(f"schedule and models written to {args.json} (load with --schedule {args.json})")
+    if args.plot:
+        plot_design(record, args.plot)
+        print(f"plot written to {args.plot}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("design", help="trim, linearise and fit K1, K2 schedules for an aircraft (paper section IV)")
+    p.add_argument("--aircraft", default="T38", help=f"JSBSim aircraft ({', '.join(AIRCRAFT)}) or {DELILAH}")
+    p.add_argument("--altitudes", type=cli_args.non_negative_float, nargs="+", metavar="FT",
+                   help=f"grid altitudes [ft] (default {DEFAULT_ALTITUDES_FT[0]:g} to {DEFAULT_ALTITUDES_FT[-1]:g} "
+                        "in 5000 ft steps)")
+    p.add_argument("--machs", type=cli_args.positive_float, nargs="+", metavar="M",
+                   help=f"grid Mach numbers (default {DEFAULT_MACHS[0]:g} to {DEFAULT_MACHS[-1]:g} in 0.05 steps)")
+    p.add_argument("--p-range", type=cli_args.positive_float, nargs=2, default=list(ENVELOPE_P_PSF),
+                   metavar=("LO", "HI"), help="dynamic-pressure limits of the grid [psf] (the paper's 200 900)")
+    p.add_argument("--json", type=Path, metavar="FILE", help="write the design: schedule, models, gains, residuals")
+    p.add_argument("--plot", type=Path, metavar="FILE", help="per-model gains against the fit")
+    p.set_defaults(func=cmd_design)
