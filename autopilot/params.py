@@ -7,10 +7,14 @@ characters (MAVLink param_id). Paper symbols and equations are given per entry.
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 
 from autopilot.core.validation import require_in_range
+from autopilot.scheduler import read_schedule_file
 
 
 @dataclass(frozen=True)
@@ -81,22 +85,60 @@ FLIGHT_PARAM_NAMES: tuple[str, ...] = tuple(p.name for p in PARAM_SPECS
 assert all(len(p.name) <= 16 for p in PARAM_SPECS)
 
 
+def airframe_specs(entries: Mapping[str, Mapping[str, float]] | None) -> dict[str, ParamSpec]:
+    """An airframe's own defaults and ranges, replacing the table's (Delilah's) for those names.
+
+    ``entries`` maps a name to {"default", "lo", "hi"}, as a schedule file's ``"params"``
+    holds them (``pitchloop design``, ``tools/tune_pid.py``): a PID tuned for a T-38 needs
+    rate gains a tenth of Delilah's control power calls for, outside Delilah's measured
+    ranges. As ArduPilot's SITL models carry their own default parameter files.
+    """
+    out: dict[str, ParamSpec] = {}
+    for name, entry in (entries or {}).items():
+        base = PARAM_BY_NAME.get(str(name).upper())
+        if base is None:
+            raise ValueError(f"airframe parameters: unknown parameter {name!r}")
+        try:
+            lo, hi = float(entry["lo"]), float(entry["hi"])
+            default = float(entry["default"])
+        except (KeyError, TypeError, ValueError):
+            raise ValueError(f"airframe parameters: {base.name} needs numeric default, lo and hi") from None
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo <= default <= hi):
+            raise ValueError(f"airframe parameters: {base.name} needs finite lo <= default <= hi, "
+                             f"got {lo!r} <= {default!r} <= {hi!r}")
+        out[base.name] = dataclasses.replace(base, default=default, lo=lo, hi=hi)
+    return out
+
+
+def schedule_specs(schedule: str | Path) -> dict[str, ParamSpec]:
+    """The parameter defaults and ranges a schedule file carries for its airframe (none for the paper's)."""
+    data = read_schedule_file(schedule)
+    return airframe_specs(None if data is None else data.get("params"))
+
+
 class ParamTable(Mapping[str, float]):
     """Current values of the table, validated on every write.
 
     ``version`` increases on each accepted change so consumers can refresh cached
     copies cheaply at their next frame (a PARAM_SET takes effect on the next frame).
+    ``specs`` replaces the defaults and ranges of some entries (``airframe_specs``).
     """
 
-    def __init__(self, overrides: Mapping[str, float] | None = None) -> None:
-        self._values = {p.name: float(p.default) for p in PARAM_SPECS}
+    def __init__(self, overrides: Mapping[str, float] | None = None,
+                 specs: Mapping[str, ParamSpec] | None = None) -> None:
+        self._specs = {**PARAM_BY_NAME, **(specs or {})}
+        self._values = {p.name: float(self._specs[p.name].default) for p in PARAM_SPECS}
         self.version = 0
         for name, value in (overrides or {}).items():
             self.set(name, value)
 
+    def spec(self, name: str) -> ParamSpec:
+        """The entry's declaration as this table holds it (an airframe's range where it has one)."""
+        return self._specs[name.upper()]
+
     def set(self, name: str, value: float) -> float:
         """Validate and store; raise KeyError for an unknown name, ValueError if out of range."""
-        spec = PARAM_BY_NAME.get(name.upper())
+        spec = self._specs.get(name.upper())
         if spec is None:
             raise KeyError(f"unknown parameter {name!r}")
         v = require_in_range(spec.name, value, spec.lo, spec.hi, spec.unit)
@@ -120,14 +162,16 @@ class ParamTable(Mapping[str, float]):
         return list(self._values).index(name)
 
 
-def parse_overrides(items: list[str] | None) -> dict[str, float]:
-    """``["NAME=VALUE", ...]`` from the command line into a dict (validated later)."""
+def parse_overrides(items: list[str] | None, specs: Mapping[str, ParamSpec] | None = None) -> dict[str, float]:
+    """``["NAME=VALUE", ...]`` from the command line into a dict, each value within its range
+    (``specs``: an airframe's ranges, as ``ParamTable`` takes them)."""
+    table = {**PARAM_BY_NAME, **(specs or {})}
     out: dict[str, float] = {}
     for item in items or []:
         name, sep, value = item.partition("=")
         if not sep:
             raise ValueError(f"parameter override must be NAME=VALUE, got {item!r}")
-        spec = PARAM_BY_NAME.get(name.strip().upper())
+        spec = table.get(name.strip().upper())
         if spec is None:
             raise ValueError(f"unknown parameter {name.strip()!r}")
         out[spec.name] = require_in_range(spec.name, value, spec.lo, spec.hi, spec.unit)

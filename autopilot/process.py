@@ -37,7 +37,7 @@ from autopilot.core import cli_args
 from autopilot.core.scenario import Scenario
 from autopilot.core.timing import FRAME_PERIOD_S
 from autopilot.modes import Mode
-from autopilot.params import ParamTable, parse_overrides
+from autopilot.params import ParamTable, parse_overrides, schedule_specs
 from autopilot.pitch_loop import CONTROLLERS, PitchLoop
 from autopilot.scheduler import PAPER_SCHEDULE, clamped_notably, load_schedule
 from autopilot.vehicle import SetAttitudeTarget, SetMode, VehicleState
@@ -298,8 +298,9 @@ class FlightComputer:
 def cmd_autopilot(args: argparse.Namespace) -> int:
     from autopilot.gcs_link import GroundStation, unsigned_control_warning
 
-    params = ParamTable(parse_overrides(args.param))
     schedule = load_schedule(args.schedule)
+    specs = schedule_specs(args.schedule)
+    params = ParamTable(parse_overrides(args.param, specs), specs)
     scenario = Scenario(profile=args.profile)
     tlog_dir = Path(args.tlog_dir) if args.tlog_dir else None
 

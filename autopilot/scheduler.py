@@ -127,15 +127,12 @@ ENVELOPE_P_PSF = PAPER_SCHEDULE.p_range_psf
 ENVELOPE_MACH = PAPER_SCHEDULE.mach_range
 
 
-def load_schedule(name_or_path: str | Path) -> GainSchedule:
-    """A schedule by file path, or by the name of a shipped one (``levant2000``, ``T38``).
-
-    A ``pitchloop design`` output holds the schedule under its ``"schedule"`` key; that
-    file is read too.
-    """
+def read_schedule_file(name_or_path: str | Path) -> dict | None:
+    """The JSON of a schedule file, by path or by the name of a shipped one (``T38``);
+    None for the paper's (``levant2000``), which is built in."""
     text = str(name_or_path)
     if text.lower() == PAPER_SCHEDULE.name:
-        return PAPER_SCHEDULE
+        return None
     path = Path(text)
     if not path.exists() and path.suffix == "" and (SCHEDULES_DIR / f"{text}.json").exists():
         path = SCHEDULES_DIR / f"{text}.json"
@@ -146,9 +143,22 @@ def load_schedule(name_or_path: str | Path) -> GainSchedule:
         raise ValueError(f"no schedule file {text!r} (shipped schedules: {shipped})") from None
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ValueError(f"{path}: not JSON ({exc})") from None
-    if isinstance(data, dict) and "schedule" in data:
-        data = data["schedule"]
-    return GainSchedule.from_json(data, str(path))
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: not a pitchloop gain schedule (a JSON object is needed)")
+    data.setdefault("_path", str(path))
+    return data
+
+
+def load_schedule(name_or_path: str | Path) -> GainSchedule:
+    """A schedule by file path, or by the name of a shipped one (``levant2000``, ``T38``).
+
+    A ``pitchloop design`` output holds the schedule under its ``"schedule"`` key; that
+    file is read too.
+    """
+    data = read_schedule_file(name_or_path)
+    if data is None:
+        return PAPER_SCHEDULE
+    return GainSchedule.from_json(data.get("schedule", data), data["_path"])
 
 
 def shipped_schedule_names() -> tuple[str, ...]:
