@@ -113,3 +113,76 @@ def test_k1_k2_positive_over_the_whole_envelope():
     p, m = np.meshgrid(np.linspace(200, 900, 15), np.linspace(0.4, 0.85, 10))
     g = fitted_gains(p.ravel(), m.ravel())
     assert (g.K1 > 0).all() and (g.K2 > 0).all()
+
+
+def test_paper_schedule_is_the_fits_19_20_to_the_bit():
+    from autopilot.scheduler import PAPER_SCHEDULE
+
+    for p, m in ((200.0, 0.4), (512.3, 0.61), (900.0, 0.85)):
+        k1 = 221.0 / (p - 80.0) + 1.821e-4 * p + 0.1394 / (1.1 - m) - 0.9151 * m + 0.1763
+        k2 = 57.05 / (p - 80.0) + 2.4181e-4 * p + 0.2333 / (1.1 - m) - 1.114 * m + 0.1695
+        g = PAPER_SCHEDULE.gains(p, m)
+        got1, got2 = g.K1, g.K2
+        assert got1 == k1 and got2 == k2
+
+
+@pytest.mark.parametrize(("change", "message"), [
+    ({"k1": (0.0, 0.0, 0.0, 0.0, -1.0)}, "must be > 0"),
+    ({"p_pole_psf": 250.0}, "outside the envelope"),
+    ({"mach_pole": 0.8}, "outside the envelope"),
+    ({"p_range_psf": (900.0, 200.0)}, "empty envelope"),
+    ({"k2": (1.0, float("nan"), 0.0, 0.0, 1.0)}, "finite"),
+    ({"k1": (1.0, 2.0)}, "5 coefficients"),
+])
+def test_a_schedule_that_could_fly_wrong_gains_is_refused(change, message):
+    import dataclasses
+
+    from autopilot.scheduler import PAPER_SCHEDULE
+
+    with pytest.raises(ValueError, match=message):
+        dataclasses.replace(PAPER_SCHEDULE, **change)
+
+
+def test_schedule_files_round_trip_and_bad_files_say_why(tmp_path):
+    import json
+
+    from autopilot.scheduler import PAPER_SCHEDULE, GainSchedule, load_schedule
+
+    good = tmp_path / "s.json"
+    good.write_text(json.dumps(PAPER_SCHEDULE.to_json()))
+    assert load_schedule(good) == PAPER_SCHEDULE
+    wrapped = tmp_path / "design.json"
+    wrapped.write_text(json.dumps({"format": "pitchloop-design", "schedule": PAPER_SCHEDULE.to_json()}))
+    assert load_schedule(wrapped) == PAPER_SCHEDULE
+    assert load_schedule("levant2000") is PAPER_SCHEDULE
+    assert isinstance(load_schedule("T38"), GainSchedule)
+    cases = {"missing.json": None, "junk.json": "{not json", "list.json": "[1, 2]",
+             "other.json": json.dumps({"format": "something-else"}),
+             "old.json": json.dumps({**PAPER_SCHEDULE.to_json(), "version": 99}),
+             "short.json": json.dumps({k: v for k, v in PAPER_SCHEDULE.to_json().items() if k != "k2"})}
+    messages = {"missing.json": "no schedule file", "junk.json": "not JSON", "list.json": "JSON object",
+                "other.json": "not a pitchloop gain schedule", "old.json": "version 99",
+                "short.json": "malformed schedule"}
+    for name, text in cases.items():
+        path = tmp_path / name
+        if text is not None:
+            path.write_text(text)
+        with pytest.raises(ValueError, match=messages[name]):
+            load_schedule(path)
+
+
+def test_airframe_parameters_replace_delilahs_ranges_only_for_that_table():
+    from autopilot.params import PARAM_BY_NAME, ParamTable, airframe_specs, parse_overrides
+
+    specs = airframe_specs({"PID_RATE_P": {"default": 2.0, "lo": 1.0, "hi": 3.0}})
+    table = ParamTable(parse_overrides(["PID_RATE_P=2.5"], specs), specs)
+    assert table["PID_RATE_P"] == 2.5 and table.spec("PID_RATE_P").hi == 3.0
+    assert ParamTable()["PID_RATE_P"] == PARAM_BY_NAME["PID_RATE_P"].default
+    with pytest.raises(ValueError):
+        ParamTable({"PID_RATE_P": 2.5})  # Delilah's measured range still holds elsewhere
+    with pytest.raises(ValueError, match="unknown parameter"):
+        airframe_specs({"NOPE": {"default": 1, "lo": 0, "hi": 2}})
+    with pytest.raises(ValueError, match="lo <= default <= hi"):
+        airframe_specs({"PID_RATE_P": {"default": 5.0, "lo": 1.0, "hi": 3.0}})
+    with pytest.raises(ValueError, match="numeric"):
+        airframe_specs({"PID_RATE_P": {"default": 1.0}})
