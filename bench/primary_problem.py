@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -33,6 +32,7 @@ from autopilot.differentiator import RobustDifferentiator
 from autopilot.params import ParamTable
 from autopilot.rate_estimate import K1_TIMES_H5
 from autopilot.scheduler import ScheduledGains
+from bench.doc_tables import write_marked
 from bench.provenance import git_rev
 from sim_bridge.envelope import FlightPoint, get_point, grid_points
 from tools.closed_loop import RunResult, run_closed_loop
@@ -184,13 +184,7 @@ def tables(doc: dict) -> dict[str, str]:
 
 def write_tables(doc: dict, path: Path = DOC) -> None:
     """Replace the text between each ``<!-- primary:NAME -->`` and ``<!-- /primary:NAME -->``."""
-    text = path.read_text()
-    for name, table in tables(doc).items():
-        pattern = re.compile(rf"(<!-- primary:{name} -->\n)(?:.*?\n)?(<!-- /primary:{name} -->)", re.S)
-        if not pattern.search(text):
-            raise SystemExit(f"{path}: no <!-- primary:{name} --> markers")
-        text = pattern.sub(lambda m, t=table: m.group(1) + t + "\n" + m.group(2), text)
-    path.write_text(text)
+    write_marked(path, "primary", tables(doc))
 
 
 def plot_traces(path: Path) -> None:

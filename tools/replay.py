@@ -41,8 +41,9 @@ from autopilot.core import atmosphere, cli_args, units
 from autopilot.core.air_data import impact_pressure_pa
 from autopilot.core.timing import FRAME_RATE_HZ
 from autopilot.gcs_link import pitch_from_quaternion
-from autopilot.params import ParamTable, parse_overrides
+from autopilot.params import ParamTable, parse_overrides, schedule_specs
 from autopilot.pitch_loop import CONTROLLERS, PitchLoop
+from autopilot.scheduler import PAPER_SCHEDULE, load_schedule
 from autopilot.wire.frames import SERVO_LIMIT_RAD, SensorFrame, to_float32
 from autopilot.wire.link import MAVLINK
 from autopilot.wire.sim_link import (
@@ -86,6 +87,8 @@ class ReflyOptions:
     params: dict[str, float] = field(default_factory=dict)
     profile: str = "paper"
     rate_sensors: bool = True
+    schedule: str = PAPER_SCHEDULE.name
+    """The gain schedule the flight computer is re-flown with (a file or a shipped name)."""
     start_s: float | None = None
     end_s: float | None = None
     sysid: int | None = None
@@ -116,8 +119,9 @@ class ReflyOptions:
         return (self.start_s is None or t_s >= self.start_s - 1e-9) and (self.end_s is None or t_s <= self.end_s + 1e-9)
 
     def make_loop(self) -> PitchLoop:
-        return PitchLoop(ParamTable(self.params), self.controller, make_profile(self.profile),
-                         self.rate_sensors)
+        specs = schedule_specs(self.schedule)
+        return PitchLoop(ParamTable(self.params, specs), self.controller, make_profile(self.profile),
+                         self.rate_sensors, schedule=load_schedule(self.schedule))
 
 
 class DiffStats:
@@ -817,8 +821,9 @@ def cmd_refly(args: argparse.Namespace) -> int:
     from tools.progress import progress
 
     opts = ReflyOptions(
-        controller=args.controller, params=parse_overrides(args.param), profile=args.profile,
-        rate_sensors=not args.no_rate_sensors, start_s=args.start, end_s=args.end, sysid=args.sysid,
+        controller=args.controller, params=parse_overrides(args.param, schedule_specs(args.schedule)),
+        profile=args.profile, rate_sensors=not args.no_rate_sensors, schedule=args.schedule, start_s=args.start,
+        end_s=args.end, sysid=args.sysid,
         sim_sysid=args.sim_sysid, foreign=args.foreign, channel=args.channel, pwm_min_us=args.pwm_min,
         pwm_max_us=args.pwm_max, pwm_trim_us=args.pwm_trim, engage_at_s=args.engage_at, target=args.target,
         air_data=args.air_data, keep_traces=args.plot is not None)
@@ -862,6 +867,8 @@ def _add_refly(sub: argparse._SubParsersAction) -> None:
                    help="pitch command theta_c: the profile, or the recorded target (auto: the recorded one for "
                         "foreign logs that have one, the profile for pitchloop logs)")
     p.add_argument("--no-rate-sensors", action="store_true", help="q from the differentiator, as the autopilot can")
+    p.add_argument("--schedule", default=PAPER_SCHEDULE.name, metavar="FILE|NAME",
+                   help="K1, K2 schedule to re-fly with, as `pitchloop autopilot --schedule` (default levant2000)")
     p.add_argument("--start", type=cli_args.non_negative_float, metavar="S",
                    help="window start, s of flight time from the log start")
     p.add_argument("--end", type=cli_args.non_negative_float, metavar="S",

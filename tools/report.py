@@ -11,7 +11,7 @@ what the log holds, and the report says which source each quantity came from:
 - command u: HIL_ACTUATOR_CONTROLS controls[1] x 0.446 rad, else SERVO_OUTPUT_RAW.
 - sigma, K1, K2, p, Mach: NAMED_VALUE_FLOAT when the log has them (a ground-station tlog);
   else recomputed: air data from SCALED_PRESSURE (``autopilot.core.air_data``), K1, K2 by the
-  fits (19)-(20) (``autopilot.scheduler.fitted_gains``), sigma by eq. (12) with PTCH_LAMBDA
+  fits (19)-(20) (``autopilot.scheduler``, or ``--schedule``), sigma by eq. (12) with PTCH_LAMBDA
   from the measured pitch and rate the controller saw.
 
 Every series is put on one timeline (the true-state frames, else the ATTITUDE samples) by
@@ -32,7 +32,7 @@ from autopilot.core import cli_args, units
 from autopilot.core.air_data import compute_air_data
 from autopilot.gcs_link import pitch_from_quaternion
 from autopilot.params import ParamTable, parse_overrides
-from autopilot.scheduler import fitted_gains
+from autopilot.scheduler import PAPER_SCHEDULE, load_schedule
 from autopilot.wire.frames import SERVO_LIMIT_RAD
 from autopilot.wire.link import MAVLINK
 from autopilot.wire.sim_link import CONTROL_DTHETA_C, CONTROL_THETA_C, CONTROL_U, SIM_SYSTEM_ID
@@ -91,6 +91,8 @@ class ReportOptions:
     pwm_trim_us: float | None = None
     engage_at_s: float | None = None
     window_s: tuple[float, float] = WINDOW_S
+    schedule: str = PAPER_SCHEDULE.name
+    """Where the log has no K1, K2: the schedule they are recomputed with."""
 
     def __post_init__(self) -> None:
         check_servo_channel(self.channel, self.pwm_min_us, self.trim_us, self.pwm_max_us)
@@ -322,10 +324,11 @@ def build_report(path: str | Path, opts: ReportOptions | None = None) -> FlightR
         elif np.isfinite(out["p_psf"]).any():
             ok = np.isfinite(out["p_psf"]) & np.isfinite(out["mach"])
             values = np.full(base.shape, np.nan)
-            g = fitted_gains(out["p_psf"][ok], out["mach"][ok])
+            schedule = load_schedule(opts.schedule)
+            g = schedule.gains(out["p_psf"][ok], out["mach"][ok])
             values[ok] = g.K1 if name == "K1" else g.K2
             out[name] = values
-            sources[name] = "recomputed: fitted_gains(p, Mach), eqs. (19)-(20)"
+            sources[name] = f"recomputed: schedule {schedule.name} at (p, Mach), the basis of eqs. (19)-(20)"
         else:
             out[name] = np.full(base.shape, np.nan)
             sources[name] = "none in the log"
@@ -438,7 +441,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     opts = ReportOptions(sysid=args.sysid, sim_sysid=args.sim_sysid, params=parse_overrides(args.param),
                          channel=args.channel, pwm_min_us=args.pwm_min, pwm_max_us=args.pwm_max,
                          pwm_trim_us=args.pwm_trim, engage_at_s=args.engage_at,
-                         window_s=tuple(args.window) if args.window else WINDOW_S)
+                         window_s=tuple(args.window) if args.window else WINDOW_S, schedule=args.schedule)
     rep = build_report(args.tlog, opts)
     warn_log(rep.summary, "report")
     print_report(rep)
@@ -467,6 +470,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="engagement time, s from the first sample")
     p.add_argument("--window", type=cli_args.non_negative_float, nargs=2, metavar=("T0", "T1"),
                    help=f"metric window, s from the first sample (default {WINDOW_S[0]:g} {WINDOW_S[1]:g})")
+    p.add_argument("--schedule", default=PAPER_SCHEDULE.name, metavar="FILE|NAME",
+                   help="K1, K2 schedule for a log without them (default levant2000, the paper's fits)")
     p.add_argument("--json", metavar="FILE", help="write the summary as JSON")
     p.add_argument("--plot", metavar="FILE", help="write the multi-panel plot")
     p.set_defaults(func=cmd_report)
