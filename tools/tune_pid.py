@@ -124,10 +124,15 @@ def jsbsim_airframe(aircraft: str, schedule: str) -> Airframe:
     envelope = (sched.p_range_psf, sched.mach_range)
     tuning = mid_envelope_point(points, envelope)
     scale = float(f"{mid_envelope_point().H[4] / h5[tuning.id]:.3g}")
-    specs = {name: dataclasses.replace(PARAM_BY_NAME[name], default=PARAM_BY_NAME[name].default * scale,
-                                       lo=PARAM_BY_NAME[name].lo * scale, hi=PARAM_BY_NAME[name].hi * scale)
-             for name in RATE_GAINS}
+    specs = {name: dataclasses.replace(spec, default=_sig(spec.default * scale), lo=_sig(spec.lo * scale),
+                                       hi=_sig(spec.hi * scale))
+             for name, spec in ((n, PARAM_BY_NAME[n]) for n in RATE_GAINS)}
     return Airframe(points[0].aircraft, points, schedule, specs, scale, envelope)
+
+
+def _sig(x: float) -> float:
+    """Four significant digits: a scaled range or grid value as a person would write it."""
+    return float(f"{x:.4g}")
 
 
 def params_for(gains: Gains, ref_eas_m_s: float, airframe: Airframe = DELILAH) -> ParamTable:
@@ -157,7 +162,7 @@ def diverged_runs(point: PlantPoint, gains: Gains, ref_eas_m_s: float, runs: int
 
 def coarse_grid(airframe: Airframe = DELILAH) -> dict[str, tuple[float, ...]]:
     """Step 3's grid; the rate gains' values times the airframe's ``gain_scale``."""
-    return {name: tuple(float(f"{v * airframe.gain_scale:.3g}") if name in RATE_GAINS else v for v in values)
+    return {name: tuple(_sig(v * airframe.gain_scale) if name in RATE_GAINS else v for v in values)
             for name, values in COARSE_GRID.items()}
 
 
@@ -285,17 +290,15 @@ def write_params(path: Path, airframe: Airframe, point: PlantPoint, ref_eas_m_s:
     """The tuned PID as the design file's airframe parameters (``autopilot.params.airframe_specs``)."""
     data = json.loads(path.read_text())
     values = {**dict(zip(GAINS, gains, strict=True)), "PID_REF_EAS": ref_eas_m_s}
-    params, widened = {}, []
+    params = {}
     for name, value in values.items():
-        spec = airframe.spec(name)
-        if not spec.lo <= value <= spec.hi:
-            widened.append(name)
-        params[name] = {"default": value, "lo": min(spec.lo, value), "hi": max(spec.hi, value)}
+        spec = airframe.search_spec(name) if name in GAINS else airframe.spec(name)
+        params[name] = {"default": value, "lo": spec.lo, "hi": spec.hi}
     data["params"] = params
     data["params_source"] = (
-        f"python -m tools.tune_pid --plant jsbsim --aircraft {airframe.name}: tuned at {point.id}; ranges: "
-        f"Delilah's measured ranges, the rate gains' times {airframe.gain_scale:g} (the h5 ratio), not measured on "
-        f"this airframe{'; widened to the tuned value: ' + ', '.join(widened) if widened else ''}")
+        f"python -m tools.tune_pid --plant jsbsim --aircraft {airframe.name}: tuned at {point.id}; ranges: the "
+        f"tuner's search box (Delilah's measured ranges with the rate gains' times {airframe.gain_scale:g}, the h5 "
+        "ratio, widened to the coarse grid), not measured on this airframe")
     path.write_text(json.dumps(data, indent=1) + "\n")
 
 
