@@ -14,7 +14,7 @@ from autopilot.wire.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID
 from autopilot.wire.tlog import TlogWriter
 from sim_bridge.bridge import Bridge, BridgeError, TrueStateLog
 from sim_bridge.disturbances import OneMinusCosineGust, no_gust
-from sim_bridge.envelope import get_point
+from sim_bridge.plant_choice import add_plant_arguments, describe, point_from_args
 from sim_bridge.sensors import NOISE_PROFILES
 from sim_bridge.world import SimWorld
 
@@ -24,7 +24,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         raise ValueError("--drop needs --realtime: a lockstep bridge resends what is lost")
     if args.speed is not None and args.realtime:
         raise ValueError("--speed paces the lockstep; --realtime runs at 1 x: give one of them")
-    point = get_point(args.point)
+    point = point_from_args(args)
     scenario = Scenario(profile="paper", duration_s=args.duration)
     gust = OneMinusCosineGust(args.gust, args.gust_start, args.gust_length) if args.gust else no_gust
     world = SimWorld(point, 1, args.noise, args.seed, args.bias, gust, scenario.initial_state()[None, :],
@@ -39,7 +39,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     bridge = Bridge(link, world, scenario, realtime=args.realtime, speed=args.speed, drop_rate=args.drop,
                     drop_seed=args.seed + 1, true_log=true_log, send_truth=args.truth, log=log,
                     autopilot_ids=(args.autopilot_sysid, AUTOPILOT_COMPONENT_ID))
-    log(f"point {point.id}, {'real time' if args.realtime else 'lockstep'}, listening on {args.listen}")
+    log(f"{describe(point)}, {'real time' if args.realtime else 'lockstep'}, listening on {args.listen}")
     try:
         bridge.wait_for_autopilot()
         t0 = time.monotonic()
@@ -64,10 +64,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sim", help="run the simulator bridge (plant, servo, sensors) on a sim link")
     p.add_argument("--listen", default="udpin:127.0.0.1:14560", type=cli_args.link_url,
                    help="sim link connection string or DEV,BAUD")
-    p.add_argument("--point", default="a")
+    add_plant_arguments(p)
     p.add_argument("--seed", type=cli_args.non_negative_int, default=0)
     p.add_argument("--noise", choices=NOISE_PROFILES, default="paper-mc")
-    p.add_argument("--bias", type=cli_args.finite_float, default=0.0, metavar="RAD_S2")
+    p.add_argument("--bias", type=cli_args.finite_float, default=0.0, metavar="RAD_S2",
+                   help="pitching-moment bias on dq/dt (Delilah plant only)")
     p.add_argument("--gust", type=cli_args.finite_float, default=0.0, metavar="FT_S",
                    help="1-cosine vertical gust amplitude")
     p.add_argument("--gust-start", type=cli_args.non_negative_float, default=6.0)

@@ -170,10 +170,22 @@ def test_ctrl_c_on_the_demo_stops_both_children(tmp_path):
         os.killpg(proc.pid, 0)  # no process of the group is left
 
 
-def test_demo_reports_a_child_that_dies(tmp_path):
-    """A sim that cannot start (unknown point) is reported in one line, exit code 1."""
-    proc = subprocess.run([sys.executable, "-m", "tools.cli", "demo", "--point", "zz", "--out", str(tmp_path)],
+def test_demo_refuses_an_unknown_point_before_starting_a_child(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "tools.cli", "demo", "--point", "zz", "--out", str(tmp_path / "d")],
                           capture_output=True, text=True, timeout=120)
-    assert proc.returncode != 0
+    assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
-    assert "pitchloop demo: error:" in proc.stderr
+    assert "pitchloop demo: error: unknown flight point 'zz'" in proc.stderr
+    assert not (tmp_path / "d").exists()
+
+
+def test_demo_reports_a_child_that_dies(tmp_path):
+    """An autopilot that cannot start (a ground-station link it refuses) is reported in one
+    line with the child's own error, exit code 1."""
+    proc = subprocess.run([sys.executable, "-m", "tools.cli", "demo", "--gcs", "nowhere", "--out", str(tmp_path)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1
+    assert "Traceback" not in proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("pitchloop demo: error: autopilot exited early with code 2 "
+                                                   "(pitchloop autopilot: error: argument --gcs:"), proc.stderr

@@ -23,9 +23,15 @@ import numpy as np
 from autopilot.core import cli_args
 from autopilot.core.scenario import Scenario
 from autopilot.pitch_loop import CONTROLLERS
+from autopilot.scheduler import load_schedule
 from sim_bridge.envelope import get_point
+from sim_bridge.plant_choice import PlantPoint, add_plant_arguments, check_bias, plant_argv, plant_name, point_from_args
 from sim_bridge.sensors import NOISE_PROFILES
+from sim_bridge.servo import SERVO_RATE_HZ
+from sim_bridge.world import make_plant
 from tools.metrics import compute_metrics
+from tools.schedule_choice import add_schedule_argument, plant_schedule, schedule_choice
+from tools.simulate import duration_s_arg
 
 
 class DemoError(RuntimeError):
@@ -66,51 +72,55 @@ def stop_child(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
             proc.wait()
 
 
-def run_demo(out: Path, point: str = "a", controller: str = "hybrid", seed: int = 0, noise: str = "paper-mc",
-             speed: float | None = None, realtime: bool = False, drop: float = 0.0, bias: float = 0.0,
-             gcs: list[str] | None = None, serial: tuple[str, str] | None = None,
-             timeout_s: float = 600.0, rate_sensors: bool = True) -> dict:
-    """Fly the paper scenario over loopback UDP (or a serial pair); return the summary record."""
+def _last_line(path: Path) -> str:
+    lines = path.read_text().strip().splitlines() if path.exists() else []
+    return lines[-1].strip() if lines else ""
+
+
+def _check_flyable(point: PlantPoint, bias: float, schedule: str) -> None:
+    """Refuse before any child starts what the children would refuse after start-up."""
+    check_bias(plant_name(point), bias)
+    load_schedule(schedule)  # a schedule the autopilot could not read
+    make_plant(point, 1.0 / SERVO_RATE_HZ, 1)  # a JSBSim condition that does not trim
+
+
+def run_demo(out: Path, point: PlantPoint | str = "a", controller: str = "hybrid", seed: int = 0,
+             noise: str = "paper-mc", speed: float | None = None, realtime: bool = False, drop: float = 0.0,
+             bias: float = 0.0, gcs: list[str] | None = None, serial: tuple[str, str] | None = None,
+             timeout_s: float = 600.0, rate_sensors: bool = True, schedule: str | None = None,
+             duration_s: float = 10.0) -> dict:
+    """Fly the paper scenario over loopback UDP (or a serial pair); return the summary record.
+
+    ``point``: a Delilah id or a point (``sim_bridge.plant_choice``); ``schedule``: the
+    autopilot's ``--schedule`` (default: the plant's own, see tools/schedule_choice.py).
+    """
     if drop and not realtime:
         raise ValueError(f"--drop {drop:g} needs --realtime: the lockstep loses no frames")
     if speed is not None and realtime:
         raise ValueError(f"--speed {speed:g} paces the lockstep and would be ignored with --realtime (1x real time)")
+    p = get_point(point) if isinstance(point, str) else point
+    schedule = plant_schedule(p) if schedule is None else schedule
+    _check_flyable(p, bias, schedule)
     out.mkdir(parents=True, exist_ok=True)
     port = free_udp_port()
     sim_url, ap_url = (f"udpin:127.0.0.1:{port}", f"udpout:127.0.0.1:{port}") if serial is None else serial
     exe = [sys.executable, "-m", "tools.cli"]
-    sim_cmd = [*exe, "sim", "--listen", sim_url, "--point", point, "--seed", str(seed), "--noise", noise,
-               "--bias", repr(bias), "--true-log", str(out / "true_state.csv"), "--tlog", str(out / "sim.tlog"),
-               "--truth"]
+    sim_cmd = [*exe, "sim", "--listen", sim_url, *plant_argv(p), "--seed", str(seed), "--noise", noise,
+               "--bias", repr(bias), "--duration", repr(duration_s), "--true-log", str(out / "true_state.csv"),
+               "--tlog", str(out / "sim.tlog"), "--truth"]
     if realtime:
         sim_cmd += ["--realtime", "--drop", repr(drop)]
     elif speed:
         sim_cmd += ["--speed", repr(speed)]
-    ap_cmd = [*exe, "autopilot", "--sim", ap_url, "--controller", controller, "--tlog-dir", str(out),
-              "--exit-idle", "2.0"]
+    ap_cmd = [*exe, "autopilot", "--sim", ap_url, "--controller", controller, "--schedule", schedule,
+              "--tlog-dir", str(out), "--exit-idle", "2.0"]
     if not rate_sensors:
         ap_cmd.append("--no-rate-sensors")
     for url in gcs or []:
         ap_cmd += ["--gcs", url]
-    with open(out / "sim.log", "w") as sim_err, open(out / "autopilot.log", "w") as ap_err:
-        sim = subprocess.Popen(sim_cmd, stderr=sim_err)
-        ap = subprocess.Popen(ap_cmd, stderr=ap_err)
-        try:
-            deadline = time.monotonic() + timeout_s
-            while sim.poll() is None:
-                if ap.poll() is not None:
-                    raise DemoError(f"autopilot exited early with code {ap.returncode}; see {out / 'autopilot.log'}")
-                if time.monotonic() > deadline:
-                    raise DemoError(f"demo did not finish within {timeout_s:g} s")
-                time.sleep(0.05)
-            if sim.returncode != 0:
-                raise DemoError(f"sim exited with code {sim.returncode}; see {out / 'sim.log'}")
-        finally:
-            stop_child(sim)
-            stop_child(ap)
+    _fly_children(out, sim_cmd, ap_cmd, timeout_s)
     log = read_true_log(out / "true_state.csv")
     metrics = true_log_metrics(log, Scenario().engage_s)
-    p = get_point(point)
     summary = metrics.summary()
     diverged = summary.pop("diverged_runs")
     events = [line.removeprefix("autopilot: ").strip() for line in (out / "autopilot.log").read_text().splitlines()
@@ -119,6 +129,28 @@ def run_demo(out: Path, point: str = "a", controller: str = "hybrid", seed: int 
             "metrics": summary, "diverged_runs": diverged, "frames": int(log["frame"].size),
             "autopilot_modes": events,
             "stale_commands": int(np.count_nonzero(log["command_frame"] != log["frame"] * 1000 // 64))}
+
+
+def _fly_children(out: Path, sim_cmd: list[str], ap_cmd: list[str], timeout_s: float) -> None:
+    """Run the sim and the autopilot until the sim ends; DemoError if either fails."""
+    with open(out / "sim.log", "w") as sim_err, open(out / "autopilot.log", "w") as ap_err:
+        sim = subprocess.Popen(sim_cmd, stderr=sim_err)
+        ap = subprocess.Popen(ap_cmd, stderr=ap_err)
+        try:
+            deadline = time.monotonic() + timeout_s
+            while sim.poll() is None:
+                if ap.poll() is not None:
+                    raise DemoError(f"autopilot exited early with code {ap.returncode} "
+                                    f"({_last_line(out / 'autopilot.log')}); see {out / 'autopilot.log'}")
+                if time.monotonic() > deadline:
+                    raise DemoError(f"demo did not finish within {timeout_s:g} s")
+                time.sleep(0.05)
+            if sim.returncode != 0:
+                raise DemoError(f"sim exited with code {sim.returncode} ({_last_line(out / 'sim.log')}); "
+                                f"see {out / 'sim.log'}")
+        finally:
+            stop_child(sim)
+            stop_child(ap)
 
 
 def plot_true_log(log: dict[str, np.ndarray], path: Path, title: str) -> None:
@@ -152,8 +184,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     out = Path(args.out)
     t0 = time.monotonic()
     try:
-        rec = run_demo(out, args.point, args.controller, args.seed, args.noise, args.speed, args.realtime,
-                       args.drop, args.bias, args.gcs, rate_sensors=not args.no_rate_sensors)
+        rec = run_demo(out, point_from_args(args), args.controller, args.seed, args.noise, args.speed,
+                       args.realtime, args.drop, args.bias, args.gcs, rate_sensors=not args.no_rate_sensors,
+                       schedule=schedule_choice(args), duration_s=args.duration)
     except DemoError as exc:
         print(f"pitchloop demo: error: {exc}", file=sys.stderr)
         return 1
@@ -183,13 +216,17 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="fly the paper scenario with the bridge and the autopilot as two processes")
-    p.add_argument("--point", default="a")
+    add_plant_arguments(p)
+    add_schedule_argument(p)
     p.add_argument("--controller", choices=CONTROLLERS, default="hybrid")
     p.add_argument("--seed", type=cli_args.non_negative_int, default=0)
     p.add_argument("--noise", choices=NOISE_PROFILES, default="paper-mc")
     p.add_argument("--no-rate-sensors", action="store_true",
                    help="the autopilot estimates q and dtheta_c/dt (the paper's primary problem)")
-    p.add_argument("--bias", type=cli_args.finite_float, default=0.0, metavar="RAD_S2")
+    p.add_argument("--bias", type=cli_args.finite_float, default=0.0, metavar="RAD_S2",
+                   help="pitching-moment bias on dq/dt (Delilah plant only)")
+    p.add_argument("--duration", type=duration_s_arg, default=10.0,
+                   help="scenario length [s], at least to the start of the metric window")
     p.add_argument("--speed", type=cli_args.positive_float, help="pace the lockstep at N x real time (default unpaced)")
     p.add_argument("--realtime", action="store_true", help="free-running real time instead of lockstep")
     p.add_argument("--drop", type=cli_args.fraction, default=0.0, help="real time: fraction of frames dropped each way")

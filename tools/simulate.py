@@ -15,14 +15,29 @@ from autopilot.core import cli_args
 from autopilot.core.scenario import Scenario
 from autopilot.params import ParamTable, parse_overrides
 from autopilot.pitch_loop import CONTROLLERS
-from sim_bridge.envelope import FlightPoint, get_point, grid_points
+from autopilot.scheduler import GainSchedule
+from sim_bridge.envelope import get_point, grid_points
+from sim_bridge.plant_choice import (
+    PlantPoint,
+    add_plant_arguments,
+    aircraft_from_args,
+    check_plant_args,
+    point_from_args,
+)
 from sim_bridge.sensors import NOISE_PROFILES
 from tools.closed_loop import RunResult, run_closed_loop
 from tools.metrics import WINDOW_S
 from tools.progress import console, progress
+from tools.schedule_choice import (
+    add_schedule_argument,
+    default_schedule,
+    default_specs,
+    design_points,
+    schedule_choice,
+)
 
 
-def point_record(point: FlightPoint, result: RunResult) -> dict:
+def point_record(point: PlantPoint, result: RunResult) -> dict:
     """The JSON record of one point: id, condition and the metric summary over runs."""
     if result.metrics is None:
         raise ValueError(f"the run ends at {result.time_s[-1]:g} s, before the metric window "
@@ -34,7 +49,7 @@ def point_record(point: FlightPoint, result: RunResult) -> dict:
             "metrics": summary, "diverged_runs": diverged}
 
 
-_DURATION_S = cli_args.float_in(WINDOW_S[0], 24 * 3600.0)
+duration_s_arg = cli_args.float_in(WINDOW_S[0], 24 * 3600.0)
 """--duration: the run must reach the metric window (point_record needs metrics), up to Scenario's day."""
 
 
@@ -48,22 +63,26 @@ def _add_run_options(p: argparse.ArgumentParser, runs_default: int) -> None:
     p.add_argument("--bias", type=cli_args.finite_float, default=0.0, metavar="RAD_S2",
                    help="pitching-moment bias on dq/dt [rad/s^2]")
     p.add_argument("--profile", choices=PROFILES, default="paper", help="pitch command profile")
-    p.add_argument("--duration", type=_DURATION_S, default=10.0,
+    p.add_argument("--duration", type=duration_s_arg, default=10.0,
                    help=f"scenario length [s], at least to the start of the metric window ({WINDOW_S[0]:g} s)")
     p.add_argument("--param", action="append", metavar="NAME=VALUE",
                    help="override a parameter of the table (repeatable)")
+    add_schedule_argument(p)
     p.add_argument("--json", type=Path, metavar="FILE")
     p.add_argument("--plot", type=Path, metavar="FILE")
 
 
-def _run(point: FlightPoint, args: argparse.Namespace, on_frame=None) -> RunResult:
+def _run(point: PlantPoint, args: argparse.Namespace, schedule: GainSchedule, on_frame=None) -> RunResult:
+    """One point's runs; the parameters are the schedule file's airframe defaults (as the autopilot
+    takes them from the same --schedule) with the --param overrides."""
     if args.runs < 1:
         raise ValueError(f"--runs must be >= 1, got {args.runs}")
+    specs = default_specs(args)
     return run_closed_loop(
         point, runs=args.runs, seed=args.seed, controller=args.controller, noise=args.noise,
         bias_rad_s2=args.bias, rate_sensors=not args.no_rate_sensors,
         scenario=Scenario(profile=args.profile, duration_s=args.duration),
-        params=ParamTable(parse_overrides(args.param)), on_frame=on_frame)
+        params=ParamTable(parse_overrides(args.param, specs), specs), on_frame=on_frame, schedule=schedule)
 
 
 def _fmt(v: float | None, spec: str = ".4f") -> str:
@@ -84,10 +103,11 @@ def print_point(rec: dict) -> None:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    point = get_point(args.point)
+    point = point_from_args(args)
+    schedule = default_schedule(args)
     frames = Scenario(profile=args.profile, duration_s=args.duration).n_frames + 1
     with progress(f"simulate {point.id}, {args.runs} run(s)", frames, "frames") as advance:
-        result = _run(point, args, on_frame=lambda k, n: advance(1))
+        result = _run(point, args, schedule, on_frame=lambda k, n: advance(1))
     rec = point_record(point, result)
     print_point(rec)
     if args.json:
@@ -100,12 +120,24 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 1 if rec["diverged_runs"] else 0
 
 
+def envelope_points(args: argparse.Namespace) -> list[PlantPoint]:
+    """The points ``envelope`` flies: Delilah's 42 grid models, or the design file's JSBSim trims."""
+    check_plant_args(args)
+    if args.plant == "delilah":
+        return list(grid_points())
+    points = design_points(schedule_choice(args))
+    if args.aircraft is not None and points[0].aircraft != aircraft_from_args(args):
+        raise ValueError(f"--aircraft {args.aircraft}: the schedule's design points are of the {points[0].aircraft}")
+    return points
+
+
 def cmd_envelope(args: argparse.Namespace) -> int:
     records = []
-    points = grid_points()
+    points = envelope_points(args)
+    schedule = default_schedule(args)
     with progress(f"envelope, {args.runs} run(s) per point", len(points), "points") as advance:
         for point in points:
-            records.append(point_record(point, _run(point, args)))
+            records.append(point_record(point, _run(point, args, schedule)))
             advance(1)
     table = Table(box=box.SIMPLE_HEAD)
     for col in ("id", "p_psf", "mach", "alt_ft", "RMS e mean", "RMS e worst", "q RMS mean", "rev/s", "diverged"):
@@ -142,10 +174,12 @@ def cmd_points(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("simulate", help="fly a scenario in-process at one envelope point")
-    p.add_argument("--point", default="a", help="a, b or a grid id (see `pitchloop points`)")
+    add_plant_arguments(p)
     _add_run_options(p, runs_default=1)
     p.set_defaults(func=cmd_simulate)
-    p = sub.add_parser("envelope", help="fly the scenario at all 42 envelope points")
+    p = sub.add_parser("envelope", help="fly the scenario at all 42 envelope points (--plant jsbsim: at the "
+                                        "design file's points)")
+    add_plant_arguments(p, point_default=None)
     _add_run_options(p, runs_default=20)
     p.set_defaults(func=cmd_envelope)
     p = sub.add_parser("points", help="list the envelope points and their ids")

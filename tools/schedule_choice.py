@@ -1,0 +1,87 @@
+"""The gain schedule a command flies with, and the points of a design file (``--schedule``).
+
+A schedule is made for one airframe: the paper's fits (19)-(20) for Delilah, a
+``pitchloop design`` output for a JSBSim aircraft. Without ``--schedule`` the plant's
+own is used: ``levant2000`` for ``--plant delilah``, the schedule shipped under the
+aircraft's name (``autopilot/schedules/T38.json``) for ``--plant jsbsim``. The plant
+options themselves are declared in ``sim_bridge/plant_choice.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from autopilot.params import ParamSpec, schedule_specs
+from autopilot.scheduler import PAPER_SCHEDULE, GainSchedule, load_schedule, read_schedule_file, shipped_schedule_names
+from sim_bridge.jsbsim_plant import JsbsimPoint
+from sim_bridge.plant_choice import PlantPoint, aircraft_from_args
+from tools.design import DESIGN_FORMAT
+
+
+def add_schedule_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--schedule", default=None, metavar="FILE|NAME",
+                        help="K1, K2 gain schedule: a `pitchloop design` file or a shipped name (default: the "
+                             f"plant's own, {PAPER_SCHEDULE.name} for delilah, the aircraft's name for jsbsim)")
+
+
+def schedule_choice(args: argparse.Namespace) -> str:
+    """The schedule name or path to fly with: ``--schedule``, else the plant's own."""
+    if args.schedule is not None:
+        return args.schedule
+    return PAPER_SCHEDULE.name if args.plant == "delilah" else aircraft_schedule(aircraft_from_args(args))
+
+
+def plant_schedule(point: PlantPoint) -> str:
+    """The schedule made for ``point``'s airframe: the paper's for Delilah, else the aircraft's."""
+    return aircraft_schedule(point.aircraft) if isinstance(point, JsbsimPoint) else PAPER_SCHEDULE.name
+
+
+def aircraft_schedule(aircraft: str) -> str:
+    """The shipped schedule of a JSBSim aircraft; ValueError naming ``pitchloop design`` if none ships."""
+    if aircraft not in shipped_schedule_names():
+        raise ValueError(f"no gain schedule ships for the {aircraft} (the paper's is Delilah's): make one with "
+                         f"`pitchloop design` and give it with --schedule FILE")
+    return aircraft
+
+
+def default_schedule(args: argparse.Namespace) -> GainSchedule:
+    """The schedule ``schedule_choice`` names, loaded (ValueError if it cannot be read)."""
+    return load_schedule(schedule_choice(args))
+
+
+def default_specs(args: argparse.Namespace) -> dict[str, ParamSpec]:
+    """The parameter defaults and ranges the chosen schedule file carries for its airframe, as
+    the autopilot reads them from the same ``--schedule`` (none for the paper's)."""
+    return schedule_specs(schedule_choice(args))
+
+
+def design_points(schedule_name_or_path: str) -> list[JsbsimPoint]:
+    """The JSBSim trim points a ``pitchloop design`` file lists (a shipped name or a path)."""
+    data = read_schedule_file(schedule_name_or_path)
+    if data is None:
+        raise ValueError(f"the {PAPER_SCHEDULE.name} schedule lists no JSBSim points: give a `pitchloop design` "
+                         "file with --schedule")
+    return points_from_design(data, data["_path"])
+
+
+def points_from_design(data: dict, where: str) -> list[JsbsimPoint]:
+    """The trim points of a ``pitchloop design`` file (its parsed JSON) as JsbsimPoints."""
+    if data.get("format") != DESIGN_FORMAT:
+        raise ValueError(f"{where}: not a `pitchloop design` file (no \"format\": \"{DESIGN_FORMAT}\"), "
+                         "so it lists no JSBSim points to fly")
+    aircraft, rows = data.get("aircraft"), data.get("points")
+    if not isinstance(aircraft, str):
+        raise ValueError(f"{where}: no \"aircraft\" the points are trim conditions of")
+    if not isinstance(rows, list) or not rows:
+        raise ValueError(f"{where}: no \"points\" to fly")
+    points = []
+    for i, row in enumerate(rows):
+        try:
+            altitude_ft, mach = row["altitude_ft"], row["mach"]
+        except (KeyError, TypeError):
+            raise ValueError(f"{where}: point {i} needs \"altitude_ft\" and \"mach\"") from None
+        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in (altitude_ft, mach)):
+            raise ValueError(f"{where}: point {i}: altitude_ft and mach must be finite numbers")
+        points.append(JsbsimPoint(aircraft, float(altitude_ft), float(mach)))
+    return points
