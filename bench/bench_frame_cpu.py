@@ -4,7 +4,7 @@ The bridge and the flight computer run in this one thread over real loopback UDP
 each in turn, so ``process_time`` over N frames is the CPU of a frame without the scheduling
 noise of two processes on a shared machine. Compare two versions of the code back to back:
 
-    python -m bench.bench_frame_cpu [--frames 3000]     # from the repository root
+    python -m bench.bench_frame_cpu [--frames 3000] [--plant jsbsim]     # from the repository root
 """
 
 from __future__ import annotations
@@ -20,23 +20,27 @@ from autopilot.process import FlightComputer
 from autopilot.wire.link import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, Link
 from autopilot.wire.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID
 from sim_bridge.bridge import Bridge
-from sim_bridge.envelope import get_point
+from sim_bridge.plant_choice import add_plant_arguments, point_from_args
 from sim_bridge.world import SimWorld
 from tools.demo import free_udp_port
+from tools.schedule_choice import add_schedule_argument, default_schedule
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=3000)
-    n = parser.parse_args().frames
+    add_plant_arguments(parser)
+    add_schedule_argument(parser)
+    args = parser.parse_args()
+    n, point, schedule = args.frames, point_from_args(args), default_schedule(args)
     port = free_udp_port()
     sim = Link(f"udpin:127.0.0.1:{port}", SIM_SYSTEM_ID, SIM_COMPONENT_ID, peers={AUTOPILOT_SYSTEM_ID})
     ap = Link(f"udpout:127.0.0.1:{port}", AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID)
     scenario = Scenario(duration_s=(n + 200) / 64.0)
     params = ParamTable()
-    fc = FlightComputer(ap, PitchLoop(params, "hybrid", make_profile(scenario.profile)), scenario, params,
-                        log=lambda text: None)
-    world = SimWorld(get_point("a"), 1, "paper-mc", 0, x0=scenario.initial_state()[None, :], keep_log=False)
+    fc = FlightComputer(ap, PitchLoop(params, "hybrid", make_profile(scenario.profile), schedule=schedule),
+                        scenario, params, log=lambda text: None)
+    world = SimWorld(point, 1, "paper-mc", 0, x0=scenario.initial_state()[None, :], keep_log=False)
     bridge = Bridge(sim, world, scenario, log=lambda text: None)
     fc.poll(0.0)
     bridge.wait_for_autopilot(5.0)
@@ -53,7 +57,7 @@ def main() -> None:
     c0 = time.process_time()
     frames(n)
     cpu_us = 1e6 * (time.process_time() - c0) / n
-    print(f"{n} lockstep frames: {cpu_us:.1f} us CPU a frame, both ends "
+    print(f"{point.id}, {n} lockstep frames: {cpu_us:.1f} us CPU a frame, both ends "
           f"(at most {1e6 / 64 / cpu_us:.1f} x real time on one core)")
     sim.close()
     ap.close()

@@ -193,14 +193,14 @@ class Bridge:
         ms = frame.time_boot_ms
         msgs = []
         if self.send_truth:
-            msgs += true_state_messages(frame_time_us(w.frame_index), float(w.plant.theta_rad[0]),
-                                        float(w.plant.q_rad_s[0]), float(w.servo.v_rad[0]), run0(frame.alt_m))
+            theta, q, _, v = w.true_state()
+            msgs += true_state_messages(frame_time_us(w.frame_index), theta, q, v, run0(frame.alt_m))
         if self._heartbeat_rate.due(ms):
             msgs.append(sim_heartbeat_message(lockstep=not self.realtime))
         if self._report_rate.due(ms):
             latest = self._latest
             msgs.append(servo_report_message(latest.answered_ms if latest is not None else 0,
-                                             float(w.servo.v_rad[0])))
+                                             run0(w.servo.v_rad)))
         msgs += sensor_frame_messages(frame, hud=self._hud_rate.due(ms))
         self._frame_msgs = msgs
         self.actuators.sent_ms = ms
@@ -212,16 +212,19 @@ class Bridge:
                 self._sent = (ms, time.monotonic())
         return frame
 
-    def _log(self, k: int, command: ActuatorCommand, used: ActuatorFrame | None) -> None:
+    def _true_row(self, k: int, command: ActuatorCommand, used: ActuatorFrame | None) -> list | None:
+        """Frame k's row of the true-state log, taken before the world advances (None: no log)."""
         if self.true_log is None:
-            return
+            return None
         w = self.world
-        x = w.plant.x[0]
-        self.true_log.write([k, w.time_s, float(w.plant.theta_rad[0]), float(w.plant.q_rad_s[0]),
-                             *(float(v) for v in x), float(w.servo.v_rad[0]), float(command.u_rad),
-                             float(command.du_rad_s), float(used.theta_c_rad) if used else math.nan,
-                             float(used.dtheta_c_rad_s) if used else math.nan,
-                             (used.time_usec // 1000) if used else -1])
+        theta, q, x, v = w.true_state()
+        return [k, w.time_s, theta, q, *x, v, float(command.u_rad), float(command.du_rad_s),
+                float(used.theta_c_rad) if used else math.nan, float(used.dtheta_c_rad_s) if used else math.nan,
+                (used.time_usec // 1000) if used else -1]
+
+    def _write_row(self, row: list | None) -> None:
+        if row is not None:
+            self.true_log.write(row)
 
     def _await_answer(self, frame) -> ActuatorFrame:
         want = frame.time_boot_ms * 1000
@@ -244,28 +247,36 @@ class Bridge:
                 next_resend = now + self.resend_s
 
     def run(self) -> BridgeStats:
+        """Fly the scenario. Frame k's true-log row is written after frame k + 1 is sent, while
+        the autopilot works on it (in lockstep the row would otherwise wait on the critical path)."""
         n = self.scenario.n_frames
         t_start = time.monotonic()
-        for k in range(n + 1):
-            if self.realtime or self.speed:
-                rate = 1.0 if self.realtime else self.speed
-                delay = t_start + k * FRAME_PERIOD_S / rate - time.monotonic()
-                if delay > 0:
-                    self._sleep_taking_commands(delay)
-            frame = self._send_frame()
-            if self.realtime:
-                # The servo's first sample comes 1/512 s after the frame: take what has arrived by then.
-                self._sleep_taking_commands(1.0 / 512.0)
-                used = self._latest
-                command = self._command_for(k, used)
-            else:
-                used = self._await_answer(frame)
-                command = used.command
-            self._log(k, command, used)
-            self.link.flush_log()
-            if k < n:
-                self.world.advance(command)
-            self.stats.frames += 1
+        row = None
+        try:
+            for k in range(n + 1):
+                if self.realtime or self.speed:
+                    rate = 1.0 if self.realtime else self.speed
+                    delay = t_start + k * FRAME_PERIOD_S / rate - time.monotonic()
+                    if delay > 0:
+                        self._sleep_taking_commands(delay)
+                frame = self._send_frame()
+                self._write_row(row)
+                row = None
+                self.link.flush_log()
+                if self.realtime:
+                    # The servo's first sample comes 1/512 s after the frame: take what has arrived by then.
+                    self._sleep_taking_commands(1.0 / 512.0)
+                    used = self._latest
+                    command = self._command_for(k, used)
+                else:
+                    used = self._await_answer(frame)
+                    command = used.command
+                row = self._true_row(k, command, used)
+                if k < n:
+                    self.world.advance(command)
+                self.stats.frames += 1
+        finally:
+            self._write_row(row)
         return self.stats
 
     def _command_for(self, k: int, used: ActuatorFrame | None) -> ActuatorCommand:

@@ -164,6 +164,13 @@ class Airframe:
                          fdm["aero/qbar-psf"], fdm["fcs/pitch-trim-cmd-norm"],
                          fdm[self.config.throttles[0]])
         self.held = HeldAxes(self.config, self.trim)
+        # The properties set and read at every servo sample, looked up once: a node's get or set
+        # is ``fdm[name]`` without the path lookup (the same double, about a fifth of a frame's time).
+        nodes = fdm.get_property_manager()
+        self._elevator = nodes.get_node("fcs/elevator-cmd-norm")
+        self._wind_down = nodes.get_node("atmosphere/wind-down-fps")
+        self._theta = nodes.get_node("attitude/theta-rad")
+        self._q = nodes.get_node("velocities/q-rad_sec")
 
     def set_state(self, x_dev) -> None:
         """Start from the trim plus a paper deviation state [du, dw, dh, dtheta, q] (wings level)."""
@@ -209,12 +216,14 @@ class Airframe:
         fdm = self.fdm
         self.held.step(fdm, self.dt_frame_s(len(v_rad)))
         k = self.config.elevator_norm_per_rad
+        set_elevator, set_wind = self._elevator.set_double_value, self._wind_down.set_double_value
+        theta, q, step = self._theta.get_double_value, self._q.get_double_value, fdm.run
         out = []
         for v, g in zip(v_rad, gust_ft_s, strict=True):
-            fdm["fcs/elevator-cmd-norm"] = k * v
-            fdm["atmosphere/wind-down-fps"] = g
-            fdm.run()
-            out.append((fdm["attitude/theta-rad"], fdm["velocities/q-rad_sec"]))
+            set_elevator(k * v)
+            set_wind(g)
+            step()
+            out.append((theta(), q()))
         return out
 
     def dt_frame_s(self, samples: int) -> float:

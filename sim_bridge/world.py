@@ -17,6 +17,7 @@ import numpy as np
 
 from autopilot.core.timing import FRAME_RATE_HZ, frame_time_ms, frame_time_us
 from autopilot.wire.frames import SERVO_LIMIT_RAD, ActuatorCommand, SensorFrame
+from autopilot.wire.sim_link import run0
 from sim_bridge.disturbances import no_gust
 from sim_bridge.envelope import FlightPoint
 from sim_bridge.jsbsim_plant import JsbsimPlant, JsbsimPoint
@@ -96,6 +97,7 @@ class SimWorld:
         self._climb_ft_s = np.zeros(n_runs)
         theta, q = self.plant.theta_rad, self.plant.q_rad_s
         self.sensors.record(theta, q)
+        self._pitch = (theta.copy(), q.copy())
         self._log_frame(theta.copy(), q.copy(), self.servo.v_rad)
 
     @property
@@ -160,7 +162,18 @@ class SimWorld:
         self._prev_x3 = x3
         self.frame_index += 1
         theta, q = pitch[-1]
+        self._pitch = (theta, q)
         self._log_frame(theta, q if type(q) is float else q.copy(), v[-1])
+
+    def true_state(self) -> tuple[float, float, tuple[float, ...], float]:
+        """Run 0's true theta [rad], q [rad/s], deviation state x (5 values) and servo output v
+        [rad] at the current frame, as floats: what the bridge logs and sends as truth.
+
+        theta and q are those the plant gave after the frame's last servo sample (the values
+        its ``theta_rad`` and ``q_rad_s`` hold), without building arrays.
+        """
+        theta, q = self._pitch
+        return run0(theta), run0(q), tuple(run0(v) for v in self.plant.columns()), run0(self.servo.v_rad)
 
 
 _TAUS = np.arange(SUBSTEPS) / SERVO_RATE_HZ
