@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from autopilot.core.scenario import PAPER
+from autopilot.params import ParamTable, schedule_specs
 from autopilot.scheduler import PAPER_SCHEDULE, load_schedule
 from bench.provenance import git_rev
 from sim_bridge.envelope import get_point
@@ -41,9 +42,12 @@ from tools.schedule_choice import aircraft_schedule
 _LOOP = re.compile(r"sim: (\d+) frames in ([0-9.]+) s \(([0-9.]+) x real time\)")
 
 
-def in_process(point: PlantPoint, schedule) -> tuple[float, RunResult]:
+def in_process(point: PlantPoint, schedule: str) -> tuple[float, RunResult]:
+    """One in-process flight with the schedule's gains and airframe parameters, as the demo's
+    autopilot takes them from the same ``--schedule``."""
+    gains, params = load_schedule(schedule), ParamTable(specs=schedule_specs(schedule))
     t0 = time.perf_counter()
-    result = run_closed_loop(point, seed=0, schedule=schedule)
+    result = run_closed_loop(point, seed=0, schedule=gains, params=params)
     return time.perf_counter() - t0, result
 
 
@@ -97,10 +101,10 @@ def main() -> int:
     jiffies0 = cpu_jiffies()
     with tempfile.TemporaryDirectory() as tmp:
         for point, schedule in cases.values():
-            in_process(point, load_schedule(schedule))  # warm-up (imports, JSBSim's model files)
+            in_process(point, schedule)  # warm-up (imports, JSBSim's model files)
         for i in range(args.repeat):
             for name, (point, schedule) in cases.items():
-                wall, result = in_process(point, load_schedule(schedule))
+                wall, result = in_process(point, schedule)
                 figures[name]["in_process_s"].append(wall)
                 references.setdefault(name, result)
                 figures[name]["udp"].append(over_udp(point, schedule, references[name], Path(tmp) / f"{name}{i}"))
