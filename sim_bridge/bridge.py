@@ -187,14 +187,15 @@ class Bridge:
         raise BridgeError(f"no message from the autopilot on {self.link.url} within {timeout_s:g} s")
 
     def _send_frame(self):
-        """Frame k's datagram (see ``autopilot.wire.sim_link``), kept whole for a resend."""
+        """Frame k's datagram (see ``autopilot.wire.sim_link``), kept whole for a resend.
+
+        With ``send_truth`` the true state follows in a second datagram: the autopilot answers
+        the first before it reads the second, so the truth is off the lockstep's critical path.
+        """
         w = self.world
         frame = w.sensor_frame()
         ms = frame.time_boot_ms
         msgs = []
-        if self.send_truth:
-            theta, q, _, v = w.true_state()
-            msgs += true_state_messages(frame_time_us(w.frame_index), theta, q, v, run0(frame.alt_m))
         if self._heartbeat_rate.due(ms):
             msgs.append(sim_heartbeat_message(lockstep=not self.realtime))
         if self._report_rate.due(ms):
@@ -202,7 +203,7 @@ class Bridge:
             msgs.append(servo_report_message(latest.answered_ms if latest is not None else 0,
                                              run0(w.servo.v_rad)))
         msgs += sensor_frame_messages(frame, hud=self._hud_rate.due(ms))
-        self._frame_msgs = msgs
+        self._frame_msgs = [msgs]
         self.actuators.sent_ms = ms
         if self.realtime and self._drop():
             self.stats.sent_dropped += 1
@@ -210,6 +211,11 @@ class Bridge:
             self.link.send_many(msgs)
             if self.keep_timing:
                 self._sent = (ms, time.monotonic())
+        if self.send_truth:
+            theta, q, _, v = w.true_state()
+            truth = true_state_messages(frame_time_us(w.frame_index), theta, q, v, run0(frame.alt_m))
+            self._frame_msgs.append(truth)
+            self.link.send_many(truth)
         return frame
 
     def _true_row(self, k: int, command: ActuatorCommand, used: ActuatorFrame | None) -> list | None:
@@ -242,7 +248,8 @@ class Bridge:
                 raise BridgeError(f"no actuator frame answered t = {frame.time_boot_ms} ms "
                                   f"within {self.answer_timeout_s:g} s: is the autopilot running?")
             if now >= next_resend:
-                self.link.send_many(self._frame_msgs)
+                for datagram in self._frame_msgs:
+                    self.link.send_many(datagram)
                 self.stats.resends += 1
                 next_resend = now + self.resend_s
 

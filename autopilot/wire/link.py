@@ -35,7 +35,7 @@ AUTOPILOT_SYSTEM_ID = 1
 AUTOPILOT_COMPONENT_ID = 1  # MAV_COMP_ID_AUTOPILOT1 (mavutil's default 255/0 reads as a ground station)
 GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = 190  # MAV_COMP_ID_MISSIONPLANNER: what ground stations use
-LOCKSTEP_SPIN_S = 0.0005
+LOCKSTEP_SPIN_S = 0.003
 """How long a lockstep peer polls before sleeping: longer than a frame's round trip (0.2-0.3 ms)."""
 RECV_BYTES = 4096
 """Largest serial read per call."""
