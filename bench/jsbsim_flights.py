@@ -34,6 +34,7 @@ from bench.provenance import git_rev
 from sim_bridge.jsbsim_plant import JsbsimPoint
 from tools.closed_loop import run_closed_loop
 from tools.design import DELILAH, delilah_check, delilah_models, design
+from tools.schedule_choice import design_points
 
 ROOT = Path(__file__).resolve().parent.parent
 DOC = ROOT / "docs" / "jsbsim.md"
@@ -216,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         t0 = time.perf_counter()
         data = read_schedule_file(AIRCRAFT)
-        points = [JsbsimPoint(AIRCRAFT, r["altitude_ft"], r["mach"]) for r in data["points"]]
+        points = design_points(AIRCRAFT)
         runs = 2 if args.quick else args.runs
         flown = corners(points) if args.quick else points
         jobs = [(p, c, rs, runs) for p in flown for c, rs in CASES]

@@ -27,6 +27,9 @@ Mapping between the two worlds (docs/jsbsim.md):
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -155,7 +158,8 @@ class Airframe:
         fdm["propulsion/set-running"] = -1
         fdm.run_ic()
         try:
-            fdm.do_trim(1)  # full trim: level, steady, wings level
+            with _c_stdout_silenced():  # JSBSim prints its trim verdicts on the C stdout
+                fdm.do_trim(1)  # full trim: level, steady, wings level
         except jsbsim.TrimFailureError:
             raise JsbsimError(f"JSBSim cannot trim the {self.config.name} for level flight at "
                               f"{point.altitude_ft:g} ft, Mach {point.mach:g}") from None
@@ -234,6 +238,21 @@ class Airframe:
         return self.fdm["position/h-sl-ft"], self.fdm["velocities/vt-fps"]
 
 
+@contextlib.contextmanager
+def _c_stdout_silenced():
+    """File descriptor 1 to /dev/null for the duration: a command's stdout (a table, JSON) must
+    not carry JSBSim's "Sorry, wdot doesn't appear to be trimmable"."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
 class HeldAxes:
     """The loops that hold what the pitch loop does not fly (the paper tests pitch alone).
 
@@ -270,8 +289,9 @@ class JsbsimPlant:
     """``n_runs`` JSBSim airframes with the linear ``Plant``'s interface (see sim_bridge/plant.py).
 
     A single run with float inputs returns floats; otherwise (n_runs,) arrays. Each run is
-    its own JSBSim instance, so runs are independent and a run's bits do not depend on
-    ``n_runs``.
+    its own JSBSim instance, so the plant's runs are independent: given the same servo
+    outputs, a run's bits do not depend on ``n_runs`` (the sensors' noise, drawn for all runs
+    at once, does, as for the linear plant).
     """
 
     def __init__(self, point: JsbsimPoint, dt_s: float, n_runs: int = 1) -> None:

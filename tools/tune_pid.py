@@ -43,9 +43,10 @@ from autopilot.core.atmosphere import isa
 from autopilot.params import PARAM_BY_NAME, ParamSpec, ParamTable
 from autopilot.scheduler import PAPER_SCHEDULE, load_schedule, read_schedule_file
 from sim_bridge.envelope import ENVELOPE_MACH, ENVELOPE_P_PSF, grid_points
-from sim_bridge.jsbsim_plant import JsbsimPoint
+from sim_bridge.jsbsim_plant import aircraft_config
 from sim_bridge.world import PlantPoint
 from tools.closed_loop import run_closed_loop
+from tools.schedule_choice import design_points
 
 GAINS = ("PID_TCONST", "PID_RATE_P", "PID_RATE_I", "PID_RATE_D", "PID_RATE_FF")
 RATE_GAINS = GAINS[1:]
@@ -116,11 +117,11 @@ def jsbsim_airframe(aircraft: str, schedule: str) -> Airframe:
     """A JSBSim aircraft over its design file's points, the rate-gain grid and ranges scaled by
     h5(Delilah) / h5(aircraft) at the two tuning points (step 3)."""
     data = read_schedule_file(schedule)
-    if data is None or "points" not in data:
-        raise ValueError(f"schedule {schedule!r} is not a `pitchloop design` file with points")
+    points = tuple(design_points(schedule))
+    if points[0].aircraft != aircraft_config(aircraft).name:
+        raise ValueError(f"{schedule} is a design for the {points[0].aircraft}, not the {aircraft}")
     sched = load_schedule(schedule)
-    points = tuple(JsbsimPoint(aircraft, r["altitude_ft"], r["mach"]) for r in data["points"])
-    h5 = {JsbsimPoint(aircraft, r["altitude_ft"], r["mach"]).id: r["h5"] for r in data["points"]}
+    h5 = {p.id: r["h5"] for p, r in zip(points, data["points"], strict=True)}
     envelope = (sched.p_range_psf, sched.mach_range)
     tuning = mid_envelope_point(points, envelope)
     scale = float(f"{mid_envelope_point().H[4] / h5[tuning.id]:.3g}")
