@@ -36,7 +36,9 @@ AUTOPILOT_COMPONENT_ID = 1  # MAV_COMP_ID_AUTOPILOT1 (mavutil's default 255/0 re
 GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = 190  # MAV_COMP_ID_MISSIONPLANNER: what ground stations use
 LOCKSTEP_SPIN_S = 0.003
-"""How long a lockstep peer polls before sleeping: longer than a frame's round trip (0.2-0.3 ms)."""
+"""How long a lockstep peer polls before sleeping: longer than the other end's work on a frame
+(0.3-1 ms with the JSBSim plant on a slow machine), whose wake-up from sleep can cost a
+millisecond on a VM (docs/benchmarks.md, JSBSim plant)."""
 RECV_BYTES = 4096
 """Largest serial read per call."""
 DATAGRAM_BYTES = 65535
