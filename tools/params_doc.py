@@ -23,6 +23,10 @@ def parameters_markdown(ranges_json: Path = RANGES_JSON) -> str:
         "command line (`--param NAME=VALUE`). A value outside its range is refused with a message",
         "naming the parameter, the range and the value.",
         "",
+        "The defaults and ranges below are Delilah's. A gain schedule file may carry another",
+        "airframe's own (its `\"params\"`, `autopilot.params.airframe_specs`): with `--schedule T38`",
+        "the flight computer flies the PID tuned for the JSBSim T-38 (docs/jsbsim.md).",
+        "",
         "| index | name | default | range | unit | group | description |",
         "|---|---|---|---|---|---|---|",
     ]
