@@ -22,8 +22,8 @@ def test_delilah_models_come_back_from_the_finite_differences_and_k1_is_44_over_
     assert len(models) == 42
     for m, pt in zip(models, grid_points(), strict=True):
         # The plant is linear: central differences are exact up to rounding (steps ~1, entries ~1e3).
-        np.testing.assert_allclose(m.G, pt.G, rtol=1e-9, atol=1e-9)
-        np.testing.assert_allclose(m.H, pt.H, rtol=1e-12)
+        np.testing.assert_allclose(m.point.G, pt.G, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(m.point.H, pt.H, rtol=1e-12)
     record = design(models, DELILAH, "test", 200.0)
     check = delilah_check(record)
     assert check["K1_vs_44_over_h5_max_rel"] < 0.01  # the acceptance bound; it is ~1e-13
@@ -60,7 +60,7 @@ def test_t38_linearisation_has_the_papers_structure(t38_models):
     g = units.G0_FT_S2
     for m in t38_models:
         th = m.theta0_rad
-        G, H = m.G, m.H
+        G, H = m.point.G, m.point.H
         # Kinematics and gravity in body axes with w down (the paper's a and b show the same):
         # d(udot)/d(theta) = -g cos(theta0), d(wdot)/d(theta) = -g sin(theta0). JSBSim's gravity is
         # WGS-84's, up to 0.8 % below g0 at the equator at altitude.
@@ -79,8 +79,8 @@ def test_t38_linearisation_has_the_papers_structure(t38_models):
 
 
 def test_t38_control_power_grows_with_dynamic_pressure(t38_models):
-    by_p = sorted(t38_models, key=lambda m: m.p_psf)
-    h5 = [m.H[4] for m in by_p]
+    by_p = sorted(t38_models, key=lambda m: m.point.p_psf)
+    h5 = [m.point.H[4] for m in by_p]
     assert h5[-1] > 2.0 * h5[0]
 
 

@@ -34,7 +34,7 @@ from rich.table import Table
 
 from autopilot.core import cli_args
 from autopilot.scheduler import BASIS_TERMS, GainSchedule, basis_matrix, fitted_gains, model_gains
-from sim_bridge.envelope import ENVELOPE_P_PSF, N_STATES, grid_points
+from sim_bridge.envelope import ENVELOPE_P_PSF, N_STATES, FlightPoint, grid_points
 from sim_bridge.jsbsim_plant import AIRCRAFT, Airframe, JsbsimPoint
 from tools.progress import console, progress
 
@@ -52,31 +52,22 @@ MACH_POLE_MARGIN = 0.25
 
 @dataclass(frozen=True)
 class Model:
-    """One linearisation and what the method makes of it."""
+    """One linearisation, in the paper's form (a ``FlightPoint``), with the trim it was taken at."""
 
-    id: str
-    altitude_ft: float
-    mach: float
-    p_psf: float
-    G: np.ndarray
-    H: np.ndarray
+    point: FlightPoint
     theta0_rad: float
-    alpha0_rad: float
-    elevator_trim_norm: float | None
-    throttle_norm: float | None
-
-    @property
-    def eigenvalues(self) -> np.ndarray:
-        ev = np.linalg.eigvals(self.G)
-        return ev[np.argsort(-np.abs(ev), kind="stable")]
+    """The trim's pitch attitude (JSBSim's own; for Delilah asin(g31), the digest's rule)."""
+    alpha0_rad: float | None = None
+    elevator_trim_norm: float | None = None
+    throttle_norm: float | None = None
 
     @property
     def stable(self) -> bool:
-        return bool(np.max(self.eigenvalues.real) < 0.0)
+        return bool(np.max(self.point.eigenvalues.real) < 0.0)
 
     def modes(self) -> dict:
         """Short period (the fastest oscillatory pair) and phugoid (the slowest): omega_n, zeta."""
-        pairs = sorted((ev for ev in self.eigenvalues if ev.imag > 0.0), key=abs)
+        pairs = sorted((ev for ev in self.point.eigenvalues if ev.imag > 0.0), key=abs)
         out = {}
         picks = (("short_period", pairs[-1] if pairs else None), ("phugoid", pairs[0] if len(pairs) > 1 else None))
         for name, ev in picks:
@@ -101,8 +92,8 @@ def jsbsim_model(point: JsbsimPoint) -> Model:
     airframe = Airframe(point, 1.0 / 512.0)
     t = airframe.trim
     G, H = central_differences(airframe.derivatives)
-    return Model(point.id, point.altitude_ft, point.mach, point.p_psf, G, H, t.theta_rad, t.alpha_rad,
-                 t.elevator_trim_norm, t.throttle_norm)
+    linear = FlightPoint(point.id, point.altitude_ft, point.mach, point.p_psf, G, H, reconstructed=False)
+    return Model(linear, t.theta_rad, t.alpha_rad, t.elevator_trim_norm, t.throttle_norm)
 
 
 def delilah_models() -> list[Model]:
@@ -110,7 +101,8 @@ def delilah_models() -> list[Model]:
     out = []
     for pt in grid_points():
         G, H = central_differences(lambda x, v, pt=pt: pt.G @ x + pt.H * v)
-        out.append(Model(pt.id, pt.altitude_ft, pt.mach, pt.p_psf, G, H, pt.theta_trim_rad, math.nan, None, None))
+        linear = FlightPoint(pt.id, pt.altitude_ft, pt.mach, pt.p_psf, G, H, reconstructed=pt.reconstructed)
+        out.append(Model(linear, linear.theta_trim_rad))
     return out
 
 
@@ -131,9 +123,9 @@ def fit_schedule(models: Sequence[Model], name: str, source: str,
     if len(models) < len(BASIS_TERMS):
         raise ValueError(f"{len(models)} model(s): the fit of {len(BASIS_TERMS)} coefficients needs at least "
                          f"{len(BASIS_TERMS)}")
-    K = np.array([model_gains(m.G, m.H) for m in models])
-    p = np.array([m.p_psf for m in models])
-    mach = np.array([m.mach for m in models])
+    K = np.array([model_gains(m.point.G, m.point.H) for m in models])
+    p = np.array([m.point.p_psf for m in models])
+    mach = np.array([m.point.mach for m in models])
     p_pole = P_POLE_FRACTION * p_min_psf
     mach_pole = mach.max() + MACH_POLE_MARGIN
     A = basis_matrix(p, mach, p_pole, mach_pole)
@@ -147,19 +139,20 @@ def fit_schedule(models: Sequence[Model], name: str, source: str,
 
 def design(models: Sequence[Model], name: str, source: str, p_min_psf: float) -> dict:
     """The design record: schedule, per-model gains, modes and residuals of the fit."""
-    bad = [m.id for m in models if not m.H[4] > 0.0]
+    bad = [m.point.id for m in models if not m.point.H[4] > 0.0]
     if bad:
         raise ValueError(f"h5 <= 0 at {', '.join(bad)}: positive servo output must pitch the nose up")
     schedule, K = fit_schedule(models, name, source, p_min_psf)
-    fit = schedule.gains(np.array([m.p_psf for m in models]), np.array([m.mach for m in models]))
+    fit = schedule.gains(np.array([m.point.p_psf for m in models]), np.array([m.point.mach for m in models]))
     records = []
     for i, m in enumerate(models):
+        pt = m.point
         records.append({
-            "id": m.id, "altitude_ft": m.altitude_ft, "mach": m.mach, "p_psf": m.p_psf,
-            "theta0_rad": m.theta0_rad, "alpha0_rad": None if math.isnan(m.alpha0_rad) else m.alpha0_rad,
+            "id": pt.id, "altitude_ft": pt.altitude_ft, "mach": pt.mach, "p_psf": pt.p_psf,
+            "theta0_rad": m.theta0_rad, "alpha0_rad": m.alpha0_rad,
             "elevator_trim_norm": m.elevator_trim_norm, "throttle_norm": m.throttle_norm,
-            "G": m.G.tolist(), "H": m.H.tolist(), "h5": float(m.H[4]),
-            "eigenvalues": [[float(ev.real), float(ev.imag)] for ev in m.eigenvalues],
+            "G": pt.G.tolist(), "H": pt.H.tolist(), "h5": float(pt.H[4]),
+            "eigenvalues": [[float(ev.real), float(ev.imag)] for ev in pt.eigenvalues],
             "stable": m.stable, **m.modes(),
             "K1": float(K[i, 0]), "K2": float(K[i, 1]),
             "K1_fit": float(fit.K1[i]), "K2_fit": float(fit.K2[i]),
