@@ -16,6 +16,10 @@ from sim_bridge.jsbsim_plant import JsbsimError, JsbsimPoint
 from tools.cli import main
 from tools.design import DELILAH, delilah_check, delilah_models, design, grid, jsbsim_model
 
+# The fit is a LAPACK least-squares solve and the modes come from eigvals: run again under
+# another OpenBLAS kernel (.ci/run); every assertion has a tolerance, none compares bits.
+pytestmark = pytest.mark.float_sensitive
+
 
 def test_delilah_models_come_back_from_the_finite_differences_and_k1_is_44_over_h5():
     models = delilah_models()
