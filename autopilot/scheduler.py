@@ -81,7 +81,7 @@ class GainSchedule:
                              "must lie outside the envelope (p_pole < p_lo, M_pole > M_hi)")
         p, m = np.meshgrid(np.linspace(p_lo, p_hi, 41), np.linspace(m_lo, m_hi, 41))
         g = self.gains(p.ravel(), m.ravel())
-        if not (np.all(g.K1 > 0.0) and np.all(g.K2 > 0.0)):
+        if not (np.all(np.isfinite(g.K1) & (g.K1 > 0.0)) and np.all(np.isfinite(g.K2) & (g.K2 > 0.0))):
             raise ValueError(f"schedule {self.name!r}: K1 and K2 must be > 0 over the whole envelope "
                              f"(min K1 {g.K1.min():.4g}, min K2 {g.K2.min():.4g})")
 
