@@ -92,20 +92,40 @@ def airframe_specs(entries: Mapping[str, Mapping[str, float]] | None) -> dict[st
     holds them (``pitchloop design``, ``tools/tune_pid.py``): a PID tuned for a T-38 needs
     rate gains a tenth of Delilah's control power calls for, outside Delilah's measured
     ranges. As ArduPilot's SITL models carry their own default parameter files.
+
+    What a file may change is bounded: only the flight parameters (not failsafe or watchdog);
+    a scheduled law's parameter only within Delilah's measured range (those ranges hold for
+    any airframe the schedule normalises); a PID gain, which no schedule normalises, to any
+    range of non-negative values; an integer parameter only to whole numbers.
     """
+    if entries is None:
+        return {}
+    if not isinstance(entries, Mapping):
+        raise ValueError(f"airframe parameters: \"params\" must be an object of NAME: {{default, lo, hi}}, "
+                         f"got {type(entries).__name__}")
     out: dict[str, ParamSpec] = {}
-    for name, entry in (entries or {}).items():
+    for name, entry in entries.items():
         base = PARAM_BY_NAME.get(str(name).upper())
         if base is None:
             raise ValueError(f"airframe parameters: unknown parameter {name!r}")
+        if base.name not in FLIGHT_PARAM_NAMES:
+            raise ValueError(f"airframe parameters: {base.name} ({base.group}) is not the airframe's to set")
         try:
             lo, hi = float(entry["lo"]), float(entry["hi"])
             default = float(entry["default"])
-        except (KeyError, TypeError, ValueError):
+        except (KeyError, TypeError, ValueError, OverflowError):
             raise ValueError(f"airframe parameters: {base.name} needs numeric default, lo and hi") from None
         if not (math.isfinite(lo) and math.isfinite(hi) and lo <= default <= hi):
             raise ValueError(f"airframe parameters: {base.name} needs finite lo <= default <= hi, "
                              f"got {lo!r} <= {default!r} <= {hi!r}")
+        if base.group == "pid" and lo < 0.0:
+            raise ValueError(f"airframe parameters: {base.name} cannot be negative (lo {lo:g})")
+        if base.group != "pid" and not (base.lo <= lo and hi <= base.hi):
+            raise ValueError(f"airframe parameters: {base.name}'s range [{lo:g}, {hi:g}] must lie within its "
+                             f"measured [{base.lo:g}, {base.hi:g}] {base.unit}")
+        if base.integer and any(v != round(v) for v in (lo, hi, default)):
+            raise ValueError(f"airframe parameters: {base.name} is a whole number, got {default!r} in "
+                             f"[{lo!r}, {hi!r}]")
         out[base.name] = dataclasses.replace(base, default=default, lo=lo, hi=hi)
     return out
 

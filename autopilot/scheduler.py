@@ -43,6 +43,14 @@ class ScheduledGains:
     mach_in: object
 
 
+def _finite(v: float) -> bool:
+    """math.isfinite for any int or float: an int too large for a float is not finite here."""
+    try:
+        return math.isfinite(v)
+    except OverflowError:
+        return False
+
+
 BASIS_TERMS = ("1/(p - p_pole)", "p", "1/(M_pole - M)", "M", "1")
 """The basis of (19)-(20): K = c0/(p - p_pole) + c1 p + c2/(M_pole - M) + c3 M + c4."""
 
@@ -71,7 +79,7 @@ class GainSchedule:
         values = (*self.k1, *self.k2, self.p_pole_psf, self.mach_pole, *self.p_range_psf, *self.mach_range)
         if len(self.k1) != 5 or len(self.k2) != 5:
             raise ValueError(f"schedule {self.name!r}: k1 and k2 need 5 coefficients ({', '.join(BASIS_TERMS)})")
-        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in values):
+        if not all(isinstance(v, (int, float)) and _finite(v) for v in values):
             raise ValueError(f"schedule {self.name!r}: every coefficient and bound must be a finite number")
         (p_lo, p_hi), (m_lo, m_hi) = self.p_range_psf, self.mach_range
         if not (0.0 < p_lo < p_hi and 0.0 < m_lo < m_hi):
@@ -80,7 +88,8 @@ class GainSchedule:
             raise ValueError(f"schedule {self.name!r}: the poles p = {self.p_pole_psf:g} psf, M = {self.mach_pole:g} "
                              "must lie outside the envelope (p_pole < p_lo, M_pole > M_hi)")
         p, m = np.meshgrid(np.linspace(p_lo, p_hi, 41), np.linspace(m_lo, m_hi, 41))
-        g = self.gains(p.ravel(), m.ravel())
+        with np.errstate(over="ignore", invalid="ignore"):
+            g = self.gains(p.ravel(), m.ravel())
         if not (np.all(np.isfinite(g.K1) & (g.K1 > 0.0)) and np.all(np.isfinite(g.K2) & (g.K2 > 0.0))):
             raise ValueError(f"schedule {self.name!r}: K1 and K2 must be > 0 over the whole envelope "
                              f"(min K1 {g.K1.min():.4g}, min K2 {g.K2.min():.4g})")
@@ -108,13 +117,25 @@ class GainSchedule:
         if data.get("version") != SCHEDULE_VERSION:
             raise ValueError(f"{where}: schedule version {data.get('version')!r}, this pitchloop reads "
                              f"{SCHEDULE_VERSION}")
-        try:
-            return cls(name=str(data["name"]), k1=tuple(data["k1"]), k2=tuple(data["k2"]),
-                       p_pole_psf=data["p_pole_psf"], mach_pole=data["mach_pole"],
-                       p_range_psf=tuple(data["p_range_psf"]), mach_range=tuple(data["mach_range"]),
-                       source=str(data.get("source", "")))
-        except (KeyError, TypeError) as exc:
-            raise ValueError(f"{where}: malformed schedule ({type(exc).__name__}: {exc})") from None
+        missing = [k for k in ("name", "k1", "k2", "p_pole_psf", "mach_pole", "p_range_psf", "mach_range")
+                   if k not in data]
+        if missing:
+            raise ValueError(f"{where}: malformed schedule (no {', '.join(missing)})")
+        fields = {}
+        for key, size in (("k1", 5), ("k2", 5), ("p_range_psf", 2), ("mach_range", 2), ("p_pole_psf", 0),
+                          ("mach_pole", 0)):
+            value = data[key]
+            items = value if size else [value]
+            if (size and (not isinstance(value, list) or len(value) != size)) or not all(
+                    isinstance(v, (int, float)) and not isinstance(v, bool) for v in items):
+                what = f"a list of {size} numbers" if size else "a number"
+                raise ValueError(f"{where}: malformed schedule ({key} must be {what}, got {value!r:.60})")
+            try:
+                numbers = tuple(float(v) for v in items)
+            except OverflowError:
+                raise ValueError(f"{where}: {key} holds a number too large to be finite as a float") from None
+            fields[key] = numbers if size else numbers[0]
+        return cls(name=str(data["name"]), source=str(data.get("source", "")), **fields)
 
 
 PAPER_SCHEDULE = GainSchedule(
@@ -134,13 +155,17 @@ def read_schedule_file(name_or_path: str | Path) -> dict | None:
     if text.lower() == PAPER_SCHEDULE.name:
         return None
     path = Path(text)
-    if not path.exists() and path.suffix == "" and (SCHEDULES_DIR / f"{text}.json").exists():
-        path = SCHEDULES_DIR / f"{text}.json"
+    if not path.exists() and path.suffix == "":
+        shipped = {name.lower(): name for name in shipped_schedule_names()}
+        if text.lower() in shipped:
+            path = SCHEDULES_DIR / f"{shipped[text.lower()]}.json"
     try:
         data = json.loads(path.read_text())
     except FileNotFoundError:
         shipped = ", ".join([PAPER_SCHEDULE.name, *shipped_schedule_names()])
         raise ValueError(f"no schedule file {text!r} (shipped schedules: {shipped})") from None
+    except IsADirectoryError:
+        raise ValueError(f"{path}: a directory, not a schedule file") from None
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ValueError(f"{path}: not JSON ({exc})") from None
     if not isinstance(data, dict):

@@ -30,7 +30,7 @@ from sim_bridge.sensors import NOISE_PROFILES
 from sim_bridge.servo import SERVO_RATE_HZ
 from sim_bridge.world import make_plant
 from tools.metrics import compute_metrics
-from tools.schedule_choice import add_schedule_argument, plant_schedule, schedule_choice
+from tools.schedule_choice import add_schedule_argument, check_schedule_airframe, plant_schedule, schedule_choice
 from tools.simulate import duration_s_arg
 
 
@@ -81,6 +81,7 @@ def _check_flyable(point: PlantPoint, bias: float, schedule: str) -> None:
     """Refuse before any child starts what the children would refuse after start-up."""
     check_bias(plant_name(point), bias)
     load_schedule(schedule)  # a schedule the autopilot could not read
+    check_schedule_airframe(schedule, point)
     make_plant(point, 1.0 / SERVO_RATE_HZ, 1)  # a JSBSim condition that does not trim
 
 

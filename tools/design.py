@@ -248,15 +248,21 @@ def _formula(c: Sequence[float], s: dict) -> str:
 
 
 def cmd_design(args: argparse.Namespace) -> int:
+    if args.json is not None and args.json.is_dir():
+        raise ValueError(f"--json {args.json}: a directory, not a file")
     if args.aircraft.lower() == DELILAH:
+        given = [flag for flag, value in (("--altitudes", args.altitudes), ("--machs", args.machs),
+                                           ("--p-range", args.p_range)) if value is not None]
+        if given:
+            raise ValueError(f"{', '.join(given)}: the Delilah design flies its 42 models, not a grid")
         models = delilah_models()
         source = "pitchloop design --aircraft delilah: the 42 reconstructed Delilah models"
         name = DELILAH
     else:
-        points = grid(args.altitudes or DEFAULT_ALTITUDES_FT, args.machs or DEFAULT_MACHS, tuple(args.p_range),
-                      args.aircraft)
+        p_range = tuple(args.p_range or ENVELOPE_P_PSF)
+        points = grid(args.altitudes or DEFAULT_ALTITUDES_FT, args.machs or DEFAULT_MACHS, p_range, args.aircraft)
         if not points:
-            raise ValueError(f"no grid point has a dynamic pressure in [{args.p_range[0]:g}, {args.p_range[1]:g}] psf")
+            raise ValueError(f"no grid point has a dynamic pressure in [{p_range[0]:g}, {p_range[1]:g}] psf")
         models = []
         with progress(f"design {args.aircraft}: trim and linearise", len(points), "points") as advance:
             for pt in points:
@@ -265,7 +271,7 @@ def cmd_design(args: argparse.Namespace) -> int:
         name = points[0].aircraft
         source = (f"pitchloop design --aircraft {name}: JSBSim trim and central-difference linearisation at "
                   f"{len(models)} points")
-    record = design(models, name, source, args.p_range[0])
+    record = design(models, name, source, (args.p_range or ENVELOPE_P_PSF)[0])
     if name == DELILAH:
         record["check"] = delilah_check(record)
     print_design(record)
@@ -286,7 +292,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "in 5000 ft steps)")
     p.add_argument("--machs", type=cli_args.positive_float, nargs="+", metavar="M",
                    help=f"grid Mach numbers (default {DEFAULT_MACHS[0]:g} to {DEFAULT_MACHS[-1]:g} in 0.05 steps)")
-    p.add_argument("--p-range", type=cli_args.positive_float, nargs=2, default=list(ENVELOPE_P_PSF),
+    p.add_argument("--p-range", type=cli_args.positive_float, nargs=2,
                    metavar=("LO", "HI"), help="dynamic-pressure limits of the grid [psf] (the paper's 200 900)")
     p.add_argument("--json", type=Path, metavar="FILE", help="write the design: schedule, models, gains, residuals")
     p.add_argument("--plot", type=Path, metavar="FILE", help="per-model gains against the fit")

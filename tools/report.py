@@ -31,7 +31,7 @@ import numpy as np
 from autopilot.core import cli_args, units
 from autopilot.core.air_data import compute_air_data
 from autopilot.gcs_link import pitch_from_quaternion
-from autopilot.params import ParamTable, parse_overrides
+from autopilot.params import ParamTable, parse_overrides, schedule_specs
 from autopilot.scheduler import PAPER_SCHEDULE, load_schedule
 from autopilot.wire.frames import SERVO_LIMIT_RAD
 from autopilot.wire.link import MAVLINK
@@ -297,7 +297,7 @@ def build_report(path: str | Path, opts: ReportOptions | None = None) -> FlightR
     out["engaged"] = t_s >= engage_s - 1e-9
 
     # air data, gains, sigma
-    lam = ParamTable(opts.params)["PTCH_LAMBDA"]
+    lam = ParamTable(opts.params, schedule_specs(opts.schedule))["PTCH_LAMBDA"]
     recomputed_air = None
     if len(s["p_abs"]):
         p_abs, p_diff = s["p_abs"].hold_at(base), s["p_diff"].hold_at(base)
@@ -438,7 +438,8 @@ def print_report(rep: FlightReport) -> None:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    opts = ReportOptions(sysid=args.sysid, sim_sysid=args.sim_sysid, params=parse_overrides(args.param),
+    opts = ReportOptions(sysid=args.sysid, sim_sysid=args.sim_sysid,
+                         params=parse_overrides(args.param, schedule_specs(args.schedule)),
                          channel=args.channel, pwm_min_us=args.pwm_min, pwm_max_us=args.pwm_max,
                          pwm_trim_us=args.pwm_trim, engage_at_s=args.engage_at,
                          window_s=tuple(args.window) if args.window else WINDOW_S, schedule=args.schedule)

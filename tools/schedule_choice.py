@@ -45,6 +45,17 @@ def aircraft_schedule(aircraft: str) -> str:
     return aircraft
 
 
+def check_schedule_airframe(schedule: str, point: PlantPoint) -> None:
+    """Refuse a schedule made for another airframe than the plant flies (K1 = 44/h5 of the
+    wrong aircraft is off by up to 50 x). A bare schedule file names no airframe: not checked."""
+    data = read_schedule_file(schedule)
+    made_for = "delilah" if data is None else data.get("aircraft")
+    flies = point.aircraft if isinstance(point, JsbsimPoint) else "delilah"
+    if isinstance(made_for, str) and made_for.lower() != flies.lower():
+        raise ValueError(f"schedule {schedule} was made for the {made_for}, the plant flies the {flies}: "
+                         f"give the {flies}'s schedule with --schedule (or none for its own)")
+
+
 def default_schedule(args: argparse.Namespace) -> GainSchedule:
     """The schedule ``schedule_choice`` names, loaded (ValueError if it cannot be read)."""
     return load_schedule(schedule_choice(args))

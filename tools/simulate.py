@@ -30,6 +30,7 @@ from tools.metrics import WINDOW_S
 from tools.progress import console, progress
 from tools.schedule_choice import (
     add_schedule_argument,
+    check_schedule_airframe,
     default_schedule,
     default_specs,
     design_points,
@@ -75,8 +76,6 @@ def _add_run_options(p: argparse.ArgumentParser, runs_default: int) -> None:
 def _run(point: PlantPoint, args: argparse.Namespace, schedule: GainSchedule, on_frame=None) -> RunResult:
     """One point's runs; the parameters are the schedule file's airframe defaults (as the autopilot
     takes them from the same --schedule) with the --param overrides."""
-    if args.runs < 1:
-        raise ValueError(f"--runs must be >= 1, got {args.runs}")
     specs = default_specs(args)
     return run_closed_loop(
         point, runs=args.runs, seed=args.seed, controller=args.controller, noise=args.noise,
@@ -104,6 +103,7 @@ def print_point(rec: dict) -> None:
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     point = point_from_args(args)
+    check_schedule_airframe(schedule_choice(args), point)
     schedule = default_schedule(args)
     frames = Scenario(profile=args.profile, duration_s=args.duration).n_frames + 1
     with progress(f"simulate {point.id}, {args.runs} run(s)", frames, "frames") as advance:
@@ -134,6 +134,7 @@ def envelope_points(args: argparse.Namespace) -> list[PlantPoint]:
 def cmd_envelope(args: argparse.Namespace) -> int:
     records = []
     points = envelope_points(args)
+    check_schedule_airframe(schedule_choice(args), points[0])
     schedule = default_schedule(args)
     with progress(f"envelope, {args.runs} run(s) per point", len(points), "points") as advance:
         for point in points:

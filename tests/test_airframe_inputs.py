@@ -1,6 +1,6 @@
-"""Review of issue 10 (JSBSim plant, schedule files, airframe parameters): defects found by a
-hostile reviewer, each as a failing test. Real components throughout, no JSBSim flight longer
-than a couple of seconds.
+"""Hostile inputs around airframes: schedule files, their airframe parameters, a schedule for
+the wrong aircraft, the report's and design's options (issue 10's review). Real components
+throughout, no JSBSim flight longer than a couple of seconds.
 
 The project rule every test here leans on: bad input gets a clear one-line error (the
 ``pitchloop`` entry point turns ValueError, KeyError and OSError into one line and exit code
@@ -169,3 +169,22 @@ def test_a_servo_command_from_a_hostile_schedule_stays_in_range():
         assert math.isfinite(cmd.u_rad) and abs(cmd.u_rad) <= SERVO_LIMIT_RAD
         world.advance(cmd)
     assert np.isfinite(world.plant.theta_rad).all()
+
+
+def test_shipped_names_are_case_blind_and_a_directory_is_not_a_schedule(tmp_path, capsys):
+    assert load_schedule("t38").name == "T38"
+    with pytest.raises(ValueError, match="a directory"):
+        load_schedule(tmp_path)
+    assert cli.main(["design", "--aircraft", "delilah", "--json", str(tmp_path)]) == 2
+    _one_line_error(capsys, "pitchloop design: error:")
+
+
+def test_airframe_files_cannot_reach_failsafe_or_watchdog_or_widen_a_scheduled_laws_range():
+    with pytest.raises(ValueError, match="not the airframe's to set"):
+        airframe_specs({"FS_TIMEOUT_MS": {"default": 0.0, "lo": 0.0, "hi": 10.0}})
+    with pytest.raises(ValueError, match="within its measured"):
+        airframe_specs({"PTCH_LAMBDA": {"default": -1.0, "lo": -5.0, "hi": 10.0}})
+    with pytest.raises(ValueError, match="cannot be negative"):
+        airframe_specs({"PID_RATE_P": {"default": 0.0, "lo": -1.0, "hi": 1.0}})
+    narrowed = airframe_specs({"PTCH_LAMBDA": {"default": 6.0, "lo": 5.0, "hi": 8.0}})
+    assert ParamTable(specs=narrowed)["PTCH_LAMBDA"] == 6.0
