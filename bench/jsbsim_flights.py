@@ -7,7 +7,8 @@ made by ``pitchloop design`` and ``python -m tools.tune_pid --plant jsbsim --wri
 1. **Envelope**: the paper scenario at every design point, hybrid with rate sensors and
    without (the primary problem), and the PID with its T-38 gains.
 2. **Profiles**: step, doublet and sine sweep besides the paper's ramp at the envelope's
-   four corners (low and high altitude, low and high Mach).
+   corners: the lowest and highest altitude, each at its lowest and highest Mach (three
+   points on the T-38, whose 40,000 ft row has one).
 3. **Design**: the fit's residuals, from the design file; ``pitchloop design --aircraft
    delilah``'s check against the paper.
 

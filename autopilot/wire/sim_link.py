@@ -1,7 +1,6 @@
 """The sim-link contract, both directions: the one place that encodes and decodes it.
 
 Bridge -> autopilot, one datagram per 64 Hz frame:
-  [SIM_STATE, ACTUATOR_OUTPUT_STATUS]  truth, only with ``--truth`` (for logs; the autopilot ignores it)
   [HEARTBEAT]                          the simulator's, at 1 Hz of sensor time: custom_mode bit 0 = lockstep
   [SERVO_OUTPUT_RAW]                   servo report at 10 Hz of sensor time: which command the servo applies
   SCALED_PRESSURE                      static and impact pressure, temperature
@@ -11,6 +10,8 @@ Autopilot -> bridge, one datagram answering each frame:
   HIL_ACTUATOR_CONTROLS                time_usec = the answered frame's time_boot_ms * 1000, controls[] below
   [SERVO_OUTPUT_RAW]                   PWM for display, at 10 Hz of sensor time
   [STATUSTEXT]                         the autopilot's mode changes and failsafes (the bridge logs them)
+then, only with ``--truth``, a second datagram: SIM_STATE, ACTUATOR_OUTPUT_STATUS (the truth,
+for logs; the autopilot ignores it, and answers the frame before it reads it)
 
 Only the paired peer is believed: sensor frames from the simulator's system and component id,
 with ``time_boot_ms`` strictly increasing by a plausible step; actuator frames from the
@@ -124,7 +125,7 @@ def servo_report_message(applied_time_boot_ms: int, v_rad: float):
 
 
 def true_state_messages(time_usec: int, theta_rad: float, q_rad_s: float, v_rad: float, alt_m: float) -> list:
-    """The simulator's truth for this frame, before its sensor frame: SIM_STATE (true pitch and
+    """The simulator's truth for this frame, in a datagram after its sensor frame's: SIM_STATE (true pitch and
     pitch rate, as ArduPilot's SITL sends it) and ACTUATOR_OUTPUT_STATUS (actuator[0] = servo
     output v [rad]). The autopilot ignores both; they make its tlog a complete record for
     ``pitchloop report``."""
