@@ -6,12 +6,12 @@ Bridge -> autopilot, one datagram per 64 Hz frame:
   SCALED_PRESSURE                      static and impact pressure, temperature
   [VFR_HUD]                            display data at 4 Hz of sensor time
   ATTITUDE                             pitch, pitch rate, time_boot_ms: completes the frame
+then, only with ``--truth``, a second datagram: SIM_STATE, ACTUATOR_OUTPUT_STATUS (the truth,
+for logs; the autopilot ignores it, and answers the frame before it reads it).
 Autopilot -> bridge, one datagram answering each frame:
   HIL_ACTUATOR_CONTROLS                time_usec = the answered frame's time_boot_ms * 1000, controls[] below
   [SERVO_OUTPUT_RAW]                   PWM for display, at 10 Hz of sensor time
   [STATUSTEXT]                         the autopilot's mode changes and failsafes (the bridge logs them)
-then, only with ``--truth``, a second datagram: SIM_STATE, ACTUATOR_OUTPUT_STATUS (the truth,
-for logs; the autopilot ignores it, and answers the frame before it reads it)
 
 Only the paired peer is believed: sensor frames from the simulator's system and component id,
 with ``time_boot_ms`` strictly increasing by a plausible step; actuator frames from the
