@@ -27,6 +27,9 @@ class ParamSpec:
     description: str
     group: str = "pitch"
     integer: bool = False
+    per_airframe: bool = False
+    """Its range depends on the airframe (a gain no schedule normalises, the PID's): an airframe
+    file may give it any range of non-negative values. Otherwise only a narrower one."""
 
 
 _P = ParamSpec
@@ -63,15 +66,15 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     _P("FS_TIMEOUT_MS", 100.0, 20.0, 5000.0, "ms", "no good sensor frame for this long (sensor time; wall time too unless the simulator runs in lockstep), or a servo report this old: failsafe, servo neutral", "failsafe", True),
     _P("FS_RECOVER_N", 32.0, 1.0, 6400.0, "frames", "consecutive good sensor frames (no refused frame, no gap over FS_TIMEOUT_MS, servo report fresh) that end a failsafe and re-engage", "failsafe", True),
     # --- ArduPilot-style PID baseline (APM_Control AP_PitchController shape)
-    _P("PID_TCONST", 0.35, 0.19, 0.51, "s", "time constant: pitch-rate demand = angle error / TCONST", "pid"),
-    _P("PID_RATE_P", 0.2, 0.13, 0.32, "rad/(rad/s)", "rate P gain at the reference airspeed", "pid"),
-    _P("PID_RATE_I", 2.0, 1.5, 3.2, "rad/rad", "rate I gain at the reference airspeed", "pid"),
-    _P("PID_RATE_D", 0.003, 0.00083, 0.0079, "rad/(rad/s^2)", "rate D gain at the reference airspeed", "pid"),
-    _P("PID_RATE_FF", 0.05, 0.0, 0.28, "rad/(rad/s)", "rate feed-forward at the reference airspeed", "pid"),
-    _P("PID_IMAX", 0.1, 0.029, 0.446, "rad", "integrator limit", "pid"),
-    _P("PID_REF_EAS", 204.2, 160.0, 230.0, "m/s", "reference equivalent airspeed of the gains (airspeed scaling)", "pid"),
-    _P("PID_SCALE_MIN", 0.2, 0.05, 1.0, "", "lower limit of the airspeed scaler", "pid"),
-    _P("PID_SCALE_MAX", 2.0, 1.6, 3.5, "", "upper limit of the airspeed scaler", "pid"),
+    _P("PID_TCONST", 0.35, 0.19, 0.51, "s", "time constant: pitch-rate demand = angle error / TCONST", "pid", per_airframe=True),
+    _P("PID_RATE_P", 0.2, 0.13, 0.32, "rad/(rad/s)", "rate P gain at the reference airspeed", "pid", per_airframe=True),
+    _P("PID_RATE_I", 2.0, 1.5, 3.2, "rad/rad", "rate I gain at the reference airspeed", "pid", per_airframe=True),
+    _P("PID_RATE_D", 0.003, 0.00083, 0.0079, "rad/(rad/s^2)", "rate D gain at the reference airspeed", "pid", per_airframe=True),
+    _P("PID_RATE_FF", 0.05, 0.0, 0.28, "rad/(rad/s)", "rate feed-forward at the reference airspeed", "pid", per_airframe=True),
+    _P("PID_IMAX", 0.1, 0.029, 0.446, "rad", "integrator limit", "pid", per_airframe=True),
+    _P("PID_REF_EAS", 204.2, 160.0, 230.0, "m/s", "reference equivalent airspeed of the gains (airspeed scaling)", "pid", per_airframe=True),
+    _P("PID_SCALE_MIN", 0.2, 0.05, 1.0, "", "lower limit of the airspeed scaler", "pid", per_airframe=True),
+    _P("PID_SCALE_MAX", 2.0, 1.6, 3.5, "", "upper limit of the airspeed scaler", "pid", per_airframe=True),
     # --- loss-of-control watchdog (autopilot/watchdog.py; defaults measured in docs/watchdog.md)
     _P("WD_ENABLE", 1.0, 0.0, 1.0, "", "1: the loss-of-control watchdog may trip the loop to LOST_CONTROL; 0: off", "watchdog", True),
     _P("WD_ERR_MAX", 0.26, 0.01, 3.15, "rad", "bound on abs(theta - theta_c) while engaged (15 deg; nominal worst 8.5 deg, docs/watchdog.md)", "watchdog"),
@@ -118,9 +121,9 @@ def airframe_specs(entries: Mapping[str, Mapping[str, float]] | None) -> dict[st
         if not (math.isfinite(lo) and math.isfinite(hi) and lo <= default <= hi):
             raise ValueError(f"airframe parameters: {base.name} needs finite lo <= default <= hi, "
                              f"got {lo!r} <= {default!r} <= {hi!r}")
-        if base.group == "pid" and lo < 0.0:
+        if base.per_airframe and lo < 0.0:
             raise ValueError(f"airframe parameters: {base.name} cannot be negative (lo {lo:g})")
-        if base.group != "pid" and not (base.lo <= lo and hi <= base.hi):
+        if not base.per_airframe and not (base.lo <= lo and hi <= base.hi):
             raise ValueError(f"airframe parameters: {base.name}'s range [{lo:g}, {hi:g}] must lie within its "
                              f"measured [{base.lo:g}, {base.hi:g}] {base.unit}")
         if base.integer and any(v != round(v) for v in (lo, hi, default)):

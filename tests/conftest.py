@@ -21,6 +21,13 @@ def demo_recording(tmp_path_factory) -> Path:
     summary.json."""
     from tools.demo import run_demo
 
-    out = tmp_path_factory.mktemp("demo")
-    run_demo(out, point="a", seed=0, speed=4.0, gcs=[f"udpout:127.0.0.1:{free_udp_port()}"])
+    # The tests count the records of a flight whose every frame was answered within the
+    # lockstep's 20 ms resend interval. A stall of the shared machine longer than that makes
+    # the bridge send a frame again (correct, and the same flight), with one record more of
+    # each: such a recording is made again, at most twice.
+    for _ in range(3):
+        out = tmp_path_factory.mktemp("demo")
+        run_demo(out, point="a", seed=0, speed=4.0, gcs=[f"udpout:127.0.0.1:{free_udp_port()}"])
+        if " 0 resends" in (out / "sim.log").read_text():
+            break
     return out
