@@ -167,7 +167,7 @@ class Airframe:
                          fdm["attitude/theta-rad"], fdm["aero/alpha-rad"], fdm["velocities/mach"],
                          fdm["aero/qbar-psf"], fdm["fcs/pitch-trim-cmd-norm"],
                          fdm[self.config.throttles[0]])
-        self.held = HeldAxes(self.config, self.trim)
+        self.held = HeldAxes(self.config, self.trim, fdm)
         # The properties set and read at every servo sample, looked up once: a node's get or set
         # is ``fdm[name]`` without the path lookup (the same double, about a fifth of a frame's time).
         nodes = fdm.get_property_manager()
@@ -218,7 +218,7 @@ class Airframe:
     def run(self, v_rad, gust_ft_s) -> list[tuple[float, float]]:
         """One frame: the held axes once, then each servo sample; (theta, q) after each."""
         fdm = self.fdm
-        self.held.step(fdm, self.dt_frame_s(len(v_rad)))
+        self.held.step(self.dt_frame_s(len(v_rad)))
         k = self.config.elevator_norm_per_rad
         set_elevator, set_wind = self._elevator.set_double_value, self._wind_down.set_double_value
         theta, q, step = self._theta.get_double_value, self._q.get_double_value, fdm.run
@@ -260,25 +260,30 @@ class HeldAxes:
     holds the trim Mach by proportional plus integral action; stepped once a frame.
     """
 
-    def __init__(self, config: AircraftConfig, trim: Trim) -> None:
+    def __init__(self, config: AircraftConfig, trim: Trim, fdm) -> None:
         self.config, self.trim = config, trim
+        node = fdm.get_property_manager().get_node  # looked up once, as Airframe's per-sample nodes
+        self._phi, self._p, self._r, self._mach = (node(name).get_double_value for name in (
+            "attitude/phi-rad", "velocities/p-rad_sec", "velocities/r-rad_sec", "velocities/mach"))
+        self._aileron = node("fcs/aileron-cmd-norm").set_double_value
+        self._rudder = node("fcs/rudder-cmd-norm").set_double_value
+        self._throttles = [node(name).set_double_value for name in config.throttles]
         self.reset()
 
     def reset(self) -> None:
         self._integral = 0.0
 
-    def step(self, fdm, dt_s: float) -> None:
+    def step(self, dt_s: float) -> None:
         c = self.config
-        fdm["fcs/aileron-cmd-norm"] = _clip(-(c.aileron_per_rad * fdm["attitude/phi-rad"]
-                                              + c.aileron_per_rad_s * fdm["velocities/p-rad_sec"]), -1.0, 1.0)
-        fdm["fcs/rudder-cmd-norm"] = _clip(-c.rudder_per_rad_s * fdm["velocities/r-rad_sec"], -1.0, 1.0)
-        e = self.trim.mach - fdm["velocities/mach"]
+        self._aileron(_clip(-(c.aileron_per_rad * self._phi() + c.aileron_per_rad_s * self._p()), -1.0, 1.0))
+        self._rudder(_clip(-c.rudder_per_rad_s * self._r(), -1.0, 1.0))
+        e = self.trim.mach - self._mach()
         unclipped = self.trim.throttle_norm + c.throttle_per_mach * e + self._integral
         throttle = _clip(unclipped, 0.0, 1.0)
         if throttle == unclipped:  # anti-windup: no integration against the stop
             self._integral += c.throttle_per_mach_s * e * dt_s
-        for name in c.throttles:
-            fdm[name] = throttle
+        for set_throttle in self._throttles:
+            set_throttle(throttle)
 
 
 def _clip(x: float, lo: float, hi: float) -> float:

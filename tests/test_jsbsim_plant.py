@@ -102,11 +102,23 @@ def test_a_frame_through_property_nodes_is_a_frame_through_property_names():
         a.set_state(Scenario().initial_state())
     rng = np.random.default_rng(0)
     k = ref.config.elevator_norm_per_rad
+    c, trim, fdm = ref.config, ref.trim, ref.fdm
+    integral = 0.0
     for _ in range(40):
         v = rng.uniform(-0.05, 0.05, 8).tolist()
         gust = rng.uniform(-5.0, 5.0, 8).tolist()
         got = fast.run(v, gust)
-        ref.held.step(ref.fdm, ref.dt_frame_s(8))
+        # the held axes by property names (HeldAxes.step reads and writes through nodes)
+        fdm["fcs/aileron-cmd-norm"] = min(max(-(c.aileron_per_rad * fdm["attitude/phi-rad"]
+                                                + c.aileron_per_rad_s * fdm["velocities/p-rad_sec"]), -1.0), 1.0)
+        fdm["fcs/rudder-cmd-norm"] = min(max(-c.rudder_per_rad_s * fdm["velocities/r-rad_sec"], -1.0), 1.0)
+        e = trim.mach - fdm["velocities/mach"]
+        unclipped = trim.throttle_norm + c.throttle_per_mach * e + integral
+        throttle = min(max(unclipped, 0.0), 1.0)
+        if throttle == unclipped:
+            integral += c.throttle_per_mach_s * e * ref.dt_frame_s(8)
+        for name in c.throttles:
+            fdm[name] = throttle
         want = []
         for vj, gj in zip(v, gust, strict=True):
             ref.fdm["fcs/elevator-cmd-norm"] = k * vj
