@@ -103,11 +103,20 @@ def test_design_cli_writes_a_schedule_the_autopilot_loads(tmp_path, capsys):
     assert "residual max" in capsys.readouterr().out
 
 
-def test_design_refuses_too_few_points_and_an_untrimmable_condition(capsys):
+def test_design_refuses_too_few_points_and_leaves_out_an_untrimmable_one(capsys, tmp_path):
     assert main(["design", "--aircraft", "T38", "--altitudes", "15000", "--machs", "0.6", "0.7"]) == 2
     assert "needs at least 5" in capsys.readouterr().err
     with pytest.raises(JsbsimError, match="cannot trim"):
         jsbsim_model(JsbsimPoint("T38", 45000.0, 0.25))
+    # sea level at Mach 0.2 is 59 psf: inside --p-range 50 900 but too slow to trim level
+    out = tmp_path / "d.json"
+    assert main(["design", "--aircraft", "T38", "--altitudes", "0", "5000", "--machs", "0.2", "0.5", "0.6", "0.7",
+                 "--p-range", "50", "900", "--json", str(out)]) == 0
+    err = capsys.readouterr().err
+    record = json.loads(out.read_text())
+    assert record["untrimmed"] == ["T38-h00.0-m20"]
+    assert "cannot trim the T38 for level flight at 0 ft, Mach 0.2: left out" in err
+    assert len(record["points"]) == 6
 
 
 def test_shipped_t38_schedule_loads_with_its_pid_parameters():

@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,7 +36,7 @@ from rich.table import Table
 from autopilot.core import cli_args
 from autopilot.scheduler import BASIS_TERMS, GainSchedule, basis_matrix, fitted_gains, model_gains
 from sim_bridge.envelope import ENVELOPE_P_PSF, N_STATES, FlightPoint, grid_points
-from sim_bridge.jsbsim_plant import AIRCRAFT, Airframe, JsbsimPoint
+from sim_bridge.jsbsim_plant import AIRCRAFT, Airframe, JsbsimError, JsbsimPoint
 from tools.progress import console, progress
 
 DESIGN_FORMAT = "pitchloop-design"
@@ -263,15 +264,21 @@ def cmd_design(args: argparse.Namespace) -> int:
         points = grid(args.altitudes or DEFAULT_ALTITUDES_FT, args.machs or DEFAULT_MACHS, p_range, args.aircraft)
         if not points:
             raise ValueError(f"no grid point has a dynamic pressure in [{p_range[0]:g}, {p_range[1]:g}] psf")
-        models = []
+        models, untrimmed = [], []
         with progress(f"design {args.aircraft}: trim and linearise", len(points), "points") as advance:
             for pt in points:
-                models.append(jsbsim_model(pt))
+                try:
+                    models.append(jsbsim_model(pt))
+                except JsbsimError as exc:  # a grid corner the aircraft cannot fly level: said, and left out
+                    untrimmed.append(pt.id)
+                    print(f"pitchloop design: warning: {exc}: left out", file=sys.stderr)
                 advance(1)
         name = points[0].aircraft
         source = (f"pitchloop design --aircraft {name}: JSBSim trim and central-difference linearisation at "
                   f"{len(models)} points")
     record = design(models, name, source, (args.p_range or ENVELOPE_P_PSF)[0])
+    if args.aircraft.lower() != DELILAH:
+        record["untrimmed"] = untrimmed
     if name == DELILAH:
         record["check"] = delilah_check(record)
     print_design(record)
