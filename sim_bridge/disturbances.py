@@ -6,9 +6,12 @@ The paper names both: a structural pitch asymmetry from manufacturing tolerances
 
 from __future__ import annotations
 
+import argparse
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
+from autopilot.core import cli_args
 from autopilot.core.validation import require_in_range
 
 
@@ -34,3 +37,15 @@ class OneMinusCosineGust:
 
 def no_gust(t_s: float) -> float:
     return 0.0
+
+
+def add_gust_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--gust FT_S [--gust-start S] [--gust-length S]``: the 1-cosine gust, declared once."""
+    parser.add_argument("--gust", type=cli_args.finite_float, default=0.0, metavar="FT_S",
+                        help="1-cosine vertical gust amplitude (on the JSBSim plant: a downward wind)")
+    parser.add_argument("--gust-start", type=cli_args.non_negative_float, default=6.0, metavar="S")
+    parser.add_argument("--gust-length", type=cli_args.positive_float, default=1.0, metavar="S")
+
+
+def gust_from_args(args: argparse.Namespace) -> Callable[[float], float]:
+    return OneMinusCosineGust(args.gust, args.gust_start, args.gust_length) if args.gust else no_gust

@@ -13,7 +13,7 @@ from autopilot.wire.link import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, Lin
 from autopilot.wire.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID
 from autopilot.wire.tlog import TlogWriter
 from sim_bridge.bridge import Bridge, BridgeError, TrueStateLog
-from sim_bridge.disturbances import OneMinusCosineGust, no_gust
+from sim_bridge.disturbances import add_gust_arguments, gust_from_args
 from sim_bridge.plant_choice import add_plant_arguments, describe, point_from_args
 from sim_bridge.sensors import NOISE_PROFILES
 from sim_bridge.world import SimWorld
@@ -26,7 +26,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         raise ValueError("--speed paces the lockstep; --realtime runs at 1 x: give one of them")
     point = point_from_args(args)
     scenario = Scenario(profile="paper", duration_s=args.duration)
-    gust = OneMinusCosineGust(args.gust, args.gust_start, args.gust_length) if args.gust else no_gust
+    gust = gust_from_args(args)
     world = SimWorld(point, 1, args.noise, args.seed, args.bias, gust, scenario.initial_state()[None, :],
                      keep_log=False)
     tlog = TlogWriter(args.tlog) if args.tlog else None
@@ -69,10 +69,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--noise", choices=NOISE_PROFILES, default="paper-mc")
     p.add_argument("--bias", type=cli_args.finite_float, default=0.0, metavar="RAD_S2",
                    help="pitching-moment bias on dq/dt (Delilah plant only)")
-    p.add_argument("--gust", type=cli_args.finite_float, default=0.0, metavar="FT_S",
-                   help="1-cosine vertical gust amplitude")
-    p.add_argument("--gust-start", type=cli_args.non_negative_float, default=6.0)
-    p.add_argument("--gust-length", type=cli_args.positive_float, default=1.0)
+    add_gust_arguments(p)
     p.add_argument("--duration", type=cli_args.positive_float, default=10.0)
     p.add_argument("--realtime", action="store_true", help="free-running at 64 Hz on the wall clock")
     p.add_argument("--speed", type=cli_args.positive_float, help="lockstep paced at N x real time (default unpaced)")

@@ -311,3 +311,20 @@ def test_envelope_with_jsbsim_needs_a_design_file(tmp_path, capsys):
     for schedule in ("levant2000", str(plain)):
         assert cli.main(["envelope", "--plant", "jsbsim", "--schedule", schedule, "--runs", "1"]) == 2
         _one_line_error(capsys, "pitchloop envelope: error:")
+
+
+def test_a_gust_reaches_the_jsbsim_plant_as_a_downward_wind(schedule, schedule_file):
+    """A 1-cosine gust of 20 ft/s at 6 s (``simulate --gust 20``): the air moves down, so the
+    angle of attack falls by about atan(20/630) = 1.8 deg at its peak; the law rejects it."""
+    from sim_bridge.disturbances import OneMinusCosineGust
+
+    calm = run_closed_loop(POINT, noise="none", params=_params(schedule_file), schedule=schedule)
+    gusty = run_closed_loop(POINT, noise="none", params=_params(schedule_file), schedule=schedule,
+                            gust=OneMinusCosineGust(20.0, 6.0, 1.0))
+    t = calm.time_s
+    before = t < 6.0
+    np.testing.assert_array_equal(gusty.theta_rad[:, before], calm.theta_rad[:, before])
+    after = (t > 6.0) & (t < 7.5)
+    assert np.abs(gusty.theta_rad[:, after] - calm.theta_rad[:, after]).max() > 1e-4
+    assert gusty.metrics.summary()["rms_error_deg"]["mean"] < 0.10
+    assert gusty.metrics.summary()["diverged_runs"] == 0

@@ -16,6 +16,7 @@ from autopilot.core.scenario import Scenario
 from autopilot.params import ParamTable, parse_overrides
 from autopilot.pitch_loop import CONTROLLERS
 from autopilot.scheduler import GainSchedule
+from sim_bridge.disturbances import add_gust_arguments, gust_from_args
 from sim_bridge.envelope import get_point, grid_points
 from sim_bridge.plant_choice import (
     PlantPoint,
@@ -63,6 +64,7 @@ def _add_run_options(p: argparse.ArgumentParser, runs_default: int) -> None:
     p.add_argument("--noise", choices=NOISE_PROFILES, default="paper-mc")
     p.add_argument("--bias", type=cli_args.finite_float, default=0.0, metavar="RAD_S2",
                    help="pitching-moment bias on dq/dt [rad/s^2]")
+    add_gust_arguments(p)
     p.add_argument("--profile", choices=PROFILES, default="paper", help="pitch command profile")
     p.add_argument("--duration", type=duration_s_arg, default=10.0,
                    help=f"scenario length [s], at least to the start of the metric window ({WINDOW_S[0]:g} s)")
@@ -79,7 +81,7 @@ def _run(point: PlantPoint, args: argparse.Namespace, schedule: GainSchedule, on
     specs = default_specs(args)
     return run_closed_loop(
         point, runs=args.runs, seed=args.seed, controller=args.controller, noise=args.noise,
-        bias_rad_s2=args.bias, rate_sensors=not args.no_rate_sensors,
+        bias_rad_s2=args.bias, gust=gust_from_args(args), rate_sensors=not args.no_rate_sensors,
         scenario=Scenario(profile=args.profile, duration_s=args.duration),
         params=ParamTable(parse_overrides(args.param, specs), specs), on_frame=on_frame, schedule=schedule)
 
