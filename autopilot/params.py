@@ -56,7 +56,7 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     _P("PTCH_K1_SCALE", 1.0, 0.77, 2.4, "", "multiplier on the scheduled K1, eq. (19)"),
     _P("PTCH_K2_SCALE", 1.0, 0.62, 1.3, "", "multiplier on the scheduled K2, eq. (20)"),
     # --- pitch command bounds (paper section III)
-    _P("PTCH_CMD_MAX", 0.21, 0.0, 0.5, "rad", "bound on |theta_c| (12 deg)", "command"),
+    _P("PTCH_CMD_MAX", 0.21, 0.0, 0.5, "rad", "bound on |theta_c| (12 deg); engaged beyond it, the bound opens to the measured pitch and closes at PTCH_CMD_RATE (a ramp, not a step)", "command"),
     _P("PTCH_CMD_RATE", 0.175, 0.0, 1.0, "rad/s", "bound on |dtheta_c/dt|", "command"),
     # --- differentiators for the no-rate-sensor mode (Levant 2003, implicit discretisation)
     _P("DIFF_U_RATE", 1.79, 1.3, 100.0, "rad/s", "bound on abs(du/dt), the servo's top rate (0.2 deg x 512 Hz): times the control power h5 = 44/K1 (eq. 19) it gives the pitch differentiator's L >= abs(d3theta/dt3)", "differentiator"),

@@ -83,6 +83,7 @@ class PitchLoop:
         self._engaged = False
         self._u_safe = 0.0
         self._last_good = None
+        self._cmd_bound = self.params["PTCH_CMD_MAX"]
         self.law.reset()
         if self.rate_estimator is not None:
             self.rate_estimator.reset()
@@ -130,10 +131,17 @@ class PitchLoop:
         gains = self.schedule.gains(air.p_psf, air.mach)
         q = q_meas if self.rate_estimator is None else self.rate_estimator.step(theta, self._u_safe, gains, dt)
 
+        cmax, rmax = self.params["PTCH_CMD_MAX"], self.params["PTCH_CMD_RATE"]
         if engaged and not self._engaged:
             self.law.reset()
             self.profile.start(theta, t)
             self._cmd_diff.reset()
+            # Engaged beyond |theta_c| <= PTCH_CMD_MAX (a large bias, an upset): the bound opens
+            # to the measured pitch and closes at PTCH_CMD_RATE, so the command comes back inside
+            # as a ramp, never a step.
+            self._cmd_bound = ops.maximum(cmax, abs(theta))
+        elif engaged:
+            self._cmd_bound = ops.maximum(cmax, self._cmd_bound - rmax * dt)
         self._engaged = engaged
         if not engaged:
             self._u_safe = ops.like(0.0, theta)
@@ -143,8 +151,11 @@ class PitchLoop:
             return out
 
         theta_c, dtheta_c = command if command is not None else self.profile.at(t)
-        cmax, rmax = self.params["PTCH_CMD_MAX"], self.params["PTCH_CMD_RATE"]
-        theta_c = ops.clip(theta_c, -cmax, cmax)
+        bound = self._cmd_bound
+        outside = abs(theta_c) > bound
+        theta_c = ops.clip(theta_c, -bound, bound)
+        # held at a closing bound, the command moves with it
+        dtheta_c = ops.where(outside & (bound > cmax), -ops.sign(theta_c) * rmax, dtheta_c)
         dtheta_c = ops.clip(dtheta_c, -rmax, rmax)
         used = dtheta_c
         if not self.rate_sensors:  # the estimate within the same bound as a given rate

@@ -514,6 +514,12 @@ def udp_rcvbuf_errors() -> int | None:
         return None
 
 
+def _ramping_in(theta_c: float, prev_theta_c: float) -> bool:
+    """Beyond PTCH_CMD_MAX a command is in bounds at engagement (from standby's 0 it is the
+    measured pitch) or while it closes on the bound at PTCH_CMD_RATE (autopilot/pitch_loop.py)."""
+    return prev_theta_c == 0.0 or abs(theta_c) <= abs(prev_theta_c) + EPS
+
+
 def check_actuators(tlog: Path) -> dict:
     """Every HIL_ACTUATOR_CONTROLS and SERVO_OUTPUT_RAW the autopilot sent on the sim link, checked."""
     cmd_max = PARAM_BY_NAME["PTCH_CMD_MAX"].default + EPS
@@ -522,6 +528,7 @@ def check_actuators(tlog: Path) -> dict:
            "pwm_frames": 0, "pwm_out_of_range": 0, "examples": []}
     sent: Counter[bytes] = Counter()
     received_att: Counter[bytes] = Counter()
+    prev_theta_c = 0.0
     for _, msg in iter_records(tlog, types=("HIL_ACTUATOR_CONTROLS", "SERVO_OUTPUT_RAW", "ATTITUDE")):
         ids = (msg.get_srcSystem(), msg.get_srcComponent())
         kind = msg.get_type()
@@ -544,10 +551,13 @@ def check_actuators(tlog: Path) -> dict:
             out["non_finite"] += 1
         elif not -1.0 <= c[CONTROL_U] <= 1.0:
             out["out_of_range"] += 1
-        elif abs(c[CONTROL_THETA_C]) > cmd_max or abs(c[CONTROL_DTHETA_C]) > rate_max:
+        elif (abs(c[CONTROL_THETA_C]) > cmd_max and not _ramping_in(c[CONTROL_THETA_C], prev_theta_c)
+              or abs(c[CONTROL_DTHETA_C]) > rate_max):
             out["theta_c_out_of_bounds"] += 1
         else:
+            prev_theta_c = c[CONTROL_THETA_C]
             continue
+        prev_theta_c = c[CONTROL_THETA_C]
         if len(out["examples"]) < 5:
             out["examples"].append({"time_usec": msg.time_usec, "controls": list(vals)})
     return out, sent, received_att

@@ -67,10 +67,11 @@ def test_ground_station_sees_one_fixed_wing_lists_sets_params_and_reads_the_tlog
     assert sorted(seen) == list(range(len(PARAM_SPECS)))
     assert sorted(seen.values()) == sorted(p.name for p in PARAM_SPECS)
 
-    # Wait until engaged (the scenario engages at 2 s), then bound the pitch command to 3 deg:
-    # the ramp is still above it (it starts near 8 deg), so ATTITUDE_TARGET must show the new bound.
+    # Wait until engaged (the scenario engages at 2 s), then bound the pitch command to 1 deg,
+    # below the ramp's 2 deg target: the bound closes to it at PTCH_CMD_RATE (a ramp, not a step)
+    # and ATTITUDE_TARGET must then show the new bound.
     _wait(gcs, "HEARTBEAT", 10, lambda m: m.get_srcSystem() == 1 and m.custom_mode == 1)
-    cmd_max = math.radians(3.0)
+    cmd_max = math.radians(1.0)
     gcs.send(gcs.mav.param_set_encode(1, 1, b"PTCH_CMD_MAX", cmd_max, MAVLINK.MAV_PARAM_TYPE_REAL32))
     echo = _wait(gcs, "PARAM_VALUE", where=lambda m: m.param_id == "PTCH_CMD_MAX")
     assert echo.param_value == pytest.approx(cmd_max, rel=1e-6)

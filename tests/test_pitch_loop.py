@@ -232,3 +232,33 @@ def test_without_rate_sensors_the_rate_estimate_recovers_after_a_gap_and_a_pitch
         t = gap_ms + frame_time_ms(k)
         loop.step(_frame(theta=0.35 + q_true * t / 1000.0, time_ms=t), engaged=False)
     assert loop.status.q_rad_s == pytest.approx(q_true, abs=1e-6)  # within a second
+
+
+def test_engaged_beyond_the_command_bound_the_command_ramps_in_from_the_measured_pitch():
+    """At 23 deg (a 2 rad/s^2 bias holds point a's nose there) the profile starts at the
+    measured pitch; the bound |theta_c| <= PTCH_CMD_MAX opens to it at engagement and closes at
+    PTCH_CMD_RATE, so theta_c comes back inside as a ramp with its rate, never an 11 deg step."""
+    loop = PitchLoop()
+    theta0 = math.radians(23.0)
+    cmax, rmax = loop.params["PTCH_CMD_MAX"], loop.params["PTCH_CMD_RATE"]
+    seen, dts = [], []
+    for k in range(128):
+        loop.step(_frame(k, theta=theta0), engaged=True)
+        seen.append((loop.status.theta_c_rad, loop.status.dtheta_c_rad_s))
+        dts.append(loop.status.dt_s)  # 15 or 16 ms: the frames' integer-ms timestamps
+    assert seen[0][0] == theta0  # bumpless: the measured pitch
+    steps = np.diff([c for c, _ in seen])
+    assert np.all(steps <= 1e-12) and np.all(steps >= -rmax * np.array(dts[1:]) - 1e-12)
+    closing = [r for c, r in seen[1:] if c > cmax + 1e-9]
+    assert closing and all(r == -rmax for r in closing)  # the command's rate is the bound's
+    assert seen[-1][0] == pytest.approx(cmax)  # inside after (23 deg - 12 deg) / 10 deg/s = 1.1 s
+
+
+def test_a_two_rad_s2_bias_at_point_a_is_flown_without_loss_of_control():
+    """Issue 11: with the bias the pitch at engagement is 23 deg; the command ramps in from it."""
+    from sim_bridge.envelope import get_point
+    from tools.closed_loop import run_closed_loop
+
+    for bias in (2.0, -2.0):
+        s = run_closed_loop(get_point("a"), runs=5, bias_rad_s2=bias).metrics.summary()
+        assert s["diverged_runs"] == 0, bias

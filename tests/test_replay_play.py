@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import select
+import socket
 import threading
 import time
 
 import pytest
 from loop_harness import free_udp_port
 
-from autopilot.wire.link import Link
+from autopilot.wire.link import MAVLINK, Link
 from tools import cli
 from tools.replay_play import play
 from tools.tlog import iter_records
@@ -19,21 +21,39 @@ def _recorded(path, sysid: int = 1) -> list[tuple[float, bytes]]:
 
 
 class Listener:
-    """A ground station's socket: every packet received, with its arrival time."""
+    """A ground station's socket: every packet received, with its arrival time.
+
+    The thread only takes datagrams off the socket (microseconds each) and they are parsed
+    after the play, and the socket's buffer is 4 MiB (Linux's usual rmem_max) instead of the
+    default 208 KiB: a recording's packets of one timestamp go out back to back, and a thread
+    that shares the GIL with the sender fell behind those bursts on a slow machine until the
+    kernel dropped packets (``RcvbufErrors``), a failure of the harness, not of ``play``.
+    """
 
     def __init__(self) -> None:
         self.port = free_udp_port()
         self.link = Link(f"udpin:127.0.0.1:{self.port}", 255, 190)
-        self.got: list[tuple[float, bytes, int]] = []
+        self.link.conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+        self._datagrams: list[tuple[float, bytes]] = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
 
     def _run(self) -> None:
+        sock = self.link.conn.port
         while not self._stop.is_set():
-            if self.link.wait(0.02):
-                for m in self.link.recv_all():
-                    self.got.append((time.monotonic(), bytes(m.get_msgbuf()), m.get_srcSystem()))
+            if select.select([sock], [], [], 0.02)[0]:
+                try:
+                    while True:
+                        self._datagrams.append((time.monotonic(), sock.recvfrom(65536)[0]))
+                except BlockingIOError:
+                    pass
+
+    @property
+    def got(self) -> list[tuple[float, bytes, int]]:
+        parser = MAVLINK.MAVLink(None)
+        return [(t, bytes(m.get_msgbuf()), m.get_srcSystem())
+                for t, data in self._datagrams for m in parser.parse_buffer(data) or []]
 
     def close(self) -> None:
         time.sleep(0.1)
