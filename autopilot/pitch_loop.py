@@ -12,6 +12,8 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from autopilot.command_profiles import CommandProfile, PaperRamp
 from autopilot.core import ops
 from autopilot.core.air_data import AirData, compute_air_data
@@ -83,11 +85,17 @@ class PitchLoop:
         self._engaged = False
         self._u_safe = 0.0
         self._last_good = None
-        self._cmd_bound = self.params["PTCH_CMD_MAX"]
+        self._cmd_bound = None
+        """The opened command bound (float or run array) while closing on PTCH_CMD_MAX; None at it."""
         self.law.reset()
         if self.rate_estimator is not None:
             self.rate_estimator.reset()
         self._cmd_diff.reset()
+
+    @staticmethod
+    def _opened(bound, cmax: float):
+        """The bound, or None once it is PTCH_CMD_MAX for every run (the plain clip then applies)."""
+        return None if bool(np.all(bound <= cmax)) else bound
 
     def frame_dt_s(self, time_boot_ms: int) -> float:
         """dt from consecutive sample timestamps, bounded to [DT_MIN_S, DT_MAX_S]."""
@@ -139,9 +147,9 @@ class PitchLoop:
             # Engaged beyond |theta_c| <= PTCH_CMD_MAX (a large bias, an upset): the bound opens
             # to the measured pitch and closes at PTCH_CMD_RATE, so the command comes back inside
             # as a ramp, never a step.
-            self._cmd_bound = ops.maximum(cmax, abs(theta))
-        elif engaged:
-            self._cmd_bound = ops.maximum(cmax, self._cmd_bound - rmax * dt)
+            self._cmd_bound = self._opened(ops.maximum(cmax, abs(theta)), cmax)
+        elif engaged and self._cmd_bound is not None:
+            self._cmd_bound = self._opened(ops.maximum(cmax, self._cmd_bound - rmax * dt), cmax)
         self._engaged = engaged
         if not engaged:
             self._u_safe = ops.like(0.0, theta)
@@ -152,10 +160,13 @@ class PitchLoop:
 
         theta_c, dtheta_c = command if command is not None else self.profile.at(t)
         bound = self._cmd_bound
-        outside = abs(theta_c) > bound
-        theta_c = ops.clip(theta_c, -bound, bound)
-        # held at a closing bound, the command moves with it
-        dtheta_c = ops.where(outside & (bound > cmax), -ops.sign(theta_c) * rmax, dtheta_c)
+        if bound is None:
+            theta_c = ops.clip(theta_c, -cmax, cmax)
+        else:
+            outside = abs(theta_c) > bound
+            theta_c = ops.clip(theta_c, -bound, bound)
+            # held at a closing bound, the command moves with it
+            dtheta_c = ops.where(outside & (bound > cmax), -ops.sign(theta_c) * rmax, dtheta_c)
         dtheta_c = ops.clip(dtheta_c, -rmax, rmax)
         used = dtheta_c
         if not self.rate_sensors:  # the estimate within the same bound as a given rate
