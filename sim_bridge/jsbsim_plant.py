@@ -303,24 +303,10 @@ class JsbsimPlant:
         dt = require_in_range("dt_s", dt_s, 1e-4, 0.1, unit="s")
         if n_runs < 1 or n_runs != int(n_runs):
             raise ValueError(f"n_runs must be a whole number >= 1, got {n_runs!r}")
-        self._point = point
-        self._dt_s = dt
-        self._n_runs = int(n_runs)
-        self.airframes = [Airframe(point, dt) for _ in range(self._n_runs)]
+        self.point, self.dt_s, self.n_runs = point, dt, int(n_runs)
+        self.airframes = [Airframe(point, dt) for _ in range(self.n_runs)]
         self.trim = self.airframes[0].trim
         self.reset(0.0)
-
-    @property
-    def point(self) -> JsbsimPoint:
-        return self._point
-
-    @property
-    def dt_s(self) -> float:
-        return self._dt_s
-
-    @property
-    def n_runs(self) -> int:
-        return self._n_runs
 
     @property
     def x(self) -> np.ndarray:
@@ -328,7 +314,7 @@ class JsbsimPlant:
         return np.array([a.state() for a in self.airframes])
 
     def columns(self) -> tuple:
-        if self._n_runs == 1:
+        if self.n_runs == 1:
             return self.airframes[0].state()
         return tuple(self.x.T)
 
@@ -341,13 +327,13 @@ class JsbsimPlant:
         return np.array([a.fdm["velocities/q-rad_sec"] for a in self.airframes])
 
     def reset(self, x0: float | np.ndarray = 0.0) -> None:
-        x = np.broadcast_to(np.asarray(x0, dtype=np.float64), (self._n_runs, N_STATES))
+        x = np.broadcast_to(np.asarray(x0, dtype=np.float64), (self.n_runs, N_STATES))
         for a, row in zip(self.airframes, x, strict=True):
             a.set_state(row)
 
     def air_state(self):
         """(altitude [ft], true airspeed [ft/s]): floats for one run, else (n_runs,) arrays."""
-        if self._n_runs == 1:
+        if self.n_runs == 1:
             return self.airframes[0].air_state()
         h, v = zip(*(a.air_state() for a in self.airframes), strict=True)
         return np.array(h), np.array(v)
@@ -357,11 +343,11 @@ class JsbsimPlant:
         if np.any(np.asarray(bias_rad_s2) != 0.0):
             raise ValueError("a pitching-moment bias has no input on the JSBSim plant")
         gusts = [float(g) for g in gust_ft_s]
-        if self._n_runs == 1:
+        if self.n_runs == 1:
             v = v_rad if isinstance(v_rad, list) else [float(np.asarray(s).reshape(-1)[0]) for s in v_rad]
             return self.airframes[0].run(v, gusts)
         v = np.asarray(v_rad, dtype=np.float64)  # (samples, n_runs)
         per_run = [a.run(v[:, r].tolist(), gusts) for r, a in enumerate(self.airframes)]
-        return [(np.array([per_run[r][j][0] for r in range(self._n_runs)]),
-                 np.array([per_run[r][j][1] for r in range(self._n_runs)])) for j in range(len(gusts))]
+        return [(np.array([per_run[r][j][0] for r in range(self.n_runs)]),
+                 np.array([per_run[r][j][1] for r in range(self.n_runs)])) for j in range(len(gusts))]
 
