@@ -1,9 +1,17 @@
 """Loss-of-control watchdog: one frame in, one verdict out, no I/O, no clock.
 
+This is the project's one definition of loss of control. The flight computer trips on it;
+``tools/metrics.py`` steps the same watchdog, at its default parameters, over a run's true
+state and calls a run on which it trips "diverged", and the campaign counts those.
+
 While the loop is engaged the watchdog watches two conditions on each sensor frame:
-|theta - theta_c| > WD_ERR_MAX or |theta| > WD_PITCH_MAX. A non-finite theta or theta_c
-counts as a violation (the flight computer rejects non-finite frames before this stage, so
-one here means something upstream is broken: fail safe).
+- |theta - theta_c| > WD_ERR_MAX (10 deg), once WD_ALLOW_MS (2 s, the convergence
+  allowance) has passed since engagement: the error a law has not brought down by then;
+- |theta| > WD_PITCH_MAX (30 deg), from engagement: the state has left the small-perturbation
+  models the law is designed on (sin 30 deg is 4.5 % from 30 deg in radians and cos 30 deg
+  13 % from 1).
+A non-finite theta or theta_c counts as a violation (the flight computer rejects non-finite
+frames before this stage, so one here means something upstream is broken: fail safe).
 
 The time the condition has held is a leaky timer in sensor time: the interval from one
 frame to the next counts up if the condition held at the earlier frame and down (not
@@ -59,6 +67,7 @@ class LossOfControlWatchdog:
         self._tripped = False
         self._reason = ""
         self._held_us = 0
+        self._engaged_at_s: float | None = None
         self._prev_t_s: float | None = None
         self._prev_violating = False
         self.status = None
@@ -70,12 +79,13 @@ class LossOfControlWatchdog:
         self._err_max_rad = p["WD_ERR_MAX"]
         self._pitch_max_rad = p["WD_PITCH_MAX"]
         self._time_us = int(p["WD_TIME_MS"]) * 1000
+        self._allow_s = int(p["WD_ALLOW_MS"]) / 1000.0
 
-    def _violation(self, theta_rad: float, error_rad: float) -> str:
+    def _violation(self, theta_rad: float, error_rad: float, since_engaged_s: float) -> str:
         """What is out of bounds on this frame, "" if nothing."""
         if not (math.isfinite(theta_rad) and math.isfinite(error_rad)):
             return "non-finite pitch or pitch command"
-        if abs(error_rad) > self._err_max_rad:
+        if abs(error_rad) > self._err_max_rad and since_engaged_s >= self._allow_s:
             return (f"pitch error {math.degrees(error_rad):.1f} deg beyond "
                     f"{math.degrees(self._err_max_rad):.1f} deg")
         if abs(theta_rad) > self._pitch_max_rad:
@@ -90,13 +100,16 @@ class LossOfControlWatchdog:
         error_rad = theta_rad - theta_c_rad
         if not (engaged and self._enabled):
             self._held_us, self._prev_t_s, self._prev_violating = 0, None, False
+            self._engaged_at_s = None
             self.status = WatchdogStatus(t_s, self._tripped, self._reason, error_rad, 0.0)
             return self.status
         if self._prev_t_s is not None:
             # Sensor timestamps are whole milliseconds: whole microseconds hold them exactly.
             dt_us = min(max(round((t_s - self._prev_t_s) * 1e6), 0), DT_MAX_US)
             self._held_us = max(self._held_us + (dt_us if self._prev_violating else -dt_us), 0)
-        why = self._violation(theta_rad, error_rad)
+        if self._engaged_at_s is None:
+            self._engaged_at_s = t_s
+        why = self._violation(theta_rad, error_rad, t_s - self._engaged_at_s)
         self._prev_t_s, self._prev_violating = t_s, bool(why)
         if why and not self._tripped and self._held_us >= self._time_us:
             self._tripped = True

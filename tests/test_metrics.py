@@ -68,19 +68,32 @@ def test_never_converged_is_nan_and_summary_says_none():
     assert m.summary()["convergence_time_s"] == {"mean": None, "worst": None}
 
 
-def test_divergence_flag():
-    ok = np.full(T.size, 0.05)
-    big_after = ok.copy()
-    big_after[400] = 10.5  # > 10 deg after engagement
-    big_before = ok.copy()
-    big_before[64] = 50.0  # at t = 1 s, before engagement: not a divergence
-    at_limit = ok.copy()
-    at_limit[400] = 10.0  # "exceeds 10 deg": exactly 10 is not a divergence
-    nan = ok.copy()
+def _stretch(level_deg, start_s, length_s):
+    e = np.full(T.size, 0.05)
+    t = T
+    e[(t >= start_s) & (t < start_s + length_s)] = level_deg
+    return e
+
+
+def test_diverged_is_loss_of_control_as_the_watchdog_defines_it():
+    """The default watchdog's rule on the truth: |e| > 10 deg after the 2 s allowance, or |theta|
+    > 30 deg, for 0.5 s of its leaky timer (32 frame intervals at 64 Hz); non-finite at once."""
+    cases = {
+        "nominal": (np.full(T.size, 0.05), False),
+        "10.5 deg held 1 s from t = 5 s": (_stretch(10.5, 5.0, 1.0), True),
+        "10.5 deg for 0.25 s: a transient": (_stretch(10.5, 5.0, 0.25), False),
+        "exactly 10 deg for 2 s: not beyond": (_stretch(10.0, 5.0, 2.0), False),
+        "20 deg within the allowance (engaged at 2 s, until 3.9 s)": (_stretch(20.0, 2.5, 1.4), False),
+        "20 deg from 3.5 s: counts from 4 s, 0.5 s held by 4.5 s": (_stretch(20.0, 3.5, 1.2), True),
+        "pitch 35 deg within the allowance: the model's validity is left": (_stretch(35.0, 2.5, 1.0), True),
+        "50 deg before engagement": (_stretch(50.0, 0.5, 1.0), False),
+    }
+    nan = np.full(T.size, 0.05)
     nan[200] = np.nan
-    m = _metrics(np.vstack([ok, big_after, big_before, at_limit, nan]))
-    np.testing.assert_array_equal(m.diverged, [False, True, False, False, True])
-    assert m.summary()["diverged_runs"] == 2
+    cases["one NaN"] = (nan, True)
+    m = _metrics(np.vstack([e for e, _ in cases.values()]))
+    assert dict(zip(cases, m.diverged.tolist(), strict=True)) == {k: want for k, (_, want) in cases.items()}
+    assert m.summary()["diverged_runs"] == 4
 
 
 def test_summary_mean_and_worst_over_runs():

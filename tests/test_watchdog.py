@@ -24,6 +24,13 @@ assert BAD_ERR < PITCH_MAX
 K0 = 128  # engagement frame of the unit tests (t = 2 s)
 
 
+def _timer_watchdog(params: ParamTable | None = None) -> LossOfControlWatchdog:
+    """A watchdog without the convergence allowance, for the facts of its leaky timer."""
+    params = params if params is not None else ParamTable()
+    params.set("WD_ALLOW_MS", 0)
+    return LossOfControlWatchdog(params)
+
+
 def _t(k: int) -> float:
     """Sensor time of 64 Hz frame k, as the flight computer gets it (whole milliseconds)."""
     return frame_time_ms(k) / 1000.0
@@ -38,7 +45,7 @@ def _feed(wd: LossOfControlWatchdog, pattern: list[bool], k0: int = K0, engaged:
 def test_a_sustained_error_trips_exactly_after_wd_time_ms_not_before():
     # 500 ms is 32 frames of 15.625 ms exactly, so time_boot_ms(k + 32) - time_boot_ms(k) = 500 for any k;
     # 31 frames span 484 or 485 ms. The first violating frame has held 0 ms.
-    wd = LossOfControlWatchdog()
+    wd = _timer_watchdog()
     statuses = _feed(wd, [True] * 40)
     assert [s.tripped for s in statuses] == [False] * 32 + [True] * 8
     assert statuses[0].held_s == 0.0
@@ -49,7 +56,7 @@ def test_a_sustained_error_trips_exactly_after_wd_time_ms_not_before():
 
 def test_the_same_from_an_odd_frame_and_for_the_pitch_bound():
     # |theta| beyond WD_PITCH_MAX with theta_c following it: only the pitch bound is violated.
-    wd = LossOfControlWatchdog()
+    wd = _timer_watchdog()
     theta = PITCH_MAX + 0.05
     statuses = [wd.step(_t(K0 + 3 + i), theta, theta - 0.01, True) for i in range(33)]
     assert [s.tripped for s in statuses].index(True) == 32
@@ -58,14 +65,14 @@ def test_the_same_from_an_odd_frame_and_for_the_pitch_bound():
 
 @pytest.mark.parametrize("theta, theta_c", [(math.nan, 0.0), (0.0, math.nan), (math.inf, 0.0)])
 def test_non_finite_input_counts_as_a_violation(theta, theta_c):
-    wd = LossOfControlWatchdog()
+    wd = _timer_watchdog()
     statuses = [wd.step(_t(K0 + i), theta, theta_c, True) for i in range(33)]
     assert not statuses[31].tripped and statuses[32].tripped
     assert "non-finite" in statuses[32].reason
 
 
 def test_a_violation_shorter_than_wd_time_ms_does_not_trip():
-    wd = LossOfControlWatchdog()
+    wd = _timer_watchdog()
     statuses = _feed(wd, [True] * 31 + [False] * 200)
     assert not any(s.tripped for s in statuses)
     assert statuses[-1].held_s == 0.0  # 484 ms up, then 200 frames down: back to zero
@@ -74,7 +81,7 @@ def test_a_violation_shorter_than_wd_time_ms_does_not_trip():
 def test_the_leaky_timer_trips_a_pattern_that_violates_three_quarters_of_the_time():
     # 10 ms frames, 3 violating then 1 clear: each 4-frame cycle adds +3 - 1 = 2 intervals = 20 ms.
     # At violating frame 4c + 2 the timer holds 20 c + 20 ms: 500 ms first at c = 24, frame 98.
-    wd = LossOfControlWatchdog()
+    wd = _timer_watchdog()
     statuses = [wd.step(0.01 * i, BAD_ERR if i % 4 != 3 else 0.0, 0.0, True) for i in range(120)]
     assert [s.tripped for s in statuses].index(True) == 98
     assert statuses[98].held_s == pytest.approx(0.5)
@@ -82,21 +89,21 @@ def test_the_leaky_timer_trips_a_pattern_that_violates_three_quarters_of_the_tim
 
 def test_a_pattern_violating_half_the_time_never_trips():
     # 1 on, 1 off: the timer goes 0, 10 ms, 0, 10 ms, ... forever.
-    wd = LossOfControlWatchdog()
+    wd = _timer_watchdog()
     statuses = [wd.step(0.01 * i, BAD_ERR if i % 2 == 0 else 0.0, 0.0, True) for i in range(2000)]
     assert not any(s.tripped for s in statuses)
     assert max(s.held_s for s in statuses) == pytest.approx(0.01)
 
 
 def test_not_engaged_never_trips_and_engaging_starts_the_timer_at_zero():
-    wd = LossOfControlWatchdog()
+    wd = _timer_watchdog()
     assert not any(s.tripped or s.held_s for s in _feed(wd, [True] * 400, engaged=False))
     statuses = _feed(wd, [True] * 33, k0=K0 + 400)
     assert [s.tripped for s in statuses].index(True) == 32
 
 
 def test_disengaging_clears_the_timer():
-    wd = LossOfControlWatchdog()
+    wd = _timer_watchdog()
     _feed(wd, [True] * 31)
     _feed(wd, [True], k0=K0 + 31, engaged=False)
     statuses = _feed(wd, [True] * 31, k0=K0 + 32)
@@ -104,7 +111,7 @@ def test_disengaging_clears_the_timer():
 
 
 def test_a_trip_latches_until_reset():
-    wd = LossOfControlWatchdog()
+    wd = _timer_watchdog()
     _feed(wd, [True] * 33)
     after = _feed(wd, [False] * 100, k0=K0 + 33) + _feed(wd, [False] * 10, k0=K0 + 133, engaged=False)
     assert all(s.tripped and "pitch error" in s.reason for s in after)
@@ -115,7 +122,7 @@ def test_a_trip_latches_until_reset():
 
 def test_a_frame_gap_counts_at_most_dt_max():
     # Two violating frames 5 s apart: the gap counts as DT_MAX_US (0.1 s), not as 5 s.
-    wd = LossOfControlWatchdog()
+    wd = _timer_watchdog()
     wd.step(2.0, BAD_ERR, 0.0, True)
     s = wd.step(7.0, BAD_ERR, 0.0, True)
     assert not s.tripped and s.held_s == DT_MAX_US / 1e6
@@ -123,8 +130,8 @@ def test_a_frame_gap_counts_at_most_dt_max():
 
 def test_parameter_changes_take_effect_at_the_next_step():
     params = ParamTable()
-    wd = LossOfControlWatchdog(params)
-    theta = 0.2  # within the default 0.26 rad
+    wd = _timer_watchdog(params)
+    theta = 0.15  # within the default 10 deg = 0.1745 rad
     assert not any(s.held_s for s in [wd.step(_t(K0 + i), theta, 0.0, True) for i in range(40)])
     params.set("WD_ERR_MAX", 0.1)
     params.set("WD_TIME_MS", 100)  # 100 ms = 6.4 frames: 7 intervals (109 ms) from the first violation
@@ -133,6 +140,30 @@ def test_parameter_changes_take_effect_at_the_next_step():
     params.set("WD_ENABLE", 0)
     wd.reset()
     assert not any(s.tripped for s in [wd.step(_t(K0 + 48 + i), theta, 0.0, True) for i in range(100)])
+
+
+def test_the_error_bound_counts_only_after_the_convergence_allowance():
+    """WD_ALLOW_MS (2 s) after the first engaged frame the error starts to count; the pitch bound
+    counts from engagement; a standby and re-engage starts the allowance again."""
+    wd = LossOfControlWatchdog()
+    allowance_frames = 128  # 2 s at 64 Hz
+    statuses = _feed(wd, [True] * (allowance_frames + 40))
+    assert [s.tripped for s in statuses].index(True) == allowance_frames + 32
+    assert all(s.held_s == 0.0 for s in statuses[:allowance_frames + 1])
+    wd.reset()
+    _feed(wd, [False] * 10, k0=K0 + 400, engaged=False)
+    again = _feed(wd, [True] * (allowance_frames + 40), k0=K0 + 410)
+    assert [s.tripped for s in again].index(True) == allowance_frames + 32
+    wd.reset()
+    pitch = _feed(wd, [True] * 40, k0=K0 + 800, theta_bad=PITCH_MAX + 0.05)
+    assert [s.tripped for s in pitch].index(True) == 32 and pitch[32].reason.startswith("pitch ")
+
+
+def test_the_defaults_are_the_loss_of_control_definition():
+    """10 deg of error after 2 s, 30 deg of pitch, 0.5 s on the leaky timer (tools/metrics.py's "diverged")."""
+    assert math.degrees(ERR_MAX) == pytest.approx(10.0, abs=1e-4)
+    assert math.degrees(PITCH_MAX) == pytest.approx(30.0, abs=1e-4)
+    assert PARAM_BY_NAME["WD_ALLOW_MS"].default == 2000 and PARAM_BY_NAME["WD_TIME_MS"].default == 500
 
 
 def _fly(point_id: str, scenario: Scenario, bias_rad_s2: float = 0.0, seed: int = 0) -> list[WatchdogStatus]:
@@ -158,23 +189,22 @@ def test_closed_loop_a_bias_beyond_the_controls_authority_trips_within_a_second(
     # PTCH_K1_SCALE=10 (the issue's probe) depends on that parameter's range; a pitching-moment bias
     # depends on no parameter. The law keeps |u| <= PTCH_U_MAX = 0.209 rad (eq. 15); at point a that
     # is H[4] * 0.209 = 4.86 rad/s^2 of pitch acceleration, so a 10 rad/s^2 bias leaves at least
-    # 5.1 rad/s^2 uncancelled: from trim, 1/2 * 5.1 * t^2 reaches 15 deg (0.26 rad) at t = 0.32 s
-    # (sooner than that only with help from the initial q and the command ramping away; later with
-    # the airframe's damping). Engaged from t = 0, the error then stays beyond the bound, so the
-    # watchdog trips WD_TIME_MS = 0.5 s later: within 1 s of engagement.
+    # 5.1 rad/s^2 uncancelled: from trim (theta 7.1 deg), 1/2 * 5.1 * t^2 reaches the 30 deg pitch
+    # bound (0.40 rad more) at t = 0.40 s (sooner with help from the initial q and the command, later
+    # with the airframe's damping). Engaged from t = 0, the pitch then stays beyond the bound (inside
+    # the 2 s allowance only the pitch bound counts), so the watchdog trips WD_TIME_MS = 0.5 s
+    # later: within 1.2 s of engagement.
     point = get_point("a")
     assert point.H[4] * PARAM_BY_NAME["PTCH_U_MAX"].default < 5.0
     statuses = _fly("a", Scenario(engage_s=0.0, duration_s=2.0), bias_rad_s2=10.0)
-    beyond = [abs(s.error_rad) > ERR_MAX for s in statuses]
-    first, trip = beyond.index(True), [s.tripped for s in statuses].index(True)
-    assert all(beyond[first:trip + 1])  # monotonic loss: the condition holds throughout
-    assert statuses[trip].time_s - statuses[first].time_s == pytest.approx(0.5)
-    assert statuses[trip].time_s < 1.0
+    trip = [s.tripped for s in statuses].index(True)
+    assert statuses[trip].reason.startswith("pitch ") and statuses[trip].reason.endswith("for 0.50 s")
+    assert statuses[trip].time_s < 1.2
 
 
 @pytest.mark.parametrize("point_id", ["a", "b"])
 def test_closed_loop_the_paper_scenario_never_trips_nor_starts_the_timer(point_id):
-    # The paper's scenario errs by tenths of a degree (docs/results.md), far inside 15 deg.
+    # The paper's scenario errs by tenths of a degree (docs/results.md), far inside 10 deg.
     statuses = _fly(point_id, PAPER)
     assert not any(s.tripped for s in statuses)
     assert max(s.held_s for s in statuses) == 0.0
@@ -192,12 +222,12 @@ def test_the_flight_computer_goes_to_lost_control_with_a_critical_text_and_a_neu
     w = _Wire()
     try:
         t = 0
-        for _ in range(10):
+        for _ in range(130):  # engaged for the 2 s convergence allowance (WD_ALLOW_MS)
             t += 16
             w.frame(t)
         assert w.fc.vehicle.mode == Mode.ENGAGED
         answers = []
-        for _ in range(40):  # pitch 0.5 rad (28.6 deg) against a command of about 0: beyond 15 deg
+        for _ in range(40):  # pitch 0.5 rad (28.6 deg) against a command of about 0: beyond 10 deg
             t += 16
             answers.append(w.frame(t, pitch=0.5))
             if w.fc.vehicle.mode != Mode.ENGAGED:

@@ -7,7 +7,11 @@ e = theta_true - theta_c and e_q = q_true - dtheta_c/dt at the 64 Hz frame insta
   differences of its output v at 64 Hz) per second in that window;
 - ``convergence_time_s``: time after engagement from which |e| < 0.1 deg holds to the end
   (None if it never does);
-- a run diverges if |e| exceeds 10 deg at any time after engagement;
+- a run has ``diverged`` (lost control) if the flight computer's loss-of-control watchdog
+  (``autopilot/watchdog.py``, at its default parameters), stepped over the run's true theta and
+  theta_c, trips: |e| > 10 deg after the 2 s convergence allowance, or |theta| > 30 deg, held
+  for 0.5 s on its leaky timer; or if e is ever non-finite. One definition for the metrics,
+  the campaign and the watchdog;
 - ``estimate_rms_error``: the RMS of an estimate against its truth over the same window (the
   differentiator's own error without rate sensors: q and dtheta_c/dt as the law saw them).
 """
@@ -18,9 +22,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from autopilot.watchdog import LossOfControlWatchdog
+
 WINDOW_S = (5.0, 10.0)
 CONVERGED_DEG = 0.1
-DIVERGED_DEG = 10.0
 METRIC_NAMES = ("rms_error_deg", "max_error_deg", "q_rms_error_deg_s", "servo_reversals_per_s",
                 "convergence_time_s")
 
@@ -91,8 +96,24 @@ def compute_metrics(time_s: np.ndarray, theta_rad: np.ndarray, theta_c_rad: np.n
         q_rms_error_deg_s=np.sqrt(np.mean(eq_deg[:, win] ** 2, axis=1)),
         servo_reversals_per_s=servo_reversals(v_rad[:, win]) / span if span > 0 else np.zeros(len(conv)),
         convergence_time_s=conv,
-        diverged=(np.where(engaged, abs_e, 0.0) > DIVERGED_DEG).any(axis=1) | ~np.isfinite(e_deg).all(axis=1),
+        diverged=lost_control(t, theta_rad, theta_c_rad, engage_s) | ~np.isfinite(e_deg).all(axis=1),
     )
+
+
+def lost_control(time_s: np.ndarray, theta_rad: np.ndarray, theta_c_rad: np.ndarray,
+                 engage_s: float) -> np.ndarray:
+    """Per run (rows of (runs, frames) arrays): does the default watchdog trip on this trace?"""
+    times = np.asarray(time_s, dtype=float).tolist()
+    engaged = [t >= engage_s - 1e-9 for t in times]
+    out = np.zeros(np.atleast_2d(theta_rad).shape[0], dtype=bool)
+    for r, (theta, theta_c) in enumerate(zip(np.atleast_2d(theta_rad).tolist(),
+                                             np.atleast_2d(theta_c_rad).tolist(), strict=True)):
+        watchdog = LossOfControlWatchdog()
+        for t, th, thc, on in zip(times, theta, theta_c, engaged, strict=True):
+            if on and watchdog.step(t, th, thc, True).tripped:
+                out[r] = True
+                break
+    return out
 
 
 def estimate_rms_error(time_s: np.ndarray, estimate: np.ndarray, truth: np.ndarray,
