@@ -123,3 +123,15 @@ class DrydenGust:
     def __call__(self, t_s: float) -> np.ndarray:
         k = min(max(round(t_s * self.RATE_HZ), 0), self._series.shape[1] - 1)
         return self._series[:, k]
+
+
+class BlockGust:
+    """Gusts of equal blocks of runs side by side: block i's gust acts on runs [i m, (i + 1) m)."""
+
+    def __init__(self, gusts: list[Callable[[float], float | np.ndarray]], block_runs: int) -> None:
+        self.gusts = list(gusts)
+        self.block_runs = int(block_runs)
+
+    def __call__(self, t_s: float) -> np.ndarray:
+        m = self.block_runs
+        return np.concatenate([np.broadcast_to(np.asarray(g(t_s), dtype=np.float64), (m,)) for g in self.gusts])

@@ -342,12 +342,13 @@ class JsbsimPlant:
         """Each servo sample of a frame in turn; (theta, q) after each (floats for one run)."""
         if np.any(np.asarray(bias_rad_s2) != 0.0):
             raise ValueError("a pitching-moment bias has no input on the JSBSim plant")
-        gusts = [float(g) for g in gust_ft_s]
+        # (samples, n_runs): a gust the same for every run (a float per sample) or one per run (turbulence)
+        gusts = np.asarray([np.broadcast_to(np.asarray(g, dtype=np.float64), (self.n_runs,)) for g in gust_ft_s])
         if self.n_runs == 1:
             v = v_rad if isinstance(v_rad, list) else [float(np.asarray(s).reshape(-1)[0]) for s in v_rad]
-            return self.airframes[0].run(v, gusts)
+            return self.airframes[0].run(v, gusts[:, 0].tolist())
         v = np.asarray(v_rad, dtype=np.float64)  # (samples, n_runs)
-        per_run = [a.run(v[:, r].tolist(), gusts) for r, a in enumerate(self.airframes)]
+        per_run = [a.run(v[:, r].tolist(), gusts[:, r].tolist()) for r, a in enumerate(self.airframes)]
         return [(np.array([per_run[r][j][0] for r in range(self.n_runs)]),
                  np.array([per_run[r][j][1] for r in range(self.n_runs)])) for j in range(len(gusts))]
 

@@ -45,6 +45,13 @@ def gust_column(G: np.ndarray) -> np.ndarray:
     return col
 
 
+def _input_matrix(G: np.ndarray, H: np.ndarray) -> np.ndarray:
+    """Columns v, bias (on dq/dt), gust of the continuous model with state matrix G and control column H."""
+    e5 = np.zeros(N_STATES)
+    e5[_Q] = 1.0
+    return np.column_stack([H, e5, gust_column(G)]).astype(np.float64)
+
+
 def zoh(A: np.ndarray, B: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
     """Exact zero-order-hold discretisation: expm([[A, B], [0, 0]] dt) = [[Ad, Bd], [0, I]]."""
     n, m = B.shape
@@ -67,7 +74,11 @@ class Plant:
     kept as five floats and ``x`` is built from them when it is read.
     """
 
-    def __init__(self, point: FlightPoint, dt_s: float, n_runs: int = 1) -> None:
+    def __init__(self, point: FlightPoint, dt_s: float, n_runs: int = 1,
+                 model: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        """``model``: the plant's own (G, H) in place of the point's, as (n_runs, 5, 5) and
+        (n_runs, 5) arrays, one model per run (a model error the flight computer's schedule, which
+        knows only the point's air data, does not see; ``sim_bridge/faults.py``)."""
         dt = require_in_range("dt_s", dt_s, 0.0, math.inf, unit="s")
         if dt == 0.0:
             raise ValueError(f"dt_s must be > 0 s, got {dt_s!r}")
@@ -77,19 +88,33 @@ class Plant:
         self._point = point
         self._dt_s = dt
         self._n_runs = int(n)
-        e5 = np.zeros(N_STATES)
-        e5[_Q] = 1.0
-        self.Ac = np.array(point.G, dtype=np.float64)
-        self.Bc = np.column_stack([point.H, e5, gust_column(point.G)]).astype(np.float64)
-        self.Ad, self.Bd = zoh(self.Ac, self.Bc, dt)
+        if model is None:
+            self.Ac = np.array(point.G, dtype=np.float64)
+            self.Bc = _input_matrix(point.G, point.H)
+            self.Ad, self.Bd = zoh(self.Ac, self.Bc, dt)
+            # row i: Ad[i, 0..4], Bd[i, 0..2] as Python floats, for _run_one
+            self._rows = tuple(tuple(self.Ad[i].tolist()) + tuple(self.Bd[i].tolist()) for i in range(N_STATES))
+            self._ad_columns = [self.Ad[:, j].copy() for j in range(N_STATES)]
+            self._bd_columns = [self.Bd[:, k].copy() for k in range(N_INPUTS)]
+        else:
+            G, H = (np.asarray(m, dtype=np.float64) for m in model)
+            if G.shape != (self._n_runs, N_STATES, N_STATES) or H.shape != (self._n_runs, N_STATES):
+                raise ValueError(f"model: G must be ({self._n_runs}, 5, 5) and H ({self._n_runs}, 5), "
+                                 f"got {G.shape} and {H.shape}")
+            if not (np.isfinite(G).all() and np.isfinite(H).all()):
+                raise ValueError("model: G and H must be finite")
+            self.Ac = G.copy()
+            self.Bc = np.stack([_input_matrix(g, h) for g, h in zip(G, H, strict=True)])
+            pairs = [zoh(a, b, dt) for a, b in zip(self.Ac, self.Bc, strict=True)]
+            self.Ad, self.Bd = np.stack([a for a, _ in pairs]), np.stack([b for _, b in pairs])
+            self._rows = None  # one model per run: the array path only
+            # column j of every run's Ad, shape (n_runs, 5): x[:, j:j+1] * it is run r's Ad[:, j] * x_j
+            self._ad_columns = [self.Ad[:, :, j].copy() for j in range(N_STATES)]
+            self._bd_columns = [self.Bd[:, :, k].copy() for k in range(N_INPUTS)]
         for arr in (self.Ac, self.Bc, self.Ad, self.Bd):
             arr.setflags(write=False)
-        # row i: Ad[i, 0..4], Bd[i, 0..2] as Python floats, for _run_one
-        self._rows = tuple(tuple(self.Ad[i].tolist()) + tuple(self.Bd[i].tolist()) for i in range(N_STATES))
         self._theta_trim_rad = point.theta_trim_rad
         self._altitude_ft, self._airspeed_ft_s = point.altitude_ft, point.airspeed_ft_s
-        self._ad_columns = [self.Ad[:, j].copy() for j in range(N_STATES)]
-        self._bd_columns = [self.Bd[:, k].copy() for k in range(N_INPUTS)]
         self.x = np.zeros((self._n_runs, N_STATES))
 
     @property
@@ -157,7 +182,8 @@ class Plant:
         fixed order. BLAS may pick different kernels (gemv vs gemm, FMA or not) for
         different n_runs; this form gives each run the same bits whatever n_runs is.
         """
-        if self._n_runs == 1 and _is_number(v_rad) and _is_number(bias_rad_s2) and _is_number(gust_ft_s):
+        if (self._n_runs == 1 and self._rows is not None and _is_number(v_rad) and _is_number(bias_rad_s2)
+                and _is_number(gust_ft_s)):
             self._run_one((float(v_rad),), bias_rad_s2, (float(gust_ft_s),))
             return self.x
         shape = (self._n_runs,)
@@ -181,7 +207,7 @@ class Plant:
         Returns (theta [rad], q [rad/s]) after each step: floats for a single run whose
         inputs are Python floats (``_run_one``), else (n_runs,) arrays.
         """
-        if self._n_runs == 1 and _is_number(bias_rad_s2):
+        if self._n_runs == 1 and self._rows is not None and _is_number(bias_rad_s2):
             out = self._run_one(v_rad, bias_rad_s2, gust_ft_s)
             if out is not None:
                 return out

@@ -51,12 +51,29 @@ class Sensors:
     """Delayed, noisy, float32 measurements of the true state, one entry per run."""
 
     def __init__(self, n_runs: int = 1, noise: str = "paper-mc", seed: int = 0,
-                 theta_delay_s: float = THETA_DELAY_S, q_delay_s: float = Q_DELAY_S) -> None:
+                 theta_delay_s: float = THETA_DELAY_S, q_delay_s: float = Q_DELAY_S,
+                 noise_scale=1.0, static_bias_pa=0.0, pitot_bias_pa=0.0, noise_blocks: int = 1) -> None:
+        """``noise_scale`` multiplies the profile's pitch and rate errors. ``static_bias_pa`` is an
+        error of the static port (it reads in both press_abs and the pitot-static difference
+        press_diff = total - static), ``pitot_bias_pa`` one of the total-pressure port (press_diff only):
+        the air data the schedule reads p and Mach from. Each is a float or one value per run.
+
+        ``noise_blocks``: the runs are that many blocks of n_runs / noise_blocks runs meeting the same
+        noise records, each block's the records of a world of that many runs with the same seed (the
+        campaign flies several cells in one world, ``tools/campaign_grid.py``)."""
         if noise not in NOISE_PROFILES:
             raise ValueError(f"noise must be one of {', '.join(NOISE_PROFILES)}, got {noise!r}")
+        if noise_blocks < 1 or n_runs % noise_blocks:
+            raise ValueError(f"noise_blocks must divide n_runs = {n_runs}, got {noise_blocks!r}")
         self.n_runs = n_runs
         self.noise = noise
         self.seed = seed
+        self.noise_blocks = int(noise_blocks)
+        self.noise_scale = _per_run("noise_scale", noise_scale, 0.0, 1000.0, "", n_runs)
+        self.static_bias_pa = _per_run("static_bias_pa", static_bias_pa, -50_000.0, 50_000.0, "Pa", n_runs)
+        self.pitot_bias_pa = _per_run("pitot_bias_pa", pitot_bias_pa, -50_000.0, 50_000.0, "Pa", n_runs)
+        self._scaled = bool(np.any(self.noise_scale != 1.0))
+        self._port_errors = bool(np.any(self.static_bias_pa != 0.0) or np.any(self.pitot_bias_pa != 0.0))
         delays = (require_in_range("theta_delay_s", theta_delay_s, 0.0, 0.5, "s"),
                   require_in_range("q_delay_s", q_delay_s, 0.0, 0.5, "s"))
         self._delay_samples = [d * HISTORY_RATE_HZ for d in delays]
@@ -113,6 +130,12 @@ class Sensors:
 
     def _noise(self, n: int | None) -> tuple[np.ndarray | float, np.ndarray | float]:
         """This frame's (theta, q) errors: (n,) arrays, or floats for n None (the same draws)."""
+        if self.noise_blocks > 1 and n is not None:
+            e_theta, e_q = self._block_noise(n // self.noise_blocks)
+            return np.tile(e_theta, self.noise_blocks), np.tile(e_q, self.noise_blocks)
+        return self._block_noise(n)
+
+    def _block_noise(self, n: int | None) -> tuple[np.ndarray | float, np.ndarray | float]:
         if self.noise == "paper-mc":
             w_theta = self._rng.standard_normal(n)
             w_q = self._rng.standard_normal(n)
@@ -155,6 +178,8 @@ class Sensors:
                     v if isinstance(v, np.ndarray) else np.full(1, v)
                     for v in (theta, q, altitude_ft, airspeed_ft_s, climb_ft_s))
         e_theta, e_q = self._noise(None if scalar else self.n_runs)
+        if self._scaled:
+            e_theta, e_q = self.noise_scale * e_theta, self.noise_scale * e_q
         theta = theta + e_theta
         q = q + e_q
         alt_m = units.ft_to_m(altitude_ft)
@@ -162,7 +187,10 @@ class Sensors:
         ps_pa = static_pressure_pa(alt_m)
         v_m_s = units.ft_s_to_m_s(airspeed_ft_s)
         mach = v_m_s / speed_of_sound_m_s(t_k)
-        wire = (theta, q, units.pa_to_hpa(ps_pa), units.pa_to_hpa(impact_pressure_pa(ps_pa, mach)), v_m_s, alt_m,
+        qc_pa = impact_pressure_pa(ps_pa, mach)
+        if self._port_errors:
+            ps_pa, qc_pa = ps_pa + self.static_bias_pa, qc_pa + self.pitot_bias_pa - self.static_bias_pa
+        wire = (theta, q, units.pa_to_hpa(ps_pa), units.pa_to_hpa(qc_pa), v_m_s, alt_m,
                 units.ft_s_to_m_s(climb_ft_s))
         t_cdegc = units.k_to_cdegc(t_k)
         if scalar:
@@ -184,6 +212,18 @@ class Sensors:
             alt_m=alt,
             climb_m_s=climb,
         )
+
+
+def _per_run(name: str, value, lo: float, hi: float, unit: str, n_runs: int):
+    """``value`` as a float, or as an (n_runs,) float array, every entry finite and in [lo, hi]."""
+    if np.ndim(value) == 0:
+        return require_in_range(name, value, lo, hi, unit)
+    arr = np.array(value, dtype=np.float64)
+    if arr.shape != (n_runs,):
+        raise ValueError(f"{name}: one value per run ({n_runs}), got shape {arr.shape}")
+    for v in (arr.min(), arr.max()):
+        require_in_range(name, v, lo, hi, unit)
+    return arr
 
 
 def _floats(values) -> tuple[float, ...] | None:

@@ -9,6 +9,10 @@ A chain of effects applied at every 512 Hz input sample, in this order:
 4. saturation: |v| stays within the travel of 0.446 rad (whole steps: 127 steps, 0.4445 rad).
 v is kept as an integer step count so it never drifts off the step grid.
 
+A faulty servo (the robustness campaign's, ``sim_bridge/faults.py``) may take larger steps, stop
+longer on a reversal, or move at most once every ``move_interval`` samples: a rate limit of
+step x 512 / move_interval rad/s (a stepper losing torque). The nominal servo moves every sample.
+
 ``sample`` applies one sample to every run (numpy, any n_runs). ``run`` applies a
 frame's worth of samples; for one run with Python-float commands it steps the same
 chain on Python ints in a tight loop (``_run_one``), which gives the same steps,
@@ -39,12 +43,17 @@ class StepperServo:
     """Output v [rad] after each 512 Hz sample of the command u [rad]; one entry per run."""
 
     def __init__(self, n_runs: int = 1, step_rad: float = STEP_RAD,
-                 stop_samples: int = STOP_SAMPLES, limit_rad: float = SERVO_LIMIT_RAD) -> None:
+                 stop_samples: int = STOP_SAMPLES, limit_rad: float = SERVO_LIMIT_RAD,
+                 move_interval: int = 1) -> None:
         self.n_runs = int(require_in_range("n_runs", n_runs, 1, 1e7))
         self.step_rad = require_in_range("step_rad", step_rad, 1e-6, 0.1, "rad")
         self.stop_samples = int(require_in_range("stop_samples", stop_samples, 0, 10_000))
         self.limit_rad = require_in_range("limit_rad", limit_rad, self.step_rad, 1.0, "rad")
         self.max_steps = int(self.limit_rad / self.step_rad + 1e-9)
+        interval = require_in_range("move_interval", move_interval, 1, 10_000)
+        if interval != int(interval):
+            raise ValueError(f"move_interval must be a whole number of samples, got {move_interval!r}")
+        self.move_interval = int(interval)
         self.reset()
 
     def reset(self) -> None:
@@ -53,6 +62,8 @@ class StepperServo:
         self.last_direction = np.zeros(n, dtype=np.int64)
         self.stop_left = np.zeros(n, dtype=np.int64)
         self.reversals = np.zeros(n, dtype=np.int64)
+        self.since_move = np.full(n, self.move_interval, dtype=np.int64)
+        """Samples since the last step (rate-limited servo only)."""
 
     @property
     def v_rad(self) -> np.ndarray:
@@ -68,8 +79,12 @@ class StepperServo:
         self.stop_left = np.where(reversal, self.stop_samples, self.stop_left)
         self.reversals += reversal
         self.last_direction = np.where(d != 0, d, self.last_direction)
-        moving = self.stop_left == 0
-        self.stop_left = np.where(moving, 0, self.stop_left - 1)
+        free = self.stop_left == 0
+        self.stop_left = np.where(free, 0, self.stop_left - 1)
+        moving = free
+        if self.move_interval > 1:
+            moving = free & (self.since_move >= self.move_interval)
+            self.since_move = np.where(moving & (d != 0), 1, self.since_move + 1)
         self.steps = np.minimum(np.maximum(self.steps + np.where(moving, d, 0), -self.max_steps),  # 3, 4 (clip)
                                 self.max_steps)
         return self.v_rad
@@ -89,6 +104,8 @@ class StepperServo:
 
     def _run_one(self, u_rad: Sequence[float]) -> list[float] | None:
         """``sample`` for one run on Python numbers, effect by effect in the same order (1-4)."""
+        if self.move_interval > 1:
+            return None
         top, step, stop_samples = self.max_steps, self.step_rad, self.stop_samples
         steps, last, stop_left = self.steps.item(), self.last_direction.item(), self.stop_left.item()
         if not (-top <= steps <= top and -1 <= last <= 1 and stop_left >= 0):

@@ -20,10 +20,10 @@ from autopilot.wire.frames import SERVO_LIMIT_RAD, ActuatorCommand, SensorFrame
 from autopilot.wire.sim_link import run0
 from sim_bridge.disturbances import no_gust
 from sim_bridge.envelope import FlightPoint
+from sim_bridge.faults import NOMINAL, FaultBlocks, WorldFaults
 from sim_bridge.jsbsim_plant import JsbsimPlant, JsbsimPoint
 from sim_bridge.plant import Plant
-from sim_bridge.sensors import Sensors
-from sim_bridge.servo import SERVO_RATE_HZ, StepperServo
+from sim_bridge.servo import SERVO_RATE_HZ
 
 SUBSTEPS = SERVO_RATE_HZ // FRAME_RATE_HZ
 
@@ -59,11 +59,13 @@ PlantPoint = FlightPoint | JsbsimPoint
 """What a world can fly: a linear Delilah model or a JSBSim aircraft's trim condition."""
 
 
-def make_plant(point: PlantPoint, dt_s: float, n_runs: int) -> Plant | JsbsimPlant:
-    """The plant a point describes: the exact-ZOH linear model, or a JSBSim airframe."""
+def make_plant(point: PlantPoint, dt_s: float, n_runs: int,
+               model: tuple[np.ndarray, np.ndarray] | None = None) -> Plant | JsbsimPlant:
+    """The plant a point describes: the exact-ZOH linear model (``model``: per-run G, H of its
+    own), or a JSBSim airframe."""
     if isinstance(point, JsbsimPoint):
         return JsbsimPlant(point, dt_s, n_runs)
-    return Plant(point, dt_s, n_runs)
+    return Plant(point, dt_s, n_runs, model)
 
 
 class SimWorld:
@@ -79,16 +81,20 @@ class SimWorld:
 
     def __init__(self, point: PlantPoint, n_runs: int = 1, noise: str = "paper-mc", seed: int = 0,
                  bias_rad_s2: float = 0.0, gust: Callable[[float], float] = no_gust,
-                 x0: np.ndarray | None = None, keep_log: bool = True) -> None:
+                 x0: np.ndarray | None = None, keep_log: bool = True,
+                 faults: WorldFaults | tuple[WorldFaults, ...] = NOMINAL) -> None:
         """``keep_log=False`` keeps no ``TrueLog`` (``log`` is None): a bridge that may fly for
-        hours writes its true state to its own file instead of holding every frame in memory."""
+        hours writes its true state to its own file instead of holding every frame in memory.
+        ``faults``: model error and sensor and servo faults (``sim_bridge/faults.py``), or a tuple
+        of them, one per equal block of runs (``FaultBlocks``)."""
         self.point = point
         self.n_runs = n_runs
         self.bias_rad_s2 = bias_rad_s2
         self.gust = gust
-        self.plant = make_plant(point, 1.0 / SERVO_RATE_HZ, n_runs)
-        self.servo = StepperServo(n_runs)
-        self.sensors = Sensors(n_runs, noise, seed)
+        blocks = FaultBlocks(faults, n_runs)
+        self.plant = make_plant(point, 1.0 / SERVO_RATE_HZ, n_runs, blocks.plant_model(point, seed))
+        self.servo = blocks.servo()
+        self.sensors = blocks.sensors(noise, seed)
         self.frame_index = 0
         self.log: TrueLog | None = TrueLog() if keep_log else None
         if x0 is not None:

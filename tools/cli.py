@@ -8,7 +8,7 @@ import sys
 from autopilot import process as autopilot_process
 from autopilot.core.cli_args import OneLineArgumentParser
 from sim_bridge import process as sim_process
-from tools import demo, design, monitor, params_doc, replay, report, simulate
+from tools import campaign, demo, design, monitor, params_doc, replay, report, simulate
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -17,6 +17,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="MAVLink pitch autopilot with the hybrid 2-sliding controller of Levant et al. (2000)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     simulate.register(sub)
+    campaign.register(sub)
     autopilot_process.register(sub)
     sim_process.register(sub)
     demo.register(sub)

@@ -23,6 +23,7 @@ from autopilot.scheduler import GainSchedule
 from autopilot.wire.frames import ActuatorCommand
 from sim_bridge.disturbances import no_gust
 from sim_bridge.envelope import FlightPoint
+from sim_bridge.faults import NOMINAL, WorldFaults
 from sim_bridge.world import SimWorld
 from tools.metrics import WINDOW_S, Metrics, compute_metrics
 
@@ -59,21 +60,25 @@ def run_closed_loop(point: FlightPoint, *, runs: int = 1, seed: int = 0, control
                     on_frame: Callable[[int, int], None] | None = None,
                     rate_estimator: Callable[[], PitchRateEstimator] | PitchRateEstimator | None = None,
                     command_differentiator: Callable[[], RobustDifferentiator] | None = None,
-                    schedule: GainSchedule | None = None) -> RunResult:
+                    schedule: GainSchedule | None = None,
+                    faults: WorldFaults | tuple[WorldFaults, ...] = NOMINAL) -> RunResult:
     """Fly ``scenario`` at ``point`` for ``runs`` parallel runs and return traces and metrics.
 
     ``rate_estimator`` (with ``rate_sensors=False`` only): the q estimator the loop steps in
     place of its default differentiator, a zero-argument factory (called once, so the flight
     starts from fresh state) or an instance (the loop resets it). ``command_differentiator``
     likewise: a factory of the differentiator of theta_c (default: first order, implicit).
-    ``schedule``: the flight computer's K1, K2 schedule (default: the paper's fits).
+    ``schedule``: the flight computer's K1, K2 schedule (default: the paper's fits). ``faults``:
+    the world's model error and sensor and servo faults (``sim_bridge/faults.py``; a tuple: one
+    per equal block of runs). ``gust`` may return an (n_runs,) array, one value per run
+    (``DrydenGust``); ``bias_rad_s2`` may be one value per run.
     """
     if (rate_estimator is not None or command_differentiator is not None) and rate_sensors:
         raise ValueError("rate_estimator and command_differentiator replace the rate sensors: "
                          "give them with rate_sensors=False")
     estimator = rate_estimator() if callable(rate_estimator) else rate_estimator
     world = SimWorld(point, runs, noise, seed, bias_rad_s2, gust,
-                     np.broadcast_to(scenario.initial_state(), (runs, 5)))
+                     np.broadcast_to(scenario.initial_state(), (runs, 5)), faults=faults)
     loop = PitchLoop(params, controller, make_profile(scenario.profile), rate_sensors, estimator,
                      None if command_differentiator is None else command_differentiator(), schedule)
     n = scenario.n_frames

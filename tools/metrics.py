@@ -41,6 +41,10 @@ class Metrics:
     convergence_time_s: np.ndarray  # NaN where never converged
     diverged: np.ndarray
 
+    def select(self, runs: slice) -> Metrics:
+        """The metrics of some of the runs."""
+        return Metrics(**{name: getattr(self, name)[runs] for name in self.__dataclass_fields__})
+
     def summary(self) -> dict:
         """``{"metric": {"mean": x, "worst": y}, ..., "diverged_runs": n}`` over runs (JSON-ready)."""
         out: dict = {}

@@ -1,0 +1,313 @@
+"""``pitchloop campaign``: the robustness campaign on Dask distributed, cached and streamed.
+
+Every cell of the grid (``tools/campaign_grid.py``) is a task. By default a ``LocalCluster`` of
+one single-threaded worker process per core runs them; ``--scheduler tcp://HOST:PORT`` sends them
+to an existing cluster instead (its workers need pitchloop installed, the same version).
+``--in-process`` flies the same cells through the same ``run_cell`` in this process, one after
+the other, for debugging (with ``--families``, ``--points``, ``--levels`` to pick one).
+
+Cache: a finished cell is stored as ``OUT/cache/KEY.json``, KEY a hash of the cell's spec (point,
+controller, runs, seed, setup) and of the code that flies it (every ``.py`` file of
+``autopilot/`` and ``sim_bridge/``, the schedules, the runner and the metrics): a re-run flies only
+what is missing or what a code change made stale, and an interrupted campaign resumes. A cell
+that failed is reported, not cached.
+
+Results stream as cells finish to ``OUT/results.csv`` (one row per family, level, controller and
+point; cached rows first), and at the end to ``OUT/results.json`` with the grid's description.
+``--doc`` then writes ``docs/robustness.md`` and its figures from them (``tools/campaign_report.py``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import hashlib
+import json
+import logging
+import os
+import time
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+from autopilot.core import cli_args
+from autopilot.pitch_loop import CONTROLLERS
+from tools.campaign_grid import (
+    DEFAULT_CONTROLLERS,
+    FAMILIES,
+    FAMILY_BY_NAME,
+    QUICK,
+    Cell,
+    batch_key,
+    cells,
+    run_batch,
+)
+from tools.progress import progress
+
+ROOT = Path(__file__).resolve().parent.parent
+CODE_DIRS = ("autopilot", "sim_bridge")
+CODE_FILES = ("tools/closed_loop.py", "tools/metrics.py", "tools/campaign_grid.py")
+COLUMNS = ("family", "level", "series", "x", "controller", "point", "mach", "altitude_ft", "p_psf", "runs",
+           "seed", "rms_mean", "rms_worst", "max_e_worst", "rev_per_s", "convergence_s", "diverged", "error",
+           "wall_s", "key")
+RESULTS_FORMAT = "pitchloop-campaign-1"
+BATCH_CELLS = 12
+"""Cells per task at most: 12 x 20 runs fly in about 1.6 x the time of one cell alone."""
+
+
+def code_fingerprint(root: Path = ROOT) -> str:
+    """A hash of the code and data a cell's numbers depend on."""
+    h = hashlib.sha256()
+    files = [p for d in CODE_DIRS for p in sorted((root / d).rglob("*")) if p.suffix in (".py", ".json")]
+    files += [root / f for f in CODE_FILES]
+    for path in files:
+        h.update(str(path.relative_to(root)).encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def cell_key(cell: Cell, fingerprint: str) -> str:
+    text = json.dumps(cell.spec, sort_keys=True) + fingerprint
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
+class ResultStore:
+    """The cache directory and the streamed CSV of one campaign output directory."""
+
+    def __init__(self, out_dir: Path, use_cache: bool = True) -> None:
+        self.out_dir = out_dir
+        self.cache_dir = out_dir / "cache"
+        self.cache_dir.mkdir(parents=True, exist_ok=True)
+        self.use_cache = use_cache
+        self.rows: list[dict] = []
+        self._csv_file = (out_dir / "results.csv").open("w", newline="")
+        self._csv = csv.DictWriter(self._csv_file, fieldnames=COLUMNS)
+        self._csv.writeheader()
+
+    def cached(self, key: str) -> dict | None:
+        """A cell's stored record, None if absent or unreadable (then it is flown again)."""
+        if not self.use_cache:
+            return None
+        path = self.cache_dir / f"{key}.json"
+        try:
+            rec = json.loads(path.read_text())
+        except (OSError, ValueError):
+            return None
+        return rec if isinstance(rec, dict) and rec.get("key") == key and not rec.get("error") else None
+
+    def store(self, key: str, spec: dict, rec: dict) -> None:
+        if rec.get("error"):
+            return
+        path = self.cache_dir / f"{key}.json"
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps({**rec, "key": key, "spec": spec}, sort_keys=True))
+        os.replace(tmp, path)  # a reader sees the whole record or none
+
+    def add(self, cell: Cell, key: str, rec: dict, cached: bool) -> dict:
+        row = {"family": cell.family, "level": cell.level.label, "series": cell.level.series, "x": cell.level.x,
+               "controller": cell.controller, "point": rec.get("point_id", ""), "runs": cell.runs,
+               "seed": cell.seed, "key": key,
+               **{k: rec.get(k) for k in COLUMNS if k in rec and k not in ("key", "point")}, "cached": cached}
+        self.rows.append(row)
+        self._csv.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in COLUMNS})
+        self._csv_file.flush()
+        return row
+
+    def close(self) -> None:
+        self._csv_file.close()
+
+
+def run_campaign(grid: list[Cell], store: ResultStore, submitter: Callable[[], Callable] | None,
+                 on_row: Callable[[dict], None] = lambda row: None) -> list[dict]:
+    """Fly every cell not in the cache and stream all rows to ``store``.
+
+    ``submitter``: ``None`` to fly the cells here, in order; else a factory, called only if a
+    cell is to be flown, of a function taking the batches to fly and yielding (key, record) as
+    they finish (``dask_submitter``).
+    """
+    fingerprint = code_fingerprint()
+    by_key: dict[str, list[Cell]] = {}
+    for cell in grid:
+        by_key.setdefault(cell_key(cell, fingerprint), []).append(cell)
+    todo = []
+    for key, group in by_key.items():
+        rec = store.cached(key)
+        if rec is None:
+            todo.append((key, group[0].spec))
+        else:
+            for cell in group:
+                on_row(store.add(cell, key, rec, True))
+    batches = batched(todo)
+    if not batches:
+        finished = iter(())
+    elif submitter is None:
+        finished = (pair for batch in batches for pair in _fly_batch(batch))
+    else:
+        finished = submitter()(batches)
+    specs = dict(todo)
+    for key, rec in finished:
+        store.store(key, specs[key], rec)
+        for cell in by_key[key]:
+            on_row(store.add(cell, key, rec, False))
+    return store.rows
+
+
+def batched(todo: list[tuple[str, dict]], size: int = BATCH_CELLS) -> list[list[tuple[str, dict]]]:
+    """The cells to fly as tasks: those of one ``batch_key`` together, at most ``size`` a task."""
+    groups: dict[str, list[tuple[str, dict]]] = {}
+    for key, spec in todo:
+        groups.setdefault(batch_key(spec), []).append((key, spec))
+    return [group[i:i + size] for group in groups.values() for i in range(0, len(group), size)]
+
+
+def _fly_batch(batch: list[tuple[str, dict]]) -> list[tuple[str, dict]]:
+    return list(zip([k for k, _ in batch], run_batch([s for _, s in batch]), strict=True))
+
+
+def dask_submitter(client) -> Callable[[list[list[tuple[str, dict]]]], Iterable[tuple[str, dict]]]:
+    """Submit batches of cells to a Dask client; yield (key, record) per cell as batches finish.
+
+    A task that dies with its worker (killed, out of memory) comes back as error records.
+    """
+    from distributed import as_completed
+
+    def submit(batches: list[list[tuple[str, dict]]]) -> Iterable[tuple[str, dict]]:
+        futures = {client.submit(run_batch, [s for _, s in batch], key=f"pitchloop-cells-{batch[0][0]}",
+                                 pure=False): batch for batch in batches}
+        for future in as_completed(futures):
+            batch = futures[future]
+            try:
+                records = future.result()
+            except Exception as exc:  # noqa: BLE001 - the worker's failure, not the cells'
+                records = [{"error": f"worker: {type(exc).__name__}: {exc}", "wall_s": None}] * len(batch)
+            yield from zip([k for k, _ in batch], records, strict=True)
+            future.release()
+    return submit
+
+
+def open_client(scheduler: str | None, workers: int):
+    """A Dask client of ``scheduler``, or of a new LocalCluster (closed with the client)."""
+    from distributed import Client, LocalCluster
+
+    if scheduler:
+        return Client(scheduler, timeout="20s")
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                           silence_logs=logging.ERROR)
+    client = Client(cluster)
+    client._pitchloop_cluster = cluster  # closed by close_client
+    return client
+
+
+def close_client(client) -> None:
+    cluster = getattr(client, "_pitchloop_cluster", None)
+    client.close()
+    if cluster is not None:
+        cluster.close()
+
+
+def grid_from_args(args: argparse.Namespace) -> list[Cell]:
+    if args.quick:
+        families = tuple(FAMILY_BY_NAME[f] for f in QUICK["families"])
+        return cells(families, args.controllers or DEFAULT_CONTROLLERS, args.runs or QUICK["runs"], args.seed,
+                     QUICK["points"], QUICK["levels"])
+    families = FAMILIES if not args.families else tuple(FAMILY_BY_NAME[f] for f in args.families)
+    levels = None
+    if args.levels:
+        levels = {f.name: tuple(args.levels) for f in families}
+    return cells(families, args.controllers or DEFAULT_CONTROLLERS, args.runs or 20, args.seed,
+                 tuple(args.points) if args.points else None, levels)
+
+
+def _names(valid: Iterable[str], what: str):
+    valid = tuple(valid)
+
+    def parse(text: str) -> tuple[str, ...]:
+        names = tuple(n.strip() for n in text.split(",") if n.strip())
+        bad = [n for n in names if n not in valid]
+        if bad or not names:
+            raise argparse.ArgumentTypeError(f"unknown {what} {', '.join(bad) or '(none)'}: "
+                                             f"choose from {', '.join(valid)}")
+        return names
+    return parse
+
+
+def _point_ids(text: str) -> tuple[str, ...]:
+    from sim_bridge.envelope import point_ids
+
+    return _names(point_ids(), "point")(text)
+
+
+def cmd_campaign(args: argparse.Namespace) -> int:
+    grid = grid_from_args(args)
+    if not grid:
+        raise ValueError("the selection leaves no cell to fly (check --levels against --list)")
+    if args.list:
+        for fam in FAMILIES:
+            print(f"{fam.name:14s} {fam.title}: " + "; ".join(lv.label for lv in fam.levels))
+        print(f"{len(grid)} cells selected")
+        return 0
+    store = ResultStore(args.out, use_cache=not args.fresh)
+    t0 = time.monotonic()
+    clients = []
+
+    def submitter():
+        clients.append(open_client(args.scheduler, args.workers))
+        return dask_submitter(clients[0])
+    try:
+        where = "in process" if args.in_process else (args.scheduler or f"LocalCluster, {args.workers} workers")
+        with progress(f"campaign, {len(grid)} cells ({where})", len(grid), "cells") as advance:
+            rows = run_campaign(grid, store, None if args.in_process else submitter, lambda row: advance(1))
+    finally:
+        store.close()
+        for client in clients:
+            close_client(client)
+    wall_s = time.monotonic() - t0
+    flown = len({r["key"] for r in rows if not r["cached"]})
+    failed = [r for r in rows if r.get("error")]
+    summary = {"format": RESULTS_FORMAT, "wall_s": wall_s, "cells": len(rows), "flown": flown,
+               "failed": len(failed), "workers": None if args.in_process else args.workers,
+               "families": [{"name": f.name, "title": f.title, "x_label": f.x_label, "why": f.why, "plant": f.plant,
+                             "x_ticks": list(f.x_ticks), "harsh": f.harsh_level.label,
+                             "levels": [{"label": lv.label, "x": lv.x, "series": lv.series, "setup": lv.setup}
+                                        for lv in f.levels]}
+                            for f in FAMILIES if any(r["family"] == f.name for r in rows)],
+               "rows": rows}
+    (args.out / "results.json").write_text(json.dumps(summary, indent=1) + "\n")
+    print(f"{len(rows)} cells ({flown} flown, the others from the cache) in {wall_s:.1f} s; "
+          f"results in {args.out / 'results.csv'} and results.json")
+    for r in failed[:10]:
+        print(f"FAILED {r['family']} / {r['level']} / {r['controller']} / {r['point']}: {r['error']}")
+    if args.doc:
+        from tools.campaign_report import write_report
+
+        page = write_report(summary, ROOT / "docs")
+        print(f"report written to {page}")
+    return 1 if failed else 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("campaign", help="robustness campaign: scenario families x controllers x envelope points x "
+                                        "Monte Carlo runs, on Dask distributed (cached, streamed)")
+    p.add_argument("--quick", action="store_true",
+                   help="a small grid: points a and b, hybrid and PID, three families, 5 runs")
+    p.add_argument("--families", type=_names(FAMILY_BY_NAME, "family"), metavar="A,B",
+                   help="families to fly (default: all; --list shows them)")
+    p.add_argument("--levels", type=lambda s: tuple(x.strip() for x in s.split(",")), metavar="LABEL,...",
+                   help="only these level labels of the chosen families")
+    p.add_argument("--controllers", type=_names(CONTROLLERS, "controller"), metavar="A,B",
+                   help=f"controllers (default: {','.join(DEFAULT_CONTROLLERS)}; any of {', '.join(CONTROLLERS)})")
+    p.add_argument("--points", type=_point_ids, metavar="ID,...",
+                   help="Delilah point ids (default: the 42 envelope points; the JSBSim family flies its own)")
+    p.add_argument("--runs", type=cli_args.positive_int, default=None,
+                   help="Monte Carlo runs per cell (default 20, --quick 5; the JSBSim family 10)")
+    p.add_argument("--seed", type=cli_args.non_negative_int, default=0)
+    p.add_argument("--out", type=Path, default=Path("out/campaign"), metavar="DIR",
+                   help="results and cache directory (default out/campaign)")
+    p.add_argument("--fresh", action="store_true", help="ignore the cache (cells are still stored in it)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="an existing Dask scheduler to run on")
+    where.add_argument("--in-process", action="store_true", help="fly the cells here, one by one, without Dask")
+    p.add_argument("--workers", type=cli_args.positive_int, default=os.cpu_count() or 1,
+                   help="LocalCluster worker processes (default: one per core)")
+    p.add_argument("--list", action="store_true", help="list the families and their levels, fly nothing")
+    p.add_argument("--doc", action="store_true", help="then write docs/robustness.md and its figures")
+    p.set_defaults(func=cmd_campaign)
