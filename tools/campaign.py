@@ -298,7 +298,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--points", type=_point_ids, metavar="ID,...",
                    help="Delilah point ids (default: the 42 envelope points; the JSBSim family flies its own)")
     p.add_argument("--runs", type=cli_args.positive_int, default=None,
-                   help="Monte Carlo runs per cell (default 20, --quick 5; the JSBSim family 10)")
+                   help="Monte Carlo runs per cell (default 20, --quick 5)")
     p.add_argument("--seed", type=cli_args.non_negative_int, default=0)
     p.add_argument("--out", type=Path, default=Path("out/campaign"), metavar="DIR",
                    help="results and cache directory (default out/campaign)")

@@ -153,9 +153,9 @@ FAMILIES: tuple[Family, ...] = (
     Family("jsbsim", "The JSBSim T-38 (6-DOF, nonlinear)", "disturbance",
            (NOMINAL, Level("moderate turbulence", 1.0, {"turbulence": "moderate"}),
             Level("30 ft/s over 0.5 s", 2.0, {"gust": {"amplitude_ft_s": 30.0, "length_s": 0.5}})),
-           "The loop on JSBSim's T-38 with its own schedule and PID (autopilot/schedules/T38.json), at six "
+           "The loop on JSBSim's T-38 with its own schedule and PID (autopilot/schedules/T38.json), at eight "
            "of its design points across the envelope: the nonlinear aircraft, not a linearisation.",
-           plant="jsbsim", runs=10, x_ticks=("nominal", "moderate turbulence", "30 ft/s gust"),
+           plant="jsbsim", x_ticks=("nominal", "moderate turbulence", "30 ft/s gust"),
            harsh="moderate turbulence"),
 )
 FAMILY_BY_NAME = {f.name: f for f in FAMILIES}
@@ -164,7 +164,7 @@ QUICK = {"families": ("bias", "turbulence", "servo"), "points": ("a", "b"), "run
          "levels": {"bias": ("nominal", "bias +2 rad/s^2"), "turbulence": ("moderate",), "servo": ("step x2",)}}
 
 
-def jsbsim_points(n: int = 6) -> list[JsbsimPoint]:
+def jsbsim_points(n: int = 8) -> list[JsbsimPoint]:
     """``n`` of the T-38 design file's points, spread evenly over it in dynamic pressure."""
     points = sorted(design_points(JSBSIM_AIRCRAFT), key=lambda p: p.p_psf)
     idx = np.unique(np.round(np.linspace(0, len(points) - 1, n)).astype(int))
