@@ -77,9 +77,9 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     _P("PID_SCALE_MAX", 2.0, 1.6, 3.5, "", "upper limit of the airspeed scaler", "pid", per_airframe=True),
     # --- loss-of-control watchdog (autopilot/watchdog.py; defaults measured in docs/watchdog.md)
     _P("WD_ENABLE", 1.0, 0.0, 1.0, "", "1: the loss-of-control watchdog may trip the loop to LOST_CONTROL; 0: off", "watchdog", True),
-    _P("WD_ERR_MAX", 0.174533, 0.01, 3.15, "rad", "bound on abs(theta - theta_c) once WD_ALLOW_MS has passed since engagement (10 deg: loss of control, docs/watchdog.md)", "watchdog"),
-    _P("WD_PITCH_MAX", 0.523599, 0.05, 1.571, "rad", "bound on abs(theta) while engaged (30 deg: beyond it the small-perturbation models the law is designed on no longer hold, docs/watchdog.md)", "watchdog"),
-    _P("WD_ALLOW_MS", 2000.0, 0.0, 60000.0, "ms", "convergence allowance: sensor time after engagement before WD_ERR_MAX counts", "watchdog", True),
+    _P("WD_ERR_MAX", 0.174533, 0.01, 3.15, "rad", "bound on abs(theta - theta_c) once WD_ALLOW_MS has passed since engagement (10 deg: loss of control; nominal worst 8.5 deg, twisting law in a 30 ft/s gust, docs/watchdog.md)", "watchdog"),
+    _P("WD_PITCH_MAX", 0.523599, 0.05, 1.571, "rad", "bound on abs(theta) while engaged (30 deg: beyond it the small-perturbation models the law is designed on no longer hold; nominal worst 17.1 deg, docs/watchdog.md)", "watchdog"),
+    _P("WD_ALLOW_MS", 2000.0, 0.0, 60000.0, "ms", "convergence allowance: sensor time after engagement before WD_ERR_MAX counts (nominal worst error inside it 3.8 deg, docs/watchdog.md)", "watchdog", True),
     _P("WD_TIME_MS", 500.0, 0.0, 10000.0, "ms", "sensor time a bound must stay exceeded (leaky timer) before the watchdog trips", "watchdog", True),
 )
 PARAM_BY_NAME: dict[str, ParamSpec] = {p.name: p for p in PARAM_SPECS}

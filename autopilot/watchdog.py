@@ -19,9 +19,10 @@ below zero) if it did not. A violation sustained from frame t0 therefore trips a
 first violating frame with t - t0 >= WD_TIME_MS, exactly as a reset-on-clear timer would;
 the difference is that a divergent oscillation also trips. The loss of control the issue
 reports (PTCH_K1_SCALE=10 at point a) is a limit cycle of +/-42 deg at the servo stops whose
-error crosses zero twice a cycle: no stretch above 15 deg lasts 500 ms, so a timer reset
-whenever the condition clears never trips on it (docs/watchdog.md, bench/watchdog_margins.py).
-A pattern violating less than half the time never trips.
+error crosses zero twice a cycle: this timer trips on it at 5.3 s, a timer reset whenever the
+condition clears only at 12.8 s, once the cycle has grown a stretch beyond 10 deg of 0.5 s
+(docs/watchdog.md, bench/watchdog_margins.py). A pattern violating less than half the time
+never trips.
 
 Once tripped the watchdog stays tripped until ``reset()`` (a ground station re-engaging).
 Not engaged, or WD_ENABLE = 0, the timer is held at zero and nothing new trips.

@@ -1,15 +1,20 @@
 """Margins of the loss-of-control watchdog's defaults, measured in the in-process Monte Carlo.
 
-For every case (the whole envelope with the flown hybrid law; points a and b with every
-controller, command profile and disturbance), the runner's per-frame traces give the largest
-|theta - theta_c| and |theta| after engagement, and the watchdog is stepped over each run's
-trace as the flight computer would step it. Then the issue's probe, PTCH_K1_SCALE=10: when
-the bounds are first exceeded, when the watchdog trips, and the longest stretch the error
-stays beyond WD_ERR_MAX (what a timer reset whenever the condition clears would need).
+The watchdog's rule is the project's one definition of loss of control (autopilot/watchdog.py;
+tools/metrics.py's ``diverged`` is ``lost_control``, the default watchdog stepped over a run's
+true trace). For every case (the whole envelope with the flown hybrid law; points a and b with
+every controller, command profile and disturbance), the runner's per-frame traces give the
+largest |theta - theta_c| once WD_ALLOW_MS has passed since engagement (where WD_ERR_MAX
+counts), the largest inside that convergence allowance (what the allowance is for), and the
+largest |theta| after engagement (WD_PITCH_MAX counts from engagement); the watchdog is stepped
+over each run's trace as the flight computer would step it. Then the issue's probe,
+PTCH_K1_SCALE=10: when the bounds are first exceeded, when the watchdog trips, and the longest
+stretch the error stays beyond WD_ERR_MAX after the allowance (what a timer reset whenever the
+condition clears would need).
 
 The traces hold the true pitch; the flight computer sees it 16 ms late plus noise (sigma
-0.01 deg), so the table gives THETA_DELAY_S * max|q| as the extra error the measured pitch
-can show. Run from the repository root:
+0.01 deg), so the table gives THETA_DELAY_S * max|q| after the allowance as the extra error the
+measured pitch can show. Run from the repository root:
     python -m bench.watchdog_margins [--runs 10] [--json FILE]
 """
 
@@ -52,11 +57,16 @@ class CaseResult:
 
     label: str
     runs: int
-    diverged_runs: int
+    lost_runs: int
+    """Runs tools/metrics.py calls diverged: the default watchdog trips on the true trace."""
     max_error_rad: float
+    """Largest |theta - theta_c| once WD_ALLOW_MS has passed since engagement."""
+    max_error_allowance_rad: float
+    """Largest |theta - theta_c| inside the convergence allowance (not bounded by WD_ERR_MAX)."""
     max_theta_rad: float
+    """Largest |theta| after engagement."""
     delay_error_rad: float
-    """THETA_DELAY_S * max|q|: how much further the measured pitch can be off."""
+    """THETA_DELAY_S * max|q| after the allowance: how much further the measured pitch can be off."""
     trip_times_s: list[float] = field(default_factory=list)
     first_beyond_s: float | None = None
     longest_beyond_s: float = 0.0
@@ -64,32 +74,41 @@ class CaseResult:
     """Largest time from a run's first frame beyond a bound to its trip."""
 
 
-def _longest_stretch_s(mask: np.ndarray) -> float:
-    """Longest run of consecutive True frames, as time from its first frame to its last."""
+def _longest_stretch_s(mask: np.ndarray, t_s: np.ndarray) -> float:
+    """Longest run of consecutive True frames, as time from its first frame to its last (``t_s``)."""
     best, start = 0.0, None
     for k, beyond in enumerate(mask.tolist() + [False]):
         if beyond and start is None:
             start = k
         elif not beyond and start is not None:
-            best = max(best, (frame_time_ms(k - 1) - frame_time_ms(start)) / 1000.0)
+            best = max(best, float(t_s[k - 1] - t_s[start]))
             start = None
     return best
 
 
+def _max(x: np.ndarray) -> float:
+    """nanmax, 0 for no frames (a window the run does not reach)."""
+    return float(np.nanmax(x)) if x.size else 0.0
+
+
 def analyse(label: str, result: RunResult, params: ParamTable) -> CaseResult:
-    """Worst figures of ``result`` after engagement, and the watchdog stepped over each run."""
+    """Worst figures of ``result`` after engagement (the error's split at the convergence
+    allowance, as the watchdog counts it), and the watchdog stepped over each run."""
     t_s = np.array([frame_time_ms(k) / 1000.0 for k in range(result.time_s.size)])
     engaged = np.array([result.scenario.engaged(t) for t in t_s])
+    t_eng = t_s[engaged]
+    counted = t_eng - t_eng[0] >= params["WD_ALLOW_MS"] / 1000.0  # as the watchdog: since its first engaged frame
     err = np.abs(result.theta_rad - result.theta_c_rad)[:, engaged]
     theta = np.abs(result.theta_rad)[:, engaged]
     q = np.abs(result.q_rad_s)[:, engaged]
     case = CaseResult(label, result.theta_rad.shape[0], int(np.count_nonzero(result.metrics.diverged)),
-                      float(np.nanmax(err)), float(np.nanmax(theta)), THETA_DELAY_S * float(np.nanmax(q)))
-    beyond = (err > params["WD_ERR_MAX"]) | (theta > params["WD_PITCH_MAX"])
-    t_eng = t_s[engaged]
+                      _max(err[:, counted]), _max(err[:, ~counted]), _max(theta),
+                      THETA_DELAY_S * _max(q[:, counted]))
+    err_beyond = (err > params["WD_ERR_MAX"]) & counted
+    beyond = err_beyond | (theta > params["WD_PITCH_MAX"])
     firsts = [float(t_eng[np.flatnonzero(b)[0]]) if b.any() else None for b in beyond]
     case.first_beyond_s = min((f for f in firsts if f is not None), default=None)
-    case.longest_beyond_s = max(_longest_stretch_s(b) for b in err > params["WD_ERR_MAX"])
+    case.longest_beyond_s = max(_longest_stretch_s(b, t_eng) for b in err_beyond)
     for run in range(case.runs):
         wd = LossOfControlWatchdog(params)
         for k, t in enumerate(t_s):
@@ -134,28 +153,36 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     params = ParamTable()
     cases = [analyse(label, r, params) for label, r in nominal_cases(args.runs, params)]
-    lost = [c for c in cases if c.diverged_runs]
-    held = [c for c in cases if not c.diverged_runs]
-    print(f"{len(cases)} cases x {args.runs} runs; WD_ERR_MAX {_deg(params['WD_ERR_MAX'])} deg, "
-          f"WD_PITCH_MAX {_deg(params['WD_PITCH_MAX'])} deg, WD_TIME_MS {params['WD_TIME_MS']:.0f}")
+    lost = [c for c in cases if c.lost_runs]
+    held = [c for c in cases if not c.lost_runs]
+    print(f"{len(cases)} cases x {args.runs} runs; WD_ERR_MAX {_deg(params['WD_ERR_MAX'])} deg after "
+          f"WD_ALLOW_MS {params['WD_ALLOW_MS']:.0f}, WD_PITCH_MAX {_deg(params['WD_PITCH_MAX'])} deg, "
+          f"WD_TIME_MS {params['WD_TIME_MS']:.0f}")
     worst_e = max(held, key=lambda c: c.max_error_rad)
+    worst_d = max(held, key=lambda c: c.max_error_rad + c.delay_error_rad)
+    worst_a = max(held, key=lambda c: c.max_error_allowance_rad)
     worst_th = max(held, key=lambda c: c.max_theta_rad)
     hybrid = [c for c in held if " hybrid " in f" {c.label} "]
+    worst_he = max(hybrid, key=lambda c: c.max_error_rad)
+    worst_ha = max(hybrid, key=lambda c: c.max_error_allowance_rad)
     print(f"cases that hold control: {len(held)}; watchdog trips in {sum(bool(c.trip_times_s) for c in held)}")
-    print(f"  largest |theta - theta_c| {_deg(worst_e.max_error_rad)} deg ({worst_e.label}), "
-          f"+ measurement delay up to {_deg(worst_e.delay_error_rad)} deg")
-    print(f"  largest |theta - theta_c| with the flown hybrid law "
-          f"{_deg(max(c.max_error_rad for c in hybrid))} deg")
+    print(f"  largest |theta - theta_c| after the allowance {_deg(worst_e.max_error_rad)} deg ({worst_e.label}), "
+          f"+ measurement delay up to {_deg(worst_e.delay_error_rad)} deg; largest sum "
+          f"{_deg(worst_d.max_error_rad + worst_d.delay_error_rad)} deg ({worst_d.label})")
+    print(f"  largest |theta - theta_c| inside the allowance {_deg(worst_a.max_error_allowance_rad)} deg "
+          f"({worst_a.label})")
+    print(f"  with the flown hybrid law: after the allowance {_deg(worst_he.max_error_rad)} deg ({worst_he.label}), "
+          f"inside it {_deg(worst_ha.max_error_allowance_rad)} deg ({worst_ha.label})")
     print(f"  largest |theta| {_deg(worst_th.max_theta_rad)} deg ({worst_th.label})")
-    print(f"cases with diverged runs (|e| > 10 deg, tools/metrics.py): {len(lost)}")
+    print(f"cases with runs that lose control (the watchdog's rule, tools/metrics.py lost_control): {len(lost)}")
     rows = lost + [analyse(label, r, p) for label, p, r in probe_cases(args.runs)]
-    print(f"{'case':44s} {'diverged':>8s} {'max|e|deg':>9s} {'max|th|deg':>10s} {'beyond_s':>8s} "
+    print(f"{'case':44s} {'lost':>4s} {'max|e|deg':>9s} {'allow|e|':>8s} {'max|th|deg':>10s} {'beyond_s':>8s} "
           f"{'longest_s':>9s} {'trips':>5s} {'first trip_s':>12s} {'latency_s':>9s}")
     for c in rows:
         first_trip = min(c.trip_times_s) if c.trip_times_s else None
-        print(f"{c.label:44s} {c.diverged_runs:8d} {_deg(c.max_error_rad):>9s} {_deg(c.max_theta_rad):>10s} "
-              f"{_s(c.first_beyond_s):>8s} {c.longest_beyond_s:9.3f} {len(c.trip_times_s):5d} "
-              f"{_s(first_trip):>12s} {_s(c.latency_s):>9s}")
+        print(f"{c.label:44s} {c.lost_runs:4d} {_deg(c.max_error_rad):>9s} {_deg(c.max_error_allowance_rad):>8s} "
+              f"{_deg(c.max_theta_rad):>10s} {_s(c.first_beyond_s):>8s} {c.longest_beyond_s:9.3f} "
+              f"{len(c.trip_times_s):5d} {_s(first_trip):>12s} {_s(c.latency_s):>9s}")
     if args.json:
         args.json.write_text(json.dumps([c.__dict__ for c in cases + rows], indent=1) + "\n")
     return 0
