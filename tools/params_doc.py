@@ -80,7 +80,7 @@ def ranges_markdown(doc: dict) -> list[str]:
         "",
         f"1. **Measured limit** ({s['runs']} run(s) per value, at points {' and '.join(pts)}): one parameter at a",
         "   time, from its default, the last value before a run diverges (|e| > 10 deg at any time after",
-        "   engagement: the rule when the ranges were measured, stricter than today's loss of control, docs/watchdog.md)",
+        "   engagement: the rule when the ranges were measured, stricter than today's loss of control)",
         f"   or the mean RMS error reaches {s['fail_ratio']:g} x its value at the defaults (same seed, same noise).",
         "   The search starts at the end of the table's range before issue 8 (if that passes, it is the",
         f"   limit), then doubles or halves from the default (at most {s['max_halvings']} halvings) and bisects",
