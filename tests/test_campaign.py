@@ -111,3 +111,16 @@ def test_bias_two_at_point_a_loses_no_hybrid_run():
                     "setup": {"bias_rad_s2": 2.0}})
     assert rec["error"] == "" and rec["diverged"] == 0
     assert np.isfinite(rec["rms_mean"]) and rec["max_e_worst"] < 10.0
+
+
+def test_an_existing_cluster_is_used_through_its_scheduler_address(tmp_path, capsys):
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        rc = main(["campaign", "--families", "bias", "--levels", "nominal,bias +1 rad/s^2", "--points", "a",
+                   "--runs", "2", "--out", str(tmp_path), "--scheduler", cluster.scheduler_address])
+        assert rc == 0
+        assert "pitchloop-cells" in cluster.scheduler.task_prefixes  # the cells ran on this cluster
+    rows = list(csv.DictReader((tmp_path / "results.csv").open()))
+    assert len(rows) == 4 and all(r["error"] == "" for r in rows)
+    assert "4 cells (4 flown" in capsys.readouterr().out

@@ -81,8 +81,8 @@ def test_a_rate_limited_servo_steps_at_most_once_per_interval():
     steps = np.round(v[:, 0] / STEP_RAD).astype(int)
     assert steps[-1] == 16  # 64 samples, one step every 4
     assert np.all(np.diff(steps) >= 0) and np.all(np.diff(np.flatnonzero(np.diff(np.r_[0, steps]))) == 4)
-    nominal = StepperServo(1).run(np.full((64, 1), 0.2))
-    assert round(nominal[-1, 0] / STEP_RAD) == 64
+    nominal = np.round(StepperServo(1).run(np.full((64, 1), 0.2))[:, 0] / STEP_RAD)
+    assert nominal[56] == 57 and nominal[-1] == 57  # a step every sample up to 0.2 rad (57 steps), then held
 
 
 def test_fault_blocks_refuse_what_one_world_cannot_share():

@@ -179,9 +179,11 @@ def _verdict(families: list[dict], idx: dict, controllers: list[str]) -> list[st
         return ["One controller only: nothing to compare."]
     a, b = controllers[0], controllers[1]
     na, nb = NAMES.get(a, a), NAMES.get(b, b)
-    lines = []
+    lines, leads = [], {a: [], b: []}
     for fam in families:
         wa, wb, n, med = _wins(fam, idx, a, b)
+        if wa != wb:
+            leads[a if wa > wb else b].append(f"{fam['title'].lower()} ({max(wa, wb)} of {n})")
         harsh = next(lv for lv in _levels(fam) if lv["label"] == fam["harsh"])
         ha, hb, hn, hmed = _wins(fam, idx, a, b, harsh)
         lost = {c: sum(_stats(idx.get((fam["name"], lv["label"], lv["series"], c), []))["lost"]
@@ -193,7 +195,11 @@ def _verdict(families: list[dict], idx: dict, controllers: list[str]) -> list[st
             f"- **{fam['title']}**: {lead} the lower mean RMS e in {max(wa, wb)} of {n} (level, point) cells "
             f"({na} {wa}, {nb} {wb}; median {nb}/{na} ratio {_fmt(med)}).{at} Runs lost: {na} {lost[a]}, "
             f"{nb} {lost[b]}.")
-    return lines
+    total = {c: sum(_stats(rs)["lost"] for (f, _, _, cc), rs in idx.items() if cc == c) for c in (a, b)}
+    summary = [f"In words, counting (level, point) cells by the lower mean RMS e: the {na} law leads in "
+               f"{'; '.join(leads[a]) or 'no family'}. The {nb} leads in {'; '.join(leads[b]) or 'no family'}. "
+               f"Runs lost over the whole campaign: {na} {total[a]}, {nb} {total[b]}.", ""]
+    return summary + lines
 
 
 def write_report(results: dict, docs_dir: Path) -> Path:
