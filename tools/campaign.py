@@ -236,6 +236,26 @@ def _point_ids(text: str) -> tuple[str, ...]:
     return _names(point_ids(), "point")(text)
 
 
+def command_line(args: argparse.Namespace) -> str:
+    """The ``pitchloop campaign`` command that selects this grid (what the report says to run)."""
+    parts = ["pitchloop campaign"]
+    if args.quick:
+        parts.append("--quick")
+    if args.families:
+        parts.append("--families " + ",".join(args.families))
+    if args.levels:
+        parts.append('--levels "' + ",".join(args.levels) + '"')
+    if args.controllers and tuple(args.controllers) != DEFAULT_CONTROLLERS:
+        parts.append("--controllers " + ",".join(args.controllers))
+    if args.points:
+        parts.append("--points " + ",".join(args.points))
+    if args.runs:
+        parts.append(f"--runs {args.runs}")
+    if args.seed:
+        parts.append(f"--seed {args.seed}")
+    return " ".join(parts + ["--doc"])
+
+
 def cmd_campaign(args: argparse.Namespace) -> int:
     grid = grid_from_args(args)
     if not grid:
@@ -263,7 +283,8 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     wall_s = time.monotonic() - t0
     flown = len({r["key"] for r in rows if not r["cached"]})
     failed = [r for r in rows if r.get("error")]
-    summary = {"format": RESULTS_FORMAT, "wall_s": wall_s, "cells": len(rows), "flown": flown,
+    summary = {"format": RESULTS_FORMAT, "command": command_line(args), "wall_s": wall_s, "cells": len(rows),
+               "flown": flown,
                "failed": len(failed), "workers": None if args.in_process else args.workers,
                "families": [{"name": f.name, "title": f.title, "x_label": f.x_label, "why": f.why, "plant": f.plant,
                              "x_ticks": list(f.x_ticks), "harsh": f.harsh_level.label,
