@@ -18,6 +18,7 @@ e = theta_true - theta_c and e_q = q_true - dtheta_c/dt at the 64 Hz frame insta
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,7 +54,7 @@ class Metrics:
             if np.isnan(values).any():
                 out[name] = {"mean": None, "worst": None}
             else:
-                out[name] = {"mean": float(values.mean()), "worst": float(values.max())}
+                out[name] = {"mean": _exact_mean(values.tolist()), "worst": float(values.max())}
         out["diverged_runs"] = int(np.count_nonzero(self.diverged))
         return out
 
@@ -95,13 +96,29 @@ def compute_metrics(time_s: np.ndarray, theta_rad: np.ndarray, theta_c_rad: np.n
         elif idx[-1] + 1 < t.size:
             conv[r] = t[idx[-1] + 1] - t_eng[0]
     return Metrics(
-        rms_error_deg=np.sqrt(np.mean(e_deg[:, win] ** 2, axis=1)),
+        rms_error_deg=_rms_rows(e_deg[:, win]),
         max_error_deg=abs_e[:, win].max(axis=1),
-        q_rms_error_deg_s=np.sqrt(np.mean(eq_deg[:, win] ** 2, axis=1)),
+        q_rms_error_deg_s=_rms_rows(eq_deg[:, win]),
         servo_reversals_per_s=servo_reversals(v_rad[:, win]) / span if span > 0 else np.zeros(len(conv)),
         convergence_time_s=conv,
         diverged=lost_control(t, theta_rad, theta_c_rad, engage_s) | ~np.isfinite(e_deg).all(axis=1),
     )
+
+
+def _rms_rows(x: np.ndarray) -> np.ndarray:
+    """RMS of each row, summed exactly (``math.fsum``): numpy's reduction order, hence the last bit,
+    depends on the array's shape, and a run's metrics must not depend on how many runs share its world."""
+    return np.array([math.sqrt(_exact_mean(row)) for row in (x**2).tolist()])
+
+
+def _exact_mean(values: list[float]) -> float:
+    """The mean of ``values`` from their exact sum (NaN if empty, inf if the sum overflows)."""
+    if not values:
+        return math.nan
+    try:
+        return math.fsum(values) / len(values)
+    except OverflowError:  # finite values whose sum is beyond float64
+        return math.inf
 
 
 def lost_control(time_s: np.ndarray, theta_rad: np.ndarray, theta_c_rad: np.ndarray,

@@ -1,0 +1,59 @@
+"""Review of the robustness campaign (issue 11): defects found, each pinned by a test."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sim_bridge.envelope import get_point
+from sim_bridge.faults import NOMINAL, WorldFaults
+from sim_bridge.world import SimWorld
+from tools.campaign_grid import run_batch, run_cell
+from tools.cli import main
+
+
+def _spec(setup: dict, runs: int, point: str = "b") -> dict:
+    return {"point": {"plant": "delilah", "id": point}, "controller": "hybrid", "runs": runs, "seed": 3,
+            "setup": setup}
+
+
+def test_a_batch_of_one_run_cells_flies_each_cell_exactly_as_it_flies_alone():
+    """--runs 1 is allowed: a cell's numbers must not depend on what it was batched with."""
+    specs = [_spec({}, 1), _spec({"bias_rad_s2": -1.0}, 1)]
+    together = run_batch(specs)
+    for spec, rec in zip(specs, together, strict=True):
+        alone = run_cell(spec)
+        assert {k: v for k, v in alone.items() if k != "wall_s"} == {k: v for k, v in rec.items() if k != "wall_s"}
+
+
+def test_fault_blocks_of_a_noiseless_world_measure_every_run():
+    world = SimWorld(get_point("a"), 4, noise="none", seed=0, faults=(NOMINAL, WorldFaults(noise_scale=2.0)))
+    frame, plain = world.sensor_frame(), SimWorld(get_point("a"), 4, noise="none", seed=0).sensor_frame()
+    assert np.shape(frame.pitch_rad) == (4,) and np.array_equal(frame.pitch_rad, plain.pitch_rad)
+
+
+def test_a_level_label_that_matches_no_chosen_family_is_refused(capsys):
+    rc = main(["campaign", "--families", "bias,gust", "--levels", "nominal,bias +2", "--points", "a", "--list"])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "bias +2" in err and "bias +2 rad/s^2" in err  # the bad label, and the valid ones
+
+
+def test_the_report_links_no_heat_map_it_did_not_draw(tmp_path):
+    """A partial campaign (no row at a family's harsh level) must not link a missing or stale figure."""
+    from tools.campaign_report import write_report
+
+    fam = {"name": "bias", "title": "Pitching-moment bias", "x_label": "bias", "why": "why", "plant": "delilah",
+           "x_ticks": [], "harsh": "bias +2 rad/s^2",
+           "levels": [{"label": "nominal", "x": 0.0, "series": "", "setup": {}},
+                      {"label": "bias +2 rad/s^2", "x": 2.0, "series": "", "setup": {"bias_rad_s2": 2.0}}]}
+    rows = [{"family": "bias", "level": "nominal", "series": "", "controller": c, "point": "a", "runs": 2,
+             "seed": 0, "rms_mean": 0.05, "rms_worst": 0.06, "max_e_worst": 0.1, "rev_per_s": 8.0, "diverged": 0,
+             "mach": 0.3, "altitude_ft": 0.0, "error": ""} for c in ("hybrid", "pid")]
+    docs = tmp_path / "docs"
+    (docs / "figures").mkdir(parents=True)
+    stale = docs / "figures" / "robustness_map_bias.png"
+    stale.write_bytes(b"an old campaign's figure")
+    page = write_report({"cells": 2, "rows": rows, "families": [fam]}, docs)
+    text = page.read_text()
+    assert "robustness_map_bias.png" not in text
+    assert not stale.exists()
