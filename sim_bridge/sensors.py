@@ -132,6 +132,8 @@ class Sensors:
         """This frame's (theta, q) errors: (n,) arrays, or floats for n None (the same draws)."""
         if self.noise_blocks > 1 and n is not None:
             e_theta, e_q = self._block_noise(n // self.noise_blocks)
+            if np.ndim(e_theta) == 0:  # noise "none": the same 0.0 for every run
+                return e_theta, e_q
             return np.tile(e_theta, self.noise_blocks), np.tile(e_q, self.noise_blocks)
         return self._block_noise(n)
 
