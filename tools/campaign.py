@@ -212,6 +212,11 @@ def grid_from_args(args: argparse.Namespace) -> list[Cell]:
     families = FAMILIES if not args.families else tuple(FAMILY_BY_NAME[f] for f in args.families)
     levels = None
     if args.levels:
+        valid = list(dict.fromkeys(lv.label for f in families for lv in f.levels))
+        bad = [label for label in args.levels if label not in valid]
+        if bad:
+            raise ValueError(f"unknown level {', '.join(repr(b) for b in bad)} of the chosen families: "
+                             f"choose from {', '.join(repr(v) for v in valid)}")
         levels = {f.name: tuple(args.levels) for f in families}
     return cells(families, args.controllers or DEFAULT_CONTROLLERS, args.runs or 20, args.seed,
                  tuple(args.points) if args.points else None, levels)
