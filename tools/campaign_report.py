@@ -106,7 +106,8 @@ def _grid(rows: list[dict]) -> tuple[list[float], list[float], dict]:
                          if r.get("altitude_ft") is not None}
 
 
-def _plot_map(family: dict, level: dict, idx: dict, controllers: list[str], path: Path) -> None:
+def _plot_map(family: dict, level: dict, idx: dict, controllers: list[str], path: Path) -> bool:
+    """Draw the heat map to ``path``; False (and no file there) if the level has no finite row to show."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -117,7 +118,8 @@ def _plot_map(family: dict, level: dict, idx: dict, controllers: list[str], path
     all_rows = [r for rs in per.values() for r in rs]
     alts, machs, _ = _grid(all_rows)
     if not alts:
-        return
+        path.unlink(missing_ok=True)  # an earlier campaign's map would be read as this one's
+        return False
 
     def image(rows):
         img = np.full((len(alts), len(machs)), np.nan)
@@ -128,7 +130,8 @@ def _plot_map(family: dict, level: dict, idx: dict, controllers: list[str], path
     imgs = {c: image(per[c]) for c in controllers}
     finite = np.concatenate([v[np.isfinite(v)] for v in imgs.values()])
     if finite.size == 0:
-        return
+        path.unlink(missing_ok=True)
+        return False
     norm = mcolors.LogNorm(vmin=max(finite.min(), 1e-4), vmax=max(finite.max(), finite.min() * 1.01))
     pair = len(controllers) >= 2
     n = len(controllers) + (1 if pair else 0)
@@ -155,6 +158,7 @@ def _plot_map(family: dict, level: dict, idx: dict, controllers: list[str], path
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+    return True
 
 
 def _wins(family: dict, idx: dict, a: str, b: str, level: dict | None = None) -> tuple[int, int, int, float | None]:
@@ -267,10 +271,11 @@ def write_report(results: dict, docs_dir: Path) -> Path:
         _plot_family(fam, idx, controllers, fig)
         harsh = next(lv for lv in levels if lv["label"] == fam["harsh"])
         heat = fig_dir / f"robustness_map_{fam['name']}.png"
-        _plot_map(fam, harsh, idx, controllers, heat)
+        drawn = _plot_map(fam, harsh, idx, controllers, heat)
         out += ["", "Errors in deg; * : some run of some point ended non-finite (its mean is left out).", "",
                 f"![RMS e against {fam['x_label']}]({FIGURES}/{fig.name})", "",
-                f"![{fam['title']} over the envelope at {harsh['label']}]({FIGURES}/{heat.name})", ""]
+                f"![{fam['title']} over the envelope at {harsh['label']}]({FIGURES}/{heat.name})" if drawn
+                else f"No heat map: no cell of {harsh['label']} flew.", ""]
     page = docs_dir / PAGE
     page.write_text("\n".join(out))
     return page
