@@ -57,3 +57,23 @@ def test_the_report_links_no_heat_map_it_did_not_draw(tmp_path):
     text = page.read_text()
     assert "robustness_map_bias.png" not in text
     assert not stale.exists()
+
+
+def _one_cell_campaign(out) -> int:
+    return main(["campaign", "--families", "bias", "--levels", "nominal", "--points", "a", "--controllers", "pid",
+                 "--runs", "1", "--in-process", "--out", str(out)])
+
+
+def test_a_cache_record_that_parses_but_lacks_the_metrics_or_is_of_another_cell_is_flown_again(tmp_path, capsys):
+    import json
+
+    assert _one_cell_campaign(tmp_path) == 0
+    (path,) = (tmp_path / "cache").glob("*.json")
+    good = json.loads(path.read_text())
+    capsys.readouterr()
+    for bad in ({"key": good["key"]},  # a record cut down to its key
+                {**good, "spec": {**good["spec"], "runs": 7}}):  # a file of another cell under this name
+        path.write_text(json.dumps(bad))
+        assert _one_cell_campaign(tmp_path) == 0
+        assert "1 cells (1 flown" in capsys.readouterr().out
+        assert json.loads(path.read_text()) == {**good, "wall_s": json.loads(path.read_text())["wall_s"]}

@@ -50,6 +50,9 @@ COLUMNS = ("family", "level", "series", "x", "controller", "point", "mach", "alt
            "seed", "rms_mean", "rms_worst", "max_e_worst", "rev_per_s", "convergence_s", "diverged", "error",
            "wall_s", "key")
 RESULTS_FORMAT = "pitchloop-campaign-1"
+RECORD_FIELDS = ("rms_mean", "rms_worst", "max_e_worst", "rev_per_s", "convergence_s", "diverged", "p_psf", "mach",
+                 "altitude_ft", "point_id", "error")
+"""What ``run_batch`` returns of a cell (and ``wall_s``): a cached record missing one is flown again."""
 BATCH_CELLS = 12
 """Cells per task at most: 12 x 20 runs fly in about 1.6 x the time of one cell alone."""
 
@@ -83,8 +86,9 @@ class ResultStore:
         self._csv = csv.DictWriter(self._csv_file, fieldnames=COLUMNS)
         self._csv.writeheader()
 
-    def cached(self, key: str) -> dict | None:
-        """A cell's stored record, None if absent or unreadable (then it is flown again)."""
+    def cached(self, key: str, spec: dict | None = None) -> dict | None:
+        """A cell's stored record, None if absent or unreadable (then it is flown again): a record
+        must hold every metric (``RECORD_FIELDS``) and, given ``spec``, be of that cell."""
         if not self.use_cache:
             return None
         path = self.cache_dir / f"{key}.json"
@@ -92,7 +96,11 @@ class ResultStore:
             rec = json.loads(path.read_text())
         except (OSError, ValueError):
             return None
-        return rec if isinstance(rec, dict) and rec.get("key") == key and not rec.get("error") else None
+        if not isinstance(rec, dict) or rec.get("key") != key or rec.get("error"):
+            return None
+        if any(name not in rec for name in RECORD_FIELDS) or (spec is not None and rec.get("spec") != spec):
+            return None
+        return rec
 
     def store(self, key: str, spec: dict, rec: dict) -> None:
         if rec.get("error"):
@@ -130,7 +138,7 @@ def run_campaign(grid: list[Cell], store: ResultStore, submitter: Callable[[], C
         by_key.setdefault(cell_key(cell, fingerprint), []).append(cell)
     todo = []
     for key, group in by_key.items():
-        rec = store.cached(key)
+        rec = store.cached(key, group[0].spec)
         if rec is None:
             todo.append((key, group[0].spec))
         else:
