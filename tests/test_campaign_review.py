@@ -77,3 +77,24 @@ def test_a_cache_record_that_parses_but_lacks_the_metrics_or_is_of_another_cell_
         assert _one_cell_campaign(tmp_path) == 0
         assert "1 cells (1 flown" in capsys.readouterr().out
         assert json.loads(path.read_text()) == {**good, "wall_s": json.loads(path.read_text())["wall_s"]}
+
+
+def test_cells_flown_by_workers_running_other_code_are_errors_and_not_cached(tmp_path, monkeypatch, capsys):
+    """--scheduler: a worker of another pitchloop version would be cached under this client's code."""
+    import threading
+
+    from distributed import Client, LocalCluster
+
+    import tools.campaign as campaign
+
+    real = campaign.code_fingerprint
+    main_thread = threading.main_thread()
+    monkeypatch.setattr(campaign, "code_fingerprint",
+                        lambda *a: real(*a) if threading.current_thread() is main_thread else "other code")
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster, \
+            Client(cluster):
+        rc = main(["campaign", "--families", "bias", "--levels", "nominal", "--points", "a", "--controllers", "pid",
+                   "--runs", "1", "--out", str(tmp_path), "--scheduler", cluster.scheduler_address])
+    assert rc == 1
+    assert "is not this client's" in capsys.readouterr().out
+    assert not list((tmp_path / "cache").glob("*.json"))

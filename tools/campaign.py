@@ -171,20 +171,32 @@ def _fly_batch(batch: list[tuple[str, dict]]) -> list[tuple[str, dict]]:
     return list(zip([k for k, _ in batch], run_batch([s for _, s in batch]), strict=True))
 
 
+def _fly_with_code(specs: list[dict]) -> tuple[str, list[dict]]:
+    """On a worker: the code that flies the cells, and their records."""
+    return code_fingerprint(), run_batch(specs)
+
+
 def dask_submitter(client) -> Callable[[list[list[tuple[str, dict]]]], Iterable[tuple[str, dict]]]:
     """Submit batches of cells to a Dask client; yield (key, record) per cell as batches finish.
 
-    A task that dies with its worker (killed, out of memory) comes back as error records.
+    A task that dies with its worker (killed, out of memory) comes back as error records, and so
+    do the cells of a worker whose code is not this client's (its ``code_fingerprint``): the cache
+    keys them by this client's code, so they would be stored as results of code that did not fly them.
     """
     from distributed import as_completed
 
+    fingerprint = code_fingerprint()
+
     def submit(batches: list[list[tuple[str, dict]]]) -> Iterable[tuple[str, dict]]:
-        futures = {client.submit(run_batch, [s for _, s in batch], key=f"pitchloop-cells-{batch[0][0]}",
+        futures = {client.submit(_fly_with_code, [s for _, s in batch], key=f"pitchloop-cells-{batch[0][0]}",
                                  pure=False): batch for batch in batches}
         for future in as_completed(futures):
             batch = futures[future]
             try:
-                records = future.result()
+                worker_code, records = future.result()
+                if worker_code != fingerprint:
+                    raise RuntimeError(f"its code (fingerprint {worker_code[:12]}) is not this client's "
+                                       f"({fingerprint[:12]}): install the same pitchloop on the workers")
             except Exception as exc:  # noqa: BLE001 - the worker's failure, not the cells'
                 records = [{"error": f"worker: {type(exc).__name__}: {exc}", "wall_s": None}] * len(batch)
             yield from zip([k for k, _ in batch], records, strict=True)
