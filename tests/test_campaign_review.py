@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from sim_bridge.envelope import get_point
 from sim_bridge.faults import NOMINAL, WorldFaults
@@ -98,3 +99,9 @@ def test_cells_flown_by_workers_running_other_code_are_errors_and_not_cached(tmp
     assert rc == 1
     assert "is not this client's" in capsys.readouterr().out
     assert not list((tmp_path / "cache").glob("*.json"))
+
+
+@pytest.mark.parametrize("extra", [["--families", "gust"], ["--levels", "nominal"], ["--points", "h00-m40"]])
+def test_quick_refuses_selectors_it_would_ignore(extra, capsys):
+    assert main(["campaign", "--quick", *extra, "--list"]) == 2
+    assert "--quick" in capsys.readouterr().err

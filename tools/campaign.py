@@ -226,6 +226,9 @@ def close_client(client) -> None:
 
 def grid_from_args(args: argparse.Namespace) -> list[Cell]:
     if args.quick:
+        given = [name for name in ("families", "levels", "points") if getattr(args, name)]
+        if given:
+            raise ValueError(f"--quick is its own grid: it takes no --{', --'.join(given)}")
         families = tuple(FAMILY_BY_NAME[f] for f in QUICK["families"])
         return cells(families, args.controllers or DEFAULT_CONTROLLERS, args.runs or QUICK["runs"], args.seed,
                      QUICK["points"], QUICK["levels"])
