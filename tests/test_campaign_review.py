@@ -97,7 +97,7 @@ def test_cells_flown_by_workers_running_other_code_are_errors_and_not_cached(tmp
         rc = main(["campaign", "--families", "bias", "--levels", "nominal", "--points", "a", "--controllers", "pid",
                    "--runs", "1", "--out", str(tmp_path), "--scheduler", cluster.scheduler_address])
     assert rc == 1
-    assert "is not this client's" in capsys.readouterr().out
+    assert "FAILED bias / nominal / pid / a: worker: RuntimeError" in capsys.readouterr().out
     assert not list((tmp_path / "cache").glob("*.json"))
 
 
@@ -105,3 +105,15 @@ def test_cells_flown_by_workers_running_other_code_are_errors_and_not_cached(tmp
 def test_quick_refuses_selectors_it_would_ignore(extra, capsys):
     assert main(["campaign", "--quick", *extra, "--list"]) == 2
     assert "--quick" in capsys.readouterr().err
+
+
+def test_the_cache_key_changes_with_the_jsbsim_the_numbers_came_from(monkeypatch):
+    """The T-38's aerodynamics ship with the jsbsim package: an upgrade must not be served stale cells."""
+    import importlib.metadata
+
+    from tools.campaign import code_fingerprint
+
+    before = code_fingerprint()
+    real = importlib.metadata.version
+    monkeypatch.setattr(importlib.metadata, "version", lambda name: "0.0-other" if name == "jsbsim" else real(name))
+    assert code_fingerprint() != before

@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import csv
 import hashlib
+import importlib.metadata
 import json
 import logging
 import os
@@ -57,9 +58,22 @@ BATCH_CELLS = 12
 """Cells per task at most: 12 x 20 runs fly in about 1.6 x the time of one cell alone."""
 
 
+LIBRARIES = ("numpy", "scipy", "jsbsim")
+"""Libraries whose version a cell's numbers depend on (the JSBSim aircraft data ship with jsbsim)."""
+
+
+def _library_version(name: str) -> str:
+    try:
+        return importlib.metadata.version(name)
+    except importlib.metadata.PackageNotFoundError:
+        return "absent"
+
+
 def code_fingerprint(root: Path = ROOT) -> str:
-    """A hash of the code and data a cell's numbers depend on."""
+    """A hash of the code and data a cell's numbers depend on (and of ``LIBRARIES``' versions)."""
     h = hashlib.sha256()
+    for name in LIBRARIES:
+        h.update(f"{name}=={_library_version(name)};".encode())
     files = [p for d in CODE_DIRS for p in sorted((root / d).rglob("*")) if p.suffix in (".py", ".json")]
     files += [root / f for f in CODE_FILES]
     for path in files:
@@ -198,7 +212,8 @@ def dask_submitter(client) -> Callable[[list[list[tuple[str, dict]]]], Iterable[
                     raise RuntimeError(f"its code (fingerprint {worker_code[:12]}) is not this client's "
                                        f"({fingerprint[:12]}): install the same pitchloop on the workers")
             except Exception as exc:  # noqa: BLE001 - the worker's failure, not the cells'
-                records = [{"error": f"worker: {type(exc).__name__}: {exc}", "wall_s": None}] * len(batch)
+                records = [{"error": f"worker: {type(exc).__name__}: {exc}", "wall_s": None,
+                            "point_id": spec["point"].get("id", "")} for _, spec in batch]
             yield from zip([k for k, _ in batch], records, strict=True)
             future.release()
     return submit
