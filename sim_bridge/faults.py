@@ -51,6 +51,8 @@ class WorldFaults:
         require_in_range("servo_step_scale", self.servo_step_scale, 0.1, 20.0)
         require_in_range("servo_stop_scale", self.servo_stop_scale, 0.0, 100.0)
         require_in_range("servo_move_interval", self.servo_move_interval, 1, 10_000)
+        if self.servo_move_interval != int(self.servo_move_interval):
+            raise ValueError(f"servo_move_interval must be a whole number of samples, got {self.servo_move_interval!r}")
 
     def as_dict(self) -> dict:
         """The fields that differ from nominal, JSON-ready (what the campaign keys a cell by)."""

@@ -117,3 +117,26 @@ def test_the_cache_key_changes_with_the_jsbsim_the_numbers_came_from(monkeypatch
     real = importlib.metadata.version
     monkeypatch.setattr(importlib.metadata, "version", lambda name: "0.0-other" if name == "jsbsim" else real(name))
     assert code_fingerprint() != before
+
+
+def test_a_fractional_servo_move_interval_is_refused_not_truncated():
+    with pytest.raises(ValueError, match="servo_move_interval"):
+        WorldFaults(servo_move_interval=2.5)
+
+
+def test_the_air_data_family_says_the_altitude_error_its_static_bias_makes():
+    import re
+
+    from scipy.optimize import brentq
+
+    from autopilot.core import units
+    from autopilot.core.atmosphere import static_pressure_pa
+    from tools.campaign_grid import FAMILY_BY_NAME
+
+    why = FAMILY_BY_NAME["air_data"].why.replace(",", "")
+    said = re.search(r"reads as (\d+) ft lower at sea level and (\d+) ft lower at 30000 ft", why)
+    assert said, why
+    for h_ft, text in zip((0.0, 30000.0), said.groups(), strict=True):
+        p_pa = static_pressure_pa(units.ft_to_m(h_ft)) + 4000.0
+        reads_ft = units.m_to_ft(brentq(lambda h_m, p_pa=p_pa: static_pressure_pa(h_m) - p_pa, -3000.0, 12000.0))
+        assert abs(float(text) - (h_ft - reads_ft)) < 0.05 * (h_ft - reads_ft), (text, h_ft - reads_ft)

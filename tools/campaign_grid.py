@@ -125,7 +125,7 @@ FAMILIES: tuple[Family, ...] = (
             _faults("static +4000 Pa", 4000.0, "static", static_bias_pa=4000.0)),
            "Port errors that feed the schedule a wrong p and Mach: 4000 Pa is 40 % of the impact "
            "pressure at 200 psf, 9 % at 900 psf; +4000 Pa on the static port reads as 1100 ft lower at sea "
-           "level and 3500 ft lower at 30,000 ft.", harsh="pitot +4000 Pa"),
+           "level and 2800 ft lower at 30,000 ft.", harsh="pitot +4000 Pa"),
     Family("delay", "Extra sensor delay", "extra delay [ms]",
            (NOMINAL, _faults("+25 ms", 25.0, extra_delay_s=0.025), _faults("+50 ms", 50.0, extra_delay_s=0.050)),
            "Added to both sensors' delays (theta 16 ms, q 5 ms): a slow bus or filter; 50 ms is three frames."),
