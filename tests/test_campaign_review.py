@@ -140,3 +140,16 @@ def test_the_air_data_family_says_the_altitude_error_its_static_bias_makes():
         p_pa = static_pressure_pa(units.ft_to_m(h_ft)) + 4000.0
         reads_ft = units.m_to_ft(brentq(lambda h_m, p_pa=p_pa: static_pressure_pa(h_m) - p_pa, -3000.0, 12000.0))
         assert abs(float(text) - (h_ft - reads_ft)) < 0.05 * (h_ft - reads_ft), (text, h_ft - reads_ft)
+
+
+def test_the_bias_family_says_what_share_of_the_law_authority_two_rad_s2_is():
+    import re
+
+    from tools.campaign_grid import FAMILY_BY_NAME
+
+    said = re.search(r"2 rad/s\^2 is (\d+) % of the law's authority at point a .*?, (\d+) % at b",
+                     FAMILY_BY_NAME["bias"].why)
+    assert said, FAMILY_BY_NAME["bias"].why
+    for point, text in zip("ab", said.groups(), strict=True):
+        share = 100.0 * 2.0 / (get_point(point).H[4] * 0.209)
+        assert abs(float(text) - share) < 0.05 * share, (point, text, share)

@@ -92,7 +92,7 @@ FAMILIES: tuple[Family, ...] = (
            tuple(Level(f"bias {b:+g} rad/s^2" if b else "nominal", b, {"bias_rad_s2": b} if b else {})
                  for b in (-2.0, -1.0, 0.0, 1.0, 2.0)),
            "The paper's structural asymmetry, an unknown constant moment. 2 rad/s^2 is 40 % of the "
-           "law's authority at point a (h5 x 0.209 rad = 4.9 rad/s^2), 10 % at b.", harsh="bias +2 rad/s^2"),
+           "law's authority at point a (h5 x 0.209 rad = 4.9 rad/s^2), 7 % at b.", harsh="bias +2 rad/s^2"),
     Family("gust", "1-cosine vertical gust", "amplitude [ft/s]",
            (NOMINAL,
             Level("15 ft/s over 0.5 s", 15.0, {"gust": {"amplitude_ft_s": 15.0, "length_s": 0.5}}, "0.5 s"),
