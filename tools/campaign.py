@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import csv
 import hashlib
+import importlib.metadata
 import json
 import logging
 import os
@@ -50,13 +51,29 @@ COLUMNS = ("family", "level", "series", "x", "controller", "point", "mach", "alt
            "seed", "rms_mean", "rms_worst", "max_e_worst", "rev_per_s", "convergence_s", "diverged", "error",
            "wall_s", "key")
 RESULTS_FORMAT = "pitchloop-campaign-1"
+RECORD_FIELDS = ("rms_mean", "rms_worst", "max_e_worst", "rev_per_s", "convergence_s", "diverged", "p_psf", "mach",
+                 "altitude_ft", "point_id", "error")
+"""What ``run_batch`` returns of a cell (and ``wall_s``): a cached record missing one is flown again."""
 BATCH_CELLS = 12
 """Cells per task at most: 12 x 20 runs fly in about 1.6 x the time of one cell alone."""
 
 
+LIBRARIES = ("numpy", "scipy", "jsbsim")
+"""Libraries whose version a cell's numbers depend on (the JSBSim aircraft data ship with jsbsim)."""
+
+
+def _library_version(name: str) -> str:
+    try:
+        return importlib.metadata.version(name)
+    except importlib.metadata.PackageNotFoundError:
+        return "absent"
+
+
 def code_fingerprint(root: Path = ROOT) -> str:
-    """A hash of the code and data a cell's numbers depend on."""
+    """A hash of the code and data a cell's numbers depend on (and of ``LIBRARIES``' versions)."""
     h = hashlib.sha256()
+    for name in LIBRARIES:
+        h.update(f"{name}=={_library_version(name)};".encode())
     files = [p for d in CODE_DIRS for p in sorted((root / d).rglob("*")) if p.suffix in (".py", ".json")]
     files += [root / f for f in CODE_FILES]
     for path in files:
@@ -83,8 +100,9 @@ class ResultStore:
         self._csv = csv.DictWriter(self._csv_file, fieldnames=COLUMNS)
         self._csv.writeheader()
 
-    def cached(self, key: str) -> dict | None:
-        """A cell's stored record, None if absent or unreadable (then it is flown again)."""
+    def cached(self, key: str, spec: dict | None = None) -> dict | None:
+        """A cell's stored record, None if absent or unreadable (then it is flown again): a record
+        must hold every metric (``RECORD_FIELDS``) and, given ``spec``, be of that cell."""
         if not self.use_cache:
             return None
         path = self.cache_dir / f"{key}.json"
@@ -92,7 +110,11 @@ class ResultStore:
             rec = json.loads(path.read_text())
         except (OSError, ValueError):
             return None
-        return rec if isinstance(rec, dict) and rec.get("key") == key and not rec.get("error") else None
+        if not isinstance(rec, dict) or rec.get("key") != key or rec.get("error"):
+            return None
+        if any(name not in rec for name in RECORD_FIELDS) or (spec is not None and rec.get("spec") != spec):
+            return None
+        return rec
 
     def store(self, key: str, spec: dict, rec: dict) -> None:
         if rec.get("error"):
@@ -130,7 +152,7 @@ def run_campaign(grid: list[Cell], store: ResultStore, submitter: Callable[[], C
         by_key.setdefault(cell_key(cell, fingerprint), []).append(cell)
     todo = []
     for key, group in by_key.items():
-        rec = store.cached(key)
+        rec = store.cached(key, group[0].spec)
         if rec is None:
             todo.append((key, group[0].spec))
         else:
@@ -163,22 +185,35 @@ def _fly_batch(batch: list[tuple[str, dict]]) -> list[tuple[str, dict]]:
     return list(zip([k for k, _ in batch], run_batch([s for _, s in batch]), strict=True))
 
 
+def _fly_with_code(specs: list[dict]) -> tuple[str, list[dict]]:
+    """On a worker: the code that flies the cells, and their records."""
+    return code_fingerprint(), run_batch(specs)
+
+
 def dask_submitter(client) -> Callable[[list[list[tuple[str, dict]]]], Iterable[tuple[str, dict]]]:
     """Submit batches of cells to a Dask client; yield (key, record) per cell as batches finish.
 
-    A task that dies with its worker (killed, out of memory) comes back as error records.
+    A task that dies with its worker (killed, out of memory) comes back as error records, and so
+    do the cells of a worker whose code is not this client's (its ``code_fingerprint``): the cache
+    keys them by this client's code, so they would be stored as results of code that did not fly them.
     """
     from distributed import as_completed
 
+    fingerprint = code_fingerprint()
+
     def submit(batches: list[list[tuple[str, dict]]]) -> Iterable[tuple[str, dict]]:
-        futures = {client.submit(run_batch, [s for _, s in batch], key=f"pitchloop-cells-{batch[0][0]}",
+        futures = {client.submit(_fly_with_code, [s for _, s in batch], key=f"pitchloop-cells-{batch[0][0]}",
                                  pure=False): batch for batch in batches}
         for future in as_completed(futures):
             batch = futures[future]
             try:
-                records = future.result()
+                worker_code, records = future.result()
+                if worker_code != fingerprint:
+                    raise RuntimeError(f"its code (fingerprint {worker_code[:12]}) is not this client's "
+                                       f"({fingerprint[:12]}): install the same pitchloop on the workers")
             except Exception as exc:  # noqa: BLE001 - the worker's failure, not the cells'
-                records = [{"error": f"worker: {type(exc).__name__}: {exc}", "wall_s": None}] * len(batch)
+                records = [{"error": f"worker: {type(exc).__name__}: {exc}", "wall_s": None,
+                            "point_id": spec["point"].get("id", "")} for _, spec in batch]
             yield from zip([k for k, _ in batch], records, strict=True)
             future.release()
     return submit
@@ -206,12 +241,20 @@ def close_client(client) -> None:
 
 def grid_from_args(args: argparse.Namespace) -> list[Cell]:
     if args.quick:
+        given = [name for name in ("families", "levels", "points") if getattr(args, name)]
+        if given:
+            raise ValueError(f"--quick is its own grid: it takes no --{', --'.join(given)}")
         families = tuple(FAMILY_BY_NAME[f] for f in QUICK["families"])
         return cells(families, args.controllers or DEFAULT_CONTROLLERS, args.runs or QUICK["runs"], args.seed,
                      QUICK["points"], QUICK["levels"])
     families = FAMILIES if not args.families else tuple(FAMILY_BY_NAME[f] for f in args.families)
     levels = None
     if args.levels:
+        valid = list(dict.fromkeys(lv.label for f in families for lv in f.levels))
+        bad = [label for label in args.levels if label not in valid]
+        if bad:
+            raise ValueError(f"unknown level {', '.join(repr(b) for b in bad)} of the chosen families: "
+                             f"choose from {', '.join(repr(v) for v in valid)}")
         levels = {f.name: tuple(args.levels) for f in families}
     return cells(families, args.controllers or DEFAULT_CONTROLLERS, args.runs or 20, args.seed,
                  tuple(args.points) if args.points else None, levels)
