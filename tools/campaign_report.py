@@ -232,7 +232,7 @@ def write_report(results: dict, docs_dir: Path) -> Path:
         "Dask LocalCluster, cached in `out/campaign/`) from the campaign's `results.json`: do not edit by hand. "
         "The timing of the default campaign (hybrid and PID) is in `docs/benchmarks.md`.",
         "",
-        f"{results['cells']} rows ({len({r['key'] for r in results['rows']})} distinct cells: the nominal level "
+        f"{results['cells']} rows ({len({r.get('key') for r in results['rows']})} distinct cells: the nominal level "
         "each family shows is one cell, flown once): "
         f"{len(families)} scenario families x their levels x "
         f"{', '.join(NAMES.get(c, c) for c in controllers)} x {len(points)} Delilah envelope points (the JSBSim "
