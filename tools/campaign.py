@@ -226,7 +226,7 @@ def open_client(scheduler: str | None, workers: int):
     if scheduler:
         return Client(scheduler, timeout="20s")
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                           silence_logs=logging.ERROR)
+                           silence_logs=logging.CRITICAL)
     client = Client(cluster)
     client._pitchloop_cluster = cluster  # closed by close_client
     return client
