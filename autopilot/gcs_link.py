@@ -34,6 +34,7 @@ from __future__ import annotations
 import ipaddress
 import math
 import struct
+import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from functools import cache
 from importlib import metadata
@@ -69,6 +70,7 @@ DEFAULT_RATES_HZ: dict[str, float] = {
 }
 """Telemetry rates [Hz]; override per message with ``rates_hz`` (0 disables)."""
 MAX_RATE_HZ = 100.0
+UNIX_2020_S = 1_577_836_800.0
 
 TELEMETRY_IDS: dict[int, str] = {
     M.MAVLINK_MSG_ID_ATTITUDE: "ATTITUDE",
@@ -269,9 +271,12 @@ class GroundStation:
 
     def __init__(self, link: Link, params: ParamTable, vehicle: VehicleState,
                  rates_hz: Mapping[str, float] | None = None, require_signed: bool = False,
-                 gcs_sysids: Iterable[int] | None = None, connect_warning: str | None = None) -> None:
+                 gcs_sysids: Iterable[int] | None = None, connect_warning: str | None = None,
+                 wall_clock_s: Callable[[], float] = time.time) -> None:
         """``gcs_sysids``: the system ids whose requests may change the flight (default 255).
-        ``connect_warning``: a STATUSTEXT WARNING sent once to each new peer system id."""
+        ``connect_warning``: a STATUSTEXT WARNING sent once to each new peer system id.
+        ``wall_clock_s``: Unix time [s] for SYSTEM_TIME (the flight computer's clock; no GPS)."""
+        self.wall_clock_s = wall_clock_s
         self.link = link
         self.params = params
         self.vehicle = vehicle
@@ -301,6 +306,7 @@ class GroundStation:
             "MISSION_COUNT": self._on_mission_upload,
             "MISSION_CLEAR_ALL": self._on_mission_clear_all,
             "FILE_TRANSFER_PROTOCOL": self._on_ftp,
+            "TIMESYNC": self._on_timesync,
         }
         self._refusals: dict[str, Callable[[object], None]] = {
             "PARAM_SET": self._refuse_param_set,
@@ -494,6 +500,15 @@ class GroundStation:
             return M.MAV_RESULT_ACCEPTED, messages, None
         if command == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             return M.MAV_RESULT_ACCEPTED, [self._autopilot_version()], None
+        if command == M.MAV_CMD_COMPONENT_ARM_DISARM:
+            # Armed is ENGAGED (the heartbeat's SAFETY_ARMED flag): arm and disarm are mode requests,
+            # with a mode change's checks (``FlightComputer.apply``); param2 (force) changes nothing.
+            arm = _int_param(param1)
+            if arm not in (0, 1):
+                return M.MAV_RESULT_DENIED, [], None
+            return M.MAV_RESULT_ACCEPTED, [], SetMode(Mode.ENGAGED if arm else Mode.STANDBY)
+        if command == M.MAV_CMD_GET_HOME_POSITION:
+            return M.MAV_RESULT_ACCEPTED, [self._home_position()], None
         if command == M.MAV_CMD_DO_SET_MODE:
             mode = self._mode_from(param1, param2)
             if mode is None:
@@ -517,6 +532,10 @@ class GroundStation:
             return [self._heartbeat()]
         if msg_id == M.MAVLINK_MSG_ID_SYS_STATUS:
             return [self._sys_status()]
+        if msg_id == M.MAVLINK_MSG_ID_HOME_POSITION:
+            return [self._home_position()]
+        if msg_id == M.MAVLINK_MSG_ID_SYSTEM_TIME:
+            return [self._system_time()]
         name = TELEMETRY_IDS.get(msg_id)
         if name is None:
             return None
@@ -617,6 +636,7 @@ class GroundStation:
         if self._due("HEARTBEAT", now_s, HEARTBEAT_PERIOD_S):
             self._send(self._heartbeat())
             self._send(self._sys_status())
+            self._send(self._system_time())
         for name, rate in self.rates_hz.items():
             if rate > 0.0 and self._due(name, now_s, 1.0 / rate):
                 for m in self._builders[name](self._time_s(now_s)):
@@ -664,6 +684,29 @@ class GroundStation:
         health |= M.MAV_SYS_STATUS_GEOFENCE
         return M.MAVLink_sys_status_message(PRESENT_BITS, PRESENT_BITS, health, 0, 0xFFFF, -1, -1,
                                             drop_c_pct, min(c.rx_bad, 0xFFFF), 0, 0, 0, 0)
+
+    def _system_time(self):
+        """SYSTEM_TIME: the host's Unix time (0 if it reads before 2020: a clock never set) and the boot time."""
+        unix_s = self.wall_clock_s()
+        unix_us = int(unix_s * 1e6) if math.isfinite(unix_s) and unix_s > UNIX_2020_S else 0
+        return M.MAVLink_system_time_message(unix_us, self._ms(self._time_s(None)))
+
+    def _home_position(self):
+        """HOME_POSITION: pitchloop has no position source, so latitude and longitude are 0 (unknown)
+        and the altitude is the pressure altitude of the current air data (0 before any); a ground
+        station that asks for home (MAVProxy every 2 s until it has one) gets an answer."""
+        loop = self.vehicle.loop
+        alt_m = pressure_altitude_m(_f(loop.air.static_pa)) if loop is not None else 0.0
+        alt_mm = int(round(alt_m * 1000.0)) if math.isfinite(alt_m) else 0
+        return M.MAVLink_home_position_message(0, 0, alt_mm, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
+                                               int(max(self._time_s(None), 0.0) * 1e6))
+
+    def _on_timesync(self, msg) -> None:
+        """TIMESYNC: a request (tc1 = 0) is answered with our time in tc1 and the request's ts1
+        (the MAVLink timesync protocol, as MAVProxy's ``ping`` uses it); answers are not ours to answer."""
+        if msg.tc1 != 0:
+            return
+        self._send(M.MAVLink_timesync_message(int(self.wall_clock_s() * 1e9), msg.ts1))
 
     # --- telemetry builders: each returns the messages to send ([] when there is nothing) -------
     @staticmethod

@@ -25,6 +25,7 @@ A resend of the frame last answered gets the same answer again, not a second ste
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 import time
@@ -316,7 +317,7 @@ def cmd_autopilot(args: argparse.Namespace) -> int:
         warning = unsigned_control_warning(url, key is not None)
         if warning:
             print(f"autopilot: WARNING: {warning}", file=sys.stderr, flush=True)
-        station = GroundStation(link, params, vehicle, require_signed=key is not None,
+        station = GroundStation(link, params, vehicle, rates_hz=dict(args.rate or ()), require_signed=key is not None,
                                 gcs_sysids=args.gcs_sysid, connect_warning=warning)
         if key is not None:
             link.setup_signing(key, allow_unsigned=station.allow_unsigned)
@@ -345,12 +346,32 @@ def cmd_autopilot(args: argparse.Namespace) -> int:
     return 0
 
 
+def telemetry_rate(text: str) -> tuple[str, float]:
+    """``MSG=HZ`` of ``--rate``: a telemetry message of the ground-station link and its rate."""
+    from autopilot.gcs_link import DEFAULT_RATES_HZ, MAX_RATE_HZ
+
+    name, sep, value = text.partition("=")
+    name = name.strip().upper()
+    if not sep or name not in DEFAULT_RATES_HZ:
+        raise argparse.ArgumentTypeError(f"expected MSG=HZ with MSG one of {', '.join(DEFAULT_RATES_HZ)}, got {text!r}")
+    try:
+        rate = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{name}: rate must be a number of Hz, got {value!r}") from None
+    if not (math.isfinite(rate) and 0.0 <= rate <= MAX_RATE_HZ):
+        raise argparse.ArgumentTypeError(f"{name}: rate must be in [0, {MAX_RATE_HZ:g}] Hz, got {value!r}")
+    return name, rate
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("autopilot", help="run the flight computer on a sim link and ground-station links")
     p.add_argument("--sim", default="udpout:127.0.0.1:14560", type=cli_args.link_url,
                    help="sim link: pymavlink connection string or DEV,BAUD for a serial device")
     p.add_argument("--gcs", action="append", metavar="URL", type=cli_args.link_url,
                    help="ground-station link (repeatable)")
+    p.add_argument("--rate", action="append", type=telemetry_rate, metavar="MSG=HZ",
+                   help="telemetry rate of one message on the ground-station links, 0 off (repeatable): ATTITUDE, "
+                        "VFR_HUD, ATTITUDE_TARGET, SERVO_OUTPUT_RAW, NAMED_VALUE_FLOAT")
     p.add_argument("--gcs-key", metavar="FILE", help="MAVLink 2 signing key: 32 bytes, or a passphrase")
     p.add_argument("--gcs-sysid", action="append", type=cli_args.sysid, metavar="ID",
                    help="ground-station system id allowed to change the flight (repeatable; default 255)")

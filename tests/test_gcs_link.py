@@ -162,7 +162,7 @@ def test_publish_without_loop_sends_only_what_exists(rig):
     rig.wait_for("SERVO_OUTPUT_RAW")
     rig.sentinel()
     kinds = {m.get_type() for m in rig.received}
-    assert kinds == {"HEARTBEAT", "SYS_STATUS", "SERVO_OUTPUT_RAW", "PARAM_VALUE"}
+    assert kinds == {"HEARTBEAT", "SYS_STATUS", "SYSTEM_TIME", "SERVO_OUTPUT_RAW", "PARAM_VALUE"}
     servo = rig.of("SERVO_OUTPUT_RAW")[0]
     assert servo.servo2_raw == command_to_pwm_us(0.1) and servo.servo1_raw == 0 and servo.servo3_raw == 0
 

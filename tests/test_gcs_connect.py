@@ -1,0 +1,75 @@
+"""The rest of a ground station's connect sequence: arming, home, time, time sync, telemetry rates."""
+
+from __future__ import annotations
+
+import argparse
+
+import pytest
+from test_gcs_link import Rig, flying_vehicle
+
+from autopilot.modes import Mode
+from autopilot.process import telemetry_rate
+from autopilot.vehicle import SetMode
+from autopilot.wire.link import MAVLINK as M
+
+
+@pytest.fixture
+def rig():
+    r = Rig(vehicle=flying_vehicle())
+    yield r
+    r.close()
+
+
+def test_arm_and_disarm_are_engage_and_standby_requests(rig):
+    """MAVProxy's `arm throttle` and `disarm` (COMPONENT_ARM_DISARM 1 and 0; 21196 is `disarm force`)."""
+    for arm, force in ((1, 0), (0, 0), (0, 21196), (2, 0)):
+        rig.send(rig.client.mav.command_long_encode(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, arm, force,
+                                                    0, 0, 0, 0, 0))
+    acks = rig.wait_for("COMMAND_ACK", 4)
+    assert [a.result for a in acks] == [M.MAV_RESULT_ACCEPTED] * 3 + [M.MAV_RESULT_DENIED]
+    assert rig.requests == [SetMode(Mode.ENGAGED), SetMode(Mode.STANDBY), SetMode(Mode.STANDBY)]
+
+
+def test_home_position_is_answered_with_the_pressure_altitude_and_no_position(rig):
+    rig.send(rig.client.mav.command_long_encode(1, 1, M.MAV_CMD_GET_HOME_POSITION, 0, 0, 0, 0, 0, 0, 0, 0))
+    rig.send(rig.client.mav.command_long_encode(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
+                                                M.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0))
+    homes = rig.wait_for("HOME_POSITION", 2)
+    assert [a.result for a in rig.of("COMMAND_ACK")] == [M.MAV_RESULT_ACCEPTED] * 2
+    for home in homes:  # the vehicle flies at 5000 m ISA (flying_vehicle)
+        assert (home.latitude, home.longitude) == (0, 0)
+        assert home.altitude == pytest.approx(5_000_000, abs=2_000)  # mm
+
+
+def test_timesync_requests_are_answered_and_answers_are_not():
+    rig = Rig(vehicle=flying_vehicle())
+    rig.gs.wall_clock_s = lambda: 1.9e9
+    try:
+        rig.send(rig.client.mav.timesync_encode(0, 123_456_789))
+        rig.send(rig.client.mav.timesync_encode(5, 42))  # an answer to someone: not to be answered
+        rig.wait_for("TIMESYNC")
+        rig.sentinel()
+        assert [(t.tc1, t.ts1) for t in rig.of("TIMESYNC")] == [(int(1.9e18), 123_456_789)]
+    finally:
+        rig.close()
+
+
+@pytest.mark.parametrize("wall_s, expected_us", [(1.9e9, int(1.9e15)), (1000.0, 0), (float("nan"), 0)])
+def test_system_time_goes_out_with_the_heartbeat(wall_s, expected_us):
+    rig = Rig(vehicle=flying_vehicle())
+    rig.gs.wall_clock_s = lambda: wall_s
+    try:
+        rig.gs.publish(rig.now_s)
+        st = rig.wait_for("SYSTEM_TIME")[0]
+        assert st.time_unix_usec == expected_us  # a clock before 2020 was never set: 0, as without GPS
+        assert st.time_boot_ms == 16  # the loop's sensor time (flying_vehicle's second frame)
+    finally:
+        rig.close()
+
+
+def test_rate_option_names_a_telemetry_message_and_a_rate():
+    assert telemetry_rate("attitude=25") == ("ATTITUDE", 25.0)
+    assert telemetry_rate("VFR_HUD=0") == ("VFR_HUD", 0.0)
+    for bad in ("ATTITUDE", "GPS_RAW_INT=5", "ATTITUDE=fast", "ATTITUDE=-1", "ATTITUDE=1000", "ATTITUDE=nan"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            telemetry_rate(bad)
