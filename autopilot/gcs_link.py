@@ -51,7 +51,7 @@ from autopilot.core.atmosphere import (
     T_TROPOPAUSE_K,
     TROPOPAUSE_M,
 )
-from autopilot.modes import Mode
+from autopilot.modes import Mode, custom_mode, mode_from_custom
 from autopilot.params import ParamTable
 from autopilot.vehicle import SetAttitudeTarget, SetMode, VehicleState
 from autopilot.wire.frames import command_to_pwm_us
@@ -542,13 +542,15 @@ class GroundStation:
         return self._builders[name](self._time_s(None))
 
     @staticmethod
-    def _mode_from(base_mode: float, custom_mode: float) -> Mode | None:
-        """A mode request is valid only with CUSTOM_MODE_ENABLED and custom mode 0, 1 or 2 (not LOST_CONTROL)."""
-        base, custom = _int_param(base_mode), _int_param(custom_mode)
+    def _mode_from(base_mode: float, requested: float) -> Mode | None:
+        """A mode request is valid only with CUSTOM_MODE_ENABLED and the custom mode of STANDBY,
+        ENGAGED or FAILSAFE (``autopilot/modes.py``; not LOST_CONTROL)."""
+        base, custom = _int_param(base_mode), _int_param(requested)
         if base is None or custom is None or not base & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return None
+        mode = mode_from_custom(custom)
         # LOST_CONTROL is the watchdog's verdict, never a request.
-        return {int(m): m for m in Mode if m != Mode.LOST_CONTROL}.get(custom)
+        return None if mode == Mode.LOST_CONTROL else mode
 
     def _interval_us(self, msg_id: int) -> int:
         if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
@@ -666,7 +668,7 @@ class GroundStation:
             base |= M.MAV_MODE_FLAG_HIL_ENABLED
         if v.mode == Mode.ENGAGED:
             base |= M.MAV_MODE_FLAG_SAFETY_ARMED
-        return M.MAVLink_heartbeat_message(M.MAV_TYPE_FIXED_WING, M.MAV_AUTOPILOT_GENERIC, base, int(v.mode),
+        return M.MAVLink_heartbeat_message(M.MAV_TYPE_FIXED_WING, M.MAV_AUTOPILOT_GENERIC, base, custom_mode(v.mode),
                                            SYSTEM_STATUS[Mode(v.mode)], 3)
 
     def _sys_status(self):

@@ -1,11 +1,18 @@
 """Flight-computer modes, reported as HEARTBEAT custom_mode.
 
-| custom_mode | mode         | servo                 | system_status |
-|-------------|--------------|-----------------------|---------------|
-| 0           | STANDBY      | neutral (0 rad)       | STANDBY       |
-| 1           | ENGAGED      | pitch loop            | ACTIVE        |
-| 2           | FAILSAFE     | neutral (0 rad)       | CRITICAL      |
-| 3           | LOST_CONTROL | neutral (0 rad)       | CRITICAL      |
+| custom_mode | mode         | servo                 | system_status | armed |
+|-------------|--------------|-----------------------|---------------|-------|
+| 100         | STANDBY      | neutral (0 rad)       | STANDBY       | no    |
+| 101         | ENGAGED      | pitch loop            | ACTIVE        | yes   |
+| 102         | FAILSAFE     | neutral (0 rad)       | CRITICAL      | no    |
+| 103         | LOST_CONTROL | neutral (0 rad)       | CRITICAL      | no    |
+
+Why 100 and up: pymavlink (so MAVProxy, mavlogdump) names a fixed wing's custom modes from
+ArduPlane's table whatever its autopilot, where 0-3 are MANUAL, CIRCLE, STABILIZE, TRAINING:
+pitchloop's ENGAGED showed as CIRCLE. Numbers no ArduPlane mode uses show as "Mode(101)"
+without configuration, and by pitchloop's names once pymavlink's custom mode map holds them
+(``pitchloop modes --pymavlink-map``, docs/gcs.md); ArduPlane's own names stay as they are
+beside them. Requests with the numbers of before (0-3) are still understood.
 
 LOST_CONTROL is entered when the loss-of-control watchdog (``autopilot.watchdog``) trips
 while ENGAGED, and is left only by a ground-station mode command (re-engaging resets the
@@ -29,3 +36,22 @@ class Mode(IntEnum):
 
 
 MODE_BY_NAME = {m.name.lower(): m for m in Mode}
+CUSTOM_MODE_BASE = 100
+
+
+def custom_mode(mode: Mode) -> int:
+    """HEARTBEAT custom_mode of a mode."""
+    return CUSTOM_MODE_BASE + int(mode)
+
+
+def mode_from_custom(custom: int) -> Mode | None:
+    """The mode a custom_mode number names (100-103; 0-3, the numbering before issue 12), or None."""
+    for base in (CUSTOM_MODE_BASE, 0):
+        if base <= custom < base + len(Mode):
+            return Mode(custom - base)
+    return None
+
+
+def pymavlink_mode_names() -> dict[int, str]:
+    """custom_mode -> name, as pymavlink's custom mode map (``~/.pymavlink/custom_mode_map.json``) takes them."""
+    return {custom_mode(m): m.name for m in Mode}

@@ -73,3 +73,34 @@ def test_rate_option_names_a_telemetry_message_and_a_rate():
     for bad in ("ATTITUDE", "GPS_RAW_INT=5", "ATTITUDE=fast", "ATTITUDE=-1", "ATTITUDE=1000", "ATTITUDE=nan"):
         with pytest.raises(argparse.ArgumentTypeError):
             telemetry_rate(bad)
+
+
+def test_modes_are_set_by_their_custom_numbers_and_those_of_before(rig):
+    flag = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    for custom in (100, 101, 102, 103, 0, 1, 5):  # 103 LOST_CONTROL is never a request; 5 is ArduPlane's FBWA
+        rig.send(rig.client.mav.command_long_encode(1, 1, M.MAV_CMD_DO_SET_MODE, 0, flag, custom, 0, 0, 0, 0, 0))
+    acks = rig.wait_for("COMMAND_ACK", 7)
+    assert [a.result == M.MAV_RESULT_ACCEPTED for a in acks] == [True, True, True, False, True, True, False]
+    assert rig.requests == [SetMode(Mode.STANDBY), SetMode(Mode.ENGAGED), SetMode(Mode.FAILSAFE),
+                            SetMode(Mode.STANDBY), SetMode(Mode.ENGAGED)]
+
+
+def test_the_pymavlink_mode_map_names_pitchloop_and_keeps_arduplane(tmp_path):
+    """pymavlink reads ~/.pymavlink/custom_mode_map.json at import: a fresh interpreter with HOME
+    pointing at the written map names custom mode 101 ENGAGED and 5 still FBWA."""
+    import os
+    import subprocess
+    import sys
+
+    from tools.cli import main
+
+    assert main(["modes", "--pymavlink-map", str(tmp_path / ".pymavlink" / "custom_mode_map.json")]) == 0
+    probe = ("from pymavlink import mavutil\n"
+             "from pymavlink.dialects.v20 import common as M\n"
+             "def hb(c): return M.MAVLink_heartbeat_message(M.MAV_TYPE_FIXED_WING, M.MAV_AUTOPILOT_GENERIC, "
+             "M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, c, 4, 3)\n"
+             "names = mavutil.mode_mapping_byname(M.MAV_TYPE_FIXED_WING)\n"
+             "print(mavutil.mode_string_v10(hb(101)), mavutil.mode_string_v10(hb(5)), names['STANDBY'])\n")
+    out = subprocess.run([sys.executable, "-c", probe], env={**os.environ, "HOME": str(tmp_path)},
+                         capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["ENGAGED", "FBWA", "100"]

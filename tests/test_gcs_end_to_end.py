@@ -11,6 +11,7 @@ import pytest
 from loop_harness import free_udp_port
 from pymavlink import mavutil
 
+from autopilot.modes import Mode, custom_mode
 from autopilot.params import PARAM_SPECS
 from autopilot.wire.link import MAVLINK, Link
 from tools.demo import stop_child
@@ -70,7 +71,7 @@ def test_ground_station_sees_one_fixed_wing_lists_sets_params_and_reads_the_tlog
     # Wait until engaged (the scenario engages at 2 s), then bound the pitch command to 1 deg,
     # below the ramp's 2 deg target: the bound closes to it at PTCH_CMD_RATE (a ramp, not a step)
     # and ATTITUDE_TARGET must then show the new bound.
-    _wait(gcs, "HEARTBEAT", 10, lambda m: m.get_srcSystem() == 1 and m.custom_mode == 1)
+    _wait(gcs, "HEARTBEAT", 10, lambda m: m.get_srcSystem() == 1 and m.custom_mode == custom_mode(Mode.ENGAGED))
     cmd_max = math.radians(1.0)
     gcs.send(gcs.mav.param_set_encode(1, 1, b"PTCH_CMD_MAX", cmd_max, MAVLINK.MAV_PARAM_TYPE_REAL32))
     echo = _wait(gcs, "PARAM_VALUE", where=lambda m: m.param_id == "PTCH_CMD_MAX")

@@ -126,7 +126,7 @@ def test_heartbeat_and_sys_status_fields(rig):
     assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, 1)
     assert hb.type == M.MAV_TYPE_FIXED_WING and hb.autopilot == M.MAV_AUTOPILOT_GENERIC
     assert hb.base_mode == M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_HIL_ENABLED
-    assert hb.custom_mode == 0 and hb.system_status == M.MAV_STATE_STANDBY
+    assert hb.custom_mode == 100 and hb.system_status == M.MAV_STATE_STANDBY
     st = rig.wait_for("SYS_STATUS")[0]
     assert st.onboard_control_sensors_present == st.onboard_control_sensors_enabled
     assert st.onboard_control_sensors_present & M.MAV_SYS_STATUS_SENSOR_3D_GYRO
@@ -144,7 +144,7 @@ def test_heartbeat_follows_mode(rig, mode, status, armed):
     rig.vehicle.sensors_healthy = True
     rig.gs.publish(rig.now_s)
     hb = rig.wait_for("HEARTBEAT")[0]
-    assert hb.custom_mode == int(mode) and hb.system_status == status
+    assert hb.custom_mode == 100 + int(mode) and hb.system_status == status
     assert bool(hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED) == armed
     assert not hb.base_mode & M.MAV_MODE_FLAG_HIL_ENABLED
     st = rig.wait_for("SYS_STATUS")[0]

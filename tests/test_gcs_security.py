@@ -21,7 +21,7 @@ from test_gcs_link import GCS_COMP, GCS_SYS, KEY, Rig, attitude_target, ftp_requ
 
 from autopilot import gcs_link
 from autopilot.gcs_link import DEFAULT_GCS_SYSIDS, GroundStation, unsigned_control_warning
-from autopilot.modes import Mode
+from autopilot.modes import Mode, custom_mode
 from autopilot.params import PARAM_SPECS, ParamTable
 from autopilot.vehicle import SetAttitudeTarget, SetMode, VehicleState
 from autopilot.wire import signing
@@ -184,11 +184,11 @@ def test_autopilot_process_takes_control_only_from_gcs_sysid():
                                              0, 0, 0, 0, 0)
         gcs.send(engage)
         ack, hb = _heartbeat_and_ack(gcs, M.MAV_CMD_DO_SET_MODE)
-        assert ack.result == M.MAV_RESULT_DENIED and hb.custom_mode == int(Mode.STANDBY)
+        assert ack.result == M.MAV_RESULT_DENIED and hb.custom_mode == custom_mode(Mode.STANDBY)
         gcs.mav.srcSystem = 254
         gcs.send(engage)
         ack, hb = _heartbeat_and_ack(gcs, M.MAV_CMD_DO_SET_MODE)
-        assert ack.result == M.MAV_RESULT_ACCEPTED and hb.custom_mode == int(Mode.ENGAGED)
+        assert ack.result == M.MAV_RESULT_ACCEPTED and hb.custom_mode == custom_mode(Mode.ENGAGED)
     finally:
         stop_child(ap)
         gcs.close()

@@ -113,7 +113,7 @@ def test_live_loop_shows_the_mode_pitch_command_and_sigma_the_loop_sent(live_loo
                 last["sigma"] = m
             elif kind in ("ATTITUDE", "ATTITUDE_TARGET"):
                 last[kind] = m
-            elif kind == "HEARTBEAT" and m.custom_mode == 1 and engaged_at is None:
+            elif kind == "HEARTBEAT" and m.custom_mode == 101 and engaged_at is None:
                 engaged_at = now
         if engaged_at is not None and now - engaged_at > 0.6 and len(last) == 3:
             break

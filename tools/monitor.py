@@ -46,7 +46,7 @@ from rich.table import Table
 from rich.text import Text
 
 from autopilot.core import cli_args
-from autopilot.modes import Mode
+from autopilot.modes import Mode, mode_from_custom
 from autopilot.scheduler import ENVELOPE_MACH, ENVELOPE_P_PSF
 from autopilot.wire.frames import SERVO_LIMIT_RAD, pwm_us_to_command
 from autopilot.wire.link import GCS_COMPONENT_ID, GCS_SYSTEM_ID, MAVLINK, Link
@@ -393,10 +393,8 @@ class MonitorState:
         if custom is None:
             return DASH
         if self.is_pitchloop:
-            try:
-                return Mode(custom).name
-            except ValueError:
-                return f"custom mode {custom}"
+            mode = mode_from_custom(custom)
+            return f"custom mode {custom}" if mode is None else mode.name
         name = self._foreign_mode_name(hb.value)
         return f"{custom} ({name})" if name else str(custom)
 
@@ -429,7 +427,7 @@ class MonitorState:
         if now_s - hb.t_s > STALE_S:
             return f"no HEARTBEAT for {now_s - hb.t_s:.1f} s", "bold red"
         status = hb.value.get("system_status")
-        if self.is_pitchloop and hb.value.get("custom_mode") == Mode.FAILSAFE:
+        if self.is_pitchloop and mode_from_custom(hb.value.get("custom_mode", -1)) == Mode.FAILSAFE:
             return "FAILSAFE" + (f": {self.failsafe_reason}" if self.failsafe_reason else ""), "bold red"
         if status in (M.MAV_STATE_CRITICAL, M.MAV_STATE_EMERGENCY):
             return f"system {_enum_name('MAV_STATE', status, 'MAV_STATE_')}", "bold red"
