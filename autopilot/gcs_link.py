@@ -169,6 +169,13 @@ def wire_to_value(x: float) -> float:
     return float(np.format_float_scientific(f32, unique=True))
 
 
+def param_type(integer: bool) -> int:
+    """The MAV_PARAM_TYPE a parameter travels as: INT32 for counts, times in ms and switches, REAL32
+    for the rest. ArduPilot would pick INT8/INT16 for small ones; INT32 holds every range in the
+    table, and the float field carries the value, not its bits, under PARAM_ENCODE_C_CAST."""
+    return M.MAV_PARAM_TYPE_INT32 if integer else M.MAV_PARAM_TYPE_REAL32
+
+
 def pitch_from_quaternion(q: Sequence[float]) -> float | None:
     """Pitch of a (w, x, y, z) attitude quaternion, ZYX (yaw-pitch-roll) Euler; None if invalid."""
     w, x, y, z = (float(c) for c in q)
@@ -427,9 +434,11 @@ class GroundStation:
 
     # --- parameters ----------------------------------------------------------------
     def _param_value(self, name: str, value: float | None = None):
+        """PARAM_VALUE of one parameter: INT32 for an integer one, REAL32 otherwise; the float field
+        carries the value itself either way (``PARAM_ENCODE_C_CAST``, as ``CAPABILITIES`` says)."""
         names = list(self.params)
         v = self.params[name] if value is None else value
-        return M.MAVLink_param_value_message(name.encode("ascii"), v, M.MAV_PARAM_TYPE_REAL32,
+        return M.MAVLink_param_value_message(name.encode("ascii"), v, param_type(self.params.spec(name).integer),
                                              len(names), names.index(name))
 
     def _on_param_request_list(self, msg) -> None:
@@ -460,7 +469,7 @@ class GroundStation:
             return
         value = wire_to_value(msg.param_value)
         try:
-            self.params.set(name, value)
+            stored = self.params.set(name, value)
         except (KeyError, ValueError) as e:
             self.vehicle.count("gcs_param_rejected")
             self._send(self._param_value(name))
@@ -468,6 +477,10 @@ class GroundStation:
             return
         self.vehicle.count("gcs_param_set")
         self._send(self._param_value(name))
+        if stored != value:
+            # An integer parameter keeps the whole number (ArduPilot's cast); say so, since the
+            # sender compares the echo with what it sent and reports a mismatch without a reason.
+            self.statustext(M.MAV_SEVERITY_NOTICE, f"{name} is a whole number: {value:g} stored as {stored:g}")
 
     # --- commands ------------------------------------------------------------------
     def _on_command(self, msg) -> Request | None:

@@ -37,6 +37,7 @@ from autopilot.core import cli_args
 from autopilot.core.scenario import Scenario
 from autopilot.core.timing import FRAME_PERIOD_S
 from autopilot.modes import Mode
+from autopilot.param_file import ParamStore, read_param_file
 from autopilot.params import ParamTable, parse_overrides, schedule_specs
 from autopilot.pitch_loop import CONTROLLERS, PitchLoop
 from autopilot.scheduler import PAPER_SCHEDULE, clamped_notably, load_schedule
@@ -79,8 +80,10 @@ class FlightComputer:
     def __init__(self, sim: Link, loop: PitchLoop, scenario: Scenario, params: ParamTable,
                  gcs: list[GroundStation] | None = None, vehicle: VehicleState | None = None,
                  engage_by_scenario: bool = True, sim_system_id: int = SIM_SYSTEM_ID,
-                 sim_component_id: int = SIM_COMPONENT_ID, log=None) -> None:
+                 sim_component_id: int = SIM_COMPONENT_ID, log=None, param_store: ParamStore | None = None) -> None:
+        """``param_store``: where accepted parameter changes are saved (``--params FILE``)."""
         self.sim, self.loop, self.scenario, self.params = sim, loop, scenario, params
+        self.param_store = param_store
         self.gcs = gcs or []
         self.vehicle = vehicle or VehicleState(controller=loop.controller_name)
         self.decoder = SensorFrameDecoder(sim_system_id, sim_component_id, rate_required=loop.rate_sensors)
@@ -268,6 +271,8 @@ class FlightComputer:
         for g in self.gcs:
             for request in g.handle(now):
                 self.apply(request)
+        if self.param_store is not None:
+            self.param_store.sync()  # an accepted PARAM_SET is on disk before the next poll
         now = time.monotonic()
         self.check_failsafe(now)
         d = self.decoder.stats
@@ -300,7 +305,10 @@ def cmd_autopilot(args: argparse.Namespace) -> int:
 
     schedule = load_schedule(args.schedule)
     specs = schedule_specs(args.schedule)
-    params = ParamTable(parse_overrides(args.param, specs), specs)
+    if args.params and not Path(args.params).resolve().parent.is_dir():
+        raise ValueError(f"--params {args.params}: no directory {Path(args.params).resolve().parent} to keep it in")
+    stored = read_param_file(args.params, specs) if args.params else {}
+    params = ParamTable({**stored, **parse_overrides(args.param, specs)}, specs)
     scenario = Scenario(profile=args.profile)
     tlog_dir = Path(args.tlog_dir) if args.tlog_dir else None
 
@@ -325,6 +333,10 @@ def cmd_autopilot(args: argparse.Namespace) -> int:
                      schedule=schedule)
     fc = FlightComputer(sim, loop, scenario, params, stations, vehicle,
                         engage_by_scenario=args.engage == "scenario", sim_system_id=args.sim_sysid)
+    if args.params:
+        fc.param_store = ParamStore(args.params, params, fc.log)
+        fc.log(f"parameters: {len(stored)} read from {args.params}" if stored else
+               f"parameters: {args.params} holds none yet: defaults; saved there at the first change")
     stop = {"flag": False}
 
     def on_signal(signum, _frame) -> None:
@@ -362,7 +374,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--profile", choices=PROFILES, default="paper")
     p.add_argument("--engage", choices=("scenario", "command"), default="scenario",
                    help="engage at the scenario's time (2 s) or only by ground-station command")
-    p.add_argument("--param", action="append", metavar="NAME=VALUE")
+    p.add_argument("--param", action="append", metavar="NAME=VALUE",
+                   help="set a parameter for this run (over --params); repeatable")
+    p.add_argument("--params", metavar="FILE",
+                   help="parameter store, NAME VALUE lines (MAVProxy's param save/load format): read at "
+                        "start (a bad line stops the start, naming it), rewritten atomically after each "
+                        "accepted PARAM_SET; a missing FILE starts from the defaults")
     p.add_argument("--tlog-dir", metavar="DIR", help="write one tlog per link here")
     p.add_argument("--sim-sysid", type=cli_args.sysid, default=SIM_SYSTEM_ID, help="system id of the simulator")
     p.add_argument("--exit-idle", type=cli_args.positive_float, metavar="S",

@@ -287,10 +287,10 @@ def test_param_request_list(rig):
     assert len(values) == n
     assert sorted(v.param_index for v in values) == list(range(n))
     assert {v.param_count for v in values} == {n}
-    assert {v.param_type for v in values} == {M.MAV_PARAM_TYPE_REAL32}
     for v in values:
         spec = PARAM_SPECS[v.param_index]
         assert v.param_id == spec.name
+        assert v.param_type == (M.MAV_PARAM_TYPE_INT32 if spec.integer else M.MAV_PARAM_TYPE_REAL32)
         assert v.param_value == float(np.float32(spec.default))
 
 

@@ -1,0 +1,117 @@
+"""Parameters kept in a file across restarts (``pitchloop autopilot --params FILE``).
+
+The format is MAVProxy's (pymavlink ``mavparm``): one ``NAME VALUE`` a line, ``#`` starts a
+comment (also after a value), blank lines are ignored, and ``NAME,VALUE`` (Mission Planner's
+export) is read too. So a file MAVProxy wrote with ``param save FILE`` loads here, and a file
+written here loads in MAVProxy with ``param load FILE`` (which is PARAM_SETs to the vehicle).
+
+Reading is strict: the file is the vehicle's own parameter store, so a line that is not
+``NAME VALUE``, names no parameter, or holds a value outside the parameter's range stops the
+start with ``FILE:LINE: why`` instead of flying a half-read set (MAVProxy's ``param load``
+can skip such a line because the vehicle it sends to still has a complete set). Names in
+any case; a line for a parameter given twice: the last one counts, as MAVProxy's loader does.
+A missing file is an empty store: the defaults fly and the first accepted change creates it.
+
+Writing is atomic (a temporary file in the same directory, flushed to disk, then
+``os.replace``), so a crash or a power cut leaves the old file or the new one, never half of one.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Callable, Mapping
+from pathlib import Path
+
+from autopilot.params import ParamSpec, ParamTable
+
+
+def parse_param_text(text: str, source: str = "<params>",
+                     specs: Mapping[str, ParamSpec] | None = None) -> dict[str, float]:
+    """``NAME VALUE`` lines -> {NAME: value}, every value validated through a ``ParamTable``
+    (``specs``: an airframe's ranges); ValueError ``source:line: why`` at the first bad line."""
+    check = ParamTable(specs=specs)
+    out: dict[str, float] = {}
+    for number, raw in enumerate(text.splitlines(), 1):
+        line = raw.split("#", 1)[0].replace(",", " ").strip()
+        if not line:
+            continue
+        fields = line.split()
+        if len(fields) != 2:
+            raise ValueError(f"{source}:{number}: expected NAME VALUE, got {raw.strip()!r}")
+        name, value = fields[0].upper(), fields[1]
+        try:
+            number_value = int(value, 16) if value.lower().startswith("0x") else value
+            out[name] = check.set(name, number_value)
+        except KeyError:
+            raise ValueError(f"{source}:{number}: unknown parameter {fields[0]!r}") from None
+        except ValueError as e:
+            raise ValueError(f"{source}:{number}: {e.args[0] if e.args else e}") from None
+    return out
+
+
+def read_param_file(path: str | Path, specs: Mapping[str, ParamSpec] | None = None) -> dict[str, float]:
+    """The values a parameter file holds ({} when it does not exist yet)."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        return {}
+    except UnicodeDecodeError:
+        raise ValueError(f"{p}: not a text parameter file") from None
+    return parse_param_text(text, str(p), specs)
+
+
+def format_param_file(params: Mapping[str, float], integer: Callable[[str], bool] = lambda name: False) -> str:
+    """The file's text: a header comment, then ``NAME VALUE`` in table order, each value the
+    shortest decimal that reads back as the same double (integers without a decimal point)."""
+    lines = ["# pitchloop parameters (NAME VALUE; MAVProxy's param save/load format)"]
+    for name, value in params.items():
+        text = str(int(value)) if integer(name) else repr(float(value))
+        lines.append(f"{name:<16} {text}")
+    return "\n".join(lines) + "\n"
+
+
+def write_param_file(path: str | Path, table: ParamTable) -> None:
+    """Write every parameter of ``table`` to ``path`` atomically."""
+    p = Path(path)
+    text = format_param_file(table, lambda name: table.spec(name).integer)
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, p)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+class ParamStore:
+    """Saves ``table`` to ``path`` whenever it has changed (``table.version``) since the last save.
+
+    The flight computer calls ``sync`` once a poll, after the ground stations' PARAM_SETs: an
+    accepted change is on disk within one poll (5 ms). A failed write is reported through
+    ``log`` and tried again at the next change; it never stops the flight.
+    """
+
+    def __init__(self, path: str | Path, table: ParamTable, log: Callable[[str], None] = print) -> None:
+        self.path = Path(path)
+        self.table = table
+        self.log = log
+        self.saved_version = table.version
+        self.saves = 0
+
+    def sync(self) -> bool:
+        """Save if changed; True when a save happened."""
+        if self.table.version == self.saved_version:
+            return False
+        self.saved_version = self.table.version
+        try:
+            write_param_file(self.path, self.table)
+        except OSError as e:
+            self.log(f"parameters not saved to {self.path}: {e}")
+            return False
+        self.saves += 1
+        return True
