@@ -5,6 +5,7 @@ comment (also after a value), blank lines are ignored, and ``NAME,VALUE`` (Missi
 export) is read too. So a file MAVProxy wrote with ``param save FILE`` loads here, and a file
 written here loads in MAVProxy with ``param load FILE`` (which is PARAM_SETs to the vehicle).
 
+Values are read at float32 precision, the precision they travel at (``_number``).
 Reading is strict: the file is the vehicle's own parameter store, so a line that is not
 ``NAME VALUE``, names no parameter, or holds a value outside the parameter's range stops the
 start with ``FILE:LINE: why`` instead of flying a half-read set (MAVProxy's ``param load``
@@ -23,6 +24,7 @@ import tempfile
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
+from autopilot.gcs_link import wire_to_value
 from autopilot.params import ParamSpec, ParamTable
 
 
@@ -41,13 +43,23 @@ def parse_param_text(text: str, source: str = "<params>",
             raise ValueError(f"{source}:{number}: expected NAME VALUE, got {raw.strip()!r}")
         name, value = fields[0].upper(), fields[1]
         try:
-            number_value = int(value, 16) if value.lower().startswith("0x") else value
-            out[name] = check.set(name, number_value)
+            out[name] = check.set(name, _number(value))
         except KeyError:
             raise ValueError(f"{source}:{number}: unknown parameter {fields[0]!r}") from None
         except ValueError as e:
             raise ValueError(f"{source}:{number}: {e.args[0] if e.args else e}") from None
     return out
+
+
+def _number(text: str) -> float | str:
+    """A value as the vehicle would hold it had it come in a PARAM_SET: at float32 precision (the
+    shortest decimal of the float32), so MAVProxy's ``param save`` line ``PID_REF_EAS 204.199997``
+    (float32(204.2) printed with six decimals) reads as 204.2. Not a number: returned as given, for
+    the range check to name."""
+    try:
+        return float(int(text, 16)) if text.lower().startswith("0x") else wire_to_value(float(text))
+    except ValueError:
+        return text
 
 
 def read_param_file(path: str | Path, specs: Mapping[str, ParamSpec] | None = None) -> dict[str, float]:

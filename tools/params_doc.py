@@ -1,12 +1,22 @@
-"""``pitchloop params``: the parameter table, as text or as the Markdown of docs/parameters.md."""
+"""``pitchloop params``: the parameter table, as text, as the Markdown of docs/parameters.md, and as
+the metadata files ground stations load: ArduPilot's ``apm.pdef.xml`` format (MAVProxy's
+``param set_xml_filepath FILE``, then ``param help NAME``) and the MAVLink component-metadata
+parameter JSON that QGroundControl reads (``COMP_METADATA_TYPE_PARAMETER``, version 1).
+
+Both are written from the one table in ``autopilot/params.py``; their layouts were read from
+ArduPilot's ``Tools/autotest/param_metadata`` emitters, MAVProxy's
+``MAVProxy/modules/lib/param_help.py`` (how it reads the XML), the MAVLink
+``component_metadata/parameter.schema.json`` and QGroundControl's ``CompInfoParam::setJson``.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
-from autopilot.params import PARAM_SPECS
+from autopilot.params import PARAM_GROUP_TITLES, PARAM_SPECS, ParamSpec
 
 RANGES_JSON = Path(__file__).resolve().parent.parent / "docs" / "param_ranges.json"
 """Written by ``python -m bench.param_ranges``: how each flight parameter's range was found."""
@@ -19,9 +29,12 @@ def parameters_markdown(ranges_json: Path = RANGES_JSON) -> str:
         "",
         "Generated from `autopilot/params.py` by `pitchloop params --markdown > docs/parameters.md`;",
         "a test fails when this file and the table disagree. Every parameter can be set from a",
-        "ground station (PARAM_SET, REAL32, validated against its range and echoed) or on the",
-        "command line (`--param NAME=VALUE`). A value outside its range is refused with a message",
-        "naming the parameter, the range and the value.",
+        "ground station (PARAM_SET, validated against its range and echoed; an integer parameter",
+        "travels as INT32 and keeps the whole number ArduPilot's cast makes of a fraction), on the",
+        "command line (`--param NAME=VALUE`) or from a parameter file (`--params FILE`). A value",
+        "outside its range is refused with a message naming the parameter, the range and the value.",
+        "Ground-station metadata: `pitchloop params --xml FILE` (MAVProxy) and `--qgc-json FILE`",
+        "(QGroundControl), see docs/gcs.md.",
         "",
         "The defaults and ranges below are Delilah's. A gain schedule file may carry another",
         "airframe's own (its `\"params\"`, `autopilot.params.airframe_specs`): with `--schedule T38`",
@@ -130,9 +143,98 @@ def ranges_markdown(doc: dict) -> list[str]:
     return lines
 
 
+XML_VEHICLE = "ArduPlane"
+"""The name of the XML's vehicle element and its parameters' ``VEHICLE:`` prefix: what MAVProxy calls a
+``MAV_TYPE_FIXED_WING`` vehicle (its ``vehicle_name``; without ``set_xml_filepath`` it opens
+``~/.mavproxy/ArduPlane.xml``). MAVProxy itself reads the first vehicle element whatever its name."""
+VEHICLE_GROUPS = ("pitch", "command")
+"""The loop's own parameters, in the vehicle element (as ArduPlane's Parameters.cpp holds its own);
+each other group is a library element named by its prefix, as ArduPilot's libraries are."""
+ADVANCED_GROUPS = ("differentiator", "pid", "watchdog")
+
+
+def _user(p: ParamSpec) -> str:
+    return "Advanced" if p.group in ADVANCED_GROUPS else "Standard"
+
+
+def _prefix(group: str) -> str:
+    names = [p.name for p in PARAM_SPECS if p.group == group]
+    return names[0].split("_", 1)[0] + "_"
+
+
+def _xml_param(parent: ET.Element, p: ParamSpec, name: str) -> None:
+    doc = p.description + (" (a whole number)" if p.integer else "")
+    e = ET.SubElement(parent, "param", humanName=p.title, name=name, documentation=doc, user=_user(p))
+    if p.values:  # first child: MAVProxy reads a parameter's values from its first element
+        values = ET.SubElement(e, "values")
+        for code, label in p.values:
+            ET.SubElement(values, "value", code=str(code)).text = label
+    ET.SubElement(e, "field", name="Range").text = f"{p.lo:g} {p.hi:g}"
+    if p.unit:
+        ET.SubElement(e, "field", name="Units").text = p.unit
+    if p.integer:
+        ET.SubElement(e, "field", name="Increment").text = "1"
+
+
+def parameters_xml() -> str:
+    """The table in ArduPilot's ``apm.pdef.xml`` layout: ``<paramfile><vehicles><parameters name=...>``
+    with ``VEHICLE:NAME`` params, then ``<libraries>`` with one ``<parameters name="PREFIX_">`` a group;
+    each ``<param humanName name documentation user>`` holds ``<field name="Range">lo hi</field>``,
+    ``Units`` and, for an enumeration, ``<values><value code=...>``. MAVProxy needs both
+    sections, each with at least one param (it iterates ``vehicles.parameters.param`` and every
+    ``libraries.parameters.param``)."""
+    root = ET.Element("paramfile")
+    vehicle = ET.SubElement(ET.SubElement(root, "vehicles"), "parameters", name=XML_VEHICLE)
+    libraries = ET.SubElement(root, "libraries")
+    groups: dict[str, ET.Element] = {}
+    for p in PARAM_SPECS:
+        if p.group in VEHICLE_GROUPS:
+            _xml_param(vehicle, p, f"{XML_VEHICLE}:{p.name}")
+            continue
+        if p.group not in groups:
+            groups[p.group] = ET.SubElement(libraries, "parameters", name=_prefix(p.group))
+        _xml_param(groups[p.group], p, p.name)
+    ET.indent(root)
+    return ('<?xml version="1.0" encoding="utf-8"?>\n'
+            "<!-- generated from autopilot/params.py by pitchloop params (option xml) -->\n"
+            + ET.tostring(root, encoding="unicode") + "\n")
+
+
+def _decimals(p: ParamSpec) -> int:
+    """Enough decimal places to show the default and both ends of the range (at most 7)."""
+    if p.integer:
+        return 0
+    places = [len(f"{v:.7f}".rstrip("0").split(".")[1]) for v in (p.default, p.lo, p.hi)]
+    return max(1, *places)
+
+
+def qgc_parameter(p: ParamSpec) -> dict:
+    """One entry of the component-metadata ``parameters`` array (keys as parameter.schema.json)."""
+    entry = {"name": p.name, "type": "Int32" if p.integer else "Float", "shortDesc": p.title,
+             "longDesc": p.description, "units": p.unit, "default": p.default, "min": p.lo, "max": p.hi,
+             "decimalPlaces": _decimals(p), "group": PARAM_GROUP_TITLES[p.group], "category": _user(p)}
+    if p.integer:
+        entry.update(default=int(p.default), min=int(p.lo), max=int(p.hi), increment=1)
+    if p.values:
+        entry["values"] = [{"value": code, "description": label} for code, label in p.values]
+    return entry
+
+
+def parameters_qgc_json() -> str:
+    """QGroundControl's parameter metadata: ``{"version": 1, "parameters": [...]}`` (QGC's
+    ``CompInfoParam`` accepts version 1 only)."""
+    return json.dumps({"version": 1, "parameters": [qgc_parameter(p) for p in PARAM_SPECS]}, indent=2) + "\n"
+
+
 def cmd_params(args: argparse.Namespace) -> int:
+    if args.xml:
+        Path(args.xml).write_text(parameters_xml(), encoding="utf-8")
+    if args.qgc_json:
+        Path(args.qgc_json).write_text(parameters_qgc_json(), encoding="utf-8")
     if args.markdown:
         print(parameters_markdown(), end="")
+        return 0
+    if args.xml or args.qgc_json:
         return 0
     for i, p in enumerate(PARAM_SPECS):
         print(f"{i:3d} {p.name:16s} {p.default:10g}  [{p.lo:g}, {p.hi:g}] {p.unit}")
@@ -140,6 +242,9 @@ def cmd_params(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("params", help="list the parameter table")
+    p = sub.add_parser("params", help="list the parameter table, or write its documentation and metadata")
     p.add_argument("--markdown", action="store_true", help="print docs/parameters.md")
+    p.add_argument("--xml", metavar="FILE",
+                   help="write ArduPilot-format (apm.pdef.xml) metadata for MAVProxy's param set_xml_filepath")
+    p.add_argument("--qgc-json", metavar="FILE", help="write QGroundControl's parameter-metadata JSON")
     p.set_defaults(func=cmd_params)
