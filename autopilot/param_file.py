@@ -88,8 +88,13 @@ def write_param_file(path: str | Path, table: ParamTable) -> None:
     """Write every parameter of ``table`` to ``path`` atomically."""
     p = Path(path)
     text = format_param_file(table, lambda name: table.spec(name).integer)
+    try:
+        mode = p.stat().st_mode & 0o777  # keep the file's permissions (mkstemp's are 0600)
+    except FileNotFoundError:
+        mode = 0o644
     fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
     try:
+        os.fchmod(fd, mode)
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(text)
             f.flush()

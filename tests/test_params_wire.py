@@ -200,6 +200,10 @@ def test_our_file_loads_in_mavparm_and_round_trips(tmp_path):
         assert theirs.load(str(path))
     assert dict(theirs) == dict(table)
     assert [f.name for f in tmp_path.iterdir()] == ["pitchloop.parm"]  # no temporary left behind
+    assert path.stat().st_mode & 0o777 == 0o644
+    path.chmod(0o640)
+    write_param_file(path, table)
+    assert path.stat().st_mode & 0o777 == 0o640
 
 
 def test_param_file_reads_comments_commas_case_and_hex():
