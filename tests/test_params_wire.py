@@ -31,7 +31,7 @@ from autopilot.process import FlightComputer
 from autopilot.wire.link import MAVLINK as M
 from autopilot.wire.link import Link
 from tools import cli
-from tools.params_doc import parameters_qgc_json, parameters_xml
+from tools.params_doc import parameters_qgc_json, parameters_xml, table_specs
 
 INTEGERS = [p.name for p in PARAM_SPECS if p.integer]
 
@@ -322,3 +322,15 @@ def test_mavproxy_param_load_of_a_full_file_sets_every_parameter(tmp_path):
     assert "timeout" not in out.getvalue() and f"Loaded {len(PARAM_SPECS)} parameters" in out.getvalue()
     assert dict(v.params) == pytest.approx(wanted, rel=1e-6)
     assert read_param_file(store) == dict(v.params)
+
+
+def test_metadata_for_a_schedule_carries_its_airframes_ranges(tmp_path):
+    specs = {p.name: p for p in table_specs("T38")}
+    assert specs["PID_RATE_P"] != PARAM_BY_NAME["PID_RATE_P"]  # the T-38's PID ranges, not Delilah's
+    js = tmp_path / "t38.json"
+    assert cli.main(["params", "--schedule", "T38", "--qgc-json", str(js)]) == 0
+    entry = next(e for e in json.loads(js.read_text())["parameters"] if e["name"] == "PID_RATE_P")
+    assert (entry["default"], entry["min"], entry["max"]) == (specs["PID_RATE_P"].default, specs["PID_RATE_P"].lo,
+                                                               specs["PID_RATE_P"].hi)
+    htree = mavproxy_help_tree(parameters_xml(list(specs.values())).encode())
+    assert str(htree["PID_RATE_P"].field) == f"{specs['PID_RATE_P'].lo:g} {specs['PID_RATE_P'].hi:g}"

@@ -14,9 +14,10 @@ from __future__ import annotations
 import argparse
 import json
 import xml.etree.ElementTree as ET
+from collections.abc import Sequence
 from pathlib import Path
 
-from autopilot.params import PARAM_GROUP_TITLES, PARAM_SPECS, ParamSpec
+from autopilot.params import PARAM_BY_NAME, PARAM_GROUP_TITLES, PARAM_SPECS, ParamSpec, schedule_specs
 
 RANGES_JSON = Path(__file__).resolve().parent.parent / "docs" / "param_ranges.json"
 """Written by ``python -m bench.param_ranges``: how each flight parameter's range was found."""
@@ -176,18 +177,18 @@ def _xml_param(parent: ET.Element, p: ParamSpec, name: str) -> None:
         ET.SubElement(e, "field", name="Increment").text = "1"
 
 
-def parameters_xml() -> str:
+def parameters_xml(specs: Sequence[ParamSpec] = PARAM_SPECS) -> str:
     """The table in ArduPilot's ``apm.pdef.xml`` layout: ``<paramfile><vehicles><parameters name=...>``
     with ``VEHICLE:NAME`` params, then ``<libraries>`` with one ``<parameters name="PREFIX_">`` a group;
     each ``<param humanName name documentation user>`` holds ``<field name="Range">lo hi</field>``,
     ``Units`` and, for an enumeration, ``<values><value code=...>``. MAVProxy needs both
     sections, each with at least one param (it iterates ``vehicles.parameters.param`` and every
-    ``libraries.parameters.param``)."""
+    ``libraries.parameters.param``). ``specs``: the table with an airframe's ranges (``table_specs``)."""
     root = ET.Element("paramfile")
     vehicle = ET.SubElement(ET.SubElement(root, "vehicles"), "parameters", name=XML_VEHICLE)
     libraries = ET.SubElement(root, "libraries")
     groups: dict[str, ET.Element] = {}
-    for p in PARAM_SPECS:
+    for p in specs:
         if p.group in VEHICLE_GROUPS:
             _xml_param(vehicle, p, f"{XML_VEHICLE}:{p.name}")
             continue
@@ -220,17 +221,25 @@ def qgc_parameter(p: ParamSpec) -> dict:
     return entry
 
 
-def parameters_qgc_json() -> str:
+def parameters_qgc_json(specs: Sequence[ParamSpec] = PARAM_SPECS) -> str:
     """QGroundControl's parameter metadata: ``{"version": 1, "parameters": [...]}`` (QGC's
     ``CompInfoParam`` accepts version 1 only)."""
-    return json.dumps({"version": 1, "parameters": [qgc_parameter(p) for p in PARAM_SPECS]}, indent=2) + "\n"
+    return json.dumps({"version": 1, "parameters": [qgc_parameter(p) for p in specs]}, indent=2) + "\n"
+
+
+def table_specs(schedule: str | None) -> list[ParamSpec]:
+    """The table in order, with the defaults and ranges a schedule file gives its airframe: the
+    ranges the flight computer run with ``--schedule`` validates against."""
+    own = schedule_specs(schedule) if schedule else {}
+    return [own.get(p.name, PARAM_BY_NAME[p.name]) for p in PARAM_SPECS]
 
 
 def cmd_params(args: argparse.Namespace) -> int:
+    specs = table_specs(args.schedule)
     if args.xml:
-        Path(args.xml).write_text(parameters_xml(), encoding="utf-8")
+        Path(args.xml).write_text(parameters_xml(specs), encoding="utf-8")
     if args.qgc_json:
-        Path(args.qgc_json).write_text(parameters_qgc_json(), encoding="utf-8")
+        Path(args.qgc_json).write_text(parameters_qgc_json(specs), encoding="utf-8")
     if args.markdown:
         print(parameters_markdown(), end="")
         return 0
@@ -247,4 +256,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--xml", metavar="FILE",
                    help="write ArduPilot-format (apm.pdef.xml) metadata for MAVProxy's param set_xml_filepath")
     p.add_argument("--qgc-json", metavar="FILE", help="write QGroundControl's parameter-metadata JSON")
+    p.add_argument("--schedule", metavar="FILE|NAME",
+                   help="for --xml and --qgc-json: the defaults and ranges of this schedule's airframe "
+                        "(as `pitchloop autopilot --schedule` flies it)")
     p.set_defaults(func=cmd_params)
