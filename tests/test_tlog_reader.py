@@ -18,7 +18,7 @@ from autopilot.wire.link import MAVLINK
 from tools.tlog import TlogError, TlogReader, choose_system, iter_records, require_records, scan
 
 FRAMES = 641
-UNKNOWN_ID = 60_000  # not in the common dialect
+UNKNOWN_ID = 60_000  # not in the ardupilotmega dialect
 RECORDS = 5 * FRAMES + 41 + 2 * 101 + 11 + 1
 """Records of the demo's autopilot-sim.tlog besides the autopilot's heartbeats: five a frame
 (SIM_STATE, ACTUATOR_OUTPUT_STATUS, SCALED_PRESSURE, ATTITUDE, HIL_ACTUATOR_CONTROLS), VFR_HUD at
@@ -263,7 +263,7 @@ def test_unknown_message_ids_are_counted_and_skipped(sim_tlog, n_records, tmp_pa
     s = reader.summary
     assert s.unknown_ids == {UNKNOWN_ID: n} and s.records == n_records + n
     assert s.bad_records == 0 and s.truncation is None
-    assert s.problems() == [f"unknown message ids skipped: {UNKNOWN_ID} x{n}"]
+    assert s.problems() == [f"unknown message ids (ardupilotmega dialect): {UNKNOWN_ID} x{n}"]
 
 
 def test_two_vehicles_are_listed_and_chosen(sim_tlog, tmp_path):

@@ -22,7 +22,12 @@ lost packets. The type of a lost packet cannot be known, so the gap is charged t
 the type of the packet received after it ("losses before a HEARTBEAT"); with random
 loss this charges each type roughly in proportion to its share of the traffic. The
 same sequence number twice counts as a duplicate, not as 255 losses. Unknown message
-ids count (they used a sequence number); undecodable data does not.
+ids count (they used a sequence number); undecodable data does not. Per (sysid, compid)
+(``loss_by_source``) this is pymavlink's ``mavloss`` arithmetic, lost / (received + lost),
+and gives its figures on a log (tests/test_ardupilot_log.py), except that mavloss, which
+skips ids its dialect does not know, counts those packets as lost. Messages are decoded with
+the project's dialect (``autopilot.wire.dialect``, ardupilotmega), so an ArduPilot vehicle's
+own messages are named and counted, not unknown.
 """
 
 from __future__ import annotations
@@ -456,6 +461,14 @@ class MonitorState:
             return "clamped: " + ", ".join(reasons), "bold yellow"
         return "no (inside envelope)", "green"
 
+    def loss_by_source(self) -> dict[tuple[int, int], tuple[int, int]]:
+        """(packets received, packets lost) per (sysid, compid), as mavloss tables them."""
+        out: dict[tuple[int, int], tuple[int, int]] = {}
+        for (sysid, compid, _kind), s in self.streams.items():
+            got, lost = out.get((sysid, compid), (0, 0))
+            out[(sysid, compid)] = (got + s.count, lost + s.lost)
+        return out
+
     def vehicle_streams(self) -> list[tuple[tuple[int, int, str], StreamStats]]:
         return sorted(((k, s) for k, s in self.streams.items() if k[0] == self.vehicle_sysid),
                       key=lambda item: (item[0][1], item[0][2]))
@@ -757,7 +770,7 @@ def _tlog_messages(path: str, summaries: list) -> Iterator[tuple[Any, float]]:
     except ImportError:
         iter_records = None
     if iter_records is not None:
-        for t, m in iter_records(path, summary_out=summaries):
+        for t, m in iter_records(path, summary_out=summaries, unknown=True):
             yield m, t
         return
     link = Link(path, GCS_SYSTEM_ID, GCS_COMPONENT_ID, name="tlog")

@@ -1,8 +1,11 @@
 """``pitchloop replay play TLOG --out LINK``: a recorded flight back onto a link, headless.
 
 Only the vehicle's own messages are played (records whose source system is the vehicle:
-in an autopilot's tlog that is what it sent, not what it received), as the raw recorded
-packets (sequence numbers and signatures intact), at the recorded timing or ``--speed``
+in an autopilot's tlog that is what it sent, not what it received), every one of them, as the
+raw recorded packets (sequence numbers and signatures intact): the messages of the project's
+dialect (``autopilot.wire.dialect``, ardupilotmega: an ArduPilot log's own messages are known)
+and, raw, those of ids no dialect here knows (a well-framed record is passed on, not dropped;
+``scan`` reports their ids), at the recorded timing or ``--speed``
 times faster. ``--seek``/``--until`` choose a window by time offset from the log's start;
 ``--pause-at T --pause-for S`` holds the playback S seconds when it reaches offset T. A
 ground station or ``pitchloop monitor`` on the other end sees the flight as it was.
@@ -49,7 +52,7 @@ def play(path: str, link: Link, sysid: int, speed: float = 1.0, seek_s: float = 
     t_log0 = None
     t_wall0 = t_rec0 = None
     paused = pause_at_s is None
-    for t_s, msg in iter_records(path, sysids=(sysid,)):
+    for t_s, msg in iter_records(path, sysids=(sysid,), unknown=True):
         if t_log0 is None:
             t_log0 = t_s
         offset = t_s - t_log0

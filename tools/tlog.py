@@ -11,8 +11,10 @@ streams and memory does not grow with the file.
 
 The parser runs with ``robust_parsing`` on, and its verdicts are the diagnosis: a
 ``MAVLink_bad_data`` (bad CRC, bad marker, bad flags, a packet it cannot decode) is bad data;
-a ``MAVLink_unknown`` is a record with an id the dialect does not know, counted and skipped
-(pymavlink cannot check its CRC, so it must at least be followed by a plausible record).
+a ``MAVLink_unknown`` is a record with an id the dialect does not know, counted (and skipped,
+unless ``unknown=True`` asks for it raw, for forwarding; pymavlink cannot check its CRC, so it
+must at least be followed by a plausible record). The dialect is the project's one
+(``autopilot.wire.dialect``: ``ardupilotmega``), so an ArduPilot log's own messages are known.
 Running out of bytes inside a record at the end of the file is a truncation, reported with
 the byte offset where the cut record starts. Resynchronisation after bad data is pymavlink's
 (the next MAVLink start marker) plus the container's own check: a record's timestamp must
@@ -38,7 +40,7 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from autopilot.wire.link import MAVLINK
+from autopilot.wire.dialect import DIALECT, MAVLINK
 
 TIMESTAMP_BYTES = 8
 MARKERS = (MAVLINK.PROTOCOL_MARKER_V1, MAVLINK.PROTOCOL_MARKER_V2)
@@ -80,7 +82,7 @@ class TlogError(ValueError):
 
 
 def message_id(name: str) -> int:
-    """The MAVLink id of a message name of the common dialect (``KeyError`` if unknown)."""
+    """The MAVLink id of a message name of the project's dialect (``KeyError`` if unknown)."""
     try:
         return _NAME_TO_ID[name.upper()]
     except KeyError:
@@ -152,7 +154,8 @@ class TlogSummary:
     counts_by_system: dict[int, dict[str, int]] = field(default_factory=dict)
     systems: dict[int, SystemInfo] = field(default_factory=dict)
     unknown_ids: dict[int, int] = field(default_factory=dict)
-    """Records whose message id the dialect does not know (skipped, CRC not checkable)."""
+    """Records whose message id the dialect does not know (CRC not checkable; yielded only raw,
+    with ``unknown=True``)."""
     bad_records: int = 0
     """Stretches of bad data skipped: pymavlink's bad data (CRC, marker, flags, payload) and
     implausible timestamps."""
@@ -218,7 +221,7 @@ class TlogSummary:
         out = []
         if self.unknown_ids:
             ids = ", ".join(f"{i} x{n}" for i, n in sorted(self.unknown_ids.items()))
-            out.append(f"unknown message ids skipped: {ids}")
+            out.append(f"unknown message ids ({DIALECT} dialect): {ids}")
         if self.bad_records:
             where = ", ".join(str(o) for o in self.bad_offsets)
             out.append(f"bad data skipped: {self.bad_records} stretch(es), {self.bad_bytes} bytes "
@@ -257,19 +260,24 @@ class TlogReader:
     messages from these systems. The filters only choose what is yielded: pymavlink frames,
     CRC-checks and decodes every record, and every record is counted, so ``summary`` always
     describes the whole file once the iteration ends. ``time_s`` is the record's Unix time in
-    seconds (also set as ``msg._timestamp``, as pymavlink's log readers do).
+    seconds (also set as ``msg._timestamp``, as pymavlink's log readers do). ``unknown``: also
+    yield the records of message ids the dialect does not know (``MAVLink_unknown``, with the
+    header read from the packet, so ``get_srcSystem()``, ``get_seq()`` and ``get_msgbuf()``
+    work), when ``types`` is None: what a forwarder needs to pass every record on.
     ``bytes_consumed`` can be read during iteration for a progress bar. ``chunk_bytes``: how
     much is read from the file at a time (at least four of the longest records).
     """
 
     def __init__(self, path: str | Path, types: Iterable[str] | None = None,
-                 sysids: Iterable[int] | None = None, chunk_bytes: int = CHUNK_BYTES) -> None:
+                 sysids: Iterable[int] | None = None, chunk_bytes: int = CHUNK_BYTES,
+                 unknown: bool = False) -> None:
         self.path = Path(path)
         if not self.path.is_file():
             raise TlogError(f"{self.path}: no such file")
         self.want_ids: frozenset[int] | None = (
             None if types is None else frozenset(message_id(t) for t in types))
         self.sysids: frozenset[int] | None = None if sysids is None else frozenset(sysids)
+        self.unknown = bool(unknown) and types is None
         self.chunk_bytes = max(int(chunk_bytes), 4 * MAX_RECORD_BYTES)
         self.summary = TlogSummary(str(self.path), size_bytes=os.path.getsize(self.path))
         self._info: dict[int, SystemInfo] = {}
@@ -394,10 +402,17 @@ class TlogReader:
                     pos = p
                     h = msg._header
                     if msg.__class__ is unknown:
-                        key = self._unknown_key(mav, msg)
+                        h = msg._header = self._unknown_header(mav, msg)
+                        sysid = h.srcSystem
+                        key = sysid << 32 | h.srcComponent << 24 | h.msgId
                         counts[key] = counts.get(key, 0) + 1
                         if records == max_records:
                             break
+                        if yield_msgs and self.unknown and (sysids is None or sysid in sysids):
+                            time_s = msg._timestamp = t_us * 1e-6
+                            s.decoded += 1
+                            s.bytes_consumed = base + pos
+                            yield time_s, msg
                         continue
                     msg_id, sysid = h.msgId, h.srcSystem
                     key = sysid << 32 | h.srcComponent << 24 | msg_id
@@ -423,17 +438,16 @@ class TlogReader:
                 self._finish_counts(counts)
 
     @staticmethod
-    def _unknown_key(mav, msg) -> int:
-        """The count key of a record pymavlink returned as ``MAVLink_unknown``, whose header it
-        leaves empty: read from the packet with the parser's own header layouts, as
-        ``MAVLink.decode`` reads it."""
+    def _unknown_header(mav, msg):
+        """The header of a record pymavlink returned as ``MAVLink_unknown``, which it leaves
+        empty: read from the packet with the parser's own header layouts, as ``MAVLink.decode``
+        reads it."""
         data = msg.get_msgbuf()
         if data[0] == MAVLINK.PROTOCOL_MARKER_V1:
-            _, _, _, sysid, compid, msg_id = mav.mav10_unpacker.unpack_from(data)
-        else:
-            _, _, _, _, _, sysid, compid, low, high = mav.mav20_unpacker.unpack_from(data)
-            msg_id = low | high << 16
-        return sysid << 32 | compid << 24 | msg_id
+            _, mlen, seq, sysid, compid, msg_id = mav.mav10_unpacker.unpack_from(data)
+            return MAVLINK.MAVLink_header(msg_id, 0, 0, mlen, seq, sysid, compid)
+        _, mlen, incompat, compat, seq, sysid, compid, low, high = mav.mav20_unpacker.unpack_from(data)
+        return MAVLINK.MAVLink_header(low | high << 16, incompat, compat, mlen, seq, sysid, compid)
 
     def _heartbeat(self, sysid: int, msg, time_s: float) -> None:
         info = self._info.get(sysid)
@@ -525,13 +539,14 @@ class BootClock:
 
 
 def iter_records(path: str | Path, types: Iterable[str] | None = None, sysids: Iterable[int] | None = None,
-                 summary_out: list[TlogSummary] | None = None) -> Iterator[tuple[float, object]]:
+                 summary_out: list[TlogSummary] | None = None,
+                 unknown: bool = False) -> Iterator[tuple[float, object]]:
     """``(time_s, msg)`` for each record of ``path`` (see ``TlogReader``).
 
     Pass a list as ``summary_out`` to receive the reader's ``TlogSummary`` (appended at once,
     complete when the iteration ends).
     """
-    reader = TlogReader(path, types, sysids)
+    reader = TlogReader(path, types, sysids, unknown=unknown)
     if summary_out is not None:
         summary_out.append(reader.summary)
     yield from reader

@@ -1,9 +1,10 @@
 """A MAVLink 2 link (UDP, serial or tlog) with explicit dialect, ids, tlog and counters.
 
-Every process here opens its links through ``Link``: the dialect is pymavlink's
-``common`` for MAVLink 2, chosen in code (never through the MAVLINK20 environment
-variable); the source system and component are set explicitly; both directions are
-recorded to the tlog; garbage, truncated and bad-CRC input is counted, not raised.
+Every process here opens its links through ``Link``: the dialect is the project's one
+(``autopilot.wire.dialect``: pymavlink's ``ardupilotmega``, a superset of ``common``) for
+MAVLink 2, chosen in code (never through the MAVLINK20 environment variable); the source
+system and component are set explicitly; both directions are recorded to the tlog; garbage,
+truncated and bad-CRC input is counted, not raised.
 
 pymavlink frames and checks every packet; this module decides only where its parser
 starts again, so that bad input costs no good frame:
@@ -25,12 +26,11 @@ from collections.abc import Collection, Iterator
 from dataclasses import dataclass
 
 from pymavlink import mavutil
-from pymavlink.dialects.v20 import common as mavlink2
 
+from autopilot.wire.dialect import MAVLINK
 from autopilot.wire.signing import VerifyingMAVLink
 from autopilot.wire.tlog import TlogWriter
 
-MAVLINK = mavlink2
 AUTOPILOT_SYSTEM_ID = 1
 AUTOPILOT_COMPONENT_ID = 1  # MAV_COMP_ID_AUTOPILOT1 (mavutil's default 255/0 reads as a ground station)
 GCS_SYSTEM_ID = 255
@@ -43,9 +43,9 @@ RECV_BYTES = 4096
 """Largest serial read per call."""
 DATAGRAM_BYTES = 65535
 """Largest UDP datagram: read whole, so a datagram is never split across reads."""
-_MAGIC = (mavlink2.PROTOCOL_MARKER_V1, mavlink2.PROTOCOL_MARKER_V2)
-_FRESH_EXPECTED_LENGTH = mavlink2.HEADER_LEN_V1 + 2
-_UNKNOWN = mavlink2.MAVLink_unknown
+_MAGIC = (MAVLINK.PROTOCOL_MARKER_V1, MAVLINK.PROTOCOL_MARKER_V2)
+_FRESH_EXPECTED_LENGTH = MAVLINK.HEADER_LEN_V1 + 2
+_UNKNOWN = MAVLINK.MAVLink_unknown
 """pymavlink's parser state when it waits for a new frame."""
 
 

@@ -27,7 +27,7 @@ import hashlib
 import hmac
 import struct
 
-from pymavlink.dialects.v20 import common
+from autopilot.wire.dialect import MAVLINK
 
 SIGNATURE_LEN = 6
 """Bytes of the truncated SHA-256 at the end of a signed packet."""
@@ -50,7 +50,7 @@ def signature_matches(secret_key: bytes, msgbuf: bytes | bytearray) -> bool:
     return hmac.compare_digest(digest[:SIGNATURE_LEN], bytes(msgbuf[-SIGNATURE_LEN:]))
 
 
-def check_signature(signing: common.MAVLinkSigning, msgbuf: bytes | bytearray,
+def check_signature(signing: MAVLINK.MAVLinkSigning, msgbuf: bytes | bytearray,
                     src_system: int, src_component: int) -> bool:
     """Verify a signed packet against ``signing``'s key, then its replay rules; record it only if both pass."""
     if signing.secret_key is None or len(msgbuf) < SIGNATURE_BLOCK_LEN:
@@ -70,8 +70,9 @@ def check_signature(signing: common.MAVLinkSigning, msgbuf: bytes | bytearray,
     return True
 
 
-class VerifyingMAVLink(common.MAVLink):
-    """pymavlink's MAVLink 2 (``common``) encoder/decoder with ``check_signature`` above."""
+class VerifyingMAVLink(MAVLINK.MAVLink):
+    """pymavlink's MAVLink 2 encoder/decoder of the project's dialect (``autopilot.wire.dialect``),
+    with ``check_signature`` above."""
 
     def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
         return check_signature(self.signing, msgbuf, srcSystem, srcComponent)

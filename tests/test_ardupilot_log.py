@@ -1,0 +1,115 @@
+"""An ArduPilot vehicle's log (ardupilotmega dialect) is read, forwarded and counted whole.
+
+The log is written by ``tests/ardupilot_log.py`` with pymavlink's ardupilotmega dialect: the
+ArduPilot messages a reader of ``common`` alone drops, three (sysid, compid) streams with known
+sequence gaps, and, in one variant, records of an id no dialect knows.
+"""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+
+import ardupilot_log
+import pytest
+from test_replay_play import Listener
+
+from autopilot.wire.dialect import DIALECT, MAVLINK
+from autopilot.wire.link import Link
+from tools import cli
+from tools.monitor import MonitorState, _tlog_messages, feed_all
+from tools.replay_play import play
+from tools.tlog import iter_records, scan
+
+
+@pytest.fixture(scope="module")
+def apm_log(tmp_path_factory):
+    return ardupilot_log.build(tmp_path_factory.mktemp("apm") / "arduplane.tlog")
+
+
+@pytest.fixture(scope="module")
+def apm_log_with_unknown(tmp_path_factory):
+    return ardupilot_log.build(tmp_path_factory.mktemp("apm") / "arduplane-unknown.tlog", unknown=True)
+
+
+def mavloss_by_source(path) -> dict[tuple[int, int], tuple[int, int]]:
+    """pymavlink's own mavloss on the file: (packets, lost) per (sysid, compid)."""
+    out = subprocess.run([sys.executable, "-m", "pymavlink.tools.mavloss", str(path)],
+                         capture_output=True, text=True, check=True).stdout
+    rows = re.findall(r"^\s+(\d+)\s+(\d+)\s+(\d+)\s+(\d+)\s+[\d.]+%$", out, re.M)
+    assert rows, out
+    return {(int(s), int(c)): (int(n), int(lost)) for s, c, n, lost in rows}
+
+
+def test_the_project_reads_logs_with_the_ardupilotmega_dialect():
+    assert DIALECT == "ardupilotmega" and MAVLINK.__name__.endswith(".ardupilotmega")
+    assert all(i in MAVLINK.mavlink_map for i in (150, 152, 163, 164, 165, 168, 174, 178, 182, 193))
+
+
+def test_tlog_reader_reports_no_ardupilotmega_message_unknown(apm_log):
+    s = scan(apm_log.path)
+    assert s.unknown_ids == {} and not s.problems()
+    assert s.records == sum(apm_log.counts.values())
+    assert {name: s.count(name) for name in apm_log.counts} == apm_log.counts
+    for name in ardupilot_log.ARDUPILOT_ONLY:
+        assert s.count(name, 1) == 60, name
+
+
+def test_tlog_reader_yields_records_of_unknown_ids_raw_only_when_asked(apm_log_with_unknown):
+    path = apm_log_with_unknown.path
+    assert scan(path).unknown_ids == {ardupilot_log.UNKNOWN_ID: 6}
+    assert not [m for _, m in iter_records(path) if m.get_type().startswith("UNKNOWN")]
+    raw = [m for _, m in iter_records(path, unknown=True) if m.get_type().startswith("UNKNOWN")]
+    assert len(raw) == 6
+    assert {(m.get_srcSystem(), m.get_srcComponent(), m.get_msgId()) for m in raw} == {(1, 1, ardupilot_log.UNKNOWN_ID)}
+
+
+@pytest.mark.parametrize("with_unknown", [False, True])
+def test_replay_play_forwards_every_message_of_an_ardupilot_vehicle(apm_log, apm_log_with_unknown, with_unknown):
+    """Every packet the vehicle (system 1: autopilot and gimbal) sent, unknown ids included, arrives
+    byte for byte and in order over real UDP; the ground station's packets are not played."""
+    log = apm_log_with_unknown if with_unknown else apm_log
+    want = [bytes(m.get_msgbuf()) for _, m in iter_records(log.path, sysids=(1,), unknown=True)]
+    assert sorted(want) == sorted(log.of_system(1))
+    listener = Listener()
+    sender = Link(f"udpout:127.0.0.1:{listener.port}", 255, 190)
+    try:
+        stats = play(str(log.path), sender, sysid=1, speed=20.0)
+    finally:
+        sender.close()
+        listener.close()
+    got = [data for _, data in listener._datagrams]
+    assert stats.sent == len(want) == len(got)
+    assert got == want
+
+
+def test_replay_play_command_says_it_sent_every_vehicle_message(apm_log_with_unknown, capsys):
+    listener = Listener()
+    try:
+        rc = cli.main(["replay", "play", str(apm_log_with_unknown.path), "--out",
+                       f"udpout:127.0.0.1:{listener.port}", "--speed", "50"])
+    finally:
+        listener.close()
+    n = len(apm_log_with_unknown.of_system(1))
+    assert rc == 0
+    assert f"sent {n} messages" in capsys.readouterr().out
+    assert len(listener._datagrams) == n
+
+
+def test_monitor_loss_per_component_is_mavloss_arithmetic(apm_log):
+    state = feed_all(MonitorState(), _tlog_messages(str(apm_log.path), []))
+    ours = state.loss_by_source()
+    expected = {src: (len(p), apm_log.lost(src)) for src, p in apm_log.packets.items()}
+    assert ours == expected
+    assert ours == mavloss_by_source(apm_log.path)
+    assert state.vehicle_sysid == 1 and state.bad_data == 0
+
+
+def test_monitor_counts_unknown_ids_as_received_not_lost(apm_log_with_unknown):
+    state = feed_all(MonitorState(), _tlog_messages(str(apm_log_with_unknown.path), []))
+    log = apm_log_with_unknown
+    assert state.loss_by_source() == {src: (len(p), log.lost(src)) for src, p in log.packets.items()}
+    # mavloss skips what its dialect does not know and charges those packets as lost: 5 of the
+    # 6, as the last one ends the log and no packet after it shows the gap
+    assert mavloss_by_source(log.path)[(1, 1)] == (len(log.packets[(1, 1)]) - 6, log.lost((1, 1)) + 5)
