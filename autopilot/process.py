@@ -16,6 +16,8 @@ Failsafe (FS_TIMEOUT_MS, FS_RECOVER_N):
   at neutral when no answer reaches it at all;
 - loss of control (the watchdog, ``autopilot/watchdog.py``): LOST_CONTROL, servo neutral, left only
   by a ground station's mode command;
+- the end of the simulation (the simulator's HEARTBEAT after its last frame,
+  ``autopilot.wire.sim_link``) is not a failure: the autopilot goes to STANDBY;
 - re-engaged after FS_RECOVER_N consecutive good frames (no refused frame, no gap longer
   than the timeout, the servo report fresh); every transition goes to stderr, to the sim
   link (so its tlog and the simulator's log hold it) and to every ground station.
@@ -60,6 +62,7 @@ from autopilot.wire.sim_link import (
     Rejected,
     SensorFrameDecoder,
     SensorTimeRate,
+    SimulationEnded,
     actuator_frame_messages,
 )
 from autopilot.wire.statustext import StatusTexts
@@ -178,7 +181,17 @@ class FlightComputer:
         if type(event) is Rejected:
             self.on_rejected(event, now_s)
             return
+        if type(event) is SimulationEnded:
+            self.on_simulation_ended()
+            return
         self.on_frame(event, now_s)
+
+    def on_simulation_ended(self) -> None:
+        """The simulator's last frame has gone: the flight is over, so stand by (servo neutral,
+        not armed, system_status STANDBY) rather than fail safe on the silence that follows."""
+        self._auto_engage_pending = False
+        self.set_mode(Mode.STANDBY, "simulation ended")
+        self.vehicle.u_rad = 0.0
 
     def on_rejected(self, event: Rejected, now_s: float) -> None:
         """A frame in sequence with a bad field: not flown; answered with the held command, or

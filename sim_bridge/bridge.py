@@ -284,6 +284,10 @@ class Bridge:
                 self.stats.frames += 1
         finally:
             self._write_row(row)
+        # The flight is over: say so, so that the autopilot stands by instead of failing safe
+        # on the silence that follows (never dropped: it is not a frame).
+        self.link.send(sim_heartbeat_message(lockstep=not self.realtime, ended=True))
+        self.link.flush_log()
         return self.stats
 
     def _command_for(self, k: int, used: ActuatorFrame | None) -> ActuatorCommand:

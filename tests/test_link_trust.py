@@ -441,3 +441,26 @@ def test_a_realtime_bridge_puts_the_servo_at_neutral_when_commands_stop(tmp_path
         assert bridge.stats.neutral_commands == 1
     finally:
         link.close()
+
+
+def test_the_simulators_end_of_flight_puts_the_autopilot_in_standby_not_failsafe():
+    """After its last frame the simulator says the simulation has ended: STANDBY at once, and the
+    silence that follows (a wall-clock stall, here) makes no FAILSAFE."""
+    w = _Wire()
+    try:
+        t = 0
+        for _ in range(20):
+            t += 16
+            w.frame(t)
+        assert w.fc.vehicle.mode == Mode.ENGAGED
+        w.sim.send(sim_heartbeat_message(True, ended=True))
+        for _ in range(50):
+            w.fc.poll(0.1)
+            if w.fc.vehicle.mode != Mode.ENGAGED:
+                break
+        assert w.fc.vehicle.mode == Mode.STANDBY and w.fc.vehicle.u_rad == 0.0
+        assert w.texts[-1] == "mode STANDBY: simulation ended"
+        w.fc.check_failsafe(1e9)
+        assert w.fc.vehicle.mode == Mode.STANDBY and "mode_failsafe" not in w.fc.vehicle.counters
+    finally:
+        w.close()

@@ -19,11 +19,12 @@ from tools.tlog import TlogError, TlogReader, choose_system, iter_records, requi
 
 FRAMES = 641
 UNKNOWN_ID = 60_000  # not in the ardupilotmega dialect
-RECORDS = 5 * FRAMES + 41 + 2 * 101 + 11 + 1
+RECORDS = 5 * FRAMES + 41 + 2 * 101 + 11 + 1 + 2
 """Records of the demo's autopilot-sim.tlog besides the autopilot's heartbeats: five a frame
 (SIM_STATE, ACTUATOR_OUTPUT_STATUS, SCALED_PRESSURE, ATTITUDE, HIL_ACTUATOR_CONTROLS), VFR_HUD at
 4 Hz, SERVO_OUTPUT_RAW at 10 Hz each way and the simulator's HEARTBEAT at 1 Hz, all of sensor time
-over t = 0..10 s, and the one STATUSTEXT of the engagement at 2 s."""
+over t = 0..10 s, the simulator's HEARTBEAT after its last frame, and the STATUSTEXTs of the
+engagement at 2 s and of the STANDBY when the simulation ended."""
 CUT_RECORD = 2000
 
 

@@ -4,11 +4,19 @@ Starts ``pitchloop sim`` and ``pitchloop autopilot`` as two OS processes talking
 MAVLink over loopback UDP, flies the paper scenario, then reads the bridge's
 true-state log and prints the issue-2 metrics, writes the plot and keeps both
 processes' tlogs. A child that dies is reported; none is left running.
+
+The flight ends cleanly: after its last frame the simulator says so on the sim link, the
+autopilot goes to STANDBY (not FAILSAFE) and, once the link has been quiet for ``EXIT_IDLE_S``,
+exits by itself, so its last heartbeat on every link says STANDBY. The autopilot always serves
+at least one ground-station link (``udpin`` on loopback when ``--gcs`` gives none: nobody has to
+listen), so ``autopilot-gcs0.tlog`` always holds what a ground station would show (HEARTBEAT with
+the modes, SYS_STATUS, ATTITUDE, VFR_HUD, ...): the log to give ``replay play``.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import json
 import signal
@@ -32,6 +40,12 @@ from sim_bridge.world import make_plant
 from tools.metrics import compute_metrics
 from tools.schedule_choice import add_schedule_argument, check_schedule_airframe, plant_schedule, schedule_choice
 from tools.simulate import duration_s_arg
+
+EXIT_IDLE_S = 2.0
+"""The autopilot exits when the sim link has been quiet this long after the last frame: long
+enough for a 1 Hz heartbeat of the STANDBY it went to when the simulation ended."""
+GCS_TLOG = "autopilot-gcs0.tlog"
+"""The autopilot's first ground-station link's tlog: what a ground station sees of the flight."""
 
 
 class DemoError(RuntimeError):
@@ -70,6 +84,12 @@ def stop_child(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+
+
+def gcs_urls(gcs: list[str] | None) -> list[str]:
+    """The autopilot's ground-station links: those asked for, else one ``udpin`` on loopback that
+    nobody has to listen on, so that ``GCS_TLOG`` records what a ground station would have seen."""
+    return list(gcs) if gcs else [f"udpin:127.0.0.1:{free_udp_port()}"]
 
 
 def _last_line(path: Path) -> str:
@@ -114,10 +134,10 @@ def run_demo(out: Path, point: PlantPoint | str = "a", controller: str = "hybrid
     elif speed:
         sim_cmd += ["--speed", repr(speed)]
     ap_cmd = [*exe, "autopilot", "--sim", ap_url, "--controller", controller, "--schedule", schedule,
-              "--tlog-dir", str(out), "--exit-idle", "2.0"]
+              "--tlog-dir", str(out), "--exit-idle", repr(EXIT_IDLE_S)]
     if not rate_sensors:
         ap_cmd.append("--no-rate-sensors")
-    for url in gcs or []:
+    for url in gcs_urls(gcs):
         ap_cmd += ["--gcs", url]
     _fly_children(out, sim_cmd, ap_cmd, timeout_s)
     log = read_true_log(out / "true_state.csv")
@@ -149,6 +169,9 @@ def _fly_children(out: Path, sim_cmd: list[str], ap_cmd: list[str], timeout_s: f
             if sim.returncode != 0:
                 raise DemoError(f"sim exited with code {sim.returncode} ({_last_line(out / 'sim.log')}); "
                                 f"see {out / 'sim.log'}")
+            # The autopilot stands by when the simulation ends and exits once the link is quiet.
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                ap.wait(EXIT_IDLE_S + 5.0)
         finally:
             stop_child(sim)
             stop_child(ap)

@@ -2,6 +2,9 @@
 
 Bridge -> autopilot, one datagram per 64 Hz frame:
   [HEARTBEAT]                          the simulator's, at 1 Hz of sensor time: custom_mode bit 0 = lockstep
+after the last frame, one datagram:
+  HEARTBEAT                            system_status MAV_STATE_POWEROFF: the simulation has ended, no
+                                       frame follows; the autopilot stands by (not a sensor failure)
   [SERVO_OUTPUT_RAW]                   servo report at 10 Hz of sensor time: which command the servo applies
   SCALED_PRESSURE                      static and impact pressure, temperature
   [VFR_HUD]                            display data at 4 Hz of sensor time
@@ -108,12 +111,18 @@ def sensor_frame_messages(frame: SensorFrame, hud: bool = True) -> list:
     return msgs
 
 
-def sim_heartbeat_message(lockstep: bool):
+SIM_ENDED_STATE = MAVLINK.MAV_STATE_POWEROFF
+"""The simulator HEARTBEAT's system_status after its last frame ("initialized its power-down
+sequence, will shut down now"): the end of the flight, not a link failure."""
+
+
+def sim_heartbeat_message(lockstep: bool, ended: bool = False):
     """The simulator's HEARTBEAT: not a vehicle (MAV_AUTOPILOT_INVALID), custom_mode bit 0 = lockstep,
-    which tells the autopilot to time its failsafe on the sensor clock."""
+    which tells the autopilot to time its failsafe on the sensor clock; ``ended``: sent once after
+    the last frame, system_status SIM_ENDED_STATE."""
     return MAVLINK.MAVLink_heartbeat_message(
         MAVLINK.MAV_TYPE_GENERIC, MAVLINK.MAV_AUTOPILOT_INVALID, MAVLINK.MAV_MODE_FLAG_HIL_ENABLED,
-        FLAG_LOCKSTEP if lockstep else 0, MAVLINK.MAV_STATE_ACTIVE, 3)
+        FLAG_LOCKSTEP if lockstep else 0, SIM_ENDED_STATE if ended else MAVLINK.MAV_STATE_ACTIVE, 3)
 
 
 def servo_report_message(applied_time_boot_ms: int, v_rad: float):
@@ -143,6 +152,11 @@ class Duplicate:
     """A sensor frame with the time_boot_ms already answered: a resend, to be answered again."""
 
     time_boot_ms: int
+
+
+@dataclass(slots=True, frozen=True)
+class SimulationEnded:
+    """The simulator said its last frame has gone (HEARTBEAT with SIM_ENDED_STATE)."""
 
 
 @dataclass(slots=True)
@@ -221,7 +235,7 @@ class SensorFrameDecoder:
     def reject_reasons(self) -> dict[str, int]:
         return self.stats.reasons
 
-    def feed(self, msg) -> SensorFrame | Duplicate | Rejected | None:
+    def feed(self, msg) -> SensorFrame | Duplicate | Rejected | SimulationEnded | None:
         """Consume one message; see the class docstring for what comes back."""
         kind = msg.get_type()
         if kind not in ("ATTITUDE", "SCALED_PRESSURE", "VFR_HUD", "HEARTBEAT", "SERVO_OUTPUT_RAW"):
@@ -239,7 +253,7 @@ class SensorFrameDecoder:
             return None
         if kind == "HEARTBEAT":
             self.lockstep = bool(msg.custom_mode & FLAG_LOCKSTEP)
-            return None
+            return SimulationEnded() if msg.system_status == SIM_ENDED_STATE else None
         if kind == "SERVO_OUTPUT_RAW":
             self._report = (msg.time_usec // 1000, pwm_us_to_command(msg.servo2_raw))
             return None
