@@ -13,12 +13,13 @@ import sys
 
 import ardupilot_log
 import pytest
+from rich.console import Console
 from test_replay_play import Listener
 
 from autopilot.wire.dialect import DIALECT, MAVLINK
 from autopilot.wire.link import Link
 from tools import cli
-from tools.monitor import MonitorState, _tlog_messages, feed_all
+from tools.monitor import MonitorState, _tlog_messages, feed_all, render
 from tools.replay_play import play
 from tools.tlog import iter_records, scan
 
@@ -103,7 +104,12 @@ def test_monitor_loss_per_component_is_mavloss_arithmetic(apm_log):
     expected = {src: (len(p), apm_log.lost(src)) for src, p in apm_log.packets.items()}
     assert ours == expected
     assert ours == mavloss_by_source(apm_log.path)
-    assert state.vehicle_sysid == 1 and state.bad_data == 0
+    assert state.vehicle_sysid == 1 and state.bad_data == 0 and state.errors == 0
+    screen = Console(width=160, record=True)
+    screen.print(render(state, state.last_any_s or 0.0))
+    text = screen.export_text()
+    assert "loss by component (as mavloss): 1 0.8%, 154 3.2%" in text
+    assert "AHRS2" in text and "UNKNOWN" not in text
 
 
 def test_monitor_counts_unknown_ids_as_received_not_lost(apm_log_with_unknown):

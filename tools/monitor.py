@@ -651,6 +651,11 @@ def _messages_panel(state: MonitorState, now_s: float) -> Panel:
         loss = total_lost / (total_count + total_lost) if total_count + total_lost else 0.0
         t.add_row(Text("all", style="bold"), str(total_count), "", str(total_lost), f"{100 * loss:.1f}%")
     notes = []
+    if several:
+        by_source = state.loss_by_source()
+        notes.append("loss by component (as mavloss): " + ", ".join(
+            f"{comp} {100 * lost / (got + lost):.1f}%"
+            for (sysid, comp), (got, lost) in sorted(by_source.items()) if sysid == state.vehicle_sysid))
     if state.other_systems:
         notes.append("other systems: " + ", ".join(f"{sysid} ({n})" for sysid, n in sorted(state.other_systems.items())
                                                   [:6]))
