@@ -294,6 +294,7 @@ class GroundStation:
         self.last_heard_s: float | None = None
         """``now_s`` of the last message from a peer (for a link-loss monitor)."""
         self._next_due: dict[str, float] = {}
+        self._announced_mode: Mode | None = None
         self.rates_hz = dict(DEFAULT_RATES_HZ)
         for name, rate in (rates_hz or {}).items():
             self.set_rate(name, rate)
@@ -645,10 +646,14 @@ class GroundStation:
             self._send(msg)
 
     def publish(self, now_s: float) -> None:
-        """HEARTBEAT and SYS_STATUS at 1 Hz, telemetry at ``rates_hz``; call it often (e.g. each poll)."""
+        """HEARTBEAT, SYS_STATUS and SYSTEM_TIME at 1 Hz and on each mode change, telemetry at
+        ``rates_hz``; call it often (e.g. each poll)."""
         if self._t0_s is None:
             self._t0_s = now_s
-        if self._due("HEARTBEAT", now_s, HEARTBEAT_PERIOD_S):
+        # A mode change is announced at once: a ground station (and a log) sees it before the next 1 Hz beat.
+        changed = self.vehicle.mode != self._announced_mode
+        if self._due("HEARTBEAT", now_s, HEARTBEAT_PERIOD_S) or changed:
+            self._announced_mode = self.vehicle.mode
             self._send(self._heartbeat())
             self._send(self._sys_status())
             self._send(self._system_time())

@@ -104,3 +104,15 @@ def test_the_pymavlink_mode_map_names_pitchloop_and_keeps_arduplane(tmp_path):
     out = subprocess.run([sys.executable, "-c", probe], env={**os.environ, "HOME": str(tmp_path)},
                          capture_output=True, text=True, check=True).stdout.split()
     assert out == ["ENGAGED", "FBWA", "100"]
+
+
+def test_a_mode_change_is_announced_at_once_not_at_the_next_beat(rig):
+    rig.gs.publish(rig.now_s)
+    rig.wait_for("HEARTBEAT")
+    rig.now_s += 0.1  # well before the next 1 Hz beat
+    rig.gs.publish(rig.now_s)
+    rig.vehicle.mode = Mode.STANDBY
+    rig.now_s += 0.1
+    rig.gs.publish(rig.now_s)
+    beats = rig.wait_for("HEARTBEAT", 2)
+    assert [hb.custom_mode for hb in beats] == [101, 100]
