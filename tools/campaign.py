@@ -20,6 +20,7 @@ point; cached rows first), and at the end to ``OUT/results.json`` with the grid'
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import hashlib
 import importlib.metadata
@@ -27,7 +28,7 @@ import json
 import logging
 import os
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
 from autopilot.core import cli_args
@@ -219,24 +220,18 @@ def dask_submitter(client) -> Callable[[list[list[tuple[str, dict]]]], Iterable[
     return submit
 
 
-def open_client(scheduler: str | None, workers: int):
-    """A Dask client of ``scheduler``, or of a new LocalCluster (closed with the client)."""
+@contextlib.contextmanager
+def dask_client(scheduler: str | None, workers: int) -> Iterator:
+    """A Dask client of ``scheduler``, or of a new LocalCluster; both closed on leaving."""
     from distributed import Client, LocalCluster
 
     if scheduler:
-        return Client(scheduler, timeout="20s")
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                           silence_logs=logging.CRITICAL)
-    client = Client(cluster)
-    client._pitchloop_cluster = cluster  # closed by close_client
-    return client
-
-
-def close_client(client) -> None:
-    cluster = getattr(client, "_pitchloop_cluster", None)
-    client.close()
-    if cluster is not None:
-        cluster.close()
+        with Client(scheduler, timeout="20s") as client:
+            yield client
+        return
+    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                      silence_logs=logging.CRITICAL) as cluster, Client(cluster) as client:
+        yield client
 
 
 def grid_from_args(args: argparse.Namespace) -> list[Cell]:
@@ -310,19 +305,14 @@ def cmd_campaign(args: argparse.Namespace) -> int:
         return 0
     store = ResultStore(args.out, use_cache=not args.fresh)
     t0 = time.monotonic()
-    clients = []
+    with contextlib.ExitStack() as stack:
+        stack.callback(store.close)
 
-    def submitter():
-        clients.append(open_client(args.scheduler, args.workers))
-        return dask_submitter(clients[0])
-    try:
+        def submitter():
+            return dask_submitter(stack.enter_context(dask_client(args.scheduler, args.workers)))
         where = "in process" if args.in_process else (args.scheduler or f"LocalCluster, {args.workers} workers")
         with progress(f"campaign, {len(grid)} cells ({where})", len(grid), "cells") as advance:
             rows = run_campaign(grid, store, None if args.in_process else submitter, lambda row: advance(1))
-    finally:
-        store.close()
-        for client in clients:
-            close_client(client)
     wall_s = time.monotonic() - t0
     flown = len({r["key"] for r in rows if not r["cached"]})
     failed = [r for r in rows if r.get("error")]

@@ -62,8 +62,6 @@ class Family:
     why: str
     """Why this range: what the swept quantity stands for, in one or two sentences."""
     plant: str = "delilah"
-    runs: int | None = None
-    """Runs per cell if not the campaign's (the JSBSim plant flies each run in its own FDM)."""
     x_ticks: tuple[str, ...] = ()
     """Tick labels for categorical x values 0, 1, ...; empty for a numeric axis."""
     harsh: str = ""
@@ -216,7 +214,7 @@ def cells(families: tuple[Family, ...], controllers: tuple[str, ...], runs: int,
                 continue
             for controller in controllers:
                 for p in fam_points:
-                    out.append(Cell(fam.name, lv, controller, point_spec(p), fam.runs or runs, seed))
+                    out.append(Cell(fam.name, lv, controller, point_spec(p), runs, seed))
     return out
 
 
