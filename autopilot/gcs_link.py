@@ -151,6 +151,17 @@ def flight_sw_version() -> int:
     return numbers[0] << 24 | numbers[1] << 16 | numbers[2] << 8 | kind
 
 
+def vehicle_heartbeat(v: VehicleState):
+    """The vehicle's HEARTBEAT, the same on every link: mode as custom_mode, armed while ENGAGED."""
+    base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    if v.hil:
+        base |= M.MAV_MODE_FLAG_HIL_ENABLED
+    if v.mode == Mode.ENGAGED:
+        base |= M.MAV_MODE_FLAG_SAFETY_ARMED
+    return M.MAVLink_heartbeat_message(M.MAV_TYPE_FIXED_WING, M.MAV_AUTOPILOT_GENERIC, base, custom_mode(v.mode),
+                                       SYSTEM_STATUS[Mode(v.mode)], 3)
+
+
 def decode_param_id(raw: bytes | bytearray | str) -> str:
     """A param_id as sent: bytes or str, NUL-terminated or NUL-padded, any case -> canonical name."""
     if isinstance(raw, bytes | bytearray):
@@ -680,14 +691,7 @@ class GroundStation:
         return now_s - self._t0_s
 
     def _heartbeat(self):
-        v = self.vehicle
-        base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        if v.hil:
-            base |= M.MAV_MODE_FLAG_HIL_ENABLED
-        if v.mode == Mode.ENGAGED:
-            base |= M.MAV_MODE_FLAG_SAFETY_ARMED
-        return M.MAVLink_heartbeat_message(M.MAV_TYPE_FIXED_WING, M.MAV_AUTOPILOT_GENERIC, base, custom_mode(v.mode),
-                                           SYSTEM_STATUS[Mode(v.mode)], 3)
+        return vehicle_heartbeat(self.vehicle)
 
     def _sys_status(self):
         v = self.vehicle

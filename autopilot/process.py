@@ -39,6 +39,7 @@ from autopilot.command_profiles import PROFILES, make_profile
 from autopilot.core import cli_args
 from autopilot.core.scenario import Scenario
 from autopilot.core.timing import FRAME_PERIOD_S
+from autopilot.gcs_link import vehicle_heartbeat
 from autopilot.modes import Mode
 from autopilot.param_file import ParamStore, read_param_file
 from autopilot.params import ParamTable, parse_overrides, schedule_specs
@@ -300,10 +301,7 @@ class FlightComputer:
         self.sim.flush_log()
         if now >= self._next_sim_heartbeat:
             # Lets a udpin bridge learn our address; also what a HIL simulator expects.
-            self.sim.send(MAVLINK.MAVLink_heartbeat_message(
-                MAVLINK.MAV_TYPE_FIXED_WING, MAVLINK.MAV_AUTOPILOT_GENERIC,
-                MAVLINK.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAVLINK.MAV_MODE_FLAG_HIL_ENABLED,
-                int(self.vehicle.mode), MAVLINK.MAV_STATE_ACTIVE, 3))
+            self.sim.send(vehicle_heartbeat(self.vehicle))
             self._next_sim_heartbeat = now + 1.0
 
     def run(self, should_stop: Callable[[], bool], idle_exit_s: float | None = None) -> None:

@@ -116,3 +116,17 @@ def test_a_mode_change_is_announced_at_once_not_at_the_next_beat(rig):
     rig.gs.publish(rig.now_s)
     beats = rig.wait_for("HEARTBEAT", 2)
     assert [hb.custom_mode for hb in beats] == [101, 100]
+
+
+@pytest.mark.parametrize("mode, status, armed", [(Mode.STANDBY, M.MAV_STATE_STANDBY, False),
+                                                 (Mode.ENGAGED, M.MAV_STATE_ACTIVE, True),
+                                                 (Mode.FAILSAFE, M.MAV_STATE_CRITICAL, False),
+                                                 (Mode.LOST_CONTROL, M.MAV_STATE_CRITICAL, False)])
+def test_one_heartbeat_for_every_link_says_the_mode_its_status_and_armed(mode, status, armed):
+    """The sim link's heartbeat is the ground station's (it said ACTIVE and the old numbers before)."""
+    from autopilot.gcs_link import vehicle_heartbeat
+    from autopilot.vehicle import VehicleState
+
+    hb = vehicle_heartbeat(VehicleState(mode=mode))
+    assert hb.custom_mode == 100 + int(mode) and hb.system_status == status
+    assert bool(hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED) == armed and hb.base_mode & M.MAV_MODE_FLAG_HIL_ENABLED
