@@ -107,6 +107,7 @@ class FlightComputer:
         self._stale_reports = 0
         self._target: tuple[float, float] | None = None
         self._next_sim_heartbeat = 0.0
+        self._sim_heartbeat_mode: Mode | None = None
         self._clamped = False
         self._fds: list[int] | None = None
         self._servo_raw_rate = SensorTimeRate(SIM_SERVO_RAW_RATE_HZ)
@@ -299,8 +300,10 @@ class FlightComputer:
             g.publish(now)
             g.link.flush_log()
         self.sim.flush_log()
-        if now >= self._next_sim_heartbeat:
-            # Lets a udpin bridge learn our address; also what a HIL simulator expects.
+        if now >= self._next_sim_heartbeat or self.vehicle.mode != self._sim_heartbeat_mode:
+            # Lets a udpin bridge learn our address; also what a HIL simulator expects. A mode change
+            # goes out at once, so the sim-link log says when the loop engaged (replay refly reads it).
+            self._sim_heartbeat_mode = self.vehicle.mode
             self.sim.send(vehicle_heartbeat(self.vehicle))
             self._next_sim_heartbeat = now + 1.0
 

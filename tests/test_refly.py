@@ -112,9 +112,11 @@ def test_foreign_path_on_hil_controls_and_on_vfr_hud_air_data(demo_recording, ca
     rc, rec, _, _ = _run(capsys, tmp_path, path, "--foreign", "--engage-at", "2", "--air-data", "vfr")
     assert rc == 0 and "VFR_HUD airspeed (taken as true airspeed) and alt" in " ".join(rec["used"])
     assert rec["compared"] == ENGAGED and rec["correlation"] > 0.99
-    # Without --engage-at the vehicle never reports SAFETY_ARMED on the sim link: engaged from the start.
+    # Without --engage-at, the sim link's heartbeat says when: SAFETY_ARMED goes out at the mode change,
+    # after the frame that engaged, so the armed stretch starts one frame late (512 of the 513 frames).
     rc, rec, _, _ = _run(capsys, tmp_path, path, "--foreign")
-    assert rc == 0 and rec["engaged_frames"] == FRAMES and "engaged from the start" in " ".join(rec["used"])
+    assert rc == 0 and "HEARTBEAT base_mode SAFETY_ARMED" in " ".join(rec["used"])
+    assert rec["engaged_frames"] == ENGAGED - 1
 
 
 def test_ground_station_tlog_is_a_foreign_log_at_its_own_rates(demo_recording, capsys, tmp_path):

@@ -129,7 +129,11 @@ def test_seek_until_and_pause_choose_the_window(demo_recording):
         listener.close()
     assert [pkt for _, pkt, _ in listener.got] == want
     assert stats.sent == len(want)
-    assert wall >= 0.3 + (until - seek) / 4.0 * 0.8  # the pause holds on top of the paced window
+    # The pause holds on top of the paced window: the packets' own span at 4 x (a lockstep log's
+    # records come in bursts, so the window's packets may span less than the window).
+    times = [t - t0 for t, _ in recorded if seek <= t - t0 <= until]
+    paused = 0.3 if any(t > 0.5 * span for t in times) else 0.0
+    assert wall >= paused + (times[-1] - times[0]) / 4.0 * 0.8
 
 
 def test_play_command_on_an_empty_file_says_so(tmp_path, capsys):
