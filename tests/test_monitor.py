@@ -331,13 +331,3 @@ def test_ctrl_c_exits_cleanly():
     out, err = proc.communicate(timeout=60)  # a hang guard: CI once took over 10 s here under load
     assert proc.returncode == 0, err
     assert "Traceback" not in err and "pitchloop monitor" in out
-
-
-def test_tlog_without_the_streaming_reader_falls_back_to_pymavlink(tmp_path, monkeypatch):
-    monkeypatch.setitem(sys.modules, "tools.tlog", None)  # as if tools/tlog.py were not there
-    path = tmp_path / "flight.tlog"
-    write_tlog(path)
-    console = Console(record=True, width=120, file=io.StringIO())
-    state = run_monitor(str(path), console=console, speed=10.0)
-    assert state.streams[(1, 1, "ATTITUDE")].count == 13
-    assert re.search(r"mode\s+FAILSAFE", console.export_text())

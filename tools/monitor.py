@@ -37,7 +37,6 @@ import contextlib
 import math
 import os
 import signal
-import sys
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
@@ -56,6 +55,7 @@ from autopilot.scheduler import ENVELOPE_MACH, ENVELOPE_P_PSF
 from autopilot.wire.frames import SERVO_LIMIT_RAD, pwm_us_to_command
 from autopilot.wire.link import GCS_COMPONENT_ID, GCS_SYSTEM_ID, MAVLINK, Link
 from autopilot.wire.sim_link import CONTROL_U
+from tools.tlog import iter_records
 
 M = MAVLINK
 DEFAULT_LINK = "udpin:0.0.0.0:14550"
@@ -763,30 +763,10 @@ class LiveSource:
 
 
 def _tlog_messages(path: str, summaries: list) -> Iterator[tuple[Any, float]]:
-    """(message, recorded Unix time) from a tlog, in file order.
-
-    ``tools.tlog.iter_records`` (streaming, CRC-checked, reports damage into ``summaries``)
-    when it is there, else pymavlink's own log reader through ``Link``.
-    """
-    try:
-        from tools.tlog import iter_records
-    except ImportError:
-        iter_records = None
-    if iter_records is not None:
-        for t, m in iter_records(path, summary_out=summaries, unknown=True):
-            yield m, t
-        return
-    link = Link(path, GCS_SYSTEM_ID, GCS_COMPONENT_ID, name="tlog")
-    try:
-        while True:
-            batch = link.recv_all(256)
-            if not batch:
-                return
-            for m in batch:
-                t = _finite(getattr(m, "_timestamp", None))
-                yield m, (0.0 if t is None else t)
-    finally:
-        link.close()
+    """(message, recorded Unix time) from a tlog, in file order (``tools.tlog.iter_records``:
+    streaming, CRC-checked, damage reported into ``summaries``; unknown ids yielded raw)."""
+    for t, m in iter_records(path, summary_out=summaries, unknown=True):
+        yield m, t
 
 
 class TlogSource:
@@ -947,8 +927,3 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="tlog only: play X times faster than recorded (default 1)")
     p.set_defaults(func=cmd_monitor)
 
-
-if __name__ == "__main__":
-    from tools.cli import main
-
-    sys.exit(main(["monitor", *sys.argv[1:]]))

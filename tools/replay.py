@@ -25,7 +25,6 @@ same ``replay`` sub-command group (see ``register``).
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import math
 import struct
@@ -900,9 +899,7 @@ def register(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
     p = sub.add_parser("replay", help="recorded flights: refly the controller on a tlog (and play it back)")
     replay_sub = p.add_subparsers(dest="replay_command", required=True, metavar="SUBCOMMAND")
     _add_refly(replay_sub)
-    # play is registered here: tools/replay_play.py defines register(replay_sub).
-    if importlib.util.find_spec("tools.replay_play") is not None:
-        from tools import replay_play
+    from tools import replay_play  # here: replay_play imports this module's neighbours, not at import time
 
-        replay_play.register(replay_sub)
+    replay_play.register(replay_sub)
     return replay_sub
