@@ -19,7 +19,7 @@ give the nominal world to the bit (each fault is skipped, not applied as a no-op
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -54,11 +54,6 @@ class WorldFaults:
         if self.servo_move_interval != int(self.servo_move_interval):
             raise ValueError(f"servo_move_interval must be a whole number of samples, got {self.servo_move_interval!r}")
 
-    def as_dict(self) -> dict:
-        """The fields that differ from nominal, JSON-ready (what the campaign keys a cell by)."""
-        nominal = asdict(NOMINAL)
-        return {k: v for k, v in asdict(self).items() if v != nominal[k]}
-
     @property
     def changes_model(self) -> bool:
         return self.h_scale != 1.0 or self.g_spread != 0.0
@@ -70,17 +65,13 @@ class WorldFaults:
         if not isinstance(point, FlightPoint):
             raise ValueError(f"{point.id}: a model error (H scale, G spread) needs a linear Delilah model; "
                              "JSBSim flies its own aerodynamics")
-        G = np.broadcast_to(np.asarray(point.G, dtype=np.float64), (n_runs, 5, 5)).copy()
-        H = np.broadcast_to(np.asarray(point.H, dtype=np.float64) * self.h_scale, (n_runs, 5)).copy()
+        G, H = (m.copy() for m in _point_model(point, n_runs))
+        H *= self.h_scale
         if self.g_spread:
             rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(1,)))
             rows, cols = zip(*AERODYNAMIC_ENTRIES, strict=True)
             G[:, rows, cols] *= 1.0 + rng.uniform(-self.g_spread, self.g_spread, (n_runs, len(rows)))
         return G, H
-
-    def sensors(self, n_runs: int, noise: str, seed: int) -> Sensors:
-        return Sensors(n_runs, noise, seed, THETA_DELAY_S + self.extra_delay_s, Q_DELAY_S + self.extra_delay_s,
-                       self.noise_scale, self.static_bias_pa, self.pitot_bias_pa)
 
     def servo(self, n_runs: int) -> StepperServo:
         return StepperServo(n_runs, STEP_RAD * self.servo_step_scale, round(STOP_SAMPLES * self.servo_stop_scale),
@@ -88,6 +79,12 @@ class WorldFaults:
 
 
 NOMINAL = WorldFaults()
+
+
+def _point_model(point: FlightPoint, n_runs: int) -> tuple[np.ndarray, np.ndarray]:
+    """The point's own (G, H), as read-only (n_runs, 5, 5) and (n_runs, 5) views."""
+    return (np.broadcast_to(np.asarray(point.G, dtype=np.float64), (n_runs, 5, 5)),
+            np.broadcast_to(np.asarray(point.H, dtype=np.float64), (n_runs, 5)))
 
 SHARED_FIELDS = ("extra_delay_s", "servo_step_scale", "servo_stop_scale", "servo_move_interval")
 """Faults every block of one world must share: the sensors' delay line and the servo are one object."""
@@ -117,20 +114,18 @@ class FaultBlocks:
         if not any(b.changes_model for b in self.blocks):
             return None
         m = self.block_runs
-        parts = [b.plant_model(point, m, seed) for b in self.blocks]
-        own = (np.broadcast_to(np.asarray(point.G, dtype=np.float64), (m, 5, 5)),
-               np.broadcast_to(np.asarray(point.H, dtype=np.float64), (m, 5)))
-        parts = [own if part is None else part for part in parts]
+        parts = [b.plant_model(point, m, seed) or _point_model(point, m) for b in self.blocks]
         return np.concatenate([g for g, _ in parts]), np.concatenate([h for _, h in parts])
 
     def sensors(self, noise: str, seed: int) -> Sensors:
-        if len(self.blocks) == 1:
-            return self.blocks[0].sensors(self.n_runs, noise, seed)
-        first = self.blocks[0]
-
-        def per_run(name: str) -> np.ndarray:
-            return np.repeat(np.array([getattr(b, name) for b in self.blocks], dtype=np.float64), self.block_runs)
-        return Sensors(self.n_runs, noise, seed, THETA_DELAY_S + first.extra_delay_s, Q_DELAY_S + first.extra_delay_s,
+        """One Sensors for every block: a fault all blocks share as a float (so a one-run world keeps
+        its float path), else one value per run."""
+        def per_run(name: str):
+            values = [getattr(b, name) for b in self.blocks]
+            return values[0] if len(set(values)) == 1 else np.repeat(np.array(values, dtype=np.float64),
+                                                                     self.block_runs)
+        delay_s = self.blocks[0].extra_delay_s
+        return Sensors(self.n_runs, noise, seed, THETA_DELAY_S + delay_s, Q_DELAY_S + delay_s,
                        per_run("noise_scale"), per_run("static_bias_pa"), per_run("pitot_bias_pa"),
                        noise_blocks=len(self.blocks))
 

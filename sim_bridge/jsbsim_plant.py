@@ -103,6 +103,11 @@ class JsbsimPoint:
         return units.pa_to_psf(dynamic_pressure_pa(static_pa, self.mach))
 
     @property
+    def airspeed_ft_s(self) -> float:
+        """ISA true airspeed of the condition [ft/s] (as ``FlightPoint.airspeed_ft_s``)."""
+        return units.m_s_to_ft_s(self.mach * isa(units.ft_to_m(self.altitude_ft)).speed_of_sound_m_s)
+
+    @property
     def reconstructed(self) -> bool:
         return False
 

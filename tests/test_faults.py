@@ -8,7 +8,7 @@ import pytest
 from autopilot.core import units
 from sim_bridge.disturbances import DrydenGust, dryden_intensity
 from sim_bridge.envelope import FlightPoint, get_point
-from sim_bridge.faults import AERODYNAMIC_ENTRIES, NOMINAL, FaultBlocks, WorldFaults
+from sim_bridge.faults import AERODYNAMIC_ENTRIES, FaultBlocks, WorldFaults
 from sim_bridge.plant import Plant
 from sim_bridge.servo import STEP_RAD, StepperServo
 from sim_bridge.world import SimWorld
@@ -26,7 +26,6 @@ def test_nominal_faults_are_the_nominal_world_to_the_bit():
 
             w.advance(ActuatorCommand(np.full(3, 0.01), np.zeros(3)))
     assert np.array_equal(worlds[0].plant.x, worlds[1].plant.x)
-    assert NOMINAL.as_dict() == {}
 
 
 def test_h_scale_is_a_plant_whose_control_column_is_scaled():

@@ -223,22 +223,10 @@ def _gust(setup: dict, point, runs: int, seed: int, duration_s: float):
         g = setup["gust"]
         return OneMinusCosineGust(float(g["amplitude_ft_s"]), GUST_START_S, float(g["length_s"]))
     if "turbulence" in setup:
-        altitude_ft, airspeed_ft_s = _air(point)
         # the turbulence records' own stream: not the sensors' (seed) nor the model error's
-        return DrydenGust(setup["turbulence"], altitude_ft, airspeed_ft_s, duration_s, runs,
+        return DrydenGust(setup["turbulence"], point.altitude_ft, point.airspeed_ft_s, duration_s, runs,
                           np.random.SeedSequence(seed, spawn_key=(2,)).generate_state(1)[0])
     return no_gust
-
-
-def _air(point) -> tuple[float, float]:
-    """(altitude [ft], true airspeed [ft/s]) of the trim condition."""
-    if isinstance(point, JsbsimPoint):
-        from autopilot.core import units
-        from autopilot.core.atmosphere import isa
-
-        a_m_s = isa(units.ft_to_m(point.altitude_ft)).speed_of_sound_m_s
-        return point.altitude_ft, units.m_s_to_ft_s(point.mach * a_m_s)
-    return point.altitude_ft, point.airspeed_ft_s
 
 
 def batch_key(spec: dict) -> str:
