@@ -143,4 +143,4 @@ def estimate_rms_error(time_s: np.ndarray, estimate: np.ndarray, truth: np.ndarr
     t = np.asarray(time_s)
     win = (t >= window_s[0] - 1e-9) & (t <= window_s[1] + 1e-9)
     err = np.atleast_2d(estimate)[:, win] - np.atleast_2d(truth)[:, win]
-    return np.sqrt(np.mean(err**2, axis=1))
+    return _rms_rows(err)
