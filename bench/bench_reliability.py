@@ -56,7 +56,7 @@ from sim_bridge.bridge import Bridge, BridgeError, TrueStateLog
 from sim_bridge.envelope import get_point
 from sim_bridge.world import SimWorld
 from tools.demo import free_udp_port, read_true_log, true_log_metrics
-from tools.tlog import iter_records
+from tools.logs.reader import iter_records
 
 M = MAVLINK
 ROOT = Path(__file__).resolve().parents[1]

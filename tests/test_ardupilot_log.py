@@ -19,9 +19,9 @@ from test_replay_play import Listener
 from autopilot.wire.dialect import DIALECT, MAVLINK
 from autopilot.wire.link import Link
 from tools import cli
+from tools.logs.reader import iter_records, scan
 from tools.monitor import MonitorState, _tlog_messages, feed_all, render
 from tools.replay_play import play
-from tools.tlog import iter_records, scan
 
 
 @pytest.fixture(scope="module")

@@ -24,8 +24,8 @@ from autopilot.wire.frames import SERVO_LIMIT_RAD, SensorFrame, command_to_pwm_u
 from autopilot.wire.link import MAVLINK
 from autopilot.wire.sim_link import CONTROL_U, SensorFrameDecoder
 from tools import cli
+from tools.logs.reader import iter_records
 from tools.replay import ReflyOptions, refly
-from tools.tlog import iter_records
 
 ENGAGED = FRAMES - 128  # engaged from t = 2 s: frames 128..640
 PWM_STEP_DEG = math.degrees(SERVO_LIMIT_RAD / 500.0)  # one microsecond of PWM

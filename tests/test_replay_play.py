@@ -12,8 +12,8 @@ from loop_harness import free_udp_port
 
 from autopilot.wire.link import MAVLINK, Link
 from tools import cli
+from tools.logs.reader import iter_records
 from tools.replay_play import play
-from tools.tlog import iter_records
 
 
 def _recorded(path, sysid: int = 1) -> list[tuple[float, bytes]]:

@@ -1,4 +1,4 @@
-"""The streaming tlog reader (tools/tlog.py) on the demo's real tlogs and on damaged copies of them.
+"""The streaming tlog reader (tools/logs/reader.py) on the demo's real tlogs and on damaged copies of them.
 
 The damaged files are derived here from the real recordings: cut in the middle of a record,
 records with unknown message ids spliced in, a second vehicle made by re-encoding every
@@ -15,7 +15,7 @@ import pytest
 from pymavlink import mavutil
 
 from autopilot.wire.link import MAVLINK
-from tools.tlog import TlogError, TlogReader, choose_system, iter_records, require_records, scan
+from tools.logs.reader import TlogError, TlogReader, choose_system, iter_records, require_records, scan
 
 FRAMES = 641
 UNKNOWN_ID = 60_000  # not in the ardupilotmega dialect

@@ -55,7 +55,7 @@ from autopilot.scheduler import ENVELOPE_MACH, ENVELOPE_P_PSF
 from autopilot.wire.frames import SERVO_LIMIT_RAD, pwm_us_to_command
 from autopilot.wire.link import GCS_COMPONENT_ID, GCS_SYSTEM_ID, MAVLINK, Link
 from autopilot.wire.sim_link import CONTROL_U
-from tools.tlog import iter_records
+from tools.logs.reader import iter_records
 
 M = MAVLINK
 DEFAULT_LINK = "udpin:0.0.0.0:14550"
@@ -763,7 +763,7 @@ class LiveSource:
 
 
 def _tlog_messages(path: str, summaries: list) -> Iterator[tuple[Any, float]]:
-    """(message, recorded Unix time) from a tlog, in file order (``tools.tlog.iter_records``:
+    """(message, recorded Unix time) from a tlog, in file order (``tools.logs.reader.iter_records``:
     streaming, CRC-checked, damage reported into ``summaries``; unknown ids yielded raw)."""
     for t, m in iter_records(path, summary_out=summaries, unknown=True):
         yield m, t

@@ -55,7 +55,7 @@ from autopilot.wire.sim_link import (
     Rejected,
     SensorFrameDecoder,
 )
-from tools.tlog import BootClock, TlogReader, TlogSummary, choose_system, require_records, scan
+from tools.logs.reader import BootClock, TlogReader, TlogSummary, choose_system, require_records, scan
 
 SENSOR_TYPES = ("ATTITUDE", "SCALED_PRESSURE", "VFR_HUD")
 PITCHLOOP_TYPES = ("SCALED_PRESSURE", "ATTITUDE", "HIL_ACTUATOR_CONTROLS")

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 from autopilot.core import cli_args
 from autopilot.wire.link import GCS_COMPONENT_ID, GCS_SYSTEM_ID, Link
-from tools.tlog import choose_system, iter_records, scan
+from tools.logs.reader import choose_system, iter_records, scan
 
 
 @dataclass

@@ -36,9 +36,9 @@ from autopilot.scheduler import PAPER_SCHEDULE, load_schedule
 from autopilot.wire.frames import SERVO_LIMIT_RAD
 from autopilot.wire.link import MAVLINK
 from autopilot.wire.sim_link import CONTROL_DTHETA_C, CONTROL_THETA_C, CONTROL_U, SIM_SYSTEM_ID
+from tools.logs.reader import BootClock, TlogReader, TlogSummary, choose_system, require_records, scan
 from tools.metrics import METRIC_NAMES, WINDOW_S, Metrics, compute_metrics
 from tools.replay import PWM_UNUSED, check_servo_channel, is_pitchloop_log, pwm_to_rad, warn_log
-from tools.tlog import BootClock, TlogReader, TlogSummary, choose_system, require_records, scan
 
 REPORT_TYPES = ("SIM_STATE", "ACTUATOR_OUTPUT_STATUS", "ATTITUDE", "SCALED_PRESSURE", "VFR_HUD",
                 "HIL_ACTUATOR_CONTROLS", "SERVO_OUTPUT_RAW", "ATTITUDE_TARGET", "NAV_CONTROLLER_OUTPUT",
