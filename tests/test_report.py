@@ -44,13 +44,15 @@ def test_report_metrics_agree_with_the_in_process_run(demo_recording, in_process
     assert rec["sources"]["theta_c, dtheta_c"] == "HIL_ACTUATOR_CONTROLS controls[3], controls[4]"
     assert "recomputed" in rec["sources"]["sigma"] and "recomputed" in rec["sources"]["K1"]
     ref = in_process.metrics.summary()
-    got = rec["metrics"]
+    assert [(g["mode"], g["engaged"], g["start_s"]) for g in rec["segments"]] == [("STANDBY", False, 0.0),
+                                                                                 ("ENGAGED", True, 2.0)]
+    got = rec["segments"][1]["metrics"]
     assert got["diverged"] is False and ref["diverged_runs"] == 0
     for name in ("rms_error_deg", "q_rms_error_deg_s", "servo_reversals_per_s", "convergence_time_s"):
         assert got[name] == pytest.approx(ref[name]["mean"], rel=1e-6, abs=0.0), name
     # The maximum is one sample's error, so float32 rounding shows in full there (2.6e-6 relative).
     assert abs(got["max_error_deg"] - ref["max_error_deg"]["mean"]) <= F32_ERROR_DEG
-    assert "rms_error_deg" in out and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "RMS e deg" in out and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_report_metrics_equal_the_in_process_metrics_of_float32_traces(demo_recording, in_process):
@@ -63,7 +65,8 @@ def test_report_metrics_equal_the_in_process_metrics_of_float32_traces(demo_reco
                           f32(r.v_rad), r.scenario.engage_s).summary()
     rep = build_report(demo_recording / "autopilot-sim.tlog")
     assert np.array_equal(rep.time_s, r.time_s)
-    got = rep.metrics.summary()
+    [segment] = rep.engaged
+    got = segment.metrics.summary()
     for name in METRIC_NAMES:
         assert got[name]["mean"] == ref[name]["mean"], name
     s = rep.series
@@ -82,9 +85,11 @@ def test_ground_station_tlog_reports_from_measured_attitude_and_named_values(dem
     assert src["p"] == "NAMED_VALUE_FLOAT p_psf" and src["Mach"] == "NAMED_VALUE_FLOAT mach"
     assert src["theta_c, dtheta_c"].startswith("ATTITUDE_TARGET")
     assert src["servo v"].startswith("the command") and src["command u"].startswith("SERVO_OUTPUT_RAW servo2_raw")
-    assert src["engagement"] == "first HEARTBEAT with SAFETY_ARMED"
-    assert "measured attitude and the command (not the true state)" in rec["metrics_note"]
-    assert rec["metrics"]["rms_error_deg"] < 0.5
+    assert src["segments"] == "mode and engagement: HEARTBEAT of system 1"
+    [engaged] = [g for g in rec["segments"] if g["engaged"]]
+    assert engaged["mode"] == "ENGAGED" and rec["segments"][-1]["mode"] == "STANDBY"
+    assert "measured attitude and the command (not the true state)" in engaged["note"]
+    assert engaged["metrics"]["rms_error_deg"] < 0.5
 
 
 def test_truncated_tlog_reports_what_remains_and_warns(demo_recording, capsys, tmp_path):
@@ -93,17 +98,19 @@ def test_truncated_tlog_reports_what_remains_and_warns(demo_recording, capsys, t
     rc, rec, _, err = _report(capsys, tmp_path, str(cut))
     assert rc == 0
     assert "warning: cut.tlog: truncated: cut in the middle of a record" in err and f"byte {start}" in err
-    assert 560 <= rec["samples"] < FRAMES and rec["metrics"] is not None
+    assert 560 <= rec["samples"] < FRAMES and rec["segments"][1]["metrics"] is not None
 
 
 def test_a_log_that_ends_before_the_window_has_no_metrics_but_a_report(demo_recording, capsys, tmp_path):
     cut = tmp_path / "short.tlog"
     cut_mid_record(demo_recording / "autopilot-sim.tlog", cut, record=1000)
     rc, rec, out, _ = _report(capsys, tmp_path, str(cut))
-    assert rc == 0 and rec["metrics"] is None
-    assert "metrics not computed: no samples in the metric window" in rec["metrics_note"]
-    rc, rec, _, _ = _report(capsys, tmp_path, str(cut), "--window", "1", "2")
-    assert rc == 0 and rec["metrics"] is not None
+    engaged = rec["segments"][1]
+    assert rc == 0 and engaged["engaged"] and engaged["metrics"] is None
+    assert "no metrics: no samples in the metric window" in engaged["note"]
+    assert _report(capsys, tmp_path, str(cut), "--check")[0] == 1
+    rc, rec, _, _ = _report(capsys, tmp_path, str(cut), "--window", "0", "0.5")
+    assert rc == 0 and rec["segments"][1]["metrics"] is not None
 
 
 def test_empty_tlog_exits_2(capsys, tmp_path):

@@ -23,9 +23,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from autopilot.core.scenario import Scenario
 from autopilot.watchdog import LossOfControlWatchdog
 
 WINDOW_S = (5.0, 10.0)
+SEGMENT_WINDOW_S = (WINDOW_S[0] - Scenario.engage_s, WINDOW_S[1] - Scenario.engage_s)
+"""The same hold measured from the paper scenario's engagement (2 s): the window of a recorded
+flight's engaged segments."""
 CONVERGED_DEG = 0.1
 METRIC_NAMES = ("rms_error_deg", "max_error_deg", "q_rms_error_deg_s", "servo_reversals_per_s",
                 "convergence_time_s")

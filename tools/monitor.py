@@ -52,7 +52,7 @@ from rich.text import Text
 from autopilot.core import cli_args
 from autopilot.modes import Mode, mode_from_custom
 from autopilot.scheduler import ENVELOPE_MACH, ENVELOPE_P_PSF
-from autopilot.wire.frames import SERVO_LIMIT_RAD, pwm_us_to_command
+from autopilot.wire.frames import SERVO_LIMIT_RAD, SIM_PWM
 from autopilot.wire.link import GCS_COMPONENT_ID, GCS_SYSTEM_ID, MAVLINK, Link
 from autopilot.wire.sim_link import CONTROL_U
 from tools.logs.reader import iter_records
@@ -331,7 +331,7 @@ class MonitorState:
         if pwm is None or pwm in (0, 0xFFFF):  # 0 (and UINT16_MAX) = channel not in use
             pwm = None
         self.servo_pwm = Sample(pwm, now_s)
-        self.servo_cmd = Sample(None if pwm is None else pwm_us_to_command(pwm), now_s)
+        self.servo_cmd = Sample(None if pwm is None else SIM_PWM.command_rad(pwm), now_s)
 
     def _on_hil_actuator_controls(self, msg: Any, compid: int, now_s: float) -> None:
         # The sim link's actuator frame (a tlog of the sim link): controls[1] * SERVO_LIMIT_RAD.

@@ -114,11 +114,58 @@ def control_to_command(control):
     return control * SERVO_LIMIT_RAD
 
 
+@dataclass(frozen=True)
+class PwmMap:
+    """One servo channel's PWM (us) at -SERVO_LIMIT_RAD, 0 and +SERVO_LIMIT_RAD, with
+    ``min_us < trim_us < max_us``; ``reversed`` swaps the ends, as ArduPilot's SERVOn_MIN,
+    SERVOn_TRIM, SERVOn_MAX and SERVOn_REVERSED describe an output. Each side of the trim
+    scales on its own, so an off-centre trim still maps the ends to the travel's ends."""
+
+    min_us: float = 1000.0
+    trim_us: float = 1500.0
+    max_us: float = 2000.0
+    reversed: bool = False
+
+    def __post_init__(self) -> None:
+        values = (self.min_us, self.trim_us, self.max_us)
+        if not all(np.isfinite(values)) or not self.min_us < self.trim_us < self.max_us:
+            raise ValueError(f"PWM range must satisfy min < trim < max, got {self.min_us:g} / {self.trim_us:g} / "
+                             f"{self.max_us:g} us")
+
+    @classmethod
+    def from_range(cls, at_minus_us: float, at_plus_us: float, trim_us: float | None = None,
+                   reversed: bool = False) -> PwmMap:
+        """The channel whose PWM is ``at_minus_us`` at -SERVO_LIMIT_RAD and ``at_plus_us`` at +: a
+        range given high to low (``--pwm-min 2000 --pwm-max 1000``) is a reversed channel."""
+        if at_minus_us > at_plus_us:
+            at_minus_us, at_plus_us, reversed = at_plus_us, at_minus_us, not reversed
+        trim = 0.5 * (at_minus_us + at_plus_us) if trim_us is None else trim_us
+        return cls(at_minus_us, trim, at_plus_us, reversed)
+
+    def pwm_us(self, u_rad) -> int:
+        """The PWM of a stabiliser command, clipped to the travel."""
+        x = max(-1.0, min(1.0, float(u_rad) / SERVO_LIMIT_RAD))
+        if self.reversed:
+            x = -x
+        half_us = self.max_us - self.trim_us if x >= 0.0 else self.trim_us - self.min_us
+        return int(round(self.trim_us + half_us * x))
+
+    def command_rad(self, pwm_us: float) -> float:
+        """The stabiliser command a PWM stands for (beyond the range, proportionally beyond the travel)."""
+        half_us = self.max_us - self.trim_us if pwm_us >= self.trim_us else self.trim_us - self.min_us
+        x = (pwm_us - self.trim_us) / half_us
+        return (-x if self.reversed else x) * SERVO_LIMIT_RAD
+
+    def describe(self) -> str:
+        signs = "+/0/-" if self.reversed else "-/0/+"
+        return (f"PWM {self.min_us:g} / {self.trim_us:g} / {self.max_us:g} us = {signs}{SERVO_LIMIT_RAD} rad"
+                + (" (reversed)" if self.reversed else ""))
+
+
+SIM_PWM = PwmMap()
+"""The channel of the sim link and of the autopilot's SERVO_OUTPUT_RAW: 1500 +/- 500 us."""
+
+
 def command_to_pwm_us(u_rad) -> int:
-    """SERVO_OUTPUT_RAW value: 1500 +/- 500 us over +/- SERVO_LIMIT_RAD."""
-    return int(round(1500.0 + 500.0 * max(-1.0, min(1.0, float(u_rad) / SERVO_LIMIT_RAD))))
-
-
-def pwm_us_to_command(pwm_us: float, trim_us: float = 1500.0, half_range_us: float = 500.0) -> float:
-    """Inverse of ``command_to_pwm_us`` for a channel with the given trim and half range."""
-    return (pwm_us - trim_us) / half_range_us * SERVO_LIMIT_RAD
+    """SERVO_OUTPUT_RAW value of the sim link and the autopilot (``SIM_PWM``)."""
+    return SIM_PWM.pwm_us(u_rad)

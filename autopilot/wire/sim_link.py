@@ -28,7 +28,7 @@ import math
 from collections import Counter
 from dataclasses import dataclass, field
 
-from autopilot.wire.frames import ActuatorCommand, SensorFrame, command_to_pwm_us, pwm_us_to_command
+from autopilot.wire.frames import SIM_PWM, ActuatorCommand, SensorFrame, command_to_pwm_us
 from autopilot.wire.link import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, MAVLINK
 
 SIM_SYSTEM_ID = 2
@@ -255,7 +255,7 @@ class SensorFrameDecoder:
             self.lockstep = bool(msg.custom_mode & FLAG_LOCKSTEP)
             return SimulationEnded() if msg.system_status == SIM_ENDED_STATE else None
         if kind == "SERVO_OUTPUT_RAW":
-            self._report = (msg.time_usec // 1000, pwm_us_to_command(msg.servo2_raw))
+            self._report = (msg.time_usec // 1000, SIM_PWM.command_rad(msg.servo2_raw))
             return None
         return self._attitude(msg)
 

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import os
 import struct
+import sys
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -588,3 +589,17 @@ def choose_system(summary: TlogSummary, sysid: int | None = None,
     if not several:
         return vehicles[0], f"system {vehicles[0]} (the only vehicle)"
     return vehicles[0], f"system {vehicles[0]} (the vehicle with the most messages){tail}"
+
+
+def warn_log(summary: TlogSummary | None, command: str) -> None:
+    """Damage and ambiguity of the log, on stderr: one line each."""
+    if summary is None:
+        return
+    name = Path(summary.path).name
+    for line in summary.problems():
+        print(f"pitchloop {command}: warning: {name}: {line}", file=sys.stderr)
+    vehicles = summary.vehicles()
+    if len(vehicles) > 1:
+        listing = ", ".join(summary.systems[v].label() for v in vehicles)
+        print(f"pitchloop {command}: note: {name}: {len(vehicles)} vehicles: {listing}; "
+              "choose one with --sysid", file=sys.stderr)

@@ -1,0 +1,472 @@
+"""Named signals from MAVLink messages: the one place the tools decode a vehicle's flight.
+
+``report``, ``replay refly`` and the monitor all read a flight through this module, from a
+tlog (``tools.logs.reader``) or a live link alike: ``choose_sources`` picks, from a log's
+summary, which message of which system each signal is read from (and says so in words);
+``SignalDecoder`` turns each message into ``(time_us, signal, value)`` samples on the sender's
+boot clock; ``segments`` cuts a flight where its mode or engagement changes.
+
+Signals (name: value, from which message):
+
+- ``attitude``: (pitch rad, pitch rate rad/s), measured; ATTITUDE.
+- ``truth``: (pitch rad, pitch rate rad/s), the true state; SIM_STATE (a pitchloop sim-link log).
+- ``pressure``: (press_abs hPa, press_diff hPa, temperature cdegC); SCALED_PRESSURE.
+- ``hud``: (airspeed m/s, alt m, climb m/s); VFR_HUD.
+- ``command``: stabiliser command u rad (None: channel unused); HIL_ACTUATOR_CONTROLS
+  controls[1], or SERVO_OUTPUT_RAW on the stabiliser's channel through its ``PwmMap``.
+- ``pwm``: that channel's PWM us; SERVO_OUTPUT_RAW.
+- ``target``: (theta_c rad, dtheta_c/dt rad/s); HIL_ACTUATOR_CONTROLS controls[3..4] of a
+  pitchloop log, ATTITUDE_TARGET, or NAV_CONTROLLER_OUTPUT (rate 0).
+- ``servo``: servo position v rad; ACTUATOR_OUTPUT_STATUS actuator[0].
+- ``mode``: ``FlightMode`` (name, armed, engaged), sent when it changes; HEARTBEAT, and in a
+  pitchloop sim-link log each actuator frame's SAFETY_ARMED flag, which marks engagement per frame.
+- ``sigma``, ``K1``, ``K2``, ``p_psf``, ``mach``: floats; NAMED_VALUE_FLOAT of those names.
+- ``param``: (name, value); PARAM_VALUE.
+
+Engagement: a pitchloop vehicle (HEARTBEAT autopilot GENERIC with a pitchloop custom mode) is
+engaged in ENGAGED; any other vehicle while it is armed in a mode whose base_mode says the
+autopilot holds the attitude (STABILIZE, GUIDED or AUTO enabled: ArduPilot's FBWA, CRUISE,
+AUTO, RTL, ..., not MANUAL), which is when its own pitch loop flies.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+
+from pymavlink import mavutil
+
+from autopilot.core import cli_args
+from autopilot.gcs_link import pitch_from_quaternion  # moves to autopilot.core.geometry
+from autopilot.modes import Mode, mode_from_custom
+from autopilot.wire.dialect import MAVLINK
+from autopilot.wire.frames import SERVO_LIMIT_RAD, PwmMap
+from autopilot.wire.sim_link import CONTROL_DTHETA_C, CONTROL_THETA_C, CONTROL_U, SIM_SYSTEM_ID
+from tools.logs.reader import BootClock, TlogReader, TlogSummary
+
+M = MAVLINK
+ARMED = M.MAV_MODE_FLAG_SAFETY_ARMED
+HOLDS_ATTITUDE = M.MAV_MODE_FLAG_STABILIZE_ENABLED | M.MAV_MODE_FLAG_GUIDED_ENABLED | M.MAV_MODE_FLAG_AUTO_ENABLED
+"""base_mode flags that say the autopilot, not the pilot, holds the attitude."""
+PWM_UNUSED = (0, 65535)
+"""SERVO_OUTPUT_RAW values of a channel not in use."""
+ELEVATOR_FUNCTION = 19
+"""ArduPilot's SERVOn_FUNCTION of the elevator."""
+DEFAULT_CHANNEL = 2
+"""The elevator's output on ArduPlane's default layout, and pitchloop's."""
+NAMED = ("sigma", "K1", "K2", "p_psf", "mach")
+"""NAMED_VALUE_FLOAT names that are signals (what pitchloop's ground-station link sends)."""
+UNKNOWN_MODE = "(no HEARTBEAT yet)"
+
+
+# --- modes -----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class FlightMode:
+    """A vehicle's mode as the tools show it, and whether a pitch loop flies in it."""
+
+    name: str
+    armed: bool
+    engaged: bool
+
+
+def is_pitchloop_heartbeat(autopilot: int | None, custom_mode: int | None) -> bool:
+    """pitchloop's HEARTBEAT: MAV_AUTOPILOT_GENERIC with one of its custom modes (autopilot/modes.py)."""
+    return (autopilot == M.MAV_AUTOPILOT_GENERIC and custom_mode is not None
+            and mode_from_custom(custom_mode) is not None)
+
+
+def mode_name(mav_type: int, autopilot: int, base_mode: int, custom_mode: int) -> str:
+    """pitchloop's mode names for a pitchloop vehicle; else pymavlink's (ArduPilot's, PX4's) names,
+    or ``custom N`` where it has none."""
+    if is_pitchloop_heartbeat(autopilot, custom_mode):
+        return mode_from_custom(custom_mode).name
+    hb = M.MAVLink_heartbeat_message(mav_type, autopilot, base_mode, custom_mode, 0, 3)
+    try:
+        name = str(mavutil.mode_string_v10(hb))
+    except Exception:  # noqa: BLE001 - pymavlink's tables raise on odd types; a name is a nicety
+        name = ""
+    return f"custom {custom_mode}" if not name or name.startswith("Mode(") else name
+
+
+def heartbeat_mode(msg) -> FlightMode:
+    """The mode a vehicle's HEARTBEAT reports."""
+    armed = bool(msg.base_mode & ARMED)
+    if is_pitchloop_heartbeat(msg.autopilot, msg.custom_mode):
+        mode = mode_from_custom(msg.custom_mode)
+        return FlightMode(mode.name, armed, mode == Mode.ENGAGED)
+    name = mode_name(msg.type, msg.autopilot, msg.base_mode, msg.custom_mode)
+    return FlightMode(name, armed, armed and bool(msg.base_mode & HOLDS_ATTITUDE))
+
+
+# --- the servo channel -------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ServoChannel:
+    """Which SERVO_OUTPUT_RAW channel is the stabiliser, its PWM map, and where both came from."""
+
+    number: int = DEFAULT_CHANNEL
+    pwm: PwmMap = field(default_factory=PwmMap)
+    how: str = "the default channel 2, PWM 1000 / 1500 / 2000 us"
+
+    @property
+    def field_name(self) -> str:
+        return f"servo{self.number}_raw"
+
+
+def servo_channel(params: dict[str, float], number: int | None = None, min_us: float | None = None,
+                  max_us: float | None = None, trim_us: float | None = None,
+                  reversed: bool = False) -> ServoChannel:
+    """The stabiliser's channel: flags first, then the log's parameters (ArduPilot's
+    SERVOn_FUNCTION = 19 for the elevator, SERVOn_MIN/TRIM/MAX/REVERSED), then the defaults.
+
+    ``min_us``/``max_us`` are the PWM at -/+SERVO_LIMIT_RAD: given high to low they reverse the
+    channel; ``reversed`` (``--reversed``) reverses it again on top of the log's setting."""
+    how: list[str] = []
+    if number is None:
+        elevators = sorted(int(name[5:-9]) for name, v in params.items()
+                           if name.startswith("SERVO") and name.endswith("_FUNCTION") and name[5:-9].isdigit()
+                           and int(v) == ELEVATOR_FUNCTION)
+        number = elevators[0] if elevators else DEFAULT_CHANNEL
+        how.append(f"channel {number} (SERVO{number}_FUNCTION = {ELEVATOR_FUNCTION}, elevator, in the log)"
+                   if elevators else f"channel {number} (the default)")
+    else:
+        how.append(f"channel {number} (--channel)")
+    prefix = f"SERVO{number}_"
+    log_min, log_max, log_trim = (params.get(prefix + k) for k in ("MIN", "MAX", "TRIM"))
+    log_reversed = bool(params.get(prefix + "REVERSED", 0.0))
+    if (log_min, log_max, log_trim) != (None, None, None) or log_reversed:
+        how.append(f"{prefix}MIN/TRIM/MAX/REVERSED from the log")
+    lo = min_us if min_us is not None else (log_min if log_min is not None else 1000.0)
+    hi = max_us if max_us is not None else (log_max if log_max is not None else 2000.0)
+    trim = trim_us if trim_us is not None else log_trim
+    if trim is not None and not min(lo, hi) < trim < max(lo, hi):
+        trim = None if trim_us is None else trim  # a log trim outside a flag's range: midway instead
+    if min_us is not None or max_us is not None or trim_us is not None:
+        how.append("PWM range from the flags")
+    if reversed:
+        how.append("--reversed")
+    pwm = PwmMap.from_range(lo, hi, trim, reversed=log_reversed != reversed)
+    return ServoChannel(number, pwm, ", ".join(how) + f": {pwm.describe()}")
+
+
+def add_servo_arguments(p: argparse.ArgumentParser) -> None:
+    """The recorded command's SERVO_OUTPUT_RAW channel and PWM map (report and refly alike)."""
+    p.add_argument("--channel", type=cli_args.int_in(1, 16), metavar="N",
+                   help="command from SERVO_OUTPUT_RAW servoN_raw (default: the log's SERVOn_FUNCTION = 19, "
+                        "elevator, else 2)")
+    p.add_argument("--pwm-min", type=cli_args.finite_float, metavar="US",
+                   help="PWM at -25 deg (default: the log's SERVOn_MIN, else 1000); above --pwm-max: reversed")
+    p.add_argument("--pwm-max", type=cli_args.finite_float, metavar="US",
+                   help="PWM at +25 deg (default: the log's SERVOn_MAX, else 2000)")
+    p.add_argument("--pwm-trim", type=cli_args.finite_float, metavar="US",
+                   help="PWM at 0 (default: the log's SERVOn_TRIM, else midway)")
+    p.add_argument("--reversed", action="store_true",
+                   help="the channel is reversed (on top of the log's SERVOn_REVERSED)")
+
+
+def log_params(path, sysid: int) -> dict[str, float]:
+    """The last value of each parameter ``sysid`` sent in the log (PARAM_VALUE)."""
+    out: dict[str, float] = {}
+    for _, msg in TlogReader(path, types=("PARAM_VALUE",), sysids=(sysid,)):
+        name = msg.param_id
+        name = name.decode("ascii", "replace") if isinstance(name, bytes) else str(name)
+        if math.isfinite(msg.param_value):
+            out[name.rstrip("\x00")] = float(msg.param_value)
+    return out
+
+
+# --- which message each signal comes from -----------------------------------------------------------
+@dataclass(frozen=True)
+class Source:
+    """One signal's message type and sender, and the words the report and refly print for it."""
+
+    message: str
+    sysid: int
+    how: str
+
+
+def pick_sender(summary: TlogSummary, names: Iterable[str], vehicle: int, sim_sysid: int = SIM_SYSTEM_ID) -> int | None:
+    """Who sends any of ``names``: the vehicle if it does, else the simulator, else the busiest sender."""
+    names = tuple(names)
+    for sysid in (vehicle, sim_sysid):
+        if any(summary.count(n, sysid) for n in names):
+            return sysid
+    senders = [s for n in names for s in summary.senders(n)]
+    return senders[0] if senders else None
+
+
+def is_pitchloop_log(summary: TlogSummary, vehicle: int, sim_sysid: int = SIM_SYSTEM_ID) -> bool:
+    """A pitchloop sim-link log: sensor frames from the simulator, HIL_ACTUATOR_CONTROLS from the vehicle."""
+    return (vehicle != sim_sysid and summary.count("HIL_ACTUATOR_CONTROLS", vehicle) > 0
+            and summary.count("ATTITUDE", sim_sysid) > 0 and summary.count("SCALED_PRESSURE", sim_sysid) > 0)
+
+
+@dataclass(frozen=True)
+class SourceChoice:
+    """What the caller wants where a log offers several sources."""
+
+    truth: bool = True
+    """The true state (SIM_STATE) when the log has it."""
+    servo: ServoChannel | None = None
+    """Read the command from SERVO_OUTPUT_RAW on this channel even if HIL_ACTUATOR_CONTROLS is there."""
+    target: str = "auto"
+    """"auto" (HIL controls[3..4] of a pitchloop log, else ATTITUDE_TARGET, else NAV_CONTROLLER_OUTPUT),
+    "recorded" (the same, and an error if there is none) or "none"."""
+    air_data: str = "auto"
+    """"auto" (SCALED_PRESSURE, else VFR_HUD), "pressure" or "vfr"."""
+
+
+def choose_sources(summary: TlogSummary, vehicle: int, sim_sysid: int = SIM_SYSTEM_ID,
+                   choice: SourceChoice | None = None) -> dict[str, Source]:
+    """Signal -> its source in this log (signals the log does not have are left out)."""
+    choice = choice or SourceChoice()
+    pitchloop = is_pitchloop_log(summary, vehicle, sim_sysid)
+    out: dict[str, Source] = {}
+
+    def add(signal: str, message: str, sysid: int | None, how: str) -> None:
+        if sysid is not None and summary.count(message, sysid):
+            out[signal] = Source(message, sysid, how.format(sysid=sysid))
+
+    add("attitude", "ATTITUDE", pick_sender(summary, ("ATTITUDE",), vehicle, sim_sysid),
+        "ATTITUDE pitch, pitchspeed from system {sysid}")
+    if choice.truth:
+        add("truth", "SIM_STATE", pick_sender(summary, ("SIM_STATE",), vehicle, sim_sysid),
+            "true state: SIM_STATE pitch, ygyro from system {sysid}")
+    sensor = out["attitude"].sysid if "attitude" in out else vehicle
+    _choose_air_data(summary, sensor, vehicle, choice.air_data, add)
+    add("servo", "ACTUATOR_OUTPUT_STATUS", pick_sender(summary, ("ACTUATOR_OUTPUT_STATUS",), vehicle, sim_sysid),
+        "ACTUATOR_OUTPUT_STATUS actuator[0] from system {sysid}")
+    if choice.servo is None:
+        add("command", "HIL_ACTUATOR_CONTROLS", vehicle,
+            f"HIL_ACTUATOR_CONTROLS controls[1] x {SERVO_LIMIT_RAD} rad from system {{sysid}}")
+    if "command" not in out:
+        channel = choice.servo or ServoChannel()
+        add("command", "SERVO_OUTPUT_RAW", vehicle, f"SERVO_OUTPUT_RAW {channel.field_name}, {channel.how}, "
+                                                    "from system {sysid}")
+        add("pwm", "SERVO_OUTPUT_RAW", vehicle, f"SERVO_OUTPUT_RAW {channel.field_name}")
+    if choice.target != "none":
+        if pitchloop:
+            add("target", "HIL_ACTUATOR_CONTROLS", vehicle, "HIL_ACTUATOR_CONTROLS controls[3], controls[4]")
+        add("target", "ATTITUDE_TARGET", vehicle, "ATTITUDE_TARGET quaternion pitch, body_pitch_rate")
+        if "target" not in out:
+            add("target", "NAV_CONTROLLER_OUTPUT", vehicle, "NAV_CONTROLLER_OUTPUT nav_pitch (rate 0)")
+        if choice.target == "recorded" and "target" not in out:
+            raise ValueError(f"{summary.path}: --target recorded, but system {vehicle} sends no ATTITUDE_TARGET "
+                             "or NAV_CONTROLLER_OUTPUT")
+    add("mode", "HEARTBEAT", vehicle, "HEARTBEAT of system {sysid}")
+    if pitchloop:
+        out["engagement"] = Source("HIL_ACTUATOR_CONTROLS", vehicle,
+                                   f"SAFETY_ARMED in each HIL_ACTUATOR_CONTROLS of system {vehicle}")
+    for name in NAMED:
+        add(name, "NAMED_VALUE_FLOAT", vehicle, f"NAMED_VALUE_FLOAT {name}")
+    add("param", "PARAM_VALUE", vehicle, "PARAM_VALUE of system {sysid}")
+    return out
+
+
+def _choose_air_data(summary: TlogSummary, sensor: int, vehicle: int, want: str,
+                     add: Callable[[str, str, int | None, str], None]) -> None:
+    has_press = summary.count("SCALED_PRESSURE", sensor) > 0
+    hud_sender = sensor if summary.count("VFR_HUD", sensor) else vehicle
+    has_hud = summary.count("VFR_HUD", hud_sender) > 0
+    if want == "pressure" and not has_press:
+        raise ValueError(f"{summary.path}: --air-data pressure, but system {sensor} sends no SCALED_PRESSURE")
+    if want == "vfr" and not has_hud:
+        raise ValueError(f"{summary.path}: --air-data vfr, but the log has no VFR_HUD")
+    if has_press and want != "vfr":
+        add("pressure", "SCALED_PRESSURE", sensor,
+            "SCALED_PRESSURE press_abs, press_diff, temperature from system {sysid}")
+    if has_hud:
+        add("hud", "VFR_HUD", hud_sender, "VFR_HUD airspeed, alt, climb from system {sysid}")
+
+
+# --- decoding ---------------------------------------------------------------------------------
+Sample = tuple[int, str, object]
+"""(sender's boot time us, signal name, value)."""
+
+
+class SignalDecoder:
+    """Messages in, named samples out, for the sources chosen (``choose_sources``).
+
+    Streaming and bounded: it keeps the boot clock of each sender, the vehicle's last mode, and
+    a SIM_STATE waiting for the time of the ACTUATOR_OUTPUT_STATUS that follows it (a
+    SIM_STATE carries no time; the simulator sends the pair for each servo step)."""
+
+    def __init__(self, sources: dict[str, Source], channel: ServoChannel | None = None) -> None:
+        self.sources = sources
+        self.channel = channel or ServoChannel()
+        self.clock = BootClock()
+        self._wanted: dict[str, list[tuple[str, int]]] = {}
+        for signal, src in sources.items():
+            self._wanted.setdefault(src.message, []).append((signal, src.sysid))
+        self._pending_truth: tuple[int, object] | None = None
+        self._mode: FlightMode | None = None
+        self._heartbeat_mode: FlightMode | None = None
+        self._decoders = {"ATTITUDE": self._attitude, "SIM_STATE": self._truth, "SCALED_PRESSURE": self._pressure,
+                          "VFR_HUD": self._hud, "HIL_ACTUATOR_CONTROLS": self._hil, "SERVO_OUTPUT_RAW": self._servo_raw,
+                          "ATTITUDE_TARGET": self._attitude_target, "NAV_CONTROLLER_OUTPUT": self._nav,
+                          "ACTUATOR_OUTPUT_STATUS": self._actuator_status, "HEARTBEAT": self._heartbeat,
+                          "NAMED_VALUE_FLOAT": self._named, "PARAM_VALUE": self._param}
+
+    @property
+    def types(self) -> tuple[str, ...]:
+        """The message types the sources need (for the reader's filter)."""
+        return tuple(sorted(self._wanted))
+
+    @property
+    def sysids(self) -> set[int]:
+        return {src.sysid for src in self.sources.values()}
+
+    def decode(self, msg) -> list[Sample]:
+        """The samples one message gives (none for a message no source wants)."""
+        kind = msg.get_type()
+        sysid = msg.get_srcSystem()
+        out: list[Sample] = []
+        pending = self._pending_truth
+        if pending is not None and pending[0] == sysid and kind != "SIM_STATE":
+            self._pending_truth = None
+            if kind != "ACTUATOR_OUTPUT_STATUS":  # no servo report follows: the sender's latest time
+                t_prev = self.clock.latest_us.get(sysid)
+                if t_prev is not None:
+                    out.append((t_prev, "truth", pending[1]))
+        wanted = [signal for signal, s in self._wanted.get(kind, ()) if s == sysid]
+        if kind == "SIM_STATE":
+            if wanted:
+                self._pending_truth = (sysid, (float(msg.pitch), float(msg.ygyro)))
+            return out
+        t_us = self.clock.stamp(msg)
+        if t_us is None or not wanted:
+            return out
+        if kind == "ACTUATOR_OUTPUT_STATUS" and pending is not None and pending[0] == sysid:
+            out.append((t_us, "truth", pending[1]))
+        self._decoders[kind](msg, t_us, wanted, out)
+        return out
+
+    def samples(self, messages: Iterable) -> Iterator[Sample]:
+        for msg in messages:
+            yield from self.decode(msg)
+
+    # one method per message type: (msg, t_us, the signals wanted from it, out)
+    @staticmethod
+    def _attitude(msg, t_us: int, wanted: list[str], out: list[Sample]) -> None:
+        out.append((t_us, "attitude", (float(msg.pitch), float(msg.pitchspeed))))
+
+    def _truth(self, msg, t_us: int, wanted: list[str], out: list[Sample]) -> None:
+        pass  # paired in ``decode``
+
+    @staticmethod
+    def _pressure(msg, t_us: int, wanted: list[str], out: list[Sample]) -> None:
+        out.append((t_us, "pressure", (float(msg.press_abs), float(msg.press_diff), float(msg.temperature))))
+
+    @staticmethod
+    def _hud(msg, t_us: int, wanted: list[str], out: list[Sample]) -> None:
+        out.append((t_us, "hud", (float(msg.airspeed), float(msg.alt), float(msg.climb))))
+
+    def _hil(self, msg, t_us: int, wanted: list[str], out: list[Sample]) -> None:
+        c = msg.controls
+        if "command" in wanted:
+            out.append((t_us, "command", c[CONTROL_U] * SERVO_LIMIT_RAD))
+        if "target" in wanted:
+            out.append((t_us, "target", (float(c[CONTROL_THETA_C]), float(c[CONTROL_DTHETA_C]))))
+        if "engagement" in wanted:
+            engaged = bool(msg.mode & ARMED)
+            last = self._heartbeat_mode
+            if engaged:
+                mode = FlightMode(Mode.ENGAGED.name, True, True)
+            elif last is not None and not last.engaged:
+                mode = last
+            else:
+                mode = FlightMode(Mode.STANDBY.name, False, False)
+            self._set_mode(t_us, mode, out)
+
+    def _servo_raw(self, msg, t_us: int, wanted: list[str], out: list[Sample]) -> None:
+        if msg.port != 0:
+            return
+        pwm = getattr(msg, self.channel.field_name)
+        if "pwm" in wanted:
+            out.append((t_us, "pwm", None if pwm in PWM_UNUSED else int(pwm)))
+        if "command" in wanted:
+            out.append((t_us, "command", None if pwm in PWM_UNUSED else self.channel.pwm.command_rad(pwm)))
+
+    @staticmethod
+    def _attitude_target(msg, t_us: int, wanted: list[str], out: list[Sample]) -> None:
+        if msg.type_mask & M.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
+            return
+        pitch = pitch_from_quaternion(msg.q)
+        ignore_rate = msg.type_mask & M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+        rate = 0.0 if ignore_rate else float(msg.body_pitch_rate)
+        if pitch is not None and math.isfinite(rate):
+            out.append((t_us, "target", (pitch, rate)))
+
+    @staticmethod
+    def _nav(msg, t_us: int, wanted: list[str], out: list[Sample]) -> None:
+        out.append((t_us, "target", (math.radians(msg.nav_pitch), 0.0)))
+
+    @staticmethod
+    def _actuator_status(msg, t_us: int, wanted: list[str], out: list[Sample]) -> None:
+        out.append((t_us, "servo", float(msg.actuator[0])))
+
+    def _heartbeat(self, msg, t_us: int, wanted: list[str], out: list[Sample]) -> None:
+        mode = heartbeat_mode(msg)
+        self._heartbeat_mode = mode
+        if "engagement" in self.sources and self._mode is not None:
+            # Engagement comes from the actuator frames; the heartbeat names the modes in between.
+            if not mode.engaged and not self._mode.engaged:
+                self._set_mode(t_us, mode, out)
+            return
+        self._set_mode(t_us, mode, out)
+
+    def _set_mode(self, t_us: int, mode: FlightMode, out: list[Sample]) -> None:
+        if mode != self._mode:
+            self._mode = mode
+            out.append((t_us, "mode", mode))
+
+    @staticmethod
+    def _named(msg, t_us: int, wanted: list[str], out: list[Sample]) -> None:
+        name = msg.name.decode("ascii", "replace") if isinstance(msg.name, bytes) else str(msg.name)
+        name = name.rstrip("\x00")
+        if name in wanted:
+            out.append((t_us, name, float(msg.value)))
+
+    @staticmethod
+    def _param(msg, t_us: int, wanted: list[str], out: list[Sample]) -> None:
+        name = msg.param_id.decode("ascii", "replace") if isinstance(msg.param_id, bytes) else str(msg.param_id)
+        out.append((t_us, "param", (name.rstrip("\x00"), float(msg.param_value))))
+
+
+# --- segments -------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Segment:
+    """A stretch of the flight in one mode: ``[start_s, end_s]``, samples ``[first, stop)``."""
+
+    index: int
+    mode: str
+    engaged: bool
+    start_s: float
+    end_s: float
+    first: int
+    stop: int
+
+    @property
+    def duration_s(self) -> float:
+        return self.end_s - self.start_s
+
+    def to_dict(self) -> dict:
+        return {"index": self.index, "mode": self.mode, "engaged": self.engaged, "start_s": self.start_s,
+                "end_s": self.end_s, "duration_s": self.duration_s}
+
+
+def segments(time_s, modes: list[FlightMode | None]) -> list[Segment]:
+    """Cut a timeline (``time_s``, increasing) where the mode at each sample (``modes``) changes."""
+    out: list[Segment] = []
+    n = len(modes)
+    first = 0
+    for k in range(1, n + 1):
+        if k < n and modes[k] == modes[first]:
+            continue
+        mode = modes[first]
+        end_s = float(time_s[k]) if k < n else float(time_s[n - 1])
+        out.append(Segment(len(out), UNKNOWN_MODE if mode is None else mode.name,
+                           mode is not None and mode.engaged, float(time_s[first]), end_s, first, k))
+        first = k
+    return out

@@ -1,0 +1,106 @@
+"""Flight-review figures of a recorded flight: ``report``'s and ``replay refly``'s plots.
+
+Both draw the flight over time with its mode segments as shaded bands (engaged segments
+tinted, each labelled with its mode on the top panel), so a reader sees at once where the
+loop flew, where it stood by, and how each quantity behaved there.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from tools.logs.signals import Segment  # noqa: E402
+
+ENGAGED_COLOUR = "#cfe8cf"
+STANDBY_COLOUR = "#eeeeee"
+
+
+def shade_segments(axes: Sequence, segments: Sequence[Segment]) -> None:
+    """Mode bands on every axis; the mode names on the first."""
+    for seg in segments:
+        colour = ENGAGED_COLOUR if seg.engaged else STANDBY_COLOUR
+        for a in axes:
+            a.axvspan(seg.start_s, seg.end_s, color=colour, alpha=0.6, lw=0, zorder=0)
+        top = axes[0]
+        top.text(0.5 * (seg.start_s + seg.end_s), 1.01, seg.mode, transform=top.get_xaxis_transform(),
+                 ha="center", va="bottom", fontsize=7, clip_on=False)
+
+
+def _finish(fig, axes, title: str, path: str | Path) -> Path:
+    for a in axes:
+        a.grid(True, alpha=0.3)
+        if a.get_legend_handles_labels()[0]:
+            a.legend(fontsize=7, loc="upper right")
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    out = Path(path)
+    fig.savefig(out, dpi=80)
+    plt.close(fig)
+    return out
+
+
+def plot_review(rep, path: str | Path) -> Path:
+    """``report``: pitch and command, rate, stabiliser command and servo, sigma, K1/K2 (clamped
+    time hatched), over the flight, with the mode bands."""
+    t, d, o = rep.time_s, np.degrees, rep.series
+    fig, ax = plt.subplots(5, 1, figsize=(10, 12), sharex=True)
+    shade_segments(ax, [s.segment for s in rep.segments])
+    ax[0].plot(t, d(o["theta_rad"]), lw=1.0, label="theta")
+    ax[0].plot(t, d(o["theta_c_rad"]), "--", lw=1.0, label="theta_c")
+    ax[0].set_ylabel("pitch [deg]")
+    ax[1].plot(t, d(o["q_rad_s"]), lw=0.8, label="q")
+    ax[1].plot(t, d(o["dtheta_c_rad_s"]), "--", lw=0.8, label="dtheta_c/dt")
+    ax[1].set_ylabel("pitch rate [deg/s]")
+    ax[2].plot(t, d(o["u_rad"]), lw=0.8, label="command u")
+    ax[2].step(t, d(o["v_rad"]), where="post", lw=0.7, label="servo v")
+    ax[2].set_ylabel("stabiliser [deg]")
+    ax[3].plot(t, o["sigma"], color="C2", lw=0.8, label="sigma")
+    ax[3].set_ylabel("sigma [rad/s]")
+    ax[4].plot(t, o["K1"], lw=1.0, label="K1")
+    ax[4].plot(t, o["K2"], lw=1.0, label="K2")
+    ax[4].set_ylabel("gains")
+    clamped = o["clamped"]
+    if clamped.any():
+        ax[4].fill_between(t, 0, 1, where=clamped, transform=ax[4].get_xaxis_transform(), facecolor="none",
+                           hatch="///", edgecolor="C3", lw=0, label="schedule clamped")
+    parts = []
+    for s in rep.engaged:
+        m = s.metrics_dict()
+        parts.append(f"#{s.segment.index}: " + ("n/a" if m is None else
+                     f"RMS e {m['rms_error_deg']:.3g} deg" + (", LOST CONTROL" if m["diverged"] else "")))
+    title = f"report {Path(rep.path).name}: {len(rep.engaged)} engaged segments" + \
+        (" (" + "; ".join(parts) + ")" if parts else "")
+    return _finish(fig, ax, title, path)
+
+
+def plot_refly_review(result, path: str | Path) -> Path:
+    """``replay refly``: recorded and re-flown command, their difference, pitch and the re-flown
+    theta_c, with the mode bands of the segments refly compared over."""
+    tr = result.traces
+    if tr is None or not tr.time_s:
+        raise ValueError("nothing to plot: no frames were re-flown")
+    t = np.asarray(tr.time_s)
+    rec, new = np.degrees(np.asarray(tr.recorded_u_rad)), np.degrees(np.asarray(tr.reflown_u_rad))
+    fig, ax = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+    shade_segments(ax, [s.segment for s in result.segments])
+    ax[0].plot(t, rec, label="recorded command", lw=1.4)
+    ax[0].plot(t, new, "--", label="re-flown command", lw=0.9)
+    ax[0].set_ylabel("stabiliser u [deg]")
+    ax[1].plot(t, new - rec, color="C3", lw=0.8)
+    ax[1].set_ylabel("re-flown - recorded [deg]")
+    ax[2].plot(t, np.degrees(np.asarray(tr.theta_rad)), label="pitch (measured)")
+    ax[2].plot(t, np.degrees(np.asarray(tr.theta_c_rad)), "--", label="theta_c (re-flown)")
+    ax[2].set_ylabel("pitch [deg]")
+    if result.kind == "pitchloop":
+        verdict = f"{result.mismatches} mismatches in {result.compared} frames"
+    else:
+        verdict = "nothing compared" if result.diff_rms_deg is None else f"RMS diff {result.diff_rms_deg:.4g} deg"
+    return _finish(fig, ax, f"refly {Path(result.path).name} ({result.kind}): {verdict}", path)
