@@ -48,6 +48,8 @@ def test_pitchloop_tlog_reflies_bit_for_bit(demo_recording, capsys, tmp_path, na
     assert rec["engaged_frames"] == ENGAGED
     assert rec["unanswered"] == 0 and rec["unmatched_answers"] == 0
     assert rec["diff_max_deg"] == 0.0 and rec["vehicle_sysid"] == 1
+    assert [(g["mode"], g["engaged"], g["start_s"], g["frames"], g["mismatches"]) for g in rec["segments"]] == [
+        ("STANDBY", False, 0.0, FRAMES - ENGAGED, 0), ("ENGAGED", True, 2.0, ENGAGED, 0)]
     assert "mismatches (bit for bit)" in out and "SensorFrameDecoder" in out
     assert err.strip().startswith(f"refly {name}:")  # the one final line when not on a terminal
 
@@ -62,10 +64,17 @@ def test_refly_api_keeps_traces_and_plots(demo_recording, tmp_path):
 
 
 def test_a_changed_parameter_is_seen_as_mismatches(demo_recording, capsys, tmp_path):
-    rc, rec, _, _ = _run(capsys, tmp_path, str(demo_recording / "autopilot-sim.tlog"), "--param", "PTCH_LAMBDA=8")
-    assert rc == 1
+    path = str(demo_recording / "autopilot-sim.tlog")
+    rc, rec, _, _ = _run(capsys, tmp_path, path, "--param", "PTCH_LAMBDA=8")
+    assert rc == 0  # the comparison is written; --check judges it
     assert rec["compared"] == FRAMES and 0 < rec["mismatches"] <= ENGAGED
     assert rec["first_mismatch"]["time_boot_ms"] >= 2000 and rec["diff_max_deg"] > 0
+    standby, engaged = rec["segments"]
+    assert standby["mismatches"] == 0 and engaged["mismatches"] == rec["mismatches"]
+    rc, _, out, _ = _run(capsys, tmp_path, path, "--param", "PTCH_LAMBDA=8", "--check")
+    assert rc == 1 and f"check: FAIL: {rec['mismatches']} of {FRAMES} frames differ" in out
+    rc, _, out, _ = _run(capsys, tmp_path, path, "--check")
+    assert rc == 0 and "check: pass (1 engaged segments)" in out
 
 
 def _servo_every_frame(src, dst) -> None:
@@ -99,7 +108,8 @@ def test_foreign_path_on_servo_pwm_is_within_pwm_quantisation(demo_recording, ca
     assert rec["diff_max_deg"] <= PWM_STEP_DEG / 2 + 1e-9  # rounded to the nearest microsecond
     assert rec["correlation"] > 0.999
     used = " ".join(rec["used"])
-    assert "SERVO_OUTPUT_RAW servo2_raw (--channel)" in used and "SCALED_PRESSURE" in used
+    assert "SERVO_OUTPUT_RAW servo2_raw, channel 2 (--channel), PWM range from the flags" in used
+    assert "SCALED_PRESSURE" in used
     assert "zero-order hold" in used and "engaged from t = 2 s (--engage-at)" in used
     assert "64 Hz ticks stepped" in out
 
@@ -112,11 +122,16 @@ def test_foreign_path_on_hil_controls_and_on_vfr_hud_air_data(demo_recording, ca
     rc, rec, _, _ = _run(capsys, tmp_path, path, "--foreign", "--engage-at", "2", "--air-data", "vfr")
     assert rc == 0 and "VFR_HUD airspeed (taken as true airspeed) and alt" in " ".join(rec["used"])
     assert rec["compared"] == ENGAGED and rec["correlation"] > 0.99
-    # Without --engage-at, the sim link's heartbeat says when: SAFETY_ARMED goes out at the mode change,
-    # after the frame that engaged, so the armed stretch starts one frame late (512 of the 513 frames).
+    # Without --engage-at, the sim link's heartbeats say when. The ENGAGED one goes out at the mode
+    # change, stamped with the vehicle's latest time: the engaging frame's, or the one before if
+    # its answer is logged after the heartbeat. The simulator's end makes the autopilot send
+    # STANDBY, which may be logged before the last frame's answer. So one engaged segment from
+    # t = 2 s (or one frame, 15 ms at ms resolution, later) to the end or one frame before.
     rc, rec, _, _ = _run(capsys, tmp_path, path, "--foreign")
-    assert rc == 0 and "HEARTBEAT base_mode SAFETY_ARMED" in " ".join(rec["used"])
-    assert rec["engaged_frames"] == ENGAGED - 1
+    assert rc == 0 and "HEARTBEAT says its pitch loop flies" in " ".join(rec["used"])
+    [engaged] = [g for g in rec["segments"] if g["engaged"]]
+    assert engaged["mode"] == "ENGAGED" and engaged["start_s"] in (2.0, 2.015)
+    assert ENGAGED - 2 <= rec["engaged_frames"] <= ENGAGED
 
 
 def test_ground_station_tlog_is_a_foreign_log_at_its_own_rates(demo_recording, capsys, tmp_path):
@@ -124,7 +139,7 @@ def test_ground_station_tlog_is_a_foreign_log_at_its_own_rates(demo_recording, c
     assert rc == 0 and rec["kind"] == "foreign"
     used = " ".join(rec["used"])
     assert "VFR_HUD airspeed" in used and "ATTITUDE_TARGET" in used and "SERVO_OUTPUT_RAW servo2_raw" in used
-    assert "armed (HEARTBEAT base_mode SAFETY_ARMED)" in used
+    assert "HEARTBEAT says its pitch loop flies" in used
     assert rec["frames"] > 0 and rec["compared"] > 0
 
 

@@ -215,6 +215,8 @@ class SourceChoice:
     "recorded" (the same, and an error if there is none) or "none"."""
     air_data: str = "auto"
     """"auto" (SCALED_PRESSURE, else VFR_HUD), "pressure" or "vfr"."""
+    actuator_frames: bool = True
+    """In a pitchloop sim-link log, theta_c and engagement from its HIL_ACTUATOR_CONTROLS (per frame)."""
 
 
 def choose_sources(summary: TlogSummary, vehicle: int, sim_sysid: int = SIM_SYSTEM_ID,
@@ -246,7 +248,7 @@ def choose_sources(summary: TlogSummary, vehicle: int, sim_sysid: int = SIM_SYST
                                                     "from system {sysid}")
         add("pwm", "SERVO_OUTPUT_RAW", vehicle, f"SERVO_OUTPUT_RAW {channel.field_name}")
     if choice.target != "none":
-        if pitchloop:
+        if pitchloop and choice.actuator_frames:
             add("target", "HIL_ACTUATOR_CONTROLS", vehicle, "HIL_ACTUATOR_CONTROLS controls[3], controls[4]")
         add("target", "ATTITUDE_TARGET", vehicle, "ATTITUDE_TARGET quaternion pitch, body_pitch_rate")
         if "target" not in out:
@@ -255,7 +257,7 @@ def choose_sources(summary: TlogSummary, vehicle: int, sim_sysid: int = SIM_SYST
             raise ValueError(f"{summary.path}: --target recorded, but system {vehicle} sends no ATTITUDE_TARGET "
                              "or NAV_CONTROLLER_OUTPUT")
     add("mode", "HEARTBEAT", vehicle, "HEARTBEAT of system {sysid}")
-    if pitchloop:
+    if pitchloop and choice.actuator_frames:
         out["engagement"] = Source("HIL_ACTUATOR_CONTROLS", vehicle,
                                    f"SAFETY_ARMED in each HIL_ACTUATOR_CONTROLS of system {vehicle}")
     for name in NAMED:
