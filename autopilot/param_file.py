@@ -24,7 +24,7 @@ import tempfile
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
-from autopilot.gcs_link import wire_to_value
+from autopilot.gcs.params import wire_to_value
 from autopilot.params import ParamSpec, ParamTable
 
 

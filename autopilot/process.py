@@ -33,13 +33,14 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from autopilot.command_profiles import PROFILES, make_profile
 from autopilot.core import cli_args
 from autopilot.core.scenario import Scenario
 from autopilot.core.timing import FRAME_PERIOD_S
-from autopilot.gcs_link import vehicle_heartbeat
+from autopilot.gcs.signing import unsigned_control_warning
+from autopilot.gcs.station import GroundStation
+from autopilot.gcs.telemetry import DEFAULT_RATES_HZ, MAX_RATE_HZ, vehicle_heartbeat
 from autopilot.modes import Mode
 from autopilot.param_file import ParamStore, read_param_file
 from autopilot.params import ParamTable, parse_overrides, schedule_specs
@@ -70,9 +71,6 @@ from autopilot.wire.sim_link import (
 )
 from autopilot.wire.statustext import StatusTexts
 from autopilot.wire.tlog import TlogWriter
-
-if TYPE_CHECKING:
-    from autopilot.gcs_link import GroundStation
 
 STALE_REPORTS = 2
 """Servo reports in a row older than FS_TIMEOUT_MS that mean the autopilot-to-simulator direction is lost."""
@@ -316,8 +314,6 @@ class FlightComputer:
 
 
 def cmd_autopilot(args: argparse.Namespace) -> int:
-    from autopilot.gcs_link import GroundStation, unsigned_control_warning
-
     schedule = load_schedule(args.schedule)
     specs = schedule_specs(args.schedule)
     if args.params and not Path(args.params).resolve().parent.is_dir():
@@ -342,7 +338,7 @@ def cmd_autopilot(args: argparse.Namespace) -> int:
         station = GroundStation(link, params, vehicle, rates_hz=dict(args.rate or ()), require_signed=key is not None,
                                 gcs_sysids=args.gcs_sysid, connect_warning=warning)
         if key is not None:
-            link.setup_signing(key, allow_unsigned=station.allow_unsigned)
+            link.setup_signing(key, allow_unsigned=station.signing.allow_unsigned)
         stations.append(station)
     loop = PitchLoop(params, args.controller, make_profile(scenario.profile), not args.no_rate_sensors,
                      schedule=schedule)
@@ -374,8 +370,6 @@ def cmd_autopilot(args: argparse.Namespace) -> int:
 
 def telemetry_rate(text: str) -> tuple[str, float]:
     """``MSG=HZ`` of ``--rate``: a telemetry message of the ground-station link and its rate."""
-    from autopilot.gcs_link import DEFAULT_RATES_HZ, MAX_RATE_HZ
-
     name, sep, value = text.partition("=")
     name = name.strip().upper()
     if not sep or name not in DEFAULT_RATES_HZ:

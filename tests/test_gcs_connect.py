@@ -42,8 +42,7 @@ def test_home_position_is_answered_with_the_pressure_altitude_and_no_position(ri
 
 
 def test_timesync_requests_are_answered_and_answers_are_not():
-    rig = Rig(vehicle=flying_vehicle())
-    rig.gs.wall_clock_s = lambda: 1.9e9
+    rig = Rig(vehicle=flying_vehicle(), wall_clock_s=lambda: 1.9e9)
     try:
         rig.send(rig.client.mav.timesync_encode(0, 123_456_789))
         rig.send(rig.client.mav.timesync_encode(5, 42))  # an answer to someone: not to be answered
@@ -56,8 +55,7 @@ def test_timesync_requests_are_answered_and_answers_are_not():
 
 @pytest.mark.parametrize("wall_s, expected_us", [(1.9e9, int(1.9e15)), (1000.0, 0), (float("nan"), 0)])
 def test_system_time_goes_out_with_the_heartbeat(wall_s, expected_us):
-    rig = Rig(vehicle=flying_vehicle())
-    rig.gs.wall_clock_s = lambda: wall_s
+    rig = Rig(vehicle=flying_vehicle(), wall_clock_s=lambda: wall_s)
     try:
         rig.gs.publish(rig.now_s)
         st = rig.wait_for("SYSTEM_TIME")[0]
@@ -124,7 +122,7 @@ def test_a_mode_change_is_announced_at_once_not_at_the_next_beat(rig):
                                                  (Mode.LOST_CONTROL, M.MAV_STATE_CRITICAL, False)])
 def test_one_heartbeat_for_every_link_says_the_mode_its_status_and_armed(mode, status, armed):
     """The sim link's heartbeat is the ground station's (it said ACTIVE and the old numbers before)."""
-    from autopilot.gcs_link import vehicle_heartbeat
+    from autopilot.gcs.telemetry import vehicle_heartbeat
     from autopilot.vehicle import VehicleState
 
     hb = vehicle_heartbeat(VehicleState(mode=mode))

@@ -21,11 +21,15 @@ import numpy as np
 import pytest
 from pymavlink import mavftp
 
-from autopilot import gcs_link
 from autopilot.core.air_data import impact_pressure_pa
-from autopilot.core.atmosphere import isa
+from autopilot.core.atmosphere import isa, pressure_altitude_m
+from autopilot.core.geometry import pitch_from_quaternion, quaternion_from_pitch
 from autopilot.core.units import pa_to_hpa
-from autopilot.gcs_link import GroundStation
+from autopilot.gcs.commands_modes import flight_sw_version
+from autopilot.gcs.ftp import FTP_HEADER, ftp_nak_payload
+from autopilot.gcs.params import decode_param_id, wire_to_value
+from autopilot.gcs.station import GroundStation
+from autopilot.gcs.telemetry import NAME_MAX, PRESENT_BITS, SENSOR_BITS, Telemetry
 from autopilot.modes import Mode
 from autopilot.params import PARAM_SPECS, ParamTable
 from autopilot.pitch_loop import PitchLoop
@@ -43,14 +47,16 @@ class Rig:
     """A GroundStation on a udpin link and a ground-station client on udpout, with a pump."""
 
     def __init__(self, require_signed: bool = False, key: bytes | None = None,
-                 rates_hz: dict[str, float] | None = None, vehicle: VehicleState | None = None) -> None:
-        self.params = ParamTable()
+                 rates_hz: dict[str, float] | None = None, vehicle: VehicleState | None = None,
+                 wall_clock_s=time.time, params: ParamTable | None = None) -> None:
+        self.params = params if params is not None else ParamTable()
         self.vehicle = vehicle if vehicle is not None else VehicleState()
         self.vlink = Link("udpin:127.0.0.1:0", 1, 1)
         self.port = self.vlink.conn.port.getsockname()[1]
-        self.gs = GroundStation(self.vlink, self.params, self.vehicle, rates_hz, require_signed)
+        self.gs = GroundStation(self.vlink, self.params, self.vehicle, rates_hz, require_signed,
+                                wall_clock_s=wall_clock_s)
         if key is not None:
-            self.vlink.setup_signing(key, allow_unsigned=self.gs.allow_unsigned)
+            self.vlink.setup_signing(key, allow_unsigned=self.gs.signing.allow_unsigned)
         self.client = Link(f"udpout:127.0.0.1:{self.port}", GCS_SYS, GCS_COMP)
         self.requests: list = []
         self.received: list = []
@@ -131,7 +137,7 @@ def test_heartbeat_and_sys_status_fields(rig):
     assert st.onboard_control_sensors_present == st.onboard_control_sensors_enabled
     assert st.onboard_control_sensors_present & M.MAV_SYS_STATUS_SENSOR_3D_GYRO
     # sensors_healthy is False: gyro and pressure health cleared, the rest healthy.
-    assert not st.onboard_control_sensors_health & gcs_link.SENSOR_BITS
+    assert not st.onboard_control_sensors_health & SENSOR_BITS
     assert st.onboard_control_sensors_health & M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
     assert st.voltage_battery == 0xFFFF and st.current_battery == -1 and st.battery_remaining == -1
 
@@ -149,7 +155,7 @@ def test_heartbeat_follows_mode(rig, mode, status, armed):
     assert not hb.base_mode & M.MAV_MODE_FLAG_HIL_ENABLED
     st = rig.wait_for("SYS_STATUS")[0]
     # GEOFENCE is reported healthy though absent: MAVProxy calls a clear bit a fence breach.
-    expected = gcs_link.PRESENT_BITS | M.MAV_SYS_STATUS_GEOFENCE
+    expected = PRESENT_BITS | M.MAV_SYS_STATUS_GEOFENCE
     assert not st.onboard_control_sensors_present & M.MAV_SYS_STATUS_GEOFENCE
     if mode == Mode.FAILSAFE:
         expected &= ~M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
@@ -180,7 +186,7 @@ def test_telemetry_contents():
         assert att.pitchspeed == pytest.approx(float(loop.q_rad_s), abs=1e-7)
         assert att.time_boot_ms == 16
         target = r.of("ATTITUDE_TARGET")[0]
-        assert gcs_link.pitch_from_quaternion(target.q) == pytest.approx(float(loop.theta_c_rad), abs=1e-6)
+        assert pitch_from_quaternion(target.q) == pytest.approx(float(loop.theta_c_rad), abs=1e-6)
         assert target.body_pitch_rate == pytest.approx(float(loop.dtheta_c_rad_s), abs=1e-7)
         hud = r.wait_for("VFR_HUD")[0]
         assert hud.airspeed == pytest.approx(float(loop.air.true_airspeed_m_s), rel=1e-6)
@@ -199,19 +205,19 @@ def test_named_values_follow_the_controller():
     link = Link("udpin:127.0.0.1:0", 1, 1)
     try:
         pid_vehicle = flying_vehicle("pid")
-        pid = GroundStation(link, ParamTable(), pid_vehicle).named_values()
+        pid = Telemetry(link, pid_vehicle).named_values()
         # The PID's own terms (ArduPilot's PID_TUNING: desired rate, error, P, I, D, FF, and the
         # airspeed scaler), then what the loop sends whatever law flies: the gain schedule and air data.
         assert list(pid) == ["rate_dem", "rate_err", "pid_p", "pid_i", "pid_d", "pid_ff", "scaler",
                              "K1", "K2", "p_psf", "mach"]
         assert pid["pid_i"] == pytest.approx(float(pid_vehicle.loop.controller.terms["pid_i"]), rel=1e-6)
-        assert all(len(n) <= gcs_link.NAME_MAX for n in pid)
+        assert all(len(n) <= NAME_MAX for n in pid)
         standby = flying_vehicle()
         standby.loop = dataclasses.replace(standby.loop, controller=None)
-        assert set(GroundStation(link, ParamTable(), standby).named_values()) == {"K1", "K2", "p_psf", "mach"}
+        assert set(Telemetry(link, standby).named_values()) == {"K1", "K2", "p_psf", "mach"}
         pid_vehicle.loop = dataclasses.replace(pid_vehicle.loop, controller=None)  # the same for every law
-        assert set(GroundStation(link, ParamTable(), pid_vehicle).named_values()) == {"K1", "K2", "p_psf", "mach"}
-        assert GroundStation(link, ParamTable(), VehicleState()).named_values() == {}
+        assert set(Telemetry(link, pid_vehicle).named_values()) == {"K1", "K2", "p_psf", "mach"}
+        assert Telemetry(link, VehicleState()).named_values() == {}
     finally:
         link.close()
 
@@ -249,7 +255,7 @@ def test_set_message_interval(rig):
     rig.send(rig.client.mav.command_long_encode(1, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                                                 M.MAVLINK_MSG_ID_ATTITUDE, 500000, 0, 0, 0, 0, 0))
     ack = rig.wait_for("COMMAND_ACK")[0]
-    assert ack.result == M.MAV_RESULT_ACCEPTED and rig.gs.rates_hz["ATTITUDE"] == 2.0
+    assert ack.result == M.MAV_RESULT_ACCEPTED and rig.gs.telemetry.rates_hz["ATTITUDE"] == 2.0
     rig.send(rig.client.mav.command_long_encode(1, 1, M.MAV_CMD_GET_MESSAGE_INTERVAL, 0,
                                                 M.MAVLINK_MSG_ID_ATTITUDE, 0, 0, 0, 0, 0, 0))
     assert rig.wait_for("MESSAGE_INTERVAL")[0].interval_us == 500000
@@ -353,10 +359,10 @@ def test_param_set_nan_and_unknown(rig):
 
 
 def test_decode_param_id_tolerates_bytes_str_and_nuls():
-    assert gcs_link.decode_param_id(b"PTCH_MU\0\0\0") == "PTCH_MU"
-    assert gcs_link.decode_param_id(bytearray(b"ptch_mu")) == "PTCH_MU"
-    assert gcs_link.decode_param_id("PTCH_MU\x00garbage") == "PTCH_MU"
-    assert gcs_link.decode_param_id(b"\xffX\0") == "\ufffdX"
+    assert decode_param_id(b"PTCH_MU\0\0\0") == "PTCH_MU"
+    assert decode_param_id(bytearray(b"ptch_mu")) == "PTCH_MU"
+    assert decode_param_id("PTCH_MU\x00garbage") == "PTCH_MU"
+    assert decode_param_id(b"\xffX\0") == "\ufffdX"
 
 
 # --- commands ------------------------------------------------------------------------------------
@@ -371,7 +377,7 @@ def test_request_autopilot_version(rig):
     need = M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
     assert version.capabilities & need == need
     assert not version.capabilities & (M.MAV_PROTOCOL_CAPABILITY_FTP | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT)
-    assert version.flight_sw_version == gcs_link.flight_sw_version() and version.flight_sw_version >> 8 != 0
+    assert version.flight_sw_version == flight_sw_version() and version.flight_sw_version >> 8 != 0
 
 
 def test_request_autopilot_capabilities_and_other_messages(rig):
@@ -444,7 +450,7 @@ def test_mission_request_list(rig):
 
 
 def ftp_request(seq: int, session: int, opcode: int, data: bytes = b"") -> bytes:
-    return (gcs_link.FTP_HEADER.pack(seq, session, opcode, len(data), 0, 0, 0, 0) + data).ljust(251, b"\0")
+    return (FTP_HEADER.pack(seq, session, opcode, len(data), 0, 0, 0, 0) + data).ljust(251, b"\0")
 
 
 def test_ftp_nak(rig):
@@ -453,7 +459,7 @@ def test_ftp_nak(rig):
     replies = rig.wait_for("FILE_TRANSFER_PROTOCOL", 2)
     for reply, (seq, session, req, error) in zip(replies, [(42, 3, 4, 10), (43, 0, 2, 1)], strict=True):
         assert (reply.target_system, reply.target_component) == (GCS_SYS, GCS_COMP)
-        head = gcs_link.FTP_HEADER.unpack(bytes(reply.payload[:12]))
+        head = FTP_HEADER.unpack(bytes(reply.payload[:12]))
         assert head[:5] == (seq, session, 129, 1, req)
         assert reply.payload[12] == error
 
@@ -492,7 +498,7 @@ def test_ftp_with_pymavlink_client_fails_at_once():
 # --- SET_ATTITUDE_TARGET -------------------------------------------------------------------------------
 
 def attitude_target(rig: Rig, theta_rad: float, rate: float, mask: int = 0, q=None):
-    q = q if q is not None else gcs_link.quaternion_from_pitch(theta_rad)
+    q = q if q is not None else quaternion_from_pitch(theta_rad)
     return rig.client.mav.set_attitude_target_encode(0, 1, 1, mask, q, 0.0, rate, 0.0, 0.0)
 
 
@@ -594,7 +600,7 @@ def test_signing_replay_and_wrong_key_rejected():
 
 def test_require_signed_without_link_signing_still_refuses(rig):
     """Defence in depth: require_signed on a link nobody set up for signing acts on no command."""
-    rig.gs.require_signed = True
+    rig.gs.signing.require_signed = True
     rig.send(rig.client.mav.param_set_encode(1, 1, b"PTCH_LAMBDA", 9.0, M.MAV_PARAM_TYPE_REAL32))
     rig.send(rig.client.mav.set_mode_encode(1, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 1))
     rig.send(attitude_target(rig, 0.05, 0.0))
@@ -609,14 +615,14 @@ def test_allow_unsigned_policy():
     try:
         vehicle = VehicleState()
         gs = GroundStation(link, ParamTable(), vehicle, require_signed=True)
-        assert gs.allow_unsigned(None, M.MAVLINK_MSG_ID_HEARTBEAT)
-        assert gs.allow_unsigned(None, M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST)
+        assert gs.signing.allow_unsigned(None, M.MAVLINK_MSG_ID_HEARTBEAT)
+        assert gs.signing.allow_unsigned(None, M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST)
         for msg_id in (M.MAVLINK_MSG_ID_PARAM_SET, M.MAVLINK_MSG_ID_COMMAND_LONG, M.MAVLINK_MSG_ID_COMMAND_INT,
                        M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET, M.MAVLINK_MSG_ID_SET_MODE):
-            assert not gs.allow_unsigned(None, msg_id)
+            assert not gs.signing.allow_unsigned(None, msg_id)
         assert vehicle.counters["unsigned_rejected"] == 5
-        gs.require_signed = False
-        assert gs.allow_unsigned(None, M.MAVLINK_MSG_ID_PARAM_SET)
+        gs.signing.require_signed = False
+        assert gs.signing.allow_unsigned(None, M.MAVLINK_MSG_ID_PARAM_SET)
     finally:
         link.close()
 
@@ -624,11 +630,11 @@ def test_allow_unsigned_policy():
 # --- pure helpers ------------------------------------------------------------------------------------
 
 def test_pure_helpers():
-    assert gcs_link.pitch_from_quaternion(gcs_link.quaternion_from_pitch(0.2)) == pytest.approx(0.2)
-    assert gcs_link.pitch_from_quaternion([2.0, 0.0, 0.0, 0.0]) == 0.0
-    assert gcs_link.wire_to_value(float(np.float32(0.446))) == 0.446
-    assert math.isnan(gcs_link.wire_to_value(float("nan")))
+    assert pitch_from_quaternion(quaternion_from_pitch(0.2)) == pytest.approx(0.2)
+    assert pitch_from_quaternion([2.0, 0.0, 0.0, 0.0]) == 0.0
+    assert wire_to_value(float(np.float32(0.446))) == 0.446
+    assert math.isnan(wire_to_value(float("nan")))
     for h in (0.0, 5000.0, 11000.0, 15000.0):
-        assert gcs_link.pressure_altitude_m(isa(h).pressure_pa) == pytest.approx(h, abs=0.01)
-    nak = gcs_link.ftp_nak_payload(list(ftp_request(0xFFFF, 1, 3)), 10)
+        assert pressure_altitude_m(isa(h).pressure_pa) == pytest.approx(h, abs=0.01)
+    nak = ftp_nak_payload(list(ftp_request(0xFFFF, 1, 3)), 10)
     assert struct.unpack("<HBBBBBBI", nak[:12])[:5] == (0, 1, 129, 1, 3) and nak[12] == 10 and len(nak) == 251

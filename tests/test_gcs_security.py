@@ -19,8 +19,9 @@ import pytest
 from pymavlink.dialects.v20 import common
 from test_gcs_link import GCS_COMP, GCS_SYS, KEY, Rig, attitude_target, ftp_request
 
-from autopilot import gcs_link
-from autopilot.gcs_link import DEFAULT_GCS_SYSIDS, GroundStation, unsigned_control_warning
+from autopilot.gcs.signing import SIGNED_ONLY_IDS, unsigned_control_warning
+from autopilot.gcs.station import CONTROL_TYPES, DEFAULT_GCS_SYSIDS, GroundStation
+from autopilot.gcs.telemetry import DEFAULT_RATES_HZ
 from autopilot.modes import Mode, custom_mode
 from autopilot.params import PARAM_SPECS, ParamTable
 from autopilot.vehicle import SetAttitudeTarget, SetMode, VehicleState
@@ -72,7 +73,7 @@ def test_stranger_changes_nothing_and_is_told_so(rig):
 
     assert rig.params["PTCH_LAMBDA"] == 7.0 and rig.params.version == version
     assert rig.requests == [] and rig.vehicle.mode == Mode.ENGAGED
-    assert rig.gs.rates_hz["ATTITUDE"] == gcs_link.DEFAULT_RATES_HZ["ATTITUDE"]
+    assert rig.gs.telemetry.rates_hz["ATTITUDE"] == DEFAULT_RATES_HZ["ATTITUDE"]
     # PARAM_SET: the parameter protocol's rejection, PARAM_VALUE with the unchanged value.
     echo = rig.of("PARAM_VALUE")[0]
     assert (echo.param_id, echo.param_value) == ("PTCH_LAMBDA", 7.0)
@@ -346,8 +347,8 @@ def test_signing_covers_every_flight_changing_type():
         vehicle = VehicleState()
         gs = GroundStation(link, ParamTable(), vehicle, require_signed=True)
         for msg_id in (M.MAVLINK_MSG_ID_MISSION_COUNT, M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL):
-            assert not gs.allow_unsigned(None, msg_id)
-        assert gs.allow_unsigned(None, M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST)
-        assert {M.mavlink_map[i].msgname for i in gcs_link.SIGNED_ONLY_IDS} == gcs_link.CONTROL_TYPES
+            assert not gs.signing.allow_unsigned(None, msg_id)
+        assert gs.signing.allow_unsigned(None, M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST)
+        assert {M.mavlink_map[i].msgname for i in SIGNED_ONLY_IDS} == CONTROL_TYPES
     finally:
         link.close()

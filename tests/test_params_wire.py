@@ -254,8 +254,7 @@ class Vehicle:
 
     def __init__(self, path) -> None:
         self.params = ParamTable(read_param_file(path))
-        self.rig = Rig()
-        self.rig.params = self.rig.gs.params = self.params
+        self.rig = Rig(params=self.params)
         self.sim = Link("udpin:127.0.0.1:0", 1, 1)
         self.fc = FlightComputer(self.sim, PitchLoop(self.params), Scenario(), self.params, [self.rig.gs],
                                  self.rig.vehicle, log=lambda text: None, param_store=ParamStore(path, self.params))

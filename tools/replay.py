@@ -38,8 +38,8 @@ from pathlib import Path
 from autopilot.command_profiles import PROFILES, make_profile
 from autopilot.core import atmosphere, cli_args, units
 from autopilot.core.air_data import impact_pressure_pa
+from autopilot.core.geometry import pitch_from_quaternion
 from autopilot.core.timing import FRAME_RATE_HZ
-from autopilot.gcs_link import pitch_from_quaternion
 from autopilot.params import ParamTable, parse_overrides, schedule_specs
 from autopilot.pitch_loop import CONTROLLERS, PitchLoop
 from autopilot.scheduler import PAPER_SCHEDULE, load_schedule

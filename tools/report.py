@@ -30,7 +30,7 @@ import numpy as np
 
 from autopilot.core import cli_args, units
 from autopilot.core.air_data import compute_air_data
-from autopilot.gcs_link import pitch_from_quaternion
+from autopilot.core.geometry import pitch_from_quaternion
 from autopilot.params import ParamTable, parse_overrides, schedule_specs
 from autopilot.scheduler import PAPER_SCHEDULE, load_schedule
 from autopilot.wire.frames import SERVO_LIMIT_RAD

@@ -63,3 +63,14 @@ def static_pressure_pa(altitude_m):
 def speed_of_sound_m_s(temperature_k):
     """a = sqrt(gamma R T)."""
     return ops.sqrt(GAMMA_AIR * R_AIR_J_KG_K * temperature_k)
+
+
+def pressure_altitude_m(static_pa: float) -> float:
+    """ISA pressure altitude (troposphere and lower stratosphere) of a static pressure; NaN if not
+    a positive finite pressure. The ground station's VFR_HUD alt and HOME_POSITION altitude."""
+    if not math.isfinite(static_pa) or static_pa <= 0.0:
+        return float("nan")
+    if static_pa >= P_TROPOPAUSE_PA:
+        exponent = R_AIR_J_KG_K * LAPSE_K_M / units.G0_M_S2
+        return T0_K / LAPSE_K_M * (1.0 - (static_pa / P0_PA) ** exponent)
+    return TROPOPAUSE_M + R_AIR_J_KG_K * T_TROPOPAUSE_K / units.G0_M_S2 * math.log(P_TROPOPAUSE_PA / static_pa)

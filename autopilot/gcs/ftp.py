@@ -1,0 +1,54 @@
+"""MAVLink FTP (https://mavlink.io/en/services/ftp.html), answered with a NAK: pitchloop has no files to serve.
+
+A ground station that tries FTP first (MAVProxy fetches parameters by FTP) gets a NAK at
+once and falls back instead of timing out: FILE_NOT_FOUND for a request naming a path,
+FAIL for any other. AUTOPILOT_VERSION has no FTP capability bit.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Callable, Sequence
+
+from autopilot.vehicle import VehicleState
+from autopilot.wire.link import MAVLINK, Link
+
+M = MAVLINK
+
+# Payload header: seq u16, session u8, opcode u8, size u8, req_opcode u8, burst_complete u8, padding u8, offset u32.
+FTP_HEADER = struct.Struct("<HBBBBBBI")
+FTP_PAYLOAD_LEN = 251
+FTP_OP_NAK = 129
+FTP_ERR_FAIL = 1
+FTP_ERR_FILE_NOT_FOUND = 10
+FTP_PATH_OPCODES = frozenset({3, 4, 8, 10, 11, 12, 13, 14})
+"""ListDirectory, OpenFileRO, RemoveFile, RemoveDirectory, OpenFileWO, TruncateFile, Rename, CalcFileCRC32."""
+
+
+def ftp_nak_payload(request_payload: Sequence[int], error: int) -> bytes:
+    """The NAK answering a MAVLink FTP request: seq + 1, same session, req_opcode = request opcode."""
+    head = bytes(bytearray(request_payload[:FTP_HEADER.size])).ljust(FTP_HEADER.size, b"\0")
+    seq, session, opcode, _size, _req, _burst, _pad, offset = FTP_HEADER.unpack(head)
+    header = FTP_HEADER.pack((seq + 1) & 0xFFFF, session, FTP_OP_NAK, 1, opcode, 0, 0, offset)
+    return (header + bytes([error])).ljust(FTP_PAYLOAD_LEN, b"\0")
+
+
+class FtpProtocol:
+    """FILE_TRANSFER_PROTOCOL: every request NAKed, counted in ``gcs_ftp_nak``."""
+
+    def __init__(self, link: Link, vehicle: VehicleState) -> None:
+        self.link = link
+        self.vehicle = vehicle
+
+    def handlers(self) -> dict[str, Callable[[object], None]]:
+        return {"FILE_TRANSFER_PROTOCOL": self.on_request}
+
+    def refusals(self) -> dict[str, Callable[[object], None]]:
+        return {}
+
+    def on_request(self, msg) -> None:
+        opcode = msg.payload[3] if len(msg.payload) > 3 else 0
+        error = FTP_ERR_FILE_NOT_FOUND if opcode in FTP_PATH_OPCODES else FTP_ERR_FAIL
+        self.link.send(M.MAVLink_file_transfer_protocol_message(
+            0, msg.get_srcSystem(), msg.get_srcComponent(), ftp_nak_payload(msg.payload, error)))
+        self.vehicle.count("gcs_ftp_nak")

@@ -1,0 +1,164 @@
+"""One ground-station link: the dispatch of what it receives to the protocol handlers, and who may control.
+
+No sockets of its own, no threads, no clock: the flight-computer process calls
+``handle(now_s)`` to drain the link and answer the protocols (parameters, commands and
+modes, mission, FTP, timesync), and ``publish(now_s)`` to send HEARTBEAT, SYS_STATUS and
+telemetry at their rates; ``now_s`` is a monotonic clock value the caller passes.
+Requests that change the vehicle (``SetMode``, ``SetAttitudeTarget``) are returned to the
+caller, which decides; the station only reads ``VehicleState`` and writes the
+``ParamTable`` through its validation. The message contract as built is tabulated in
+``docs/gcs.md``.
+
+Each received message goes through, in order: our own echo (dropped), counting, the
+connect warning to a new peer, addressed-to-us, the signing policy
+(``autopilot.gcs.signing``), control authority, then its protocol's handler.
+
+Control: requests that change the flight (``CONTROL_TYPES``, and every command but
+the read-only ``READ_ONLY_COMMANDS``) are taken only from the system ids in
+``gcs_sysids`` (default 255); others are refused as MAVLink says (each protocol's
+``refusals``) and counted in ``gcs_denied_sysid``. A system id is no authentication:
+anyone can claim one, so a link reachable from beyond this host needs signing
+(``autopilot.gcs.signing.unsigned_control_warning``).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable, Mapping
+
+from autopilot.gcs.commands_modes import CommandProtocol, Request
+from autopilot.gcs.ftp import FtpProtocol
+from autopilot.gcs.missions import MissionProtocol
+from autopilot.gcs.params import ParamProtocol
+from autopilot.gcs.signing import SIGNED_ONLY_IDS, SigningPolicy
+from autopilot.gcs.telemetry import Telemetry
+from autopilot.gcs.timesync import TimesyncProtocol
+from autopilot.params import ParamTable
+from autopilot.vehicle import VehicleState
+from autopilot.wire.link import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, MAVLINK, Link
+from autopilot.wire.statustext import StatusTexts
+
+M = MAVLINK
+
+DEFAULT_GCS_SYSIDS = frozenset({255})
+"""Ground-station system ids allowed to control by default: MAVProxy's and QGroundControl's."""
+
+CONTROL_TYPES = frozenset({"PARAM_SET", "COMMAND_LONG", "COMMAND_INT", "SET_MODE", "SET_ATTITUDE_TARGET",
+                           "MISSION_COUNT", "MISSION_CLEAR_ALL"})
+"""Messages that can change the flight: taken only from ``gcs_sysids`` (commands: see ``READ_ONLY_COMMANDS``)."""
+
+READ_ONLY_COMMANDS = frozenset({M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+                                M.MAV_CMD_GET_MESSAGE_INTERVAL})
+"""Commands answered for any system id: they only read. Every other command needs control
+(SET_MESSAGE_INTERVAL too: it could silence the controlling station's telemetry)."""
+
+
+def _sysids(ids: Iterable[int] | None) -> frozenset[int]:
+    """The control allowlist: system ids 1..255, at least one."""
+    if ids is None:
+        return DEFAULT_GCS_SYSIDS
+    out = frozenset(int(i) for i in ids)
+    bad = sorted(i for i in out if not 1 <= i <= 255)
+    if not out or bad:
+        raise ValueError(f"ground-station system ids must be 1..255 (at least one), got {sorted(out) or 'none'}")
+    return out
+
+
+def addressed_to_us(msg) -> bool:
+    """True unless the message names another target system or component (0 and no field: everyone)."""
+    system = getattr(msg, "target_system", None)
+    component = getattr(msg, "target_component", None)
+    return system in (None, 0, AUTOPILOT_SYSTEM_ID) and component in (None, 0, AUTOPILOT_COMPONENT_ID)
+
+
+class GroundStation:
+    """One ground-station link: the protocol handlers it composes, the telemetry it sends and the
+    requests it carries."""
+
+    def __init__(self, link: Link, params: ParamTable, vehicle: VehicleState,
+                 rates_hz: Mapping[str, float] | None = None, require_signed: bool = False,
+                 gcs_sysids: Iterable[int] | None = None, connect_warning: str | None = None,
+                 wall_clock_s: Callable[[], float] = time.time) -> None:
+        """``gcs_sysids``: the system ids whose requests may change the flight (default 255).
+        ``connect_warning``: a STATUSTEXT WARNING sent once to each new peer system id.
+        ``wall_clock_s``: Unix time [s] for SYSTEM_TIME and TIMESYNC (the flight computer's clock; no GPS)."""
+        self.link = link
+        self.vehicle = vehicle
+        self.gcs_sysids = _sysids(gcs_sysids)
+        self.connect_warning = connect_warning
+        self._warned: set[int] = set()
+        self.last_heard_s: float | None = None
+        """``now_s`` of the last message from a peer (for a link-loss monitor)."""
+        self._texts = StatusTexts()
+        self.signing = SigningPolicy(link, vehicle, require_signed)
+        self.telemetry = Telemetry(link, vehicle, rates_hz, wall_clock_s)
+        self.param_protocol = ParamProtocol(link, params, vehicle, self.statustext)
+        self.commands = CommandProtocol(link, vehicle, self.telemetry)
+        self.missions = MissionProtocol(link)
+        self.ftp = FtpProtocol(link, vehicle)
+        self.timesync = TimesyncProtocol(link, wall_clock_s)
+        self._handlers: dict[str, Callable[[object], Request | None]] = {"HEARTBEAT": lambda msg: None}
+        self._refusals: dict[str, Callable[[object], None]] = {}
+        for protocol in (self.param_protocol, self.commands, self.missions, self.ftp, self.timesync):
+            handlers, refusals = protocol.handlers(), protocol.refusals()
+            assert not (handlers.keys() & self._handlers.keys()), "two protocols handle one message"
+            self._handlers.update(handlers)
+            self._refusals.update(refusals)
+        assert set(self._refusals) == CONTROL_TYPES == {M.mavlink_map[i].msgname for i in SIGNED_ONLY_IDS}
+
+    # --- input -------------------------------------------------------------------
+    def handle(self, now_s: float) -> list[Request]:
+        """Drain the link, answer every protocol request, and return the vehicle requests."""
+        requests: list[Request] = []
+        for msg in self.link.recv_all():
+            request = self._dispatch(msg, now_s)
+            if request is not None:
+                requests.append(request)
+        self.signing.sync_counters()
+        return requests
+
+    def _dispatch(self, msg, now_s: float) -> Request | None:
+        kind = msg.get_type()
+        if (msg.get_srcSystem(), msg.get_srcComponent()) == (AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID):
+            self.vehicle.count("gcs_own_echo")
+            return None
+        self.last_heard_s = now_s
+        self.vehicle.count("gcs_rx_unknown" if kind.startswith("UNKNOWN_") else f"gcs_rx_{kind}")
+        self._warn_new_peer(msg.get_srcSystem())
+        if not addressed_to_us(msg):
+            self.vehicle.count("gcs_not_for_us")
+            return None
+        if self.signing.refuses(msg):
+            return None
+        if not self.may_control(msg):
+            self.vehicle.count("gcs_denied_sysid")
+            self._refusals[kind](msg)
+            return None
+        handler = self._handlers.get(kind)
+        if handler is None:
+            self.vehicle.count(f"gcs_ignored_{kind}")
+            return None
+        return handler(msg)
+
+    def may_control(self, msg) -> bool:
+        """False for a request that would change the flight from a system id not in ``gcs_sysids``."""
+        kind = msg.get_type()
+        if kind not in CONTROL_TYPES or msg.get_srcSystem() in self.gcs_sysids:
+            return True
+        return kind in ("COMMAND_LONG", "COMMAND_INT") and msg.command in READ_ONLY_COMMANDS
+
+    def _warn_new_peer(self, system: int) -> None:
+        if self.connect_warning and system not in self._warned:
+            self._warned.add(system)
+            self.statustext(M.MAV_SEVERITY_WARNING, self.connect_warning)
+
+    # --- output --------------------------------------------------------------------------
+    def statustext(self, severity: int, text: str) -> None:
+        """STATUSTEXT in <= 50-char chunks; a multi-chunk text shares one nonzero id, chunk_seq 0, 1, ..."""
+        for msg in self._texts.messages(severity, text):
+            self.link.send(msg)
+
+    def publish(self, now_s: float) -> None:
+        """HEARTBEAT, SYS_STATUS and SYSTEM_TIME at 1 Hz and on each mode change, telemetry at its
+        rates (``Telemetry``); call it often (e.g. each poll)."""
+        self.telemetry.publish(now_s)

@@ -1,0 +1,252 @@
+"""What a ground station is sent unasked: HEARTBEAT, SYS_STATUS and SYSTEM_TIME at 1 Hz and on
+each mode change, and the loop's telemetry (ATTITUDE, VFR_HUD, ATTITUDE_TARGET, SERVO_OUTPUT_RAW,
+NAMED_VALUE_FLOAT) at per-message rates; the same builders answer MAV_CMD_REQUEST_MESSAGE.
+
+No clock of its own: ``publish(now_s)`` takes the caller's monotonic time for the rate
+timers; timestamps in the messages are the loop's sensor time (``VehicleState.loop``), or
+the time since the first ``publish`` before any frame; SYSTEM_TIME's Unix time is the
+``wall_clock_s`` passed in. Loop telemetry exists only once the pitch loop has run a frame.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping
+
+from autopilot.core.atmosphere import pressure_altitude_m
+from autopilot.core.geometry import quaternion_from_pitch
+from autopilot.modes import Mode, custom_mode
+from autopilot.vehicle import VehicleState
+from autopilot.wire.frames import command_to_pwm_us
+from autopilot.wire.link import MAVLINK, Link
+
+M = MAVLINK
+
+HEARTBEAT_PERIOD_S = 1.0
+DEFAULT_RATES_HZ: dict[str, float] = {
+    "ATTITUDE": 10.0,
+    "VFR_HUD": 4.0,
+    "ATTITUDE_TARGET": 10.0,
+    "SERVO_OUTPUT_RAW": 10.0,
+    "NAMED_VALUE_FLOAT": 10.0,
+}
+"""Telemetry rates [Hz]; override per message with ``rates_hz`` (0 disables)."""
+MAX_RATE_HZ = 100.0
+UNIX_2020_S = 1_577_836_800.0
+
+TELEMETRY_IDS: dict[int, str] = {
+    M.MAVLINK_MSG_ID_ATTITUDE: "ATTITUDE",
+    M.MAVLINK_MSG_ID_VFR_HUD: "VFR_HUD",
+    M.MAVLINK_MSG_ID_ATTITUDE_TARGET: "ATTITUDE_TARGET",
+    M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: "SERVO_OUTPUT_RAW",
+    M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: "NAMED_VALUE_FLOAT",
+}
+
+NAME_MAX = 10  # NAMED_VALUE_FLOAT name length
+
+# SYS_STATUS sensor bits. Gyro and pressures are the sim's (or real) sensors, attitude
+# stabilisation is the pitch loop, motor outputs the stepper-servo command.
+SENSOR_BITS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+               | M.MAV_SYS_STATUS_SENSOR_DIFFERENTIAL_PRESSURE)
+PRESENT_BITS = SENSOR_BITS | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+
+SYSTEM_STATUS = {Mode.STANDBY: M.MAV_STATE_STANDBY, Mode.ENGAGED: M.MAV_STATE_ACTIVE,
+                 Mode.FAILSAFE: M.MAV_STATE_CRITICAL, Mode.LOST_CONTROL: M.MAV_STATE_CRITICAL}
+
+
+def vehicle_heartbeat(v: VehicleState):
+    """The vehicle's HEARTBEAT, the same on every link: mode as custom_mode, armed while ENGAGED."""
+    base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    if v.hil:
+        base |= M.MAV_MODE_FLAG_HIL_ENABLED
+    if v.mode == Mode.ENGAGED:
+        base |= M.MAV_MODE_FLAG_SAFETY_ARMED
+    return M.MAVLink_heartbeat_message(M.MAV_TYPE_FIXED_WING, M.MAV_AUTOPILOT_GENERIC, base, custom_mode(v.mode),
+                                       SYSTEM_STATUS[Mode(v.mode)], 3)
+
+
+def _f(x) -> float:
+    """A telemetry value as a float (NaN when it is not a scalar)."""
+    try:
+        return float(x)
+    except (TypeError, ValueError):
+        return float("nan")
+
+
+def _ms(t_s: float) -> int:
+    return int(max(t_s, 0.0) * 1000.0) & 0xFFFFFFFF
+
+
+class Telemetry:
+    """The periodic messages of one link, their rates and rate timers."""
+
+    def __init__(self, link: Link, vehicle: VehicleState, rates_hz: Mapping[str, float] | None = None,
+                 wall_clock_s: Callable[[], float] = time.time) -> None:
+        """``wall_clock_s``: Unix time [s] for SYSTEM_TIME (the flight computer's clock; no GPS)."""
+        self.link = link
+        self.vehicle = vehicle
+        self.wall_clock_s = wall_clock_s
+        self._next_due: dict[str, float] = {}
+        self._announced_mode: Mode | None = None
+        self.rates_hz = dict(DEFAULT_RATES_HZ)
+        for name, rate in (rates_hz or {}).items():
+            self.set_rate(name, rate)
+        self._t0_s: float | None = None
+        self._builders: dict[str, Callable[[float], list]] = {
+            "ATTITUDE": self._attitude,
+            "VFR_HUD": self._vfr_hud,
+            "ATTITUDE_TARGET": self._attitude_target,
+            "SERVO_OUTPUT_RAW": self._servo_output_raw,
+            "NAMED_VALUE_FLOAT": self._named_values,
+        }
+        self._on_request: dict[int, Callable[[], object]] = {
+            M.MAVLINK_MSG_ID_HEARTBEAT: self.heartbeat,
+            M.MAVLINK_MSG_ID_SYS_STATUS: self.sys_status,
+            M.MAVLINK_MSG_ID_HOME_POSITION: self.home_position,
+            M.MAVLINK_MSG_ID_SYSTEM_TIME: self.system_time,
+        }
+
+    # --- rates -----------------------------------------------------------------------
+    def set_rate(self, name: str, rate_hz: float) -> None:
+        """Telemetry rate of one message [Hz]; 0 disables it."""
+        if name not in DEFAULT_RATES_HZ:
+            raise ValueError(f"telemetry rate for unknown message {name!r}; one of {', '.join(DEFAULT_RATES_HZ)}")
+        r = float(rate_hz)
+        if not math.isfinite(r) or not 0.0 <= r <= MAX_RATE_HZ:
+            raise ValueError(f"telemetry rate of {name} must be in [0, {MAX_RATE_HZ:g}] Hz, got {rate_hz!r}")
+        self.rates_hz[name] = r
+        self._next_due.pop(name, None)
+
+    def interval_us(self, msg_id: int) -> int:
+        """MESSAGE_INTERVAL of HEARTBEAT or a telemetry message: [us], -1 when off."""
+        if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
+            return int(HEARTBEAT_PERIOD_S * 1e6)
+        rate = self.rates_hz[TELEMETRY_IDS[msg_id]]
+        return int(round(1e6 / rate)) if rate > 0 else -1
+
+    # --- output ----------------------------------------------------------------------
+    def publish(self, now_s: float) -> None:
+        """HEARTBEAT, SYS_STATUS and SYSTEM_TIME at 1 Hz and on each mode change, telemetry at
+        ``rates_hz``; call it often (e.g. each poll)."""
+        if self._t0_s is None:
+            self._t0_s = now_s
+        # A mode change is announced at once: a ground station (and a log) sees it before the next 1 Hz beat.
+        changed = self.vehicle.mode != self._announced_mode
+        if self._due("HEARTBEAT", now_s, HEARTBEAT_PERIOD_S) or changed:
+            self._announced_mode = self.vehicle.mode
+            self.link.send(self.heartbeat())
+            self.link.send(self.sys_status())
+            self.link.send(self.system_time())
+        for name, rate in self.rates_hz.items():
+            if rate > 0.0 and self._due(name, now_s, 1.0 / rate):
+                for m in self._builders[name](self._time_s(now_s)):
+                    self.link.send(m)
+
+    def requested(self, msg_id: int) -> list | None:
+        """MAV_CMD_REQUEST_MESSAGE of one of ours: the messages, [] if not available now, None if not ours."""
+        build = self._on_request.get(msg_id)
+        if build is not None:
+            return [build()]
+        name = TELEMETRY_IDS.get(msg_id)
+        if name is None:
+            return None
+        return self._builders[name](self._time_s(None))
+
+    def _due(self, key: str, now_s: float, period_s: float) -> bool:
+        """True when ``key`` is due; keeps the average rate, resynchronises after a stall."""
+        due = self._next_due.get(key)
+        if due is not None and now_s < due:
+            return False
+        self._next_due[key] = now_s + period_s if due is None or now_s - due >= period_s else due + period_s
+        return True
+
+    def _time_s(self, now_s: float | None) -> float:
+        """Telemetry timestamps: the loop's sensor time when there is one, else time since the first publish."""
+        loop = self.vehicle.loop
+        if loop is not None:
+            return _f(loop.time_s)
+        if now_s is None or self._t0_s is None:
+            return 0.0
+        return now_s - self._t0_s
+
+    # --- the 1 Hz messages and HOME_POSITION --------------------------------------------
+    def heartbeat(self):
+        return vehicle_heartbeat(self.vehicle)
+
+    def sys_status(self):
+        v = self.vehicle
+        health = PRESENT_BITS
+        if not v.sensors_healthy:
+            health &= ~SENSOR_BITS
+        if v.mode == Mode.FAILSAFE:
+            health &= ~M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+        c = self.link.counters
+        received = c.rx_messages + c.rx_bad
+        drop_c_pct = int(round(10000 * c.rx_bad / received)) if received else 0
+        # No fence, but MAVProxy (like ArduPilot's own SYS_STATUS) reads a clear GEOFENCE health
+        # bit as a breach whether or not a fence is present: report the fence healthy.
+        health |= M.MAV_SYS_STATUS_GEOFENCE
+        return M.MAVLink_sys_status_message(PRESENT_BITS, PRESENT_BITS, health, 0, 0xFFFF, -1, -1,
+                                            drop_c_pct, min(c.rx_bad, 0xFFFF), 0, 0, 0, 0)
+
+    def system_time(self):
+        """SYSTEM_TIME: the host's Unix time (0 if it reads before 2020: a clock never set) and the boot time."""
+        unix_s = self.wall_clock_s()
+        unix_us = int(unix_s * 1e6) if math.isfinite(unix_s) and unix_s > UNIX_2020_S else 0
+        return M.MAVLink_system_time_message(unix_us, _ms(self._time_s(None)))
+
+    def home_position(self):
+        """HOME_POSITION: pitchloop has no position source, so latitude and longitude are 0 (unknown)
+        and the altitude is the pressure altitude of the current air data (0 before any); a ground
+        station that asks for home (MAVProxy every 2 s until it has one) gets an answer."""
+        loop = self.vehicle.loop
+        alt_m = pressure_altitude_m(_f(loop.air.static_pa)) if loop is not None else 0.0
+        alt_mm = int(round(alt_m * 1000.0)) if math.isfinite(alt_m) else 0
+        return M.MAVLink_home_position_message(0, 0, alt_mm, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
+                                               int(max(self._time_s(None), 0.0) * 1e6))
+
+    # --- telemetry builders: each returns the messages to send ([] when there is nothing) -------
+    def _attitude(self, t_s: float) -> list:
+        loop = self.vehicle.loop
+        if loop is None:
+            return []
+        return [M.MAVLink_attitude_message(_ms(t_s), 0.0, _f(loop.theta_rad), 0.0, 0.0, _f(loop.q_rad_s), 0.0)]
+
+    def _vfr_hud(self, t_s: float) -> list:
+        loop = self.vehicle.loop
+        if loop is None:
+            return []
+        tas = _f(loop.air.true_airspeed_m_s)
+        return [M.MAVLink_vfr_hud_message(tas, tas, 0, 0, pressure_altitude_m(_f(loop.air.static_pa)), 0.0)]
+
+    def _attitude_target(self, t_s: float) -> list:
+        loop = self.vehicle.loop
+        if loop is None:
+            return []
+        mask = (M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE | M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
+                | M.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE)
+        return [M.MAVLink_attitude_target_message(_ms(t_s), mask, quaternion_from_pitch(_f(loop.theta_c_rad)),
+                                                  0.0, _f(loop.dtheta_c_rad_s), 0.0, 0.0)]
+
+    def _servo_output_raw(self, t_s: float) -> list:
+        # Channel 2 is the stabiliser (as on the sim link); unused channels report 0 (= not in use).
+        t_us = int(max(t_s, 0.0) * 1e6) & 0xFFFFFFFF
+        return [M.MAVLink_servo_output_raw_message(t_us, 0, 0, command_to_pwm_us(self.vehicle.u_rad),
+                                                   0, 0, 0, 0, 0, 0)]
+
+    def named_values(self) -> dict[str, float]:
+        """What NAMED_VALUE_FLOAT carries now (names <= 10 chars): the engaged law's own terms
+        (``ControlStatus.terms``, whichever law it is), then the loop's gain schedule K1, K2
+        (eqs. 19-20) and air data, engaged or not."""
+        loop = self.vehicle.loop
+        if loop is None:
+            return {}
+        out = dict(loop.controller.terms) if loop.controller is not None else {}
+        out.update(K1=loop.gains.K1, K2=loop.gains.K2, p_psf=loop.air.p_psf, mach=loop.air.mach)
+        return {name: _f(value) for name, value in out.items()}
+
+    def _named_values(self, t_s: float) -> list:
+        ms = _ms(t_s)
+        return [M.MAVLink_named_value_float_message(ms, name.encode("ascii")[:NAME_MAX], value)
+                for name, value in self.named_values().items()]
