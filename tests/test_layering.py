@@ -1,6 +1,7 @@
 """The tree's import rule, read from the source: ``sim_bridge`` imports from ``autopilot`` only its
 shared core and the wire contract, never the flight computer's control code; the core and the wire
-layer import nothing above them; ``autopilot`` imports neither ``sim_bridge`` nor ``tools``."""
+layer import nothing above them; ``autopilot`` imports neither ``sim_bridge`` nor ``tools``. And the
+module-level imports of the three packages form no cycle, so no import has to hide in a function."""
 
 from __future__ import annotations
 
@@ -36,6 +37,8 @@ RULES = {
     "sim_bridge": ("sim_bridge", "autopilot.core", "autopilot.wire"),
     "autopilot/core": ("autopilot.core",),
     "autopilot/wire": ("autopilot.core", "autopilot.wire"),
+    "autopilot/gcs": ("autopilot.core", "autopilot.wire", "autopilot.gcs", "autopilot.modes", "autopilot.params",
+                      "autopilot.vehicle"),  # the protocols see the vehicle through VehicleState, never the process
     "autopilot": ("autopilot",),
 }
 
@@ -55,3 +58,104 @@ def test_the_rule_catches_a_forbidden_import(tmp_path):
     probe = tmp_path / "probe.py"
     probe.write_text("def f():\n    from autopilot.pitch_loop import PitchLoop\n")
     assert not all(_allowed(m, RULES["sim_bridge"]) for m in _ours(_imports(probe)))
+
+
+# --- no import cycle ---------------------------------------------------------------------------
+
+PACKAGES = ("autopilot", "sim_bridge", "tools")
+
+
+def _module_name(path: Path, root: Path) -> str:
+    parts = path.relative_to(root).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _type_checking_only(node: ast.AST) -> bool:
+    test = node.test if isinstance(node, ast.If) else None
+    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
+        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
+
+
+def _top_level_imports(tree: ast.Module, package: str) -> set[str]:
+    """The modules a file imports when it is imported: statements at module level, inside ``if``,
+    ``try`` and ``with`` blocks too, but not in functions, classes or ``if TYPE_CHECKING:``. A
+    from-import names ``module.name`` as well (``from autopilot.core import units``); relative
+    imports are resolved against ``package``."""
+    out: set[str] = set()
+    stack: list[ast.stmt] = list(tree.body)
+    while stack:
+        node = stack.pop()
+        if isinstance(node, ast.Import):
+            out.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                anchor = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join([*anchor, base] if base else anchor)
+            out.add(base)
+            out.update(f"{base}.{alias.name}" for alias in node.names)
+        elif isinstance(node, ast.If) and _type_checking_only(node):
+            stack.extend(node.orelse)
+        elif isinstance(node, ast.If | ast.Try | ast.With):
+            for field in ("body", "orelse", "finalbody", "handlers"):
+                stack.extend(getattr(node, field, []))
+        elif isinstance(node, ast.ExceptHandler):
+            stack.extend(node.body)
+    return out
+
+
+def import_graph(root: Path, packages: tuple[str, ...] = PACKAGES) -> dict[str, set[str]]:
+    """Module -> the project modules it imports at module level (``_top_level_imports``)."""
+    files = {_module_name(f, root): f for p in packages for f in sorted((root / p).rglob("*.py"))}
+    graph: dict[str, set[str]] = {}
+    for name, path in files.items():
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        imported = _top_level_imports(ast.parse(path.read_text(), str(path)), package)
+        graph[name] = {m for m in imported if m in files and m != name}
+    return graph
+
+
+def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One import cycle as [a, b, ..., a], or None (depth-first search, white/grey/black)."""
+    state: dict[str, int] = {}
+    path: list[str] = []
+
+    def visit(node: str) -> list[str] | None:
+        state[node] = 1
+        path.append(node)
+        for nxt in sorted(graph.get(node, ())):
+            if state.get(nxt) == 1:
+                return [*path[path.index(nxt):], nxt]
+            if nxt not in state and (cycle := visit(nxt)) is not None:
+                return cycle
+        path.pop()
+        state[node] = 2
+        return None
+
+    for start in sorted(graph):
+        if start not in state and (cycle := visit(start)) is not None:
+            return cycle
+    return None
+
+
+def test_module_level_imports_form_no_cycle():
+    graph = import_graph(ROOT)
+    assert {"autopilot.process", "autopilot.gcs.station", "tools.cli", "sim_bridge.world"} <= set(graph)
+    assert "autopilot.gcs.station" in graph["autopilot.process"]
+    cycle = find_cycle(graph)
+    assert cycle is None, "module-level import cycle: " + " -> ".join(cycle)
+
+
+def test_the_cycle_check_catches_a_cycle_and_ignores_function_level_imports(tmp_path):
+    pkg = tmp_path / "pkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "a.py").write_text("from pkg.b import g\n\ndef f():\n    return g()\n")
+    (pkg / "b.py").write_text("def g():\n    from pkg import a\n    return a\n")
+    (pkg / "c.py").write_text("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from pkg import a\n")
+    assert find_cycle(import_graph(tmp_path, ("pkg",))) is None  # b's import of a is in a function
+    (pkg / "b.py").write_text("try:\n    from . import c\nexcept ImportError:\n    c = None\n")
+    (pkg / "c.py").write_text("import pkg.a\n")
+    assert find_cycle(import_graph(tmp_path, ("pkg",))) == ["pkg.a", "pkg.b", "pkg.c", "pkg.a"]
+    assert find_cycle({"x": {"y"}, "y": {"z"}, "z": set()}) is None
+    assert find_cycle({"x": {"x"}}) == ["x", "x"]
