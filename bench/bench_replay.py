@@ -124,13 +124,51 @@ def _rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+def _pymavlink_alone(kind: str, path: str, out: dict) -> float:
+    """pymavlink alone on the file's first packets (held in memory, untimed, no tlog container):
+    its parser fed each packet as it asks (bytes_needed, parse_char), which is what the reader
+    does per record, or MAVLink.decode on the packet already cut out. Returns the timed start."""
+    from autopilot.wire.link import MAVLINK
+    from tools import tlog
+
+    buffers = []
+    for _, msg in tlog.TlogReader(path):
+        buffers.append(bytes(msg.get_msgbuf()))
+        if len(buffers) >= REFERENCE_RECORDS:
+            break
+    mav = MAVLINK.MAVLink(None)
+    mav.robust_parsing = True
+    t0 = time.perf_counter()
+    if kind == "pymavlink-decode":
+        for b in buffers:
+            mav.decode(bytearray(b))
+    else:
+        needed, parse = mav.bytes_needed, mav.parse_char
+        for b in buffers:
+            p = 0
+            while parse(b[p:p + (k := needed())]) is None:
+                p += k
+    out.update(records=len(buffers))
+    return t0
+
+
+def _mavutil_reader(kind: str, path: str, out: dict, t0: float) -> None:
+    """pymavlink's own tlog readers on the file's first REFERENCE_RECORDS records."""
+    from pymavlink import mavutil
+
+    log = mavutil.mavlogfile(path) if kind == "mavlogfile" else mavutil.mavlink_connection(path)
+    if kind == "mavlink_connection":
+        out["open_s"] = time.perf_counter() - t0
+    n = 0
+    while n < REFERENCE_RECORDS and log.recv_msg() is not None:
+        n += 1
+    out.update(records=n, reader=type(log).__name__)
+
+
 def child(kind: str, path: str) -> dict:
     import tracemalloc
 
-    from pymavlink import mavutil
-
-    from autopilot.wire.link import MAVLINK
-    from tools import replay, tlog
+    from tools import replay, tlog  # these load pymavlink's mavutil and the dialect too
 
     out: dict = {"kind": kind, "rss_before_mib": _rss_mib()}
     t0 = time.perf_counter()
@@ -158,35 +196,9 @@ def child(kind: str, path: str) -> dict:
         n = sum(1 for _ in reader)
         out.update(records=reader.summary.records, decoded=n)
     elif kind in ("pymavlink-parse", "pymavlink-decode"):
-        # pymavlink alone on the file's first packets (held in memory, untimed, no tlog container):
-        # its parser fed each packet as it asks (bytes_needed, parse_char), which is what the
-        # reader does per record, or MAVLink.decode on the packet already cut out.
-        buffers = []
-        for _, msg in tlog.TlogReader(path):
-            buffers.append(bytes(msg.get_msgbuf()))
-            if len(buffers) >= REFERENCE_RECORDS:
-                break
-        mav = MAVLINK.MAVLink(None)
-        mav.robust_parsing = True
-        t0 = time.perf_counter()
-        if kind == "pymavlink-decode":
-            for b in buffers:
-                mav.decode(bytearray(b))
-        else:
-            needed, parse = mav.bytes_needed, mav.parse_char
-            for b in buffers:
-                p = 0
-                while parse(b[p:p + (k := needed())]) is None:
-                    p += k
-        out.update(records=len(buffers))
+        t0 = _pymavlink_alone(kind, path, out)
     elif kind in ("mavlogfile", "mavlink_connection"):
-        log = mavutil.mavlogfile(path) if kind == "mavlogfile" else mavutil.mavlink_connection(path)
-        if kind == "mavlink_connection":
-            out["open_s"] = time.perf_counter() - t0
-        n = 0
-        while n < REFERENCE_RECORDS and log.recv_msg() is not None:
-            n += 1
-        out.update(records=n, reader=type(log).__name__)
+        _mavutil_reader(kind, path, out, t0)
     else:
         raise SystemExit(f"unknown child {kind!r}")
     out["wall_s"] = time.perf_counter() - t0
