@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 from pymavlink import mavutil
 
 from autopilot.core import cli_args
-from autopilot.gcs_link import pitch_from_quaternion  # moves to autopilot.core.geometry
+from autopilot.core.geometry import pitch_from_quaternion
 from autopilot.modes import Mode, mode_from_custom
 from autopilot.wire.dialect import MAVLINK
 from autopilot.wire.frames import SERVO_LIMIT_RAD, PwmMap
