@@ -38,6 +38,7 @@ from sim_bridge.sensors import NOISE_PROFILES
 from sim_bridge.servo import SERVO_RATE_HZ
 from sim_bridge.world import make_plant
 from tools.metrics import compute_metrics
+from tools.mode_script import ModeStep, ScriptedPilot, mode_step
 from tools.schedule_choice import add_schedule_argument, check_schedule_airframe, plant_schedule, schedule_choice
 from tools.simulate import duration_s_arg
 
@@ -109,11 +110,12 @@ def run_demo(out: Path, point: PlantPoint | str = "a", controller: str = "hybrid
              noise: str = "paper-mc", speed: float | None = None, realtime: bool = False, drop: float = 0.0,
              bias: float = 0.0, gcs: list[str] | None = None, serial: tuple[str, str] | None = None,
              timeout_s: float = 600.0, rate_sensors: bool = True, schedule: str | None = None,
-             duration_s: float = 10.0) -> dict:
+             duration_s: float = 10.0, mode_steps: list[ModeStep] | None = None) -> dict:
     """Fly the paper scenario over loopback UDP (or a serial pair); return the summary record.
 
     ``point``: a Delilah id or a point (``sim_bridge.plant_choice``); ``schedule``: the
-    autopilot's ``--schedule`` (default: the plant's own, see tools/schedule_choice.py).
+    autopilot's ``--schedule`` (default: the plant's own, see tools/schedule_choice.py);
+    ``mode_steps``: modes a scripted ground station asks for during the flight (``tools.mode_script``).
     """
     if drop and not realtime:
         raise ValueError(f"--drop {drop:g} needs --realtime: the lockstep loses no frames")
@@ -139,7 +141,11 @@ def run_demo(out: Path, point: PlantPoint | str = "a", controller: str = "hybrid
         ap_cmd.append("--no-rate-sensors")
     for url in gcs_urls(gcs):
         ap_cmd += ["--gcs", url]
-    _fly_children(out, sim_cmd, ap_cmd, timeout_s)
+    pilot_port = free_udp_port()
+    if mode_steps:
+        ap_cmd += ["--gcs", f"udpout:127.0.0.1:{pilot_port}"]
+    with ScriptedPilot(f"udpin:127.0.0.1:{pilot_port}", mode_steps) if mode_steps else contextlib.nullcontext():
+        _fly_children(out, sim_cmd, ap_cmd, timeout_s)
     log = read_true_log(out / "true_state.csv")
     metrics = true_log_metrics(log, Scenario().engage_s)
     summary = metrics.summary()
@@ -210,7 +216,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     try:
         rec = run_demo(out, point_from_args(args), args.controller, args.seed, args.noise, args.speed,
                        args.realtime, args.drop, args.bias, args.gcs, rate_sensors=not args.no_rate_sensors,
-                       schedule=schedule_choice(args), duration_s=args.duration)
+                       schedule=schedule_choice(args), duration_s=args.duration, mode_steps=args.mode_at)
     except DemoError as exc:
         print(f"pitchloop demo: error: {exc}", file=sys.stderr)
         return 1
@@ -256,5 +262,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--drop", type=cli_args.fraction, default=0.0, help="real time: fraction of frames dropped each way")
     p.add_argument("--gcs", action="append", metavar="URL",
                    help="also serve a ground station, e.g. udpout:127.0.0.1:14550")
+    p.add_argument("--mode-at", action="append", type=mode_step, metavar="T=MODE",
+                   help="a scripted ground station asks for MODE (STANDBY, ENGAGED) at T s of flight, as "
+                        "`mode STANDBY` in MAVProxy would (repeatable)")
     p.add_argument("--out", default="out/demo", help="folder for tlogs, true-state log, plot, summary")
     p.set_defaults(func=cmd_demo)

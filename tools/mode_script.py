@@ -1,0 +1,99 @@
+"""A scripted ground station: asks the vehicle for modes at given flight times.
+
+``pitchloop demo --mode-at 150=STANDBY --mode-at 160=ENGAGED`` flies a standby and a re-engage
+the way a pilot would from MAVProxy (``mode STANDBY``): a SET_MODE from system 255 over its own
+ground-station link. The flight time is the vehicle's, read from its ATTITUDE ``time_boot_ms``,
+so a step happens at the same point of the flight however fast the lockstep runs (within the
+telemetry's period, about 0.1 s of flight at 4 x real time). A request is repeated every
+``RETRY_S`` of wall time until the vehicle's HEARTBEAT shows the mode, as a ground station
+repeats an unanswered command.
+"""
+
+from __future__ import annotations
+
+import argparse
+import threading
+import time
+from dataclasses import dataclass
+
+from autopilot.modes import MODE_BY_NAME, Mode, custom_mode, mode_from_custom
+from autopilot.wire.link import AUTOPILOT_SYSTEM_ID, GCS_COMPONENT_ID, GCS_SYSTEM_ID, MAVLINK, Link
+
+RETRY_S = 0.2
+POLL_S = 0.02
+
+
+@dataclass(frozen=True)
+class ModeStep:
+    at_s: float
+    """Flight time (the vehicle's time_boot_ms, s)."""
+    mode: Mode
+
+
+def mode_step(text: str) -> ModeStep:
+    """``T=MODE`` (argparse type): a time in s of flight and a mode name."""
+    at, sep, name = text.partition("=")
+    try:
+        at_s = float(at)
+    except ValueError:
+        at_s = float("nan")
+    mode = MODE_BY_NAME.get(name.strip().lower())
+    if not sep or not at_s >= 0.0 or at_s == float("inf") or mode is None:
+        raise argparse.ArgumentTypeError(f"expected T=MODE with T >= 0 s and MODE one of "
+                                         f"{', '.join(m.name for m in Mode)}, got {text!r}")
+    return ModeStep(at_s, mode)
+
+
+class ScriptedPilot:
+    """The script's ground station on a ``udpin`` link the autopilot sends its telemetry to."""
+
+    def __init__(self, url: str, steps: list[ModeStep], vehicle: int = AUTOPILOT_SYSTEM_ID) -> None:
+        self.steps = sorted(steps, key=lambda s: s.at_s)
+        self.vehicle = vehicle
+        self.link = Link(url, GCS_SYSTEM_ID, GCS_COMPONENT_ID, name="mode script")
+        self.flight_s: float | None = None
+        self.mode: Mode | None = None
+        self.done: list[tuple[float, Mode]] = []
+        """(flight time the vehicle was seen in the mode, mode), one per step."""
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="mode-script", daemon=True)
+        self._last_request = -float("inf")
+
+    def __enter__(self) -> ScriptedPilot:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self.link.conn.close()
+
+    def _run(self) -> None:
+        while not self._stop.is_set() and len(self.done) < len(self.steps):
+            self.link.wait(POLL_S)
+            for msg in self.link.recv_all():
+                self._read(msg)
+            self._act()
+
+    def _read(self, msg) -> None:
+        if msg.get_srcSystem() != self.vehicle:
+            return
+        kind = msg.get_type()
+        if kind == "ATTITUDE":
+            self.flight_s = msg.time_boot_ms / 1000.0
+        elif kind == "HEARTBEAT":
+            self.mode = mode_from_custom(msg.custom_mode)
+
+    def _act(self) -> None:
+        step = self.steps[len(self.done)]
+        if self.flight_s is None or self.flight_s < step.at_s:
+            return
+        if self.mode == step.mode and self._last_request > -float("inf"):
+            self.done.append((self.flight_s, step.mode))
+            self._last_request = -float("inf")
+            return
+        now = time.monotonic()
+        if now - self._last_request >= RETRY_S:
+            self._last_request = now
+            self.link.send(MAVLINK.MAVLink_set_mode_message(self.vehicle, MAVLINK.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                                            custom_mode(step.mode)))
