@@ -31,3 +31,18 @@ def demo_recording(tmp_path_factory) -> Path:
         if " 0 resends" in (out / "sim.log").read_text():
             break
     return out
+
+
+@pytest.fixture(scope="session")
+def standby_flight(tmp_path_factory) -> Path:
+    """A 40 s demo flight (point a, seed 0, lockstep at 4x real time) that a scripted ground station
+    puts in STANDBY at t = 15 s and ENGAGED again at t = 20 s, as `mode STANDBY` and `mode ENGAGED`
+    in MAVProxy would: the flight of issue 12's acceptance, shortened from 300 s."""
+    from autopilot.modes import Mode
+    from tools.demo import run_demo
+    from tools.mode_script import ModeStep
+
+    out = tmp_path_factory.mktemp("standby")
+    run_demo(out, point="a", seed=0, speed=4.0, duration_s=40.0,
+             mode_steps=[ModeStep(15.0, Mode.STANDBY), ModeStep(20.0, Mode.ENGAGED)])
+    return out
