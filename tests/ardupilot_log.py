@@ -9,6 +9,7 @@ known gaps (one across the 255 -> 0 wrap), and optionally a record of an id no d
 
 from __future__ import annotations
 
+import math
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -100,3 +101,56 @@ def build(path: Path, n_cycles: int = 60, unknown: bool = False) -> ArduPilotLog
             sent[(1, 1)] += 1
     path.write_bytes(bytes(out))
     return log
+
+
+PLANE_MODES = ((0.0, 0, apm.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED, False),     # MANUAL, disarmed on the ground
+               (10.0, 0, apm.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED, True),     # MANUAL, armed: the pilot flies
+               (20.0, 5, apm.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | apm.MAV_MODE_FLAG_STABILIZE_ENABLED, True),  # FBWA
+               (40.0, 10, apm.MAV_MODE_FLAG_GUIDED_ENABLED | apm.MAV_MODE_FLAG_STABILIZE_ENABLED
+                | apm.MAV_MODE_FLAG_AUTO_ENABLED, True),                      # AUTO
+               (60.0, 0, apm.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED, True))     # MANUAL again
+"""(from s, ArduPlane custom_mode, base_mode flags, armed): the modes as ArduPlane reports them."""
+PLANE_PARAMS = {"SERVO2_FUNCTION": 19.0, "SERVO2_MIN": 1100.0, "SERVO2_MAX": 1900.0, "SERVO2_TRIM": 1500.0,
+                "SERVO2_REVERSED": 1.0, "SERVO3_FUNCTION": 70.0}
+"""The elevator on output 2, reversed, with a 1100-1900 us range (channel 3 is the throttle)."""
+
+
+def plane_pitch(t_s: float) -> tuple[float, float]:
+    """(theta_c, theta) in rad: a 4 deg target flown with a 0.5 deg error that dies out."""
+    theta_c = math.radians(4.0 + 2.0 * math.sin(0.3 * t_s))
+    return theta_c, theta_c + math.radians(0.5) * math.exp(-0.2 * (t_s % 20.0))
+
+
+def build_flight(path: Path, duration_s: float = 70.0, rate_hz: float = 10.0) -> None:
+    """An ArduPlane-like flight at ``rate_hz``: the modes of ``PLANE_MODES``, the parameters of
+    ``PLANE_PARAMS`` (PARAM_VALUE, as a ground station's parameter download logs them), ATTITUDE,
+    NAV_CONTROLLER_OUTPUT, SCALED_PRESSURE at 25 m/s near sea level, VFR_HUD and the elevator's
+    SERVO_OUTPUT_RAW: PWM = trim - 400 us x u / 0.446 rad (reversed), u = -2 x (theta - theta_c)."""
+    mav = apm.MAVLink(None, srcSystem=1, srcComponent=1)
+    out = bytearray()
+
+    def put(t_s: float, msg) -> None:
+        out.extend(struct.pack(">Q", int((T0_S + t_s) * 1e6)) + bytes(msg.pack(mav)))
+        mav.seq = (mav.seq + 1) % 256
+
+    for i, (name, value) in enumerate(PLANE_PARAMS.items()):
+        put(0.001 * i, apm.MAVLink_param_value_message(name.encode(), value, apm.MAV_PARAM_TYPE_REAL32,
+                                                       len(PLANE_PARAMS), i))
+    n = int(duration_s * rate_hz)
+    for k in range(n):
+        t = 0.01 + k / rate_hz
+        ms = int(t * 1000)
+        mode = [m for m in PLANE_MODES if m[0] <= t][-1]
+        if k % int(rate_hz) == 0 or any(abs(t - m[0]) < 0.5 / rate_hz for m in PLANE_MODES):
+            base = apm.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mode[2] | (apm.MAV_MODE_FLAG_SAFETY_ARMED if mode[3] else 0)
+            put(t, apm.MAVLink_heartbeat_message(apm.MAV_TYPE_FIXED_WING, apm.MAV_AUTOPILOT_ARDUPILOTMEGA, base,
+                                                 mode[1], apm.MAV_STATE_ACTIVE, 3))
+        theta_c, theta = plane_pitch(t)
+        u = -2.0 * (theta - theta_c)
+        pwm = int(round(1500 - 400 * max(-1.0, min(1.0, u / 0.446))))
+        put(t, apm.MAVLink_attitude_message(ms, 0.0, theta, 0.0, 0.0, 0.0, 0.0))
+        put(t, apm.MAVLink_nav_controller_output_message(0.0, math.degrees(theta_c), 0, 0, 0, 0.0, 0.0, 0.0))
+        put(t, apm.MAVLink_scaled_pressure_message(ms, 1013.0, 3.8, 1500, 0))
+        put(t, apm.MAVLink_vfr_hud_message(25.0, 25.0, 0, 50, 100.0, 0.0))
+        put(t, apm.MAVLink_servo_output_raw_message(ms * 1000, 0, 1500, pwm, 1500, 1500, 1500, 1500, 1500, 1500))
+    path.write_bytes(bytes(out))

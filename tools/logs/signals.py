@@ -302,6 +302,7 @@ class SignalDecoder:
         for signal, src in sources.items():
             self._wanted.setdefault(src.message, []).append((signal, src.sysid))
         self._pending_truth: tuple[int, object] | None = None
+        self._untimed: dict[int, tuple[object, list[str]]] = {}
         self._mode: FlightMode | None = None
         self._heartbeat_mode: FlightMode | None = None
         self._decoders = {"ATTITUDE": self._attitude, "SIM_STATE": self._truth, "SCALED_PRESSURE": self._pressure,
@@ -337,8 +338,15 @@ class SignalDecoder:
                 self._pending_truth = (sysid, (float(msg.pitch), float(msg.ygyro)))
             return out
         t_us = self.clock.stamp(msg)
-        if t_us is None or not wanted:
+        if not wanted:
             return out
+        if t_us is None:  # no time from this sender yet: a HEARTBEAT counts from its first timed message
+            if kind == "HEARTBEAT":
+                self._untimed[sysid] = (msg, wanted)
+            return out
+        early = self._untimed.pop(sysid, None) if self._untimed else None
+        if early is not None:
+            self._heartbeat(early[0], t_us, early[1], out)
         if kind == "ACTUATOR_OUTPUT_STATUS" and pending is not None and pending[0] == sysid:
             out.append((t_us, "truth", pending[1]))
         self._decoders[kind](msg, t_us, wanted, out)
@@ -459,12 +467,14 @@ class Segment:
 
 
 def segments(time_s, modes: list[FlightMode | None]) -> list[Segment]:
-    """Cut a timeline (``time_s``, increasing) where the mode at each sample (``modes``) changes."""
+    """Cut a timeline (``time_s``, increasing) where the mode at each sample (``modes``), by name
+    and engagement, changes."""
     out: list[Segment] = []
     n = len(modes)
+    keys = [None if m is None else (m.name, m.engaged) for m in modes]  # arming alone is no new segment
     first = 0
     for k in range(1, n + 1):
-        if k < n and modes[k] == modes[first]:
+        if k < n and keys[k] == keys[first]:
             continue
         mode = modes[first]
         end_s = float(time_s[k]) if k < n else float(time_s[n - 1])

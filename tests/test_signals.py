@@ -1,0 +1,127 @@
+"""The log layer's pieces: the PWM map, the servo channel from a log's parameters, modes and
+engagement as ArduPilot and pitchloop report them, segments; and an ArduPlane-like flight."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import ardupilot_log
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as apm
+
+from autopilot.modes import Mode, custom_mode
+from autopilot.wire.frames import SERVO_LIMIT_RAD, SIM_PWM, PwmMap, command_to_pwm_us
+from tools import cli
+from tools.logs.signals import FlightMode, heartbeat_mode, segments, servo_channel
+from tools.report import build_report
+
+
+def test_the_sim_links_pwm_map_is_the_formula_it_replaced():
+    for pwm in range(900, 2101):
+        assert SIM_PWM.command_rad(pwm) == (pwm - 1500.0) / 500.0 * SERVO_LIMIT_RAD
+    for u in np.linspace(-0.6, 0.6, 1201).tolist():
+        assert command_to_pwm_us(u) == int(round(1500.0 + 500.0 * max(-1.0, min(1.0, u / SERVO_LIMIT_RAD))))
+
+
+def test_a_range_given_high_to_low_is_a_reversed_channel():
+    pwm = PwmMap.from_range(2000.0, 1000.0)
+    assert pwm.reversed and (pwm.min_us, pwm.trim_us, pwm.max_us) == (1000.0, 1500.0, 2000.0)
+    assert pwm.command_rad(1000.0) == SERVO_LIMIT_RAD and pwm.command_rad(2000.0) == -SERVO_LIMIT_RAD
+    assert pwm.pwm_us(SERVO_LIMIT_RAD) == 1000 and pwm.pwm_us(-SERVO_LIMIT_RAD) == 2000
+    off_centre = PwmMap(1100.0, 1600.0, 1900.0)  # each side of the trim scales on its own
+    assert off_centre.command_rad(1100.0) == -SERVO_LIMIT_RAD and off_centre.command_rad(1900.0) == SERVO_LIMIT_RAD
+    with pytest.raises(ValueError, match="min < trim < max"):
+        PwmMap(1500.0, 1500.0, 2000.0)
+    with pytest.raises(ValueError, match="min < trim < max"):
+        PwmMap.from_range(1000.0, 2000.0, trim_us=2100.0)
+
+
+def test_the_servo_channel_comes_from_the_logs_parameters_unless_flags_say_otherwise():
+    params = {"SERVO3_FUNCTION": 19.0, "SERVO3_MIN": 1100.0, "SERVO3_MAX": 1900.0, "SERVO3_TRIM": 1520.0,
+              "SERVO3_REVERSED": 1.0, "SERVO2_FUNCTION": 4.0}
+    ch = servo_channel(params)
+    assert ch.number == 3 and ch.field_name == "servo3_raw"
+    assert ch.pwm == PwmMap(1100.0, 1520.0, 1900.0, reversed=True)
+    assert "SERVO3_FUNCTION = 19" in ch.how and "(reversed)" in ch.how
+    assert servo_channel(params, reversed=True).pwm.reversed is False  # --reversed on a reversed output
+    assert servo_channel(params, number=2).pwm == PwmMap()  # no SERVO2_MIN/MAX/TRIM in the log
+    assert servo_channel({}).number == 2 and servo_channel({}).pwm == PwmMap()
+    flagged = servo_channel(params, min_us=2000.0, max_us=1000.0, trim_us=1500.0)
+    assert flagged.pwm == PwmMap(1000.0, 1500.0, 2000.0, reversed=False)  # reversed twice
+
+
+def _heartbeat(autopilot: int, base: int, custom: int):
+    return apm.MAVLink_heartbeat_message(apm.MAV_TYPE_FIXED_WING, autopilot, base, custom, 0, 3)
+
+
+def test_engagement_is_armed_in_a_mode_that_holds_the_attitude():
+    ap = apm.MAV_AUTOPILOT_ARDUPILOTMEGA
+    armed, custom = apm.MAV_MODE_FLAG_SAFETY_ARMED, apm.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    manual, stab = apm.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED, apm.MAV_MODE_FLAG_STABILIZE_ENABLED
+    assert heartbeat_mode(_heartbeat(ap, custom | manual | armed, 0)) == FlightMode("MANUAL", True, False)
+    assert heartbeat_mode(_heartbeat(ap, custom | manual | stab | armed, 5)) == FlightMode("FBWA", True, True)
+    assert heartbeat_mode(_heartbeat(ap, custom | manual | stab, 5)) == FlightMode("FBWA", False, False)
+    generic = apm.MAV_AUTOPILOT_GENERIC
+    assert heartbeat_mode(_heartbeat(generic, custom | armed, custom_mode(Mode.ENGAGED))) == \
+        FlightMode("ENGAGED", True, True)
+    assert heartbeat_mode(_heartbeat(generic, custom, custom_mode(Mode.FAILSAFE))) == \
+        FlightMode("FAILSAFE", False, False)
+
+
+def test_segments_cut_where_the_mode_changes():
+    a, b = FlightMode("A", False, False), FlightMode("B", True, True)
+    t = np.arange(6) * 0.5
+    segs = segments(t, [None, a, a, b, b, a])
+    assert [(s.mode, s.engaged, s.start_s, s.end_s, s.first, s.stop) for s in segs] == [
+        ("(no HEARTBEAT yet)", False, 0.0, 0.5, 0, 1), ("A", False, 0.5, 1.5, 1, 3), ("B", True, 1.5, 2.5, 3, 5),
+        ("A", False, 2.5, 2.5, 5, 6)]
+
+
+@pytest.fixture(scope="module")
+def plane_flight(tmp_path_factory):
+    path = tmp_path_factory.mktemp("plane") / "plane.tlog"
+    ardupilot_log.build_flight(path)
+    return path
+
+
+def test_an_arduplane_flight_is_reported_per_segment_with_exit_0(plane_flight, tmp_path, capsys):
+    out_json = tmp_path / "r.json"
+    rc = cli.main(["report", str(plane_flight), "--json", str(out_json), "--plot", str(tmp_path / "r.png")])
+    rec = json.loads(out_json.read_text())
+    assert rc == 0 and "Traceback" not in capsys.readouterr().err
+    assert [(s["mode"], s["engaged"]) for s in rec["segments"]] == [
+        ("MANUAL", False), ("FBWA", True), ("AUTO", True), ("MANUAL", False)]
+    assert rec["sources"]["command u"].startswith("SERVO_OUTPUT_RAW servo2_raw, channel 2 (SERVO2_FUNCTION = 19")
+    assert "(reversed)" in rec["sources"]["command u"]
+    for seg in (s for s in rec["segments"] if s["engaged"]):
+        assert seg["metrics"] is not None and seg["metrics"]["diverged"] is False
+        # 25 m/s near sea level is about 8 psf: far below the schedule's 200 psf, clamped all along
+        assert seg["clamped_s"] == pytest.approx(seg["duration_s"], abs=0.11) and "p below" in seg["clamped"]
+        # theta - theta_c is the log's own 0.5 deg, dying out with a 5 s time constant
+        assert 0.0 < seg["metrics"]["max_error_deg"] <= 0.5
+
+
+def test_the_logs_reversal_gives_the_command_its_sign(plane_flight):
+    rep = build_report(plane_flight)
+    u, theta, theta_c = rep.series["u_rad"], rep.series["theta_rad"], rep.series["theta_c_rad"]
+    ok = np.isfinite(u)
+    expected = np.clip(-2.0 * (theta - theta_c), -SERVO_LIMIT_RAD, SERVO_LIMIT_RAD)
+    # PWM = 1500 - 400 us x u / 0.446 rad, read back through SERVO2_MIN/TRIM/MAX/REVERSED: 1 us steps
+    assert np.max(np.abs(u[ok] - expected[ok])) <= SERVO_LIMIT_RAD / 400 / 2 + 1e-12
+    flipped = build_report(plane_flight, __import__("tools.report", fromlist=["ReportOptions"]).ReportOptions(
+        reversed=True)).series["u_rad"]
+    assert np.allclose(flipped[ok], -u[ok])
+
+
+def test_refly_of_the_arduplane_flight_compares_in_the_engaged_segments(plane_flight, tmp_path, capsys):
+    out_json = tmp_path / "f.json"
+    rc = cli.main(["replay", "refly", str(plane_flight), "--json", str(out_json)])
+    rec = json.loads(out_json.read_text())
+    assert rc == 0 and rec["kind"] == "foreign"
+    engaged = [s for s in rec["segments"] if s["engaged"]]
+    assert [s["mode"] for s in engaged] == ["FBWA", "AUTO"]
+    assert all(s["compared"] > 0 for s in engaged)
+    assert all(s["compared"] == 0 for s in rec["segments"] if not s["engaged"])
+    assert math.isfinite(rec["diff_rms_deg"])
