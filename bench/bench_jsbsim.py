@@ -32,11 +32,12 @@ from autopilot.core.scenario import PAPER
 from autopilot.params import ParamTable, schedule_specs
 from autopilot.scheduler import PAPER_SCHEDULE, load_schedule
 from bench.provenance import git_rev
+from sim_bridge.bridge import read_true_log
 from sim_bridge.envelope import get_point
 from sim_bridge.jsbsim_plant import JsbsimPoint
 from sim_bridge.plant_choice import PlantPoint
 from tools.closed_loop import RunResult, run_closed_loop
-from tools.demo import read_true_log, run_demo
+from tools.demo import run_demo
 from tools.schedule_choice import aircraft_schedule
 
 _LOOP = re.compile(r"sim: (\d+) frames in ([0-9.]+) s \(([0-9.]+) x real time\)")

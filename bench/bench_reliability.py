@@ -52,10 +52,10 @@ from autopilot.wire.sim_link import (
     SIM_SYSTEM_ID,
 )
 from autopilot.wire.tlog import TlogWriter
-from sim_bridge.bridge import Bridge, BridgeError, TrueStateLog
+from sim_bridge.bridge import Bridge, BridgeError, TrueStateLog, read_true_log
 from sim_bridge.envelope import get_point
 from sim_bridge.world import SimWorld
-from tools.demo import free_udp_port, read_true_log, true_log_metrics
+from tools.demo import free_udp_port, true_log_metrics
 from tools.logs.reader import iter_records
 
 M = MAVLINK

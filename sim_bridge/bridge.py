@@ -15,11 +15,14 @@ least once a second; floats are written with repr, so they read back bit for bit
 
 from __future__ import annotations
 
+import csv
 import math
 import random
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+
+import numpy as np
 
 from autopilot.core.scenario import Scenario
 from autopilot.core.timing import FRAME_PERIOD_S, frame_time_us
@@ -91,6 +94,16 @@ class TrueStateLog:
 
     def close(self) -> None:
         self._f.close()
+
+
+def read_true_log(path: str | Path) -> dict[str, np.ndarray]:
+    """A ``TrueStateLog`` CSV as float arrays by column (values round-trip bit for bit)."""
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    if len(rows) < 2:
+        raise ValueError(f"{path}: no frames in the true-state log")
+    header, data = rows[0], rows[1:]
+    return {name: np.array([float(r[i]) for r in data]) for i, name in enumerate(header)}
 
 
 class Bridge:

@@ -17,10 +17,10 @@ from autopilot.process import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, Fligh
 from autopilot.wire.link import Link
 from autopilot.wire.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID
 from autopilot.wire.tlog import TlogWriter
-from sim_bridge.bridge import Bridge, BridgeStats, TrueStateLog
+from sim_bridge.bridge import Bridge, BridgeStats, TrueStateLog, read_true_log
 from sim_bridge.envelope import get_point
 from sim_bridge.world import SimWorld
-from tools.demo import free_udp_port, read_true_log
+from tools.demo import free_udp_port
 
 
 @dataclass

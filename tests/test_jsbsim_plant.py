@@ -22,6 +22,7 @@ from autopilot.core.scenario import Scenario
 from autopilot.params import ParamTable, schedule_specs
 from autopilot.scheduler import GainSchedule, load_schedule
 from autopilot.wire.frames import ActuatorCommand, command_to_control, control_to_command
+from sim_bridge.bridge import read_true_log
 from sim_bridge.envelope import FlightPoint
 from sim_bridge.jsbsim_plant import JsbsimPlant, JsbsimPoint
 from sim_bridge.plant_choice import add_plant_arguments, describe, plant_argv, point_from_args
@@ -29,7 +30,6 @@ from sim_bridge.servo import SERVO_RATE_HZ
 from sim_bridge.world import SimWorld
 from tools import cli
 from tools.closed_loop import run_closed_loop
-from tools.demo import read_true_log
 from tools.schedule_choice import design_points
 
 POINT = JsbsimPoint("T38", 15000.0, 0.6)

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import csv
 import json
 import signal
 import socket
@@ -32,6 +31,7 @@ from autopilot.core import cli_args
 from autopilot.core.scenario import Scenario
 from autopilot.pitch_loop import CONTROLLERS
 from autopilot.scheduler import load_schedule
+from sim_bridge.bridge import read_true_log
 from sim_bridge.envelope import get_point
 from sim_bridge.plant_choice import PlantPoint, add_plant_arguments, check_bias, plant_argv, plant_name, point_from_args
 from sim_bridge.sensors import NOISE_PROFILES
@@ -57,16 +57,6 @@ def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def read_true_log(path: str | Path) -> dict[str, np.ndarray]:
-    """The bridge's CSV as float arrays by column (values round-trip bit for bit)."""
-    with open(path, newline="") as f:
-        rows = list(csv.reader(f))
-    if len(rows) < 2:
-        raise ValueError(f"{path}: no frames in the true-state log")
-    header, data = rows[0], rows[1:]
-    return {name: np.array([float(r[i]) for r in data]) for i, name in enumerate(header)}
 
 
 def true_log_metrics(log: dict[str, np.ndarray], engage_s: float):
