@@ -21,6 +21,7 @@ from loop_harness import free_udp_port
 from pymavlink.generator import mavcrc
 from rich.console import Console
 
+from autopilot.core.geometry import pitch_from_quaternion
 from autopilot.wire.link import GCS_SYSTEM_ID, Link
 from autopilot.wire.link import MAVLINK as M
 from autopilot.wire.tlog import TlogWriter
@@ -32,7 +33,6 @@ from tools.monitor import (
     feed_all,
     fmt_deg,
     fmt_num,
-    pitch_from_quaternion,
     render,
     run_monitor,
     sparkline,

@@ -43,19 +43,20 @@ from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
-from pymavlink import mavutil
 from rich.console import Console, ConsoleOptions, Group, RenderableType, RenderResult
 from rich.panel import Panel
 from rich.table import Table
 from rich.text import Text
 
 from autopilot.core import cli_args
+from autopilot.core.geometry import pitch_from_quaternion
 from autopilot.modes import Mode, mode_from_custom
 from autopilot.scheduler import ENVELOPE_MACH, ENVELOPE_P_PSF
 from autopilot.wire.frames import SERVO_LIMIT_RAD, SIM_PWM
 from autopilot.wire.link import GCS_COMPONENT_ID, GCS_SYSTEM_ID, MAVLINK, Link
 from autopilot.wire.sim_link import CONTROL_U
 from tools.logs.reader import iter_records
+from tools.logs.signals import is_pitchloop_heartbeat, mode_name
 
 M = MAVLINK
 DEFAULT_LINK = "udpin:0.0.0.0:14550"
@@ -118,18 +119,6 @@ def _enum_name(enum: str, value: int | None, prefix: str) -> str:
         return str(value)
     name = entry.name
     return name[len(prefix):] if name.startswith(prefix) else name
-
-
-def pitch_from_quaternion(q: Any) -> float | None:
-    """Pitch of a (w, x, y, z) quaternion (ZYX Euler), None if missing or degenerate."""
-    try:
-        w, x, y, z = (float(c) for c in q)
-    except (TypeError, ValueError):
-        return None
-    n2 = w * w + x * x + y * y + z * z
-    if not math.isfinite(n2) or n2 < 1e-12:
-        return None
-    return math.asin(max(-1.0, min(1.0, 2.0 * (w * y - x * z) / n2)))
 
 
 # --- formatting: the renderer and the tests use the same functions ------------------------------
@@ -386,38 +375,17 @@ class MonitorState:
     # --- derived values ----------------------------------------------------------------------
     @property
     def is_pitchloop(self) -> bool:
-        """A MAV_AUTOPILOT_GENERIC vehicle: its custom_mode is a pitchloop Mode (autopilot/modes.py)."""
+        """A pitchloop vehicle: its custom_mode is a pitchloop Mode (``tools.logs.signals``)."""
         hb = self.heartbeat
-        return hb is not None and hb.value.get("autopilot") == M.MAV_AUTOPILOT_GENERIC
+        return hb is not None and is_pitchloop_heartbeat(hb.value.get("autopilot"), hb.value.get("custom_mode"))
 
     def mode_text(self) -> str:
         hb = self.heartbeat
-        if hb is None:
+        if hb is None or hb.value.get("custom_mode") is None:
             return DASH
-        custom = hb.value.get("custom_mode")
-        if custom is None:
-            return DASH
-        if self.is_pitchloop:
-            mode = mode_from_custom(custom)
-            return f"custom mode {custom}" if mode is None else mode.name
-        name = self._foreign_mode_name(hb.value)
-        return f"{custom} ({name})" if name else str(custom)
-
-    @staticmethod
-    def _foreign_mode_name(fields: dict[str, int | None]) -> str:
-        """ArduPilot / PX4 mode name through pymavlink's tables, "" when it has none."""
-        try:
-            class _Hb:
-                def get_type(self) -> str:
-                    return "HEARTBEAT"
-
-            hb = _Hb()
-            for name, value in fields.items():
-                setattr(hb, name, value or 0)
-            name = mavutil.mode_string_v10(hb)
-        except Exception:  # noqa: BLE001 - a name is a nicety
-            return ""
-        return "" if name.startswith("Mode(") else str(name)
+        f = hb.value
+        name = mode_name(f.get("type") or 0, f.get("autopilot") or 0, f.get("base_mode") or 0, f["custom_mode"])
+        return name if self.is_pitchloop or name.startswith("custom ") else f"{f['custom_mode']} ({name})"
 
     def armed(self) -> bool | None:
         hb = self.heartbeat

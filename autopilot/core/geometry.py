@@ -8,8 +8,12 @@ from collections.abc import Sequence
 
 
 def pitch_from_quaternion(q: Sequence[float]) -> float | None:
-    """Pitch of a (w, x, y, z) attitude quaternion, ZYX (yaw-pitch-roll) Euler; None if invalid."""
-    w, x, y, z = (float(c) for c in q)
+    """Pitch of a (w, x, y, z) attitude quaternion, ZYX (yaw-pitch-roll) Euler; None if it is not
+    four finite numbers of a non-zero norm (a ground station or log may send anything)."""
+    try:
+        w, x, y, z = (float(c) for c in q)
+    except (TypeError, ValueError):
+        return None
     n2 = w * w + x * x + y * y + z * z
     if not math.isfinite(n2) or n2 < 1e-12:
         return None
