@@ -526,9 +526,7 @@ class _ForeignRefly:
         if "pressure" not in self.sources and "hud" not in self.sources:
             raise ValueError(f"{path}: neither SCALED_PRESSURE nor VFR_HUD: no air data for the gain schedule")
         self.use_press = "pressure" in self.sources
-        info = summary.systems.get(vehicle)
-        self.by_mode = (opts.engage_at_s is None and "mode" in self.sources and info is not None
-                        and info.armed_first_time_s is not None)
+        self.by_mode = opts.engage_at_s is None and "mode" in self.sources
         self._describe(vehicle)
         wanted = {"attitude", "pressure" if self.use_press else "hud", "command", "target",
                   *(["mode"] if self.by_mode else [])}
@@ -565,7 +563,7 @@ class _ForeignRefly:
             used.append(f"engaged while system {vehicle}'s HEARTBEAT says its pitch loop flies (pitchloop's "
                         "ENGAGED; another autopilot armed in a mode that holds the attitude); segments by mode")
         else:
-            used.append("engaged from the start (no --engage-at, and the vehicle never reports SAFETY_ARMED)")
+            used.append("engaged from the start (no --engage-at, and no HEARTBEAT of the vehicle says when)")
         sensor = src["attitude"].sysid
         used.append(f"resampled to {FRAME_RATE_HZ} Hz: zero-order hold of the latest sample at each "
                     f"1/{FRAME_RATE_HZ} s tick of system {sensor}'s ATTITUDE time_boot_ms clock; "
@@ -712,6 +710,9 @@ class _ForeignRefly:
         if r.rejected_frames:
             reasons = ", ".join(f"{k} x{v}" for k, v in sorted(self.reject_reasons.items()))
             r.notes.append(f"{r.rejected_frames} ticks rejected as invalid sensor data ({reasons})")
+        if r.frames and not r.engaged_frames:
+            r.notes.append("the vehicle's HEARTBEAT never says a pitch loop flies (disarmed, or a pilot's mode): "
+                           "nothing was compared; --engage-at S re-flies from S")
 
 
 # --- the command -----------------------------------------------------------------------------
@@ -809,7 +810,8 @@ def print_refly(result: ReflyResult) -> None:
         seg_table.add_column(name, justify="left" if name == "mode" else "right")
     for s in result.segments:
         g, st = s.segment, s.stats.summary()
-        seg_table.add_row(str(g.index), g.mode + ("" if g.engaged else " (not engaged)"), f"{g.start_s:.2f}",
+        label = g.mode + ("" if g.engaged or g.mode.startswith("(") else " (not engaged)")
+        seg_table.add_row(str(g.index), label, f"{g.start_s:.2f}",
                           f"{g.duration_s:.2f}", str(s.frames), str(st["compared"]),
                           str(s.mismatches) if result.kind == "pitchloop" else "", _fmt(st["diff_rms_deg"]),
                           _fmt(st["diff_max_deg"]), _fmt(st["correlation"], ".4f"))

@@ -402,7 +402,8 @@ def print_report(rep: FlightReport) -> None:
         table.add_column(name, justify=justify)
     for s in rep.segments:
         seg, m = s.segment, s.metrics_dict()
-        row = [str(seg.index), seg.mode + ("" if seg.engaged else " (not engaged)"), f"{seg.start_s:.2f}",
+        row = [str(seg.index), seg.mode + ("" if seg.engaged or seg.mode.startswith("(") else " (not engaged)"),
+               f"{seg.start_s:.2f}",
                f"{seg.duration_s:.2f}"]
         if m is None:
             row += ["", "", "", "", "" if not seg.engaged else "n/a"]

@@ -78,6 +78,18 @@ def _parser():
     return mav
 
 
+NOT_VEHICLE_TYPES = frozenset({MAVLINK.MAV_TYPE_GCS, MAVLINK.MAV_TYPE_GIMBAL, MAVLINK.MAV_TYPE_ADSB,
+                               MAVLINK.MAV_TYPE_ONBOARD_CONTROLLER, MAVLINK.MAV_TYPE_CAMERA, MAVLINK.MAV_TYPE_SERVO,
+                               MAVLINK.MAV_TYPE_FLARM, MAVLINK.MAV_TYPE_ODID})
+
+
+def is_vehicle_heartbeat(mav_type: int | None, autopilot: int | None) -> bool:
+    """A HEARTBEAT of a vehicle: not a ground station, gimbal, camera or companion computer, and
+    an autopilot that is not MAV_AUTOPILOT_INVALID."""
+    return (mav_type is not None and mav_type not in NOT_VEHICLE_TYPES and autopilot is not None
+            and autopilot != MAVLINK.MAV_AUTOPILOT_INVALID)
+
+
 class TlogError(ValueError):
     """A tlog that gives nothing to work on (missing, empty, no MAVLink records, no such system)."""
 

@@ -26,7 +26,10 @@ Signals (name: value, from which message):
 Engagement: a pitchloop vehicle (HEARTBEAT autopilot GENERIC with a pitchloop custom mode) is
 engaged in ENGAGED; any other vehicle while it is armed in a mode whose base_mode says the
 autopilot holds the attitude (STABILIZE, GUIDED or AUTO enabled: ArduPilot's FBWA, CRUISE,
-AUTO, RTL, ..., not MANUAL), which is when its own pitch loop flies.
+AUTO, RTL, ..., not MANUAL), which is when its own pitch loop flies; never in MANUAL, ACRO or
+TRAINING, where the pilot flies the pitch (``PILOT_MODES``). The vehicle's mode is read from one
+component: the first of the system whose HEARTBEAT says it is a vehicle (not a companion
+computer, gimbal or camera, ``is_vehicle_heartbeat``).
 """
 
 from __future__ import annotations
@@ -44,12 +47,15 @@ from autopilot.modes import Mode, mode_from_custom
 from autopilot.wire.dialect import MAVLINK
 from autopilot.wire.frames import SERVO_LIMIT_RAD, PwmMap
 from autopilot.wire.sim_link import CONTROL_DTHETA_C, CONTROL_THETA_C, CONTROL_U, SIM_SYSTEM_ID
-from tools.logs.reader import BootClock, TlogReader, TlogSummary
+from tools.logs.reader import BootClock, TlogReader, TlogSummary, is_vehicle_heartbeat
 
 M = MAVLINK
 ARMED = M.MAV_MODE_FLAG_SAFETY_ARMED
 HOLDS_ATTITUDE = M.MAV_MODE_FLAG_STABILIZE_ENABLED | M.MAV_MODE_FLAG_GUIDED_ENABLED | M.MAV_MODE_FLAG_AUTO_ENABLED
 """base_mode flags that say the autopilot, not the pilot, holds the attitude."""
+PILOT_MODES = frozenset({"MANUAL", "ACRO", "TRAINING"})
+"""Modes in which the pilot, not an attitude loop, flies the pitch, whatever base_mode says
+(ArduSub sets STABILIZE_ENABLED in MANUAL)."""
 PWM_UNUSED = (0, 65535)
 """SERVO_OUTPUT_RAW values of a channel not in use."""
 ELEVATOR_FUNCTION = 19
@@ -59,6 +65,8 @@ DEFAULT_CHANNEL = 2
 NAMED = ("sigma", "K1", "K2", "p_psf", "mach")
 """NAMED_VALUE_FLOAT names that are signals (what pitchloop's ground-station link sends)."""
 UNKNOWN_MODE = "(no HEARTBEAT yet)"
+REBOOT_BACK_US = 1_000_000
+"""A sender's boot clock going back by more than this is a reboot (less is reordering)."""
 
 
 # --- modes -----------------------------------------------------------------------------------
@@ -97,7 +105,8 @@ def heartbeat_mode(msg) -> FlightMode:
         mode = mode_from_custom(msg.custom_mode)
         return FlightMode(mode.name, armed, mode == Mode.ENGAGED)
     name = mode_name(msg.type, msg.autopilot, msg.base_mode, msg.custom_mode)
-    return FlightMode(name, armed, armed and bool(msg.base_mode & HOLDS_ATTITUDE))
+    holds = bool(msg.base_mode & HOLDS_ATTITUDE) and name not in PILOT_MODES
+    return FlightMode(name, armed, armed and holds)
 
 
 # --- the servo channel -------------------------------------------------------------------------
@@ -133,10 +142,13 @@ def servo_channel(params: dict[str, float], number: int | None = None, min_us: f
     else:
         how.append(f"channel {number} (--channel)")
     prefix = f"SERVO{number}_"
+    if not any(name.startswith("SERVO") for name in params) and f"RC{number}_MIN" in params:
+        prefix = f"RC{number}_"  # ArduPilot before 3.8 (Plane) / 3.5 (Copter): outputs set by RCn_*, RCn_REV = -1
     log_min, log_max, log_trim = (params.get(prefix + k) for k in ("MIN", "MAX", "TRIM"))
-    log_reversed = bool(params.get(prefix + "REVERSED", 0.0))
+    log_reversed = (bool(params.get(prefix + "REVERSED", 0.0)) if prefix.startswith("SERVO")
+                    else params.get(prefix + "REV", 1.0) < 0.0)
     if (log_min, log_max, log_trim) != (None, None, None) or log_reversed:
-        how.append(f"{prefix}MIN/TRIM/MAX/REVERSED from the log")
+        how.append(f"{prefix}MIN/TRIM/MAX/{'REVERSED' if prefix.startswith('SERVO') else 'REV'} from the log")
     lo = min_us if min_us is not None else (log_min if log_min is not None else 1000.0)
     hi = max_us if max_us is not None else (log_max if log_max is not None else 2000.0)
     trim = trim_us if trim_us is not None else log_trim
@@ -303,6 +315,9 @@ class SignalDecoder:
             self._wanted.setdefault(src.message, []).append((signal, src.sysid))
         self._pending_truth: tuple[int, object] | None = None
         self._untimed: dict[int, tuple[object, list[str]]] = {}
+        self._offset_us: dict[int, int] = {}
+        self._last: dict[int, tuple[int, float | None]] = {}
+        self._heartbeat_component: dict[int, int] = {}
         self._mode: FlightMode | None = None
         self._heartbeat_mode: FlightMode | None = None
         self._decoders = {"ATTITUDE": self._attitude, "SIM_STATE": self._truth, "SCALED_PRESSURE": self._pressure,
@@ -331,7 +346,7 @@ class SignalDecoder:
             if kind != "ACTUATOR_OUTPUT_STATUS":  # no servo report follows: the sender's latest time
                 t_prev = self.clock.latest_us.get(sysid)
                 if t_prev is not None:
-                    out.append((t_prev, "truth", pending[1]))
+                    out.append((t_prev + self._offset_us.get(sysid, 0), "truth", pending[1]))
         wanted = [signal for signal, s in self._wanted.get(kind, ()) if s == sysid]
         if kind == "SIM_STATE":
             if wanted:
@@ -340,6 +355,8 @@ class SignalDecoder:
         t_us = self.clock.stamp(msg)
         if not wanted:
             return out
+        if t_us is not None:
+            t_us = self._continuous(sysid, t_us, getattr(msg, "_timestamp", None))
         if t_us is None:  # no time from this sender yet: a HEARTBEAT counts from its first timed message
             if kind == "HEARTBEAT":
                 self._untimed[sysid] = (msg, wanted)
@@ -351,6 +368,22 @@ class SignalDecoder:
             out.append((t_us, "truth", pending[1]))
         self._decoders[kind](msg, t_us, wanted, out)
         return out
+
+    def _continuous(self, sysid: int, t_us: int, log_time_s: float | None) -> int:
+        """The sender's boot time, continued across a reboot: a clock that goes back by more than
+        ``REBOOT_BACK_US`` restarts where it stopped plus the log time that passed (the tlog's own
+        timestamps), so a flight's timeline stays in order."""
+        offset = self._offset_us.get(sysid, 0)
+        t = t_us + offset
+        last = self._last.get(sysid)
+        if last is not None and t < last[0] - REBOOT_BACK_US:
+            gap_us = 0 if log_time_s is None or last[1] is None else max(0, int((log_time_s - last[1]) * 1e6))
+            offset += last[0] + gap_us - t
+            self._offset_us[sysid] = offset
+            t = t_us + offset
+        if last is None or t >= last[0]:
+            self._last[sysid] = (t, log_time_s)
+        return t
 
     def samples(self, messages: Iterable) -> Iterator[Sample]:
         for msg in messages:
@@ -417,6 +450,11 @@ class SignalDecoder:
         out.append((t_us, "servo", float(msg.actuator[0])))
 
     def _heartbeat(self, msg, t_us: int, wanted: list[str], out: list[Sample]) -> None:
+        if not is_vehicle_heartbeat(msg.type, msg.autopilot):
+            return  # a companion computer, gimbal or camera of the same system
+        component = self._heartbeat_component.setdefault(msg.get_srcSystem(), msg.get_srcComponent())
+        if msg.get_srcComponent() != component:
+            return  # the vehicle's modes come from one component: the first that said it is the vehicle
         mode = heartbeat_mode(msg)
         self._heartbeat_mode = mode
         if "engagement" in self.sources and self._mode is not None:
