@@ -75,9 +75,15 @@ def test_refly_of_the_flight_is_bit_exact_in_both_engaged_segments(standby_fligh
 
 
 def test_foreign_refly_of_the_flight_engages_where_the_heartbeats_say(standby_flight):
-    result = refly(standby_flight / "autopilot-sim.tlog", ReflyOptions(foreign=True))
-    engaged = result.engaged_segments
-    assert len(engaged) == 2
-    for seg, (lo, hi) in zip(engaged, ENGAGED_AT_S, strict=True):
-        assert lo <= seg.segment.start_s <= hi + 0.02  # the heartbeat may come one frame late
-        assert seg.stats.n > 0 and seg.stats.correlation > 0.9
+    """Read as another autopilot's log, the flight engages where the vehicle's HEARTBEATs say: within
+    a frame of where its actuator frames say (the exact re-flight's segments). A HEARTBEAT has no
+    time of its own: it takes the vehicle's latest, the frame before or after the change. A tick of
+    difference in the engagement changes the re-flown command a lot, so only the timing is checked."""
+    path = standby_flight / "autopilot-sim.tlog"
+    exact = [s.segment for s in refly(path).engaged_segments]
+    foreign = [s for s in refly(path, ReflyOptions(foreign=True)).engaged_segments]
+    assert len(exact) == len(foreign) == 2
+    for seg, truth in zip(foreign, exact, strict=True):
+        assert abs(seg.segment.start_s - truth.start_s) <= 1 / 64 + 0.001
+        assert abs(seg.segment.end_s - truth.end_s) <= 1 / 64 + 0.001
+        assert seg.stats.n >= seg.frames - 2

@@ -74,7 +74,7 @@ def test_a_changed_parameter_is_seen_as_mismatches(demo_recording, capsys, tmp_p
     rc, _, out, _ = _run(capsys, tmp_path, path, "--param", "PTCH_LAMBDA=8", "--check")
     assert rc == 1 and f"check: FAIL: {rec['mismatches']} of {FRAMES} frames differ" in out
     rc, _, out, _ = _run(capsys, tmp_path, path, "--check")
-    assert rc == 0 and "check: pass (1 engaged segments)" in out
+    assert rc == 0 and "check: pass (1 engaged segment)" in out
 
 
 def _servo_every_frame(src, dst) -> None:

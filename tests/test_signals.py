@@ -14,8 +14,8 @@ from pymavlink.dialects.v20 import ardupilotmega as apm
 from autopilot.modes import Mode, custom_mode
 from autopilot.wire.frames import SERVO_LIMIT_RAD, SIM_PWM, PwmMap, command_to_pwm_us
 from tools import cli
-from tools.logs.signals import FlightMode, heartbeat_mode, segments, servo_channel
-from tools.report import build_report
+from tools.logs.signals import FlightMode, ServoFlags, heartbeat_mode, segments, servo_channel
+from tools.report import ReportOptions, build_report
 
 
 def test_the_sim_links_pwm_map_is_the_formula_it_replaced():
@@ -110,8 +110,7 @@ def test_the_logs_reversal_gives_the_command_its_sign(plane_flight):
     expected = np.clip(-2.0 * (theta - theta_c), -SERVO_LIMIT_RAD, SERVO_LIMIT_RAD)
     # PWM = 1500 - 400 us x u / 0.446 rad, read back through SERVO2_MIN/TRIM/MAX/REVERSED: 1 us steps
     assert np.max(np.abs(u[ok] - expected[ok])) <= SERVO_LIMIT_RAD / 400 / 2 + 1e-12
-    flipped = build_report(plane_flight, __import__("tools.report", fromlist=["ReportOptions"]).ReportOptions(
-        reversed=True)).series["u_rad"]
+    flipped = build_report(plane_flight, ReportOptions(servo=ServoFlags(reversed=True))).series["u_rad"]
     assert np.allclose(flipped[ok], -u[ok])
 
 
@@ -125,3 +124,19 @@ def test_refly_of_the_arduplane_flight_compares_in_the_engaged_segments(plane_fl
     assert all(s["compared"] > 0 for s in engaged)
     assert all(s["compared"] == 0 for s in rec["segments"] if not s["engaged"])
     assert math.isfinite(rec["diff_rms_deg"])
+
+
+def test_servo_flags_are_checked_before_a_log_is_read():
+    with pytest.raises(ValueError, match="--channel must be in 1..16"):
+        ServoFlags(channel=17)
+    with pytest.raises(ValueError, match="min < trim < max"):
+        ServoFlags(min_us=1500.0, max_us=1500.0)
+    assert not ServoFlags().explicit and ServoFlags(reversed=True).explicit
+
+
+def test_pwm_flags_read_the_command_from_the_servo_output_even_beside_actuator_frames(demo_recording):
+    """A pitchloop log has HIL_ACTUATOR_CONTROLS; a PWM flag asks for SERVO_OUTPUT_RAW, and gets it."""
+    rep = build_report(demo_recording / "autopilot-sim.tlog", ReportOptions(servo=ServoFlags(min_us=2000.0,
+                                                                                               max_us=1000.0)))
+    source = rep.sources["command u"]
+    assert source.startswith("SERVO_OUTPUT_RAW servo2_raw") and "(reversed)" in source

@@ -226,6 +226,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print(f"  diverged: {'YES' if rec['diverged_runs'] else 'no'}")
     for event in rec["autopilot_modes"]:
         print(f"  autopilot: {event}")
+    if args.mode_at:
+        print(f"  (the metrics above count the flight as one engagement from 2 s; per mode segment: "
+              f"pitchloop report {out / 'autopilot-sim.tlog'})")
     plot_true_log(read_true_log(out / "true_state.csv"), out / "demo.png",
                   f"pitchloop demo over UDP: point {rec['id']}, {args.controller}")
     (out / "summary.json").write_text(json.dumps(rec, indent=2) + "\n")

@@ -3,8 +3,10 @@
 ``pitchloop demo --mode-at 150=STANDBY --mode-at 160=ENGAGED`` flies a standby and a re-engage
 the way a pilot would from MAVProxy (``mode STANDBY``): a SET_MODE from system 255 over its own
 ground-station link. The flight time is the vehicle's, read from its ATTITUDE ``time_boot_ms``,
-so a step happens at the same point of the flight however fast the lockstep runs (within the
-telemetry's period, about 0.1 s of flight at 4 x real time). A request is repeated every
+so a step happens at the same point of the flight however fast the lockstep runs, within the
+telemetry's period: the script asks for ATTITUDE at ``ATTITUDE_HZ`` (MAV_CMD_SET_MESSAGE_INTERVAL,
+as a ground station sets its stream rates), 0.08 s of flight at 4 x real time, and the
+request's round trip. A request is repeated every
 ``RETRY_S`` of wall time until the vehicle's HEARTBEAT shows the mode, as a ground station
 repeats an unanswered command.
 """
@@ -20,7 +22,8 @@ from autopilot.modes import MODE_BY_NAME, Mode, custom_mode, mode_from_custom
 from autopilot.wire.link import AUTOPILOT_SYSTEM_ID, GCS_COMPONENT_ID, GCS_SYSTEM_ID, MAVLINK, Link
 
 RETRY_S = 0.2
-POLL_S = 0.02
+POLL_S = 0.005
+ATTITUDE_HZ = 50.0
 
 
 @dataclass(frozen=True)
@@ -58,6 +61,7 @@ class ScriptedPilot:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="mode-script", daemon=True)
         self._last_request = -float("inf")
+        self._rate_asked = False
 
     def __enter__(self) -> ScriptedPilot:
         self._thread.start()
@@ -78,6 +82,11 @@ class ScriptedPilot:
     def _read(self, msg) -> None:
         if msg.get_srcSystem() != self.vehicle:
             return
+        if not self._rate_asked:
+            self._rate_asked = True
+            self.link.send(MAVLINK.MAVLink_command_long_message(
+                self.vehicle, 1, MAVLINK.MAV_CMD_SET_MESSAGE_INTERVAL, 0, MAVLINK.MAVLINK_MSG_ID_ATTITUDE,
+                1e6 / ATTITUDE_HZ, 0, 0, 0, 0, 0))
         kind = msg.get_type()
         if kind == "ATTITUDE":
             self.flight_s = msg.time_boot_ms / 1000.0

@@ -62,7 +62,7 @@ from tools.logs.reader import TlogReader, TlogSummary, choose_system, require_re
 from tools.logs.signals import (
     FlightMode,
     Segment,
-    ServoChannel,
+    ServoFlags,
     SignalDecoder,
     Source,
     SourceChoice,
@@ -70,7 +70,7 @@ from tools.logs.signals import (
     choose_sources,
     is_pitchloop_log,
     log_params,
-    servo_channel,
+    plural,
 )
 
 SENSOR_TYPES = ("ATTITUDE", "SCALED_PRESSURE", "VFR_HUD")
@@ -110,12 +110,8 @@ class ReflyOptions:
     sysid: int | None = None
     sim_sysid: int = SIM_SYSTEM_ID
     foreign: bool = False
-    channel: int | None = None
-    pwm_min_us: float | None = None
-    """PWM at -SERVO_LIMIT_RAD (None: the log's SERVOn_MIN, else 1000)."""
-    pwm_max_us: float | None = None
-    pwm_trim_us: float | None = None
-    reversed: bool = False
+    servo: ServoFlags = field(default_factory=ServoFlags)
+    """The recorded command's SERVO_OUTPUT_RAW channel and PWM map, as the flags give them."""
     engage_at_s: float | None = None
     target: str = "auto"
     """theta_c source: "auto", "profile" or "recorded"."""
@@ -125,15 +121,9 @@ class ReflyOptions:
     def __post_init__(self) -> None:
         if self.controller not in CONTROLLERS:
             raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)}, got {self.controller!r}")
-        if self.channel is not None and not 1 <= self.channel <= 16:
-            raise ValueError(f"--channel must be in 1..16, got {self.channel}")
-        self.servo({})  # a bad PWM range is refused before the log is read
         if self.start_s is not None and self.end_s is not None and self.end_s <= self.start_s:
             raise ValueError(f"--end ({self.end_s:g} s) must be after --start ({self.start_s:g} s)")
 
-    def servo(self, log_params: dict[str, float]) -> ServoChannel:
-        return servo_channel(log_params, self.channel, self.pwm_min_us, self.pwm_max_us, self.pwm_trim_us,
-                             self.reversed)
 
     def in_window(self, t_s: float) -> bool:
         return (self.start_s is None or t_s >= self.start_s - 1e-9) and (self.end_s is None or t_s <= self.end_s + 1e-9)
@@ -515,8 +505,8 @@ class _ForeignRefly:
                  summary: TlogSummary) -> None:
         self.opts, self.result = opts, result
         params = log_params(path, vehicle) if summary.count("PARAM_VALUE", vehicle) else {}
-        self.channel = opts.servo(params)
-        explicit_servo = opts.channel is not None or not summary.count("HIL_ACTUATOR_CONTROLS", vehicle)
+        self.channel = opts.servo.channel_for(params)
+        explicit_servo = opts.servo.explicit or not summary.count("HIL_ACTUATOR_CONTROLS", vehicle)
         choice = SourceChoice(truth=False, servo=self.channel if explicit_servo else None,
                               target="none" if opts.target == "profile" else opts.target,
                               air_data=opts.air_data, actuator_frames=False)
@@ -727,8 +717,9 @@ def _describe_pitchloop(opts: ReflyOptions, result: ReflyResult, vehicle: int) -
                                             if opts.target == "recorded" else
                                             f"the {opts.profile} profile from engagement"))
     result.used.append("compared: controls[1..4] (u, du/dt, theta_c, dtheta_c) after float32 encoding, bit for bit")
-    if opts.channel is not None or opts.engage_at_s is not None:
-        result.notes.append("--channel and --engage-at apply to foreign tlogs only (use --foreign to force)")
+    if opts.servo.explicit or opts.engage_at_s is not None:
+        result.notes.append("--channel, the PWM flags and --engage-at apply to foreign tlogs only "
+                            "(use --foreign to force)")
 
 
 def refly(path: str | Path, opts: ReflyOptions | None = None,
@@ -826,8 +817,7 @@ def cmd_refly(args: argparse.Namespace) -> int:
         controller=args.controller, params=parse_overrides(args.param, schedule_specs(args.schedule)),
         profile=args.profile, rate_sensors=not args.no_rate_sensors, schedule=args.schedule, start_s=args.start,
         end_s=args.end, sysid=args.sysid,
-        sim_sysid=args.sim_sysid, foreign=args.foreign, channel=args.channel, pwm_min_us=args.pwm_min,
-        pwm_max_us=args.pwm_max, pwm_trim_us=args.pwm_trim, reversed=args.reversed, engage_at_s=args.engage_at,
+        sim_sysid=args.sim_sysid, foreign=args.foreign, servo=ServoFlags.from_args(args), engage_at_s=args.engage_at,
         target=args.target, air_data=args.air_data, keep_traces=args.plot is not None)
     path = Path(args.tlog)
     if not path.is_file():
@@ -858,7 +848,7 @@ def cmd_refly(args: argparse.Namespace) -> int:
     for line in failures:
         print(f"check: FAIL: {line}")
     if not failures:
-        print(f"check: pass ({len(result.engaged_segments)} engaged segments)")
+        print(f"check: pass ({plural(len(result.engaged_segments), 'engaged segment')})")
     return 1 if failures else 0
 
 
@@ -897,7 +887,7 @@ def _add_refly(sub: argparse._SubParsersAction) -> None:
                    help="exit 1 if a pitchloop log is not re-flown bit for bit, or a foreign one compares nothing "
                         "or misses --max-rms-diff-deg")
     p.add_argument("--max-rms-diff-deg", type=cli_args.positive_float, metavar="DEG",
-                   help="with --check: bound on each engaged segment's RMS command difference")
+                   help="(implies --check) bound on each engaged segment's RMS command difference")
     p.add_argument("--json", metavar="FILE", help="write the result as JSON")
     p.add_argument("--plot", metavar="FILE", help="plot recorded vs re-flown command and pitch, with the mode bands")
     p.set_defaults(func=cmd_refly)

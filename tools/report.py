@@ -43,15 +43,15 @@ from tools.logs.reader import TlogReader, TlogSummary, choose_system, require_re
 from tools.logs.signals import (
     FlightMode,
     Segment,
-    ServoChannel,
+    ServoFlags,
     SignalDecoder,
     SourceChoice,
     add_servo_arguments,
     choose_sources,
     is_pitchloop_log,
     log_params,
+    plural,
     segments,
-    servo_channel,
 )
 from tools.metrics import METRIC_NAMES, SEGMENT_WINDOW_S, Metrics, compute_metrics
 
@@ -106,12 +106,8 @@ class ReportOptions:
     sysid: int | None = None
     sim_sysid: int = SIM_SYSTEM_ID
     params: dict[str, float] = field(default_factory=dict)
-    channel: int | None = None
-    pwm_min_us: float | None = None
-    """PWM at -SERVO_LIMIT_RAD (None: the log's SERVOn_MIN, else 1000)."""
-    pwm_max_us: float | None = None
-    pwm_trim_us: float | None = None
-    reversed: bool = False
+    servo: ServoFlags = field(default_factory=ServoFlags)
+    """The recorded command's SERVO_OUTPUT_RAW channel and PWM map, as the flags give them."""
     engage_at_s: float | None = None
     window_s: tuple[float, float] = SEGMENT_WINDOW_S
     """The metric window, s from each engaged segment's start."""
@@ -125,13 +121,7 @@ class ReportOptions:
         t0, t1 = self.window_s
         if not (math.isfinite(t0) and math.isfinite(t1) and 0.0 <= t0 < t1):
             raise ValueError(f"--window T0 T1 must satisfy 0 <= T0 < T1 (finite, s), got {t0:g} {t1:g}")
-        if self.channel is not None and not 1 <= self.channel <= 16:
-            raise ValueError(f"--channel must be in 1..16, got {self.channel}")
-        self.servo({})  # a bad PWM range is refused here, before the log is read
 
-    def servo(self, log_params: dict[str, float]) -> ServoChannel:
-        return servo_channel(log_params, self.channel, self.pwm_min_us, self.pwm_max_us, self.pwm_trim_us,
-                             self.reversed)
 
 
 @dataclass
@@ -332,8 +322,8 @@ def build_report(path: str | Path, opts: ReportOptions | None = None) -> FlightR
     vehicle, reason = choose_system(head, opts.sysid)
     pitchloop = is_pitchloop_log(head, vehicle, opts.sim_sysid)
     params = log_params(path, vehicle) if head.count("PARAM_VALUE", vehicle) else {}
-    channel = opts.servo(params)
-    explicit_servo = opts.channel is not None or not head.count("HIL_ACTUATOR_CONTROLS", vehicle)
+    channel = opts.servo.channel_for(params)
+    explicit_servo = opts.servo.explicit or not head.count("HIL_ACTUATOR_CONTROLS", vehicle)
     chosen = choose_sources(head, vehicle, opts.sim_sysid, SourceChoice(servo=channel if explicit_servo else None))
     how = {name: src.how for name, src in chosen.items()}
     series, summary = _read(path, SignalDecoder(chosen, channel))
@@ -425,8 +415,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
     opts = ReportOptions(sysid=args.sysid, sim_sysid=args.sim_sysid,
                          params=parse_overrides(args.param, schedule_specs(args.schedule)),
-                         channel=args.channel, pwm_min_us=args.pwm_min, pwm_max_us=args.pwm_max,
-                         pwm_trim_us=args.pwm_trim, reversed=args.reversed, engage_at_s=args.engage_at,
+                         servo=ServoFlags.from_args(args), engage_at_s=args.engage_at,
                          window_s=tuple(args.window) if args.window else SEGMENT_WINDOW_S, schedule=args.schedule,
                          max_rms_deg=args.max_rms_deg, max_error_deg=args.max_error_deg)
     rep = build_report(args.tlog, opts)
@@ -444,7 +433,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     for line in failures:
         print(f"check: FAIL: {line}")
     if not failures:
-        print(f"check: pass ({len(rep.engaged)} engaged segments)")
+        print(f"check: pass ({plural(len(rep.engaged), 'engaged segment')})")
     return 1 if failures else 0
 
 
@@ -470,9 +459,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--check", action="store_true",
                    help="exit 1 if an engaged segment lost control or misses a bound, or none has metrics")
     p.add_argument("--max-rms-deg", type=cli_args.positive_float, metavar="DEG",
-                   help="with --check: bound on each engaged segment's RMS e")
+                   help="(implies --check) bound on each engaged segment's RMS e")
     p.add_argument("--max-error-deg", type=cli_args.positive_float, metavar="DEG",
-                   help="with --check: bound on each engaged segment's max e")
+                   help="(implies --check) bound on each engaged segment's max e")
     p.add_argument("--json", metavar="FILE", help="write the summary as JSON")
     p.add_argument("--plot", metavar="FILE", help="write the flight-review plot")
     p.set_defaults(func=cmd_report)

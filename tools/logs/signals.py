@@ -47,7 +47,7 @@ from autopilot.modes import Mode, mode_from_custom
 from autopilot.wire.dialect import MAVLINK
 from autopilot.wire.frames import SERVO_LIMIT_RAD, PwmMap
 from autopilot.wire.sim_link import CONTROL_DTHETA_C, CONTROL_THETA_C, CONTROL_U, SIM_SYSTEM_ID
-from tools.logs.reader import BootClock, TlogReader, TlogSummary, is_vehicle_heartbeat
+from tools.logs.reader import TIME_FIELDS, BootClock, TlogReader, TlogSummary, is_vehicle_heartbeat
 
 M = MAVLINK
 ARMED = M.MAV_MODE_FLAG_SAFETY_ARMED
@@ -160,6 +160,39 @@ def servo_channel(params: dict[str, float], number: int | None = None, min_us: f
         how.append("--reversed")
     pwm = PwmMap.from_range(lo, hi, trim, reversed=log_reversed != reversed)
     return ServoChannel(number, pwm, ", ".join(how) + f": {pwm.describe()}")
+
+
+@dataclass(frozen=True)
+class ServoFlags:
+    """What the command line says of the stabiliser's SERVO_OUTPUT_RAW channel (None: the log's
+    parameters, else the default); see ``servo_channel``."""
+
+    channel: int | None = None
+    min_us: float | None = None
+    max_us: float | None = None
+    trim_us: float | None = None
+    reversed: bool = False
+
+    def __post_init__(self) -> None:
+        if self.channel is not None and not 1 <= self.channel <= 16:
+            raise ValueError(f"--channel must be in 1..16, got {self.channel}")
+        self.channel_for({})  # a bad PWM range is refused before any log is read
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> ServoFlags:
+        return cls(args.channel, args.pwm_min, args.pwm_max, args.pwm_trim, args.reversed)
+
+    @property
+    def explicit(self) -> bool:
+        """A flag was given: the command is read from SERVO_OUTPUT_RAW even where actuator frames are."""
+        return self != ServoFlags()
+
+    def channel_for(self, params: dict[str, float]) -> ServoChannel:
+        return servo_channel(params, self.channel, self.min_us, self.max_us, self.trim_us, self.reversed)
+
+
+def plural(n: int, word: str) -> str:
+    return f"{n} {word}" + ("" if n == 1 else "s")
 
 
 def add_servo_arguments(p: argparse.ArgumentParser) -> None:
@@ -328,8 +361,11 @@ class SignalDecoder:
 
     @property
     def types(self) -> tuple[str, ...]:
-        """The message types the sources need (for the reader's filter)."""
-        return tuple(sorted(self._wanted))
+        """The message types the sources need (for the reader's filter); with a HEARTBEAT source also
+        every type that carries a boot time, so that a HEARTBEAT (which has none) gets the time of
+        the vehicle's latest message, not of the latest one a source wanted."""
+        clock = TIME_FIELDS if "HEARTBEAT" in self._wanted else ()
+        return tuple(sorted({*self._wanted, *clock}))
 
     @property
     def sysids(self) -> set[int]:
