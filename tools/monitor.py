@@ -49,14 +49,13 @@ from rich.table import Table
 from rich.text import Text
 
 from autopilot.core import cli_args
-from autopilot.core.geometry import pitch_from_quaternion
 from autopilot.modes import Mode, mode_from_custom
 from autopilot.scheduler import ENVELOPE_MACH, ENVELOPE_P_PSF
-from autopilot.wire.frames import SERVO_LIMIT_RAD, SIM_PWM
+from autopilot.wire.frames import SERVO_LIMIT_RAD
 from autopilot.wire.link import GCS_COMPONENT_ID, GCS_SYSTEM_ID, MAVLINK, Link
 from autopilot.wire.sim_link import CONTROL_U
 from tools.logs.reader import iter_records
-from tools.logs.signals import is_pitchloop_heartbeat, mode_name
+from tools.logs.signals import SignalDecoder, is_pitchloop_heartbeat, live_sources, mode_name
 
 M = MAVLINK
 DEFAULT_LINK = "udpin:0.0.0.0:14550"
@@ -214,6 +213,7 @@ class MonitorState:
         self.notes: list[str] = []
         """Remarks of the shell (e.g. a damaged tlog), shown under the title."""
         self._chunks: dict[tuple[int, int, int], tuple[int, list[str]]] = {}
+        self._signals: SignalDecoder | None = None
 
     # --- input -------------------------------------------------------------------------------
     def feed(self, msg: Any, now_s: float) -> None:
@@ -252,6 +252,7 @@ class MonitorState:
             self.other_systems[sysid] = self.other_systems.get(sysid, 0) + 1
             return
         self.last_vehicle_s = now_s
+        self._on_signals(msg, now_s)
         handler = getattr(self, f"_on_{kind.lower()}", None)
         if handler is not None:
             handler(msg, compid, now_s)
@@ -295,8 +296,25 @@ class MonitorState:
                                "onboard_control_sensors_health", "drop_rate_comm", "errors_comm")}
         self.sys_status = Sample(fields, now_s)
 
-    def _on_attitude(self, msg: Any, compid: int, now_s: float) -> None:
-        pitch, q = _finite(getattr(msg, "pitch", None)), _finite(getattr(msg, "pitchspeed", None))
+    def _on_signals(self, msg: Any, now_s: float) -> None:
+        """The named signals of the log layer (``tools.logs.signals``), as a ground station shows them."""
+        decoder = self._signals
+        if decoder is None or decoder.sources["attitude"].sysid != self.vehicle_sysid:
+            decoder = self._signals = SignalDecoder(live_sources(self.vehicle_sysid), live=True)
+        for _, name, value in decoder.decode(msg):
+            if name == "attitude":
+                self._attitude(*value, now_s)
+            elif name == "target":
+                self.pitch_cmd, self.rate_cmd = Sample(value[0], now_s), Sample(_finite(value[1]), now_s)
+            elif name == "pwm":
+                self.servo_pwm = Sample(value, now_s)
+            elif name == "command":
+                self.servo_cmd = Sample(value, now_s)
+            elif name == "hud":
+                self.airspeed, self.alt = Sample(_finite(value[0]), now_s), Sample(_finite(value[1]), now_s)
+
+    def _attitude(self, pitch: float, q: float, now_s: float) -> None:
+        pitch, q = _finite(pitch), _finite(q)
         self.pitch, self.q = Sample(pitch, now_s), Sample(q, now_s)
         target = self.pitch_cmd
         if (pitch is not None and target is not None and target.value is not None
@@ -304,23 +322,6 @@ class MonitorState:
             self.trend.append((now_s, pitch - target.value))
         while self.trend and (self.trend[0][0] < now_s - self.trend_window_s or self.trend[0][0] > now_s):
             self.trend.popleft()
-
-    def _on_attitude_target(self, msg: Any, compid: int, now_s: float) -> None:
-        mask = _int(getattr(msg, "type_mask", 0)) or 0
-        pitch = None if mask & M.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE else \
-            pitch_from_quaternion(getattr(msg, "q", None))
-        rate = None if mask & M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE else \
-            _finite(getattr(msg, "body_pitch_rate", None))
-        self.pitch_cmd, self.rate_cmd = Sample(pitch, now_s), Sample(rate, now_s)
-
-    def _on_servo_output_raw(self, msg: Any, compid: int, now_s: float) -> None:
-        if (_int(getattr(msg, "port", 0)) or 0) != 0:
-            return
-        pwm = _int(getattr(msg, "servo2_raw", None))
-        if pwm is None or pwm in (0, 0xFFFF):  # 0 (and UINT16_MAX) = channel not in use
-            pwm = None
-        self.servo_pwm = Sample(pwm, now_s)
-        self.servo_cmd = Sample(None if pwm is None else SIM_PWM.command_rad(pwm), now_s)
 
     def _on_hil_actuator_controls(self, msg: Any, compid: int, now_s: float) -> None:
         # The sim link's actuator frame (a tlog of the sim link): controls[1] * SERVO_LIMIT_RAD.
@@ -331,10 +332,6 @@ class MonitorState:
             u = None
         if self.servo_pwm is None or self.servo_pwm.value is None:
             self.servo_cmd = Sample(None if u is None else u * SERVO_LIMIT_RAD, now_s)
-
-    def _on_vfr_hud(self, msg: Any, compid: int, now_s: float) -> None:
-        self.airspeed = Sample(_finite(getattr(msg, "airspeed", None)), now_s)
-        self.alt = Sample(_finite(getattr(msg, "alt", None)), now_s)
 
     def _on_named_value_float(self, msg: Any, compid: int, now_s: float) -> None:
         name = _text(getattr(msg, "name", "")).strip()

@@ -231,6 +231,13 @@ class Source:
     how: str
 
 
+def live_sources(vehicle: int) -> dict[str, Source]:
+    """What a ground station shows of ``vehicle`` (the monitor): no log summary to choose from."""
+    wanted = {"attitude": "ATTITUDE", "target": "ATTITUDE_TARGET", "pwm": "SERVO_OUTPUT_RAW",
+              "command": "SERVO_OUTPUT_RAW", "hud": "VFR_HUD", "mode": "HEARTBEAT"}
+    return {signal: Source(message, vehicle, f"{message} of system {vehicle}") for signal, message in wanted.items()}
+
+
 def pick_sender(summary: TlogSummary, names: Iterable[str], vehicle: int, sim_sysid: int = SIM_SYSTEM_ID) -> int | None:
     """Who sends any of ``names``: the vehicle if it does, else the simulator, else the busiest sender."""
     names = tuple(names)
@@ -339,8 +346,11 @@ class SignalDecoder:
     a SIM_STATE waiting for the time of the ACTUATOR_OUTPUT_STATUS that follows it (a
     SIM_STATE carries no time; the simulator sends the pair for each servo step)."""
 
-    def __init__(self, sources: dict[str, Source], channel: ServoChannel | None = None) -> None:
+    def __init__(self, sources: dict[str, Source], channel: ServoChannel | None = None, live: bool = False) -> None:
+        """``live``: a link, not a log: a message before the sender's first timed one is not held
+        back but stamped 0 (the caller has its own receive clock)."""
         self.sources = sources
+        self.live = live
         self.channel = channel or ServoChannel()
         self.clock = BootClock()
         self._wanted: dict[str, list[tuple[str, int]]] = {}
@@ -393,6 +403,8 @@ class SignalDecoder:
             return out
         if t_us is not None:
             t_us = self._continuous(sysid, t_us, getattr(msg, "_timestamp", None))
+        if t_us is None and self.live:
+            t_us = 0
         if t_us is None:  # no time from this sender yet: a HEARTBEAT counts from its first timed message
             if kind == "HEARTBEAT":
                 self._untimed[sysid] = (msg, wanted)
