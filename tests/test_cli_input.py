@@ -116,9 +116,12 @@ def test_report_window_that_does_not_start_before_it_ends_is_refused(demo_record
 
 
 def test_report_pwm_range_is_checked_as_replay_checks_it(capsys):
-    assert cli.main(["report", "x.tlog", "--pwm-min", "2000", "--pwm-max", "1000"]) == 2
+    assert cli.main(["report", "x.tlog", "--pwm-min", "1500", "--pwm-max", "1500"]) == 2
     line = _one_line(capsys.readouterr().err)
     assert line.startswith("pitchloop report: error: PWM range must satisfy min < trim < max")
+    # a range given high to low is a reversed channel, not an error: the file is what is missing
+    assert cli.main(["report", "x.tlog", "--pwm-min", "2000", "--pwm-max", "1000"]) == 2
+    assert _one_line(capsys.readouterr().err) == "pitchloop report: error: x.tlog: no such file"
 
 
 @pytest.mark.parametrize(("extra", "message"), [
