@@ -130,7 +130,8 @@ def child(kind: str, path: str) -> dict:
     from pymavlink import mavutil
 
     from autopilot.wire.link import MAVLINK
-    from tools import replay, tlog
+    from tools import replay
+    from tools.logs import reader as tlog
 
     out: dict = {"kind": kind, "rss_before_mib": _rss_mib()}
     t0 = time.perf_counter()
