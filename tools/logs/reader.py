@@ -63,6 +63,9 @@ SIZED_AFTER_BYTES = 3
 
 _MSG_CLASSES = MAVLINK.mavlink_map
 _NAME_TO_ID = {cls.msgname: msg_id for msg_id, cls in _MSG_CLASSES.items()}
+_KNOWN_IDS = frozenset(_MSG_CLASSES)
+_ALL_SYSIDS = frozenset(range(256))
+"""Every MAVLink system id (one byte): the loop's sysid filter when there is none."""
 _TS = struct.Struct(">Q")
 _BAD_DATA = MAVLINK.MAVLink_bad_data
 _UNKNOWN = MAVLINK.MAVLink_unknown
@@ -308,12 +311,15 @@ class TlogReader:
         if len(s.bad_offsets) < KEEP_BAD_OFFSETS:
             s.bad_offsets.append(offset)
 
-    def _records(self, yield_msgs: bool = True) -> Iterator[tuple[float, object]]:  # noqa: C901 - one hot loop
+    def _records(self, yield_msgs: bool = True) -> Iterator[tuple[float, object]]:
         """The record loop: the container (timestamps, resynchronisation, the end of the file)
-        here, each packet through pymavlink's parser."""
+        here, each packet through pymavlink's parser (``_frame_packet``). The steps off the
+        path of a good record are the helpers below it: reading on (``_read_on``), bad data
+        (``_skip_bad``), an unknown id (``_unknown_header``, ``_looks_like_record``), the cut
+        at the end (``_truncation``), the stop (``_stopped``) and the summary (``_finish``)."""
         s = self.summary
-        want, sysids = self.want_ids, self.sysids
-        ts_unpack = _TS.unpack_from
+        want, want_unknown, sysids = self._yield_filter(yield_msgs)
+        frame, ts_unpack = self._frame_packet, _TS.unpack_from
         bad_data, unknown = _BAD_DATA, _UNKNOWN
         counts: dict[int, int] = {}  # (sysid << 32 | compid << 24 | msg_id) -> records
         heartbeat = HEARTBEAT_ID
@@ -322,71 +328,36 @@ class TlogReader:
         first_us = last_us = -1
         bad_start = -1  # file offset where the current stretch of bad bytes began
         cut: Truncation | None = None
-        chunk = self.chunk_bytes
         mav = _parser()
         bytes_needed, parse_char = mav.bytes_needed, mav.parse_char
         ts_bytes, jump_us, t_min, t_max = TIMESTAMP_BYTES, TIME_JUMP_MAX_US, TIME_MIN_US, TIME_MAX_US
         t_lo, t_hi = t_min, t_max  # within a day of the previous good record (once there is one)
         with open(self.path, "rb") as f:
-            buf = f.read(chunk)
-            base = 0  # file offset of buf[0]
-            pos = 0  # the record being read starts at buf[pos]
-            n = len(buf)
-            eof = n < chunk
-            refill_at = n if eof else n - READ_AHEAD_BYTES  # read on when pos passes this
+            pos = 0  # the record being read starts at buf[pos], file offset base + pos
+            buf, base, n, eof, refill_at = self._read_on(f, b"", 0, pos)
             try:
                 while True:
                     if pos > refill_at:
-                        more = f.read(chunk)
-                        eof = len(more) < chunk
-                        buf = buf[pos:] + more
-                        base += pos
+                        buf, base, n, eof, refill_at = self._read_on(f, buf, base, pos)
                         pos = 0
-                        n = len(buf)
-                        refill_at = n if eof else n - READ_AHEAD_BYTES
-                        s.bytes_consumed = base
-                    if n - pos < ts_bytes:
-                        if pos < n:  # the file ends inside a timestamp
-                            cut = Truncation(base + pos, 0, n - pos)
+                    if n - pos < ts_bytes:  # the file ends (inside a timestamp, if anything is left)
+                        cut = self._truncation(base + pos, n - pos)
                         break
                     t_us = ts_unpack(buf, pos)[0]
                     if not (t_lo <= t_us <= t_hi and t_min <= t_us < t_max):
-                        if bad_start < 0:
-                            bad_start = base + pos
-                        pos = self._resync(buf, pos + 1, eof)
+                        bad_start, pos = self._skip_bad(buf, base, pos, eof, bad_start)
                         continue
-                    # -- the packet: pymavlink's parser, given exactly the bytes it asks for
-                    p = pos + ts_bytes
-                    msg = None
-                    try:
-                        while msg is None:
-                            need = bytes_needed()
-                            if p + need > n:
-                                break
-                            msg = parse_char(buf[p:p + need])
-                            p += need
-                        if msg is None and p < n:
-                            # Out of bytes inside the record. The buffer always holds a whole
-                            # record ahead unless the file ends, so this is the end of the file:
-                            # give the parser what is left (bad data, or still a packet short).
-                            msg = parse_char(buf[p:n])
-                            p = n
-                    except Exception:  # noqa: BLE001 - robust parsing should not raise; if it does, bad data
-                        msg = _RAISED
+                    msg, p = frame(bytes_needed, parse_char, buf, pos + ts_bytes, n)
                     if msg is None:  # the file ends inside the packet
-                        fed = n - pos - ts_bytes
-                        needed = ts_bytes + fed + bytes_needed() if fed >= SIZED_AFTER_BYTES else 0
-                        cut = Truncation(base + pos, needed, n - pos)
+                        cut = self._truncation(base + pos, n - pos, bytes_needed)
                         break
                     if msg.__class__ is bad_data or (msg.__class__ is unknown and not (
                             p == n and eof or self._looks_like_record(buf, p, t_us))):
                         # pymavlink's verdict (bad CRC, marker, flags or payload), or an unknown
                         # id (pymavlink cannot check its CRC) not followed by a record
-                        if bad_start < 0:
-                            bad_start = base + pos
                         mav = _parser()  # drop what the parser holds of the bad bytes
                         bytes_needed, parse_char = mav.bytes_needed, mav.parse_char
-                        pos = self._resync(buf, pos + 1, eof)
+                        bad_start, pos = self._skip_bad(buf, base, pos, eof, bad_start)
                         continue
                     # -- a good record
                     if bad_start >= 0:
@@ -401,19 +372,8 @@ class TlogReader:
                     t_lo, t_hi = t_us - jump_us, t_us + jump_us
                     pos = p
                     h = msg._header
-                    if msg.__class__ is unknown:
+                    if msg.__class__ is unknown:  # pymavlink leaves its header empty
                         h = msg._header = self._unknown_header(mav, msg)
-                        sysid = h.srcSystem
-                        key = sysid << 32 | h.srcComponent << 24 | h.msgId
-                        counts[key] = counts.get(key, 0) + 1
-                        if records == max_records:
-                            break
-                        if yield_msgs and self.unknown and (sysids is None or sysid in sysids):
-                            time_s = msg._timestamp = t_us * 1e-6
-                            s.decoded += 1
-                            s.bytes_consumed = base + pos
-                            yield time_s, msg
-                        continue
                     msg_id, sysid = h.msgId, h.srcSystem
                     key = sysid << 32 | h.srcComponent << 24 | msg_id
                     counts[key] = counts.get(key, 0) + 1
@@ -422,20 +382,92 @@ class TlogReader:
                     time_s = t_us * 1e-6
                     if msg_id == heartbeat:
                         self._heartbeat(sysid, msg, time_s)
-                    if yield_msgs and (want is None or msg_id in want) and (sysids is None or sysid in sysids):
+                    if (msg_id in want or want_unknown and msg.__class__ is unknown) and sysid in sysids:
                         msg._timestamp = time_s
                         s.decoded += 1
                         s.bytes_consumed = base + pos
                         yield time_s, msg
-                if bad_start >= 0:
-                    self._bad(bad_start, base + pos - bad_start)
-                s.truncation = cut
-                s.bytes_consumed = base + pos
+                self._stopped(bad_start, base + pos, cut)
             finally:
-                s.records = records
-                if first_us >= 0:
-                    s.first_time_s, s.last_time_s = first_us * 1e-6, last_us * 1e-6
-                self._finish_counts(counts)
+                self._finish(records, first_us, last_us, counts)
+
+    def _yield_filter(self, yield_msgs: bool) -> tuple[frozenset[int], bool, frozenset[int]]:
+        """What the loop yields, as sets it can test every record against: the known message ids,
+        whether unknown ids too, and the system ids (nothing at all without ``yield_msgs``)."""
+        if not yield_msgs:
+            return frozenset(), False, _ALL_SYSIDS
+        want = _KNOWN_IDS if self.want_ids is None else self.want_ids
+        return want, self.unknown, _ALL_SYSIDS if self.sysids is None else self.sysids
+
+    def _read_on(self, f, buf: bytes, base: int, pos: int) -> tuple[bytes, int, int, bool, int]:
+        """Drop ``buf`` before ``pos`` and append the file's next chunk: the new buffer, the file
+        offset of its first byte, its length, whether the file has ended, and the ``pos`` past
+        which to read on (the buffer always holds ``READ_AHEAD_BYTES`` ahead unless the file ends)."""
+        more = f.read(self.chunk_bytes)
+        eof = len(more) < self.chunk_bytes
+        buf = buf[pos:] + more
+        base += pos
+        n = len(buf)
+        self.summary.bytes_consumed = base
+        return buf, base, n, eof, n if eof else n - READ_AHEAD_BYTES
+
+    @staticmethod
+    def _frame_packet(bytes_needed, parse_char, buf: bytes, p: int, n: int):
+        """The packet at ``buf[p:]`` through pymavlink's parser, given exactly the bytes it asks
+        for: ``(message, end)``, where the message is pymavlink's (a decoded message, bad data or
+        unknown), or None if the buffer ends inside the packet (the parser then holds what it was
+        given)."""
+        msg = None
+        try:
+            while msg is None:
+                need = bytes_needed()
+                if p + need > n:
+                    break
+                msg = parse_char(buf[p:p + need])
+                p += need
+            if msg is None and p < n:
+                # Out of bytes inside the record. The buffer always holds a whole record ahead
+                # unless the file ends, so this is the end of the file: give the parser what is
+                # left (bad data, or still a packet short).
+                msg = parse_char(buf[p:n])
+                p = n
+        except Exception:  # noqa: BLE001 - robust parsing should not raise; if it does, bad data
+            msg = _RAISED
+        return msg, p
+
+    def _skip_bad(self, buf: bytes, base: int, pos: int, eof: bool, bad_start: int) -> tuple[int, int]:
+        """The record at ``pos`` is bad: the start of the stretch of bad bytes it is in (this one,
+        unless one is already open), and the next candidate record start (``_resync``)."""
+        return (base + pos if bad_start < 0 else bad_start), self._resync(buf, pos + 1, eof)
+
+    @staticmethod
+    def _truncation(offset: int, present: int, bytes_needed=None) -> Truncation | None:
+        """The record at file offset ``offset`` that the file's end cuts after ``present`` bytes
+        (None if nothing is left: the file ends between records). ``bytes_needed`` is the parser's,
+        holding the packet's bytes, when the cut is inside the packet; without it the cut is in the
+        timestamp. pymavlink sizes a packet once it has ``SIZED_AFTER_BYTES`` of it."""
+        if not present:
+            return None
+        fed = present - TIMESTAMP_BYTES
+        if bytes_needed is None or fed < SIZED_AFTER_BYTES:
+            return Truncation(offset, 0, present)
+        return Truncation(offset, present + bytes_needed(), present)
+
+    def _stopped(self, bad_start: int, offset: int, cut: Truncation | None) -> None:
+        """The loop stopped at file offset ``offset`` (the end of the file, a cut record or
+        ``max_records``): close a stretch of bad data still open, record the cut and the offset."""
+        if bad_start >= 0:
+            self._bad(bad_start, offset - bad_start)
+        self.summary.truncation = cut
+        self.summary.bytes_consumed = offset
+
+    def _finish(self, records: int, first_us: int, last_us: int, counts: dict[int, int]) -> None:
+        """Fill the summary from the loop's tallies (also when the iteration stops early)."""
+        s = self.summary
+        s.records = records
+        if first_us >= 0:
+            s.first_time_s, s.last_time_s = first_us * 1e-6, last_us * 1e-6
+        self._finish_counts(counts)
 
     @staticmethod
     def _unknown_header(mav, msg):
