@@ -15,7 +15,15 @@ import pytest
 from pymavlink import mavutil
 
 from autopilot.wire.link import MAVLINK
-from tools.logs.reader import TlogError, TlogReader, choose_system, iter_records, require_records, scan
+from tools.logs.reader import (
+    TlogError,
+    TlogReader,
+    choose_system,
+    is_vehicle_heartbeat,
+    iter_records,
+    require_records,
+    scan,
+)
 
 FRAMES = 641
 UNKNOWN_ID = 60_000  # not in the ardupilotmega dialect
@@ -265,6 +273,64 @@ def test_unknown_message_ids_are_counted_and_skipped(sim_tlog, n_records, tmp_pa
     assert s.unknown_ids == {UNKNOWN_ID: n} and s.records == n_records + n
     assert s.bad_records == 0 and s.truncation is None
     assert s.problems() == [f"unknown message ids (ardupilotmega dialect): {UNKNOWN_ID} x{n}"]
+
+
+def _heartbeat_from(mav_type: int, autopilot: int, compid: int):
+    """A HEARTBEAT as pymavlink decodes it off the wire, sent by component ``compid`` of system 7."""
+    mav = MAVLINK.MAVLink(None, srcSystem=7, srcComponent=compid)
+    packet = MAVLINK.MAVLink_heartbeat_message(mav_type, autopilot, 0, 0, MAVLINK.MAV_STATE_ACTIVE, 3).pack(mav)
+    return MAVLINK.MAVLink(None).decode(bytearray(packet))
+
+
+@pytest.mark.parametrize(("what", "mav_type", "autopilot", "compid", "vehicle"), [
+    ("ground station", MAVLINK.MAV_TYPE_GCS, MAVLINK.MAV_AUTOPILOT_INVALID, MAVLINK.MAV_COMP_ID_MISSIONPLANNER, False),
+    ("gimbal", MAVLINK.MAV_TYPE_GIMBAL, MAVLINK.MAV_AUTOPILOT_INVALID, MAVLINK.MAV_COMP_ID_GIMBAL, False),
+    ("gimbal with an autopilot id", MAVLINK.MAV_TYPE_GIMBAL, MAVLINK.MAV_AUTOPILOT_ARDUPILOTMEGA,
+     MAVLINK.MAV_COMP_ID_GIMBAL, False),
+    ("ADS-B receiver", MAVLINK.MAV_TYPE_ADSB, MAVLINK.MAV_AUTOPILOT_INVALID, MAVLINK.MAV_COMP_ID_ADSB, False),
+    ("fixed wing ArduPilot", MAVLINK.MAV_TYPE_FIXED_WING, MAVLINK.MAV_AUTOPILOT_ARDUPILOTMEGA,
+     MAVLINK.MAV_COMP_ID_AUTOPILOT1, True),
+])
+def test_is_vehicle_heartbeat_is_pymavlinks_answer(what, mav_type, autopilot, compid, vehicle):
+    assert is_vehicle_heartbeat(mav_type, autopilot, compid) is vehicle, what
+    # pymavlink's own heuristic (it reads only the message) agrees on these.
+    msg = _heartbeat_from(mav_type, autopilot, compid)
+    assert mavutil.mavfile.probably_vehicle_heartbeat(None, msg) is vehicle, what
+    # Naming the system (the monitor's --sysid) accepts any autopilot, never a peripheral.
+    assert is_vehicle_heartbeat(mav_type, MAVLINK.MAV_AUTOPILOT_INVALID, compid,
+                                accept_invalid_autopilot=True) is vehicle, what
+
+
+def test_is_vehicle_heartbeat_beyond_pymavlinks_list():
+    fixed_wing, ardupilot = MAVLINK.MAV_TYPE_FIXED_WING, MAVLINK.MAV_AUTOPILOT_ARDUPILOTMEGA
+    assert is_vehicle_heartbeat(fixed_wing, ardupilot)  # no component known (a stored HEARTBEAT)
+    assert not is_vehicle_heartbeat(fixed_wing, MAVLINK.MAV_AUTOPILOT_INVALID, 1)
+    assert not is_vehicle_heartbeat(fixed_wing, None, 1)
+    assert is_vehicle_heartbeat(fixed_wing, None, 1, accept_invalid_autopilot=True)
+    assert not is_vehicle_heartbeat(fixed_wing, ardupilot, MAVLINK.MAV_COMP_ID_GIMBAL)
+    assert not is_vehicle_heartbeat(None, ardupilot, 1, accept_invalid_autopilot=True)
+    for peripheral in (MAVLINK.MAV_TYPE_ONBOARD_CONTROLLER, MAVLINK.MAV_TYPE_CAMERA, MAVLINK.MAV_TYPE_SERVO,
+                       MAVLINK.MAV_TYPE_FLARM, MAVLINK.MAV_TYPE_ODID):
+        assert not is_vehicle_heartbeat(peripheral, ardupilot, 1)
+
+
+def test_a_peripheral_is_not_a_vehicle_even_on_the_vehicles_system_id(tmp_path):
+    """A companion computer on the vehicle's system id does not hide the vehicle (pymavlink keeps
+    its vehicle type from vehicle heartbeats only), and one on its own system id is no vehicle."""
+    fixed_wing, ardupilot = MAVLINK.MAV_TYPE_FIXED_WING, MAVLINK.MAV_AUTOPILOT_ARDUPILOTMEGA
+    companion, invalid = MAVLINK.MAV_TYPE_ONBOARD_CONTROLLER, MAVLINK.MAV_AUTOPILOT_INVALID
+    beats = [(1, 1, fixed_wing, ardupilot), (1, 191, companion, invalid), (3, 1, companion, ardupilot),
+             (4, MAVLINK.MAV_COMP_ID_GIMBAL, MAVLINK.MAV_TYPE_GENERIC, ardupilot)]
+    path = tmp_path / "peripherals.tlog"
+    with open(path, "wb") as f:
+        for i, (sysid, compid, mav_type, autopilot) in enumerate(beats):
+            mav = MAVLINK.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+            msg = MAVLINK.MAVLink_heartbeat_message(mav_type, autopilot, 0, 0, MAVLINK.MAV_STATE_ACTIVE, 3)
+            f.write(struct.pack(">Q", 1_800_000_000_000_000 + i) + msg.pack(mav))
+    s = scan(path)
+    assert sorted(s.systems) == [1, 3, 4] and s.vehicles() == [1]
+    assert (s.systems[1].mav_type, s.systems[1].autopilot, s.systems[1].heartbeat_compid) == (fixed_wing, ardupilot, 1)
+    assert s.systems[3].mav_type == companion and not s.systems[3].is_vehicle
 
 
 def test_two_vehicles_are_listed_and_chosen(sim_tlog, tmp_path):

@@ -12,8 +12,9 @@ Two layers, as everywhere in pitchloop:
   state and redraws it with ``rich.live.Live`` on a terminal.
 
 Which vehicle: ``--sysid N``, or else the first HEARTBEAT that looks like a vehicle
-(not a ground station, gimbal, ADS-B receiver or onboard computer, autopilot not
-``MAV_AUTOPILOT_INVALID``). Everything shown comes from that system id.
+(``tools.logs.reader.is_vehicle_heartbeat``: not a ground station, gimbal, ADS-B receiver,
+onboard computer or other peripheral, autopilot not ``MAV_AUTOPILOT_INVALID``; with ``--sysid``
+an invalid autopilot is accepted). Everything shown comes from that system id.
 
 Losses per message type: MAVLink gives every packet of a (sysid, compid) stream a
 sequence number, one byte, incremented per packet sent. A received packet whose
@@ -55,7 +56,7 @@ from autopilot.scheduler import ENVELOPE_MACH, ENVELOPE_P_PSF
 from autopilot.wire.frames import SERVO_LIMIT_RAD, pwm_us_to_command
 from autopilot.wire.link import GCS_COMPONENT_ID, GCS_SYSTEM_ID, MAVLINK, Link
 from autopilot.wire.sim_link import CONTROL_U
-from tools.logs.reader import iter_records
+from tools.logs.reader import is_vehicle_heartbeat, iter_records
 
 M = MAVLINK
 DEFAULT_LINK = "udpin:0.0.0.0:14550"
@@ -71,8 +72,6 @@ TARGET_MAX_AGE_S = 1.0
 """The tracking error pairs an ATTITUDE with the latest ATTITUDE_TARGET at most this old."""
 SPARK_BLOCKS = "▁▂▃▄▅▆▇█"
 
-NOT_VEHICLE_TYPES = frozenset({M.MAV_TYPE_GCS, M.MAV_TYPE_GIMBAL, M.MAV_TYPE_ADSB, M.MAV_TYPE_ONBOARD_CONTROLLER,
-                               M.MAV_TYPE_CAMERA, M.MAV_TYPE_SERVO, M.MAV_TYPE_FLARM, M.MAV_TYPE_ODID})
 PITCHLOOP_NAMES = ("sigma", "u_func", "u_dyn", "K1", "K2", "p_psf", "mach")
 """NAMED_VALUE_FLOAT names shown in their own rows; any others are listed as extra values."""
 SEVERITY_STYLE = {0: "bold white on red", 1: "bold red", 2: "bold red", 3: "red", 4: "yellow", 5: "cyan",
@@ -286,11 +285,8 @@ class MonitorState:
         if self.wanted_sysid is not None and sysid != self.wanted_sysid:
             return
         kind, autopilot = _int(getattr(msg, "type", None)), _int(getattr(msg, "autopilot", None))
-        if kind is None or kind in NOT_VEHICLE_TYPES or compid == M.MAV_COMP_ID_GIMBAL:
-            return
-        if self.wanted_sysid is None and autopilot in (None, M.MAV_AUTOPILOT_INVALID):
-            return
-        self.vehicle_sysid, self.vehicle_compid = sysid, compid
+        if is_vehicle_heartbeat(kind, autopilot, compid, accept_invalid_autopilot=self.wanted_sysid is not None):
+            self.vehicle_sysid, self.vehicle_compid = sysid, compid
 
     # --- handlers: one per message type the dashboard uses --------------------------------------
     def _on_heartbeat(self, msg: Any, compid: int, now_s: float) -> None:

@@ -108,6 +108,37 @@ class Truncation:
                 f"has only {self.present_bytes} bytes")
 
 
+NOT_VEHICLE_TYPES = frozenset({
+    MAVLINK.MAV_TYPE_GCS, MAVLINK.MAV_TYPE_GIMBAL, MAVLINK.MAV_TYPE_ADSB, MAVLINK.MAV_TYPE_ONBOARD_CONTROLLER,
+    MAVLINK.MAV_TYPE_CAMERA, MAVLINK.MAV_TYPE_SERVO, MAVLINK.MAV_TYPE_FLARM, MAVLINK.MAV_TYPE_ODID})
+"""HEARTBEAT types that are not a vehicle: pymavlink's four (ground station, gimbal, ADS-B receiver,
+onboard controller) and the other peripherals a vehicle's link carries."""
+
+
+def is_vehicle_heartbeat(mav_type: int | None, autopilot: int | None, compid: int | None = None, *,
+                         accept_invalid_autopilot: bool = False) -> bool:
+    """Whether a HEARTBEAT (its ``type`` and ``autopilot`` fields, from component ``compid``)
+    comes from a vehicle: the one answer of the tools (the tlog reader's ``SystemInfo.is_vehicle``,
+    the monitor's choice of vehicle).
+
+    pymavlink's ``mavutil.mavfile.probably_vehicle_heartbeat``: not from the gimbal component, not
+    a ground station, gimbal, ADS-B receiver or onboard controller, and an autopilot other than
+    ``MAV_AUTOPILOT_INVALID``; and, as the monitor already had it, not a camera, servo, FLARM or
+    Open Drone ID unit either (``NOT_VEHICLE_TYPES``). ``accept_invalid_autopilot`` drops the
+    autopilot test (``MAV_AUTOPILOT_INVALID``, or None for a missing field, is accepted): for when
+    the user has named the system (the monitor's ``--sysid``). A type of None (no HEARTBEAT, or a
+    malformed one) is not a vehicle.
+
+    Until this function the tlog reader only rejected a ground station and an invalid autopilot,
+    so a system id whose HEARTBEAT said onboard controller, gimbal, camera, servo, FLARM or ODID
+    with a valid autopilot, or came from the gimbal component, counted as a vehicle there; it no
+    longer does, as in the monitor and in pymavlink.
+    """
+    if mav_type is None or mav_type in NOT_VEHICLE_TYPES or compid == MAVLINK.MAV_COMP_ID_GIMBAL:
+        return False
+    return accept_invalid_autopilot or autopilot not in (None, MAVLINK.MAV_AUTOPILOT_INVALID)
+
+
 @dataclass
 class SystemInfo:
     """What one MAVLink system id sent."""
@@ -116,15 +147,19 @@ class SystemInfo:
     messages: int = 0
     components: set[int] = field(default_factory=set)
     mav_type: int | None = None
+    """HEARTBEAT ``type``: of its latest vehicle HEARTBEAT once it has sent one (a companion computer
+    or gimbal sharing the system id does not hide the vehicle), else of its latest HEARTBEAT."""
     autopilot: int | None = None
+    """HEARTBEAT ``autopilot``, of the same HEARTBEAT as ``mav_type``."""
+    heartbeat_compid: int | None = None
+    """The component that sent that HEARTBEAT."""
     armed_first_time_s: float | None = None
     """Tlog time of its first HEARTBEAT with MAV_MODE_FLAG_SAFETY_ARMED."""
 
     @property
     def is_vehicle(self) -> bool:
-        """Sends HEARTBEAT as something other than a ground station."""
-        return (self.mav_type is not None and self.mav_type != MAVLINK.MAV_TYPE_GCS
-                and self.autopilot != MAVLINK.MAV_AUTOPILOT_INVALID)
+        """It sent a vehicle HEARTBEAT (``is_vehicle_heartbeat``)."""
+        return is_vehicle_heartbeat(self.mav_type, self.autopilot, self.heartbeat_compid)
 
     def label(self) -> str:
         if self.mav_type is None:
@@ -381,7 +416,7 @@ class TlogReader:
                         break
                     time_s = t_us * 1e-6
                     if msg_id == heartbeat:
-                        self._heartbeat(sysid, msg, time_s)
+                        self._heartbeat(sysid, h.srcComponent, msg, time_s)
                     if (msg_id in want or want_unknown and msg.__class__ is unknown) and sysid in sysids:
                         msg._timestamp = time_s
                         s.decoded += 1
@@ -481,11 +516,12 @@ class TlogReader:
         _, mlen, incompat, compat, seq, sysid, compid, low, high = mav.mav20_unpacker.unpack_from(data)
         return MAVLINK.MAVLink_header(low | high << 16, incompat, compat, mlen, seq, sysid, compid)
 
-    def _heartbeat(self, sysid: int, msg, time_s: float) -> None:
+    def _heartbeat(self, sysid: int, compid: int, msg, time_s: float) -> None:
         info = self._info.get(sysid)
         if info is None:
             info = self._info[sysid] = SystemInfo(sysid)
-        info.mav_type, info.autopilot = msg.type, msg.autopilot
+        if not info.is_vehicle or is_vehicle_heartbeat(msg.type, msg.autopilot, compid):
+            info.mav_type, info.autopilot, info.heartbeat_compid = msg.type, msg.autopilot, compid
         if msg.base_mode & MAVLINK.MAV_MODE_FLAG_SAFETY_ARMED and info.armed_first_time_s is None:
             info.armed_first_time_s = time_s
 
