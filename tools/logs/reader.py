@@ -375,6 +375,7 @@ class TlogReader:
                     if pos > refill_at:
                         buf, base, n, eof, refill_at = self._read_on(f, buf, base, pos)
                         pos = 0
+                        s.bytes_consumed = base
                     if n - pos < ts_bytes:  # the file ends (inside a timestamp, if anything is left)
                         cut = self._truncation(base + pos, n - pos)
                         break
@@ -443,7 +444,6 @@ class TlogReader:
         buf = buf[pos:] + more
         base += pos
         n = len(buf)
-        self.summary.bytes_consumed = base
         return buf, base, n, eof, n if eof else n - READ_AHEAD_BYTES
 
     @staticmethod
