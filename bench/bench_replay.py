@@ -168,7 +168,8 @@ def _mavutil_reader(kind: str, path: str, out: dict, t0: float) -> None:
 def child(kind: str, path: str) -> dict:
     import tracemalloc
 
-    from tools import replay, tlog  # these load pymavlink's mavutil and the dialect too
+    from tools import replay  # these load pymavlink's mavutil and the dialect too
+    from tools.logs import reader as tlog
 
     out: dict = {"kind": kind, "rss_before_mib": _rss_mib()}
     t0 = time.perf_counter()

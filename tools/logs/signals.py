@@ -498,7 +498,7 @@ class SignalDecoder:
         out.append((t_us, "servo", float(msg.actuator[0])))
 
     def _heartbeat(self, msg, t_us: int, wanted: list[str], out: list[Sample]) -> None:
-        if not is_vehicle_heartbeat(msg.type, msg.autopilot):
+        if not is_vehicle_heartbeat(msg.type, msg.autopilot, msg.get_srcComponent()):
             return  # a companion computer, gimbal or camera of the same system
         component = self._heartbeat_component.setdefault(msg.get_srcSystem(), msg.get_srcComponent())
         if msg.get_srcComponent() != component:
