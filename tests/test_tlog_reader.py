@@ -218,7 +218,7 @@ def test_summary_counts_systems_and_choice(sim_tlog, n_records):
     assert s.systems[1].mav_type == MAVLINK.MAV_TYPE_FIXED_WING
     assert s.systems[2].mav_type == MAVLINK.MAV_TYPE_GENERIC and s.systems[2].autopilot == MAVLINK.MAV_AUTOPILOT_INVALID
     assert s.vehicles() == [1]
-    assert choose_system(s) == (1, "system 1 (the pitchloop autopilot id)")
+    assert choose_system(s) == (1, "system 1 (the default vehicle id: pitchloop's, ArduPilot's, PX4's)")
     assert not s.damaged and s.problems() == []
     assert s.duration_s > 0 and s.first_time_s > 1.7e9
 

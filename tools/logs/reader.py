@@ -653,7 +653,7 @@ def choose_system(summary: TlogSummary, sysid: int | None = None,
     several = len(vehicles) > 1
     tail = f"; {len(vehicles)} vehicles in the log: {listing}; choose with --sysid" if several else ""
     if preferred in vehicles:
-        return preferred, f"system {preferred} (the pitchloop autopilot id){tail}"
+        return preferred, f"system {preferred} (the default vehicle id: pitchloop's, ArduPilot's, PX4's){tail}"
     if not several:
         return vehicles[0], f"system {vehicles[0]} (the only vehicle)"
     return vehicles[0], f"system {vehicles[0]} (the vehicle with the most messages){tail}"
