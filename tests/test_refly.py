@@ -170,7 +170,7 @@ def test_two_vehicles_default_to_the_autopilot_and_sysid_picks_the_other(demo_re
     rc, rec, out, err = _run(capsys, tmp_path, str(path))
     assert rc == 0
     assert "note: two.tlog: 2 vehicles: 1 (FIXED_WING/GENERIC" in err and "choose one with --sysid" in err
-    assert rec["vehicle_sysid"] == 1 and "the pitchloop autopilot id" in out
+    assert rec["vehicle_sysid"] == 1 and "the default vehicle id" in out
     assert rec["compared"] == FRAMES and rec["mismatches"] == 0
     rc, rec, _, _ = _run(capsys, tmp_path, str(path), "--sysid", "3", "--sim-sysid", "4")
     assert rc == 0 and rec["vehicle_sysid"] == 3
