@@ -22,6 +22,7 @@ from pymavlink.generator import mavcrc
 from rich.console import Console
 
 from autopilot.core.geometry import pitch_from_quaternion
+from autopilot.wire.frames import SERVO_LIMIT_RAD
 from autopilot.wire.link import GCS_SYSTEM_ID, Link
 from autopilot.wire.link import MAVLINK as M
 from autopilot.wire.tlog import TlogWriter
@@ -167,6 +168,23 @@ def test_ardupilot_vehicle_with_only_heartbeat_and_attitude_renders_dashes():
         assert DASH in line_with(text, label), label
     assert "ARDUPILOTMEGA" in text and "pitchloop" not in line_with(text, "vehicle")
     screen(state, 100.0, width=60)  # narrow and stale: still renders
+
+
+def test_the_servo_follows_the_vehicles_elevator_parameters():
+    """ArduPlane's SERVO2_REVERSED and range, from its PARAM_VALUEs, set the elevator's PWM map."""
+    plane = Vehicle(1, 1)
+    heartbeat = M.MAVLink_heartbeat_message(M.MAV_TYPE_FIXED_WING, M.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                            M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 5, M.MAV_STATE_ACTIVE, 3)
+    servo = M.MAVLink_servo_output_raw_message(0, 0, 1500, 1300, 1500, 1500, 1500, 1500, 1500, 1500)
+    params = [M.MAVLink_param_value_message(name.encode(), value, M.MAV_PARAM_TYPE_REAL32, 3, i)
+              for i, (name, value) in enumerate((("SERVO2_MIN", 1100.0), ("SERVO2_MAX", 1900.0),
+                                                 ("SERVO2_REVERSED", 1.0)))]
+    before = feed_all(MonitorState(), ((m, 0.1 * i) for i, m in enumerate(decode([plane.pack(heartbeat),
+                                                                                    plane.pack(servo)]))))
+    assert before.servo_cmd.value == pytest.approx(-0.4 * SERVO_LIMIT_RAD)  # 1500 +/- 500 us
+    msgs = decode([plane.pack(heartbeat), *(plane.pack(m) for m in params), plane.pack(servo)])
+    after = feed_all(MonitorState(), ((m, 0.1 * i) for i, m in enumerate(msgs)))
+    assert after.servo_cmd.value == pytest.approx(0.5 * SERVO_LIMIT_RAD)  # 200 of 400 us below trim, reversed
 
 
 def test_sysid_option_picks_the_vehicle():

@@ -56,7 +56,7 @@ from autopilot.wire.frames import SERVO_LIMIT_RAD
 from autopilot.wire.link import GCS_COMPONENT_ID, GCS_SYSTEM_ID, MAVLINK, Link
 from autopilot.wire.sim_link import CONTROL_U
 from tools.logs.reader import is_vehicle_heartbeat, iter_records
-from tools.logs.signals import SignalDecoder, is_pitchloop_heartbeat, live_sources, mode_name
+from tools.logs.signals import SignalDecoder, is_pitchloop_heartbeat, live_sources, mode_name, servo_channel
 
 M = MAVLINK
 DEFAULT_LINK = "udpin:0.0.0.0:14550"
@@ -70,6 +70,8 @@ STALE_S = 3.0
 """A value older than this is shown dim; a vehicle silent this long is flagged."""
 TARGET_MAX_AGE_S = 1.0
 """The tracking error pairs an ATTITUDE with the latest ATTITUDE_TARGET at most this old."""
+MAX_PARAMS = 512
+"""SERVOn_* / RCn_* parameters kept for the elevator's PWM map (a vehicle inventing names cannot grow it)."""
 SPARK_BLOCKS = "▁▂▃▄▅▆▇█"
 
 PITCHLOOP_NAMES = ("sigma", "u_func", "u_dyn", "K1", "K2", "p_psf", "mach")
@@ -213,6 +215,7 @@ class MonitorState:
         """Remarks of the shell (e.g. a damaged tlog), shown under the title."""
         self._chunks: dict[tuple[int, int, int], tuple[int, list[str]]] = {}
         self._signals: SignalDecoder | None = None
+        self._params: dict[str, float] = {}
 
     # --- input -------------------------------------------------------------------------------
     def feed(self, msg: Any, now_s: float) -> None:
@@ -296,9 +299,12 @@ class MonitorState:
         """The named signals of the log layer (``tools.logs.signals``), as a ground station shows them."""
         decoder = self._signals
         if decoder is None or decoder.sources["attitude"].sysid != self.vehicle_sysid:
+            self._params = {}
             decoder = self._signals = SignalDecoder(live_sources(self.vehicle_sysid), live=True)
         for _, name, value in decoder.decode(msg):
-            if name == "attitude":
+            if name == "param":
+                self._param(decoder, *value)
+            elif name == "attitude":
                 self._attitude(*value, now_s)
             elif name == "target":
                 self.pitch_cmd, self.rate_cmd = Sample(value[0], now_s), Sample(_finite(value[1]), now_s)
@@ -308,6 +314,15 @@ class MonitorState:
                 self.servo_cmd = Sample(value, now_s)
             elif name == "hud":
                 self.airspeed, self.alt = Sample(_finite(value[0]), now_s), Sample(_finite(value[1]), now_s)
+
+    def _param(self, decoder: SignalDecoder, name: str, value: float) -> None:
+        """A vehicle parameter (a ground station's parameter download, or a played log's): the
+        elevator's channel, PWM range and reversal follow the vehicle's SERVOn_* / RCn_* ones."""
+        if not (name.startswith(("SERVO", "RC")) and len(self._params) < MAX_PARAMS):
+            return
+        self._params[name] = value
+        with contextlib.suppress(ValueError):  # a range the vehicle has wrong keeps the last good map
+            decoder.channel = servo_channel(self._params)
 
     def _attitude(self, pitch: float, q: float, now_s: float) -> None:
         pitch, q = _finite(pitch), _finite(q)

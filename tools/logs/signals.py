@@ -234,7 +234,7 @@ class Source:
 def live_sources(vehicle: int) -> dict[str, Source]:
     """What a ground station shows of ``vehicle`` (the monitor): no log summary to choose from."""
     wanted = {"attitude": "ATTITUDE", "target": "ATTITUDE_TARGET", "pwm": "SERVO_OUTPUT_RAW",
-              "command": "SERVO_OUTPUT_RAW", "hud": "VFR_HUD", "mode": "HEARTBEAT"}
+              "command": "SERVO_OUTPUT_RAW", "hud": "VFR_HUD", "mode": "HEARTBEAT", "param": "PARAM_VALUE"}
     return {signal: Source(message, vehicle, f"{message} of system {vehicle}") for signal, message in wanted.items()}
 
 
