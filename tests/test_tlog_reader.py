@@ -16,6 +16,7 @@ from pymavlink import mavutil
 
 from autopilot.wire.link import MAVLINK
 from tools.logs.reader import (
+    BootClock,
     TlogError,
     TlogReader,
     choose_system,
@@ -416,3 +417,22 @@ def test_empty_and_missing_files_are_clear_errors(tmp_path):
         require_records(scan(junk))
     with pytest.raises(TlogError, match="no such file"):
         TlogReader(tmp_path / "missing.tlog")
+
+
+def test_a_32_bit_servo_time_is_continued_across_its_wrap_but_a_reboot_still_goes_back():
+    """ArduPilot's SERVO_OUTPUT_RAW.time_usec is micros() in a uint32: it wraps after 71.6 min of
+    uptime while ATTITUDE's time_boot_ms goes on; a 70 s flight was reported as 12 days."""
+    mav = MAVLINK.MAVLink(None, srcSystem=1, srcComponent=1)
+
+    def msg(m):
+        return mav.decode(bytearray(m.pack(mav)))
+
+    clock = BootClock()
+    wrap_ms = 2**32 // 1000
+    assert clock.stamp(msg(MAVLINK.MAVLink_attitude_message(wrap_ms - 10, 0, 0, 0, 0, 0, 0))) == (wrap_ms - 10) * 1000
+    servo = MAVLINK.MAVLink_servo_output_raw_message(5_000, 0, *[1500] * 8)  # 5 ms after the wrap
+    assert clock.stamp(msg(servo)) == 2**32 + 5_000
+    assert clock.stamp(msg(MAVLINK.MAVLink_attitude_message(wrap_ms + 10, 0, 0, 0, 0, 0, 0))) == (wrap_ms + 10) * 1000
+    # a reboot after an hour: the servo time far from the latest one, unwrapped or not, is as it is
+    assert clock.stamp(msg(MAVLINK.MAVLink_attitude_message(3_500_000, 0, 0, 0, 0, 0, 0))) == 3_500_000_000
+    assert clock.stamp(msg(MAVLINK.MAVLink_servo_output_raw_message(3_000_000, 0, *[1500] * 8))) == 3_000_000

@@ -580,6 +580,11 @@ TIME_FIELDS: dict[str, tuple[str, int]] = {
     "ACTUATOR_OUTPUT_STATUS": ("time_usec", 1),
 }
 """Messages that carry the sender's boot time, and its field and unit (microseconds per count)."""
+WRAPS_32_BIT = frozenset({"SERVO_OUTPUT_RAW"})
+"""Boot times in a uint32 of microseconds, which wrap every 2**32 us (71.6 min of the sender's uptime)."""
+WRAP_US = 2**32
+WRAP_TOLERANCE_US = 60_000_000
+"""How near the sender's latest time an unwrapped uint32 time must be; farther, it is a reboot."""
 
 
 class BootClock:
@@ -588,7 +593,9 @@ class BootClock:
     ``stamp(msg)`` is the message's own time when it has one, else the latest time seen from
     the same system (VFR_HUD, HEARTBEAT and SIM_STATE carry none). A time of 0 after the
     sender's clock has started means "not filled in" (some autopilots leave
-    SERVO_OUTPUT_RAW.time_usec at 0) and is treated as having none.
+    SERVO_OUTPUT_RAW.time_usec at 0) and is treated as having none. A uint32 microsecond time
+    (``WRAPS_32_BIT``: ArduPilot's SERVO_OUTPUT_RAW is ``micros()``) is continued across its
+    wrap, the one nearest the sender's latest time from its other messages.
     """
 
     def __init__(self) -> None:
@@ -602,6 +609,9 @@ class BootClock:
             value = getattr(msg, spec[0])
             if value or not latest:
                 t_us = int(value) * spec[1]
+                if latest and msg.get_type() in WRAPS_32_BIT:
+                    unwrapped = t_us + round((latest - t_us) / WRAP_US) * WRAP_US
+                    t_us = unwrapped if abs(unwrapped - latest) < WRAP_TOLERANCE_US else t_us
                 self.latest_us[sysid] = t_us
                 return t_us
         return latest
