@@ -140,3 +140,11 @@ def test_pwm_flags_read_the_command_from_the_servo_output_even_beside_actuator_f
                                                                                                max_us=1000.0)))
     source = rep.sources["command u"]
     assert source.startswith("SERVO_OUTPUT_RAW servo2_raw") and "(reversed)" in source
+
+
+def test_an_elevator_function_outside_servo_output_raws_16_channels_is_not_the_channel():
+    """SERVO17_FUNCTION = 19 (ArduPilot has 32 outputs) or a stray SERVO0_FUNCTION chose a channel
+    SERVO_OUTPUT_RAW has no field for: an AttributeError traceback while reading the log."""
+    for params in ({"SERVO17_FUNCTION": 19.0}, {"SERVO0_FUNCTION": 19.0}, {"SERVO\u00b2_FUNCTION": 19.0}):
+        assert servo_channel(params).number == 2
+    assert servo_channel({"SERVO17_FUNCTION": 19.0, "SERVO16_FUNCTION": 19.0}).number == 16

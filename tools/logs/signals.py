@@ -61,6 +61,8 @@ PWM_UNUSED = (0, 65535)
 ELEVATOR_FUNCTION = 19
 """ArduPilot's SERVOn_FUNCTION of the elevator."""
 DEFAULT_CHANNEL = 2
+SERVO_OUTPUT_CHANNELS = 16
+"""SERVO_OUTPUT_RAW's servo1_raw..servo16_raw: an elevator on ArduPilot's SERVO17..32 is not in it."""
 """The elevator's output on ArduPlane's default layout, and pitchloop's."""
 NAMED = ("sigma", "K1", "K2", "p_psf", "mach")
 """NAMED_VALUE_FLOAT names that are signals (what pitchloop's ground-station link sends)."""
@@ -134,8 +136,8 @@ def servo_channel(params: dict[str, float], number: int | None = None, min_us: f
     how: list[str] = []
     if number is None:
         elevators = sorted(int(name[5:-9]) for name, v in params.items()
-                           if name.startswith("SERVO") and name.endswith("_FUNCTION") and name[5:-9].isdigit()
-                           and int(v) == ELEVATOR_FUNCTION)
+                           if name.startswith("SERVO") and name.endswith("_FUNCTION") and name[5:-9].isdecimal()
+                           and int(v) == ELEVATOR_FUNCTION and 1 <= int(name[5:-9]) <= SERVO_OUTPUT_CHANNELS)
         number = elevators[0] if elevators else DEFAULT_CHANNEL
         how.append(f"channel {number} (SERVO{number}_FUNCTION = {ELEVATOR_FUNCTION}, elevator, in the log)"
                    if elevators else f"channel {number} (the default)")
