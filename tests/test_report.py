@@ -118,3 +118,22 @@ def test_empty_tlog_exits_2(capsys, tmp_path):
     empty.write_bytes(b"")
     rc, rec, _, err = _report(capsys, tmp_path, str(empty))
     assert rc == 2 and rec == {} and "pitchloop report: error:" in err and "empty file (0 bytes)" in err
+
+
+def test_a_segment_whose_pitch_is_all_nan_has_no_metrics_not_a_loss_of_control():
+    """An ATTITUDE of NaN throughout an engaged segment was reported as 'lost control: YES',
+    0 reversals/s and a 0 s convergence: verdicts from no measurement."""
+    from tools.logs.signals import Segment
+    from tools.report import _segment_report
+
+    t_s = np.arange(0.0, 20.0, 0.02)
+    n = t_s.size
+    out = {"theta_rad": np.full(n, np.nan), "q_rad_s": np.full(n, np.nan), "theta_c_rad": np.full(n, 0.05),
+           "dtheta_c_rad_s": np.zeros(n), "v_rad": np.zeros(n), "dt_s": np.full(n, 0.02),
+           **{k: np.zeros(n, dtype=bool) for k in ("clamped", "clamp_p_low", "clamp_p_high", "clamp_m_low",
+                                                    "clamp_m_high")}}
+    rep = _segment_report(Segment(0, "FBWA", True, 0.0, float(t_s[-1]), 0, n), t_s, out, (3.0, 8.0), False)
+    assert rep.metrics is None and "no finite pitch" in rep.note
+    out["theta_rad"] = np.full(n, 0.05)
+    assert _segment_report(Segment(0, "FBWA", True, 0.0, float(t_s[-1]), 0, n), t_s, out, (3.0, 8.0),
+                           False).metrics is not None

@@ -299,6 +299,9 @@ def _segment_report(seg: Segment, t_s: np.ndarray, out: dict, window_s: tuple[fl
         rep.note = "no servo output or command in the log: metrics need one"
         return rep
     theta = out["theta_rad"][sl]
+    if not np.isfinite(theta).any():
+        rep.note = "no finite pitch in the segment (NaN or inf throughout): no metrics"
+        return rep
     theta_c = np.where(np.isfinite(theta_c), theta_c, theta)
     dtheta_c = out["dtheta_c_rad_s"][sl]
     dtheta_c = np.where(np.isfinite(dtheta_c), dtheta_c, 0.0)
