@@ -148,3 +148,13 @@ def test_an_elevator_function_outside_servo_output_raws_16_channels_is_not_the_c
     for params in ({"SERVO17_FUNCTION": 19.0}, {"SERVO0_FUNCTION": 19.0}, {"SERVO\u00b2_FUNCTION": 19.0}):
         assert servo_channel(params).number == 2
     assert servo_channel({"SERVO17_FUNCTION": 19.0, "SERVO16_FUNCTION": 19.0}).number == 16
+
+
+def test_a_logs_empty_pwm_range_is_refused_with_the_parameters_that_made_it():
+    """SERVO2_MIN = SERVO2_MAX in a log gave 'PWM range must satisfy min < trim < max, got 1500 /
+    1500 / 1500 us', as if a flag were wrong; the error now names the log's parameters and the fix."""
+    with pytest.raises(ValueError, match=r"SERVO2_MIN = 1500 us, SERVO2_MAX = 1500 us\): give the range with --pwm"):
+        servo_channel({"SERVO2_FUNCTION": 19.0, "SERVO2_MIN": 1500.0, "SERVO2_MAX": 1500.0})
+    assert servo_channel({"SERVO2_MIN": 1500.0, "SERVO2_MAX": 1500.0}, min_us=1000.0, max_us=2000.0).pwm == PwmMap()
+    with pytest.raises(ValueError, match=r"got 1000 / 2500 / 2000 us$"):  # a flag's own bad trim: as before
+        servo_channel({}, trim_us=2500.0)

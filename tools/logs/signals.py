@@ -160,8 +160,18 @@ def servo_channel(params: dict[str, float], number: int | None = None, min_us: f
         how.append("PWM range from the flags")
     if reversed:
         how.append("--reversed")
-    pwm = PwmMap.from_range(lo, hi, trim, reversed=log_reversed != reversed)
+    try:
+        pwm = PwmMap.from_range(lo, hi, trim, reversed=log_reversed != reversed)
+    except ValueError as exc:
+        if not (min_us is None and log_min is not None or max_us is None and log_max is not None):
+            raise  # the flags' own range, refused before any log is read
+        raise ValueError(f"{exc} ({', '.join(how)}; the log's {prefix}MIN = {_us(log_min)}, {prefix}MAX = "
+                         f"{_us(log_max)}): give the range with --pwm-min and --pwm-max") from None
     return ServoChannel(number, pwm, ", ".join(how) + f": {pwm.describe()}")
+
+
+def _us(value: float | None) -> str:
+    return "(none)" if value is None else f"{value:g} us"
 
 
 @dataclass(frozen=True)
