@@ -158,3 +158,13 @@ def test_a_logs_empty_pwm_range_is_refused_with_the_parameters_that_made_it():
     assert servo_channel({"SERVO2_MIN": 1500.0, "SERVO2_MAX": 1500.0}, min_us=1000.0, max_us=2000.0).pwm == PwmMap()
     with pytest.raises(ValueError, match=r"got 1000 / 2500 / 2000 us$"):  # a flag's own bad trim: as before
         servo_channel({}, trim_us=2500.0)
+
+
+@pytest.mark.parametrize("command", [["report"], ["replay", "refly"]])
+def test_engage_at_after_the_log_ends_is_an_error_not_a_flight_never_engaged(plane_flight, command, capsys):
+    """--engage-at 100 on a 70 s log gave a report with no engaged segment (and --check its exit 1
+    for a flight that failed), where the flag itself was wrong."""
+    assert cli.main([*command, str(plane_flight), "--engage-at", "100"]) == 2
+    err = capsys.readouterr().err
+    assert "--engage-at 100 s is after the log's last" in err and "Traceback" not in err
+    assert cli.main([*command, str(plane_flight), "--engage-at", "60"]) == 0

@@ -689,6 +689,9 @@ class _ForeignRefly:
         r, held, c = self.result, self.held, self.counters
         r._finish(self.log, self.traces)
         span_s = None if self.last_att_us is None else (self.last_att_us - self.origin_us) / 1e6
+        if self.opts.engage_at_s is not None and span_s is not None and self.opts.engage_at_s > span_s:
+            raise ValueError(f"--engage-at {self.opts.engage_at_s:g} s is after the log's last ATTITUDE, at "
+                             f"{span_s:.2f} s from the first")
         if held["attitude"].seen and span_s:
             r.notes.append(f"ATTITUDE at {(held['attitude'].seen - 1) / span_s:.1f} Hz over {span_s:.1f} s, "
                            f"{held['air'].seen} air-data samples, {held['command'].seen} recorded commands")

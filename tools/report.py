@@ -265,6 +265,9 @@ def _air_data(s: dict[str, _Series], base: np.ndarray, out: dict, sources: dict,
 def _modes(s: dict[str, _Series], base: np.ndarray, t_s: np.ndarray, opts: ReportOptions,
            sources: dict, how: dict) -> list[FlightMode | None]:
     if opts.engage_at_s is not None:
+        if opts.engage_at_s > t_s[-1]:
+            raise ValueError(f"--engage-at {opts.engage_at_s:g} s is after the log's last sample, at "
+                             f"{t_s[-1]:.2f} s from the first")
         sources["segments"] = f"--engage-at {opts.engage_at_s:g} s: before it not engaged, engaged from it on"
         before, after = FlightMode("before --engage-at", False, False), FlightMode("--engage-at", True, True)
         return [after if t >= opts.engage_at_s - 1e-9 else before for t in t_s.tolist()]
