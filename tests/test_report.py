@@ -137,3 +137,21 @@ def test_a_segment_whose_pitch_is_all_nan_has_no_metrics_not_a_loss_of_control()
     out["theta_rad"] = np.full(n, 0.05)
     assert _segment_report(Segment(0, "FBWA", True, 0.0, float(t_s[-1]), 0, n), t_s, out, (3.0, 8.0),
                            False).metrics is not None
+
+
+def test_metrics_of_a_segment_that_ends_inside_the_window_say_the_window_was_cut_short():
+    """A 4 s STABILIZE segment of a real ArduCopter log had its metrics labelled 't in [3, 8] s of
+    the segment' though they came from [3, 3.49] s: half a second presented as the window."""
+    from tools.logs.signals import Segment
+    from tools.report import _segment_report
+
+    t_s = np.arange(0.0, 4.0, 0.02)
+    n = t_s.size
+    out = {"theta_rad": np.full(n, 0.05), "q_rad_s": np.zeros(n), "theta_c_rad": np.full(n, 0.05),
+           "dtheta_c_rad_s": np.zeros(n), "v_rad": np.zeros(n), "dt_s": np.full(n, 0.02),
+           **{k: np.zeros(n, dtype=bool) for k in ("clamped", "clamp_p_low", "clamp_p_high", "clamp_m_low",
+                                                    "clamp_m_high")}}
+    rep = _segment_report(Segment(0, "FBWA", True, 0.0, 4.0, 0, n), t_s, out, (3.0, 8.0), False)
+    assert rep.metrics is not None and "cut short" in rep.note and "[3, 3.98] s only" in rep.note
+    assert "cut short" not in _segment_report(Segment(0, "FBWA", True, 0.0, 4.0, 0, n), t_s, out, (1.0, 3.5),
+                                              False).note

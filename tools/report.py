@@ -316,6 +316,9 @@ def _segment_report(seg: Segment, t_s: np.ndarray, out: dict, window_s: tuple[fl
         return rep
     what = "the true state" if truth else "the measured attitude and the command (not the true state)"
     rep.note = f"issue-2 metrics from {what}, t in [{window_s[0]:g}, {window_s[1]:g}] s of the segment"
+    if t[-1] < window_s[1]:
+        rep.note += (f", cut short: the segment's last sample is at {t[-1]:.2f} s, so they cover "
+                     f"[{window_s[0]:g}, {t[-1]:.2f}] s only")
     return rep
 
 
