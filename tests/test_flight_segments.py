@@ -90,3 +90,12 @@ def test_foreign_refly_of_the_flight_engages_where_the_heartbeats_say(standby_fl
         assert abs(seg.segment.start_s - truth.start_s) <= HEARTBEAT_LAG_S
         assert abs(seg.segment.end_s - truth.end_s) <= HEARTBEAT_LAG_S
         assert seg.stats.n >= seg.frames - 5
+
+
+def test_a_mode_step_after_the_flight_ends_is_refused_before_flying(tmp_path, capsys):
+    """demo --duration 10 --mode-at 15=STANDBY flew 10 s without the standby and said nothing of it."""
+    from tools import cli
+
+    assert cli.main(["demo", "--out", str(tmp_path / "d"), "--duration", "10", "--mode-at", "15=STANDBY"]) == 2
+    assert "--mode-at 15=STANDBY is not in the flight: it ends at --duration 10 s" in capsys.readouterr().err
+    assert not (tmp_path / "d").exists()

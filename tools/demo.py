@@ -111,6 +111,10 @@ def run_demo(out: Path, point: PlantPoint | str = "a", controller: str = "hybrid
         raise ValueError(f"--drop {drop:g} needs --realtime: the lockstep loses no frames")
     if speed is not None and realtime:
         raise ValueError(f"--speed {speed:g} paces the lockstep and would be ignored with --realtime (1x real time)")
+    late = [step for step in mode_steps or () if step.at_s >= duration_s]
+    if late:
+        raise ValueError(f"--mode-at {late[0].at_s:g}={late[0].mode.name} is not in the flight: it ends at "
+                         f"--duration {duration_s:g} s")
     p = get_point(point) if isinstance(point, str) else point
     schedule = plant_schedule(p) if schedule is None else schedule
     _check_flyable(p, bias, schedule)
