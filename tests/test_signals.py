@@ -168,3 +168,18 @@ def test_engage_at_after_the_log_ends_is_an_error_not_a_flight_never_engaged(pla
     err = capsys.readouterr().err
     assert "--engage-at 100 s is after the log's last" in err and "Traceback" not in err
     assert cli.main([*command, str(plane_flight), "--engage-at", "60"]) == 0
+
+
+def test_the_review_plot_of_a_segment_whose_rms_is_undefined_is_drawn(plane_flight, tmp_path):
+    """A NaN ATTITUDE inside an engaged segment's window makes its RMS e None (null in the JSON):
+    report --plot died with a TypeError traceback formatting it."""
+    from tools.metrics import compute_metrics
+    from tools.review_plot import plot_review
+
+    rep = build_report(plane_flight)
+    t = np.arange(0.0, 10.0, 0.1)
+    theta = np.where((t > 4.0) & (t < 5.0), np.nan, 0.0)
+    rep.engaged[0].metrics = compute_metrics(t, theta, np.zeros_like(t), np.zeros_like(t), np.zeros_like(t),
+                                             np.zeros_like(t), 0.0, (3.0, 8.0))
+    assert rep.engaged[0].metrics_dict()["rms_error_deg"] is None
+    assert plot_review(rep, tmp_path / "r.png").stat().st_size > 0

@@ -75,7 +75,8 @@ def plot_review(rep, path: str | Path) -> Path:
     for s in rep.engaged:
         m = s.metrics_dict()
         parts.append(f"#{s.segment.index}: " + ("n/a" if m is None else
-                     f"RMS e {m['rms_error_deg']:.3g} deg" + (", LOST CONTROL" if m["diverged"] else "")))
+                     f"RMS e {'n/a' if m['rms_error_deg'] is None else format(m['rms_error_deg'], '.3g')} deg"
+                     + (", LOST CONTROL" if m["diverged"] else "")))
     title = f"report {Path(rep.path).name}: {len(rep.engaged)} engaged segments" + \
         (" (" + "; ".join(parts) + ")" if parts else "")
     return _finish(fig, ax, title, path)
