@@ -183,3 +183,17 @@ def test_the_review_plot_of_a_segment_whose_rms_is_undefined_is_drawn(plane_flig
                                              np.zeros_like(t), 0.0, (3.0, 8.0))
     assert rep.engaged[0].metrics_dict()["rms_error_deg"] is None
     assert plot_review(rep, tmp_path / "r.png").stat().st_size > 0
+
+
+def test_a_bound_on_an_undefined_rms_fails_the_check_without_a_traceback(plane_flight):
+    """--max-rms-deg on a segment whose RMS e is None (a NaN pitch in its window) raised
+    TypeError: '<=' not supported between 'NoneType' and 'float'."""
+    from tools.metrics import compute_metrics
+
+    rep = build_report(plane_flight)
+    t = np.arange(0.0, 10.0, 0.1)
+    theta = np.where((t > 4.0) & (t < 5.0), np.nan, 0.0)
+    rep.engaged[0].metrics = compute_metrics(t, theta, np.zeros_like(t), np.zeros_like(t), np.zeros_like(t),
+                                             np.zeros_like(t), 0.0, (3.0, 8.0))
+    failures = rep.check(max_rms_deg=1.0, max_error_deg=1.0)
+    assert any("RMS e n/a deg > 1" in f for f in failures) and any("max e n/a deg > 1" in f for f in failures)

@@ -182,10 +182,11 @@ class FlightReport:
             m, label = s.metrics_dict(), f"segment {s.segment.index} ({s.segment.mode}, t = {s.segment.start_s:.2f} s)"
             if m["diverged"]:
                 failures.append(f"{label}: lost control (the watchdog rule)")
-            if max_rms_deg is not None and not m["rms_error_deg"] <= max_rms_deg:
-                failures.append(f"{label}: RMS e {m['rms_error_deg']:.4g} deg > {max_rms_deg:g}")
-            if max_error_deg is not None and not m["max_error_deg"] <= max_error_deg:
-                failures.append(f"{label}: max e {m['max_error_deg']:.4g} deg > {max_error_deg:g}")
+            rms, worst = m["rms_error_deg"], m["max_error_deg"]  # None: not finite (a NaN pitch in the window)
+            if max_rms_deg is not None and (rms is None or not rms <= max_rms_deg):
+                failures.append(f"{label}: RMS e {_fmt(rms)} deg > {max_rms_deg:g}")
+            if max_error_deg is not None and (worst is None or not worst <= max_error_deg):
+                failures.append(f"{label}: max e {_fmt(worst)} deg > {max_error_deg:g}")
         return failures
 
     def to_dict(self) -> dict:
