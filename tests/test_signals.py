@@ -14,7 +14,7 @@ from pymavlink.dialects.v20 import ardupilotmega as apm
 from autopilot.modes import Mode, custom_mode
 from autopilot.wire.frames import SERVO_LIMIT_RAD, SIM_PWM, PwmMap, command_to_pwm_us
 from tools import cli
-from tools.logs.signals import FlightMode, ServoFlags, heartbeat_mode, segments, servo_channel
+from tools.logs.signals import FlightMode, Segment, ServoFlags, heartbeat_mode, segments, servo_channel
 from tools.report import ReportOptions, build_report
 
 
@@ -197,3 +197,24 @@ def test_a_bound_on_an_undefined_rms_fails_the_check_without_a_traceback(plane_f
                                              np.zeros_like(t), 0.0, (3.0, 8.0))
     failures = rep.check(max_rms_deg=1.0, max_error_deg=1.0)
     assert any("RMS e n/a deg > 1" in f for f in failures) and any("max e n/a deg > 1" in f for f in failures)
+
+
+def test_a_flapping_modes_plot_names_a_few_segments_not_a_thousand():
+    """A mode flapping at each heartbeat (1000 engaged segments of 200 s) wrote a thousand
+    'RMS e' parts into the title and a thousand mode names over each other."""
+    from types import SimpleNamespace
+
+    import matplotlib.pyplot as plt
+
+    from tools.report import SegmentReport
+    from tools.review_plot import TITLE_SEGMENTS, review_title, shade_segments
+
+    segs = [Segment(k, "FBWA" if k % 2 else "MANUAL", bool(k % 2), 0.1 * k, 0.1 * (k + 1), k, k + 1)
+            for k in range(2000)] + [Segment(2000, "AUTO", True, 200.0, 260.0, 2000, 2600)]
+    rep = SimpleNamespace(path="flap.tlog", engaged=[SegmentReport(s) for s in segs if s.engaged])
+    title = review_title(rep)
+    assert title.count("#") == TITLE_SEGMENTS and "995 more in the report" in title
+    fig, ax = plt.subplots(2, 1)
+    shade_segments(ax, segs)
+    assert [t.get_text() for t in ax[0].texts] == ["AUTO"]
+    plt.close(fig)

@@ -20,14 +20,22 @@ from tools.logs.signals import Segment  # noqa: E402
 
 ENGAGED_COLOUR = "#cfe8cf"
 STANDBY_COLOUR = "#eeeeee"
+LABEL_MIN_WIDTH = 0.02
+"""The narrowest mode band labelled, as a fraction of the flight."""
+TITLE_SEGMENTS = 6
+"""Engaged segments named in the report plot's title (the table has them all)."""
 
 
 def shade_segments(axes: Sequence, segments: Sequence[Segment]) -> None:
-    """Mode bands on every axis; the mode names on the first."""
+    """Mode bands on every axis; the mode names on the first, over the bands wide enough for one
+    (``LABEL_MIN_WIDTH`` of the flight: a mode flapping at each heartbeat would write them over each other)."""
+    span_s = segments[-1].end_s - segments[0].start_s if segments else 0.0
     for seg in segments:
         colour = ENGAGED_COLOUR if seg.engaged else STANDBY_COLOUR
         for a in axes:
             a.axvspan(seg.start_s, seg.end_s, color=colour, alpha=0.6, lw=0, zorder=0)
+        if seg.duration_s < LABEL_MIN_WIDTH * span_s:
+            continue
         top = axes[0]
         top.text(0.5 * (seg.start_s + seg.end_s), 1.01, seg.mode, transform=top.get_xaxis_transform(),
                  ha="center", va="bottom", fontsize=7, clip_on=False)
@@ -71,15 +79,21 @@ def plot_review(rep, path: str | Path) -> Path:
     if clamped.any():
         ax[4].fill_between(t, 0, 1, where=clamped, transform=ax[4].get_xaxis_transform(), facecolor="none",
                            hatch="///", edgecolor="C3", lw=0, label="schedule clamped")
+    return _finish(fig, ax, review_title(rep), path)
+
+
+def review_title(rep) -> str:
+    """The report plot's title: the engaged segments' RMS e, the first ``TITLE_SEGMENTS`` of them."""
     parts = []
-    for s in rep.engaged:
+    for s in rep.engaged[:TITLE_SEGMENTS]:
         m = s.metrics_dict()
         parts.append(f"#{s.segment.index}: " + ("n/a" if m is None else
                      f"RMS e {'n/a' if m['rms_error_deg'] is None else format(m['rms_error_deg'], '.3g')} deg"
                      + (", LOST CONTROL" if m["diverged"] else "")))
-    title = f"report {Path(rep.path).name}: {len(rep.engaged)} engaged segments" + \
+    if len(rep.engaged) > TITLE_SEGMENTS:
+        parts.append(f"{len(rep.engaged) - TITLE_SEGMENTS} more in the report")
+    return f"report {Path(rep.path).name}: {len(rep.engaged)} engaged segments" + \
         (" (" + "; ".join(parts) + ")" if parts else "")
-    return _finish(fig, ax, title, path)
 
 
 def plot_refly_review(result, path: str | Path) -> Path:
