@@ -218,3 +218,19 @@ def test_a_flapping_modes_plot_names_a_few_segments_not_a_thousand():
     shade_segments(ax, segs)
     assert [t.get_text() for t in ax[0].texts] == ["AUTO"]
     plt.close(fig)
+
+
+def test_report_and_refly_without_plot_do_not_import_matplotlib(plane_flight):
+    """matplotlib was imported by every report and refly (2 s of a 7.6 s report of a 40 s flight)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = ("import sys; from tools import cli; "
+            f"assert cli.main(['report', {str(plane_flight)!r}]) == 0; "
+            f"assert cli.main(['replay', 'refly', {str(plane_flight)!r}]) == 0; "
+            "sys.exit(3 if 'matplotlib' in sys.modules else 0)")
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, cwd=root, env=env).returncode == 0

@@ -814,7 +814,6 @@ def print_refly(result: ReflyResult) -> None:
 
 def cmd_refly(args: argparse.Namespace) -> int:
     from tools.progress import progress
-    from tools.review_plot import plot_refly_review
 
     opts = ReflyOptions(
         controller=args.controller, params=parse_overrides(args.param, schedule_specs(args.schedule)),
@@ -843,6 +842,8 @@ def cmd_refly(args: argparse.Namespace) -> int:
         Path(args.json).write_text(json.dumps(result.to_dict(), indent=2) + "\n")
         print(f"JSON written to {args.json}")
     if args.plot:
+        from tools.review_plot import plot_refly_review  # matplotlib: imported for --plot only
+
         plot_refly_review(result, args.plot)
         print(f"plot written to {args.plot}")
     if not (args.check or args.max_rms_diff_deg is not None):

@@ -421,8 +421,6 @@ def print_report(rep: FlightReport) -> None:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from tools.review_plot import plot_review
-
     opts = ReportOptions(sysid=args.sysid, sim_sysid=args.sim_sysid,
                          params=parse_overrides(args.param, schedule_specs(args.schedule)),
                          servo=ServoFlags.from_args(args), engage_at_s=args.engage_at,
@@ -435,6 +433,8 @@ def cmd_report(args: argparse.Namespace) -> int:
         Path(args.json).write_text(json.dumps(rep.to_dict(), indent=2) + "\n")
         print(f"JSON written to {args.json}")
     if args.plot:
+        from tools.review_plot import plot_review  # matplotlib: 2 s of import a report without --plot spares
+
         plot_review(rep, args.plot)
         print(f"plot written to {args.plot}")
     if not (args.check or args.max_rms_deg is not None or args.max_error_deg is not None):
