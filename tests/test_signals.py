@@ -234,3 +234,24 @@ def test_report_and_refly_without_plot_do_not_import_matplotlib(plane_flight):
     root = Path(__file__).resolve().parents[1]
     env = {**os.environ, "PYTHONPATH": str(root)}
     assert subprocess.run([sys.executable, "-c", code], capture_output=True, cwd=root, env=env).returncode == 0
+
+
+def test_heartbeats_that_cannot_be_placed_in_time_are_not_called_absent(tmp_path):
+    """The vehicle (system 1) sent HEARTBEATs but no timed message, its ATTITUDE came from system
+    3: the report said 'the log has no HEARTBEAT of the vehicle', which the log contradicts."""
+    import struct
+
+    out = bytearray()
+    mavs = {s: apm.MAVLink(None, srcSystem=s, srcComponent=1) for s in (1, 3)}
+    base = apm.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | apm.MAV_MODE_FLAG_SAFETY_ARMED | apm.MAV_MODE_FLAG_STABILIZE_ENABLED
+    for k in range(50):
+        msgs = [(3, apm.MAVLink_attitude_message(100 * k, 0.0, 0.1, 0.0, 0.0, 0.0, 0.0))]
+        if k % 10 == 0:
+            msgs.insert(0, (1, apm.MAVLink_heartbeat_message(apm.MAV_TYPE_FIXED_WING, apm.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                                             base, 5, 4, 3)))
+        for sysid, msg in msgs:
+            out.extend(struct.pack(">Q", int((1_700_000_000.0 + 0.1 * k) * 1e6)) + bytes(msg.pack(mavs[sysid])))
+    path = tmp_path / "untimed.tlog"
+    path.write_bytes(bytes(out))
+    how = build_report(path).sources["segments"]
+    assert "no HEARTBEAT" not in how and "HEARTBEAT of system 1" in how and "cannot be placed" in how

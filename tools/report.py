@@ -276,7 +276,9 @@ def _modes(s: dict[str, _Series], base: np.ndarray, t_s: np.ndarray, opts: Repor
         sources["segments"] = "mode and engagement: " + (how["engagement"] + ", and " if "engagement" in how else "") \
             + how["mode"]
         return s["mode"].hold_objects(base)
-    sources["segments"] = "one segment, taken as engaged: the log has no HEARTBEAT of the vehicle"
+    sources["segments"] = ("one segment, taken as engaged: " + (
+        f"{how['mode']} (a HEARTBEAT has no time) cannot be placed: that system sends no timed message"
+        if "mode" in how else "the log has no HEARTBEAT of the vehicle"))
     return [FlightMode("(no mode in the log)", True, True)] * base.size
 
 
