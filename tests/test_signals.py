@@ -14,7 +14,7 @@ from pymavlink.dialects.v20 import ardupilotmega as apm
 from autopilot.modes import Mode, custom_mode
 from autopilot.wire.frames import SERVO_LIMIT_RAD, SIM_PWM, PwmMap, command_to_pwm_us
 from tools import cli
-from tools.logs.signals import FlightMode, ServoFlags, heartbeat_mode, segments, servo_channel
+from tools.logs.signals import FlightMode, Segment, ServoFlags, heartbeat_mode, segments, servo_channel
 from tools.report import ReportOptions, build_report
 
 
@@ -140,3 +140,118 @@ def test_pwm_flags_read_the_command_from_the_servo_output_even_beside_actuator_f
                                                                                                max_us=1000.0)))
     source = rep.sources["command u"]
     assert source.startswith("SERVO_OUTPUT_RAW servo2_raw") and "(reversed)" in source
+
+
+def test_an_elevator_function_outside_servo_output_raws_16_channels_is_not_the_channel():
+    """SERVO17_FUNCTION = 19 (ArduPilot has 32 outputs) or a stray SERVO0_FUNCTION chose a channel
+    SERVO_OUTPUT_RAW has no field for: an AttributeError traceback while reading the log."""
+    for params in ({"SERVO17_FUNCTION": 19.0}, {"SERVO0_FUNCTION": 19.0}, {"SERVO\u00b2_FUNCTION": 19.0}):
+        assert servo_channel(params).number == 2
+    assert servo_channel({"SERVO17_FUNCTION": 19.0, "SERVO16_FUNCTION": 19.0}).number == 16
+
+
+def test_a_logs_empty_pwm_range_is_refused_with_the_parameters_that_made_it():
+    """SERVO2_MIN = SERVO2_MAX in a log gave 'PWM range must satisfy min < trim < max, got 1500 /
+    1500 / 1500 us', as if a flag were wrong; the error now names the log's parameters and the fix."""
+    with pytest.raises(ValueError, match=r"SERVO2_MIN = 1500 us, SERVO2_MAX = 1500 us\): give the range with --pwm"):
+        servo_channel({"SERVO2_FUNCTION": 19.0, "SERVO2_MIN": 1500.0, "SERVO2_MAX": 1500.0})
+    assert servo_channel({"SERVO2_MIN": 1500.0, "SERVO2_MAX": 1500.0}, min_us=1000.0, max_us=2000.0).pwm == PwmMap()
+    with pytest.raises(ValueError, match=r"got 1000 / 2500 / 2000 us$"):  # a flag's own bad trim: as before
+        servo_channel({}, trim_us=2500.0)
+
+
+@pytest.mark.parametrize("command", [["report"], ["replay", "refly"]])
+def test_engage_at_after_the_log_ends_is_an_error_not_a_flight_never_engaged(plane_flight, command, capsys):
+    """--engage-at 100 on a 70 s log gave a report with no engaged segment (and --check its exit 1
+    for a flight that failed), where the flag itself was wrong."""
+    assert cli.main([*command, str(plane_flight), "--engage-at", "100"]) == 2
+    err = capsys.readouterr().err
+    assert "--engage-at 100 s is after the log's last" in err and "Traceback" not in err
+    assert cli.main([*command, str(plane_flight), "--engage-at", "60"]) == 0
+
+
+def test_the_review_plot_of_a_segment_whose_rms_is_undefined_is_drawn(plane_flight, tmp_path):
+    """A NaN ATTITUDE inside an engaged segment's window makes its RMS e None (null in the JSON):
+    report --plot died with a TypeError traceback formatting it."""
+    from tools.metrics import compute_metrics
+    from tools.review_plot import plot_review
+
+    rep = build_report(plane_flight)
+    t = np.arange(0.0, 10.0, 0.1)
+    theta = np.where((t > 4.0) & (t < 5.0), np.nan, 0.0)
+    rep.engaged[0].metrics = compute_metrics(t, theta, np.zeros_like(t), np.zeros_like(t), np.zeros_like(t),
+                                             np.zeros_like(t), 0.0, (3.0, 8.0))
+    assert rep.engaged[0].metrics_dict()["rms_error_deg"] is None
+    assert plot_review(rep, tmp_path / "r.png").stat().st_size > 0
+
+
+def test_a_bound_on_an_undefined_rms_fails_the_check_without_a_traceback(plane_flight):
+    """--max-rms-deg on a segment whose RMS e is None (a NaN pitch in its window) raised
+    TypeError: '<=' not supported between 'NoneType' and 'float'."""
+    from tools.metrics import compute_metrics
+
+    rep = build_report(plane_flight)
+    t = np.arange(0.0, 10.0, 0.1)
+    theta = np.where((t > 4.0) & (t < 5.0), np.nan, 0.0)
+    rep.engaged[0].metrics = compute_metrics(t, theta, np.zeros_like(t), np.zeros_like(t), np.zeros_like(t),
+                                             np.zeros_like(t), 0.0, (3.0, 8.0))
+    failures = rep.check(max_rms_deg=1.0, max_error_deg=1.0)
+    assert any("RMS e n/a deg > 1" in f for f in failures) and any("max e n/a deg > 1" in f for f in failures)
+
+
+def test_a_flapping_modes_plot_names_a_few_segments_not_a_thousand():
+    """A mode flapping at each heartbeat (1000 engaged segments of 200 s) wrote a thousand
+    'RMS e' parts into the title and a thousand mode names over each other."""
+    from types import SimpleNamespace
+
+    import matplotlib.pyplot as plt
+
+    from tools.report import SegmentReport
+    from tools.review_plot import TITLE_SEGMENTS, review_title, shade_segments
+
+    segs = [Segment(k, "FBWA" if k % 2 else "MANUAL", bool(k % 2), 0.1 * k, 0.1 * (k + 1), k, k + 1)
+            for k in range(2000)] + [Segment(2000, "AUTO", True, 200.0, 260.0, 2000, 2600)]
+    rep = SimpleNamespace(path="flap.tlog", engaged=[SegmentReport(s) for s in segs if s.engaged])
+    title = review_title(rep)
+    assert title.count("#") == TITLE_SEGMENTS and "995 more in the report" in title
+    fig, ax = plt.subplots(2, 1)
+    shade_segments(ax, segs)
+    assert [t.get_text() for t in ax[0].texts] == ["AUTO"]
+    plt.close(fig)
+
+
+def test_report_and_refly_without_plot_do_not_import_matplotlib(plane_flight):
+    """matplotlib was imported by every report and refly (2 s of a 7.6 s report of a 40 s flight)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = ("import sys; from tools import cli; "
+            f"assert cli.main(['report', {str(plane_flight)!r}]) == 0; "
+            f"assert cli.main(['replay', 'refly', {str(plane_flight)!r}]) == 0; "
+            "sys.exit(3 if 'matplotlib' in sys.modules else 0)")
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, cwd=root, env=env).returncode == 0
+
+
+def test_heartbeats_that_cannot_be_placed_in_time_are_not_called_absent(tmp_path):
+    """The vehicle (system 1) sent HEARTBEATs but no timed message, its ATTITUDE came from system
+    3: the report said 'the log has no HEARTBEAT of the vehicle', which the log contradicts."""
+    import struct
+
+    out = bytearray()
+    mavs = {s: apm.MAVLink(None, srcSystem=s, srcComponent=1) for s in (1, 3)}
+    base = apm.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | apm.MAV_MODE_FLAG_SAFETY_ARMED | apm.MAV_MODE_FLAG_STABILIZE_ENABLED
+    for k in range(50):
+        msgs = [(3, apm.MAVLink_attitude_message(100 * k, 0.0, 0.1, 0.0, 0.0, 0.0, 0.0))]
+        if k % 10 == 0:
+            msgs.insert(0, (1, apm.MAVLink_heartbeat_message(apm.MAV_TYPE_FIXED_WING, apm.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                                             base, 5, 4, 3)))
+        for sysid, msg in msgs:
+            out.extend(struct.pack(">Q", int((1_700_000_000.0 + 0.1 * k) * 1e6)) + bytes(msg.pack(mavs[sysid])))
+    path = tmp_path / "untimed.tlog"
+    path.write_bytes(bytes(out))
+    how = build_report(path).sources["segments"]
+    assert "no HEARTBEAT" not in how and "HEARTBEAT of system 1" in how and "cannot be placed" in how

@@ -689,6 +689,9 @@ class _ForeignRefly:
         r, held, c = self.result, self.held, self.counters
         r._finish(self.log, self.traces)
         span_s = None if self.last_att_us is None else (self.last_att_us - self.origin_us) / 1e6
+        if self.opts.engage_at_s is not None and span_s is not None and self.opts.engage_at_s > span_s:
+            raise ValueError(f"--engage-at {self.opts.engage_at_s:g} s is after the log's last ATTITUDE, at "
+                             f"{span_s:.2f} s from the first")
         if held["attitude"].seen and span_s:
             r.notes.append(f"ATTITUDE at {(held['attitude'].seen - 1) / span_s:.1f} Hz over {span_s:.1f} s, "
                            f"{held['air'].seen} air-data samples, {held['command'].seen} recorded commands")
@@ -811,7 +814,6 @@ def print_refly(result: ReflyResult) -> None:
 
 def cmd_refly(args: argparse.Namespace) -> int:
     from tools.progress import progress
-    from tools.review_plot import plot_refly_review
 
     opts = ReflyOptions(
         controller=args.controller, params=parse_overrides(args.param, schedule_specs(args.schedule)),
@@ -840,6 +842,8 @@ def cmd_refly(args: argparse.Namespace) -> int:
         Path(args.json).write_text(json.dumps(result.to_dict(), indent=2) + "\n")
         print(f"JSON written to {args.json}")
     if args.plot:
+        from tools.review_plot import plot_refly_review  # matplotlib: imported for --plot only
+
         plot_refly_review(result, args.plot)
         print(f"plot written to {args.plot}")
     if not (args.check or args.max_rms_diff_deg is not None):

@@ -182,10 +182,11 @@ class FlightReport:
             m, label = s.metrics_dict(), f"segment {s.segment.index} ({s.segment.mode}, t = {s.segment.start_s:.2f} s)"
             if m["diverged"]:
                 failures.append(f"{label}: lost control (the watchdog rule)")
-            if max_rms_deg is not None and not m["rms_error_deg"] <= max_rms_deg:
-                failures.append(f"{label}: RMS e {m['rms_error_deg']:.4g} deg > {max_rms_deg:g}")
-            if max_error_deg is not None and not m["max_error_deg"] <= max_error_deg:
-                failures.append(f"{label}: max e {m['max_error_deg']:.4g} deg > {max_error_deg:g}")
+            rms, worst = m["rms_error_deg"], m["max_error_deg"]  # None: not finite (a NaN pitch in the window)
+            if max_rms_deg is not None and (rms is None or not rms <= max_rms_deg):
+                failures.append(f"{label}: RMS e {_fmt(rms)} deg > {max_rms_deg:g}")
+            if max_error_deg is not None and (worst is None or not worst <= max_error_deg):
+                failures.append(f"{label}: max e {_fmt(worst)} deg > {max_error_deg:g}")
         return failures
 
     def to_dict(self) -> dict:
@@ -265,6 +266,9 @@ def _air_data(s: dict[str, _Series], base: np.ndarray, out: dict, sources: dict,
 def _modes(s: dict[str, _Series], base: np.ndarray, t_s: np.ndarray, opts: ReportOptions,
            sources: dict, how: dict) -> list[FlightMode | None]:
     if opts.engage_at_s is not None:
+        if opts.engage_at_s > t_s[-1]:
+            raise ValueError(f"--engage-at {opts.engage_at_s:g} s is after the log's last sample, at "
+                             f"{t_s[-1]:.2f} s from the first")
         sources["segments"] = f"--engage-at {opts.engage_at_s:g} s: before it not engaged, engaged from it on"
         before, after = FlightMode("before --engage-at", False, False), FlightMode("--engage-at", True, True)
         return [after if t >= opts.engage_at_s - 1e-9 else before for t in t_s.tolist()]
@@ -272,7 +276,9 @@ def _modes(s: dict[str, _Series], base: np.ndarray, t_s: np.ndarray, opts: Repor
         sources["segments"] = "mode and engagement: " + (how["engagement"] + ", and " if "engagement" in how else "") \
             + how["mode"]
         return s["mode"].hold_objects(base)
-    sources["segments"] = "one segment, taken as engaged: the log has no HEARTBEAT of the vehicle"
+    sources["segments"] = ("one segment, taken as engaged: " + (
+        f"{how['mode']} (a HEARTBEAT has no time) cannot be placed: that system sends no timed message"
+        if "mode" in how else "the log has no HEARTBEAT of the vehicle"))
     return [FlightMode("(no mode in the log)", True, True)] * base.size
 
 
@@ -299,6 +305,9 @@ def _segment_report(seg: Segment, t_s: np.ndarray, out: dict, window_s: tuple[fl
         rep.note = "no servo output or command in the log: metrics need one"
         return rep
     theta = out["theta_rad"][sl]
+    if not np.isfinite(theta).any():
+        rep.note = "no finite pitch in the segment (NaN or inf throughout): no metrics"
+        return rep
     theta_c = np.where(np.isfinite(theta_c), theta_c, theta)
     dtheta_c = out["dtheta_c_rad_s"][sl]
     dtheta_c = np.where(np.isfinite(dtheta_c), dtheta_c, 0.0)
@@ -310,6 +319,9 @@ def _segment_report(seg: Segment, t_s: np.ndarray, out: dict, window_s: tuple[fl
         return rep
     what = "the true state" if truth else "the measured attitude and the command (not the true state)"
     rep.note = f"issue-2 metrics from {what}, t in [{window_s[0]:g}, {window_s[1]:g}] s of the segment"
+    if t[-1] < window_s[1]:
+        rep.note += (f", cut short: the segment's last sample is at {t[-1]:.2f} s, so they cover "
+                     f"[{window_s[0]:g}, {t[-1]:.2f}] s only")
     return rep
 
 
@@ -411,8 +423,6 @@ def print_report(rep: FlightReport) -> None:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from tools.review_plot import plot_review
-
     opts = ReportOptions(sysid=args.sysid, sim_sysid=args.sim_sysid,
                          params=parse_overrides(args.param, schedule_specs(args.schedule)),
                          servo=ServoFlags.from_args(args), engage_at_s=args.engage_at,
@@ -425,6 +435,8 @@ def cmd_report(args: argparse.Namespace) -> int:
         Path(args.json).write_text(json.dumps(rep.to_dict(), indent=2) + "\n")
         print(f"JSON written to {args.json}")
     if args.plot:
+        from tools.review_plot import plot_review  # matplotlib: 2 s of import a report without --plot spares
+
         plot_review(rep, args.plot)
         print(f"plot written to {args.plot}")
     if not (args.check or args.max_rms_deg is not None or args.max_error_deg is not None):

@@ -61,6 +61,8 @@ PWM_UNUSED = (0, 65535)
 ELEVATOR_FUNCTION = 19
 """ArduPilot's SERVOn_FUNCTION of the elevator."""
 DEFAULT_CHANNEL = 2
+SERVO_OUTPUT_CHANNELS = 16
+"""SERVO_OUTPUT_RAW's servo1_raw..servo16_raw: an elevator on ArduPilot's SERVO17..32 is not in it."""
 """The elevator's output on ArduPlane's default layout, and pitchloop's."""
 NAMED = ("sigma", "K1", "K2", "p_psf", "mach")
 """NAMED_VALUE_FLOAT names that are signals (what pitchloop's ground-station link sends)."""
@@ -134,8 +136,8 @@ def servo_channel(params: dict[str, float], number: int | None = None, min_us: f
     how: list[str] = []
     if number is None:
         elevators = sorted(int(name[5:-9]) for name, v in params.items()
-                           if name.startswith("SERVO") and name.endswith("_FUNCTION") and name[5:-9].isdigit()
-                           and int(v) == ELEVATOR_FUNCTION)
+                           if name.startswith("SERVO") and name.endswith("_FUNCTION") and name[5:-9].isdecimal()
+                           and int(v) == ELEVATOR_FUNCTION and 1 <= int(name[5:-9]) <= SERVO_OUTPUT_CHANNELS)
         number = elevators[0] if elevators else DEFAULT_CHANNEL
         how.append(f"channel {number} (SERVO{number}_FUNCTION = {ELEVATOR_FUNCTION}, elevator, in the log)"
                    if elevators else f"channel {number} (the default)")
@@ -158,8 +160,18 @@ def servo_channel(params: dict[str, float], number: int | None = None, min_us: f
         how.append("PWM range from the flags")
     if reversed:
         how.append("--reversed")
-    pwm = PwmMap.from_range(lo, hi, trim, reversed=log_reversed != reversed)
+    try:
+        pwm = PwmMap.from_range(lo, hi, trim, reversed=log_reversed != reversed)
+    except ValueError as exc:
+        if not (min_us is None and log_min is not None or max_us is None and log_max is not None):
+            raise  # the flags' own range, refused before any log is read
+        raise ValueError(f"{exc} ({', '.join(how)}; the log's {prefix}MIN = {_us(log_min)}, {prefix}MAX = "
+                         f"{_us(log_max)}): give the range with --pwm-min and --pwm-max") from None
     return ServoChannel(number, pwm, ", ".join(how) + f": {pwm.describe()}")
+
+
+def _us(value: float | None) -> str:
+    return "(none)" if value is None else f"{value:g} us"
 
 
 @dataclass(frozen=True)
