@@ -255,3 +255,9 @@ def test_heartbeats_that_cannot_be_placed_in_time_are_not_called_absent(tmp_path
     path.write_bytes(bytes(out))
     how = build_report(path).sources["segments"]
     assert "no HEARTBEAT" not in how and "HEARTBEAT of system 1" in how and "cannot be placed" in how
+
+
+@pytest.mark.parametrize("u", [math.nan, math.inf, -math.inf])
+def test_a_non_finite_command_is_neutral_pwm_not_a_full_deflection(u):
+    assert command_to_pwm_us(u) == 1500
+    assert PwmMap.from_range(2000.0, 1000.0, trim_us=1480.0).pwm_us(u) == 1480

@@ -143,8 +143,12 @@ class PwmMap:
         return cls(at_minus_us, trim, at_plus_us, reversed)
 
     def pwm_us(self, u_rad) -> int:
-        """The PWM of a stabiliser command, clipped to the travel."""
-        x = max(-1.0, min(1.0, float(u_rad) / SERVO_LIMIT_RAD))
+        """The PWM of a stabiliser command, clipped to the travel; a non-finite command is the trim
+        (neutral), never a full deflection (``min``/``max`` would pass NaN on as the upper bound)."""
+        u = float(u_rad)
+        if not np.isfinite(u):
+            return int(round(self.trim_us))
+        x = max(-1.0, min(1.0, u / SERVO_LIMIT_RAD))
         if self.reversed:
             x = -x
         half_us = self.max_us - self.trim_us if x >= 0.0 else self.trim_us - self.min_us
