@@ -73,7 +73,6 @@ from tools.logs.signals import (
     plural,
 )
 
-SENSOR_TYPES = ("ATTITUDE", "SCALED_PRESSURE", "VFR_HUD")
 PITCHLOOP_TYPES = ("SCALED_PRESSURE", "ATTITUDE", "HIL_ACTUATOR_CONTROLS", "HEARTBEAT")
 """What a pitchloop refly reads (HEARTBEAT: the names of the modes between engagements).
 VFR_HUD (airspeed, alt, climb) is display data the pitch loop never reads (its air data comes

@@ -212,7 +212,7 @@ def _read(path: Path, decoder: SignalDecoder) -> tuple[dict[str, _Series], TlogS
     return series, reader.summary
 
 
-def _timeline(path: Path, s: dict[str, _Series], sources: dict[str, str]) -> tuple[np.ndarray, bool]:
+def _timeline(path: Path, s: dict[str, _Series]) -> tuple[np.ndarray, bool]:
     if len(s.get("true_theta", ())):
         return np.asarray(s["true_theta"].t_us, dtype=np.int64), True
     if len(s.get("theta", ())):
@@ -340,7 +340,7 @@ def build_report(path: str | Path, opts: ReportOptions | None = None) -> FlightR
     how = {name: src.how for name, src in chosen.items()}
     series, summary = _read(path, SignalDecoder(chosen, channel))
     sources: dict[str, str] = {}
-    base, truth = _timeline(path, series, sources)
+    base, truth = _timeline(path, series)
     t_s = (base - int(base[0])) / 1e6
     out: dict[str, np.ndarray] = {"dt_s": np.diff(t_s, append=t_s[-1])}
     if truth:

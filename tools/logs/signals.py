@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import argparse
 import math
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 from pymavlink import mavutil
@@ -375,7 +375,7 @@ class SignalDecoder:
         self._heartbeat_component: dict[int, int] = {}
         self._mode: FlightMode | None = None
         self._heartbeat_mode: FlightMode | None = None
-        self._decoders = {"ATTITUDE": self._attitude, "SIM_STATE": self._truth, "SCALED_PRESSURE": self._pressure,
+        self._decoders = {"ATTITUDE": self._attitude, "SCALED_PRESSURE": self._pressure,
                           "VFR_HUD": self._hud, "HIL_ACTUATOR_CONTROLS": self._hil, "SERVO_OUTPUT_RAW": self._servo_raw,
                           "ATTITUDE_TARGET": self._attitude_target, "NAV_CONTROLLER_OUTPUT": self._nav,
                           "ACTUATOR_OUTPUT_STATUS": self._actuator_status, "HEARTBEAT": self._heartbeat,
@@ -445,17 +445,10 @@ class SignalDecoder:
             self._last[sysid] = (t, log_time_s)
         return t
 
-    def samples(self, messages: Iterable) -> Iterator[Sample]:
-        for msg in messages:
-            yield from self.decode(msg)
-
     # one method per message type: (msg, t_us, the signals wanted from it, out)
     @staticmethod
     def _attitude(msg, t_us: int, wanted: list[str], out: list[Sample]) -> None:
         out.append((t_us, "attitude", (float(msg.pitch), float(msg.pitchspeed))))
-
-    def _truth(self, msg, t_us: int, wanted: list[str], out: list[Sample]) -> None:
-        pass  # paired in ``decode``
 
     @staticmethod
     def _pressure(msg, t_us: int, wanted: list[str], out: list[Sample]) -> None:
