@@ -15,8 +15,11 @@ without configuration, and by pitchloop's names once pymavlink's custom mode map
 beside them. Requests with the numbers of before (0-3) are still understood.
 
 LOST_CONTROL is entered when the loss-of-control watchdog (``autopilot.watchdog``) trips
-while ENGAGED, and is left only by a ground-station mode command (re-engaging resets the
-watchdog); unlike FAILSAFE it never recovers by itself. Neutral stabiliser is the safe
+while ENGAGED, and is left only by a ground-station mode command; unlike FAILSAFE it never
+recovers by itself. An ENGAGED request re-engages (and resets the watchdog) only once the
+trip's cause has cleared (``LossOfControlWatchdog.cleared``; until then it is answered
+TEMPORARILY_REJECTED, with the reason in a STATUSTEXT); an ENGAGED request while engaged
+changes nothing. Neutral stabiliser is the safe
 output because every open-loop linear model of the envelope (points a, b and the 42 grid
 points of ``sim_bridge.envelope``) has all its eigenvalues in the left half-plane: with the
 servo at 0 rad the airframe returns to trim, whereas the loop that lost control is the

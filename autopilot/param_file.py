@@ -28,11 +28,13 @@ from autopilot.gcs.params import wire_to_value
 from autopilot.params import ParamSpec, ParamTable
 
 
-def parse_param_text(text: str, source: str = "<params>",
-                     specs: Mapping[str, ParamSpec] | None = None) -> dict[str, float]:
+def parse_param_text(text: str, source: str = "<params>", specs: Mapping[str, ParamSpec] | None = None,
+                     check_region: bool = True) -> dict[str, float]:
     """``NAME VALUE`` lines -> {NAME: value}, every value validated through a ``ParamTable``
-    (``specs``: an airframe's ranges); ValueError ``source:line: why`` at the first bad line."""
-    check = ParamTable(specs=specs)
+    (``specs``: an airframe's ranges); ValueError ``source:line: why`` at the first bad line, or
+    ``source: why`` when the file's values together lie outside the validated region (judged on
+    the whole file, not line by line: a file may pass through any order of its lines)."""
+    check = ParamTable(specs=specs, check_region=False)
     out: dict[str, float] = {}
     for number, raw in enumerate(text.splitlines(), 1):
         line = raw.split("#", 1)[0].replace(",", " ").strip()
@@ -48,6 +50,9 @@ def parse_param_text(text: str, source: str = "<params>",
             raise ValueError(f"{source}:{number}: unknown parameter {fields[0]!r}") from None
         except ValueError as e:
             raise ValueError(f"{source}:{number}: {e.args[0] if e.args else e}") from None
+    why = ParamTable(specs=specs, check_region=check_region).region_violation(check)
+    if why:
+        raise ValueError(f"{source}: {why}")
     return out
 
 
@@ -62,7 +67,8 @@ def _number(text: str) -> float | str:
         return text
 
 
-def read_param_file(path: str | Path, specs: Mapping[str, ParamSpec] | None = None) -> dict[str, float]:
+def read_param_file(path: str | Path, specs: Mapping[str, ParamSpec] | None = None,
+                    check_region: bool = True) -> dict[str, float]:
     """The values a parameter file holds ({} when it does not exist yet)."""
     p = Path(path)
     try:
@@ -71,7 +77,7 @@ def read_param_file(path: str | Path, specs: Mapping[str, ParamSpec] | None = No
         return {}
     except UnicodeDecodeError:
         raise ValueError(f"{p}: not a text parameter file") from None
-    return parse_param_text(text, str(p), specs)
+    return parse_param_text(text, str(p), specs, check_region)
 
 
 def format_param_file(params: Mapping[str, float], integer: Callable[[str], bool] = lambda name: False) -> str:

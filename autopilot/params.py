@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from autopilot.core.validation import require_in_range
+from autopilot.param_region import region_violation
 from autopilot.scheduler import read_schedule_file
 
 
@@ -84,6 +85,8 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     _P("WD_ENABLE", 1.0, 0.0, 1.0, "", "1: the loss-of-control watchdog may trip the loop to LOST_CONTROL; 0: off", "watchdog", True, title="Watchdog enable", values=((0, "Disabled"), (1, "Enabled"))),
     _P("WD_ERR_MAX", 0.174533, 0.01, 3.15, "rad", "bound on abs(theta - theta_c) once WD_ALLOW_MS has passed since engagement (10 deg: loss of control; nominal worst 8.5 deg, twisting law in a 30 ft/s gust, docs/watchdog.md)", "watchdog", title="Watchdog pitch-error bound"),
     _P("WD_PITCH_MAX", 0.523599, 0.05, 1.571, "rad", "bound on abs(theta) while engaged (30 deg: beyond it the small-perturbation models the law is designed on no longer hold; nominal worst 17.1 deg, docs/watchdog.md)", "watchdog", title="Watchdog pitch bound"),
+    _P("WD_RMS_MAX", 0.0872665, 0.005, 3.15, "rad", "bound on the RMS of theta - theta_c over WD_RMS_TAU_MS (exponentially weighted, from engagement), counted once WD_ALLOW_MS has passed: a sustained oscillation (5 deg; nominal worst 4.3 deg, twisting law in a 30 ft/s gust, docs/watchdog.md)", "watchdog", title="Watchdog oscillation bound"),
+    _P("WD_RMS_TAU_MS", 2000.0, 100.0, 60000.0, "ms", "time constant of the RMS pitch error WD_RMS_MAX bounds (the window an oscillation is measured over)", "watchdog", True, title="Watchdog oscillation window"),
     _P("WD_ALLOW_MS", 2000.0, 0.0, 60000.0, "ms", "convergence allowance: sensor time after engagement before WD_ERR_MAX counts (nominal worst error inside it 3.8 deg, docs/watchdog.md)", "watchdog", True, title="Watchdog convergence allowance"),
     _P("WD_TIME_MS", 500.0, 0.0, 10000.0, "ms", "sensor time a bound must stay exceeded (leaky timer) before the watchdog trips", "watchdog", True, title="Watchdog trip time"),
 )
@@ -169,15 +172,44 @@ class ParamTable(Mapping[str, float]):
     ``version`` increases on each accepted change so consumers can refresh cached
     copies cheaply at their next frame (a PARAM_SET takes effect on the next frame).
     ``specs`` replaces the defaults and ranges of some entries (``airframe_specs``).
+    ``check_region``: every value in its range is not enough; each law's parameters together
+    must lie in the validated region (``autopilot/param_region.py``). ``overrides`` are judged
+    as one combination; a change from then on, as the combination it makes. False (the command
+    line's ``--allow-unvalidated``) flies any combination of in-range values.
     """
 
     def __init__(self, overrides: Mapping[str, float] | None = None,
-                 specs: Mapping[str, ParamSpec] | None = None) -> None:
+                 specs: Mapping[str, ParamSpec] | None = None, *, check_region: bool = True) -> None:
         self._specs = {**PARAM_BY_NAME, **(specs or {})}
         self._values = {p.name: float(self._specs[p.name].default) for p in PARAM_SPECS}
         self.version = 0
+        self.check_region = False
         for name, value in (overrides or {}).items():
             self.set(name, value)
+        self.check_region = check_region
+        why = self.region_violation(self._values)
+        if why:
+            raise ValueError(why)
+
+    def region_violation(self, values: Mapping[str, float]) -> str:
+        """Why ``values`` would be refused as a combination ("" if accepted, or not checked)."""
+        if not self.check_region:
+            return ""
+        return region_violation(values, self._specs, PARAM_BY_NAME)
+
+    def update(self, values: Mapping[str, float]) -> dict[str, float]:
+        """Validate and store several values as one change (all or none): each in its range, and
+        the combination they make in the validated region. Returns the values as stored."""
+        staged = ParamTable(specs=self._specs, check_region=False)
+        staged._values = dict(self._values)
+        stored = {staged.spec(name).name: staged.set(name, value) for name, value in values.items()}
+        why = self.region_violation(staged._values)
+        if why:
+            raise ValueError(why)
+        if staged._values != self._values:
+            self._values = staged._values
+            self.version += 1
+        return stored
 
     def spec(self, name: str) -> ParamSpec:
         """The entry's declaration as this table holds it (an airframe's range where it has one)."""
@@ -196,6 +228,9 @@ class ParamTable(Mapping[str, float]):
                 value = whole_number(float(value))
         v = require_in_range(spec.name, value, spec.lo, spec.hi, spec.unit)
         if self._values[spec.name] != v:
+            why = self.region_violation({**self._values, spec.name: v})
+            if why:
+                raise ValueError(f"{spec.name} {v:g} refused: {why}")
             self._values[spec.name] = v
             self.version += 1
         return v

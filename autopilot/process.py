@@ -15,7 +15,7 @@ Failsafe (FS_TIMEOUT_MS, FS_RECOVER_N):
 - in FAILSAFE every answer is neutral; the simulator's own command timeout puts its servo
   at neutral when no answer reaches it at all;
 - loss of control (the watchdog, ``autopilot/watchdog.py``): LOST_CONTROL, servo neutral, left only
-  by a ground station's mode command;
+  by a ground station's mode command, and for ENGAGED only once the cause has cleared;
 - the end of the simulation (the simulator's HEARTBEAT after its last frame,
   ``autopilot.wire.sim_link``) is not a failure: the autopilot goes to STANDBY;
 - re-engaged after FS_RECOVER_N consecutive good frames (no refused frame, no gap longer
@@ -140,14 +140,27 @@ class FlightComputer:
 
     def apply(self, request) -> None:
         if isinstance(request, SetMode):
-            if request.mode == Mode.ENGAGED:
-                self._auto_engage_pending = False
-                self.watchdog.reset()
+            if request.mode == Mode.ENGAGED and not self._may_engage():
+                return
             self.set_mode(request.mode, "ground station command")
         elif isinstance(request, SetAttitudeTarget):
             rate = request.dtheta_c_rad_s if request.dtheta_c_rad_s is not None else 0.0
             self._target = (request.theta_c_rad, rate)
             self.vehicle.count("attitude_targets")
+
+    def _may_engage(self) -> bool:
+        """An ENGAGED request: nothing to do while engaged (the watchdog keeps counting); refused
+        while a trip's cause has not cleared; otherwise the watchdog starts afresh."""
+        if self.vehicle.mode == Mode.ENGAGED:
+            return False
+        why = self.watchdog.cleared()
+        if why:
+            self.vehicle.count("engage_refused")
+            self.say("warning", f"ENGAGED refused: {why}")
+            return False
+        self._auto_engage_pending = False
+        self.watchdog.reset()
+        return True
 
     def _sensor_gap(self, time_boot_ms: int) -> None:
         """Sensor-clock outage: no good frame for longer than the timeout before this one."""
@@ -235,6 +248,7 @@ class FlightComputer:
             self.set_mode(Mode.LOST_CONTROL, watch.reason)
             engaged = False
             command = ActuatorCommand(0.0, 0.0)  # neutral from this very frame
+        v.engage_refusal = self.watchdog.cleared()
         v.u_rad = float(command.u_rad)
         clamped = clamped_notably(status.gains)
         if clamped and not self._clamped:
@@ -318,8 +332,9 @@ def cmd_autopilot(args: argparse.Namespace) -> int:
     specs = schedule_specs(args.schedule)
     if args.params and not Path(args.params).resolve().parent.is_dir():
         raise ValueError(f"--params {args.params}: no directory {Path(args.params).resolve().parent} to keep it in")
-    stored = read_param_file(args.params, specs) if args.params else {}
-    params = ParamTable({**stored, **parse_overrides(args.param, specs)}, specs)
+    checked = not args.allow_unvalidated
+    stored = read_param_file(args.params, specs, check_region=checked) if args.params else {}
+    params = ParamTable({**stored, **parse_overrides(args.param, specs)}, specs, check_region=checked)
     scenario = Scenario(profile=args.profile)
     tlog_dir = Path(args.tlog_dir) if args.tlog_dir else None
 
@@ -405,6 +420,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="engage at the scenario's time (2 s) or only by ground-station command")
     p.add_argument("--param", action="append", metavar="NAME=VALUE",
                    help="set a parameter for this run (over --params); repeatable")
+    p.add_argument("--allow-unvalidated", action="store_true",
+                   help="fly a combination of in-range values outside the validated region (docs/parameters.md); "
+                        "the loss-of-control watchdog still guards the flight; ground-station changes are then "
+                        "not checked against the region either")
     p.add_argument("--params", metavar="FILE",
                    help="parameter store, NAME VALUE lines (MAVProxy's param save/load format): read at "
                         "start (a bad line stops the start, naming it), rewritten atomically after each "

@@ -22,6 +22,8 @@ class VehicleState:
     u_rad: float = 0.0
     """The servo command last sent [rad]."""
     failsafe_reason: str = ""
+    engage_refusal: str = ""
+    """Why an ENGAGED request would be refused now ("" if it would not): the watchdog's cause not cleared."""
     sensors_healthy: bool = False
     counters: dict[str, int] = field(default_factory=dict)
     """Named event counters (rejected frames, bad packets, unsigned commands, ...)."""

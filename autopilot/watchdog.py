@@ -4,28 +4,28 @@ This is the project's one definition of loss of control. The flight computer tri
 ``tools/metrics.py`` steps the same watchdog, at its default parameters, over a run's true
 state and calls a run on which it trips "diverged", and the campaign counts those.
 
-While the loop is engaged the watchdog watches two conditions on each sensor frame:
+While the loop is engaged the watchdog watches three conditions on each sensor frame:
 - |theta - theta_c| > WD_ERR_MAX (10 deg), once WD_ALLOW_MS (2 s, the convergence
   allowance) has passed since engagement: the error a law has not brought down by then;
+- the RMS of theta - theta_c over the last WD_RMS_TAU_MS (2 s, an exponentially weighted
+  mean square counted from engagement) > WD_RMS_MAX (5 deg), once the allowance has passed:
+  a sustained oscillation (a limit cycle) whose peaks need not stay beyond WD_ERR_MAX half the
+  time, which the leaky timer of the first bound alone never catches;
 - |theta| > WD_PITCH_MAX (30 deg), from engagement: the state has left the small-perturbation
   models the law is designed on (sin 30 deg is 4.5 % from 30 deg in radians and cos 30 deg
   13 % from 1).
 A non-finite theta or theta_c counts as a violation (the flight computer rejects non-finite
 frames before this stage, so one here means something upstream is broken: fail safe).
 
-The time the condition has held is a leaky timer in sensor time: the interval from one
-frame to the next counts up if the condition held at the earlier frame and down (not
-below zero) if it did not. A violation sustained from frame t0 therefore trips at the
-first violating frame with t - t0 >= WD_TIME_MS, exactly as a reset-on-clear timer would;
-the difference is that a divergent oscillation also trips. The loss of control the issue
-reports (PTCH_K1_SCALE=10 at point a) is a limit cycle of +/-42 deg at the servo stops whose
-error crosses zero twice a cycle: this timer trips on it at 5.3 s, a timer reset whenever the
-condition clears only at 12.8 s, once the cycle has grown a stretch beyond 10 deg of 0.5 s
-(docs/watchdog.md, bench/watchdog_margins.py). A pattern violating less than half the time
-never trips.
+The time a condition has held is a leaky timer in sensor time: the interval from one frame to
+the next counts up if a condition held at the earlier frame and down (not below zero) if none
+did. A violation sustained from frame t0 trips at the first violating frame with
+t - t0 >= WD_TIME_MS, as a reset-on-clear timer would, and a divergent oscillation also trips.
+Measured margins of every bound: docs/watchdog.md (bench/watchdog_margins.py).
 
-Once tripped the watchdog stays tripped until ``reset()`` (a ground station re-engaging).
-Not engaged, or WD_ENABLE = 0, the timer is held at zero and nothing new trips.
+Once tripped the watchdog stays tripped until ``reset()`` (a ground station re-engaging, once
+``cleared`` says the cause has gone). Not engaged, or WD_ENABLE = 0, the timer is held at zero
+and nothing new trips.
 """
 
 from __future__ import annotations
@@ -52,10 +52,13 @@ class WatchdogStatus:
     """theta - theta_c on this frame."""
     held_s: float
     """Leaky-timer value: violation time not yet cancelled by time in bounds."""
+    rms_rad: float = 0.0
+    """RMS of the error over the last WD_RMS_TAU_MS (exponentially weighted), since engagement."""
 
 
 class LossOfControlWatchdog:
-    """Trips when the pitch error or the pitch stays out of bounds for WD_TIME_MS of sensor time."""
+    """Trips when the pitch error, its windowed RMS or the pitch stays out of bounds for WD_TIME_MS
+    of sensor time."""
 
     def __init__(self, params: ParamTable | None = None) -> None:
         self.params = params if params is not None else ParamTable()
@@ -71,6 +74,9 @@ class LossOfControlWatchdog:
         self._engaged_at_s: float | None = None
         self._prev_t_s: float | None = None
         self._prev_violating = False
+        self._ms_rad2 = 0.0
+        self._clear_us = 0
+        self._off_t_s: float | None = None
         self.status = None
 
     def _refresh(self) -> None:
@@ -81,14 +87,29 @@ class LossOfControlWatchdog:
         self._pitch_max_rad = p["WD_PITCH_MAX"]
         self._time_us = int(p["WD_TIME_MS"]) * 1000
         self._allow_s = int(p["WD_ALLOW_MS"]) / 1000.0
+        self._rms_max_rad = p["WD_RMS_MAX"]
+        self._tau_us = int(p["WD_RMS_TAU_MS"]) * 1000
+        self._alpha: dict[int, float] = {}
+
+    def _weight(self, dt_us: int) -> float:
+        """The new sample's weight in the mean square after ``dt_us`` (exact for a first-order lag)."""
+        a = self._alpha.get(dt_us)
+        if a is None:
+            a = self._alpha[dt_us] = -math.expm1(-dt_us / self._tau_us) if self._tau_us > 0 else 1.0
+        return a
 
     def _violation(self, theta_rad: float, error_rad: float, since_engaged_s: float) -> str:
         """What is out of bounds on this frame, "" if nothing."""
         if not (math.isfinite(theta_rad) and math.isfinite(error_rad)):
             return "non-finite pitch or pitch command"
-        if abs(error_rad) > self._err_max_rad and since_engaged_s >= self._allow_s:
-            return (f"pitch error {math.degrees(error_rad):.1f} deg beyond "
-                    f"{math.degrees(self._err_max_rad):.1f} deg")
+        if since_engaged_s >= self._allow_s:
+            if abs(error_rad) > self._err_max_rad:
+                return (f"pitch error {math.degrees(error_rad):.1f} deg beyond "
+                        f"{math.degrees(self._err_max_rad):.1f} deg")
+            rms_rad = math.sqrt(self._ms_rad2)
+            if rms_rad > self._rms_max_rad:
+                return (f"oscillation: pitch error RMS {math.degrees(rms_rad):.1f} deg over "
+                        f"{self._tau_us / 1e6:g} s beyond {math.degrees(self._rms_max_rad):.1f} deg")
         if abs(theta_rad) > self._pitch_max_rad:
             return f"pitch {math.degrees(theta_rad):.1f} deg beyond {math.degrees(self._pitch_max_rad):.1f} deg"
         return ""
@@ -100,20 +121,52 @@ class LossOfControlWatchdog:
         theta_rad, theta_c_rad = float(theta_rad), float(theta_c_rad)
         error_rad = theta_rad - theta_c_rad
         if not (engaged and self._enabled):
-            self._held_us, self._prev_t_s, self._prev_violating = 0, None, False
-            self._engaged_at_s = None
+            self._disengaged(t_s, theta_rad)
             self.status = WatchdogStatus(t_s, self._tripped, self._reason, error_rad, 0.0)
             return self.status
+        self._clear_us, self._off_t_s = 0, None
+        e2 = error_rad * error_rad
         if self._prev_t_s is not None:
             # Sensor timestamps are whole milliseconds: whole microseconds hold them exactly.
             dt_us = min(max(round((t_s - self._prev_t_s) * 1e6), 0), DT_MAX_US)
             self._held_us = max(self._held_us + (dt_us if self._prev_violating else -dt_us), 0)
+            if dt_us:
+                self._ms_rad2 += self._weight(dt_us) * (e2 - self._ms_rad2)
         if self._engaged_at_s is None:
             self._engaged_at_s = t_s
+            self._ms_rad2 = 0.0
         why = self._violation(theta_rad, error_rad, t_s - self._engaged_at_s)
         self._prev_t_s, self._prev_violating = t_s, bool(why)
         if why and not self._tripped and self._held_us >= self._time_us:
             self._tripped = True
             self._reason = f"{why} for {self._held_us / 1e6:.2f} s"
-        self.status = WatchdogStatus(t_s, self._tripped, self._reason, error_rad, self._held_us / 1e6)
+        self.status = WatchdogStatus(t_s, self._tripped, self._reason, error_rad, self._held_us / 1e6,
+                                     math.sqrt(self._ms_rad2))
         return self.status
+
+    def _disengaged(self, t_s: float, theta_rad: float) -> None:
+        """Not flying the loop: the timers rest; a trip's cause is watched until it clears."""
+        self._held_us, self._prev_t_s, self._prev_violating = 0, None, False
+        self._engaged_at_s, self._ms_rad2 = None, 0.0
+        prev, self._off_t_s = self._off_t_s, t_s
+        if not (math.isfinite(theta_rad) and abs(theta_rad) <= self._pitch_max_rad):
+            self._clear_us = 0
+        elif prev is not None:
+            self._clear_us += min(max(round((t_s - prev) * 1e6), 0), DT_MAX_US)
+
+    def cleared(self) -> str:
+        """Why re-engaging would be refused now, "" if it may: after a trip, the pitch must have
+        stayed finite and within WD_PITCH_MAX, with the loop off (servo neutral), for WD_TIME_MS or
+        WD_RMS_TAU_MS of sensor time, whichever is longer: the RMS window has then passed with the
+        loop off, and the motion the loop drove has decayed (every envelope model is open-loop
+        stable, its short period's time constant at most 1.9 s, docs/watchdog.md)."""
+        if not self._tripped:
+            return ""
+        if self._version != self.params.version:
+            self._refresh()
+        need_us = max(self._time_us, self._tau_us)
+        if self._clear_us >= need_us:
+            return ""
+        return (f"lost control ({self._reason}); the pitch must stay within "
+                f"{math.degrees(self._pitch_max_rad):.1f} deg for {need_us / 1e6:.2f} s with the loop off "
+                f"(so far {self._clear_us / 1e6:.2f} s)")

@@ -155,6 +155,9 @@ class SearchTable(ParamTable):
     For this benchmark only: it must fly values outside the ranges it is measuring.
     """
 
+    def __init__(self, overrides: Mapping[str, float] | None = None, specs=None) -> None:
+        super().__init__(overrides, specs, check_region=False)
+
     def set(self, name: str, value: float) -> float:
         spec = PARAM_BY_NAME.get(name.upper())
         if spec is None:

@@ -38,6 +38,7 @@ from autopilot.watchdog import LossOfControlWatchdog
 from bench.param_ranges import SearchTable
 from sim_bridge.disturbances import OneMinusCosineGust
 from sim_bridge.envelope import get_point, grid_points
+from sim_bridge.faults import WorldFaults
 from sim_bridge.sensors import THETA_DELAY_S
 from tools.closed_loop import RunResult, run_closed_loop
 
@@ -67,6 +68,10 @@ class CaseResult:
     """Largest |theta| after engagement."""
     delay_error_rad: float
     """THETA_DELAY_S * max|q| after the allowance: how much further the measured pitch can be off."""
+    max_rms_rad: float = 0.0
+    """Largest windowed RMS of theta - theta_c (WD_RMS_TAU_MS) after the allowance, over runs that keep control."""
+    min_rms_lost_rad: float | None = None
+    """Smallest such peak over runs that lose control (up to the trip)."""
     trip_times_s: list[float] = field(default_factory=list)
     first_beyond_s: float | None = None
     longest_beyond_s: float = 0.0
@@ -104,6 +109,10 @@ def analyse(label: str, result: RunResult, params: ParamTable) -> CaseResult:
     case = CaseResult(label, result.theta_rad.shape[0], int(np.count_nonzero(result.metrics.diverged)),
                       _max(err[:, counted]), _max(err[:, ~counted]), _max(theta),
                       THETA_DELAY_S * _max(q[:, counted]))
+    peaks = np.radians(result.metrics.error_rms_peak_deg)
+    kept = ~result.metrics.diverged
+    case.max_rms_rad = _max(peaks[kept])
+    case.min_rms_lost_rad = float(peaks[~kept].min()) if (~kept).any() else None
     err_beyond = (err > params["WD_ERR_MAX"]) & counted
     beyond = err_beyond | (theta > params["WD_PITCH_MAX"])
     firsts = [float(t_eng[np.flatnonzero(b)[0]]) if b.any() else None for b in beyond]
@@ -130,12 +139,25 @@ def nominal_cases(runs: int, params: ParamTable):
                                scenario=Scenario(profile=profile), **DISTURBANCES[dist]))
 
 
+OSCILLATING_SET = {"PTCH_LAMBDA": 4.1, "PTCH_ST_LAMBDA": 0.069, "PTCH_MU": 0.23, "PTCH_R1_B2": 0.076,
+                   "PTCH_R1_GAMMA": 0.0, "PTCH_R2_B0": 0.0, "PTCH_R2_B1": 0.0, "PTCH_R2_B2": 0.0,
+                   "PTCH_U_MAX": 0.446, "PTCH_K1_SCALE": 2.4}
+"""Issue 19's set: every value within its range, together a limit cycle of about 10 deg RMS at a."""
+
+
 def probe_cases(runs: int):
-    """The issue's probe: PTCH_K1_SCALE=10 at a and b, flown 30 s (the limit cycle builds up)."""
-    for pid in "ab":
-        params = SearchTable({"PTCH_K1_SCALE": 10.0})  # outside the flight range, on purpose
-        yield f"{pid} hybrid paper PTCH_K1_SCALE=10", params, run_closed_loop(
-            get_point(pid), runs=runs, params=params, scenario=Scenario(duration_s=30.0))
+    """The probes, flown 30 s (a limit cycle builds up): PTCH_K1_SCALE=10 (issue 8) and issue 19's
+    in-range set that oscillates, at a and b; and the PID on a servo with a quarter of its top rate
+    at h30-m70 (the campaign's worst cell of that level)."""
+    for label, values in (("PTCH_K1_SCALE=10", {"PTCH_K1_SCALE": 10.0}), ("issue-19 set", OSCILLATING_SET)):
+        for pid in "ab":
+            params = SearchTable(values)  # outside the validated region, on purpose
+            yield f"{pid} hybrid paper {label}", params, run_closed_loop(
+                get_point(pid), runs=runs, params=params, scenario=Scenario(duration_s=30.0))
+    params = ParamTable()
+    yield "h30-m70 pid paper servo rate / 4", params, run_closed_loop(
+        get_point("h30-m70"), runs=runs, controller="pid", params=params, scenario=Scenario(duration_s=30.0),
+        faults=WorldFaults(servo_move_interval=4))
 
 
 def _deg(x_rad: float | None) -> str:
@@ -162,6 +184,7 @@ def main(argv: list[str] | None = None) -> int:
     worst_d = max(held, key=lambda c: c.max_error_rad + c.delay_error_rad)
     worst_a = max(held, key=lambda c: c.max_error_allowance_rad)
     worst_th = max(held, key=lambda c: c.max_theta_rad)
+    worst_rms = max(cases, key=lambda c: c.max_rms_rad)
     hybrid = [c for c in held if " hybrid " in f" {c.label} "]
     worst_he = max(hybrid, key=lambda c: c.max_error_rad)
     worst_ha = max(hybrid, key=lambda c: c.max_error_allowance_rad)
@@ -174,15 +197,18 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  with the flown hybrid law: after the allowance {_deg(worst_he.max_error_rad)} deg ({worst_he.label}), "
           f"inside it {_deg(worst_ha.max_error_allowance_rad)} deg ({worst_ha.label})")
     print(f"  largest |theta| {_deg(worst_th.max_theta_rad)} deg ({worst_th.label})")
+    print(f"  largest RMS of theta - theta_c over WD_RMS_TAU_MS {params['WD_RMS_TAU_MS']:.0f} ms after the allowance, "
+          f"runs that keep control: {_deg(worst_rms.max_rms_rad)} deg ({worst_rms.label}); "
+          f"WD_RMS_MAX {_deg(params['WD_RMS_MAX'])} deg")
     print(f"cases with runs that lose control (the watchdog's rule, tools/metrics.py lost_control): {len(lost)}")
     rows = lost + [analyse(label, r, p) for label, p, r in probe_cases(args.runs)]
     print(f"{'case':44s} {'lost':>4s} {'max|e|deg':>9s} {'allow|e|':>8s} {'max|th|deg':>10s} {'beyond_s':>8s} "
-          f"{'longest_s':>9s} {'trips':>5s} {'first trip_s':>12s} {'latency_s':>9s}")
+          f"{'longest_s':>9s} {'trips':>5s} {'first trip_s':>12s} {'latency_s':>9s} {'rms_lost':>8s}")
     for c in rows:
         first_trip = min(c.trip_times_s) if c.trip_times_s else None
         print(f"{c.label:44s} {c.lost_runs:4d} {_deg(c.max_error_rad):>9s} {_deg(c.max_error_allowance_rad):>8s} "
               f"{_deg(c.max_theta_rad):>10s} {_s(c.first_beyond_s):>8s} {c.longest_beyond_s:9.3f} "
-              f"{len(c.trip_times_s):5d} {_s(first_trip):>12s} {_s(c.latency_s):>9s}")
+              f"{len(c.trip_times_s):5d} {_s(first_trip):>12s} {_s(c.latency_s):>9s} {_deg(c.min_rms_lost_rad):>8s}")
     if args.json:
         args.json.write_text(json.dumps([c.__dict__ for c in cases + rows], indent=1) + "\n")
     return 0

@@ -25,9 +25,11 @@ K0 = 128  # engagement frame of the unit tests (t = 2 s)
 
 
 def _timer_watchdog(params: ParamTable | None = None) -> LossOfControlWatchdog:
-    """A watchdog without the convergence allowance, for the facts of its leaky timer."""
+    """A watchdog without the convergence allowance or the oscillation bound, for the facts of its
+    leaky timer on the error and pitch bounds."""
     params = params if params is not None else ParamTable()
     params.set("WD_ALLOW_MS", 0)
+    params.set("WD_RMS_MAX", PARAM_BY_NAME["WD_RMS_MAX"].hi)
     return LossOfControlWatchdog(params)
 
 
@@ -213,7 +215,9 @@ def test_closed_loop_the_paper_scenario_never_trips_nor_starts_the_timer(point_i
 
 def test_the_flight_computer_goes_to_lost_control_with_a_critical_text_and_a_neutral_servo():
     """Wired into FlightComputer: a sustained pitch error trips LOST_CONTROL on that very frame
-    (the answer is neutral), a CRITICAL STATUSTEXT goes out, and only a ground station re-engages."""
+    (the answer is neutral), a CRITICAL STATUSTEXT goes out, it never recovers by itself, and a
+    ground station re-engages only once the cause has cleared: the pitch within WD_PITCH_MAX with
+    the loop off for WD_RMS_TAU_MS (2 s, longer than WD_TIME_MS)."""
     from test_link_trust import _Wire
 
     from autopilot.modes import Mode
@@ -235,13 +239,81 @@ def test_the_flight_computer_goes_to_lost_control_with_a_critical_text_and_a_neu
         assert w.fc.vehicle.mode == Mode.LOST_CONTROL
         assert len(answers) == 33 and answers[-1] == 0.0  # tripped after 32 frames = 500 ms
         assert any(text.startswith("mode LOST_CONTROL: pitch error") for text in w.texts)
-        for _ in range(40):  # good frames again: no recovery by itself
+        for _ in range(40):  # good frames again (640 ms): no recovery by itself, and no re-engaging yet
             t += 16
             assert w.frame(t) == 0.0
-        assert w.fc.vehicle.mode == Mode.LOST_CONTROL
+        assert w.fc.vehicle.mode == Mode.LOST_CONTROL and w.fc.vehicle.engage_refusal
+        w.fc.apply(SetMode(Mode.ENGAGED))
+        assert w.fc.vehicle.mode == Mode.LOST_CONTROL and w.fc.watchdog.status.tripped
+        assert any(text.startswith("ENGAGED refused: lost control") for text in w.texts)
+        for _ in range(90):  # 2.08 s with the loop off in all
+            t += 16
+            assert w.frame(t) == 0.0
+        assert w.fc.vehicle.mode == Mode.LOST_CONTROL and not w.fc.vehicle.engage_refusal
         w.fc.apply(SetMode(Mode.ENGAGED))
         t += 16
         w.frame(t)
         assert w.fc.vehicle.mode == Mode.ENGAGED and not w.fc.watchdog.status.tripped
     finally:
         w.close()
+
+
+def test_an_engaged_request_every_250_ms_does_not_keep_a_lost_loop_from_tripping():
+    """ENGAGED while engaged changes nothing: the watchdog's timer is not reset (issue 19: a request
+    every 250 ms kept a 22 deg error flying)."""
+    from test_link_trust import _Wire
+
+    from autopilot.modes import Mode
+    from autopilot.vehicle import SetMode
+
+    w = _Wire()
+    try:
+        t = 0
+        for _ in range(130):
+            t += 16
+            w.frame(t)
+        for k in range(40):
+            if k % 16 == 0:  # every 256 ms of sensor time
+                w.fc.apply(SetMode(Mode.ENGAGED))
+            t += 16
+            w.frame(t, pitch=0.5)
+            if w.fc.vehicle.mode != Mode.ENGAGED:
+                break
+        assert w.fc.vehicle.mode == Mode.LOST_CONTROL and k == 32
+        assert w.fc.vehicle.counters.get("mode_engaged") == 1  # the scenario's engagement only
+    finally:
+        w.close()
+
+
+def _sine_errors(wd: LossOfControlWatchdog, amplitude_rad: float, seconds: float, hz: float = 2.0):
+    """Frames from engagement (t = 2 s) with theta = amplitude * sin(2 pi hz t) against theta_c = 0."""
+    n = int(seconds * 64)
+    return [wd.step(_t(K0 + i), amplitude_rad * math.sin(2 * math.pi * hz * i / 64), 0.0, True) for i in range(n)]
+
+
+def test_a_sustained_oscillation_below_the_error_bound_trips_on_its_rms():
+    # 9 deg amplitude: never beyond WD_ERR_MAX (10 deg), RMS 6.4 deg > WD_RMS_MAX (5 deg). The mean
+    # square starts at engagement, so it trips soon after the 2 s allowance: the time constant
+    # 2 s lets the mean square reach (5/6.36)^2 = 62 % at 1.93 s, and the leaky timer adds 0.5 s.
+    statuses = _sine_errors(LossOfControlWatchdog(), math.radians(9.0), 6.0)
+    assert max(abs(s.error_rad) for s in statuses) < ERR_MAX
+    trip = [s.tripped for s in statuses].index(True)
+    assert statuses[trip].reason.startswith("oscillation: pitch error RMS")
+    assert 2.4 <= (trip / 64) <= 2.6
+    assert statuses[trip].rms_rad == pytest.approx(math.radians(9.0 / math.sqrt(2)), rel=0.25)
+
+
+def test_chattering_with_an_rms_below_the_bound_never_trips():
+    # 6.5 deg amplitude (RMS 4.6 deg, above the twisting law's 4.3 deg in a 30 ft/s gust) for 20 s.
+    statuses = _sine_errors(LossOfControlWatchdog(), math.radians(6.5), 20.0)
+    assert not any(s.tripped for s in statuses)
+    assert max(s.rms_rad for s in statuses) < PARAM_BY_NAME["WD_RMS_MAX"].default
+
+
+def test_the_rms_counts_only_while_engaged_and_restarts_at_each_engagement():
+    wd = LossOfControlWatchdog()
+    _sine_errors(wd, math.radians(9.0), 1.9)
+    s = wd.step(_t(K0 + 200), 0.0, 0.0, False)
+    assert s.rms_rad == 0.0
+    again = [wd.step(_t(K0 + 201 + i), 0.0, 0.0, True) for i in range(10)]
+    assert all(x.rms_rad == 0.0 for x in again)

@@ -49,10 +49,11 @@ ROOT = Path(__file__).resolve().parent.parent
 CODE_DIRS = ("autopilot", "sim_bridge")
 CODE_FILES = ("tools/closed_loop.py", "tools/metrics.py", "tools/campaign_grid.py")
 COLUMNS = ("family", "level", "series", "x", "controller", "point", "mach", "altitude_ft", "p_psf", "runs",
-           "seed", "rms_mean", "rms_worst", "max_e_worst", "rev_per_s", "convergence_s", "diverged", "error",
-           "wall_s", "key")
+           "seed", "rms_mean", "rms_worst", "max_e_worst", "rev_per_s", "convergence_s", "diverged", "rms_peak_kept",
+           "error", "wall_s", "key")
 RESULTS_FORMAT = "pitchloop-campaign-1"
-RECORD_FIELDS = ("rms_mean", "rms_worst", "max_e_worst", "rev_per_s", "convergence_s", "diverged", "p_psf", "mach",
+RECORD_FIELDS = ("rms_mean", "rms_worst", "max_e_worst", "rev_per_s", "convergence_s", "diverged", "rms_peak_kept",
+                 "p_psf", "mach",
                  "altitude_ft", "point_id", "error")
 """What ``run_batch`` returns of a cell (and ``wall_s``): a cached record missing one is flown again."""
 BATCH_CELLS = 12

@@ -268,7 +268,7 @@ def run_batch(specs: list[dict]) -> list[dict]:
         rec = _fly(specs)[0]
     except Exception as exc:  # noqa: BLE001 - a cell's failure is data, reported with its cause
         rec = {"rms_mean": None, "rms_worst": None, "max_e_worst": None, "rev_per_s": None, "convergence_s": None,
-               "diverged": None, "p_psf": None, "mach": None, "altitude_ft": None,
+               "diverged": None, "rms_peak_kept": None, "p_psf": None, "mach": None, "altitude_ft": None,
                "point_id": specs[0].get("point", {}).get("id", ""), "error": f"{type(exc).__name__}: {exc}"}
     rec["wall_s"] = time.perf_counter() - t0
     return [rec]
@@ -304,11 +304,14 @@ def _fly(specs: list[dict]) -> list[dict]:
         faults=faults if len(specs) > 1 else faults[0])
     records = []
     for i in range(len(specs)):
-        summary = result.metrics.select(slice(i * m, (i + 1) * m)).summary()
+        block = result.metrics.select(slice(i * m, (i + 1) * m))
+        summary = block.summary()
+        kept = block.error_rms_peak_deg[~block.diverged]
         rec = {"rms_mean": summary["rms_error_deg"]["mean"], "rms_worst": summary["rms_error_deg"]["worst"],
                "max_e_worst": summary["max_error_deg"]["worst"],
                "rev_per_s": summary["servo_reversals_per_s"]["mean"],
                "convergence_s": summary["convergence_time_s"]["mean"], "diverged": summary["diverged_runs"],
+               "rms_peak_kept": float(kept.max()) if kept.size else None,
                "p_psf": point.p_psf, "mach": point.mach, "altitude_ft": point.altitude_ft, "point_id": point.id,
                "error": ""}
         records.append({k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in rec.items()})

@@ -9,9 +9,9 @@ e = theta_true - theta_c and e_q = q_true - dtheta_c/dt at the 64 Hz frame insta
   (None if it never does);
 - a run has ``diverged`` (lost control) if the flight computer's loss-of-control watchdog
   (``autopilot/watchdog.py``, at its default parameters), stepped over the run's true theta and
-  theta_c, trips: |e| > 10 deg after the 2 s convergence allowance, or |theta| > 30 deg, held
-  for 0.5 s on its leaky timer; or if e is ever non-finite. One definition for the metrics,
-  the campaign and the watchdog;
+  theta_c, trips: |e| > 10 deg, or the RMS of e over 2 s > 5 deg (a sustained oscillation), after
+  the 2 s convergence allowance, or |theta| > 30 deg, held for 0.5 s on its leaky timer; or if e
+  is ever non-finite. One definition for the metrics, the campaign and the watchdog;
 - ``estimate_rms_error``: the RMS of an estimate against its truth over the same window (the
   differentiator's own error without rate sensors: q and dtheta_c/dt as the law saw them).
 """
@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from autopilot.core.scenario import Scenario
+from autopilot.params import PARAM_BY_NAME
 from autopilot.watchdog import LossOfControlWatchdog
 
 WINDOW_S = (5.0, 10.0)
@@ -45,6 +46,9 @@ class Metrics:
     servo_reversals_per_s: np.ndarray
     convergence_time_s: np.ndarray  # NaN where never converged
     diverged: np.ndarray
+    error_rms_peak_deg: np.ndarray
+    """The largest windowed RMS of e the default watchdog measured once its allowance had passed
+    (WD_RMS_MAX bounds it; up to the trip in a run that lost control): the oscillation margin."""
 
     def select(self, runs: slice) -> Metrics:
         """The metrics of some of the runs."""
@@ -89,6 +93,7 @@ def compute_metrics(time_s: np.ndarray, theta_rad: np.ndarray, theta_c_rad: np.n
     if not win.any():
         raise ValueError(f"no samples in the metric window {window_s} s")
     span = t[win][-1] - t[win][0]
+    lost, rms_peak_deg = watch_runs(t, theta_rad, theta_c_rad, engage_s)
     abs_e = np.abs(e_deg)
     bad = engaged & (abs_e >= CONVERGED_DEG)
     conv = np.full(abs_e.shape[0], np.nan)
@@ -105,7 +110,8 @@ def compute_metrics(time_s: np.ndarray, theta_rad: np.ndarray, theta_c_rad: np.n
         q_rms_error_deg_s=_rms_rows(eq_deg[:, win]),
         servo_reversals_per_s=servo_reversals(v_rad[:, win]) / span if span > 0 else np.zeros(len(conv)),
         convergence_time_s=conv,
-        diverged=lost_control(t, theta_rad, theta_c_rad, engage_s) | ~np.isfinite(e_deg).all(axis=1),
+        diverged=lost | ~np.isfinite(e_deg).all(axis=1),
+        error_rms_peak_deg=rms_peak_deg,
     )
 
 
@@ -128,17 +134,33 @@ def _exact_mean(values: list[float]) -> float:
 def lost_control(time_s: np.ndarray, theta_rad: np.ndarray, theta_c_rad: np.ndarray,
                  engage_s: float) -> np.ndarray:
     """Per run (rows of (runs, frames) arrays): does the default watchdog trip on this trace?"""
+    return watch_runs(time_s, theta_rad, theta_c_rad, engage_s)[0]
+
+
+def watch_runs(time_s: np.ndarray, theta_rad: np.ndarray, theta_c_rad: np.ndarray,
+               engage_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """The default watchdog stepped over each run's trace: (tripped, largest windowed RMS of e [deg]
+    once the convergence allowance has passed, up to the trip)."""
     times = np.asarray(time_s, dtype=float).tolist()
     engaged = [t >= engage_s - 1e-9 for t in times]
-    out = np.zeros(np.atleast_2d(theta_rad).shape[0], dtype=bool)
+    counted_from_s = engage_s + PARAM_BY_NAME["WD_ALLOW_MS"].default / 1000.0 - 1e-9
+    n = np.atleast_2d(theta_rad).shape[0]
+    lost, peak_rad = np.zeros(n, dtype=bool), np.zeros(n)
     for r, (theta, theta_c) in enumerate(zip(np.atleast_2d(theta_rad).tolist(),
                                              np.atleast_2d(theta_c_rad).tolist(), strict=True)):
         watchdog = LossOfControlWatchdog()
+        peak = 0.0
         for t, th, thc, on in zip(times, theta, theta_c, engaged, strict=True):
-            if on and watchdog.step(t, th, thc, True).tripped:
-                out[r] = True
+            if not on:
+                continue
+            status = watchdog.step(t, th, thc, True)
+            if t >= counted_from_s and status.rms_rad > peak:
+                peak = status.rms_rad
+            if status.tripped:
+                lost[r] = True
                 break
-    return out
+        peak_rad[r] = peak
+    return lost, np.degrees(peak_rad)
 
 
 def estimate_rms_error(time_s: np.ndarray, estimate: np.ndarray, truth: np.ndarray,

@@ -362,7 +362,7 @@ def build_report(path: str | Path, opts: ReportOptions | None = None) -> FlightR
     _air_data(series, base, out, sources, how, schedule)
     modes = _modes(series, base, t_s, opts, sources, how)
     out["engaged"] = np.array([m is not None and m.engaged for m in modes], dtype=bool)
-    lam = ParamTable(opts.params, schedule_specs(opts.schedule))["PTCH_LAMBDA"]
+    lam = ParamTable(opts.params, schedule_specs(opts.schedule), check_region=False)["PTCH_LAMBDA"]
     if "sigma" in series:
         out["sigma"], sources["sigma"] = series["sigma"].hold_at(base), how["sigma"]
     else:

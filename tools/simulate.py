@@ -70,6 +70,9 @@ def _add_run_options(p: argparse.ArgumentParser, runs_default: int) -> None:
                    help=f"scenario length [s], at least to the start of the metric window ({WINDOW_S[0]:g} s)")
     p.add_argument("--param", action="append", metavar="NAME=VALUE",
                    help="override a parameter of the table (repeatable)")
+    p.add_argument("--allow-unvalidated", action="store_true",
+                   help="fly a combination of in-range values outside the validated region "
+                        "(docs/parameters.md); the loss-of-control watchdog still judges the runs")
     add_schedule_argument(p)
     p.add_argument("--json", type=Path, metavar="FILE")
     p.add_argument("--plot", type=Path, metavar="FILE")
@@ -83,7 +86,8 @@ def _run(point: PlantPoint, args: argparse.Namespace, schedule: GainSchedule, on
         point, runs=args.runs, seed=args.seed, controller=args.controller, noise=args.noise,
         bias_rad_s2=args.bias, gust=gust_from_args(args), rate_sensors=not args.no_rate_sensors,
         scenario=Scenario(profile=args.profile, duration_s=args.duration),
-        params=ParamTable(parse_overrides(args.param, specs), specs), on_frame=on_frame, schedule=schedule)
+        params=ParamTable(parse_overrides(args.param, specs), specs, check_region=not args.allow_unvalidated),
+        on_frame=on_frame, schedule=schedule)
 
 
 def _fmt(v: float | None, spec: str = ".4f") -> str:

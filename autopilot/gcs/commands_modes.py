@@ -141,14 +141,15 @@ class CommandProtocol:
         arm = _int_param(param1)
         if arm not in (0, 1):
             return M.MAV_RESULT_DENIED, [], None
-        return M.MAV_RESULT_ACCEPTED, [], SetMode(Mode.ENGAGED if arm else Mode.STANDBY)
+        mode = Mode.ENGAGED if arm else Mode.STANDBY
+        return self._mode_result(mode), [], SetMode(mode)
 
     def _do_set_mode(self, param1: float, param2: float) -> CommandResult:
         mode = mode_from(param1, param2)
         if mode is None:
             self.vehicle.count("gcs_mode_rejected")
             return M.MAV_RESULT_DENIED, [], None
-        return M.MAV_RESULT_ACCEPTED, [], SetMode(mode)
+        return self._mode_result(mode), [], SetMode(mode)
 
     def _get_message_interval(self, param1: float, param2: float) -> CommandResult:
         msg_id = _int_param(param1)
@@ -176,11 +177,18 @@ class CommandProtocol:
     def on_set_mode(self, msg) -> Request | None:
         mode = mode_from(msg.base_mode, msg.custom_mode)
         # ArduPilot answers SET_MODE with a COMMAND_ACK whose command is the message id (11).
-        self._ack(msg, M.MAVLINK_MSG_ID_SET_MODE, M.MAV_RESULT_DENIED if mode is None else M.MAV_RESULT_ACCEPTED)
+        self._ack(msg, M.MAVLINK_MSG_ID_SET_MODE, M.MAV_RESULT_DENIED if mode is None else self._mode_result(mode))
         if mode is None:
             self.vehicle.count("gcs_mode_rejected")
             return None
         return SetMode(mode)
+
+    def _mode_result(self, mode: Mode) -> int:
+        """The ACK of a valid mode request: TEMPORARILY_REJECTED for ENGAGED while the flight computer
+        would refuse it (``VehicleState.engage_refusal``; it says why in a STATUSTEXT), else ACCEPTED."""
+        if mode == Mode.ENGAGED and self.vehicle.mode != Mode.ENGAGED and self.vehicle.engage_refusal:
+            return M.MAV_RESULT_TEMPORARILY_REJECTED
+        return M.MAV_RESULT_ACCEPTED
 
     def on_set_attitude_target(self, msg) -> Request | None:
         """Pitch command from the quaternion; bounding is the pitch loop's (it clips to PTCH_CMD_*)."""

@@ -1,0 +1,117 @@
+"""The validated region of the flight parameters: which combinations of in-range values may fly.
+
+Each parameter's range was measured one at a time (docs/parameters.md); values each within
+range can still fly badly together (issue 19: ten in-range values gave a 10 deg limit cycle).
+So each law's parameters are also checked as one point. In normalised coordinates
+
+    z = 0 at the default, +1 at the range's upper end, -1 at its lower end
+
+(logarithmic on a side whose ends are both positive, linear on a side that reaches 0), a
+combination of a group is accepted when its score
+
+    s(z) = sum_i  a_i * max(z_i, 0) + b_i * max(-z_i, 0)  <=  1
+
+with measured weights 0 <= a_i, b_i <= 1 (``autopilot/param_region.json``, written by
+``python -m bench.param_region``; docs/parameters.md gives the weights and what they cost).
+Weights of at most 1 keep every single range end valid, as measured; together the terms
+cut the corners of the box where the sampled combinations lost control or tracked worse
+than 3 x nominal. The region is convex in z and contains the defaults.
+
+The rule holds for the box it was measured in: a group whose ranges an airframe file replaces
+(``airframe_specs``, the T-38's PID) is checked against its ranges only.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+from typing import Protocol
+
+REGION_FILE = Path(__file__).with_name("param_region.json")
+ACCEPT_SCORE = 1.0
+
+
+class _Spec(Protocol):
+    name: str
+    default: float
+    lo: float
+    hi: float
+
+
+def to_unit(spec: _Spec, value: float) -> float:
+    """``value`` in normalised coordinates: 0 at the default, +-1 at the range's ends."""
+    d = spec.default
+    end = spec.hi if value >= d else spec.lo
+    if end == d:
+        return 0.0
+    if end > 0.0 and d > 0.0 and value > 0.0:
+        z = math.log(value / d) / math.log(end / d)
+    else:
+        z = (value - d) / (end - d)
+    return z if value >= d else -z
+
+
+def from_unit(spec: _Spec, z: float) -> float:
+    """The value at normalised coordinate ``z`` in [-1, 1] (``to_unit``'s inverse)."""
+    d = spec.default
+    end = spec.hi if z >= 0.0 else spec.lo
+    w = abs(z)
+    if end > 0.0 and d > 0.0:
+        v = d * (end / d) ** w
+    else:
+        v = d + w * (end - d)
+    return min(max(v, spec.lo), spec.hi)
+
+
+@dataclass(frozen=True)
+class GroupRule:
+    """One law's parameters and their weights: ``up`` on z > 0, ``down`` on z < 0."""
+
+    group: str
+    title: str
+    names: tuple[str, ...]
+    up: tuple[float, ...]
+    down: tuple[float, ...]
+
+    def terms(self, values: Mapping[str, float], specs: Mapping[str, _Spec]) -> list[tuple[str, float, float]]:
+        """(name, z, score term) of each parameter."""
+        out = []
+        for name, a, b in zip(self.names, self.up, self.down, strict=True):
+            z = to_unit(specs[name], float(values[name]))
+            out.append((name, z, a * z if z > 0 else -b * z))
+        return out
+
+    def score(self, values: Mapping[str, float], specs: Mapping[str, _Spec]) -> float:
+        return math.fsum(t for _, _, t in self.terms(values, specs))
+
+
+@cache
+def region_rules(path: Path = REGION_FILE) -> tuple[GroupRule, ...]:
+    """The measured rules, one per group (read once)."""
+    data = json.loads(path.read_text(encoding="utf-8"))
+    return tuple(GroupRule(g["group"], g["title"], tuple(g["names"]), tuple(map(float, g["up"])),
+                           tuple(map(float, g["down"]))) for g in data["groups"])
+
+
+def region_violation(values: Mapping[str, float], specs: Mapping[str, _Spec],
+                     measured: Mapping[str, _Spec] | None = None) -> str:
+    """Why this combination is outside the validated region, "" if it is inside.
+
+    ``specs``: the ranges the values are checked against; ``measured``: the ranges the rule was
+    measured with (Delilah's, ``PARAM_BY_NAME``): a group whose ranges differ is not judged."""
+    for rule in region_rules():
+        if measured is not None and any(specs[n] != measured[n] for n in rule.names):
+            continue
+        terms = rule.terms(values, specs)
+        score = math.fsum(t for _, _, t in terms)
+        if score > ACCEPT_SCORE + 1e-12:
+            worst = sorted((t for t in terms if t[2] > 0.0), key=lambda t: -t[2])[:3]
+            why = ", ".join(f"{n} {values[n]:g} ({'+' if z > 0 else ''}{z:.2f} of its range: {t:.2f})"
+                            for n, z, t in worst)
+            return (f"the {rule.title} parameters together are outside the validated region "
+                    f"(score {score:.2f} > 1; most from {why}; docs/parameters.md)")
+    return ""

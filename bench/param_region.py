@@ -1,0 +1,238 @@
+"""The coupled validity region of the flight parameters (issue 19): measured, fitted, validated.
+
+    python -m bench.param_region [--train 1024] [--validate 2048] [--jobs 2] [--seed 0]
+
+Run it from the repository root. It writes ``autopilot/param_region.json`` (the rule the
+parameter table enforces, ``autopilot/param_region.py``) and ``docs/param_region.json`` (what
+was flown, for ``pitchloop params --markdown``'s section in docs/parameters.md).
+
+1. **Sample** each law's parameters together with a scrambled Sobol sequence
+   (``scipy.stats.qmc``) over their box, in the normalised coordinates of
+   ``autopilot/param_region.py`` (z uniform in [-1, 1] on each axis: log-uniform on a side whose
+   ends are both positive, so half the samples lie below the default and half above).
+2. **Fly** every sample at each of its group's conditions (``CONDITIONS``), one run of the paper
+   scenario at seed 0, as ``pitchloop simulate --seed 0 --runs 1`` flies it. A sample *keeps
+   control with margin* when at every condition the loss-of-control watchdog does not trip
+   (``tools/metrics.py``) and the RMS error over t in [5, 10] s stays <= ``LABEL_RATIO`` x that
+   condition's nominal (the defaults, same seed).
+3. **Fit** the weights of the score (``autopilot/param_region.py``) with a linear program
+   (``scipy.optimize.linprog``): minimise the mean score of the samples that keep control, so
+   that as many as possible are accepted, subject to every other sample scoring at least
+   ``MARGIN`` (outside the region with room), weights in [0, 1] (each single range end stays
+   valid, as measured one at a time). A failing sample no such weights can exclude is reported.
+4. **Validate** on a second, independent Sobol sequence: draw until ``--validate`` samples of
+   each group are accepted by the fitted rule, fly them all, and count the runs that lose
+   control, exceed 3 x and exceed 10 x the nominal RMS error (a run over 10 x without a
+   loss-of-control verdict is what issue 19 forbids).
+
+This is a benchmark, not a test: nothing here asserts; the figures go into docs/parameters.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import linprog
+from scipy.stats import qmc
+
+from autopilot.param_region import REGION_FILE, from_unit, to_unit
+from autopilot.params import PARAM_BY_NAME, ParamTable
+from bench.provenance import git_rev
+from sim_bridge.disturbances import OneMinusCosineGust
+from sim_bridge.envelope import get_point
+from tools.closed_loop import run_closed_loop
+
+LABEL_RATIO = 3.0
+"""A sample keeps control with margin while its RMS error stays within this multiple of nominal."""
+MARGIN = 1.25
+"""Every failing training sample scores at least this (the region's edge is at 1)."""
+REPORT_RATIO = 10.0
+"""Issue 19's bound: no accepted run over this multiple of nominal without a loss-of-control verdict."""
+
+Condition = tuple[str, str, bool, float]
+"""(point id, controller, rate sensors, 1-cosine gust amplitude [ft/s] from t = 6 s over 0.5 s)."""
+CORNERS = ("a", "b", "h00-m75", "h30-m70")
+
+HYBRID = ("PTCH_LAMBDA", "PTCH_ST_LAMBDA", "PTCH_MU", "PTCH_R1_B0", "PTCH_R1_B1", "PTCH_R1_B2", "PTCH_R1_GAMMA",
+          "PTCH_R2_B0", "PTCH_R2_B1", "PTCH_R2_B2", "PTCH_R2_GAMMA", "PTCH_U_MAX", "PTCH_K1_SCALE", "PTCH_K2_SCALE")
+PID = ("PID_TCONST", "PID_RATE_P", "PID_RATE_I", "PID_RATE_D", "PID_RATE_FF", "PID_IMAX", "PID_REF_EAS",
+       "PID_SCALE_MIN", "PID_SCALE_MAX")
+DIFF = ("DIFF_U_RATE", "DIFF_DELAY_S", "DIFF_CMD_L")
+
+
+@dataclass(frozen=True)
+class Group:
+    name: str
+    title: str
+    names: tuple[str, ...]
+    conditions: tuple[Condition, ...]
+    train: int
+    """Training samples, as a multiple of ``--train`` (a power of 2 for Sobol's balance)."""
+
+
+GROUPS = (
+    Group("hybrid", "hybrid 2-sliding law", HYBRID,
+          tuple((p, "hybrid", True, 0.0) for p in CORNERS)
+          + (("a", "hybrid", True, 30.0), ("a", "hybrid", False, 0.0), ("b", "hybrid", False, 0.0)), 1.0),
+    Group("pid", "PID baseline", PID,
+          tuple((p, "pid", True, 0.0) for p in CORNERS)
+          + (("a", "pid", True, 30.0), ("a", "pid", False, 0.0), ("b", "pid", False, 0.0)), 0.5),
+    Group("diff", "differentiator (no rate sensors)", DIFF,
+          tuple((p, "hybrid", False, 0.0) for p in CORNERS) + (("a", "pid", False, 0.0), ("b", "pid", False, 0.0)),
+          0.25),
+)
+"""Each law's parameters and where they are flown: the four check points of the one-at-a-time
+ranges (a, b and two opposite grid corners: sea level M 0.75, 30000 ft M 0.70), a 30 ft/s gust at
+a, and the laws without rate sensors (the differentiators' own group flies the hybrid law and
+the PID on their estimates). The relay law's one parameter has no combination to check; the
+twisting and super-twisting laws are comparison laws flown at the defaults."""
+
+
+def fly(values: dict[str, float], condition: Condition) -> tuple[float, bool]:
+    """(RMS error over [5, 10] s [deg], lost control) of one run."""
+    point_id, controller, rate_sensors, gust_ft_s = condition
+    params = ParamTable(values, check_region=False)
+    kwargs = {"gust": OneMinusCosineGust(gust_ft_s)} if gust_ft_s else {}
+    r = run_closed_loop(get_point(point_id), runs=1, seed=0, controller=controller, rate_sensors=rate_sensors,
+                        params=params, **kwargs)
+    m = r.metrics
+    rms = float(m.rms_error_deg[0])
+    return (rms if math.isfinite(rms) else math.inf), bool(m.diverged[0])
+
+
+def _fly_sample(job: tuple[dict[str, float], tuple[Condition, ...]]) -> list[tuple[float, bool]]:
+    values, conditions = job
+    return [fly(values, c) for c in conditions]
+
+
+def sample(group: Group, n: int, seed: int) -> np.ndarray:
+    """n points of a scrambled Sobol sequence in z-coordinates, (n, len(names))."""
+    return 2.0 * qmc.Sobol(len(group.names), scramble=True, seed=seed).random(n) - 1.0
+
+
+def values_of(group: Group, z: np.ndarray) -> dict[str, float]:
+    return {name: float(from_unit(PARAM_BY_NAME[name], float(zi))) for name, zi in zip(group.names, z, strict=True)}
+
+
+def features(group: Group, values: list[dict[str, float]]) -> np.ndarray:
+    """(n, 2 d): max(z, 0) then max(-z, 0) of each parameter, z of the values as flown."""
+    z = np.array([[to_unit(PARAM_BY_NAME[n], v[n]) for n in group.names] for v in values])
+    return np.hstack([np.maximum(z, 0.0), np.maximum(-z, 0.0)])
+
+
+def fly_all(pool: ProcessPoolExecutor, group: Group, values: list[dict[str, float]]) -> list[list[tuple[float, bool]]]:
+    return list(pool.map(_fly_sample, [(v, group.conditions) for v in values], chunksize=8))
+
+
+def verdicts(flown: list[list[tuple[float, bool]]], nominal: list[float]) -> dict[str, np.ndarray]:
+    ratio = np.array([[rms / nom for (rms, _), nom in zip(row, nominal, strict=True)] for row in flown])
+    lost = np.array([[lo for _, lo in row] for row in flown])
+    worst = np.where(lost.any(axis=1), math.inf, ratio.max(axis=1))
+    return {"worst_ratio": ratio.max(axis=1), "lost": lost.any(axis=1), "ok": worst <= LABEL_RATIO,
+            "unflagged_over": (~lost & (ratio > REPORT_RATIO)).any(axis=1)}
+
+
+def fit(phi: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, int]:
+    """Weights (2 d,) and the number of failing samples they leave inside the region."""
+    n_bad, dim = int((~ok).sum()), phi.shape[1]
+    # variables: weights w (dim) then one slack per failing sample; score_f + slack_f >= MARGIN
+    c = np.concatenate([phi[ok].mean(axis=0) if ok.any() else np.ones(dim), np.full(n_bad, 1e3)])
+    a_ub = np.hstack([-phi[~ok], -np.eye(n_bad)]) if n_bad else None
+    b_ub = np.full(n_bad, -MARGIN) if n_bad else None
+    res = linprog(c, A_ub=a_ub, b_ub=b_ub, bounds=[(0.0, 1.0)] * dim + [(0.0, None)] * n_bad, method="highs")
+    if not res.success:
+        raise RuntimeError(f"linprog: {res.message}")
+    w = np.minimum(np.ceil(res.x[:dim] * 1e3) / 1e3, 1.0)  # rounded up: never looser than the fit
+    inside = int(((phi[~ok] @ w) <= 1.0).sum()) if n_bad else 0
+    return w, inside
+
+
+def score(phi: np.ndarray, w: np.ndarray) -> np.ndarray:
+    return phi @ w
+
+
+def run_group(pool: ProcessPoolExecutor, group: Group, n_train: int, n_validate: int, seed: int) -> dict:
+    t0 = time.perf_counter()
+    nominal = [rms for rms, _ in _fly_sample(({}, group.conditions))]
+    n = int(n_train * group.train)
+    train_values = [values_of(group, z) for z in sample(group, n, seed)]
+    train = verdicts(fly_all(pool, group, train_values), nominal)
+    phi = features(group, train_values)
+    w, inside = fit(phi, train["ok"])
+    d = len(group.names)
+    accepted_train = score(phi, w) <= 1.0
+    # validation: an independent scramble, drawn in blocks until enough are accepted
+    sobol = qmc.Sobol(d, scramble=True, seed=seed + 1000)
+    want = int(n_validate * group.train)
+    drawn, val_values = 0, []
+    while len(val_values) < want and drawn < 64 * want:
+        block = [values_of(group, z) for z in 2.0 * sobol.random(1024) - 1.0]
+        drawn += len(block)
+        keep = score(features(group, block), w) <= 1.0
+        val_values += [v for v, k in zip(block, keep, strict=True) if k]
+    val_values = val_values[:want]
+    val = verdicts(fly_all(pool, group, val_values), nominal)
+    out = {
+        "group": group.name, "title": group.title, "names": list(group.names),
+        "up": w[:d].tolist(), "down": w[d:].tolist(),
+        "conditions": [list(c) for c in group.conditions], "nominal_rms_deg": nominal,
+        "train": {"samples": n, "keep_control": int(train["ok"].sum()), "lost": int(train["lost"].sum()),
+                  "over_10x_unflagged": int(train["unflagged_over"].sum()),
+                  "accepted": int(accepted_train.sum()), "failing_inside": inside,
+                  "worst_ratio_accepted": _finite_max(train["worst_ratio"][accepted_train])},
+        "validate": {"drawn": drawn, "accepted": len(val_values), "acceptance": len(val_values) / max(drawn, 1),
+                     "keep_control": int(val["ok"].sum()), "lost": int(val["lost"].sum()),
+                     "over_3x": int((val["worst_ratio"] > LABEL_RATIO).sum()),
+                     "over_10x": int((val["worst_ratio"] > REPORT_RATIO).sum()),
+                     "over_10x_unflagged": int(val["unflagged_over"].sum()),
+                     "worst_ratio": _finite_max(val["worst_ratio"])},
+        "box_train": {"over_10x_unflagged": int(train["unflagged_over"].sum())},
+        "wall_s": time.perf_counter() - t0,
+    }
+    return out
+
+
+def _finite_max(x: np.ndarray) -> float | None:
+    x = np.asarray(x, dtype=float)
+    return float(x.max()) if x.size else None
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--train", type=int, default=1024, help="training samples of the hybrid group (pid 1/2, diff 1/4)")
+    ap.add_argument("--validate", type=int, default=2048, help="accepted validation samples of the hybrid group")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--groups", default=",".join(g.name for g in GROUPS))
+    ap.add_argument("--rule", type=Path, default=REGION_FILE)
+    ap.add_argument("--json", type=Path, default=Path("docs/param_region.json"))
+    args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    chosen = [g for g in GROUPS if g.name in args.groups.split(",")]
+    with ProcessPoolExecutor(args.jobs) as pool:
+        results = []
+        for g in chosen:
+            r = run_group(pool, g, args.train, args.validate, args.seed)
+            print(json.dumps({k: r[k] for k in ("group", "train", "validate", "wall_s")}), flush=True)
+            results.append(r)
+    rule = {"format": "pitchloop-param-region-1", "generated_by": "python -m bench.param_region",
+            "groups": [{k: r[k] for k in ("group", "title", "names", "up", "down")} for r in results]}
+    args.rule.write_text(json.dumps(rule, indent=1) + "\n", encoding="utf-8")
+    report = {"command": "python -m bench.param_region " + " ".join(argv or []), "code": git_rev(),
+              "machine": platform.processor() or platform.machine(), "label_ratio": LABEL_RATIO, "margin": MARGIN,
+              "seed": args.seed, "train": args.train, "validate": args.validate,
+              "wall_s": time.perf_counter() - t0, "groups": results}
+    args.json.write_text(json.dumps(report, indent=1) + "\n", encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
