@@ -8,7 +8,7 @@ While the loop is engaged the watchdog watches three conditions on each sensor f
 - |theta - theta_c| > WD_ERR_MAX (10 deg), once WD_ALLOW_MS (2 s, the convergence
   allowance) has passed since engagement: the error a law has not brought down by then;
 - the RMS of theta - theta_c over the last WD_RMS_TAU_MS (2 s, an exponentially weighted
-  mean square counted from engagement) > WD_RMS_MAX (5 deg), once the allowance has passed:
+  mean square counted from the allowance's end) > WD_RMS_MAX (5 deg):
   a sustained oscillation (a limit cycle) whose peaks need not stay beyond WD_ERR_MAX half the
   time, which the leaky timer of the first bound alone never catches;
 - |theta| > WD_PITCH_MAX (30 deg), from engagement: the state has left the small-perturbation
@@ -17,10 +17,13 @@ While the loop is engaged the watchdog watches three conditions on each sensor f
 A non-finite theta or theta_c counts as a violation (the flight computer rejects non-finite
 frames before this stage, so one here means something upstream is broken: fail safe).
 
-The time a condition has held is a leaky timer in sensor time: the interval from one frame to
-the next counts up if a condition held at the earlier frame and down (not below zero) if none
-did. A violation sustained from frame t0 trips at the first violating frame with
+The time a bound has held is a leaky timer in sensor time: the interval from one frame to the
+next counts up if a bound was exceeded at the earlier frame and down (not below zero) if none
+was. A violation sustained from frame t0 trips at the first violating frame with
 t - t0 >= WD_TIME_MS, as a reset-on-clear timer would, and a divergent oscillation also trips.
+The RMS bound weighs error energy: a large error passes it quickly (a 15.7 deg error 0.21 s
+after the allowance, 28.6 deg in 78 ms) and then holds it while the window remembers, so a short
+excursion that large trips, through the same WD_TIME_MS.
 Measured margins of every bound: docs/watchdog.md (bench/watchdog_margins.py).
 
 Once tripped the watchdog stays tripped until ``reset()`` (a ground station re-engaging, once
@@ -106,9 +109,8 @@ class LossOfControlWatchdog:
             if abs(error_rad) > self._err_max_rad:
                 return (f"pitch error {math.degrees(error_rad):.1f} deg beyond "
                         f"{math.degrees(self._err_max_rad):.1f} deg")
-            rms_rad = math.sqrt(self._ms_rad2)
-            if rms_rad > self._rms_max_rad:
-                return (f"oscillation: pitch error RMS {math.degrees(rms_rad):.1f} deg over "
+            if self._ms_rad2 > self._rms_max_rad * self._rms_max_rad:
+                return (f"oscillation: pitch error RMS {math.degrees(math.sqrt(self._ms_rad2)):.1f} deg over "
                         f"{self._tau_us / 1e6:g} s beyond {math.degrees(self._rms_max_rad):.1f} deg")
         if abs(theta_rad) > self._pitch_max_rad:
             return f"pitch {math.degrees(theta_rad):.1f} deg beyond {math.degrees(self._pitch_max_rad):.1f} deg"
@@ -126,16 +128,18 @@ class LossOfControlWatchdog:
             return self.status
         self._clear_us, self._off_t_s = 0, None
         e2 = error_rad * error_rad
+        dt_us = 0
         if self._prev_t_s is not None:
             # Sensor timestamps are whole milliseconds: whole microseconds hold them exactly.
             dt_us = min(max(round((t_s - self._prev_t_s) * 1e6), 0), DT_MAX_US)
             self._held_us = max(self._held_us + (dt_us if self._prev_violating else -dt_us), 0)
-            if dt_us:
-                self._ms_rad2 += self._weight(dt_us) * (e2 - self._ms_rad2)
         if self._engaged_at_s is None:
             self._engaged_at_s = t_s
-            self._ms_rad2 = 0.0
-        why = self._violation(theta_rad, error_rad, t_s - self._engaged_at_s)
+        since_s = t_s - self._engaged_at_s
+        # The mean square counts from the allowance's end; a non-finite frame is the timer's, not its.
+        if since_s >= self._allow_s and e2 < math.inf and self._prev_t_s is not None:
+            self._ms_rad2 += self._weight(dt_us) * (e2 - self._ms_rad2)
+        why = self._violation(theta_rad, error_rad, since_s)
         self._prev_t_s, self._prev_violating = t_s, bool(why)
         if why and not self._tripped and self._held_us >= self._time_us:
             self._tripped = True

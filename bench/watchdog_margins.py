@@ -118,14 +118,19 @@ def analyse(label: str, result: RunResult, params: ParamTable) -> CaseResult:
     firsts = [float(t_eng[np.flatnonzero(b)[0]]) if b.any() else None for b in beyond]
     case.first_beyond_s = min((f for f in firsts if f is not None), default=None)
     case.longest_beyond_s = max(_longest_stretch_s(b, t_eng) for b in err_beyond)
+    allow_from_s = t_eng[0] + params["WD_ALLOW_MS"] / 1000.0
     for run in range(case.runs):
         wd = LossOfControlWatchdog(params)
         for k, t in enumerate(t_s):
-            if wd.step(t, result.theta_rad[run, k], result.theta_c_rad[run, k], bool(engaged[k])).tripped:
+            status = wd.step(t, result.theta_rad[run, k], result.theta_c_rad[run, k], bool(engaged[k]))
+            if status.rms_rad > params["WD_RMS_MAX"] and t >= allow_from_s and (firsts[run] is None or t < firsts[run]):
+                firsts[run] = float(t)  # the RMS bound is exceeded first
+            if status.tripped:
                 case.trip_times_s.append(float(t))
                 latency_s = float(t) - firsts[run]
                 case.latency_s = max(latency_s, case.latency_s or 0.0)
                 break
+    case.first_beyond_s = min((f for f in firsts if f is not None), default=None)
     return case
 
 

@@ -147,7 +147,9 @@ def test_parameter_changes_take_effect_at_the_next_step():
 def test_the_error_bound_counts_only_after_the_convergence_allowance():
     """WD_ALLOW_MS (2 s) after the first engaged frame the error starts to count; the pitch bound
     counts from engagement; a standby and re-engage starts the allowance again."""
-    wd = LossOfControlWatchdog()
+    params = ParamTable()
+    params.set("WD_RMS_MAX", PARAM_BY_NAME["WD_RMS_MAX"].hi)  # the error bound's own timing
+    wd = LossOfControlWatchdog(params)
     allowance_frames = 128  # 2 s at 64 Hz
     statuses = _feed(wd, [True] * (allowance_frames + 40))
     assert [s.tripped for s in statuses].index(True) == allowance_frames + 32
@@ -292,14 +294,15 @@ def _sine_errors(wd: LossOfControlWatchdog, amplitude_rad: float, seconds: float
 
 
 def test_a_sustained_oscillation_below_the_error_bound_trips_on_its_rms():
-    # 9 deg amplitude: never beyond WD_ERR_MAX (10 deg), RMS 6.4 deg > WD_RMS_MAX (5 deg). The mean
-    # square starts at engagement, so it trips soon after the 2 s allowance: the time constant
-    # 2 s lets the mean square reach (5/6.36)^2 = 62 % at 1.93 s, and the leaky timer adds 0.5 s.
+    # 9 deg amplitude: never beyond WD_ERR_MAX (10 deg), RMS 6.36 deg > WD_RMS_MAX (5 deg). The mean
+    # square starts at the end of the 2 s allowance (time constant 2 s) and passes 25 deg^2, 62 % of
+    # 40.5, 1.93 s later (-2 ln(1 - 25/40.5)), give or take its ripple at twice the 2 Hz.
     statuses = _sine_errors(LossOfControlWatchdog(), math.radians(9.0), 6.0)
     assert max(abs(s.error_rad) for s in statuses) < ERR_MAX
+    assert all(s.rms_rad == 0.0 for s in statuses[:128])  # nothing counts inside the allowance
     trip = [s.tripped for s in statuses].index(True)
     assert statuses[trip].reason.startswith("oscillation: pitch error RMS")
-    assert 2.4 <= (trip / 64) <= 2.6
+    assert 2.0 + 1.8 + 0.5 <= trip / 64 <= 2.0 + 2.05 + 0.5  # and WD_TIME_MS (0.5 s) on the timer
     assert statuses[trip].rms_rad == pytest.approx(math.radians(9.0 / math.sqrt(2)), rel=0.25)
 
 
@@ -317,3 +320,15 @@ def test_the_rms_counts_only_while_engaged_and_restarts_at_each_engagement():
     assert s.rms_rad == 0.0
     again = [wd.step(_t(K0 + 201 + i), 0.0, 0.0, True) for i in range(10)]
     assert all(x.rms_rad == 0.0 for x in again)
+
+
+def test_a_short_large_excursion_trips_through_the_rms_it_leaves_behind():
+    # 15.7 deg for 0.3 s after the allowance: the error bound alone never trips (0.3 s < 0.5 s), but the
+    # mean square passes 25 deg^2 after 0.21 s and stays above it for 0.6 s after the error has gone
+    # (34 deg^2 decaying with 2 s), so the RMS bound holds for WD_TIME_MS.
+    statuses = _feed(LossOfControlWatchdog(), [False] * 128 + [True] * 19 + [False] * 100)
+    trip = [s.tripped for s in statuses].index(True)
+    assert statuses[trip].reason.startswith("oscillation") and 128 + 19 + 10 < trip < 128 + 19 + 45
+    params = ParamTable()
+    params.set("WD_RMS_MAX", PARAM_BY_NAME["WD_RMS_MAX"].hi)
+    assert not any(s.tripped for s in _feed(LossOfControlWatchdog(params), [False] * 128 + [True] * 19 + [False] * 100))

@@ -21,6 +21,8 @@ from autopilot.params import PARAM_BY_NAME, PARAM_GROUP_TITLES, PARAM_SPECS, Par
 
 RANGES_JSON = Path(__file__).resolve().parent.parent / "docs" / "param_ranges.json"
 """Written by ``python -m bench.param_ranges``: how each flight parameter's range was found."""
+REGION_JSON = RANGES_JSON.with_name("param_region.json")
+"""Written by ``python -m bench.param_region``: the validated region's samples and figures."""
 
 
 def parameters_markdown(ranges_json: Path = RANGES_JSON) -> str:
@@ -33,7 +35,9 @@ def parameters_markdown(ranges_json: Path = RANGES_JSON) -> str:
         "ground station (PARAM_SET, validated against its range and echoed; an integer parameter",
         "travels as INT32 and keeps the whole number ArduPilot's cast makes of a fraction), on the",
         "command line (`--param NAME=VALUE`) or from a parameter file (`--params FILE`). A value",
-        "outside its range is refused with a message naming the parameter, the range and the value.",
+        "outside its range is refused with a message naming the parameter, the range and the value;",
+        "so is a combination of in-range values outside the validated region (below, \"The validated",
+        "region\"), with the parameters that put it there.",
         "Ground-station metadata: `pitchloop params --xml FILE` (MAVProxy) and `--qgc-json FILE`",
         "(QGroundControl), see docs/gcs.md.",
         "",
@@ -48,9 +52,95 @@ def parameters_markdown(ranges_json: Path = RANGES_JSON) -> str:
         kind = " (integer)" if p.integer else ""
         lines.append(f"| {i} | `{p.name}` | {p.default:g} | [{p.lo:g}, {p.hi:g}]{kind} | {p.unit} | {p.group} | "
                      f"{p.description} |")
+    region_json = ranges_json.with_name(REGION_JSON.name)
+    if region_json.exists():
+        lines += region_markdown(json.loads(region_json.read_text()))
     if ranges_json.exists():
         lines += ranges_markdown(json.loads(ranges_json.read_text()))
     return "\n".join(lines) + "\n"
+
+
+def _pct(x: float) -> str:
+    return f"{100.0 * x:.1f} %"
+
+
+def region_markdown(doc: dict) -> list[str]:
+    """The "validated region" section: the rule, its weights, and what was flown to find and check it."""
+    groups = doc["groups"]
+    val_total = sum(g["validate"]["accepted"] for g in groups)
+    lines = [
+        "",
+        "## The validated region",
+        "",
+        f"Generated from `docs/param_region.json`, which `{doc['command'].strip()}` writes with the rule",
+        f"`autopilot/param_region.json` (run from the repository root; the last run took "
+        f"{doc['wall_s'] / 60:.0f} min on 2 shared cores, code `{doc['code']}`).",
+        "",
+        "Each range above was measured one parameter at a time; values each in range can still fly",
+        "badly together. So each law's parameters are also judged as one point, in normalised",
+        "coordinates z (0 at the default, +1 at the upper end of the range, -1 at the lower; logarithmic",
+        "on a side whose ends are both positive, linear on a side that reaches 0). A combination is",
+        "accepted when its score",
+        "",
+        "    s = sum over the law's parameters of  up * max(z, 0) + down * max(-z, 0)  <=  1,",
+        "",
+        "with the weights below, each in [0, 1] so that every single range end stays valid as measured.",
+        "A ground station's PARAM_SET that would leave the region is refused (the value is echoed",
+        "unchanged, a STATUSTEXT says why); `--param` and `--params FILE` are judged as one combination",
+        "(a file, whatever the order of its lines). `--allow-unvalidated` flies any in-range combination",
+        "(simulate, autopilot); the loss-of-control watchdog still guards it. A group whose ranges an",
+        "airframe file replaces (the T-38's PID) is checked against its ranges only: the region is",
+        "measured in Delilah's box.",
+        "",
+        "How the weights were found:",
+        f"1. **Sample** each law's parameters together: a scrambled Sobol sequence (`scipy.stats.qmc`),",
+        "   z uniform in [-1, 1] on every axis.",
+        f"2. **Fly** each sample, one run of the paper scenario at seed 0, at every condition of its law.",
+        f"   It *keeps control with margin* when the watchdog never trips and the RMS error stays within",
+        f"   {doc['label_ratio']:g} x that condition's nominal (the defaults, same seed) at every condition.",
+        f"3. **Fit** the weights with a linear program (`scipy.optimize.linprog`): minimise the mean score",
+        f"   of the samples that keep control, so that as many as possible are accepted, with every other",
+        f"   sample scoring at least {doc['margin']:g} (outside, with room).",
+        "4. **Validate** on an independent Sobol sequence: draw until enough samples are accepted by the",
+        "   rule, then fly every accepted one.",
+        "",
+        "| law | conditions | trained on | keep control | accepted (of them failing) | validated: accepted sets "
+        "| lose control | over 3 x nominal | over 10 x, no verdict | share of the box accepted |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for g in groups:
+        tr, va = g["train"], g["validate"]
+        conds = "; ".join(f"{c[0]} {c[1]}{'' if c[2] else ' no rate sensors'}{f' gust {c[3]:g} ft/s' if c[3] else ''}"
+                          for c in g["conditions"])
+        lines.append(f"| {g['title']} | {conds} | {tr['samples']} | {tr['keep_control']} | "
+                     f"{tr['accepted']} ({tr['failing_inside']}) | {va['accepted']} | {va['lost']} | "
+                     f"{va['over_3x']} | {va['over_10x_unflagged']} | {_pct(va['acceptance'])} |")
+    lines += [
+        "",
+        f"In all, {val_total} accepted sets were flown in validation "
+        f"({sum(g['validate']['over_10x_unflagged'] for g in groups)} over 10 x the nominal RMS error without a "
+        f"loss-of-control verdict). In the whole box (the training samples, before the rule), "
+        f"{sum(g['train']['samples'] - g['train']['keep_control'] for g in groups)} of "
+        f"{sum(g['train']['samples'] for g in groups)} samples fail, "
+        f"{sum(g['train']['lost'] for g in groups)} of them by losing control.",
+        "",
+        "The weights (0: that side of the range is free; 1: its end alone uses the whole budget):",
+        "",
+        "| law | parameter | up (toward hi) | down (toward lo) |",
+        "|---|---|---|---|",
+    ]
+    for g in groups:
+        for name, a, b in zip(g["names"], g["up"], g["down"], strict=True):
+            lines.append(f"| {g['title']} | `{name}` | {a:.3g} | {b:.3g} |")
+    lines += [
+        "",
+        "What it costs: the share of the box accepted (last column above) is the part of the one-at-a-time",
+        "ranges that may be flown in combination; a change that would leave the region must be made in",
+        "another order, or together from a file or the command line. The rule is convex and linear in z:",
+        "it refuses some combinations that would have flown (the samples that keep control but score",
+        "above 1), which is the price of a rule simple enough to state and check at every PARAM_SET.",
+    ]
+    return lines
 
 
 def _limit(side: dict, point: str) -> str:
