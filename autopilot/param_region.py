@@ -42,16 +42,19 @@ class _Spec(Protocol):
     hi: float
 
 
+def _logarithmic(default: float, end: float) -> bool:
+    """A side of a range is logarithmic when both its ends are positive, else linear."""
+    return default > 0.0 and end > 0.0
+
+
 def to_unit(spec: _Spec, value: float) -> float:
     """``value`` in normalised coordinates: 0 at the default, +-1 at the range's ends."""
     d = spec.default
     end = spec.hi if value >= d else spec.lo
     if end == d:
         return 0.0
-    if end > 0.0 and d > 0.0 and value > 0.0:
-        z = math.log(value / d) / math.log(end / d)
-    else:
-        z = (value - d) / (end - d)
+    log = _logarithmic(d, end) and value > 0.0
+    z = math.log(value / d) / math.log(end / d) if log else (value - d) / (end - d)
     return z if value >= d else -z
 
 
@@ -60,10 +63,7 @@ def from_unit(spec: _Spec, z: float) -> float:
     d = spec.default
     end = spec.hi if z >= 0.0 else spec.lo
     w = abs(z)
-    if end > 0.0 and d > 0.0:
-        v = d * (end / d) ** w
-    else:
-        v = d + w * (end - d)
+    v = d * (end / d) ** w if _logarithmic(d, end) else d + w * (end - d)
     return min(max(v, spec.lo), spec.hi)
 
 

@@ -65,8 +65,10 @@ class PtyNullModem:
 def fly(tmp_path, point: str = "a", seed: int = 0, noise: str = "paper-mc", controller: str = "hybrid",
         scenario: Scenario | None = None, speed: float | None = None, realtime: bool = False,
         drop: float = 0.0, urls: tuple[str, str] | None = None, params: ParamTable | None = None,
-        bias: float = 0.0, tlogs: bool = False, rate_sensors: bool = True) -> LoopRun:
-    """Fly one scenario with the bridge and the flight computer on their own links."""
+        bias: float = 0.0, tlogs: bool = False, rate_sensors: bool = True,
+        texts: list[tuple[float | None, str]] | None = None) -> LoopRun:
+    """Fly one scenario with the bridge and the flight computer on their own links. ``texts``
+    collects what the flight computer says, each with the sensor time of the frame it said it on."""
     scenario = scenario or Scenario()
     if urls is None:
         port = free_udp_port()
@@ -77,7 +79,12 @@ def fly(tmp_path, point: str = "a", seed: int = 0, noise: str = "paper-mc", cont
     sim_link = Link(urls[0], SIM_SYSTEM_ID, SIM_COMPONENT_ID, sim_tlog)
     ap_link = Link(urls[1], AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, ap_tlog)
     loop = PitchLoop(params, controller, make_profile(scenario.profile), rate_sensors)
-    fc = FlightComputer(ap_link, loop, scenario, params)
+    log = None
+    if texts is not None:
+        def log(text: str) -> None:
+            status = fc.watchdog.status
+            texts.append((None if status is None else status.time_s, text))
+    fc = FlightComputer(ap_link, loop, scenario, params, log=log)
     stop = threading.Event()
     errors: list[BaseException] = []
 

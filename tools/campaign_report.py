@@ -246,8 +246,8 @@ def write_report(results: dict, docs_dir: Path) -> Path:
         "- **rev/s**: servo direction reversals per second in that window (wear, and the chattering the paper "
         "is about).",
         "- **lost**: runs that lost control, the one definition of `autopilot/watchdog.py` applied to the true "
-        "state (|e| > 10 deg after a 2 s convergence allowance, or |theta| > 30 deg, for 0.5 s), out of all runs "
-        "of the level.",
+        "state (|e| > 10 deg, or its RMS over 2 s > 5 deg (a sustained oscillation), after a 2 s convergence "
+        "allowance, or |theta| > 30 deg, for 0.5 s), out of all runs of the level.",
         "- Heat maps show each point's mean RMS e at the family's harshest level, and the ratio of the two "
         "controllers (red: the first is better).",
         "",

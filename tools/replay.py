@@ -130,8 +130,8 @@ class ReflyOptions:
     def make_loop(self) -> PitchLoop:
         specs = schedule_specs(self.schedule)
         # The flight has happened: re-fly what it flew, validated or not.
-        return PitchLoop(ParamTable(self.params, specs, check_region=False), self.controller, make_profile(self.profile),
-                         self.rate_sensors, schedule=load_schedule(self.schedule))
+        return PitchLoop(ParamTable(self.params, specs, check_region=False), self.controller,
+                         make_profile(self.profile), self.rate_sensors, schedule=load_schedule(self.schedule))
 
 
 class DiffStats:
