@@ -112,6 +112,6 @@ def region_violation(values: Mapping[str, float], specs: Mapping[str, _Spec],
             worst = sorted((t for t in terms if t[2] > 0.0), key=lambda t: -t[2])[:3]
             why = ", ".join(f"{n} {values[n]:g} ({'+' if z > 0 else ''}{z:.2f} of its range: {t:.2f})"
                             for n, z, t in worst)
-            return (f"the {rule.title} parameters together are outside the validated region "
+            return (f"outside the validated region of the {rule.title} parameters "
                     f"(score {score:.2f} > 1; most from {why}; docs/parameters.md)")
     return ""

@@ -85,7 +85,7 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     _P("WD_ENABLE", 1.0, 0.0, 1.0, "", "1: the loss-of-control watchdog may trip the loop to LOST_CONTROL; 0: off", "watchdog", True, title="Watchdog enable", values=((0, "Disabled"), (1, "Enabled"))),
     _P("WD_ERR_MAX", 0.174533, 0.01, 3.15, "rad", "bound on abs(theta - theta_c) once WD_ALLOW_MS has passed since engagement (10 deg: loss of control; nominal worst 8.5 deg, twisting law in a 30 ft/s gust, docs/watchdog.md)", "watchdog", title="Watchdog pitch-error bound"),
     _P("WD_PITCH_MAX", 0.523599, 0.05, 1.571, "rad", "bound on abs(theta) while engaged (30 deg: beyond it the small-perturbation models the law is designed on no longer hold; nominal worst 17.1 deg, docs/watchdog.md)", "watchdog", title="Watchdog pitch bound"),
-    _P("WD_RMS_MAX", 0.087266, 0.005, 3.15, "rad", "bound on the RMS of theta - theta_c over WD_RMS_TAU_MS (exponentially weighted, from engagement), counted once WD_ALLOW_MS has passed: a sustained oscillation (5 deg; nominal worst 4.3 deg, twisting law in a 30 ft/s gust, docs/watchdog.md)", "watchdog", title="Watchdog oscillation bound"),
+    _P("WD_RMS_MAX", 0.087266, 0.005, 3.15, "rad", "bound on the RMS of theta - theta_c over WD_RMS_TAU_MS (exponentially weighted, counted from the end of WD_ALLOW_MS), on the WD_TIME_MS timer: a sustained oscillation (5 deg; nominal worst 4.3 deg, twisting law in a 30 ft/s gust, docs/watchdog.md)", "watchdog", title="Watchdog oscillation bound"),
     _P("WD_RMS_TAU_MS", 2000.0, 100.0, 60000.0, "ms", "time constant of the RMS pitch error WD_RMS_MAX bounds (the window an oscillation is measured over)", "watchdog", True, title="Watchdog oscillation window"),
     _P("WD_ALLOW_MS", 2000.0, 0.0, 60000.0, "ms", "convergence allowance: sensor time after engagement before WD_ERR_MAX counts (nominal worst error inside it 3.8 deg, docs/watchdog.md)", "watchdog", True, title="Watchdog convergence allowance"),
     _P("WD_TIME_MS", 500.0, 0.0, 10000.0, "ms", "sensor time a bound must stay exceeded (leaky timer) before the watchdog trips", "watchdog", True, title="Watchdog trip time"),
@@ -197,20 +197,6 @@ class ParamTable(Mapping[str, float]):
             return ""
         return region_violation(values, self._specs, PARAM_BY_NAME)
 
-    def update(self, values: Mapping[str, float]) -> dict[str, float]:
-        """Validate and store several values as one change (all or none): each in its range, and
-        the combination they make in the validated region. Returns the values as stored."""
-        staged = ParamTable(specs=self._specs, check_region=False)
-        staged._values = dict(self._values)
-        stored = {staged.spec(name).name: staged.set(name, value) for name, value in values.items()}
-        why = self.region_violation(staged._values)
-        if why:
-            raise ValueError(why)
-        if staged._values != self._values:
-            self._values = staged._values
-            self.version += 1
-        return stored
-
     def spec(self, name: str) -> ParamSpec:
         """The entry's declaration as this table holds it (an airframe's range where it has one)."""
         return self._specs[name.upper()]
@@ -230,7 +216,7 @@ class ParamTable(Mapping[str, float]):
         if self._values[spec.name] != v:
             why = self.region_violation({**self._values, spec.name: v})
             if why:
-                raise ValueError(f"{spec.name} {v:g} refused: {why}")
+                raise ValueError(f"{spec.name} {v:g}: {why}")
             self._values[spec.name] = v
             self.version += 1
         return v
