@@ -1,16 +1,17 @@
 """The coupled validity region of the flight parameters (issue 19): measured, fitted, validated.
 
-    python -m bench.param_region [--train 1024] [--validate 2048] [--jobs 2] [--seed 0]
+    python -m bench.param_region [--train 1024] [--validate 2048] [--rounds 3] [--jobs 2] [--seed 0]
 
 Run it from the repository root. It writes ``autopilot/param_region.json`` (the rule the
-parameter table enforces, ``autopilot/param_region.py``) and ``docs/param_region.json`` (what
-was flown, for ``pitchloop params --markdown``'s section in docs/parameters.md).
+parameter table enforces, ``autopilot/param_region.py``), ``docs/param_region.json`` (what was
+flown, for ``pitchloop params --markdown``'s section in docs/parameters.md) and each round's
+flown samples under ``out/param_region/`` (.npz).
 
 1. **Sample** each law's parameters together with a scrambled Sobol sequence
-   (``scipy.stats.qmc``) over their box, in the normalised coordinates of
-   ``autopilot/param_region.py`` (z uniform in [-1, 1] on each axis: log-uniform on a side whose
-   ends are both positive, so half the samples lie below the default and half above).
-2. **Fly** every sample at each of its group's conditions (``CONDITIONS``), one run of the paper
+   (``scipy.stats.qmc``), in the normalised coordinates of ``autopilot/param_region.py``, as a
+   radial design (``sample``): a point of the box and the fraction of the way to it from the
+   default, so that every distance from the defaults is covered, not only the box's far shell.
+2. **Fly** every sample at each of its group's conditions (``GROUPS``), one run of the paper
    scenario at seed 0, as ``pitchloop simulate --seed 0 --runs 1`` flies it. A sample *keeps
    control with margin* when at every condition the loss-of-control watchdog does not trip
    (``tools/metrics.py``) and the RMS error over t in [5, 10] s stays <= ``LABEL_RATIO`` x that
@@ -20,10 +21,12 @@ was flown, for ``pitchloop params --markdown``'s section in docs/parameters.md).
    that as many as possible are accepted, subject to every other sample scoring at least
    ``MARGIN`` (outside the region with room), weights in [0, 1] (each single range end stays
    valid, as measured one at a time). A failing sample no such weights can exclude is reported.
-4. **Validate** on a second, independent Sobol sequence: draw until ``--validate`` samples of
-   each group are accepted by the fitted rule, fly them all, and count the runs that lose
-   control, exceed 3 x and exceed 10 x the nominal RMS error (a run over 10 x without a
-   loss-of-control verdict is what issue 19 forbids).
+4. **Refine**: fly ``PROBE`` fresh samples the fit accepts, add them to what is fitted on and fit
+   again, ``--rounds`` - 1 times (the edge is where a fit is least sure, and the probes look there).
+5. **Validate** the last fit on ``--validate`` fresh samples it accepts (an independent scramble,
+   never fitted on), and count the runs that lose control, exceed 3 x and exceed 10 x the nominal
+   RMS error (a run over 10 x without a loss-of-control verdict is what issue 19 forbids). The
+   cost: the share of the box the rule accepts (``box_share``).
 
 This is a benchmark, not a test: nothing here asserts; the figures go into docs/parameters.md.
 """
@@ -54,6 +57,8 @@ LABEL_RATIO = 3.0
 """A sample keeps control with margin while its RMS error stays within this multiple of nominal."""
 MARGIN = 1.25
 """Every failing training sample scores at least this (the region's edge is at 1)."""
+PROBE = 512
+"""Accepted samples flown in each round before the last, to refine the fit (hybrid; pid 1/2, diff 1/4)."""
 REPORT_RATIO = 10.0
 """Issue 19's bound: no accepted run over this multiple of nominal without a loss-of-control verdict."""
 
@@ -114,8 +119,20 @@ def _fly_sample(job: tuple[dict[str, float], tuple[Condition, ...]]) -> list[tup
 
 
 def sample(group: Group, n: int, seed: int) -> np.ndarray:
-    """n points of a scrambled Sobol sequence in z-coordinates, (n, len(names))."""
-    return 2.0 * qmc.Sobol(len(group.names), scramble=True, seed=seed).random(n) - 1.0
+    """n points of a radial design in z-coordinates, (n, len(names)): a scrambled Sobol sequence in
+    d + 1 dimensions, the first d a point of the box and the last the fraction rho of the way to it
+    from the default. A plain box sample of 14 dimensions lies far out in most of them at once
+    (its L1 norm is about 7, never below 4), so it says nothing of the combinations near the
+    defaults where a region's edge lies; rho uniform in [0, 1] fills every distance alike."""
+    u = qmc.Sobol(len(group.names) + 1, scramble=True, seed=seed).random(n)
+    return u[:, -1:] * (2.0 * u[:, :-1] - 1.0)
+
+
+def box_share(group: Group, w: np.ndarray, seed: int, n: int = 1 << 16) -> float:
+    """The share of the box (z uniform, a scrambled Sobol sample) the rule accepts: what it costs."""
+    z = 2.0 * qmc.Sobol(len(group.names), scramble=True, seed=seed).random(n) - 1.0
+    phi = np.hstack([np.maximum(z, 0.0), np.maximum(-z, 0.0)])
+    return float((phi @ w <= 1.0).mean())
 
 
 def values_of(group: Group, z: np.ndarray) -> dict[str, float]:
@@ -159,45 +176,70 @@ def score(phi: np.ndarray, w: np.ndarray) -> np.ndarray:
     return phi @ w
 
 
-def run_group(pool: ProcessPoolExecutor, group: Group, n_train: int, n_validate: int, seed: int) -> dict:
+def _summary(v: dict[str, np.ndarray], accepted: np.ndarray | None = None) -> dict:
+    m = np.ones(v["ok"].shape, dtype=bool) if accepted is None else accepted
+    return {"samples": int(m.sum()), "keep_control": int(v["ok"][m].sum()), "lost": int(v["lost"][m].sum()),
+            "over_3x": int((v["worst_ratio"][m] > LABEL_RATIO).sum()),
+            "over_10x": int((v["worst_ratio"][m] > REPORT_RATIO).sum()),
+            "over_10x_unflagged": int(v["unflagged_over"][m].sum()),
+            "worst_ratio": _finite_max(v["worst_ratio"][m & ~v["lost"]])}
+
+
+def _accepted_sample(group: Group, w: np.ndarray, want: int, seed: int) -> tuple[list[dict[str, float]], int]:
+    """``want`` samples of the radial design (scramble ``seed``) that the rule accepts, and how many were drawn."""
+    drawn, kept = 0, []
+    sobol = qmc.Sobol(len(group.names) + 1, scramble=True, seed=seed)
+    while len(kept) < want and drawn < 256 * want:
+        u = sobol.random(1024)
+        block = [values_of(group, z) for z in u[:, -1:] * (2.0 * u[:, :-1] - 1.0)]
+        drawn += len(block)
+        keep = score(features(group, block), w) <= 1.0
+        kept += [v for v, k in zip(block, keep, strict=True) if k]
+    return kept[:want], drawn
+
+
+def run_group(pool: ProcessPoolExecutor, group: Group, n_train: int, n_validate: int, seed: int,
+              rounds: int, out_dir: Path) -> dict:
+    """Fit on the design; fly ``PROBE`` fresh accepted samples and add them to what is fitted on
+    (the region's edge is where the fit is least sure: the probes look there), ``rounds - 1``
+    times; then validate the last fit on ``n_validate`` fresh accepted samples, never fitted on."""
     t0 = time.perf_counter()
     nominal = [rms for rms, _ in _fly_sample(({}, group.conditions))]
     n = int(n_train * group.train)
-    train_values = [values_of(group, z) for z in sample(group, n, seed)]
-    train = verdicts(fly_all(pool, group, train_values), nominal)
-    phi = features(group, train_values)
-    w, inside = fit(phi, train["ok"])
-    d = len(group.names)
-    accepted_train = score(phi, w) <= 1.0
-    # validation: an independent scramble, drawn in blocks until enough are accepted
-    sobol = qmc.Sobol(d, scramble=True, seed=seed + 1000)
-    want = int(n_validate * group.train)
-    drawn, val_values = 0, []
-    while len(val_values) < want and drawn < 64 * want:
-        block = [values_of(group, z) for z in 2.0 * sobol.random(1024) - 1.0]
-        drawn += len(block)
-        keep = score(features(group, block), w) <= 1.0
-        val_values += [v for v, k in zip(block, keep, strict=True) if k]
-    val_values = val_values[:want]
-    val = verdicts(fly_all(pool, group, val_values), nominal)
-    out = {
-        "group": group.name, "title": group.title, "names": list(group.names),
-        "up": w[:d].tolist(), "down": w[d:].tolist(),
+    values = [values_of(group, z) for z in sample(group, n, seed)]
+    flown = fly_all(pool, group, values)
+    history = []
+    for k in range(rounds):
+        v = verdicts(flown, nominal)
+        phi = features(group, values)
+        w, inside = fit(phi, v["ok"])
+        final = k == rounds - 1
+        want = int((n_validate if final else PROBE) * group.train)
+        val_values, drawn = _accepted_sample(group, w, want, seed + 1000 * (k + 1))
+        val_flown = fly_all(pool, group, val_values)
+        val = verdicts(val_flown, nominal)
+        history.append({"fit_on": len(values), "keep_control": int(v["ok"].sum()), "failing_inside": inside,
+                        "up": w[:len(group.names)].tolist(), "down": w[len(group.names):].tolist(),
+                        "validate": {**_summary(val), "drawn": drawn}})
+        print(json.dumps({"group": group.name, "round": k + 1, **history[-1]}), flush=True)
+        np.savez(out_dir / f"{group.name}-round{k + 1}.npz",
+                 z_train=np.array([[to_unit(PARAM_BY_NAME[nm], x[nm]) for nm in group.names] for x in values]),
+                 train=np.array([[c for r, lo in row for c in (r, lo)] for row in flown]),
+                 z_val=np.array([[to_unit(PARAM_BY_NAME[nm], x[nm]) for nm in group.names] for x in val_values]),
+                 val=np.array([[c for r, lo in row for c in (r, lo)] for row in val_flown]), nominal=np.array(nominal))
+        if final:
+            break
+        values, flown = values + val_values, flown + val_flown
+    last = history[-1]
+    w = np.array(last["up"] + last["down"])
+    train0 = verdicts(flown[:n], nominal)
+    return {
+        "group": group.name, "title": group.title, "names": list(group.names), "up": last["up"], "down": last["down"],
         "conditions": [list(c) for c in group.conditions], "nominal_rms_deg": nominal,
-        "train": {"samples": n, "keep_control": int(train["ok"].sum()), "lost": int(train["lost"].sum()),
-                  "over_10x_unflagged": int(train["unflagged_over"].sum()),
-                  "accepted": int(accepted_train.sum()), "failing_inside": inside,
-                  "worst_ratio_accepted": _finite_max(train["worst_ratio"][accepted_train])},
-        "validate": {"drawn": drawn, "accepted": len(val_values), "acceptance": len(val_values) / max(drawn, 1),
-                     "keep_control": int(val["ok"].sum()), "lost": int(val["lost"].sum()),
-                     "over_3x": int((val["worst_ratio"] > LABEL_RATIO).sum()),
-                     "over_10x": int((val["worst_ratio"] > REPORT_RATIO).sum()),
-                     "over_10x_unflagged": int(val["unflagged_over"].sum()),
-                     "worst_ratio": _finite_max(val["worst_ratio"])},
-        "box_train": {"over_10x_unflagged": int(train["unflagged_over"].sum())},
+        "design": {**_summary(train0), "over_10x_unflagged": int(train0["unflagged_over"].sum())},
+        "rounds": history, "validate": last["validate"], "box_share": box_share(group, w, seed + 99),
         "wall_s": time.perf_counter() - t0,
     }
-    return out
 
 
 def _finite_max(x: np.ndarray) -> float | None:
@@ -212,23 +254,25 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--groups", default=",".join(g.name for g in GROUPS))
+    ap.add_argument("--rounds", type=int, default=3, help="fits at most (each validated on a fresh sample)")
     ap.add_argument("--rule", type=Path, default=REGION_FILE)
     ap.add_argument("--json", type=Path, default=Path("docs/param_region.json"))
+    ap.add_argument("--samples", type=Path, default=Path("out/param_region"),
+                    help="where each round's flown samples go (.npz), for a look at what failed")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
+    args.samples.mkdir(parents=True, exist_ok=True)
     chosen = [g for g in GROUPS if g.name in args.groups.split(",")]
     with ProcessPoolExecutor(args.jobs) as pool:
         results = []
         for g in chosen:
-            r = run_group(pool, g, args.train, args.validate, args.seed)
-            print(json.dumps({k: r[k] for k in ("group", "train", "validate", "wall_s")}), flush=True)
-            results.append(r)
+            results.append(run_group(pool, g, args.train, args.validate, args.seed, args.rounds, args.samples))
     rule = {"format": "pitchloop-param-region-1", "generated_by": "python -m bench.param_region",
             "groups": [{k: r[k] for k in ("group", "title", "names", "up", "down")} for r in results]}
     args.rule.write_text(json.dumps(rule, indent=1) + "\n", encoding="utf-8")
     report = {"command": "python -m bench.param_region " + " ".join(argv or []), "code": git_rev(),
               "machine": platform.processor() or platform.machine(), "label_ratio": LABEL_RATIO, "margin": MARGIN,
-              "seed": args.seed, "train": args.train, "validate": args.validate,
+              "seed": args.seed, "train": args.train, "validate": args.validate, "rounds": args.rounds,
               "wall_s": time.perf_counter() - t0, "groups": results}
     args.json.write_text(json.dumps(report, indent=1) + "\n", encoding="utf-8")
     return 0

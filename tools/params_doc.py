@@ -67,7 +67,7 @@ def _pct(x: float) -> str:
 def region_markdown(doc: dict) -> list[str]:
     """The "validated region" section: the rule, its weights, and what was flown to find and check it."""
     groups = doc["groups"]
-    val_total = sum(g["validate"]["accepted"] for g in groups)
+    val_total = sum(g["validate"]["samples"] for g in groups)
     lines = [
         "",
         "## The validated region",
@@ -93,36 +93,48 @@ def region_markdown(doc: dict) -> list[str]:
         "measured in Delilah's box.",
         "",
         "How the weights were found:",
-        "1. **Sample** each law's parameters together: a scrambled Sobol sequence (`scipy.stats.qmc`),",
-        "   z uniform in [-1, 1] on every axis.",
+        "1. **Sample** each law's parameters together: a scrambled Sobol sequence (`scipy.stats.qmc`) in",
+        "   z, as a radial design (a point of the box, and the fraction of the way to it from the defaults:",
+        "   a plain box sample of 14 dimensions lies far out in most of them at once and never near the",
+        "   defaults, where the region's edge is).",
         "2. **Fly** each sample, one run of the paper scenario at seed 0, at every condition of its law.",
         "   It *keeps control with margin* when the watchdog never trips and the RMS error stays within",
         f"   {doc['label_ratio']:g} x that condition's nominal (the defaults, same seed) at every condition.",
         "3. **Fit** the weights with a linear program (`scipy.optimize.linprog`): minimise the mean score",
         "   of the samples that keep control, so that as many as possible are accepted, with every other",
         f"   sample scoring at least {doc['margin']:g} (outside, with room).",
-        "4. **Validate** on an independent Sobol sequence: draw until enough samples are accepted by the",
-        "   rule, then fly every accepted one.",
+        "4. **Refine**: fly fresh samples the fit accepts, add them to the fit, and fit again, "
+        f"{doc['rounds'] - 1} times.",
+        "5. **Validate** the last fit on fresh samples it accepts (never fitted on) and fly them all.",
         "",
-        "| law | conditions | trained on | keep control | accepted (of them failing) | validated: accepted sets "
-        "| lose control | over 3 x nominal | over 10 x, no verdict | share of the box accepted |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| law | conditions | design: samples, keep control, lose control, over 10 x with no verdict "
+        "| fitted on (failing inside) | validated: accepted sets | lose control | over 3 x nominal "
+        "| over 10 x, no verdict | share of the box accepted |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for g in groups:
-        tr, va = g["train"], g["validate"]
+        de, va, last = g["design"], g["validate"], g["rounds"][-1]
         conds = "; ".join(f"{c[0]} {c[1]}{'' if c[2] else ' no rate sensors'}{f' gust {c[3]:g} ft/s' if c[3] else ''}"
                           for c in g["conditions"])
-        lines.append(f"| {g['title']} | {conds} | {tr['samples']} | {tr['keep_control']} | "
-                     f"{tr['accepted']} ({tr['failing_inside']}) | {va['accepted']} | {va['lost']} | "
-                     f"{va['over_3x']} | {va['over_10x_unflagged']} | {_pct(va['acceptance'])} |")
+        lines.append(f"| {g['title']} | {conds} | {de['samples']}, {de['keep_control']}, {de['lost']}, "
+                     f"{de['over_10x_unflagged']} | {last['fit_on']} ({last['failing_inside']}) | {va['samples']} | "
+                     f"{va['lost']} | {va['over_3x']} | {va['over_10x_unflagged']} | {_pct(g['box_share'])} |")
     lines += [
         "",
-        f"In all, {val_total} accepted sets were flown in validation "
-        f"({sum(g['validate']['over_10x_unflagged'] for g in groups)} over 10 x the nominal RMS error without a "
-        f"loss-of-control verdict). In the whole box (the training samples, before the rule), "
-        f"{sum(g['train']['samples'] - g['train']['keep_control'] for g in groups)} of "
-        f"{sum(g['train']['samples'] for g in groups)} samples fail, "
-        f"{sum(g['train']['lost'] for g in groups)} of them by losing control.",
+        f"In all, {val_total} accepted sets were flown in the last validation, "
+        f"{sum(g['validate']['over_10x_unflagged'] for g in groups)} of them over 10 x the nominal RMS error "
+        "without a loss-of-control verdict. Each round: what it was fitted on, and the fresh samples it",
+        "accepted, flown after it (added to the next fit; the last round's are the validation above):",
+        "",
+        "| law | round | fitted on | probes accepted | lose control | over 3 x | over 10 x, no verdict |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for g in groups:
+        for k, r in enumerate(g["rounds"], 1):
+            v = r["validate"]
+            lines.append(f"| {g['title']} | {k} | {r['fit_on']} | {v['samples']} | {v['lost']} | {v['over_3x']} | "
+                         f"{v['over_10x_unflagged']} |")
+    lines += [
         "",
         "The weights (0: that side of the range is free; 1: its end alone uses the whole budget):",
         "",
@@ -134,11 +146,12 @@ def region_markdown(doc: dict) -> list[str]:
             lines.append(f"| {g['title']} | `{name}` | {a:.3g} | {b:.3g} |")
     lines += [
         "",
-        "What it costs: the share of the box accepted (last column above) is the part of the one-at-a-time",
-        "ranges that may be flown in combination; a change that would leave the region must be made in",
-        "another order, or together from a file or the command line. The rule is convex and linear in z:",
-        "it refuses some combinations that would have flown (the samples that keep control but score",
-        "above 1), which is the price of a rule simple enough to state and check at every PARAM_SET.",
+        "What it costs: the share of the box accepted (last column of the first table) is the part of",
+        "the one-at-a-time ranges that may be flown in combination; a change that would leave the region",
+        "must be made in another order, or together from a file or the command line. The rule is convex",
+        "and linear in z: it refuses some combinations that would have flown (the samples that keep",
+        "control but score above 1), the price of a rule simple enough to state and to check at every",
+        "PARAM_SET.",
     ]
     return lines
 
