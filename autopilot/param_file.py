@@ -12,6 +12,12 @@ start with ``FILE:LINE: why`` instead of flying a half-read set (MAVProxy's ``pa
 can skip such a line because the vehicle it sends to still has a complete set). Names in
 any case; a line for a parameter given twice: the last one counts, as MAVProxy's loader does.
 A missing file is an empty store: the defaults fly and the first accepted change creates it.
+Its values together must lie in the validated region (``autopilot/param_region.py``): the file
+is judged whole, whatever the order of its lines. MAVProxy's ``param load`` is one PARAM_SET a
+line, each judged as the combination it makes, so a file valid as a whole can be refused part
+way when a line raises a term before another line lowers one. The score is a sum of one term
+per parameter, so a second ``param load`` of a valid file takes the lines the first refused
+(every lowered term is in by then); or give it at start with ``--params``.
 
 Writing is atomic (a temporary file in the same directory, flushed to disk, then
 ``os.replace``), so a crash or a power cut leaves the old file or the new one, never half of one.

@@ -17,8 +17,10 @@ Weights of at most 1 keep every single range end valid, as measured; together th
 cut the corners of the box where the sampled combinations lost control or tracked worse
 than 3 x nominal. The region is convex in z and contains the defaults.
 
-The rule holds for the box it was measured in: a group whose ranges an airframe file replaces
-(``airframe_specs``, the T-38's PID) is checked against its ranges only.
+The rule holds for the box it was measured in, and judges in its coordinates: a scheduled
+law's range an airframe file narrows (within Delilah's) is still judged; a group with a
+per-airframe range of its own (``airframe_specs``, the T-38's PID) is checked against its
+ranges only.
 """
 
 from __future__ import annotations
@@ -32,7 +34,9 @@ from pathlib import Path
 from typing import Protocol
 
 REGION_FILE = Path(__file__).with_name("param_region.json")
-ACCEPT_SCORE = 1.0
+REGION_FORMAT = "pitchloop-param-region-1"
+ACCEPT_SCORE = 1.0 + 1e-6
+"""The edge, with room for the float32 a ground station or a parameter file rounds a value to."""
 
 
 class _Spec(Protocol):
@@ -40,6 +44,7 @@ class _Spec(Protocol):
     default: float
     lo: float
     hi: float
+    per_airframe: bool
 
 
 def _logarithmic(default: float, end: float) -> bool:
@@ -91,24 +96,36 @@ class GroupRule:
 
 @cache
 def region_rules(path: Path = REGION_FILE) -> tuple[GroupRule, ...]:
-    """The measured rules, one per group (read once)."""
+    """The measured rules, one per group (read once); a file that is not one is an error, not a
+    region that accepts everything."""
     data = json.loads(path.read_text(encoding="utf-8"))
-    return tuple(GroupRule(g["group"], g["title"], tuple(g["names"]), tuple(map(float, g["up"])),
-                           tuple(map(float, g["down"]))) for g in data["groups"])
+    if data.get("format") != REGION_FORMAT or data.get("generated_by") != "python -m bench.param_region":
+        raise ValueError(f"{path}: not a region measured by bench/param_region.py ({REGION_FORMAT})")
+    rules = tuple(GroupRule(g["group"], g["title"], tuple(g["names"]), tuple(map(float, g["up"])),
+                            tuple(map(float, g["down"]))) for g in data["groups"])
+    for rule in rules:
+        weights = rule.up + rule.down
+        if len(rule.up) != len(rule.names) or len(rule.down) != len(rule.names) or \
+                not all(0.0 <= w <= 1.0 for w in weights):
+            raise ValueError(f"{path}: {rule.group}: one weight in [0, 1] per side of each parameter")
+    return rules
 
 
 def region_violation(values: Mapping[str, float], specs: Mapping[str, _Spec],
                      measured: Mapping[str, _Spec] | None = None) -> str:
     """Why this combination is outside the validated region, "" if it is inside.
 
-    ``specs``: the ranges the values are checked against; ``measured``: the ranges the rule was
-    measured with (Delilah's, ``PARAM_BY_NAME``): a group whose ranges differ is not judged."""
+    ``specs``: the ranges the table holds; ``measured``: the ranges the rule was measured in
+    (Delilah's, ``PARAM_BY_NAME``), whose coordinates it is judged in. An airframe file may
+    narrow a scheduled law's range within Delilah's (still judged), but it gives a PID gain a
+    range of its own: a group with such a parameter is not judged (its ranges only)."""
+    box = measured if measured is not None else specs
     for rule in region_rules():
-        if measured is not None and any(specs[n] != measured[n] for n in rule.names):
+        if any(specs[n].per_airframe and specs[n] != box[n] for n in rule.names):
             continue
-        terms = rule.terms(values, specs)
+        terms = rule.terms(values, box)
         score = math.fsum(t for _, _, t in terms)
-        if score > ACCEPT_SCORE + 1e-12:
+        if score > ACCEPT_SCORE:
             worst = sorted((t for t in terms if t[2] > 0.0), key=lambda t: -t[2])[:3]
             why = ", ".join(f"{n} {values[n]:g} ({'+' if z > 0 else ''}{z:.2f} of its range: {t:.2f})"
                             for n, z, t in worst)

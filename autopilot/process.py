@@ -140,27 +140,30 @@ class FlightComputer:
 
     def apply(self, request) -> None:
         if isinstance(request, SetMode):
-            if request.mode == Mode.ENGAGED and not self._may_engage():
-                return
-            self.set_mode(request.mode, "ground station command")
+            why = self.vehicle.mode_refusal(request.mode)
+            if why:
+                self.vehicle.count("mode_refused")
+                self.say("warning", f"{request.mode.name} refused: {why}")
+            elif request.mode == Mode.ENGAGED:
+                self._engage("ground station command", fresh=True)
+            else:
+                self.set_mode(request.mode, "ground station command")
         elif isinstance(request, SetAttitudeTarget):
             rate = request.dtheta_c_rad_s if request.dtheta_c_rad_s is not None else 0.0
             self._target = (request.theta_c_rad, rate)
             self.vehicle.count("attitude_targets")
 
-    def _may_engage(self) -> bool:
-        """An ENGAGED request: nothing to do while engaged (the watchdog keeps counting); refused
-        while a trip's cause has not cleared; otherwise the watchdog starts afresh."""
-        if self.vehicle.mode == Mode.ENGAGED:
-            return False
-        why = self.watchdog.cleared()
-        if why:
-            self.vehicle.count("engage_refused")
-            self.say("warning", f"ENGAGED refused: {why}")
-            return False
+    def _engage(self, why: str, fresh: bool) -> None:
+        """Every way into ENGAGED. Already engaged: nothing changes (the watchdog keeps counting).
+        ``fresh`` (a ground station's request, the scenario): the watchdog starts afresh, allowance
+        and all; a recovery from FAILSAFE goes on with the engagement it interrupted. Callers have
+        checked ``VehicleState.mode_refusal``; a tripped watchdog is reset only once it has cleared."""
+        if self.vehicle.mode == Mode.ENGAGED or self.vehicle.mode_refusal(Mode.ENGAGED):
+            return
+        if fresh or self.watchdog.tripped:
+            self.watchdog.reset()
         self._auto_engage_pending = False
-        self.watchdog.reset()
-        return True
+        self.set_mode(Mode.ENGAGED, why)
 
     def _sensor_gap(self, time_boot_ms: int) -> None:
         """Sensor-clock outage: no good frame for longer than the timeout before this one."""
@@ -234,20 +237,23 @@ class FlightComputer:
         v = self.vehicle
         if self._auto_engage_pending and v.mode == Mode.STANDBY and self.scenario.engaged(frame.time_s):
             self._auto_engage_pending = False
-            self.set_mode(Mode.ENGAGED, f"scenario engagement at t = {frame.time_s:.3f} s")
+            if not v.mode_refusal(Mode.ENGAGED):
+                self._engage(f"scenario engagement at t = {frame.time_s:.3f} s", fresh=True)
         if v.mode == Mode.FAILSAFE and link_ok:
             self._good_frames += 1
-            if self._good_frames >= self.params["FS_RECOVER_N"]:
-                self.set_mode(Mode.ENGAGED, f"sensors and actuator link good for {self._good_frames} frames")
+            # A loss of control is left only by a ground station's request, never by a recovery.
+            if self._good_frames >= self.params["FS_RECOVER_N"] and not self.watchdog.tripped:
+                self._engage(f"sensors and actuator link good for {self._good_frames} frames", fresh=False)
         engaged = v.mode == Mode.ENGAGED
         command = self.loop.step(frame, engaged, self._target if engaged else None)
         status = self.loop.status
         v.loop = status
-        watch = self.watchdog.step(frame.time_s, status.theta_rad, status.theta_c_rad, engaged)
-        if watch.tripped and engaged:
-            self.set_mode(Mode.LOST_CONTROL, watch.reason)
-            engaged = False
-            command = ActuatorCommand(0.0, 0.0)  # neutral from this very frame
+        if v.mode != Mode.FAILSAFE:  # a failsafe pauses the watchdog: its recovery resumes the engagement
+            watch = self.watchdog.step(frame.time_s, status.theta_rad, status.theta_c_rad, engaged)
+            if watch.tripped and engaged:
+                self.set_mode(Mode.LOST_CONTROL, watch.reason)
+                engaged = False
+                command = ActuatorCommand(0.0, 0.0)  # neutral from this very frame
         v.engage_refusal = self.watchdog.cleared()
         v.u_rad = float(command.u_rad)
         clamped = clamped_notably(status.gains)
@@ -332,9 +338,15 @@ def cmd_autopilot(args: argparse.Namespace) -> int:
     specs = schedule_specs(args.schedule)
     if args.params and not Path(args.params).resolve().parent.is_dir():
         raise ValueError(f"--params {args.params}: no directory {Path(args.params).resolve().parent} to keep it in")
-    checked = not args.allow_unvalidated
-    stored = read_param_file(args.params, specs, check_region=checked) if args.params else {}
-    params = ParamTable({**stored, **parse_overrides(args.param, specs)}, specs, check_region=checked)
+    # The store and --param are judged as the one combination they fly (--param may fix a store).
+    stored = read_param_file(args.params, specs, check_region=False) if args.params else {}
+    try:
+        params = ParamTable({**stored, **parse_overrides(args.param, specs)}, specs,
+                            check_region=not args.allow_unvalidated)
+    except ValueError as e:
+        where = " and ".join(w for w, given in ((f"--params {args.params}", stored), ("--param", args.param)) if given)
+        hint = " (--allow-unvalidated flies it anyway)" if "validated region" in str(e) else ""
+        raise ValueError(f"{where}: {e}{hint}") from None
     scenario = Scenario(profile=args.profile)
     tlog_dir = Path(args.tlog_dir) if args.tlog_dir else None
 

@@ -23,13 +23,24 @@ class VehicleState:
     """The servo command last sent [rad]."""
     failsafe_reason: str = ""
     engage_refusal: str = ""
-    """Why an ENGAGED request would be refused now ("" if it would not): the watchdog's cause not cleared."""
+    """Why an ENGAGED request would be refused ("" if it would not): the loss-of-control watchdog's
+    ``cleared()`` as of the last sensor frame (a parameter change counts from the next frame)."""
     sensors_healthy: bool = False
     counters: dict[str, int] = field(default_factory=dict)
     """Named event counters (rejected frames, bad packets, unsigned commands, ...)."""
 
     def count(self, name: str, n: int = 1) -> None:
         self.counters[name] = self.counters.get(name, 0) + n
+
+    def mode_refusal(self, mode: Mode) -> str:
+        """Why a ground station's request for ``mode`` is refused now ("" if it is not): the one
+        answer the COMMAND_ACK and the flight computer both give. ENGAGED waits while a loss of
+        control has not cleared; LOST_CONTROL is left by STANDBY or ENGAGED only."""
+        if mode == Mode.ENGAGED and self.mode != Mode.ENGAGED and self.engage_refusal:
+            return self.engage_refusal
+        if mode == Mode.FAILSAFE and self.mode == Mode.LOST_CONTROL:
+            return "LOST_CONTROL is left by STANDBY, or by ENGAGED once it has cleared"
+        return ""
 
 
 @dataclass(frozen=True)

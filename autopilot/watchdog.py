@@ -21,9 +21,10 @@ The time a bound has held is a leaky timer in sensor time: the interval from one
 next counts up if a bound was exceeded at the earlier frame and down (not below zero) if none
 was. A violation sustained from frame t0 trips at the first violating frame with
 t - t0 >= WD_TIME_MS, as a reset-on-clear timer would, and a divergent oscillation also trips.
-The RMS bound weighs error energy: a large error passes it quickly (a 15.7 deg error 0.21 s
-after the allowance, 28.6 deg in 78 ms) and then holds it while the window remembers, so a short
-excursion that large trips, through the same WD_TIME_MS.
+The RMS bound weighs error energy: a large error passes it quickly (a 15.7 deg error 0.20 s
+after the allowance, 28.6 deg in 62 ms) and then holds it while the window remembers, so a short
+excursion that large trips, through the same WD_TIME_MS. The allowance of an engagement is the
+WD_ALLOW_MS it began with: raising it in flight does not switch the bounds off.
 Measured margins of every bound: docs/watchdog.md (bench/watchdog_margins.py).
 
 Once tripped the watchdog stays tripped until ``reset()`` (a ground station re-engaging, once
@@ -56,7 +57,8 @@ class WatchdogStatus:
     held_s: float
     """Leaky-timer value: violation time not yet cancelled by time in bounds."""
     rms_rad: float = 0.0
-    """RMS of the error over the last WD_RMS_TAU_MS (exponentially weighted), since engagement."""
+    """RMS of the error over the last WD_RMS_TAU_MS (exponentially weighted), counted from the end of
+    the convergence allowance (0 before it and while not engaged)."""
 
 
 class LossOfControlWatchdog:
@@ -75,6 +77,7 @@ class LossOfControlWatchdog:
         self._reason = ""
         self._held_us = 0
         self._engaged_at_s: float | None = None
+        self._allow_engaged_s = 0.0
         self._prev_t_s: float | None = None
         self._prev_violating = False
         self._ms_rad2 = 0.0
@@ -101,16 +104,16 @@ class LossOfControlWatchdog:
             a = self._alpha[dt_us] = -math.expm1(-dt_us / self._tau_us) if self._tau_us > 0 else 1.0
         return a
 
-    def _violation(self, theta_rad: float, error_rad: float, since_engaged_s: float) -> str:
+    def _violation(self, theta_rad: float, error_rad: float, allowance_over: bool) -> str:
         """What is out of bounds on this frame, "" if nothing."""
         if not (math.isfinite(theta_rad) and math.isfinite(error_rad)):
             return "non-finite pitch or pitch command"
-        if since_engaged_s >= self._allow_s:
+        if allowance_over:
             if abs(error_rad) > self._err_max_rad:
                 return (f"pitch error {math.degrees(error_rad):.1f} deg beyond "
                         f"{math.degrees(self._err_max_rad):.1f} deg")
             if self._ms_rad2 > self._rms_max_rad * self._rms_max_rad:
-                return (f"oscillation: pitch error RMS {math.degrees(math.sqrt(self._ms_rad2)):.1f} deg over "
+                return (f"pitch error RMS {math.degrees(math.sqrt(self._ms_rad2)):.1f} deg over "
                         f"{self._tau_us / 1e6:g} s beyond {math.degrees(self._rms_max_rad):.1f} deg")
         if abs(theta_rad) > self._pitch_max_rad:
             return f"pitch {math.degrees(theta_rad):.1f} deg beyond {math.degrees(self._pitch_max_rad):.1f} deg"
@@ -135,11 +138,12 @@ class LossOfControlWatchdog:
             self._held_us = max(self._held_us + (dt_us if self._prev_violating else -dt_us), 0)
         if self._engaged_at_s is None:
             self._engaged_at_s = t_s
+            self._allow_engaged_s = self._allow_s  # an engagement's allowance is fixed as it begins
         since_s = t_s - self._engaged_at_s
         # The mean square counts from the allowance's end; a non-finite frame is the timer's, not its.
-        if since_s >= self._allow_s and e2 < math.inf and self._prev_t_s is not None:
+        if since_s >= self._allow_engaged_s and e2 < math.inf:
             self._ms_rad2 += self._weight(dt_us) * (e2 - self._ms_rad2)
-        why = self._violation(theta_rad, error_rad, since_s)
+        why = self._violation(theta_rad, error_rad, since_s >= self._allow_engaged_s)
         self._prev_t_s, self._prev_violating = t_s, bool(why)
         if why and not self._tripped and self._held_us >= self._time_us:
             self._tripped = True
@@ -158,12 +162,17 @@ class LossOfControlWatchdog:
         elif prev is not None:
             self._clear_us += min(max(round((t_s - prev) * 1e6), 0), DT_MAX_US)
 
+    @property
+    def tripped(self) -> bool:
+        return self._tripped
+
     def cleared(self) -> str:
         """Why re-engaging would be refused now, "" if it may: after a trip, the pitch must have
         stayed finite and within WD_PITCH_MAX, with the loop off (servo neutral), for WD_TIME_MS or
         WD_RMS_TAU_MS of sensor time, whichever is longer: the RMS window has then passed with the
-        loop off, and the motion the loop drove has decayed (every envelope model is open-loop
-        stable, its short period's time constant at most 1.9 s, docs/watchdog.md)."""
+        loop off, and the short-period motion the loop drove is down to a third or less (every
+        envelope model is open-loop stable, its short period's time constant at most 1.9 s,
+        docs/watchdog.md). It checks the attitude, not that the airframe is at rest."""
         if not self._tripped:
             return ""
         if self._version != self.params.version:
@@ -171,6 +180,5 @@ class LossOfControlWatchdog:
         need_us = max(self._time_us, self._tau_us)
         if self._clear_us >= need_us:
             return ""
-        return (f"lost control ({self._reason}); the pitch must stay within "
-                f"{math.degrees(self._pitch_max_rad):.1f} deg for {need_us / 1e6:.2f} s with the loop off "
-                f"(so far {self._clear_us / 1e6:.2f} s)")
+        return (f"{self._clear_us / 1e6:.2f} of {need_us / 1e6:.2f} s with the loop off and the pitch within "
+                f"{math.degrees(self._pitch_max_rad):.1f} deg, since lost control ({self._reason})")

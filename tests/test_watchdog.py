@@ -247,7 +247,8 @@ def test_the_flight_computer_goes_to_lost_control_with_a_critical_text_and_a_neu
         assert w.fc.vehicle.mode == Mode.LOST_CONTROL and w.fc.vehicle.engage_refusal
         w.fc.apply(SetMode(Mode.ENGAGED))
         assert w.fc.vehicle.mode == Mode.LOST_CONTROL and w.fc.watchdog.status.tripped
-        assert any(text.startswith("ENGAGED refused: lost control") for text in w.texts)
+        assert any(text.startswith("ENGAGED refused: 0.6") and "since lost control (pitch error" in text
+                   for text in w.texts)
         for _ in range(90):  # 2.08 s with the loop off in all
             t += 16
             assert w.frame(t) == 0.0
@@ -301,7 +302,7 @@ def test_a_sustained_oscillation_below_the_error_bound_trips_on_its_rms():
     assert max(abs(s.error_rad) for s in statuses) < ERR_MAX
     assert all(s.rms_rad == 0.0 for s in statuses[:128])  # nothing counts inside the allowance
     trip = [s.tripped for s in statuses].index(True)
-    assert statuses[trip].reason.startswith("oscillation: pitch error RMS")
+    assert statuses[trip].reason.startswith("pitch error RMS")
     assert 2.0 + 1.8 + 0.5 <= trip / 64 <= 2.0 + 2.05 + 0.5  # and WD_TIME_MS (0.5 s) on the timer
     assert statuses[trip].rms_rad == pytest.approx(math.radians(9.0 / math.sqrt(2)), rel=0.25)
 
@@ -314,12 +315,26 @@ def test_chattering_with_an_rms_below_the_bound_never_trips():
 
 
 def test_the_rms_counts_only_while_engaged_and_restarts_at_each_engagement():
-    wd = LossOfControlWatchdog()
-    _sine_errors(wd, math.radians(9.0), 1.9)
-    s = wd.step(_t(K0 + 200), 0.0, 0.0, False)
-    assert s.rms_rad == 0.0
-    again = [wd.step(_t(K0 + 201 + i), 0.0, 0.0, True) for i in range(10)]
-    assert all(x.rms_rad == 0.0 for x in again)
+    params = ParamTable()
+    params.set("WD_TIME_MS", 10000)  # measure the mean square without tripping
+    wd = LossOfControlWatchdog(params)
+    first = _sine_errors(wd, math.radians(9.0), 4.0)
+    assert first[-1].rms_rad > math.radians(4.0)  # 2 s after the allowance: 79 % of 6.36 deg
+    assert wd.step(_t(K0 + 300), 0.0, 0.0, False).rms_rad == 0.0
+    again = [wd.step(_t(K0 + 301 + i), math.radians(1.0), 0.0, True) for i in range(128 + 64)]
+    assert all(x.rms_rad == 0.0 for x in again[:128])  # a new allowance, nothing counted
+    # one second after it, a 1 deg error from an empty mean square: 1 deg * sqrt(1 - e^-0.5) = 0.63 deg
+    assert math.degrees(again[-1].rms_rad) == pytest.approx(0.627, abs=0.01)
+
+
+def test_an_engagements_allowance_is_the_one_it_began_with():
+    """Raising WD_ALLOW_MS in flight does not switch the error and RMS bounds off for the running engagement."""
+    params = ParamTable()
+    wd = LossOfControlWatchdog(params)
+    _feed(wd, [False] * 64)
+    params.set("WD_ALLOW_MS", 60000)
+    statuses = _feed(wd, [True] * 200, k0=K0 + 64)
+    assert any(s.tripped for s in statuses)
 
 
 def test_a_short_large_excursion_trips_through_the_rms_it_leaves_behind():
@@ -328,7 +343,7 @@ def test_a_short_large_excursion_trips_through_the_rms_it_leaves_behind():
     # (34 deg^2 decaying with 2 s), so the RMS bound holds for WD_TIME_MS.
     statuses = _feed(LossOfControlWatchdog(), [False] * 128 + [True] * 19 + [False] * 100)
     trip = [s.tripped for s in statuses].index(True)
-    assert statuses[trip].reason.startswith("oscillation") and 128 + 19 + 10 < trip < 128 + 19 + 45
+    assert statuses[trip].reason.startswith("pitch error RMS") and 128 + 19 + 10 < trip < 128 + 19 + 45
     params = ParamTable()
     params.set("WD_RMS_MAX", PARAM_BY_NAME["WD_RMS_MAX"].hi)
     assert not any(s.tripped for s in _feed(LossOfControlWatchdog(params), [False] * 128 + [True] * 19 + [False] * 100))

@@ -184,11 +184,12 @@ class CommandProtocol:
         return SetMode(mode)
 
     def _mode_result(self, mode: Mode) -> int:
-        """The ACK of a valid mode request: TEMPORARILY_REJECTED for ENGAGED while the flight computer
-        would refuse it (``VehicleState.engage_refusal``; it says why in a STATUSTEXT), else ACCEPTED."""
-        if mode == Mode.ENGAGED and self.vehicle.mode != Mode.ENGAGED and self.vehicle.engage_refusal:
-            return M.MAV_RESULT_TEMPORARILY_REJECTED
-        return M.MAV_RESULT_ACCEPTED
+        """The ACK of a valid mode request, as the flight computer will decide it
+        (``VehicleState.mode_refusal``; it says why in a STATUSTEXT): ENGAGED before a loss of control
+        has cleared is TEMPORARILY_REJECTED, FAILSAFE out of LOST_CONTROL DENIED, the rest ACCEPTED."""
+        if not self.vehicle.mode_refusal(mode):
+            return M.MAV_RESULT_ACCEPTED
+        return M.MAV_RESULT_TEMPORARILY_REJECTED if mode == Mode.ENGAGED else M.MAV_RESULT_DENIED
 
     def on_set_attitude_target(self, msg) -> Request | None:
         """Pitch command from the quaternion; bounding is the pitch loop's (it clips to PTCH_CMD_*)."""
