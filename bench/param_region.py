@@ -37,6 +37,7 @@ import argparse
 import json
 import math
 import platform
+import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -270,7 +271,8 @@ def main(argv: list[str] | None = None) -> int:
     rule = {"format": "pitchloop-param-region-1", "generated_by": "python -m bench.param_region",
             "groups": [{k: r[k] for k in ("group", "title", "names", "up", "down")} for r in results]}
     args.rule.write_text(json.dumps(rule, indent=1) + "\n", encoding="utf-8")
-    report = {"command": "python -m bench.param_region " + " ".join(argv or []), "code": git_rev(),
+    flags = sys.argv[1:] if argv is None else argv
+    report = {"command": " ".join(["python -m bench.param_region", *flags]), "code": git_rev(),
               "machine": platform.processor() or platform.machine(), "label_ratio": LABEL_RATIO, "margin": MARGIN,
               "seed": args.seed, "train": args.train, "validate": args.validate, "rounds": args.rounds,
               "wall_s": time.perf_counter() - t0, "groups": results}

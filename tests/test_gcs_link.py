@@ -30,7 +30,7 @@ from autopilot.gcs.ftp import FTP_HEADER, ftp_nak_payload
 from autopilot.gcs.params import decode_param_id, wire_to_value
 from autopilot.gcs.station import GroundStation
 from autopilot.gcs.telemetry import NAME_MAX, PRESENT_BITS, SENSOR_BITS, Telemetry
-from autopilot.modes import Mode
+from autopilot.modes import Mode, custom_mode
 from autopilot.params import PARAM_SPECS, ParamTable
 from autopilot.pitch_loop import PitchLoop
 from autopilot.vehicle import SetAttitudeTarget, SetMode, VehicleState
@@ -638,3 +638,26 @@ def test_pure_helpers():
         assert pressure_altitude_m(isa(h).pressure_pa) == pytest.approx(h, abs=0.01)
     nak = ftp_nak_payload(list(ftp_request(0xFFFF, 1, 3)), 10)
     assert struct.unpack("<HBBBBBBI", nak[:12])[:5] == (0, 1, 129, 1, 3) and nak[12] == 10 and len(nak) == 251
+
+
+def test_mode_acks_out_of_lost_control_say_what_the_flight_computer_will_do():
+    """ENGAGED before a loss of control has cleared: TEMPORARILY_REJECTED (a later try may pass);
+    FAILSAFE out of LOST_CONTROL: DENIED; STANDBY: ACCEPTED. Each request still reaches the flight
+    computer, which refuses it with the reason in a STATUSTEXT."""
+    vehicle = VehicleState(mode=Mode.LOST_CONTROL, engage_refusal="0.6 of 2 s with the loop off")
+    r = Rig(vehicle=vehicle)
+    try:
+        flag = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        for mode in (Mode.ENGAGED, Mode.FAILSAFE, Mode.STANDBY):
+            r.send(r.client.mav.command_long_encode(1, 1, M.MAV_CMD_DO_SET_MODE, 0, flag, custom_mode(mode),
+                                                    0, 0, 0, 0, 0))
+        r.send(r.client.mav.set_mode_encode(1, flag, custom_mode(Mode.ENGAGED)))
+        acks = r.wait_for("COMMAND_ACK", 4)
+        assert [a.result for a in acks] == [M.MAV_RESULT_TEMPORARILY_REJECTED, M.MAV_RESULT_DENIED,
+                                            M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_TEMPORARILY_REJECTED]
+        vehicle.engage_refusal = ""  # cleared: ENGAGED is accepted
+        r.send(r.client.mav.command_long_encode(1, 1, M.MAV_CMD_DO_SET_MODE, 0, flag, custom_mode(Mode.ENGAGED),
+                                                0, 0, 0, 0, 0))
+        assert r.wait_for("COMMAND_ACK", 5)[-1].result == M.MAV_RESULT_ACCEPTED
+    finally:
+        r.close()

@@ -98,13 +98,63 @@ def test_a_parameter_file_is_judged_whole_whatever_the_order_of_its_lines(revers
     assert parse_param_text("PTCH_K1_SCALE 2.4\nPTCH_MU 0.06\n") == {"PTCH_K1_SCALE": 2.4, "PTCH_MU": 0.06}
 
 
-def test_an_airframes_replaced_ranges_are_not_judged_by_delilahs_region():
-    """The T-38 schedule carries its own PID ranges: the PID's rule, measured in Delilah's box, does not apply."""
+def test_an_airframes_own_pid_ranges_are_not_judged_by_delilahs_region():
+    """The T-38 schedule carries PID ranges of its own (per-airframe gains): the PID's rule, measured in
+    Delilah's box, does not apply there, though the same corner of Delilah's box is refused."""
     specs = schedule_specs("T38")
-    pid = [n for n in specs if n.startswith("PID_")]
-    assert pid
-    corner = {n: specs[n].hi for n in pid}
-    assert dict(ParamTable(corner, specs)) | corner == dict(ParamTable(corner, specs))
+    pid = next(rule for rule in region_rules() if rule.group == "pid").names
+    own = {n: specs.get(n, PARAM_BY_NAME[n]) for n in pid}
+    assert any(own[n] != PARAM_BY_NAME[n] for n in pid)
+    corner = {n: own[n].hi for n in pid}
+    assert {n: ParamTable(corner, specs)[n] for n in pid} == corner
+    with pytest.raises(ValueError, match="outside the validated region of the PID"):
+        ParamTable({n: PARAM_BY_NAME[n].hi for n in pid})
+
+
+def test_a_scheduled_laws_range_an_airframe_narrows_is_still_judged():
+    """An airframe file may narrow the hybrid law's ranges within Delilah's: the rule still applies,
+    in the coordinates it was measured in."""
+    from autopilot.params import airframe_specs
+
+    specs = airframe_specs({"PTCH_K1_SCALE": {"default": 1.0, "lo": 0.9, "hi": 2.4},
+                            "PTCH_MU": {"default": 0.05, "lo": 0.02, "hi": 0.23}})
+    with pytest.raises(ValueError, match="outside the validated region of the hybrid"):
+        ParamTable(OSCILLATING_SET, specs)
+
+
+def _two_halves_inside() -> tuple[dict[str, float], dict[str, float]]:
+    """Two sets of the hybrid law, each inside the region (score 0.7) on parameters of its own, whose
+    union scores 1.4: outside."""
+    rule = next(rule for rule in region_rules() if rule.group == "hybrid")
+    ranked = sorted((w, n) for n, w in zip(rule.names, rule.up, strict=True) if w > 0.0)[::-1]
+    halves = [ranked[0::2], ranked[1::2]]
+    sets = []
+    for half in halves:
+        c = 0.7 / sum(w for w, _ in half)
+        assert c <= 1.0
+        sets.append({n: from_unit(PARAM_BY_NAME[n], c) for _, n in half})
+    return sets[0], sets[1]
+
+
+def test_a_one_at_a_time_load_refused_on_the_way_takes_the_rest_on_a_second_pass():
+    """A ground station's parameter load sends one PARAM_SET per line, in file order: from one valid set
+    to another, a step may be refused on the way (the mix would be outside), never the last pass's
+    steps: the score is a sum of one term per parameter, so once every lowering step has been taken,
+    every raising one stays below the target's score."""
+    x, y = _two_halves_inside()
+    table = ParamTable(x)
+    target = {n: PARAM_BY_NAME[n].default for n in x} | y
+    refused: list[str] = []
+    for name, value in sorted(target.items(), key=lambda kv: kv[0] in x):  # y's raises first
+        try:
+            table.set(name, value)
+        except ValueError as e:
+            assert "outside the validated region" in str(e)
+            refused.append(name)
+    assert refused and set(refused) <= set(y)
+    for name in refused:
+        table.set(name, target[name])
+    assert {n: table[n] for n in target} == pytest.approx(target)
 
 
 def test_simulate_refuses_the_set_and_flies_it_forced_as_lost_control(capsys, tmp_path):

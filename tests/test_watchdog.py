@@ -347,3 +347,69 @@ def test_a_short_large_excursion_trips_through_the_rms_it_leaves_behind():
     params = ParamTable()
     params.set("WD_RMS_MAX", PARAM_BY_NAME["WD_RMS_MAX"].hi)
     assert not any(s.tripped for s in _feed(LossOfControlWatchdog(params), [False] * 128 + [True] * 19 + [False] * 100))
+
+
+def test_lost_control_is_not_left_by_failsafe_nor_by_a_failsafe_recovery():
+    """FAILSAFE out of LOST_CONTROL is refused (its recovery would re-engage the lost loop), and good
+    frames after a sensor outage in LOST_CONTROL re-engage nothing: only the ground station does."""
+    from test_link_trust import _Wire
+
+    from autopilot.modes import Mode
+    from autopilot.vehicle import SetMode
+
+    w = _Wire()
+    try:
+        t = 0
+        for _ in range(130):
+            t += 16
+            w.frame(t)
+        while w.fc.vehicle.mode == Mode.ENGAGED:
+            t += 16
+            w.frame(t, pitch=0.5)
+        assert w.fc.vehicle.mode == Mode.LOST_CONTROL
+        w.fc.apply(SetMode(Mode.FAILSAFE))
+        assert w.fc.vehicle.mode == Mode.LOST_CONTROL
+        assert any(text.startswith("FAILSAFE refused: LOST_CONTROL is left by STANDBY") for text in w.texts)
+        for _ in range(8):  # a sensor outage past FS_TIMEOUT_MS
+            t += 16
+            assert w.frame(t, pitch=float("nan")) == 0.0
+        for _ in range(int(w.params["FS_RECOVER_N"]) + 200):  # then good frames, well past the clearing time
+            t += 16
+            assert w.frame(t) == 0.0
+        assert w.fc.vehicle.mode == Mode.LOST_CONTROL and w.fc.watchdog.status.tripped
+        assert "mode_engaged" not in w.fc.vehicle.counters or w.fc.vehicle.counters["mode_engaged"] == 1
+    finally:
+        w.close()
+
+
+def test_a_failsafe_pauses_the_watchdog_and_its_recovery_resumes_the_engagement():
+    """A sensor outage is not a new engagement: the mean square of e and the allowance survive it, so
+    that an oscillation cut by outages still trips (a reset would restart the 2 s allowance each time)."""
+    from test_link_trust import _Wire
+
+    from autopilot.modes import Mode
+
+    w = _Wire()
+    try:
+        t = 0
+        for _ in range(130):
+            t += 16
+            w.frame(t)
+        for _ in range(60):  # about 4 deg of error: under both bounds, the mean square grows
+            t += 16
+            w.frame(t, pitch=0.07)
+        before = w.fc.watchdog.status
+        assert 0.02 < before.rms_rad < PARAM_BY_NAME["WD_RMS_MAX"].default and not before.tripped
+        for _ in range(8):
+            t += 16
+            w.frame(t, pitch=float("nan"))
+        assert w.fc.vehicle.mode == Mode.FAILSAFE
+        while w.fc.vehicle.mode == Mode.FAILSAFE:
+            t += 16
+            w.frame(t, pitch=0.07)
+        assert w.fc.vehicle.mode == Mode.ENGAGED
+        after = w.fc.watchdog.status
+        # One step on: the gap decays the mean square by at most DT_MAX_US; a reset would read 0 (allowance).
+        assert after.time_s > before.time_s and after.rms_rad > 0.9 * before.rms_rad
+    finally:
+        w.close()
