@@ -35,8 +35,10 @@ from typing import Protocol
 
 REGION_FILE = Path(__file__).with_name("param_region.json")
 REGION_FORMAT = "pitchloop-param-region-1"
-ACCEPT_SCORE = 1.0 + 1e-6
-"""The edge, with room for the float32 a ground station or a parameter file rounds a value to."""
+ACCEPT_SCORE = 1.0 + 1e-4
+"""The edge, with room for the float32 a ground station sends and the six decimals MAVProxy's
+``param save`` writes (up to 6e-5 of score summed over the hybrid law's parameters): a set the
+vehicle accepted is accepted again when loaded back."""
 
 
 class _Spec(Protocol):
@@ -130,5 +132,5 @@ def region_violation(values: Mapping[str, float], specs: Mapping[str, _Spec],
             why = ", ".join(f"{n} {values[n]:g} ({'+' if z > 0 else ''}{z:.2f} of its range: {t:.2f})"
                             for n, z, t in worst)
             return (f"outside the validated region of the {rule.title} parameters "
-                    f"(score {score:.2f} > 1; most from {why}; docs/parameters.md)")
+                    f"(score {score:.6g} > 1; most from {why}; docs/parameters.md)")
     return ""

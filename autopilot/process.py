@@ -140,12 +140,12 @@ class FlightComputer:
 
     def apply(self, request) -> None:
         if isinstance(request, SetMode):
-            why = self.vehicle.mode_refusal(request.mode)
+            why = request.refused or self.vehicle.mode_refusal(request.mode)
             if why:
                 self.vehicle.count("mode_refused")
                 self.say("warning", f"{request.mode.name} refused: {why}")
             elif request.mode == Mode.ENGAGED:
-                self._engage("ground station command", fresh=True)
+                self._engage("ground station command")
             else:
                 self.set_mode(request.mode, "ground station command")
         elif isinstance(request, SetAttitudeTarget):
@@ -153,14 +153,14 @@ class FlightComputer:
             self._target = (request.theta_c_rad, rate)
             self.vehicle.count("attitude_targets")
 
-    def _engage(self, why: str, fresh: bool) -> None:
+    def _engage(self, why: str) -> None:
         """Every way into ENGAGED. Already engaged: nothing changes (the watchdog keeps counting).
-        ``fresh`` (a ground station's request, the scenario): the watchdog starts afresh, allowance
-        and all; a recovery from FAILSAFE goes on with the engagement it interrupted. Callers have
-        checked ``VehicleState.mode_refusal``; a tripped watchdog is reset only once it has cleared."""
+        Callers have checked ``VehicleState.mode_refusal``; a tripped watchdog is reset only once it
+        has cleared. Whether the watchdog starts afresh (a new allowance) is its own rule: only after
+        the loop has been off for the clearing time (``LossOfControlWatchdog._disengaged``)."""
         if self.vehicle.mode == Mode.ENGAGED or self.vehicle.mode_refusal(Mode.ENGAGED):
             return
-        if fresh or self.watchdog.tripped:
+        if self.watchdog.tripped:
             self.watchdog.reset()
         self._auto_engage_pending = False
         self.set_mode(Mode.ENGAGED, why)
@@ -219,6 +219,9 @@ class FlightComputer:
         self._last_frame_wall = now_s
         self._good_frames = 0
         self._sensor_gap(event.time_boot_ms)
+        if self.vehicle.mode != Mode.ENGAGED:  # a pitch not known is not one within bounds: no clearing
+            self.watchdog.step(event.time_boot_ms / 1000.0, math.nan, math.nan, False)
+            self.vehicle.engage_refusal = self.watchdog.cleared()
         command = self._held if self.vehicle.mode == Mode.ENGAGED else ActuatorCommand(0.0, 0.0)
         self._answer_frame(event.time_boot_ms, command, self.vehicle.mode == Mode.ENGAGED)
 
@@ -238,22 +241,21 @@ class FlightComputer:
         if self._auto_engage_pending and v.mode == Mode.STANDBY and self.scenario.engaged(frame.time_s):
             self._auto_engage_pending = False
             if not v.mode_refusal(Mode.ENGAGED):
-                self._engage(f"scenario engagement at t = {frame.time_s:.3f} s", fresh=True)
+                self._engage(f"scenario engagement at t = {frame.time_s:.3f} s")
         if v.mode == Mode.FAILSAFE and link_ok:
             self._good_frames += 1
             # A loss of control is left only by a ground station's request, never by a recovery.
             if self._good_frames >= self.params["FS_RECOVER_N"] and not self.watchdog.tripped:
-                self._engage(f"sensors and actuator link good for {self._good_frames} frames", fresh=False)
+                self._engage(f"sensors and actuator link good for {self._good_frames} frames")
         engaged = v.mode == Mode.ENGAGED
         command = self.loop.step(frame, engaged, self._target if engaged else None)
         status = self.loop.status
         v.loop = status
-        if v.mode != Mode.FAILSAFE:  # a failsafe pauses the watchdog: its recovery resumes the engagement
-            watch = self.watchdog.step(frame.time_s, status.theta_rad, status.theta_c_rad, engaged)
-            if watch.tripped and engaged:
-                self.set_mode(Mode.LOST_CONTROL, watch.reason)
-                engaged = False
-                command = ActuatorCommand(0.0, 0.0)  # neutral from this very frame
+        watch = self.watchdog.step(frame.time_s, status.theta_rad, status.theta_c_rad, engaged)
+        if watch.tripped and engaged:
+            self.set_mode(Mode.LOST_CONTROL, watch.reason)
+            engaged = False
+            command = ActuatorCommand(0.0, 0.0)  # neutral from this very frame
         v.engage_refusal = self.watchdog.cleared()
         v.u_rad = float(command.u_rad)
         clamped = clamped_notably(status.gains)
@@ -344,9 +346,11 @@ def cmd_autopilot(args: argparse.Namespace) -> int:
         params = ParamTable({**stored, **parse_overrides(args.param, specs)}, specs,
                             check_region=not args.allow_unvalidated)
     except ValueError as e:
-        where = " and ".join(w for w, given in ((f"--params {args.params}", stored), ("--param", args.param)) if given)
+        given = [w for w, g in ((f"--params {args.params}", stored), ("--param", args.param)) if g]
+        if not given:  # the airframe's own defaults: a schedule file to fix, not a set to force
+            raise ValueError(f"schedule {args.schedule}: its parameter defaults: {e}") from None
         hint = " (--allow-unvalidated flies it anyway)" if "validated region" in str(e) else ""
-        raise ValueError(f"{where}: {e}{hint}") from None
+        raise ValueError(f"{' and '.join(given)}: {e}{hint}") from None
     scenario = Scenario(profile=args.profile)
     tlog_dir = Path(args.tlog_dir) if args.tlog_dir else None
 

@@ -48,6 +48,9 @@ class SetMode:
     """A ground station asked for a mode."""
 
     mode: Mode
+    refused: str = ""
+    """Why its COMMAND_ACK already refused it ("" if it did not): the flight computer refuses it too,
+    whatever the requests before it in the same read changed, so that the ACK is what happens."""
 
 
 @dataclass(frozen=True)

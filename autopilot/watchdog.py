@@ -28,8 +28,10 @@ WD_ALLOW_MS it began with: raising it in flight does not switch the bounds off.
 Measured margins of every bound: docs/watchdog.md (bench/watchdog_margins.py).
 
 Once tripped the watchdog stays tripped until ``reset()`` (a ground station re-engaging, once
-``cleared`` says the cause has gone). Not engaged, or WD_ENABLE = 0, the timer is held at zero
-and nothing new trips.
+``cleared`` says the cause has gone). Not engaged, or WD_ENABLE = 0, nothing counts and nothing
+new trips; the engagement's timer, mean square and allowance rest, and are dropped only once the
+loop has been off for the clearing time: a shorter break (STANDBY then ENGAGED, a failsafe)
+resumes the engagement, so that re-engaging buys a lost loop no new allowance.
 """
 
 from __future__ import annotations
@@ -72,7 +74,7 @@ class LossOfControlWatchdog:
         self.reset()
 
     def reset(self) -> None:
-        """Clear a trip and the timer (a ground station re-engages)."""
+        """Clear a trip and every timer: a ground station re-engages a loop whose loss has cleared."""
         self._tripped = False
         self._reason = ""
         self._held_us = 0
@@ -127,7 +129,8 @@ class LossOfControlWatchdog:
         error_rad = theta_rad - theta_c_rad
         if not (engaged and self._enabled):
             self._disengaged(t_s, theta_rad)
-            self.status = WatchdogStatus(t_s, self._tripped, self._reason, error_rad, 0.0)
+            self.status = WatchdogStatus(t_s, self._tripped, self._reason, error_rad, self._held_us / 1e6,
+                                         math.sqrt(self._ms_rad2))
             return self.status
         self._clear_us, self._off_t_s = 0, None
         e2 = error_rad * error_rad
@@ -153,14 +156,19 @@ class LossOfControlWatchdog:
         return self.status
 
     def _disengaged(self, t_s: float, theta_rad: float) -> None:
-        """Not flying the loop: the timers rest; a trip's cause is watched until it clears."""
-        self._held_us, self._prev_t_s, self._prev_violating = 0, None, False
-        self._engaged_at_s, self._ms_rad2 = None, 0.0
+        """Not flying the loop: the engagement's timer, mean square and allowance rest, and are
+        dropped once the loop has been off for the clearing time (``cleared``), the pitch within
+        WD_PITCH_MAX all along. A shorter break (STANDBY then ENGAGED, a failsafe) resumes the
+        engagement it interrupted: re-engaging does not buy a lost loop a new allowance. A
+        trip's cause is watched the same way until it clears."""
+        self._prev_t_s, self._prev_violating = None, False
         prev, self._off_t_s = self._off_t_s, t_s
         if not (math.isfinite(theta_rad) and abs(theta_rad) <= self._pitch_max_rad):
             self._clear_us = 0
         elif prev is not None:
             self._clear_us += min(max(round((t_s - prev) * 1e6), 0), DT_MAX_US)
+        if self._clear_us >= max(self._time_us, self._tau_us):
+            self._held_us, self._engaged_at_s, self._ms_rad2 = 0, None, 0.0
 
     @property
     def tripped(self) -> bool:

@@ -655,6 +655,9 @@ def test_mode_acks_out_of_lost_control_say_what_the_flight_computer_will_do():
         acks = r.wait_for("COMMAND_ACK", 4)
         assert [a.result for a in acks] == [M.MAV_RESULT_TEMPORARILY_REJECTED, M.MAV_RESULT_DENIED,
                                             M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_TEMPORARILY_REJECTED]
+        # The refusal travels with the request: applied after STANDBY, FAILSAFE is still refused (as ACKed).
+        assert [(q.mode, bool(q.refused)) for q in r.requests] == [
+            (Mode.ENGAGED, True), (Mode.FAILSAFE, True), (Mode.STANDBY, False), (Mode.ENGAGED, True)]
         vehicle.engage_refusal = ""  # cleared: ENGAGED is accepted
         r.send(r.client.mav.command_long_encode(1, 1, M.MAV_CMD_DO_SET_MODE, 0, flag, custom_mode(Mode.ENGAGED),
                                                 0, 0, 0, 0, 0))

@@ -122,16 +122,18 @@ def test_foreign_path_on_hil_controls_and_on_vfr_hud_air_data(demo_recording, ca
     rc, rec, _, _ = _run(capsys, tmp_path, path, "--foreign", "--engage-at", "2", "--air-data", "vfr")
     assert rc == 0 and "VFR_HUD airspeed (taken as true airspeed) and alt" in " ".join(rec["used"])
     assert rec["compared"] == ENGAGED and rec["correlation"] > 0.99
-    # Without --engage-at, the sim link's heartbeats say when. The ENGAGED one goes out at the mode
-    # change, stamped with the vehicle's latest time: the engaging frame's, or the one before if
-    # its answer is logged after the heartbeat. The simulator's end makes the autopilot send
-    # STANDBY, which may be logged before the last frame's answer. So one engaged segment from
-    # t = 2 s (or one frame, 15 ms at ms resolution, later) to the end or one frame before.
+    # Without --engage-at, the sim link's heartbeats say when. A HEARTBEAT has no boot time: its
+    # sample time is the tlog's host time, so it is as late as the autopilot's send and the logger's
+    # write after the engaging frame, and at 4x lockstep each ms of that latency is 4 ms of sensor
+    # time. On a loaded 2-core machine it has been 31 ms of sensor time (2 frames); the bound is
+    # 0.1 s (6 frames, 25 ms of host latency). The simulator's end makes the autopilot send STANDBY,
+    # which may be logged before the last frame's answer: one frame fewer at the end.
     rc, rec, _, _ = _run(capsys, tmp_path, path, "--foreign")
     assert rc == 0 and "HEARTBEAT says its pitch loop flies" in " ".join(rec["used"])
     [engaged] = [g for g in rec["segments"] if g["engaged"]]
-    assert engaged["mode"] == "ENGAGED" and engaged["start_s"] in (2.0, 2.015)
-    assert ENGAGED - 2 <= rec["engaged_frames"] <= ENGAGED
+    assert engaged["mode"] == "ENGAGED" and 2.0 <= engaged["start_s"] <= 2.1
+    late = round((engaged["start_s"] - 2.0) * 64)
+    assert ENGAGED - late - 2 <= rec["engaged_frames"] <= ENGAGED - late
 
 
 def test_ground_station_tlog_is_a_foreign_log_at_its_own_rates(demo_recording, capsys, tmp_path):

@@ -104,12 +104,33 @@ def test_not_engaged_never_trips_and_engaging_starts_the_timer_at_zero():
     assert [s.tripped for s in statuses].index(True) == 32
 
 
-def test_disengaging_clears_the_timer():
+def test_a_short_break_in_the_engagement_resumes_its_timer():
+    """STANDBY then ENGAGED within the clearing time is the same engagement: 469 ms held before
+    the break, the 31 ms still missing (three frames at most) after it trip (a fresh timer would need 32
+    frames)."""
     wd = _timer_watchdog()
     _feed(wd, [True] * 31)
-    _feed(wd, [True], k0=K0 + 31, engaged=False)
-    statuses = _feed(wd, [True] * 31, k0=K0 + 32)
-    assert not any(s.tripped for s in statuses)
+    rest = _feed(wd, [True] * 10, k0=K0 + 31, engaged=False)
+    assert not any(s.tripped for s in rest) and rest[-1].held_s == pytest.approx(0.469, abs=0.002)
+    statuses = _feed(wd, [True] * 31, k0=K0 + 41)
+    assert [s.tripped for s in statuses].index(True) <= 3
+
+
+def test_off_for_the_clearing_time_the_next_engagement_starts_afresh():
+    """Off, with the pitch within WD_PITCH_MAX, for max(WD_TIME_MS, WD_RMS_TAU_MS) = 2 s: the timer is
+    dropped; a pitch beyond WD_PITCH_MAX while off restarts that count."""
+    wd = _timer_watchdog()
+    _feed(wd, [True] * 31)
+    _feed(wd, [False] * 130, k0=K0 + 31, engaged=False)  # 2.02 s off, counted from its second frame
+    statuses = _feed(wd, [True] * 33, k0=K0 + 161)
+    assert [s.tripped for s in statuses].index(True) == 32
+    wd = _timer_watchdog()
+    _feed(wd, [True] * 31)
+    _feed(wd, [False] * 100, k0=K0 + 31, engaged=False)
+    _feed(wd, [True], k0=K0 + 131, engaged=False, theta_bad=PITCH_MAX + 0.1)
+    _feed(wd, [False] * 40, k0=K0 + 132, engaged=False)
+    statuses = _feed(wd, [True] * 31, k0=K0 + 172)
+    assert [s.tripped for s in statuses].index(True) <= 3
 
 
 def test_a_trip_latches_until_reset():
@@ -288,6 +309,34 @@ def test_an_engaged_request_every_250_ms_does_not_keep_a_lost_loop_from_tripping
         w.close()
 
 
+def test_standby_then_engaged_does_not_buy_a_lost_loop_a_new_allowance():
+    """STANDBY and ENGAGED in one read of the ground-station link, every 1.5 s: the loop is never seen
+    off for the clearing time, so the engagement resumes (no new 2 s allowance) and a 28.6 deg error
+    trips LOST_CONTROL as if the requests had not been sent."""
+    from test_link_trust import _Wire
+
+    from autopilot.modes import Mode
+    from autopilot.vehicle import SetMode
+
+    w = _Wire()
+    try:
+        t = 0
+        for _ in range(130):
+            t += 16
+            w.frame(t)
+        for k in range(640):  # 10 s
+            if k % 96 == 20:  # before the trip at frame 32, and every 1.5 s after
+                w.fc.apply(SetMode(Mode.STANDBY))
+                w.fc.apply(SetMode(Mode.ENGAGED))
+            t += 16
+            w.frame(t, pitch=0.5)
+            if w.fc.vehicle.mode == Mode.LOST_CONTROL:
+                break
+        assert w.fc.vehicle.mode == Mode.LOST_CONTROL and k == 32
+    finally:
+        w.close()
+
+
 def _sine_errors(wd: LossOfControlWatchdog, amplitude_rad: float, seconds: float, hz: float = 2.0):
     """Frames from engagement (t = 2 s) with theta = amplitude * sin(2 pi hz t) against theta_c = 0."""
     n = int(seconds * 64)
@@ -314,14 +363,19 @@ def test_chattering_with_an_rms_below_the_bound_never_trips():
     assert max(s.rms_rad for s in statuses) < PARAM_BY_NAME["WD_RMS_MAX"].default
 
 
-def test_the_rms_counts_only_while_engaged_and_restarts_at_each_engagement():
+def test_the_rms_counts_only_while_engaged_and_restarts_at_each_new_engagement():
     params = ParamTable()
-    params.set("WD_TIME_MS", 10000)  # measure the mean square without tripping
+    params.set("WD_TIME_MS", 1000)  # measure the mean square without tripping; clearing time 2 s
     wd = LossOfControlWatchdog(params)
     first = _sine_errors(wd, math.radians(9.0), 4.0)
     assert first[-1].rms_rad > math.radians(4.0)  # 2 s after the allowance: 79 % of 6.36 deg
-    assert wd.step(_t(K0 + 300), 0.0, 0.0, False).rms_rad == 0.0
-    again = [wd.step(_t(K0 + 301 + i), math.radians(1.0), 0.0, True) for i in range(128 + 64)]
+    rest = [wd.step(_t(K0 + 300 + i), 0.0, 0.0, False) for i in range(64)]
+    assert rest[-1].rms_rad == first[-1].rms_rad  # 1 s off: resting, not decaying, not dropped
+    back = wd.step(_t(K0 + 364), math.radians(1.0), 0.0, True)
+    assert back.rms_rad == first[-1].rms_rad and not back.tripped  # resumed: no new allowance
+    off = [wd.step(_t(K0 + 365 + i), 0.0, 0.0, False) for i in range(130)]
+    assert off[-1].rms_rad == 0.0  # 2 s off: dropped
+    again = [wd.step(_t(K0 + 495 + i), math.radians(1.0), 0.0, True) for i in range(128 + 64)]
     assert all(x.rms_rad == 0.0 for x in again[:128])  # a new allowance, nothing counted
     # one second after it, a 1 deg error from an empty mean square: 1 deg * sqrt(1 - e^-0.5) = 0.63 deg
     assert math.degrees(again[-1].rms_rad) == pytest.approx(0.627, abs=0.01)
@@ -378,11 +432,16 @@ def test_lost_control_is_not_left_by_failsafe_nor_by_a_failsafe_recovery():
             assert w.frame(t) == 0.0
         assert w.fc.vehicle.mode == Mode.LOST_CONTROL and w.fc.watchdog.status.tripped
         assert "mode_engaged" not in w.fc.vehicle.counters or w.fc.vehicle.counters["mode_engaged"] == 1
+        # STANDBY and FAILSAFE in one read: the ACK refused FAILSAFE (in LOST_CONTROL), so it stays refused.
+        refusal = w.fc.vehicle.mode_refusal(Mode.FAILSAFE)
+        w.fc.apply(SetMode(Mode.STANDBY))
+        w.fc.apply(SetMode(Mode.FAILSAFE, refusal))
+        assert w.fc.vehicle.mode == Mode.STANDBY
     finally:
         w.close()
 
 
-def test_a_failsafe_pauses_the_watchdog_and_its_recovery_resumes_the_engagement():
+def test_a_failsafe_shorter_than_the_clearing_time_resumes_the_engagement():
     """A sensor outage is not a new engagement: the mean square of e and the allowance survive it, so
     that an oscillation cut by outages still trips (a reset would restart the 2 s allowance each time)."""
     from test_link_trust import _Wire

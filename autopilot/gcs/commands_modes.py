@@ -142,14 +142,14 @@ class CommandProtocol:
         if arm not in (0, 1):
             return M.MAV_RESULT_DENIED, [], None
         mode = Mode.ENGAGED if arm else Mode.STANDBY
-        return self._mode_result(mode), [], SetMode(mode)
+        return self._mode_result(mode), [], SetMode(mode, self.vehicle.mode_refusal(mode))
 
     def _do_set_mode(self, param1: float, param2: float) -> CommandResult:
         mode = mode_from(param1, param2)
         if mode is None:
             self.vehicle.count("gcs_mode_rejected")
             return M.MAV_RESULT_DENIED, [], None
-        return self._mode_result(mode), [], SetMode(mode)
+        return self._mode_result(mode), [], SetMode(mode, self.vehicle.mode_refusal(mode))
 
     def _get_message_interval(self, param1: float, param2: float) -> CommandResult:
         msg_id = _int_param(param1)
@@ -181,7 +181,7 @@ class CommandProtocol:
         if mode is None:
             self.vehicle.count("gcs_mode_rejected")
             return None
-        return SetMode(mode)
+        return SetMode(mode, self.vehicle.mode_refusal(mode))
 
     def _mode_result(self, mode: Mode) -> int:
         """The ACK of a valid mode request, as the flight computer will decide it
