@@ -27,6 +27,12 @@ flown samples under ``out/param_region/`` (.npz).
    never fitted on), and count the runs that lose control, exceed 3 x and exceed 10 x the nominal
    RMS error (a run over 10 x without a loss-of-control verdict is what issue 19 forbids). The
    cost: the share of the box the rule accepts (``box_share``).
+6. **Calibrate**, if that sample holds such a run: it becomes the calibration set, the region
+   shrinks (the weights divided by ``CALIBRATE`` x the lowest score of such a run) and another
+   fresh scramble of ``--validate`` accepted samples validates the shrunk rule.
+
+``--resume DIR`` takes the runs an earlier run left in DIR instead of flying them again (the fits
+are deterministic, so a rerun with a new step flies only what is new).
 
 This is a benchmark, not a test: nothing here asserts; the figures go into docs/parameters.md.
 """
@@ -62,6 +68,10 @@ PROBE = 512
 """Accepted samples flown in each round before the last, to refine the fit (hybrid; pid 1/2, diff 1/4)."""
 REPORT_RATIO = 10.0
 """Issue 19's bound: no accepted run over this multiple of nominal without a loss-of-control verdict."""
+CALIBRATE = 0.97
+"""If the last round's probes (never fitted on) hold a run over ``REPORT_RATIO`` without a verdict,
+the region shrinks (every weight divided by c) so that the lowest such score, times this, becomes
+its edge; a fresh sample then validates the shrunk rule."""
 
 Condition = tuple[str, str, bool, float]
 """(point id, controller, rate sensors, 1-cosine gust amplitude [ft/s] from t = 6 s over 0.5 s)."""
@@ -146,8 +156,40 @@ def features(group: Group, values: list[dict[str, float]]) -> np.ndarray:
     return np.hstack([np.maximum(z, 0.0), np.maximum(-z, 0.0)])
 
 
+FLOWN: dict[tuple, list[tuple[float, bool]]] = {}
+"""Samples already flown (``--resume``: read from an earlier run's .npz), by group and z."""
+
+
+def _flown_key(group: Group, z: np.ndarray) -> tuple:
+    return (group.name, *np.round(np.asarray(z, dtype=float), 9).tolist())
+
+
+def load_flown(samples: Path) -> int:
+    """Fill ``FLOWN`` from the .npz files of an earlier run (same code, same seed: the same runs)."""
+    by_name = {g.name: g for g in GROUPS}
+    n = 0
+    for path in sorted(samples.glob("*-round*.npz")):
+        group = by_name.get(path.name.split("-round")[0])
+        if group is None:
+            continue
+        d = np.load(path)
+        for zk, rk in (("z_train", "train"), ("z_val", "val")):
+            if zk not in d:
+                continue
+            for z, row in zip(d[zk], d[rk], strict=True):
+                FLOWN[_flown_key(group, z)] = [(float(row[2 * i]), bool(row[2 * i + 1]))
+                                               for i in range(len(group.conditions))]
+                n += 1
+    return n
+
+
 def fly_all(pool: ProcessPoolExecutor, group: Group, values: list[dict[str, float]]) -> list[list[tuple[float, bool]]]:
-    return list(pool.map(_fly_sample, [(v, group.conditions) for v in values], chunksize=8))
+    keys = [_flown_key(group, [to_unit(PARAM_BY_NAME[n], v[n]) for n in group.names]) for v in values]
+    todo = [(k, v) for k, v in zip(keys, values, strict=True) if k not in FLOWN]
+    for (k, _), row in zip(todo, pool.map(_fly_sample, [(v, group.conditions) for _, v in todo], chunksize=8),
+                           strict=True):
+        FLOWN[k] = row
+    return [FLOWN[k] for k in keys]
 
 
 def verdicts(flown: list[list[tuple[float, bool]]], nominal: list[float]) -> dict[str, np.ndarray]:
@@ -233,12 +275,31 @@ def run_group(pool: ProcessPoolExecutor, group: Group, n_train: int, n_validate:
         values, flown = values + val_values, flown + val_flown
     last = history[-1]
     w = np.array(last["up"] + last["down"])
+    validate, calibration = last["validate"], None
+    over = val["unflagged_over"]
+    if over.any():
+        # The last round's probes become the calibration set; a fresh scramble validates the result.
+        lowest = float(score(features(group, val_values), w)[over].min())
+        c = CALIBRATE * lowest
+        w = np.minimum(np.ceil(w / c * 1e3) / 1e3, 1.0)
+        cal_values, drawn = _accepted_sample(group, w, int(n_validate * group.train), seed + 7777)
+        cal_flown = fly_all(pool, group, cal_values)
+        cal = verdicts(cal_flown, nominal)
+        np.savez(out_dir / f"{group.name}-round{rounds}-calibrated.npz",
+                 z_val=np.array([[to_unit(PARAM_BY_NAME[nm], x[nm]) for nm in group.names] for x in cal_values]),
+                 val=np.array([[c for r, lo in row for c in (r, lo)] for row in cal_flown]), nominal=np.array(nominal))
+        calibration = {"from": last["validate"], "lowest_score_over": lowest, "factor": CALIBRATE, "shrink": c,
+                       "up": w[:len(group.names)].tolist(), "down": w[len(group.names):].tolist()}
+        validate = {**_summary(cal), "drawn": drawn}
+        print(json.dumps({"group": group.name, "calibrated": c, "validate": validate}), flush=True)
+    up, down = w[:len(group.names)].tolist(), w[len(group.names):].tolist()
     train0 = verdicts(flown[:n], nominal)
     return {
-        "group": group.name, "title": group.title, "names": list(group.names), "up": last["up"], "down": last["down"],
+        "group": group.name, "title": group.title, "names": list(group.names), "up": up, "down": down,
+        "calibration": calibration,
         "conditions": [list(c) for c in group.conditions], "nominal_rms_deg": nominal,
         "design": {**_summary(train0), "over_10x_unflagged": int(train0["unflagged_over"].sum())},
-        "rounds": history, "validate": last["validate"], "box_share": box_share(group, w, seed + 99),
+        "rounds": history, "validate": validate, "box_share": box_share(group, w, seed + 99),
         "wall_s": time.perf_counter() - t0,
     }
 
@@ -260,8 +321,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, default=Path("docs/param_region.json"))
     ap.add_argument("--samples", type=Path, default=Path("out/param_region"),
                     help="where each round's flown samples go (.npz), for a look at what failed")
+    ap.add_argument("--resume", type=Path, default=None, metavar="DIR",
+                    help="take the runs an earlier run of the same code and seed left in DIR (.npz) instead of "
+                         "flying them again")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
+    if args.resume is not None:
+        print(json.dumps({"resumed_samples": load_flown(args.resume)}), flush=True)
     args.samples.mkdir(parents=True, exist_ok=True)
     chosen = [g for g in GROUPS if g.name in args.groups.split(",")]
     with ProcessPoolExecutor(args.jobs) as pool:

@@ -115,6 +115,10 @@ def region_markdown(doc: dict) -> list[str]:
         "4. **Refine**: fly fresh samples the fit accepts, add them to the fit, and fit again, "
         f"{doc['rounds'] - 1} times.",
         "5. **Validate** the last fit on fresh samples it accepts (never fitted on) and fly them all.",
+        "6. **Calibrate**, where that sample holds a run over 10 x the nominal RMS error without a",
+        "   loss-of-control verdict: it becomes a calibration set, every weight is divided by a factor just",
+        "   below the lowest score of such a run (the region shrinks toward the defaults, keeping its shape),",
+        "   and another fresh sample of as many accepted sets validates the shrunk rule.",
         "",
         "| law | conditions | design: samples, keep control, lose control, over 10 x with no verdict "
         "| fitted on (failing inside) | validated: accepted sets | lose control | over 3 x nominal "
@@ -128,6 +132,14 @@ def region_markdown(doc: dict) -> list[str]:
         lines.append(f"| {g['title']} | {conds} | {de['samples']}, {de['keep_control']}, {de['lost']}, "
                      f"{de['over_10x_unflagged']} | {last['fit_on']} ({last['failing_inside']}) | {va['samples']} | "
                      f"{va['lost']} | {va['over_3x']} | {va['over_10x_unflagged']} | {_pct(g['box_share'])} |")
+    for g in groups:
+        cal = g.get("calibration")
+        if cal:
+            lines += ["", f"Calibrated, {g['title']}: the last round's {cal['from']['samples']} probes held "
+                      f"{cal['from']['over_10x_unflagged']} run(s) over 10 x without a verdict, the lowest at score "
+                      f"{cal['lowest_score_over']:.3f}; the weights were divided by {cal['factor']:g} x that = {cal['shrink']:.3f} "
+                      "(rounded up to 0.001) and the "
+                      "validation above is a fresh sample of the shrunk rule."]
     lines += [
         "",
         f"In all, {val_total} accepted sets were flown in the last validation, "
