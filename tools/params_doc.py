@@ -137,7 +137,8 @@ def region_markdown(doc: dict) -> list[str]:
         if cal:
             lines += ["", f"Calibrated, {g['title']}: the last round's {cal['from']['samples']} probes held "
                       f"{cal['from']['over_10x_unflagged']} run(s) over 10 x without a verdict, the lowest at score "
-                      f"{cal['lowest_score_over']:.3f}; the weights were divided by {cal['factor']:g} x that = {cal['shrink']:.3f} "
+                      f"{cal['lowest_score_over']:.3f}; the weights were divided by {cal['factor']:g} x that "
+                      f"= {cal['shrink']:.3f} "
                       "(rounded up to 0.001) and the "
                       "validation above is a fresh sample of the shrunk rule."]
     lines += [
