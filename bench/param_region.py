@@ -71,7 +71,9 @@ REPORT_RATIO = 10.0
 CALIBRATE = 0.97
 """If the last round's probes (never fitted on) hold a run over ``REPORT_RATIO`` without a verdict,
 the region shrinks (every weight divided by c) so that the lowest such score, times this, becomes
-its edge; a fresh sample then validates the shrunk rule."""
+its edge; a fresh sample then validates the shrunk rule (and is the next calibration set if it
+holds such a run too, at most ``CALIBRATIONS`` times: every one is reported)."""
+CALIBRATIONS = 3
 
 Condition = tuple[str, str, bool, float]
 """(point id, controller, rate sensors, 1-cosine gust amplitude [ft/s] from t = 6 s over 0.5 s)."""
@@ -275,23 +277,25 @@ def run_group(pool: ProcessPoolExecutor, group: Group, n_train: int, n_validate:
         values, flown = values + val_values, flown + val_flown
     last = history[-1]
     w = np.array(last["up"] + last["down"])
-    validate, calibration = last["validate"], None
-    over = val["unflagged_over"]
-    if over.any():
-        # The last round's probes become the calibration set; a fresh scramble validates the result.
-        lowest = float(score(features(group, val_values), w)[over].min())
-        c = CALIBRATE * lowest
-        w = np.minimum(np.ceil(w / c * 1e3) / 1e3, 1.0)
-        cal_values, drawn = _accepted_sample(group, w, int(n_validate * group.train), seed + 7777)
-        cal_flown = fly_all(pool, group, cal_values)
-        cal = verdicts(cal_flown, nominal)
-        np.savez(out_dir / f"{group.name}-round{rounds}-calibrated.npz",
-                 z_val=np.array([[to_unit(PARAM_BY_NAME[nm], x[nm]) for nm in group.names] for x in cal_values]),
-                 val=np.array([[c for r, lo in row for c in (r, lo)] for row in cal_flown]), nominal=np.array(nominal))
-        calibration = {"from": last["validate"], "lowest_score_over": lowest, "factor": CALIBRATE, "shrink": c,
-                       "up": w[:len(group.names)].tolist(), "down": w[len(group.names):].tolist()}
-        validate = {**_summary(cal), "drawn": drawn}
-        print(json.dumps({"group": group.name, "calibrated": c, "validate": validate}), flush=True)
+    validate, calibration = last["validate"], []
+    check_values, check = val_values, val
+    while check["unflagged_over"].any() and len(calibration) < CALIBRATIONS:
+        # The last sample becomes a calibration set; a fresh scramble validates the shrunk rule.
+        lowest = float(score(features(group, check_values), w)[check["unflagged_over"]].min())
+        shrink = CALIBRATE * lowest
+        w = np.minimum(np.ceil(w / shrink * 1e3) / 1e3, 1.0)
+        j = len(calibration) + 1
+        check_values, drawn = _accepted_sample(group, w, int(n_validate * group.train), seed + 7777 * j)
+        check_flown = fly_all(pool, group, check_values)
+        check = verdicts(check_flown, nominal)
+        np.savez(out_dir / f"{group.name}-round{rounds}-calibrated{j}.npz",
+                 z_val=np.array([[to_unit(PARAM_BY_NAME[nm], x[nm]) for nm in group.names] for x in check_values]),
+                 val=np.array([[c for r, lo in row for c in (r, lo)] for row in check_flown]),
+                 nominal=np.array(nominal))
+        calibration.append({"from": validate, "lowest_score_over": lowest, "factor": CALIBRATE, "shrink": shrink,
+                            "up": w[:len(group.names)].tolist(), "down": w[len(group.names):].tolist()})
+        validate = {**_summary(check), "drawn": drawn}
+        print(json.dumps({"group": group.name, "calibrated": shrink, "validate": validate}), flush=True)
     up, down = w[:len(group.names)].tolist(), w[len(group.names):].tolist()
     train0 = verdicts(flown[:n], nominal)
     return {

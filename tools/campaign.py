@@ -48,6 +48,9 @@ from tools.progress import progress
 ROOT = Path(__file__).resolve().parent.parent
 CODE_DIRS = ("autopilot", "sim_bridge")
 CODE_FILES = ("tools/closed_loop.py", "tools/metrics.py", "tools/campaign_grid.py")
+NOT_CODE = ("autopilot/param_region.json",)
+"""Data under CODE_DIRS that no cell's numbers depend on: the validated region decides which
+parameter sets may be set, and a cell flies its own (bench/param_region.py rewrites it)."""
 COLUMNS = ("family", "level", "series", "x", "controller", "point", "mach", "altitude_ft", "p_psf", "runs",
            "seed", "rms_mean", "rms_worst", "max_e_worst", "rev_per_s", "convergence_s", "diverged", "rms_peak_kept",
            "error", "wall_s", "key")
@@ -76,7 +79,8 @@ def code_fingerprint(root: Path = ROOT) -> str:
     h = hashlib.sha256()
     for name in LIBRARIES:
         h.update(f"{name}=={_library_version(name)};".encode())
-    files = [p for d in CODE_DIRS for p in sorted((root / d).rglob("*")) if p.suffix in (".py", ".json")]
+    files = [p for d in CODE_DIRS for p in sorted((root / d).rglob("*"))
+             if p.suffix in (".py", ".json") and p.relative_to(root).as_posix() not in NOT_CODE]
     files += [root / f for f in CODE_FILES]
     for path in files:
         h.update(str(path.relative_to(root)).encode())

@@ -118,7 +118,8 @@ def region_markdown(doc: dict) -> list[str]:
         "6. **Calibrate**, where that sample holds a run over 10 x the nominal RMS error without a",
         "   loss-of-control verdict: it becomes a calibration set, every weight is divided by a factor just",
         "   below the lowest score of such a run (the region shrinks toward the defaults, keeping its shape),",
-        "   and another fresh sample of as many accepted sets validates the shrunk rule.",
+        "   and another fresh sample of as many accepted sets validates the shrunk rule (the last one is",
+        "   the validation in the table; each earlier one is listed below).",
         "",
         "| law | conditions | design: samples, keep control, lose control, over 10 x with no verdict "
         "| fitted on (failing inside) | validated: accepted sets | lose control | over 3 x nominal "
@@ -133,20 +134,20 @@ def region_markdown(doc: dict) -> list[str]:
                      f"{de['over_10x_unflagged']} | {last['fit_on']} ({last['failing_inside']}) | {va['samples']} | "
                      f"{va['lost']} | {va['over_3x']} | {va['over_10x_unflagged']} | {_pct(g['box_share'])} |")
     for g in groups:
-        cal = g.get("calibration")
-        if cal:
-            lines += ["", f"Calibrated, {g['title']}: the last round's {cal['from']['samples']} probes held "
+        for j, cal in enumerate(g.get("calibration") or [], 1):
+            source = "the last round's probes" if j == 1 else "the validation before"
+            lines += ["", f"Calibration {j}, {g['title']}: {source}, {cal['from']['samples']} accepted sets, held "
                       f"{cal['from']['over_10x_unflagged']} run(s) over 10 x without a verdict, the lowest at score "
-                      f"{cal['lowest_score_over']:.3f}; the weights were divided by {cal['factor']:g} x that "
-                      f"= {cal['shrink']:.3f} "
-                      "(rounded up to 0.001) and the "
-                      "validation above is a fresh sample of the shrunk rule."]
+                      f"{cal['lowest_score_over']:.3f}; every weight was divided by {cal['factor']:g} x that "
+                      f"= {cal['shrink']:.3f} (rounded up to 0.001, at most 1), and a fresh sample of the shrunk "
+                      "rule validated it."]
     lines += [
         "",
         f"In all, {val_total} accepted sets were flown in the last validation, "
         f"{sum(g['validate']['over_10x_unflagged'] for g in groups)} of them over 10 x the nominal RMS error "
         "without a loss-of-control verdict. Each round: what it was fitted on, and the fresh samples it",
-        "accepted, flown after it (added to the next fit; the last round's are the validation above):",
+        "accepted, flown after it (added to the next fit; the last round's are the validation above, or",
+        "the first calibration set):",
         "",
         "| law | round | fitted on | probes accepted | lose control | over 3 x | over 10 x, no verdict |",
         "|---|---|---|---|---|---|---|",
