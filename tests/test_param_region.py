@@ -162,7 +162,7 @@ def test_simulate_refuses_the_set_and_flies_it_forced_as_lost_control(capsys, tm
     assert "outside the validated region" in capsys.readouterr().err
     out = tmp_path / "forced.json"
     forced = ["simulate", "--point", "a", "--runs", "2", "--allow-unvalidated", *PARAM_ARGS, "--json", str(out)]
-    assert main(forced) == 0
+    assert main(forced) == 1  # simulate's exit status when a run loses control
     assert json.loads(out.read_text())["diverged_runs"] == 2
 
 

@@ -61,7 +61,8 @@ def parameters_markdown(ranges_json: Path = RANGES_JSON) -> str:
 
 
 def _pct(x: float) -> str:
-    return f"{100.0 * x:.1f} %"
+    """A share of the box (a sample of 65,536 points): two significant digits, or below one point."""
+    return f"{100.0 * x:.2g} %" if x > 0.0 else "< 0.002 % (none of 65,536 points)"
 
 
 def region_markdown(doc: dict) -> list[str]:
@@ -171,10 +172,15 @@ def region_markdown(doc: dict) -> list[str]:
         "",
         "What it costs: the share of the box accepted (last column of the first table) is the part of",
         "the one-at-a-time ranges that may be flown in combination; a change that would leave the region",
-        "must be made in another order, or together from a file or the command line. The rule is convex",
-        "and linear in z: it refuses some combinations that would have flown (the samples that keep",
-        "control but score above 1), the price of a rule simple enough to state and to check at every",
-        "PARAM_SET.",
+        "must be made in another order, or together from a file or the command line. Every single range",
+        "end stays valid, but the parameters of a law share one budget: with weights near 1, two",
+        "parameters may go about halfway to their ends together, four a quarter. "
+        + " ".join(f"The {g['title']}: {sum(w >= 1.0 for w in g['up'] + g['down'])} of its "
+                   f"{2 * len(g['names'])} weights are 1{' after calibrating' if g.get('calibration') else ''}."
+                   for g in groups),
+        "The rule is convex and linear in z: it refuses many combinations that would have flown (the",
+        "samples that keep control but score above 1), the price of a rule simple enough to state and",
+        "to check at every PARAM_SET; `--allow-unvalidated` flies them, still under the watchdog.",
     ]
     return lines
 
