@@ -76,13 +76,17 @@ def _stretch(level_deg, start_s, length_s):
 
 
 def test_diverged_is_loss_of_control_as_the_watchdog_defines_it():
-    """The default watchdog's rule on the truth: |e| > 10 deg after the 2 s allowance, or |theta|
-    > 30 deg, for 0.5 s of its leaky timer (32 frame intervals at 64 Hz); non-finite at once."""
+    """The default watchdog's rule on the truth: |e| > 10 deg or its RMS over 2 s > 5 deg after the
+    2 s allowance, or |theta| > 30 deg, for 0.5 s of its leaky timer (32 frame intervals at 64 Hz);
+    non-finite at once."""
     cases = {
         "nominal": (np.full(T.size, 0.05), False),
         "10.5 deg held 1 s from t = 5 s": (_stretch(10.5, 5.0, 1.0), True),
         "10.5 deg for 0.25 s: a transient": (_stretch(10.5, 5.0, 0.25), False),
-        "exactly 10 deg for 2 s: not beyond": (_stretch(10.0, 5.0, 2.0), False),
+        # 10 deg for 0.6 s: not beyond the error bound (for longer than WD_TIME_MS), and its RMS is over
+        # 5 deg only from 0.58 s to about 0.68 s (26 deg^2 decaying with 2 s).
+        "exactly 10 deg for 0.6 s: not beyond": (_stretch(10.0, 5.0, 0.6), False),
+        "6 deg held 3 s: the RMS passes 5 deg at 2.37 s, held 0.5 s": (_stretch(6.0, 5.0, 3.0), True),
         "20 deg within the allowance (engaged at 2 s, until 3.9 s)": (_stretch(20.0, 2.5, 1.4), False),
         "20 deg from 3.5 s: counts from 4 s, 0.5 s held by 4.5 s": (_stretch(20.0, 3.5, 1.2), True),
         "pitch 35 deg within the allowance: the model's validity is left": (_stretch(35.0, 2.5, 1.0), True),
@@ -93,7 +97,7 @@ def test_diverged_is_loss_of_control_as_the_watchdog_defines_it():
     cases["one NaN"] = (nan, True)
     m = _metrics(np.vstack([e for e, _ in cases.values()]))
     assert dict(zip(cases, m.diverged.tolist(), strict=True)) == {k: want for k, (_, want) in cases.items()}
-    assert m.summary()["diverged_runs"] == 4
+    assert m.summary()["diverged_runs"] == 5
 
 
 def test_summary_mean_and_worst_over_runs():
