@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from autopilot.param_region import from_unit, region_rules, to_unit
 from autopilot.params import FLIGHT_PARAM_NAMES, PARAM_BY_NAME, ParamTable
 from sim_bridge.envelope import get_point
 from tools import cli
@@ -105,6 +106,22 @@ def _random_inside(rng: np.random.Generator, names: tuple[str, ...]) -> dict[str
     return out
 
 
+def _into_region(values: dict[str, float]) -> dict[str, float]:
+    """The same direction from the defaults, drawn in toward them until each law's score is at most 1
+    (the score is linear along a ray in z, autopilot/param_region.py): a combination of the region."""
+    out = dict(values)
+    for rule in region_rules():
+        names = [n for n in rule.names if n in values]
+        if not names:
+            continue
+        full = {n: values.get(n, PARAM_BY_NAME[n].default) for n in rule.names}
+        score = rule.score(full, PARAM_BY_NAME)
+        if score > 0.99:
+            for n in names:
+                out[n] = from_unit(PARAM_BY_NAME[n], to_unit(PARAM_BY_NAME[n], values[n]) * 0.99 / score)
+    return out
+
+
 HYBRID = tuple(n for n in FLIGHT if n.startswith("PTCH_") and n != "PTCH_RELAY_GAIN")
 COMBINATIONS = (
     *(("hybrid", HYBRID, seed) for seed in (1, 2, 3, 4)),
@@ -114,8 +131,10 @@ COMBINATIONS = (
 
 
 @pytest.mark.parametrize(("mode", "names", "seed"), COMBINATIONS, ids=lambda v: v if isinstance(v, str) else None)
-def test_fixed_random_combinations_inside_the_ranges_fly_at_a_and_b(mode, names, seed):
-    overrides = _random_inside(np.random.default_rng(seed), names)
+def test_fixed_random_combinations_inside_the_validated_region_fly_at_a_and_b(mode, names, seed):
+    """Random directions in the ranges, drawn into the validated region (``fly`` checks it): no run
+    loses control, one seed, at a and b (the region's own validation is docs/parameters.md's)."""
+    overrides = _into_region(_random_inside(np.random.default_rng(seed), names))
     for point_id in POINTS:
         rms, diverged = fly(point_id, mode, overrides)
         assert diverged == 0, (point_id, overrides)

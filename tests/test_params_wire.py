@@ -25,6 +25,7 @@ from test_gcs_link import DEADLINE_S, Rig
 
 from autopilot.core.scenario import Scenario
 from autopilot.param_file import ParamStore, format_param_file, parse_param_text, read_param_file, write_param_file
+from autopilot.param_region import from_unit, region_rules
 from autopilot.params import PARAM_BY_NAME, PARAM_SPECS, ParamTable, whole_number
 from autopilot.pitch_loop import PitchLoop
 from autopilot.process import FlightComputer
@@ -299,10 +300,13 @@ def test_parameters_persist_across_two_flight_computers(tmp_path):
 
 def test_mavproxy_param_load_of_a_full_file_sets_every_parameter(tmp_path):
     """pymavlink's MAVParmDict.load(file, mav=...) is MAVProxy's `param load`: a PARAM_SET a line,
-    each waiting for its PARAM_VALUE. A file of every parameter (mid-range values) loads without a
-    timeout, and the vehicle's file then holds them."""
-    wanted = {p.name: whole_number((p.lo + p.hi) / 2) if p.integer else round((p.lo + p.hi) / 2, 6)
-              for p in PARAM_SPECS}
+    each waiting for its PARAM_VALUE. A file of every parameter loads without a timeout, and the
+    vehicle's file then holds them: mid-range values, but for the flight parameters the validated
+    region judges together, which move a twentieth of the way to their upper ends (all of them at
+    once inside the region)."""
+    judged = {n for rule in region_rules() for n in rule.names}
+    wanted = {p.name: round(from_unit(p, 0.05), 6) if p.name in judged else
+              whole_number((p.lo + p.hi) / 2) if p.integer else round((p.lo + p.hi) / 2, 6) for p in PARAM_SPECS}
     src = tmp_path / "all.parm"
     src.write_text(format_param_file(wanted, lambda n: PARAM_BY_NAME[n].integer))
     store = tmp_path / "vehicle.parm"
