@@ -31,7 +31,7 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 
 from autopilot.gcs.params import wire_to_value
-from autopilot.params import ParamSpec, ParamTable
+from autopilot.params import ParamSpec, ParamTable, parse_overrides
 
 
 def parse_param_text(text: str, source: str = "<params>", specs: Mapping[str, ParamSpec] | None = None,
@@ -84,6 +84,27 @@ def read_param_file(path: str | Path, specs: Mapping[str, ParamSpec] | None = No
     except UnicodeDecodeError:
         raise ValueError(f"{p}: not a text parameter file") from None
     return parse_param_text(text, str(p), specs, check_region)
+
+
+def flight_params(path: str | Path | None, items: list[str] | None, specs: Mapping[str, ParamSpec],
+                  schedule: str, *, check_region: bool = True,
+                  must_exist: bool = True) -> tuple[ParamTable, dict[str, float]]:
+    """The table a command flies, and what the file held: a parameter file's values (``--params
+    FILE``) under the ``--param`` overrides (which may fix the file), judged as the one combination
+    they make, over the schedule's airframe defaults. ``must_exist``: False for the autopilot's
+    store, which a first start creates."""
+    if path is not None and must_exist and not Path(path).is_file():
+        raise ValueError(f"--params {path}: no such parameter file")
+    stored = read_param_file(path, specs, check_region=False) if path is not None else {}
+    try:
+        table = ParamTable({**stored, **parse_overrides(items, specs)}, specs, check_region=check_region)
+    except ValueError as e:
+        given = [w for w, g in ((f"--params {path}", stored), ("--param", items)) if g]
+        if not given:  # the airframe's own defaults: a schedule file to fix, not a set to force
+            raise ValueError(f"schedule {schedule}: its parameter defaults: {e}") from None
+        hint = " (--allow-unvalidated flies it anyway)" if "validated region" in str(e) else ""
+        raise ValueError(f"{' and '.join(given)}: {e}{hint}") from None
+    return table, stored
 
 
 def format_param_file(params: Mapping[str, float], integer: Callable[[str], bool] = lambda name: False) -> str:

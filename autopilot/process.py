@@ -42,8 +42,8 @@ from autopilot.gcs.signing import unsigned_control_warning
 from autopilot.gcs.station import GroundStation
 from autopilot.gcs.telemetry import DEFAULT_RATES_HZ, MAX_RATE_HZ, vehicle_heartbeat
 from autopilot.modes import Mode
-from autopilot.param_file import ParamStore, read_param_file
-from autopilot.params import ParamTable, parse_overrides, schedule_specs
+from autopilot.param_file import ParamStore, flight_params
+from autopilot.params import ParamTable, schedule_specs
 from autopilot.pitch_loop import CONTROLLERS, PitchLoop
 from autopilot.scheduler import PAPER_SCHEDULE, clamped_notably, load_schedule
 from autopilot.vehicle import SetAttitudeTarget, SetMode, VehicleState
@@ -340,17 +340,8 @@ def cmd_autopilot(args: argparse.Namespace) -> int:
     specs = schedule_specs(args.schedule)
     if args.params and not Path(args.params).resolve().parent.is_dir():
         raise ValueError(f"--params {args.params}: no directory {Path(args.params).resolve().parent} to keep it in")
-    # The store and --param are judged as the one combination they fly (--param may fix a store).
-    stored = read_param_file(args.params, specs, check_region=False) if args.params else {}
-    try:
-        params = ParamTable({**stored, **parse_overrides(args.param, specs)}, specs,
-                            check_region=not args.allow_unvalidated)
-    except ValueError as e:
-        given = [w for w, g in ((f"--params {args.params}", stored), ("--param", args.param)) if g]
-        if not given:  # the airframe's own defaults: a schedule file to fix, not a set to force
-            raise ValueError(f"schedule {args.schedule}: its parameter defaults: {e}") from None
-        hint = " (--allow-unvalidated flies it anyway)" if "validated region" in str(e) else ""
-        raise ValueError(f"{' and '.join(given)}: {e}{hint}") from None
+    params, stored = flight_params(args.params, args.param, specs, str(args.schedule),
+                           check_region=not args.allow_unvalidated, must_exist=False)
     scenario = Scenario(profile=args.profile)
     tlog_dir = Path(args.tlog_dir) if args.tlog_dir else None
 

@@ -230,3 +230,28 @@ def test_a_ground_station_cannot_set_the_combination_on_a_real_flight_over_udp(f
     assert any("PARAM_SET rejected" in t for t in texts)
     hb = _wait(gcs, "HEARTBEAT", 5, lambda m: m.get_srcSystem() == 1)
     assert hb.custom_mode == custom_mode(Mode.ENGAGED)
+
+
+def test_simulate_flies_a_parameter_file_as_the_same_values_from_the_command_line(tmp_path, capsys):
+    """`simulate --params FILE` (MAVProxy's format) flies what --param flies; --param overrides the file;
+    the file and the overrides are judged as one combination; a missing file is an error, not defaults."""
+    store = tmp_path / "set.parm"
+    store.write_text("# a param save\nPTCH_K1_SCALE 2.4\nPTCH_MU 0.06\n")
+    outs = {}
+    for name, args in {"file": ["--params", str(store)],
+                       "flags": ["--param", "PTCH_K1_SCALE=2.4", "--param", "PTCH_MU=0.06"],
+                       "fixed": ["--params", str(store), "--param", "PTCH_K1_SCALE=1"],
+                       "defaults": ["--param", "PTCH_MU=0.06"]}.items():
+        out = tmp_path / f"{name}.json"
+        assert main(["simulate", "--point", "a", "--runs", "2", *args, "--json", str(out)]) == 0
+        outs[name] = json.loads(out.read_text())["metrics"]
+    assert outs["file"] == outs["flags"] and outs["fixed"] == outs["defaults"]
+    assert outs["file"] != outs["defaults"]
+    bad = tmp_path / "bad.parm"
+    bad.write_text("".join(f"{n} {v:g}\n" for n, v in OSCILLATING_SET.items()))
+    capsys.readouterr()
+    assert main(["simulate", "--point", "a", "--params", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert f"--params {bad}: outside the validated region" in err and "--allow-unvalidated" in err
+    assert main(["simulate", "--point", "a", "--params", str(tmp_path / "none.parm")]) == 2
+    assert "no such parameter file" in capsys.readouterr().err

@@ -13,7 +13,7 @@ from rich.table import Table
 from autopilot.command_profiles import PROFILES
 from autopilot.core import cli_args
 from autopilot.core.scenario import Scenario
-from autopilot.params import ParamTable, parse_overrides
+from autopilot.param_file import flight_params
 from autopilot.pitch_loop import CONTROLLERS
 from autopilot.scheduler import GainSchedule
 from sim_bridge.disturbances import add_gust_arguments, gust_from_args
@@ -68,6 +68,9 @@ def _add_run_options(p: argparse.ArgumentParser, runs_default: int) -> None:
     p.add_argument("--profile", choices=PROFILES, default="paper", help="pitch command profile")
     p.add_argument("--duration", type=duration_s_arg, default=10.0,
                    help=f"scenario length [s], at least to the start of the metric window ({WINDOW_S[0]:g} s)")
+    p.add_argument("--params", metavar="FILE",
+                   help="a parameter file (NAME VALUE lines, MAVProxy's format: `pitchloop autopilot --params`'s "
+                        "store, a `param save`), under the --param overrides")
     p.add_argument("--param", action="append", metavar="NAME=VALUE",
                    help="override a parameter of the table (repeatable)")
     p.add_argument("--allow-unvalidated", action="store_true",
@@ -80,13 +83,14 @@ def _add_run_options(p: argparse.ArgumentParser, runs_default: int) -> None:
 
 def _run(point: PlantPoint, args: argparse.Namespace, schedule: GainSchedule, on_frame=None) -> RunResult:
     """One point's runs; the parameters are the schedule file's airframe defaults (as the autopilot
-    takes them from the same --schedule) with the --param overrides."""
+    takes them from the same --schedule) under --params FILE and the --param overrides."""
     specs = default_specs(args)
     return run_closed_loop(
         point, runs=args.runs, seed=args.seed, controller=args.controller, noise=args.noise,
         bias_rad_s2=args.bias, gust=gust_from_args(args), rate_sensors=not args.no_rate_sensors,
         scenario=Scenario(profile=args.profile, duration_s=args.duration),
-        params=ParamTable(parse_overrides(args.param, specs), specs, check_region=not args.allow_unvalidated),
+        params=flight_params(args.params, args.param, specs, schedule_choice(args),
+                             check_region=not args.allow_unvalidated)[0],
         on_frame=on_frame, schedule=schedule)
 
 
