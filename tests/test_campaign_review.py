@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -153,3 +155,29 @@ def test_the_bias_family_says_what_share_of_the_law_authority_two_rad_s2_is():
     for point, text in zip("ab", said.groups(), strict=True):
         share = 100.0 * 2.0 / (get_point(point).H[4] * 0.209)
         assert abs(float(text) - share) < 0.05 * share, (point, text, share)
+
+
+def test_a_law_with_a_parameter_file_is_its_own_controller_keyed_by_the_values(tmp_path, capsys):
+    """`--controllers hybrid,hybrid@FILE`: the file's values fly as a controller of their own, named
+    hybrid@STEM; its cells are keyed by the values (a rerun comes from the cache, an edited file
+    does not); a set outside the validated region is refused before anything flies."""
+    k1 = tmp_path / "k1.parm"
+    k1.write_text("PTCH_K1_SCALE 2.4\n")
+    out = tmp_path / "out"
+    argv = ["campaign", "--families", "gust", "--levels", "30 ft/s over 0.5 s", "--points", "a", "--runs", "2",
+            "--in-process", "--out", str(out), "--controllers", f"hybrid,hybrid@{k1}"]
+    assert main(argv) == 0
+    doc = json.loads((out / "results.json").read_text())
+    rows = {r["controller"]: r for r in doc["rows"]}
+    assert set(rows) == {"hybrid", "hybrid@k1"} and rows["hybrid"]["key"] != rows["hybrid@k1"]["key"]
+    # The paper's gains against K1 x 2.4 in this gust (issue 20: 0.077 deg at a over 20 runs).
+    assert rows["hybrid@k1"]["rms_mean"] < 0.5 * rows["hybrid"]["rms_mean"]
+    assert main(argv) == 0 and json.loads((out / "results.json").read_text())["flown"] == 0
+    k1.write_text("PTCH_K1_SCALE 2.0\n")
+    assert main(argv) == 0 and json.loads((out / "results.json").read_text())["flown"] == 1
+    bad = tmp_path / "bad.parm"
+    bad.write_text("PTCH_K1_SCALE 2.4\nPTCH_ST_LAMBDA 0.069\nPTCH_U_MAX 0.446\nPTCH_MU 0.23\n")
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        main([*argv[:-1], f"hybrid@{bad}"])
+    assert "outside the validated region" in capsys.readouterr().err

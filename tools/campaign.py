@@ -39,6 +39,7 @@ from tools.campaign_grid import (
     FAMILY_BY_NAME,
     QUICK,
     Cell,
+    Flown,
     batch_key,
     cells,
     run_batch,
@@ -273,6 +274,35 @@ def _names(valid: Iterable[str], what: str):
     return parse
 
 
+def _controllers(text: str) -> tuple[Flown, ...]:
+    """``LAW`` or ``LAW@FILE`` (a parameter file, MAVProxy's format, judged by the validated region):
+    that law flown with the file's values, named LAW@STEM in the results."""
+    from autopilot.param_file import flight_params
+    from autopilot.params import PARAM_BY_NAME
+
+    out = []
+    for item in (x.strip() for x in text.split(",")):
+        if not item:
+            continue
+        law, _, path = item.partition("@")
+        if law not in CONTROLLERS:
+            raise argparse.ArgumentTypeError(f"unknown controller {law!r}: choose from {', '.join(CONTROLLERS)}")
+        if not path:
+            out.append(Flown(law))
+            continue
+        try:
+            _, values = flight_params(path, None, PARAM_BY_NAME, "the paper's")
+        except ValueError as e:
+            raise argparse.ArgumentTypeError(f"{item}: {e}") from None
+        out.append(Flown(law, tuple(sorted(values.items())), f"{law}@{Path(path).stem}", item))
+    if not out:
+        raise argparse.ArgumentTypeError("no controller given")
+    names = [c.name for c in out]
+    if len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(f"a controller named twice: {', '.join(names)}")
+    return tuple(out)
+
+
 def _point_ids(text: str) -> tuple[str, ...]:
     from sim_bridge.envelope import point_ids
 
@@ -288,8 +318,8 @@ def command_line(args: argparse.Namespace) -> str:
         parts.append("--families " + ",".join(args.families))
     if args.levels:
         parts.append('--levels "' + ",".join(args.levels) + '"')
-    if args.controllers and tuple(args.controllers) != DEFAULT_CONTROLLERS:
-        parts.append("--controllers " + ",".join(args.controllers))
+    if args.controllers and tuple(c.name for c in args.controllers) != DEFAULT_CONTROLLERS:
+        parts.append("--controllers " + ",".join(c.given or c.law for c in args.controllers))
     if args.points:
         parts.append("--points " + ",".join(args.points))
     if args.runs:
@@ -352,8 +382,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="families to fly (default: all; --list shows them)")
     p.add_argument("--levels", type=lambda s: tuple(x.strip() for x in s.split(",")), metavar="LABEL,...",
                    help="only these level labels of the chosen families")
-    p.add_argument("--controllers", type=_names(CONTROLLERS, "controller"), metavar="A,B",
-                   help=f"controllers (default: {','.join(DEFAULT_CONTROLLERS)}; any of {', '.join(CONTROLLERS)})")
+    p.add_argument("--controllers", type=_controllers, metavar="A,B",
+                   help=f"controllers (default: {','.join(DEFAULT_CONTROLLERS)}; any of {', '.join(CONTROLLERS)}), "
+                        "each LAW or LAW@FILE: the law with a parameter file's values (`--params` format)")
     p.add_argument("--points", type=_point_ids, metavar="ID,...",
                    help="Delilah point ids (default: the 42 envelope points; the JSBSim family flies its own)")
     p.add_argument("--runs", type=cli_args.positive_int, default=None,

@@ -183,25 +183,50 @@ def point_from_spec(spec: dict):
 
 
 @dataclass(frozen=True)
+class Flown:
+    """A controller as the campaign flies it: a law, with the defaults or a parameter set (the
+    values of a file, ``--controllers LAW@FILE``), named ``label`` in the results."""
+
+    law: str
+    params: tuple[tuple[str, float], ...] = ()
+    label: str = ""
+    given: str = ""
+    """How the command line named it (LAW@FILE), for the command that flies the grid again."""
+
+    @property
+    def name(self) -> str:
+        return self.label or self.law
+
+
+@dataclass(frozen=True)
 class Cell:
     family: str
     level: Level
     controller: str
+    """The name in the results: a law, or LAW@SET."""
     point: dict
     runs: int
     seed: int
+    law: str = ""
+    params: tuple[tuple[str, float], ...] = ()
 
     @property
     def spec(self) -> dict:
-        """What the cell's result depends on (not its family's name: shared setups are one cell)."""
-        return {"point": self.point, "controller": self.controller, "runs": self.runs, "seed": self.seed,
+        """What the cell's result depends on (not its family's name: shared setups are one cell;
+        not a parameter set's name: its values)."""
+        spec = {"point": self.point, "controller": self.law or self.controller, "runs": self.runs, "seed": self.seed,
                 "setup": self.level.setup}
+        if self.params:
+            spec["params"] = dict(self.params)
+        return spec
 
 
-def cells(families: tuple[Family, ...], controllers: tuple[str, ...], runs: int, seed: int,
+def cells(families: tuple[Family, ...], controllers: tuple[str | Flown, ...], runs: int, seed: int,
           points: tuple[str, ...] | None = None, levels: dict[str, tuple[str, ...]] | None = None) -> list[Cell]:
-    """The grid, family by family: each level x controller x point. ``points`` (Delilah ids) and
-    ``levels`` (per family, by label) narrow it."""
+    """The grid, family by family: each level x controller x point. ``controllers``: law names, or
+    ``Flown`` with a parameter set. ``points`` (Delilah ids) and ``levels`` (per family, by label)
+    narrow it."""
+    flown = [c if isinstance(c, Flown) else Flown(c) for c in controllers]
     out = []
     for fam in families:
         if fam.plant == "jsbsim":
@@ -212,9 +237,9 @@ def cells(families: tuple[Family, ...], controllers: tuple[str, ...], runs: int,
         for lv in fam.levels:
             if wanted is not None and lv.label not in wanted:
                 continue
-            for controller in controllers:
+            for c in flown:
                 for p in fam_points:
-                    out.append(Cell(fam.name, lv, controller, point_spec(p), runs, seed))
+                    out.append(Cell(fam.name, lv, c.name, point_spec(p), runs, seed, c.law, c.params))
     return out
 
 
@@ -235,11 +260,13 @@ def batch_key(spec: dict) -> str:
     setup = spec["setup"]
     faults = setup.get("faults", {})
     shared = {k: faults.get(k) for k in SHARED_FIELDS}
-    return json.dumps([spec["point"], spec["controller"], spec["runs"], spec["seed"], setup.get("profile"),
-                       setup.get("rate_sensors", True), shared], sort_keys=True)
+    return json.dumps([spec["point"], spec["controller"], spec.get("params", {}), spec["runs"], spec["seed"],
+                       setup.get("profile"), setup.get("rate_sensors", True), shared], sort_keys=True)
 
 
 def _check(spec: dict) -> None:
+    if not isinstance(spec.get("params", {}), dict):
+        raise ValueError("a cell's params must be an object of NAME: value")
     unknown = set(spec["setup"]) - set(SETUP_KEYS)
     if unknown:
         raise ValueError(f"unknown setup {sorted(unknown)}: expected some of {', '.join(SETUP_KEYS)}")
@@ -300,7 +327,8 @@ def _fly(specs: list[dict]) -> list[dict]:
         bias_rad_s2=bias[0] if len(specs) == 1 else np.repeat(np.array(bias), m),
         gust=gusts[0] if len(specs) == 1 else (no_gust if all(g is no_gust for g in gusts) else BlockGust(gusts, m)),
         rate_sensors=bool(setup0.get("rate_sensors", True)), scenario=scenario,
-        params=ParamTable(specs=schedule_specs(schedule_name)), schedule=load_schedule(schedule_name),
+        params=ParamTable(first.get("params", {}), specs=schedule_specs(schedule_name)),
+        schedule=load_schedule(schedule_name),
         faults=faults if len(specs) > 1 else faults[0])
     records = []
     for i in range(len(specs)):
