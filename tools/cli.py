@@ -8,7 +8,7 @@ import sys
 from autopilot import process as autopilot_process
 from autopilot.core.cli_args import OneLineArgumentParser
 from sim_bridge import process as sim_process
-from tools import campaign, demo, design, modes, monitor, params_doc, replay, report, simulate
+from tools import campaign, demo, design, modes, monitor, params_doc, replay, report, simulate, tune
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -18,6 +18,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     simulate.register(sub)
     campaign.register(sub)
+    tune.register(sub)
     modes.register(sub)
     autopilot_process.register(sub)
     sim_process.register(sub)

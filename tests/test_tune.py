@@ -1,0 +1,69 @@
+"""pitchloop tune (issue 20): one procedure for every law, on the campaign's engine."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from autopilot.param_file import read_param_file
+from autopilot.params import ParamTable
+from tools.cli import main
+from tools.tune import read_objective, region_map, tuned_names, values_of
+
+QUICK = {"format": "pitchloop-objective-1", "families": {"gust": 1.0}, "reversal_weight": 0.01,
+         "train": {"points": ["a"], "seeds": [1], "runs": 2}, "test": {"seeds": [2], "runs": 2}}
+
+
+def test_a_quick_tune_on_a_local_cluster_writes_a_valid_set_no_worse_than_the_defaults_and_resumes(tmp_path):
+    """Two generations of a population of 14 (the hybrid law's 14 parameters) on a real LocalCluster:
+    every set tried is inside the validated region, the defaults are in the first population, so the best
+    costs at most theirs; the file is one --params takes; a rerun takes every cell from the cache."""
+    obj = tmp_path / "quick.json"
+    obj.write_text(json.dumps(QUICK))
+    argv = ["tune", "--law", "hybrid", "--objective", str(obj), "--popsize", "1", "--maxiter", "1",
+            "--no-test", "--out", str(tmp_path / "out"), "--workers", "2"]
+    assert main(argv) == 0
+    doc = json.loads((tmp_path / "out" / "hybrid" / "tune.json").read_text())
+    assert doc["evaluations"] == 28 and len(doc["history"]) == 28 and doc["flown_cells"] > 0
+    defaults = next(h for h in doc["history"] if not h["values"])
+    assert doc["best_cost"] <= defaults["cost"]
+    for h in doc["history"]:
+        ParamTable(h["values"])  # every set tried is inside the validated region
+    best = read_param_file(tmp_path / "out" / "hybrid" / "tuned-hybrid.parm")
+    assert best == doc["best"] and ParamTable(best)
+    assert main(argv) == 0
+    assert json.loads((tmp_path / "out" / "hybrid" / "tune.json").read_text())["flown_cells"] == 0
+
+
+def test_the_region_map_takes_the_whole_box_into_the_region_and_keeps_the_defaults():
+    names = tuned_names("hybrid")
+    to_region = region_map(names)
+    assert np.array_equal(to_region(np.zeros(len(names))), np.zeros(len(names)))
+    rng = np.random.default_rng(0)
+    for u in 2.0 * rng.random((200, len(names))) - 1.0:
+        z = to_region(u)
+        assert np.all(np.abs(z) <= 1.0) and np.all(np.sign(z) == np.sign(u))
+        ParamTable(values_of(names, z))
+
+
+@pytest.mark.parametrize(("change", "message"), [
+    ({"families": {"jsbsim": 1.0}}, "not a Delilah family"),
+    ({"families": {"gust": -1.0}}, "positive number"),
+    ({"test": {"seeds": [1], "runs": 2}}, "must not be training seeds"),
+    ({"format": "other"}, "not a pitchloop-objective-1 file"),
+])
+def test_a_bad_objective_file_is_refused_with_the_reason(tmp_path, change, message):
+    obj = tmp_path / "bad.json"
+    obj.write_text(json.dumps({**QUICK, **change}))
+    with pytest.raises(ValueError, match=message):
+        read_objective(obj)
+
+
+def test_the_shipped_objective_is_valid_and_names_every_delilah_family():
+    from tools.campaign_grid import FAMILIES
+    from tools.tune import OBJECTIVE_FILE
+
+    obj = read_objective(OBJECTIVE_FILE)
+    assert set(obj["families"]) == {f.name for f in FAMILIES if f.plant == "delilah"}
