@@ -65,7 +65,7 @@ def test_k1_scale_10_is_refused_with_one_line_naming_parameter_range_and_value(c
     err = capsys.readouterr().err
     assert rc == 2
     assert err.count("\n") == 1, err
-    assert err == f"pitchloop simulate: error: PTCH_K1_SCALE must be in [{spec.lo:g}, {spec.hi:g}], got '10'\n"
+    assert err == f"pitchloop simulate: error: --param: PTCH_K1_SCALE must be in [{spec.lo:g}, {spec.hi:g}], got '10'\n"
 
 
 def test_the_table_carries_the_ranges_the_sweep_proposed():

@@ -36,6 +36,7 @@ import numpy as np
 from scipy.optimize import differential_evolution
 
 from autopilot.core import cli_args
+from autopilot.laws import LAWS
 from autopilot.param_file import format_param_file
 from autopilot.param_region import from_unit, region_rules
 from autopilot.params import PARAM_BY_NAME, ParamTable
@@ -85,7 +86,7 @@ def read_objective(path: Path) -> dict:
 
 def tuned_names(law: str) -> tuple[str, ...]:
     """The parameters a law is tuned in: its group of the validated region."""
-    group = "pid" if law == "pid" else "hybrid"
+    group = LAWS[law].region_group
     return next(rule.names for rule in region_rules() if rule.group == group)
 
 

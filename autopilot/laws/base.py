@@ -75,6 +75,8 @@ class PitchLaw(ABC):
 
     name: ClassVar[str]
     """The name the flight computer, ``--controller`` and the registry know the law by."""
+    region_group: ClassVar[str]
+    """The group of the validated region (``autopilot/param_region.json``) its flight parameters are in."""
 
     def __init__(self, params: ParamTable | None = None) -> None:
         self.params = params if params is not None else ParamTable()

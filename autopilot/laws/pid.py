@@ -31,6 +31,7 @@ class Pid(PitchLaw):
     """Stepped with explicit dt like every law here; ``reset`` zeroes I and D memory."""
 
     name = "pid"
+    region_group = "pid"
 
     def __init__(self, params: ParamTable | None = None, u_limit_rad: float = 0.209) -> None:
         self.u_limit_rad = u_limit_rad

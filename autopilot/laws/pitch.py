@@ -33,6 +33,8 @@ class SlidingLaw(PitchLaw):
     """One ``step`` for the four sliding laws: the sliding variable (12), then the terms of
     (2), (13)-(15) the subclass keeps, named by its class constants (a law is its data)."""
 
+    region_group = "hybrid"
+
     RELAY: ClassVar[bool] = False
     """Eq. (2) instead of (13)-(15): u = -K1 PTCH_RELAY_GAIN sign(sigma), no u_dyn."""
     U_FUNC: ClassVar[bool] = True
