@@ -218,8 +218,12 @@ def cmd_tune(args: argparse.Namespace) -> int:
     out = args.out / args.law
     out.mkdir(parents=True, exist_ok=True)
     with contextlib.ExitStack() as stack:
-        def submitter():
-            return dask_submitter(stack.enter_context(dask_client(args.scheduler, args.workers)))
+        engine: list = []
+
+        def submitter():  # one cluster for the whole search, started when the first cell is to fly
+            if not engine:
+                engine.append(dask_submitter(stack.enter_context(dask_client(args.scheduler, args.workers))))
+            return engine[0]
         sub = None if args.in_process else submitter
         result = tune(args.law, objective, out, sub, popsize=args.popsize, maxiter=args.maxiter, seed=args.seed)
         if not args.no_test:
