@@ -240,6 +240,29 @@ def dask_client(scheduler: str | None, workers: int) -> Iterator:
         yield client
 
 
+def add_engine_arguments(p: argparse.ArgumentParser) -> None:
+    """Where cells fly: --scheduler, --in-process or a LocalCluster of --workers (campaign, tune)."""
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="an existing Dask scheduler to run on")
+    where.add_argument("--in-process", action="store_true", help="fly the cells here, one by one, without Dask")
+    p.add_argument("--workers", type=cli_args.positive_int, default=os.cpu_count() or 1,
+                   help="LocalCluster worker processes (default: one per core)")
+
+
+def engine_from_args(stack: contextlib.ExitStack, args: argparse.Namespace) -> Callable[[], Callable] | None:
+    """``run_campaign``'s submitter for the engine arguments: None in process, else a factory that starts
+    one Dask client (closed with ``stack``) the first time a cell is to fly and returns it every time."""
+    if args.in_process:
+        return None
+    engine: list = []
+
+    def submitter():
+        if not engine:
+            engine.append(dask_submitter(stack.enter_context(dask_client(args.scheduler, args.workers))))
+        return engine[0]
+    return submitter
+
+
 def grid_from_args(args: argparse.Namespace) -> list[Cell]:
     if args.quick:
         given = [name for name in ("families", "levels", "points") if getattr(args, name)]
@@ -343,11 +366,9 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     with contextlib.ExitStack() as stack:
         stack.callback(store.close)
 
-        def submitter():
-            return dask_submitter(stack.enter_context(dask_client(args.scheduler, args.workers)))
         where = "in process" if args.in_process else (args.scheduler or f"LocalCluster, {args.workers} workers")
         with progress(f"campaign, {len(grid)} cells ({where})", len(grid), "cells") as advance:
-            rows = run_campaign(grid, store, None if args.in_process else submitter, lambda row: advance(1))
+            rows = run_campaign(grid, store, engine_from_args(stack, args), lambda row: advance(1))
     wall_s = time.monotonic() - t0
     flown = len({r["key"] for r in rows if not r["cached"]})
     failed = [r for r in rows if r.get("error")]
@@ -393,11 +414,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=Path("out/campaign"), metavar="DIR",
                    help="results and cache directory (default out/campaign)")
     p.add_argument("--fresh", action="store_true", help="ignore the cache (cells are still stored in it)")
-    where = p.add_mutually_exclusive_group()
-    where.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="an existing Dask scheduler to run on")
-    where.add_argument("--in-process", action="store_true", help="fly the cells here, one by one, without Dask")
-    p.add_argument("--workers", type=cli_args.positive_int, default=os.cpu_count() or 1,
-                   help="LocalCluster worker processes (default: one per core)")
+    add_engine_arguments(p)
     p.add_argument("--list", action="store_true", help="list the families and their levels, fly nothing")
     p.add_argument("--doc", action="store_true", help="then write docs/robustness.md and its figures")
     p.set_defaults(func=cmd_campaign)

@@ -29,7 +29,6 @@ import argparse
 import contextlib
 import json
 import math
-import os
 from pathlib import Path
 
 import numpy as np
@@ -41,7 +40,7 @@ from autopilot.param_file import format_param_file
 from autopilot.param_region import from_unit, region_rules
 from autopilot.params import PARAM_BY_NAME, ParamTable
 from autopilot.pitch_loop import CONTROLLERS
-from tools.campaign import ResultStore, dask_client, dask_submitter, run_campaign
+from tools.campaign import ResultStore, add_engine_arguments, engine_from_args, run_campaign
 from tools.campaign_grid import FAMILY_BY_NAME, Flown, cells
 from tools.progress import progress
 
@@ -218,13 +217,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     out = args.out / args.law
     out.mkdir(parents=True, exist_ok=True)
     with contextlib.ExitStack() as stack:
-        engine: list = []
-
-        def submitter():  # one cluster for the whole search, started when the first cell is to fly
-            if not engine:
-                engine.append(dask_submitter(stack.enter_context(dask_client(args.scheduler, args.workers))))
-            return engine[0]
-        sub = None if args.in_process else submitter
+        sub = engine_from_args(stack, args)  # one cluster for the whole search
         result = tune(args.law, objective, out, sub, popsize=args.popsize, maxiter=args.maxiter, seed=args.seed)
         if not args.no_test:
             result["test"] = held_out_report(args.law, result["best"], objective, out, sub)
@@ -256,10 +249,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--write", type=Path, default=None, metavar="FILE",
                    help="the tuned parameter file (default DIR/LAW/tuned-LAW.parm)")
     p.add_argument("--no-test", action="store_true", help="skip the test on all points and the test seeds")
-    where = p.add_mutually_exclusive_group()
-    where.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="an existing Dask scheduler to run on")
-    where.add_argument("--in-process", action="store_true", help="fly the cells here, without Dask")
-    p.add_argument("--workers", type=cli_args.positive_int, default=os.cpu_count() or 1,
-                   help="LocalCluster worker processes (default: one per core)")
+    add_engine_arguments(p)
     p.set_defaults(func=cmd_tune)
 
