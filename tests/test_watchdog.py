@@ -236,6 +236,13 @@ def test_closed_loop_the_paper_scenario_never_trips_nor_starts_the_timer(point_i
     assert max(abs(s.error_rad) for s in statuses) < 0.1 * ERR_MAX
 
 
+def _past_the_allowance(w) -> int:
+    """Fly 130 good frames (2.08 s engaged: past WD_ALLOW_MS); the sensor time of the last [ms]."""
+    for k in range(1, 131):
+        w.frame(16 * k)
+    return 16 * 130
+
+
 def test_the_flight_computer_goes_to_lost_control_with_a_critical_text_and_a_neutral_servo():
     """Wired into FlightComputer: a sustained pitch error trips LOST_CONTROL on that very frame
     (the answer is neutral), a CRITICAL STATUSTEXT goes out, it never recovers by itself, and a
@@ -292,10 +299,7 @@ def test_an_engaged_request_every_250_ms_does_not_keep_a_lost_loop_from_tripping
 
     w = _Wire()
     try:
-        t = 0
-        for _ in range(130):
-            t += 16
-            w.frame(t)
+        t = _past_the_allowance(w)
         for k in range(40):
             if k % 16 == 0:  # every 256 ms of sensor time
                 w.fc.apply(SetMode(Mode.ENGAGED))
@@ -320,10 +324,7 @@ def test_standby_then_engaged_does_not_buy_a_lost_loop_a_new_allowance():
 
     w = _Wire()
     try:
-        t = 0
-        for _ in range(130):
-            t += 16
-            w.frame(t)
+        t = _past_the_allowance(w)
         for k in range(640):  # 10 s
             if k % 96 == 20:  # before the trip at frame 32, and every 1.5 s after
                 w.fc.apply(SetMode(Mode.STANDBY))
@@ -413,10 +414,7 @@ def test_lost_control_is_not_left_by_failsafe_nor_by_a_failsafe_recovery():
 
     w = _Wire()
     try:
-        t = 0
-        for _ in range(130):
-            t += 16
-            w.frame(t)
+        t = _past_the_allowance(w)
         while w.fc.vehicle.mode == Mode.ENGAGED:
             t += 16
             w.frame(t, pitch=0.5)
@@ -450,10 +448,7 @@ def test_a_failsafe_shorter_than_the_clearing_time_resumes_the_engagement():
 
     w = _Wire()
     try:
-        t = 0
-        for _ in range(130):
-            t += 16
-            w.frame(t)
+        t = _past_the_allowance(w)
         for _ in range(60):  # about 4 deg of error: under both bounds, the mean square grows
             t += 16
             w.frame(t, pitch=0.07)
