@@ -19,6 +19,10 @@ way when a line raises a term before another line lowers one. The score is a sum
 per parameter, so a second ``param load`` of a valid file takes the lines the first refused
 (every lowered term is in by then); or give it at start with ``--params``.
 
+Shipped sets (``autopilot/param_sets/NAME.parm``, for example ``tuned-hybrid``, written by
+``pitchloop tune``) are named instead of a path: ``--params tuned-hybrid``. A path that exists
+wins over a name; a shipped set is read, never written.
+
 Writing is atomic (a temporary file in the same directory, flushed to disk, then
 ``os.replace``), so a crash or a power cut leaves the old file or the new one, never half of one.
 """
@@ -73,6 +77,24 @@ def _number(text: str) -> float | str:
         return text
 
 
+PARAM_SETS_DIR = Path(__file__).with_name("param_sets")
+"""The shipped parameter sets, one ``NAME.parm`` each (``pitchloop tune``'s results; the defaults stay the paper's)."""
+
+
+def shipped_sets() -> tuple[str, ...]:
+    """The names of the shipped parameter sets."""
+    return tuple(sorted(p.stem for p in PARAM_SETS_DIR.glob("*.parm")))
+
+
+def shipped_set(given: str | Path) -> Path | None:
+    """The shipped set ``given`` names, or None: a bare name (no folder, no suffix) with no such file here."""
+    text = str(given)
+    if Path(text).exists() or not text or "/" in text or os.sep in text or "." in text:
+        return None
+    path = PARAM_SETS_DIR / f"{text}.parm"
+    return path if path.is_file() else None
+
+
 def read_param_file(path: str | Path, specs: Mapping[str, ParamSpec] | None = None,
                     check_region: bool = True) -> dict[str, float]:
     """The values a parameter file holds ({} when it does not exist yet)."""
@@ -90,12 +112,14 @@ def flight_params(path: str | Path | None, items: list[str] | None, specs: Mappi
                   schedule: str, *, check_region: bool = True,
                   must_exist: bool = True) -> tuple[ParamTable, dict[str, float]]:
     """The table a command flies, and what the file held: a parameter file's values (``--params
-    FILE``) under the ``--param`` overrides (which may fix the file), judged as the one combination
-    they make, over the schedule's airframe defaults. ``must_exist``: False for the autopilot's
+    FILE`` or a shipped set's name) under the ``--param`` overrides (which may fix the file), judged
+    as the one combination they make, over the schedule's airframe defaults. ``must_exist``: False for the autopilot's
     store, which a first start creates."""
-    if path is not None and must_exist and not Path(path).is_file():
-        raise ValueError(f"--params {path}: no such parameter file")
-    stored = read_param_file(path, specs, check_region=False) if path is not None else {}
+    source = (shipped_set(path) or Path(path)) if path is not None else None
+    if source is not None and must_exist and not source.is_file():
+        raise ValueError(f"--params {path}: no such parameter file, nor a shipped set "
+                         f"({', '.join(shipped_sets()) or 'none shipped'})")
+    stored = read_param_file(source, specs, check_region=False) if source is not None else {}
     try:
         table = ParamTable({**stored, **parse_overrides(items, specs)}, specs, check_region=check_region)
     except ValueError as e:

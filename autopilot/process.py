@@ -42,7 +42,7 @@ from autopilot.gcs.signing import unsigned_control_warning
 from autopilot.gcs.station import GroundStation
 from autopilot.gcs.telemetry import DEFAULT_RATES_HZ, MAX_RATE_HZ, vehicle_heartbeat
 from autopilot.modes import Mode
-from autopilot.param_file import ParamStore, flight_params
+from autopilot.param_file import ParamStore, flight_params, shipped_set
 from autopilot.params import ParamTable, schedule_specs
 from autopilot.pitch_loop import CONTROLLERS, PitchLoop
 from autopilot.scheduler import PAPER_SCHEDULE, clamped_notably, load_schedule
@@ -338,7 +338,8 @@ class FlightComputer:
 def cmd_autopilot(args: argparse.Namespace) -> int:
     schedule = load_schedule(args.schedule)
     specs = schedule_specs(args.schedule)
-    if args.params and not Path(args.params).resolve().parent.is_dir():
+    shipped = shipped_set(args.params) if args.params else None
+    if args.params and not shipped and not Path(args.params).resolve().parent.is_dir():
         raise ValueError(f"--params {args.params}: no directory {Path(args.params).resolve().parent} to keep it in")
     params, stored = flight_params(args.params, args.param, specs, str(args.schedule),
                            check_region=not args.allow_unvalidated, must_exist=False)
@@ -366,7 +367,10 @@ def cmd_autopilot(args: argparse.Namespace) -> int:
                      schedule=schedule)
     fc = FlightComputer(sim, loop, scenario, params, stations, vehicle,
                         engage_by_scenario=args.engage == "scenario", sim_system_id=args.sim_sysid)
-    if args.params:
+    if shipped:
+        fc.log(f"parameters: {len(stored)} read from the shipped set {args.params} ({shipped}); it is not "
+               f"written: ground-station changes last until exit (--params FILE keeps them)")
+    elif args.params:
         fc.param_store = ParamStore(args.params, params, fc.log)
         fc.log(f"parameters: {len(stored)} read from {args.params}" if stored else
                f"parameters: {args.params} holds none yet: defaults; saved there at the first change")
@@ -431,10 +435,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="fly a combination of in-range values outside the validated region (docs/parameters.md); "
                         "the loss-of-control watchdog still guards the flight; ground-station changes are then "
                         "not checked against the region either")
-    p.add_argument("--params", metavar="FILE",
+    p.add_argument("--params", metavar="FILE|NAME",
                    help="parameter store, NAME VALUE lines (MAVProxy's param save/load format): read at "
                         "start (a bad line stops the start, naming it), rewritten atomically after each "
-                        "accepted PARAM_SET; a missing FILE starts from the defaults")
+                        "accepted PARAM_SET; a missing FILE starts from the defaults. Or a shipped set's "
+                        "name (tuned-hybrid, tuned-pid: docs/tuning.md), read and never written")
     p.add_argument("--tlog-dir", metavar="DIR", help="write one tlog per link here")
     p.add_argument("--sim-sysid", type=cli_args.sysid, default=SIM_SYSTEM_ID, help="system id of the simulator")
     p.add_argument("--exit-idle", type=cli_args.positive_float, metavar="S",

@@ -22,7 +22,7 @@ def test_a_quick_tune_on_a_local_cluster_writes_a_valid_set_no_worse_than_the_de
     costs at most theirs; the file is one --params takes; a rerun takes every cell from the cache."""
     obj = tmp_path / "quick.json"
     obj.write_text(json.dumps(QUICK))
-    argv = ["tune", "--law", "hybrid", "--objective", str(obj), "--popsize", "1", "--maxiter", "1",
+    argv = ["tune", "--law", "hybrid", "--objective", str(obj), "--population", "14", "--maxiter", "1",
             "--no-test", "--out", str(tmp_path / "out"), "--workers", "2"]
     assert main(argv) == 0
     doc = json.loads((tmp_path / "out" / "hybrid" / "tune.json").read_text())

@@ -29,6 +29,8 @@ import numpy as np
 
 from autopilot.core import cli_args
 from autopilot.core.scenario import Scenario
+from autopilot.param_file import flight_params, write_param_file
+from autopilot.params import ParamTable, schedule_specs
 from autopilot.pitch_loop import CONTROLLERS
 from autopilot.scheduler import load_schedule
 from sim_bridge.bridge import read_true_log
@@ -100,12 +102,15 @@ def run_demo(out: Path, point: PlantPoint | str = "a", controller: str = "hybrid
              noise: str = "paper-mc", speed: float | None = None, realtime: bool = False, drop: float = 0.0,
              bias: float = 0.0, gcs: list[str] | None = None, serial: tuple[str, str] | None = None,
              timeout_s: float = 600.0, rate_sensors: bool = True, schedule: str | None = None,
-             duration_s: float = 10.0, mode_steps: list[ModeStep] | None = None) -> dict:
+             duration_s: float = 10.0, mode_steps: list[ModeStep] | None = None,
+             params: ParamTable | None = None) -> dict:
     """Fly the paper scenario over loopback UDP (or a serial pair); return the summary record.
 
     ``point``: a Delilah id or a point (``sim_bridge.plant_choice``); ``schedule``: the
     autopilot's ``--schedule`` (default: the plant's own, see tools/schedule_choice.py);
-    ``mode_steps``: modes a scripted ground station asks for during the flight (``tools.mode_script``).
+    ``mode_steps``: modes a scripted ground station asks for during the flight (``tools.mode_script``);
+    ``params``: the table to fly, written to ``out/params.parm`` as the autopilot's store (the
+    ground station's changes land there, never in the file the table came from).
     """
     if drop and not realtime:
         raise ValueError(f"--drop {drop:g} needs --realtime: the lockstep loses no frames")
@@ -133,6 +138,9 @@ def run_demo(out: Path, point: PlantPoint | str = "a", controller: str = "hybrid
               "--tlog-dir", str(out), "--exit-idle", repr(EXIT_IDLE_S)]
     if not rate_sensors:
         ap_cmd.append("--no-rate-sensors")
+    if params is not None:
+        write_param_file(out / "params.parm", params)
+        ap_cmd += ["--params", str(out / "params.parm")]
     for url in gcs_urls(gcs):
         ap_cmd += ["--gcs", url]
     pilot_port = free_udp_port()
@@ -204,13 +212,22 @@ def plot_true_log(log: dict[str, np.ndarray], path: Path, title: str) -> None:
     plt.close(fig)
 
 
+def demo_params(args: argparse.Namespace) -> ParamTable | None:
+    """``--params FILE|NAME`` under ``--param``, judged as the autopilot judges them; None when neither is given."""
+    if args.params is None and not args.param:
+        return None
+    schedule = schedule_choice(args)
+    return flight_params(args.params, args.param, schedule_specs(schedule), schedule)[0]
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     out = Path(args.out)
     t0 = time.monotonic()
     try:
         rec = run_demo(out, point_from_args(args), args.controller, args.seed, args.noise, args.speed,
                        args.realtime, args.drop, args.bias, args.gcs, rate_sensors=not args.no_rate_sensors,
-                       schedule=schedule_choice(args), duration_s=args.duration, mode_steps=args.mode_at)
+                       schedule=schedule_choice(args), duration_s=args.duration, mode_steps=args.mode_at,
+                       params=demo_params(args))
     except DemoError as exc:
         print(f"pitchloop demo: error: {exc}", file=sys.stderr)
         return 1
@@ -262,5 +279,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--mode-at", action="append", type=mode_step, metavar="T=MODE",
                    help="a scripted ground station asks for MODE (STANDBY, ENGAGED) at T s of flight, as "
                         "`mode STANDBY` in MAVProxy would (repeatable)")
+    p.add_argument("--params", metavar="FILE|NAME",
+                   help="fly this parameter file or shipped set (tuned-hybrid, tuned-pid; MAVProxy's format), "
+                        "copied to OUT/params.parm as the autopilot's store")
+    p.add_argument("--param", action="append", metavar="NAME=VALUE",
+                   help="set a parameter for this flight (over --params); repeatable")
     p.add_argument("--out", default="out/demo", help="folder for tlogs, true-state log, plot, summary")
     p.set_defaults(func=cmd_demo)

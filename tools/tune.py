@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 from scipy.optimize import differential_evolution
+from scipy.stats import qmc
 
 from autopilot.core import cli_args
 from autopilot.laws import LAWS
@@ -47,7 +48,8 @@ from tools.progress import progress
 OBJECTIVE_FILE = Path(__file__).with_name("objectives") / "default.json"
 OBJECTIVE_FORMAT = "pitchloop-objective-1"
 LOST_COST = 1e6
-"""The cost of a candidate that loses a run: any set that keeps control is better."""
+"""The cost of a candidate that loses a run, times 1 + the share of runs lost (a cell that failed
+counts all its runs): any set that keeps control is better, and of two that lose, the one losing fewer."""
 REFERENCE = Flown("hybrid", (), "reference")
 """What every law's RMS e is measured against: the paper's hybrid law at its defaults."""
 
@@ -148,7 +150,7 @@ class Evaluator:
         out = []
         for f in flown:
             mine = [r for r in rows if r["controller"] == f.name]
-            failed = [r for r in mine if r.get("error") or r["diverged"]]
+            failed = [r for r in mine if r.get("error") or r.get("diverged")]
             ratios: dict[str, list[float]] = {}
             for r in mine:
                 base = ref[(r["family"], r["point"], r["seed"])]
@@ -156,31 +158,43 @@ class Evaluator:
                     ratios.setdefault(r["family"], []).append(r["rms_mean"] / base["rms_mean"])
             rel = {fam: float(np.mean(v)) for fam, v in ratios.items()}
             rev = float(np.mean([r["rev_per_s"] for r in mine if r.get("rev_per_s") is not None] or [math.inf]))
+            runs_lost = sum(r.get("diverged") or 0 for r in mine) + self.runs * sum(bool(r.get("error")) for r in mine)
             if failed or len(rel) != len(weights):
-                cost = LOST_COST
+                cost = LOST_COST * (1.0 + runs_lost / (self.runs * len(mine)))
             else:
                 cost = sum(weights[k] * rel[k] for k in weights) / sum(weights.values())
                 cost += self.objective.get("reversal_weight", 0.0) * rev
             out.append({"values": dict(f.params), "cost": cost, "rms_ratio": rel, "rev_per_s": rev,
-                        "lost": sum(r["diverged"] or 0 for r in mine), "failed_cells": len(failed)})
+                        "lost": runs_lost, "failed_cells": len(failed)})
         self.evaluations += len(sets)
         return out
 
 
-def tune(law: str, objective: dict, out: Path, submitter, *, popsize: int, maxiter: int, seed: int,
+def first_population(size: int, dims: int, seed: int) -> np.ndarray:
+    """Differential evolution's first population: the defaults (0), then a scrambled Halton sample of the box."""
+    if size < 5:
+        raise ValueError(f"--population {size}: differential evolution needs at least 5")
+    rest = qmc.scale(qmc.Halton(dims, seed=seed).random(size - 1), -np.ones(dims), np.ones(dims))
+    return np.vstack([np.zeros(dims), rest])
+
+
+def tune(law: str, objective: dict, out: Path, submitter, *, population: int, maxiter: int, seed: int,
          log=print) -> dict:
-    """Differential evolution over the law's parameters in the validated region; the best set and the history."""
+    """Differential evolution over the law's parameters in the validated region; the best set and the history.
+
+    The budget is counted in parameter sets, the same for every law whatever its number of parameters:
+    ``population`` sets a generation, ``maxiter`` generations after the first."""
     names = tuned_names(law)
     train = objective["train"]
     ev = Evaluator(law, objective, out, submitter, tuple(train["points"]) if train.get("points") else None,
                    list(train["seeds"]), int(train["runs"]))
     history: list[dict] = []
     per_eval = len(ev._grid([Flown(law)])) // 2
-    total = popsize * len(names) * (maxiter + 1)
-    with progress(f"tune {law}: about {total} sets x {per_eval} cells", total * per_eval, "cells") as advance:
+    total = population * (maxiter + 1)
+    with progress(f"tune {law}: up to {total} sets x {per_eval} cells", total * per_eval, "cells") as advance:
         to_region = region_map(names)
 
-        def population(func, us) -> list[float]:
+        def evaluate(func, us) -> list[float]:
             zs = [to_region(u) for u in us]
             results = ev.costs([values_of(names, z) for z in zs], advance)
             for z, r in zip(zs, results, strict=True):
@@ -188,9 +202,9 @@ def tune(law: str, objective: dict, out: Path, submitter, *, popsize: int, maxit
             return [r["cost"] for r in results]
 
         res = differential_evolution(
-            lambda u: math.nan, [(-1.0, 1.0)] * len(names), popsize=popsize, maxiter=maxiter, seed=seed,
-            init="halton", x0=np.zeros(len(names)), workers=population, updating="deferred", polish=False,
-            tol=0.0)
+            lambda u: math.nan, [(-1.0, 1.0)] * len(names), maxiter=maxiter, seed=seed,
+            init=first_population(population, len(names), seed), workers=evaluate, updating="deferred",
+            polish=False, tol=0.0)
     best = values_of(names, to_region(res.x))
     ParamTable(best)  # inside the validated region, or the error says why
     ranked = sorted(history, key=lambda h: h["cost"])
@@ -199,7 +213,8 @@ def tune(law: str, objective: dict, out: Path, submitter, *, popsize: int, maxit
         f"best cost {ranked[0]['cost']:.4f} (the defaults: {defaults:.4f})")
     return {"law": law, "names": list(names), "best": best, "best_cost": ranked[0]["cost"], "history": history,
             "evaluations": ev.evaluations, "flown_cells": ev.flown_cells,
-            "de": {"popsize": popsize, "maxiter": maxiter, "seed": seed, "nit": int(res.nit), "nfev": int(res.nfev)}}
+            "de": {"population": population, "maxiter": maxiter, "seed": seed, "nit": int(res.nit),
+                   "nfev": int(res.nfev)}}
 
 
 def held_out_report(law: str, best: dict[str, float], objective: dict, out: Path, submitter) -> dict:
@@ -218,7 +233,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     with contextlib.ExitStack() as stack:
         sub = engine_from_args(stack, args)  # one cluster for the whole search
-        result = tune(args.law, objective, out, sub, popsize=args.popsize, maxiter=args.maxiter, seed=args.seed)
+        result = tune(args.law, objective, out, sub, population=args.population, maxiter=args.maxiter,
+                      seed=args.seed)
         if not args.no_test:
             result["test"] = held_out_report(args.law, result["best"], objective, out, sub)
     write = args.write or out / f"tuned-{args.law}.parm"
@@ -240,9 +256,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--objective", type=Path, default=OBJECTIVE_FILE, metavar="FILE",
                    help="the objective (JSON: families and weights, reversal weight, train and test sets; "
                         "default tools/objectives/default.json)")
-    p.add_argument("--popsize", type=cli_args.positive_int, default=4,
-                   help="differential evolution's population, per parameter (default 4)")
-    p.add_argument("--maxiter", type=cli_args.non_negative_int, default=6, help="generations (default 6)")
+    p.add_argument("--population", type=cli_args.positive_int, default=28,
+                   help="parameter sets a generation, the same for every law (default 28, at least 5)")
+    p.add_argument("--maxiter", type=cli_args.non_negative_int, default=6,
+                   help="generations after the first (default 6: 196 sets)")
     p.add_argument("--seed", type=cli_args.non_negative_int, default=0, help="the search's seed")
     p.add_argument("--out", type=Path, default=Path("out/tune"), metavar="DIR",
                    help="cache and results, in DIR/LAW (default out/tune)")
