@@ -66,4 +66,18 @@ def test_the_shipped_objective_is_valid_and_names_every_delilah_family():
     from tools.tune import OBJECTIVE_FILE
 
     obj = read_objective(OBJECTIVE_FILE)
-    assert set(obj["families"]) == {f.name for f in FAMILIES if f.plant == "delilah"}
+    assert set(obj["families"]) == {f.name for f in FAMILIES if f.plant == "delilah"} | {"nominal"}
+
+
+def test_the_objective_flies_each_family_at_its_harshest_level_and_the_nominal_scenario_once(tmp_path):
+    from tools.campaign_grid import FAMILY_BY_NAME, Flown
+    from tools.tune import Evaluator, term
+
+    obj = {**QUICK, "families": {"nominal": 2.0, "gust": 1.0, "delay": 1.0}}
+    ev = Evaluator("hybrid", obj, tmp_path, None, ("a", "b"), [1], 2)
+    grid = ev._grid([Flown("hybrid")])
+    terms = {(term({"family": c.family, "level": c.level.label}), c.level.label, c.controller) for c in grid}
+    harsh = {f: FAMILY_BY_NAME[f].harsh_level.label for f in ("gust", "delay")}
+    assert terms == {(t, lv, who) for who in ("reference", "hybrid")
+                     for t, lv in (("nominal", "nominal"), ("gust", harsh["gust"]), ("delay", harsh["delay"]))}
+    assert len(grid) == 3 * 2 * 2  # three terms x two controllers x two points

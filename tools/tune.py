@@ -3,8 +3,8 @@
 The same objective, budget, conditions and seeds for each law:
 
 - **Objective** (``--objective FILE``, default ``tools/objectives/default.json``, a small JSON file
-  to copy and edit): the campaign's families at their harshest level, on the training points and
-  seeds. A candidate's cost is the weighted mean over families of its RMS e relative to the paper's
+  to copy and edit): the campaign's families at their harshest level and the undisturbed scenario
+  (``nominal``), on the training points and seeds. A candidate's cost is the weighted mean over families of its RMS e relative to the paper's
   hybrid law on the same cell (one reference for every law, so the costs of two laws compare), plus
   ``reversal_weight`` per servo reversal per second (chattering); a run lost anywhere costs
   ``LOST_COST``.
@@ -50,6 +50,10 @@ OBJECTIVE_FORMAT = "pitchloop-objective-1"
 LOST_COST = 1e6
 """The cost of a candidate that loses a run, times 1 + the share of runs lost (a cell that failed
 counts all its runs): any set that keeps control is better, and of two that lose, the one losing fewer."""
+NOMINAL = "nominal"
+"""The objective's name for the paper's scenario itself, undisturbed: the nominal level every family shares."""
+NOMINAL_FAMILY = "bias"
+"""The family whose nominal level stands for it (one cell, whichever family shows it)."""
 REFERENCE = Flown("hybrid", (), "reference")
 """What every law's RMS e is measured against: the paper's hybrid law at its defaults."""
 
@@ -66,9 +70,9 @@ def read_objective(path: Path) -> dict:
     if not isinstance(fams, dict) or not fams:
         raise ValueError(f"--objective {path}: \"families\" must map campaign families to weights")
     for name, w in fams.items():
-        fam = FAMILY_BY_NAME.get(name)
+        fam = FAMILY_BY_NAME.get(name if name != NOMINAL else NOMINAL_FAMILY)
         if fam is None or fam.plant != "delilah":
-            raise ValueError(f"--objective {path}: {name!r} is not a Delilah family of the campaign "
+            raise ValueError(f"--objective {path}: {name!r} is not a Delilah family of the campaign, nor {NOMINAL!r} "
                              f"({', '.join(f.name for f in FAMILY_BY_NAME.values() if f.plant == 'delilah')})")
         if not (isinstance(w, int | float) and math.isfinite(w) and w > 0):
             raise ValueError(f"--objective {path}: the weight of {name} must be a positive number")
@@ -119,6 +123,11 @@ def region_map(names: tuple[str, ...]):
     return to_region
 
 
+def term(row: dict) -> str:
+    """The objective's term a campaign row counts in: its family, or ``nominal``."""
+    return NOMINAL if row["level"] == NOMINAL else row["family"]
+
+
 class Evaluator:
     """Costs of candidate parameter sets, each flown as campaign cells on one engine with one cache."""
 
@@ -126,8 +135,14 @@ class Evaluator:
                  seeds: list[int], runs: int) -> None:
         self.law, self.objective, self.out = law, objective, out
         self.submitter, self.points, self.seeds, self.runs = submitter, points, seeds, runs
-        self.families = tuple(FAMILY_BY_NAME[f] for f in objective["families"])
-        self.levels = {f.name: (f.harsh_level.label,) for f in self.families}
+        wanted = [f for f in objective["families"] if f != NOMINAL]
+        if NOMINAL in objective["families"] and NOMINAL_FAMILY not in wanted:
+            wanted.append(NOMINAL_FAMILY)
+        self.families = tuple(FAMILY_BY_NAME[f] for f in wanted)
+        self.levels = {f.name: tuple(lv for lv, keep in ((f.harsh_level.label, f.name in objective["families"]),
+                                                         (NOMINAL, f.name == NOMINAL_FAMILY
+                                                          and NOMINAL in objective["families"])) if keep)
+                       for f in self.families}
         self.evaluations = 0
         self.flown_cells = 0
         """Cells flown, not read from the cache (0 on a rerun of a finished search)."""
@@ -145,7 +160,8 @@ class Evaluator:
         finally:
             store.close()
         self.flown_cells += len({r["key"] for r in rows if not r["cached"]})
-        ref = {(r["family"], r["point"], r["seed"]): r for r in rows if r["controller"] == REFERENCE.label}
+        ref = {(r["family"], r["level"], r["point"], r["seed"]): r for r in rows
+               if r["controller"] == REFERENCE.label}
         weights = self.objective["families"]
         out = []
         for f in flown:
@@ -153,9 +169,9 @@ class Evaluator:
             failed = [r for r in mine if r.get("error") or r.get("diverged")]
             ratios: dict[str, list[float]] = {}
             for r in mine:
-                base = ref[(r["family"], r["point"], r["seed"])]
+                base = ref[(r["family"], r["level"], r["point"], r["seed"])]
                 if not r.get("error") and r["rms_mean"] is not None and base["rms_mean"]:
-                    ratios.setdefault(r["family"], []).append(r["rms_mean"] / base["rms_mean"])
+                    ratios.setdefault(term(r), []).append(r["rms_mean"] / base["rms_mean"])
             rel = {fam: float(np.mean(v)) for fam, v in ratios.items()}
             rev = float(np.mean([r["rev_per_s"] for r in mine if r.get("rev_per_s") is not None] or [math.inf]))
             runs_lost = sum(r.get("diverged") or 0 for r in mine) + self.runs * sum(bool(r.get("error")) for r in mine)
