@@ -19,9 +19,10 @@ way when a line raises a term before another line lowers one. The score is a sum
 per parameter, so a second ``param load`` of a valid file takes the lines the first refused
 (every lowered term is in by then); or give it at start with ``--params``.
 
-Shipped sets (``autopilot/param_sets/NAME.parm``, for example ``tuned-hybrid``, written by
-``pitchloop tune``) are named instead of a path: ``--params tuned-hybrid``. A path that exists
-wins over a name; a shipped set is read, never written.
+Shipped sets (``pitchloop tune``'s results) are named instead of a path: ``--params
+tuned-hybrid``. Each airframe has its own: Delilah's (the paper's schedule) in
+``autopilot/param_sets/``, a shipped airframe's in ``autopilot/param_sets/AIRCRAFT/``, chosen by
+the schedule flown. A path that exists wins over a name; a shipped set is read, never written.
 
 Writing is atomic (a temporary file in the same directory, flushed to disk, then
 ``os.replace``), so a crash or a power cut leaves the old file or the new one, never half of one.
@@ -36,6 +37,7 @@ from pathlib import Path
 
 from autopilot.gcs.params import wire_to_value
 from autopilot.params import ParamSpec, ParamTable, parse_overrides
+from autopilot.scheduler import PAPER_SCHEDULE, shipped_schedule_names
 
 
 def parse_param_text(text: str, source: str = "<params>", specs: Mapping[str, ParamSpec] | None = None,
@@ -81,17 +83,30 @@ PARAM_SETS_DIR = Path(__file__).with_name("param_sets")
 """The shipped parameter sets, one ``NAME.parm`` each (``pitchloop tune``'s results; the defaults stay the paper's)."""
 
 
-def shipped_sets() -> tuple[str, ...]:
-    """The names of the shipped parameter sets."""
-    return tuple(sorted(p.stem for p in PARAM_SETS_DIR.glob("*.parm")))
+def _sets_dir(schedule: str | Path | None) -> Path | None:
+    """Where the shipped sets of a schedule are: the paper's (Delilah) at the top, a shipped
+    airframe's in its folder; None for a schedule file of one's own."""
+    text = str(schedule or PAPER_SCHEDULE.name)
+    if text.lower() == PAPER_SCHEDULE.name:
+        return PARAM_SETS_DIR
+    names = {name.lower(): name for name in shipped_schedule_names()}
+    return PARAM_SETS_DIR / names[text.lower()] if text.lower() in names else None
 
 
-def shipped_set(given: str | Path) -> Path | None:
-    """The shipped set ``given`` names, or None: a bare name (no folder, no suffix) with no such file here."""
+def shipped_sets(schedule: str | Path | None = None) -> tuple[str, ...]:
+    """The names of the parameter sets shipped for a schedule (default the paper's)."""
+    folder = _sets_dir(schedule)
+    return tuple(sorted(p.stem for p in folder.glob("*.parm"))) if folder else ()
+
+
+def shipped_set(given: str | Path, schedule: str | Path | None = None) -> Path | None:
+    """The shipped set ``given`` names for the schedule, or None: a bare name (no folder, no suffix)
+    with no such file here."""
     text = str(given)
-    if Path(text).exists() or not text or "/" in text or os.sep in text or "." in text:
+    folder = _sets_dir(schedule)
+    if folder is None or Path(text).exists() or not text or "/" in text or os.sep in text or "." in text:
         return None
-    path = PARAM_SETS_DIR / f"{text}.parm"
+    path = folder / f"{text}.parm"
     return path if path.is_file() else None
 
 
@@ -112,13 +127,13 @@ def flight_params(path: str | Path | None, items: list[str] | None, specs: Mappi
                   schedule: str, *, check_region: bool = True,
                   must_exist: bool = True) -> tuple[ParamTable, dict[str, float]]:
     """The table a command flies, and what the file held: a parameter file's values (``--params
-    FILE`` or a shipped set's name) under the ``--param`` overrides (which may fix the file), judged
-    as the one combination they make, over the schedule's airframe defaults. ``must_exist``: False for the autopilot's
-    store, which a first start creates."""
-    source = (shipped_set(path) or Path(path)) if path is not None else None
+    FILE`` or the name of a set shipped for the schedule) under the ``--param`` overrides (which may
+    fix the file), judged as the one combination they make, over the schedule's airframe defaults.
+    ``must_exist``: False for the autopilot's store, which a first start creates."""
+    source = (shipped_set(path, schedule) or Path(path)) if path is not None else None
     if source is not None and must_exist and not source.is_file():
-        raise ValueError(f"--params {path}: no such parameter file, nor a shipped set "
-                         f"({', '.join(shipped_sets()) or 'none shipped'})")
+        raise ValueError(f"--params {path}: no such parameter file, nor a set shipped for schedule {schedule} "
+                         f"({', '.join(shipped_sets(schedule)) or 'none shipped'})")
     stored = read_param_file(source, specs, check_region=False) if source is not None else {}
     try:
         table = ParamTable({**stored, **parse_overrides(items, specs)}, specs, check_region=check_region)

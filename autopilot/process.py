@@ -338,7 +338,7 @@ class FlightComputer:
 def cmd_autopilot(args: argparse.Namespace) -> int:
     schedule = load_schedule(args.schedule)
     specs = schedule_specs(args.schedule)
-    shipped = shipped_set(args.params) if args.params else None
+    shipped = shipped_set(args.params, args.schedule) if args.params else None
     if args.params and not shipped and not Path(args.params).resolve().parent.is_dir():
         raise ValueError(f"--params {args.params}: no directory {Path(args.params).resolve().parent} to keep it in")
     params, stored = flight_params(args.params, args.param, specs, str(args.schedule),

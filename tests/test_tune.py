@@ -11,9 +11,10 @@ from autopilot.param_file import read_param_file
 from autopilot.params import ParamTable
 from tools.cli import main
 from tools.tune import read_objective, region_map, tuned_names, values_of
+from tools.tuning_report import held_out_front, pareto_front, region_place, write_tuning_doc
 
 QUICK = {"format": "pitchloop-objective-1", "families": {"gust": 1.0}, "reversal_weight": 0.01,
-         "train": {"points": ["a"], "seeds": [1], "runs": 2}, "test": {"seeds": [2], "runs": 2}}
+         "train": {"points": ["a"], "seeds": [1], "runs": 2}, "test": {"points": ["b"], "seeds": [2], "runs": 2}}
 
 
 def test_a_quick_tune_on_a_local_cluster_writes_a_valid_set_no_worse_than_the_defaults_and_resumes(tmp_path):
@@ -36,6 +37,17 @@ def test_a_quick_tune_on_a_local_cluster_writes_a_valid_set_no_worse_than_the_de
     assert main(argv) == 0
     assert json.loads((tmp_path / "out" / "hybrid" / "tune.json").read_text())["flown_cells"] == 0
 
+    # docs/tuning.md's parts, in process: the front flown on the test point and seeds, then the page
+    front = held_out_front(doc, tmp_path / "out" / "hybrid", None)
+    assert front[0]["values"] == doc["best"] and front[1]["values"] == {}
+    assert all(r["rms_ratio"].keys() == {"gust"} for r in front)
+    page = write_tuning_doc({"hybrid": doc}, {"hybrid": front}, None, "pitchloop tune --doc", tmp_path / "docs")
+    text = page.read_text()
+    assert (tmp_path / "docs" / "figures" / "tuning_pareto.png").stat().st_size > 10_000
+    assert "Test**: b; seeds [2]" in text and "No campaign of the tuned sets yet" in text
+    score, terms = region_place("hybrid", doc["best"])
+    assert score <= 1.0 + 1e-4 and f"Region score {score:.3f}" in text
+
 
 def test_the_region_map_takes_the_whole_box_into_the_region_and_keeps_the_defaults():
     names = tuned_names("hybrid")
@@ -49,7 +61,7 @@ def test_the_region_map_takes_the_whole_box_into_the_region_and_keeps_the_defaul
 
 
 @pytest.mark.parametrize(("change", "message"), [
-    ({"families": {"jsbsim": 1.0}}, "not a Delilah family"),
+    ({"families": {"jsbsim": 1.0}}, "not a family of the delilah campaign"),
     ({"families": {"gust": -1.0}}, "positive number"),
     ({"test": {"seeds": [1], "runs": 2}}, "must not be training seeds"),
     ({"format": "other"}, "not a pitchloop-objective-1 file"),
@@ -71,13 +83,59 @@ def test_the_shipped_objective_is_valid_and_names_every_delilah_family():
 
 def test_the_objective_flies_each_family_at_its_harshest_level_and_the_nominal_scenario_once(tmp_path):
     from tools.campaign_grid import FAMILY_BY_NAME, Flown
-    from tools.tune import Evaluator, term
+    from tools.tune import Evaluator
 
     obj = {**QUICK, "families": {"nominal": 2.0, "gust": 1.0, "delay": 1.0}}
     ev = Evaluator("hybrid", obj, tmp_path, None, ("a", "b"), [1], 2)
     grid = ev._grid([Flown("hybrid")])
-    terms = {(term({"family": c.family, "level": c.level.label}), c.level.label, c.controller) for c in grid}
+    terms = {(ev.term({"family": c.family, "level": c.level.label}), c.level.label, c.controller) for c in grid}
     harsh = {f: FAMILY_BY_NAME[f].harsh_level.label for f in ("gust", "delay")}
     assert terms == {(t, lv, who) for who in ("reference", "hybrid")
                      for t, lv in (("nominal", "nominal"), ("gust", harsh["gust"]), ("delay", harsh["delay"]))}
     assert len(grid) == 3 * 2 * 2  # three terms x two controllers x two points
+
+
+def test_the_pareto_front_keeps_exactly_the_sets_no_other_beats_on_both_error_and_reversals():
+    rng = np.random.default_rng(1)
+    history = [{"values": {}, "cost": 1.0, "rms_ratio": {"gust": float(e)}, "rev_per_s": float(r)}
+               for e, r in rng.random((60, 2))]
+    history.append({"values": {}, "cost": 2e6, "rms_ratio": {"gust": 0.0}, "rev_per_s": 0.0})  # lost a run
+    front = pareto_front(history, {"gust": 1.0})
+    kept = history[:-1]
+
+    def beaten(h):
+        return any(o["rms_ratio"]["gust"] <= h["rms_ratio"]["gust"] and o["rev_per_s"] <= h["rev_per_s"]
+                   and o is not h for o in kept)
+    assert front and all(not beaten(h) for h in front)
+    assert all(beaten(h) for h in kept if not any(h is f for f in front))
+
+
+def test_the_t38_objective_flies_its_own_family_at_its_training_points_in_the_t38_ranges(tmp_path):
+    from tools.campaign_grid import Flown, jsbsim_points, point_spec
+    from tools.tune import AIRFRAMES, Evaluator, airframe_specs, judged, read_objective, run_name
+
+    obj = read_objective(AIRFRAMES["T38"][2])
+    ev = Evaluator("pid", obj, tmp_path, None, tuple(obj["train"]["points"]), [1], 1)
+    grid = ev._grid([Flown("pid")])
+    chosen = [point_spec(p) for p in jsbsim_points() if p.id in obj["train"]["points"]]
+    assert len(chosen) == 4 and {str(c.point) for c in grid} == {str(p) for p in chosen}
+    assert {(c.family, c.level.label) for c in grid} == {("jsbsim", "nominal"), ("jsbsim", "moderate turbulence"),
+                                                          ("jsbsim", "30 ft/s over 0.5 s")}
+    assert run_name("pid", "T38") == "T38-pid" and run_name("pid", "delilah") == "pid"
+    # the T-38's PID ranges are its own: the region does not judge them; the sliding law's it does
+    specs = airframe_specs("T38")
+    assert not judged(tuned_names("pid"), specs) and judged(tuned_names("hybrid"), specs)
+    assert specs["PID_RATE_P"].hi > 4.0  # the T-38's range, not Delilah's 0.32
+
+
+def test_a_t38_objective_with_a_delilah_family_or_point_is_refused(tmp_path):
+    from tools.tune import AIRFRAMES
+
+    base = json.loads(AIRFRAMES["T38"][2].read_text())
+    for change, message in (({"families": {"gust": 1.0}}, "not a family of the T38 campaign"),
+                            ({"families": {"jsbsim:severe": 1.0}}, "jsbsim has no level 'severe'"),
+                            ({"train": {"points": ["a"], "seeds": [1], "runs": 1}}, "train point 'a'")):
+        path = tmp_path / "bad.json"
+        path.write_text(json.dumps({**base, **change}))
+        with pytest.raises(ValueError, match=message):
+            read_objective(path)

@@ -298,10 +298,13 @@ def _names(valid: Iterable[str], what: str):
 
 
 def _controllers(text: str) -> tuple[Flown, ...]:
-    """``LAW`` or ``LAW@FILE`` (a parameter file, MAVProxy's format, judged by the validated region):
-    that law flown with the file's values, named LAW@STEM in the results."""
-    from autopilot.param_file import flight_params
-    from autopilot.params import PARAM_BY_NAME
+    """``LAW`` or ``LAW@FILE`` (a parameter file, MAVProxy's format, judged by the validated region)
+    or ``LAW@NAME`` (a shipped set: the T-38's family flies the T-38's set of that name where one
+    ships): that law flown with those values, named LAW@STEM in the results."""
+    from autopilot.param_file import flight_params, shipped_set
+    from autopilot.params import PARAM_BY_NAME, schedule_specs
+    from autopilot.scheduler import PAPER_SCHEDULE
+    from tools.campaign_grid import JSBSIM_AIRCRAFT
 
     out = []
     for item in (x.strip() for x in text.split(",")):
@@ -314,10 +317,13 @@ def _controllers(text: str) -> tuple[Flown, ...]:
             out.append(Flown(law))
             continue
         try:
-            _, values = flight_params(path, None, PARAM_BY_NAME, "the paper's")
+            _, values = flight_params(path, None, PARAM_BY_NAME, PAPER_SCHEDULE.name)
+            jsbsim = (flight_params(path, None, schedule_specs(JSBSIM_AIRCRAFT), JSBSIM_AIRCRAFT)[1]
+                      if shipped_set(path, JSBSIM_AIRCRAFT) else None)
         except ValueError as e:
             raise argparse.ArgumentTypeError(f"{item}: {e}") from None
-        out.append(Flown(law, tuple(sorted(values.items())), f"{law}@{Path(path).stem}", item))
+        out.append(Flown(law, tuple(sorted(values.items())), f"{law}@{Path(path).stem}", item,
+                         None if jsbsim is None else tuple(sorted(jsbsim.items()))))
     if not out:
         raise argparse.ArgumentTypeError("no controller given")
     names = [c.name for c in out]

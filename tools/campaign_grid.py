@@ -191,6 +191,9 @@ class Flown:
     params: tuple[tuple[str, float], ...] = ()
     label: str = ""
     given: str = ""
+    jsbsim_params: tuple[tuple[str, float], ...] | None = None
+    """The set for the JSBSim family's cells where it has its own (a set shipped for each airframe);
+    None: ``params`` there too."""
     """How the command line named it (LAW@FILE), for the command that flies the grid again."""
 
     @property
@@ -239,7 +242,8 @@ def cells(families: tuple[Family, ...], controllers: tuple[str | Flown, ...], ru
                 continue
             for c in flown:
                 for p in fam_points:
-                    out.append(Cell(fam.name, lv, c.name, point_spec(p), runs, seed, c.law, c.params))
+                    params = c.jsbsim_params if fam.plant == "jsbsim" and c.jsbsim_params is not None else c.params
+                    out.append(Cell(fam.name, lv, c.name, point_spec(p), runs, seed, c.law, params))
     return out
 
 

@@ -25,6 +25,23 @@ NAMES = {"hybrid": "hybrid", "pid": "PID", "super-twisting": "super-twisting", "
          "relay": "relay"}
 
 
+TUNED_COLORS = {"hybrid": "navy", "pid": "tab:red"}
+
+
+def controller_name(c: str) -> str:
+    """A results column's name for the page: the law's, ``tuned LAW`` for ``LAW@tuned-LAW``, else ``LAW@SET``."""
+    law, _, stem = c.partition("@")
+    name = NAMES.get(law, law)
+    if not stem:
+        return name
+    return f"tuned {name}" if stem == f"tuned-{law}" else f"{name}@{stem}"
+
+
+def controller_color(c: str) -> str | None:
+    law, _, stem = c.partition("@")
+    return TUNED_COLORS.get(law) if stem else COLORS.get(law)
+
+
 def _fmt(v: float | None, digits: int = 3) -> str:
     if v is None or not math.isfinite(v):
         return "n/a"
@@ -81,11 +98,11 @@ def _plot_family(family: dict, idx: dict, controllers: list[str], path: Path) ->
             if not pts:
                 continue
             xs = [x for x, _ in pts]
-            label = NAMES.get(c, c) + (f", {s}" if s else "")
-            ax.plot(xs, [st["rms_mean"] for _, st in pts], marker=MARKERS[s_i % len(MARKERS)], color=COLORS.get(c),
-                    label=f"{label}: mean over points")
-            ax.plot(xs, [st["rms_worst"] for _, st in pts], marker=MARKERS[s_i % len(MARKERS)], color=COLORS.get(c),
-                    linestyle=":", alpha=0.6, label=f"{label}: worst run")
+            label = controller_name(c) + (f", {s}" if s else "")
+            style = {"marker": MARKERS[s_i % len(MARKERS)], "color": controller_color(c)}
+            ax.plot(xs, [st["rms_mean"] for _, st in pts], **style, label=f"{label}: mean over points")
+            ax.plot(xs, [st["rms_worst"] for _, st in pts], **style, linestyle=":", alpha=0.6,
+                    label=f"{label}: worst run")
     ax.set_yscale("log")
     ax.set_xlabel(family["x_label"])
     ax.set_ylabel(f"RMS e over t in [{WINDOW_S[0]:g}, {WINDOW_S[1]:g}] s [deg]")
@@ -139,7 +156,7 @@ def _plot_map(family: dict, level: dict, idx: dict, controllers: list[str], path
     extent_kw = {"origin": "lower", "aspect": "auto"}
     for ax, c in zip(axes[0], controllers, strict=False):
         im = ax.imshow(imgs[c], norm=norm, cmap="viridis", **extent_kw)
-        ax.set_title(f"{NAMES.get(c, c)}: mean RMS e [deg]", fontsize=9)
+        ax.set_title(f"{controller_name(c)}: mean RMS e [deg]", fontsize=9)
         fig.colorbar(im, ax=ax, fraction=0.046)
     if pair:
         a, b = controllers[0], controllers[1]
@@ -147,7 +164,7 @@ def _plot_map(family: dict, level: dict, idx: dict, controllers: list[str], path
         lim = max(float(np.nanmax(np.abs(ratio))) if np.isfinite(ratio).any() else 1.0, 0.5)
         ax = axes[0][-1]
         im = ax.imshow(ratio, cmap="RdBu_r", vmin=-lim, vmax=lim, **extent_kw)
-        ax.set_title(f"log2({NAMES.get(b, b)} / {NAMES.get(a, a)}): > 0 {NAMES.get(a, a)} better", fontsize=9)
+        ax.set_title(f"log2({controller_name(b)} / {controller_name(a)}): > 0 {controller_name(a)} better", fontsize=9)
         fig.colorbar(im, ax=ax, fraction=0.046)
     for ax in axes[0]:
         ax.set_xticks(range(len(machs)), [f"{m:.2f}" for m in machs], fontsize=7, rotation=90)
@@ -182,10 +199,10 @@ def _verdict(families: list[dict], idx: dict, controllers: list[str]) -> list[st
     """Sentences of counts: the first controller (the hybrid law) against each other one."""
     if len(controllers) < 2:
         return ["One controller only: nothing to compare."]
-    a, na = controllers[0], NAMES.get(controllers[0], controllers[0])
+    a, na = controllers[0], controller_name(controllers[0])
     summary, lines = [], []
     for b in controllers[1:]:
-        nb = NAMES.get(b, b)
+        nb = controller_name(b)
         leads = {a: [], b: []}
         for fam in families:
             wa, wb, n, _ = _wins(fam, idx, a, b)
@@ -201,7 +218,7 @@ def _verdict(families: list[dict], idx: dict, controllers: list[str]) -> list[st
         harsh = next(lv for lv in _levels(fam) if lv["label"] == fam["harsh"])
         parts = []
         for b in controllers[1:]:
-            nb = NAMES.get(b, b)
+            nb = controller_name(b)
             wa, wb, n, med = _wins(fam, idx, a, b)
             ha, hb, hn, hmed = _wins(fam, idx, a, b, harsh)
             lost = {c: sum(_stats(idx.get((fam["name"], lv["label"], lv["series"], c), []))["lost"]
@@ -219,7 +236,7 @@ def write_report(results: dict, docs_dir: Path) -> Path:
     rows = [r for r in results["rows"] if not r.get("error")]
     failed = [r for r in results["rows"] if r.get("error")]
     families = results["families"]
-    controllers = sorted({r["controller"] for r in rows}, key=lambda c: list(COLORS).index(c) if c in COLORS else 99)
+    controllers = list(dict.fromkeys(r["controller"] for r in rows))  # as --controllers gives them: the first leads
     idx = _index(rows)
     fig_dir = docs_dir / FIGURES
     fig_dir.mkdir(parents=True, exist_ok=True)
@@ -235,7 +252,7 @@ def write_report(results: dict, docs_dir: Path) -> Path:
         f"{results['cells']} rows ({len({r.get('key') for r in results['rows']})} distinct cells: the nominal level "
         "each family shows is one cell, flown once): "
         f"{len(families)} scenario families x their levels x "
-        f"{', '.join(NAMES.get(c, c) for c in controllers)} x {len(points)} Delilah envelope points (the JSBSim "
+        f"{', '.join(controller_name(c) for c in controllers)} x {len(points)} Delilah envelope points (the JSBSim "
         f"family: eight T-38 design points) x {'/'.join(str(r) for r in runs)} Monte Carlo runs, the paper's scenario "
         f"(engage at 2 s, ramp and hold, 10 s), paper-mc noise, seed {results['rows'][0]['seed']} for every cell "
         "(so controllers and levels meet the same noise records)."
@@ -262,7 +279,7 @@ def write_report(results: dict, docs_dir: Path) -> Path:
         out += [f"## {fam['title']}", "", fam["why"], ""]
         head = ["level"] + (["series"] if has_series else [])
         for c in controllers:
-            n = NAMES.get(c, c)
+            n = controller_name(c)
             head += [f"{n} RMS e mean / worst", f"{n} max e", f"{n} rev/s", f"{n} lost"]
         out += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for lv in levels:

@@ -4,19 +4,23 @@ The same objective, budget, conditions and seeds for each law:
 
 - **Objective** (``--objective FILE``, default ``tools/objectives/default.json``, a small JSON file
   to copy and edit): the campaign's families at their harshest level and the undisturbed scenario
-  (``nominal``), on the training points and seeds. A candidate's cost is the weighted mean over families of its RMS e relative to the paper's
-  hybrid law on the same cell (one reference for every law, so the costs of two laws compare), plus
-  ``reversal_weight`` per servo reversal per second (chattering); a run lost anywhere costs
-  ``LOST_COST``.
+  (``nominal``), on the training points and seeds. A candidate's cost is the weighted mean over
+  these terms of its RMS e relative to the paper's hybrid law on the same cell (one reference for
+  every law, so the costs of two laws compare), plus ``reversal_weight`` per servo reversal per
+  second (chattering), plus ``LIMIT_WEIGHT`` per unit of excess where a term's worst cell is above
+  the file's ``limits`` (a specification, in deg of mean RMS e); a run lost anywhere costs ``LOST_COST``.
+- **Budget**: ``--population`` sets a generation and ``--maxiter`` generations, the same for every
+  law whatever its number of parameters.
 - **Search**: ``scipy.optimize.differential_evolution`` over the box of the normalised
   coordinates of ``autopilot/param_region.py`` (0 the default, +/-1 the range ends), mapped onto
-  the validated region (``region_map``), the defaults in its first population; a population is
+  the validated region (``region_map``), the defaults in its first population; a generation is
   evaluated at once.
 - **Evaluations** are campaign cells on the campaign's engine (a Dask LocalCluster by default,
   ``--scheduler``), cached in ``OUT/cache`` by their values: a rerun with the same seed and objective
   takes every evaluation from the cache and resumes where an interrupted run stopped.
 - **Train and test apart**: the search sees only the training points and seeds; the result is then
-  flown on all 42 points with the objective's test seeds (``--no-test`` skips it).
+  flown on all 42 points with the objective's test seeds (``--no-test`` skips it). ``--doc``
+  writes ``docs/tuning.md`` from the runs (``tools/tuning_report.py``).
 
 The law's parameters: the PID's group of the region for ``pid``, the sliding laws' (``PTCH_*``)
 for the others. The output is a parameter file (``--write``) that ``--params`` and the campaign's
@@ -39,23 +43,78 @@ from autopilot.core import cli_args
 from autopilot.laws import LAWS
 from autopilot.param_file import format_param_file
 from autopilot.param_region import from_unit, region_rules
-from autopilot.params import PARAM_BY_NAME, ParamTable
+from autopilot.params import PARAM_BY_NAME, ParamTable, schedule_specs
 from autopilot.pitch_loop import CONTROLLERS
-from tools.campaign import ResultStore, add_engine_arguments, engine_from_args, run_campaign
-from tools.campaign_grid import FAMILY_BY_NAME, Flown, cells
+from autopilot.scheduler import PAPER_SCHEDULE
+from sim_bridge.envelope import grid_points, point_ids
+from tools.campaign import ROOT, ResultStore, add_engine_arguments, engine_from_args, run_campaign
+from tools.campaign_grid import FAMILY_BY_NAME, Flown, cells, jsbsim_points, point_spec
 from tools.progress import progress
+from tools.schedule_choice import aircraft_schedule
 
-OBJECTIVE_FILE = Path(__file__).with_name("objectives") / "default.json"
+OBJECTIVES = Path(__file__).with_name("objectives")
+OBJECTIVE_FILE = OBJECTIVES / "default.json"
+AIRFRAMES = {"delilah": ("delilah", "bias", OBJECTIVE_FILE), "T38": ("jsbsim", "jsbsim", OBJECTIVES / "T38.json")}
+"""``--aircraft``: (its campaign families' plant, the family whose nominal level is ``nominal``, its
+default objective)."""
 OBJECTIVE_FORMAT = "pitchloop-objective-1"
 LOST_COST = 1e6
 """The cost of a candidate that loses a run, times 1 + the share of runs lost (a cell that failed
 counts all its runs): any set that keeps control is better, and of two that lose, the one losing fewer."""
+LIMIT_WEIGHT = 10.0
+"""The cost of a term's worst point over its limit (``limits``), per unit of the excess ratio: 1 % over costs 0.1."""
 NOMINAL = "nominal"
 """The objective's name for the paper's scenario itself, undisturbed: the nominal level every family shares."""
-NOMINAL_FAMILY = "bias"
-"""The family whose nominal level stands for it (one cell, whichever family shows it)."""
 REFERENCE = Flown("hybrid", (), "reference")
-"""What every law's RMS e is measured against: the paper's hybrid law at its defaults."""
+"""What every law's RMS e is measured against: the hybrid law at its defaults (on Delilah, the paper's)."""
+
+
+def objective_terms(objective: dict) -> dict[str, tuple[str, str]]:
+    """Each term of the objective as the campaign's (family, level label): ``nominal``, the
+    undisturbed scenario; ``FAMILY``, the family at its harshest level; ``FAMILY:LEVEL``, that level."""
+    aircraft = objective.get("aircraft", "delilah")
+    if aircraft not in AIRFRAMES:
+        raise ValueError(f"aircraft {aircraft!r}: choose from {', '.join(AIRFRAMES)}")
+    plant, nominal_family, _ = AIRFRAMES[aircraft]
+    fams = objective.get("families")
+    if not isinstance(fams, dict) or not fams:
+        raise ValueError("\"families\" must map campaign families to weights")
+    out: dict[str, tuple[str, str]] = {}
+    for name, w in fams.items():
+        if name == NOMINAL:
+            fam_name, label = nominal_family, NOMINAL
+        else:
+            fam_name, _, label = name.partition(":")
+        fam = FAMILY_BY_NAME.get(fam_name)
+        if fam is None or fam.plant != plant:
+            raise ValueError(f"{name!r} is not a family of the {aircraft} campaign, nor {NOMINAL!r} "
+                             f"({', '.join(f.name for f in FAMILY_BY_NAME.values() if f.plant == plant)})")
+        label = label or fam.harsh_level.label
+        if label not in {lv.label for lv in fam.levels}:
+            raise ValueError(f"{name!r}: {fam_name} has no level {label!r} "
+                             f"({', '.join(dict.fromkeys(lv.label for lv in fam.levels))})")
+        if (fam_name, label) in out.values():
+            raise ValueError(f"{name!r}: the same cells as another term")
+        if not (isinstance(w, int | float) and math.isfinite(w) and w > 0):
+            raise ValueError(f"the weight of {name} must be a positive number")
+        out[name] = (fam_name, label)
+    return out
+
+
+def airframe_specs(aircraft: str) -> dict:
+    """The parameter ranges the aircraft flies with: its schedule file's (Delilah: the table's own)."""
+    return {**PARAM_BY_NAME, **schedule_specs(PAPER_SCHEDULE.name if aircraft == "delilah"
+                                              else aircraft_schedule(aircraft))}
+
+
+def run_name(law: str, aircraft: str) -> str:
+    """A tuning run's folder and result: LAW on Delilah, AIRCRAFT-LAW on another airframe."""
+    return law if aircraft == "delilah" else f"{aircraft}-{law}"
+
+
+def airframe_points(aircraft: str) -> list:
+    """The campaign's points of the aircraft: Delilah's 42 grid points, or eight T-38 design points."""
+    return list(grid_points()) if AIRFRAMES[aircraft][0] == "delilah" else jsbsim_points()
 
 
 def read_objective(path: Path) -> dict:
@@ -66,19 +125,19 @@ def read_objective(path: Path) -> dict:
         raise ValueError(f"--objective {path}: {e}") from None
     if not isinstance(obj, dict) or obj.get("format") != OBJECTIVE_FORMAT:
         raise ValueError(f"--objective {path}: not a {OBJECTIVE_FORMAT} file")
-    fams = obj.get("families")
-    if not isinstance(fams, dict) or not fams:
-        raise ValueError(f"--objective {path}: \"families\" must map campaign families to weights")
-    for name, w in fams.items():
-        fam = FAMILY_BY_NAME.get(name if name != NOMINAL else NOMINAL_FAMILY)
-        if fam is None or fam.plant != "delilah":
-            raise ValueError(f"--objective {path}: {name!r} is not a Delilah family of the campaign, nor {NOMINAL!r} "
-                             f"({', '.join(f.name for f in FAMILY_BY_NAME.values() if f.plant == 'delilah')})")
-        if not (isinstance(w, int | float) and math.isfinite(w) and w > 0):
-            raise ValueError(f"--objective {path}: the weight of {name} must be a positive number")
+    try:
+        objective_terms(obj)
+    except ValueError as e:
+        raise ValueError(f"--objective {path}: {e}") from None
     rw = obj.get("reversal_weight", 0.0)
     if not (isinstance(rw, int | float) and math.isfinite(rw) and rw >= 0):
         raise ValueError(f"--objective {path}: reversal_weight must be a number >= 0")
+    limits = obj.get("limits", {})
+    if not isinstance(limits, dict) or any(
+            k not in obj["families"] or not (isinstance(v, int | float) and math.isfinite(v) and v > 0)
+            for k, v in limits.items()):
+        raise ValueError(f"--objective {path}: \"limits\" must map terms of the objective to a largest mean RMS e "
+                         "[deg] (> 0)")
     for part in ("train", "test"):
         sec = obj.get(part)
         if not isinstance(sec, dict) or not sec.get("seeds") or not isinstance(sec.get("runs"), int) \
@@ -86,6 +145,13 @@ def read_objective(path: Path) -> dict:
             raise ValueError(f"--objective {path}: \"{part}\" needs seeds (integers >= 0) and runs (>= 1)")
     if set(obj["train"]["seeds"]) & set(obj["test"]["seeds"]):
         raise ValueError(f"--objective {path}: the test seeds must not be training seeds")
+    aircraft = obj.get("aircraft", "delilah")
+    ids = point_ids() if AIRFRAMES[aircraft][0] == "delilah" else [p.id for p in airframe_points(aircraft)]
+    for part in ("train", "test"):
+        bad = [p for p in obj[part].get("points") or () if p not in ids]
+        if bad:
+            raise ValueError(f"--objective {path}: {part} point {bad[0]!r} is not one of the aircraft's "
+                             f"({', '.join(ids)})")
     return obj
 
 
@@ -95,15 +161,22 @@ def tuned_names(law: str) -> tuple[str, ...]:
     return next(rule.names for rule in region_rules() if rule.group == group)
 
 
-def values_of(names: tuple[str, ...], z: np.ndarray) -> dict[str, float]:
-    """z -> values, at 6 significant digits (what a parameter file keeps), defaults left out."""
+def values_of(names: tuple[str, ...], z: np.ndarray, specs=PARAM_BY_NAME) -> dict[str, float]:
+    """z -> values, at 6 significant digits (what a parameter file keeps), defaults left out; ``specs``:
+    the airframe's ranges (``schedule_specs``)."""
     out = {}
     for name, zi in zip(names, z, strict=True):
-        spec = PARAM_BY_NAME[name]
+        spec = specs[name]
         v = float(f"{from_unit(spec, float(np.clip(zi, -1.0, 1.0))):.6g}")
         if v != spec.default:
             out[name] = min(max(v, spec.lo), spec.hi)
     return out
+
+
+def judged(names: tuple[str, ...], specs) -> bool:
+    """Whether the validated region judges this group on this airframe (``region_violation``: not a
+    group with a range of the airframe's own)."""
+    return not any(specs[n].per_airframe and specs[n] != PARAM_BY_NAME[n] for n in names)
 
 
 def region_map(names: tuple[str, ...]):
@@ -123,11 +196,6 @@ def region_map(names: tuple[str, ...]):
     return to_region
 
 
-def term(row: dict) -> str:
-    """The objective's term a campaign row counts in: its family, or ``nominal``."""
-    return NOMINAL if row["level"] == NOMINAL else row["family"]
-
-
 class Evaluator:
     """Costs of candidate parameter sets, each flown as campaign cells on one engine with one cache."""
 
@@ -135,21 +203,28 @@ class Evaluator:
                  seeds: list[int], runs: int) -> None:
         self.law, self.objective, self.out = law, objective, out
         self.submitter, self.points, self.seeds, self.runs = submitter, points, seeds, runs
-        wanted = [f for f in objective["families"] if f != NOMINAL]
-        if NOMINAL in objective["families"] and NOMINAL_FAMILY not in wanted:
-            wanted.append(NOMINAL_FAMILY)
-        self.families = tuple(FAMILY_BY_NAME[f] for f in wanted)
-        self.levels = {f.name: tuple(lv for lv, keep in ((f.harsh_level.label, f.name in objective["families"]),
-                                                         (NOMINAL, f.name == NOMINAL_FAMILY
-                                                          and NOMINAL in objective["families"])) if keep)
-                       for f in self.families}
+        self.aircraft = objective.get("aircraft", "delilah")
+        self.terms = objective_terms(objective)
+        self.term_of = {cell: name for name, cell in self.terms.items()}
+        fams = list(dict.fromkeys(f for f, _ in self.terms.values()))
+        self.families = tuple(FAMILY_BY_NAME[f] for f in fams)
+        self.levels = {f: tuple(lv for g, lv in self.terms.values() if g == f) for f in fams}
         self.evaluations = 0
         self.flown_cells = 0
         """Cells flown, not read from the cache (0 on a rerun of a finished search)."""
 
+    def term(self, row: dict) -> str:
+        """The objective's term a campaign row counts in."""
+        return self.term_of[(row["family"], row["level"])]
+
     def _grid(self, flown: list[Flown]) -> list:
-        return [c for seed in self.seeds
-                for c in cells(self.families, (REFERENCE, *flown), self.runs, seed, self.points, self.levels)]
+        delilah = AIRFRAMES[self.aircraft][0] == "delilah"
+        grid = [c for seed in self.seeds for c in cells(self.families, (REFERENCE, *flown), self.runs, seed,
+                                                        self.points if delilah else None, self.levels)]
+        if self.points and not delilah:
+            wanted = [point_spec(p) for p in airframe_points(self.aircraft) if p.id in self.points]
+            grid = [c for c in grid if c.point in wanted]
+        return grid
 
     def costs(self, sets: list[dict[str, float]], advance=lambda n: None) -> list[dict]:
         """Each set's cost and its parts: per family the mean over cells of RMS e / reference, and rev/s."""
@@ -171,16 +246,20 @@ class Evaluator:
             for r in mine:
                 base = ref[(r["family"], r["level"], r["point"], r["seed"])]
                 if not r.get("error") and r["rms_mean"] is not None and base["rms_mean"]:
-                    ratios.setdefault(term(r), []).append(r["rms_mean"] / base["rms_mean"])
+                    ratios.setdefault(self.term(r), []).append(r["rms_mean"] / base["rms_mean"])
             rel = {fam: float(np.mean(v)) for fam, v in ratios.items()}
             rev = float(np.mean([r["rev_per_s"] for r in mine if r.get("rev_per_s") is not None] or [math.inf]))
             runs_lost = sum(r.get("diverged") or 0 for r in mine) + self.runs * sum(bool(r.get("error")) for r in mine)
+            worst = {k: max((r["rms_mean"] for r in mine if self.term(r) == k and r.get("rms_mean") is not None),
+                            default=math.inf) for k in self.objective.get("limits", {})}
             if failed or len(rel) != len(weights):
                 cost = LOST_COST * (1.0 + runs_lost / (self.runs * len(mine)))
             else:
                 cost = sum(weights[k] * rel[k] for k in weights) / sum(weights.values())
                 cost += self.objective.get("reversal_weight", 0.0) * rev
-            out.append({"values": dict(f.params), "cost": cost, "rms_ratio": rel, "rev_per_s": rev,
+                cost += sum(LIMIT_WEIGHT * max(worst[k] / lim - 1.0, 0.0)
+                            for k, lim in self.objective.get("limits", {}).items())
+            out.append({"values": dict(f.params), "cost": cost, "rms_ratio": rel, "rev_per_s": rev, "worst_deg": worst,
                         "lost": runs_lost, "failed_cells": len(failed)})
         self.evaluations += len(sets)
         return out
@@ -201,6 +280,7 @@ def tune(law: str, objective: dict, out: Path, submitter, *, population: int, ma
     The budget is counted in parameter sets, the same for every law whatever its number of parameters:
     ``population`` sets a generation, ``maxiter`` generations after the first."""
     names = tuned_names(law)
+    specs = airframe_specs(objective.get("aircraft", "delilah"))
     train = objective["train"]
     ev = Evaluator(law, objective, out, submitter, tuple(train["points"]) if train.get("points") else None,
                    list(train["seeds"]), int(train["runs"]))
@@ -208,11 +288,11 @@ def tune(law: str, objective: dict, out: Path, submitter, *, population: int, ma
     per_eval = len(ev._grid([Flown(law)])) // 2
     total = population * (maxiter + 1)
     with progress(f"tune {law}: up to {total} sets x {per_eval} cells", total * per_eval, "cells") as advance:
-        to_region = region_map(names)
+        to_region = region_map(names) if judged(names, specs) else (lambda u: np.clip(u, -1.0, 1.0))
 
         def evaluate(func, us) -> list[float]:
             zs = [to_region(u) for u in us]
-            results = ev.costs([values_of(names, z) for z in zs], advance)
+            results = ev.costs([values_of(names, z, specs) for z in zs], advance)
             for z, r in zip(zs, results, strict=True):
                 history.append({"z": [round(float(x), 6) for x in z], **r})
             return [r["cost"] for r in results]
@@ -221,31 +301,65 @@ def tune(law: str, objective: dict, out: Path, submitter, *, population: int, ma
             lambda u: math.nan, [(-1.0, 1.0)] * len(names), maxiter=maxiter, seed=seed,
             init=first_population(population, len(names), seed), workers=evaluate, updating="deferred",
             polish=False, tol=0.0)
-    best = values_of(names, to_region(res.x))
-    ParamTable(best)  # inside the validated region, or the error says why
+    best = values_of(names, to_region(res.x), specs)
+    ParamTable(best, specs=specs)  # inside the validated region, or the error says why
     ranked = sorted(history, key=lambda h: h["cost"])
     defaults = next((h["cost"] for h in history if not h["values"]), math.nan)
     log(f"{ev.evaluations} sets ({ev.flown_cells} cells flown, the rest from the cache); "
         f"best cost {ranked[0]['cost']:.4f} (the defaults: {defaults:.4f})")
-    return {"law": law, "names": list(names), "best": best, "best_cost": ranked[0]["cost"], "history": history,
+    return {"law": law, "aircraft": objective.get("aircraft", "delilah"), "names": list(names), "best": best,
+            "best_cost": ranked[0]["cost"], "history": history,
             "evaluations": ev.evaluations, "flown_cells": ev.flown_cells,
             "de": {"population": population, "maxiter": maxiter, "seed": seed, "nit": int(res.nit),
                    "nfev": int(res.nfev)}}
 
 
+def test_points(objective: dict) -> tuple[str, ...] | None:
+    """The test's points: every Delilah point unless the objective narrows them (a quick check)."""
+    points = objective["test"].get("points")
+    return tuple(points) if points else None
+
+
 def held_out_report(law: str, best: dict[str, float], objective: dict, out: Path, submitter) -> dict:
     """The tuned set and the law's defaults on every Delilah point with the test seeds (never tuned on)."""
     test = objective["test"]
-    ev = Evaluator(law, objective, out, submitter, None, list(test["seeds"]), int(test["runs"]))
+    ev = Evaluator(law, objective, out, submitter, test_points(objective), list(test["seeds"]), int(test["runs"]))
     with progress(f"test {law}: all points, seeds {test['seeds']}", 3 * len(ev._grid([Flown(law)])) // 2,
                   "cells") as advance:
         tuned, default = ev.costs([best, {}], advance)
     return {"tuned": tuned, "defaults": default}
 
 
+def cmd_tune_doc(args: argparse.Namespace) -> int:
+    """``--doc``: fly each tuned law's front on the test seeds (cached) and write docs/tuning.md."""
+    from tools.tuning_report import held_out_front, write_tuning_doc
+
+    runs = [run_name(law, aircraft) for aircraft in AIRFRAMES for law in CONTROLLERS]
+    runs = [r for r in runs if (args.out / r / "tune.json").is_file()]
+    if not runs:
+        raise ValueError(f"--doc: no tuning run in {args.out}/LAW/tune.json: run `pitchloop tune --law hybrid` first")
+    docs = {r: json.loads((args.out / r / "tune.json").read_text()) for r in runs}
+    with contextlib.ExitStack() as stack:
+        sub = engine_from_args(stack, args)
+        fronts = {r: held_out_front(doc, args.out / r, sub) for r, doc in docs.items()}
+    results = args.campaign / "results.json"
+    campaign = json.loads(results.read_text()) if results.is_file() else None
+    page = write_tuning_doc(docs, fronts, campaign, "pitchloop tune --doc", ROOT / "docs")
+    print(f"report written to {page}")
+    return 0
+
+
 def cmd_tune(args: argparse.Namespace) -> int:
-    objective = read_objective(args.objective)
-    out = args.out / args.law
+    if args.doc:
+        return cmd_tune_doc(args)
+    if args.law is None:
+        raise ValueError("--law is required (or --doc, to write docs/tuning.md from earlier runs)")
+    path = args.objective or AIRFRAMES[args.aircraft][2]
+    objective = read_objective(path)
+    if objective.get("aircraft", "delilah") != args.aircraft:
+        raise ValueError(f"--objective {path}: an objective for the {objective.get('aircraft', 'delilah')}, "
+                         f"not --aircraft {args.aircraft}")
+    out = args.out / run_name(args.law, args.aircraft)
     out.mkdir(parents=True, exist_ok=True)
     with contextlib.ExitStack() as stack:
         sub = engine_from_args(stack, args)  # one cluster for the whole search
@@ -253,6 +367,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
                       seed=args.seed)
         if not args.no_test:
             result["test"] = held_out_report(args.law, result["best"], objective, out, sub)
+        result["objective_file"] = str(path)
     write = args.write or out / f"tuned-{args.law}.parm"
     write.write_text(format_param_file(result["best"]))
     (out / "tune.json").write_text(json.dumps({"objective": objective, **result}, indent=1) + "\n")
@@ -260,7 +375,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
           f"every evaluation in {out / 'tune.json'}")
     if "test" in result:
         t, d = result["test"]["tuned"], result["test"]["defaults"]
-        print(f"test (all points, seeds {objective['test']['seeds']}): cost {t['cost']:.4f} against the defaults' "
+        print(f"test ({', '.join(objective['test'].get('points') or ['all points'])}, seeds "
+              f"{objective['test']['seeds']}): cost {t['cost']:.4f} against the defaults' "
               f"{d['cost']:.4f}; runs lost {t['lost']} against {d['lost']}")
     return 0
 
@@ -268,20 +384,28 @@ def cmd_tune(args: argparse.Namespace) -> int:
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("tune", help="tune a law's parameters in the validated region: differential evolution "
                                     "over campaign cells (Dask, cached), then a test on the held-out seeds")
-    p.add_argument("--law", choices=CONTROLLERS, required=True, help="the law to tune")
-    p.add_argument("--objective", type=Path, default=OBJECTIVE_FILE, metavar="FILE",
-                   help="the objective (JSON: families and weights, reversal weight, train and test sets; "
-                        "default tools/objectives/default.json)")
-    p.add_argument("--population", type=cli_args.positive_int, default=28,
-                   help="parameter sets a generation, the same for every law (default 28, at least 5)")
-    p.add_argument("--maxiter", type=cli_args.non_negative_int, default=6,
-                   help="generations after the first (default 6: 196 sets)")
+    p.add_argument("--law", choices=CONTROLLERS, help="the law to tune")
+    p.add_argument("--aircraft", choices=AIRFRAMES, default="delilah",
+                   help="delilah: the paper's 42 models; T38: the JSBSim T-38 at the campaign's eight design points "
+                        "(its campaign family; results in DIR/T38-LAW)")
+    p.add_argument("--objective", type=Path, default=None, metavar="FILE",
+                   help="the objective (JSON: families and weights, reversal weight, train and test sets; default "
+                        "tools/objectives/default.json, for the T-38 tools/objectives/T38.json)")
+    p.add_argument("--population", type=cli_args.positive_int, default=24,
+                   help="parameter sets a generation, the same for every law (default 24, at least 5)")
+    p.add_argument("--maxiter", type=cli_args.non_negative_int, default=5,
+                   help="generations after the first (default 5: 144 sets)")
     p.add_argument("--seed", type=cli_args.non_negative_int, default=0, help="the search's seed")
     p.add_argument("--out", type=Path, default=Path("out/tune"), metavar="DIR",
-                   help="cache and results, in DIR/LAW (default out/tune)")
+                   help="cache and results, in DIR/LAW or DIR/AIRCRAFT-LAW (default out/tune)")
     p.add_argument("--write", type=Path, default=None, metavar="FILE",
                    help="the tuned parameter file (default DIR/LAW/tuned-LAW.parm)")
     p.add_argument("--no-test", action="store_true", help="skip the test on all points and the test seeds")
+    p.add_argument("--doc", action="store_true",
+                   help="instead of tuning, write docs/tuning.md from the runs in DIR (every law there, or --law): "
+                        "each law's Pareto front flown on the test seeds, and the campaign's verdict")
+    p.add_argument("--campaign", type=Path, default=Path("out/campaign"), metavar="DIR",
+                   help="--doc: the campaign of the tuned sets to count the verdict from (default out/campaign)")
     add_engine_arguments(p)
     p.set_defaults(func=cmd_tune)
 
