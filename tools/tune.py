@@ -321,11 +321,11 @@ def test_points(objective: dict) -> tuple[str, ...] | None:
 
 
 def held_out_report(law: str, best: dict[str, float], objective: dict, out: Path, submitter) -> dict:
-    """The tuned set and the law's defaults on every Delilah point with the test seeds (never tuned on)."""
+    """The tuned set and the law's defaults on every point of the aircraft with the test seeds (never tuned on)."""
     test = objective["test"]
     ev = Evaluator(law, objective, out, submitter, test_points(objective), list(test["seeds"]), int(test["runs"]))
-    with progress(f"test {law}: all points, seeds {test['seeds']}", 3 * len(ev._grid([Flown(law)])) // 2,
-                  "cells") as advance:
+    with progress(f"test {law}: {', '.join(ev.points or ['all points'])}, seeds {test['seeds']}",
+                  3 * len(ev._grid([Flown(law)])) // 2, "cells") as advance:
         tuned, default = ev.costs([best, {}], advance)
     return {"tuned": tuned, "defaults": default}
 

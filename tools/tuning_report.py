@@ -21,7 +21,7 @@ from tools.tune import AIRFRAMES, LOST_COST, NOMINAL, Evaluator, airframe_specs,
 
 PAGE = "tuning.md"
 FIGURE = "figures/tuning_pareto.png"
-FRONT_SETS = 6
+FRONT_SETS = 5
 """Sets of each law's training front flown again on the test seeds (the chosen one and the defaults among them)."""
 COLORS = {"hybrid": "tab:blue", "pid": "tab:orange", "super-twisting": "tab:green"}
 
