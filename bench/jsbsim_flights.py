@@ -2,7 +2,8 @@
 
 In the in-process Monte Carlo (tools/closed_loop.py), paper-mc noise, seed 0, the flight
 computer scheduled by the shipped T-38 design file (``autopilot/schedules/T38.json``,
-made by ``pitchloop design`` and ``python -m tools.tune_pid --plant jsbsim --write``):
+made by ``pitchloop design`` and ``tools/tune_pid.py``, since folded into ``pitchloop tune``;
+``git show d1cd648:tools/tune_pid.py``):
 
 1. **Envelope**: the paper scenario at every design point, hybrid with rate sensors and
    without (the primary problem), and the PID with its T-38 gains.

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from autopilot.core import units
-from autopilot.params import ParamTable, schedule_specs
+from autopilot.params import ParamTable, airframe_specs, schedule_specs
 from autopilot.scheduler import PAPER_SCHEDULE, load_schedule, model_gains
 from sim_bridge.envelope import grid_points
 from sim_bridge.jsbsim_plant import JsbsimError, JsbsimPoint
@@ -101,6 +101,9 @@ def test_design_cli_writes_a_schedule_the_autopilot_loads(tmp_path, capsys):
         assert k1 == pytest.approx(r["K1_fit"], rel=1e-12)
         assert k1 == pytest.approx(r["K1"], rel=0.15)
     assert "residual max" in capsys.readouterr().out
+    assert set(record["params"]) == {"PID_RATE_P", "PID_RATE_I", "PID_RATE_D", "PID_RATE_FF", "PID_REF_EAS"}
+    assert "pitchloop tune --law pid --aircraft T38" in record["params_source"]
+    ParamTable(None, schedule_specs(out))  # the PID's airframe ranges load with the schedule
 
 
 def test_design_refuses_too_few_points_and_leaves_out_an_untrimmable_one(capsys, tmp_path):
@@ -127,3 +130,20 @@ def test_shipped_t38_schedule_loads_with_its_pid_parameters():
     if "PID_RATE_P" in specs:  # the tuned PID, outside Delilah's measured range
         assert table["PID_RATE_P"] == specs["PID_RATE_P"].default
     assert schedule_specs(PAPER_SCHEDULE.name) == {}
+
+
+def test_design_gives_an_airframe_the_pids_ranges_scaled_by_its_control_power():
+    """The shipped T-38 design, given to the step that replaced tools/tune_pid.py's scaling: the
+    same ratio (10.4, h5 at Delilah's middle point over the T-38's) and reference airspeed."""
+    from autopilot.params import PARAM_BY_NAME
+    from autopilot.scheduler import read_schedule_file
+    from tools.design import airframe_pid_params
+
+    record = read_schedule_file("T38")
+    params, source = airframe_pid_params(record)
+    assert "times 10.4 (h5 at h00-m60 / h5 at T38-h05.0-m65)" in source
+    assert "times 10.4," in record["params_source"] and "tuned at T38-h05.0-m65" in record["params_source"]
+    for name in ("PID_RATE_P", "PID_RATE_I", "PID_RATE_FF"):
+        assert params[name]["hi"] == pytest.approx(PARAM_BY_NAME[name].hi * 10.4, rel=1e-3)
+    assert params["PID_REF_EAS"]["default"] == record["params"]["PID_REF_EAS"]["default"]
+    ParamTable(None, airframe_specs(params))  # a table the autopilot takes

@@ -170,6 +170,53 @@ def design(models: Sequence[Model], name: str, source: str, p_min_psf: float) ->
                        "p_pole_fraction": P_POLE_FRACTION, "mach_pole_margin": MACH_POLE_MARGIN}}
 
 
+PID_RATE_GAINS = ("PID_RATE_P", "PID_RATE_I", "PID_RATE_D", "PID_RATE_FF")
+"""The PID's gains in rad of servo per unit of rate error: what the control power sets."""
+
+
+def middle_point(p_psf: Sequence[float], mach: Sequence[float], p_range: tuple[float, float],
+                 mach_range: tuple[float, float]) -> int:
+    """The index of the point nearest the middle of an envelope in (p, M), each axis normalised by its span."""
+    (p_lo, p_hi), (m_lo, m_hi) = p_range, mach_range
+    return int(np.argmin(np.hypot((np.asarray(p_psf) - (p_lo + p_hi) / 2) / (p_hi - p_lo),
+                                  (np.asarray(mach) - (m_lo + m_hi) / 2) / (m_hi - m_lo))))
+
+
+def airframe_pid_params(record: dict) -> tuple[dict, str]:
+    """The PID's airframe parameters for a design, as a schedule file's ``params``, and where they come from.
+
+    Delilah's measured ranges and defaults, the rate gains' times h5(Delilah) / h5(airframe) at the
+    two envelopes' middle points (so that they span the same loop bandwidths; TCONST, in s, is
+    not scaled), and PID_REF_EAS the ISA equivalent airspeed at the airframe's middle point (the
+    airspeed scaler is 1 there). A start for ``pitchloop tune --law pid --aircraft``, which tunes in
+    these ranges; not measured on the airframe."""
+    from autopilot.core import units
+    from autopilot.core.air_data import dynamic_pressure_pa, equivalent_airspeed_m_s
+    from autopilot.core.atmosphere import isa
+    from autopilot.params import PARAM_BY_NAME
+    from sim_bridge.envelope import ENVELOPE_MACH
+
+    sched, pts = record["schedule"], record["points"]
+    mid = pts[middle_point([r["p_psf"] for r in pts], [r["mach"] for r in pts], tuple(sched["p_range_psf"]),
+                           tuple(sched["mach_range"]))]
+    grid = grid_points()
+    delilah = grid[middle_point([g.p_psf for g in grid], [g.mach for g in grid], ENVELOPE_P_PSF, ENVELOPE_MACH)]
+    scale = float(f"{delilah.H[4] / mid['h5']:.3g}")
+
+    def sig(x: float) -> float:
+        return float(f"{x:.4g}")
+    params = {n: {"default": sig(s.default * scale), "lo": sig(s.lo * scale), "hi": sig(s.hi * scale)}
+              for n, s in ((n, PARAM_BY_NAME[n]) for n in PID_RATE_GAINS)}
+    static_pa = isa(units.ft_to_m(mid["altitude_ft"])).pressure_pa
+    eas = round(float(equivalent_airspeed_m_s(dynamic_pressure_pa(static_pa, mid["mach"]))), 1)
+    ref = PARAM_BY_NAME["PID_REF_EAS"]
+    params["PID_REF_EAS"] = {"default": min(max(eas, ref.lo), ref.hi), "lo": ref.lo, "hi": ref.hi}
+    source = (f"pitchloop design --aircraft {record['aircraft']}: Delilah's PID ranges and defaults with the rate "
+              f"gains' times {scale:g} (h5 at {delilah.id} / h5 at {mid['id']}), PID_REF_EAS the ISA EAS at "
+              f"{mid['id']}; tune in them with pitchloop tune --law pid --aircraft {record['aircraft']}")
+    return params, source
+
+
 def delilah_check(record: dict) -> dict:
     """How the Delilah design compares with the paper: K1 against 44/h5 of each model, the fit against (19)-(20)."""
     by_id = {pt.id: pt for pt in grid_points()}
@@ -279,6 +326,7 @@ def cmd_design(args: argparse.Namespace) -> int:
     record = design(models, name, source, (args.p_range or ENVELOPE_P_PSF)[0])
     if args.aircraft.lower() != DELILAH:
         record["untrimmed"] = untrimmed
+        record["params"], record["params_source"] = airframe_pid_params(record)
     if name == DELILAH:
         record["check"] = delilah_check(record)
     print_design(record)
