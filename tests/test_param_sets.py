@@ -7,7 +7,7 @@ import json
 import pytest
 
 from autopilot.param_file import PARAM_SETS_DIR, flight_params, read_param_file, shipped_set, shipped_sets
-from autopilot.params import PARAM_BY_NAME, ParamTable
+from autopilot.params import PARAM_BY_NAME, ParamTable, schedule_specs
 from autopilot.scheduler import PAPER_SCHEDULE
 from tools.cli import main
 from tools.tune import tuned_names
@@ -22,6 +22,19 @@ def test_a_tuned_set_ships_for_each_law_tuned_and_lies_in_the_validated_region()
         ParamTable(values)  # raises outside the validated region
 
 
+def test_the_t38_has_its_own_tuned_sets_chosen_by_its_schedule():
+    from tools.tune import airframe_specs
+
+    specs = airframe_specs("T38")
+    assert {"tuned-hybrid", "tuned-pid"} <= set(shipped_sets("T38"))
+    for law in ("hybrid", "pid"):
+        own = read_param_file(PARAM_SETS_DIR / "T38" / f"tuned-{law}.parm", specs)
+        assert own and set(own) <= set(tuned_names(law))
+        ParamTable(own, specs=specs)
+        assert flight_params(f"tuned-{law}", None, schedule_specs("T38"), "T38")[1] == own
+    assert shipped_sets("my-airframe.json") == ()  # a schedule of one's own has no shipped sets
+
+
 def test_a_name_reads_the_shipped_set_and_a_file_of_that_name_here_wins(tmp_path, monkeypatch):
     table, stored = flight_params("tuned-hybrid", None, PARAM_BY_NAME, PAPER_SCHEDULE.name)
     assert stored == read_param_file(PARAM_SETS_DIR / "tuned-hybrid.parm")
@@ -33,7 +46,7 @@ def test_a_name_reads_the_shipped_set_and_a_file_of_that_name_here_wins(tmp_path
 
 
 def test_an_unknown_name_is_refused_naming_the_shipped_sets():
-    with pytest.raises(ValueError, match="no such parameter file, nor a set shipped for schedule levant2000 .*tuned-hybrid"):
+    with pytest.raises(ValueError, match="nor a set shipped for schedule levant2000 .*tuned-hybrid"):
         flight_params("tuned-hybird", None, PARAM_BY_NAME, PAPER_SCHEDULE.name)
 
 
@@ -60,3 +73,30 @@ def test_demo_flies_a_shipped_set_from_a_copy_in_its_folder(tmp_path):
                if n != "PTCH_MU")
     assert f"parameters: {len(store)} read from {out / 'params.parm'}" in (out / "autopilot.log").read_text()
     assert (PARAM_SETS_DIR / "tuned-hybrid.parm").read_bytes() == shipped
+
+
+def test_a_file_named_like_a_shipped_set_is_named_by_its_path_in_the_results(tmp_path):
+    from tools.campaign import _controllers
+
+    own = tmp_path / "tuned-hybrid.parm"
+    own.write_text("PTCH_MU 0.06\n")
+    shipped, mine = _controllers(f"hybrid@tuned-hybrid,hybrid@{own}")
+    assert shipped.name == "hybrid@tuned-hybrid" and mine.name == f"hybrid@{own}"
+    assert dict(mine.params) == {"PTCH_MU": 0.06}
+
+
+def test_a_shipped_name_without_a_t38_set_is_refused_for_the_t38_family(tmp_path, monkeypatch):
+    import argparse
+
+    from autopilot import param_file
+    from tools.campaign import _check_t38_sets, _controllers
+    from tools.campaign_grid import FAMILY_BY_NAME, cells
+
+    (tmp_path / "only-delilah.parm").write_text("PTCH_MU 0.06\n")
+    monkeypatch.setattr(param_file, "PARAM_SETS_DIR", tmp_path)
+    args = argparse.Namespace(controllers=_controllers("hybrid@only-delilah"))
+    delilah = cells([FAMILY_BY_NAME["bias"]], args.controllers, 1, 0, ("a",), {"bias": ("nominal",)})
+    _check_t38_sets(args, delilah)  # no T-38 family in the grid: nothing to refuse
+    t38 = cells([FAMILY_BY_NAME["jsbsim"]], args.controllers, 1, 0, None, {"jsbsim": ("nominal",)})
+    with pytest.raises(ValueError, match="no set only-delilah ships for the T38"):
+        _check_t38_sets(args, t38)

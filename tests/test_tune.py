@@ -29,7 +29,8 @@ def test_a_quick_tune_on_a_local_cluster_writes_a_valid_set_no_worse_than_the_de
     doc = json.loads((tmp_path / "out" / "hybrid" / "tune.json").read_text())
     assert doc["evaluations"] == 28 and len(doc["history"]) == 28 and doc["flown_cells"] > 0
     defaults = next(h for h in doc["history"] if not h["values"])
-    assert doc["best_cost"] <= defaults["cost"]
+    assert min(h["cost"] for h in doc["history"] if h["values"] == doc["best"]) == doc["best_cost"]
+    assert doc["best_cost"] <= defaults["cost"]  # the defaults are in the first population
     for h in doc["history"]:
         ParamTable(h["values"])  # every set tried is inside the validated region
     best = read_param_file(tmp_path / "out" / "hybrid" / "tuned-hybrid.parm")
@@ -44,7 +45,7 @@ def test_a_quick_tune_on_a_local_cluster_writes_a_valid_set_no_worse_than_the_de
     page = write_tuning_doc({"hybrid": doc}, {"hybrid": front}, None, "pitchloop tune --doc", tmp_path / "docs")
     text = page.read_text()
     assert (tmp_path / "docs" / "figures" / "tuning_pareto.png").stat().st_size > 10_000
-    assert "Test**: b; seeds [2]" in text and "No campaign of the tuned sets yet" in text
+    assert "- Test: b; seeds [2]" in text and "No campaign of the tuned sets yet" in text
     score, terms = region_place("hybrid", doc["best"])
     assert score <= 1.0 + 1e-4 and f"Region score {score:.3f}" in text
 

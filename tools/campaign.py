@@ -37,6 +37,7 @@ from tools.campaign_grid import (
     DEFAULT_CONTROLLERS,
     FAMILIES,
     FAMILY_BY_NAME,
+    JSBSIM_AIRCRAFT,
     QUICK,
     Cell,
     Flown,
@@ -301,10 +302,9 @@ def _controllers(text: str) -> tuple[Flown, ...]:
     """``LAW`` or ``LAW@FILE`` (a parameter file, MAVProxy's format, judged by the validated region)
     or ``LAW@NAME`` (a shipped set: the T-38's family flies the T-38's set of that name where one
     ships): that law flown with those values, named LAW@STEM in the results."""
-    from autopilot.param_file import flight_params, shipped_set
+    from autopilot.param_file import flight_params, shipped_set, shipped_sets
     from autopilot.params import PARAM_BY_NAME, schedule_specs
     from autopilot.scheduler import PAPER_SCHEDULE
-    from tools.campaign_grid import JSBSIM_AIRCRAFT
 
     out = []
     for item in (x.strip() for x in text.split(",")):
@@ -322,7 +322,10 @@ def _controllers(text: str) -> tuple[Flown, ...]:
                       if shipped_set(path, JSBSIM_AIRCRAFT) else None)
         except ValueError as e:
             raise argparse.ArgumentTypeError(f"{item}: {e}") from None
-        out.append(Flown(law, tuple(sorted(values.items())), f"{law}@{Path(path).stem}", item,
+        shipped = shipped_set(path, PAPER_SCHEDULE.name) is not None
+        # a file is named by its stem, unless that is a shipped set's name: then by its path
+        label = f"{law}@{path}" if not shipped and Path(path).stem in shipped_sets() else f"{law}@{Path(path).stem}"
+        out.append(Flown(law, tuple(sorted(values.items())), label, item,
                          None if jsbsim is None else tuple(sorted(jsbsim.items()))))
     if not out:
         raise argparse.ArgumentTypeError("no controller given")
@@ -358,8 +361,23 @@ def command_line(args: argparse.Namespace) -> str:
     return " ".join(parts + ["--doc"])
 
 
+def _check_t38_sets(args: argparse.Namespace, grid: list[Cell]) -> None:
+    """A shipped set flies the T-38's family only with the T-38's own set of that name."""
+    from autopilot.param_file import shipped_set
+
+    if not any(cell.family == "jsbsim" for cell in grid):
+        return
+    for c in args.controllers or ():
+        name = c.given.partition("@")[2]
+        if name and shipped_set(name) is not None and shipped_set(name, JSBSIM_AIRCRAFT) is None:
+            raise ValueError(f"--controllers {c.given}: no set {name} ships for the {JSBSIM_AIRCRAFT}, whose family "
+                             f"is in the grid (--families without jsbsim, or ship one in "
+                             f"autopilot/param_sets/{JSBSIM_AIRCRAFT}/)")
+
+
 def cmd_campaign(args: argparse.Namespace) -> int:
     grid = grid_from_args(args)
+    _check_t38_sets(args, grid)
     if not grid:
         raise ValueError("the selection leaves no cell to fly (check --levels against --list)")
     if args.list:
@@ -379,6 +397,7 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     flown = len({r["key"] for r in rows if not r["cached"]})
     failed = [r for r in rows if r.get("error")]
     summary = {"format": RESULTS_FORMAT, "command": command_line(args), "wall_s": wall_s, "cells": len(rows),
+               "controllers": list(dict.fromkeys(cell.controller for cell in grid)),
                "flown": flown,
                "failed": len(failed), "workers": None if args.in_process else args.workers,
                "families": [{"name": f.name, "title": f.title, "x_label": f.x_label, "why": f.why, "plant": f.plant,

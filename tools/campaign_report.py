@@ -236,7 +236,8 @@ def write_report(results: dict, docs_dir: Path) -> Path:
     rows = [r for r in results["rows"] if not r.get("error")]
     failed = [r for r in results["rows"] if r.get("error")]
     families = results["families"]
-    controllers = list(dict.fromkeys(r["controller"] for r in rows))  # as --controllers gives them: the first leads
+    have = {r["controller"] for r in rows}  # as --controllers gave them: the first leads the verdict
+    controllers = [c for c in results.get("controllers") or dict.fromkeys(r["controller"] for r in rows) if c in have]
     idx = _index(rows)
     fig_dir = docs_dir / FIGURES
     fig_dir.mkdir(parents=True, exist_ok=True)

@@ -19,8 +19,9 @@ The same objective, budget, conditions and seeds for each law:
   ``--scheduler``), cached in ``OUT/cache`` by their values: a rerun with the same seed and objective
   takes every evaluation from the cache and resumes where an interrupted run stopped.
 - **Train and test apart**: the search sees only the training points and seeds; the result is then
-  flown on all 42 points with the objective's test seeds (``--no-test`` skips it). ``--doc``
-  writes ``docs/tuning.md`` from the runs (``tools/tuning_report.py``).
+  flown on every point of the aircraft (Delilah's 42, the T-38's eight) with the objective's test
+  seeds (``--no-test`` skips it). ``--doc`` writes ``docs/tuning.md`` from the runs
+  (``tools/tuning_report.py``).
 
 The law's parameters: the PID's group of the region for ``pid``, the sliding laws' (``PTCH_*``)
 for the others. The output is a parameter file (``--write``) that ``--params`` and the campaign's
@@ -93,12 +94,19 @@ def objective_terms(objective: dict) -> dict[str, tuple[str, str]]:
         if label not in {lv.label for lv in fam.levels}:
             raise ValueError(f"{name!r}: {fam_name} has no level {label!r} "
                              f"({', '.join(dict.fromkeys(lv.label for lv in fam.levels))})")
-        if (fam_name, label) in out.values():
-            raise ValueError(f"{name!r}: the same cells as another term")
-        if not (isinstance(w, int | float) and math.isfinite(w) and w > 0):
+        level = next(lv for lv in fam.levels if lv.label == label)
+        same = [k for k, (f, lab) in out.items() if _setup(FAMILY_BY_NAME[f], lab) == _setup(fam, label)]
+        if same:
+            raise ValueError(f"{name!r}: the same cells as {same[0]!r} ({level.label}: one setup)")
+        if not _positive_number(w):
             raise ValueError(f"the weight of {name} must be a positive number")
         out[name] = (fam_name, label)
     return out
+
+
+def _setup(fam, label: str) -> str:
+    """What a level flies, as the campaign keys it: each family's nominal level is the same cells."""
+    return json.dumps(next(lv for lv in fam.levels if lv.label == label).setup, sort_keys=True)
 
 
 def airframe_specs(aircraft: str) -> dict:
@@ -117,41 +125,63 @@ def airframe_points(aircraft: str) -> list:
     return list(grid_points()) if AIRFRAMES[aircraft][0] == "delilah" else jsbsim_points()
 
 
+def _unique_keys(pairs: list[tuple[str, object]]) -> dict:
+    keys = [k for k, _ in pairs]
+    twice = sorted({k for k in keys if keys.count(k) > 1})
+    if twice:
+        raise ValueError(f"{twice[0]!r} given twice")
+    return dict(pairs)
+
+
+def _positive_number(v: object) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and v > 0
+
+
 def read_objective(path: Path) -> dict:
     """The objective file, checked: families of the campaign with positive weights, the training and test sets."""
     try:
-        obj = json.loads(Path(path).read_text(encoding="utf-8"))
+        obj = json.loads(Path(path).read_text(encoding="utf-8"), object_pairs_hook=_unique_keys)
     except (OSError, ValueError) as e:
         raise ValueError(f"--objective {path}: {e}") from None
     if not isinstance(obj, dict) or obj.get("format") != OBJECTIVE_FORMAT:
         raise ValueError(f"--objective {path}: not a {OBJECTIVE_FORMAT} file")
+    if not isinstance(obj.get("aircraft", "delilah"), str):
+        raise ValueError(f"--objective {path}: \"aircraft\" must be one of {', '.join(AIRFRAMES)}")
     try:
         objective_terms(obj)
     except ValueError as e:
         raise ValueError(f"--objective {path}: {e}") from None
     rw = obj.get("reversal_weight", 0.0)
-    if not (isinstance(rw, int | float) and math.isfinite(rw) and rw >= 0):
+    if not (rw == 0 or _positive_number(rw)):
         raise ValueError(f"--objective {path}: reversal_weight must be a number >= 0")
     limits = obj.get("limits", {})
-    if not isinstance(limits, dict) or any(
-            k not in obj["families"] or not (isinstance(v, int | float) and math.isfinite(v) and v > 0)
-            for k, v in limits.items()):
-        raise ValueError(f"--objective {path}: \"limits\" must map terms of the objective to a largest mean RMS e "
-                         "[deg] (> 0)")
-    for part in ("train", "test"):
-        sec = obj.get(part)
-        if not isinstance(sec, dict) or not sec.get("seeds") or not isinstance(sec.get("runs"), int) \
-                or sec["runs"] < 1 or not all(isinstance(s, int) and s >= 0 for s in sec["seeds"]):
-            raise ValueError(f"--objective {path}: \"{part}\" needs seeds (integers >= 0) and runs (>= 1)")
-    if set(obj["train"]["seeds"]) & set(obj["test"]["seeds"]):
-        raise ValueError(f"--objective {path}: the test seeds must not be training seeds")
+    if not isinstance(limits, dict):
+        raise ValueError(f"--objective {path}: \"limits\" must map terms of the objective to a largest mean RMS e")
+    for k, v in limits.items():
+        if k not in obj["families"] or not _positive_number(v):
+            raise ValueError(f"--objective {path}: limits: {k!r} must be a term of \"families\" with a largest mean "
+                             "RMS e [deg] > 0")
     aircraft = obj.get("aircraft", "delilah")
     ids = point_ids() if AIRFRAMES[aircraft][0] == "delilah" else [p.id for p in airframe_points(aircraft)]
     for part in ("train", "test"):
-        bad = [p for p in obj[part].get("points") or () if p not in ids]
-        if bad:
-            raise ValueError(f"--objective {path}: {part} point {bad[0]!r} is not one of the aircraft's "
-                             f"({', '.join(ids)})")
+        sec = obj.get(part)
+        ok = isinstance(sec, dict) and isinstance(sec.get("seeds"), list) and sec["seeds"] \
+            and all(isinstance(x, int) and not isinstance(x, bool) and x >= 0 for x in sec["seeds"]) \
+            and isinstance(sec.get("runs"), int) and not isinstance(sec["runs"], bool) and sec["runs"] >= 1
+        if not ok:
+            raise ValueError(f"--objective {path}: \"{part}\" needs \"seeds\" (a list of integers >= 0) and "
+                             "\"runs\" (an integer >= 1)")
+        if "points" in sec:
+            points = sec["points"]
+            if not isinstance(points, list) or not points:
+                raise ValueError(f"--objective {path}: {part} \"points\" must be a list of point ids (leave it out "
+                                 "for every point)")
+            bad = [p for p in points if p not in ids]
+            if bad:
+                raise ValueError(f"--objective {path}: {part} point {bad[0]!r} is not one of the aircraft's "
+                                 f"({', '.join(ids)})")
+    if set(obj["train"]["seeds"]) & set(obj["test"]["seeds"]):
+        raise ValueError(f"--objective {path}: the test seeds must not be training seeds")
     return obj
 
 
@@ -297,16 +327,19 @@ def tune(law: str, objective: dict, out: Path, submitter, *, population: int, ma
                 history.append({"z": [round(float(x), 6) for x in z], **r})
             return [r["cost"] for r in results]
 
-        res = differential_evolution(
+        res = differential_evolution(  # atol < 0: the whole budget, even when every cost is the same
             lambda u: math.nan, [(-1.0, 1.0)] * len(names), maxiter=maxiter, seed=seed,
             init=first_population(population, len(names), seed), workers=evaluate, updating="deferred",
-            polish=False, tol=0.0)
+            polish=False, tol=0.0, atol=-1.0)
     best = values_of(names, to_region(res.x), specs)
     ParamTable(best, specs=specs)  # inside the validated region, or the error says why
     ranked = sorted(history, key=lambda h: h["cost"])
     defaults = next((h["cost"] for h in history if not h["values"]), math.nan)
     log(f"{ev.evaluations} sets ({ev.flown_cells} cells flown, the rest from the cache); "
         f"best cost {ranked[0]['cost']:.4f} (the defaults: {defaults:.4f})")
+    if ranked[0]["cost"] >= LOST_COST:
+        log(f"WARNING: every set tried lost runs (the best lost {ranked[0]['lost']}): the set written is the one "
+            "that lost fewest, not one that keeps control")
     return {"law": law, "aircraft": objective.get("aircraft", "delilah"), "names": list(names), "best": best,
             "best_cost": ranked[0]["cost"], "history": history,
             "evaluations": ev.evaluations, "flown_cells": ev.flown_cells,
@@ -339,6 +372,13 @@ def cmd_tune_doc(args: argparse.Namespace) -> int:
     if not runs:
         raise ValueError(f"--doc: no tuning run in {args.out}/LAW/tune.json: run `pitchloop tune --law hybrid` first")
     docs = {r: json.loads((args.out / r / "tune.json").read_text()) for r in runs}
+    for aircraft in AIRFRAMES:  # one procedure: the laws of an airframe compared only if tuned alike
+        mine = {r: d for r, d in docs.items() if d.get("aircraft", "delilah") == aircraft}
+        alike = {json.dumps([d["objective"], {k: d["de"][k] for k in ("population", "maxiter", "seed")}],
+                            sort_keys=True) for d in mine.values()}
+        if len(alike) > 1:
+            raise ValueError(f"--doc: the {aircraft} runs in {args.out} ({', '.join(mine)}) were not tuned with the "
+                             "same objective and budget: tune them again alike")
     with contextlib.ExitStack() as stack:
         sub = engine_from_args(stack, args)
         fronts = {r: held_out_front(doc, args.out / r, sub) for r, doc in docs.items()}
@@ -402,8 +442,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="the tuned parameter file (default DIR/LAW/tuned-LAW.parm)")
     p.add_argument("--no-test", action="store_true", help="skip the test on all points and the test seeds")
     p.add_argument("--doc", action="store_true",
-                   help="instead of tuning, write docs/tuning.md from the runs in DIR (every law there, or --law): "
-                        "each law's Pareto front flown on the test seeds, and the campaign's verdict")
+                   help="instead of tuning, write docs/tuning.md from every run in DIR: each law's Pareto front "
+                        "flown on the test seeds, and the campaign's verdict")
     p.add_argument("--campaign", type=Path, default=Path("out/campaign"), metavar="DIR",
                    help="--doc: the campaign of the tuned sets to count the verdict from (default out/campaign)")
     add_engine_arguments(p)

@@ -45,10 +45,17 @@ def pareto_front(history: list[dict], weights: dict[str, float]) -> list[dict]:
 
 
 def front_sample(front: list[dict], chosen: dict, k: int = FRONT_SETS) -> list[dict[str, float]]:
-    """Up to k sets of the front, spread evenly along it, with the chosen set and the defaults."""
+    """The chosen set, the defaults (always these two first, even when the same), then up to k - 2
+    more sets of the front spread evenly along it."""
     picks = [front[int(i)] for i in np.unique(np.linspace(0, len(front) - 1, max(k - 2, 1)).round())] if front else []
-    sets = [chosen, {}] + [h["values"] for h in picks]
-    return list({tuple(sorted(s.items())): s for s in sets}.values())
+    seen = {tuple(sorted(chosen.items())), ()}
+    rest = []
+    for h in picks:
+        key = tuple(sorted(h["values"].items()))
+        if key not in seen:
+            seen.add(key)
+            rest.append(h["values"])
+    return [chosen, {}, *rest]
 
 
 def held_out_front(doc: dict, out: Path, submitter) -> list[dict]:
