@@ -140,3 +140,28 @@ def test_a_t38_objective_with_a_delilah_family_or_point_is_refused(tmp_path):
         path.write_text(json.dumps({**base, **change}))
         with pytest.raises(ValueError, match=message):
             read_objective(path)
+
+
+def test_the_verdict_counts_families_by_mean_rms_and_says_why_the_pid_wins_one():
+    from tools.tuning_report import _family_verdict, _why_lost
+
+    def row(fam, level, point, c, rms, rev=10.0, lost=0):
+        return {"family": fam, "level": level, "series": "", "point": point, "controller": c, "rms_mean": rms,
+                "rev_per_s": rev, "diverged": lost}
+    a, b = "hybrid@tuned-hybrid", "pid@tuned-pid"
+    rows = [row("gust", "nominal", p, a, 0.02) for p in ("x", "y")] + \
+        [row("gust", "g", p, a, 0.20) for p in ("x", "y")] + \
+        [row("gust", "nominal", p, b, 0.03) for p in ("x", "y")] + \
+        [row("gust", "g", p, b, 0.10, lost=1) for p in ("x", "y")] + \
+        [row("bias", "nominal", p, a, 0.02, rev=8.0) for p in ("x", "y")] + \
+        [row("bias", "nominal", p, b, 0.03, rev=12.0) for p in ("x", "y")]
+    campaign = {"rows": rows, "families": [{"name": "gust", "title": "Gust"}, {"name": "bias", "title": "Bias"}]}
+    lines, pid_wins = _family_verdict(campaign, a, b)
+    text = "\n".join(lines)
+    assert pid_wins == ["gust"]  # 0.11 mean against 0.065, though the hybrid wins the nominal cells
+    assert "| Gust | 0.110 | 0.0650 | tuned PID | 2 / 2 |" in text and "lost tuned hybrid / tuned PID" in text
+    assert "**tuned hybrid has the lower mean RMS e in 1 of 2 families**; runs lost tuned hybrid 0, tuned PID 2" in text
+    front = [{"cost": 0.9, "rev_per_s": 10.0, "rms_ratio": {"gust": r}} for r in (0.6, 1.0, 0.5)]
+    docs = {"hybrid": {"law": "hybrid"}, "pid": {"law": "pid"}}
+    why = "\n".join(_why_lost(pid_wins, {"hybrid": front, "pid": [{"cost": 0.8, "rms_ratio": {"gust": 0.4}}]}, docs))
+    assert "front set 1, 0.500 x the reference" in why and "no set on the hybrid law's front reaches" in why

@@ -113,20 +113,22 @@ def _plot_front(fronts: dict[str, list[dict]], weights: dict[str, float], title:
     plt.close(fig)
 
 
-def _family_verdict(campaign: dict | None, a: str, b: str) -> list[str]:
+def _family_verdict(campaign: dict | None, a: str, b: str) -> tuple[list[str], list[str]]:
     """Per family of the campaign, tuned law a against tuned law b: mean RMS e over (level, point)
-    cells, cells won, runs lost, mean reversals; then the counts."""
+    cells, cells won, runs lost, mean reversals; then the counts. And the families b wins."""
     if campaign is None:
-        return ["No campaign of the tuned sets yet (`out/campaign/results.json`): run the campaign this page names."]
+        return ["No campaign of the tuned sets yet (`out/campaign/results.json`): run the campaign this page "
+                "names."], []
     rows = [r for r in campaign["rows"] if not r.get("error")]
     have = {r["controller"] for r in rows}
     if a not in have or b not in have:
         return [f"The campaign in `out/campaign/results.json` has no rows of {a} and {b}: run the campaign this "
-                "page names."]
+                "page names."], []
     na, nb = controller_name(a), controller_name(b)
     out = [f"| family | {na} mean RMS e | {nb} mean RMS e | lower | cells {na} / {nb} | {na} rev/s | {nb} rev/s | "
            f"lost {na} / {nb} |", "|---|---:|---:|---|---:|---:|---:|---:|"]
     won = lost_a = lost_b = 0
+    b_wins = []
     revs = {a: [], b: []}
     compared = 0
     for fam in campaign["families"]:
@@ -144,6 +146,8 @@ def _family_verdict(campaign: dict | None, a: str, b: str) -> list[str]:
         revs[a] += [mine[a][k]["rev_per_s"] for k in keys]
         revs[b] += [mine[b][k]["rev_per_s"] for k in keys]
         won += ma < mb
+        if mb < ma:
+            b_wins.append(fam["name"])
         lost_a += la
         lost_b += lb
         out.append(f"| {fam['title']} | {_fmt(ma)} | {_fmt(mb)} | {na if ma < mb else nb} | {wa} / {len(keys) - wa} | "
@@ -159,6 +163,31 @@ def _family_verdict(campaign: dict | None, a: str, b: str) -> list[str]:
                    "worst point's mean RMS e: " + "; ".join(
                        f"{controller_name(c)} {_fmt(r['rms_mean'])} deg at {r['point']}" for c, r in worst.items())
                    + ".")
+    return out, b_wins
+
+
+def _why_lost(families: list[str], fronts: dict[str, list[dict]], docs: dict[str, dict]) -> list[str]:
+    """For each family the tuned PID wins on Delilah: the best any set on the hybrid law's held-out
+    front does there, against the tuned PID's."""
+    runs = {d["law"]: r for r, d in docs.items() if d.get("aircraft", "delilah") == "delilah"}
+    if "hybrid" not in runs or "pid" not in runs:
+        return []
+    hybrid, pid = fronts[runs["hybrid"]], fronts[runs["pid"]]
+    out = []
+    for fam in families:
+        kept = [(i, r) for i, r in enumerate(hybrid) if r["cost"] < LOST_COST and fam in r["rms_ratio"]]
+        if not kept or fam not in pid[0]["rms_ratio"]:
+            continue
+        i, best = min(kept, key=lambda x: x[1]["rms_ratio"][fam])
+        which = "the tuned set" if i == 0 else "the defaults" if i == 1 else f"front set {i - 1}"
+        hb, pt = best["rms_ratio"][fam], pid[0]["rms_ratio"][fam]
+        verdict = ("no set on the hybrid law's front reaches the tuned PID there" if hb > pt else
+                   "a set on the front would win it, at the cost of the other terms (the table above)")
+        out.append(f"- **{fam}** (its harshest level, the test seeds): the best hybrid set on the front is "
+                   f"{which}, {_fmt(hb)} x the reference at {_fmt(best['rev_per_s'])} reversals/s; the tuned "
+                   f"PID {_fmt(pt)} x: {verdict}.")
+    if out:
+        out = ["Where the tuned PID wins, why, from the held-out fronts:", "", *out]
     return out
 
 
@@ -266,11 +295,12 @@ def write_tuning_doc(docs: dict[str, dict], fronts: dict[str, list[dict]], campa
                 out.append(f"| {name} | {spec.default:g} | {d['best'].get(name, spec.default):g} | {z:+.2f} | "
                            f"{share:.0%} |")
             out.append("")
+    verdict, b_wins = _family_verdict(campaign, "hybrid@tuned-hybrid", "pid@tuned-pid")
     out += ["## Verdict per family", "",
             "From the campaign's rows, every level of every family at every point (seed 0, 20 runs a cell): the "
             "tuned hybrid set against the tuned PID set (on the T-38's family, the T-38's sets). *mean RMS e*: "
             "over the family's (level, point) cells; *cells*: how many each has the lower mean RMS e in.", "",
-            *_family_verdict(campaign, "hybrid@tuned-hybrid", "pid@tuned-pid"), ""]
+            *verdict, "", *_why_lost(b_wins, fronts, docs), ""]
     page = docs_dir / PAGE
     page.write_text("\n".join(out))
     return page
