@@ -100,3 +100,13 @@ def test_a_shipped_name_without_a_t38_set_is_refused_for_the_t38_family(tmp_path
     t38 = cells([FAMILY_BY_NAME["jsbsim"]], args.controllers, 1, 0, None, {"jsbsim": ("nominal",)})
     with pytest.raises(ValueError, match="no set only-delilah ships for the T38"):
         _check_t38_sets(args, t38)
+
+
+def test_the_autopilot_refuses_a_mistyped_set_name_instead_of_starting_a_new_store(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ValueError, match=r"tuned-hybird: neither a file nor a set shipped.*\./tuned-hybird or"):
+        flight_params("tuned-hybird", None, PARAM_BY_NAME, PAPER_SCHEDULE.name, must_exist=False)
+    assert not (tmp_path / "tuned-hybird").exists()
+    assert flight_params("new.parm", None, PARAM_BY_NAME, PAPER_SCHEDULE.name, must_exist=False)[1] == {}
+    with pytest.raises(ValueError, match="an empty name"):
+        flight_params("", None, PARAM_BY_NAME, PAPER_SCHEDULE.name, must_exist=False)

@@ -162,6 +162,7 @@ def test_the_verdict_counts_families_by_mean_rms_and_says_why_the_pid_wins_one()
     assert "| Gust | 0.110 | 0.0650 | tuned PID | 2 / 2 |" in text and "lost tuned hybrid / tuned PID" in text
     assert "**tuned hybrid has the lower mean RMS e in 1 of 2 families**; runs lost tuned hybrid 0, tuned PID 2" in text
     front = [{"cost": 0.9, "rev_per_s": 10.0, "rms_ratio": {"gust": r}} for r in (0.6, 1.0, 0.5)]
-    docs = {"hybrid": {"law": "hybrid"}, "pid": {"law": "pid"}}
+    docs = {"hybrid": {"law": "hybrid", "objective": {"families": {"gust": 1.0}}},
+            "pid": {"law": "pid", "objective": {"families": {"gust": 1.0}}}}
     why = "\n".join(_why_lost(pid_wins, {"hybrid": front, "pid": [{"cost": 0.8, "rms_ratio": {"gust": 0.4}}]}, docs))
     assert "front set 1, 0.500 x the reference" in why and "no set on the hybrid law's front reaches" in why

@@ -16,6 +16,7 @@ import numpy as np
 from autopilot.param_file import PARAM_SETS_DIR, read_param_file
 from autopilot.param_region import region_rules, to_unit
 from autopilot.params import PARAM_BY_NAME
+from tools.campaign import ROOT
 from tools.campaign_report import NAMES, _fmt, controller_name
 from tools.tune import AIRFRAMES, LOST_COST, NOMINAL, Evaluator, airframe_specs, judged, test_points, tuned_names
 
@@ -91,17 +92,21 @@ def _plot_front(fronts: dict[str, list[dict]], weights: dict[str, float], title:
     fig, ax = plt.subplots(figsize=(7.0, 4.6))
     for law, results in fronts.items():
         color = COLORS.get(law)
-        kept = [r for r in results if r["cost"] < LOST_COST]
-        xs = [r["rev_per_s"] for r in kept]
-        ys = [weighted_rms(r, weights) for r in kept]
+        drawn = [r for r in results if set(weights) <= set(r["rms_ratio"]) and math.isfinite(r["rev_per_s"])]
+        xs = np.array([r["rev_per_s"] for r in drawn])
+        ys = np.array([weighted_rms(r, weights) for r in drawn])
+        lost = np.array([r["cost"] >= LOST_COST for r in drawn], dtype=bool)
         order = np.argsort(xs)
-        ax.plot(np.array(xs)[order], np.array(ys)[order], "o-", color=color, alpha=0.7,
-                label=f"{NAMES.get(law, law)}: training front, held out")
-        chosen, default = results[0], results[1]
-        for r, marker, what in ((chosen, "*", "tuned"), (default, "X", "defaults")):
-            if r["cost"] < LOST_COST:
+        ax.plot(xs[order], ys[order], "-", color=color, alpha=0.5)
+        ax.plot(xs[~lost], ys[~lost], "o", color=color, label=f"{NAMES.get(law, law)}: training front, held out")
+        if lost.any():
+            ax.plot(xs[lost], ys[lost], "o", color=color, markerfacecolor="none", markersize=9,
+                    label=f"{NAMES.get(law, law)}: lost runs on the test (hollow)")
+        for r, marker, what in ((results[0], "*", "tuned"), (results[1], "X", "defaults")):
+            if r in drawn:
                 ax.plot(r["rev_per_s"], weighted_rms(r, weights), marker, color=color, markersize=14,
-                        markeredgecolor="black", label=f"{NAMES.get(law, law)} {what}")
+                        markeredgecolor="black", markerfacecolor=color if r["cost"] < LOST_COST else "none",
+                        label=f"{NAMES.get(law, law)} {what}")
     ax.axhline(1.0, color="grey", linestyle=":", linewidth=1)
     ax.set_xlabel("servo reversals [1/s], mean over the cells")
     ax.set_ylabel("weighted mean RMS e / the paper's hybrid law")
@@ -167,14 +172,14 @@ def _family_verdict(campaign: dict | None, a: str, b: str) -> tuple[list[str], l
 
 
 def _why_lost(families: list[str], fronts: dict[str, list[dict]], docs: dict[str, dict]) -> list[str]:
-    """For each family the tuned PID wins on Delilah: the best any set on the hybrid law's held-out
-    front does there, against the tuned PID's."""
-    runs = {d["law"]: r for r, d in docs.items() if d.get("aircraft", "delilah") == "delilah"}
-    if "hybrid" not in runs or "pid" not in runs:
-        return []
-    hybrid, pid = fronts[runs["hybrid"]], fronts[runs["pid"]]
+    """For each family the tuned PID wins: the best any set on the hybrid law's held-out front does
+    at that family's term (on the aircraft whose objective has it), against the tuned PID's."""
     out = []
     for fam in families:
+        runs = {d["law"]: r for r, d in docs.items() if fam in d["objective"]["families"]}
+        if "hybrid" not in runs or "pid" not in runs:
+            continue
+        hybrid, pid = fronts[runs["hybrid"]], fronts[runs["pid"]]
         kept = [(i, r) for i, r in enumerate(hybrid) if r["cost"] < LOST_COST and fam in r["rms_ratio"]]
         if not kept or fam not in pid[0]["rms_ratio"]:
             continue
@@ -237,8 +242,10 @@ def write_tuning_doc(docs: dict[str, dict], fronts: dict[str, list[dict]], campa
         title = "Delilah" if aircraft == "delilah" else f"The JSBSim {aircraft}"
         _plot_front({d["law"]: fronts[r] for r, d in runs.items()}, weights,
                     f"{title}: RMS e against chattering, held out", docs_dir / figure)
+        given = Path(next(iter(runs.values())).get("objective_file", "tools/objectives/default.json"))
+        shown = given.relative_to(ROOT).as_posix() if given.is_absolute() and given.is_relative_to(ROOT) else given
         out += [f"## {title}", "",
-                f"- Objective `{next(iter(runs.values())).get('objective_file', 'tools/objectives/default.json')}`: "
+                f"- Objective `{shown}`: "
                 + ", ".join(f"{k} {w:g}" for k, w in weights.items())
                 + f"; reversal weight {obj['reversal_weight']:g}; limits (worst cell, deg) "
                 f"{obj.get('limits') or 'none'}.",
@@ -246,7 +253,8 @@ def write_tuning_doc(docs: dict[str, dict], fronts: dict[str, list[dict]], campa
                 f"{train['runs']} runs a cell.",
                 f"- Test: {', '.join(test['points']) if test.get('points') else 'every point'}; seeds {test['seeds']}; "
                 f"{test['runs']} runs a cell.", "",
-                "| law | parameters | sets (population x generations) | cells flown | best training cost | defaults' "
+                "| law | parameters | sets (population x generations) | training cells | best training cost "
+                "| defaults' "
                 "| test cost, tuned / defaults | test runs lost |",
                 "|---|---:|---:|---:|---:|---:|---:|---:|"]
         for d in runs.values():
@@ -254,8 +262,10 @@ def write_tuning_doc(docs: dict[str, dict], fronts: dict[str, list[dict]], campa
             t = d.get("test", {})
             tc = f"{t['tuned']['cost']:.4f} / {t['defaults']['cost']:.4f}" if t else "-"
             tl = f"{t['tuned']['lost']} / {t['defaults']['lost']}" if t else "-"
+            n_points = len(train.get("points") or ()) or (42 if aircraft == "delilah" else 8)
+            cells = d["evaluations"] * len(weights) * n_points * len(train["seeds"])
             out.append(f"| {NAMES.get(d['law'], d['law'])} | {len(d['names'])} | {d['evaluations']} "
-                       f"({d['de']['population']} x {d['de']['nit'] + 1}) | {d['flown_cells']} | {d['best_cost']:.4f} "
+                       f"({d['de']['population']} x {d['de']['nit'] + 1}) | {cells} | {d['best_cost']:.4f} "
                        f"| {defaults:.4f} | {tc} | {tl} |")
         out += ["", "### RMS e against chattering", "",
                 f"Each law's training front (the sets no other beats on both), up to {FRONT_SETS} of them spread "
@@ -268,7 +278,8 @@ def write_tuning_doc(docs: dict[str, dict], fronts: dict[str, list[dict]], campa
             for i, res in enumerate(fronts[r]):
                 what = "tuned" if i == 0 else "defaults" if i == 1 else f"front {i - 1}"
                 ratios = " | ".join(_fmt(res["rms_ratio"].get(k)) for k in weights)
-                err = _fmt(weighted_rms(res, weights)) if res["cost"] < LOST_COST else "lost"
+                err = _fmt(weighted_rms(res, weights)) if set(weights) <= set(res["rms_ratio"]) else "n/a"
+                err += "" if res["cost"] < LOST_COST else " (lost runs)"
                 out.append(f"| {NAMES.get(d['law'], d['law'])} | {what} | {err} | {_fmt(res['rev_per_s'])} | "
                            f"{res['lost']} | {ratios} |")
         out += ["", "### The chosen sets", "",
@@ -293,7 +304,7 @@ def write_tuning_doc(docs: dict[str, dict], fronts: dict[str, list[dict]], campa
             for name, z, share in terms:
                 spec = specs[name]
                 out.append(f"| {name} | {spec.default:g} | {d['best'].get(name, spec.default):g} | {z:+.2f} | "
-                           f"{share:.0%} |")
+                           f"{f'{share:.0%}' if score is not None else '-'} |")
             out.append("")
     verdict, b_wins = _family_verdict(campaign, "hybrid@tuned-hybrid", "pid@tuned-pid")
     out += ["## Verdict per family", "",
