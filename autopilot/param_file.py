@@ -99,12 +99,17 @@ def shipped_sets(schedule: str | Path | None = None) -> tuple[str, ...]:
     return tuple(sorted(p.stem for p in folder.glob("*.parm"))) if folder else ()
 
 
+def _bare_name(text: str) -> bool:
+    """A name, not a path: no folder and no suffix (how shipped sets are named)."""
+    return bool(text) and "/" not in text and os.sep not in text and "." not in text
+
+
 def shipped_set(given: str | Path, schedule: str | Path | None = None) -> Path | None:
     """The shipped set ``given`` names for the schedule, or None: a bare name (no folder, no suffix)
     with no such file here."""
     text = str(given)
     folder = _sets_dir(schedule)
-    if folder is None or Path(text).exists() or not text or "/" in text or os.sep in text or "." in text:
+    if folder is None or Path(text).exists() or not _bare_name(text):
         return None
     path = folder / f"{text}.parm"
     return path if path.is_file() else None
@@ -130,7 +135,13 @@ def flight_params(path: str | Path | None, items: list[str] | None, specs: Mappi
     FILE`` or the name of a set shipped for the schedule) under the ``--param`` overrides (which may
     fix the file), judged as the one combination they make, over the schedule's airframe defaults.
     ``must_exist``: False for the autopilot's store, which a first start creates."""
+    if path is not None and not str(path).strip():
+        raise ValueError("--params: an empty name: give a parameter file or a shipped set's name")
     source = (shipped_set(path, schedule) or Path(path)) if path is not None else None
+    if source is not None and not must_exist and not source.exists() and _bare_name(str(path)):
+        raise ValueError(f"--params {path}: neither a file nor a set shipped for schedule {schedule} "
+                         f"({', '.join(shipped_sets(schedule)) or 'none shipped'}); a new store is a path: "
+                         f"./{path} or {path}.parm")
     if source is not None and must_exist and not source.is_file():
         raise ValueError(f"--params {path}: no such parameter file, nor a set shipped for schedule {schedule} "
                          f"({', '.join(shipped_sets(schedule)) or 'none shipped'})")

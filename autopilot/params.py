@@ -119,7 +119,7 @@ def airframe_specs(entries: Mapping[str, Mapping[str, float]] | None) -> dict[st
     """An airframe's own defaults and ranges, replacing the table's (Delilah's) for those names.
 
     ``entries`` maps a name to {"default", "lo", "hi"}, as a schedule file's ``"params"``
-    holds them (``pitchloop design``, ``tools/tune_pid.py``; tuned sets: ``pitchloop tune --aircraft``): a PID tuned for a T-38 needs
+    holds them (``pitchloop design``; tuned sets: ``pitchloop tune --aircraft``): a PID tuned for a T-38 needs
     rate gains a tenth of Delilah's control power calls for, outside Delilah's measured
     ranges. As ArduPilot's SITL models carry their own default parameter files.
 

@@ -191,10 +191,10 @@ class Flown:
     params: tuple[tuple[str, float], ...] = ()
     label: str = ""
     given: str = ""
+    """How the command line named it (LAW@FILE), for the command that flies the grid again."""
     jsbsim_params: tuple[tuple[str, float], ...] | None = None
     """The set for the JSBSim family's cells where it has its own (a set shipped for each airframe);
     None: ``params`` there too."""
-    """How the command line named it (LAW@FILE), for the command that flies the grid again."""
 
     @property
     def name(self) -> str:

@@ -171,15 +171,16 @@ def _family_verdict(campaign: dict | None, a: str, b: str) -> tuple[list[str], l
     return out, b_wins
 
 
-def _why_lost(families: list[str], fronts: dict[str, list[dict]], docs: dict[str, dict]) -> list[str]:
+def _why_lost(families: list[str], fronts: dict[str, list[dict]], docs: dict[str, dict],
+              laws: tuple[str, str] = ("hybrid", "pid")) -> list[str]:
     """For each family the tuned PID wins: the best any set on the hybrid law's held-out front does
     at that family's term (on the aircraft whose objective has it), against the tuned PID's."""
     out = []
     for fam in families:
         runs = {d["law"]: r for r, d in docs.items() if fam in d["objective"]["families"]}
-        if "hybrid" not in runs or "pid" not in runs:
+        if any(runs.get(law) is None for law in laws):
             continue
-        hybrid, pid = fronts[runs["hybrid"]], fronts[runs["pid"]]
+        hybrid, pid = (fronts[runs[law]] for law in laws)
         kept = [(i, r) for i, r in enumerate(hybrid) if r["cost"] < LOST_COST and fam in r["rms_ratio"]]
         if not kept or fam not in pid[0]["rms_ratio"]:
             continue
