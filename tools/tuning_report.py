@@ -160,6 +160,12 @@ def _family_verdict(campaign: dict | None, a: str, b: str) -> tuple[list[str], l
     out += ["", f"**{na} has the lower mean RMS e in {won} of {compared} families**; runs lost {na} {lost_a}, "
                 f"{nb} {lost_b}; mean servo reversals over every compared cell {_fmt(float(np.mean(revs[a])))} /s "
                 f"against {_fmt(float(np.mean(revs[b])))} /s.", ""]
+    losses = [r for r in rows if r["controller"] == a and r.get("diverged")]
+    if losses:
+        out.append(f"**{na} loses runs** in " + "; ".join(
+            f"{r['family']} / {r['level']} at {r['point']} ({r['diverged']} of {r['runs']})" for r in losses)
+            + ": cells the search never flew (its terms are each family's harshest level).")
+        out.append("")
     nominal = {c: [r for r in rows if r["controller"] == c and r["level"] == NOMINAL and r["family"] != "jsbsim"
                    and r["rms_mean"] is not None] for c in dict.fromkeys(r["controller"] for r in rows)}
     worst = {c: max(rs, key=lambda r: r["rms_mean"]) for c, rs in nominal.items() if rs}
