@@ -113,6 +113,12 @@ def region_rules(path: Path = REGION_FILE) -> tuple[GroupRule, ...]:
     return rules
 
 
+def judged(names: tuple[str, ...], specs: Mapping[str, _Spec], measured: Mapping[str, _Spec]) -> bool:
+    """Whether a group is judged with these ranges: not if one of its parameters has a range of the
+    airframe's own (``per_airframe`` and not the measured one)."""
+    return not any(specs[n].per_airframe and specs[n] != measured[n] for n in names)
+
+
 def region_violation(values: Mapping[str, float], specs: Mapping[str, _Spec],
                      measured: Mapping[str, _Spec] | None = None) -> str:
     """Why this combination is outside the validated region, "" if it is inside.
@@ -123,7 +129,7 @@ def region_violation(values: Mapping[str, float], specs: Mapping[str, _Spec],
     range of its own: a group with such a parameter is not judged (its ranges only)."""
     box = measured if measured is not None else specs
     for rule in region_rules():
-        if any(specs[n].per_airframe and specs[n] != box[n] for n in rule.names):
+        if not judged(rule.names, specs, box):
             continue
         terms = rule.terms(values, box)
         score = math.fsum(t for _, _, t in terms)

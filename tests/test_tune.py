@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from autopilot.param_file import read_param_file
-from autopilot.params import ParamTable
+from autopilot.params import PARAM_BY_NAME, ParamTable
 from tools.cli import main
 from tools.tune import read_objective, region_map, tuned_names, values_of
 from tools.tuning_report import held_out_front, pareto_front, region_place, write_tuning_doc
@@ -112,8 +112,9 @@ def test_the_pareto_front_keeps_exactly_the_sets_no_other_beats_on_both_error_an
 
 
 def test_the_t38_objective_flies_its_own_family_at_its_training_points_in_the_t38_ranges(tmp_path):
+    from autopilot.param_region import judged
     from tools.campaign_grid import Flown, jsbsim_points, point_spec
-    from tools.tune import AIRFRAMES, Evaluator, airframe_specs, judged, read_objective, run_name
+    from tools.tune import AIRFRAMES, Evaluator, airframe_specs, read_objective, run_name
 
     obj = read_objective(AIRFRAMES["T38"][2])
     ev = Evaluator("pid", obj, tmp_path, None, tuple(obj["train"]["points"]), [1], 1)
@@ -125,7 +126,8 @@ def test_the_t38_objective_flies_its_own_family_at_its_training_points_in_the_t3
     assert run_name("pid", "T38") == "T38-pid" and run_name("pid", "delilah") == "pid"
     # the T-38's PID ranges are its own: the region does not judge them; the sliding law's it does
     specs = airframe_specs("T38")
-    assert not judged(tuned_names("pid"), specs) and judged(tuned_names("hybrid"), specs)
+    assert not judged(tuned_names("pid"), specs, PARAM_BY_NAME)
+    assert judged(tuned_names("hybrid"), specs, PARAM_BY_NAME)
     assert specs["PID_RATE_P"].hi > 4.0  # the T-38's range, not Delilah's 0.32
 
 

@@ -43,7 +43,7 @@ from scipy.stats import qmc
 from autopilot.core import cli_args
 from autopilot.laws import LAWS
 from autopilot.param_file import format_param_file
-from autopilot.param_region import from_unit, region_rules
+from autopilot.param_region import from_unit, judged, region_rules
 from autopilot.params import PARAM_BY_NAME, ParamTable, schedule_specs
 from autopilot.pitch_loop import CONTROLLERS
 from autopilot.scheduler import PAPER_SCHEDULE
@@ -203,12 +203,6 @@ def values_of(names: tuple[str, ...], z: np.ndarray, specs=PARAM_BY_NAME) -> dic
     return out
 
 
-def judged(names: tuple[str, ...], specs) -> bool:
-    """Whether the validated region judges this group on this airframe (``region_violation``: not a
-    group with a range of the airframe's own)."""
-    return not any(specs[n].per_airframe and specs[n] != PARAM_BY_NAME[n] for n in names)
-
-
 def region_map(names: tuple[str, ...]):
     """The box [-1, 1]^d onto the validated region, continuously, 0 to 0: a point u goes along its ray
     to where the region's score equals the box's max-norm of u (both gauges of star-shaped sets around
@@ -242,6 +236,14 @@ class Evaluator:
         self.evaluations = 0
         self.flown_cells = 0
         """Cells flown, not read from the cache (0 on a rerun of a finished search)."""
+
+    @classmethod
+    def of(cls, law: str, objective: dict, part: str, out: Path, submitter) -> Evaluator:
+        """The evaluator of the objective's ``train`` or ``test`` part: its points (None: every point
+        of the aircraft), seeds and runs."""
+        sec = objective[part]
+        return cls(law, objective, out, submitter, tuple(sec["points"]) if sec.get("points") else None,
+                   list(sec["seeds"]), int(sec["runs"]))
 
     def term(self, row: dict) -> str:
         """The objective's term a campaign row counts in."""
@@ -311,14 +313,13 @@ def tune(law: str, objective: dict, out: Path, submitter, *, population: int, ma
     ``population`` sets a generation, ``maxiter`` generations after the first."""
     names = tuned_names(law)
     specs = airframe_specs(objective.get("aircraft", "delilah"))
-    train = objective["train"]
-    ev = Evaluator(law, objective, out, submitter, tuple(train["points"]) if train.get("points") else None,
-                   list(train["seeds"]), int(train["runs"]))
+    ev = Evaluator.of(law, objective, "train", out, submitter)
     history: list[dict] = []
     per_eval = len(ev._grid([Flown(law)])) // 2
     total = population * (maxiter + 1)
     with progress(f"tune {law}: up to {total} sets x {per_eval} cells", total * per_eval, "cells") as advance:
-        to_region = region_map(names) if judged(names, specs) else (lambda u: np.clip(u, -1.0, 1.0))
+        to_region = (region_map(names) if judged(names, specs, PARAM_BY_NAME)
+                     else (lambda u: np.clip(u, -1.0, 1.0)))
 
         def evaluate(func, us) -> list[float]:
             zs = [to_region(u) for u in us]
@@ -347,17 +348,10 @@ def tune(law: str, objective: dict, out: Path, submitter, *, population: int, ma
                    "nfev": int(res.nfev)}}
 
 
-def test_points(objective: dict) -> tuple[str, ...] | None:
-    """The test's points: every Delilah point unless the objective narrows them (a quick check)."""
-    points = objective["test"].get("points")
-    return tuple(points) if points else None
-
-
 def held_out_report(law: str, best: dict[str, float], objective: dict, out: Path, submitter) -> dict:
     """The tuned set and the law's defaults on every point of the aircraft with the test seeds (never tuned on)."""
-    test = objective["test"]
-    ev = Evaluator(law, objective, out, submitter, test_points(objective), list(test["seeds"]), int(test["runs"]))
-    with progress(f"test {law}: {', '.join(ev.points or ['all points'])}, seeds {test['seeds']}",
+    ev = Evaluator.of(law, objective, "test", out, submitter)
+    with progress(f"test {law}: {', '.join(ev.points or ['all points'])}, seeds {ev.seeds}",
                   3 * len(ev._grid([Flown(law)])) // 2, "cells") as advance:
         tuned, default = ev.costs([best, {}], advance)
     return {"tuned": tuned, "defaults": default}

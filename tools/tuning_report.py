@@ -14,11 +14,11 @@ from pathlib import Path
 import numpy as np
 
 from autopilot.param_file import PARAM_SETS_DIR, read_param_file
-from autopilot.param_region import region_rules, to_unit
+from autopilot.param_region import judged, region_rules, to_unit
 from autopilot.params import PARAM_BY_NAME
 from tools.campaign import ROOT
 from tools.campaign_report import NAMES, _fmt, controller_name
-from tools.tune import AIRFRAMES, LOST_COST, NOMINAL, Evaluator, airframe_specs, judged, test_points, tuned_names
+from tools.tune import AIRFRAMES, LOST_COST, NOMINAL, Evaluator, airframe_points, airframe_specs, tuned_names
 
 PAGE = "tuning.md"
 FIGURE = "figures/tuning_pareto.png"
@@ -61,10 +61,8 @@ def front_sample(front: list[dict], chosen: dict, k: int = FRONT_SETS) -> list[d
 
 def held_out_front(doc: dict, out: Path, submitter) -> list[dict]:
     """A tuning run's front, sampled, flown on every point of its aircraft with the test seeds."""
-    obj = doc["objective"]
-    test = obj["test"]
-    ev = Evaluator(doc["law"], obj, out, submitter, test_points(obj), list(test["seeds"]), int(test["runs"]))
-    return ev.costs(front_sample(pareto_front(doc["history"], obj["families"]), doc["best"]))
+    ev = Evaluator.of(doc["law"], doc["objective"], "test", out, submitter)
+    return ev.costs(front_sample(pareto_front(doc["history"], doc["objective"]["families"]), doc["best"]))
 
 
 def region_place(law: str, values: dict[str, float], specs=PARAM_BY_NAME) -> tuple[float | None, list]:
@@ -73,12 +71,11 @@ def region_place(law: str, values: dict[str, float], specs=PARAM_BY_NAME) -> tup
     airframe's range, share of the score), largest share first."""
     names = tuned_names(law)
     rule = next(r for r in region_rules() if r.names == names)
-    if not judged(names, specs):
+    if not judged(names, specs, PARAM_BY_NAME):
         zs = [to_unit(specs[n], values.get(n, specs[n].default)) for n in names]
         return None, sorted(((n, z, 0.0) for n, z in zip(names, zs, strict=True)), key=lambda x: -abs(x[1]))
-    zs = [to_unit(PARAM_BY_NAME[n], values.get(n, PARAM_BY_NAME[n].default)) for n in names]
-    terms = [(n, z, (u if z > 0 else d) * abs(z)) for n, z, u, d in zip(names, zs, rule.up, rule.down, strict=True)]
-    score = sum(t for _, _, t in terms)
+    terms = rule.terms({n: values.get(n, PARAM_BY_NAME[n].default) for n in names}, PARAM_BY_NAME)
+    score = math.fsum(t for _, _, t in terms)
     return score, sorted(((n, z, t / score if score else 0.0) for n, z, t in terms), key=lambda x: -x[2])
 
 
@@ -269,7 +266,7 @@ def write_tuning_doc(docs: dict[str, dict], fronts: dict[str, list[dict]], campa
             t = d.get("test", {})
             tc = f"{t['tuned']['cost']:.4f} / {t['defaults']['cost']:.4f}" if t else "-"
             tl = f"{t['tuned']['lost']} / {t['defaults']['lost']}" if t else "-"
-            n_points = len(train.get("points") or ()) or (42 if aircraft == "delilah" else 8)
+            n_points = len(train.get("points") or ()) or len(airframe_points(aircraft))
             cells = d["evaluations"] * len(weights) * n_points * len(train["seeds"])
             out.append(f"| {NAMES.get(d['law'], d['law'])} | {len(d['names'])} | {d['evaluations']} "
                        f"({d['de']['population']} x {d['de']['nit'] + 1}) | {cells} | {d['best_cost']:.4f} "
