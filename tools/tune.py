@@ -427,8 +427,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "tools/objectives/default.json, for the T-38 tools/objectives/T38.json)")
     p.add_argument("--population", type=cli_args.positive_int, default=24,
                    help="parameter sets a generation, the same for every law (default 24, at least 5)")
-    p.add_argument("--maxiter", type=cli_args.non_negative_int, default=5,
-                   help="generations after the first (default 5: 144 sets)")
+    p.add_argument("--maxiter", type=cli_args.non_negative_int, default=4,
+                   help="generations after the first (default 4: 120 sets)")
     p.add_argument("--seed", type=cli_args.non_negative_int, default=0, help="the search's seed")
     p.add_argument("--out", type=Path, default=Path("out/tune"), metavar="DIR",
                    help="cache and results, in DIR/LAW or DIR/AIRCRAFT-LAW (default out/tune)")
