@@ -168,3 +168,18 @@ def test_the_verdict_counts_families_by_mean_rms_and_says_why_the_pid_wins_one()
             "pid": {"law": "pid", "objective": {"families": {"gust": 1.0}}}}
     why = "\n".join(_why_lost(pid_wins, {"hybrid": front, "pid": [{"cost": 0.8, "rms_ratio": {"gust": 0.4}}]}, docs))
     assert "front set 1, 0.500 x the reference" in why and "no set on the hybrid law's front reaches" in why
+
+
+def test_the_verdict_says_whether_the_search_flew_a_cell_where_the_tuned_set_loses_runs():
+    from tools.tuning_report import _family_verdict
+
+    a, b = "hybrid@tuned-hybrid", "pid@tuned-pid"
+    rows = [{"family": "servo", "level": "stop x4", "series": "stop", "point": p, "controller": c, "rms_mean": 0.1,
+             "rev_per_s": 9.0, "diverged": 3 if c == a else 0, "runs": 20} for p in ("a", "b") for c in (a, b)]
+    campaign = {"rows": rows, "families": [{"name": "servo", "title": "Servo faults"}]}
+    objective = {"families": {"servo:stop x4": 1.0}, "train": {"points": ["a"], "seeds": [1], "runs": 4}}
+    text = "\n".join(_family_verdict(campaign, a, b, (objective,))[0])
+    assert "servo / stop x4 at a (3 of 20: a cell the search flew (on its own seeds))" in text
+    assert "servo / stop x4 at b (3 of 20: a level the search flew, not at this point)" in text
+    other = {"families": {"servo": 1.0}, "train": {"points": ["a"], "seeds": [1], "runs": 4}}
+    assert "a level the search never flew" in "\n".join(_family_verdict(campaign, a, b, (other,))[0])

@@ -18,7 +18,16 @@ from autopilot.param_region import judged, region_rules, to_unit
 from autopilot.params import PARAM_BY_NAME
 from tools.campaign import ROOT
 from tools.campaign_report import NAMES, _fmt, controller_name
-from tools.tune import AIRFRAMES, LOST_COST, NOMINAL, Evaluator, airframe_points, airframe_specs, tuned_names
+from tools.tune import (
+    AIRFRAMES,
+    LOST_COST,
+    NOMINAL,
+    Evaluator,
+    airframe_points,
+    airframe_specs,
+    objective_terms,
+    tuned_names,
+)
 
 PAGE = "tuning.md"
 FIGURE = "figures/tuning_pareto.png"
@@ -115,9 +124,11 @@ def _plot_front(fronts: dict[str, list[dict]], weights: dict[str, float], title:
     plt.close(fig)
 
 
-def _family_verdict(campaign: dict | None, a: str, b: str) -> tuple[list[str], list[str]]:
+def _family_verdict(campaign: dict | None, a: str, b: str,
+                    objectives: tuple[dict, ...] = ()) -> tuple[list[str], list[str]]:
     """Per family of the campaign, tuned law a against tuned law b: mean RMS e over (level, point)
-    cells, cells won, runs lost, mean reversals; then the counts. And the families b wins."""
+    cells, cells won, runs lost, mean reversals; then the counts. And the families b wins.
+    ``objectives``: the tuning runs' objectives, to say whether the search flew a cell where a loses runs."""
     if campaign is None:
         return ["No campaign of the tuned sets yet (`out/campaign/results.json`): run the campaign this page "
                 "names."], []
@@ -159,9 +170,18 @@ def _family_verdict(campaign: dict | None, a: str, b: str) -> tuple[list[str], l
                 f"against {_fmt(float(np.mean(revs[b])))} /s.", ""]
     losses = [r for r in rows if r["controller"] == a and r.get("diverged")]
     if losses:
+        def trained(r: dict) -> str:
+            for obj in objectives:
+                if obj.get("aircraft", "delilah") != ("T38" if r["family"] == "jsbsim" else "delilah"):
+                    continue
+                term = any(t == (r["family"], r["level"]) for t in objective_terms(obj).values())
+                point = r["point"] in (obj["train"].get("points") or [r["point"]])
+                return ("a cell the search flew (on its own seeds)" if term and point else
+                        "a level the search flew, not at this point" if term else "a level the search never flew")
+            return "a cell of no tuning run"
         out.append(f"**{na} loses runs** in " + "; ".join(
-            f"{r['family']} / {r['level']} at {r['point']} ({r['diverged']} of {r['runs']})" for r in losses)
-            + ": cells the search never flew (its terms are each family's harshest level).")
+            f"{r['family']} / {r['level']} at {r['point']} ({r['diverged']} of {r['runs']}: {trained(r)})"
+            for r in losses) + ".")
         out.append("")
     nominal = {c: [r for r in rows if r["controller"] == c and r["level"] == NOMINAL and r["family"] != "jsbsim"
                    and r["rms_mean"] is not None] for c in dict.fromkeys(r["controller"] for r in rows)}
@@ -310,7 +330,8 @@ def write_tuning_doc(docs: dict[str, dict], fronts: dict[str, list[dict]], campa
                 out.append(f"| {name} | {spec.default:g} | {d['best'].get(name, spec.default):g} | {z:+.2f} | "
                            f"{f'{share:.0%}' if score is not None else '-'} |")
             out.append("")
-    verdict, b_wins = _family_verdict(campaign, "hybrid@tuned-hybrid", "pid@tuned-pid")
+    verdict, b_wins = _family_verdict(campaign, "hybrid@tuned-hybrid", "pid@tuned-pid",
+                                      tuple(d["objective"] for d in docs.values() if d["law"] == "hybrid"))
     out += ["## Verdict per family", "",
             "From the campaign's rows, every level of every family at every point (seed 0, 20 runs a cell): the "
             "tuned hybrid set against the tuned PID set (on the T-38's family, the T-38's sets). *mean RMS e*: "
