@@ -79,7 +79,9 @@ def test_the_shipped_objective_is_valid_and_names_every_delilah_family():
     from tools.tune import OBJECTIVE_FILE
 
     obj = read_objective(OBJECTIVE_FILE)
-    assert set(obj["families"]) == {f.name for f in FAMILIES if f.plant == "delilah"} | {"nominal"}
+    families = {name.partition(":")[0] for name in obj["families"]}
+    assert families == {f.name for f in FAMILIES if f.plant == "delilah"} | {"nominal"}
+    assert "servo:stop x4" in obj["families"]  # the first tuned set lost control there: a term of its own
 
 
 def test_the_objective_flies_each_family_at_its_harshest_level_and_the_nominal_scenario_once(tmp_path):
