@@ -307,8 +307,9 @@ def write_tuning_doc(docs: dict[str, dict], fronts: dict[str, list[dict]], campa
                 out.append(f"| {NAMES.get(d['law'], d['law'])} | {what} | {err} | {_fmt(res['rev_per_s'])} | "
                            f"{res['lost']} | {ratios} |")
         out += ["", "### The chosen sets", "",
-                "Each the set of lowest training cost (error and chattering as the objective weighs them, no run "
-                "lost), shipped as a named set (`autopilot/param_sets/`): `--params NAME` on `autopilot`, "
+                "Each the set of lowest training cost (error and chattering as the objective weighs them, among "
+                "the sets that lost no run if any did not), shipped as a named set (`autopilot/param_sets/`): "
+                "`--params NAME` on `autopilot`, "
                 "`simulate`, `envelope`, `demo`; `--controllers LAW@NAME` on the campaign. The defaults stay the "
                 "paper's.", ""]
         specs = airframe_specs(aircraft)
@@ -321,9 +322,14 @@ def write_tuning_doc(docs: dict[str, dict], fronts: dict[str, list[dict]], campa
                      "The region does not judge this group on this airframe (its ranges are the airframe's own); "
                      "z is in those ranges.")
             ship_name = shipped.relative_to(PARAM_SETS_DIR.parent.parent).as_posix()
+            lost_all = d["best_cost"] >= LOST_COST
+            survival = (" **Every set this search tried lost runs in training**, so they were ranked by the "
+                        "share of runs lost alone (the cost of a lost run outweighs any error): this set is the one "
+                        "that lost fewest, not one tuned for error; its figures on the other terms are what that "
+                        "ranking left them." if lost_all else "")
             out += [f"#### {NAMES.get(law, law)}: `{ship_name if same else 'not shipped'}`",
                     "", where + " Normalised coordinate z: 0 the default, +/-1 the range's end." +
-                    ("" if same else f" **This run's set is not the shipped one** (`{ship_name}`)."), "",
+                    ("" if same else f" **This run's set is not the shipped one** (`{ship_name}`).") + survival, "",
                     "| parameter | default | tuned | z | share of the score |", "|---|---:|---:|---:|---:|"]
             for name, z, share in terms:
                 spec = specs[name]
