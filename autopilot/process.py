@@ -295,6 +295,8 @@ class FlightComputer:
         if self._fds is None:
             self._fds = [fd for fd in (link.fileno() for link in [self.sim, *(g.link for g in self.gcs)])
                          if fd is not None]
+        if any(g.queued for g in self.gcs):
+            timeout_s = 0.0
         if self._fds:
             wait_readable(self._fds, timeout_s, self._spin_s)
         now = time.monotonic()
@@ -304,7 +306,7 @@ class FlightComputer:
                 event = feed(msg)
                 if event is not None:
                     self.on_event(event, time.monotonic())
-        for g in self.gcs:
+        for g in self.gcs:  # a bounded share of each station's traffic (autopilot.gcs.limits)
             for request in g.handle(now):
                 self.apply(request)
         if self.param_store is not None:
@@ -390,7 +392,8 @@ def cmd_autopilot(args: argparse.Namespace) -> int:
             link.close()
     c = vehicle.counters
     print(f"autopilot: {c.get('sensor_frames', 0)} sensor frames, {c.get('sensor_rejected', 0)} rejected, "
-          f"{c.get('sim_bad_packets', 0)} bad packets, final mode {vehicle.mode.name}", file=sys.stderr, flush=True)
+          f"{c.get('sim_bad_packets', 0)} bad packets, {c.get('gcs_shed', 0)} ground-station requests shed "
+          f"(over their rate), final mode {vehicle.mode.name}", file=sys.stderr, flush=True)
     return 0
 
 

@@ -11,7 +11,8 @@ caller, which decides; the station only reads ``VehicleState`` and writes the
 
 Each received message goes through, in order: our own echo (dropped), counting, the
 connect warning to a new peer, addressed-to-us, the signing policy
-(``autopilot.gcs.signing``), control authority, then its protocol's handler.
+(``autopilot.gcs.signing``), the rate limits (``autopilot.gcs.limits``), control authority,
+then its protocol's handler. A call of ``handle`` takes at most ``MESSAGES_PER_POLL`` messages.
 
 Control: requests that change the flight (``CONTROL_TYPES``, and every command but
 the read-only ``READ_ONLY_COMMANDS``) are taken only from the system ids in
@@ -24,10 +25,12 @@ anyone can claim one, so a link reachable from beyond this host needs signing
 from __future__ import annotations
 
 import time
+from collections import deque
 from collections.abc import Callable, Iterable, Mapping
 
 from autopilot.gcs.commands_modes import CommandProtocol, Request
 from autopilot.gcs.ftp import FtpProtocol
+from autopilot.gcs.limits import MESSAGES_PER_POLL, RequestLimiter
 from autopilot.gcs.missions import MissionProtocol
 from autopilot.gcs.params import ParamProtocol
 from autopilot.gcs.signing import SIGNED_ONLY_IDS, SigningPolicy
@@ -97,6 +100,9 @@ class GroundStation:
         self.missions = MissionProtocol(link)
         self.ftp = FtpProtocol(link, vehicle)
         self.timesync = TimesyncProtocol(link, wall_clock_s)
+        self.limiter = RequestLimiter()
+        self._queued: deque = deque()
+        """Messages of a read that the last poll's budget left: handled first at the next."""
         self._handlers: dict[str, Callable[[object], Request | None]] = {"HEARTBEAT": lambda msg: None}
         self._refusals: dict[str, Callable[[object], None]] = {}
         for protocol in (self.param_protocol, self.commands, self.missions, self.ftp, self.timesync):
@@ -107,15 +113,29 @@ class GroundStation:
         assert set(self._refusals) == CONTROL_TYPES == {M.mavlink_map[i].msgname for i in SIGNED_ONLY_IDS}
 
     # --- input -------------------------------------------------------------------
-    def handle(self, now_s: float) -> list[Request]:
-        """Drain the link, answer every protocol request, and return the vehicle requests."""
+    def handle(self, now_s: float, budget: int = MESSAGES_PER_POLL) -> list[Request]:
+        """Handle up to ``budget`` messages of the link (the queued ones first), answer the protocol
+        requests among them, and return the vehicle requests."""
         requests: list[Request] = []
-        for msg in self.link.recv_all():
-            request = self._dispatch(msg, now_s)
+        queued = self._queued
+        while budget > 0:
+            if not queued:
+                read = self.link.read_once()
+                if read is None:
+                    break
+                queued.extend(read)
+                continue
+            budget -= 1
+            request = self._dispatch(queued.popleft(), now_s)
             if request is not None:
                 requests.append(request)
         self.signing.sync_counters()
         return requests
+
+    @property
+    def queued(self) -> bool:
+        """Messages wait in the station's queue (a poll should not sleep)."""
+        return bool(self._queued)
 
     def _dispatch(self, msg, now_s: float) -> Request | None:
         kind = msg.get_type()
@@ -129,6 +149,11 @@ class GroundStation:
             self.vehicle.count("gcs_not_for_us")
             return None
         if self.signing.refuses(msg):
+            return None
+        sender = msg.get_srcSystem()
+        if not self.limiter.allow(kind, sender, sender in self.gcs_sysids, now_s):
+            self.vehicle.count(f"gcs_shed_{kind}")
+            self.vehicle.count("gcs_shed")
             return None
         if not self.may_control(msg):
             self.vehicle.count("gcs_denied_sysid")

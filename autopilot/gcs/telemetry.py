@@ -187,8 +187,9 @@ class Telemetry:
         # No fence, but MAVProxy (like ArduPilot's own SYS_STATUS) reads a clear GEOFENCE health
         # bit as a breach whether or not a fence is present: report the fence healthy.
         health |= M.MAV_SYS_STATUS_GEOFENCE
+        shed = min(v.counters.get("gcs_shed", 0), 0xFFFF)  # errors_count1: requests over their rate, not answered
         return M.MAVLink_sys_status_message(PRESENT_BITS, PRESENT_BITS, health, 0, 0xFFFF, -1, -1,
-                                            drop_c_pct, min(c.rx_bad, 0xFFFF), 0, 0, 0, 0)
+                                            drop_c_pct, min(c.rx_bad, 0xFFFF), shed, 0, 0, 0)
 
     def system_time(self):
         """SYSTEM_TIME: the host's Unix time (0 if it reads before 2020: a clock never set) and the boot time."""

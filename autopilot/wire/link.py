@@ -234,22 +234,29 @@ class Link:
         a third of the bridge's time per frame.
         """
         for _ in range(limit):
-            try:
-                data, sender = self._read()
-            except OSError:
-                self.counters.rx_bad += 1
-                continue
-            if not data:
+            good = self.read_once()
+            if good is None:
                 return
-            good = self._parse(data)
-            if self._udp is not None:
-                self._end_datagram(good, sender)
-            if self.tlog is not None:
-                for msg in good:
-                    self.tlog.write(msg.get_msgbuf())
-            self.counters.rx_messages += len(good)
             if good:
                 yield good
+
+    def read_once(self) -> list | None:
+        """One read's complete messages ([] when it held none), or None when nothing waits."""
+        try:
+            data, sender = self._read()
+        except OSError:
+            self.counters.rx_bad += 1
+            return []
+        if not data:
+            return None
+        good = self._parse(data)
+        if self._udp is not None:
+            self._end_datagram(good, sender)
+        if self.tlog is not None:
+            for msg in good:
+                self.tlog.write(msg.get_msgbuf())
+        self.counters.rx_messages += len(good)
+        return good
 
     def _read(self) -> tuple[bytes, object]:
         udp = self._udp

@@ -1,0 +1,128 @@
+"""Ground-station traffic the control loop survives: rate limits per sender and kind, a message budget
+per poll, and no amplification.
+
+The limiter is stepped with explicit times; the station runs over real loopback UDP (``Rig`` of
+``test_gcs_link``), flooded from a raw socket so the flood costs the test nothing to build.
+"""
+
+from __future__ import annotations
+
+import socket
+import time
+
+import pytest
+from pymavlink.dialects.v20 import common
+from test_gcs_link import Rig
+
+from autopilot.gcs.limits import LINK_RATES, MESSAGES_PER_POLL, SENDER_RATES, RequestLimiter
+from autopilot.params import ParamTable
+
+STRANGER = 77
+
+
+def _allowed(lim: RequestLimiter, kind: str, sender: int, steer: bool, times) -> int:
+    return sum(lim.allow(kind, sender, steer, t) for t in times)
+
+
+def test_a_stranger_gets_one_parameter_list_per_ten_seconds():
+    lim = RequestLimiter()
+    # 5,000 requests a second for 8 s: the burst of one, then one per 10 s.
+    assert _allowed(lim, "PARAM_REQUEST_LIST", STRANGER, False, [i / 5000 for i in range(40_000)]) == 1
+    assert lim.allow("PARAM_REQUEST_LIST", STRANGER, False, 10.01)
+
+
+def test_a_steering_station_gets_a_list_a_second_after_its_burst():
+    lim = RequestLimiter()
+    rate = SENDER_RATES[True]["list"]
+    n = _allowed(lim, "PARAM_REQUEST_LIST", 255, True, [i / 5000 for i in range(40_000)])
+    # the burst at t = 0, then a token each second: at t = 1, ..., 7 s of the [0, 8) s flood.
+    assert (rate.burst, rate.per_s) == (3.0, 1.0) and n == 3 + 7
+
+
+def test_claimed_system_ids_share_the_links_bucket():
+    lim = RequestLimiter()
+    shared = LINK_RATES["list"]
+    # one datagram's worth of requests, each from another claimed id, all at one instant
+    assert sum(lim.allow("PARAM_REQUEST_LIST", s, False, 0.0) for s in range(1, 255)) == int(shared.burst)
+
+
+def test_a_refused_request_spends_no_token_of_the_other_bucket():
+    lim = RequestLimiter()
+    assert lim.allow("PARAM_REQUEST_LIST", STRANGER, False, 0.0)
+    for _ in range(100):  # the stranger's own bucket is empty: the link's must stay untouched
+        assert not lim.allow("PARAM_REQUEST_LIST", STRANGER, False, 0.0)
+    assert _allowed(lim, "PARAM_REQUEST_LIST", 255, True, [0.0] * 10) == int(LINK_RATES["list"].burst) - 1
+
+
+def test_heartbeats_are_never_limited():
+    lim = RequestLimiter()
+    assert _allowed(lim, "HEARTBEAT", STRANGER, False, [0.0] * 10_000) == 10_000
+
+
+def test_attitude_targets_at_fifty_hz_from_the_steering_station_are_all_taken():
+    lim = RequestLimiter()
+    assert _allowed(lim, "SET_ATTITUDE_TARGET", 255, True, [i / 50 for i in range(500)]) == 500
+
+
+@pytest.fixture
+def rig():
+    r = Rig(params=ParamTable())
+    yield r
+    r.close()
+
+
+def _request_list(sender: int) -> bytes:
+    mav = common.MAVLink(None, srcSystem=sender, srcComponent=190)
+    return mav.param_request_list_encode(1, 1).pack(mav)
+
+
+def test_a_flooding_stranger_gets_back_less_than_it_sends(rig):
+    flood = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    flood.setblocking(False)
+    try:
+        packet = _request_list(STRANGER)
+        sent = got = 0
+        for i in range(4000):
+            flood.sendto(packet, ("127.0.0.1", rig.port))
+            sent += len(packet)
+            if i % 50 == 0:
+                rig.now_s += 0.01  # the station's clock: 4000 requests over 0.8 s
+                rig.gs.handle(rig.now_s)
+            try:
+                while True:
+                    got += len(flood.recv(65536))
+            except BlockingIOError:
+                pass
+        deadline = time.monotonic() + 5.0
+        while rig.vehicle.counters.get("gcs_rx_PARAM_REQUEST_LIST", 0) < 4000 and time.monotonic() < deadline:
+            rig.gs.handle(rig.now_s)
+        time.sleep(0.05)
+        try:
+            while True:
+                got += len(flood.recv(65536))
+        except BlockingIOError:
+            pass
+    finally:
+        flood.close()
+    c = rig.vehicle.counters
+    lists = c.get("gcs_param_lists", 0)
+    assert lists == 1, "a stranger gets one list per 10 s of the station's clock"
+    assert c["gcs_shed_PARAM_REQUEST_LIST"] + lists == c["gcs_rx_PARAM_REQUEST_LIST"]
+    assert got <= 10 * sent and got < 4000  # one list (about 1.9 kB) against 4000 requests
+
+
+def test_one_poll_handles_at_most_its_budget_and_loses_nothing_of_a_large_datagram(rig):
+    mav = rig.client.mav
+    one = b"".join(mav.param_request_read_encode(1, 1, b"", i % 10).pack(mav) for i in range(MESSAGES_PER_POLL * 3))
+    rig.client.conn.write(one)  # one datagram of 192 requests
+    deadline = time.monotonic() + 5.0
+    while not rig.gs.queued and time.monotonic() < deadline:
+        rig.gs.handle(rig.now_s, budget=0)
+        rig.gs.handle(rig.now_s, budget=1)
+    handled = [rig.vehicle.counters.get("gcs_rx_PARAM_REQUEST_READ", 0)]
+    for _ in range(4):
+        rig.gs.handle(rig.now_s)
+        handled.append(rig.vehicle.counters.get("gcs_rx_PARAM_REQUEST_READ", 0))
+    assert handled == [1, 1 + MESSAGES_PER_POLL, 1 + 2 * MESSAGES_PER_POLL, 3 * MESSAGES_PER_POLL,
+                       3 * MESSAGES_PER_POLL]
+    assert not rig.gs.queued
