@@ -26,12 +26,26 @@ the schedule flown. A path that exists wins over a name; a shipped set is read, 
 
 Writing is atomic (a temporary file in the same directory, flushed to disk, then
 ``os.replace``), so a crash or a power cut leaves the old file or the new one, never half of one.
+A write killed part way leaves its temporary file; the store removes such leftovers at start.
+
+A file written here tells that it was written whole: its first line is ``HEADER`` and its last
+``# end: N parameters, crc32 XXXXXXXX`` (the count of its NAME VALUE lines and the CRC-32 of every
+byte before that line; comments, so MAVProxy still loads it). A file that begins with ``HEADER``
+but lacks that end line, or whose count or CRC disagrees, is refused with the line where it
+breaks off: a value cut short (``2.4`` -> ``2``) is not flown. A file from elsewhere (MAVProxy's
+``param save``, by hand, or the header of earlier versions) has no end line and is read line by
+line as before. At most ``MAX_FILE_BYTES``, a regular file: checked before a byte is read.
 """
 
 from __future__ import annotations
 
+import contextlib
+import math
 import os
+import re
+import stat
 import tempfile
+import zlib
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
@@ -39,13 +53,45 @@ from autopilot.gcs.params import wire_to_value
 from autopilot.params import ParamSpec, ParamTable, parse_overrides
 from autopilot.scheduler import PAPER_SCHEDULE, shipped_schedule_names
 
+HEADER = "# pitchloop parameters (NAME VALUE; MAVProxy's param save/load format; the last line counts them)"
+"""The first line of a file written here: its last line is then ``end_line`` of what precedes it."""
+_END = re.compile(r"^# end: (\d+) parameters, crc32 ([0-9a-f]{8})$")
+MAX_FILE_BYTES = 256 * 1024
+"""Largest parameter file read (a full set is about 1.5 kB): a device or a huge file is refused unread."""
+
+
+def end_line(body: str) -> str:
+    """The line that closes a file written whole: the count of its NAME VALUE lines and the CRC-32 of ``body``."""
+    count = sum(1 for raw in body.splitlines() if raw.split("#", 1)[0].strip())
+    return f"# end: {count} parameters, crc32 {zlib.crc32(body.encode('utf-8')):08x}"
+
+
+def _check_whole(text: str, source: str) -> None:
+    """A file that says it was written here (``HEADER``) must end with its ``end_line``."""
+    if len(text) >= len("# pitchloop ") and HEADER.startswith(text):
+        raise ValueError(f"{source}:1: the file breaks off inside its first line (a save cut short)")
+    if not text.startswith(HEADER + "\n"):
+        return
+    lines = text.splitlines(keepends=True)
+    last = lines[-1].rstrip("\n") if lines else ""
+    m = _END.match(last)
+    if m is None:
+        raise ValueError(f"{source}:{len(lines)}: the file breaks off here (cut short: copied or written part "
+                         "way); a file written by pitchloop ends with its '# end:' line")
+    body = "".join(lines[:-1])
+    if end_line(body) != last:
+        raise ValueError(f"{source}:{len(lines)}: damaged: the end line says {m.group(1)} parameters, crc32 "
+                         f"{m.group(2)}; the file holds {end_line(body)[7:]}")
+
 
 def parse_param_text(text: str, source: str = "<params>", specs: Mapping[str, ParamSpec] | None = None,
                      check_region: bool = True) -> dict[str, float]:
     """``NAME VALUE`` lines -> {NAME: value}, every value validated through a ``ParamTable``
     (``specs``: an airframe's ranges); ValueError ``source:line: why`` at the first bad line, or
     ``source: why`` when the file's values together lie outside the validated region (judged on
-    the whole file, not line by line: a file may pass through any order of its lines)."""
+    the whole file, not line by line: a file may pass through any order of its lines); a file
+    written here must be whole (``_check_whole``)."""
+    _check_whole(text, source)
     check = ParamTable(specs=specs, check_region=False)
     out: dict[str, float] = {}
     for number, raw in enumerate(text.splitlines(), 1):
@@ -120,9 +166,23 @@ def read_param_file(path: str | Path, specs: Mapping[str, ParamSpec] | None = No
     """The values a parameter file holds ({} when it does not exist yet)."""
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        if not stat.S_ISREG(p.stat().st_mode):  # before opening: a FIFO would block the open
+            raise ValueError(f"{p}: not a regular file")
+        with p.open("rb") as f:
+            st = os.fstat(f.fileno())
+            if not stat.S_ISREG(st.st_mode):
+                raise ValueError(f"{p}: not a regular file")
+            if st.st_size > MAX_FILE_BYTES:
+                raise ValueError(f"{p}: {st.st_size} bytes, more than a parameter file's {MAX_FILE_BYTES}")
+            data = f.read(MAX_FILE_BYTES + 1)
     except FileNotFoundError:
         return {}
+    except IsADirectoryError:
+        raise ValueError(f"{p}: not a regular file") from None
+    if len(data) > MAX_FILE_BYTES:
+        raise ValueError(f"{p}: more than a parameter file's {MAX_FILE_BYTES} bytes")
+    try:
+        text = data.decode("utf-8")
     except UnicodeDecodeError:
         raise ValueError(f"{p}: not a text parameter file") from None
     return parse_param_text(text, str(p), specs, check_region)
@@ -160,11 +220,12 @@ def flight_params(path: str | Path | None, items: list[str] | None, specs: Mappi
 def format_param_file(params: Mapping[str, float], integer: Callable[[str], bool] = lambda name: False) -> str:
     """The file's text: a header comment, then ``NAME VALUE`` in table order, each value the
     shortest decimal that reads back as the same double (integers without a decimal point)."""
-    lines = ["# pitchloop parameters (NAME VALUE; MAVProxy's param save/load format)"]
+    lines = [HEADER]
     for name, value in params.items():
         text = str(int(value)) if integer(name) else repr(float(value))
         lines.append(f"{name:<16} {text}")
-    return "\n".join(lines) + "\n"
+    body = "\n".join(lines) + "\n"
+    return body + end_line(body) + "\n"
 
 
 def write_param_file(path: str | Path, table: ParamTable) -> None:
@@ -188,30 +249,63 @@ def write_param_file(path: str | Path, table: ParamTable) -> None:
         raise
 
 
+SAVE_RETRY_S = 1.0
+"""A failed save is tried again this long after (the full disk freed, the directory writable again)."""
+
+
 class ParamStore:
     """Saves ``table`` to ``path`` whenever it has changed (``table.version``) since the last save.
 
-    The flight computer calls ``sync`` once a poll, after the ground stations' PARAM_SETs: an
-    accepted change is on disk within one poll (5 ms). A failed write is reported through
-    ``log`` and tried again at the next change; it never stops the flight.
+    The flight computer calls ``sync(now_s)`` once a poll, after the ground stations' PARAM_SETs: an
+    accepted change is on disk within one poll (5 ms). A failed write never stops the flight: it is
+    reported through ``report(severity, text)`` (the flight computer's: stderr, every ground
+    station's STATUSTEXT) and tried again every SAVE_RETRY_S until it succeeds, which is reported
+    too. A write killed part way leaves a temporary file: removed when the store opens.
     """
 
-    def __init__(self, path: str | Path, table: ParamTable, log: Callable[[str], None] = print) -> None:
+    def __init__(self, path: str | Path, table: ParamTable,
+                 report: Callable[[str, str], None] = lambda severity, text: print(text)) -> None:
         self.path = Path(path)
         self.table = table
-        self.log = log
+        self.report = report
         self.saved_version = table.version
         self.saves = 0
+        self.failures = 0
+        self.failing: str | None = None
+        """Why the last save failed (None: the file holds the table, or will at the next change)."""
+        self._retry_s = -math.inf
+        self._reported = -1
+        self.removed_temporaries = self._remove_temporaries()
 
-    def sync(self) -> bool:
-        """Save if changed; True when a save happened."""
-        if self.table.version == self.saved_version:
-            return False
-        self.saved_version = self.table.version
+    def _remove_temporaries(self) -> int:
+        """Temporary files of writes killed part way (``write_param_file``'s names): removed."""
+        n = 0
+        for tmp in self.path.parent.glob(f".{self.path.name}.*.tmp"):
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+                n += 1
+        return n
+
+    def sync(self, now_s: float) -> bool:
+        """Save if changed (and, after a failure, once SAVE_RETRY_S has passed); True when a save happened."""
+        version = self.table.version
+        if version == self.saved_version or (version == self._reported and now_s < self._retry_s):
+            return False  # a new change is tried at once; only the retries of one wait
         try:
             write_param_file(self.path, self.table)
         except OSError as e:
-            self.log(f"parameters not saved to {self.path}: {e}")
+            self.failures += 1
+            self._retry_s = now_s + SAVE_RETRY_S
+            why = e.strerror or str(e)
+            if self.failing != why or self._reported != version:  # each new change hears it, not each retry
+                self._reported = version
+                self.report("error", f"parameters NOT stored in {self.path}: {why}; in force until exit, "
+                                     f"retrying every {SAVE_RETRY_S:g} s")
+            self.failing = why
             return False
+        self.saved_version = version
         self.saves += 1
+        if self.failing is not None:
+            self.report("notice", f"parameters stored in {self.path} after {self.failures} failed saves")
+            self.failing = None
         return True

@@ -16,6 +16,10 @@ Failsafe (FS_TIMEOUT_MS, FS_RECOVER_N):
   at neutral when no answer reaches it at all;
 - loss of control (the watchdog, ``autopilot/watchdog.py``): LOST_CONTROL, servo neutral, left only
   by a ground station's mode command, and for ENGAGED only once the cause has cleared;
+- a simulator silent for PEER_SILENCE_S of wall time (nothing at all arrives; in lockstep too): FAILSAFE,
+  servo neutral, and the next frame is taken whatever its clock: a new simulator (its clock from 0)
+  starts a new flight (STANDBY, the loop reset, engaged by the scenario again), an old one that resumes
+  in sequence recovers as from any failsafe;
 - the end of the simulation (the simulator's HEARTBEAT after its last frame,
   ``autopilot.wire.sim_link``) is not a failure: the autopilot goes to STANDBY;
 - re-engaged after FS_RECOVER_N consecutive good frames (no refused frame, no gap longer
@@ -72,6 +76,12 @@ from autopilot.wire.sim_link import (
 from autopilot.wire.statustext import StatusTexts
 from autopilot.wire.tlog import TlogWriter
 
+PEER_SILENCE_S = 0.5
+"""Nothing at all from the simulator for this long of wall time: it is gone. A live lockstep bridge
+resends the frame it waits on every 20 ms (``sim_bridge.bridge.RESEND_S``), a real-time one sends 64
+frames a second, so 0.5 s is 25 resends missed. In lockstep this is the failsafe's only wall-clock
+bound (a stall of the autopilot costs the world nothing, but a dead simulator must not leave the
+servo at its last command); in either mode the next frame, whatever its clock, starts a new flight."""
 STALE_REPORTS = 2
 """Servo reports in a row older than FS_TIMEOUT_MS that mean the autopilot-to-simulator direction is lost."""
 SEVERITY = {"emergency": 0, "alert": 1, "critical": 2, "error": 3, "warning": 4, "notice": 5, "info": 6}
@@ -95,6 +105,11 @@ class FlightComputer:
                                                                    flush=True))
         self._auto_engage_pending = engage_by_scenario
         self._last_frame_wall: float | None = None
+        self._last_rx_wall: float | None = None
+        self._rx_seen = 0
+        self._peer_lost = False
+        self._ended = False
+        """The simulator said its flight is over: its silence after that is no failure."""
         self._answered_wall: float | None = None
         self._spin_s = 0.0
         self._good_frames = 0
@@ -210,6 +225,8 @@ class FlightComputer:
         """The simulator's last frame has gone: the flight is over, so stand by (servo neutral,
         not armed, system_status STANDBY) rather than fail safe on the silence that follows."""
         self._auto_engage_pending = False
+        self._ended = True
+        self.decoder.expect_new_peer()  # the next frame is a new flight, whatever its clock
         self.set_mode(Mode.STANDBY, "simulation ended")
         self.vehicle.u_rad = 0.0
 
@@ -233,6 +250,9 @@ class FlightComputer:
         answered = self._answered_wall
         self._spin_s = LOCKSTEP_SPIN_S if answered is not None and now_s - answered < LOCKSTEP_SPIN_S else 0.0
         t_ms = frame.time_boot_ms
+        self._peer_lost = self._ended = False
+        if self.decoder.restarted:
+            self._new_flight()
         self._sensor_gap(t_ms)
         self._last_good_ms = t_ms
         link_ok = self._actuator_link(t_ms)
@@ -279,8 +299,49 @@ class FlightComputer:
         self._answer = (time_boot_ms, msgs)
         self._answered_wall = time.monotonic()
 
+    def _new_flight(self) -> None:
+        """A new simulator after silence (its clock not in sequence with the old one): start over as
+        at a first start, except that a loss of control stays until a ground station clears it."""
+        self.decoder.restarted = False
+        self.loop.reset()
+        self._answer = None
+        self._last_good_ms = None
+        self._stale_reports = 0
+        self._held = ActuatorCommand(0.0, 0.0)
+        if not self.watchdog.tripped:
+            self.watchdog.reset()
+            self._auto_engage_pending = self.engage_by_scenario
+            if self.vehicle.mode != Mode.STANDBY:
+                self.set_mode(Mode.STANDBY, "a new simulator (its clock restarted)")
+        self.say("info", "new simulator: a new flight")
+
+    def _peer_silence(self, now_s: float) -> None:
+        """Wall-clock silence of the whole sim link (any datagram counts): the simulator is gone."""
+        c = self.sim.counters
+        seen = c.rx_messages + c.rx_bad
+        if seen != self._rx_seen:
+            self._rx_seen, self._last_rx_wall = seen, now_s
+            return
+        last = self._last_rx_wall
+        if last is None or self._peer_lost or now_s - last <= PEER_SILENCE_S:
+            return
+        self._peer_lost = True
+        self.decoder.expect_new_peer()
+        self._held = ActuatorCommand(0.0, 0.0)
+        self.vehicle.u_rad = 0.0
+        why = f"simulator silent for {1000 * (now_s - last):.0f} ms: link lost"
+        if self._ended:
+            return
+        if self.vehicle.mode == Mode.ENGAGED:
+            self.fail(why)
+        else:
+            self.vehicle.sensors_healthy = False
+            self.say("warning", why)
+
     def check_failsafe(self, now_s: float) -> None:
-        """Wall-clock outage, against a free-running simulator only: in lockstep the world waits."""
+        """Wall-clock outage: the simulator silent (either mode), or, against a free-running
+        simulator, no sensor frame for FS_TIMEOUT_MS (in lockstep the world waits)."""
+        self._peer_silence(now_s)
         last = self._last_frame_wall
         if last is None or self.decoder.lockstep:
             return
@@ -310,7 +371,7 @@ class FlightComputer:
             for request in g.handle(now):
                 self.apply(request)
         if self.param_store is not None:
-            self.param_store.sync()  # an accepted PARAM_SET is on disk before the next poll
+            self.param_store.sync(now)  # an accepted PARAM_SET is on disk before the next poll
         now = time.monotonic()
         self.check_failsafe(now)
         d = self.decoder.stats
@@ -373,7 +434,9 @@ def cmd_autopilot(args: argparse.Namespace) -> int:
         fc.log(f"parameters: {len(stored)} read from the shipped set {args.params} ({shipped}); it is not "
                f"written: ground-station changes last until exit (--params FILE keeps them)")
     elif args.params:
-        fc.param_store = ParamStore(args.params, params, fc.log)
+        fc.param_store = ParamStore(args.params, params, fc.say)
+        if fc.param_store.removed_temporaries:
+            fc.log(f"parameters: removed {fc.param_store.removed_temporaries} temporary files of saves cut short")
         fc.log(f"parameters: {len(stored)} read from {args.params}" if stored else
                f"parameters: {args.params} holds none yet: defaults; saved there at the first change")
     stop = {"flag": False}

@@ -24,7 +24,14 @@ from pymavlink import mavparm
 from test_gcs_link import DEADLINE_S, Rig
 
 from autopilot.core.scenario import Scenario
-from autopilot.param_file import ParamStore, format_param_file, parse_param_text, read_param_file, write_param_file
+from autopilot.param_file import (
+    HEADER,
+    ParamStore,
+    format_param_file,
+    parse_param_text,
+    read_param_file,
+    write_param_file,
+)
 from autopilot.param_region import from_unit, region_rules
 from autopilot.params import PARAM_BY_NAME, PARAM_SPECS, ParamTable, whole_number
 from autopilot.pitch_loop import PitchLoop
@@ -194,7 +201,7 @@ def test_our_file_loads_in_mavparm_and_round_trips(tmp_path):
     table = ParamTable({"PTCH_LAMBDA": 8.25, "FS_RECOVER_N": 40, "PID_RATE_D": 0.00125})
     path = tmp_path / "pitchloop.parm"
     write_param_file(path, table)
-    assert "FS_RECOVER_N     40\n" in path.read_text()
+    assert "FS_RECOVER_N     40\n" in path.read_text() and path.read_text().startswith(HEADER + "\n")
     assert read_param_file(path) == dict(table)
     theirs = mavparm.MAVParmDict()
     with redirect_stdout(io.StringIO()):
@@ -241,13 +248,20 @@ def test_missing_param_file_is_an_empty_store(tmp_path):
     assert read_param_file(tmp_path / "none.parm") == {}
 
 
-def test_a_failed_save_is_logged_and_does_not_raise(tmp_path):
+def test_a_failed_save_is_reported_retried_and_does_not_raise(tmp_path):
     table = ParamTable()
-    logged: list[str] = []
-    store = ParamStore(tmp_path / "gone" / "p.parm", table, logged.append)
+    logged: list[tuple[str, str]] = []
+    store = ParamStore(tmp_path / "gone" / "p.parm", table, lambda severity, text: logged.append((severity, text)))
     table.set("PTCH_LAMBDA", 8.0)
-    assert store.sync() is False and "not saved" in logged[0]
-    assert store.sync() is False and len(logged) == 1  # nothing new to save
+    assert store.sync(0.0) is False and logged[0][0] == "error" and "NOT stored" in logged[0][1]
+    assert store.sync(0.5) is False and store.failures == 1  # a retry waits SAVE_RETRY_S
+    assert store.sync(1.0) is False and store.failures == 2 and len(logged) == 1  # retried, not said again
+    table.set("PTCH_LAMBDA", 8.5)
+    assert store.sync(1.1) is False and len(logged) == 2  # a new change is tried at once, and said
+    (tmp_path / "gone").mkdir()
+    assert store.sync(2.2) is True and logged[-1][0] == "notice" and "stored" in logged[-1][1]
+    assert read_param_file(tmp_path / "gone" / "p.parm")["PTCH_LAMBDA"] == 8.5
+    assert store.sync(3.0) is False  # nothing new to save
 
 
 class Vehicle:

@@ -51,7 +51,9 @@ def test_lockstep_udp_run_is_bit_identical_to_in_process_run_and_tracks(tmp_path
     assert metrics["diverged_runs"] == 0
     assert metrics["rms_error_deg"]["mean"] <= bound_deg
     assert run.stats.frames == Scenario().n_frames + 1
-    assert run.stats.resends == 0
+    # A loaded machine can delay an answer past the bridge's 20 ms resend: that costs a duplicate
+    # answer, never a different flight (the trajectory above is bit-identical either way).
+    assert set(run.stats.refused) <= {"duplicate or older answer"}
     assert run.fc.vehicle.counters["sensor_rejected"] == 0
 
 

@@ -230,6 +230,18 @@ class SensorFrameDecoder:
         self._seen_ms: int | None = None
         self._contest: int | None = None
         self._resync: list[int] = []
+        self._fresh = False
+        self.restarted = False
+        """The frame just taken came after ``expect_new_peer`` on a clock not in sequence with the
+        old one: a new simulator (a new boot). The caller reads it, then clears it."""
+
+    def expect_new_peer(self) -> None:
+        """The simulator fell silent (the caller's wall clock says how long): take the next frame
+        whatever its time, so that a new simulator, its clock from 0, is flown at once. Safe against
+        a spoofer: it needs the genuine simulator silent first, and then the vehicle is failing safe."""
+        self._fresh = True
+        self.servo_report = None
+        self._report = None
 
     @property
     def reject_reasons(self) -> dict[str, int]:
@@ -269,6 +281,14 @@ class SensorFrameDecoder:
             return None
         if t_ms == last:
             return "duplicate"
+        if self._fresh:
+            self._resync.clear()
+            self._prev_ms = self._last_ms = self._seen_ms = None
+            self._contest = None
+            self.restarted = True
+            self.stats.resyncs += 1
+            self.stats.refuse("time_boot_ms of a new simulator, after silence")
+            return None
         if self._contested(t_ms):
             return None
         chain = self._resync
@@ -330,6 +350,7 @@ class SensorFrameDecoder:
                 self.stats.refuse(reason)
                 return Rejected(t_ms, reason)
         self._prev_ms, self._last_ms = self._last_ms, t_ms
+        self._fresh = False
         if report is not None:
             self.servo_report = ServoReport(t_ms, report[0], report[1])
         airspeed, alt, climb = self._hud
