@@ -142,3 +142,67 @@ def test_play_command_on_an_empty_file_says_so(tmp_path, capsys):
     rc = cli.main(["replay", "play", str(empty), "--out", f"udpout:127.0.0.1:{free_udp_port()}"])
     assert rc == 2
     assert "empty" in capsys.readouterr().err
+
+
+class FakeTime:
+    """``play``'s clock and sleep: time passes only when it sleeps, so the total wait is exact."""
+
+    def __init__(self) -> None:
+        self.now = 1000.0
+        self.slept = 0.0
+
+    def clock(self) -> float:
+        return self.now
+
+    def sleep(self, s: float) -> None:
+        self.now += s
+        self.slept += s
+
+
+def test_one_timestamp_moved_by_a_million_seconds_costs_no_wait(demo_recording, tmp_path):
+    from test_tlog_reader import shift_times
+
+    src = demo_recording / "autopilot-sim.tlog"
+    moved = tmp_path / "moved.tlog"
+    shift_times(src, moved, 1000, 1000, 1e6)
+    recorded = _recorded(src)
+    span = recorded[-1][0] - recorded[0][0]
+    listener = Listener()
+    sender = Link(f"udpout:127.0.0.1:{listener.port}", 255, 190)
+    fake = FakeTime()
+    try:
+        stats = play(str(moved), sender, sysid=1, sleep=fake.sleep, clock=fake.clock)
+    finally:
+        sender.close()
+        listener.close()
+    assert stats.sent == len(recorded)
+    assert fake.slept <= span + 1e-6  # never longer than the log's real span
+
+
+def test_a_gap_beyond_the_bound_is_played_at_once_and_reported(demo_recording, tmp_path, capsys):
+    from test_tlog_reader import shift_times
+
+    src = demo_recording / "autopilot-sim.tlog"
+    stepped = tmp_path / "stepped.tlog"
+    shift_times(src, stepped, 2000, None, 3600.0)  # the host clock steps an hour mid-flight
+    recorded = _recorded(src)
+    span = recorded[-1][0] - recorded[0][0]
+    fake = FakeTime()
+    sender = Link(f"udpout:127.0.0.1:{free_udp_port()}", 255, 190)
+    try:
+        stats = play(str(stepped), sender, sysid=1, sleep=fake.sleep, clock=fake.clock)
+    finally:
+        sender.close()
+    assert stats.sent == len(recorded) and stats.gaps_skipped == 1 and stats.skipped_s >= 3600.0
+    assert fake.slept <= span + 1e-6
+    fake = FakeTime()
+    sender = Link(f"udpout:127.0.0.1:{free_udp_port()}", 255, 190)
+    try:  # a bound above the step: the hour is waited (and would be at 1 x; here at 3600 x)
+        stats = play(str(stepped), sender, sysid=1, speed=3600.0, max_gap_s=4000.0, sleep=fake.sleep,
+                     clock=fake.clock)
+    finally:
+        sender.close()
+    assert stats.gaps_skipped == 0 and fake.slept >= 1.0
+    rc = cli.main(["replay", "play", str(stepped), "--out", f"udpout:127.0.0.1:{free_udp_port()}",
+                   "--speed", "50"])
+    assert rc == 0 and "1 gaps longer than the bound" in capsys.readouterr().err

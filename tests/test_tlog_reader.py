@@ -8,6 +8,7 @@ imported by test_refly.py and test_report.py too.
 
 from __future__ import annotations
 
+import re
 import struct
 from pathlib import Path
 
@@ -129,8 +130,17 @@ def sim_tlog(demo_recording) -> Path:
 
 @pytest.fixture(scope="module")
 def n_records(sim_tlog) -> int:
-    n = clean_records(sim_tlog)
-    assert RECORDS + 1 <= n <= RECORDS + 30  # heartbeats at 1 Hz of wall time
+    log = mavutil.mavlogfile(str(sim_tlog))
+    n = wall = 0
+    while (msg := log.recv_msg()) is not None:
+        n += 1
+        wall += msg.get_type() == "HEARTBEAT" and msg.get_srcSystem() == 1
+    # The frames' records, plus the autopilot's heartbeats at 1 Hz of wall time: as many as the
+    # flight took on this machine (a loaded one takes longer), so counted, not bounded. A frame the
+    # bridge had to send again (a stall past the 20 ms resend; the fixture tries three flights for
+    # one without) adds its records and the answer's: then only a lower bound holds.
+    resends = int(re.search(r"(\d+) resends", (sim_tlog.parent / "sim.log").read_text()).group(1))
+    assert wall >= 1 and (n - wall == RECORDS if not resends else n - wall > RECORDS)
     return n
 
 
@@ -436,3 +446,47 @@ def test_a_32_bit_servo_time_is_continued_across_its_wrap_but_a_reboot_still_goe
     # a reboot after an hour: the servo time far from the latest one, unwrapped or not, is as it is
     assert clock.stamp(msg(MAVLINK.MAVLink_attitude_message(3_500_000, 0, 0, 0, 0, 0, 0))) == 3_500_000_000
     assert clock.stamp(msg(MAVLINK.MAVLink_servo_output_raw_message(3_000_000, 0, *[1500] * 8))) == 3_000_000
+
+
+# --- a host clock that lies ----------------------------------------------------------------------
+def shift_times(src: Path, dst: Path, first: int, last: int | None, by_s: float) -> None:
+    """Copy ``src`` with the timestamps of records ``first`` .. ``last`` (None: to the end) moved by ``by_s``."""
+    data = bytearray(src.read_bytes())
+    offsets = record_offsets(bytes(data))
+    for at in offsets[first:None if last is None else last + 1]:
+        t_us = struct.unpack_from(">Q", data, at)[0]
+        struct.pack_into(">Q", data, at, t_us + int(by_s * 1e6))
+    dst.write_bytes(bytes(data))
+
+
+def _times(path: Path) -> list[float]:
+    return [t for t, _ in iter_records(path)]
+
+
+def test_one_damaged_timestamp_keeps_its_record_in_place_with_the_time_before(sim_tlog, tmp_path):
+    dst = tmp_path / "moved.tlog"
+    shift_times(sim_tlog, dst, 1000, 1000, 1e6)
+    clean, moved = _times(sim_tlog), _times(dst)
+    assert len(moved) == len(clean)
+    assert moved[1000] == moved[999] == clean[999] and moved[1001:] == clean[1001:]
+    s = scan(dst)
+    assert (s.time_implausible, s.clock_steps, s.bad_records) == (1, 0, 0)
+    assert any("damaged timestamp" in line for line in s.problems())
+
+
+def test_a_host_clock_step_of_two_days_mid_flight_keeps_the_second_half(sim_tlog, tmp_path):
+    dst = tmp_path / "step.tlog"
+    shift_times(sim_tlog, dst, 2000, None, 2 * 86400.0)
+    clean, stepped = _times(sim_tlog), _times(dst)
+    assert len(stepped) == len(clean)
+    assert stepped[2000] - clean[2000] == pytest.approx(2 * 86400.0)
+    s = scan(dst)
+    assert (s.clock_steps, s.time_implausible, s.bad_records) == (1, 0, 0)
+
+
+def test_a_host_clock_before_2000_is_read_whole(sim_tlog, tmp_path):
+    dst = tmp_path / "1990.tlog"
+    shift_times(sim_tlog, dst, 0, None, -(_times(sim_tlog)[0] - 631_152_000.0))  # 1990-01-01
+    s = scan(dst)
+    assert s.records == scan(sim_tlog).records and s.clock_steps == 1 and s.bad_records == 0
+    assert s.first_time_s == pytest.approx(631_152_000.0)

@@ -9,6 +9,12 @@ and, raw, those of ids no dialect here knows (a well-framed record is passed on,
 times faster. ``--seek``/``--until`` choose a window by time offset from the log's start;
 ``--pause-at T --pause-for S`` holds the playback S seconds when it reaches offset T. A
 ground station or ``pitchloop monitor`` on the other end sees the flight as it was.
+
+The pace is the records' host-clock gaps, each judged: a gap longer than ``--max-gap`` (default the
+log's own plausible bound, ``plausible_gap_s``) or negative (a clock that stepped, or one damaged
+timestamp) is not waited, and is counted and reported; so the playback never waits longer than the
+log's span, and one record moved by 10^6 s costs nothing. Offsets (``--seek``, ``--until``,
+``--pause-at``) are along that judged timeline.
 """
 
 from __future__ import annotations
@@ -18,6 +24,8 @@ import math
 import sys
 import time
 from dataclasses import dataclass
+
+import numpy as np
 
 from autopilot.core import cli_args
 from autopilot.wire.link import GCS_COMPONENT_ID, GCS_SYSTEM_ID, Link
@@ -30,11 +38,37 @@ class PlayStats:
     first_offset_s: float | None = None
     last_offset_s: float | None = None
     wall_s: float = 0.0
+    gaps_skipped: int = 0
+    """Gaps longer than the bound: played at once."""
+    gaps_backwards: int = 0
+    """Records earlier than the one before (a clock stepped back, or a damaged timestamp): played at once."""
+    skipped_s: float = 0.0
+    """The time the skipped gaps claimed (not waited)."""
+
+
+MIN_GAP_S = 5.0
+"""The default bound is never below this: a 1 Hz HEARTBEAT (every log's slowest message), late, or a few lost."""
+GAP_SAMPLE = 10_000
+
+
+def plausible_gap_s(path: str, sysid: int) -> float:
+    """The longest gap the log's own rhythm allows: 4 x the 99th percentile of its first
+    GAP_SAMPLE gaps between the vehicle's records, at least MIN_GAP_S."""
+    times = []
+    for t_s, _ in iter_records(path, sysids=(sysid,), unknown=True):
+        times.append(t_s)
+        if len(times) > GAP_SAMPLE:
+            break
+    gaps = np.diff(np.asarray(times))
+    gaps = gaps[gaps > 0]
+    return max(MIN_GAP_S, 4.0 * float(np.percentile(gaps, 99))) if gaps.size else MIN_GAP_S
 
 
 def check_options(speed: float, seek_s: float, until_s: float | None, pause_at_s: float | None,
-                  pause_for_s: float) -> None:
+                  pause_for_s: float, max_gap_s: float | None = None) -> None:
     """Refuse options that are out of range or could not act (ValueError naming the option)."""
+    if max_gap_s is not None and not (math.isfinite(max_gap_s) and max_gap_s > 0):
+        raise ValueError(f"--max-gap must be a finite number of seconds > 0, got {max_gap_s!r}")
     if not (math.isfinite(speed) and speed > 0):
         raise ValueError(f"--speed must be a finite number > 0, got {speed!r}")
     if until_s is not None and not until_s > seek_s:
@@ -45,28 +79,38 @@ def check_options(speed: float, seek_s: float, until_s: float | None, pause_at_s
 
 def play(path: str, link: Link, sysid: int, speed: float = 1.0, seek_s: float = 0.0,
          until_s: float | None = None, pause_at_s: float | None = None, pause_for_s: float = 0.0,
-         sleep=time.sleep, clock=time.monotonic) -> PlayStats:
-    """Send ``sysid``'s recorded packets from offset ``seek_s`` to ``until_s`` at ``speed`` x."""
-    check_options(speed, seek_s, until_s, pause_at_s, pause_for_s)
+         max_gap_s: float | None = None, sleep=time.sleep, clock=time.monotonic) -> PlayStats:
+    """Send ``sysid``'s recorded packets from offset ``seek_s`` to ``until_s`` at ``speed`` x, each gap
+    between records waited only if it is in [0, ``max_gap_s``] (default ``plausible_gap_s``)."""
+    check_options(speed, seek_s, until_s, pause_at_s, pause_for_s, max_gap_s)
+    bound_s = plausible_gap_s(path, sysid) if max_gap_s is None else max_gap_s
     stats = PlayStats()
-    t_log0 = None
-    t_wall0 = t_rec0 = None
+    prev_s: float | None = None
+    offset = 0.0  # along the judged timeline
+    t_wall0 = t_off0 = None
     paused = pause_at_s is None
     for t_s, msg in iter_records(path, sysids=(sysid,), unknown=True):
-        if t_log0 is None:
-            t_log0 = t_s
-        offset = t_s - t_log0
+        if prev_s is not None:
+            gap = t_s - prev_s
+            if gap < 0:
+                stats.gaps_backwards += 1
+            elif gap > bound_s:
+                stats.gaps_skipped += 1
+                stats.skipped_s += gap
+            else:
+                offset += gap
+        prev_s = t_s
         if offset < seek_s:
             continue
         if until_s is not None and offset > until_s:
             break
         if t_wall0 is None:
-            t_wall0, t_rec0 = clock(), t_s
+            t_wall0, t_off0 = clock(), offset
         if not paused and offset >= pause_at_s:
             paused = True
             sleep(pause_for_s)
             t_wall0 += pause_for_s
-        delay = t_wall0 + (t_s - t_rec0) / speed - clock()
+        delay = t_wall0 + (offset - t_off0) / speed - clock()
         if delay > 0:
             sleep(delay)
         link.conn.write(msg.get_msgbuf())
@@ -80,7 +124,7 @@ def play(path: str, link: Link, sysid: int, speed: float = 1.0, seek_s: float = 
 
 
 def cmd_play(args: argparse.Namespace) -> int:
-    check_options(args.speed, args.seek, args.until, args.pause_at, args.pause_for)
+    check_options(args.speed, args.seek, args.until, args.pause_at, args.pause_for, args.max_gap)
     summary = scan(args.tlog)
     sysid, why = choose_system(summary, args.sysid)
     for line in summary.problems():
@@ -90,13 +134,18 @@ def cmd_play(args: argparse.Namespace) -> int:
           f"over {summary.duration_s:.1f} s, to {args.out} at {args.speed:g}x", file=sys.stderr, flush=True)
     link = Link(args.out, GCS_SYSTEM_ID, GCS_COMPONENT_ID)
     try:
-        stats = play(args.tlog, link, sysid, args.speed, args.seek, args.until, args.pause_at, args.pause_for)
+        stats = play(args.tlog, link, sysid, args.speed, args.seek, args.until, args.pause_at, args.pause_for,
+                     args.max_gap)
     except KeyboardInterrupt:
         print("replay play: interrupted", file=sys.stderr)
         return 130
     finally:
         link.close()
     span = (stats.last_offset_s or 0.0) - (stats.first_offset_s or 0.0)
+    if stats.gaps_skipped or stats.gaps_backwards:
+        print(f"pitchloop replay play: warning: the log's clock is not to be trusted everywhere: "
+              f"{stats.gaps_skipped} gaps longer than the bound ({stats.skipped_s:.3g} s in all) and "
+              f"{stats.gaps_backwards} steps back were played at once (--max-gap sets the bound)", file=sys.stderr)
     print(f"replay play: sent {stats.sent} messages covering {span:.2f} s of the log in {stats.wall_s:.2f} s")
     return 0 if stats.sent else 1
 
@@ -114,4 +163,8 @@ def register(replay_sub: argparse._SubParsersAction) -> None:
     p.add_argument("--pause-at", type=cli_args.non_negative_float, metavar="S",
                    help="pause when the playback reaches this offset")
     p.add_argument("--pause-for", type=cli_args.non_negative_float, default=0.0, metavar="S", help="how long to pause")
+    p.add_argument("--max-gap", type=cli_args.positive_float, metavar="S",
+                   help="longest gap between records that is waited; a longer one (a clock step, a damaged "
+                        "timestamp) is played at once with a warning (default: 4 x the log's 99th-percentile "
+                        "gap, at least 5 s)")
     p.set_defaults(func=cmd_play)

@@ -18,8 +18,14 @@ must at least be followed by a plausible record). The dialect is the project's o
 Running out of bytes inside a record at the end of the file is a truncation, reported with
 the byte offset where the cut record starts. Resynchronisation after bad data is pymavlink's
 (the next MAVLink start marker) plus the container's own check: a record's timestamp must
-fall in [2000, 2100) and within a day of the previous good one, which is what tells a real
-record start from a marker byte inside garbage. Nothing in a damaged file raises.
+fall within a day of the previous good one (the first one in [2000, 2100)), which is what tells
+a real record start from a marker byte inside garbage. A record whose timestamp fails that check
+but whose packet pymavlink verifies (a known id, its CRC good) and which a plausible record
+follows is kept, since the host clock is what lies, not the packet (``_judge_clock``): if the next
+record's time is near this one's, the host clock stepped (or was set before 2000), and the reader
+follows it (``clock_steps``); if the next is near the previous good time, this one timestamp is
+damaged and the record is stamped with the previous good time, in its place in the file
+(``time_implausible``). Nothing in a damaged file raises.
 
 Every record is decoded by pymavlink whatever the ``types`` filter asks for (that is what
 framing by pymavlink costs: about 20 us a record here, ``docs/benchmarks.md``). Signed
@@ -206,6 +212,10 @@ class TlogSummary:
     last_time_s: float | None = None
     time_backwards: int = 0
     """Records stamped earlier than the record before them."""
+    clock_steps: int = 0
+    """Host-clock steps of more than a day (or a first timestamp outside [2000, 2100)) that the reader followed."""
+    time_implausible: int = 0
+    """Records kept with a damaged timestamp, stamped with the previous record's time."""
 
     @property
     def empty(self) -> bool:
@@ -270,6 +280,12 @@ class TlogSummary:
                        f"{self.records} complete records before the cut were read")
         if self.time_backwards:
             out.append(f"{self.time_backwards} records stamped earlier than the one before")
+        if self.clock_steps:
+            out.append(f"the host clock stepped by more than a day (or read before 2000) {self.clock_steps} "
+                       "time(s): followed, the records kept")
+        if self.time_implausible:
+            out.append(f"{self.time_implausible} records with a damaged timestamp: kept, stamped with the time "
+                       "of the record before")
         if self.size_bytes and not self.records:
             out.append("no MAVLink records found")
         return out
@@ -288,7 +304,8 @@ class TlogSummary:
                 "offset_bytes": self.truncation.offset_bytes, "needed_bytes": self.truncation.needed_bytes,
                 "present_bytes": self.truncation.present_bytes},
             "first_time_s": self.first_time_s, "duration_s": self.duration_s,
-            "time_backwards": self.time_backwards,
+            "time_backwards": self.time_backwards, "clock_steps": self.clock_steps,
+            "time_implausible": self.time_implausible,
         }
 
 
@@ -366,8 +383,8 @@ class TlogReader:
         cut: Truncation | None = None
         mav = _parser()
         bytes_needed, parse_char = mav.bytes_needed, mav.parse_char
-        ts_bytes, jump_us, t_min, t_max = TIMESTAMP_BYTES, TIME_JUMP_MAX_US, TIME_MIN_US, TIME_MAX_US
-        t_lo, t_hi = t_min, t_max  # within a day of the previous good record (once there is one)
+        ts_bytes, jump_us = TIMESTAMP_BYTES, TIME_JUMP_MAX_US
+        t_lo, t_hi = TIME_MIN_US, TIME_MAX_US - 1  # within a day of the previous good record (once there is one)
         with open(self.path, "rb") as f:
             pos = 0  # the record being read starts at buf[pos], file offset base + pos
             buf, base, n, eof, refill_at = self._read_on(f, b"", 0, pos)
@@ -381,9 +398,11 @@ class TlogReader:
                         cut = self._truncation(base + pos, n - pos)
                         break
                     t_us = ts_unpack(buf, pos)[0]
-                    if not (t_lo <= t_us <= t_hi and t_min <= t_us < t_max):
-                        bad_start, pos = self._skip_bad(buf, base, pos, eof, bad_start)
-                        continue
+                    if not t_lo <= t_us <= t_hi:
+                        t_us = self._judge_clock(buf, pos, n, t_us, last_us)
+                        if t_us is None:
+                            bad_start, pos = self._skip_bad(buf, base, pos, eof, bad_start)
+                            continue
                     msg, p = frame(bytes_needed, parse_char, buf, pos + ts_bytes, n)
                     if msg is None:  # the file ends inside the packet
                         cut = self._truncation(base + pos, n - pos, bytes_needed)
@@ -545,6 +564,34 @@ class TlogReader:
                 info = s.systems[sysid] = self._info.pop(sysid, None) or SystemInfo(sysid)
             info.messages += c
             info.components.add(compid)
+
+    def _judge_clock(self, buf: bytes, pos: int, n: int, t_us: int, last_us: int) -> int | None:
+        """The time to give a record whose timestamp ``t_us`` is out of the window, judged by its packet
+        and the next record: ``t_us`` (the host clock stepped: this record and the next agree; counted
+        in ``clock_steps``), ``last_us`` (the next agrees with the previous good time: this one timestamp
+        is damaged; ``time_implausible``), or None: bad data.
+        Only a packet pymavlink verifies (a known id: its CRC checked) is kept."""
+        mav = _parser()
+        msg, p = self._frame_packet(mav.bytes_needed, mav.parse_char, buf, pos + TIMESTAMP_BYTES, n)
+        if msg is None or msg.__class__ is _BAD_DATA or msg.__class__ is _UNKNOWN:
+            return None
+        if p + TIMESTAMP_BYTES + 1 > n:
+            verdict = "damaged" if last_us >= 0 else "step"  # the last record: nothing to tell by
+        elif buf[p + TIMESTAMP_BYTES] not in MARKERS:
+            return None
+        else:
+            nxt = _TS.unpack_from(buf, p)[0]
+            if abs(nxt - t_us) <= TIME_JUMP_MAX_US:
+                verdict = "step"
+            elif last_us >= 0 and abs(nxt - last_us) <= TIME_JUMP_MAX_US:
+                verdict = "damaged"
+            else:
+                return None
+        if verdict == "step":
+            self.summary.clock_steps += 1
+            return t_us
+        self.summary.time_implausible += 1
+        return last_us
 
     @staticmethod
     def _looks_like_record(buf: bytes, pos: int, t_us: int) -> bool:
