@@ -82,6 +82,27 @@ def test_a_cache_record_that_parses_but_lacks_the_metrics_or_is_of_another_cell_
         assert json.loads(path.read_text()) == {**good, "wall_s": json.loads(path.read_text())["wall_s"]}
 
 
+@pytest.mark.parametrize("edit, why", [
+    ({"rms_mean": 999.0}, "rms_mean 999.0"),
+    ({"rms_worst": "abc"}, "rms_worst 'abc'"),
+    ({"max_e_worst": float("nan")}, "max_e_worst nan"),
+    ({"diverged": 20}, "runs lost 20 of 1 runs"),
+    ({"rev_per_s": -1.0}, "rev_per_s -1.0"),
+    ({"point_id": "b"}, "point 'b', not the cell's 'a'"),
+])
+def test_a_cache_record_with_values_no_cell_can_have_is_flown_again_with_a_warning(tmp_path, capsys, edit, why):
+    assert _one_cell_campaign(tmp_path) == 0
+    (path,) = (tmp_path / "cache").glob("*.json")
+    good = json.loads(path.read_text())
+    path.write_text(json.dumps({**good, **edit}))  # valid JSON (NaN too, as Python writes it), wrong contents
+    capsys.readouterr()
+    assert _one_cell_campaign(tmp_path) == 0
+    out, err = capsys.readouterr()
+    assert "1 cells (1 flown" in out and f"{path.name}: {why}: flown again" in err
+    again = json.loads(path.read_text())
+    assert again == {**good, "wall_s": again["wall_s"]}
+
+
 def test_cells_flown_by_workers_running_other_code_are_errors_and_not_cached(tmp_path, monkeypatch, capsys):
     """--scheduler: a worker of another pitchloop version would be cached under this client's code."""
     import threading

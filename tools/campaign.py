@@ -26,7 +26,9 @@ import hashlib
 import importlib.metadata
 import json
 import logging
+import math
 import os
+import sys
 import time
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
@@ -95,6 +97,34 @@ def cell_key(cell: Cell, fingerprint: str) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:24]
 
 
+RMS_MAX_DEG = 180.0
+"""No pitch error (RMS or peak) can exceed this: a cached record that says more is damaged."""
+
+
+def record_problem(rec: dict, spec: dict) -> str | None:
+    """Why a cell's record holds values the cell cannot have (None: it can): metrics finite and in
+    range, the runs lost at most the cell's runs, the point the cell's."""
+    runs = spec.get("runs")
+    lost = rec.get("diverged")
+    if not (isinstance(lost, int) and not isinstance(lost, bool) and isinstance(runs, int) and 0 <= lost <= runs):
+        return f"runs lost {lost!r} of {runs!r} runs"
+    for name in ("rms_mean", "rms_worst", "max_e_worst", "rms_peak_kept", "rev_per_s", "convergence_s"):
+        v = rec.get(name)
+        if v is None and (lost or name == "convergence_s"):
+            continue  # no figure of a cell whose runs were all lost; no convergence
+        top = RMS_MAX_DEG if name != "convergence_s" and name != "rev_per_s" else math.inf
+        if not (isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and 0.0 <= v <= top):
+            return f"{name} {v!r}"
+    for name in ("p_psf", "mach", "altitude_ft"):
+        v = rec.get(name)
+        if not (isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)):
+            return f"{name} {v!r}"
+    want = spec.get("point", {}).get("id")
+    if want is not None and rec.get("point_id") != want:
+        return f"point {rec.get('point_id')!r}, not the cell's {want!r}"
+    return None
+
+
 class ResultStore:
     """The cache directory and the streamed CSV of one campaign output directory."""
 
@@ -103,6 +133,8 @@ class ResultStore:
         self.cache_dir = out_dir / "cache"
         self.cache_dir.mkdir(parents=True, exist_ok=True)
         self.use_cache = use_cache
+        self.refused = 0
+        """Cached records refused (damaged, or values no cell can have) and flown again."""
         self.rows: list[dict] = []
         self._csv_file = (out_dir / "results.csv").open("w", newline="")
         self._csv = csv.DictWriter(self._csv_file, fieldnames=COLUMNS)
@@ -110,19 +142,28 @@ class ResultStore:
 
     def cached(self, key: str, spec: dict | None = None) -> dict | None:
         """A cell's stored record, None if absent or unreadable (then it is flown again): a record
-        must hold every metric (``RECORD_FIELDS``) and, given ``spec``, be of that cell."""
+        must hold every metric (``RECORD_FIELDS``), be of that cell (given ``spec``) and hold values
+        such a cell can have (``record_problem``); one that does not is flown again with a warning."""
         if not self.use_cache:
             return None
         path = self.cache_dir / f"{key}.json"
         try:
             rec = json.loads(path.read_text())
-        except (OSError, ValueError):
+        except FileNotFoundError:
             return None
+        except (OSError, ValueError) as e:
+            return self._refuse(path, f"unreadable ({e})")
         if not isinstance(rec, dict) or rec.get("key") != key or rec.get("error"):
-            return None
+            return None if isinstance(rec, dict) and rec.get("error") else self._refuse(path, "not this cell's record")
         if any(name not in rec for name in RECORD_FIELDS) or (spec is not None and rec.get("spec") != spec):
-            return None
-        return rec
+            return self._refuse(path, "not this cell's record")
+        why = record_problem(rec, rec["spec"] if spec is None else spec)
+        return self._refuse(path, why) if why else rec
+
+    def _refuse(self, path: Path, why: str) -> None:
+        self.refused += 1
+        print(f"campaign: warning: cache record {path.name}: {why}: flown again", file=sys.stderr, flush=True)
+        return None
 
     def store(self, key: str, spec: dict, rec: dict) -> None:
         if rec.get("error"):
