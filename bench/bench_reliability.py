@@ -19,6 +19,11 @@ Run from the repository root (so the worktree's packages are imported):
 
     python -m bench.bench_reliability [--datagrams 1000000] [--duration 120] [--seed 1]
         [--links sim,gcs] [--out out/bench_reliability] [--json FILE]
+    python -m bench.bench_reliability --case flood     # issue 21: a 5,000/s PARAM_REQUEST_LIST flood
+    python -m bench.bench_reliability --case restart   # issue 21: a lockstep simulator, then an autopilot,
+                                                       # killed and replaced mid-flight
+
+(the two cases: ``bench/reliability_cases.py``).
 
 Seeded and reproducible: the same seed sends the same datagrams in the same places.
 """
@@ -767,11 +772,22 @@ def main() -> int:
     ap.add_argument("--no-probes", action="store_true", help="skip the two one-datagram probe flights")
     ap.add_argument("--out", type=Path, default=Path("out/bench_reliability"))
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--case", choices=("fuzz", "flood", "restart"), default="fuzz",
+                    help="fuzz (the default, above); flood or restart (bench/reliability_cases.py)")
     args = ap.parse_args()
     if Path(autopilot.__file__).resolve().parents[1] != ROOT:
         print(f"bench_reliability: imports resolve to {Path(autopilot.__file__).parents[1]}, not {ROOT}: "
               "run `python -m bench.bench_reliability` from the repository root", file=sys.stderr)
         return 2
+    if args.case != "fuzz":
+        from bench.reliability_cases import autopilot_restart_case, flood_case, restart_case
+
+        res = (flood_case(args.out / "flood") if args.case == "flood" else
+               {"simulator": restart_case(args.out / "restart"),
+                "autopilot": autopilot_restart_case(args.out / "autopilot_restart")})
+        if args.json:
+            args.json.write_text(json.dumps(res, indent=2, default=str) + "\n")
+        return 0
     t0 = time.monotonic()
     clean = fly("clean", 0, args.duration, args.seed, args.out / "clean", 0)
     clean_csv = (args.out / "clean" / "true_state.csv").read_bytes()
