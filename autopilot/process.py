@@ -82,6 +82,9 @@ resends the frame it waits on every 20 ms (``sim_bridge.bridge.RESEND_S``), a re
 frames a second, so 0.5 s is 25 resends missed. In lockstep this is the failsafe's only wall-clock
 bound (a stall of the autopilot costs the world nothing, but a dead simulator must not leave the
 servo at its last command); in either mode the next frame, whatever its clock, starts a new flight."""
+POLL_GAP_S = 0.05
+"""The most one gap between two polls adds to the silence: polls come every 5 ms or less, so a longer gap
+is the autopilot's own stall, not the simulator's silence."""
 STALE_REPORTS = 2
 """Servo reports in a row older than FS_TIMEOUT_MS that mean the autopilot-to-simulator direction is lost."""
 SEVERITY = {"emergency": 0, "alert": 1, "critical": 2, "error": 3, "warning": 4, "notice": 5, "info": 6}
@@ -105,7 +108,8 @@ class FlightComputer:
                                                                    flush=True))
         self._auto_engage_pending = engage_by_scenario
         self._last_frame_wall: float | None = None
-        self._last_rx_wall: float | None = None
+        self._last_check_s: float | None = None
+        self._silent_s = 0.0
         self._rx_seen = 0
         self._peer_lost = False
         self._ended = False
@@ -316,20 +320,26 @@ class FlightComputer:
         self.say("info", "new simulator: a new flight")
 
     def _peer_silence(self, now_s: float) -> None:
-        """Wall-clock silence of the whole sim link (any datagram counts): the simulator is gone."""
+        """Wall-clock silence of the whole sim link (any datagram counts) while the autopilot listens:
+        the simulator is gone. A stall of the autopilot itself (the machine paused, the process stopped)
+        counts at most POLL_GAP_S: what the simulator sent meanwhile is read before this is judged, and a
+        simulator stalled with it is not dead."""
         c = self.sim.counters
         seen = c.rx_messages + c.rx_bad
+        last, self._last_check_s = self._last_check_s, now_s
         if seen != self._rx_seen:
-            self._rx_seen, self._last_rx_wall = seen, now_s
+            self._rx_seen, self._silent_s = seen, 0.0
             return
-        last = self._last_rx_wall
-        if last is None or self._peer_lost or now_s - last <= PEER_SILENCE_S:
+        if last is None or self._rx_seen == 0 or self._peer_lost:
+            return
+        self._silent_s += min(max(now_s - last, 0.0), POLL_GAP_S)
+        if self._silent_s <= PEER_SILENCE_S:
             return
         self._peer_lost = True
         self.decoder.expect_new_peer()
         self._held = ActuatorCommand(0.0, 0.0)
         self.vehicle.u_rad = 0.0
-        why = f"simulator silent for {1000 * (now_s - last):.0f} ms: link lost"
+        why = f"simulator silent for {1000 * self._silent_s:.0f} ms: link lost"
         if self._ended:
             return
         if self.vehicle.mode == Mode.ENGAGED:

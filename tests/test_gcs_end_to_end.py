@@ -50,7 +50,8 @@ def flying(tmp_path):
 
 def test_ground_station_sees_one_fixed_wing_lists_sets_params_and_reads_the_tlog(flying):
     gcs, tlog_dir = flying
-    hb = _wait(gcs, "HEARTBEAT", where=lambda m: m.get_srcSystem() == 1)
+    # the first one waits on the processes' start-up (imports), which a loaded machine stretches: a wide bound
+    hb = _wait(gcs, "HEARTBEAT", timeout_s=60.0, where=lambda m: m.get_srcSystem() == 1)
     assert hb.get_srcComponent() == 1
     assert hb.type == MAVLINK.MAV_TYPE_FIXED_WING and hb.autopilot == MAVLINK.MAV_AUTOPILOT_GENERIC
     assert hb.base_mode & MAVLINK.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED

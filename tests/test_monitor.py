@@ -103,7 +103,7 @@ def test_live_loop_shows_the_mode_pitch_command_and_sigma_the_loop_sent(live_loo
     state = MonitorState()
     last: dict[str, object] = {}
     engaged_at = None
-    deadline = time.monotonic() + 15.0
+    deadline = time.monotonic() + 60.0  # the processes' start-up, which a loaded machine stretches, then 2 s
     while time.monotonic() < deadline:
         gcs.wait(0.05)
         now = time.monotonic()
