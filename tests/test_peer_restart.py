@@ -36,8 +36,9 @@ ENGAGE_FRAMES = 2 * 64 + 40
 class LockstepSim:
     """The test's simulator: one frame at a time, each answered before the next (lockstep)."""
 
-    def __init__(self, port: int) -> None:
+    def __init__(self, port: int, lockstep: bool = True) -> None:
         self.link = Link(f"udpin:127.0.0.1:{port}", SIM_SYSTEM_ID, SIM_COMPONENT_ID)
+        self.lockstep = lockstep
         self.new_world()
 
     def new_world(self) -> None:
@@ -48,7 +49,7 @@ class LockstepSim:
     def exchange(self, fc: FlightComputer) -> float:
         msgs = sensor_frame_messages(self.world.sensor_frame())
         if self.first:
-            msgs = [sim_heartbeat_message(lockstep=True), *msgs]
+            msgs = [sim_heartbeat_message(lockstep=self.lockstep), *msgs]
             self.first = False
         self.link.send_many(msgs)
         deadline = time.monotonic() + 10.0
@@ -61,10 +62,10 @@ class LockstepSim:
         raise AssertionError("no answer")
 
 
-@pytest.fixture
-def rig():
+@pytest.fixture(params=[True], ids=["lockstep"])
+def rig(request):
     port = free_udp_port()
-    sim = LockstepSim(port)
+    sim = LockstepSim(port, lockstep=request.param)
     ap = Link(f"udpout:127.0.0.1:{port}", AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID)
     params = ParamTable()
     texts: list[str] = []
@@ -120,3 +121,21 @@ def test_an_old_simulator_that_resumes_in_sequence_recovers_as_from_any_failsafe
     sim.exchange(fc)
     assert fc.vehicle.mode == Mode.ENGAGED
     assert not any("new simulator" in t for t in texts)
+
+
+@pytest.mark.parametrize("rig", [False], ids=["real time"], indirect=True)
+def test_in_real_time_a_new_simulator_is_flown_too(rig):
+    """Free-running: the failsafe comes at FS_TIMEOUT_MS without frames, and after the silence the
+    new simulator's clock from 0 is a new flight, as in lockstep."""
+    sim, fc, texts = rig
+    for _ in range(ENGAGE_FRAMES):
+        sim.exchange(fc)
+    assert fc.vehicle.mode == Mode.ENGAGED and fc.decoder.lockstep is False
+    stopped = time.monotonic()
+    while not any("simulator silent" in t for t in texts) and time.monotonic() - stopped < 30.0:
+        fc.poll(0.01)
+    assert fc.vehicle.mode == Mode.FAILSAFE and "no sensor frame" in fc.vehicle.failsafe_reason
+    sim.new_world()
+    assert sim.exchange(fc) == 0.0 and fc.vehicle.mode == Mode.STANDBY
+    u = [sim.exchange(fc) for _ in range(ENGAGE_FRAMES)]
+    assert fc.vehicle.mode == Mode.ENGAGED and u[-1] != 0.0
