@@ -126,3 +126,16 @@ def test_one_poll_handles_at_most_its_budget_and_loses_nothing_of_a_large_datagr
     assert handled == [1, 1 + MESSAGES_PER_POLL, 1 + 2 * MESSAGES_PER_POLL, 3 * MESSAGES_PER_POLL,
                        3 * MESSAGES_PER_POLL]
     assert not rig.gs.queued
+
+
+def test_datagrams_of_garbage_are_bounded_per_poll_too(rig):
+    junk = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for _ in range(3 * MESSAGES_PER_POLL):
+            junk.sendto(b"\xfd\x09garbage that is no MAVLink", ("127.0.0.1", rig.port))
+        time.sleep(0.05)
+        before = rig.vlink.counters.rx_datagrams
+        rig.gs.handle(rig.now_s)
+        assert rig.vlink.counters.rx_datagrams - before <= MESSAGES_PER_POLL
+    finally:
+        junk.close()

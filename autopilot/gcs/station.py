@@ -114,15 +114,19 @@ class GroundStation:
 
     # --- input -------------------------------------------------------------------
     def handle(self, now_s: float, budget: int = MESSAGES_PER_POLL) -> list[Request]:
-        """Handle up to ``budget`` messages of the link (the queued ones first), answer the protocol
-        requests among them, and return the vehicle requests."""
+        """Handle up to ``budget`` messages of the link (the queued ones first), from at most ``budget``
+        reads, answer the protocol requests among them, and return the vehicle requests."""
         requests: list[Request] = []
         queued = self._queued
+        reads = 0
         while budget > 0:
             if not queued:
+                if reads == budget:  # datagrams of nothing valid cost a read each: bounded too
+                    break
                 read = self.link.read_once()
                 if read is None:
                     break
+                reads += 1
                 queued.extend(read)
                 continue
             budget -= 1
