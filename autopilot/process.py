@@ -77,7 +77,7 @@ from autopilot.wire.statustext import StatusTexts
 from autopilot.wire.tlog import TlogWriter
 
 PEER_SILENCE_S = 0.5
-"""Nothing at all from the simulator for this long of wall time: it is gone. A live lockstep bridge
+"""Nothing at all from the simulator's ids for this long of wall time: it is gone. A live lockstep bridge
 resends the frame it waits on every 20 ms (``sim_bridge.bridge.RESEND_S``), a real-time one sends 64
 frames a second, so 0.5 s is 25 resends missed. In lockstep this is the failsafe's only wall-clock
 bound (a stall of the autopilot costs the world nothing, but a dead simulator must not leave the
@@ -320,12 +320,11 @@ class FlightComputer:
         self.say("info", "new simulator: a new flight")
 
     def _peer_silence(self, now_s: float) -> None:
-        """Wall-clock silence of the whole sim link (any datagram counts) while the autopilot listens:
-        the simulator is gone. A stall of the autopilot itself (the machine paused, the process stopped)
-        counts at most POLL_GAP_S: what the simulator sent meanwhile is read before this is judged, and a
-        simulator stalled with it is not dead."""
-        c = self.sim.counters
-        seen = c.rx_messages + c.rx_bad
+        """Wall-clock silence of the simulator (any message from its ids counts; a stranger's traffic on
+        the link does not keep it alive) while the autopilot listens: the simulator is gone. A stall of
+        the autopilot itself (the machine paused, the process stopped) counts at most POLL_GAP_S: what the
+        simulator sent meanwhile is read before this is judged, and a simulator stalled with it is not dead."""
+        seen = self.decoder.stats.from_sim
         last, self._last_check_s = self._last_check_s, now_s
         if seen != self._rx_seen:
             self._rx_seen, self._silent_s = seen, 0.0

@@ -139,3 +139,18 @@ def test_in_real_time_a_new_simulator_is_flown_too(rig):
     assert sim.exchange(fc) == 0.0 and fc.vehicle.mode == Mode.STANDBY
     u = [sim.exchange(fc) for _ in range(ENGAGE_FRAMES)]
     assert fc.vehicle.mode == Mode.ENGAGED and u[-1] != 0.0
+
+
+def test_a_strangers_traffic_on_the_sim_link_does_not_keep_a_dead_simulator_alive(rig):
+    sim, fc, texts = rig
+    for _ in range(ENGAGE_FRAMES):
+        sim.exchange(fc)
+    stranger = Link(f"udpout:127.0.0.1:{fc.sim.conn.port.getsockname()[1]}", 77, 1)
+    try:
+        stopped = time.monotonic()
+        while fc.vehicle.mode == Mode.ENGAGED and time.monotonic() - stopped < 30.0:
+            stranger.send(stranger.mav.heartbeat_encode(6, 8, 0, 0, 0))  # to the autopilot: not the simulator's ids
+            fc.poll(0.01)
+    finally:
+        stranger.close()
+    assert fc.vehicle.mode == Mode.FAILSAFE and "simulator silent" in fc.vehicle.failsafe_reason

@@ -337,7 +337,7 @@ def write_tuning_doc(docs: dict[str, dict], fronts: dict[str, list[dict]], campa
                            f"{f'{share:.0%}' if score is not None else '-'} |")
             out.append("")
     verdict, b_wins = _family_verdict(campaign, "hybrid@tuned-hybrid", "pid@tuned-pid",
-                                      tuple(d["objective"] for d in docs.values() if d["law"] == "hybrid"))
+                                      tuple(d["objective"] for d in docs.values()))  # an airframe's laws: alike
     out += ["## Verdict per family", "",
             "From the campaign's rows, every level of every family at every point (seed 0, 20 runs a cell): the "
             "tuned hybrid set against the tuned PID set (on the T-38's family, the T-38's sets). *mean RMS e*: "

@@ -192,6 +192,8 @@ class Refusals:
 
 @dataclass
 class SimLinkStats(Refusals):
+    from_sim: int = 0
+    """Messages of the kinds read here from the simulator's ids (its liveness: strangers do not count)."""
     frames: int = 0
     rejected: int = 0
     foreign: int = 0
@@ -256,6 +258,7 @@ class SensorFrameDecoder:
             self.stats.foreign += 1
             self.stats.refuse(f"{kind} from {msg.get_srcSystem()}:{msg.get_srcComponent()}, not the simulator")
             return None
+        self.stats.from_sim += 1
         if kind == "SCALED_PRESSURE":
             self._pressure = msg
             return None
