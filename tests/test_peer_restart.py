@@ -79,9 +79,10 @@ def rig(request):
 
 def test_a_silent_lockstep_simulator_means_failsafe_with_the_servo_neutral(rig):
     sim, fc, texts = rig
-    u = [sim.exchange(fc) for _ in range(ENGAGE_FRAMES)]
+    u = [sim.exchange(fc) for _ in range(ENGAGE_FRAMES - 1)]
+    stopped = time.monotonic()  # before the last frame is sent: the autopilot hears it after this
+    u.append(sim.exchange(fc))
     assert fc.decoder.lockstep and fc.vehicle.mode == Mode.ENGAGED and u[-1] != 0.0
-    stopped = time.monotonic()
     while fc.vehicle.mode == Mode.ENGAGED and time.monotonic() - stopped < 30.0:
         fc.poll(0.01)
     silent_s = time.monotonic() - stopped
