@@ -77,6 +77,16 @@ def rig(request):
     ap.close()
 
 
+def _engage_then_fall_silent(sim: LockstepSim, fc: FlightComputer) -> None:
+    """Fly past the engagement, then send nothing until the autopilot has failed safe."""
+    for _ in range(ENGAGE_FRAMES):
+        sim.exchange(fc)
+    stopped = time.monotonic()
+    while fc.vehicle.mode == Mode.ENGAGED and time.monotonic() - stopped < 30.0:
+        fc.poll(0.01)
+    assert fc.vehicle.mode == Mode.FAILSAFE
+
+
 def test_a_silent_lockstep_simulator_means_failsafe_with_the_servo_neutral(rig):
     sim, fc, texts = rig
     u = [sim.exchange(fc) for _ in range(ENGAGE_FRAMES - 1)]
@@ -93,12 +103,7 @@ def test_a_silent_lockstep_simulator_means_failsafe_with_the_servo_neutral(rig):
 
 def test_a_new_simulator_is_flown_from_its_clock_zero_without_a_restart(rig):
     sim, fc, texts = rig
-    for _ in range(ENGAGE_FRAMES):
-        sim.exchange(fc)
-    stopped = time.monotonic()
-    while fc.vehicle.mode == Mode.ENGAGED and time.monotonic() - stopped < 30.0:
-        fc.poll(0.01)
-    assert fc.vehicle.mode == Mode.FAILSAFE
+    _engage_then_fall_silent(sim, fc)
     sim.new_world()
     first = sim.exchange(fc)
     assert fc.vehicle.mode == Mode.STANDBY and first == 0.0  # a new flight, engaged by its scenario
@@ -110,12 +115,7 @@ def test_a_new_simulator_is_flown_from_its_clock_zero_without_a_restart(rig):
 
 def test_an_old_simulator_that_resumes_in_sequence_recovers_as_from_any_failsafe(rig):
     sim, fc, texts = rig
-    for _ in range(ENGAGE_FRAMES):
-        sim.exchange(fc)
-    stopped = time.monotonic()
-    while fc.vehicle.mode == Mode.ENGAGED and time.monotonic() - stopped < 30.0:
-        fc.poll(0.01)
-    assert fc.vehicle.mode == Mode.FAILSAFE
+    _engage_then_fall_silent(sim, fc)
     recover = int(fc.params["FS_RECOVER_N"])
     u = [sim.exchange(fc) for _ in range(recover - 1)]
     assert u == [0.0] * (recover - 1) and fc.vehicle.mode == Mode.FAILSAFE
