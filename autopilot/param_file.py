@@ -166,19 +166,15 @@ def read_param_file(path: str | Path, specs: Mapping[str, ParamSpec] | None = No
     """The values a parameter file holds ({} when it does not exist yet)."""
     p = Path(path)
     try:
-        if not stat.S_ISREG(p.stat().st_mode):  # before opening: a FIFO would block the open
+        st = p.stat()  # before opening: a FIFO would block the open
+        if not stat.S_ISREG(st.st_mode):
             raise ValueError(f"{p}: not a regular file")
+        if st.st_size > MAX_FILE_BYTES:
+            raise ValueError(f"{p}: {st.st_size} bytes, more than a parameter file's {MAX_FILE_BYTES}")
         with p.open("rb") as f:
-            st = os.fstat(f.fileno())
-            if not stat.S_ISREG(st.st_mode):
-                raise ValueError(f"{p}: not a regular file")
-            if st.st_size > MAX_FILE_BYTES:
-                raise ValueError(f"{p}: {st.st_size} bytes, more than a parameter file's {MAX_FILE_BYTES}")
-            data = f.read(MAX_FILE_BYTES + 1)
+            data = f.read(MAX_FILE_BYTES + 1)  # one more: a file that grew since is refused below
     except FileNotFoundError:
         return {}
-    except IsADirectoryError:
-        raise ValueError(f"{p}: not a regular file") from None
     if len(data) > MAX_FILE_BYTES:
         raise ValueError(f"{p}: more than a parameter file's {MAX_FILE_BYTES} bytes")
     try:

@@ -338,9 +338,9 @@ class FlightComputer:
         self.decoder.expect_new_peer()
         self._held = ActuatorCommand(0.0, 0.0)
         self.vehicle.u_rad = 0.0
-        why = f"simulator silent for {1000 * self._silent_s:.0f} ms: link lost"
         if self._ended:
             return
+        why = f"simulator silent for {1000 * self._silent_s:.0f} ms: link lost"
         if self.vehicle.mode == Mode.ENGAGED:
             self.fail(why)
         else:

@@ -136,6 +136,6 @@ def test_datagrams_of_garbage_are_bounded_per_poll_too(rig):
         time.sleep(0.05)
         before = rig.vlink.counters.rx_datagrams
         rig.gs.handle(rig.now_s)
-        assert rig.vlink.counters.rx_datagrams - before <= MESSAGES_PER_POLL
+        assert rig.vlink.counters.rx_datagrams - before == MESSAGES_PER_POLL  # 192 waiting: the bound, not the queue
     finally:
         junk.close()

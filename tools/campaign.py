@@ -133,8 +133,6 @@ class ResultStore:
         self.cache_dir = out_dir / "cache"
         self.cache_dir.mkdir(parents=True, exist_ok=True)
         self.use_cache = use_cache
-        self.refused = 0
-        """Cached records refused (damaged, or values no cell can have) and flown again."""
         self.rows: list[dict] = []
         self._csv_file = (out_dir / "results.csv").open("w", newline="")
         self._csv = csv.DictWriter(self._csv_file, fieldnames=COLUMNS)
@@ -160,8 +158,8 @@ class ResultStore:
         why = record_problem(rec, rec["spec"] if spec is None else spec)
         return self._refuse(path, why) if why else rec
 
-    def _refuse(self, path: Path, why: str) -> None:
-        self.refused += 1
+    @staticmethod
+    def _refuse(path: Path, why: str) -> None:
         print(f"campaign: warning: cache record {path.name}: {why}: flown again", file=sys.stderr, flush=True)
         return None
 
