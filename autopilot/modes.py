@@ -12,7 +12,13 @@ ArduPlane's table whatever its autopilot, where 0-3 are MANUAL, CIRCLE, STABILIZ
 pitchloop's ENGAGED showed as CIRCLE. Numbers no ArduPlane mode uses show as "Mode(101)"
 without configuration, and by pitchloop's names once pymavlink's custom mode map holds them
 (``pitchloop modes --pymavlink-map``, docs/gcs.md); ArduPlane's own names stay as they are
-beside them. Requests with the numbers of before (0-3) are still understood.
+beside them. The numbers of before (0-3) are not modes any more: a request with them (ArduPlane's
+MANUAL, CIRCLE, STABILIZE, TRAINING, which MAVProxy sends by those names) is refused.
+
+Clients that read the standard modes protocol (AVAILABLE_MODES, CURRENT_MODE) get the names and
+which modes may be requested from the vehicle itself (``autopilot.gcs.modes_protocol``):
+STANDBY and ENGAGED may; FAILSAFE and LOST_CONTROL are the vehicle's own verdicts, never a
+ground station's request.
 
 LOST_CONTROL is entered when the loss-of-control watchdog (``autopilot.watchdog``) trips
 while ENGAGED, and is left only by a ground-station mode command; unlike FAILSAFE it never
@@ -47,11 +53,14 @@ def custom_mode(mode: Mode) -> int:
     return CUSTOM_MODE_BASE + int(mode)
 
 
+REQUESTABLE = (Mode.STANDBY, Mode.ENGAGED)
+"""The modes a ground station may ask for; FAILSAFE and LOST_CONTROL are entered by the vehicle only."""
+
+
 def mode_from_custom(custom: int) -> Mode | None:
-    """The mode a custom_mode number names (100-103; 0-3, the numbering before issue 12), or None."""
-    for base in (CUSTOM_MODE_BASE, 0):
-        if base <= custom < base + len(Mode):
-            return Mode(custom - base)
+    """The mode a custom_mode number names (100-103), or None."""
+    if CUSTOM_MODE_BASE <= custom < CUSTOM_MODE_BASE + len(Mode):
+        return Mode(custom - CUSTOM_MODE_BASE)
     return None
 
 

@@ -495,7 +495,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "VFR_HUD, ATTITUDE_TARGET, SERVO_OUTPUT_RAW, NAMED_VALUE_FLOAT")
     p.add_argument("--gcs-key", metavar="FILE", help="MAVLink 2 signing key: 32 bytes, or a passphrase")
     p.add_argument("--gcs-sysid", action="append", type=cli_args.sysid, metavar="ID",
-                   help="ground-station system id allowed to change the flight (repeatable; default 255)")
+                   help="ground-station system id allowed to change the flight (repeatable; default 245, MAVSDK's, and "
+                        "255, MAVProxy's and QGroundControl's)")
     p.add_argument("--controller", choices=CONTROLLERS, default="hybrid")
     p.add_argument("--no-rate-sensors", action="store_true")
     p.add_argument("--schedule", default=PAPER_SCHEDULE.name, metavar="FILE|NAME",

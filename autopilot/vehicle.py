@@ -35,11 +35,9 @@ class VehicleState:
     def mode_refusal(self, mode: Mode) -> str:
         """Why a ground station's request for ``mode`` is refused now ("" if it is not): the one
         answer the COMMAND_ACK and the flight computer both give. ENGAGED waits while a loss of
-        control has not cleared; LOST_CONTROL is left by STANDBY or ENGAGED only."""
+        control has not cleared. (FAILSAFE and LOST_CONTROL are never requests: ``autopilot.modes.REQUESTABLE``.)"""
         if mode == Mode.ENGAGED and self.mode != Mode.ENGAGED and self.engage_refusal:
             return self.engage_refusal
-        if mode == Mode.FAILSAFE and self.mode == Mode.LOST_CONTROL:
-            return "LOST_CONTROL is left by STANDBY, or by ENGAGED once it has cleared"
         return ""
 
 

@@ -73,14 +73,16 @@ def test_rate_option_names_a_telemetry_message_and_a_rate():
             telemetry_rate(bad)
 
 
-def test_modes_are_set_by_their_custom_numbers_and_those_of_before(rig):
+def test_only_the_requestable_modes_numbers_are_taken(rig):
+    """100 STANDBY and 101 ENGAGED are taken. 102 FAILSAFE and 103 LOST_CONTROL are the vehicle's own
+    verdicts; 0-3 (the numbers of before, ArduPlane's MANUAL, CIRCLE, STABILIZE, TRAINING, which MAVProxy
+    sends by those names) and 5 (FBWA) are no mode of this vehicle: all DENIED."""
     flag = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-    for custom in (100, 101, 102, 103, 0, 1, 5):  # 103 LOST_CONTROL is never a request; 5 is ArduPlane's FBWA
+    for custom in (100, 101, 102, 103, 0, 1, 2, 3, 5):
         rig.send(rig.client.mav.command_long_encode(1, 1, M.MAV_CMD_DO_SET_MODE, 0, flag, custom, 0, 0, 0, 0, 0))
-    acks = rig.wait_for("COMMAND_ACK", 7)
-    assert [a.result == M.MAV_RESULT_ACCEPTED for a in acks] == [True, True, True, False, True, True, False]
-    assert rig.requests == [SetMode(Mode.STANDBY), SetMode(Mode.ENGAGED), SetMode(Mode.FAILSAFE),
-                            SetMode(Mode.STANDBY), SetMode(Mode.ENGAGED)]
+    acks = rig.wait_for("COMMAND_ACK", 9)
+    assert [a.result for a in acks] == [M.MAV_RESULT_ACCEPTED] * 2 + [M.MAV_RESULT_DENIED] * 7
+    assert rig.requests == [SetMode(Mode.STANDBY), SetMode(Mode.ENGAGED)]
 
 
 def test_the_pymavlink_mode_map_names_pitchloop_and_keeps_arduplane(tmp_path):

@@ -403,15 +403,17 @@ def test_unknown_command_unsupported(rig):
 
 def test_command_int_answered_too(rig):
     rig.send(rig.client.mav.command_int_encode(1, 1, 0, M.MAV_CMD_DO_SET_MODE, 0, 0,
-                                               M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 2, 0, 0, 0, 0, 0))
+                                               M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode(Mode.STANDBY),
+                                               0, 0, 0, 0, 0))
     ack = rig.wait_for("COMMAND_ACK")[0]
-    assert ack.result == M.MAV_RESULT_ACCEPTED and rig.requests == [SetMode(Mode.FAILSAFE)]
+    assert ack.result == M.MAV_RESULT_ACCEPTED and rig.requests == [SetMode(Mode.STANDBY)]
 
 
 def test_do_set_mode(rig):
     flag = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-    rig.send(rig.client.mav.command_long_encode(1, 1, M.MAV_CMD_DO_SET_MODE, 0, flag, 1, 0, 0, 0, 0, 0))
-    rig.send(rig.client.mav.command_long_encode(1, 1, M.MAV_CMD_DO_SET_MODE, 0, flag, 7, 0, 0, 0, 0, 0))
+    rig.send(rig.client.mav.command_long_encode(1, 1, M.MAV_CMD_DO_SET_MODE, 0, flag, custom_mode(Mode.ENGAGED),
+                                                0, 0, 0, 0, 0))
+    rig.send(rig.client.mav.command_long_encode(1, 1, M.MAV_CMD_DO_SET_MODE, 0, flag, 107, 0, 0, 0, 0, 0))
     # An arm-style DO_SET_MODE without CUSTOM_MODE_ENABLED must not be read as custom mode 0.
     rig.send(rig.client.mav.command_long_encode(1, 1, M.MAV_CMD_DO_SET_MODE, 0,
                                                 M.MAV_MODE_FLAG_SAFETY_ARMED, 0, 0, 0, 0, 0, 0))
@@ -421,8 +423,9 @@ def test_do_set_mode(rig):
 
 
 def test_set_mode_message(rig):
-    rig.send(rig.client.mav.set_mode_encode(1, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0))
-    rig.send(rig.client.mav.set_mode_encode(2, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 1))  # another vehicle's
+    rig.send(rig.client.mav.set_mode_encode(1, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode(Mode.STANDBY)))
+    rig.send(rig.client.mav.set_mode_encode(2, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,  # another vehicle's
+                                            custom_mode(Mode.ENGAGED)))
     rig.wait_for("COMMAND_ACK")
     rig.sentinel()
     assert rig.requests == [SetMode(Mode.STANDBY)]
@@ -586,7 +589,8 @@ def test_signing_replay_and_wrong_key_rejected():
             intruder.setup_signing(hashlib.sha256(b"wrong").digest())
             intruder.send(intruder.mav.param_set_encode(1, 1, b"PTCH_LAMBDA", 1.0, M.MAV_PARAM_TYPE_REAL32))
             intruder.send(intruder.mav.command_long_encode(1, 1, M.MAV_CMD_DO_SET_MODE, 0,
-                                                           M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 1, 0, 0, 0, 0, 0))
+                                                           M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                                           custom_mode(Mode.ENGAGED), 0, 0, 0, 0, 0))
             r.pump(lambda: r.vehicle.counters.get("unsigned_rejected", 0) >= 3)
         finally:
             intruder.close()
@@ -642,8 +646,8 @@ def test_pure_helpers():
 
 def test_mode_acks_out_of_lost_control_say_what_the_flight_computer_will_do():
     """ENGAGED before a loss of control has cleared: TEMPORARILY_REJECTED (a later try may pass);
-    FAILSAFE out of LOST_CONTROL: DENIED; STANDBY: ACCEPTED. Each request still reaches the flight
-    computer, which refuses it with the reason in a STATUSTEXT."""
+    FAILSAFE: DENIED (never a request); STANDBY: ACCEPTED. Each valid request still reaches the
+    flight computer, which refuses it with the reason in a STATUSTEXT."""
     vehicle = VehicleState(mode=Mode.LOST_CONTROL, engage_refusal="0.6 of 2 s with the loop off")
     r = Rig(vehicle=vehicle)
     try:
@@ -655,9 +659,9 @@ def test_mode_acks_out_of_lost_control_say_what_the_flight_computer_will_do():
         acks = r.wait_for("COMMAND_ACK", 4)
         assert [a.result for a in acks] == [M.MAV_RESULT_TEMPORARILY_REJECTED, M.MAV_RESULT_DENIED,
                                             M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_TEMPORARILY_REJECTED]
-        # The refusal travels with the request: applied after STANDBY, FAILSAFE is still refused (as ACKed).
+        # The refusal travels with the request: applied after STANDBY, ENGAGED is still refused (as ACKed).
         assert [(q.mode, bool(q.refused)) for q in r.requests] == [
-            (Mode.ENGAGED, True), (Mode.FAILSAFE, True), (Mode.STANDBY, False), (Mode.ENGAGED, True)]
+            (Mode.ENGAGED, True), (Mode.STANDBY, False), (Mode.ENGAGED, True)]
         vehicle.engage_refusal = ""  # cleared: ENGAGED is accepted
         r.send(r.client.mav.command_long_encode(1, 1, M.MAV_CMD_DO_SET_MODE, 0, flag, custom_mode(Mode.ENGAGED),
                                                 0, 0, 0, 0, 0))

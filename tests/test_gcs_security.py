@@ -42,9 +42,9 @@ def control_requests(rig: Rig) -> None:
     """Every flight-changing request the station handles, sent by the rig's client."""
     mav = rig.client.mav
     rig.send(mav.param_set_encode(1, 1, b"PTCH_LAMBDA", 9.0, M.MAV_PARAM_TYPE_REAL32))
-    rig.send(mav.set_mode_encode(1, CUSTOM, int(Mode.STANDBY)))
-    rig.send(mav.command_long_encode(1, 1, M.MAV_CMD_DO_SET_MODE, 0, CUSTOM, int(Mode.STANDBY), 0, 0, 0, 0, 0))
-    rig.send(mav.command_int_encode(1, 1, 0, M.MAV_CMD_DO_SET_MODE, 0, 0, CUSTOM, int(Mode.FAILSAFE),
+    rig.send(mav.set_mode_encode(1, CUSTOM, custom_mode(Mode.STANDBY)))
+    rig.send(mav.command_long_encode(1, 1, M.MAV_CMD_DO_SET_MODE, 0, CUSTOM, custom_mode(Mode.STANDBY), 0, 0, 0, 0, 0))
+    rig.send(mav.command_int_encode(1, 1, 0, M.MAV_CMD_DO_SET_MODE, 0, 0, CUSTOM, custom_mode(Mode.ENGAGED),
                                     0, 0, 0, 0, 0))
     rig.send(attitude_target(rig, 0.05, 0.0))
 
@@ -92,7 +92,8 @@ def test_stranger_changes_nothing_and_is_told_so(rig):
 def test_stranger_on_its_own_socket_is_refused_too(rig):
     stranger = Link(f"udpout:127.0.0.1:{rig.port}", STRANGER, GCS_COMP)
     try:
-        stranger.send(stranger.mav.command_long_encode(1, 1, M.MAV_CMD_DO_SET_MODE, 0, CUSTOM, 0, 0, 0, 0, 0, 0))
+        stranger.send(stranger.mav.command_long_encode(1, 1, M.MAV_CMD_DO_SET_MODE, 0, CUSTOM, custom_mode(Mode.STANDBY),
+                                                          0, 0, 0, 0, 0))
         got: list = []
         deadline = time.monotonic() + 2.0
         while not got and time.monotonic() < deadline:
@@ -126,14 +127,14 @@ def test_allowed_station_controls(rig):
     control_requests(rig)
     assert rig.pump(lambda: len(rig.requests) == 4)
     assert rig.wait_for("PARAM_VALUE")[0].param_value == 9.0 and rig.params["PTCH_LAMBDA"] == 9.0
-    assert rig.requests[:3] == [SetMode(Mode.STANDBY), SetMode(Mode.STANDBY), SetMode(Mode.FAILSAFE)]
+    assert rig.requests[:3] == [SetMode(Mode.STANDBY), SetMode(Mode.STANDBY), SetMode(Mode.ENGAGED)]
     assert isinstance(rig.requests[3], SetAttitudeTarget)
     assert [a.result for a in rig.wait_for("COMMAND_ACK", 3)] == [M.MAV_RESULT_ACCEPTED] * 3
     assert "gcs_denied_sysid" not in rig.vehicle.counters
 
 
 def test_allowlist_is_the_constructor_argument(rig):
-    assert rig.gs.gcs_sysids == DEFAULT_GCS_SYSIDS == {255}
+    assert rig.gs.gcs_sysids == DEFAULT_GCS_SYSIDS == {245, 255}
     link = Link("udpin:127.0.0.1:0", 1, 1)
     try:
         assert GroundStation(link, ParamTable(), VehicleState(), gcs_sysids=[254, 255]).gcs_sysids == {254, 255}
@@ -153,7 +154,7 @@ def test_allowlist_is_the_constructor_argument(rig):
 def test_gcs_sysid_flag():
     args = build_parser().parse_args(["autopilot", "--gcs-sysid", "255", "--gcs-sysid", "254"])
     assert args.gcs_sysid == [255, 254]
-    assert build_parser().parse_args(["autopilot"]).gcs_sysid is None  # GroundStation's default {255}
+    assert build_parser().parse_args(["autopilot"]).gcs_sysid is None  # GroundStation's default {245, 255}
 
 
 def _heartbeat_and_ack(gcs: Link, command: int, deadline_s: float = 10.0):
@@ -181,7 +182,7 @@ def test_autopilot_process_takes_control_only_from_gcs_sysid():
         deadline = time.monotonic() + 10.0
         while not any(m.get_type() == "HEARTBEAT" for m in gcs.recv_all()) and time.monotonic() < deadline:
             gcs.wait(0.05)
-        engage = gcs.mav.command_long_encode(1, 1, M.MAV_CMD_DO_SET_MODE, 0, CUSTOM, int(Mode.ENGAGED),
+        engage = gcs.mav.command_long_encode(1, 1, M.MAV_CMD_DO_SET_MODE, 0, CUSTOM, custom_mode(Mode.ENGAGED),
                                              0, 0, 0, 0, 0)
         gcs.send(engage)
         ack, hb = _heartbeat_and_ack(gcs, M.MAV_CMD_DO_SET_MODE)

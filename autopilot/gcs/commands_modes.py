@@ -16,7 +16,7 @@ from importlib import metadata
 
 from autopilot.core.geometry import pitch_from_quaternion
 from autopilot.gcs.telemetry import DEFAULT_RATES_HZ, MAX_RATE_HZ, TELEMETRY_IDS, Telemetry
-from autopilot.modes import Mode, mode_from_custom
+from autopilot.modes import REQUESTABLE, Mode, mode_from_custom
 from autopilot.vehicle import SetAttitudeTarget, SetMode, VehicleState
 from autopilot.wire.link import MAVLINK, Link
 
@@ -63,14 +63,14 @@ def _int_param(x: float) -> int | None:
 
 
 def mode_from(base_mode: float, requested: float) -> Mode | None:
-    """A mode request is valid only with CUSTOM_MODE_ENABLED and the custom mode of STANDBY,
-    ENGAGED or FAILSAFE (``autopilot/modes.py``; not LOST_CONTROL)."""
+    """A mode request is valid only with CUSTOM_MODE_ENABLED and the custom mode of STANDBY or
+    ENGAGED (``autopilot/modes.py``): FAILSAFE and LOST_CONTROL are the vehicle's verdicts, never a
+    request, and a number the vehicle has no mode for is refused."""
     base, custom = _int_param(base_mode), _int_param(requested)
     if base is None or custom is None or not base & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
         return None
     mode = mode_from_custom(custom)
-    # LOST_CONTROL is the watchdog's verdict, never a request.
-    return None if mode == Mode.LOST_CONTROL else mode
+    return mode if mode in REQUESTABLE else None
 
 
 class CommandProtocol:
@@ -186,10 +186,8 @@ class CommandProtocol:
     def _mode_result(self, mode: Mode) -> int:
         """The ACK of a valid mode request, as the flight computer will decide it
         (``VehicleState.mode_refusal``; it says why in a STATUSTEXT): ENGAGED before a loss of control
-        has cleared is TEMPORARILY_REJECTED, FAILSAFE out of LOST_CONTROL DENIED, the rest ACCEPTED."""
-        if not self.vehicle.mode_refusal(mode):
-            return M.MAV_RESULT_ACCEPTED
-        return M.MAV_RESULT_TEMPORARILY_REJECTED if mode == Mode.ENGAGED else M.MAV_RESULT_DENIED
+        has cleared is TEMPORARILY_REJECTED, the rest ACCEPTED."""
+        return M.MAV_RESULT_TEMPORARILY_REJECTED if self.vehicle.mode_refusal(mode) else M.MAV_RESULT_ACCEPTED
 
     def on_set_attitude_target(self, msg) -> Request | None:
         """Pitch command from the quaternion; bounding is the pitch loop's (it clips to PTCH_CMD_*)."""

@@ -16,7 +16,7 @@ then its protocol's handler. A call of ``handle`` takes at most ``MESSAGES_PER_P
 
 Control: requests that change the flight (``CONTROL_TYPES``, and every command but
 the read-only ``READ_ONLY_COMMANDS``) are taken only from the system ids in
-``gcs_sysids`` (default 255); others are refused as MAVLink says (each protocol's
+``gcs_sysids`` (default 245 and 255); others are refused as MAVLink says (each protocol's
 ``refusals``) and counted in ``gcs_denied_sysid``. A system id is no authentication:
 anyone can claim one, so a link reachable from beyond this host needs signing
 (``autopilot.gcs.signing.unsigned_control_warning``).
@@ -43,8 +43,9 @@ from autopilot.wire.statustext import StatusTexts
 
 M = MAVLINK
 
-DEFAULT_GCS_SYSIDS = frozenset({255})
-"""Ground-station system ids allowed to control by default: MAVProxy's and QGroundControl's."""
+DEFAULT_GCS_SYSIDS = frozenset({245, 255})
+"""Ground-station system ids allowed to control by default: MAVSDK's (245), MAVProxy's and
+QGroundControl's (255), so that each works with its defaults."""
 
 CONTROL_TYPES = frozenset({"PARAM_SET", "COMMAND_LONG", "COMMAND_INT", "SET_MODE", "SET_ATTITUDE_TARGET",
                            "MISSION_COUNT", "MISSION_CLEAR_ALL"})
@@ -82,7 +83,7 @@ class GroundStation:
                  rates_hz: Mapping[str, float] | None = None, require_signed: bool = False,
                  gcs_sysids: Iterable[int] | None = None, connect_warning: str | None = None,
                  wall_clock_s: Callable[[], float] = time.time) -> None:
-        """``gcs_sysids``: the system ids whose requests may change the flight (default 255).
+        """``gcs_sysids``: the system ids whose requests may change the flight (default 245 and 255).
         ``connect_warning``: a STATUSTEXT WARNING sent once to each new peer system id.
         ``wall_clock_s``: Unix time [s] for SYSTEM_TIME and TIMESYNC (the flight computer's clock; no GPS)."""
         self.link = link
