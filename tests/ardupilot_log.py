@@ -21,7 +21,7 @@ ARDUPILOT_ONLY = ("AHRS", "AHRS2", "HWSTATUS", "MEMINFO", "SIMSTATE", "RANGEFIND
                   "AHRS3", "EKF_STATUS_REPORT", "SENSOR_OFFSETS", "AIRSPEED_AUTOCAL")
 """Messages of ardupilotmega that are not in common (all have ids below 256)."""
 COMMON = ("ATTITUDE", "VFR_HUD", "SYS_STATUS", "GLOBAL_POSITION_INT", "SERVO_OUTPUT_RAW")
-UNKNOWN_ID = 60_000
+UNKNOWN_ID = 61_000  # in no dialect of pymavlink's all
 GAPS = {(1, 1): {40: 3, 300: 5, 520: 1}, (1, 154): {10: 2}, (255, 190): {5: 4}}
 """Per (sysid, compid): after how many packets of that stream, how many sequence numbers are skipped."""
 

@@ -43,8 +43,15 @@ def mavloss_by_source(path) -> dict[tuple[int, int], tuple[int, int]]:
     return {(int(s), int(c)): (int(n), int(lost)) for s, c, n, lost in rows}
 
 
-def test_the_project_reads_logs_with_the_ardupilotmega_dialect():
-    assert DIALECT == "ardupilotmega" and MAVLINK.__name__.endswith(".ardupilotmega")
+def test_the_project_dialect_holds_ardupilotmega_whole():
+    """``all``: every ardupilotmega message with the same id, name, fields and CRC_EXTRA, so an
+    ArduPilot log reads as it did, plus the standard modes protocol the vehicle answers."""
+    from pymavlink.dialects.v20 import ardupilotmega as apm
+    assert DIALECT == "all" and MAVLINK.__name__.endswith(".all")
+    for msg_id, cls in apm.mavlink_map.items():
+        ours = MAVLINK.mavlink_map[msg_id]
+        assert (ours.msgname, ours.fieldnames, ours.crc_extra) == (cls.msgname, cls.fieldnames, cls.crc_extra)
+    assert {435, 436, 437} <= set(MAVLINK.mavlink_map)
     assert all(i in MAVLINK.mavlink_map for i in (150, 152, 163, 164, 165, 168, 174, 178, 182, 193))
 
 

@@ -287,7 +287,7 @@ def write_tlog(path: Path, span_s: float = 0.6, n: int = 13) -> None:
     plane, t0 = Vehicle(), 1_700_000_000.0
     w = TlogWriter(path)
     w.write(plane.pack(M.MAVLink_heartbeat_message(M.MAV_TYPE_FIXED_WING, M.MAV_AUTOPILOT_GENERIC,
-                                                   M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 2, M.MAV_STATE_CRITICAL, 3)),
+                                                   M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 102, M.MAV_STATE_CRITICAL, 3)),
             t0)
     for k in range(n):
         w.write(plane.pack(attitude(0.01 * k)), t0 + span_s * (k + 1) / n)

@@ -162,7 +162,7 @@ def test_unknown_ids_are_skipped_with_a_message(demo_recording, capsys, tmp_path
     n = with_unknown_ids(demo_recording / "autopilot-sim.tlog", path)
     rc, rec, _, err = _run(capsys, tmp_path, str(path))
     assert rc == 0
-    assert f"warning: unknown.tlog: unknown message ids (ardupilotmega dialect): {UNKNOWN_ID} x{n}" in err
+    assert f"warning: unknown.tlog: unknown message ids (all dialect): {UNKNOWN_ID} x{n}" in err
     assert rec["compared"] == FRAMES and rec["mismatches"] == 0
 
 

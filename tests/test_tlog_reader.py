@@ -28,7 +28,7 @@ from tools.logs.reader import (
 )
 
 FRAMES = 641
-UNKNOWN_ID = 60_000  # not in the ardupilotmega dialect
+UNKNOWN_ID = 61_000  # not in the all dialect
 RECORDS = 5 * FRAMES + 41 + 2 * 101 + 11 + 1 + 2
 """Records of the demo's autopilot-sim.tlog besides the autopilot's heartbeats: five a frame
 (SIM_STATE, ACTUATOR_OUTPUT_STATUS, SCALED_PRESSURE, ATTITUDE, HIL_ACTUATOR_CONTROLS), VFR_HUD at
@@ -283,7 +283,7 @@ def test_unknown_message_ids_are_counted_and_skipped(sim_tlog, n_records, tmp_pa
     s = reader.summary
     assert s.unknown_ids == {UNKNOWN_ID: n} and s.records == n_records + n
     assert s.bad_records == 0 and s.truncation is None
-    assert s.problems() == [f"unknown message ids (ardupilotmega dialect): {UNKNOWN_ID} x{n}"]
+    assert s.problems() == [f"unknown message ids (all dialect): {UNKNOWN_ID} x{n}"]
 
 
 def _heartbeat_from(mav_type: int, autopilot: int, compid: int):

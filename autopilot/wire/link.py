@@ -1,7 +1,7 @@
 """A MAVLink 2 link (UDP, serial or tlog) with explicit dialect, ids, tlog and counters.
 
 Every process here opens its links through ``Link``: the dialect is the project's one
-(``autopilot.wire.dialect``: pymavlink's ``ardupilotmega``, a superset of ``common``) for
+(``autopilot.wire.dialect``: pymavlink's ``all``, a superset of ``ardupilotmega`` and ``common``) for
 MAVLink 2, chosen in code (never through the MAVLINK20 environment variable); the source
 system and component are set explicitly; both directions are recorded to the tlog; garbage,
 truncated and bad-CRC input is counted, not raised.
