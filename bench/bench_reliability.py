@@ -45,6 +45,7 @@ from pathlib import Path
 
 import autopilot
 from autopilot.core.scenario import Scenario
+from autopilot.gcs.params import wire_value
 from autopilot.modes import Mode
 from autopilot.params import PARAM_BY_NAME, PARAM_SPECS
 from autopilot.wire.link import MAVLINK, Link
@@ -593,7 +594,7 @@ def read_params(port: int, timeout_s: float = 3.0) -> dict[str, float]:
                 for m in link.recv_all():
                     if m.get_type() == "PARAM_VALUE":
                         pid = m.param_id if isinstance(m.param_id, str) else m.param_id.decode(errors="replace")
-                        values[pid.rstrip("\0")] = m.param_value
+                        values[pid.rstrip("\0")] = wire_value(m.param_value, m.param_type)
         return values
     finally:
         link.close()

@@ -27,7 +27,7 @@ from autopilot.core.geometry import pitch_from_quaternion, quaternion_from_pitch
 from autopilot.core.units import pa_to_hpa
 from autopilot.gcs.commands_modes import flight_sw_version
 from autopilot.gcs.ftp import FTP_HEADER, ftp_nak_payload
-from autopilot.gcs.params import decode_param_id, wire_to_value
+from autopilot.gcs.params import decode_param_id, wire_to_value, wire_value
 from autopilot.gcs.station import GroundStation
 from autopilot.gcs.telemetry import NAME_MAX, PRESENT_BITS, SENSOR_BITS, Telemetry
 from autopilot.modes import Mode, custom_mode
@@ -297,7 +297,7 @@ def test_param_request_list(rig):
         spec = PARAM_SPECS[v.param_index]
         assert v.param_id == spec.name
         assert v.param_type == (M.MAV_PARAM_TYPE_INT32 if spec.integer else M.MAV_PARAM_TYPE_REAL32)
-        assert v.param_value == float(np.float32(spec.default))
+        assert wire_value(v.param_value, v.param_type) == spec.default
 
 
 def test_param_request_read_by_index_and_name(rig):
@@ -374,7 +374,7 @@ def test_request_autopilot_version(rig):
     ack = rig.wait_for("COMMAND_ACK")[0]
     assert ack.command == M.MAV_CMD_REQUEST_MESSAGE and ack.result == M.MAV_RESULT_ACCEPTED
     assert (ack.target_system, ack.target_component) == (GCS_SYS, GCS_COMP)
-    need = M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+    need = M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
     assert version.capabilities & need == need
     assert not version.capabilities & (M.MAV_PROTOCOL_CAPABILITY_FTP | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT)
     assert version.flight_sw_version == flight_sw_version() and version.flight_sw_version >> 8 != 0

@@ -1,5 +1,5 @@
-"""Parameters as ArduPilot does them: types on the wire, the integer cast, ground-station metadata
-files, and the parameter file kept across restarts.
+"""Parameters on the wire (types, the bytewise encoding, the integer cast of a REAL32 set), ground-station
+metadata files, and the parameter file kept across restarts.
 
 What the ground stations expect was read from their sources: MAVProxy's
 ``modules/mavproxy_param.py`` (a set counts as done when the echoed value is within 1e-5 of the
@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import io
 import json
+import struct
 import threading
 import time
 from contextlib import redirect_stdout
@@ -57,7 +58,12 @@ def f32(x: float) -> float:
 
 # --- types and values on the wire -----------------------------------------------------------
 
-def test_integer_parameters_travel_as_int32_with_the_float_of_the_integer(rig):
+def bytes_of(x: float) -> int:
+    """The int32 whose bytes a float field carries (PARAM_ENCODE_BYTEWISE)."""
+    return struct.unpack("<i", struct.pack("<f", x))[0]
+
+
+def test_integer_parameters_travel_as_int32_with_the_integers_bytes(rig):
     assert {"FS_TIMEOUT_MS", "FS_RECOVER_N", "WD_ENABLE", "WD_ALLOW_MS", "WD_TIME_MS"} <= set(INTEGERS)
     rig.send(rig.client.mav.param_request_list_encode(1, 1))
     values = {v.param_id: v for v in rig.wait_for("PARAM_VALUE", len(PARAM_SPECS))}
@@ -66,31 +72,60 @@ def test_integer_parameters_travel_as_int32_with_the_float_of_the_integer(rig):
         spec = PARAM_BY_NAME[name]
         expected = M.MAV_PARAM_TYPE_INT32 if spec.integer else M.MAV_PARAM_TYPE_REAL32
         assert v.param_type == expected, name
-        # PARAM_ENCODE_C_CAST: the float field is the value (100.0), not the integer's bits.
-        assert v.param_value == f32(spec.default), name
-    assert values["FS_TIMEOUT_MS"].param_value == 100.0
+        # PARAM_ENCODE_BYTEWISE: an INT32's float field holds the integer's bytes (100 -> 1.4e-43).
+        assert (bytes_of(v.param_value) if spec.integer else v.param_value) == f32(spec.default), name
+    assert bytes_of(values["FS_TIMEOUT_MS"].param_value) == 100
+    assert values["FS_TIMEOUT_MS"].param_value == struct.unpack("<f", (100).to_bytes(4, "little"))[0]
+
+
+def test_every_integer_range_passes_bytewise_exactly():
+    """Beyond +/-2^22 some integers' bytes are signalling NaNs, which a Python float quiets."""
+    from autopilot.gcs.params import BYTEWISE_SAFE, int_to_wire, wire_to_int
+    for spec in PARAM_SPECS:
+        if spec.integer:
+            assert -BYTEWISE_SAFE < spec.lo <= spec.hi < BYTEWISE_SAFE, spec.name
+    for v in (0, 1, -1, 5000, BYTEWISE_SAFE - 1, 1 - BYTEWISE_SAFE):
+        assert wire_to_int(int_to_wire(v), M.MAV_PARAM_TYPE_INT32) == v
+    with pytest.raises(ValueError, match="2\\^22"):
+        int_to_wire(-5_000_000)
+
+
+def test_int32_param_set_is_read_bytewise_and_echoed_so(rig):
+    """MAVSDK and QGroundControl with a generic autopilot: set 150 as INT32 bytes, read it back the same."""
+    rig.send(rig.client.mav.param_set_encode(1, 1, b"FS_TIMEOUT_MS", struct.unpack("<f", struct.pack("<i", 150))[0],
+                                             M.MAV_PARAM_TYPE_INT32))
+    echo = rig.wait_for("PARAM_VALUE")[0]
+    assert (echo.param_id, bytes_of(echo.param_value), echo.param_type) == ("FS_TIMEOUT_MS", 150,
+                                                                           M.MAV_PARAM_TYPE_INT32)
+    assert rig.params["FS_TIMEOUT_MS"] == 150.0 and not rig.of("STATUSTEXT")
+    # A UINT8 set (a client that picks the smallest type) is read from its first byte.
+    rig.received.clear()
+    rig.send(rig.client.mav.param_set_encode(1, 1, b"WD_ENABLE", struct.unpack("<f", struct.pack("<I", 0))[0],
+                                             M.MAV_PARAM_TYPE_UINT8))
+    assert bytes_of(rig.wait_for("PARAM_VALUE")[0].param_value) == 0 and rig.params["WD_ENABLE"] == 0.0
 
 
 def test_param_set_of_150_4_on_an_integer_parameter_stores_150_and_says_why(rig):
+    """MAVProxy sends every PARAM_SET typed REAL32 with the value itself: an integer parameter keeps
+    the whole number, as ArduPilot casts it, and a STATUSTEXT says so."""
     rig.send(rig.client.mav.param_set_encode(1, 1, b"FS_TIMEOUT_MS", 150.4, M.MAV_PARAM_TYPE_REAL32))
     echo = rig.wait_for("PARAM_VALUE")[0]
-    assert (echo.param_id, echo.param_value, echo.param_type) == ("FS_TIMEOUT_MS", 150.0, M.MAV_PARAM_TYPE_INT32)
+    assert (echo.param_id, bytes_of(echo.param_value), echo.param_type) == ("FS_TIMEOUT_MS", 150,
+                                                                           M.MAV_PARAM_TYPE_INT32)
     assert rig.params["FS_TIMEOUT_MS"] == 150.0
     notes = [t.text for t in rig.of("STATUSTEXT")]
     assert any("whole number" in t and "150.4" in t for t in notes), notes
-    # MAVProxy's check (abs(echo - sent) > 1e-5 is a failure) sees 150.0 for 150.4, as it would
-    # from ArduPilot; a whole number sent as a ground station sends an INT32 (C_CAST) is echoed exactly.
     rig.received.clear()
-    rig.send(rig.client.mav.param_set_encode(1, 1, b"FS_TIMEOUT_MS", 250.0, M.MAV_PARAM_TYPE_INT32))
+    rig.send(rig.client.mav.param_set_encode(1, 1, b"FS_TIMEOUT_MS", 250.0, M.MAV_PARAM_TYPE_REAL32))
     echo = rig.wait_for("PARAM_VALUE")[0]
-    assert abs(echo.param_value - 250.0) <= 1e-5 and rig.params["FS_TIMEOUT_MS"] == 250.0
+    assert bytes_of(echo.param_value) == 250 and rig.params["FS_TIMEOUT_MS"] == 250.0
     assert not rig.of("STATUSTEXT")
 
 
 def test_param_set_of_an_integer_parameter_out_of_range_after_the_cast_is_refused(rig):
     rig.send(rig.client.mav.param_set_encode(1, 1, b"WD_ENABLE", 1.7, M.MAV_PARAM_TYPE_REAL32))
     echo = rig.wait_for("PARAM_VALUE")[0]
-    assert (echo.param_value, rig.params["WD_ENABLE"]) == (1.0, 1.0)  # 1.7 -> 1: accepted, unchanged
+    assert (bytes_of(echo.param_value), rig.params["WD_ENABLE"]) == (1, 1.0)  # 1.7 -> 1: accepted, unchanged
     rig.send(rig.client.mav.param_set_encode(1, 1, b"WD_ENABLE", 2.2, M.MAV_PARAM_TYPE_REAL32))
     assert rig.pump(lambda: rig.vehicle.counters.get("gcs_param_rejected") == 1)
     assert rig.params["WD_ENABLE"] == 1.0

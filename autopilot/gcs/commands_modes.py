@@ -27,7 +27,7 @@ Request = SetMode | SetAttitudeTarget
 CommandResult = tuple[int, list, Request | None]
 """(MAV_RESULT, messages to send after the ACK, request) of one command."""
 
-CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
                 | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET)
 """AUTOPILOT_VERSION capabilities; no FTP and no mission bits: those protocols are answered empty."""
 

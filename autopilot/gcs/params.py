@@ -1,14 +1,23 @@
 """The MAVLink parameter protocol (https://mavlink.io/en/services/parameter.html) over the ``ParamTable``.
 
 PARAM_REQUEST_LIST sends every parameter, PARAM_REQUEST_READ one (by name or index),
-PARAM_SET writes one through the table's validation and echoes the stored value. Values
-travel under ``PARAM_ENCODE_C_CAST``: the float field carries the value itself, INT32
-parameters as a whole number (an integer one keeps the whole number of what was sent,
-as ArduPilot casts it, and a STATUSTEXT says so).
+PARAM_SET writes one through the table's validation and echoes the stored value.
+
+The encoding is the protocol's recommended one, ``PARAM_ENCODE_BYTEWISE`` (AUTOPILOT_VERSION
+says so): an INT32 parameter's float field carries the integer's four bytes. That is what a
+client does with a MAV_AUTOPILOT_GENERIC vehicle in MAVSDK (``mavlink_parameter_client.cpp``:
+bitwise unless the autopilot is ArduPilot) and QGroundControl (the generic firmware plugin
+leaves ``ParameterManager``'s union as it is); float parameters are the same under either
+encoding. MAVProxy (``mavproxy_param.py``) decodes bytewise only for PX4 and sends every
+PARAM_SET typed REAL32 with the value itself, so a PARAM_SET is read by the type it carries:
+INT32 (or another integer type) bytewise, REAL32 as the value, which an integer parameter
+then keeps the whole number of, as ArduPilot casts it (a STATUSTEXT says so). MAVProxy still
+shows an integer parameter's echo as its bytes: docs/gcs.md, "Parameters and clients".
 """
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Callable
 
 import numpy as np
@@ -42,9 +51,45 @@ def wire_to_value(x: float) -> float:
 
 def param_type(integer: bool) -> int:
     """The MAV_PARAM_TYPE a parameter travels as: INT32 for counts, times in ms and switches, REAL32
-    for the rest. ArduPilot would pick INT8/INT16 for small ones; INT32 holds every range in the
-    table, and the float field carries the value, not its bits, under PARAM_ENCODE_C_CAST."""
+    for the rest (INT32 holds every integer range in the table)."""
     return M.MAV_PARAM_TYPE_INT32 if integer else M.MAV_PARAM_TYPE_REAL32
+
+
+INTEGER_TYPES = {M.MAV_PARAM_TYPE_UINT8: "<B", M.MAV_PARAM_TYPE_INT8: "<b", M.MAV_PARAM_TYPE_UINT16: "<H",
+                 M.MAV_PARAM_TYPE_INT16: "<h", M.MAV_PARAM_TYPE_UINT32: "<I", M.MAV_PARAM_TYPE_INT32: "<i"}
+"""Integer MAV_PARAM_TYPEs -> their struct format: under PARAM_ENCODE_BYTEWISE the value is in the
+first bytes of the float field, little-endian (the 64-bit types do not fit a PARAM_SET)."""
+
+
+BYTEWISE_SAFE = 1 << 22
+"""Integers of magnitude below 2^22 pass bytewise through a Python float: the float32 bit patterns of
+some others are signalling NaNs (0xFF800001-0xFFBFFFFF: -8388607 to -4194305; 0x7F800001-0x7FBFFFFF),
+which the float32 -> double -> float32 of pymavlink's packing quiets, changing the integer. Every
+integer range of the table is inside (``tests/test_params_wire.py``)."""
+
+
+def int_to_wire(value: float) -> float:
+    """An INT32 value as PARAM_VALUE's float field carries it bytewise: the float whose bytes are the integer's."""
+    v = int(value)
+    if not -BYTEWISE_SAFE < v < BYTEWISE_SAFE:
+        raise ValueError(f"{v} is outside +/-2^22, which a bytewise INT32 parameter carries exactly")
+    return struct.unpack("<f", struct.pack("<i", v))[0]
+
+
+def wire_to_int(x: float, kind: int) -> int:
+    """The integer a bytewise float field of MAV_PARAM_TYPE ``kind`` carries."""
+    raw = struct.pack("<f", x)
+    fmt = INTEGER_TYPES[kind]
+    return struct.unpack(fmt, raw[:struct.calcsize(fmt)])[0]
+
+
+def wire_value(x: float, kind: int, bytewise: bool = True) -> float:
+    """The value a PARAM_VALUE's or PARAM_SET's float field of MAV_PARAM_TYPE ``kind`` stands for: an
+    integer type's bytes (``bytewise``: this vehicle, PX4) or the value itself (C cast: ArduPilot);
+    REAL32 its shortest decimal (``wire_to_value``)."""
+    if bytewise and kind in INTEGER_TYPES:
+        return float(wire_to_int(x, kind))
+    return wire_to_value(x)
 
 
 class ParamProtocol:
@@ -66,12 +111,13 @@ class ParamProtocol:
         return {"PARAM_SET": self.refuse_set}
 
     def param_value(self, name: str, value: float | None = None):
-        """PARAM_VALUE of one parameter: INT32 for an integer one, REAL32 otherwise; the float field
-        carries the value itself either way (``PARAM_ENCODE_C_CAST``, as AUTOPILOT_VERSION says)."""
+        """PARAM_VALUE of one parameter: REAL32 with the value, or INT32 with the integer's bytes
+        (``PARAM_ENCODE_BYTEWISE``, as AUTOPILOT_VERSION says)."""
         names = list(self.params)
         v = self.params[name] if value is None else value
-        return M.MAVLink_param_value_message(name.encode("ascii"), v, param_type(self.params.spec(name).integer),
-                                             len(names), names.index(name))
+        integer = self.params.spec(name).integer
+        return M.MAVLink_param_value_message(name.encode("ascii"), int_to_wire(v) if integer else v,
+                                             param_type(integer), len(names), names.index(name))
 
     def on_request_list(self, msg) -> None:
         for name in self.params:
@@ -99,7 +145,7 @@ class ParamProtocol:
             self.vehicle.count("gcs_param_unknown")
             self.statustext(M.MAV_SEVERITY_WARNING, f"PARAM_SET: unknown parameter {name!r}")
             return
-        value = wire_to_value(msg.param_value)
+        value = wire_value(msg.param_value, msg.param_type)
         try:
             stored = self.params.set(name, value)
         except (KeyError, ValueError) as e:
