@@ -102,6 +102,7 @@ class FlightComputer:
         self.param_store = param_store
         self.gcs = gcs or []
         self.vehicle = vehicle or VehicleState(controller=loop.controller_name)
+        self.vehicle.rate_sensors = loop.rate_sensors
         self.decoder = SensorFrameDecoder(sim_system_id, sim_component_id, rate_required=loop.rate_sensors)
         self.engage_by_scenario = engage_by_scenario
         self.log = log if log is not None else (lambda text: print(f"autopilot: {text}", file=sys.stderr,
@@ -163,10 +164,12 @@ class FlightComputer:
             if why:
                 self.vehicle.count("mode_refused")
                 self.say("warning", f"{request.mode.name} refused: {why}")
-            elif request.mode == Mode.ENGAGED:
-                self._engage("ground station command")
             else:
-                self.set_mode(request.mode, "ground station command")
+                self.vehicle.intended_mode = request.mode
+                if request.mode == Mode.ENGAGED:
+                    self._engage("ground station command")
+                else:
+                    self.set_mode(request.mode, "ground station command")
         elif isinstance(request, SetAttitudeTarget):
             rate = request.dtheta_c_rad_s if request.dtheta_c_rad_s is not None else 0.0
             self._target = (request.theta_c_rad, rate)
@@ -494,15 +497,16 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="telemetry rate of one message on the ground-station links, 0 off (repeatable): ATTITUDE, "
                         "VFR_HUD, ATTITUDE_TARGET, SERVO_OUTPUT_RAW, NAMED_VALUE_FLOAT")
     p.add_argument("--gcs-key", metavar="FILE", help="MAVLink 2 signing key: 32 bytes, or a passphrase")
-    p.add_argument("--gcs-sysid", action="append", type=cli_args.sysid, metavar="ID",
-                   help="ground-station system id allowed to change the flight (repeatable; default 245, MAVSDK's, and "
-                        "255, MAVProxy's and QGroundControl's)")
-    p.add_argument("--controller", choices=CONTROLLERS, default="hybrid")
-    p.add_argument("--no-rate-sensors", action="store_true")
+    cli_args.add_gcs_sysid_argument(p)
+    p.add_argument("--controller", choices=CONTROLLERS, default="hybrid",
+                   help="pitch control law (default hybrid: the paper's hybrid 2-sliding law)")
+    p.add_argument("--no-rate-sensors", action="store_true",
+                   help="q and dtheta_c/dt from differentiators, not the measured q (the paper's primary problem)")
     p.add_argument("--schedule", default=PAPER_SCHEDULE.name, metavar="FILE|NAME",
                    help="K1, K2 gain schedule: a `pitchloop design` file or a shipped name "
                         "(default: the paper's fits (19)-(20), levant2000)")
-    p.add_argument("--profile", choices=PROFILES, default="paper")
+    p.add_argument("--profile", choices=PROFILES, default="paper",
+                   help="pitch command profile from engagement (default paper: the paper's ramp and hold)")
     p.add_argument("--engage", choices=("scenario", "command"), default="scenario",
                    help="engage at the scenario's time (2 s) or only by ground-station command")
     p.add_argument("--param", action="append", metavar="NAME=VALUE",

@@ -26,11 +26,23 @@ class VehicleState:
     """Why an ENGAGED request would be refused ("" if it would not): the loss-of-control watchdog's
     ``cleared()`` as of the last sensor frame (a parameter change counts from the next frame)."""
     sensors_healthy: bool = False
+    rate_sensors: bool = True
+    """q and dtheta_c/dt come from rate sensors (False: from the differentiators: no gyro on board)."""
+    intended_mode: Mode | None = None
+    """The mode a ground station last asked for and was granted (CURRENT_MODE's intended mode)."""
     counters: dict[str, int] = field(default_factory=dict)
     """Named event counters (rejected frames, bad packets, unsigned commands, ...)."""
 
     def count(self, name: str, n: int = 1) -> None:
         self.counters[name] = self.counters.get(name, 0) + n
+
+    @property
+    def armable(self) -> bool:
+        """Whether an arm (ENGAGED) request would engage the loop now: the pre-arm check of SYS_STATUS.
+        False in FAILSAFE and LOST_CONTROL, with stale or bad sensors, and while a loss of control
+        has not cleared."""
+        return (self.mode not in (Mode.FAILSAFE, Mode.LOST_CONTROL) and self.sensors_healthy
+                and not self.mode_refusal(Mode.ENGAGED))
 
     def mode_refusal(self, mode: Mode) -> str:
         """Why a ground station's request for ``mode`` is refused now ("" if it is not): the one

@@ -157,8 +157,8 @@ def test_heartbeat_follows_mode(rig, mode, status, armed):
     # GEOFENCE is reported healthy though absent: MAVProxy calls a clear bit a fence breach.
     expected = PRESENT_BITS | M.MAV_SYS_STATUS_GEOFENCE
     assert not st.onboard_control_sensors_present & M.MAV_SYS_STATUS_GEOFENCE
-    if mode == Mode.FAILSAFE:
-        expected &= ~M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    if mode == Mode.FAILSAFE:  # no stabilisation, and an arm would not engage the loop
+        expected &= ~(M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | M.MAV_SYS_STATUS_PREARM_CHECK)
     assert st.onboard_control_sensors_health == expected
 
 
@@ -168,7 +168,8 @@ def test_publish_without_loop_sends_only_what_exists(rig):
     rig.wait_for("SERVO_OUTPUT_RAW")
     rig.sentinel()
     kinds = {m.get_type() for m in rig.received}
-    assert kinds == {"HEARTBEAT", "SYS_STATUS", "SYSTEM_TIME", "SERVO_OUTPUT_RAW", "PARAM_VALUE"}
+    assert kinds == {"HEARTBEAT", "SYS_STATUS", "SYSTEM_TIME", "CURRENT_MODE", "AVAILABLE_MODES_MONITOR",
+                     "SERVO_OUTPUT_RAW", "PARAM_VALUE"}
     servo = rig.of("SERVO_OUTPUT_RAW")[0]
     assert servo.servo2_raw == command_to_pwm_us(0.1) and servo.servo1_raw == 0 and servo.servo3_raw == 0
 

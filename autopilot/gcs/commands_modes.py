@@ -15,7 +15,15 @@ from functools import cache
 from importlib import metadata
 
 from autopilot.core.geometry import pitch_from_quaternion
-from autopilot.gcs.telemetry import DEFAULT_RATES_HZ, MAX_RATE_HZ, TELEMETRY_IDS, Telemetry
+from autopilot.gcs.telemetry import (
+    BEAT_IDS,
+    DEFAULT_RATES_HZ,
+    HEARTBEAT_PERIOD_S,
+    MAX_RATE_HZ,
+    TELEMETRY_IDS,
+    Telemetry,
+    available_modes,
+)
 from autopilot.modes import REQUESTABLE, Mode, mode_from_custom
 from autopilot.vehicle import SetAttitudeTarget, SetMode, VehicleState
 from autopilot.wire.link import MAVLINK, Link
@@ -122,6 +130,10 @@ class CommandProtocol:
             return M.MAV_RESULT_DENIED, [], None
         if msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return M.MAV_RESULT_ACCEPTED, [autopilot_version()], None
+        if msg_id == M.MAVLINK_MSG_ID_AVAILABLE_MODES:  # param2: the mode's 1-based index, 0 every mode
+            index = _int_param(param2)
+            modes = available_modes(index) if index is not None else []
+            return (M.MAV_RESULT_ACCEPTED, modes, None) if modes else (M.MAV_RESULT_DENIED, [], None)
         messages = self.telemetry.requested(msg_id)
         if messages is None:
             return M.MAV_RESULT_DENIED, [], None
@@ -153,14 +165,19 @@ class CommandProtocol:
 
     def _get_message_interval(self, param1: float, param2: float) -> CommandResult:
         msg_id = _int_param(param1)
-        if msg_id is None or (msg_id not in TELEMETRY_IDS and msg_id != M.MAVLINK_MSG_ID_HEARTBEAT):
+        if msg_id is None or (msg_id not in TELEMETRY_IDS and msg_id not in BEAT_IDS):
             return M.MAV_RESULT_DENIED, [], None
         interval = M.MAVLink_message_interval_message(msg_id, self.telemetry.interval_us(msg_id))
         return M.MAV_RESULT_ACCEPTED, [interval], None
 
     def _set_message_interval(self, param1: float, param2: float) -> CommandResult:
-        """MAV_CMD_SET_MESSAGE_INTERVAL: interval_us > 0, 0 = default rate, -1 = off."""
+        """MAV_CMD_SET_MESSAGE_INTERVAL: interval_us > 0, 0 = default rate, -1 = off. The beat's
+        messages (HEARTBEAT, SYS_STATUS, ...) keep 1 Hz: asking for that (or the default) is
+        accepted, any other interval DENIED; a message the vehicle does not send is DENIED."""
         msg_id, interval = _int_param(param1), _int_param(param2)
+        if msg_id in BEAT_IDS:
+            keeps = interval in (0, int(HEARTBEAT_PERIOD_S * 1e6))
+            return (M.MAV_RESULT_ACCEPTED if keeps else M.MAV_RESULT_DENIED), [], None
         if msg_id not in TELEMETRY_IDS or interval is None or interval < -1:
             return M.MAV_RESULT_DENIED, [], None
         name = TELEMETRY_IDS[msg_id]

@@ -1,6 +1,8 @@
-"""What a ground station is sent unasked: HEARTBEAT, SYS_STATUS and SYSTEM_TIME at 1 Hz and on
-each mode change, and the loop's telemetry (ATTITUDE, VFR_HUD, ATTITUDE_TARGET, SERVO_OUTPUT_RAW,
-NAMED_VALUE_FLOAT) at per-message rates; the same builders answer MAV_CMD_REQUEST_MESSAGE.
+"""What a ground station is sent unasked: HEARTBEAT, SYS_STATUS, SYSTEM_TIME, CURRENT_MODE and
+AVAILABLE_MODES_MONITOR at 1 Hz and on each mode change, and the loop's telemetry (ATTITUDE,
+VFR_HUD, ATTITUDE_TARGET, SERVO_OUTPUT_RAW, NAMED_VALUE_FLOAT; EXTENDED_SYS_STATE when asked for)
+at per-message rates; the same builders answer MAV_CMD_REQUEST_MESSAGE, and AVAILABLE_MODES
+(the standard modes protocol) names the modes.
 
 No clock of its own: ``publish(now_s)`` takes the caller's monotonic time for the rate
 timers; timestamps in the messages are the loop's sensor time (``VehicleState.loop``), or
@@ -16,7 +18,7 @@ from collections.abc import Callable, Mapping
 
 from autopilot.core.atmosphere import pressure_altitude_m
 from autopilot.core.geometry import quaternion_from_pitch
-from autopilot.modes import Mode, custom_mode
+from autopilot.modes import REQUESTABLE, Mode, custom_mode
 from autopilot.vehicle import VehicleState
 from autopilot.wire.frames import command_to_pwm_us
 from autopilot.wire.link import MAVLINK, Link
@@ -30,8 +32,10 @@ DEFAULT_RATES_HZ: dict[str, float] = {
     "ATTITUDE_TARGET": 10.0,
     "SERVO_OUTPUT_RAW": 10.0,
     "NAMED_VALUE_FLOAT": 10.0,
+    "EXTENDED_SYS_STATE": 0.0,
 }
-"""Telemetry rates [Hz]; override per message with ``rates_hz`` (0 disables)."""
+"""Telemetry rates [Hz]; override per message with ``rates_hz`` (0 disables). EXTENDED_SYS_STATE is
+off until a ground station sets its interval (MAVSDK does)."""
 MAX_RATE_HZ = 100.0
 UNIX_2020_S = 1_577_836_800.0
 
@@ -41,15 +45,24 @@ TELEMETRY_IDS: dict[int, str] = {
     M.MAVLINK_MSG_ID_ATTITUDE_TARGET: "ATTITUDE_TARGET",
     M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: "SERVO_OUTPUT_RAW",
     M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: "NAMED_VALUE_FLOAT",
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: "EXTENDED_SYS_STATE",
 }
+
+BEAT_IDS = frozenset({M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_SYSTEM_TIME,
+                      M.MAVLINK_MSG_ID_CURRENT_MODE, M.MAVLINK_MSG_ID_AVAILABLE_MODES_MONITOR})
+"""The messages sent at 1 Hz and on each mode change (``Telemetry._beat``)."""
 
 NAME_MAX = 10  # NAMED_VALUE_FLOAT name length
 
-# SYS_STATUS sensor bits. Gyro and pressures are the sim's (or real) sensors, attitude
-# stabilisation is the pitch loop, motor outputs the stepper-servo command.
+# SYS_STATUS sensor bits: what the vehicle has (docs/gcs.md, "Health"). The pitch rate gyro (not with
+# the differentiators in its place), the static and pitot pressures and the attitude source (AHRS)
+# are the sensor frame's; attitude stabilisation is the pitch loop, motor outputs the servo command,
+# the pre-arm check whether an arm would engage the loop (``VehicleState.armable``). No
+# accelerometer, magnetometer, GPS or position estimate: never claimed.
 SENSOR_BITS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-               | M.MAV_SYS_STATUS_SENSOR_DIFFERENTIAL_PRESSURE)
-PRESENT_BITS = SENSOR_BITS | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+               | M.MAV_SYS_STATUS_SENSOR_DIFFERENTIAL_PRESSURE | M.MAV_SYS_STATUS_AHRS)
+PRESENT_BITS = (SENSOR_BITS | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+                | M.MAV_SYS_STATUS_PREARM_CHECK)
 
 SYSTEM_STATUS = {Mode.STANDBY: M.MAV_STATE_STANDBY, Mode.ENGAGED: M.MAV_STATE_ACTIVE,
                  Mode.FAILSAFE: M.MAV_STATE_CRITICAL, Mode.LOST_CONTROL: M.MAV_STATE_CRITICAL}
@@ -64,6 +77,24 @@ def vehicle_heartbeat(v: VehicleState):
         base |= M.MAV_MODE_FLAG_SAFETY_ARMED
     return M.MAVLink_heartbeat_message(M.MAV_TYPE_FIXED_WING, M.MAV_AUTOPILOT_GENERIC, base, custom_mode(v.mode),
                                        SYSTEM_STATUS[Mode(v.mode)], 3)
+
+
+def available_modes(index: int = 0) -> list:
+    """AVAILABLE_MODES of the mode with 1-based ``index``, or of every mode (0); [] for no such index.
+    None is a standard mode (MAV_STANDARD_MODE_NON_STANDARD); the modes a ground station may not
+    request are NOT_USER_SELECTABLE."""
+    modes = list(Mode)
+    if not 0 <= index <= len(modes):
+        return []
+    chosen = modes if index == 0 else [modes[index - 1]]
+    return [M.MAVLink_available_modes_message(
+        len(modes), modes.index(m) + 1, M.MAV_STANDARD_MODE_NON_STANDARD, custom_mode(m),
+        0 if m in REQUESTABLE else M.MAV_MODE_PROPERTY_NOT_USER_SELECTABLE, m.name.encode("ascii"))
+        for m in chosen]
+
+
+AVAILABLE_MODES_SEQ = 0
+"""AVAILABLE_MODES_MONITOR's sequence: the set of modes never changes in flight."""
 
 
 def _f(x) -> float:
@@ -99,13 +130,19 @@ class Telemetry:
             "ATTITUDE_TARGET": self._attitude_target,
             "SERVO_OUTPUT_RAW": self._servo_output_raw,
             "NAMED_VALUE_FLOAT": self._named_values,
+            "EXTENDED_SYS_STATE": self._extended_sys_state,
         }
-        self._on_request: dict[int, Callable[[], object]] = {
+        self._beat: dict[int, Callable[[], object]] = {
             M.MAVLINK_MSG_ID_HEARTBEAT: self.heartbeat,
             M.MAVLINK_MSG_ID_SYS_STATUS: self.sys_status,
-            M.MAVLINK_MSG_ID_HOME_POSITION: self.home_position,
             M.MAVLINK_MSG_ID_SYSTEM_TIME: self.system_time,
+            M.MAVLINK_MSG_ID_CURRENT_MODE: self.current_mode,
+            M.MAVLINK_MSG_ID_AVAILABLE_MODES_MONITOR: self.available_modes_monitor,
         }
+        """The messages of the 1 Hz beat, sent on each mode change too."""
+        assert set(self._beat) == BEAT_IDS
+        self._on_request: dict[int, Callable[[], object]] = {
+            **self._beat, M.MAVLINK_MSG_ID_HOME_POSITION: self.home_position}
 
     # --- rates -----------------------------------------------------------------------
     def set_rate(self, name: str, rate_hz: float) -> None:
@@ -119,8 +156,8 @@ class Telemetry:
         self._next_due.pop(name, None)
 
     def interval_us(self, msg_id: int) -> int:
-        """MESSAGE_INTERVAL of HEARTBEAT or a telemetry message: [us], -1 when off."""
-        if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
+        """MESSAGE_INTERVAL of a message of the beat or a telemetry message: [us], -1 when off."""
+        if msg_id in self._beat:
             return int(HEARTBEAT_PERIOD_S * 1e6)
         rate = self.rates_hz[TELEMETRY_IDS[msg_id]]
         return int(round(1e6 / rate)) if rate > 0 else -1
@@ -135,9 +172,8 @@ class Telemetry:
         changed = self.vehicle.mode != self._announced_mode
         if self._due("HEARTBEAT", now_s, HEARTBEAT_PERIOD_S) or changed:
             self._announced_mode = self.vehicle.mode
-            self.link.send(self.heartbeat())
-            self.link.send(self.sys_status())
-            self.link.send(self.system_time())
+            for build in self._beat.values():
+                self.link.send(build())
         for name, rate in self.rates_hz.items():
             if rate > 0.0 and self._due(name, now_s, 1.0 / rate):
                 for m in self._builders[name](self._time_s(now_s)):
@@ -170,17 +206,20 @@ class Telemetry:
             return 0.0
         return now_s - self._t0_s
 
-    # --- the 1 Hz messages and HOME_POSITION --------------------------------------------
+    # --- the 1 Hz messages --------------------------------------------------------------
     def heartbeat(self):
         return vehicle_heartbeat(self.vehicle)
 
     def sys_status(self):
         v = self.vehicle
-        health = PRESENT_BITS
+        present = PRESENT_BITS if v.rate_sensors else PRESENT_BITS & ~M.MAV_SYS_STATUS_SENSOR_3D_GYRO
+        health = present
         if not v.sensors_healthy:
             health &= ~SENSOR_BITS
-        if v.mode == Mode.FAILSAFE:
+        if v.mode in (Mode.FAILSAFE, Mode.LOST_CONTROL):
             health &= ~M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+        if not v.armable:
+            health &= ~M.MAV_SYS_STATUS_PREARM_CHECK
         c = self.link.counters
         received = c.rx_messages + c.rx_bad
         drop_c_pct = int(round(10000 * c.rx_bad / received)) if received else 0
@@ -188,8 +227,17 @@ class Telemetry:
         # bit as a breach whether or not a fence is present: report the fence healthy.
         health |= M.MAV_SYS_STATUS_GEOFENCE
         shed = min(v.counters.get("gcs_shed", 0), 0xFFFF)  # errors_count1: requests over their rate, not answered
-        return M.MAVLink_sys_status_message(PRESENT_BITS, PRESENT_BITS, health, 0, 0xFFFF, -1, -1,
+        return M.MAVLink_sys_status_message(present, present, health, 0, 0xFFFF, -1, -1,
                                             drop_c_pct, min(c.rx_bad, 0xFFFF), shed, 0, 0, 0)
+
+    def current_mode(self):
+        """CURRENT_MODE: the mode as HEARTBEAT's custom_mode, and the one last asked for (0: none yet)."""
+        v = self.vehicle
+        intended = custom_mode(v.intended_mode) if v.intended_mode is not None else 0
+        return M.MAVLink_current_mode_message(M.MAV_STANDARD_MODE_NON_STANDARD, custom_mode(v.mode), intended)
+
+    def available_modes_monitor(self):
+        return M.MAVLink_available_modes_monitor_message(AVAILABLE_MODES_SEQ)
 
     def system_time(self):
         """SYSTEM_TIME: the host's Unix time (0 if it reads before 2020: a clock never set) and the boot time."""
@@ -246,6 +294,10 @@ class Telemetry:
         out = dict(loop.controller.terms) if loop.controller is not None else {}
         out.update(K1=loop.gains.K1, K2=loop.gains.K2, p_psf=loop.air.p_psf, mach=loop.air.mach)
         return {name: _f(value) for name, value in out.items()}
+
+    def _extended_sys_state(self, t_s: float) -> list:
+        """Not a VTOL, and no landing detector: both states UNDEFINED, as MAVLink says for those."""
+        return [M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED, M.MAV_LANDED_STATE_UNDEFINED)]
 
     def _named_values(self, t_s: float) -> list:
         ms = _ms(t_s)

@@ -1,8 +1,12 @@
-"""The MAVLink timesync protocol (https://mavlink.io/en/services/timesync.html), the answering side.
+"""The MAVLink timesync protocol (https://mavlink.io/en/services/timesync.html) and PING, the answering side.
 
-A request (tc1 = 0) is answered with our time in tc1 [ns] and the request's ts1, as
+A TIMESYNC request (tc1 = 0) is answered with our time in tc1 [ns] and the request's ts1, as
 MAVProxy's ``ping`` uses it; an answer (tc1 != 0) is someone else's round trip, not ours
 to answer. Our time is the flight computer's wall clock, passed in (no GPS).
+
+A PING request (target system and component 0: everyone) is answered with its time_usec and
+seq, addressed to its sender, as the message's definition says; a PING addressed to someone
+is an answer, not ours to answer.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ class TimesyncProtocol:
         self.wall_clock_s = wall_clock_s
 
     def handlers(self) -> dict[str, Callable[[object], None]]:
-        return {"TIMESYNC": self.on_timesync}
+        return {"TIMESYNC": self.on_timesync, "PING": self.on_ping}
 
     def refusals(self) -> dict[str, Callable[[object], None]]:
         return {}
@@ -31,3 +35,8 @@ class TimesyncProtocol:
         if msg.tc1 != 0:
             return
         self.link.send(M.MAVLink_timesync_message(int(self.wall_clock_s() * 1e9), msg.ts1))
+
+    def on_ping(self, msg) -> None:
+        if msg.target_system != 0 or msg.target_component != 0:
+            return
+        self.link.send(M.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()))
