@@ -30,15 +30,16 @@ def test_arm_and_disarm_are_engage_and_standby_requests(rig):
     assert rig.requests == [SetMode(Mode.ENGAGED), SetMode(Mode.STANDBY), SetMode(Mode.STANDBY)]
 
 
-def test_home_position_is_answered_with_the_pressure_altitude_and_no_position(rig):
+def test_home_position_is_refused_since_the_vehicle_has_no_position(rig):
+    """A home of 0, 0 would read as a position the vehicle does not have (MAVSDK's is_home_position_ok):
+    GET_HOME_POSITION is unsupported, and a request for HOME_POSITION denied."""
     rig.send(rig.client.mav.command_long_encode(1, 1, M.MAV_CMD_GET_HOME_POSITION, 0, 0, 0, 0, 0, 0, 0, 0))
     rig.send(rig.client.mav.command_long_encode(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
                                                 M.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0))
-    homes = rig.wait_for("HOME_POSITION", 2)
-    assert [a.result for a in rig.of("COMMAND_ACK")] == [M.MAV_RESULT_ACCEPTED] * 2
-    for home in homes:  # the vehicle flies at 5000 m ISA (flying_vehicle)
-        assert (home.latitude, home.longitude) == (0, 0)
-        assert home.altitude == pytest.approx(5_000_000, abs=2_000)  # mm
+    acks = rig.wait_for("COMMAND_ACK", 2)
+    assert [a.result for a in acks] == [M.MAV_RESULT_UNSUPPORTED, M.MAV_RESULT_DENIED]
+    rig.sentinel()
+    assert not rig.of("HOME_POSITION")
 
 
 def test_timesync_requests_are_answered_and_answers_are_not():

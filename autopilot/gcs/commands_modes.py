@@ -92,7 +92,6 @@ class CommandProtocol:
             M.MAV_CMD_REQUEST_MESSAGE: self._request_message,
             M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._capabilities,
             M.MAV_CMD_COMPONENT_ARM_DISARM: self._arm_disarm,
-            M.MAV_CMD_GET_HOME_POSITION: self._home_position,
             M.MAV_CMD_DO_SET_MODE: self._do_set_mode,
             M.MAV_CMD_SET_MESSAGE_INTERVAL: self._set_message_interval,
             M.MAV_CMD_GET_MESSAGE_INTERVAL: self._get_message_interval,
@@ -143,9 +142,6 @@ class CommandProtocol:
 
     def _capabilities(self, param1: float, param2: float) -> CommandResult:
         return M.MAV_RESULT_ACCEPTED, [autopilot_version()], None
-
-    def _home_position(self, param1: float, param2: float) -> CommandResult:
-        return M.MAV_RESULT_ACCEPTED, [self.telemetry.home_position()], None
 
     def _arm_disarm(self, param1: float, param2: float) -> CommandResult:
         # Armed is ENGAGED (the heartbeat's SAFETY_ARMED flag): arm and disarm are mode requests,

@@ -141,8 +141,9 @@ class Telemetry:
         }
         """The messages of the 1 Hz beat, sent on each mode change too."""
         assert set(self._beat) == BEAT_IDS
-        self._on_request: dict[int, Callable[[], object]] = {
-            **self._beat, M.MAVLINK_MSG_ID_HOME_POSITION: self.home_position}
+        self._on_request: dict[int, Callable[[], object]] = dict(self._beat)
+        """What MAV_CMD_REQUEST_MESSAGE may ask for besides telemetry. Not HOME_POSITION: the vehicle
+        has no position source, and a home of 0, 0 would read as one (MAVSDK's is_home_position_ok)."""
 
     # --- rates -----------------------------------------------------------------------
     def set_rate(self, name: str, rate_hz: float) -> None:
@@ -244,16 +245,6 @@ class Telemetry:
         unix_s = self.wall_clock_s()
         unix_us = int(unix_s * 1e6) if math.isfinite(unix_s) and unix_s > UNIX_2020_S else 0
         return M.MAVLink_system_time_message(unix_us, _ms(self._time_s(None)))
-
-    def home_position(self):
-        """HOME_POSITION: pitchloop has no position source, so latitude and longitude are 0 (unknown)
-        and the altitude is the pressure altitude of the current air data (0 before any); a ground
-        station that asks for home (MAVProxy every 2 s until it has one) gets an answer."""
-        loop = self.vehicle.loop
-        alt_m = pressure_altitude_m(_f(loop.air.static_pa)) if loop is not None else 0.0
-        alt_mm = int(round(alt_m * 1000.0)) if math.isfinite(alt_m) else 0
-        return M.MAVLink_home_position_message(0, 0, alt_mm, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
-                                               int(max(self._time_s(None), 0.0) * 1e6))
 
     # --- telemetry builders: each returns the messages to send ([] when there is nothing) -------
     def _attitude(self, t_s: float) -> list:
