@@ -13,9 +13,8 @@ from autopilot.wire.link import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, Lin
 from autopilot.wire.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID
 from autopilot.wire.tlog import TlogWriter
 from sim_bridge.bridge import Bridge, BridgeError, TrueStateLog
-from sim_bridge.disturbances import add_gust_arguments, gust_from_args
+from sim_bridge.disturbances import add_gust_arguments, add_noise_argument, gust_from_args
 from sim_bridge.plant_choice import add_plant_arguments, describe, point_from_args
-from sim_bridge.sensors import NOISE_PROFILES
 from sim_bridge.world import SimWorld
 
 
@@ -65,12 +64,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--listen", default="udpin:127.0.0.1:14560", type=cli_args.link_url,
                    help="sim link connection string or DEV,BAUD")
     add_plant_arguments(p)
-    p.add_argument("--seed", type=cli_args.non_negative_int, default=0)
-    p.add_argument("--noise", choices=NOISE_PROFILES, default="paper-mc")
+    p.add_argument("--seed", type=cli_args.non_negative_int, default=0,
+                   help="seed of the sensor noise and, in real time, of the dropped frames (default 0)")
+    add_noise_argument(p)
     p.add_argument("--bias", type=cli_args.finite_float, default=0.0, metavar="RAD_S2",
                    help="pitching-moment bias on dq/dt (Delilah plant only)")
     add_gust_arguments(p)
-    p.add_argument("--duration", type=cli_args.positive_float, default=10.0)
+    p.add_argument("--duration", type=cli_args.positive_float, default=10.0,
+                   help="simulated time to fly [s]; then the bridge tells the autopilot and exits (default 10)")
     p.add_argument("--realtime", action="store_true", help="free-running at 64 Hz on the wall clock")
     p.add_argument("--speed", type=cli_args.positive_float, help="lockstep paced at N x real time (default unpaced)")
     p.add_argument("--drop", type=cli_args.fraction, default=0.0,

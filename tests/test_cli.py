@@ -1,13 +1,20 @@
-"""The ``pitchloop`` command line: simulate (JSON and plot), points, envelope, error handling."""
+"""The ``pitchloop`` command line: simulate (JSON and plot), points, envelope, error handling, --version,
+a closed pipe, every option's help, and what demo and campaign print."""
 
 from __future__ import annotations
 
+import argparse
+import importlib.metadata
 import json
+import os
+import subprocess
+import sys
 
+import numpy as np
 import pytest
 
 from sim_bridge import envelope
-from tools import cli, simulate
+from tools import cli, demo, simulate
 
 
 def test_simulate_writes_json_and_png(tmp_path, capsys):
@@ -90,3 +97,122 @@ def test_envelope_command_on_a_reduced_grid(tmp_path, monkeypatch, capsys):
                   "see test_envelope_command_on_a_reduced_grid")
 def test_envelope_command_full_grid(tmp_path):
     assert cli.main(["envelope", "--runs", "1", "--duration", "6"]) == 0
+
+
+# --------------------------------------------------------------------------- the command line itself
+
+
+def test_version_is_the_installed_distributions(capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["--version"])
+    assert exc.value.code == 0
+    assert capsys.readouterr().out == f"pitchloop {importlib.metadata.version('pitchloop')}\n"
+
+
+def test_version_says_plainly_when_pitchloop_is_not_installed(monkeypatch):
+    def absent(name):
+        raise importlib.metadata.PackageNotFoundError(name)
+
+    monkeypatch.setattr(importlib.metadata, "version", absent)
+    assert cli.version_text().startswith("pitchloop: version unknown (not installed")
+
+
+def test_a_closed_stdout_pipe_ends_the_command_quietly():
+    """`pitchloop points | head -1`: the reader is gone before the first write (its end of the pipe is
+    closed), so every write fails; the command stops with no message and no traceback."""
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    try:
+        proc = subprocess.run([sys.executable, "-m", "tools.cli", "points"], stdout=write_end,
+                              stderr=subprocess.PIPE, timeout=60)
+    finally:
+        os.close(write_end)
+    assert proc.stderr == b""
+    assert proc.returncode == 0
+
+
+def _actions(parser: argparse.ArgumentParser, command: str = "pitchloop"):
+    """(command, action) for every option and positional of the parser and of its sub-commands."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield from _actions(sub, f"{command} {name}")
+        elif not isinstance(action, argparse._HelpAction):
+            yield command, action
+
+
+HELP_PENDING = {("pitchloop replay refly", "--controller"), ("pitchloop replay play", "tlog")}
+"""Options of tools/replay.py and tools/replay_play.py still without help (given there, in their own change)."""
+
+
+def test_every_option_of_every_command_has_help():
+    actions = list(_actions(cli.build_parser()))
+    assert len({command for command, _ in actions}) >= 14  # every sub-command was walked
+    missing = [(command, "/".join(a.option_strings) or a.dest) for command, a in actions
+               if not (a.help and a.help.strip() and a.help != argparse.SUPPRESS)]
+    assert [m for m in missing if (m[0], m[1].split("/")[0]) not in HELP_PENDING] == []
+
+
+def test_demo_passes_each_gcs_sysid_to_the_autopilot_as_its_own_option_takes_it(tmp_path, monkeypatch):
+    started = {}
+
+    def fly(out, sim_cmd, ap_cmd, timeout_s):
+        started["autopilot"] = ap_cmd
+        raise demo.DemoError("stopped before any child starts")
+
+    monkeypatch.setattr(demo, "_fly_children", fly)
+    assert cli.main(["demo", "--gcs-sysid", "245", "--gcs-sysid", "7", "--out", str(tmp_path)]) == 1
+    argv = started["autopilot"]
+    child = cli.build_parser().parse_args(argv[argv.index("autopilot"):])
+    assert child.command == "autopilot" and child.gcs_sysid == [245, 7]
+    assert cli.main(["demo", "--out", str(tmp_path)]) == 1
+    assert "--gcs-sysid" not in started["autopilot"]  # none given: the autopilot's default
+
+
+def test_demo_lists_exactly_the_files_it_wrote(tmp_path, capsys):
+    out = tmp_path / "demo"
+    out.mkdir()
+    (out / "mav.tlog").write_bytes(b"")  # a ground station's log kept in the same folder
+    assert cli.main(["demo", "--duration", "6", "--out", str(out)]) == 0
+    wrote = [line for line in capsys.readouterr().out.splitlines() if "wrote in" in line]
+    assert len(wrote) == 1
+    listed = wrote[0].split(": ", 1)[1].split(", ")
+    assert listed == sorted(p.name for p in out.iterdir() if p.name != "mav.tlog")
+    assert {"true_state.csv", "autopilot-gcs0.tlog", "autopilot-sim.tlog", "sim.tlog", "demo.png",
+            "summary.json"} <= set(listed)
+
+
+def test_campaign_prints_its_verdict_per_family(tmp_path, capsys):
+    assert cli.main(["campaign", "--quick", "--runs", "1", "--in-process", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    results = json.loads((tmp_path / "results.json").read_text())
+    assert out.index("results.json") < out.index("mean RMS e over each family's cells")
+    lines = out.splitlines()
+    header = next(line for line in lines if line.strip().startswith("family"))
+    assert header.split() == ["family", "hybrid", "[deg]", "PID", "[deg]", "lower", "hybrid", "runs", "lost",
+                              "PID", "runs", "lost"]
+    for fam in results["families"]:
+        row = next(line for line in lines if line.strip().startswith(fam["title"]))
+        figures = row.strip()[len(fam["title"]):].split()
+        mean = {c: np.mean([r["rms_mean"] for r in results["rows"] if r["family"] == fam["name"]
+                            and r["controller"] == c]) for c in ("hybrid", "pid")}
+        runs = sum(r["runs"] for r in results["rows"] if r["family"] == fam["name"] and r["controller"] == "pid")
+        assert [float(x) for x in figures[:2]] == pytest.approx([mean["hybrid"], mean["pid"]], abs=5e-5)
+        assert figures[2] == ("hybrid" if mean["hybrid"] < mean["pid"] else "PID")
+        assert figures[3:] == [f"0/{runs}", f"0/{runs}"]
+
+
+def test_simulate_plot_shows_the_whole_tracking_error(monkeypatch, tmp_path):
+    from tools import plots
+
+    args = cli.build_parser().parse_args(["simulate", "--runs", "4"])
+    result = simulate._run(envelope.get_point("a"), args, simulate.default_schedule(args))
+    figures = []
+    monkeypatch.setattr(plots.plt, "close", figures.append)
+    plots.plot_run(result, tmp_path / "a.png")
+    error_axes = figures[0].axes[5]
+    assert error_axes.get_ylabel() == "tracking error [deg]"
+    e = np.degrees(result.theta_rad - result.theta_c_rad)
+    lo, hi = error_axes.get_ylim()
+    assert lo <= (e.mean(0) - 2 * e.std(0)).min() and (e.mean(0) + 2 * e.std(0)).max() <= hi
+    assert max(abs(lo), abs(hi)) > 0.3  # point a's transient passes the old fixed +/- 0.3 deg

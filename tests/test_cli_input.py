@@ -27,6 +27,8 @@ REFUSED = [
     (["simulate", "--runs", "1.5"], "--runs", "1.5", "a whole number >= 1"),
     (["simulate", "--seed", "-1"], "--seed", "-1", "a whole number >= 0"),
     (["demo", "--seed", "-1"], "--seed", "-1", "a whole number >= 0"),
+    (["demo", "--gcs-sysid", "0"], "--gcs-sysid", "0", "a whole number in 1..255"),
+    (["autopilot", "--gcs-sysid", "256"], "--gcs-sysid", "256", "a whole number in 1..255"),
     # the run must reach the metric window's start (5 s); Scenario's upper bound is a day
     (["simulate", "--duration", "3"], "--duration", "3", "a number in [5, 86400]"),
     (["simulate", "--duration", "nan"], "--duration", "nan", "a number in [5, 86400]"),

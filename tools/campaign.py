@@ -47,7 +47,8 @@ from tools.campaign_grid import (
     cells,
     run_batch,
 )
-from tools.progress import progress
+from tools.metrics import WINDOW_S
+from tools.progress import console, progress
 
 ROOT = Path(__file__).resolve().parent.parent
 CODE_DIRS = ("autopilot", "sim_bridge")
@@ -414,6 +415,38 @@ def _check_t38_sets(args: argparse.Namespace, grid: list[Cell]) -> None:
                              f"autopilot/param_sets/{JSBSIM_AIRCRAFT}/)")
 
 
+def print_verdict(summary: dict) -> None:
+    """The short verdict on the terminal: per family each controller's mean RMS e over the family's
+    cells, the lower one, and the runs each lost (``--doc`` writes the long one)."""
+    from rich import box
+    from rich.markup import escape
+    from rich.table import Table
+
+    from tools.campaign_report import family_verdicts
+
+    verdicts = family_verdicts(summary)
+    if not verdicts:
+        return
+    names = list(verdicts[0]["controllers"])
+    table = Table(box=box.SIMPLE_HEAD, title="mean RMS e over each family's cells (levels x points), t in "
+                  f"[{WINDOW_S[0]:g}, {WINDOW_S[1]:g}] s", title_justify="left")
+    table.add_column("family")
+    for name in names:
+        table.add_column(escape(f"{name} [deg]"), justify="right")
+    table.add_column("lower")
+    for name in names:
+        table.add_column(f"{name} runs lost", justify="right")
+    for v in verdicts:
+        stats = v["controllers"]
+        means = [("n/a" if stats[n]["rms_mean"] is None else f"{stats[n]['rms_mean']:.4f}")
+                 + ("*" if stats[n]["incomplete"] else "") for n in names]
+        lost = [f"{stats[n]['lost']}/{stats[n]['runs']}" for n in names]
+        table.add_row(escape(v["title"]), *means, v["lower"] or "n/a", *lost)
+    console().print(table)
+    if any(st["incomplete"] for v in verdicts for st in v["controllers"].values()):
+        print("* some cell's runs ended non-finite: its mean is left out")
+
+
 def cmd_campaign(args: argparse.Namespace) -> int:
     grid = grid_from_args(args)
     _check_t38_sets(args, grid)
@@ -450,6 +483,7 @@ def cmd_campaign(args: argparse.Namespace) -> int:
           f"results in {args.out / 'results.csv'} and results.json")
     for r in failed[:10]:
         print(f"FAILED {r['family']} / {r['level']} / {r['controller']} / {r['point']}: {r['error']}")
+    print_verdict(summary)
     if args.doc:
         from tools.campaign_report import write_report
 
@@ -474,7 +508,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="Delilah point ids (default: the 42 envelope points; the JSBSim family flies its own)")
     p.add_argument("--runs", type=cli_args.positive_int, default=None,
                    help="Monte Carlo runs per cell (default 20, --quick 5)")
-    p.add_argument("--seed", type=cli_args.non_negative_int, default=0)
+    p.add_argument("--seed", type=cli_args.non_negative_int, default=0,
+                   help="seed of every cell's sensor noise, so that controllers and levels meet the same noise "
+                        "records (default 0)")
     p.add_argument("--out", type=Path, default=Path("out/campaign"), metavar="DIR",
                    help="results and cache directory (default out/campaign)")
     p.add_argument("--fresh", action="store_true", help="ignore the cache (cells are still stored in it)")

@@ -231,13 +231,37 @@ def _verdict(families: list[dict], idx: dict, controllers: list[str]) -> list[st
     return summary + lines
 
 
+def _flown(results: dict) -> tuple[list[dict], list[str]]:
+    """The rows that flew (no error) and their controllers, in the order --controllers gave them:
+    the first leads the verdict."""
+    rows = [r for r in results["rows"] if not r.get("error")]
+    have = {r["controller"] for r in rows}
+    return rows, [c for c in results.get("controllers") or dict.fromkeys(r["controller"] for r in rows) if c in have]
+
+
+def family_verdicts(results: dict) -> list[dict]:
+    """The short verdict, one record per family of a campaign's results: per controller (keyed by its
+    name on the page) the ``_stats`` of all its cells in the family (``rms_mean``: the mean over those
+    cells of each cell's mean RMS e [deg]; ``lost``, ``runs``), and ``lower``, the controller whose mean
+    is the lowest (None if no controller has one)."""
+    rows, controllers = _flown(results)
+    idx = _index(rows)
+    out = []
+    for fam in results["families"]:
+        stats = {controller_name(c): _stats([r for lv in _levels(fam)
+                                             for r in idx.get((fam["name"], lv["label"], lv["series"], c), [])])
+                 for c in controllers}
+        means = {name: st["rms_mean"] for name, st in stats.items() if st["rms_mean"] is not None}
+        out.append({"family": fam["name"], "title": fam["title"], "controllers": stats,
+                    "lower": min(means, key=means.get) if means else None})
+    return out
+
+
 def write_report(results: dict, docs_dir: Path) -> Path:
     """Write ``docs_dir/robustness.md`` and ``docs_dir/figures/robustness_*.png``; return the page."""
-    rows = [r for r in results["rows"] if not r.get("error")]
+    rows, controllers = _flown(results)
     failed = [r for r in results["rows"] if r.get("error")]
     families = results["families"]
-    have = {r["controller"] for r in rows}  # as --controllers gave them: the first leads the verdict
-    controllers = [c for c in results.get("controllers") or dict.fromkeys(r["controller"] for r in rows) if c in have]
     idx = _index(rows)
     fig_dir = docs_dir / FIGURES
     fig_dir.mkdir(parents=True, exist_ok=True)

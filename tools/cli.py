@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import importlib.metadata
+import os
 import sys
 
 from autopilot import process as autopilot_process
@@ -11,10 +13,20 @@ from sim_bridge import process as sim_process
 from tools import campaign, demo, design, modes, monitor, params_doc, replay, report, simulate, tune
 
 
+def version_text() -> str:
+    """``pitchloop X.Y.Z``: the installed distribution's version (importlib.metadata)."""
+    try:
+        return f"pitchloop {importlib.metadata.version('pitchloop')}"
+    except importlib.metadata.PackageNotFoundError:
+        return "pitchloop: version unknown (not installed as a package: pip install . or pip install -e .)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = OneLineArgumentParser(
         prog="pitchloop",
         description="MAVLink pitch autopilot with the hybrid 2-sliding controller of Levant et al. (2000)")
+    parser.add_argument("--version", action="version", version=version_text(),
+                        help="print the installed version and exit")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     simulate.register(sub)
     campaign.register(sub)
@@ -31,10 +43,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _stdout_closed() -> int:
+    """The reader of stdout went away (``pitchloop points | head -1``): stop quietly, as the Python
+    docs recommend (the rest of the output goes to devnull, so the flush at exit cannot fail again);
+    0, since the reader took what it wanted."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+    os.close(devnull)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        return int(args.func(args) or 0)
+        rc = int(args.func(args) or 0)
+        sys.stdout.flush()  # a closed pipe is found here, not at exit where it cannot be caught
+        return rc
+    except BrokenPipeError:
+        return _stdout_closed()
     except (ValueError, KeyError, OSError) as exc:
         name = " ".join(filter(None, (args.command, getattr(args, "replay_command", None))))
         print(f"pitchloop {name}: error: {exc}", file=sys.stderr)

@@ -2,7 +2,7 @@
 
 Starts ``pitchloop sim`` and ``pitchloop autopilot`` as two OS processes talking
 MAVLink over loopback UDP, flies the paper scenario, then reads the bridge's
-true-state log and prints the issue-2 metrics, writes the plot and keeps both
+true-state log and prints the tracking metrics, writes the plot and keeps both
 processes' tlogs. A child that dies is reported; none is left running.
 
 The flight ends cleanly: after its last frame the simulator says so on the sim link, the
@@ -34,9 +34,9 @@ from autopilot.params import ParamTable, schedule_specs
 from autopilot.pitch_loop import CONTROLLERS
 from autopilot.scheduler import load_schedule
 from sim_bridge.bridge import read_true_log
+from sim_bridge.disturbances import add_noise_argument
 from sim_bridge.envelope import get_point
 from sim_bridge.plant_choice import PlantPoint, add_plant_arguments, check_bias, plant_argv, plant_name, point_from_args
-from sim_bridge.sensors import NOISE_PROFILES
 from sim_bridge.servo import SERVO_RATE_HZ
 from sim_bridge.world import make_plant
 from tools.metrics import compute_metrics
@@ -62,7 +62,8 @@ def free_udp_port() -> int:
 
 
 def true_log_metrics(log: dict[str, np.ndarray], engage_s: float):
-    """Issue-2 metrics from a bridge log; theta_c is what the autopilot commanded for each frame."""
+    """The tracking metrics (``tools/metrics.py``) of a bridge log; theta_c is what the autopilot commanded
+    for each frame."""
     theta_c = np.where(np.isfinite(log["theta_c_rad"]), log["theta_c_rad"], log["theta_rad"])
     dtheta_c = np.where(np.isfinite(log["dtheta_c_rad_s"]), log["dtheta_c_rad_s"], 0.0)
     return compute_metrics(log["time_s"], log["theta_rad"], theta_c, log["q_rad_s"], dtheta_c, log["v_rad"], engage_s)
@@ -103,14 +104,16 @@ def run_demo(out: Path, point: PlantPoint | str = "a", controller: str = "hybrid
              bias: float = 0.0, gcs: list[str] | None = None, serial: tuple[str, str] | None = None,
              timeout_s: float = 600.0, rate_sensors: bool = True, schedule: str | None = None,
              duration_s: float = 10.0, mode_steps: list[ModeStep] | None = None,
-             params: ParamTable | None = None) -> dict:
+             params: ParamTable | None = None, gcs_sysids: list[int] | None = None) -> dict:
     """Fly the paper scenario over loopback UDP (or a serial pair); return the summary record.
 
     ``point``: a Delilah id or a point (``sim_bridge.plant_choice``); ``schedule``: the
     autopilot's ``--schedule`` (default: the plant's own, see tools/schedule_choice.py);
     ``mode_steps``: modes a scripted ground station asks for during the flight (``tools.mode_script``);
     ``params``: the table to fly, written to ``out/params.parm`` as the autopilot's store (the
-    ground station's changes land there, never in the file the table came from).
+    ground station's changes land there, never in the file the table came from); ``gcs_sysids``: the
+    autopilot's ``--gcs-sysid`` ids (None: its default). The record's ``files`` are the names of the
+    files the flight wrote in ``out``: the children's logs and tlogs, the true-state log and the store.
     """
     if drop and not realtime:
         raise ValueError(f"--drop {drop:g} needs --realtime: the lockstep loses no frames")
@@ -135,17 +138,18 @@ def run_demo(out: Path, point: PlantPoint | str = "a", controller: str = "hybrid
     elif speed:
         sim_cmd += ["--speed", repr(speed)]
     ap_cmd = [*exe, "autopilot", "--sim", ap_url, "--controller", controller, "--schedule", schedule,
-              "--tlog-dir", str(out), "--exit-idle", repr(EXIT_IDLE_S)]
+              "--tlog-dir", str(out), "--exit-idle", repr(EXIT_IDLE_S), *cli_args.gcs_sysid_argv(gcs_sysids)]
     if not rate_sensors:
         ap_cmd.append("--no-rate-sensors")
     if params is not None:
         write_param_file(out / "params.parm", params)
         ap_cmd += ["--params", str(out / "params.parm")]
-    for url in gcs_urls(gcs):
-        ap_cmd += ["--gcs", url]
+    gcs_links = gcs_urls(gcs)
     pilot_port = free_udp_port()
     if mode_steps:
-        ap_cmd += ["--gcs", f"udpout:127.0.0.1:{pilot_port}"]
+        gcs_links.append(f"udpout:127.0.0.1:{pilot_port}")
+    for url in gcs_links:
+        ap_cmd += ["--gcs", url]
     with ScriptedPilot(f"udpin:127.0.0.1:{pilot_port}", mode_steps) if mode_steps else contextlib.nullcontext():
         _fly_children(out, sim_cmd, ap_cmd, timeout_s)
     log = read_true_log(out / "true_state.csv")
@@ -157,7 +161,10 @@ def run_demo(out: Path, point: PlantPoint | str = "a", controller: str = "hybrid
     return {"id": p.id, "p_psf": p.p_psf, "mach": p.mach, "altitude_ft": p.altitude_ft, "runs": 1,
             "metrics": summary, "diverged_runs": diverged, "frames": int(log["frame"].size),
             "autopilot_modes": events,
-            "stale_commands": int(np.count_nonzero(log["command_frame"] != log["frame"] * 1000 // 64))}
+            "stale_commands": int(np.count_nonzero(log["command_frame"] != log["frame"] * 1000 // 64)),
+            "files": sorted(["sim.log", "autopilot.log", "true_state.csv", "sim.tlog", "autopilot-sim.tlog",
+                             *(f"autopilot-gcs{i}.tlog" for i in range(len(gcs_links))),
+                             *(["params.parm"] if params is not None else [])])}
 
 
 def _fly_children(out: Path, sim_cmd: list[str], ap_cmd: list[str], timeout_s: float) -> None:
@@ -227,7 +234,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         rec = run_demo(out, point_from_args(args), args.controller, args.seed, args.noise, args.speed,
                        args.realtime, args.drop, args.bias, args.gcs, rate_sensors=not args.no_rate_sensors,
                        schedule=schedule_choice(args), duration_s=args.duration, mode_steps=args.mode_at,
-                       params=demo_params(args))
+                       params=demo_params(args), gcs_sysids=args.gcs_sysid)
     except DemoError as exc:
         print(f"pitchloop demo: error: {exc}", file=sys.stderr)
         return 1
@@ -253,8 +260,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     plot_true_log(read_true_log(out / "true_state.csv"), out / "demo.png",
                   f"pitchloop demo over UDP: point {rec['id']}, {args.controller}")
     (out / "summary.json").write_text(json.dumps(rec, indent=2) + "\n")
-    tlogs = ", ".join(sorted(p.name for p in out.glob("*.tlog")))
-    print(f"  wrote {out / 'demo.png'}, {out / 'summary.json'}, tlogs {tlogs}")
+    wrote = sorted(name for name in {*rec["files"], "demo.png", "summary.json"} if (out / name).exists())
+    print(f"  wrote in {out}: {', '.join(wrote)}")
     return 1 if rec["diverged_runs"] else 0
 
 
@@ -262,9 +269,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="fly the paper scenario with the bridge and the autopilot as two processes")
     add_plant_arguments(p)
     add_schedule_argument(p)
-    p.add_argument("--controller", choices=CONTROLLERS, default="hybrid")
-    p.add_argument("--seed", type=cli_args.non_negative_int, default=0)
-    p.add_argument("--noise", choices=NOISE_PROFILES, default="paper-mc")
+    p.add_argument("--controller", choices=CONTROLLERS, default="hybrid",
+                   help="the autopilot's pitch control law (default hybrid: the paper's hybrid 2-sliding law)")
+    p.add_argument("--seed", type=cli_args.non_negative_int, default=0,
+                   help="seed of the simulator's sensor noise (default 0)")
+    add_noise_argument(p)
     p.add_argument("--no-rate-sensors", action="store_true",
                    help="the autopilot estimates q and dtheta_c/dt (the paper's primary problem)")
     p.add_argument("--bias", type=cli_args.finite_float, default=0.0, metavar="RAD_S2",
@@ -276,6 +285,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--drop", type=cli_args.fraction, default=0.0, help="real time: fraction of frames dropped each way")
     p.add_argument("--gcs", action="append", metavar="URL",
                    help="also serve a ground station, e.g. udpout:127.0.0.1:14550")
+    cli_args.add_gcs_sysid_argument(p)
     p.add_argument("--mode-at", action="append", type=mode_step, metavar="T=MODE",
                    help="a scripted ground station asks for MODE (STANDBY, ENGAGED) at T s of flight, as "
                         "`mode STANDBY` in MAVProxy would (repeatable)")

@@ -50,8 +50,7 @@ def plot_run(result: RunResult, path: str | Path, title: str = "") -> Path:
         a = axes[2, 1]
         a.fill_between(t, e.mean(0) - 2 * e.std(0), e.mean(0) + 2 * e.std(0), alpha=0.3,
                        label="mean +/- 2 sigma")
-        a.plot(t, e.mean(0), label="theta - theta_c mean")
-        a.set_ylim(-0.3, 0.3)
+        a.plot(t, e.mean(0), label="theta - theta_c mean")  # the y axis scales to the whole error, never clipped
         a.set_ylabel("tracking error [deg]")
         a.set_xlabel("time [s]")
     for a in axes.ravel():

@@ -16,7 +16,7 @@ from autopilot.core.scenario import Scenario
 from autopilot.param_file import flight_params
 from autopilot.pitch_loop import CONTROLLERS
 from autopilot.scheduler import GainSchedule
-from sim_bridge.disturbances import add_gust_arguments, gust_from_args
+from sim_bridge.disturbances import add_gust_arguments, add_noise_argument, gust_from_args
 from sim_bridge.envelope import get_point, grid_points
 from sim_bridge.plant_choice import (
     PlantPoint,
@@ -25,7 +25,6 @@ from sim_bridge.plant_choice import (
     check_plant_args,
     point_from_args,
 )
-from sim_bridge.sensors import NOISE_PROFILES
 from tools.closed_loop import RunResult, run_closed_loop
 from tools.metrics import WINDOW_S
 from tools.progress import console, progress
@@ -55,13 +54,15 @@ duration_s_arg = cli_args.float_in(WINDOW_S[0], 24 * 3600.0)
 """--duration: the run must reach the metric window (point_record needs metrics), up to Scenario's day."""
 
 
-def _add_run_options(p: argparse.ArgumentParser, runs_default: int) -> None:
+def _add_run_options(p: argparse.ArgumentParser, runs_default: int, json_help: str, plot_help: str) -> None:
     p.add_argument("--runs", type=cli_args.positive_int, default=runs_default, help="Monte Carlo runs (vectorised)")
-    p.add_argument("--seed", type=cli_args.non_negative_int, default=0)
-    p.add_argument("--controller", choices=CONTROLLERS, default="hybrid")
+    p.add_argument("--seed", type=cli_args.non_negative_int, default=0,
+                   help="seed of the sensor noise: the same seed flies the same noise records (default 0)")
+    p.add_argument("--controller", choices=CONTROLLERS, default="hybrid",
+                   help="pitch control law (default hybrid: the paper's hybrid 2-sliding law)")
     p.add_argument("--no-rate-sensors", action="store_true",
                    help="q and dtheta_c/dt from differentiators (the paper's primary problem)")
-    p.add_argument("--noise", choices=NOISE_PROFILES, default="paper-mc")
+    add_noise_argument(p)
     p.add_argument("--bias", type=cli_args.finite_float, default=0.0, metavar="RAD_S2",
                    help="pitching-moment bias on dq/dt [rad/s^2]")
     add_gust_arguments(p)
@@ -77,8 +78,8 @@ def _add_run_options(p: argparse.ArgumentParser, runs_default: int) -> None:
                    help="fly a combination of in-range values outside the validated region "
                         "(docs/parameters.md); the loss-of-control watchdog still judges the runs")
     add_schedule_argument(p)
-    p.add_argument("--json", type=Path, metavar="FILE")
-    p.add_argument("--plot", type=Path, metavar="FILE")
+    p.add_argument("--json", type=Path, metavar="FILE", help=json_help)
+    p.add_argument("--plot", type=Path, metavar="FILE", help=plot_help)
 
 
 def _run(point: PlantPoint, args: argparse.Namespace, schedule: GainSchedule, on_frame=None) -> RunResult:
@@ -186,12 +187,18 @@ def cmd_points(args: argparse.Namespace) -> int:
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("simulate", help="fly a scenario in-process at one envelope point")
     add_plant_arguments(p)
-    _add_run_options(p, runs_default=1)
+    _add_run_options(p, runs_default=1,
+                     json_help="write the point's condition and each metric's mean and worst over the runs as JSON",
+                     plot_help="plot the nominal run and, with --runs > 1, the Monte Carlo mean +/- 2 sigma "
+                               "(PNG, PDF or SVG by the name's suffix)")
     p.set_defaults(func=cmd_simulate)
     p = sub.add_parser("envelope", help="fly the scenario at all 42 envelope points (--plant jsbsim: at the "
                                         "design file's points)")
     add_plant_arguments(p, point_default=None)
-    _add_run_options(p, runs_default=20)
+    _add_run_options(p, runs_default=20,
+                     json_help="write every point's condition and metric summary as JSON",
+                     plot_help="map of each point's mean RMS error [deg] over Mach and altitude "
+                               "(PNG, PDF or SVG by the name's suffix)")
     p.set_defaults(func=cmd_envelope)
     p = sub.add_parser("points", help="list the envelope points and their ids")
     p.set_defaults(func=cmd_points)

@@ -1,4 +1,4 @@
-"""``pitchloop tune``: one tuning procedure for every law (issue 20).
+"""``pitchloop tune``: one tuning procedure for every law.
 
 The same objective, budget, conditions and seeds for each law:
 

@@ -95,6 +95,20 @@ port = int_in(*PORT_RANGE)
 """A UDP/TCP port, 1..65535."""
 
 
+def add_gcs_sysid_argument(parser: argparse.ArgumentParser) -> None:
+    """``--gcs-sysid ID`` (repeatable): the ground-station system ids allowed to change the flight,
+    declared once for ``pitchloop autopilot`` and for ``pitchloop demo``, which passes each on to it
+    (``gcs_sysid_argv``). Unset (None), the ground-station layer's default applies."""
+    parser.add_argument("--gcs-sysid", action="append", type=sysid, metavar="ID",
+                        help="a ground-station system id whose requests may change the flight (repeatable; "
+                             "default: 245 MAVSDK and 255 MAVProxy/QGroundControl)")
+
+
+def gcs_sysid_argv(ids: list[int] | None) -> list[str]:
+    """The ``pitchloop autopilot`` arguments that give it these ``--gcs-sysid`` ids (none: its default)."""
+    return [arg for i in ids or () for arg in ("--gcs-sysid", str(i))]
+
+
 class OneLineArgumentParser(argparse.ArgumentParser):
     """An ArgumentParser whose errors are one line on stderr (usage stays in ``--help``).
 
