@@ -1,10 +1,26 @@
-"""Reports and re-flights of a flight with a standby and a re-engage, cut into mode segments."""
+"""Reports and re-flights of a flight with a standby and a re-engage, cut into mode segments; and
+which segments a pitch loop is judged in, by the vehicle's type and mode."""
 
 from __future__ import annotations
 
 import json
 
+import numpy as np
+import pytest
+from pymavlink import mavutil
+
+from autopilot.wire.dialect import MAVLINK as M
 from tools import cli
+from tools.logs.signals import (
+    FIXED_WING_TYPES,
+    HOVER_MODES,
+    FlightMode,
+    VehicleType,
+    check_passed,
+    heartbeat_mode,
+    not_judged_lines,
+    segments,
+)
 from tools.metrics import compute_metrics
 from tools.replay import ReflyOptions, refly
 from tools.report import build_report
@@ -99,3 +115,64 @@ def test_a_mode_step_after_the_flight_ends_is_refused_before_flying(tmp_path, ca
     assert cli.main(["demo", "--out", str(tmp_path / "d"), "--duration", "10", "--mode-at", "15=STANDBY"]) == 2
     assert "--mode-at 15=STANDBY is not in the flight: it ends at --duration 10 s" in capsys.readouterr().err
     assert not (tmp_path / "d").exists()
+
+
+# --- which flight a pitch loop is judged in: the vehicle's type and mode ---------------------------
+def _heartbeat(mav_type: int, custom: int, autopilot: int = M.MAV_AUTOPILOT_ARDUPILOTMEGA, armed: bool = True):
+    base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
+    return M.MAVLink_heartbeat_message(mav_type, autopilot, base | (M.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0),
+                                       custom, M.MAV_STATE_ACTIVE, 3)
+
+
+COPTERS = ("QUADROTOR", "HEXAROTOR", "OCTOROTOR", "TRICOPTER", "HELICOPTER", "COAXIAL", "DODECAROTOR", "DECAROTOR")
+
+
+@pytest.mark.parametrize(("name", "family"), [*((c, "a copter or helicopter") for c in COPTERS),
+                                              ("GROUND_ROVER", "a rover or boat"), ("SURFACE_BOAT", "a rover or boat"),
+                                              ("SUBMARINE", "a submarine"), ("ANTENNA_TRACKER", "an antenna tracker"),
+                                              ("GCS", "not a vehicle (a ground station or a peripheral)"),
+                                              ("KITE", "")])
+def test_a_vehicle_that_is_no_fixed_wing_is_never_engaged(name, family):
+    mav_type = getattr(M, "MAV_TYPE_" + name)
+    vtype = VehicleType(mav_type, M.MAV_AUTOPILOT_ARDUPILOTMEGA)
+    why = f"not a fixed-wing pitch loop: MAV_TYPE_{name}" + (f", {family}" if family else "")
+    assert not vtype.fixed_wing and vtype.not_fixed_wing() == why
+    for custom in (0, 2, 5, 10, 20):  # STABILIZE, ALT_HOLD, ... whatever the number: never a pitch loop's
+        mode = heartbeat_mode(_heartbeat(mav_type, custom))
+        assert mode.armed and not mode.engaged and mode.not_judged == why
+
+
+@pytest.mark.parametrize("mav_type", sorted(FIXED_WING_TYPES))
+def test_a_quadplanes_q_modes_hover_and_its_plane_modes_are_engaged(mav_type):
+    assert set(range(17, 24)) == HOVER_MODES
+    assert {mavutil.mode_mapping_apm[n] for n in HOVER_MODES} == {"QSTABILIZE", "QHOVER", "QLOITER", "QLAND", "QRTL",
+                                                                 "QAUTOTUNE", "QACRO"}
+    for custom in HOVER_MODES:
+        mode = heartbeat_mode(_heartbeat(mav_type, custom))
+        assert mode.name == mavutil.mode_mapping_apm[custom]  # named on VTOL 22-25 too, beyond pymavlink's table
+        assert not mode.engaged and mode.not_judged.startswith("hover/VTOL: a quadplane's Q-mode")
+    for custom, name in ((5, "FBWA"), (10, "AUTO"), (25, "LOITERALTQLAND")):
+        assert heartbeat_mode(_heartbeat(mav_type, custom)) == FlightMode(name, True, True)
+
+
+def test_q_mode_numbers_are_arduplanes_only_and_an_unsaid_type_is_judged():
+    """PX4 numbers its custom modes its own way: 20 is no QLAND there; a GENERIC type, or a log
+    without a HEARTBEAT, says nothing of the airframe and is judged as a fixed wing."""
+    assert not VehicleType(M.MAV_TYPE_VTOL_QUADROTOR, M.MAV_AUTOPILOT_PX4).hovers_in(20)
+    assert VehicleType(M.MAV_TYPE_GENERIC, M.MAV_AUTOPILOT_GENERIC).fixed_wing and VehicleType().fixed_wing
+    assert VehicleType().describe() == "type unknown (no HEARTBEAT)"
+    assert M.MAV_TYPE_VTOL_GYRODYNE not in FIXED_WING_TYPES  # a rotorcraft, though named VTOL
+
+
+def test_segments_part_where_the_judgement_changes_and_say_why_in_one_line():
+    hover = VehicleType(M.MAV_TYPE_FIXED_WING, M.MAV_AUTOPILOT_ARDUPILOTMEGA).not_judged(20)
+    modes = [FlightMode("QHOVER", True, False, hover)] * 3 + [FlightMode("FBWA", True, True)] * 2 + \
+        [FlightMode("QLAND", True, False, hover)] * 3
+    segs = segments(np.arange(8.0), modes)
+    assert [(s.mode, s.engaged, s.not_judged, s.label) for s in segs] == [
+        ("QHOVER", False, hover, "QHOVER (not judged)"), ("FBWA", True, "", "FBWA"),
+        ("QLAND", False, hover, "QLAND (not judged)")]
+    assert not_judged_lines(segs) == [f"2 segments (QHOVER, QLAND; 5.0 s): {hover}"]
+    assert segs[0].to_dict()["not_judged"] == hover
+    assert check_passed(1, not_judged_lines(segs)) == "check: pass (1 engaged segment; what was not judged is " \
+                                                     "listed above)"

@@ -7,6 +7,7 @@ import dataclasses
 import json
 import math
 
+import ardupilot_log
 import pytest
 from test_tlog_reader import (
     CUT_RECORD,
@@ -231,3 +232,33 @@ def test_foreign_log_at_16_hz_is_resampled_to_64_hz(demo_recording, capsys, tmp_
     # Open loop: the re-flown u_dyn integrates on held samples and nothing pulls it back to the
     # recorded flight, so the commands drift apart (RMS about 5 deg here) but stay correlated.
     assert rec["correlation"] > 0.5
+
+
+# --- vehicles that are not (only) fixed wings ----------------------------------------------------
+@pytest.fixture(scope="module")
+def flights(tmp_path_factory):
+    return ardupilot_log.write_flights(tmp_path_factory.mktemp("vehicles"))
+
+
+def test_refly_check_of_an_ardusub_log_reflies_nothing_and_passes(flights, capsys, tmp_path):
+    """An ArduSub's thrusters were compared with the pitch loop's elevator, and water pressure fed its
+    air data; now nothing of it is re-flown, and --check has nothing to fail."""
+    rc, rec, out, _ = _run(capsys, tmp_path, str(flights["sub"]), "--check")
+    assert rc == 0 and "check: pass (0 engaged segments; what was not judged is listed above)" in out
+    assert rec["fixed_wing"] is False and rec["frames"] == rec["compared"] == 0 and rec["segments"] == []
+    assert rec["not_judged"] == ["the whole log: not a fixed-wing pitch loop: MAV_TYPE_SUBMARINE, a submarine: "
+                                 "the controller was not re-flown, nothing compared"]
+    assert "not judged: the whole log: not a fixed-wing pitch loop" in out and rec["records"] > 3000
+
+
+def test_refly_of_a_quadplane_compares_its_fixed_wing_segments_only(flights, capsys, tmp_path):
+    rc, rec, out, _ = _run(capsys, tmp_path, str(flights["quadplane"]), "--check")
+    assert rc == 0 and "check: pass (2 engaged segments; what was not judged is listed above)" in out
+    modes = [(g["mode"], g["engaged"], bool(g["not_judged"])) for g in rec["segments"]]
+    assert modes == [("QSTABILIZE", False, True), ("QHOVER", False, True), ("FBWA", True, False),
+                     ("AUTO", True, False), ("QLAND", False, True)]
+    for g in rec["segments"]:
+        assert (g["compared"] > 0) == g["engaged"], g
+    assert rec["compared"] == sum(g["compared"] for g in rec["segments"]) == rec["engaged_frames"]
+    assert rec["not_judged"][0].startswith("3 segments (QSTABILIZE, QHOVER, QLAND; ")
+    assert "QLAND (not judged)" in out

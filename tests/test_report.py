@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 
+import ardupilot_log
 import numpy as np
 import pytest
 from test_tlog_reader import FRAMES, cut_mid_record
@@ -155,3 +156,59 @@ def test_metrics_of_a_segment_that_ends_inside_the_window_say_the_window_was_cut
     assert rep.metrics is not None and "cut short" in rep.note and "[3, 3.98] s only" in rep.note
     assert "cut short" not in _segment_report(Segment(0, "FBWA", True, 0.0, 4.0, 0, n), t_s, out, (1.0, 3.5),
                                               False).note
+
+
+# --- vehicles that are not (only) fixed wings ----------------------------------------------------
+@pytest.fixture(scope="module")
+def flights(tmp_path_factory):
+    return ardupilot_log.write_flights(tmp_path_factory.mktemp("vehicles"))
+
+
+SUB_WHY = "not a fixed-wing pitch loop: MAV_TYPE_SUBMARINE, a submarine"
+
+
+def test_report_check_of_an_ardusub_log_passes_and_says_it_judged_nothing(flights, capsys, tmp_path):
+    """An ArduSub dive was judged as a flight: STABILIZE and ALT_HOLD engaged, a thruster read as the
+    elevator and water pressure as air data, 8 deg RMS e and 'lost control' failing --check."""
+    png = tmp_path / "sub.png"
+    rc, rec, out, _ = _report(capsys, tmp_path, str(flights["sub"]), "--check", "--max-rms-deg", "1",
+                              "--plot", str(png))
+    assert rc == 0 and "check: pass (0 engaged segments; what was not judged is listed above)" in out
+    assert rec["vehicle_type"] == "MAV_TYPE_SUBMARINE (12), MAV_AUTOPILOT_ARDUPILOTMEGA (3)"
+    assert rec["fixed_wing"] is False and rec["engaged_segments"] == 0
+    assert [(g["mode"], g["engaged"], g["not_judged"], g["metrics"]) for g in rec["segments"]] == [
+        (mode, False, SUB_WHY, None) for mode in ("MANUAL", "STABILIZE", "ALT_HOLD", "MANUAL")]
+    assert rec["not_judged"] == [f"4 segments (MANUAL, STABILIZE, ALT_HOLD; 59.9 s): {SUB_WHY}"]
+    assert f"not judged: 4 segments (MANUAL, STABILIZE, ALT_HOLD; 59.9 s): {SUB_WHY}" in out
+    assert "STABILIZE (not judged)" in out
+    assert rec["sources"]["command u, servo v, p, Mach, K1, K2, sigma"].startswith(f"not read: {SUB_WHY}")
+    assert "command u" not in rec["sources"] and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    rep = build_report(flights["sub"])
+    assert all(np.isnan(rep.series[k]).all() for k in ("u_rad", "v_rad", "p_psf", "mach", "K1", "sigma"))
+    rc, rec, out, _ = _report(capsys, tmp_path, str(flights["sub"]), "--engage-at", "5", "--check")
+    assert rc == 0 and rec["engaged_segments"] == 0 and rec["segments"][1]["not_judged"] == SUB_WHY
+
+
+def test_report_check_of_a_quadplane_judges_its_wing_borne_flight_only(flights, capsys, tmp_path):
+    """A quadplane's QHOVER take-off and QLAND were engaged segments, their 8 deg from the fixed-wing
+    nav pitch failing --check; they are hover/VTOL now, and FBWA and AUTO are judged as before."""
+    rc, rec, out, _ = _report(capsys, tmp_path, str(flights["quadplane"]), "--check", "--max-rms-deg", "1")
+    assert rc == 0 and "check: pass (2 engaged segments; what was not judged is listed above)" in out
+    assert rec["vehicle_type"] == "MAV_TYPE_VTOL_QUADROTOR (20), MAV_AUTOPILOT_ARDUPILOTMEGA (3)"
+    assert rec["fixed_wing"] is True
+    hover = "hover/VTOL: a quadplane's Q-mode, flown on its lift motors, not by the fixed-wing pitch loop"
+    assert [(g["mode"], g["engaged"], g["not_judged"]) for g in rec["segments"]] == [
+        ("QSTABILIZE", False, hover), ("QHOVER", False, hover), ("FBWA", True, ""), ("AUTO", True, ""),
+        ("QLAND", False, hover)]
+    assert rec["not_judged"] == [f"3 segments (QSTABILIZE, QHOVER, QLAND; 34.9 s): {hover}"]
+    for g in rec["segments"]:
+        assert (g["metrics"] is not None) == g["engaged"]
+        assert g["metrics"] is None or g["metrics"]["rms_error_deg"] < 0.5
+    assert "QLAND (not judged)" in out and "servo2_raw" in rec["sources"]["command u"]
+
+
+def test_a_fixed_wing_without_metrics_still_fails_the_check(flights, capsys, tmp_path):
+    """Nothing judged passes only when nothing was engaged and something was set aside for a reason:
+    an ArduPlane's engaged FBWA and AUTO with no metrics (a window past their end) still fail."""
+    rc, _, out, _ = _report(capsys, tmp_path, str(flights["plane"]), "--check", "--window", "100", "101")
+    assert rc == 1 and "check: FAIL: no engaged segment has metrics" in out

@@ -26,6 +26,7 @@ from tools.logs.reader import (
     require_records,
     scan,
 )
+from tools.logs.signals import VehicleType, vehicle_type
 
 FRAMES = 641
 UNKNOWN_ID = 61_000  # not in the all dialect
@@ -325,6 +326,15 @@ def test_is_vehicle_heartbeat_beyond_pymavlinks_list():
         assert not is_vehicle_heartbeat(peripheral, ardupilot, 1)
 
 
+def write_heartbeats(path: Path, beats: list[tuple[int, int, int, int]]) -> None:
+    """A tlog of HEARTBEATs, one per (sysid, compid, type, autopilot), a microsecond apart."""
+    with open(path, "wb") as f:
+        for i, (sysid, compid, mav_type, autopilot) in enumerate(beats):
+            mav = MAVLINK.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+            msg = MAVLINK.MAVLink_heartbeat_message(mav_type, autopilot, 0, 0, MAVLINK.MAV_STATE_ACTIVE, 3)
+            f.write(struct.pack(">Q", 1_800_000_000_000_000 + i) + msg.pack(mav))
+
+
 def test_a_peripheral_is_not_a_vehicle_even_on_the_vehicles_system_id(tmp_path):
     """A companion computer on the vehicle's system id does not hide the vehicle (pymavlink keeps
     its vehicle type from vehicle heartbeats only), and one on its own system id is no vehicle."""
@@ -333,15 +343,28 @@ def test_a_peripheral_is_not_a_vehicle_even_on_the_vehicles_system_id(tmp_path):
     beats = [(1, 1, fixed_wing, ardupilot), (1, 191, companion, invalid), (3, 1, companion, ardupilot),
              (4, MAVLINK.MAV_COMP_ID_GIMBAL, MAVLINK.MAV_TYPE_GENERIC, ardupilot)]
     path = tmp_path / "peripherals.tlog"
-    with open(path, "wb") as f:
-        for i, (sysid, compid, mav_type, autopilot) in enumerate(beats):
-            mav = MAVLINK.MAVLink(None, srcSystem=sysid, srcComponent=compid)
-            msg = MAVLINK.MAVLink_heartbeat_message(mav_type, autopilot, 0, 0, MAVLINK.MAV_STATE_ACTIVE, 3)
-            f.write(struct.pack(">Q", 1_800_000_000_000_000 + i) + msg.pack(mav))
+    write_heartbeats(path, beats)
     s = scan(path)
     assert sorted(s.systems) == [1, 3, 4] and s.vehicles() == [1]
     assert (s.systems[1].mav_type, s.systems[1].autopilot, s.systems[1].heartbeat_compid) == (fixed_wing, ardupilot, 1)
     assert s.systems[3].mav_type == companion and not s.systems[3].is_vehicle
+
+
+def test_the_vehicle_and_its_type_come_from_vehicle_heartbeats_not_a_ground_stations(tmp_path):
+    """A ground station's HEARTBEATs, more of them than the vehicle's and first in the file, neither
+    make it the vehicle nor give the vehicle's type; an ArduSub on system 7 is chosen, and is a submarine."""
+    beats = [(255, 190, MAVLINK.MAV_TYPE_GCS, MAVLINK.MAV_AUTOPILOT_INVALID)] * 5 + \
+        [(9, 191, MAVLINK.MAV_TYPE_ONBOARD_CONTROLLER, MAVLINK.MAV_AUTOPILOT_ARDUPILOTMEGA)] * 4 + \
+        [(7, 1, MAVLINK.MAV_TYPE_SUBMARINE, MAVLINK.MAV_AUTOPILOT_ARDUPILOTMEGA)] * 2
+    path = tmp_path / "gcs-first.tlog"
+    write_heartbeats(path, beats)
+    s = scan(path)
+    assert choose_system(s) == (7, "system 7 (the only vehicle)")
+    vtype = vehicle_type(s, 7)
+    assert (vtype.mav_type, vtype.autopilot) == (MAVLINK.MAV_TYPE_SUBMARINE, MAVLINK.MAV_AUTOPILOT_ARDUPILOTMEGA)
+    assert vtype.not_fixed_wing() == "not a fixed-wing pitch loop: MAV_TYPE_SUBMARINE, a submarine"
+    assert vehicle_type(s, 255).not_fixed_wing().endswith("not a vehicle (a ground station or a peripheral)")
+    assert vehicle_type(s, 42) == VehicleType()  # no such system: nothing said
 
 
 def test_two_vehicles_are_listed_and_chosen(sim_tlog, tmp_path):

@@ -23,6 +23,12 @@ records; a foreign log is then scanned whole for its senders and arming time. Th
 is 0 when the comparison is written; ``--check`` makes it 1 when a pitchloop log is not
 re-flown bit for bit, or a foreign segment misses ``--max-rms-diff-deg``.
 
+Only fixed-wing flight is re-flown and compared (``tools.logs.signals.VehicleType``, from the
+vehicle's HEARTBEAT): a quadplane's Q-modes are hover/VTOL segments, stepped but never engaged;
+a vehicle that is not a fixed wing (a copter, rover, boat, submarine, ...) is not re-flown at
+all. The result says what was not judged and why (``not_judged``); with nothing else to judge,
+``--check`` has nothing to fail.
+
 ``pitchloop replay play`` lives in ``tools/replay_play.py`` and registers itself on the
 same ``replay`` sub-command group (see ``register``).
 """
@@ -66,11 +72,14 @@ from tools.logs.signals import (
     SignalDecoder,
     Source,
     SourceChoice,
+    VehicleType,
     add_servo_arguments,
+    check_passed,
     choose_sources,
     is_pitchloop_log,
     log_params,
-    plural,
+    not_judged_lines,
+    vehicle_type,
 )
 
 PITCHLOOP_TYPES = ("SCALED_PRESSURE", "ATTITUDE", "HIL_ACTUATOR_CONTROLS", "HEARTBEAT")
@@ -219,10 +228,12 @@ class _SegmentLog:
     def at(self, t_s: float, mode: FlightMode) -> ReflySegment:
         """The segment a frame at ``t_s`` in ``mode`` belongs to (a new one when the mode changed)."""
         cur = self.current
-        if cur is None or cur.segment.mode != mode.name or cur.segment.engaged != mode.engaged:
+        seg = None if cur is None else cur.segment
+        if seg is None or (seg.mode, seg.engaged, seg.not_judged) != (mode.name, mode.engaged, mode.not_judged):
             self.close(t_s)
             first = sum(s.frames for s in self.done)
-            cur = self.current = ReflySegment(Segment(len(self.done), mode.name, mode.engaged, t_s, t_s, first, first))
+            cur = self.current = ReflySegment(Segment(len(self.done), mode.name, mode.engaged, t_s, t_s, first, first,
+                                                      mode.not_judged))
         cur.frames += 1
         self._last_s = t_s
         return cur
@@ -233,7 +244,7 @@ class _SegmentLog:
             seg = cur.segment
             end = self._last_s if end_s is None else end_s
             cur.segment = Segment(seg.index, seg.mode, seg.engaged, seg.start_s, end, seg.first,
-                                  seg.first + cur.frames)
+                                  seg.first + cur.frames, seg.not_judged)
             self.done.append(cur)
             self.current = None
 
@@ -267,6 +278,9 @@ class ReflyResult:
     summary: TlogSummary | None = None
     traces: ReflyTraces | None = None
     segments: list[ReflySegment] = field(default_factory=list)
+    vehicle_type: VehicleType = field(default_factory=VehicleType)
+    not_judged: list[str] = field(default_factory=list)
+    """What was not re-flown or compared and why, one line each (the vehicle's, then the segments')."""
 
     @property
     def records_per_s(self) -> float:
@@ -288,8 +302,8 @@ class ReflyResult:
         failures = []
         if self.kind == "pitchloop" and not self.exact:
             failures.append(f"{self.mismatches} of {self.compared} frames differ from the recorded ones")
-        if self.kind == "foreign" and not self.compared:
-            failures.append("no recorded command compared")
+        if self.kind == "foreign" and not self.compared and not (self.not_judged and not self.engaged_segments):
+            failures.append("no recorded command compared")  # unless nothing engaged and something set aside
         for s in self.engaged_segments:
             rms = _deg(s.stats.rms)
             if max_rms_diff_deg is not None and rms is not None and rms > max_rms_diff_deg:
@@ -300,6 +314,7 @@ class ReflyResult:
     def _finish(self, log: _SegmentLog, traces: ReflyTraces | None) -> None:
         log.close()
         self.segments = log.done
+        self.not_judged += not_judged_lines(s.segment for s in self.segments)
         whole = log.whole
         self.compared = whole.n
         self.diff_rms_deg = _deg(whole.rms)
@@ -310,7 +325,9 @@ class ReflyResult:
     def to_dict(self) -> dict:
         return {
             "path": self.path, "kind": self.kind, "vehicle_sysid": self.vehicle_sysid,
-            "vehicle": self.vehicle_reason, "used": self.used, "notes": self.notes,
+            "vehicle": self.vehicle_reason, "vehicle_type": self.vehicle_type.describe(),
+            "fixed_wing": self.vehicle_type.fixed_wing, "not_judged": self.not_judged,
+            "used": self.used, "notes": self.notes,
             "frames": self.frames, "engaged_frames": self.engaged_frames, "compared": self.compared,
             "mismatches": self.mismatches, "exact": self.exact, "first_mismatch": self.first_mismatch,
             "unanswered": self.unanswered, "unmatched_answers": self.unmatched_answers,
@@ -740,7 +757,14 @@ def refly(path: str | Path, opts: ReflyOptions | None = None,
         # may sit disarmed on the ground for longer than the probe.
         head = scan(path)
         vehicle, reason = choose_system(head, opts.sysid)
-    result = ReflyResult(str(path), "pitchloop" if pitchloop else "foreign", vehicle, reason, [], [])
+    result = ReflyResult(str(path), "pitchloop" if pitchloop else "foreign", vehicle, reason, [], [],
+                         vehicle_type=vehicle_type(head, vehicle))
+    why = result.vehicle_type.not_fixed_wing()
+    if why and not pitchloop:
+        result.not_judged.append(f"the whole log: {why}: the controller was not re-flown, nothing compared")
+        result.summary, result.records = head, head.records
+        result.wall_s = time.perf_counter() - t0
+        return result
     params = ", ".join(f"{k}={v:g}" for k, v in sorted(opts.params.items())) or "defaults"
     result.used.append(f"controller {opts.controller}, parameters: {params}"
                        + ("" if opts.rate_sensors else ", no rate sensors (differentiators)"))
@@ -775,11 +799,14 @@ def print_refly(result: ReflyResult) -> None:
 
     from tools.progress import console
 
-    print(f"refly {result.path}: {result.kind} tlog, vehicle {result.vehicle_reason}")
+    print(f"refly {result.path}: {result.kind} tlog, vehicle {result.vehicle_reason}, "
+          f"{result.vehicle_type.describe()}")
     for line in result.used:
         print(f"  used: {line}")
     for line in result.notes:
         print(f"  note: {line}")
+    for line in result.not_judged:
+        print(f"  not judged: {line}")
     table = Table(box=box.SIMPLE_HEAD)
     table.add_column("quantity")
     table.add_column("value", justify="right")
@@ -804,8 +831,7 @@ def print_refly(result: ReflyResult) -> None:
         seg_table.add_column(name, justify="left" if name == "mode" else "right")
     for s in result.segments:
         g, st = s.segment, s.stats.summary()
-        label = g.mode + ("" if g.engaged or g.mode.startswith("(") else " (not engaged)")
-        seg_table.add_row(str(g.index), label, f"{g.start_s:.2f}",
+        seg_table.add_row(str(g.index), g.label, f"{g.start_s:.2f}",
                           f"{g.duration_s:.2f}", str(s.frames), str(st["compared"]),
                           str(s.mismatches) if result.kind == "pitchloop" else "", _fmt(st["diff_rms_deg"]),
                           _fmt(st["diff_max_deg"]), _fmt(st["correlation"], ".4f"))
@@ -852,7 +878,7 @@ def cmd_refly(args: argparse.Namespace) -> int:
     for line in failures:
         print(f"check: FAIL: {line}")
     if not failures:
-        print(f"check: pass ({plural(len(result.engaged_segments), 'engaged segment')})")
+        print(check_passed(len(result.engaged_segments), result.not_judged))
     return 1 if failures else 0
 
 
@@ -862,7 +888,8 @@ def _add_refly(sub: argparse._SubParsersAction) -> None:
                                    "its commands with the recorded ones (bit for bit for a pitchloop tlog), per "
                                    "mode segment. Exits 0 when done; --check exits 1 when a bound is missed.")
     p.add_argument("tlog", help="a .tlog file (autopilot-sim.tlog, sim.tlog, or another autopilot's log)")
-    p.add_argument("--controller", choices=CONTROLLERS, default="hybrid")
+    p.add_argument("--controller", choices=CONTROLLERS, default="hybrid",
+                   help="the pitch control law to re-fly (default hybrid: the paper's hybrid 2-sliding law)")
     p.add_argument("--param", action="append", metavar="NAME=VALUE", help="override a parameter (repeatable)")
     p.add_argument("--profile", choices=PROFILES, default="paper", help="pitch command profile from engagement")
     p.add_argument("--target", choices=("auto", "profile", "recorded"), default="auto",

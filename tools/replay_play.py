@@ -152,7 +152,7 @@ def cmd_play(args: argparse.Namespace) -> int:
 
 def register(replay_sub: argparse._SubParsersAction) -> None:
     p = replay_sub.add_parser("play", help="play a tlog's vehicle messages onto a link at the recorded timing")
-    p.add_argument("tlog")
+    p.add_argument("tlog", help="a .tlog file; only the vehicle's own records are played")
     p.add_argument("--out", required=True, metavar="LINK", help="e.g. udpout:127.0.0.1:14550")
     p.add_argument("--speed", type=cli_args.positive_float, default=1.0, help="times faster than recorded")
     p.add_argument("--sysid", type=cli_args.sysid,

@@ -20,8 +20,15 @@ is [3, 8] s after its engagement at 2 s), the loss-of-control verdict of the wat
 over the segment, and the time its (p, M) lay outside the gain schedule's envelope (the gains
 were clamped there: a vehicle on the ground, or flying outside the envelope).
 
+**Vehicle type.** Pitch metrics apply to fixed-wing flight only (``tools.logs.signals.VehicleType``,
+from the vehicle's HEARTBEAT). A quadplane's Q-modes are hover/VTOL segments, never engaged. A
+vehicle that is not a fixed wing (a copter, rover, boat, submarine, ...) has no segment judged,
+and its outputs and pressure are not read as an elevator and air data. The report says what it
+did not judge and why (``not_judged``).
+
 **Exit code.** 0 when the report is written; ``--check`` makes it 1 when an engaged segment
-lost control or misses ``--max-rms-deg`` / ``--max-error-deg``, or when no segment has metrics.
+lost control or misses ``--max-rms-deg`` / ``--max-error-deg``, or when no segment has metrics
+(unless no segment was engaged and some were set aside as not judged: nothing to fail).
 """
 
 from __future__ import annotations
@@ -46,12 +53,15 @@ from tools.logs.signals import (
     ServoFlags,
     SignalDecoder,
     SourceChoice,
+    VehicleType,
     add_servo_arguments,
+    check_passed,
     choose_sources,
     is_pitchloop_log,
     log_params,
-    plural,
+    not_judged_lines,
     segments,
+    vehicle_type,
 )
 from tools.metrics import METRIC_NAMES, SEGMENT_WINDOW_S, Metrics, compute_metrics
 
@@ -59,6 +69,8 @@ COMPONENTS = {"attitude": ("theta", "q"), "truth": ("true_theta", "true_q"),
               "pressure": ("p_abs", "p_diff", "temp"), "hud": ("airspeed", "alt", "climb"),
               "target": ("theta_c", "dtheta_c")}
 """Tuple-valued signals, split into one series per component."""
+NOT_READ = ("command u", "servo v", "p", "Mach", "K1", "K2", "sigma")
+"""What a report does not read of a vehicle that is not a fixed wing (``SourceChoice.airframe``)."""
 
 
 class _Series:
@@ -162,10 +174,16 @@ class FlightReport:
     notes: list[str]
     summary: TlogSummary
     window_s: tuple[float, float] = SEGMENT_WINDOW_S
+    vehicle_type: VehicleType = field(default_factory=VehicleType)
 
     @property
     def engaged(self) -> list[SegmentReport]:
         return [s for s in self.segments if s.segment.engaged]
+
+    @property
+    def not_judged(self) -> list[str]:
+        """What was not judged and why, one line each."""
+        return not_judged_lines(s.segment for s in self.segments)
 
     @property
     def engage_s(self) -> float | None:
@@ -176,8 +194,8 @@ class FlightReport:
         """The bounds the flight misses, one line each (empty: it passes)."""
         failures = []
         with_metrics = [s for s in self.engaged if s.metrics is not None]
-        if not with_metrics:
-            failures.append("no engaged segment has metrics")
+        if not with_metrics and not (self.not_judged and not self.engaged):
+            failures.append("no engaged segment has metrics")  # unless nothing engaged and something set aside
         for s in with_metrics:
             m, label = s.metrics_dict(), f"segment {s.segment.index} ({s.segment.mode}, t = {s.segment.start_s:.2f} s)"
             if m["diverged"]:
@@ -191,7 +209,9 @@ class FlightReport:
 
     def to_dict(self) -> dict:
         return {"path": self.path, "vehicle_sysid": self.vehicle_sysid, "vehicle": self.vehicle_reason,
-                "kind": self.kind, "sources": self.sources, "samples": int(self.time_s.size),
+                "vehicle_type": self.vehicle_type.describe(), "fixed_wing": self.vehicle_type.fixed_wing,
+                "not_judged": self.not_judged, "kind": self.kind, "sources": self.sources,
+                "samples": int(self.time_s.size),
                 "duration_s": float(self.time_s[-1] - self.time_s[0]) if self.time_s.size else 0.0,
                 "engage_s": self.engage_s, "window_s": list(self.window_s),
                 "segments": [s.to_dict() for s in self.segments],
@@ -264,22 +284,24 @@ def _air_data(s: dict[str, _Series], base: np.ndarray, out: dict, sources: dict,
 
 
 def _modes(s: dict[str, _Series], base: np.ndarray, t_s: np.ndarray, opts: ReportOptions,
-           sources: dict, how: dict) -> list[FlightMode | None]:
+           sources: dict, how: dict, why: str) -> list[FlightMode | None]:
+    """The mode at each sample; ``why``: the vehicle is no fixed wing (``--engage-at`` engages nothing)."""
     if opts.engage_at_s is not None:
         if opts.engage_at_s > t_s[-1]:
             raise ValueError(f"--engage-at {opts.engage_at_s:g} s is after the log's last sample, at "
                              f"{t_s[-1]:.2f} s from the first")
         sources["segments"] = f"--engage-at {opts.engage_at_s:g} s: before it not engaged, engaged from it on"
-        before, after = FlightMode("before --engage-at", False, False), FlightMode("--engage-at", True, True)
+        before = FlightMode("before --engage-at", False, False, why)
+        after = FlightMode("--engage-at", True, not why, why)
         return [after if t >= opts.engage_at_s - 1e-9 else before for t in t_s.tolist()]
     if "mode" in s:
         sources["segments"] = "mode and engagement: " + (how["engagement"] + ", and " if "engagement" in how else "") \
             + how["mode"]
         return s["mode"].hold_objects(base)
-    sources["segments"] = ("one segment, taken as engaged: " + (
+    sources["segments"] = ("one segment" + ("" if why else ", taken as engaged") + ": " + (
         f"{how['mode']} (a HEARTBEAT has no time) cannot be placed: that system sends no timed message"
         if "mode" in how else "the log has no HEARTBEAT of the vehicle"))
-    return [FlightMode("(no mode in the log)", True, True)] * base.size
+    return [FlightMode("(no mode in the log)", True, not why, why)] * base.size
 
 
 def _segment_report(seg: Segment, t_s: np.ndarray, out: dict, window_s: tuple[float, float],
@@ -332,11 +354,14 @@ def build_report(path: str | Path, opts: ReportOptions | None = None) -> FlightR
     head = scan(path)
     require_records(head)
     vehicle, reason = choose_system(head, opts.sysid)
+    vtype = vehicle_type(head, vehicle)
+    why = vtype.not_fixed_wing()
     pitchloop = is_pitchloop_log(head, vehicle, opts.sim_sysid)
     params = log_params(path, vehicle) if head.count("PARAM_VALUE", vehicle) else {}
     channel = opts.servo.channel_for(params)
     explicit_servo = opts.servo.explicit or not head.count("HIL_ACTUATOR_CONTROLS", vehicle)
-    chosen = choose_sources(head, vehicle, opts.sim_sysid, SourceChoice(servo=channel if explicit_servo else None))
+    chosen = choose_sources(head, vehicle, opts.sim_sysid,
+                            SourceChoice(servo=channel if explicit_servo else None, airframe=not why))
     how = {name: src.how for name, src in chosen.items()}
     series, summary = _read(path, SignalDecoder(chosen, channel))
     sources: dict[str, str] = {}
@@ -360,7 +385,7 @@ def build_report(path: str | Path, opts: ReportOptions | None = None) -> FlightR
     sources["theta_c, dtheta_c"] = how.get("target", "none in the log")
     schedule = load_schedule(opts.schedule)
     _air_data(series, base, out, sources, how, schedule)
-    modes = _modes(series, base, t_s, opts, sources, how)
+    modes = _modes(series, base, t_s, opts, sources, how, why)
     out["engaged"] = np.array([m is not None and m.engaged for m in modes], dtype=bool)
     lam = ParamTable(opts.params, schedule_specs(opts.schedule), check_region=False)["PTCH_LAMBDA"]
     if "sigma" in series:
@@ -374,8 +399,12 @@ def build_report(path: str | Path, opts: ReportOptions | None = None) -> FlightR
     notes = []
     if params:
         notes.append(f"{len(params)} parameters in the log (PARAM_VALUE)")
+    if why:
+        for name in NOT_READ:
+            sources.pop(name, None)
+        sources[", ".join(NOT_READ)] = f"not read: {why}: its outputs are no elevator, its pressure no air data"
     return FlightReport(str(path), vehicle, reason, "pitchloop" if pitchloop else "foreign", sources, t_s, out,
-                        segs, notes, summary, tuple(opts.window_s))
+                        segs, notes, summary, tuple(opts.window_s), vtype)
 
 
 # --- output -----------------------------------------------------------------------------------
@@ -389,7 +418,7 @@ def print_report(rep: FlightReport) -> None:
 
     from tools.progress import console
 
-    print(f"report {rep.path}: {rep.kind} tlog, vehicle {rep.vehicle_reason}")
+    print(f"report {rep.path}: {rep.kind} tlog, vehicle {rep.vehicle_reason}, {rep.vehicle_type.describe()}")
     span = rep.time_s[-1] - rep.time_s[0]
     print(f"  {rep.time_s.size} samples over {span:.2f} s, {len(rep.segments)} segments, "
           f"{len(rep.engaged)} engaged; metric window t in [{rep.window_s[0]:g}, {rep.window_s[1]:g}] s of each")
@@ -397,6 +426,8 @@ def print_report(rep: FlightReport) -> None:
         print(f"  {name}: {how}")
     for line in rep.notes:
         print(f"  note: {line}")
+    for line in rep.not_judged:
+        print(f"  not judged: {line}")
     table = Table(box=box.SIMPLE_HEAD)
     for name, justify in (("#", "right"), ("mode", "left"), ("start s", "right"), ("length s", "right"),
                           ("RMS e deg", "right"), ("max e deg", "right"), ("rev/s", "right"),
@@ -404,9 +435,7 @@ def print_report(rep: FlightReport) -> None:
         table.add_column(name, justify=justify)
     for s in rep.segments:
         seg, m = s.segment, s.metrics_dict()
-        row = [str(seg.index), seg.mode + ("" if seg.engaged or seg.mode.startswith("(") else " (not engaged)"),
-               f"{seg.start_s:.2f}",
-               f"{seg.duration_s:.2f}"]
+        row = [str(seg.index), seg.label, f"{seg.start_s:.2f}", f"{seg.duration_s:.2f}"]
         if m is None:
             row += ["", "", "", "", "" if not seg.engaged else "n/a"]
         else:
@@ -445,7 +474,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     for line in failures:
         print(f"check: FAIL: {line}")
     if not failures:
-        print(f"check: pass ({plural(len(rep.engaged), 'engaged segment')})")
+        print(check_passed(len(rep.engaged), rep.not_judged))
     return 1 if failures else 0
 
 

@@ -172,11 +172,12 @@ class SystemInfo:
         if self.mav_type is None:
             kind = "no HEARTBEAT"
         else:
-            kind = _enum_name("MAV_TYPE", self.mav_type) + "/" + _enum_name("MAV_AUTOPILOT", self.autopilot)
+            kind = enum_name("MAV_TYPE", self.mav_type) + "/" + enum_name("MAV_AUTOPILOT", self.autopilot)
         return f"{self.sysid} ({kind}, {self.messages} msgs)"
 
 
-def _enum_name(enum: str, value: int | None) -> str:
+def enum_name(enum: str, value: int | None) -> str:
+    """A MAVLink enum value's name without the enum's prefix (``MAV_TYPE``, 12: ``SUBMARINE``), or the number."""
     entry = MAVLINK.enums.get(enum, {}).get(value)
     name = entry.name if entry is not None else str(value)
     return name.removeprefix(enum + "_")

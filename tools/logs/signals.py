@@ -30,6 +30,13 @@ AUTO, RTL, ..., not MANUAL), which is when its own pitch loop flies; never in MA
 TRAINING, where the pilot flies the pitch (``PILOT_MODES``). The vehicle's mode is read from one
 component: the first of the system whose HEARTBEAT says it is a vehicle (not a companion
 computer, gimbal or camera, ``is_vehicle_heartbeat``).
+
+Vehicle type: a pitch loop's metrics apply to fixed-wing flight only (``VehicleType``, from the
+HEARTBEAT's ``type`` and ``autopilot``). A fixed wing or a VTOL (MAV_TYPE_VTOL_*) is judged in its
+fixed-wing modes; a quadplane's Q-modes (ArduPlane's QSTABILIZE .. QACRO, pymavlink's
+``mode_mapping_apm``) are hover/VTOL flight, never engaged pitch control; a copter, rover, boat,
+submarine or any other type is not a fixed-wing pitch loop at all, and nothing of it is judged.
+Each mode says why it is not judged (``FlightMode.not_judged``), and so does each segment.
 """
 
 from __future__ import annotations
@@ -47,7 +54,15 @@ from autopilot.modes import Mode, mode_from_custom
 from autopilot.wire.dialect import MAVLINK
 from autopilot.wire.frames import SERVO_LIMIT_RAD, PwmMap
 from autopilot.wire.sim_link import CONTROL_DTHETA_C, CONTROL_THETA_C, CONTROL_U, SIM_SYSTEM_ID
-from tools.logs.reader import TIME_FIELDS, BootClock, TlogReader, TlogSummary, is_vehicle_heartbeat
+from tools.logs.reader import (
+    NOT_VEHICLE_TYPES,
+    TIME_FIELDS,
+    BootClock,
+    TlogReader,
+    TlogSummary,
+    enum_name,
+    is_vehicle_heartbeat,
+)
 
 M = MAVLINK
 ARMED = M.MAV_MODE_FLAG_SAFETY_ARMED
@@ -71,6 +86,75 @@ REBOOT_BACK_US = 1_000_000
 """A sender's boot clock going back by more than this is a reboot (less is reordering)."""
 
 
+# --- vehicle types ---------------------------------------------------------------------------
+def _mav_types(*names: str) -> frozenset[int]:
+    """The MAV_TYPE values of these names the dialect has (MAVLink renamed some VTOL types)."""
+    return frozenset(getattr(M, "MAV_TYPE_" + n) for n in names if hasattr(M, "MAV_TYPE_" + n))
+
+
+VTOL_TYPES = _mav_types("VTOL_DUOROTOR", "VTOL_QUADROTOR", "VTOL_TILTROTOR", "VTOL_RESERVED2", "VTOL_RESERVED3",
+                        "VTOL_RESERVED4", "VTOL_RESERVED5", "VTOL_TAILSITTER_DUOROTOR", "VTOL_TAILSITTER_QUADROTOR",
+                        "VTOL_FIXEDROTOR", "VTOL_TAILSITTER", "VTOL_TILTWING")
+"""MAV_TYPE_VTOL_* 19-25 by their names old and new: wings that also hover (not the gyrodyne, a rotorcraft)."""
+FIXED_WING_TYPES = VTOL_TYPES | {M.MAV_TYPE_FIXED_WING}
+UNSAID_TYPES = frozenset({M.MAV_TYPE_GENERIC})
+"""A type that says nothing of the airframe: judged as a fixed wing, as a log without a HEARTBEAT is."""
+HOVER_MODES = frozenset(n for n, name in mavutil.mode_mapping_apm.items() if name.startswith("Q"))
+"""ArduPlane's Q-modes (QSTABILIZE 17 .. QACRO 23, from pymavlink's table): a quadplane on its lift motors."""
+_FAMILIES = ((mavutil.mode_mapping_acm, "a copter or helicopter"), (mavutil.mode_mapping_rover, "a rover or boat"),
+             (mavutil.mode_mapping_sub, "a submarine"), (mavutil.mode_mapping_tracker, "an antenna tracker"),
+             (mavutil.mode_mapping_blimp, "a blimp"))
+"""What pymavlink's mode table of a MAV_TYPE (``AP_MAV_TYPE_MODE_MAP_DEFAULT``) says the vehicle is."""
+
+
+@dataclass(frozen=True)
+class VehicleType:
+    """What a vehicle's HEARTBEAT says it is (``type``, ``autopilot``; None: no HEARTBEAT), and
+    whether a fixed-wing pitch loop's metrics can apply to it."""
+
+    mav_type: int | None = None
+    autopilot: int | None = None
+
+    @property
+    def fixed_wing(self) -> bool:
+        """A fixed wing or VTOL (judged in its fixed-wing modes), or a type that says nothing (judged)."""
+        return self.mav_type is None or self.mav_type in FIXED_WING_TYPES or self.mav_type in UNSAID_TYPES
+
+    def describe(self) -> str:
+        if self.mav_type is None:
+            return "type unknown (no HEARTBEAT)"
+        return (f"MAV_TYPE_{enum_name('MAV_TYPE', self.mav_type)} ({self.mav_type}), "
+                f"MAV_AUTOPILOT_{enum_name('MAV_AUTOPILOT', self.autopilot)} ({self.autopilot})")
+
+    def not_fixed_wing(self) -> str:
+        """Why nothing of this vehicle is judged (empty when its fixed-wing flight may be)."""
+        if self.fixed_wing:
+            return ""
+        table = mavutil.AP_MAV_TYPE_MODE_MAP_DEFAULT.get(self.mav_type)
+        family = next((words for t, words in _FAMILIES if t is table), "")
+        if self.mav_type in NOT_VEHICLE_TYPES:
+            family = "not a vehicle (a ground station or a peripheral)"
+        what = f"MAV_TYPE_{enum_name('MAV_TYPE', self.mav_type)}" + (f", {family}" if family else "")
+        return f"not a fixed-wing pitch loop: {what}"
+
+    def hovers_in(self, custom_mode: int | None) -> bool:
+        """A quadplane's Q-mode: ArduPilot on a fixed wing or VTOL in one of ``HOVER_MODES``."""
+        return (self.mav_type in FIXED_WING_TYPES and self.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA
+                and custom_mode in HOVER_MODES)
+
+    def not_judged(self, custom_mode: int | None) -> str:
+        """Why a mode of this vehicle is no pitch control to judge (empty: it is, when engaged)."""
+        if self.hovers_in(custom_mode):
+            return "hover/VTOL: a quadplane's Q-mode, flown on its lift motors, not by the fixed-wing pitch loop"
+        return self.not_fixed_wing()
+
+
+def vehicle_type(summary: TlogSummary, sysid: int) -> VehicleType:
+    """The type a log's system sent in its (latest vehicle) HEARTBEAT (``SystemInfo``)."""
+    info = summary.systems.get(sysid)
+    return VehicleType() if info is None else VehicleType(info.mav_type, info.autopilot)
+
+
 # --- modes -----------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class FlightMode:
@@ -79,6 +163,8 @@ class FlightMode:
     name: str
     armed: bool
     engaged: bool
+    not_judged: str = ""
+    """Why no pitch loop is judged in this mode whatever it holds (``VehicleType.not_judged``)."""
 
 
 def is_pitchloop_heartbeat(autopilot: int | None, custom_mode: int | None) -> bool:
@@ -97,6 +183,8 @@ def mode_name(mav_type: int, autopilot: int, base_mode: int, custom_mode: int) -
         name = str(mavutil.mode_string_v10(hb))
     except Exception:  # noqa: BLE001 - pymavlink's tables raise on odd types; a name is a nicety
         name = ""
+    if name.startswith("Mode(") and autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA and mav_type in VTOL_TYPES:
+        name = mavutil.mode_mapping_apm.get(custom_mode, name)  # pymavlink's table has VTOL 19-21 only
     return f"custom {custom_mode}" if not name or name.startswith("Mode(") else name
 
 
@@ -108,7 +196,8 @@ def heartbeat_mode(msg) -> FlightMode:
         return FlightMode(mode.name, armed, mode == Mode.ENGAGED)
     name = mode_name(msg.type, msg.autopilot, msg.base_mode, msg.custom_mode)
     holds = bool(msg.base_mode & HOLDS_ATTITUDE) and name not in PILOT_MODES
-    return FlightMode(name, armed, armed and holds)
+    why = VehicleType(msg.type, msg.autopilot).not_judged(msg.custom_mode)
+    return FlightMode(name, armed, armed and holds and not why, why)
 
 
 # --- the servo channel -------------------------------------------------------------------------
@@ -243,10 +332,13 @@ class Source:
     how: str
 
 
-def live_sources(vehicle: int) -> dict[str, Source]:
-    """What a ground station shows of ``vehicle`` (the monitor): no log summary to choose from."""
-    wanted = {"attitude": "ATTITUDE", "target": "ATTITUDE_TARGET", "pwm": "SERVO_OUTPUT_RAW",
-              "command": "SERVO_OUTPUT_RAW", "hud": "VFR_HUD", "mode": "HEARTBEAT", "param": "PARAM_VALUE"}
+def live_sources(vehicle: int, airframe: bool = True) -> dict[str, Source]:
+    """What a ground station shows of ``vehicle`` (the monitor): no log summary to choose from.
+    ``airframe``: the elevator's SERVO_OUTPUT_RAW channel too (``SourceChoice.airframe``)."""
+    wanted = {"attitude": "ATTITUDE", "target": "ATTITUDE_TARGET", "hud": "VFR_HUD", "mode": "HEARTBEAT",
+              "param": "PARAM_VALUE"}
+    if airframe:
+        wanted |= {"pwm": "SERVO_OUTPUT_RAW", "command": "SERVO_OUTPUT_RAW"}
     return {signal: Source(message, vehicle, f"{message} of system {vehicle}") for signal, message in wanted.items()}
 
 
@@ -281,6 +373,9 @@ class SourceChoice:
     """"auto" (SCALED_PRESSURE, else VFR_HUD), "pressure" or "vfr"."""
     actuator_frames: bool = True
     """In a pitchloop sim-link log, theta_c and engagement from its HIL_ACTUATOR_CONTROLS (per frame)."""
+    airframe: bool = True
+    """Read an elevator (command, PWM, servo) and air data. False for a vehicle that is not a fixed
+    wing (``VehicleType.fixed_wing``): its outputs drive thrusters or rotors, its pressure is no air data."""
 
 
 def choose_sources(summary: TlogSummary, vehicle: int, sim_sysid: int = SIM_SYSTEM_ID,
@@ -299,18 +394,8 @@ def choose_sources(summary: TlogSummary, vehicle: int, sim_sysid: int = SIM_SYST
     if choice.truth:
         add("truth", "SIM_STATE", pick_sender(summary, ("SIM_STATE",), vehicle, sim_sysid),
             "true state: SIM_STATE pitch, ygyro from system {sysid}")
-    sensor = out["attitude"].sysid if "attitude" in out else vehicle
-    _choose_air_data(summary, sensor, vehicle, choice.air_data, add)
-    add("servo", "ACTUATOR_OUTPUT_STATUS", pick_sender(summary, ("ACTUATOR_OUTPUT_STATUS",), vehicle, sim_sysid),
-        "ACTUATOR_OUTPUT_STATUS actuator[0] from system {sysid}")
-    if choice.servo is None:
-        add("command", "HIL_ACTUATOR_CONTROLS", vehicle,
-            f"HIL_ACTUATOR_CONTROLS controls[1] x {SERVO_LIMIT_RAD} rad from system {{sysid}}")
-    if "command" not in out:
-        channel = choice.servo or ServoChannel()
-        add("command", "SERVO_OUTPUT_RAW", vehicle, f"SERVO_OUTPUT_RAW {channel.field_name}, {channel.how}, "
-                                                    "from system {sysid}")
-        add("pwm", "SERVO_OUTPUT_RAW", vehicle, f"SERVO_OUTPUT_RAW {channel.field_name}")
+    if choice.airframe:
+        _choose_airframe(summary, vehicle, sim_sysid, choice, out, add)
     if choice.target != "none":
         if pitchloop and choice.actuator_frames:
             add("target", "HIL_ACTUATOR_CONTROLS", vehicle, "HIL_ACTUATOR_CONTROLS controls[3], controls[4]")
@@ -328,6 +413,23 @@ def choose_sources(summary: TlogSummary, vehicle: int, sim_sysid: int = SIM_SYST
         add(name, "NAMED_VALUE_FLOAT", vehicle, f"NAMED_VALUE_FLOAT {name}")
     add("param", "PARAM_VALUE", vehicle, "PARAM_VALUE of system {sysid}")
     return out
+
+
+def _choose_airframe(summary: TlogSummary, vehicle: int, sim_sysid: int, choice: SourceChoice,
+                     out: dict[str, Source], add: Callable[[str, str, int | None, str], None]) -> None:
+    """A fixed wing's air data, servo and elevator command."""
+    sensor = out["attitude"].sysid if "attitude" in out else vehicle
+    _choose_air_data(summary, sensor, vehicle, choice.air_data, add)
+    add("servo", "ACTUATOR_OUTPUT_STATUS", pick_sender(summary, ("ACTUATOR_OUTPUT_STATUS",), vehicle, sim_sysid),
+        "ACTUATOR_OUTPUT_STATUS actuator[0] from system {sysid}")
+    if choice.servo is None:
+        add("command", "HIL_ACTUATOR_CONTROLS", vehicle,
+            f"HIL_ACTUATOR_CONTROLS controls[1] x {SERVO_LIMIT_RAD} rad from system {{sysid}}")
+    if "command" not in out:
+        channel = choice.servo or ServoChannel()
+        add("command", "SERVO_OUTPUT_RAW", vehicle, f"SERVO_OUTPUT_RAW {channel.field_name}, {channel.how}, "
+                                                    "from system {sysid}")
+        add("pwm", "SERVO_OUTPUT_RAW", vehicle, f"SERVO_OUTPUT_RAW {channel.field_name}")
 
 
 def _choose_air_data(summary: TlogSummary, sensor: int, vehicle: int, want: str,
@@ -547,14 +649,23 @@ class Segment:
     end_s: float
     first: int
     stop: int
+    not_judged: str = ""
+    """Why its flight is no pitch control to judge (``FlightMode.not_judged``)."""
 
     @property
     def duration_s(self) -> float:
         return self.end_s - self.start_s
 
+    @property
+    def label(self) -> str:
+        """Its mode, and why it is not engaged (not judged, or not holding the attitude) where it is not."""
+        if self.engaged or self.mode.startswith("("):
+            return self.mode
+        return self.mode + (" (not judged)" if self.not_judged else " (not engaged)")
+
     def to_dict(self) -> dict:
         return {"index": self.index, "mode": self.mode, "engaged": self.engaged, "start_s": self.start_s,
-                "end_s": self.end_s, "duration_s": self.duration_s}
+                "end_s": self.end_s, "duration_s": self.duration_s, "not_judged": self.not_judged}
 
 
 def segments(time_s, modes: list[FlightMode | None]) -> list[Segment]:
@@ -562,7 +673,7 @@ def segments(time_s, modes: list[FlightMode | None]) -> list[Segment]:
     and engagement, changes."""
     out: list[Segment] = []
     n = len(modes)
-    keys = [None if m is None else (m.name, m.engaged) for m in modes]  # arming alone is no new segment
+    keys = [None if m is None else (m.name, m.engaged, m.not_judged) for m in modes]  # arming alone is none
     first = 0
     for k in range(1, n + 1):
         if k < n and keys[k] == keys[first]:
@@ -570,6 +681,23 @@ def segments(time_s, modes: list[FlightMode | None]) -> list[Segment]:
         mode = modes[first]
         end_s = float(time_s[k]) if k < n else float(time_s[n - 1])
         out.append(Segment(len(out), UNKNOWN_MODE if mode is None else mode.name,
-                           mode is not None and mode.engaged, float(time_s[first]), end_s, first, k))
+                           mode is not None and mode.engaged, float(time_s[first]), end_s, first, k,
+                           "" if mode is None else mode.not_judged))
         first = k
     return out
+
+
+def not_judged_lines(segs: Iterable[Segment]) -> list[str]:
+    """What was not judged and why: one line per reason, with its segments' modes and time."""
+    by_why: dict[str, list[Segment]] = {}
+    for seg in segs:
+        if seg.not_judged:
+            by_why.setdefault(seg.not_judged, []).append(seg)
+    return [f"{plural(len(group), 'segment')} ({', '.join(dict.fromkeys(g.mode for g in group))}; "
+            f"{sum(g.duration_s for g in group):.1f} s): {why}" for why, group in by_why.items()]
+
+
+def check_passed(engaged: int, not_judged: list[str]) -> str:
+    """The line a passing ``--check`` prints, and whether anything was set aside as not judged."""
+    aside = "; what was not judged is listed above" if not_judged else ""
+    return f"check: pass ({plural(engaged, 'engaged segment')}{aside})"
