@@ -34,13 +34,31 @@ def apm_log_with_unknown(tmp_path_factory):
     return ardupilot_log.build(tmp_path_factory.mktemp("apm") / "arduplane-unknown.tlog", unknown=True)
 
 
+def mavloss(path) -> str:
+    """pymavlink's own mavloss tool on the file, as a user runs it: its output."""
+    return subprocess.run([sys.executable, "-m", "pymavlink.tools.mavloss", str(path)],
+                          capture_output=True, text=True, check=True).stdout
+
+
 def mavloss_by_source(path) -> dict[tuple[int, int], tuple[int, int]]:
-    """pymavlink's own mavloss on the file: (packets, lost) per (sysid, compid)."""
-    out = subprocess.run([sys.executable, "-m", "pymavlink.tools.mavloss", str(path)],
-                         capture_output=True, text=True, check=True).stdout
+    """mavloss's table: (packets, lost) per (sysid, compid)."""
+    out = mavloss(path)
     rows = re.findall(r"^\s+(\d+)\s+(\d+)\s+(\d+)\s+(\d+)\s+[\d.]+%$", out, re.M)
     assert rows, out
     return {(int(s), int(c)): (int(n), int(lost)) for s, c, n, lost in rows}
+
+
+def mavloss_total_percent(path) -> float:
+    """mavloss's "Total: N packets, L lost X%" figure."""
+    found = re.search(r"^Total: \d+ packets, \d+ lost ([\d.]+)%$", mavloss(path), re.M)
+    assert found is not None
+    return float(found[1])
+
+
+def screen_text(state: MonitorState) -> str:
+    screen = Console(width=160, record=True)
+    screen.print(render(state, state.last_any_s or 0.0))
+    return screen.export_text()
 
 
 def test_the_project_dialect_holds_ardupilotmega_whole():
@@ -112,11 +130,32 @@ def test_monitor_loss_per_component_is_mavloss_arithmetic(apm_log):
     assert ours == expected
     assert ours == mavloss_by_source(apm_log.path)
     assert state.vehicle_sysid == 1 and state.bad_data == 0 and state.errors == 0
-    screen = Console(width=160, record=True)
-    screen.print(render(state, state.last_any_s or 0.0))
-    text = screen.export_text()
-    assert "loss by component (as mavloss): 1 0.8%, 154 3.2%" in text
+    text = screen_text(state)
+    assert re.search(r"1/1 vehicle\s+1080\s+9\s+0\.8%", text) and re.search(r"1/154\s+60\s+2\s+3\.2%", text)
     assert "AHRS2" in text and "UNKNOWN" not in text
+
+
+@pytest.fixture(scope="module")
+def lossy_log(tmp_path_factory):
+    return ardupilot_log.build_lossy(tmp_path_factory.mktemp("apm") / "lossy.tlog")
+
+
+def test_the_monitors_loss_on_a_lossy_link_is_mavloss_figure(lossy_log):
+    """A link that lost packets (sequence numbers skipped by the autopilot, its gimbal and the ground
+    station; a radio numbering its own): the monitor's loss per source and in all is what pymavlink's
+    mavloss prints for the same tlog file."""
+    state = feed_all(MonitorState(), _tlog_messages(str(lossy_log.path), []))
+    expected = {src: (len(lossy_log.packets[src]), lossy_log.lost(src)) for src in lossy_log.dropped}
+    assert state.loss_by_source() == expected == mavloss_by_source(lossy_log.path)
+    total = state.total_loss()
+    assert abs(total.percent - mavloss_total_percent(lossy_log.path)) < 1.0
+    assert (total.received, total.lost) == (1823, 97)
+    text = screen_text(state)
+    assert re.search(r"1/1 vehicle\s+1714\s+86\s+4\.8%", text) and re.search(r"total\s+1823\s+97\s+5\.1%", text)
+    # Each gap fell just before a HEARTBEAT: charged to the message after it, as the monitor did, that
+    # was "HEARTBEAT 100 lost 46.2 %" on a 4.8 % link. No message type is charged a loss now.
+    assert re.search(r"HEARTBEAT \(1\)\s+100\s+\S+\s*│", text), text
+    assert "46." not in text
 
 
 def test_monitor_counts_unknown_ids_as_received_not_lost(apm_log_with_unknown):

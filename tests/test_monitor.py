@@ -30,6 +30,7 @@ from tools.cli import main
 from tools.demo import stop_child
 from tools.monitor import (
     DASH,
+    NO_VEHICLE_S,
     MonitorState,
     feed_all,
     fmt_deg,
@@ -133,10 +134,11 @@ def test_live_loop_shows_the_mode_pitch_command_and_sigma_the_loop_sent(live_loo
     assert row[3] == fmt_deg(last["ATTITUDE"].pitch - pitch_from_quaternion(last["ATTITUDE_TARGET"].q))
     sigma = re.search(r"sigma\s+(\S+)", text)
     assert sigma is not None and sigma[1] == fmt_num(last["sigma"].value)
-    assert state.streams[(1, 1, "ATTITUDE")].lost == 0  # loopback drops nothing
+    assert state.loss[(1, 1)].lost == 0  # loopback drops nothing
     rate = state.streams[(1, 1, "ATTITUDE")].rate_hz(now, state.rate_window_s)
     assert rate is not None and 5.0 < rate < 15.0  # 10 Hz by default
-    assert re.search(r"ATTITUDE\s+\d+\s+\d+\.\d\s+0\s+0\.0%", text)
+    assert re.search(r"ATTITUDE\s+\d+\s+\d+\.\d", text) and re.search(r"1/1 vehicle\s+\d+\s+0\s+0\.0%", text)
+    assert re.search(r"pitch loop\s+fixed-wing flight", text) and "no vehicle heard" not in text
 
     # The same traffic, recorded by the monitor's link, played back from the tlog 20x faster.
     console = Console(record=True, width=120, file=io.StringIO())
@@ -187,6 +189,67 @@ def test_the_servo_follows_the_vehicles_elevator_parameters():
     assert after.servo_cmd.value == pytest.approx(0.5 * SERVO_LIMIT_RAD)  # 200 of 400 us below trim, reversed
 
 
+def heartbeat(mav_type: int, custom: int, autopilot: int = M.MAV_AUTOPILOT_ARDUPILOTMEGA):
+    return M.MAVLink_heartbeat_message(mav_type, autopilot, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+                                       | M.MAV_MODE_FLAG_STABILIZE_ENABLED | M.MAV_MODE_FLAG_SAFETY_ARMED,
+                                       custom, M.MAV_STATE_ACTIVE, 3)
+
+
+def test_a_submarine_is_no_fixed_wing_and_its_thruster_no_elevator():
+    """An ArduSub's SERVO_OUTPUT_RAW drives thrusters: no servo angle is shown for it."""
+    sub, gcs = Vehicle(1, 1), Vehicle(255, 190)
+    servo = M.MAVLink_servo_output_raw_message(0, 0, 1500, 1700, 1500, 1500, 1500, 1500, 1500, 1500)
+    msgs = decode([gcs.pack(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)),
+                   sub.pack(servo), sub.pack(heartbeat(M.MAV_TYPE_SUBMARINE, 2)), sub.pack(servo),
+                   sub.pack(attitude(0.1))])
+    state = feed_all(MonitorState(), ((m, 0.1 * i) for i, m in enumerate(msgs)))
+    assert (state.vehicle_sysid, state.vehicle_compid) == (1, 1) and not state.vehicle_type().fixed_wing
+    assert state.servo_cmd is None and state.servo_pwm is None and state.pitch.value == pytest.approx(0.1)
+    text = screen(state, 1.0, width=200)
+    assert "1/1 SUBMARINE, ARDUPILOTMEGA" in text and re.search(r"mode\s+2 \(ALT_HOLD\)", text)
+    assert "pitch loop     not a fixed-wing pitch loop: MAV_TYPE_SUBMARINE, a submarine" in text
+    assert DASH in line_with(text, "servo [deg]")
+
+
+@pytest.mark.parametrize("mav_type", [M.MAV_TYPE_FIXED_WING, M.MAV_TYPE_VTOL_QUADROTOR, M.MAV_TYPE_VTOL_RESERVED2])
+def test_a_quadplane_in_qland_hovers_and_in_fbwa_flies_as_a_plane(mav_type):
+    plane = Vehicle(1, 1)
+    state = feed_all(MonitorState(), ((m, 0.1) for m in decode([plane.pack(heartbeat(mav_type, 20))])))
+    assert re.search(r"mode\s+20 \(QLAND\)", screen(state, 0.2, width=200))
+    assert state.pitch_loop_text()[0].startswith("hover/VTOL: a quadplane's Q-mode")
+    state.feed(decode([plane.pack(heartbeat(mav_type, 5))])[0], 0.3)
+    assert state.pitch_loop_text() == ("fixed-wing flight", "green")
+
+
+def test_no_vehicle_heard_is_said_after_a_few_seconds_with_what_was_heard():
+    gcs = Vehicle(255, 190)
+    state = MonitorState(link="udpin:0.0.0.0:14550", started_s=100.0)
+    assert "no vehicle heard" not in screen(state, 100.0 + NO_VEHICLE_S - 0.5)
+    assert state.no_vehicle_text(100.0 + NO_VEHICLE_S) == (
+        "no vehicle heard on udpin:0.0.0.0:14550 in 3 s: nothing received (is the vehicle sending to this address?)")
+    for m in decode([gcs.pack(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))]):
+        state.feed(m, 101.0)
+    text = screen(state, 105.0, width=200)
+    assert "no vehicle heard on udpin:0.0.0.0:14550 in 5 s: heard HEARTBEATs of 255/190 GCS" in text
+    plane = Vehicle(1, 1)
+    for m in decode([plane.pack(heartbeat(M.MAV_TYPE_FIXED_WING, 5))]):
+        state.feed(m, 106.0)
+    assert state.no_vehicle_text(107.0) == "" and "no vehicle heard" not in screen(state, 107.0)
+    wanted = MonitorState(sysid=42, link="tcp:host:5760", started_s=0.0)
+    assert wanted.no_vehicle_text(4.0).startswith("no HEARTBEAT of system 42 heard on tcp:host:5760 in 4 s")
+
+
+def test_the_monitor_says_no_vehicle_heard_on_its_own_clock(capsys):
+    """On a real link that nothing sends to: the monitor's clock is injected, so the few seconds
+    pass at once (the wait on the socket is bounded by what that clock says is left)."""
+    ticks = iter(range(0, 10**6))
+    url = f"udpin:127.0.0.1:{free_udp_port()}"
+    state = run_monitor(url, duration_s=2 * NO_VEHICLE_S, clock=lambda: float(next(ticks)))
+    assert state.heartbeat is None and state.started_s is not None
+    out = capsys.readouterr().out
+    assert f"no vehicle heard on {url} in" in out and "nothing received" in out
+
+
 def test_sysid_option_picks_the_vehicle():
     a, b = Vehicle(1, 1), Vehicle(42, 1)
     hb = M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
@@ -198,23 +261,37 @@ def test_sysid_option_picks_the_vehicle():
 
 
 # --- (3) losses from sequence numbers ---------------------------------------------------------
-def test_sequence_gaps_count_losses_per_message_type():
+def test_sequence_gaps_count_losses_per_source_not_per_message_type():
     plane = Vehicle(1, 1, seq=250)  # the sequence wraps at 256 inside the run
     packets = [plane.pack(M.MAVLink_heartbeat_message(M.MAV_TYPE_FIXED_WING, M.MAV_AUTOPILOT_GENERIC, 0, 0, 0, 3))]
     packets += [plane.pack(attitude(0.01 * k)) for k in range(20)]
     received = [p for i, p in enumerate(packets) if i not in (5, 6, 14)]  # drop 3 of the 20 ATTITUDE
     state = feed_all(MonitorState(), ((m, 0.05 * i) for i, m in enumerate(decode(received))))
-    att = state.streams[(1, 1, "ATTITUDE")]
-    assert (att.count, att.lost, att.duplicates) == (17, 3, 0)
-    assert state.streams[(1, 1, "HEARTBEAT")].lost == 0
-    assert re.search(r"ATTITUDE\s+17\s+\S+\s+3\s+15\.0%", screen(state, 1.0))
+    loss = state.loss[(1, 1)]
+    assert (loss.received, loss.lost, loss.duplicates) == (18, 3, 0)
+    assert state.streams[(1, 1, "ATTITUDE")].count == 17
+    text = screen(state, 1.0)
+    assert re.search(r"1/1 vehicle\s+18\s+3\s+14\.3%", text) and re.search(r"total\s+18\s+3\s+14\.3%", text)
+    assert re.search(r"ATTITUDE\s+17\s+\S+\s*│", text), text  # no loss charged to a message type
 
-    # A gap is charged to the type received after it; the same packet twice is a duplicate.
+    # The same packet twice is a duplicate, not 255 losses (mavloss's figure there)
     plane.pack(M.MAVLink_heartbeat_message(M.MAV_TYPE_FIXED_WING, M.MAV_AUTOPILOT_GENERIC, 0, 0, 0, 3))  # lost
     after = plane.pack(attitude())
     for m in decode([after, after]):
         state.feed(m, 2.0)
-    assert (att.lost, att.duplicates) == (4, 1)
+    assert (loss.received, loss.lost, loss.duplicates) == (20, 4, 1)
+    assert "1 duplicate (a sequence number again): not lost" in screen(state, 2.0)
+
+
+def test_a_radios_own_packets_count_no_loss():
+    """A SiK radio's RADIO_STATUS (51/68) numbers its packets its own way: pymavlink leaves it out."""
+    radio = Vehicle(ord("3"), ord("D"))
+    buffers = []
+    for k in range(5):
+        radio.mav.seq = 7 * k
+        buffers.append(radio.pack(M.MAVLink_radio_status_message(200, 180, 90, 10, 20, 0, 0)))
+    state = feed_all(MonitorState(), ((m, 0.1 * k) for k, m in enumerate(decode(buffers))))
+    assert state.loss == {} and state.streams[(51, 68, "RADIO_STATUS")].count == 5
 
 
 def test_rates_over_the_sliding_window():

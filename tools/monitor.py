@@ -14,21 +14,25 @@ Two layers, as everywhere in pitchloop:
 Which vehicle: ``--sysid N``, or else the first HEARTBEAT that looks like a vehicle
 (``tools.logs.reader.is_vehicle_heartbeat``: not a ground station, gimbal, ADS-B receiver,
 onboard computer or other peripheral, autopilot not ``MAV_AUTOPILOT_INVALID``; with ``--sysid``
-an invalid autopilot is accepted). Everything shown comes from that system id.
+an invalid autopilot is accepted). Everything shown comes from that system id. Its HEARTBEAT's
+type and autopilot say whether a fixed-wing pitch loop can fly it (``tools.logs.signals.VehicleType``):
+a quadplane in a Q-mode hovers, and a vehicle that is no fixed wing has no elevator read. With no
+vehicle HEARTBEAT ``NO_VEHICLE_S`` after the start (on the source's clock), the screen says so, and
+what it did hear.
 
-Losses per message type: MAVLink gives every packet of a (sysid, compid) stream a
-sequence number, one byte, incremented per packet sent. A received packet whose
-sequence is not the last one + 1 (mod 256) follows a gap of ``(seq - last - 1) mod 256``
-lost packets. The type of a lost packet cannot be known, so the gap is charged to
-the type of the packet received after it ("losses before a HEARTBEAT"); with random
-loss this charges each type roughly in proportion to its share of the traffic. The
-same sequence number twice counts as a duplicate, not as 255 losses. Unknown message
-ids count (they used a sequence number); undecodable data does not. Per (sysid, compid)
-(``loss_by_source``) this is pymavlink's ``mavloss`` arithmetic, lost / (received + lost),
-and gives its figures on a log (tests/test_ardupilot_log.py), except that mavloss, which
-skips ids its dialect does not know, counts those packets as lost. Messages are decoded with
-the project's dialect (``autopilot.wire.dialect``, ardupilotmega), so an ArduPilot vehicle's
-own messages are named and counted, not unknown.
+Losses, per (sysid, compid) as pymavlink's ``mavloss`` and ``mavutil`` (``mav_loss``,
+``packet_loss``) count them: MAVLink gives every packet of a (sysid, compid) stream a sequence
+number, one byte, incremented per packet sent; a received packet whose sequence is not the last
+one + 1 (mod 256) follows a gap of ``(seq - last - 1) mod 256`` lost packets, and a source's loss
+is lost / (received + lost). A SiK radio's own packets (51/68) are left out, as pymavlink leaves
+them out. The type of a lost packet cannot be known, so there is no loss per message type: the
+monitor once charged each gap to the type received after it and showed "HEARTBEAT 100 lost 46.9 %"
+on a link that lost 4.8 %, all its gaps falling before HEARTBEATs. Two differences from mavloss,
+both on purpose: the same sequence number twice is a duplicate, not 255 losses; and ids the
+dialect does not know count as received (they used a sequence number), where mavloss, which skips
+them, counts them as lost. Undecodable data does not count. Messages are decoded with the
+project's dialect (``autopilot.wire.dialect``), so an ArduPilot vehicle's own messages are named
+and counted, not unknown.
 """
 
 from __future__ import annotations
@@ -55,8 +59,16 @@ from autopilot.scheduler import ENVELOPE_MACH, ENVELOPE_P_PSF
 from autopilot.wire.frames import SERVO_LIMIT_RAD
 from autopilot.wire.link import GCS_COMPONENT_ID, GCS_SYSTEM_ID, MAVLINK, Link
 from autopilot.wire.sim_link import CONTROL_U
-from tools.logs.reader import is_vehicle_heartbeat, iter_records
-from tools.logs.signals import SignalDecoder, is_pitchloop_heartbeat, live_sources, mode_name, servo_channel
+from tools.logs.reader import enum_name, is_vehicle_heartbeat, iter_records
+from tools.logs.signals import (
+    SignalDecoder,
+    VehicleType,
+    is_pitchloop_heartbeat,
+    live_sources,
+    mode_name,
+    plural,
+    servo_channel,
+)
 
 M = MAVLINK
 DEFAULT_LINK = "udpin:0.0.0.0:14550"
@@ -68,6 +80,14 @@ TREND_WIDTH = 60
 STATUSTEXT_LINES = 8
 STALE_S = 3.0
 """A value older than this is shown dim; a vehicle silent this long is flagged."""
+NO_VEHICLE_S = 3.0
+"""No vehicle HEARTBEAT this long after the start: the screen says no vehicle was heard."""
+RADIO_SOURCE = (ord("3"), ord("D"))
+"""A SiK telemetry radio's (sysid, compid), 51/68, whose RADIO_STATUS pymavlink leaves out of the loss."""
+LOSS_ROWS = 6
+"""Sources in the loss table (the busiest; the total counts them all)."""
+MAX_HEARD = 16
+"""Other HEARTBEAT senders kept to say what was heard instead of a vehicle."""
 TARGET_MAX_AGE_S = 1.0
 """The tracking error pairs an ATTITUDE with the latest ATTITUDE_TARGET at most this old."""
 MAX_PARAMS = 512
@@ -150,12 +170,37 @@ class Sample:
 
 
 @dataclass
-class StreamStats:
-    """Per (sysid, compid, message type): count, arrival times in the rate window, losses."""
+class SourceLoss:
+    """One (sysid, compid) sequence: packets received, lost in its gaps, and received twice."""
 
-    count: int = 0
+    received: int = 0
     lost: int = 0
     duplicates: int = 0
+    last_seq: int | None = None
+
+    def add(self, seq: int) -> None:
+        """A packet with sequence number ``seq``: mavloss's arithmetic, a duplicate apart."""
+        seq &= 0xFF
+        last, self.last_seq = self.last_seq, seq
+        self.received += 1
+        if last is None:
+            return
+        gap = (seq - last - 1) & 0xFF
+        if gap == 0xFF:
+            self.duplicates += 1
+        else:
+            self.lost += gap
+
+    @property
+    def percent(self) -> float:
+        return 100.0 * self.lost / (self.received + self.lost) if self.received + self.lost else 0.0
+
+
+@dataclass
+class StreamStats:
+    """Per (sysid, compid, message type): count and arrival times in the rate window."""
+
+    count: int = 0
     first_s: float | None = None
     times: deque = field(default_factory=deque)
 
@@ -183,8 +228,13 @@ class MonitorState:
     """What the dashboard shows, built only from the messages fed to it."""
 
     def __init__(self, sysid: int | None = None, rate_window_s: float = RATE_WINDOW_S,
-                 trend_window_s: float = TREND_WINDOW_S, statustext_lines: int = STATUSTEXT_LINES) -> None:
+                 trend_window_s: float = TREND_WINDOW_S, statustext_lines: int = STATUSTEXT_LINES,
+                 link: str = "", started_s: float | None = None) -> None:
+        """``link``: the connection string, for the words when no vehicle is heard; ``started_s``:
+        when watching began, on the clock ``feed`` is given (None: the first message's time)."""
         self.wanted_sysid = sysid
+        self.link = link
+        self.started_s = started_s
         self.rate_window_s = rate_window_s
         self.trend_window_s = trend_window_s
         self.vehicle_sysid: int | None = sysid
@@ -204,7 +254,9 @@ class MonitorState:
         self.failsafe_reason = ""
         self.trend: deque[tuple[float, float]] = deque()
         self.streams: dict[tuple[int, int, str], StreamStats] = {}
-        self.last_seq: dict[tuple[int, int], int] = {}
+        self.loss: dict[tuple[int, int], SourceLoss] = {}
+        self.non_vehicles: dict[tuple[int, int], int | None] = {}
+        """HEARTBEATs heard that are not the vehicle's: (sysid, compid) -> their MAV_TYPE (``MAX_HEARD`` kept)."""
         self.last_vehicle_s: float | None = None
         self.last_any_s: float | None = None
         self.other_systems: dict[int, int] = {}
@@ -215,6 +267,7 @@ class MonitorState:
         """Remarks of the shell (e.g. a damaged tlog), shown under the title."""
         self._chunks: dict[tuple[int, int, int], tuple[int, list[str]]] = {}
         self._signals: SignalDecoder | None = None
+        self._signals_key: tuple[int | None, bool] | None = None
         self._params: dict[str, float] = {}
 
     # --- input -------------------------------------------------------------------------------
@@ -229,6 +282,8 @@ class MonitorState:
     def _feed(self, msg: Any, now_s: float) -> None:
         self.total += 1
         self.last_any_s = now_s
+        if self.started_s is None:
+            self.started_s = now_s
         kind = _call(msg, "get_type")
         if not isinstance(kind, str) or kind == "BAD_DATA":
             self.bad_data += 1
@@ -238,18 +293,20 @@ class MonitorState:
         if sysid is None or compid is None:
             self.bad_data += 1
             return
-        lost, duplicate = self._sequence(sysid, compid, seq)
+        if seq is not None and (sysid, compid) != RADIO_SOURCE:
+            self.loss.setdefault((sysid, compid), SourceLoss()).add(seq)
         stats = self.streams.get((sysid, compid, kind))
         if stats is None:
             stats = self.streams[(sysid, compid, kind)] = StreamStats(first_s=now_s)
         stats.count += 1
-        stats.lost += lost
-        stats.duplicates += duplicate
         stats.times.append(now_s)
         stats.rate_hz(now_s, self.rate_window_s)  # prunes the window
 
         if kind == "HEARTBEAT" and self.vehicle_compid is None:
             self._maybe_choose_vehicle(msg, sysid, compid)
+        if (kind == "HEARTBEAT" and (sysid, compid) != (self.vehicle_sysid, self.vehicle_compid)
+                and len(self.non_vehicles) < MAX_HEARD):
+            self.non_vehicles[(sysid, compid)] = _int(getattr(msg, "type", None))
         if sysid != self.vehicle_sysid:
             self.other_systems[sysid] = self.other_systems.get(sysid, 0) + 1
             return
@@ -259,20 +316,6 @@ class MonitorState:
         if handler is not None:
             handler(msg, compid, now_s)
 
-    def _sequence(self, sysid: int, compid: int, seq: int | None) -> tuple[int, int]:
-        """(lost, duplicate) before this packet of the (sysid, compid) stream."""
-        if seq is None:
-            return 0, 0
-        key = (sysid, compid)
-        last = self.last_seq.get(key)
-        self.last_seq[key] = seq & 0xFF
-        if last is None:
-            return 0, 0
-        gap = (seq - last - 1) & 0xFF
-        if gap == 0xFF:
-            return 0, 1
-        return gap, 0
-
     def _maybe_choose_vehicle(self, msg: Any, sysid: int, compid: int) -> None:
         """The first vehicle HEARTBEAT (of ``--sysid`` if given) fixes the vehicle's sysid and compid."""
         if self.wanted_sysid is not None and sysid != self.wanted_sysid:
@@ -280,6 +323,7 @@ class MonitorState:
         kind, autopilot = _int(getattr(msg, "type", None)), _int(getattr(msg, "autopilot", None))
         if is_vehicle_heartbeat(kind, autopilot, compid, accept_invalid_autopilot=self.wanted_sysid is not None):
             self.vehicle_sysid, self.vehicle_compid = sysid, compid
+            self.non_vehicles.pop((sysid, compid), None)
 
     # --- handlers: one per message type the dashboard uses --------------------------------------
     def _on_heartbeat(self, msg: Any, compid: int, now_s: float) -> None:
@@ -296,11 +340,16 @@ class MonitorState:
         self.sys_status = Sample(fields, now_s)
 
     def _on_signals(self, msg: Any, now_s: float) -> None:
-        """The named signals of the log layer (``tools.logs.signals``), as a ground station shows them."""
+        """The named signals of the log layer (``tools.logs.signals``), as a ground station shows them;
+        the elevator only of a vehicle that may be a fixed wing."""
         decoder = self._signals
-        if decoder is None or decoder.sources["attitude"].sysid != self.vehicle_sysid:
+        key = (self.vehicle_sysid, self.vehicle_type().fixed_wing)
+        if decoder is None or self._signals_key != key:
             self._params = {}
-            decoder = self._signals = SignalDecoder(live_sources(self.vehicle_sysid), live=True)
+            if not key[1]:
+                self.servo_pwm = self.servo_cmd = None  # a thruster or rotor read before its type was known
+            decoder = self._signals = SignalDecoder(live_sources(self.vehicle_sysid, airframe=key[1]), live=True)
+            self._signals_key = key
         for _, name, value in decoder.decode(msg):
             if name == "param":
                 self._param(decoder, *value)
@@ -336,6 +385,8 @@ class MonitorState:
 
     def _on_hil_actuator_controls(self, msg: Any, compid: int, now_s: float) -> None:
         # The sim link's actuator frame (a tlog of the sim link): controls[1] * SERVO_LIMIT_RAD.
+        if not self.vehicle_type().fixed_wing:
+            return
         controls = getattr(msg, "controls", None)
         try:
             u = _finite(controls[CONTROL_U])
@@ -387,6 +438,33 @@ class MonitorState:
         hb = self.heartbeat
         return hb is not None and is_pitchloop_heartbeat(hb.value.get("autopilot"), hb.value.get("custom_mode"))
 
+    def vehicle_type(self) -> VehicleType:
+        """What the vehicle's HEARTBEAT says it is (unknown before one)."""
+        hb = self.heartbeat
+        return VehicleType() if hb is None else VehicleType(hb.value.get("type"), hb.value.get("autopilot"))
+
+    def pitch_loop_text(self) -> tuple[str, str]:
+        """(text, style): whether its current mode is fixed-wing flight a pitch loop may be judged in."""
+        hb = self.heartbeat
+        if hb is None:
+            return DASH, "dim"
+        why = self.vehicle_type().not_judged(hb.value.get("custom_mode"))
+        return (why, "yellow") if why else ("fixed-wing flight", "green")
+
+    def no_vehicle_text(self, now_s: float) -> str:
+        """"no vehicle heard on LINK ..." once ``NO_VEHICLE_S`` have passed with no vehicle HEARTBEAT
+        (empty before, and once one is heard), with what was heard instead."""
+        if self.heartbeat is not None or self.started_s is None or now_s - self.started_s < NO_VEHICLE_S:
+            return ""
+        who = "vehicle" if self.wanted_sysid is None else f"HEARTBEAT of system {self.wanted_sysid}"
+        text = f"no {who} heard on {self.link or 'the link'} in {now_s - self.started_s:.0f} s"
+        if self.non_vehicles:
+            heard = ", ".join(f"{s}/{c} {enum_name('MAV_TYPE', t)}" for (s, c), t in sorted(self.non_vehicles.items()))
+            return f"{text}: heard HEARTBEATs of {heard}"
+        if self.total:
+            return f"{text}: {self.total} messages, none a vehicle HEARTBEAT"
+        return f"{text}: nothing received (is the vehicle sending to this address?)"
+
     def mode_text(self) -> str:
         hb = self.heartbeat
         if hb is None or hb.value.get("custom_mode") is None:
@@ -437,11 +515,16 @@ class MonitorState:
 
     def loss_by_source(self) -> dict[tuple[int, int], tuple[int, int]]:
         """(packets received, packets lost) per (sysid, compid), as mavloss tables them."""
-        out: dict[tuple[int, int], tuple[int, int]] = {}
-        for (sysid, compid, _kind), s in self.streams.items():
-            got, lost = out.get((sysid, compid), (0, 0))
-            out[(sysid, compid)] = (got + s.count, lost + s.lost)
-        return out
+        return {src: (s.received, s.lost) for src, s in self.loss.items()}
+
+    def total_loss(self) -> SourceLoss:
+        """Every source's together: mavloss's "Total" line."""
+        total = SourceLoss()
+        for s in self.loss.values():
+            total.received += s.received
+            total.lost += s.lost
+            total.duplicates += s.duplicates
+        return total
 
     def vehicle_streams(self) -> list[tuple[tuple[int, int, str], StreamStats]]:
         return sorted(((k, s) for k, s in self.streams.items() if k[0] == self.vehicle_sysid),
@@ -526,6 +609,7 @@ def _mode_panel(state: MonitorState, now_s: float) -> Panel:
     else:
         who = DASH if state.wanted_sysid is None else f"{state.wanted_sysid} (waiting for its HEARTBEAT)"
     t.add_row("vehicle", Text(who))
+    t.add_row("pitch loop", Text(*state.pitch_loop_text()))
     age = None if state.last_vehicle_s is None else now_s - state.last_vehicle_s
     hb_age = None if hb is None else now_s - hb.t_s
     t.add_row("last message", Text(fmt_age(age), style="bold red" if age is not None and age > STALE_S else ""))
@@ -607,36 +691,42 @@ def _messages_panel(state: MonitorState, now_s: float) -> Panel:
     t.add_column("message", no_wrap=True)
     t.add_column("count", justify="right")
     t.add_column("Hz", justify="right")
-    t.add_column("lost", justify="right")
-    t.add_column("loss", justify="right")
-    total_count = total_lost = 0
     for (_sys, comp, kind), s in streams[:20]:
         rate = s.rate_hz(now_s, state.rate_window_s)
-        loss = s.lost / (s.count + s.lost) if s.count + s.lost else 0.0
-        label = f"{kind} ({comp})" if several else kind
-        t.add_row(Text(label), str(s.count), DASH if rate is None else f"{rate:.1f}", str(s.lost),
-                  Text(f"{100 * loss:.1f}%", style="yellow" if s.lost else "dim"))
-    for _key, s in streams:
-        total_count += s.count
-        total_lost += s.lost
+        t.add_row(Text(f"{kind} ({comp})" if several else kind), str(s.count), DASH if rate is None else f"{rate:.1f}")
     if not streams:
-        t.add_row(Text(DASH, style="dim"), "", "", "", "")
-    else:
-        loss = total_lost / (total_count + total_lost) if total_count + total_lost else 0.0
-        t.add_row(Text("all", style="bold"), str(total_count), "", str(total_lost), f"{100 * loss:.1f}%")
+        t.add_row(Text(DASH, style="dim"), "", "")
     notes = []
-    if several:
-        by_source = state.loss_by_source()
-        notes.append("loss by component (as mavloss): " + ", ".join(
-            f"{comp} {100 * lost / (got + lost):.1f}%"
-            for (sysid, comp), (got, lost) in sorted(by_source.items()) if sysid == state.vehicle_sysid))
     if state.other_systems:
         notes.append("other systems: " + ", ".join(f"{sysid} ({n})" for sysid, n in sorted(state.other_systems.items())
                                                   [:6]))
     if state.bad_data:
         notes.append(f"undecodable: {state.bad_data}")
-    body: RenderableType = t if not notes else Group(t, Text("; ".join(notes), style="dim"))
-    return Panel(body, title=f"messages (rates over {state.rate_window_s:g} s)", border_style="blue")
+    duplicates = state.total_loss().duplicates
+    if duplicates:
+        notes.append(f"{plural(duplicates, 'duplicate')} (a sequence number again): not lost")
+    body = [t, _loss_table(state)]
+    if notes:
+        body.append(Text("; ".join(notes), style="dim"))
+    return Panel(Group(*body), title=f"messages (rates over {state.rate_window_s:g} s)", border_style="blue")
+
+
+def _loss_table(state: MonitorState) -> Table:
+    """Loss per (sysid, compid) sequence and in all, as mavloss tables it (the busiest sources first)."""
+    t = Table(box=None, padding=(0, 1), show_edge=False, title="loss per source (as mavloss)", title_style="dim")
+    for name in ("source", "packets", "lost", "loss"):
+        t.add_column(name, justify="left" if name == "source" else "right", no_wrap=True)
+    ranked = sorted(state.loss.items(), key=lambda item: (-item[1].received, item[0]))
+    for (sysid, compid), s in ranked[:LOSS_ROWS]:
+        label = f"{sysid}/{compid}" + (" vehicle" if (sysid, compid) == (state.vehicle_sysid, state.vehicle_compid)
+                                       else "")
+        t.add_row(label, str(s.received), str(s.lost), Text(f"{s.percent:.1f}%", style="yellow" if s.lost else "dim"))
+    total = state.total_loss()
+    if not ranked:
+        t.add_row(Text(DASH, style="dim"), "", "", "")
+    else:
+        t.add_row(Text("total", style="bold"), str(total.received), str(total.lost), f"{total.percent:.1f}%")
+    return t
 
 
 def _trend_panel(state: MonitorState, now_s: float) -> Panel:
@@ -698,7 +788,7 @@ def render(state: MonitorState, now_s: float, title: str = "") -> RenderableType
     if state.errors:
         header.append(f"  ({state.errors} messages could not be read)", style="yellow")
     parts: list[RenderableType] = [header]
-    parts += [Text(note, style="yellow") for note in state.notes]
+    parts += [Text(note, style="yellow") for note in [state.no_vehicle_text(now_s), *state.notes] if note]
     return Group(*parts,
                  _Pair(_mode_panel(state, now_s), _air_panel(state, now_s)),
                  _Pair(_loop_panel(state, now_s), _messages_panel(state, now_s)),
@@ -712,26 +802,24 @@ def is_log_path(url: str) -> bool:
 
 
 class LiveSource:
-    """A UDP, TCP or serial link; the clock is the monotonic wall clock."""
+    """A UDP, TCP or serial link; the clock is ``clock`` (the monotonic wall clock unless a test gives one)."""
 
     finished = False
 
-    def __init__(self, url: str) -> None:
+    def __init__(self, url: str, clock: Callable[[], float] = time.monotonic) -> None:
         self.link = Link(url, GCS_SYSTEM_ID, GCS_COMPONENT_ID, name="monitor")
-        self._next_heartbeat = 0.0
-
-    def clock(self) -> float:
-        return time.monotonic()
+        self.clock = clock
+        self._next_heartbeat = -math.inf
 
     def poll(self, timeout_s: float) -> list[tuple[Any, float]]:
-        now = time.monotonic()
+        now = self.clock()
         if now >= self._next_heartbeat:
             # A ground station's heartbeat: a vehicle on ``udpin`` only answers peers it has heard.
             with contextlib.suppress(OSError):
                 self.link.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
             self._next_heartbeat = now + 1.0
         self.link.wait(timeout_s)
-        t = time.monotonic()
+        t = self.clock()
         return [(m, t) for m in self.link.recv_all()]
 
     def close(self) -> None:
@@ -810,32 +898,34 @@ class TlogSource:
 
 def run_monitor(url: str, sysid: int | None = None, refresh_hz: float = 4.0, duration_s: float | None = None,
                 console: Console | None = None, speed: float = 1.0,
-                stop: Callable[[], bool] | None = None) -> MonitorState:
+                stop: Callable[[], bool] | None = None, clock: Callable[[], float] = time.monotonic) -> MonitorState:
     """Watch ``url`` until ``duration_s`` passes, the log ends, ``stop()`` says so, or Ctrl-C;
     returns the final state.
 
     On a terminal the dashboard is redrawn ``refresh_hz`` times a second with ``rich.live.Live``;
-    otherwise (headless) it is printed once, at the end.
+    otherwise (headless) it is printed once, at the end. ``clock``: the wall clock the refresh,
+    ``duration_s`` and a live link's receive times are read from (a test gives a fast one); a tlog
+    keeps its recorded time.
     """
     console = console or Console()
-    source: LiveSource | TlogSource = TlogSource(url, speed) if is_log_path(url) else LiveSource(url)
-    state = MonitorState(sysid)
+    source: LiveSource | TlogSource = TlogSource(url, speed) if is_log_path(url) else LiveSource(url, clock)
+    state = MonitorState(sysid, link=url, started_s=source.clock())
     period = 1.0 / max(refresh_hz, 0.1)
-    start = time.monotonic()
+    start = clock()
     title = f"{url}  (Ctrl-C to quit)"
 
     def done() -> bool:
         return (source.finished or (stop is not None and stop())
-                or (duration_s is not None and time.monotonic() - start >= duration_s))
+                or (duration_s is not None and clock() - start >= duration_s))
 
     def pump(until_wall: float) -> None:
         while not done():
-            left = until_wall - time.monotonic()
+            left = until_wall - clock()
             if duration_s is not None:
-                left = min(left, start + duration_s - time.monotonic())
+                left = min(left, start + duration_s - clock())
             for msg, t in source.poll(max(0.0, min(left, period))):
                 state.feed(msg, t)
-            if time.monotonic() >= until_wall:
+            if clock() >= until_wall:
                 return
 
     def screen(final: bool = False) -> RenderableType:
@@ -851,7 +941,7 @@ def run_monitor(url: str, sysid: int | None = None, refresh_hz: float = 4.0, dur
                       redirect_stderr=False) as live:
                 try:
                     while not done():
-                        pump(time.monotonic() + period)
+                        pump(clock() + period)
                         live.update(screen(), refresh=True)
                 except KeyboardInterrupt:
                     pass
@@ -859,7 +949,7 @@ def run_monitor(url: str, sysid: int | None = None, refresh_hz: float = 4.0, dur
         else:
             try:
                 while not done():
-                    pump(time.monotonic() + period)
+                    pump(clock() + period)
             except KeyboardInterrupt:
                 pass
             console.print(screen(final=True))
