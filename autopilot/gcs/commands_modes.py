@@ -129,8 +129,8 @@ class CommandProtocol:
             return M.MAV_RESULT_DENIED, [], None
         if msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return M.MAV_RESULT_ACCEPTED, [autopilot_version()], None
-        if msg_id == M.MAVLINK_MSG_ID_AVAILABLE_MODES:  # param2: the mode's 1-based index, 0 every mode
-            index = _int_param(param2)
+        if msg_id == M.MAVLINK_MSG_ID_AVAILABLE_MODES:  # param2: the mode's 1-based index, 0 (or unused) all
+            index = _int_param(0.0 if math.isnan(param2) else param2)
             modes = available_modes(index) if index is not None else []
             return (M.MAV_RESULT_ACCEPTED, modes, None) if modes else (M.MAV_RESULT_DENIED, [], None)
         messages = self.telemetry.requested(msg_id)
