@@ -261,3 +261,20 @@ def test_heartbeats_that_cannot_be_placed_in_time_are_not_called_absent(tmp_path
 def test_a_non_finite_command_is_neutral_pwm_not_a_full_deflection(u):
     assert command_to_pwm_us(u) == 1500
     assert PwmMap.from_range(2000.0, 1000.0, trim_us=1480.0).pwm_us(u) == 1480
+
+
+def test_a_logged_integer_parameter_is_decoded_as_its_sender_encoded_it():
+    """pitchloop now and PX4: the integer's bytes; ArduPilot and pitchloop's logs of before: the value."""
+    from autopilot.gcs.params import int_to_wire
+    from tools.logs.signals import param_value
+
+    def pv(x: float, kind: int = apm.MAV_PARAM_TYPE_INT32):
+        return apm.MAVLink_param_value_message(b"FS_TIMEOUT_MS", x, kind, 1, 0)
+
+    generic, ardupilot, px4 = apm.MAV_AUTOPILOT_GENERIC, apm.MAV_AUTOPILOT_ARDUPILOTMEGA, apm.MAV_AUTOPILOT_PX4
+    assert param_value(pv(int_to_wire(150)), generic) == 150.0  # bytewise: a denormal
+    assert param_value(pv(150.0), generic) == 150.0  # C cast, as pitchloop logged it before
+    assert param_value(pv(150.0), ardupilot) == 150.0
+    assert param_value(pv(int_to_wire(150)), px4) == 150.0
+    assert param_value(pv(int_to_wire(-7)), None) == -7.0  # a NaN's bytes
+    assert param_value(pv(0.25, apm.MAV_PARAM_TYPE_REAL32), generic) == 0.25

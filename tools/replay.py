@@ -521,7 +521,8 @@ class _ForeignRefly:
     def __init__(self, path: Path, opts: ReflyOptions, result: ReflyResult, vehicle: int,
                  summary: TlogSummary) -> None:
         self.opts, self.result = opts, result
-        params = log_params(path, vehicle) if summary.count("PARAM_VALUE", vehicle) else {}
+        params = (log_params(path, vehicle, vehicle_type(summary, vehicle).autopilot)
+                  if summary.count("PARAM_VALUE", vehicle) else {})
         self.channel = opts.servo.channel_for(params)
         explicit_servo = opts.servo.explicit or not summary.count("HIL_ACTUATOR_CONTROLS", vehicle)
         choice = SourceChoice(truth=False, servo=self.channel if explicit_servo else None,

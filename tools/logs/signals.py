@@ -50,6 +50,7 @@ from pymavlink import mavutil
 
 from autopilot.core import cli_args
 from autopilot.core.geometry import pitch_from_quaternion
+from autopilot.gcs.params import INTEGER_TYPES, wire_to_int
 from autopilot.modes import Mode, mode_from_custom
 from autopilot.wire.dialect import MAVLINK
 from autopilot.wire.frames import SERVO_LIMIT_RAD, PwmMap
@@ -311,14 +312,29 @@ def add_servo_arguments(p: argparse.ArgumentParser) -> None:
                    help="the channel is reversed (on top of the log's SERVOn_REVERSED)")
 
 
-def log_params(path, sysid: int) -> dict[str, float]:
-    """The last value of each parameter ``sysid`` sent in the log (PARAM_VALUE)."""
+def param_value(msg, autopilot: int | None = None) -> float:
+    """A PARAM_VALUE's value as its sender encoded it: an integer type's float field holds the integer's
+    bytes (PARAM_ENCODE_BYTEWISE: PX4, and pitchloop since it says so) or the value itself (C cast:
+    ArduPilot, and pitchloop before). Another or no autopilot: a finite whole number is taken as the
+    value (a bytewise integer below 2^23 is a denormal, never whole but 0), anything else as bytes."""
+    x = float(msg.param_value)
+    if msg.param_type not in INTEGER_TYPES or autopilot == MAVLINK.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        return x
+    if autopilot != MAVLINK.MAV_AUTOPILOT_PX4 and math.isfinite(x) and x == round(x):
+        return x
+    return float(wire_to_int(x, msg.param_type))
+
+
+def log_params(path, sysid: int, autopilot: int | None = None) -> dict[str, float]:
+    """The last value of each parameter ``sysid`` sent in the log (PARAM_VALUE), decoded for its
+    ``autopilot`` (``param_value``)."""
     out: dict[str, float] = {}
     for _, msg in TlogReader(path, types=("PARAM_VALUE",), sysids=(sysid,)):
         name = msg.param_id
         name = name.decode("ascii", "replace") if isinstance(name, bytes) else str(name)
-        if math.isfinite(msg.param_value):
-            out[name.rstrip("\x00")] = float(msg.param_value)
+        value = param_value(msg, autopilot)
+        if math.isfinite(value):
+            out[name.rstrip("\x00")] = value
     return out
 
 
@@ -634,7 +650,7 @@ class SignalDecoder:
     @staticmethod
     def _param(msg, t_us: int, wanted: list[str], out: list[Sample]) -> None:
         name = msg.param_id.decode("ascii", "replace") if isinstance(msg.param_id, bytes) else str(msg.param_id)
-        out.append((t_us, "param", (name.rstrip("\x00"), float(msg.param_value))))
+        out.append((t_us, "param", (name.rstrip("\x00"), param_value(msg))))
 
 
 # --- segments -------------------------------------------------------------------------------------
