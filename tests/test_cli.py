@@ -141,16 +141,12 @@ def _actions(parser: argparse.ArgumentParser, command: str = "pitchloop"):
             yield command, action
 
 
-HELP_PENDING = {("pitchloop replay refly", "--controller"), ("pitchloop replay play", "tlog")}
-"""Options of tools/replay.py and tools/replay_play.py still without help (given there, in their own change)."""
-
-
 def test_every_option_of_every_command_has_help():
     actions = list(_actions(cli.build_parser()))
     assert len({command for command, _ in actions}) >= 14  # every sub-command was walked
     missing = [(command, "/".join(a.option_strings) or a.dest) for command, a in actions
                if not (a.help and a.help.strip() and a.help != argparse.SUPPRESS)]
-    assert [m for m in missing if (m[0], m[1].split("/")[0]) not in HELP_PENDING] == []
+    assert missing == []
 
 
 def test_demo_passes_each_gcs_sysid_to_the_autopilot_as_its_own_option_takes_it(tmp_path, monkeypatch):

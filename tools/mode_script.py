@@ -18,7 +18,7 @@ import threading
 import time
 from dataclasses import dataclass
 
-from autopilot.modes import MODE_BY_NAME, Mode, custom_mode, mode_from_custom
+from autopilot.modes import MODE_BY_NAME, REQUESTABLE, Mode, custom_mode, mode_from_custom
 from autopilot.wire.link import AUTOPILOT_SYSTEM_ID, GCS_COMPONENT_ID, GCS_SYSTEM_ID, MAVLINK, Link
 
 RETRY_S = 0.2
@@ -41,9 +41,10 @@ def mode_step(text: str) -> ModeStep:
     except ValueError:
         at_s = float("nan")
     mode = MODE_BY_NAME.get(name.strip().lower())
-    if not sep or not at_s >= 0.0 or at_s == float("inf") or mode is None:
+    if not sep or not at_s >= 0.0 or at_s == float("inf") or mode not in REQUESTABLE:
         raise argparse.ArgumentTypeError(f"expected T=MODE with T >= 0 s and MODE one of "
-                                         f"{', '.join(m.name for m in Mode)}, got {text!r}")
+                                         f"{', '.join(m.name for m in REQUESTABLE)} (the modes a ground station "
+                                         f"may ask for), got {text!r}")
     return ModeStep(at_s, mode)
 
 

@@ -4,7 +4,8 @@ pymavlink names a fixed wing's custom modes from ArduPlane's table (``autopilot/
 extends that table from ``~/.pymavlink/custom_mode_map.json`` when the file exists. ``--pymavlink-map
 FILE`` writes that file: ArduPlane's fixed-wing modes as pymavlink has them, plus pitchloop's (100
 and up, numbers no ArduPlane mode uses), so MAVProxy and mavlogdump show both kinds of vehicle by
-name and MAVProxy's ``mode`` lists and sets STANDBY, ENGAGED and FAILSAFE.
+name and MAVProxy's ``mode`` lists them and sets STANDBY and ENGAGED (the vehicle refuses the others).
+MAVProxy can have the names without the file: ``--load-module tools.mavproxy_pitchloop``.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import json
 import os
 from pathlib import Path
 
-from autopilot.modes import Mode, custom_mode, pymavlink_mode_names
+from autopilot.modes import REQUESTABLE, Mode, custom_mode, pymavlink_mode_names
 
 DEFAULT_MAP = Path("~/.pymavlink/custom_mode_map.json")
 
@@ -34,7 +35,8 @@ def custom_mode_map() -> dict[str, dict[str, str]]:
 
 def cmd_modes(args: argparse.Namespace) -> int:
     for m in Mode:
-        print(f"{custom_mode(m):4d} {m.name}")
+        how = "a ground station may ask for it" if m in REQUESTABLE else "entered by the vehicle only"
+        print(f"{custom_mode(m):4d} {m.name:<13} {how}")
     if args.pymavlink_map:
         path = args.pymavlink_map.expanduser()
         path.parent.mkdir(parents=True, exist_ok=True)

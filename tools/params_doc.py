@@ -228,7 +228,7 @@ def ranges_markdown(doc: dict) -> list[str]:
         "   time, from its default, the last value before a run diverges (|e| > 10 deg at any time after",
         "   engagement: the rule when the ranges were measured, stricter than today's loss of control)",
         f"   or the mean RMS error reaches {s['fail_ratio']:g} x its value at the defaults (same seed, same noise).",
-        "   The search starts at the end of the table's range before issue 8 (if that passes, it is the",
+        "   The search starts at the end of the table's first, unmeasured range (if that passes, it is the",
         f"   limit), then doubles or halves from the default (at most {s['max_halvings']} halvings) and bisects",
         f"   the bracket {s['bisections']} times in log scale.",
         f"2. **Margin**: each range end is {way} of the way (log scale) from the default to the nearer",

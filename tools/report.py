@@ -14,7 +14,7 @@ zero-order hold on the sender's boot clock; times are seconds from the first sam
   by ``autopilot.core.air_data``, K1, K2 by the schedule, sigma by eq. (12)).
 
 **Segments.** The flight is cut where the vehicle's mode or engagement changes
-(``tools.logs.signals.segments``). Each engaged segment gets the issue-2 metrics with the
+(``tools.logs.signals.segments``). Each engaged segment gets the tracking metrics (``tools/metrics.py``) with the
 window measured from the segment's start (default: the paper scenario's [5, 10] s hold, which
 is [3, 8] s after its engagement at 2 s), the loss-of-control verdict of the watchdog rule
 over the segment, and the time its (p, M) lay outside the gain schedule's envelope (the gains
@@ -340,7 +340,7 @@ def _segment_report(seg: Segment, t_s: np.ndarray, out: dict, window_s: tuple[fl
         rep.note = f"no metrics: {exc} (the segment lasts {seg.duration_s:.2f} s; see --window)"
         return rep
     what = "the true state" if truth else "the measured attitude and the command (not the true state)"
-    rep.note = f"issue-2 metrics from {what}, t in [{window_s[0]:g}, {window_s[1]:g}] s of the segment"
+    rep.note = f"tracking metrics from {what}, t in [{window_s[0]:g}, {window_s[1]:g}] s of the segment"
     if t[-1] < window_s[1]:
         rep.note += (f", cut short: the segment's last sample is at {t[-1]:.2f} s, so they cover "
                      f"[{window_s[0]:g}, {t[-1]:.2f}] s only")
