@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from autopilot.modes import Mode
+from autopilot.modes import REQUESTABLE, Mode
 from autopilot.pitch_loop import LoopStatus
 
 
@@ -47,7 +47,10 @@ class VehicleState:
     def mode_refusal(self, mode: Mode) -> str:
         """Why a ground station's request for ``mode`` is refused now ("" if it is not): the one
         answer the COMMAND_ACK and the flight computer both give. ENGAGED waits while a loss of
-        control has not cleared. (FAILSAFE and LOST_CONTROL are never requests: ``autopilot.modes.REQUESTABLE``.)"""
+        control has not cleared; FAILSAFE and LOST_CONTROL are never requests (``autopilot.modes.REQUESTABLE``:
+        the ground-station side refuses them first, and so does the flight computer)."""
+        if mode not in REQUESTABLE:
+            return f"{mode.name} is the vehicle's own verdict, never a request"
         if mode == Mode.ENGAGED and self.mode != Mode.ENGAGED and self.engage_refusal:
             return self.engage_refusal
         return ""

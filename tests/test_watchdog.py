@@ -405,8 +405,8 @@ def test_a_short_large_excursion_trips_through_the_rms_it_leaves_behind():
 
 
 def test_lost_control_is_not_left_by_failsafe_nor_by_a_failsafe_recovery():
-    """FAILSAFE out of LOST_CONTROL is refused (its recovery would re-engage the lost loop), and good
-    frames after a sensor outage in LOST_CONTROL re-engage nothing: only the ground station does."""
+    """FAILSAFE is never a request (out of LOST_CONTROL its recovery would re-engage the lost loop), and
+    good frames after a sensor outage in LOST_CONTROL re-engage nothing: only the ground station does."""
     from test_link_trust import _Wire
 
     from autopilot.modes import Mode
@@ -421,7 +421,7 @@ def test_lost_control_is_not_left_by_failsafe_nor_by_a_failsafe_recovery():
         assert w.fc.vehicle.mode == Mode.LOST_CONTROL
         w.fc.apply(SetMode(Mode.FAILSAFE))
         assert w.fc.vehicle.mode == Mode.LOST_CONTROL
-        assert any(text.startswith("FAILSAFE refused: LOST_CONTROL is left by STANDBY") for text in w.texts)
+        assert any(text.startswith("FAILSAFE refused: FAILSAFE is the vehicle's own verdict") for text in w.texts)
         for _ in range(8):  # a sensor outage past FS_TIMEOUT_MS
             t += 16
             assert w.frame(t, pitch=float("nan")) == 0.0
@@ -430,7 +430,7 @@ def test_lost_control_is_not_left_by_failsafe_nor_by_a_failsafe_recovery():
             assert w.frame(t) == 0.0
         assert w.fc.vehicle.mode == Mode.LOST_CONTROL and w.fc.watchdog.status.tripped
         assert "mode_engaged" not in w.fc.vehicle.counters or w.fc.vehicle.counters["mode_engaged"] == 1
-        # STANDBY and FAILSAFE in one read: the ACK refused FAILSAFE (in LOST_CONTROL), so it stays refused.
+        # STANDBY and FAILSAFE in one read: FAILSAFE stays refused after STANDBY.
         refusal = w.fc.vehicle.mode_refusal(Mode.FAILSAFE)
         w.fc.apply(SetMode(Mode.STANDBY))
         w.fc.apply(SetMode(Mode.FAILSAFE, refusal))
