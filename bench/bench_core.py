@@ -279,7 +279,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=5, help="timed repeats per Monte Carlo size (default 5)")
     ap.add_argument("--json", metavar="FILE", help="also write the results as JSON to FILE")
     ap.add_argument("--calls", type=int, default=SCALAR_CALLS,
-                    help=f"scalar controller calls to time (default {SCALAR_CALLS}; at least 100000 for a steady figure)")
+                    help=f"scalar controller calls to time (default {SCALAR_CALLS}; at least 100000 for a steady "
+                         "figure)")
     args = ap.parse_args(argv)
     if args.repeat < 1:
         ap.error("--repeat must be >= 1")

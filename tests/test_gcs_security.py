@@ -92,8 +92,8 @@ def test_stranger_changes_nothing_and_is_told_so(rig):
 def test_stranger_on_its_own_socket_is_refused_too(rig):
     stranger = Link(f"udpout:127.0.0.1:{rig.port}", STRANGER, GCS_COMP)
     try:
-        stranger.send(stranger.mav.command_long_encode(1, 1, M.MAV_CMD_DO_SET_MODE, 0, CUSTOM, custom_mode(Mode.STANDBY),
-                                                          0, 0, 0, 0, 0))
+        stranger.send(stranger.mav.command_long_encode(1, 1, M.MAV_CMD_DO_SET_MODE, 0, CUSTOM,
+                                                          custom_mode(Mode.STANDBY), 0, 0, 0, 0, 0))
         got: list = []
         deadline = time.monotonic() + 2.0
         while not got and time.monotonic() < deadline:
