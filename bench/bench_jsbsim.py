@@ -38,6 +38,7 @@ from sim_bridge.jsbsim_plant import JsbsimPoint
 from sim_bridge.plant_choice import PlantPoint
 from tools.closed_loop import RunResult, run_closed_loop
 from tools.demo import run_demo
+from tools.flight_setup import FlightSetup
 from tools.schedule_choice import aircraft_schedule
 
 _LOOP = re.compile(r"sim: (\d+) frames in ([0-9.]+) s \(([0-9.]+) x real time\)")
@@ -55,7 +56,7 @@ def in_process(point: PlantPoint, schedule: str) -> tuple[float, RunResult]:
 def over_udp(point: PlantPoint, schedule_arg: str, reference: RunResult, out: Path) -> dict:
     """One demo flight: the loop's x real time from sim.log and the bit-for-bit verdict."""
     t0 = time.perf_counter()
-    run_demo(out, point, schedule=schedule_arg)
+    run_demo(out, FlightSetup(point, schedule_name=schedule_arg))
     wall = time.perf_counter() - t0
     match = _LOOP.search((out / "sim.log").read_text())
     if match is None:

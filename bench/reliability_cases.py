@@ -32,7 +32,9 @@ from autopilot.wire.link import MAVLINK as M
 from autopilot.wire.link import Link
 from autopilot.wire.sim_link import SIM_PWM
 from sim_bridge.bridge import read_true_log
+from sim_bridge.envelope import get_point
 from tools.demo import free_udp_port, run_demo, stop_child, true_log_metrics
+from tools.flight_setup import FlightSetup
 
 EXE = [sys.executable, "-m", "tools.cli"]
 
@@ -80,7 +82,7 @@ def _flight(out: Path, flood: dict | None) -> dict:
         thread = threading.Thread(target=_flood, args=(port, flood["sysid"], flood["rate_hz"], flood["duration_s"],
                                                        flood["start_s"], result), daemon=True)
         thread.start()
-    rec = run_demo(out, point="a", seed=0, realtime=True, gcs=[f"udpin:127.0.0.1:{port}"])
+    rec = run_demo(out, FlightSetup(get_point("a")), realtime=True, gcs=[f"udpin:127.0.0.1:{port}"])
     if thread is not None:
         thread.join()
     log = (out / "autopilot.log").read_text()

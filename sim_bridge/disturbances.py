@@ -67,6 +67,14 @@ def gust_from_args(args: argparse.Namespace) -> Callable[[float], float]:
     return OneMinusCosineGust(args.gust, args.gust_start, args.gust_length) if args.gust else no_gust
 
 
+def gust_argv(gust: OneMinusCosineGust | None) -> list[str]:
+    """The ``--gust`` options that fly ``gust`` (none for no gust; ``repr`` keeps every float's bits)."""
+    if gust is None:
+        return []
+    return ["--gust", repr(gust.amplitude_ft_s), "--gust-start", repr(gust.start_s),
+            "--gust-length", repr(gust.length_s)]
+
+
 TURBULENCE_LEVELS = ("light", "moderate", "severe")
 _POE_ROW = {"light": 0, "moderate": 1, "severe": 2}
 _POE_ALTITUDES_FT = (500.0, 1750.0, 3750.0, 7500.0, 15000.0, 25000.0, 35000.0, 45000.0)

@@ -19,7 +19,8 @@ give the nominal world to the bit (each fault is skipped, not applied as a no-op
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import argparse
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
@@ -79,6 +80,43 @@ class WorldFaults:
 
 
 NOMINAL = WorldFaults()
+FAULT_NAMES = tuple(f.name for f in fields(WorldFaults))
+
+
+def fault_item(text: str) -> tuple[str, float]:
+    """``NAME=VALUE`` (argparse type): one field of ``WorldFaults`` and a finite number."""
+    name, sep, value = text.partition("=")
+    name = name.strip().lower()
+    try:
+        number = float(value)
+    except ValueError:
+        number = float("nan")
+    if not sep or name not in FAULT_NAMES or not np.isfinite(number):
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE with NAME one of {', '.join(FAULT_NAMES)} and a "
+                                         f"finite value, got {text!r}")
+    return name, number
+
+
+def add_fault_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--fault NAME=VALUE`` (repeatable): the world's model error and sensor and servo faults, declared once."""
+    parser.add_argument("--fault", action="append", type=fault_item, metavar="NAME=VALUE",
+                        help="a fault of the simulated world (repeatable): " + ", ".join(FAULT_NAMES)
+                             + " (sim_bridge/faults.py; e.g. servo_stop_scale=4, h_scale=0.5)")
+
+
+def faults_from_args(args: argparse.Namespace) -> WorldFaults:
+    """The ``WorldFaults`` the ``--fault`` options give (ValueError for a value out of its range)."""
+    items = dict(getattr(args, "fault", None) or [])
+    if "servo_move_interval" in items:
+        items["servo_move_interval"] = int(items["servo_move_interval"]) if float(
+            items["servo_move_interval"]).is_integer() else items["servo_move_interval"]
+    return replace(NOMINAL, **items)
+
+
+def fault_argv(faults: WorldFaults) -> list[str]:
+    """The ``--fault`` options of the fields that differ from nominal (``repr`` keeps every float's bits)."""
+    return [arg for f in fields(WorldFaults) if getattr(faults, f.name) != getattr(NOMINAL, f.name)
+            for arg in ("--fault", f"{f.name}={getattr(faults, f.name)!r}")]
 
 
 def _point_model(point: FlightPoint, n_runs: int) -> tuple[np.ndarray, np.ndarray]:

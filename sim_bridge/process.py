@@ -14,6 +14,7 @@ from autopilot.wire.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID
 from autopilot.wire.tlog import TlogWriter
 from sim_bridge.bridge import Bridge, BridgeError, TrueStateLog
 from sim_bridge.disturbances import add_gust_arguments, add_noise_argument, gust_from_args
+from sim_bridge.faults import add_fault_arguments, faults_from_args
 from sim_bridge.plant_choice import add_plant_arguments, describe, point_from_args
 from sim_bridge.world import SimWorld
 
@@ -27,7 +28,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     scenario = Scenario(profile="paper", duration_s=args.duration)
     gust = gust_from_args(args)
     world = SimWorld(point, 1, args.noise, args.seed, args.bias, gust, scenario.initial_state()[None, :],
-                     keep_log=False)
+                     keep_log=False, faults=faults_from_args(args))
     tlog = TlogWriter(args.tlog) if args.tlog else None
     link = Link(args.listen, SIM_SYSTEM_ID, SIM_COMPONENT_ID, tlog, "sim", peers={args.autopilot_sysid})
     true_log = TrueStateLog(args.true_log) if args.true_log else None
@@ -70,6 +71,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--bias", type=cli_args.finite_float, default=0.0, metavar="RAD_S2",
                    help="pitching-moment bias on dq/dt (Delilah plant only)")
     add_gust_arguments(p)
+    add_fault_arguments(p)
     p.add_argument("--duration", type=cli_args.positive_float, default=10.0,
                    help="simulated time to fly [s]; then the bridge tells the autopilot and exits (default 10)")
     p.add_argument("--realtime", action="store_true", help="free-running at 64 Hz on the wall clock")

@@ -19,7 +19,9 @@ def demo_recording(tmp_path_factory) -> Path:
     test session. The folder holds sim.tlog (the bridge's link),
     autopilot-sim.tlog and autopilot-gcs0.tlog (the autopilot's links), true_state.csv and
     summary.json."""
+    from sim_bridge.envelope import get_point
     from tools.demo import run_demo
+    from tools.flight_setup import FlightSetup
 
     # The tests count the records of a flight whose every frame was answered within the
     # lockstep's 20 ms resend interval. A stall of the shared machine longer than that makes
@@ -27,7 +29,7 @@ def demo_recording(tmp_path_factory) -> Path:
     # each: such a recording is made again, at most twice.
     for _ in range(3):
         out = tmp_path_factory.mktemp("demo")
-        run_demo(out, point="a", seed=0, speed=4.0, gcs=[f"udpout:127.0.0.1:{free_udp_port()}"])
+        run_demo(out, FlightSetup(get_point("a")), speed=4.0, gcs=[f"udpout:127.0.0.1:{free_udp_port()}"])
         if " 0 resends" in (out / "sim.log").read_text():
             break
     return out
@@ -38,11 +40,14 @@ def standby_flight(tmp_path_factory) -> Path:
     """A 40 s demo flight (point a, seed 0, lockstep at 4x real time) that a scripted ground station
     puts in STANDBY at t = 15 s and ENGAGED again at t = 20 s, as `mode STANDBY` and `mode ENGAGED`
     in MAVProxy would: the flight of issue 12's acceptance, shortened from 300 s."""
+    from autopilot.core.scenario import Scenario
     from autopilot.modes import Mode
+    from sim_bridge.envelope import get_point
     from tools.demo import run_demo
+    from tools.flight_setup import FlightSetup
     from tools.mode_script import ModeStep
 
     out = tmp_path_factory.mktemp("standby")
-    run_demo(out, point="a", seed=0, speed=4.0, duration_s=40.0,
+    run_demo(out, FlightSetup(get_point("a"), scenario=Scenario(duration_s=40.0)), speed=4.0,
              mode_steps=[ModeStep(15.0, Mode.STANDBY), ModeStep(20.0, Mode.ENGAGED)])
     return out

@@ -15,6 +15,7 @@ import pytest
 
 from sim_bridge import envelope
 from tools import cli, demo, simulate
+from tools.flight_setup import FlightSetup
 
 
 def test_simulate_writes_json_and_png(tmp_path, capsys):
@@ -202,7 +203,7 @@ def test_simulate_plot_shows_the_whole_tracking_error(monkeypatch, tmp_path):
     from tools import plots
 
     args = cli.build_parser().parse_args(["simulate", "--runs", "4"])
-    result = simulate._run(envelope.get_point("a"), args, simulate.default_schedule(args))
+    result = FlightSetup.from_args(args).fly(args.runs)
     figures = []
     monkeypatch.setattr(plots.plt, "close", figures.append)
     plots.plot_run(result, tmp_path / "a.png")

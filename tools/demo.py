@@ -27,21 +27,20 @@ from pathlib import Path
 
 import numpy as np
 
+from autopilot.command_profiles import PROFILES
 from autopilot.core import cli_args
-from autopilot.core.scenario import Scenario
-from autopilot.param_file import flight_params, write_param_file
-from autopilot.params import ParamTable, schedule_specs
+from autopilot.param_file import write_param_file
 from autopilot.pitch_loop import CONTROLLERS
-from autopilot.scheduler import load_schedule
 from sim_bridge.bridge import read_true_log
-from sim_bridge.disturbances import add_noise_argument
-from sim_bridge.envelope import get_point
-from sim_bridge.plant_choice import PlantPoint, add_plant_arguments, check_bias, plant_argv, plant_name, point_from_args
+from sim_bridge.disturbances import add_gust_arguments, add_noise_argument
+from sim_bridge.faults import add_fault_arguments
+from sim_bridge.plant_choice import add_plant_arguments
 from sim_bridge.servo import SERVO_RATE_HZ
 from sim_bridge.world import make_plant
+from tools.flight_setup import FlightSetup
 from tools.metrics import compute_metrics
 from tools.mode_script import ModeStep, ScriptedPilot, mode_step
-from tools.schedule_choice import add_schedule_argument, check_schedule_airframe, plant_schedule, schedule_choice
+from tools.schedule_choice import add_schedule_argument
 from tools.simulate import duration_s_arg
 
 EXIT_IDLE_S = 2.0
@@ -91,59 +90,44 @@ def _last_line(path: Path) -> str:
     return lines[-1].strip() if lines else ""
 
 
-def _check_flyable(point: PlantPoint, bias: float, schedule: str) -> None:
-    """Refuse before any child starts what the children would refuse after start-up."""
-    check_bias(plant_name(point), bias)
-    load_schedule(schedule)  # a schedule the autopilot could not read
-    check_schedule_airframe(schedule, point)
-    make_plant(point, 1.0 / SERVO_RATE_HZ, 1)  # a JSBSim condition that does not trim
+def run_demo(out: Path, setup: FlightSetup, *, speed: float | None = None, realtime: bool = False,
+             drop: float = 0.0, gcs: list[str] | None = None, serial: tuple[str, str] | None = None,
+             timeout_s: float = 600.0, mode_steps: list[ModeStep] | None = None,
+             gcs_sysids: list[int] | None = None) -> dict:
+    """Fly ``setup`` over loopback UDP (or a serial pair) as two processes; return the summary record.
 
-
-def run_demo(out: Path, point: PlantPoint | str = "a", controller: str = "hybrid", seed: int = 0,
-             noise: str = "paper-mc", speed: float | None = None, realtime: bool = False, drop: float = 0.0,
-             bias: float = 0.0, gcs: list[str] | None = None, serial: tuple[str, str] | None = None,
-             timeout_s: float = 600.0, rate_sensors: bool = True, schedule: str | None = None,
-             duration_s: float = 10.0, mode_steps: list[ModeStep] | None = None,
-             params: ParamTable | None = None, gcs_sysids: list[int] | None = None) -> dict:
-    """Fly the paper scenario over loopback UDP (or a serial pair); return the summary record.
-
-    ``point``: a Delilah id or a point (``sim_bridge.plant_choice``); ``schedule``: the
-    autopilot's ``--schedule`` (default: the plant's own, see tools/schedule_choice.py);
-    ``mode_steps``: modes a scripted ground station asks for during the flight (``tools.mode_script``);
-    ``params``: the table to fly, written to ``out/params.parm`` as the autopilot's store (the
-    ground station's changes land there, never in the file the table came from); ``gcs_sysids``: the
-    autopilot's ``--gcs-sysid`` ids (None: its default). The record's ``files`` are the names of the
-    files the flight wrote in ``out``: the children's logs and tlogs, the true-state log and the store.
+    The simulator flies ``setup.sim_argv()``, the autopilot ``setup.autopilot_argv()`` with the
+    parameter table written to ``out/params.parm`` as its store (the ground station's changes land
+    there, never in the file the table came from): in lockstep the true-state log is
+    ``setup.fly()``'s, bit for bit. ``mode_steps``: modes a scripted ground station asks for
+    during the flight (``tools.mode_script``); ``gcs_sysids``: the autopilot's ``--gcs-sysid`` ids
+    (None: its default). The record's ``files`` are the names of the files the flight wrote in
+    ``out``: the children's logs and tlogs, the true-state log and the store.
     """
     if drop and not realtime:
         raise ValueError(f"--drop {drop:g} needs --realtime: the lockstep loses no frames")
     if speed is not None and realtime:
         raise ValueError(f"--speed {speed:g} paces the lockstep and would be ignored with --realtime (1x real time)")
+    duration_s = setup.scenario.duration_s
     late = [step for step in mode_steps or () if step.at_s >= duration_s]
     if late:
         raise ValueError(f"--mode-at {late[0].at_s:g}={late[0].mode.name} is not in the flight: it ends at "
                          f"--duration {duration_s:g} s")
-    p = get_point(point) if isinstance(point, str) else point
-    schedule = plant_schedule(p) if schedule is None else schedule
-    _check_flyable(p, bias, schedule)
+    p = setup.point
+    make_plant(p, 1.0 / SERVO_RATE_HZ, 1)  # a JSBSim condition that does not trim: refused before any child starts
     out.mkdir(parents=True, exist_ok=True)
     port = free_udp_port()
     sim_url, ap_url = (f"udpin:127.0.0.1:{port}", f"udpout:127.0.0.1:{port}") if serial is None else serial
     exe = [sys.executable, "-m", "tools.cli"]
-    sim_cmd = [*exe, "sim", "--listen", sim_url, *plant_argv(p), "--seed", str(seed), "--noise", noise,
-               "--bias", repr(bias), "--duration", repr(duration_s), "--true-log", str(out / "true_state.csv"),
+    sim_cmd = [*exe, "sim", "--listen", sim_url, *setup.sim_argv(), "--true-log", str(out / "true_state.csv"),
                "--tlog", str(out / "sim.tlog"), "--truth"]
     if realtime:
         sim_cmd += ["--realtime", "--drop", repr(drop)]
     elif speed:
         sim_cmd += ["--speed", repr(speed)]
-    ap_cmd = [*exe, "autopilot", "--sim", ap_url, "--controller", controller, "--schedule", schedule,
+    write_param_file(out / "params.parm", setup.params)
+    ap_cmd = [*exe, "autopilot", "--sim", ap_url, *setup.autopilot_argv(), "--params", str(out / "params.parm"),
               "--tlog-dir", str(out), "--exit-idle", repr(EXIT_IDLE_S), *cli_args.gcs_sysid_argv(gcs_sysids)]
-    if not rate_sensors:
-        ap_cmd.append("--no-rate-sensors")
-    if params is not None:
-        write_param_file(out / "params.parm", params)
-        ap_cmd += ["--params", str(out / "params.parm")]
     gcs_links = gcs_urls(gcs)
     pilot_port = free_udp_port()
     if mode_steps:
@@ -153,7 +137,7 @@ def run_demo(out: Path, point: PlantPoint | str = "a", controller: str = "hybrid
     with ScriptedPilot(f"udpin:127.0.0.1:{pilot_port}", mode_steps) if mode_steps else contextlib.nullcontext():
         _fly_children(out, sim_cmd, ap_cmd, timeout_s)
     log = read_true_log(out / "true_state.csv")
-    metrics = true_log_metrics(log, Scenario().engage_s)
+    metrics = true_log_metrics(log, setup.scenario.engage_s)
     summary = metrics.summary()
     diverged = summary.pop("diverged_runs")
     events = [line.removeprefix("autopilot: ").strip() for line in (out / "autopilot.log").read_text().splitlines()
@@ -163,8 +147,7 @@ def run_demo(out: Path, point: PlantPoint | str = "a", controller: str = "hybrid
             "autopilot_modes": events,
             "stale_commands": int(np.count_nonzero(log["command_frame"] != log["frame"] * 1000 // 64)),
             "files": sorted(["sim.log", "autopilot.log", "true_state.csv", "sim.tlog", "autopilot-sim.tlog",
-                             *(f"autopilot-gcs{i}.tlog" for i in range(len(gcs_links))),
-                             *(["params.parm"] if params is not None else [])])}
+                             "params.parm", *(f"autopilot-gcs{i}.tlog" for i in range(len(gcs_links)))])}
 
 
 def _fly_children(out: Path, sim_cmd: list[str], ap_cmd: list[str], timeout_s: float) -> None:
@@ -219,22 +202,12 @@ def plot_true_log(log: dict[str, np.ndarray], path: Path, title: str) -> None:
     plt.close(fig)
 
 
-def demo_params(args: argparse.Namespace) -> ParamTable | None:
-    """``--params FILE|NAME`` under ``--param``, judged as the autopilot judges them; None when neither is given."""
-    if args.params is None and not args.param:
-        return None
-    schedule = schedule_choice(args)
-    return flight_params(args.params, args.param, schedule_specs(schedule), schedule)[0]
-
-
 def cmd_demo(args: argparse.Namespace) -> int:
     out = Path(args.out)
     t0 = time.monotonic()
     try:
-        rec = run_demo(out, point_from_args(args), args.controller, args.seed, args.noise, args.speed,
-                       args.realtime, args.drop, args.bias, args.gcs, rate_sensors=not args.no_rate_sensors,
-                       schedule=schedule_choice(args), duration_s=args.duration, mode_steps=args.mode_at,
-                       params=demo_params(args), gcs_sysids=args.gcs_sysid)
+        rec = run_demo(out, FlightSetup.from_args(args), speed=args.speed, realtime=args.realtime, drop=args.drop,
+                       gcs=args.gcs, mode_steps=args.mode_at, gcs_sysids=args.gcs_sysid)
     except DemoError as exc:
         print(f"pitchloop demo: error: {exc}", file=sys.stderr)
         return 1
@@ -278,6 +251,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="the autopilot estimates q and dtheta_c/dt (the paper's primary problem)")
     p.add_argument("--bias", type=cli_args.finite_float, default=0.0, metavar="RAD_S2",
                    help="pitching-moment bias on dq/dt (Delilah plant only)")
+    add_gust_arguments(p)
+    add_fault_arguments(p)
+    p.add_argument("--profile", choices=PROFILES, default="paper", help="pitch command profile")
     p.add_argument("--duration", type=duration_s_arg, default=10.0,
                    help="scenario length [s], at least to the start of the metric window")
     p.add_argument("--speed", type=cli_args.positive_float, help="pace the lockstep at N x real time (default unpaced)")

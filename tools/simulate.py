@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -12,27 +13,22 @@ from rich.table import Table
 
 from autopilot.command_profiles import PROFILES
 from autopilot.core import cli_args
-from autopilot.core.scenario import Scenario
-from autopilot.param_file import flight_params
 from autopilot.pitch_loop import CONTROLLERS
-from autopilot.scheduler import GainSchedule
-from sim_bridge.disturbances import add_gust_arguments, add_noise_argument, gust_from_args
+from sim_bridge.disturbances import add_gust_arguments, add_noise_argument
 from sim_bridge.envelope import get_point, grid_points
+from sim_bridge.faults import add_fault_arguments
 from sim_bridge.plant_choice import (
     PlantPoint,
     add_plant_arguments,
     aircraft_from_args,
     check_plant_args,
-    point_from_args,
 )
-from tools.closed_loop import RunResult, run_closed_loop
+from tools.closed_loop import RunResult
+from tools.flight_setup import FlightSetup
 from tools.metrics import WINDOW_S
 from tools.progress import console, progress
 from tools.schedule_choice import (
     add_schedule_argument,
-    check_schedule_airframe,
-    default_schedule,
-    default_specs,
     design_points,
     schedule_choice,
 )
@@ -66,6 +62,7 @@ def _add_run_options(p: argparse.ArgumentParser, runs_default: int, json_help: s
     p.add_argument("--bias", type=cli_args.finite_float, default=0.0, metavar="RAD_S2",
                    help="pitching-moment bias on dq/dt [rad/s^2]")
     add_gust_arguments(p)
+    add_fault_arguments(p)
     p.add_argument("--profile", choices=PROFILES, default="paper", help="pitch command profile")
     p.add_argument("--duration", type=duration_s_arg, default=10.0,
                    help=f"scenario length [s], at least to the start of the metric window ({WINDOW_S[0]:g} s)")
@@ -80,19 +77,6 @@ def _add_run_options(p: argparse.ArgumentParser, runs_default: int, json_help: s
     add_schedule_argument(p)
     p.add_argument("--json", type=Path, metavar="FILE", help=json_help)
     p.add_argument("--plot", type=Path, metavar="FILE", help=plot_help)
-
-
-def _run(point: PlantPoint, args: argparse.Namespace, schedule: GainSchedule, on_frame=None) -> RunResult:
-    """One point's runs; the parameters are the schedule file's airframe defaults (as the autopilot
-    takes them from the same --schedule) under --params FILE and the --param overrides."""
-    specs = default_specs(args)
-    return run_closed_loop(
-        point, runs=args.runs, seed=args.seed, controller=args.controller, noise=args.noise,
-        bias_rad_s2=args.bias, gust=gust_from_args(args), rate_sensors=not args.no_rate_sensors,
-        scenario=Scenario(profile=args.profile, duration_s=args.duration),
-        params=flight_params(args.params, args.param, specs, schedule_choice(args),
-                             check_region=not args.allow_unvalidated)[0],
-        on_frame=on_frame, schedule=schedule)
 
 
 def _fmt(v: float | None, spec: str = ".4f") -> str:
@@ -113,12 +97,10 @@ def print_point(rec: dict) -> None:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    point = point_from_args(args)
-    check_schedule_airframe(schedule_choice(args), point)
-    schedule = default_schedule(args)
-    frames = Scenario(profile=args.profile, duration_s=args.duration).n_frames + 1
-    with progress(f"simulate {point.id}, {args.runs} run(s)", frames, "frames") as advance:
-        result = _run(point, args, schedule, on_frame=lambda k, n: advance(1))
+    setup = FlightSetup.from_args(args)
+    point = setup.point
+    with progress(f"simulate {point.id}, {args.runs} run(s)", setup.scenario.n_frames + 1, "frames") as advance:
+        result = setup.fly(args.runs, on_frame=lambda k, n: advance(1))
     rec = point_record(point, result)
     print_point(rec)
     if args.json:
@@ -145,11 +127,10 @@ def envelope_points(args: argparse.Namespace) -> list[PlantPoint]:
 def cmd_envelope(args: argparse.Namespace) -> int:
     records = []
     points = envelope_points(args)
-    check_schedule_airframe(schedule_choice(args), points[0])
-    schedule = default_schedule(args)
+    setup = FlightSetup.from_args(args, points[0])
     with progress(f"envelope, {args.runs} run(s) per point", len(points), "points") as advance:
         for point in points:
-            records.append(point_record(point, _run(point, args, schedule)))
+            records.append(point_record(point, replace(setup, point=point).fly(args.runs)))
             advance(1)
     table = Table(box=box.SIMPLE_HEAD)
     for col in ("id", "p_psf", "mach", "alt_ft", "RMS e mean", "RMS e worst", "q RMS mean", "rev/s", "diverged"):
