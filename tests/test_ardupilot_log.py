@@ -123,6 +123,7 @@ def test_replay_play_command_says_it_sent_every_vehicle_message(apm_log_with_unk
     assert len(listener._datagrams) == n
 
 
+@pytest.mark.system
 def test_monitor_loss_per_component_is_mavloss_arithmetic(apm_log):
     state = feed_all(MonitorState(), _tlog_messages(str(apm_log.path), []))
     ours = state.loss_by_source()
@@ -140,6 +141,7 @@ def lossy_log(tmp_path_factory):
     return ardupilot_log.build_lossy(tmp_path_factory.mktemp("apm") / "lossy.tlog")
 
 
+@pytest.mark.system
 def test_the_monitors_loss_on_a_lossy_link_is_mavloss_figure(lossy_log):
     """A link that lost packets (sequence numbers skipped by the autopilot, its gimbal and the ground
     station; a radio numbering its own): the monitor's loss per source and in all is what pymavlink's
@@ -158,6 +160,7 @@ def test_the_monitors_loss_on_a_lossy_link_is_mavloss_figure(lossy_log):
     assert "46." not in text
 
 
+@pytest.mark.system
 def test_monitor_counts_unknown_ids_as_received_not_lost(apm_log_with_unknown):
     state = feed_all(MonitorState(), _tlog_messages(str(apm_log_with_unknown.path), []))
     log = apm_log_with_unknown

@@ -13,6 +13,7 @@ from tools.campaign_grid import FAMILIES, QUICK, Cell, Level, cells, run_batch, 
 from tools.cli import main
 
 
+@pytest.mark.system
 def test_quick_campaign_runs_on_a_local_cluster_streams_its_table_and_resumes_from_the_cache(tmp_path, capsys):
     out = tmp_path / "campaign"
     assert main(["campaign", "--quick", "--out", str(out), "--workers", "2"]) == 0
@@ -98,6 +99,7 @@ def test_the_default_grid_has_eight_families_of_forty_two_points_for_two_control
         assert len({c.point["id"] for c in fam_cells}) == 42 and {c.runs for c in fam_cells} == {20}
 
 
+@pytest.mark.system
 @pytest.mark.parametrize("text", ["--families wind", "--controllers lqr", "--points zz9"])
 def test_unknown_names_are_refused_by_the_parser(text, capsys):
     with pytest.raises(SystemExit):
@@ -113,6 +115,7 @@ def test_bias_two_at_point_a_loses_no_hybrid_run():
     assert np.isfinite(rec["rms_mean"]) and rec["max_e_worst"] < 10.0
 
 
+@pytest.mark.system
 def test_an_existing_cluster_is_used_through_its_scheduler_address(tmp_path, capsys):
     from distributed import LocalCluster
 

@@ -34,6 +34,7 @@ def test_fault_blocks_of_a_noiseless_world_measure_every_run():
     assert np.shape(frame.pitch_rad) == (4,) and np.array_equal(frame.pitch_rad, plain.pitch_rad)
 
 
+@pytest.mark.system
 def test_a_level_label_that_matches_no_chosen_family_is_refused(capsys):
     rc = main(["campaign", "--families", "bias,gust", "--levels", "nominal,bias +2", "--points", "a", "--list"])
     assert rc == 2
@@ -67,6 +68,7 @@ def _one_cell_campaign(out) -> int:
                  "--runs", "1", "--in-process", "--out", str(out)])
 
 
+@pytest.mark.system
 def test_a_cache_record_that_parses_but_lacks_the_metrics_or_is_of_another_cell_is_flown_again(tmp_path, capsys):
     import json
 
@@ -82,6 +84,7 @@ def test_a_cache_record_that_parses_but_lacks_the_metrics_or_is_of_another_cell_
         assert json.loads(path.read_text()) == {**good, "wall_s": json.loads(path.read_text())["wall_s"]}
 
 
+@pytest.mark.system
 @pytest.mark.parametrize("edit, why", [
     ({"rms_mean": 999.0}, "rms_mean 999.0"),
     ({"rms_worst": "abc"}, "rms_worst 'abc'"),
@@ -103,6 +106,7 @@ def test_a_cache_record_with_values_no_cell_can_have_is_flown_again_with_a_warni
     assert again == {**good, "wall_s": again["wall_s"]}
 
 
+@pytest.mark.system
 def test_cells_flown_by_workers_running_other_code_are_errors_and_not_cached(tmp_path, monkeypatch, capsys):
     """--scheduler: a worker of another pitchloop version would be cached under this client's code."""
     import threading
@@ -124,6 +128,7 @@ def test_cells_flown_by_workers_running_other_code_are_errors_and_not_cached(tmp
     assert not list((tmp_path / "cache").glob("*.json"))
 
 
+@pytest.mark.system
 @pytest.mark.parametrize("extra", [["--families", "gust"], ["--levels", "nominal"], ["--points", "h00-m40"]])
 def test_quick_refuses_selectors_it_would_ignore(extra, capsys):
     assert main(["campaign", "--quick", *extra, "--list"]) == 2
@@ -178,6 +183,7 @@ def test_the_bias_family_says_what_share_of_the_law_authority_two_rad_s2_is():
         assert abs(float(text) - share) < 0.05 * share, (point, text, share)
 
 
+@pytest.mark.system
 def test_a_law_with_a_parameter_file_is_its_own_controller_keyed_by_the_values(tmp_path, capsys):
     """`--controllers hybrid,hybrid@FILE`: the file's values fly as a controller of their own, named
     hybrid@STEM; its cells are keyed by the values (a rerun comes from the cache, an edited file

@@ -118,6 +118,7 @@ def test_version_says_plainly_when_pitchloop_is_not_installed(monkeypatch):
     assert cli.version_text().startswith("pitchloop: version unknown (not installed")
 
 
+@pytest.mark.system
 def test_a_closed_stdout_pipe_ends_the_command_quietly():
     """`pitchloop points | head -1`: the reader is gone before the first write (its end of the pipe is
     closed), so every write fails; the command stops with no message and no traceback."""
@@ -150,6 +151,7 @@ def test_every_option_of_every_command_has_help():
     assert missing == []
 
 
+@pytest.mark.system
 def test_demo_passes_each_gcs_sysid_to_the_autopilot_as_its_own_option_takes_it(tmp_path, monkeypatch):
     started = {}
 
@@ -166,6 +168,7 @@ def test_demo_passes_each_gcs_sysid_to_the_autopilot_as_its_own_option_takes_it(
     assert "--gcs-sysid" not in started["autopilot"]  # none given: the autopilot's default
 
 
+@pytest.mark.system
 def test_demo_lists_exactly_the_files_it_wrote(tmp_path, capsys):
     out = tmp_path / "demo"
     out.mkdir()
@@ -179,6 +182,7 @@ def test_demo_lists_exactly_the_files_it_wrote(tmp_path, capsys):
             "summary.json"} <= set(listed)
 
 
+@pytest.mark.system
 def test_campaign_prints_its_verdict_per_family(tmp_path, capsys):
     assert cli.main(["campaign", "--quick", "--runs", "1", "--in-process", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out

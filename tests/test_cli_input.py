@@ -92,6 +92,7 @@ def test_other_argparse_errors_are_one_line_too(capsys):
     assert "the following arguments are required: --out" in _one_line(capsys.readouterr().err)
 
 
+@pytest.mark.system
 def test_drop_without_realtime_is_refused_not_ignored(tmp_path, capsys):
     out = tmp_path / "d"
     assert cli.main(["demo", "--drop", "0.2", "--out", str(out)]) == 2
@@ -100,6 +101,7 @@ def test_drop_without_realtime_is_refused_not_ignored(tmp_path, capsys):
     assert not out.exists()  # refused before anything was started
 
 
+@pytest.mark.system
 def test_speed_with_realtime_is_refused_not_ignored(tmp_path, capsys):
     out = tmp_path / "d"
     assert cli.main(["demo", "--realtime", "--speed", "4", "--out", str(out)]) == 2

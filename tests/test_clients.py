@@ -43,6 +43,7 @@ async def until(read, ok, timeout_s: float = 10.0):
     return value
 
 
+@pytest.mark.system
 def test_mavsdk_with_its_defaults_discovers_reads_arms_and_sets_parameters(tmp_path):
     mavsdk = pytest.importorskip("mavsdk")
     from mavsdk.asyncio.mavsdk import Mavsdk
@@ -124,6 +125,7 @@ class Console:
                 self.seen.append(self.lines.get(timeout=0.1))
 
 
+@pytest.mark.system
 def test_mavproxy_sets_modes_by_name_arms_and_sets_parameters(tmp_path):
     pytest.importorskip("MAVProxy")
     mavproxy = Path(sys.executable).with_name("mavproxy.py")

@@ -37,6 +37,7 @@ def _modes(segments: list[dict]) -> list[tuple[str, bool]]:
     return [(s["mode"], s["engaged"]) for s in segments]
 
 
+@pytest.mark.system
 def test_report_of_the_sim_link_log_has_two_engaged_segments_and_no_loss_of_control(standby_flight, tmp_path,
                                                                                       capsys):
     out_json, png = tmp_path / "r.json", tmp_path / "r.png"
@@ -56,6 +57,7 @@ def test_report_of_the_sim_link_log_has_two_engaged_segments_and_no_loss_of_cont
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.system
 def test_the_window_is_measured_from_each_segments_start(standby_flight):
     """The same hold after each engagement, [3, 8] s of the segment: the second segment's metrics are
     those of its own samples on a clock that starts at its engagement."""
@@ -71,6 +73,7 @@ def test_the_window_is_measured_from_each_segments_start(standby_flight):
     assert got["convergence_time_s"]["mean"] < 5.0  # from the re-engagement, not from the log's start
 
 
+@pytest.mark.system
 def test_report_of_the_ground_station_log_segments_by_heartbeat(standby_flight):
     rep = build_report(standby_flight / "autopilot-gcs0.tlog")
     engaged = rep.engaged
@@ -79,6 +82,7 @@ def test_report_of_the_ground_station_log_segments_by_heartbeat(standby_flight):
     assert rep.sources["segments"] == "mode and engagement: HEARTBEAT of system 1"
 
 
+@pytest.mark.system
 def test_refly_of_the_flight_is_bit_exact_in_both_engaged_segments(standby_flight, tmp_path, capsys):
     out_json = tmp_path / "f.json"
     rc = cli.main(["replay", "refly", str(standby_flight / "autopilot-sim.tlog"), "--check", "--json", str(out_json),
@@ -92,6 +96,7 @@ def test_refly_of_the_flight_is_bit_exact_in_both_engaged_segments(standby_fligh
     assert (tmp_path / "f.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.system
 def test_foreign_refly_of_the_flight_engages_where_the_heartbeats_say(standby_flight):
     """Read as another autopilot's log, the flight engages where the vehicle's HEARTBEATs say: within
     a few frames of where its actuator frames say (the exact re-flight's segments). A HEARTBEAT has
@@ -108,6 +113,7 @@ def test_foreign_refly_of_the_flight_engages_where_the_heartbeats_say(standby_fl
         assert seg.stats.n >= seg.frames - 5
 
 
+@pytest.mark.system
 def test_a_mode_step_after_the_flight_ends_is_refused_before_flying(tmp_path, capsys):
     """demo --duration 10 --mode-at 15=STANDBY flew 10 s without the standby and said nothing of it."""
     from tools import cli

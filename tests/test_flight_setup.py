@@ -42,6 +42,7 @@ def test_a_fault_option_names_a_field_and_a_finite_number():
             fault_item(bad)
 
 
+@pytest.mark.system
 def test_the_demo_flies_the_in_process_flight_of_its_setup_bit_for_bit(tmp_path):
     setup = FlightSetup.from_args(build_parser().parse_args(DEMO))
     run_demo(tmp_path, setup)

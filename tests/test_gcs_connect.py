@@ -86,6 +86,7 @@ def test_only_the_requestable_modes_numbers_are_taken(rig):
     assert rig.requests == [SetMode(Mode.STANDBY), SetMode(Mode.ENGAGED)]
 
 
+@pytest.mark.system
 def test_the_pymavlink_mode_map_names_pitchloop_and_keeps_arduplane(tmp_path):
     """pymavlink reads ~/.pymavlink/custom_mode_map.json at import: a fresh interpreter with HOME
     pointing at the written map names custom mode 101 ENGAGED and 5 still FBWA."""

@@ -48,6 +48,7 @@ def flying(tmp_path):
         gcs.close()
 
 
+@pytest.mark.system
 def test_ground_station_sees_one_fixed_wing_lists_sets_params_and_reads_the_tlog(flying):
     gcs, tlog_dir = flying
     # the first one waits on the processes' start-up (imports), which a loaded machine stretches: a wide bound

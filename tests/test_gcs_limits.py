@@ -76,6 +76,7 @@ def _request_list(sender: int) -> bytes:
     return mav.param_request_list_encode(1, 1).pack(mav)
 
 
+@pytest.mark.system
 def test_a_flooding_stranger_gets_back_less_than_it_sends(rig):
     flood = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     flood.setblocking(False)

@@ -171,6 +171,7 @@ def _heartbeat_and_ack(gcs: Link, command: int, deadline_s: float = 10.0):
     raise AssertionError("no COMMAND_ACK and HEARTBEAT from the autopilot")
 
 
+@pytest.mark.system
 def test_autopilot_process_takes_control_only_from_gcs_sysid():
     """``pitchloop autopilot --gcs-sysid 254`` as an OS process: 255 is refused, 254 engages."""
     gcs_port = free_udp_port()

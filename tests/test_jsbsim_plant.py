@@ -165,6 +165,7 @@ def test_noisy_runs_of_one_flight_differ(schedule):
 # --------------------------------------------------------------------------- two processes
 
 
+@pytest.mark.system
 def test_demo_over_udp_is_bit_identical_to_the_in_process_run(tmp_path, schedule_file, schedule):
     out = tmp_path / "demo"
     proc = subprocess.run([sys.executable, "-m", "tools.cli", "demo", "--plant", "jsbsim", "--aircraft", "T38",

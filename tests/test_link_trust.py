@@ -14,6 +14,7 @@ import socket
 import threading
 
 import numpy as np
+import pytest
 from loop_harness import PtyNullModem, fly, free_udp_port
 
 from autopilot.core.scenario import Scenario
@@ -277,6 +278,7 @@ class _LossyProxy:
         self.back.close()
 
 
+@pytest.mark.system
 def test_lockstep_through_20_percent_loss_each_way_flies_the_same_flight_without_failsafe(tmp_path):
     scenario = Scenario(duration_s=4.0)
     clean = fly(tmp_path / "clean", scenario=scenario)

@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 from loop_harness import free_udp_port
 
 from tools.demo import stop_child
@@ -56,6 +57,7 @@ def _wait_for_flight(path: Path, frames: int) -> None:
     raise AssertionError("the flight did not start")
 
 
+@pytest.mark.system
 def test_a_stray_byte_and_a_300_ms_autopilot_stall_leave_the_lockstep_flight_unchanged(tmp_path):
     clean, _ = _fly(tmp_path / "clean", disturb=False)
     disturbed, log = _fly(tmp_path / "disturbed", disturb=True)

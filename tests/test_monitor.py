@@ -99,6 +99,7 @@ def live_loop(tmp_path):
         gcs.close()
 
 
+@pytest.mark.system
 def test_live_loop_shows_the_mode_pitch_command_and_sigma_the_loop_sent(live_loop):
     gcs, tlog_path = live_loop
     state = MonitorState()
@@ -403,6 +404,7 @@ def test_empty_and_truncated_tlogs_give_a_message_not_a_traceback(tmp_path, caps
     assert "truncated" in out and "end of tlog" in out
 
 
+@pytest.mark.system
 def test_ctrl_c_exits_cleanly():
     port = free_udp_port()
     proc = subprocess.Popen([*EXE, "monitor", f"udpin:127.0.0.1:{port}"],

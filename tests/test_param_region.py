@@ -199,6 +199,7 @@ def test_forced_through_the_set_trips_lost_control_in_flight_within_3_s_of_the_o
     assert 0.0 < trips[0][0] - start_s <= 3.0, (start_s, trips)
 
 
+@pytest.mark.system
 def test_a_ground_station_cannot_set_the_combination_on_a_real_flight_over_udp(flying):  # noqa: F811
     """PARAM_SET one value at a time from a pymavlink ground station, the autopilot and simulator as
     processes: the step that would leave the region is refused (echoed unchanged, STATUSTEXT why), and

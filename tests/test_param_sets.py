@@ -62,6 +62,7 @@ def test_simulate_flies_a_shipped_set_and_the_param_overrides_it(tmp_path):
     assert rms[2] == rms[1]  # an override to the set's own value changes nothing
 
 
+@pytest.mark.system
 def test_demo_flies_a_shipped_set_from_a_copy_in_its_folder(tmp_path):
     out = tmp_path / "demo"
     shipped = (PARAM_SETS_DIR / "tuned-hybrid.parm").read_bytes()

@@ -160,6 +160,7 @@ def mavproxy_help_tree(xml: bytes) -> dict:
     return htree
 
 
+@pytest.mark.system
 def test_xml_as_mavproxy_param_help_reads_it_has_every_parameter_with_range_and_units():
     xml = parameters_xml().encode()
     htree = mavproxy_help_tree(xml)
@@ -181,6 +182,7 @@ def test_xml_as_mavproxy_param_help_reads_it_has_every_parameter_with_range_and_
     assert [(v.get("code"), str(v)) for v in values] == [("0", "Disabled"), ("1", "Enabled")]
 
 
+@pytest.mark.system
 def test_xml_vehicle_element_is_named_as_mavproxy_names_a_fixed_wing():
     tree = objectify.fromstring(parameters_xml().encode())
     assert tree.vehicles.parameters.get("name") == "ArduPlane"
@@ -220,6 +222,7 @@ def test_params_command_writes_both_files(tmp_path, capsys):
 
 # --- the parameter file ---------------------------------------------------------------------
 
+@pytest.mark.system
 def test_mavproxy_param_save_output_loads(tmp_path):
     """A file pymavlink's MAVParmDict.save writes (what MAVProxy's `param save` is) from the values
     a vehicle sends (float32) reads back as the table's values."""
@@ -347,6 +350,7 @@ def test_parameters_persist_across_two_flight_computers(tmp_path):
         second.close()
 
 
+@pytest.mark.system
 def test_mavproxy_param_load_of_a_full_file_sets_every_parameter(tmp_path):
     """pymavlink's MAVParmDict.load(file, mav=...) is MAVProxy's `param load`: a PARAM_SET a line,
     each waiting for its PARAM_VALUE. A file of every parameter loads without a timeout, and the
@@ -376,6 +380,7 @@ def test_mavproxy_param_load_of_a_full_file_sets_every_parameter(tmp_path):
     assert read_param_file(store) == dict(v.params)
 
 
+@pytest.mark.system
 def test_metadata_for_a_schedule_carries_its_airframes_ranges(tmp_path):
     specs = {p.name: p for p in table_specs("T38")}
     assert specs["PID_RATE_P"] != PARAM_BY_NAME["PID_RATE_P"]  # the T-38's PID ranges, not Delilah's

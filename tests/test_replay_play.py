@@ -62,6 +62,7 @@ class Listener:
         self.link.close()
 
 
+@pytest.mark.system
 @pytest.mark.parametrize("speed", [1.0, 10.0])
 def test_play_delivers_the_vehicles_messages_in_order_at_the_recorded_pace(demo_recording, speed):
     """Every vehicle packet arrives, in order, and none is sent ahead of the recorded pace.

@@ -220,6 +220,7 @@ def test_a_flapping_modes_plot_names_a_few_segments_not_a_thousand():
     plt.close(fig)
 
 
+@pytest.mark.system
 def test_report_and_refly_without_plot_do_not_import_matplotlib(plane_flight):
     """matplotlib was imported by every report and refly (2 s of a 7.6 s report of a 40 s flight)."""
     import os

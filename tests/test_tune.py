@@ -17,6 +17,7 @@ QUICK = {"format": "pitchloop-objective-1", "families": {"gust": 1.0}, "reversal
          "train": {"points": ["a"], "seeds": [1], "runs": 2}, "test": {"points": ["b"], "seeds": [2], "runs": 2}}
 
 
+@pytest.mark.system
 def test_a_quick_tune_on_a_local_cluster_writes_a_valid_set_no_worse_than_the_defaults_and_resumes(tmp_path):
     """Two generations of a population of 14 (the hybrid law's 14 parameters) on a real LocalCluster:
     every set tried is inside the validated region, the defaults are in the first population, so the best

@@ -90,6 +90,7 @@ def test_serial_link_over_a_pty_pair_completes_the_paper_scenario(tmp_path):
     assert run.stats.frames == Scenario().n_frames + 1
 
 
+@pytest.mark.system
 def test_real_time_loop_with_20_percent_drops_each_way_holds_at_point_a(tmp_path):
     run = fly(tmp_path, point="a", seed=2, realtime=True, drop=0.2, scenario=Scenario(duration_s=6.0))
     # 385 frames with a 20 % chance each: far more than 30 are dropped each way (binomial mean 77).
@@ -144,6 +145,7 @@ def test_failsafe_on_stale_sensors_servo_neutral_then_recovers_after_good_frames
         ap.close()
 
 
+@pytest.mark.system
 def test_demo_runs_both_processes_over_udp_and_exits_cleanly(tmp_path):
     out = tmp_path / "demo"
     proc = subprocess.run([sys.executable, "-m", "tools.cli", "demo", "--point", "a", "--out", str(out)],
@@ -154,6 +156,7 @@ def test_demo_runs_both_processes_over_udp_and_exits_cleanly(tmp_path):
         assert (out / name).stat().st_size > 0, name
 
 
+@pytest.mark.system
 def test_ctrl_c_on_the_demo_stops_both_children(tmp_path):
     """SIGINT to the demo's process group (what a terminal's Ctrl-C does) leaves nothing running."""
     import os
@@ -172,6 +175,7 @@ def test_ctrl_c_on_the_demo_stops_both_children(tmp_path):
         os.killpg(proc.pid, 0)  # no process of the group is left
 
 
+@pytest.mark.system
 def test_demo_refuses_an_unknown_point_before_starting_a_child(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "tools.cli", "demo", "--point", "zz", "--out", str(tmp_path / "d")],
                           capture_output=True, text=True, timeout=120)
@@ -181,6 +185,7 @@ def test_demo_refuses_an_unknown_point_before_starting_a_child(tmp_path):
     assert not (tmp_path / "d").exists()
 
 
+@pytest.mark.system
 def test_demo_reports_a_child_that_dies(tmp_path):
     """An autopilot that cannot start (a ground-station link it refuses) is reported in one
     line with the child's own error, exit code 1."""
