@@ -15,8 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from autopilot.core.validation import require_in_range
+from autopilot.loop.scheduler import read_schedule_file
 from autopilot.param_region import region_violation
-from autopilot.scheduler import read_schedule_file
 
 
 @dataclass(frozen=True)
@@ -81,7 +81,7 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     _P("PID_REF_EAS", 204.2, 160.0, 230.0, "m/s", "reference equivalent airspeed of the gains (airspeed scaling)", "pid", per_airframe=True, title="PID reference airspeed"),
     _P("PID_SCALE_MIN", 0.2, 0.05, 1.0, "", "lower limit of the airspeed scaler", "pid", per_airframe=True, title="Airspeed scaler minimum"),
     _P("PID_SCALE_MAX", 2.0, 1.6, 3.5, "", "upper limit of the airspeed scaler", "pid", per_airframe=True, title="Airspeed scaler maximum"),
-    # --- loss-of-control watchdog (autopilot/watchdog.py; defaults measured in docs/watchdog.md)
+    # --- loss-of-control watchdog (autopilot/loop/watchdog.py; defaults measured in docs/watchdog.md)
     _P("WD_ENABLE", 1.0, 0.0, 1.0, "", "1: the loss-of-control watchdog may trip the loop to LOST_CONTROL; 0: off", "watchdog", True, title="Watchdog enable", values=((0, "Disabled"), (1, "Enabled"))),
     _P("WD_ERR_MAX", 0.174533, 0.01, 3.15, "rad", "bound on abs(theta - theta_c) once WD_ALLOW_MS has passed since engagement (10 deg: loss of control; nominal worst 8.5 deg, twisting law in a 30 ft/s gust, docs/watchdog.md)", "watchdog", title="Watchdog pitch-error bound"),
     _P("WD_PITCH_MAX", 0.523599, 0.05, 1.571, "rad", "bound on abs(theta) while engaged (30 deg: beyond it the small-perturbation models the law is designed on no longer hold; nominal worst 17.1 deg, docs/watchdog.md)", "watchdog", title="Watchdog pitch bound"),

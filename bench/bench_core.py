@@ -40,14 +40,14 @@ import time
 
 import numpy as np
 
-from autopilot.command_profiles import make_profile
 from autopilot.core.scenario import PAPER
-from autopilot.differentiator import RobustDifferentiator
 from autopilot.laws.base import ControlInputs
 from autopilot.laws.pitch import Hybrid
+from autopilot.loop.command_profiles import make_profile
+from autopilot.loop.differentiator import RobustDifferentiator
+from autopilot.loop.pitch_loop import PitchLoop
+from autopilot.loop.rate_estimate import DifferentiatorRate
 from autopilot.params import ParamTable
-from autopilot.pitch_loop import PitchLoop
-from autopilot.rate_estimate import DifferentiatorRate
 from autopilot.wire.frames import ActuatorCommand, SensorFrame
 from sim_bridge.envelope import get_point
 from sim_bridge.world import SimWorld

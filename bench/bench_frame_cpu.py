@@ -12,11 +12,11 @@ from __future__ import annotations
 import argparse
 import time
 
-from autopilot.command_profiles import make_profile
 from autopilot.core.scenario import Scenario
+from autopilot.loop.command_profiles import make_profile
+from autopilot.loop.pitch_loop import PitchLoop
 from autopilot.params import ParamTable
-from autopilot.pitch_loop import PitchLoop
-from autopilot.process import FlightComputer
+from autopilot.vehicle.flight_computer import FlightComputer
 from autopilot.wire.link import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, Link
 from autopilot.wire.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID
 from sim_bridge.bridge import Bridge

@@ -29,8 +29,8 @@ from pathlib import Path
 import numpy as np
 
 from autopilot.core.scenario import PAPER
+from autopilot.loop.scheduler import PAPER_SCHEDULE, load_schedule
 from autopilot.params import ParamTable, schedule_specs
-from autopilot.scheduler import PAPER_SCHEDULE, load_schedule
 from bench.provenance import git_rev
 from sim_bridge.bridge import read_true_log
 from sim_bridge.envelope import get_point

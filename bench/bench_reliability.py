@@ -46,8 +46,8 @@ from pathlib import Path
 import autopilot
 from autopilot.core.scenario import Scenario
 from autopilot.gcs.params import wire_value
-from autopilot.modes import Mode
 from autopilot.params import PARAM_BY_NAME, PARAM_SPECS
+from autopilot.vehicle.modes import Mode
 from autopilot.wire.link import MAVLINK, Link
 from autopilot.wire.sim_link import (
     CONTROL_DTHETA_C,
@@ -522,7 +522,7 @@ def udp_rcvbuf_errors() -> int | None:
 
 def _ramping_in(theta_c: float, prev_theta_c: float) -> bool:
     """Beyond PTCH_CMD_MAX a command is in bounds at engagement (from standby's 0 it is the
-    measured pitch) or while it closes on the bound at PTCH_CMD_RATE (autopilot/pitch_loop.py)."""
+    measured pitch) or while it closes on the bound at PTCH_CMD_RATE (autopilot/loop/pitch_loop.py)."""
     return prev_theta_c == 0.0 or abs(theta_c) <= abs(prev_theta_c) + EPS
 
 

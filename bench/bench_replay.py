@@ -60,10 +60,10 @@ def generate(path: Path, hours: float) -> dict:
     """Write the long pitchloop tlog at ``path``; return what was written."""
     import numpy as np
 
-    from autopilot.command_profiles import make_profile
     from autopilot.core.scenario import PAPER
     from autopilot.core.timing import frame_time_ms, frame_time_us
-    from autopilot.pitch_loop import PitchLoop
+    from autopilot.loop.command_profiles import make_profile
+    from autopilot.loop.pitch_loop import PitchLoop
     from autopilot.wire.frames import SensorFrame
     from autopilot.wire.link import MAVLINK
     from autopilot.wire.sim_link import actuator_frame_messages, sensor_frame_messages, true_state_messages

@@ -29,8 +29,8 @@ from pathlib import Path
 import numpy as np
 
 from autopilot.core.scenario import Scenario
+from autopilot.loop.scheduler import load_schedule, read_schedule_file
 from autopilot.params import ParamTable, schedule_specs
-from autopilot.scheduler import load_schedule, read_schedule_file
 from bench.doc_tables import write_marked
 from bench.provenance import git_rev
 from sim_bridge.jsbsim_plant import JsbsimPoint

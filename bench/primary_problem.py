@@ -28,10 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
-from autopilot.differentiator import RobustDifferentiator
+from autopilot.loop.differentiator import RobustDifferentiator
+from autopilot.loop.rate_estimate import K1_TIMES_H5
+from autopilot.loop.scheduler import ScheduledGains
 from autopilot.params import ParamTable
-from autopilot.rate_estimate import K1_TIMES_H5
-from autopilot.scheduler import ScheduledGains
 from bench.doc_tables import write_marked
 from bench.provenance import git_rev
 from sim_bridge.envelope import FlightPoint, get_point, grid_points

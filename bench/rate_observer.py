@@ -44,9 +44,9 @@ from pathlib import Path
 import numpy as np
 
 from autopilot.core.timing import FRAME_PERIOD_S
+from autopilot.loop.rate_estimate import DifferentiatorRate
+from autopilot.loop.scheduler import fitted_gains
 from autopilot.params import ParamTable
-from autopilot.rate_estimate import DifferentiatorRate
-from autopilot.scheduler import fitted_gains
 from bench.provenance import git_rev
 from sim_bridge.envelope import FlightPoint, get_point, grid_points
 from tools.closed_loop import run_closed_loop

@@ -27,7 +27,7 @@ import threading
 import time
 from pathlib import Path
 
-from autopilot.modes import Mode, mode_from_custom
+from autopilot.vehicle.modes import Mode, mode_from_custom
 from autopilot.wire.link import MAVLINK as M
 from autopilot.wire.link import Link
 from autopilot.wire.sim_link import SIM_PWM

@@ -1,6 +1,6 @@
 """Margins of the loss-of-control watchdog's defaults, measured in the in-process Monte Carlo.
 
-The watchdog's rule is the project's one definition of loss of control (autopilot/watchdog.py;
+The watchdog's rule is the project's one definition of loss of control (autopilot/loop/watchdog.py;
 tools/metrics.py's ``diverged`` is ``lost_control``, the default watchdog stepped over a run's
 true trace). For every case (the whole envelope with the flown hybrid law; points a and b with
 every controller, command profile and disturbance), the runner's per-frame traces give the
@@ -29,12 +29,12 @@ from pathlib import Path
 
 import numpy as np
 
-from autopilot.command_profiles import PROFILES
 from autopilot.core.scenario import Scenario
 from autopilot.core.timing import frame_time_ms
+from autopilot.loop.command_profiles import PROFILES
+from autopilot.loop.pitch_loop import CONTROLLERS
+from autopilot.loop.watchdog import LossOfControlWatchdog
 from autopilot.params import ParamTable
-from autopilot.pitch_loop import CONTROLLERS
-from autopilot.watchdog import LossOfControlWatchdog
 from bench.param_ranges import SearchTable
 from sim_bridge.disturbances import OneMinusCosineGust
 from sim_bridge.envelope import get_point, grid_points

@@ -41,7 +41,7 @@ def standby_flight(tmp_path_factory) -> Path:
     puts in STANDBY at t = 15 s and ENGAGED again at t = 20 s, as `mode STANDBY` and `mode ENGAGED`
     in MAVProxy would: the flight of issue 12's acceptance, shortened from 300 s."""
     from autopilot.core.scenario import Scenario
-    from autopilot.modes import Mode
+    from autopilot.vehicle.modes import Mode
     from sim_bridge.envelope import get_point
     from tools.demo import run_demo
     from tools.flight_setup import FlightSetup

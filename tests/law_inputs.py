@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from autopilot.core.air_data import AirData
 from autopilot.laws.base import ControlInputs
-from autopilot.scheduler import ScheduledGains
+from autopilot.loop.scheduler import ScheduledGains
 
 K1, K2 = 2.0, 0.5
 EAS_M_S = 150.0

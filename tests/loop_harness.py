@@ -9,11 +9,11 @@ import threading
 import tty
 from dataclasses import dataclass
 
-from autopilot.command_profiles import make_profile
 from autopilot.core.scenario import Scenario
+from autopilot.loop.command_profiles import make_profile
+from autopilot.loop.pitch_loop import PitchLoop
 from autopilot.params import ParamTable
-from autopilot.pitch_loop import PitchLoop
-from autopilot.process import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, FlightComputer
+from autopilot.vehicle.flight_computer import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, FlightComputer
 from autopilot.wire.link import Link
 from autopilot.wire.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID
 from autopilot.wire.tlog import TlogWriter

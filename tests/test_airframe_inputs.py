@@ -15,8 +15,8 @@ import math
 import numpy as np
 import pytest
 
+from autopilot.loop.scheduler import PAPER_SCHEDULE, GainSchedule, load_schedule
 from autopilot.params import ParamTable, airframe_specs, schedule_specs
-from autopilot.scheduler import PAPER_SCHEDULE, GainSchedule, load_schedule
 from autopilot.wire.frames import SERVO_LIMIT_RAD
 from tools import cli
 from tools.report import ReportOptions, build_report
@@ -157,7 +157,7 @@ def test_design_for_delilah_refuses_grid_options_it_ignores(capsys):
 def test_a_servo_command_from_a_hostile_schedule_stays_in_range():
     """Guard rail for the above (passes today): a finite but absurd schedule (K1 ~ 1e297)
     still gives the servo finite commands within its travel."""
-    from autopilot.pitch_loop import PitchLoop
+    from autopilot.loop.pitch_loop import PitchLoop
     from sim_bridge.envelope import get_point
     from sim_bridge.world import SimWorld
 

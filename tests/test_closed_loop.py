@@ -7,10 +7,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from autopilot.command_profiles import make_profile
 from autopilot.core.scenario import PAPER, Scenario
+from autopilot.loop.command_profiles import make_profile
+from autopilot.loop.pitch_loop import PitchLoop
 from autopilot.params import ParamTable
-from autopilot.pitch_loop import PitchLoop
 from autopilot.wire.frames import SERVO_LIMIT_RAD, ActuatorCommand, SensorFrame
 from sim_bridge.envelope import POINT_A, POINT_B
 from sim_bridge.servo import MAX_STEPS, STEP_RAD

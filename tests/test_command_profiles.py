@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from autopilot.command_profiles import (
+from autopilot.loop.command_profiles import (
     ACCEL_MAX_RAD_S2,
     RATE_MAX_RAD_S,
     Doublet,

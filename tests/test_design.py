@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from autopilot.core import units
+from autopilot.loop.scheduler import PAPER_SCHEDULE, load_schedule, model_gains
 from autopilot.params import ParamTable, airframe_specs, schedule_specs
-from autopilot.scheduler import PAPER_SCHEDULE, load_schedule, model_gains
 from sim_bridge.envelope import grid_points
 from sim_bridge.jsbsim_plant import JsbsimError, JsbsimPoint
 from tools.cli import main
@@ -48,7 +48,7 @@ def test_delilah_fit_uses_the_papers_poles_and_fits_the_models_within_six_percen
 
 
 def load_schedule_from_record(record: dict):
-    from autopilot.scheduler import GainSchedule
+    from autopilot.loop.scheduler import GainSchedule
 
     return GainSchedule.from_json(record["schedule"])
 
@@ -135,8 +135,8 @@ def test_shipped_t38_schedule_loads_with_its_pid_parameters():
 def test_design_gives_an_airframe_the_pids_ranges_scaled_by_its_control_power():
     """The shipped T-38 design, given to the step that replaced tools/tune_pid.py's scaling: the
     same ratio (10.4, h5 at Delilah's middle point over the T-38's) and reference airspeed."""
+    from autopilot.loop.scheduler import read_schedule_file
     from autopilot.params import PARAM_BY_NAME
-    from autopilot.scheduler import read_schedule_file
     from tools.design import airframe_pid_params
 
     record = read_schedule_file("T38")

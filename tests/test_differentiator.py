@@ -1,6 +1,6 @@
 """Levant's robust exact differentiator: no lag, exactness, the error scalings the theory gives.
 
-Facts worked out by hand from the scheme in ``autopilot/differentiator.py``:
+Facts worked out by hand from the scheme in ``autopilot/loop/differentiator.py``:
 - lag: the estimate returned for f(t_i) must change when f(t_i) does;
 - exactness: after convergence the implicit scheme follows a polynomial of degree n exactly
   (its prediction error is 0, so no correction acts), to rounding;
@@ -17,7 +17,7 @@ import re
 import numpy as np
 import pytest
 
-from autopilot.differentiator import (
+from autopilot.loop.differentiator import (
     METHODS,
     STANDARD_KAPPAS,
     RobustDifferentiator,

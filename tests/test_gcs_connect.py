@@ -7,9 +7,9 @@ import argparse
 import pytest
 from test_gcs_link import Rig, flying_vehicle
 
-from autopilot.modes import Mode
-from autopilot.process import telemetry_rate
-from autopilot.vehicle import SetMode
+from autopilot.vehicle.flight_computer import telemetry_rate
+from autopilot.vehicle.modes import Mode
+from autopilot.vehicle.state import SetMode
 from autopilot.wire.link import MAVLINK as M
 
 
@@ -127,7 +127,7 @@ def test_a_mode_change_is_announced_at_once_not_at_the_next_beat(rig):
 def test_one_heartbeat_for_every_link_says_the_mode_its_status_and_armed(mode, status, armed):
     """The sim link's heartbeat is the ground station's (it said ACTIVE and the old numbers before)."""
     from autopilot.gcs.telemetry import vehicle_heartbeat
-    from autopilot.vehicle import VehicleState
+    from autopilot.vehicle.state import VehicleState
 
     hb = vehicle_heartbeat(VehicleState(mode=mode))
     assert hb.custom_mode == 100 + int(mode) and hb.system_status == status

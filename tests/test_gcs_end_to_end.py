@@ -11,8 +11,8 @@ import pytest
 from loop_harness import free_udp_port
 from pymavlink import mavutil
 
-from autopilot.modes import Mode, custom_mode
 from autopilot.params import PARAM_SPECS
+from autopilot.vehicle.modes import Mode, custom_mode
 from autopilot.wire.link import MAVLINK, Link
 from tools.demo import stop_child
 

@@ -30,10 +30,10 @@ from autopilot.gcs.ftp import FTP_HEADER, ftp_nak_payload
 from autopilot.gcs.params import decode_param_id, wire_to_value, wire_value
 from autopilot.gcs.station import GroundStation
 from autopilot.gcs.telemetry import NAME_MAX, PRESENT_BITS, SENSOR_BITS, Telemetry
-from autopilot.modes import Mode, custom_mode
+from autopilot.loop.pitch_loop import PitchLoop
 from autopilot.params import PARAM_SPECS, ParamTable
-from autopilot.pitch_loop import PitchLoop
-from autopilot.vehicle import SetAttitudeTarget, SetMode, VehicleState
+from autopilot.vehicle.modes import Mode, custom_mode
+from autopilot.vehicle.state import SetAttitudeTarget, SetMode, VehicleState
 from autopilot.wire.frames import SensorFrame, command_to_pwm_us
 from autopilot.wire.link import MAVLINK as M
 from autopilot.wire.link import Link

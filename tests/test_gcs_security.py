@@ -22,9 +22,9 @@ from test_gcs_link import GCS_COMP, GCS_SYS, KEY, Rig, attitude_target, ftp_requ
 from autopilot.gcs.signing import SIGNED_ONLY_IDS, unsigned_control_warning
 from autopilot.gcs.station import CONTROL_TYPES, DEFAULT_GCS_SYSIDS, GroundStation
 from autopilot.gcs.telemetry import DEFAULT_RATES_HZ
-from autopilot.modes import Mode, custom_mode
 from autopilot.params import PARAM_SPECS, ParamTable
-from autopilot.vehicle import SetAttitudeTarget, SetMode, VehicleState
+from autopilot.vehicle.modes import Mode, custom_mode
+from autopilot.vehicle.state import SetAttitudeTarget, SetMode, VehicleState
 from autopilot.wire import signing
 from autopilot.wire.link import MAVLINK as M
 from autopilot.wire.link import Link

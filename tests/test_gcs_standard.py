@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 from test_gcs_link import Rig, flying_vehicle
 
-from autopilot.modes import Mode, custom_mode
+from autopilot.vehicle.modes import Mode, custom_mode
 from autopilot.wire.link import MAVLINK as M
 
 PREARM = M.MAV_SYS_STATUS_PREARM_CHECK

@@ -17,10 +17,10 @@ import sys
 import numpy as np
 import pytest
 
-import autopilot.scheduler
+import autopilot.loop.scheduler
 from autopilot.core.scenario import Scenario
+from autopilot.loop.scheduler import GainSchedule, load_schedule
 from autopilot.params import ParamTable, schedule_specs
-from autopilot.scheduler import GainSchedule, load_schedule
 from autopilot.wire.frames import ActuatorCommand, command_to_control, control_to_command
 from sim_bridge.bridge import read_true_log
 from sim_bridge.envelope import FlightPoint
@@ -268,7 +268,7 @@ def test_a_condition_jsbsim_cannot_trim_is_one_line(tmp_path, capsys, schedule_f
 
 
 def test_no_shipped_schedule_for_the_aircraft_names_pitchloop_design(tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr(autopilot.scheduler, "SCHEDULES_DIR", tmp_path)  # nothing ships
+    monkeypatch.setattr(autopilot.loop.scheduler, "SCHEDULES_DIR", tmp_path)  # nothing ships
     assert cli.main(["simulate", "--plant", "jsbsim"]) == 2
     line = _one_line_error(capsys, "pitchloop simulate: error: no gain schedule ships for the T38")
     assert "`pitchloop design`" in line and "--schedule FILE" in line
@@ -276,7 +276,7 @@ def test_no_shipped_schedule_for_the_aircraft_names_pitchloop_design(tmp_path, m
 
 def test_the_shipped_schedule_named_after_the_aircraft_is_the_default(tmp_path, monkeypatch, capsys):
     _design_file(tmp_path / "T38.json")
-    monkeypatch.setattr(autopilot.scheduler, "SCHEDULES_DIR", tmp_path)
+    monkeypatch.setattr(autopilot.loop.scheduler, "SCHEDULES_DIR", tmp_path)
     out = tmp_path / "rec.json"
     assert cli.main(["simulate", "--plant", "jsbsim", "--duration", "5", "--json", str(out)]) == 0
     assert json.loads(out.read_text())["id"] == POINT.id
@@ -308,7 +308,7 @@ def test_envelope_with_jsbsim_flies_the_design_files_points(tmp_path, schedule_f
 
 def test_envelope_with_jsbsim_needs_a_design_file(tmp_path, capsys):
     plain = tmp_path / "plain.json"
-    plain.write_text(json.dumps(autopilot.scheduler.PAPER_SCHEDULE.to_json()))
+    plain.write_text(json.dumps(autopilot.loop.scheduler.PAPER_SCHEDULE.to_json()))
     for schedule in ("levant2000", str(plain)):
         assert cli.main(["envelope", "--plant", "jsbsim", "--schedule", schedule, "--runs", "1"]) == 2
         _one_line_error(capsys, "pitchloop envelope: error:")

@@ -18,8 +18,8 @@ from law_inputs import law_inputs
 
 from autopilot.laws import LAWS, make_law
 from autopilot.laws.base import ControlStatus, PitchLaw
+from autopilot.loop.pitch_loop import CONTROLLERS, PitchLoop
 from autopilot.params import ParamTable
-from autopilot.pitch_loop import CONTROLLERS, PitchLoop
 
 ROOT = Path(__file__).resolve().parent.parent
 DT = 1.0 / 64.0

@@ -37,8 +37,12 @@ RULES = {
     "sim_bridge": ("sim_bridge", "autopilot.core", "autopilot.wire"),
     "autopilot/core": ("autopilot.core",),
     "autopilot/wire": ("autopilot.core", "autopilot.wire"),
-    "autopilot/gcs": ("autopilot.core", "autopilot.wire", "autopilot.gcs", "autopilot.modes", "autopilot.params",
-                      "autopilot.vehicle"),  # the protocols see the vehicle through VehicleState, never the process
+    # the protocols see the vehicle through VehicleState, never the flight-computer process
+    "autopilot/gcs": ("autopilot.core", "autopilot.wire", "autopilot.gcs", "autopilot.params",
+                      "autopilot.vehicle.modes", "autopilot.vehicle.state"),
+    # the loop knows nothing of the vehicle around it, its links or its ground stations, only the frames it reads
+    "autopilot/loop": ("autopilot.core", "autopilot.loop", "autopilot.laws", "autopilot.params",
+                       "autopilot.wire.frames"),
     "autopilot": ("autopilot",),
 }
 
@@ -56,7 +60,7 @@ def test_each_layer_imports_only_what_is_below_it(folder):
 
 def test_the_rule_catches_a_forbidden_import(tmp_path):
     probe = tmp_path / "probe.py"
-    probe.write_text("def f():\n    from autopilot.pitch_loop import PitchLoop\n")
+    probe.write_text("def f():\n    from autopilot.loop.pitch_loop import PitchLoop\n")
     assert not all(_allowed(m, RULES["sim_bridge"]) for m in _ours(_imports(probe)))
 
 
@@ -140,8 +144,8 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
 
 def test_module_level_imports_form_no_cycle():
     graph = import_graph(ROOT)
-    assert {"autopilot.process", "autopilot.gcs.station", "tools.cli", "sim_bridge.world"} <= set(graph)
-    assert "autopilot.gcs.station" in graph["autopilot.process"]
+    assert {"autopilot.vehicle.flight_computer", "autopilot.gcs.station", "tools.cli", "sim_bridge.world"} <= set(graph)
+    assert "autopilot.gcs.station" in graph["autopilot.vehicle.flight_computer"]
     cycle = find_cycle(graph)
     assert cycle is None, "module-level import cycle: " + " -> ".join(cycle)
 

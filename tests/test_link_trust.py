@@ -18,10 +18,10 @@ import pytest
 from loop_harness import PtyNullModem, fly, free_udp_port
 
 from autopilot.core.scenario import Scenario
-from autopilot.modes import Mode
+from autopilot.loop.pitch_loop import PitchLoop
 from autopilot.params import ParamTable
-from autopilot.pitch_loop import PitchLoop
-from autopilot.process import FlightComputer
+from autopilot.vehicle.flight_computer import FlightComputer
+from autopilot.vehicle.modes import Mode
 from autopilot.wire.frames import ActuatorCommand, SensorFrame
 from autopilot.wire.link import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, MAVLINK, Link
 from autopilot.wire.sim_link import (

@@ -15,8 +15,8 @@ import pytest
 from test_pitch_loop import _frame
 
 from autopilot.core.timing import frame_time_ms
+from autopilot.loop.pitch_loop import PitchLoop
 from autopilot.params import PARAM_BY_NAME, ParamTable
-from autopilot.pitch_loop import PitchLoop
 from autopilot.wire.frames import SensorFrame
 from autopilot.wire.link import MAVLINK
 from autopilot.wire.sim_link import (

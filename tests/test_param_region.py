@@ -15,9 +15,9 @@ from pathlib import Path
 import pytest
 from test_gcs_end_to_end import flying  # noqa: F401, F811 - the fixture: sim + autopilot processes and a GCS link
 
-from autopilot.param_file import parse_param_text
 from autopilot.param_region import REGION_FILE, from_unit, region_rules, region_violation, to_unit
 from autopilot.params import PARAM_BY_NAME, PARAM_SPECS, ParamTable, schedule_specs
+from autopilot.vehicle.param_file import parse_param_text
 from tools.cli import main
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -206,7 +206,7 @@ def test_a_ground_station_cannot_set_the_combination_on_a_real_flight_over_udp(f
     the flight goes on ENGAGED with its tracking unchanged."""
     from test_gcs_end_to_end import _wait
 
-    from autopilot.modes import Mode, custom_mode
+    from autopilot.vehicle.modes import Mode, custom_mode
     from autopilot.wire.link import MAVLINK
 
     gcs, _ = flying

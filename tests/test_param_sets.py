@@ -6,9 +6,9 @@ import json
 
 import pytest
 
-from autopilot.param_file import PARAM_SETS_DIR, flight_params, read_param_file, shipped_set, shipped_sets
+from autopilot.loop.scheduler import PAPER_SCHEDULE
 from autopilot.params import PARAM_BY_NAME, ParamTable, schedule_specs
-from autopilot.scheduler import PAPER_SCHEDULE
+from autopilot.vehicle.param_file import PARAM_SETS_DIR, flight_params, read_param_file, shipped_set, shipped_sets
 from tools.cli import main
 from tools.tune import tuned_names
 
@@ -89,7 +89,7 @@ def test_a_file_named_like_a_shipped_set_is_named_by_its_path_in_the_results(tmp
 def test_a_shipped_name_without_a_t38_set_is_refused_for_the_t38_family(tmp_path, monkeypatch):
     import argparse
 
-    from autopilot import param_file
+    from autopilot.vehicle import param_file
     from tools.campaign import _check_t38_sets, _controllers
     from tools.campaign_grid import FAMILY_BY_NAME, cells
 

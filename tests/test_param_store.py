@@ -13,7 +13,8 @@ import pytest
 from test_gcs_link import DEADLINE_S
 from test_params_wire import Vehicle
 
-from autopilot.param_file import (
+from autopilot.params import ParamTable
+from autopilot.vehicle.param_file import (
     HEADER,
     MAX_FILE_BYTES,
     ParamStore,
@@ -21,7 +22,6 @@ from autopilot.param_file import (
     parse_param_text,
     read_param_file,
 )
-from autopilot.params import ParamTable
 from tools import cli
 
 UNWRITABLE = "/sys"

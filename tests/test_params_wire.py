@@ -25,7 +25,11 @@ from pymavlink import mavparm
 from test_gcs_link import DEADLINE_S, Rig
 
 from autopilot.core.scenario import Scenario
-from autopilot.param_file import (
+from autopilot.loop.pitch_loop import PitchLoop
+from autopilot.param_region import from_unit, region_rules
+from autopilot.params import PARAM_BY_NAME, PARAM_SPECS, ParamTable, whole_number
+from autopilot.vehicle.flight_computer import FlightComputer
+from autopilot.vehicle.param_file import (
     HEADER,
     ParamStore,
     format_param_file,
@@ -33,10 +37,6 @@ from autopilot.param_file import (
     read_param_file,
     write_param_file,
 )
-from autopilot.param_region import from_unit, region_rules
-from autopilot.params import PARAM_BY_NAME, PARAM_SPECS, ParamTable, whole_number
-from autopilot.pitch_loop import PitchLoop
-from autopilot.process import FlightComputer
 from autopilot.wire.link import MAVLINK as M
 from autopilot.wire.link import Link
 from tools import cli

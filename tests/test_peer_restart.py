@@ -14,10 +14,15 @@ import pytest
 from loop_harness import free_udp_port
 
 from autopilot.core.scenario import Scenario
-from autopilot.modes import Mode
+from autopilot.loop.pitch_loop import PitchLoop
 from autopilot.params import ParamTable
-from autopilot.pitch_loop import PitchLoop
-from autopilot.process import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, PEER_SILENCE_S, FlightComputer
+from autopilot.vehicle.flight_computer import (
+    AUTOPILOT_COMPONENT_ID,
+    AUTOPILOT_SYSTEM_ID,
+    PEER_SILENCE_S,
+    FlightComputer,
+)
+from autopilot.vehicle.modes import Mode
 from autopilot.wire.link import Link
 from autopilot.wire.sim_link import (
     SIM_COMPONENT_ID,

@@ -12,8 +12,8 @@ from autopilot.core.air_data import impact_pressure_pa
 from autopilot.core.atmosphere import isa
 from autopilot.core.timing import FRAME_PERIOD_S, frame_time_ms
 from autopilot.laws.base import ControlStatus
+from autopilot.loop.pitch_loop import CONTROLLERS, DT_MAX_S, DT_MIN_S, PitchLoop
 from autopilot.params import ParamTable
-from autopilot.pitch_loop import CONTROLLERS, DT_MAX_S, DT_MIN_S, PitchLoop
 from autopilot.wire.frames import SERVO_LIMIT_RAD, SensorFrame
 
 ALT_M = units.ft_to_m(4376.0)  # point a

@@ -17,9 +17,9 @@ import pytest
 
 from autopilot.core.scenario import PAPER, Scenario
 from autopilot.core.timing import FRAME_PERIOD_S, FRAME_RATE_HZ
+from autopilot.loop.rate_estimate import DifferentiatorRate
+from autopilot.loop.scheduler import fitted_gains
 from autopilot.params import ParamTable
-from autopilot.rate_estimate import DifferentiatorRate
-from autopilot.scheduler import fitted_gains
 from sim_bridge.envelope import POINT_A, POINT_B, grid_points
 from sim_bridge.plant import Plant
 from sim_bridge.sensors import HISTORY_RATE_HZ, Sensors

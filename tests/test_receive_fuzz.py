@@ -12,9 +12,9 @@ from hypothesis import strategies as st
 from loop_harness import free_udp_port
 
 from autopilot.core.scenario import Scenario
+from autopilot.loop.pitch_loop import PitchLoop
 from autopilot.params import ParamTable
-from autopilot.pitch_loop import PitchLoop
-from autopilot.process import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, FlightComputer
+from autopilot.vehicle.flight_computer import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, FlightComputer
 from autopilot.wire.link import MAVLINK, Link
 from autopilot.wire.sim_link import CONTROL_DU, CONTROL_U, SIM_COMPONENT_ID, SIM_SYSTEM_ID, SensorFrameDecoder
 from sim_bridge.envelope import get_point

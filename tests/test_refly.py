@@ -20,7 +20,7 @@ from test_tlog_reader import (
     with_unknown_ids,
 )
 
-from autopilot.pitch_loop import CONTROLLERS, PitchLoop
+from autopilot.loop.pitch_loop import CONTROLLERS, PitchLoop
 from autopilot.wire.frames import SERVO_LIMIT_RAD, SensorFrame, command_to_pwm_us
 from autopilot.wire.link import MAVLINK
 from autopilot.wire.sim_link import CONTROL_U, SensorFrameDecoder

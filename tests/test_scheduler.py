@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from autopilot.scheduler import ENVELOPE_MACH, ENVELOPE_P_PSF, fitted_gains, model_gains
+from autopilot.loop.scheduler import ENVELOPE_MACH, ENVELOPE_P_PSF, fitted_gains, model_gains
 from sim_bridge.envelope import POINT_A, POINT_B
 
 
@@ -116,7 +116,7 @@ def test_k1_k2_positive_over_the_whole_envelope():
 
 
 def test_paper_schedule_is_the_fits_19_20_to_the_bit():
-    from autopilot.scheduler import PAPER_SCHEDULE
+    from autopilot.loop.scheduler import PAPER_SCHEDULE
 
     for p, m in ((200.0, 0.4), (512.3, 0.61), (900.0, 0.85)):
         k1 = 221.0 / (p - 80.0) + 1.821e-4 * p + 0.1394 / (1.1 - m) - 0.9151 * m + 0.1763
@@ -137,7 +137,7 @@ def test_paper_schedule_is_the_fits_19_20_to_the_bit():
 def test_a_schedule_that_could_fly_wrong_gains_is_refused(change, message):
     import dataclasses
 
-    from autopilot.scheduler import PAPER_SCHEDULE
+    from autopilot.loop.scheduler import PAPER_SCHEDULE
 
     with pytest.raises(ValueError, match=message):
         dataclasses.replace(PAPER_SCHEDULE, **change)
@@ -146,7 +146,7 @@ def test_a_schedule_that_could_fly_wrong_gains_is_refused(change, message):
 def test_schedule_files_round_trip_and_bad_files_say_why(tmp_path):
     import json
 
-    from autopilot.scheduler import PAPER_SCHEDULE, GainSchedule, load_schedule
+    from autopilot.loop.scheduler import PAPER_SCHEDULE, GainSchedule, load_schedule
 
     good = tmp_path / "s.json"
     good.write_text(json.dumps(PAPER_SCHEDULE.to_json()))

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
-from autopilot.modes import Mode, custom_mode
+from autopilot.vehicle.modes import Mode, custom_mode
 from autopilot.wire.frames import SERVO_LIMIT_RAD, SIM_PWM, PwmMap, command_to_pwm_us
 from tools import cli
 from tools.logs.signals import FlightMode, Segment, ServoFlags, heartbeat_mode, segments, servo_channel

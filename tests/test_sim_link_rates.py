@@ -10,9 +10,9 @@ import pytest
 
 from autopilot.core.scenario import Scenario
 from autopilot.core.timing import frame_time_ms
+from autopilot.loop.pitch_loop import PitchLoop
 from autopilot.params import ParamTable
-from autopilot.pitch_loop import PitchLoop
-from autopilot.process import FlightComputer
+from autopilot.vehicle.flight_computer import FlightComputer
 from autopilot.wire.frames import ActuatorCommand
 from autopilot.wire.link import LOCKSTEP_SPIN_S, MAVLINK, Link, wait_readable
 from autopilot.wire.sim_link import (

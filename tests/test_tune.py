@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from autopilot.param_file import read_param_file
 from autopilot.params import PARAM_BY_NAME, ParamTable
+from autopilot.vehicle.param_file import read_param_file
 from tools.cli import main
 from tools.tune import read_objective, region_map, tuned_names, values_of
 from tools.tuning_report import held_out_front, pareto_front, region_place, write_tuning_doc

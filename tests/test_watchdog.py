@@ -7,12 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from autopilot.command_profiles import make_profile
 from autopilot.core.scenario import PAPER, Scenario
 from autopilot.core.timing import frame_time_ms
+from autopilot.loop.command_profiles import make_profile
+from autopilot.loop.pitch_loop import PitchLoop
+from autopilot.loop.watchdog import DT_MAX_US, LossOfControlWatchdog, WatchdogStatus
 from autopilot.params import PARAM_BY_NAME, ParamTable
-from autopilot.pitch_loop import PitchLoop
-from autopilot.watchdog import DT_MAX_US, LossOfControlWatchdog, WatchdogStatus
 from autopilot.wire.frames import ActuatorCommand
 from sim_bridge.envelope import get_point
 from sim_bridge.world import SimWorld
@@ -250,8 +250,8 @@ def test_the_flight_computer_goes_to_lost_control_with_a_critical_text_and_a_neu
     the loop off for WD_RMS_TAU_MS (2 s, longer than WD_TIME_MS)."""
     from test_link_trust import _Wire
 
-    from autopilot.modes import Mode
-    from autopilot.vehicle import SetMode
+    from autopilot.vehicle.modes import Mode
+    from autopilot.vehicle.state import SetMode
 
     w = _Wire()
     try:
@@ -294,8 +294,8 @@ def test_an_engaged_request_every_250_ms_does_not_keep_a_lost_loop_from_tripping
     every 250 ms kept a 22 deg error flying)."""
     from test_link_trust import _Wire
 
-    from autopilot.modes import Mode
-    from autopilot.vehicle import SetMode
+    from autopilot.vehicle.modes import Mode
+    from autopilot.vehicle.state import SetMode
 
     w = _Wire()
     try:
@@ -319,8 +319,8 @@ def test_standby_then_engaged_does_not_buy_a_lost_loop_a_new_allowance():
     trips LOST_CONTROL as if the requests had not been sent."""
     from test_link_trust import _Wire
 
-    from autopilot.modes import Mode
-    from autopilot.vehicle import SetMode
+    from autopilot.vehicle.modes import Mode
+    from autopilot.vehicle.state import SetMode
 
     w = _Wire()
     try:
@@ -409,8 +409,8 @@ def test_lost_control_is_not_left_by_failsafe_nor_by_a_failsafe_recovery():
     good frames after a sensor outage in LOST_CONTROL re-engage nothing: only the ground station does."""
     from test_link_trust import _Wire
 
-    from autopilot.modes import Mode
-    from autopilot.vehicle import SetMode
+    from autopilot.vehicle.modes import Mode
+    from autopilot.vehicle.state import SetMode
 
     w = _Wire()
     try:
@@ -444,7 +444,7 @@ def test_a_failsafe_shorter_than_the_clearing_time_resumes_the_engagement():
     that an oscillation cut by outages still trips (a reset would restart the 2 s allowance each time)."""
     from test_link_trust import _Wire
 
-    from autopilot.modes import Mode
+    from autopilot.vehicle.modes import Mode
 
     w = _Wire()
     try:

@@ -11,10 +11,10 @@ import pytest
 from loop_harness import PtyNullModem, fly, free_udp_port
 
 from autopilot.core.scenario import Scenario
-from autopilot.modes import Mode
+from autopilot.loop.pitch_loop import PitchLoop
 from autopilot.params import ParamTable
-from autopilot.pitch_loop import PitchLoop
-from autopilot.process import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, FlightComputer
+from autopilot.vehicle.flight_computer import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, FlightComputer
+from autopilot.vehicle.modes import Mode
 from autopilot.wire.frames import command_to_control, control_to_command
 from autopilot.wire.link import Link
 from autopilot.wire.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID, decode_actuator_frame, sensor_frame_messages

@@ -34,7 +34,7 @@ from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
 from autopilot.core import cli_args
-from autopilot.pitch_loop import CONTROLLERS
+from autopilot.loop.pitch_loop import CONTROLLERS
 from tools.campaign_grid import (
     DEFAULT_CONTROLLERS,
     FAMILIES,
@@ -342,9 +342,9 @@ def _controllers(text: str) -> tuple[Flown, ...]:
     """``LAW`` or ``LAW@FILE`` (a parameter file, MAVProxy's format, judged by the validated region)
     or ``LAW@NAME`` (a shipped set: the T-38's family flies the T-38's set of that name where one
     ships): that law flown with those values, named LAW@STEM in the results."""
-    from autopilot.param_file import flight_params, shipped_set, shipped_sets
+    from autopilot.loop.scheduler import PAPER_SCHEDULE
     from autopilot.params import PARAM_BY_NAME, schedule_specs
-    from autopilot.scheduler import PAPER_SCHEDULE
+    from autopilot.vehicle.param_file import flight_params, shipped_set, shipped_sets
 
     out = []
     for item in (x.strip() for x in text.split(",")):
@@ -403,7 +403,7 @@ def command_line(args: argparse.Namespace) -> str:
 
 def _check_t38_sets(args: argparse.Namespace, grid: list[Cell]) -> None:
     """A shipped set flies the T-38's family only with the T-38's own set of that name."""
-    from autopilot.param_file import shipped_set
+    from autopilot.vehicle.param_file import shipped_set
 
     if not any(cell.family == "jsbsim" for cell in grid):
         return

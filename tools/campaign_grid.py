@@ -27,8 +27,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from autopilot.core.scenario import Scenario
+from autopilot.loop.scheduler import PAPER_SCHEDULE, load_schedule
 from autopilot.params import ParamTable, schedule_specs
-from autopilot.scheduler import PAPER_SCHEDULE, load_schedule
 from sim_bridge.disturbances import BlockGust, DrydenGust, OneMinusCosineGust, no_gust
 from sim_bridge.envelope import get_point, grid_points
 from sim_bridge.faults import SHARED_FIELDS, WorldFaults

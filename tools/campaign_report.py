@@ -287,7 +287,7 @@ def write_report(results: dict, docs_dir: Path) -> Path:
         "the *mean* column averages each point's mean over its runs, the *worst* is the worst run anywhere.",
         "- **rev/s**: servo direction reversals per second in that window (wear, and the chattering the paper "
         "is about).",
-        "- **lost**: runs that lost control, the one definition of `autopilot/watchdog.py` applied to the true "
+        "- **lost**: runs that lost control, the one definition of `autopilot/loop/watchdog.py` applied to the true "
         "state (|e| > 10 deg, or its RMS over 2 s > 5 deg (a sustained oscillation), after a 2 s convergence "
         "allowance, or |theta| > 30 deg, for 0.5 s), out of all runs of the level.",
         "- Heat maps show each point's mean RMS e at the family's harshest level, and the ratio of the two "

@@ -7,8 +7,8 @@ import importlib.metadata
 import os
 import sys
 
-from autopilot import process as autopilot_process
 from autopilot.core.cli_args import OneLineArgumentParser
+from autopilot.vehicle import flight_computer as autopilot_process
 from sim_bridge import process as sim_process
 from tools import campaign, demo, design, modes, monitor, params_doc, replay, report, simulate, tune
 

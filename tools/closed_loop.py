@@ -13,13 +13,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot.command_profiles import make_profile
 from autopilot.core.scenario import PAPER, Scenario
-from autopilot.differentiator import RobustDifferentiator
+from autopilot.loop.command_profiles import make_profile
+from autopilot.loop.differentiator import RobustDifferentiator
+from autopilot.loop.pitch_loop import PitchLoop
+from autopilot.loop.rate_estimate import PitchRateEstimator
+from autopilot.loop.scheduler import GainSchedule
 from autopilot.params import ParamTable
-from autopilot.pitch_loop import PitchLoop
-from autopilot.rate_estimate import PitchRateEstimator
-from autopilot.scheduler import GainSchedule
 from autopilot.wire.frames import ActuatorCommand
 from sim_bridge.disturbances import no_gust
 from sim_bridge.envelope import FlightPoint

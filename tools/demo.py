@@ -27,10 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
-from autopilot.command_profiles import PROFILES
 from autopilot.core import cli_args
-from autopilot.param_file import write_param_file
-from autopilot.pitch_loop import CONTROLLERS
+from autopilot.loop.command_profiles import PROFILES
+from autopilot.loop.pitch_loop import CONTROLLERS
+from autopilot.vehicle.param_file import write_param_file
 from sim_bridge.bridge import read_true_log
 from sim_bridge.disturbances import add_gust_arguments, add_noise_argument
 from sim_bridge.faults import add_fault_arguments

@@ -8,7 +8,7 @@ finite differences into the paper's five-state form
 
 (x1, x2 body-axis velocities u, w [ft/s], w positive down; x3 height [ft]; v the servo
 output [rad]), check the model (stability, short-period and phugoid modes), compute the
-per-model gains by the proportionality principle (``autopilot.scheduler.model_gains``:
+per-model gains by the proportionality principle (``autopilot.loop.scheduler.model_gains``:
 K1 = 44/h5, K2 from the bound on du_eq/dt, as the paper derived them for Delilah), and fit
 the basis of (19)-(20) to them by least squares. The output file holds the schedule
 (``pitchloop autopilot --schedule FILE``) and every model, gain and residual.
@@ -34,7 +34,7 @@ from rich import box
 from rich.table import Table
 
 from autopilot.core import cli_args
-from autopilot.scheduler import BASIS_TERMS, GainSchedule, basis_matrix, fitted_gains, model_gains
+from autopilot.loop.scheduler import BASIS_TERMS, GainSchedule, basis_matrix, fitted_gains, model_gains
 from sim_bridge.envelope import ENVELOPE_P_PSF, N_STATES, FlightPoint, grid_points
 from sim_bridge.jsbsim_plant import AIRCRAFT, Airframe, JsbsimError, JsbsimPoint
 from tools.progress import console, progress

@@ -13,9 +13,9 @@ import argparse
 from dataclasses import dataclass, field
 
 from autopilot.core.scenario import Scenario
-from autopilot.param_file import flight_params
+from autopilot.loop.scheduler import GainSchedule, load_schedule
 from autopilot.params import ParamTable, schedule_specs
-from autopilot.scheduler import GainSchedule, load_schedule
+from autopilot.vehicle.param_file import flight_params
 from sim_bridge.disturbances import OneMinusCosineGust, gust_argv, gust_from_args, no_gust
 from sim_bridge.faults import NOMINAL, WorldFaults, fault_argv, faults_from_args
 from sim_bridge.plant_choice import PlantPoint, check_bias, plant_argv, plant_name, point_from_args

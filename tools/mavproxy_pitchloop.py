@@ -17,7 +17,7 @@ from __future__ import annotations
 from MAVProxy.modules.lib import mp_module
 from pymavlink import mavutil
 
-from autopilot.modes import pymavlink_mode_names
+from autopilot.vehicle.modes import pymavlink_mode_names
 
 
 def add_mode_names() -> dict[int, str]:

@@ -8,7 +8,7 @@ e = theta_true - theta_c and e_q = q_true - dtheta_c/dt at the 64 Hz frame insta
 - ``convergence_time_s``: time after engagement from which |e| < 0.1 deg holds to the end
   (None if it never does);
 - a run has ``diverged`` (lost control) if the flight computer's loss-of-control watchdog
-  (``autopilot/watchdog.py``, at its default parameters), stepped over the run's true theta and
+  (``autopilot/loop/watchdog.py``, at its default parameters), stepped over the run's true theta and
   theta_c, trips: |e| > 10 deg, or the RMS of e over 2 s > 5 deg (a sustained oscillation), after
   the 2 s convergence allowance, or |theta| > 30 deg, held for 0.5 s on its leaky timer; or if e
   is ever non-finite. One definition for the metrics, the campaign and the watchdog;
@@ -24,8 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from autopilot.core.scenario import Scenario
+from autopilot.loop.watchdog import LossOfControlWatchdog
 from autopilot.params import PARAM_BY_NAME
-from autopilot.watchdog import LossOfControlWatchdog
 
 WINDOW_S = (5.0, 10.0)
 SEGMENT_WINDOW_S = (WINDOW_S[0] - Scenario.engage_s, WINDOW_S[1] - Scenario.engage_s)

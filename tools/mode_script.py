@@ -18,7 +18,7 @@ import threading
 import time
 from dataclasses import dataclass
 
-from autopilot.modes import MODE_BY_NAME, REQUESTABLE, Mode, custom_mode, mode_from_custom
+from autopilot.vehicle.modes import MODE_BY_NAME, REQUESTABLE, Mode, custom_mode, mode_from_custom
 from autopilot.wire.link import AUTOPILOT_SYSTEM_ID, GCS_COMPONENT_ID, GCS_SYSTEM_ID, MAVLINK, Link
 
 RETRY_S = 0.2

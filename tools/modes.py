@@ -1,6 +1,6 @@
 """``pitchloop modes``: the flight computer's modes, and pymavlink's custom mode map for them.
 
-pymavlink names a fixed wing's custom modes from ArduPlane's table (``autopilot/modes.py``), and
+pymavlink names a fixed wing's custom modes from ArduPlane's table (``autopilot/vehicle/modes.py``), and
 extends that table from ``~/.pymavlink/custom_mode_map.json`` when the file exists. ``--pymavlink-map
 FILE`` writes that file: ArduPlane's fixed-wing modes as pymavlink has them, plus pitchloop's (100
 and up, numbers no ArduPlane mode uses), so MAVProxy and mavlogdump show both kinds of vehicle by
@@ -15,7 +15,7 @@ import json
 import os
 from pathlib import Path
 
-from autopilot.modes import REQUESTABLE, Mode, custom_mode, pymavlink_mode_names
+from autopilot.vehicle.modes import REQUESTABLE, Mode, custom_mode, pymavlink_mode_names
 
 DEFAULT_MAP = Path("~/.pymavlink/custom_mode_map.json")
 

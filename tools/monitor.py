@@ -54,8 +54,8 @@ from rich.table import Table
 from rich.text import Text
 
 from autopilot.core import cli_args
-from autopilot.modes import Mode, mode_from_custom
-from autopilot.scheduler import ENVELOPE_MACH, ENVELOPE_P_PSF
+from autopilot.loop.scheduler import ENVELOPE_MACH, ENVELOPE_P_PSF
+from autopilot.vehicle.modes import Mode, mode_from_custom
 from autopilot.wire.frames import SERVO_LIMIT_RAD
 from autopilot.wire.link import GCS_COMPONENT_ID, GCS_SYSTEM_ID, MAVLINK, Link
 from autopilot.wire.sim_link import CONTROL_U

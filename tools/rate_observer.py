@@ -1,6 +1,6 @@
 """A model-based pitch-rate observer: a steady-state Kalman filter on one linear model.
 
-The engineering alternative to Levant's differentiator (``autopilot/rate_estimate.py``):
+The engineering alternative to Levant's differentiator (``autopilot/loop/rate_estimate.py``):
 the same ``PitchRateEstimator`` interface, but q comes from the linear model of a flight
 point (G, H of ``sim_bridge/envelope.py``) corrected by the measured pitch. It lives in
 ``tools`` because it needs the plant model, which the flight computer does not have
@@ -67,7 +67,7 @@ from autopilot.core import ops
 from autopilot.core.ops import Num
 from autopilot.core.timing import FRAME_PERIOD_S
 from autopilot.core.validation import require_in_range
-from autopilot.scheduler import ScheduledGains
+from autopilot.loop.scheduler import ScheduledGains
 from autopilot.wire.frames import SERVO_LIMIT_RAD, command_to_control, control_to_command
 from sim_bridge.envelope import FlightPoint
 from sim_bridge.plant import zoh

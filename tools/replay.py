@@ -45,13 +45,13 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from autopilot.command_profiles import PROFILES, make_profile
 from autopilot.core import atmosphere, cli_args, units
 from autopilot.core.air_data import impact_pressure_pa
 from autopilot.core.timing import FRAME_RATE_HZ
+from autopilot.loop.command_profiles import PROFILES, make_profile
+from autopilot.loop.pitch_loop import CONTROLLERS, PitchLoop
+from autopilot.loop.scheduler import PAPER_SCHEDULE, load_schedule
 from autopilot.params import ParamTable, parse_overrides, schedule_specs
-from autopilot.pitch_loop import CONTROLLERS, PitchLoop
-from autopilot.scheduler import PAPER_SCHEDULE, load_schedule
 from autopilot.wire.frames import SERVO_LIMIT_RAD, SensorFrame, to_float32
 from autopilot.wire.link import MAVLINK
 from autopilot.wire.sim_link import (

@@ -43,8 +43,14 @@ import numpy as np
 
 from autopilot.core import cli_args, units
 from autopilot.core.air_data import compute_air_data
+from autopilot.loop.scheduler import (
+    PAPER_SCHEDULE,
+    REPORT_MARGIN_MACH,
+    REPORT_MARGIN_P_PSF,
+    GainSchedule,
+    load_schedule,
+)
 from autopilot.params import ParamTable, parse_overrides, schedule_specs
-from autopilot.scheduler import PAPER_SCHEDULE, REPORT_MARGIN_MACH, REPORT_MARGIN_P_PSF, GainSchedule, load_schedule
 from autopilot.wire.sim_link import SIM_SYSTEM_ID
 from tools.logs.reader import TlogReader, TlogSummary, choose_system, require_records, scan, warn_log
 from tools.logs.signals import (

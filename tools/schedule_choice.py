@@ -12,8 +12,14 @@ from __future__ import annotations
 import argparse
 import math
 
+from autopilot.loop.scheduler import (
+    PAPER_SCHEDULE,
+    GainSchedule,
+    load_schedule,
+    read_schedule_file,
+    shipped_schedule_names,
+)
 from autopilot.params import ParamSpec, schedule_specs
-from autopilot.scheduler import PAPER_SCHEDULE, GainSchedule, load_schedule, read_schedule_file, shipped_schedule_names
 from sim_bridge.jsbsim_plant import JsbsimPoint
 from sim_bridge.plant_choice import PlantPoint, aircraft_from_args
 from tools.design import DESIGN_FORMAT

@@ -11,9 +11,9 @@ import numpy as np
 from rich import box
 from rich.table import Table
 
-from autopilot.command_profiles import PROFILES
 from autopilot.core import cli_args
-from autopilot.pitch_loop import CONTROLLERS
+from autopilot.loop.command_profiles import PROFILES
+from autopilot.loop.pitch_loop import CONTROLLERS
 from sim_bridge.disturbances import add_gust_arguments, add_noise_argument
 from sim_bridge.envelope import get_point, grid_points
 from sim_bridge.faults import add_fault_arguments

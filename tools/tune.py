@@ -42,11 +42,11 @@ from scipy.stats import qmc
 
 from autopilot.core import cli_args
 from autopilot.laws import LAWS
-from autopilot.param_file import format_param_file
+from autopilot.loop.pitch_loop import CONTROLLERS
+from autopilot.loop.scheduler import PAPER_SCHEDULE
 from autopilot.param_region import from_unit, judged, region_rules
 from autopilot.params import PARAM_BY_NAME, ParamTable, schedule_specs
-from autopilot.pitch_loop import CONTROLLERS
-from autopilot.scheduler import PAPER_SCHEDULE
+from autopilot.vehicle.param_file import format_param_file
 from sim_bridge.envelope import grid_points, point_ids
 from tools.campaign import ROOT, ResultStore, add_engine_arguments, engine_from_args, run_campaign
 from tools.campaign_grid import FAMILY_BY_NAME, Flown, cells, jsbsim_points, point_spec

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from autopilot.param_file import PARAM_SETS_DIR, read_param_file
 from autopilot.param_region import judged, region_rules, to_unit
 from autopilot.params import PARAM_BY_NAME
+from autopilot.vehicle.param_file import PARAM_SETS_DIR, read_param_file
 from tools.campaign import ROOT
 from tools.campaign_report import NAMES, _fmt, controller_name
 from tools.tune import (

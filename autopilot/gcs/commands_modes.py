@@ -24,8 +24,8 @@ from autopilot.gcs.telemetry import (
     Telemetry,
     available_modes,
 )
-from autopilot.modes import REQUESTABLE, Mode, mode_from_custom
-from autopilot.vehicle import SetAttitudeTarget, SetMode, VehicleState
+from autopilot.vehicle.modes import REQUESTABLE, Mode, mode_from_custom
+from autopilot.vehicle.state import SetAttitudeTarget, SetMode, VehicleState
 from autopilot.wire.link import MAVLINK, Link
 
 M = MAVLINK
@@ -72,7 +72,7 @@ def _int_param(x: float) -> int | None:
 
 def mode_from(base_mode: float, requested: float) -> Mode | None:
     """A mode request is valid only with CUSTOM_MODE_ENABLED and the custom mode of STANDBY or
-    ENGAGED (``autopilot/modes.py``): FAILSAFE and LOST_CONTROL are the vehicle's verdicts, never a
+    ENGAGED (``autopilot/vehicle/modes.py``): FAILSAFE and LOST_CONTROL are the vehicle's verdicts, never a
     request, and a number the vehicle has no mode for is refused."""
     base, custom = _int_param(base_mode), _int_param(requested)
     if base is None or custom is None or not base & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:

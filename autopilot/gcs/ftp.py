@@ -10,7 +10,7 @@ from __future__ import annotations
 import struct
 from collections.abc import Callable, Sequence
 
-from autopilot.vehicle import VehicleState
+from autopilot.vehicle.state import VehicleState
 from autopilot.wire.link import MAVLINK, Link
 
 M = MAVLINK

@@ -1,6 +1,6 @@
 """How much ground-station work one link may cause: a budget per poll and rate limits per request.
 
-The control loop comes first (``autopilot.process``): the sensor frame is read and answered
+The control loop comes first (``autopilot.vehicle.flight_computer``): the sensor frame is read and answered
 before any ground-station message, and a poll handles at most ``MESSAGES_PER_POLL`` messages of a
 link (the rest wait in the socket, or in the station's queue when one datagram held more).
 

@@ -23,7 +23,7 @@ from collections.abc import Callable
 import numpy as np
 
 from autopilot.params import ParamTable
-from autopilot.vehicle import VehicleState
+from autopilot.vehicle.state import VehicleState
 from autopilot.wire.link import MAVLINK, Link
 
 M = MAVLINK

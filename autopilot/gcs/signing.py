@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import ipaddress
 
-from autopilot.vehicle import VehicleState
+from autopilot.vehicle.state import VehicleState
 from autopilot.wire.link import MAVLINK, Link
 
 M = MAVLINK

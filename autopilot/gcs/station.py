@@ -37,7 +37,7 @@ from autopilot.gcs.signing import SIGNED_ONLY_IDS, SigningPolicy
 from autopilot.gcs.telemetry import Telemetry
 from autopilot.gcs.timesync import TimesyncProtocol
 from autopilot.params import ParamTable
-from autopilot.vehicle import VehicleState
+from autopilot.vehicle.state import VehicleState
 from autopilot.wire.link import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, MAVLINK, Link
 from autopilot.wire.statustext import StatusTexts
 

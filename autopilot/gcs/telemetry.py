@@ -18,8 +18,8 @@ from collections.abc import Callable, Mapping
 
 from autopilot.core.atmosphere import pressure_altitude_m
 from autopilot.core.geometry import quaternion_from_pitch
-from autopilot.modes import REQUESTABLE, Mode, custom_mode
-from autopilot.vehicle import VehicleState
+from autopilot.vehicle.modes import REQUESTABLE, Mode, custom_mode
+from autopilot.vehicle.state import VehicleState
 from autopilot.wire.frames import command_to_pwm_us
 from autopilot.wire.link import MAVLINK, Link
 

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 from autopilot.core.air_data import AirData
+from autopilot.loop.scheduler import ScheduledGains
 from autopilot.params import ParamTable
-from autopilot.scheduler import ScheduledGains
 
 
 @dataclass(slots=True)  # per-frame record, not frozen: see autopilot/wire/frames.py

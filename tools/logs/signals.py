@@ -51,7 +51,7 @@ from pymavlink import mavutil
 from autopilot.core import cli_args
 from autopilot.core.geometry import pitch_from_quaternion
 from autopilot.gcs.params import INTEGER_TYPES, wire_to_int
-from autopilot.modes import Mode, mode_from_custom
+from autopilot.vehicle.modes import Mode, mode_from_custom
 from autopilot.wire.dialect import MAVLINK
 from autopilot.wire.frames import SERVO_LIMIT_RAD, PwmMap
 from autopilot.wire.sim_link import CONTROL_DTHETA_C, CONTROL_THETA_C, CONTROL_U, SIM_SYSTEM_ID
@@ -169,7 +169,7 @@ class FlightMode:
 
 
 def is_pitchloop_heartbeat(autopilot: int | None, custom_mode: int | None) -> bool:
-    """pitchloop's HEARTBEAT: MAV_AUTOPILOT_GENERIC with one of its custom modes (autopilot/modes.py)."""
+    """pitchloop's HEARTBEAT: MAV_AUTOPILOT_GENERIC with one of its custom modes (autopilot/vehicle/modes.py)."""
     return (autopilot == M.MAV_AUTOPILOT_GENERIC and custom_mode is not None
             and mode_from_custom(custom_mode) is not None)
 

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from autopilot.modes import REQUESTABLE, Mode
-from autopilot.pitch_loop import LoopStatus
+from autopilot.loop.pitch_loop import LoopStatus
+from autopilot.vehicle.modes import REQUESTABLE, Mode
 
 
 @dataclass
@@ -47,7 +47,7 @@ class VehicleState:
     def mode_refusal(self, mode: Mode) -> str:
         """Why a ground station's request for ``mode`` is refused now ("" if it is not): the one
         answer the COMMAND_ACK and the flight computer both give. ENGAGED waits while a loss of
-        control has not cleared; FAILSAFE and LOST_CONTROL are never requests (``autopilot.modes.REQUESTABLE``:
+        control has not cleared; FAILSAFE and LOST_CONTROL are never requests (``autopilot.vehicle.modes.REQUESTABLE``:
         the ground-station side refuses them first, and so does the flight computer)."""
         if mode not in REQUESTABLE:
             return f"{mode.name} is the vehicle's own verdict, never a request"

@@ -14,7 +14,7 @@ Failsafe (FS_TIMEOUT_MS, FS_RECOVER_N):
   autopilot-to-simulator direction is lost;
 - in FAILSAFE every answer is neutral; the simulator's own command timeout puts its servo
   at neutral when no answer reaches it at all;
-- loss of control (the watchdog, ``autopilot/watchdog.py``): LOST_CONTROL, servo neutral, left only
+- loss of control (the watchdog, ``autopilot/loop/watchdog.py``): LOST_CONTROL, servo neutral, left only
   by a ground station's mode command, and for ENGAGED only once the cause has cleared;
 - a simulator silent for PEER_SILENCE_S of wall time (nothing at all arrives; in lockstep too): FAILSAFE,
   servo neutral, and the next frame is taken whatever its clock: a new simulator (its clock from 0)
@@ -38,20 +38,20 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from autopilot.command_profiles import PROFILES, make_profile
 from autopilot.core import cli_args
 from autopilot.core.scenario import Scenario
 from autopilot.core.timing import FRAME_PERIOD_S
 from autopilot.gcs.signing import unsigned_control_warning
 from autopilot.gcs.station import GroundStation
 from autopilot.gcs.telemetry import DEFAULT_RATES_HZ, MAX_RATE_HZ, vehicle_heartbeat
-from autopilot.modes import Mode
-from autopilot.param_file import ParamStore, flight_params, shipped_set
+from autopilot.loop.command_profiles import PROFILES, make_profile
+from autopilot.loop.pitch_loop import CONTROLLERS, PitchLoop
+from autopilot.loop.scheduler import PAPER_SCHEDULE, clamped_notably, load_schedule
+from autopilot.loop.watchdog import LossOfControlWatchdog
 from autopilot.params import ParamTable, schedule_specs
-from autopilot.pitch_loop import CONTROLLERS, PitchLoop
-from autopilot.scheduler import PAPER_SCHEDULE, clamped_notably, load_schedule
-from autopilot.vehicle import SetAttitudeTarget, SetMode, VehicleState
-from autopilot.watchdog import LossOfControlWatchdog
+from autopilot.vehicle.modes import Mode
+from autopilot.vehicle.param_file import ParamStore, flight_params, shipped_set
+from autopilot.vehicle.state import SetAttitudeTarget, SetMode, VehicleState
 from autopilot.wire.frames import ActuatorCommand
 from autopilot.wire.link import (
     AUTOPILOT_COMPONENT_ID,

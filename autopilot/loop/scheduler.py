@@ -25,7 +25,7 @@ from autopilot.core import ops
 
 SCHEDULE_FORMAT = "pitchloop-gain-schedule"
 SCHEDULE_VERSION = 1
-SCHEDULES_DIR = Path(__file__).with_name("schedules")
+SCHEDULES_DIR = Path(__file__).resolve().parent.parent / "schedules"
 """Schedules shipped with pitchloop, loadable by name (``T38`` is ``schedules/T38.json``)."""
 
 

@@ -20,7 +20,7 @@ which modes may be requested from the vehicle itself (``autopilot.gcs.modes_prot
 STANDBY and ENGAGED may; FAILSAFE and LOST_CONTROL are the vehicle's own verdicts, never a
 ground station's request.
 
-LOST_CONTROL is entered when the loss-of-control watchdog (``autopilot.watchdog``) trips
+LOST_CONTROL is entered when the loss-of-control watchdog (``autopilot.loop.watchdog``) trips
 while ENGAGED, and is left only by a ground-station mode command; unlike FAILSAFE it never
 recovers by itself. An ENGAGED request re-engages (and resets the watchdog) only once the
 trip's cause has cleared (``LossOfControlWatchdog.cleared``; until then it is answered

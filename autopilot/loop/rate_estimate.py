@@ -3,7 +3,7 @@
 A ``PitchRateEstimator`` is stepped once per sensor frame with the measured pitch, the
 servo command of the previous frame, the frame's scheduled gains and dt, and returns q
 [rad/s] for the control law. ``DifferentiatorRate`` is the model-free estimator the
-flight computer flies (Levant's differentiator, ``autopilot/differentiator.py``); a
+flight computer flies (Levant's differentiator, ``autopilot/loop/differentiator.py``); a
 model-based observer can stand in its place behind the same interface.
 """
 
@@ -12,9 +12,9 @@ from __future__ import annotations
 from typing import Protocol
 
 from autopilot.core.ops import Num
-from autopilot.differentiator import RobustDifferentiator
+from autopilot.loop.differentiator import RobustDifferentiator
+from autopilot.loop.scheduler import ScheduledGains
 from autopilot.params import ParamTable
-from autopilot.scheduler import ScheduledGains
 
 THETA_DIFF_ORDER = 2
 """Order of the pitch differentiator. Its L bounds |d3theta/dt3|, which the schedule's control

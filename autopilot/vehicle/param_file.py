@@ -50,8 +50,8 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 
 from autopilot.gcs.params import wire_to_value
+from autopilot.loop.scheduler import PAPER_SCHEDULE, shipped_schedule_names
 from autopilot.params import ParamSpec, ParamTable, parse_overrides
-from autopilot.scheduler import PAPER_SCHEDULE, shipped_schedule_names
 
 HEADER = "# pitchloop parameters (NAME VALUE; MAVProxy's param save/load format; the last line counts them)"
 """The first line of a file written here: its last line is then ``end_line`` of what precedes it."""
@@ -125,7 +125,7 @@ def _number(text: str) -> float | str:
         return text
 
 
-PARAM_SETS_DIR = Path(__file__).with_name("param_sets")
+PARAM_SETS_DIR = Path(__file__).resolve().parent.parent / "param_sets"
 """The shipped parameter sets, one ``NAME.parm`` each (``pitchloop tune``'s results; the defaults stay the paper's)."""
 
 

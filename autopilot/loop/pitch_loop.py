@@ -14,16 +14,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot.command_profiles import CommandProfile, PaperRamp
 from autopilot.core import ops
 from autopilot.core.air_data import AirData, compute_air_data
 from autopilot.core.timing import FRAME_PERIOD_S
-from autopilot.differentiator import RobustDifferentiator
 from autopilot.laws import LAWS, make_law
 from autopilot.laws.base import ControlInputs, ControlStatus
+from autopilot.loop.command_profiles import CommandProfile, PaperRamp
+from autopilot.loop.differentiator import RobustDifferentiator
+from autopilot.loop.rate_estimate import DifferentiatorRate, PitchRateEstimator
+from autopilot.loop.scheduler import PAPER_SCHEDULE, GainSchedule, ScheduledGains
 from autopilot.params import ParamTable
-from autopilot.rate_estimate import DifferentiatorRate, PitchRateEstimator
-from autopilot.scheduler import PAPER_SCHEDULE, GainSchedule, ScheduledGains
 from autopilot.wire.frames import SERVO_LIMIT_RAD, ActuatorCommand, SensorFrame
 
 CONTROLLERS = tuple(LAWS)
