@@ -15,24 +15,30 @@ import time
 from autopilot.core.scenario import Scenario
 from autopilot.loop.command_profiles import make_profile
 from autopilot.loop.pitch_loop import PitchLoop
+from autopilot.loop.scheduler import load_schedule
 from autopilot.params import ParamTable
 from autopilot.vehicle.flight_computer import FlightComputer
 from autopilot.wire.link import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, Link
 from autopilot.wire.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID
 from sim_bridge.bridge import Bridge
-from sim_bridge.plant_choice import add_plant_arguments, point_from_args
+from sim_bridge.plant_choice import PLANTS, plant_point
 from sim_bridge.world import SimWorld
 from tools.demo import free_udp_port
-from tools.schedule_choice import add_schedule_argument, default_schedule
+from tools.schedule_choice import schedule_for
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=3000)
-    add_plant_arguments(parser)
-    add_schedule_argument(parser)
+    parser.add_argument("--plant", choices=PLANTS, default="delilah", help="as pitchloop sim's (default delilah)")
+    parser.add_argument("--point", help="Delilah point (default a)")
+    parser.add_argument("--aircraft", type=str.upper, help="JSBSim aircraft (default T38)")
+    parser.add_argument("--altitude-ft", type=float, help="JSBSim trim altitude (default 15000)")
+    parser.add_argument("--mach", type=float, help="JSBSim trim Mach (default 0.6)")
+    parser.add_argument("--schedule", help="gain schedule file or name (default: the plant's own)")
     args = parser.parse_args()
-    n, point, schedule = args.frames, point_from_args(args), default_schedule(args)
+    point = plant_point(args.plant, args.point, args.aircraft, args.altitude_ft, args.mach)
+    n, schedule = args.frames, load_schedule(schedule_for(args.schedule, args.plant, args.aircraft))
     port = free_udp_port()
     sim = Link(f"udpin:127.0.0.1:{port}", SIM_SYSTEM_ID, SIM_COMPONENT_ID, peers={AUTOPILOT_SYSTEM_ID})
     ap = Link(f"udpout:127.0.0.1:{port}", AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID)

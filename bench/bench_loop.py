@@ -35,7 +35,7 @@ def fly(duration_s: float, realtime: bool, cpu: dict | None = None, truth: bool 
     link = Link(f"udpin:127.0.0.1:{port}", SIM_SYSTEM_ID, SIM_COMPONENT_ID)
     scenario = Scenario(duration_s=duration_s)
     world = SimWorld(get_point("a"), 1, "paper-mc", 0, x0=scenario.initial_state()[None, :], keep_log=False)
-    bridge = Bridge(link, world, scenario, realtime=realtime, send_truth=truth, keep_timing=True)
+    bridge = Bridge(link, world, scenario, realtime=realtime, send_truth=truth, keep_timing=True, log=print)
     try:
         bridge.wait_for_autopilot(30.0)
         t0, c0 = time.perf_counter(), time.process_time()

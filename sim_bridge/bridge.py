@@ -1,4 +1,4 @@
-"""``pitchloop sim``: the simulator at the far end of the sim link.
+"""The simulator at the far end of the sim link (``pitchloop sim`` runs one: ``sim_bridge/process.py``).
 
 Lockstep: send frame k, wait for the HIL_ACTUATOR_CONTROLS that answers it (matched
 by time_usec), advance 1/64 s, repeat; optionally paced to N x real time. The result
@@ -112,7 +112,8 @@ class Bridge:
     def __init__(self, link: Link, world: SimWorld, scenario: Scenario, *, realtime: bool = False,
                  speed: float | None = None, drop_rate: float = 0.0, drop_seed: int = 1,
                  true_log: TrueStateLog | None = None, send_truth: bool = False, keep_timing: bool = False,
-                 log=print, autopilot_ids: tuple[int, int] = (AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID),
+                 log=lambda text: None,
+                 autopilot_ids: tuple[int, int] = (AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID),
                  command_timeout_ms: float = COMMAND_TIMEOUT_MS, resend_s: float = RESEND_S,
                  answer_timeout_s: float = ANSWER_TIMEOUT_S) -> None:
         if world.n_runs != 1:

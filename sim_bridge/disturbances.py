@@ -3,21 +3,18 @@
 The paper names the first two: a structural pitch asymmetry from manufacturing tolerances
 ("may be large", an unknown constant moment) and gusts as future work. A gust is a function
 of time returning the vertical gust velocity [ft/s]: a float for every run (the 1-cosine
-gust) or an (n_runs,) array (Dryden turbulence, one record per run).
+gust, ``gust_argv`` its ``pitchloop sim`` options) or an (n_runs,) array (Dryden turbulence).
 """
 
 from __future__ import annotations
 
-import argparse
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot.core import cli_args
 from autopilot.core.validation import require_in_range
-from sim_bridge.sensors import NOISE_PROFILES
 
 
 @dataclass(frozen=True)
@@ -42,29 +39,6 @@ class OneMinusCosineGust:
 
 def no_gust(t_s: float) -> float:
     return 0.0
-
-
-def add_gust_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--gust FT_S [--gust-start S] [--gust-length S]``: the 1-cosine gust, declared once."""
-    parser.add_argument("--gust", type=cli_args.finite_float, default=0.0, metavar="FT_S",
-                        help="1-cosine vertical gust amplitude (on the JSBSim plant: a downward wind)")
-    parser.add_argument("--gust-start", type=cli_args.non_negative_float, default=6.0, metavar="S",
-                        help="time the gust starts [s] (default 6)")
-    parser.add_argument("--gust-length", type=cli_args.positive_float, default=1.0, metavar="S",
-                        help="duration of the gust [s] (default 1)")
-
-
-def add_noise_argument(parser: argparse.ArgumentParser) -> None:
-    """``--noise PROFILE``: the sensors' noise (``sim_bridge/sensors.py``), declared once."""
-    parser.add_argument("--noise", choices=NOISE_PROFILES, default="paper-mc",
-                        help="sensor noise: paper-mc, the paper's Monte Carlo runs (theta error Gauss-Markov, "
-                             "sigma 0.01 deg; q error white, sigma 0.1 deg/s); bounded, its design bounds "
-                             "(|theta error| <= 0.1 deg, |q error| <= 0.02 rad/s, uniform); none "
-                             "(default paper-mc)")
-
-
-def gust_from_args(args: argparse.Namespace) -> Callable[[float], float]:
-    return OneMinusCosineGust(args.gust, args.gust_start, args.gust_length) if args.gust else no_gust
 
 
 def gust_argv(gust: OneMinusCosineGust | None) -> list[str]:

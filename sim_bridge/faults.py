@@ -15,11 +15,13 @@ give the nominal world to the bit (each fault is skipped, not applied as a no-op
 - ``static_bias_pa``, ``pitot_bias_pa``: port errors (``Sensors``);
 - ``servo_step_scale``, ``servo_stop_scale``: a larger step, a longer stop on reversal;
 - ``servo_move_interval``: at most one step per that many 512 Hz samples (a rate limit).
+
+``faults_from_items`` builds one from (NAME, VALUE) pairs (``--fault NAME=VALUE``, parsed in
+``tools/cli/options.py``), ``fault_argv`` gives back the options of a ``WorldFaults``.
 """
 
 from __future__ import annotations
 
-import argparse
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
@@ -83,30 +85,10 @@ NOMINAL = WorldFaults()
 FAULT_NAMES = tuple(f.name for f in fields(WorldFaults))
 
 
-def fault_item(text: str) -> tuple[str, float]:
-    """``NAME=VALUE`` (argparse type): one field of ``WorldFaults`` and a finite number."""
-    name, sep, value = text.partition("=")
-    name = name.strip().lower()
-    try:
-        number = float(value)
-    except ValueError:
-        number = float("nan")
-    if not sep or name not in FAULT_NAMES or not np.isfinite(number):
-        raise argparse.ArgumentTypeError(f"expected NAME=VALUE with NAME one of {', '.join(FAULT_NAMES)} and a "
-                                         f"finite value, got {text!r}")
-    return name, number
-
-
-def add_fault_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--fault NAME=VALUE`` (repeatable): the world's model error and sensor and servo faults, declared once."""
-    parser.add_argument("--fault", action="append", type=fault_item, metavar="NAME=VALUE",
-                        help="a fault of the simulated world (repeatable): " + ", ".join(FAULT_NAMES)
-                             + " (sim_bridge/faults.py; e.g. servo_stop_scale=4, h_scale=0.5)")
-
-
-def faults_from_args(args: argparse.Namespace) -> WorldFaults:
-    """The ``WorldFaults`` the ``--fault`` options give (ValueError for a value out of its range)."""
-    items = dict(getattr(args, "fault", None) or [])
+def faults_from_items(items) -> WorldFaults:
+    """The ``WorldFaults`` of (NAME, VALUE) pairs, the last of a name winning (ValueError for a value
+    out of its range); ``servo_move_interval`` is a whole number when its value is one."""
+    items = dict(items or [])
     if "servo_move_interval" in items:
         items["servo_move_interval"] = int(items["servo_move_interval"]) if float(
             items["servo_move_interval"]).is_integer() else items["servo_move_interval"]

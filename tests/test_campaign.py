@@ -84,13 +84,9 @@ def test_batches_group_cells_that_can_share_a_world():
 
 
 def test_the_default_grid_has_eight_families_of_forty_two_points_for_two_controllers():
-    import argparse
+    from tools.campaign import campaign_grid
 
-    from tools.campaign import grid_from_args
-
-    args = argparse.Namespace(quick=False, families=None, levels=None, controllers=None, runs=None, seed=0,
-                              points=None)
-    grid = grid_from_args(args)
+    grid = campaign_grid()
     delilah = {c.family for c in grid if c.point["plant"] == "delilah"}
     assert len(delilah) >= 8
     for family in delilah:

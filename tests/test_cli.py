@@ -15,7 +15,7 @@ import pytest
 
 from sim_bridge import envelope
 from tools import cli, demo, simulate
-from tools.flight_setup import FlightSetup
+from tools.cli.options import setup_from_args
 
 
 def test_simulate_writes_json_and_png(tmp_path, capsys):
@@ -207,7 +207,7 @@ def test_simulate_plot_shows_the_whole_tracking_error(monkeypatch, tmp_path):
     from tools import plots
 
     args = cli.build_parser().parse_args(["simulate", "--runs", "4"])
-    result = FlightSetup.from_args(args).fly(args.runs)
+    result = setup_from_args(args).fly(args.runs)
     figures = []
     monkeypatch.setattr(plots.plt, "close", figures.append)
     plots.plot_run(result, tmp_path / "a.png")

@@ -8,8 +8,8 @@ import math
 
 import pytest
 
-from autopilot.core import cli_args
 from tools import cli
+from tools.cli import options
 
 LINK = "udpout:127.0.0.1:9"  # never opened: every case is refused before any I/O
 
@@ -143,18 +143,18 @@ def test_replay_play_window_and_pause_that_cannot_act_are_refused(demo_recording
 
 def test_helpers_accept_their_boundaries_and_refuse_just_beyond():
     tiny = 5e-324  # the smallest positive float: > 0, so a positive value
-    assert cli_args.positive_float(str(tiny)) == tiny
-    assert cli_args.fraction("0") == 0.0 and cli_args.fraction(repr(math.nextafter(1.0, 0.0))) < 1.0
-    assert cli_args.non_negative_float("0") == 0.0
-    assert cli_args.finite_float("-1e308") == -1e308
-    assert cli_args.sysid("1") == 1 and cli_args.sysid("255") == 255
-    assert cli_args.port("1") == 1 and cli_args.port("65535") == 65535
-    assert cli_args.float_in(0.0, 1.0, lo_open=True)("1") == 1.0
-    for parse, text in [(cli_args.positive_float, "0"), (cli_args.positive_float, "-0.0"),
-                        (cli_args.fraction, "1"), (cli_args.non_negative_float, "-1e-300"),
-                        (cli_args.finite_float, "1e309"),  # overflows to inf when parsed
-                        (cli_args.sysid, "0"), (cli_args.sysid, "256"), (cli_args.port, "0"),
-                        (cli_args.port, "65536"), (cli_args.port, "80.0"), (cli_args.positive_int, "0"),
-                        (cli_args.float_in(0.0, 1.0, lo_open=True), "0")]:
+    assert options.positive_float(str(tiny)) == tiny
+    assert options.fraction("0") == 0.0 and options.fraction(repr(math.nextafter(1.0, 0.0))) < 1.0
+    assert options.non_negative_float("0") == 0.0
+    assert options.finite_float("-1e308") == -1e308
+    assert options.sysid("1") == 1 and options.sysid("255") == 255
+    assert options.port("1") == 1 and options.port("65535") == 65535
+    assert options.float_in(0.0, 1.0, lo_open=True)("1") == 1.0
+    for parse, text in [(options.positive_float, "0"), (options.positive_float, "-0.0"),
+                        (options.fraction, "1"), (options.non_negative_float, "-1e-300"),
+                        (options.finite_float, "1e309"),  # overflows to inf when parsed
+                        (options.sysid, "0"), (options.sysid, "256"), (options.port, "0"),
+                        (options.port, "65536"), (options.port, "80.0"), (options.positive_int, "0"),
+                        (options.float_in(0.0, 1.0, lo_open=True), "0")]:
         with pytest.raises(argparse.ArgumentTypeError, match=f"got {text!r}"):
             parse(text)

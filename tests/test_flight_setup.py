@@ -9,8 +9,9 @@ import pytest
 from autopilot.wire.frames import command_to_control, control_to_command
 from sim_bridge.bridge import read_true_log
 from sim_bridge.disturbances import OneMinusCosineGust
-from sim_bridge.faults import WorldFaults, fault_item
+from sim_bridge.faults import WorldFaults
 from tools.cli import build_parser
+from tools.cli.options import fault_item, setup_from_args
 from tools.demo import run_demo
 from tools.flight_setup import FlightSetup
 
@@ -23,7 +24,7 @@ DEMO = ["demo", "--point", "b", "--duration", "8", "--seed", "4", "--param", "PT
 
 
 def test_the_command_line_becomes_one_setup():
-    setup = FlightSetup.from_args(build_parser().parse_args(DEMO))
+    setup = setup_from_args(build_parser().parse_args(DEMO))
     assert setup.point.id == "b" and setup.seed == 4 and setup.scenario.duration_s == 8.0
     assert setup.params["PTCH_K1_SCALE"] == 1.5
     assert setup.gust == OneMinusCosineGust(30.0, 6.0, 0.5)
@@ -44,7 +45,7 @@ def test_a_fault_option_names_a_field_and_a_finite_number():
 
 @pytest.mark.system
 def test_the_demo_flies_the_in_process_flight_of_its_setup_bit_for_bit(tmp_path):
-    setup = FlightSetup.from_args(build_parser().parse_args(DEMO))
+    setup = setup_from_args(build_parser().parse_args(DEMO))
     run_demo(tmp_path, setup)
     log = read_true_log(tmp_path / "true_state.csv")
     result = setup.fly()

@@ -7,10 +7,10 @@ import argparse
 import pytest
 from test_gcs_link import Rig, flying_vehicle
 
-from autopilot.vehicle.flight_computer import telemetry_rate
 from autopilot.vehicle.modes import Mode
 from autopilot.vehicle.state import SetMode
 from autopilot.wire.link import MAVLINK as M
+from tools.cli.options import telemetry_rate
 
 
 @pytest.fixture

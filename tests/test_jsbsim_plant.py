@@ -1,5 +1,6 @@
 """The JSBSim plant: its trim, repeatable flights, the two-process demo bit for bit, and the
-command line that chooses it (``sim_bridge/plant_choice.py``, ``tools/schedule_choice.py``).
+command line that chooses it (``tools/cli/options.py``, ``sim_bridge/plant_choice.py``,
+``tools/schedule_choice.py``).
 
 Real JSBSim throughout (a 6 s flight takes a few tenths of a second in process). The gain
 schedule is a file made here in the ``pitchloop design`` format, with an airframe default of
@@ -25,10 +26,11 @@ from autopilot.wire.frames import ActuatorCommand, command_to_control, control_t
 from sim_bridge.bridge import read_true_log
 from sim_bridge.envelope import FlightPoint
 from sim_bridge.jsbsim_plant import JsbsimPlant, JsbsimPoint
-from sim_bridge.plant_choice import add_plant_arguments, describe, plant_argv, point_from_args
+from sim_bridge.plant_choice import describe, plant_argv
 from sim_bridge.servo import SERVO_RATE_HZ
 from sim_bridge.world import SimWorld
 from tools import cli
+from tools.cli.options import add_plant_arguments, point_from_args
 from tools.closed_loop import run_closed_loop
 from tools.schedule_choice import design_points
 

@@ -1,7 +1,10 @@
 """The tree's import rule, read from the source: ``sim_bridge`` imports from ``autopilot`` only its
 shared core and the wire contract, never the flight computer's control code; the core and the wire
-layer import nothing above them; ``autopilot`` imports neither ``sim_bridge`` nor ``tools``. And the
-module-level imports of the three packages form no cycle, so no import has to hide in a function."""
+layer import nothing above them; ``autopilot`` imports neither ``sim_bridge`` nor ``tools``. The
+command line is one front door, ``tools/cli``: no other module imports argparse, the library
+(everything else in the three packages) neither imports the front door nor the progress bars nor
+prints, and ``bench/`` uses the library, never the front door. And the module-level imports of the
+three packages form no cycle, so no import has to hide in a function."""
 
 from __future__ import annotations
 
@@ -62,6 +65,58 @@ def test_the_rule_catches_a_forbidden_import(tmp_path):
     probe = tmp_path / "probe.py"
     probe.write_text("def f():\n    from autopilot.loop.pitch_loop import PitchLoop\n")
     assert not all(_allowed(m, RULES["sim_bridge"]) for m in _ours(_imports(probe)))
+
+
+# --- the front door: tools/cli ------------------------------------------------------------------
+
+FRONT_DOOR = ROOT / "tools" / "cli"
+
+
+def _library_files() -> list[Path]:
+    """Every .py file of autopilot, sim_bridge and tools outside the front door ``tools/cli``."""
+    return [f for p in ("autopilot", "sim_bridge", "tools") for f in sorted((ROOT / p).rglob("*.py"))
+            if FRONT_DOOR not in f.parents]
+
+
+def _prints(path: Path) -> list[int]:
+    """The lines where a file uses the built-in ``print`` (called, or passed on as a value)."""
+    return [node.lineno for node in ast.walk(ast.parse(path.read_text(), str(path)))
+            if isinstance(node, ast.Name) and node.id == "print"]
+
+
+def test_only_the_front_door_imports_argparse():
+    files = _library_files()
+    assert len(files) > 50 and not any(f.name == "options.py" for f in files)
+    bad = sorted(str(f.relative_to(ROOT)) for f in files if "argparse" in _imports(f))
+    assert not bad, "argparse outside tools/cli:\n" + "\n".join(bad)
+
+
+def test_the_library_never_imports_the_front_door_nor_draws_progress_bars():
+    front = ("tools.cli", "tools.progress")
+    bad = sorted(f"{f.relative_to(ROOT)}: {m}" for f in _library_files() if f.name != "progress.py"
+                 for m in _imports(f) if _allowed(m, front))
+    assert not bad, "the library imports the command line:\n" + "\n".join(bad)
+
+
+def test_the_library_never_prints():
+    bad = sorted(f"{f.relative_to(ROOT)}:{line}" for f in _library_files() for line in _prints(f))
+    assert not bad, "print in the library (return values, a log= callable or warnings instead):\n" + "\n".join(bad)
+
+
+def test_bench_uses_the_library_not_the_front_door():
+    files = sorted((ROOT / "bench").rglob("*.py"))
+    assert files
+    bad = sorted(f"{f.relative_to(ROOT)}: {m}" for f in files for m in _imports(f) if _allowed(m, ("tools.cli",)))
+    assert not bad, "bench imports the command line:\n" + "\n".join(bad)
+
+
+def test_the_front_door_rules_catch_what_they_forbid(tmp_path):
+    probe = tmp_path / "probe.py"
+    probe.write_text("import argparse\n\ndef f(log=print):\n    from tools.cli.options import sysid\n")
+    assert "argparse" in _imports(probe) and _allowed("tools.cli.options", ("tools.cli",))
+    assert _prints(probe) == [3]
+    probe.write_text("from tools import cli\n")
+    assert "tools.cli" in _imports(probe)
 
 
 # --- no import cycle ---------------------------------------------------------------------------

@@ -27,6 +27,7 @@ from autopilot.wire.link import GCS_SYSTEM_ID, Link
 from autopilot.wire.link import MAVLINK as M
 from autopilot.wire.tlog import TlogWriter
 from tools.cli import main
+from tools.cli.monitor import run_monitor
 from tools.demo import stop_child
 from tools.monitor import (
     DASH,
@@ -36,7 +37,6 @@ from tools.monitor import (
     fmt_deg,
     fmt_num,
     render,
-    run_monitor,
     sparkline,
 )
 

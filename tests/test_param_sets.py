@@ -77,30 +77,29 @@ def test_demo_flies_a_shipped_set_from_a_copy_in_its_folder(tmp_path):
 
 
 def test_a_file_named_like_a_shipped_set_is_named_by_its_path_in_the_results(tmp_path):
-    from tools.campaign import _controllers
+    from tools.cli.options import controllers
 
     own = tmp_path / "tuned-hybrid.parm"
     own.write_text("PTCH_MU 0.06\n")
-    shipped, mine = _controllers(f"hybrid@tuned-hybrid,hybrid@{own}")
+    shipped, mine = controllers(f"hybrid@tuned-hybrid,hybrid@{own}")
     assert shipped.name == "hybrid@tuned-hybrid" and mine.name == f"hybrid@{own}"
     assert dict(mine.params) == {"PTCH_MU": 0.06}
 
 
 def test_a_shipped_name_without_a_t38_set_is_refused_for_the_t38_family(tmp_path, monkeypatch):
-    import argparse
-
     from autopilot.vehicle import param_file
-    from tools.campaign import _check_t38_sets, _controllers
+    from tools.campaign import check_t38_sets
     from tools.campaign_grid import FAMILY_BY_NAME, cells
+    from tools.cli.options import controllers
 
     (tmp_path / "only-delilah.parm").write_text("PTCH_MU 0.06\n")
     monkeypatch.setattr(param_file, "PARAM_SETS_DIR", tmp_path)
-    args = argparse.Namespace(controllers=_controllers("hybrid@only-delilah"))
-    delilah = cells([FAMILY_BY_NAME["bias"]], args.controllers, 1, 0, ("a",), {"bias": ("nominal",)})
-    _check_t38_sets(args, delilah)  # no T-38 family in the grid: nothing to refuse
-    t38 = cells([FAMILY_BY_NAME["jsbsim"]], args.controllers, 1, 0, None, {"jsbsim": ("nominal",)})
+    flown = controllers("hybrid@only-delilah")
+    delilah = cells([FAMILY_BY_NAME["bias"]], flown, 1, 0, ("a",), {"bias": ("nominal",)})
+    check_t38_sets(flown, delilah)  # no T-38 family in the grid: nothing to refuse
+    t38 = cells([FAMILY_BY_NAME["jsbsim"]], flown, 1, 0, None, {"jsbsim": ("nominal",)})
     with pytest.raises(ValueError, match="no set only-delilah ships for the T38"):
-        _check_t38_sets(args, t38)
+        check_t38_sets(flown, t38)
 
 
 def test_the_autopilot_refuses_a_mistyped_set_name_instead_of_starting_a_new_store(tmp_path, monkeypatch):

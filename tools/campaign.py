@@ -1,4 +1,7 @@
-"""``pitchloop campaign``: the robustness campaign on Dask distributed, cached and streamed.
+"""The robustness campaign on Dask distributed, cached and streamed: the grid of cells
+(``campaign_grid``), the engine that flies them (``engine``), the cache and the streamed results
+(``ResultStore``, ``run_campaign``) and their summary (``campaign_summary``). ``pitchloop campaign``
+parses the selection and prints the verdict in ``tools/cli/campaign.py``.
 
 Every cell of the grid (``tools/campaign_grid.py``) is a task. By default a ``LocalCluster`` of
 one single-threaded worker process per core runs them; ``--scheduler tcp://HOST:PORT`` sends them
@@ -19,7 +22,6 @@ point; cached rows first), and at the end to ``OUT/results.json`` with the grid'
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import csv
 import hashlib
@@ -28,13 +30,10 @@ import json
 import logging
 import math
 import os
-import sys
-import time
+import warnings
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
-from autopilot.core import cli_args
-from autopilot.loop.pitch_loop import CONTROLLERS
 from tools.campaign_grid import (
     DEFAULT_CONTROLLERS,
     FAMILIES,
@@ -47,8 +46,6 @@ from tools.campaign_grid import (
     cells,
     run_batch,
 )
-from tools.metrics import WINDOW_S
-from tools.progress import console, progress
 
 ROOT = Path(__file__).resolve().parent.parent
 CODE_DIRS = ("autopilot", "sim_bridge")
@@ -126,11 +123,17 @@ def record_problem(rec: dict, spec: dict) -> str | None:
     return None
 
 
+def _warn(text: str) -> None:
+    warnings.warn(text, RuntimeWarning, stacklevel=3)
+
+
 class ResultStore:
     """The cache directory and the streamed CSV of one campaign output directory."""
 
-    def __init__(self, out_dir: Path, use_cache: bool = True) -> None:
+    def __init__(self, out_dir: Path, use_cache: bool = True, warn: Callable[[str], None] | None = None) -> None:
+        """``warn``: where a refused cache record is said (default: a ``RuntimeWarning``)."""
         self.out_dir = out_dir
+        self.warn = warn if warn is not None else _warn
         self.cache_dir = out_dir / "cache"
         self.cache_dir.mkdir(parents=True, exist_ok=True)
         self.use_cache = use_cache
@@ -159,9 +162,8 @@ class ResultStore:
         why = record_problem(rec, rec["spec"] if spec is None else spec)
         return self._refuse(path, why) if why else rec
 
-    @staticmethod
-    def _refuse(path: Path, why: str) -> None:
-        print(f"campaign: warning: cache record {path.name}: {why}: flown again", file=sys.stderr, flush=True)
+    def _refuse(self, path: Path, why: str) -> None:
+        self.warn(f"cache record {path.name}: {why}: flown again")
         return None
 
     def store(self, key: str, spec: dict, rec: dict) -> None:
@@ -281,133 +283,76 @@ def dask_client(scheduler: str | None, workers: int) -> Iterator:
         yield client
 
 
-def add_engine_arguments(p: argparse.ArgumentParser) -> None:
-    """Where cells fly: --scheduler, --in-process or a LocalCluster of --workers (campaign, tune)."""
-    where = p.add_mutually_exclusive_group()
-    where.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="an existing Dask scheduler to run on")
-    where.add_argument("--in-process", action="store_true", help="fly the cells here, one by one, without Dask")
-    p.add_argument("--workers", type=cli_args.positive_int, default=os.cpu_count() or 1,
-                   help="LocalCluster worker processes (default: one per core)")
-
-
-def engine_from_args(stack: contextlib.ExitStack, args: argparse.Namespace) -> Callable[[], Callable] | None:
-    """``run_campaign``'s submitter for the engine arguments: None in process, else a factory that starts
-    one Dask client (closed with ``stack``) the first time a cell is to fly and returns it every time."""
-    if args.in_process:
+def engine(stack: contextlib.ExitStack, in_process: bool, scheduler: str | None,
+           workers: int) -> Callable[[], Callable] | None:
+    """``run_campaign``'s submitter: None in process, else a factory that starts one Dask client of
+    ``scheduler`` (or of a LocalCluster of ``workers``), closed with ``stack``, the first time a cell
+    is to fly and returns it every time."""
+    if in_process:
         return None
-    engine: list = []
+    started: list = []
 
     def submitter():
-        if not engine:
-            engine.append(dask_submitter(stack.enter_context(dask_client(args.scheduler, args.workers))))
-        return engine[0]
+        if not started:
+            started.append(dask_submitter(stack.enter_context(dask_client(scheduler, workers))))
+        return started[0]
     return submitter
 
 
-def grid_from_args(args: argparse.Namespace) -> list[Cell]:
-    if args.quick:
-        given = [name for name in ("families", "levels", "points") if getattr(args, name)]
+def campaign_grid(quick: bool = False, families: tuple[str, ...] | None = None,
+                  levels: tuple[str, ...] | None = None, controllers: tuple[Flown, ...] | None = None,
+                  points: tuple[str, ...] | None = None, runs: int | None = None, seed: int = 0) -> list[Cell]:
+    """The cells a campaign flies: the ``quick`` grid, or the chosen families (default all) at the
+    chosen level labels, controllers, Delilah points and runs (None: the defaults)."""
+    if quick:
+        given = [name for name, value in (("families", families), ("levels", levels), ("points", points)) if value]
         if given:
             raise ValueError(f"--quick is its own grid: it takes no --{', --'.join(given)}")
-        families = tuple(FAMILY_BY_NAME[f] for f in QUICK["families"])
-        return cells(families, args.controllers or DEFAULT_CONTROLLERS, args.runs or QUICK["runs"], args.seed,
+        chosen = tuple(FAMILY_BY_NAME[f] for f in QUICK["families"])
+        return cells(chosen, controllers or DEFAULT_CONTROLLERS, runs or QUICK["runs"], seed,
                      QUICK["points"], QUICK["levels"])
-    families = FAMILIES if not args.families else tuple(FAMILY_BY_NAME[f] for f in args.families)
-    levels = None
-    if args.levels:
-        valid = list(dict.fromkeys(lv.label for f in families for lv in f.levels))
-        bad = [label for label in args.levels if label not in valid]
+    chosen = FAMILIES if not families else tuple(FAMILY_BY_NAME[f] for f in families)
+    by_family = None
+    if levels:
+        valid = list(dict.fromkeys(lv.label for f in chosen for lv in f.levels))
+        bad = [label for label in levels if label not in valid]
         if bad:
             raise ValueError(f"unknown level {', '.join(repr(b) for b in bad)} of the chosen families: "
                              f"choose from {', '.join(repr(v) for v in valid)}")
-        levels = {f.name: tuple(args.levels) for f in families}
-    return cells(families, args.controllers or DEFAULT_CONTROLLERS, args.runs or 20, args.seed,
-                 tuple(args.points) if args.points else None, levels)
+        by_family = {f.name: tuple(levels) for f in chosen}
+    return cells(chosen, controllers or DEFAULT_CONTROLLERS, runs or 20, seed,
+                 tuple(points) if points else None, by_family)
 
 
-def _names(valid: Iterable[str], what: str):
-    valid = tuple(valid)
-
-    def parse(text: str) -> tuple[str, ...]:
-        names = tuple(n.strip() for n in text.split(",") if n.strip())
-        bad = [n for n in names if n not in valid]
-        if bad or not names:
-            raise argparse.ArgumentTypeError(f"unknown {what} {', '.join(bad) or '(none)'}: "
-                                             f"choose from {', '.join(valid)}")
-        return names
-    return parse
-
-
-def _controllers(text: str) -> tuple[Flown, ...]:
-    """``LAW`` or ``LAW@FILE`` (a parameter file, MAVProxy's format, judged by the validated region)
-    or ``LAW@NAME`` (a shipped set: the T-38's family flies the T-38's set of that name where one
-    ships): that law flown with those values, named LAW@STEM in the results."""
-    from autopilot.loop.scheduler import PAPER_SCHEDULE
-    from autopilot.params import PARAM_BY_NAME, schedule_specs
-    from autopilot.vehicle.param_file import flight_params, shipped_set, shipped_sets
-
-    out = []
-    for item in (x.strip() for x in text.split(",")):
-        if not item:
-            continue
-        law, _, path = item.partition("@")
-        if law not in CONTROLLERS:
-            raise argparse.ArgumentTypeError(f"unknown controller {law!r}: choose from {', '.join(CONTROLLERS)}")
-        if not path:
-            out.append(Flown(law))
-            continue
-        try:
-            _, values = flight_params(path, None, PARAM_BY_NAME, PAPER_SCHEDULE.name)
-            jsbsim = (flight_params(path, None, schedule_specs(JSBSIM_AIRCRAFT), JSBSIM_AIRCRAFT)[1]
-                      if shipped_set(path, JSBSIM_AIRCRAFT) else None)
-        except ValueError as e:
-            raise argparse.ArgumentTypeError(f"{item}: {e}") from None
-        shipped = shipped_set(path, PAPER_SCHEDULE.name) is not None
-        # a file is named by its stem, unless that is a shipped set's name: then by its path
-        label = f"{law}@{path}" if not shipped and Path(path).stem in shipped_sets() else f"{law}@{Path(path).stem}"
-        out.append(Flown(law, tuple(sorted(values.items())), label, item,
-                         None if jsbsim is None else tuple(sorted(jsbsim.items()))))
-    if not out:
-        raise argparse.ArgumentTypeError("no controller given")
-    names = [c.name for c in out]
-    if len(set(names)) != len(names):
-        raise argparse.ArgumentTypeError(f"a controller named twice: {', '.join(names)}")
-    return tuple(out)
-
-
-def _point_ids(text: str) -> tuple[str, ...]:
-    from sim_bridge.envelope import point_ids
-
-    return _names(point_ids(), "point")(text)
-
-
-def command_line(args: argparse.Namespace) -> str:
+def command_line(quick: bool = False, families: tuple[str, ...] | None = None,
+                 levels: tuple[str, ...] | None = None, controllers: tuple[Flown, ...] | None = None,
+                 points: tuple[str, ...] | None = None, runs: int | None = None, seed: int = 0) -> str:
     """The ``pitchloop campaign`` command that selects this grid (what the report says to run)."""
     parts = ["pitchloop campaign"]
-    if args.quick:
+    if quick:
         parts.append("--quick")
-    if args.families:
-        parts.append("--families " + ",".join(args.families))
-    if args.levels:
-        parts.append('--levels "' + ",".join(args.levels) + '"')
-    if args.controllers and tuple(c.name for c in args.controllers) != DEFAULT_CONTROLLERS:
-        parts.append("--controllers " + ",".join(c.given or c.law for c in args.controllers))
-    if args.points:
-        parts.append("--points " + ",".join(args.points))
-    if args.runs:
-        parts.append(f"--runs {args.runs}")
-    if args.seed:
-        parts.append(f"--seed {args.seed}")
+    if families:
+        parts.append("--families " + ",".join(families))
+    if levels:
+        parts.append('--levels "' + ",".join(levels) + '"')
+    if controllers and tuple(c.name for c in controllers) != DEFAULT_CONTROLLERS:
+        parts.append("--controllers " + ",".join(c.given or c.law for c in controllers))
+    if points:
+        parts.append("--points " + ",".join(points))
+    if runs:
+        parts.append(f"--runs {runs}")
+    if seed:
+        parts.append(f"--seed {seed}")
     return " ".join(parts + ["--doc"])
 
 
-def _check_t38_sets(args: argparse.Namespace, grid: list[Cell]) -> None:
+def check_t38_sets(controllers: tuple[Flown, ...] | None, grid: list[Cell]) -> None:
     """A shipped set flies the T-38's family only with the T-38's own set of that name."""
     from autopilot.vehicle.param_file import shipped_set
 
     if not any(cell.family == "jsbsim" for cell in grid):
         return
-    for c in args.controllers or ():
+    for c in controllers or ():
         name = c.given.partition("@")[2]
         if name and shipped_set(name) is not None and shipped_set(name, JSBSIM_AIRCRAFT) is None:
             raise ValueError(f"--controllers {c.given}: no set {name} ships for the {JSBSIM_AIRCRAFT}, whose family "
@@ -415,106 +360,19 @@ def _check_t38_sets(args: argparse.Namespace, grid: list[Cell]) -> None:
                              f"autopilot/param_sets/{JSBSIM_AIRCRAFT}/)")
 
 
-def print_verdict(summary: dict) -> None:
-    """The short verdict on the terminal: per family each controller's mean RMS e over the family's
-    cells, the lower one, and the runs each lost (``--doc`` writes the long one)."""
-    from rich import box
-    from rich.markup import escape
-    from rich.table import Table
-
-    from tools.campaign_report import family_verdicts
-
-    verdicts = family_verdicts(summary)
-    if not verdicts:
-        return
-    names = list(verdicts[0]["controllers"])
-    table = Table(box=box.SIMPLE_HEAD, title="mean RMS e over each family's cells (levels x points), t in "
-                  f"[{WINDOW_S[0]:g}, {WINDOW_S[1]:g}] s", title_justify="left")
-    table.add_column("family")
-    for name in names:
-        table.add_column(escape(f"{name} [deg]"), justify="right")
-    table.add_column("lower")
-    for name in names:
-        table.add_column(f"{name} runs lost", justify="right")
-    for v in verdicts:
-        stats = v["controllers"]
-        means = [("n/a" if stats[n]["rms_mean"] is None else f"{stats[n]['rms_mean']:.4f}")
-                 + ("*" if stats[n]["incomplete"] else "") for n in names]
-        lost = [f"{stats[n]['lost']}/{stats[n]['runs']}" for n in names]
-        table.add_row(escape(v["title"]), *means, v["lower"] or "n/a", *lost)
-    console().print(table)
-    if any(st["incomplete"] for v in verdicts for st in v["controllers"].values()):
-        print("* some cell's runs ended non-finite: its mean is left out")
-
-
-def cmd_campaign(args: argparse.Namespace) -> int:
-    grid = grid_from_args(args)
-    _check_t38_sets(args, grid)
-    if not grid:
-        raise ValueError("the selection leaves no cell to fly (check --levels against --list)")
-    if args.list:
-        for fam in FAMILIES:
-            print(f"{fam.name:14s} {fam.title}: " + "; ".join(lv.label for lv in fam.levels))
-        print(f"{len(grid)} cells selected")
-        return 0
-    store = ResultStore(args.out, use_cache=not args.fresh)
-    t0 = time.monotonic()
-    with contextlib.ExitStack() as stack:
-        stack.callback(store.close)
-
-        where = "in process" if args.in_process else (args.scheduler or f"LocalCluster, {args.workers} workers")
-        with progress(f"campaign, {len(grid)} cells ({where})", len(grid), "cells") as advance:
-            rows = run_campaign(grid, store, engine_from_args(stack, args), lambda row: advance(1))
-    wall_s = time.monotonic() - t0
+def campaign_summary(grid: list[Cell], rows: list[dict], *, command: str, wall_s: float,
+                     workers: int | None) -> dict:
+    """``OUT/results.json``: the grid's description (its families and levels), every row, and how it ran
+    (``workers``: None in process)."""
     flown = len({r["key"] for r in rows if not r["cached"]})
     failed = [r for r in rows if r.get("error")]
-    summary = {"format": RESULTS_FORMAT, "command": command_line(args), "wall_s": wall_s, "cells": len(rows),
-               "controllers": list(dict.fromkeys(cell.controller for cell in grid)),
-               "flown": flown,
-               "failed": len(failed), "workers": None if args.in_process else args.workers,
-               "families": [{"name": f.name, "title": f.title, "x_label": f.x_label, "why": f.why, "plant": f.plant,
-                             "x_ticks": list(f.x_ticks), "harsh": f.harsh_level.label,
-                             "levels": [{"label": lv.label, "x": lv.x, "series": lv.series, "setup": lv.setup}
-                                        for lv in f.levels]}
-                            for f in FAMILIES if any(r["family"] == f.name for r in rows)],
-               "rows": rows}
-    (args.out / "results.json").write_text(json.dumps(summary, indent=1) + "\n")
-    print(f"{len(rows)} cells ({flown} flown, the others from the cache) in {wall_s:.1f} s; "
-          f"results in {args.out / 'results.csv'} and results.json")
-    for r in failed[:10]:
-        print(f"FAILED {r['family']} / {r['level']} / {r['controller']} / {r['point']}: {r['error']}")
-    print_verdict(summary)
-    if args.doc:
-        from tools.campaign_report import write_report
-
-        page = write_report(summary, ROOT / "docs")
-        print(f"report written to {page}")
-    return 1 if failed else 0
-
-
-def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("campaign", help="robustness campaign: scenario families x controllers x envelope points x "
-                                        "Monte Carlo runs, on Dask distributed (cached, streamed)")
-    p.add_argument("--quick", action="store_true",
-                   help="a small grid: points a and b, hybrid and PID, three families, 5 runs")
-    p.add_argument("--families", type=_names(FAMILY_BY_NAME, "family"), metavar="A,B",
-                   help="families to fly (default: all; --list shows them)")
-    p.add_argument("--levels", type=lambda s: tuple(x.strip() for x in s.split(",")), metavar="LABEL,...",
-                   help="only these level labels of the chosen families")
-    p.add_argument("--controllers", type=_controllers, metavar="A,B",
-                   help=f"controllers (default: {','.join(DEFAULT_CONTROLLERS)}; any of {', '.join(CONTROLLERS)}), "
-                        "each LAW or LAW@FILE: the law with a parameter file's values (`--params` format)")
-    p.add_argument("--points", type=_point_ids, metavar="ID,...",
-                   help="Delilah point ids (default: the 42 envelope points; the JSBSim family flies its own)")
-    p.add_argument("--runs", type=cli_args.positive_int, default=None,
-                   help="Monte Carlo runs per cell (default 20, --quick 5)")
-    p.add_argument("--seed", type=cli_args.non_negative_int, default=0,
-                   help="seed of every cell's sensor noise, so that controllers and levels meet the same noise "
-                        "records (default 0)")
-    p.add_argument("--out", type=Path, default=Path("out/campaign"), metavar="DIR",
-                   help="results and cache directory (default out/campaign)")
-    p.add_argument("--fresh", action="store_true", help="ignore the cache (cells are still stored in it)")
-    add_engine_arguments(p)
-    p.add_argument("--list", action="store_true", help="list the families and their levels, fly nothing")
-    p.add_argument("--doc", action="store_true", help="then write docs/robustness.md and its figures")
-    p.set_defaults(func=cmd_campaign)
+    return {"format": RESULTS_FORMAT, "command": command, "wall_s": wall_s, "cells": len(rows),
+            "controllers": list(dict.fromkeys(cell.controller for cell in grid)),
+            "flown": flown,
+            "failed": len(failed), "workers": workers,
+            "families": [{"name": f.name, "title": f.title, "x_label": f.x_label, "why": f.why, "plant": f.plant,
+                          "x_ticks": list(f.x_ticks), "harsh": f.harsh_level.label,
+                          "levels": [{"label": lv.label, "x": lv.x, "series": lv.series, "setup": lv.setup}
+                                     for lv in f.levels]}
+                         for f in FAMILIES if any(r["family"] == f.name for r in rows)],
+            "rows": rows}

@@ -1,9 +1,8 @@
-"""``pitchloop demo``: the closed loop over UDP with both processes real, the README's main job.
-
-Starts ``pitchloop sim`` and ``pitchloop autopilot`` as two OS processes talking
-MAVLink over loopback UDP, flies the paper scenario, then reads the bridge's
-true-state log and prints the tracking metrics, writes the plot and keeps both
-processes' tlogs. A child that dies is reported; none is left running.
+"""The demo's flight (``run_demo``): the closed loop over UDP with both processes real, the README's
+main job. It starts ``pitchloop sim`` and ``pitchloop autopilot`` as two OS processes talking MAVLink
+over loopback UDP, flies the paper scenario, reads the bridge's true-state log into the tracking
+metrics and keeps both processes' tlogs (``plot_true_log`` draws it). A child that dies is a
+``DemoError``; none is left running. ``pitchloop demo`` prints it all (``tools/cli/demo.py``).
 
 The flight ends cleanly: after its last frame the simulator says so on the sim link, the
 autopilot goes to STANDBY (not FAILSAFE) and, once the link has been quiet for ``EXIT_IDLE_S``,
@@ -15,9 +14,7 @@ the modes, SYS_STATUS, ATTITUDE, VFR_HUD, ...): the log to give ``replay play``.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
-import json
 import signal
 import socket
 import subprocess
@@ -27,21 +24,13 @@ from pathlib import Path
 
 import numpy as np
 
-from autopilot.core import cli_args
-from autopilot.loop.command_profiles import PROFILES
-from autopilot.loop.pitch_loop import CONTROLLERS
 from autopilot.vehicle.param_file import write_param_file
 from sim_bridge.bridge import read_true_log
-from sim_bridge.disturbances import add_gust_arguments, add_noise_argument
-from sim_bridge.faults import add_fault_arguments
-from sim_bridge.plant_choice import add_plant_arguments
 from sim_bridge.servo import SERVO_RATE_HZ
 from sim_bridge.world import make_plant
 from tools.flight_setup import FlightSetup
 from tools.metrics import compute_metrics
-from tools.mode_script import ModeStep, ScriptedPilot, mode_step
-from tools.schedule_choice import add_schedule_argument
-from tools.simulate import duration_s_arg
+from tools.mode_script import ModeStep, ScriptedPilot
 
 EXIT_IDLE_S = 2.0
 """The autopilot exits when the sim link has been quiet this long after the last frame: long
@@ -77,6 +66,11 @@ def stop_child(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+
+
+def gcs_sysid_argv(ids: list[int] | None) -> list[str]:
+    """The ``pitchloop autopilot`` arguments that give it these ``--gcs-sysid`` ids (none: its default)."""
+    return [arg for i in ids or () for arg in ("--gcs-sysid", str(i))]
 
 
 def gcs_urls(gcs: list[str] | None) -> list[str]:
@@ -127,7 +121,7 @@ def run_demo(out: Path, setup: FlightSetup, *, speed: float | None = None, realt
         sim_cmd += ["--speed", repr(speed)]
     write_param_file(out / "params.parm", setup.params)
     ap_cmd = [*exe, "autopilot", "--sim", ap_url, *setup.autopilot_argv(), "--params", str(out / "params.parm"),
-              "--tlog-dir", str(out), "--exit-idle", repr(EXIT_IDLE_S), *cli_args.gcs_sysid_argv(gcs_sysids)]
+              "--tlog-dir", str(out), "--exit-idle", repr(EXIT_IDLE_S), *gcs_sysid_argv(gcs_sysids)]
     gcs_links = gcs_urls(gcs)
     pilot_port = free_udp_port()
     if mode_steps:
@@ -200,75 +194,3 @@ def plot_true_log(log: dict[str, np.ndarray], path: Path, title: str) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
-
-
-def cmd_demo(args: argparse.Namespace) -> int:
-    out = Path(args.out)
-    t0 = time.monotonic()
-    try:
-        rec = run_demo(out, FlightSetup.from_args(args), speed=args.speed, realtime=args.realtime, drop=args.drop,
-                       gcs=args.gcs, mode_steps=args.mode_at, gcs_sysids=args.gcs_sysid)
-    except DemoError as exc:
-        print(f"pitchloop demo: error: {exc}", file=sys.stderr)
-        return 1
-    wall = time.monotonic() - t0
-    m = rec["metrics"]
-    mode = "real time" if args.realtime else (f"lockstep {args.speed:g}x" if args.speed else "lockstep, unpaced")
-    if args.no_rate_sensors:
-        mode += ", no rate sensors"
-    print(f"pitchloop demo: point {rec['id']} (p {rec['p_psf']:.0f} psf, M {rec['mach']:.2f}), {args.controller}, "
-          f"{mode}, {rec['frames']} frames in {wall:.2f} s wall (start-up included)")
-    print(f"  RMS theta error, t in [5, 10] s: {m['rms_error_deg']['mean']:.4f} deg   "
-          f"max {m['max_error_deg']['mean']:.4f} deg")
-    print(f"  RMS q error:                     {m['q_rms_error_deg_s']['mean']:.4f} deg/s")
-    print(f"  servo reversals:                 {m['servo_reversals_per_s']['mean']:.2f} /s")
-    conv = m["convergence_time_s"]["mean"]
-    print(f"  convergence time:                {'never' if conv is None else f'{conv:.3f} s'} after engagement")
-    print(f"  diverged: {'YES' if rec['diverged_runs'] else 'no'}")
-    for event in rec["autopilot_modes"]:
-        print(f"  autopilot: {event}")
-    if args.mode_at:
-        print(f"  (the metrics above count the flight as one engagement from 2 s; per mode segment: "
-              f"pitchloop report {out / 'autopilot-sim.tlog'})")
-    plot_true_log(read_true_log(out / "true_state.csv"), out / "demo.png",
-                  f"pitchloop demo over UDP: point {rec['id']}, {args.controller}")
-    (out / "summary.json").write_text(json.dumps(rec, indent=2) + "\n")
-    wrote = sorted(name for name in {*rec["files"], "demo.png", "summary.json"} if (out / name).exists())
-    print(f"  wrote in {out}: {', '.join(wrote)}")
-    return 1 if rec["diverged_runs"] else 0
-
-
-def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("demo", help="fly the paper scenario with the bridge and the autopilot as two processes")
-    add_plant_arguments(p)
-    add_schedule_argument(p)
-    p.add_argument("--controller", choices=CONTROLLERS, default="hybrid",
-                   help="the autopilot's pitch control law (default hybrid: the paper's hybrid 2-sliding law)")
-    p.add_argument("--seed", type=cli_args.non_negative_int, default=0,
-                   help="seed of the simulator's sensor noise (default 0)")
-    add_noise_argument(p)
-    p.add_argument("--no-rate-sensors", action="store_true",
-                   help="the autopilot estimates q and dtheta_c/dt (the paper's primary problem)")
-    p.add_argument("--bias", type=cli_args.finite_float, default=0.0, metavar="RAD_S2",
-                   help="pitching-moment bias on dq/dt (Delilah plant only)")
-    add_gust_arguments(p)
-    add_fault_arguments(p)
-    p.add_argument("--profile", choices=PROFILES, default="paper", help="pitch command profile")
-    p.add_argument("--duration", type=duration_s_arg, default=10.0,
-                   help="scenario length [s], at least to the start of the metric window")
-    p.add_argument("--speed", type=cli_args.positive_float, help="pace the lockstep at N x real time (default unpaced)")
-    p.add_argument("--realtime", action="store_true", help="free-running real time instead of lockstep")
-    p.add_argument("--drop", type=cli_args.fraction, default=0.0, help="real time: fraction of frames dropped each way")
-    p.add_argument("--gcs", action="append", metavar="URL",
-                   help="also serve a ground station, e.g. udpout:127.0.0.1:14550")
-    cli_args.add_gcs_sysid_argument(p)
-    p.add_argument("--mode-at", action="append", type=mode_step, metavar="T=MODE",
-                   help="a scripted ground station asks for MODE (STANDBY, ENGAGED) at T s of flight, as "
-                        "`mode STANDBY` in MAVProxy would (repeatable)")
-    p.add_argument("--params", metavar="FILE|NAME",
-                   help="fly this parameter file or shipped set (tuned-hybrid, tuned-pid; MAVProxy's format), "
-                        "copied to OUT/params.parm as the autopilot's store")
-    p.add_argument("--param", action="append", metavar="NAME=VALUE",
-                   help="set a parameter for this flight (over --params); repeatable")
-    p.add_argument("--out", default="out/demo", help="folder for tlogs, true-state log, plot, summary")
-    p.set_defaults(func=cmd_demo)

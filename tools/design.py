@@ -1,4 +1,6 @@
-"""``pitchloop design``: the paper's gain-scheduling method carried to another airframe.
+"""The paper's gain-scheduling method carried to another airframe (``pitchloop design`` parses and
+prints in ``tools/cli/design.py``): trim and linearise a grid (``design_grid``, ``trim_models``),
+fit the schedule (``jsbsim_design``, ``delilah_design``), plot the fit (``plot_design``).
 
 For each point of an altitude x Mach grid (kept where the ISA dynamic pressure lies in
 the paper's 200..900 psf): trim for level flight, linearise about the trim by central
@@ -21,23 +23,15 @@ give back G and H to rounding, and K1 = 44/h5 per model).
 
 from __future__ import annotations
 
-import argparse
-import json
-import math
-import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from rich import box
-from rich.table import Table
 
-from autopilot.core import cli_args
 from autopilot.loop.scheduler import BASIS_TERMS, GainSchedule, basis_matrix, fitted_gains, model_gains
 from sim_bridge.envelope import ENVELOPE_P_PSF, N_STATES, FlightPoint, grid_points
-from sim_bridge.jsbsim_plant import AIRCRAFT, Airframe, JsbsimError, JsbsimPoint
-from tools.progress import console, progress
+from sim_bridge.jsbsim_plant import Airframe, JsbsimError, JsbsimPoint
 
 DESIGN_FORMAT = "pitchloop-design"
 DELILAH = "delilah"
@@ -263,92 +257,46 @@ def plot_design(record: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def print_design(record: dict) -> None:
-    table = Table(box=box.SIMPLE_HEAD)
-    for col in ("id", "alt_ft", "M", "p_psf", "theta0", "SP wn", "SP zeta", "ph wn", "stable", "h5",
-                "K1", "K1 fit", "K2", "K2 fit"):
-        table.add_column(col, justify="left" if col == "id" else "right")
-    for r in record["points"]:
-        sp, ph = r["short_period"], r["phugoid"]
-        table.add_row(r["id"], f"{r['altitude_ft']:.0f}", f"{r['mach']:.2f}", f"{r['p_psf']:.0f}",
-                      f"{math.degrees(r['theta0_rad']):.2f}",
-                      "-" if sp is None else f"{sp['omega_rad_s']:.2f}", "-" if sp is None else f"{sp['zeta']:.2f}",
-                      "-" if ph is None else f"{ph['omega_rad_s']:.3f}", "yes" if r["stable"] else "NO",
-                      f"{r['h5']:.3f}", f"{r['K1']:.4f}", f"{r['K1_fit']:.4f}", f"{r['K2']:.4f}", f"{r['K2_fit']:.4f}")
-    console().print(table)
-    s, f = record["schedule"], record["fit"]
-    unstable = ", ".join(record["unstable_models"]) or "none"
-    print(f"{record['aircraft']}: {len(record['points'])} models, unstable: {unstable}")
-    print(f"fit on {', '.join(BASIS_TERMS)} with p_pole {s['p_pole_psf']:.4g} psf, M_pole {s['mach_pole']:.4g}:")
-    print(f"  K1 = {_formula(s['k1'], s)}   residual max {100 * f['K1_max_rel_residual']:.2f} %, "
-          f"RMS {100 * f['K1_rms_rel_residual']:.2f} %")
-    print(f"  K2 = {_formula(s['k2'], s)}   residual max {100 * f['K2_max_rel_residual']:.2f} %, "
-          f"RMS {100 * f['K2_rms_rel_residual']:.2f} %")
-    for key, value in record.get("check", {}).items():
-        print(f"  check {key}: {100 * value:.3g} %")
-    print(f"  valid for p in [{s['p_range_psf'][0]:.1f}, {s['p_range_psf'][1]:.1f}] psf, "
-          f"M in [{s['mach_range'][0]:.2f}, {s['mach_range'][1]:.2f}]")
+def design_grid(aircraft: str, altitudes_ft: Sequence[float] | None = None, machs: Sequence[float] | None = None,
+                p_range_psf: Sequence[float] | None = None) -> list[JsbsimPoint]:
+    """The JSBSim grid a design trims (None: the defaults, the paper's 200..900 psf); ValueError if no
+    point of it lies in the dynamic-pressure range."""
+    p_range = tuple(p_range_psf or ENVELOPE_P_PSF)
+    points = grid(altitudes_ft or DEFAULT_ALTITUDES_FT, machs or DEFAULT_MACHS, p_range, aircraft)
+    if not points:
+        raise ValueError(f"no grid point has a dynamic pressure in [{p_range[0]:g}, {p_range[1]:g}] psf")
+    return points
 
 
-def _formula(c: Sequence[float], s: dict) -> str:
-    return (f"{c[0]:.5g}/(p - {s['p_pole_psf']:.4g}) + {c[1]:.5g} p + {c[2]:.5g}/({s['mach_pole']:.4g} - M) "
-            f"+ {c[3]:.5g} M + {c[4]:.5g}")
+def trim_models(points: Sequence[JsbsimPoint], advance: Callable[[int], None] = lambda n: None,
+                warn: Callable[[str], None] = lambda text: None) -> tuple[list[Model], list[str]]:
+    """Each point trimmed and linearised (``advance(1)`` after each); a grid corner the aircraft cannot
+    fly level is said to ``warn`` and left out. Returns the models and the ids left out."""
+    models, untrimmed = [], []
+    for pt in points:
+        try:
+            models.append(jsbsim_model(pt))
+        except JsbsimError as exc:
+            untrimmed.append(pt.id)
+            warn(f"{exc}: left out")
+        advance(1)
+    return models, untrimmed
 
 
-def cmd_design(args: argparse.Namespace) -> int:
-    if args.json is not None and args.json.is_dir():
-        raise ValueError(f"--json {args.json}: a directory, not a file")
-    if args.aircraft.lower() == DELILAH:
-        given = [flag for flag, value in (("--altitudes", args.altitudes), ("--machs", args.machs),
-                                           ("--p-range", args.p_range)) if value is not None]
-        if given:
-            raise ValueError(f"{', '.join(given)}: the Delilah design flies its 42 models, not a grid")
-        models = delilah_models()
-        source = "pitchloop design --aircraft delilah: the 42 reconstructed Delilah models"
-        name = DELILAH
-    else:
-        p_range = tuple(args.p_range or ENVELOPE_P_PSF)
-        points = grid(args.altitudes or DEFAULT_ALTITUDES_FT, args.machs or DEFAULT_MACHS, p_range, args.aircraft)
-        if not points:
-            raise ValueError(f"no grid point has a dynamic pressure in [{p_range[0]:g}, {p_range[1]:g}] psf")
-        models, untrimmed = [], []
-        with progress(f"design {args.aircraft}: trim and linearise", len(points), "points") as advance:
-            for pt in points:
-                try:
-                    models.append(jsbsim_model(pt))
-                except JsbsimError as exc:  # a grid corner the aircraft cannot fly level: said, and left out
-                    untrimmed.append(pt.id)
-                    print(f"pitchloop design: warning: {exc}: left out", file=sys.stderr)
-                advance(1)
-        name = points[0].aircraft
-        source = (f"pitchloop design --aircraft {name}: JSBSim trim and central-difference linearisation at "
-                  f"{len(models)} points")
-    record = design(models, name, source, (args.p_range or ENVELOPE_P_PSF)[0])
-    if args.aircraft.lower() != DELILAH:
-        record["untrimmed"] = untrimmed
-        record["params"], record["params_source"] = airframe_pid_params(record)
-    if name == DELILAH:
-        record["check"] = delilah_check(record)
-    print_design(record)
-    if args.json:
-        args.json.write_text(json.dumps(record, indent=1) + "\n")
-        print(f"schedule and models written to {args.json} (load with --schedule {args.json})")
-    if args.plot:
-        plot_design(record, args.plot)
-        print(f"plot written to {args.plot}")
-    return 0
+def jsbsim_design(models: Sequence[Model], untrimmed: list[str], aircraft: str, p_min_psf: float) -> dict:
+    """The design record of a JSBSim aircraft's models, with the points left out and the PID's
+    airframe parameters (``airframe_pid_params``)."""
+    source = (f"pitchloop design --aircraft {aircraft}: JSBSim trim and central-difference linearisation at "
+              f"{len(models)} points")
+    record = design(models, aircraft, source, p_min_psf)
+    record["untrimmed"] = untrimmed
+    record["params"], record["params_source"] = airframe_pid_params(record)
+    return record
 
 
-def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("design", help="trim, linearise and fit K1, K2 schedules for an aircraft (paper section IV)")
-    p.add_argument("--aircraft", default="T38", help=f"JSBSim aircraft ({', '.join(AIRCRAFT)}) or {DELILAH}")
-    p.add_argument("--altitudes", type=cli_args.non_negative_float, nargs="+", metavar="FT",
-                   help=f"grid altitudes [ft] (default {DEFAULT_ALTITUDES_FT[0]:g} to {DEFAULT_ALTITUDES_FT[-1]:g} "
-                        "in 5000 ft steps)")
-    p.add_argument("--machs", type=cli_args.positive_float, nargs="+", metavar="M",
-                   help=f"grid Mach numbers (default {DEFAULT_MACHS[0]:g} to {DEFAULT_MACHS[-1]:g} in 0.05 steps)")
-    p.add_argument("--p-range", type=cli_args.positive_float, nargs=2,
-                   metavar=("LO", "HI"), help="dynamic-pressure limits of the grid [psf] (the paper's 200 900)")
-    p.add_argument("--json", type=Path, metavar="FILE", help="write the design: schedule, models, gains, residuals")
-    p.add_argument("--plot", type=Path, metavar="FILE", help="per-model gains against the fit")
-    p.set_defaults(func=cmd_design)
+def delilah_design() -> dict:
+    """The same pipeline on the 42 linear Delilah models, with its check against the paper."""
+    source = "pitchloop design --aircraft delilah: the 42 reconstructed Delilah models"
+    record = design(delilah_models(), DELILAH, source, ENVELOPE_P_PSF[0])
+    record["check"] = delilah_check(record)
+    return record

@@ -2,25 +2,23 @@
 
 One value holds the plant point, the law and its rate sensors, the gain schedule (read and
 checked once), the parameter table, the scenario, the sensor noise and its seed, and the
-world's disturbances (bias, gust, faults). ``from_args`` builds it from the shared command-line
-options; ``fly`` flies it in-process; ``sim_argv`` and ``autopilot_argv`` are the two processes'
-options that fly the same flight over a link (``tools/demo.py``), bit for bit.
+world's disturbances (bias, gust, faults); ``fly`` flies it in-process; ``sim_argv`` and
+``autopilot_argv`` are the two processes' options that fly the same flight over a link
+(``tools/demo.py``), bit for bit. The command line builds one in ``tools/cli/options.py``.
 """
 
 from __future__ import annotations
 
-import argparse
 from dataclasses import dataclass, field
 
 from autopilot.core.scenario import Scenario
 from autopilot.loop.scheduler import GainSchedule, load_schedule
-from autopilot.params import ParamTable, schedule_specs
-from autopilot.vehicle.param_file import flight_params
-from sim_bridge.disturbances import OneMinusCosineGust, gust_argv, gust_from_args, no_gust
-from sim_bridge.faults import NOMINAL, WorldFaults, fault_argv, faults_from_args
-from sim_bridge.plant_choice import PlantPoint, check_bias, plant_argv, plant_name, point_from_args
+from autopilot.params import ParamTable
+from sim_bridge.disturbances import OneMinusCosineGust, gust_argv, no_gust
+from sim_bridge.faults import NOMINAL, WorldFaults, fault_argv
+from sim_bridge.plant_choice import PlantPoint, check_bias, plant_argv, plant_name
 from tools.closed_loop import RunResult, run_closed_loop
-from tools.schedule_choice import check_schedule_airframe, plant_schedule, schedule_choice
+from tools.schedule_choice import check_schedule_airframe, plant_schedule
 
 
 @dataclass(frozen=True)
@@ -48,23 +46,6 @@ class FlightSetup:
         check_bias(plant_name(self.point), self.bias_rad_s2)
         if self.schedule is None:
             object.__setattr__(self, "schedule", load_schedule(name))
-
-    @classmethod
-    def from_args(cls, args: argparse.Namespace, point: PlantPoint | None = None) -> FlightSetup:
-        """The setup the shared options describe (plant, schedule, law, parameters, scenario, noise,
-        disturbances): the one place options become a flight. The parameter table is the schedule
-        file's airframe defaults under ``--params`` and the ``--param`` overrides. ``point``: for a
-        command that flies many (the envelope), the first of them."""
-        point = point_from_args(args) if point is None else point
-        schedule = schedule_choice(args)
-        params = flight_params(getattr(args, "params", None), getattr(args, "param", None), schedule_specs(schedule),
-                               schedule, check_region=not getattr(args, "allow_unvalidated", False))[0]
-        gust = gust_from_args(args)
-        return cls(point, law=args.controller, rate_sensors=not args.no_rate_sensors, schedule_name=schedule,
-                   params=params, scenario=Scenario(profile=getattr(args, "profile", "paper"),
-                                                    duration_s=args.duration),
-                   noise=args.noise, seed=args.seed, bias_rad_s2=args.bias,
-                   gust=None if gust is no_gust else gust, faults=faults_from_args(args))
 
     def fly(self, runs: int = 1, on_frame=None) -> RunResult:
         """Fly the setup in-process, ``runs`` Monte Carlo runs at once."""

@@ -1,4 +1,5 @@
-"""A scripted ground station: asks the vehicle for modes at given flight times.
+"""A scripted ground station (``ScriptedPilot``): asks the vehicle for modes at given flight times
+(``ModeStep``; ``--mode-at T=MODE`` is parsed in ``tools/cli/options.py``).
 
 ``pitchloop demo --mode-at 150=STANDBY --mode-at 160=ENGAGED`` flies a standby and a re-engage
 the way a pilot would from MAVProxy (``mode STANDBY``): a SET_MODE from system 255 over its own
@@ -13,12 +14,11 @@ repeats an unanswered command.
 
 from __future__ import annotations
 
-import argparse
 import threading
 import time
 from dataclasses import dataclass
 
-from autopilot.vehicle.modes import MODE_BY_NAME, REQUESTABLE, Mode, custom_mode, mode_from_custom
+from autopilot.vehicle.modes import Mode, custom_mode, mode_from_custom
 from autopilot.wire.link import AUTOPILOT_SYSTEM_ID, GCS_COMPONENT_ID, GCS_SYSTEM_ID, MAVLINK, Link
 
 RETRY_S = 0.2
@@ -31,21 +31,6 @@ class ModeStep:
     at_s: float
     """Flight time (the vehicle's time_boot_ms, s)."""
     mode: Mode
-
-
-def mode_step(text: str) -> ModeStep:
-    """``T=MODE`` (argparse type): a time in s of flight and a mode name."""
-    at, sep, name = text.partition("=")
-    try:
-        at_s = float(at)
-    except ValueError:
-        at_s = float("nan")
-    mode = MODE_BY_NAME.get(name.strip().lower())
-    if not sep or not at_s >= 0.0 or at_s == float("inf") or mode not in REQUESTABLE:
-        raise argparse.ArgumentTypeError(f"expected T=MODE with T >= 0 s and MODE one of "
-                                         f"{', '.join(m.name for m in REQUESTABLE)} (the modes a ground station "
-                                         f"may ask for), got {text!r}")
-    return ModeStep(at_s, mode)
 
 
 class ScriptedPilot:

@@ -1,4 +1,6 @@
-"""``pitchloop modes``: the flight computer's modes, and pymavlink's custom mode map for them.
+"""The flight computer's modes as ``pitchloop modes`` lists them (``mode_lines``), and pymavlink's
+custom mode map for them (``custom_mode_map``, ``write_custom_mode_map``); the command is
+``tools/cli/modes.py``'s.
 
 pymavlink names a fixed wing's custom modes from ArduPlane's table (``autopilot/vehicle/modes.py``), and
 extends that table from ``~/.pymavlink/custom_mode_map.json`` when the file exists. ``--pymavlink-map
@@ -10,7 +12,6 @@ MAVProxy can have the names without the file: ``--load-module tools.mavproxy_pit
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 from pathlib import Path
@@ -33,22 +34,20 @@ def custom_mode_map() -> dict[str, dict[str, str]]:
     return {str(fixed_wing): {str(k): v for k, v in sorted(names.items())}}
 
 
-def cmd_modes(args: argparse.Namespace) -> int:
+def mode_lines() -> list[str]:
+    """One line per flight mode: its custom mode number, its name, and who may enter it."""
+    lines = []
     for m in Mode:
         how = "a ground station may ask for it" if m in REQUESTABLE else "entered by the vehicle only"
-        print(f"{custom_mode(m):4d} {m.name:<13} {how}")
-    if args.pymavlink_map:
-        path = args.pymavlink_map.expanduser()
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(custom_mode_map(), indent=1) + "\n")
-        os.replace(tmp, path)
-        print(f"pymavlink custom mode map written to {path}")
-    return 0
+        lines.append(f"{custom_mode(m):4d} {m.name:<13} {how}")
+    return lines
 
 
-def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("modes", help="list the flight modes; write pymavlink's custom mode map for MAVProxy")
-    p.add_argument("--pymavlink-map", type=Path, nargs="?", const=DEFAULT_MAP, metavar="FILE",
-                   help=f"write the custom mode map (default {DEFAULT_MAP}, where pymavlink reads it)")
-    p.set_defaults(func=cmd_modes)
+def write_custom_mode_map(path: Path) -> Path:
+    """Write ``custom_mode_map()`` to ``path`` (``~`` expanded) atomically; returns the path written."""
+    path = path.expanduser()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(custom_mode_map(), indent=1) + "\n")
+    os.replace(tmp, path)
+    return path

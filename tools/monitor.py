@@ -1,4 +1,6 @@
-"""``pitchloop monitor LINK``: a live terminal dashboard of one vehicle on a MAVLink link.
+"""The live dashboard of one vehicle on a MAVLink link or tlog that ``pitchloop monitor LINK`` shows:
+its state, its screen and the session that feeds it (``MonitorSession``); the command is
+``tools/cli/monitor.py``'s.
 
 Two layers, as everywhere in pitchloop:
 
@@ -7,9 +9,9 @@ Two layers, as everywhere in pitchloop:
   message it does not expect or on missing, non-finite or malformed fields, so an
   ArduPilot or PX4 vehicle shows what it sends and "—" for the rest.
 - ``render(state, now_s)`` turns the state into a rich renderable (a ``Group`` of
-  panels and tables); ``cmd_monitor`` is the thin shell that opens the link through
-  ``autopilot.wire.link.Link`` (as a ground station: sysid 255, compid 190), feeds the
-  state and redraws it with ``rich.live.Live`` on a terminal.
+  panels and tables); ``MonitorSession`` opens the link through ``autopilot.wire.link.Link``
+  (as a ground station: sysid 255, compid 190) or plays the tlog, and feeds the state; the
+  command (``tools/cli/monitor.py``) redraws it with ``rich.live.Live`` on a terminal.
 
 Which vehicle: ``--sysid N``, or else the first HEARTBEAT that looks like a vehicle
 (``tools.logs.reader.is_vehicle_heartbeat``: not a ground station, gimbal, ADS-B receiver,
@@ -37,11 +39,9 @@ and counted, not unknown.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import math
 import os
-import signal
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
@@ -53,7 +53,6 @@ from rich.panel import Panel
 from rich.table import Table
 from rich.text import Text
 
-from autopilot.core import cli_args
 from autopilot.loop.scheduler import ENVELOPE_MACH, ENVELOPE_P_PSF
 from autopilot.vehicle.modes import Mode, mode_from_custom
 from autopilot.wire.frames import SERVO_LIMIT_RAD
@@ -896,100 +895,49 @@ class TlogSource:
             close()
 
 
-def run_monitor(url: str, sysid: int | None = None, refresh_hz: float = 4.0, duration_s: float | None = None,
-                console: Console | None = None, speed: float = 1.0,
-                stop: Callable[[], bool] | None = None, clock: Callable[[], float] = time.monotonic) -> MonitorState:
-    """Watch ``url`` until ``duration_s`` passes, the log ends, ``stop()`` says so, or Ctrl-C;
-    returns the final state.
+class MonitorSession:
+    """One watch of ``url`` (a link, or a tlog played at ``speed``): the source, the state it feeds, and
+    the screen of it. ``pump_period()`` feeds what arrives for one refresh period (``1 / refresh_hz``);
+    ``done()`` says whether ``duration_s`` has passed, the log has ended or ``stop()`` says so; ``screen()``
+    renders it. ``clock``: the wall clock the refresh, ``duration_s`` and a live link's receive times are
+    read from (a test gives a fast one); a tlog keeps its recorded time. ``pitchloop monitor`` draws the
+    screens (``tools/cli/monitor.py``)."""
 
-    On a terminal the dashboard is redrawn ``refresh_hz`` times a second with ``rich.live.Live``;
-    otherwise (headless) it is printed once, at the end. ``clock``: the wall clock the refresh,
-    ``duration_s`` and a live link's receive times are read from (a test gives a fast one); a tlog
-    keeps its recorded time.
-    """
-    console = console or Console()
-    source: LiveSource | TlogSource = TlogSource(url, speed) if is_log_path(url) else LiveSource(url, clock)
-    state = MonitorState(sysid, link=url, started_s=source.clock())
-    period = 1.0 / max(refresh_hz, 0.1)
-    start = clock()
-    title = f"{url}  (Ctrl-C to quit)"
+    def __init__(self, url: str, sysid: int | None = None, refresh_hz: float = 4.0, duration_s: float | None = None,
+                 speed: float = 1.0, stop: Callable[[], bool] | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.url = url
+        self.source: LiveSource | TlogSource = TlogSource(url, speed) if is_log_path(url) else LiveSource(url, clock)
+        self.state = MonitorState(sysid, link=url, started_s=self.source.clock())
+        self.period = 1.0 / max(refresh_hz, 0.1)
+        self.duration_s, self.stop, self.clock = duration_s, stop, clock
+        self.start = clock()
+        self.title = f"{url}  (Ctrl-C to quit)"
 
-    def done() -> bool:
-        return (source.finished or (stop is not None and stop())
-                or (duration_s is not None and clock() - start >= duration_s))
+    def done(self) -> bool:
+        return (self.source.finished or (self.stop is not None and self.stop())
+                or (self.duration_s is not None and self.clock() - self.start >= self.duration_s))
 
-    def pump(until_wall: float) -> None:
-        while not done():
+    def pump(self, until_wall: float) -> None:
+        """Feed the state what arrives until ``until_wall`` (or the session is done)."""
+        clock, duration_s = self.clock, self.duration_s
+        while not self.done():
             left = until_wall - clock()
             if duration_s is not None:
-                left = min(left, start + duration_s - clock())
-            for msg, t in source.poll(max(0.0, min(left, period))):
-                state.feed(msg, t)
+                left = min(left, self.start + duration_s - clock())
+            for msg, t in self.source.poll(max(0.0, min(left, self.period))):
+                self.state.feed(msg, t)
             if clock() >= until_wall:
                 return
 
-    def screen(final: bool = False) -> RenderableType:
+    def pump_period(self) -> None:
+        self.pump(self.clock() + self.period)
+
+    def screen(self, final: bool = False) -> RenderableType:
+        source = self.source
         if isinstance(source, TlogSource) and source.finished:
-            state.notes = [f"end of tlog at {source.elapsed_s():.1f} s", *source.problems()]
-        return render(state, source.clock(), url if final else title)
+            self.state.notes = [f"end of tlog at {source.elapsed_s():.1f} s", *source.problems()]
+        return render(self.state, source.clock(), self.url if final else self.title)
 
-    try:
-        if console.is_terminal:
-            from rich.live import Live
-
-            with Live(screen(), console=console, auto_refresh=False, redirect_stdout=False,
-                      redirect_stderr=False) as live:
-                try:
-                    while not done():
-                        pump(clock() + period)
-                        live.update(screen(), refresh=True)
-                except KeyboardInterrupt:
-                    pass
-                live.update(screen(final=True), refresh=True)
-        else:
-            try:
-                while not done():
-                    pump(clock() + period)
-            except KeyboardInterrupt:
-                pass
-            console.print(screen(final=True))
-    finally:
-        source.close()
-    return state
-
-
-def cmd_monitor(args: argparse.Namespace) -> int:
-    if args.refresh <= 0:
-        raise ValueError(f"--refresh must be > 0 Hz, got {args.refresh}")
-    # Ctrl-C and SIGTERM set a flag the loop reads (a clean exit with the last screen left in
-    # place) rather than raising KeyboardInterrupt, which third-party code with a bare ``except:``
-    # (pymavlink has some) can swallow, leaving the monitor running.
-    stopping: list[int] = []
-    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
-    for sig in previous:
-        signal.signal(sig, lambda signum, _frame: stopping.append(signum))
-    try:
-        run_monitor(args.link, args.sysid, args.refresh, args.duration, speed=args.speed,
-                    stop=lambda: bool(stopping))
-    except KeyboardInterrupt:
-        pass
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-    return 0
-
-
-def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("monitor", help="live terminal dashboard of a vehicle on a MAVLink link or tlog")
-    p.add_argument("link", nargs="?", default=DEFAULT_LINK,
-                   help=f"pymavlink connection string, DEV,BAUD for a serial device, or a .tlog file "
-                        f"(default {DEFAULT_LINK})")
-    p.add_argument("--sysid", type=cli_args.sysid, help="vehicle system id (default: the first vehicle HEARTBEAT)")
-    p.add_argument("--refresh", type=cli_args.positive_float, default=4.0, metavar="HZ",
-                   help="screen refresh rate (default 4)")
-    p.add_argument("--duration", type=cli_args.positive_float, metavar="S",
-                   help="stop after S seconds (default: until Ctrl-C)")
-    p.add_argument("--speed", type=cli_args.positive_float, default=1.0, metavar="X",
-                   help="tlog only: play X times faster than recorded (default 1)")
-    p.set_defaults(func=cmd_monitor)
-
+    def close(self) -> None:
+        self.source.close()

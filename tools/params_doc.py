@@ -1,7 +1,7 @@
-"""``pitchloop params``: the parameter table, as text, as the Markdown of docs/parameters.md, and as
-the metadata files ground stations load: ArduPilot's ``apm.pdef.xml`` format (MAVProxy's
-``param set_xml_filepath FILE``, then ``param help NAME``) and the MAVLink component-metadata
-parameter JSON that QGroundControl reads (``COMP_METADATA_TYPE_PARAMETER``, version 1).
+"""The parameter table's documents (``pitchloop params`` writes them, ``tools/cli/params.py``): the
+Markdown of docs/parameters.md, and the metadata files ground stations load: ArduPilot's
+``apm.pdef.xml`` format (MAVProxy's ``param set_xml_filepath FILE``, then ``param help NAME``) and the
+MAVLink component-metadata parameter JSON that QGroundControl reads (``COMP_METADATA_TYPE_PARAMETER``, v1).
 
 Both are written from the one table in ``autopilot/params.py``; their layouts were read from
 ArduPilot's ``Tools/autotest/param_metadata`` emitters, MAVProxy's
@@ -11,7 +11,6 @@ ArduPilot's ``Tools/autotest/param_metadata`` emitters, MAVProxy's
 
 from __future__ import annotations
 
-import argparse
 import json
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
@@ -364,31 +363,3 @@ def table_specs(schedule: str | None) -> list[ParamSpec]:
     ranges the flight computer run with ``--schedule`` validates against."""
     own = schedule_specs(schedule) if schedule else {}
     return [own.get(p.name, PARAM_BY_NAME[p.name]) for p in PARAM_SPECS]
-
-
-def cmd_params(args: argparse.Namespace) -> int:
-    specs = table_specs(args.schedule)
-    if args.xml:
-        Path(args.xml).write_text(parameters_xml(specs), encoding="utf-8")
-    if args.qgc_json:
-        Path(args.qgc_json).write_text(parameters_qgc_json(specs), encoding="utf-8")
-    if args.markdown:
-        print(parameters_markdown(), end="")
-        return 0
-    if args.xml or args.qgc_json:
-        return 0
-    for i, p in enumerate(PARAM_SPECS):
-        print(f"{i:3d} {p.name:16s} {p.default:10g}  [{p.lo:g}, {p.hi:g}] {p.unit}")
-    return 0
-
-
-def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("params", help="list the parameter table, or write its documentation and metadata")
-    p.add_argument("--markdown", action="store_true", help="print docs/parameters.md")
-    p.add_argument("--xml", metavar="FILE",
-                   help="write ArduPilot-format (apm.pdef.xml) metadata for MAVProxy's param set_xml_filepath")
-    p.add_argument("--qgc-json", metavar="FILE", help="write QGroundControl's parameter-metadata JSON")
-    p.add_argument("--schedule", metavar="FILE|NAME",
-                   help="for --xml and --qgc-json: the defaults and ranges of this schedule's airframe "
-                        "(as `pitchloop autopilot --schedule` flies it)")
-    p.set_defaults(func=cmd_params)

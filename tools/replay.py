@@ -1,4 +1,6 @@
-"""``pitchloop replay``: recorded flights again. ``refly`` re-runs the controller on a tlog.
+"""Recorded flights flown again: ``refly`` re-runs the controller on a tlog (``ReflyOptions`` in,
+``ReflyResult`` out, per mode segment); ``pitchloop replay refly`` parses and prints in
+``tools/cli/replay.py``.
 
 ``refly`` feeds the recorded sensor messages through a ``PitchLoop`` offline, as fast as it
 can, and compares its commands with the recorded ones, per mode segment of the flight.
@@ -29,14 +31,11 @@ a vehicle that is not a fixed wing (a copter, rover, boat, submarine, ...) is no
 all. The result says what was not judged and why (``not_judged``); with nothing else to judge,
 ``--check`` has nothing to fail.
 
-``pitchloop replay play`` lives in ``tools/replay_play.py`` and registers itself on the
-same ``replay`` sub-command group (see ``register``).
+``pitchloop replay play`` plays a tlog back onto a link (``tools/replay_play.py``).
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import struct
 import time
@@ -45,13 +44,13 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from autopilot.core import atmosphere, cli_args, units
+from autopilot.core import atmosphere, units
 from autopilot.core.air_data import impact_pressure_pa
 from autopilot.core.timing import FRAME_RATE_HZ
-from autopilot.loop.command_profiles import PROFILES, make_profile
+from autopilot.loop.command_profiles import make_profile
 from autopilot.loop.pitch_loop import CONTROLLERS, PitchLoop
 from autopilot.loop.scheduler import PAPER_SCHEDULE, load_schedule
-from autopilot.params import ParamTable, parse_overrides, schedule_specs
+from autopilot.params import ParamTable, schedule_specs
 from autopilot.wire.frames import SERVO_LIMIT_RAD, SensorFrame, to_float32
 from autopilot.wire.link import MAVLINK
 from autopilot.wire.sim_link import (
@@ -64,7 +63,7 @@ from autopilot.wire.sim_link import (
     Rejected,
     SensorFrameDecoder,
 )
-from tools.logs.reader import TlogReader, TlogSummary, choose_system, require_records, scan, warn_log
+from tools.logs.reader import TlogReader, TlogSummary, choose_system, require_records, scan
 from tools.logs.signals import (
     FlightMode,
     Segment,
@@ -73,8 +72,6 @@ from tools.logs.signals import (
     Source,
     SourceChoice,
     VehicleType,
-    add_servo_arguments,
-    check_passed,
     choose_sources,
     is_pitchloop_log,
     log_params,
@@ -726,7 +723,7 @@ class _ForeignRefly:
                            "nothing was compared; --engage-at S re-flies from S")
 
 
-# --- the command -----------------------------------------------------------------------------
+# --- the re-flight -----------------------------------------------------------------------------
 def _describe_pitchloop(opts: ReflyOptions, result: ReflyResult, vehicle: int) -> None:
     result.used.append(f"pitchloop tlog: sensor frames SCALED_PRESSURE + ATTITUDE from the simulator "
                        f"(system {opts.sim_sysid}) through the autopilot's SensorFrameDecoder (VFR_HUD, "
@@ -787,150 +784,3 @@ def refly(path: str | Path, opts: ReflyOptions | None = None,
     result.records = result.summary.records if result.summary is not None else 0
     result.wall_s = time.perf_counter() - t0
     return result
-
-
-def _fmt(x: float | None, spec: str = ".4g") -> str:
-    return "n/a" if x is None else format(x, spec)
-
-
-def print_refly(result: ReflyResult) -> None:
-    """What was used, the summary table, then one row per segment (stdout)."""
-    from rich import box
-    from rich.table import Table
-
-    from tools.progress import console
-
-    print(f"refly {result.path}: {result.kind} tlog, vehicle {result.vehicle_reason}, "
-          f"{result.vehicle_type.describe()}")
-    for line in result.used:
-        print(f"  used: {line}")
-    for line in result.notes:
-        print(f"  note: {line}")
-    for line in result.not_judged:
-        print(f"  not judged: {line}")
-    table = Table(box=box.SIMPLE_HEAD)
-    table.add_column("quantity")
-    table.add_column("value", justify="right")
-    rows = [("frames stepped" if result.kind == "pitchloop" else "64 Hz ticks stepped", str(result.frames)),
-            ("engaged", str(result.engaged_frames)),
-            ("compared", str(result.compared))]
-    if result.kind == "pitchloop":
-        rows.append(("mismatches (bit for bit)", str(result.mismatches)))
-    rows += [("RMS difference (deg)", _fmt(result.diff_rms_deg)),
-             ("max difference (deg)", _fmt(result.diff_max_deg)),
-             ("correlation", _fmt(result.correlation, ".6f")),
-             ("segments (engaged)", f"{len(result.segments)} ({len(result.engaged_segments)})"),
-             ("records read", str(result.records)),
-             ("wall time (s)", f"{result.wall_s:.3f}"),
-             ("records/s", f"{result.records_per_s:,.0f}")]
-    for name, value in rows:
-        table.add_row(name, value)
-    console().print(table)
-    seg_table = Table(box=box.SIMPLE_HEAD, title="per segment")
-    for name in ("#", "mode", "start s", "length s", "frames", "compared", "mismatches", "RMS diff deg",
-                 "max diff deg", "correlation"):
-        seg_table.add_column(name, justify="left" if name == "mode" else "right")
-    for s in result.segments:
-        g, st = s.segment, s.stats.summary()
-        seg_table.add_row(str(g.index), g.label, f"{g.start_s:.2f}",
-                          f"{g.duration_s:.2f}", str(s.frames), str(st["compared"]),
-                          str(s.mismatches) if result.kind == "pitchloop" else "", _fmt(st["diff_rms_deg"]),
-                          _fmt(st["diff_max_deg"]), _fmt(st["correlation"], ".4f"))
-    console().print(seg_table)
-
-
-def cmd_refly(args: argparse.Namespace) -> int:
-    from tools.progress import progress
-
-    opts = ReflyOptions(
-        controller=args.controller, params=parse_overrides(args.param, schedule_specs(args.schedule)),
-        profile=args.profile, rate_sensors=not args.no_rate_sensors, schedule=args.schedule, start_s=args.start,
-        end_s=args.end, sysid=args.sysid,
-        sim_sysid=args.sim_sysid, foreign=args.foreign, servo=ServoFlags.from_args(args), engage_at_s=args.engage_at,
-        target=args.target, air_data=args.air_data, keep_traces=args.plot is not None)
-    path = Path(args.tlog)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such file")
-    total_kb = max(1, path.stat().st_size // 1024)
-    with progress(f"refly {path.name}", total_kb, "kB") as advance:
-        done = [0]
-
-        def on_progress(nbytes: int) -> None:
-            kb = nbytes // 1024
-            if kb > done[0]:
-                advance(kb - done[0])
-                done[0] = kb
-
-        result = refly(path, opts, on_progress)
-        on_progress(path.stat().st_size)
-    warn_log(result.summary, "replay refly")
-    print_refly(result)
-    if args.json:
-        Path(args.json).write_text(json.dumps(result.to_dict(), indent=2) + "\n")
-        print(f"JSON written to {args.json}")
-    if args.plot:
-        from tools.review_plot import plot_refly_review  # matplotlib: imported for --plot only
-
-        plot_refly_review(result, args.plot)
-        print(f"plot written to {args.plot}")
-    if not (args.check or args.max_rms_diff_deg is not None):
-        return 0
-    failures = result.check(args.max_rms_diff_deg)
-    for line in failures:
-        print(f"check: FAIL: {line}")
-    if not failures:
-        print(check_passed(len(result.engaged_segments), result.not_judged))
-    return 1 if failures else 0
-
-
-def _add_refly(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("refly", help="re-fly the controller on a recorded tlog and compare its commands",
-                       description="Feed a tlog's sensor messages through the pitch loop offline and compare "
-                                   "its commands with the recorded ones (bit for bit for a pitchloop tlog), per "
-                                   "mode segment. Exits 0 when done; --check exits 1 when a bound is missed.")
-    p.add_argument("tlog", help="a .tlog file (autopilot-sim.tlog, sim.tlog, or another autopilot's log)")
-    p.add_argument("--controller", choices=CONTROLLERS, default="hybrid",
-                   help="the pitch control law to re-fly (default hybrid: the paper's hybrid 2-sliding law)")
-    p.add_argument("--param", action="append", metavar="NAME=VALUE", help="override a parameter (repeatable)")
-    p.add_argument("--profile", choices=PROFILES, default="paper", help="pitch command profile from engagement")
-    p.add_argument("--target", choices=("auto", "profile", "recorded"), default="auto",
-                   help="pitch command theta_c: the profile, or the recorded target (auto: the recorded one for "
-                        "foreign logs that have one, the profile for pitchloop logs)")
-    p.add_argument("--no-rate-sensors", action="store_true", help="q from the differentiator, as the autopilot can")
-    p.add_argument("--schedule", default=PAPER_SCHEDULE.name, metavar="FILE|NAME",
-                   help="K1, K2 schedule to re-fly with, as `pitchloop autopilot --schedule` (default levant2000)")
-    p.add_argument("--start", type=cli_args.non_negative_float, metavar="S",
-                   help="window start, s of flight time from the log start")
-    p.add_argument("--end", type=cli_args.non_negative_float, metavar="S",
-                   help="window end, s of flight time from the log start")
-    p.add_argument("--sysid", type=cli_args.sysid,
-                   help="the vehicle (default: 1 if present, else the only/busiest vehicle)")
-    p.add_argument("--sim-sysid", type=cli_args.sysid, default=SIM_SYSTEM_ID,
-                   help="the simulator's system id in pitchloop logs")
-    p.add_argument("--foreign", action="store_true", help="treat the log as a foreign one even if it is pitchloop's")
-    add_servo_arguments(p)
-    p.add_argument("--engage-at", type=cli_args.non_negative_float, metavar="S",
-                   help="foreign: engage at this flight time (default: where the vehicle's modes say its pitch "
-                        "loop flies, else from the start)")
-    p.add_argument("--air-data", choices=("auto", "pressure", "vfr"), default="auto",
-                   help="foreign: SCALED_PRESSURE, or VFR_HUD airspeed and alt with the ISA "
-                        "(auto: pressure if present)")
-    p.add_argument("--check", action="store_true",
-                   help="exit 1 if a pitchloop log is not re-flown bit for bit, or a foreign one compares nothing "
-                        "or misses --max-rms-diff-deg")
-    p.add_argument("--max-rms-diff-deg", type=cli_args.positive_float, metavar="DEG",
-                   help="(implies --check) bound on each engaged segment's RMS command difference")
-    p.add_argument("--json", metavar="FILE", help="write the result as JSON")
-    p.add_argument("--plot", metavar="FILE", help="plot recorded vs re-flown command and pitch, with the mode bands")
-    p.set_defaults(func=cmd_refly)
-
-
-def register(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
-    """Add ``replay`` and its sub-commands; return the sub-parsers so others can add theirs."""
-    p = sub.add_parser("replay", help="recorded flights: refly the controller on a tlog (and play it back)")
-    replay_sub = p.add_subparsers(dest="replay_command", required=True, metavar="SUBCOMMAND")
-    _add_refly(replay_sub)
-    from tools import replay_play  # here: replay_play imports this module's neighbours, not at import time
-
-    replay_play.register(replay_sub)
-    return replay_sub

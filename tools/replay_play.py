@@ -1,4 +1,5 @@
-"""``pitchloop replay play TLOG --out LINK``: a recorded flight back onto a link, headless.
+"""A recorded flight played back onto a link, headless (``play``; ``pitchloop replay play TLOG --out
+LINK`` parses and prints in ``tools/cli/replay.py``).
 
 Only the vehicle's own messages are played (records whose source system is the vehicle:
 in an autopilot's tlog that is what it sent, not what it received), every one of them, as the
@@ -19,17 +20,14 @@ log's span, and one record moved by 10^6 s costs nothing. Offsets (``--seek``, `
 
 from __future__ import annotations
 
-import argparse
 import math
-import sys
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot.core import cli_args
-from autopilot.wire.link import GCS_COMPONENT_ID, GCS_SYSTEM_ID, Link
-from tools.logs.reader import choose_system, iter_records, scan
+from autopilot.wire.link import Link
+from tools.logs.reader import iter_records
 
 
 @dataclass
@@ -121,50 +119,3 @@ def play(path: str, link: Link, sysid: int, speed: float = 1.0, seek_s: float = 
         stats.last_offset_s = offset
     stats.wall_s = clock() - t_wall0 if t_wall0 is not None else 0.0
     return stats
-
-
-def cmd_play(args: argparse.Namespace) -> int:
-    check_options(args.speed, args.seek, args.until, args.pause_at, args.pause_for, args.max_gap)
-    summary = scan(args.tlog)
-    sysid, why = choose_system(summary, args.sysid)
-    for line in summary.problems():
-        print(f"pitchloop replay play: warning: {line}", file=sys.stderr)
-    mine = summary.systems[sysid].messages
-    print(f"replay play: {args.tlog}: vehicle {why}; {mine} of its messages "
-          f"over {summary.duration_s:.1f} s, to {args.out} at {args.speed:g}x", file=sys.stderr, flush=True)
-    link = Link(args.out, GCS_SYSTEM_ID, GCS_COMPONENT_ID)
-    try:
-        stats = play(args.tlog, link, sysid, args.speed, args.seek, args.until, args.pause_at, args.pause_for,
-                     args.max_gap)
-    except KeyboardInterrupt:
-        print("replay play: interrupted", file=sys.stderr)
-        return 130
-    finally:
-        link.close()
-    span = (stats.last_offset_s or 0.0) - (stats.first_offset_s or 0.0)
-    if stats.gaps_skipped or stats.gaps_backwards:
-        print(f"pitchloop replay play: warning: the log's clock is not to be trusted everywhere: "
-              f"{stats.gaps_skipped} gaps longer than the bound ({stats.skipped_s:.3g} s in all) and "
-              f"{stats.gaps_backwards} steps back were played at once (--max-gap sets the bound)", file=sys.stderr)
-    print(f"replay play: sent {stats.sent} messages covering {span:.2f} s of the log in {stats.wall_s:.2f} s")
-    return 0 if stats.sent else 1
-
-
-def register(replay_sub: argparse._SubParsersAction) -> None:
-    p = replay_sub.add_parser("play", help="play a tlog's vehicle messages onto a link at the recorded timing")
-    p.add_argument("tlog", help="a .tlog file; only the vehicle's own records are played")
-    p.add_argument("--out", required=True, metavar="LINK", help="e.g. udpout:127.0.0.1:14550")
-    p.add_argument("--speed", type=cli_args.positive_float, default=1.0, help="times faster than recorded")
-    p.add_argument("--sysid", type=cli_args.sysid,
-                   help="the vehicle to play (default: the autopilot, or the only vehicle)")
-    p.add_argument("--seek", type=cli_args.non_negative_float, default=0.0, metavar="S",
-                   help="start at this offset from the log start")
-    p.add_argument("--until", type=cli_args.non_negative_float, metavar="S", help="stop at this offset")
-    p.add_argument("--pause-at", type=cli_args.non_negative_float, metavar="S",
-                   help="pause when the playback reaches this offset")
-    p.add_argument("--pause-for", type=cli_args.non_negative_float, default=0.0, metavar="S", help="how long to pause")
-    p.add_argument("--max-gap", type=cli_args.positive_float, metavar="S",
-                   help="longest gap between records that is waited; a longer one (a clock step, a damaged "
-                        "timestamp) is played at once with a warning (default: 4 x the log's 99th-percentile "
-                        "gap, at least 5 s)")
-    p.set_defaults(func=cmd_play)

@@ -1,4 +1,6 @@
-"""``pitchloop report TLOG``: a flight cut into mode segments, each engaged one with its metrics.
+"""A recorded flight cut into mode segments, each engaged one with its metrics (``build_report``:
+``ReportOptions`` in, ``FlightReport`` out; ``pitchloop report TLOG`` parses and prints in
+``tools/cli/report.py``).
 
 The log is read once through the log layer (``tools.logs.signals``): which message each
 quantity comes from is chosen from the log and printed, and every series is put on one
@@ -33,15 +35,13 @@ lost control or misses ``--max-rms-deg`` / ``--max-error-deg``, or when no segme
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from autopilot.core import cli_args, units
+from autopilot.core import units
 from autopilot.core.air_data import compute_air_data
 from autopilot.loop.scheduler import (
     PAPER_SCHEDULE,
@@ -50,9 +50,9 @@ from autopilot.loop.scheduler import (
     GainSchedule,
     load_schedule,
 )
-from autopilot.params import ParamTable, parse_overrides, schedule_specs
+from autopilot.params import ParamTable, schedule_specs
 from autopilot.wire.sim_link import SIM_SYSTEM_ID
-from tools.logs.reader import TlogReader, TlogSummary, choose_system, require_records, scan, warn_log
+from tools.logs.reader import TlogReader, TlogSummary, choose_system, require_records, scan
 from tools.logs.signals import (
     FlightMode,
     Segment,
@@ -60,8 +60,6 @@ from tools.logs.signals import (
     SignalDecoder,
     SourceChoice,
     VehicleType,
-    add_servo_arguments,
-    check_passed,
     choose_sources,
     is_pitchloop_log,
     log_params,
@@ -413,102 +411,5 @@ def build_report(path: str | Path, opts: ReportOptions | None = None) -> FlightR
                         segs, notes, summary, tuple(opts.window_s), vtype)
 
 
-# --- output -----------------------------------------------------------------------------------
 def _fmt(x: float | None, spec: str = ".4g") -> str:
     return "n/a" if x is None else format(x, spec)
-
-
-def print_report(rep: FlightReport) -> None:
-    from rich import box
-    from rich.table import Table
-
-    from tools.progress import console
-
-    print(f"report {rep.path}: {rep.kind} tlog, vehicle {rep.vehicle_reason}, {rep.vehicle_type.describe()}")
-    span = rep.time_s[-1] - rep.time_s[0]
-    print(f"  {rep.time_s.size} samples over {span:.2f} s, {len(rep.segments)} segments, "
-          f"{len(rep.engaged)} engaged; metric window t in [{rep.window_s[0]:g}, {rep.window_s[1]:g}] s of each")
-    for name, how in rep.sources.items():
-        print(f"  {name}: {how}")
-    for line in rep.notes:
-        print(f"  note: {line}")
-    for line in rep.not_judged:
-        print(f"  not judged: {line}")
-    table = Table(box=box.SIMPLE_HEAD)
-    for name, justify in (("#", "right"), ("mode", "left"), ("start s", "right"), ("length s", "right"),
-                          ("RMS e deg", "right"), ("max e deg", "right"), ("rev/s", "right"),
-                          ("conv s", "right"), ("lost control", "left"), ("clamped s", "right")):
-        table.add_column(name, justify=justify)
-    for s in rep.segments:
-        seg, m = s.segment, s.metrics_dict()
-        row = [str(seg.index), seg.label, f"{seg.start_s:.2f}", f"{seg.duration_s:.2f}"]
-        if m is None:
-            row += ["", "", "", "", "" if not seg.engaged else "n/a"]
-        else:
-            row += [_fmt(m["rms_error_deg"]), _fmt(m["max_error_deg"]), _fmt(m["servo_reversals_per_s"]),
-                    _fmt(m["convergence_time_s"]), "YES" if m["diverged"] else "no"]
-        row.append(f"{s.clamped_s:.2f}" if seg.engaged else "")
-        table.add_row(*row)
-    console().print(table)
-    for s in rep.engaged:
-        line = f"  segment {s.segment.index}: {s.note}"
-        if s.clamped_s:
-            line += f"; gains clamped for {s.clamped_s:.2f} s ({s.clamped_why})"
-        print(line)
-
-
-def cmd_report(args: argparse.Namespace) -> int:
-    opts = ReportOptions(sysid=args.sysid, sim_sysid=args.sim_sysid,
-                         params=parse_overrides(args.param, schedule_specs(args.schedule)),
-                         servo=ServoFlags.from_args(args), engage_at_s=args.engage_at,
-                         window_s=tuple(args.window) if args.window else SEGMENT_WINDOW_S, schedule=args.schedule,
-                         max_rms_deg=args.max_rms_deg, max_error_deg=args.max_error_deg)
-    rep = build_report(args.tlog, opts)
-    warn_log(rep.summary, "report")
-    print_report(rep)
-    if args.json:
-        Path(args.json).write_text(json.dumps(rep.to_dict(), indent=2) + "\n")
-        print(f"JSON written to {args.json}")
-    if args.plot:
-        from tools.review_plot import plot_review  # matplotlib: 2 s of import a report without --plot spares
-
-        plot_review(rep, args.plot)
-        print(f"plot written to {args.plot}")
-    if not (args.check or args.max_rms_deg is not None or args.max_error_deg is not None):
-        return 0
-    failures = rep.check(args.max_rms_deg, args.max_error_deg)
-    for line in failures:
-        print(f"check: FAIL: {line}")
-    if not failures:
-        print(check_passed(len(rep.engaged), rep.not_judged))
-    return 1 if failures else 0
-
-
-def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("report", help="a recorded flight (tlog) by mode segment: metrics, flight-review plot, JSON",
-                       description="Cut a tlog's flight into segments by mode and engagement and report the "
-                                   "tracking metrics of each engaged segment. Exits 0 when the report is written; "
-                                   "--check exits 1 when a bound is missed.")
-    p.add_argument("tlog", help="a .tlog file")
-    p.add_argument("--sysid", type=cli_args.sysid,
-                   help="the vehicle (default: 1 if present, else the only/busiest vehicle)")
-    p.add_argument("--sim-sysid", type=cli_args.sysid, default=SIM_SYSTEM_ID, help="the simulator's system id")
-    p.add_argument("--param", action="append", metavar="NAME=VALUE", help="PTCH_LAMBDA for a recomputed sigma")
-    add_servo_arguments(p)
-    p.add_argument("--engage-at", type=cli_args.non_negative_float, metavar="S",
-                   help="one engaged segment from this time (s from the first sample) instead of the log's modes")
-    p.add_argument("--window", type=cli_args.non_negative_float, nargs=2, metavar=("T0", "T1"),
-                   help=f"metric window, s from each engaged segment's start "
-                        f"(default {SEGMENT_WINDOW_S[0]:g} {SEGMENT_WINDOW_S[1]:g})")
-    p.add_argument("--schedule", default=PAPER_SCHEDULE.name, metavar="FILE|NAME",
-                   help="K1, K2 schedule for a log without them, and the envelope clamping is judged by "
-                        "(default levant2000, the paper's fits)")
-    p.add_argument("--check", action="store_true",
-                   help="exit 1 if an engaged segment lost control or misses a bound, or none has metrics")
-    p.add_argument("--max-rms-deg", type=cli_args.positive_float, metavar="DEG",
-                   help="(implies --check) bound on each engaged segment's RMS e")
-    p.add_argument("--max-error-deg", type=cli_args.positive_float, metavar="DEG",
-                   help="(implies --check) bound on each engaged segment's max e")
-    p.add_argument("--json", metavar="FILE", help="write the summary as JSON")
-    p.add_argument("--plot", metavar="FILE", help="write the flight-review plot")
-    p.set_defaults(func=cmd_report)

@@ -1,41 +1,25 @@
-"""The gain schedule a command flies with, and the points of a design file (``--schedule``).
-
-A schedule is made for one airframe: the paper's fits (19)-(20) for Delilah, a
-``pitchloop design`` output for a JSBSim aircraft. Without ``--schedule`` the plant's
-own is used: ``levant2000`` for ``--plant delilah``, the schedule shipped under the
-aircraft's name (``autopilot/schedules/T38.json``) for ``--plant jsbsim``. The plant
-options themselves are declared in ``sim_bridge/plant_choice.py``.
+"""The gain schedule a command flies with (``schedule_for``), the check that it fits the plant's
+airframe, and the JSBSim points a design file lists (``design_points``). A schedule is made for one
+airframe: the paper's fits (19)-(20) for Delilah, a ``pitchloop design`` output for a JSBSim
+aircraft; with none given the plant's own flies (``levant2000``, or the schedule shipped under the
+aircraft's name, ``autopilot/schedules/T38.json``). The ``--schedule`` option is ``tools/cli/options.py``'s.
 """
 
 from __future__ import annotations
 
-import argparse
 import math
 
-from autopilot.loop.scheduler import (
-    PAPER_SCHEDULE,
-    GainSchedule,
-    load_schedule,
-    read_schedule_file,
-    shipped_schedule_names,
-)
-from autopilot.params import ParamSpec, schedule_specs
+from autopilot.loop.scheduler import PAPER_SCHEDULE, read_schedule_file, shipped_schedule_names
 from sim_bridge.jsbsim_plant import JsbsimPoint
-from sim_bridge.plant_choice import PlantPoint, aircraft_from_args
+from sim_bridge.plant_choice import PlantPoint, aircraft_or_default
 from tools.design import DESIGN_FORMAT
 
 
-def add_schedule_argument(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--schedule", default=None, metavar="FILE|NAME",
-                        help="K1, K2 gain schedule: a `pitchloop design` file or a shipped name (default: the "
-                             f"plant's own, {PAPER_SCHEDULE.name} for delilah, the aircraft's name for jsbsim)")
-
-
-def schedule_choice(args: argparse.Namespace) -> str:
-    """The schedule name or path to fly with: ``--schedule``, else the plant's own."""
-    if args.schedule is not None:
-        return args.schedule
-    return PAPER_SCHEDULE.name if args.plant == "delilah" else aircraft_schedule(aircraft_from_args(args))
+def schedule_for(schedule: str | None, plant: str, aircraft: str | None = None) -> str:
+    """The schedule name or path to fly with: ``schedule`` if given, else the plant's own."""
+    if schedule is not None:
+        return schedule
+    return PAPER_SCHEDULE.name if plant == "delilah" else aircraft_schedule(aircraft_or_default(aircraft))
 
 
 def plant_schedule(point: PlantPoint) -> str:
@@ -60,17 +44,6 @@ def check_schedule_airframe(schedule: str, point: PlantPoint) -> None:
     if isinstance(made_for, str) and made_for.lower() != flies.lower():
         raise ValueError(f"schedule {schedule} was made for the {made_for}, the plant flies the {flies}: "
                          f"give the {flies}'s schedule with --schedule (or none for its own)")
-
-
-def default_schedule(args: argparse.Namespace) -> GainSchedule:
-    """The schedule ``schedule_choice`` names, loaded (ValueError if it cannot be read)."""
-    return load_schedule(schedule_choice(args))
-
-
-def default_specs(args: argparse.Namespace) -> dict[str, ParamSpec]:
-    """The parameter defaults and ranges the chosen schedule file carries for its airframe, as
-    the autopilot reads them from the same ``--schedule`` (none for the paper's)."""
-    return schedule_specs(schedule_choice(args))
 
 
 def design_points(schedule_name_or_path: str) -> list[JsbsimPoint]:

@@ -1,37 +1,19 @@
-"""``pitchloop simulate``, ``pitchloop envelope`` and ``pitchloop points``: in-process runs."""
+"""In-process flights of ``pitchloop simulate`` and ``pitchloop envelope``: ``point_record`` (one
+point's JSON record, each metric's mean and worst over the runs), ``envelope_points`` (the points
+the envelope flies: Delilah's 42 grid models or a design file's JSBSim trims) and ``fly_envelope``.
+The commands' options and tables are ``tools/cli/simulate.py``'s.
+"""
 
 from __future__ import annotations
 
-import argparse
-import json
+from collections.abc import Callable
 from dataclasses import replace
-from pathlib import Path
 
-import numpy as np
-from rich import box
-from rich.table import Table
-
-from autopilot.core import cli_args
-from autopilot.loop.command_profiles import PROFILES
-from autopilot.loop.pitch_loop import CONTROLLERS
-from sim_bridge.disturbances import add_gust_arguments, add_noise_argument
-from sim_bridge.envelope import get_point, grid_points
-from sim_bridge.faults import add_fault_arguments
-from sim_bridge.plant_choice import (
-    PlantPoint,
-    add_plant_arguments,
-    aircraft_from_args,
-    check_plant_args,
-)
+from sim_bridge.envelope import grid_points
+from sim_bridge.plant_choice import PlantPoint, aircraft_or_default, check_plant
 from tools.closed_loop import RunResult
 from tools.flight_setup import FlightSetup
-from tools.metrics import WINDOW_S
-from tools.progress import console, progress
-from tools.schedule_choice import (
-    add_schedule_argument,
-    design_points,
-    schedule_choice,
-)
+from tools.schedule_choice import design_points, schedule_for
 
 
 def point_record(point: PlantPoint, result: RunResult) -> dict:
@@ -46,140 +28,24 @@ def point_record(point: PlantPoint, result: RunResult) -> dict:
             "metrics": summary, "diverged_runs": diverged}
 
 
-duration_s_arg = cli_args.float_in(WINDOW_S[0], 24 * 3600.0)
-"""--duration: the run must reach the metric window (point_record needs metrics), up to Scenario's day."""
-
-
-def _add_run_options(p: argparse.ArgumentParser, runs_default: int, json_help: str, plot_help: str) -> None:
-    p.add_argument("--runs", type=cli_args.positive_int, default=runs_default, help="Monte Carlo runs (vectorised)")
-    p.add_argument("--seed", type=cli_args.non_negative_int, default=0,
-                   help="seed of the sensor noise: the same seed flies the same noise records (default 0)")
-    p.add_argument("--controller", choices=CONTROLLERS, default="hybrid",
-                   help="pitch control law (default hybrid: the paper's hybrid 2-sliding law)")
-    p.add_argument("--no-rate-sensors", action="store_true",
-                   help="q and dtheta_c/dt from differentiators (the paper's primary problem)")
-    add_noise_argument(p)
-    p.add_argument("--bias", type=cli_args.finite_float, default=0.0, metavar="RAD_S2",
-                   help="pitching-moment bias on dq/dt [rad/s^2]")
-    add_gust_arguments(p)
-    add_fault_arguments(p)
-    p.add_argument("--profile", choices=PROFILES, default="paper", help="pitch command profile")
-    p.add_argument("--duration", type=duration_s_arg, default=10.0,
-                   help=f"scenario length [s], at least to the start of the metric window ({WINDOW_S[0]:g} s)")
-    p.add_argument("--params", metavar="FILE",
-                   help="a parameter file (NAME VALUE lines, MAVProxy's format: `pitchloop autopilot --params`'s "
-                        "store, a `param save`), under the --param overrides")
-    p.add_argument("--param", action="append", metavar="NAME=VALUE",
-                   help="override a parameter of the table (repeatable)")
-    p.add_argument("--allow-unvalidated", action="store_true",
-                   help="fly a combination of in-range values outside the validated region "
-                        "(docs/parameters.md); the loss-of-control watchdog still judges the runs")
-    add_schedule_argument(p)
-    p.add_argument("--json", type=Path, metavar="FILE", help=json_help)
-    p.add_argument("--plot", type=Path, metavar="FILE", help=plot_help)
-
-
-def _fmt(v: float | None, spec: str = ".4f") -> str:
-    return "n/a" if v is None else format(v, spec)
-
-
-def print_point(rec: dict) -> None:
-    """The summary table of one point: each metric's mean and worst over the runs."""
-    print(f"point {rec['id']}: p = {rec['p_psf']:.0f} psf, M = {rec['mach']:.2f}, "
-          f"h = {rec['altitude_ft']:.0f} ft, {rec['runs']} run(s), diverged {rec['diverged_runs']}", flush=True)
-    table = Table(box=box.SIMPLE_HEAD)
-    table.add_column("metric")
-    table.add_column("mean", justify="right")
-    table.add_column("worst", justify="right")
-    for name, stats in rec["metrics"].items():
-        table.add_row(name, _fmt(stats["mean"]), _fmt(stats["worst"]))
-    console().print(table)
-
-
-def cmd_simulate(args: argparse.Namespace) -> int:
-    setup = FlightSetup.from_args(args)
-    point = setup.point
-    with progress(f"simulate {point.id}, {args.runs} run(s)", setup.scenario.n_frames + 1, "frames") as advance:
-        result = setup.fly(args.runs, on_frame=lambda k, n: advance(1))
-    rec = point_record(point, result)
-    print_point(rec)
-    if args.json:
-        args.json.write_text(json.dumps(rec, indent=2) + "\n")
-    if args.plot:
-        from tools.plots import plot_run
-
-        plot_run(result, args.plot, f"point {point.id}, {args.controller}, noise {args.noise}")
-        print(f"plot written to {args.plot}")
-    return 1 if rec["diverged_runs"] else 0
-
-
-def envelope_points(args: argparse.Namespace) -> list[PlantPoint]:
-    """The points ``envelope`` flies: Delilah's 42 grid models, or the design file's JSBSim trims."""
-    check_plant_args(args)
-    if args.plant == "delilah":
+def envelope_points(plant: str, aircraft: str | None = None, schedule: str | None = None,
+                    bias_rad_s2: float = 0.0) -> list[PlantPoint]:
+    """The points ``envelope`` flies: Delilah's 42 grid models, or the design file's JSBSim trims
+    (``schedule``: the design file or shipped name, None for the aircraft's own)."""
+    check_plant(plant, aircraft, bias_rad_s2)
+    if plant == "delilah":
         return list(grid_points())
-    points = design_points(schedule_choice(args))
-    if args.aircraft is not None and points[0].aircraft != aircraft_from_args(args):
-        raise ValueError(f"--aircraft {args.aircraft}: the schedule's design points are of the {points[0].aircraft}")
+    points = design_points(schedule_for(schedule, plant, aircraft))
+    if aircraft is not None and points[0].aircraft != aircraft_or_default(aircraft):
+        raise ValueError(f"--aircraft {aircraft}: the schedule's design points are of the {points[0].aircraft}")
     return points
 
 
-def cmd_envelope(args: argparse.Namespace) -> int:
+def fly_envelope(setup: FlightSetup, points: list[PlantPoint], runs: int,
+                 advance: Callable[[int], None] = lambda n: None) -> list[dict]:
+    """``setup`` flown at each point (``runs`` runs each), one record a point; ``advance(1)`` after each."""
     records = []
-    points = envelope_points(args)
-    setup = FlightSetup.from_args(args, points[0])
-    with progress(f"envelope, {args.runs} run(s) per point", len(points), "points") as advance:
-        for point in points:
-            records.append(point_record(point, replace(setup, point=point).fly(args.runs)))
-            advance(1)
-    table = Table(box=box.SIMPLE_HEAD)
-    for col in ("id", "p_psf", "mach", "alt_ft", "RMS e mean", "RMS e worst", "q RMS mean", "rev/s", "diverged"):
-        table.add_column(col, justify="left" if col == "id" else "right")
-    for rec in records:
-        m = rec["metrics"]
-        table.add_row(rec["id"], f"{rec['p_psf']:.0f}", f"{rec['mach']:.2f}", f"{rec['altitude_ft']:.0f}",
-                      _fmt(m["rms_error_deg"]["mean"]), _fmt(m["rms_error_deg"]["worst"]),
-                      _fmt(m["q_rms_error_deg_s"]["mean"], ".3f"), _fmt(m["servo_reversals_per_s"]["mean"], ".1f"),
-                      str(rec["diverged_runs"]))
-    console().print(table)
-    means = np.array([r["metrics"]["rms_error_deg"]["mean"] for r in records])
-    worst = records[int(np.argmax(means))]
-    print(f"{len(records)} points: worst mean RMS e {means.max():.4f} deg at {worst['id']}, "
-          f"median {np.median(means):.4f} deg, diverged runs {sum(r['diverged_runs'] for r in records)}")
-    if args.json:
-        args.json.write_text(json.dumps({"points": records}, indent=2) + "\n")
-    if args.plot:
-        from tools.plots import plot_envelope
-
-        plot_envelope(records, args.plot, f"{args.controller}: mean RMS error, {args.runs} runs per point")
-        print(f"plot written to {args.plot}")
-    return 1 if any(r["diverged_runs"] for r in records) else 0
-
-
-def cmd_points(args: argparse.Namespace) -> int:
-    print(f"{'id':8s} {'altitude_ft':>11s} {'mach':>5s} {'p_psf':>6s} {'theta_trim_deg':>14s}  source")
-    for p in (get_point("a"), get_point("b"), *grid_points()):
-        src = "reconstructed" if p.reconstructed else "paper"
-        print(f"{p.id:8s} {p.altitude_ft:11.0f} {p.mach:5.2f} {p.p_psf:6.0f} "
-              f"{np.degrees(p.theta_trim_rad):14.2f}  {src}")
-    return 0
-
-
-def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("simulate", help="fly a scenario in-process at one envelope point")
-    add_plant_arguments(p)
-    _add_run_options(p, runs_default=1,
-                     json_help="write the point's condition and each metric's mean and worst over the runs as JSON",
-                     plot_help="plot the nominal run and, with --runs > 1, the Monte Carlo mean +/- 2 sigma "
-                               "(PNG, PDF or SVG by the name's suffix)")
-    p.set_defaults(func=cmd_simulate)
-    p = sub.add_parser("envelope", help="fly the scenario at all 42 envelope points (--plant jsbsim: at the "
-                                        "design file's points)")
-    add_plant_arguments(p, point_default=None)
-    _add_run_options(p, runs_default=20,
-                     json_help="write every point's condition and metric summary as JSON",
-                     plot_help="map of each point's mean RMS error [deg] over Mach and altitude "
-                               "(PNG, PDF or SVG by the name's suffix)")
-    p.set_defaults(func=cmd_envelope)
-    p = sub.add_parser("points", help="list the envelope points and their ids")
-    p.set_defaults(func=cmd_points)
+    for point in points:
+        records.append(point_record(point, replace(setup, point=point).fly(runs)))
+        advance(1)
+    return records

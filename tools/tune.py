@@ -1,4 +1,6 @@
-"""``pitchloop tune``: one tuning procedure for every law.
+"""One tuning procedure for every law (``tune``, ``held_out_report``; ``pitchloop tune`` parses and
+prints in ``tools/cli/tune.py``): the objective file, differential evolution over the validated region,
+campaign cells as evaluations, a test on held-out seeds.
 
 The same objective, budget, conditions and seeds for each law:
 
@@ -30,27 +32,24 @@ for the others. The output is a parameter file (``--write``) that ``--params`` a
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
 import math
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
 from scipy.optimize import differential_evolution
 from scipy.stats import qmc
 
-from autopilot.core import cli_args
 from autopilot.laws import LAWS
-from autopilot.loop.pitch_loop import CONTROLLERS
 from autopilot.loop.scheduler import PAPER_SCHEDULE
 from autopilot.param_region import from_unit, judged, region_rules
 from autopilot.params import PARAM_BY_NAME, ParamTable, schedule_specs
 from autopilot.vehicle.param_file import format_param_file
 from sim_bridge.envelope import grid_points, point_ids
-from tools.campaign import ROOT, ResultStore, add_engine_arguments, engine_from_args, run_campaign
+from tools.campaign import ResultStore, run_campaign
 from tools.campaign_grid import FAMILY_BY_NAME, Flown, cells, jsbsim_points, point_spec
-from tools.progress import progress
 from tools.schedule_choice import aircraft_schedule
 
 OBJECTIVES = Path(__file__).with_name("objectives")
@@ -224,8 +223,10 @@ class Evaluator:
     """Costs of candidate parameter sets, each flown as campaign cells on one engine with one cache."""
 
     def __init__(self, law: str, objective: dict, out: Path, submitter, points: tuple[str, ...] | None,
-                 seeds: list[int], runs: int) -> None:
+                 seeds: list[int], runs: int, warn: Callable[[str], None] | None = None) -> None:
+        """``warn``: where the cache's refused records are said (``ResultStore``)."""
         self.law, self.objective, self.out = law, objective, out
+        self.warn = warn
         self.submitter, self.points, self.seeds, self.runs = submitter, points, seeds, runs
         self.aircraft = objective.get("aircraft", "delilah")
         self.terms = objective_terms(objective)
@@ -238,12 +239,13 @@ class Evaluator:
         """Cells flown, not read from the cache (0 on a rerun of a finished search)."""
 
     @classmethod
-    def of(cls, law: str, objective: dict, part: str, out: Path, submitter) -> Evaluator:
+    def of(cls, law: str, objective: dict, part: str, out: Path, submitter,
+           warn: Callable[[str], None] | None = None) -> Evaluator:
         """The evaluator of the objective's ``train`` or ``test`` part: its points (None: every point
         of the aircraft), seeds and runs."""
         sec = objective[part]
         return cls(law, objective, out, submitter, tuple(sec["points"]) if sec.get("points") else None,
-                   list(sec["seeds"]), int(sec["runs"]))
+                   list(sec["seeds"]), int(sec["runs"]), warn)
 
     def term(self, row: dict) -> str:
         """The objective's term a campaign row counts in."""
@@ -261,7 +263,7 @@ class Evaluator:
     def costs(self, sets: list[dict[str, float]], advance=lambda n: None) -> list[dict]:
         """Each set's cost and its parts: per family the mean over cells of RMS e / reference, and rev/s."""
         flown = [Flown(self.law, tuple(sorted(v.items())), f"candidate {i}") for i, v in enumerate(sets)]
-        store = ResultStore(self.out)
+        store = ResultStore(self.out, warn=self.warn)
         try:
             rows = run_campaign(self._grid(flown), store, self.submitter, lambda row: advance(1))
         finally:
@@ -305,15 +307,24 @@ def first_population(size: int, dims: int, seed: int) -> np.ndarray:
     return np.vstack([np.zeros(dims), rest])
 
 
+@contextlib.contextmanager
+def no_progress(description: str, total: int, unit: str = "") -> Iterator[Callable[[int], None]]:
+    """The default ``progress``: a bar that shows nothing (``tools.progress.progress`` has this signature)."""
+    yield lambda n=1: None
+
+
 def tune(law: str, objective: dict, out: Path, submitter, *, population: int, maxiter: int, seed: int,
-         log=print) -> dict:
+         log: Callable[[str], None] = lambda text: None, progress=no_progress,
+         warn: Callable[[str], None] | None = None) -> dict:
     """Differential evolution over the law's parameters in the validated region; the best set and the history.
 
     The budget is counted in parameter sets, the same for every law whatever its number of parameters:
-    ``population`` sets a generation, ``maxiter`` generations after the first."""
+    ``population`` sets a generation, ``maxiter`` generations after the first. ``log``: the outcome's
+    lines; ``progress(description, total, unit)``: a context giving ``advance(n)`` over the cells;
+    ``warn``: the cache's refused records."""
     names = tuned_names(law)
     specs = airframe_specs(objective.get("aircraft", "delilah"))
-    ev = Evaluator.of(law, objective, "train", out, submitter)
+    ev = Evaluator.of(law, objective, "train", out, submitter, warn)
     history: list[dict] = []
     per_eval = len(ev._grid([Flown(law)])) // 2
     total = population * (maxiter + 1)
@@ -348,98 +359,51 @@ def tune(law: str, objective: dict, out: Path, submitter, *, population: int, ma
                    "nfev": int(res.nfev)}}
 
 
-def held_out_report(law: str, best: dict[str, float], objective: dict, out: Path, submitter) -> dict:
-    """The tuned set and the law's defaults on every point of the aircraft with the test seeds (never tuned on)."""
-    ev = Evaluator.of(law, objective, "test", out, submitter)
+def held_out_report(law: str, best: dict[str, float], objective: dict, out: Path, submitter, *,
+                    progress=no_progress, warn: Callable[[str], None] | None = None) -> dict:
+    """The tuned set and the law's defaults on every point of the aircraft with the test seeds (never tuned
+    on); ``progress`` and ``warn`` as ``tune``'s."""
+    ev = Evaluator.of(law, objective, "test", out, submitter, warn)
     with progress(f"test {law}: {', '.join(ev.points or ['all points'])}, seeds {ev.seeds}",
                   3 * len(ev._grid([Flown(law)])) // 2, "cells") as advance:
         tuned, default = ev.costs([best, {}], advance)
     return {"tuned": tuned, "defaults": default}
 
 
-def cmd_tune_doc(args: argparse.Namespace) -> int:
-    """``--doc``: fly each tuned law's front on the test seeds (cached) and write docs/tuning.md."""
-    from tools.tuning_report import held_out_front, write_tuning_doc
+def objective_for(aircraft: str, path: Path | None = None) -> tuple[Path, dict]:
+    """The objective file to tune with (``path``, else the aircraft's default) and its checked content;
+    ValueError if it is an objective for another aircraft."""
+    path = path or AIRFRAMES[aircraft][2]
+    objective = read_objective(path)
+    if objective.get("aircraft", "delilah") != aircraft:
+        raise ValueError(f"--objective {path}: an objective for the {objective.get('aircraft', 'delilah')}, "
+                         f"not --aircraft {aircraft}")
+    return path, objective
 
-    runs = [run_name(law, aircraft) for aircraft in AIRFRAMES for law in CONTROLLERS]
-    runs = [r for r in runs if (args.out / r / "tune.json").is_file()]
+
+def write_tuning(result: dict, objective: dict, out: Path, write: Path | None = None) -> Path:
+    """The tuned parameter file (``write``, default ``out/tuned-LAW.parm``) and ``out/tune.json`` with every
+    evaluation; returns the parameter file's path."""
+    write = write or out / f"tuned-{result['law']}.parm"
+    write.write_text(format_param_file(result["best"]))
+    (out / "tune.json").write_text(json.dumps({"objective": objective, **result}, indent=1) + "\n")
+    return write
+
+
+def tuned_runs(out: Path, laws: tuple[str, ...]) -> dict[str, dict]:
+    """Every tuning run in ``out`` (``out/RUN/tune.json``, RUN as ``run_name``), by run; ValueError if there
+    is none, or if the runs of one airframe were not tuned with the same objective and budget (one
+    procedure: the laws of an airframe are compared only if tuned alike)."""
+    runs = [run_name(law, aircraft) for aircraft in AIRFRAMES for law in laws]
+    runs = [r for r in runs if (out / r / "tune.json").is_file()]
     if not runs:
-        raise ValueError(f"--doc: no tuning run in {args.out}/LAW/tune.json: run `pitchloop tune --law hybrid` first")
-    docs = {r: json.loads((args.out / r / "tune.json").read_text()) for r in runs}
-    for aircraft in AIRFRAMES:  # one procedure: the laws of an airframe compared only if tuned alike
+        raise ValueError(f"--doc: no tuning run in {out}/LAW/tune.json: run `pitchloop tune --law hybrid` first")
+    docs = {r: json.loads((out / r / "tune.json").read_text()) for r in runs}
+    for aircraft in AIRFRAMES:
         mine = {r: d for r, d in docs.items() if d.get("aircraft", "delilah") == aircraft}
         alike = {json.dumps([d["objective"], {k: d["de"][k] for k in ("population", "maxiter", "seed")}],
                             sort_keys=True) for d in mine.values()}
         if len(alike) > 1:
-            raise ValueError(f"--doc: the {aircraft} runs in {args.out} ({', '.join(mine)}) were not tuned with the "
+            raise ValueError(f"--doc: the {aircraft} runs in {out} ({', '.join(mine)}) were not tuned with the "
                              "same objective and budget: tune them again alike")
-    with contextlib.ExitStack() as stack:
-        sub = engine_from_args(stack, args)
-        fronts = {r: held_out_front(doc, args.out / r, sub) for r, doc in docs.items()}
-    results = args.campaign / "results.json"
-    campaign = json.loads(results.read_text()) if results.is_file() else None
-    page = write_tuning_doc(docs, fronts, campaign, "pitchloop tune --doc", ROOT / "docs")
-    print(f"report written to {page}")
-    return 0
-
-
-def cmd_tune(args: argparse.Namespace) -> int:
-    if args.doc:
-        return cmd_tune_doc(args)
-    if args.law is None:
-        raise ValueError("--law is required (or --doc, to write docs/tuning.md from earlier runs)")
-    path = args.objective or AIRFRAMES[args.aircraft][2]
-    objective = read_objective(path)
-    if objective.get("aircraft", "delilah") != args.aircraft:
-        raise ValueError(f"--objective {path}: an objective for the {objective.get('aircraft', 'delilah')}, "
-                         f"not --aircraft {args.aircraft}")
-    out = args.out / run_name(args.law, args.aircraft)
-    out.mkdir(parents=True, exist_ok=True)
-    with contextlib.ExitStack() as stack:
-        sub = engine_from_args(stack, args)  # one cluster for the whole search
-        result = tune(args.law, objective, out, sub, population=args.population, maxiter=args.maxiter,
-                      seed=args.seed)
-        if not args.no_test:
-            result["test"] = held_out_report(args.law, result["best"], objective, out, sub)
-        result["objective_file"] = str(path)
-    write = args.write or out / f"tuned-{args.law}.parm"
-    write.write_text(format_param_file(result["best"]))
-    (out / "tune.json").write_text(json.dumps({"objective": objective, **result}, indent=1) + "\n")
-    print(f"best {args.law} set ({len(result['best'])} parameters off their defaults) written to {write}; "
-          f"every evaluation in {out / 'tune.json'}")
-    if "test" in result:
-        t, d = result["test"]["tuned"], result["test"]["defaults"]
-        print(f"test ({', '.join(objective['test'].get('points') or ['all points'])}, seeds "
-              f"{objective['test']['seeds']}): cost {t['cost']:.4f} against the defaults' "
-              f"{d['cost']:.4f}; runs lost {t['lost']} against {d['lost']}")
-    return 0
-
-
-def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("tune", help="tune a law's parameters in the validated region: differential evolution "
-                                    "over campaign cells (Dask, cached), then a test on the held-out seeds")
-    p.add_argument("--law", choices=CONTROLLERS, help="the law to tune")
-    p.add_argument("--aircraft", choices=AIRFRAMES, default="delilah",
-                   help="delilah: the paper's 42 models; T38: the JSBSim T-38 at the campaign's eight design points "
-                        "(its campaign family; results in DIR/T38-LAW)")
-    p.add_argument("--objective", type=Path, default=None, metavar="FILE",
-                   help="the objective (JSON: families and weights, reversal weight, train and test sets; default "
-                        "tools/objectives/default.json, for the T-38 tools/objectives/T38.json)")
-    p.add_argument("--population", type=cli_args.positive_int, default=24,
-                   help="parameter sets a generation, the same for every law (default 24, at least 5)")
-    p.add_argument("--maxiter", type=cli_args.non_negative_int, default=4,
-                   help="generations after the first (default 4: 120 sets)")
-    p.add_argument("--seed", type=cli_args.non_negative_int, default=0, help="the search's seed")
-    p.add_argument("--out", type=Path, default=Path("out/tune"), metavar="DIR",
-                   help="cache and results, in DIR/LAW or DIR/AIRCRAFT-LAW (default out/tune)")
-    p.add_argument("--write", type=Path, default=None, metavar="FILE",
-                   help="the tuned parameter file (default DIR/LAW/tuned-LAW.parm)")
-    p.add_argument("--no-test", action="store_true", help="skip the test on all points and the test seeds")
-    p.add_argument("--doc", action="store_true",
-                   help="instead of tuning, write docs/tuning.md from every run in DIR: each law's Pareto front "
-                        "flown on the test seeds, and the campaign's verdict")
-    p.add_argument("--campaign", type=Path, default=Path("out/campaign"), metavar="DIR",
-                   help="--doc: the campaign of the tuned sets to count the verdict from (default out/campaign)")
-    add_engine_arguments(p)
-    p.set_defaults(func=cmd_tune)
-
+    return docs

@@ -68,9 +68,10 @@ def front_sample(front: list[dict], chosen: dict, k: int = FRONT_SETS) -> list[d
     return [chosen, {}, *rest]
 
 
-def held_out_front(doc: dict, out: Path, submitter) -> list[dict]:
-    """A tuning run's front, sampled, flown on every point of its aircraft with the test seeds."""
-    ev = Evaluator.of(doc["law"], doc["objective"], "test", out, submitter)
+def held_out_front(doc: dict, out: Path, submitter, warn=None) -> list[dict]:
+    """A tuning run's front, sampled, flown on every point of its aircraft with the test seeds
+    (``warn``: the cache's refused records, as ``Evaluator``'s)."""
+    ev = Evaluator.of(doc["law"], doc["objective"], "test", out, submitter, warn)
     return ev.costs(front_sample(pareto_front(doc["history"], doc["objective"]["families"]), doc["best"]))
 
 

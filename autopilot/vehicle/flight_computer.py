@@ -1,10 +1,9 @@
-"""``pitchloop autopilot``: the flight-computer process.
-
-It answers every sensor frame on the sim link with an actuator frame, runs the
-modes (standby / engaged / failsafe), and serves any number of ground-station
-links. Clocks live here and only here: the sensor timestamps for the control law
-and, in lockstep, for the failsafe; the wall clock for telemetry rates and, against a
-free-running simulator, for the failsafe too.
+"""The flight computer (``FlightComputer``) and ``open_flight_computer``, which builds the one
+``pitchloop autopilot`` runs (``tools/cli/autopilot.py``) from plain values. It answers every
+sensor frame on the sim link with an actuator frame, runs the modes (standby / engaged / failsafe),
+and serves any number of ground-station links. Clocks live here and only here: the sensor
+timestamps for the control law and, in lockstep, for the failsafe; the wall clock for telemetry
+rates and, against a free-running simulator, for the failsafe too.
 
 Failsafe (FS_TIMEOUT_MS, FS_RECOVER_N):
 - no good sensor frame for FS_TIMEOUT_MS: of sensor time always (frames that come but are
@@ -30,22 +29,18 @@ A resend of the frame last answered gets the same answer again, not a second ste
 
 from __future__ import annotations
 
-import argparse
 import math
-import signal
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 
-from autopilot.core import cli_args
 from autopilot.core.scenario import Scenario
 from autopilot.core.timing import FRAME_PERIOD_S
 from autopilot.gcs.signing import unsigned_control_warning
 from autopilot.gcs.station import GroundStation
-from autopilot.gcs.telemetry import DEFAULT_RATES_HZ, MAX_RATE_HZ, vehicle_heartbeat
-from autopilot.loop.command_profiles import PROFILES, make_profile
-from autopilot.loop.pitch_loop import CONTROLLERS, PitchLoop
+from autopilot.gcs.telemetry import vehicle_heartbeat
+from autopilot.loop.command_profiles import make_profile
+from autopilot.loop.pitch_loop import PitchLoop
 from autopilot.loop.scheduler import PAPER_SCHEDULE, clamped_notably, load_schedule
 from autopilot.loop.watchdog import LossOfControlWatchdog
 from autopilot.params import ParamTable, schedule_specs
@@ -87,6 +82,10 @@ POLL_GAP_S = 0.05
 is the autopilot's own stall, not the simulator's silence."""
 STALE_REPORTS = 2
 """Servo reports in a row older than FS_TIMEOUT_MS that mean the autopilot-to-simulator direction is lost."""
+def _quiet(text: str) -> None:
+    """The default ``log``: events go nowhere unless the caller says where (``pitchloop autopilot``: stderr)."""
+
+
 SEVERITY = {"emergency": 0, "alert": 1, "critical": 2, "error": 3, "warning": 4, "notice": 5, "info": 6}
 
 
@@ -105,8 +104,7 @@ class FlightComputer:
         self.vehicle.rate_sensors = loop.rate_sensors
         self.decoder = SensorFrameDecoder(sim_system_id, sim_component_id, rate_required=loop.rate_sensors)
         self.engage_by_scenario = engage_by_scenario
-        self.log = log if log is not None else (lambda text: print(f"autopilot: {text}", file=sys.stderr,
-                                                                   flush=True))
+        self.log = log if log is not None else _quiet
         self._auto_engage_pending = engage_by_scenario
         self._last_frame_wall: float | None = None
         self._last_check_s: float | None = None
@@ -410,118 +408,54 @@ class FlightComputer:
                 return
 
 
-def cmd_autopilot(args: argparse.Namespace) -> int:
-    schedule = load_schedule(args.schedule)
-    specs = schedule_specs(args.schedule)
-    shipped = shipped_set(args.params, args.schedule) if args.params else None
-    if args.params and not shipped and not Path(args.params).resolve().parent.is_dir():
-        raise ValueError(f"--params {args.params}: no directory {Path(args.params).resolve().parent} to keep it in")
-    params, stored = flight_params(args.params, args.param, specs, str(args.schedule),
-                           check_region=not args.allow_unvalidated, must_exist=False)
-    scenario = Scenario(profile=args.profile)
-    tlog_dir = Path(args.tlog_dir) if args.tlog_dir else None
+def open_flight_computer(sim_url: str, gcs_urls: list[str] | None = None, *,
+                         rates: list[tuple[str, float]] | None = None, gcs_key: str | None = None,
+                         gcs_sysids: list[int] | None = None, controller: str = "hybrid", rate_sensors: bool = True,
+                         schedule: str = PAPER_SCHEDULE.name, profile: str = "paper", engage: str = "scenario",
+                         params: str | None = None, param_overrides: list[str] | None = None,
+                         allow_unvalidated: bool = False, tlog_dir: str | None = None,
+                         sim_sysid: int = SIM_SYSTEM_ID, log: Callable[[str], None] = _quiet) -> FlightComputer:
+    """The flight computer of ``pitchloop autopilot``, from plain values: the schedule and the parameter
+    table read and checked (``params``: a store FILE or a shipped set's name, under ``param_overrides``),
+    the sim link and one ground station per URL opened (tlogs in ``tlog_dir``), the store attached.
+    Its events, and the warnings of opening it, go to ``log``; ValueError for a value that does not fit."""
+    gains = load_schedule(schedule)
+    specs = schedule_specs(schedule)
+    shipped = shipped_set(params, schedule) if params else None
+    if params and not shipped and not Path(params).resolve().parent.is_dir():
+        raise ValueError(f"--params {params}: no directory {Path(params).resolve().parent} to keep it in")
+    table, stored = flight_params(params, param_overrides, specs, str(schedule),
+                                  check_region=not allow_unvalidated, must_exist=False)
+    scenario = Scenario(profile=profile)
+    folder = Path(tlog_dir) if tlog_dir else None
 
     def tlog(name: str) -> TlogWriter | None:
-        return TlogWriter(tlog_dir / f"{name}.tlog") if tlog_dir else None
+        return TlogWriter(folder / f"{name}.tlog") if folder else None
 
-    sim = Link(args.sim, AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, tlog("autopilot-sim"), "sim")
-    vehicle = VehicleState(controller=args.controller)
-    key = load_signing_key(args.gcs_key) if args.gcs_key else None
+    sim = Link(sim_url, AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, tlog("autopilot-sim"), "sim")
+    vehicle = VehicleState(controller=controller)
+    key = load_signing_key(gcs_key) if gcs_key else None
     stations = []
-    for i, url in enumerate(args.gcs or []):
+    for i, url in enumerate(gcs_urls or []):
         link = Link(url, AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, tlog(f"autopilot-gcs{i}"), f"gcs{i}")
         warning = unsigned_control_warning(url, key is not None)
         if warning:
-            print(f"autopilot: WARNING: {warning}", file=sys.stderr, flush=True)
-        station = GroundStation(link, params, vehicle, rates_hz=dict(args.rate or ()), require_signed=key is not None,
-                                gcs_sysids=args.gcs_sysid, connect_warning=warning)
+            log(f"WARNING: {warning}")
+        station = GroundStation(link, table, vehicle, rates_hz=dict(rates or ()), require_signed=key is not None,
+                                gcs_sysids=gcs_sysids, connect_warning=warning)
         if key is not None:
             link.setup_signing(key, allow_unsigned=station.signing.allow_unsigned)
         stations.append(station)
-    loop = PitchLoop(params, args.controller, make_profile(scenario.profile), not args.no_rate_sensors,
-                     schedule=schedule)
-    fc = FlightComputer(sim, loop, scenario, params, stations, vehicle,
-                        engage_by_scenario=args.engage == "scenario", sim_system_id=args.sim_sysid)
+    loop = PitchLoop(table, controller, make_profile(scenario.profile), rate_sensors, schedule=gains)
+    fc = FlightComputer(sim, loop, scenario, table, stations, vehicle,
+                        engage_by_scenario=engage == "scenario", sim_system_id=sim_sysid, log=log)
     if shipped:
-        fc.log(f"parameters: {len(stored)} read from the shipped set {args.params} ({shipped}); it is not "
+        fc.log(f"parameters: {len(stored)} read from the shipped set {params} ({shipped}); it is not "
                f"written: ground-station changes last until exit (--params FILE keeps them)")
-    elif args.params:
-        fc.param_store = ParamStore(args.params, params, fc.say)
+    elif params:
+        fc.param_store = ParamStore(params, table, fc.say)
         if fc.param_store.removed_temporaries:
             fc.log(f"parameters: removed {fc.param_store.removed_temporaries} temporary files of saves cut short")
-        fc.log(f"parameters: {len(stored)} read from {args.params}" if stored else
-               f"parameters: {args.params} holds none yet: defaults; saved there at the first change")
-    stop = {"flag": False}
-
-    def on_signal(signum, _frame) -> None:
-        stop["flag"] = True
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-    print(f"autopilot: sim {args.sim}, gcs {', '.join(args.gcs or []) or 'none'}, "
-          f"controller {args.controller}, gain schedule {schedule.name}", file=sys.stderr, flush=True)
-    try:
-        fc.run(lambda: stop["flag"], args.exit_idle)
-    finally:
-        for link in [sim, *(g.link for g in stations)]:
-            link.close()
-    c = vehicle.counters
-    print(f"autopilot: {c.get('sensor_frames', 0)} sensor frames, {c.get('sensor_rejected', 0)} rejected, "
-          f"{c.get('sim_bad_packets', 0)} bad packets, {c.get('gcs_shed', 0)} ground-station requests shed "
-          f"(over their rate), final mode {vehicle.mode.name}", file=sys.stderr, flush=True)
-    return 0
-
-
-def telemetry_rate(text: str) -> tuple[str, float]:
-    """``MSG=HZ`` of ``--rate``: a telemetry message of the ground-station link and its rate."""
-    name, sep, value = text.partition("=")
-    name = name.strip().upper()
-    if not sep or name not in DEFAULT_RATES_HZ:
-        raise argparse.ArgumentTypeError(f"expected MSG=HZ with MSG one of {', '.join(DEFAULT_RATES_HZ)}, got {text!r}")
-    try:
-        rate = float(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{name}: rate must be a number of Hz, got {value!r}") from None
-    if not (math.isfinite(rate) and 0.0 <= rate <= MAX_RATE_HZ):
-        raise argparse.ArgumentTypeError(f"{name}: rate must be in [0, {MAX_RATE_HZ:g}] Hz, got {value!r}")
-    return name, rate
-
-
-def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("autopilot", help="run the flight computer on a sim link and ground-station links")
-    p.add_argument("--sim", default="udpout:127.0.0.1:14560", type=cli_args.link_url,
-                   help="sim link: pymavlink connection string or DEV,BAUD for a serial device")
-    p.add_argument("--gcs", action="append", metavar="URL", type=cli_args.link_url,
-                   help="ground-station link (repeatable)")
-    p.add_argument("--rate", action="append", type=telemetry_rate, metavar="MSG=HZ",
-                   help="telemetry rate of one message on the ground-station links, 0 off (repeatable): ATTITUDE, "
-                        "VFR_HUD, ATTITUDE_TARGET, SERVO_OUTPUT_RAW, NAMED_VALUE_FLOAT")
-    p.add_argument("--gcs-key", metavar="FILE", help="MAVLink 2 signing key: 32 bytes, or a passphrase")
-    cli_args.add_gcs_sysid_argument(p)
-    p.add_argument("--controller", choices=CONTROLLERS, default="hybrid",
-                   help="pitch control law (default hybrid: the paper's hybrid 2-sliding law)")
-    p.add_argument("--no-rate-sensors", action="store_true",
-                   help="q and dtheta_c/dt from differentiators, not the measured q (the paper's primary problem)")
-    p.add_argument("--schedule", default=PAPER_SCHEDULE.name, metavar="FILE|NAME",
-                   help="K1, K2 gain schedule: a `pitchloop design` file or a shipped name "
-                        "(default: the paper's fits (19)-(20), levant2000)")
-    p.add_argument("--profile", choices=PROFILES, default="paper",
-                   help="pitch command profile from engagement (default paper: the paper's ramp and hold)")
-    p.add_argument("--engage", choices=("scenario", "command"), default="scenario",
-                   help="engage at the scenario's time (2 s) or only by ground-station command")
-    p.add_argument("--param", action="append", metavar="NAME=VALUE",
-                   help="set a parameter for this run (over --params); repeatable")
-    p.add_argument("--allow-unvalidated", action="store_true",
-                   help="fly a combination of in-range values outside the validated region (docs/parameters.md); "
-                        "the loss-of-control watchdog still guards the flight; ground-station changes are then "
-                        "not checked against the region either")
-    p.add_argument("--params", metavar="FILE|NAME",
-                   help="parameter store, NAME VALUE lines (MAVProxy's param save/load format): read at "
-                        "start (a bad line stops the start, naming it), rewritten atomically after each "
-                        "accepted PARAM_SET; a missing FILE starts from the defaults. Or a shipped set's "
-                        "name (tuned-hybrid, tuned-pid: docs/tuning.md), read and never written")
-    p.add_argument("--tlog-dir", metavar="DIR", help="write one tlog per link here")
-    p.add_argument("--sim-sysid", type=cli_args.sysid, default=SIM_SYSTEM_ID, help="system id of the simulator")
-    p.add_argument("--exit-idle", type=cli_args.positive_float, metavar="S",
-                   help="exit when the sim link has been silent this long after frames arrived")
-    p.set_defaults(func=cmd_autopilot)
+        fc.log(f"parameters: {len(stored)} read from {params}" if stored else
+               f"parameters: {params} holds none yet: defaults; saved there at the first change")
+    return fc

@@ -260,7 +260,7 @@ class ParamStore:
     """
 
     def __init__(self, path: str | Path, table: ParamTable,
-                 report: Callable[[str, str], None] = lambda severity, text: print(text)) -> None:
+                 report: Callable[[str, str], None] = lambda severity, text: None) -> None:
         self.path = Path(path)
         self.table = table
         self.report = report

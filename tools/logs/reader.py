@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import os
 import struct
-import sys
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -717,15 +716,15 @@ def choose_system(summary: TlogSummary, sysid: int | None = None,
     return vehicles[0], f"system {vehicles[0]} (the vehicle with the most messages){tail}"
 
 
-def warn_log(summary: TlogSummary | None, command: str) -> None:
-    """Damage and ambiguity of the log, on stderr: one line each."""
+def log_warnings(summary: TlogSummary | None, command: str) -> list[str]:
+    """Damage and ambiguity of the log, one line each, for the command to put on stderr."""
     if summary is None:
-        return
+        return []
     name = Path(summary.path).name
-    for line in summary.problems():
-        print(f"pitchloop {command}: warning: {name}: {line}", file=sys.stderr)
+    lines = [f"pitchloop {command}: warning: {name}: {line}" for line in summary.problems()]
     vehicles = summary.vehicles()
     if len(vehicles) > 1:
         listing = ", ".join(summary.systems[v].label() for v in vehicles)
-        print(f"pitchloop {command}: note: {name}: {len(vehicles)} vehicles: {listing}; "
-              "choose one with --sysid", file=sys.stderr)
+        lines.append(f"pitchloop {command}: note: {name}: {len(vehicles)} vehicles: {listing}; "
+                     "choose one with --sysid")
+    return lines

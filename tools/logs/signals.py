@@ -41,14 +41,12 @@ Each mode says why it is not judged (``FlightMode.not_judged``), and so does eac
 
 from __future__ import annotations
 
-import argparse
 import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 from pymavlink import mavutil
 
-from autopilot.core import cli_args
 from autopilot.core.geometry import pitch_from_quaternion
 from autopilot.gcs.params import INTEGER_TYPES, wire_to_int
 from autopilot.vehicle.modes import Mode, mode_from_custom
@@ -267,7 +265,7 @@ def _us(value: float | None) -> str:
 @dataclass(frozen=True)
 class ServoFlags:
     """What the command line says of the stabiliser's SERVO_OUTPUT_RAW channel (None: the log's
-    parameters, else the default); see ``servo_channel``."""
+    parameters, else the default; the flags are ``tools/cli/options.py``'s); see ``servo_channel``."""
 
     channel: int | None = None
     min_us: float | None = None
@@ -280,10 +278,6 @@ class ServoFlags:
             raise ValueError(f"--channel must be in 1..16, got {self.channel}")
         self.channel_for({})  # a bad PWM range is refused before any log is read
 
-    @classmethod
-    def from_args(cls, args: argparse.Namespace) -> ServoFlags:
-        return cls(args.channel, args.pwm_min, args.pwm_max, args.pwm_trim, args.reversed)
-
     @property
     def explicit(self) -> bool:
         """A flag was given: the command is read from SERVO_OUTPUT_RAW even where actuator frames are."""
@@ -295,21 +289,6 @@ class ServoFlags:
 
 def plural(n: int, word: str) -> str:
     return f"{n} {word}" + ("" if n == 1 else "s")
-
-
-def add_servo_arguments(p: argparse.ArgumentParser) -> None:
-    """The recorded command's SERVO_OUTPUT_RAW channel and PWM map (report and refly alike)."""
-    p.add_argument("--channel", type=cli_args.int_in(1, 16), metavar="N",
-                   help="command from SERVO_OUTPUT_RAW servoN_raw (default: the log's SERVOn_FUNCTION = 19, "
-                        "elevator, else 2)")
-    p.add_argument("--pwm-min", type=cli_args.finite_float, metavar="US",
-                   help="PWM at -25 deg (default: the log's SERVOn_MIN, else 1000); above --pwm-max: reversed")
-    p.add_argument("--pwm-max", type=cli_args.finite_float, metavar="US",
-                   help="PWM at +25 deg (default: the log's SERVOn_MAX, else 2000)")
-    p.add_argument("--pwm-trim", type=cli_args.finite_float, metavar="US",
-                   help="PWM at 0 (default: the log's SERVOn_TRIM, else midway)")
-    p.add_argument("--reversed", action="store_true",
-                   help="the channel is reversed (on top of the log's SERVOn_REVERSED)")
 
 
 def param_value(msg, autopilot: int | None = None) -> float:

@@ -1,4 +1,8 @@
-"""The ``pitchloop`` console entry point: one command, a subcommand per job."""
+"""The ``pitchloop`` console entry point, the one front door: ``build_parser`` gathers one thin
+module per command (``register`` adds its sub-command, ``cmd_*`` runs it and prints), the shared
+options live in ``options.py``; ``main`` parses, runs, and turns the library's errors into one line
+and exit code 2. Only this package reads the command line or writes to the terminal.
+"""
 
 from __future__ import annotations
 
@@ -7,10 +11,21 @@ import importlib.metadata
 import os
 import sys
 
-from autopilot.core.cli_args import OneLineArgumentParser
-from autopilot.vehicle import flight_computer as autopilot_process
-from sim_bridge import process as sim_process
-from tools import campaign, demo, design, modes, monitor, params_doc, replay, report, simulate, tune
+from tools.cli import (
+    autopilot,
+    campaign,
+    demo,
+    design,
+    modes,
+    monitor,
+    params,
+    replay,
+    report,
+    sim,
+    simulate,
+    tune,
+)
+from tools.cli.options import OneLineArgumentParser
 
 
 def version_text() -> str:
@@ -32,11 +47,11 @@ def build_parser() -> argparse.ArgumentParser:
     campaign.register(sub)
     tune.register(sub)
     modes.register(sub)
-    autopilot_process.register(sub)
-    sim_process.register(sub)
+    autopilot.register(sub)
+    sim.register(sub)
     demo.register(sub)
     design.register(sub)
-    params_doc.register(sub)
+    params.register(sub)
     monitor.register(sub)
     replay.register(sub)
     report.register(sub)
@@ -68,7 +83,3 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"pitchloop {args.command}: interrupted", file=sys.stderr)
         return 130
-
-
-if __name__ == "__main__":
-    sys.exit(main())
