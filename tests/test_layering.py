@@ -93,7 +93,8 @@ def test_only_the_front_door_imports_argparse():
 
 def test_the_library_never_imports_the_front_door_nor_draws_progress_bars():
     front = ("tools.cli", "tools.progress")
-    bad = sorted(f"{f.relative_to(ROOT)}: {m}" for f in _library_files() if f.name != "progress.py"
+    bars = ROOT / "tools" / "progress.py"  # the rich bars themselves: the front door hands them to the library
+    bad = sorted(f"{f.relative_to(ROOT)}: {m}" for f in _library_files() if f != bars
                  for m in _imports(f) if _allowed(m, front))
     assert not bad, "the library imports the command line:\n" + "\n".join(bad)
 

@@ -1,9 +1,8 @@
-"""The flight computer (``FlightComputer``) and ``open_flight_computer``, which builds the one
-``pitchloop autopilot`` runs (``tools/cli/autopilot.py``) from plain values. It answers every
-sensor frame on the sim link with an actuator frame, runs the modes (standby / engaged / failsafe),
-and serves any number of ground-station links. Clocks live here and only here: the sensor
-timestamps for the control law and, in lockstep, for the failsafe; the wall clock for telemetry
-rates and, against a free-running simulator, for the failsafe too.
+"""The flight computer (``FlightComputer``), and ``open_flight_computer``, which builds the one that
+``pitchloop autopilot`` runs (``tools/cli/autopilot.py``) from plain values. It answers every sensor
+frame on the sim link with an actuator frame, runs the modes (standby / engaged / failsafe) and serves
+any number of ground-station links. Clocks live here only: the sensor timestamps for the control law
+and, in lockstep, the failsafe; the wall clock for telemetry rates and a free-running simulator's failsafe.
 
 Failsafe (FS_TIMEOUT_MS, FS_RECOVER_N):
 - no good sensor frame for FS_TIMEOUT_MS: of sensor time always (frames that come but are

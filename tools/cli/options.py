@@ -20,10 +20,11 @@ from autopilot.core.scenario import Scenario
 from autopilot.gcs.telemetry import DEFAULT_RATES_HZ, MAX_RATE_HZ
 from autopilot.loop.pitch_loop import CONTROLLERS
 from autopilot.loop.scheduler import PAPER_SCHEDULE
-from autopilot.params import schedule_specs
+from autopilot.params import PARAM_BY_NAME, schedule_specs
 from autopilot.vehicle.modes import MODE_BY_NAME, REQUESTABLE
-from autopilot.vehicle.param_file import flight_params
+from autopilot.vehicle.param_file import flight_params, shipped_set, shipped_sets
 from sim_bridge.disturbances import OneMinusCosineGust, no_gust
+from sim_bridge.envelope import point_ids as envelope_point_ids
 from sim_bridge.faults import FAULT_NAMES, WorldFaults, faults_from_items
 from sim_bridge.jsbsim_plant import AIRCRAFT, ALTITUDE_FT, MACH
 from sim_bridge.plant_choice import (
@@ -37,6 +38,8 @@ from sim_bridge.plant_choice import (
     plant_point,
 )
 from sim_bridge.sensors import NOISE_PROFILES
+from tools.campaign import engine
+from tools.campaign_grid import JSBSIM_AIRCRAFT, Flown
 from tools.flight_setup import FlightSetup
 from tools.logs.signals import ServoFlags
 from tools.metrics import WINDOW_S
@@ -362,8 +365,6 @@ def add_engine_arguments(p: argparse.ArgumentParser) -> None:
 
 def engine_from_args(stack: contextlib.ExitStack, args: argparse.Namespace):
     """``tools.campaign.run_campaign``'s submitter for the engine arguments (``tools.campaign.engine``)."""
-    from tools.campaign import engine
-
     return engine(stack, args.in_process, args.scheduler, args.workers)
 
 
@@ -388,19 +389,13 @@ def labels(text: str) -> tuple[str, ...]:
 
 def point_ids(text: str) -> tuple[str, ...]:
     """``--points ID,...``: Delilah point ids."""
-    from sim_bridge.envelope import point_ids as ids
-
-    return names_of(ids(), "point")(text)
+    return names_of(envelope_point_ids(), "point")(text)
 
 
 def controllers(text: str):
     """``LAW`` or ``LAW@FILE`` (a parameter file, MAVProxy's format, judged by the validated region)
     or ``LAW@NAME`` (a shipped set: the T-38's family flies the T-38's set of that name where one
     ships), comma-separated: that law flown with those values, named LAW@STEM in the results."""
-    from autopilot.params import PARAM_BY_NAME
-    from autopilot.vehicle.param_file import shipped_set, shipped_sets
-    from tools.campaign_grid import JSBSIM_AIRCRAFT, Flown
-
     out = []
     for item in (x.strip() for x in text.split(",")):
         if not item:
