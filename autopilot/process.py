@@ -177,10 +177,11 @@ class FlightComputer:
 
     def _engage(self, why: str) -> None:
         """Every way into ENGAGED. Already engaged: nothing changes (the watchdog keeps counting).
-        Callers have checked ``VehicleState.mode_refusal``; a tripped watchdog is reset only once it
+        Callers have checked ``VehicleState.mode_refusal`` (a ground station's request) or made their own
+        rule (the scenario, FAILSAFE's recovery); a tripped watchdog is reset only once it
         has cleared. Whether the watchdog starts afresh (a new allowance) is its own rule: only after
         the loop has been off for the clearing time (``LossOfControlWatchdog._disengaged``)."""
-        if self.vehicle.mode == Mode.ENGAGED or self.vehicle.mode_refusal(Mode.ENGAGED):
+        if self.vehicle.mode == Mode.ENGAGED or self.vehicle.engage_refusal:
             return
         if self.watchdog.tripped:
             self.watchdog.reset()

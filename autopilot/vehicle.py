@@ -38,22 +38,28 @@ class VehicleState:
 
     @property
     def armable(self) -> bool:
-        """Whether an arm (ENGAGED) request would engage the loop now: the pre-arm check of SYS_STATUS.
-        False in FAILSAFE and LOST_CONTROL, with stale or bad sensors, and while a loss of control
-        has not cleared."""
-        return (self.mode not in (Mode.FAILSAFE, Mode.LOST_CONTROL) and self.sensors_healthy
-                and not self.mode_refusal(Mode.ENGAGED))
+        """The pre-arm check of SYS_STATUS: in STANDBY or ENGAGED, an arm (ENGAGED) request would fly
+        the loop now. False in FAILSAFE and LOST_CONTROL, the vehicle's verdicts (out of LOST_CONTROL a
+        ground station may still re-engage once the cause has cleared: a recovery, not an arm)."""
+        return self.mode in REQUESTABLE and not self.mode_refusal(Mode.ENGAGED)
 
     def mode_refusal(self, mode: Mode) -> str:
         """Why a ground station's request for ``mode`` is refused now ("" if it is not): the one
-        answer the COMMAND_ACK and the flight computer both give. ENGAGED waits while a loss of
-        control has not cleared; FAILSAFE and LOST_CONTROL are never requests (``autopilot.modes.REQUESTABLE``:
-        the ground-station side refuses them first, and so does the flight computer)."""
+        answer the COMMAND_ACK and the flight computer both give. ENGAGED waits for good sensor
+        frames, for FAILSAFE's own recovery (``FS_RECOVER_N`` good frames: an arm must not skip it)
+        and while a loss of control has not cleared; a request for ENGAGED while engaged changes
+        nothing. FAILSAFE and LOST_CONTROL are never requests (``autopilot.modes.REQUESTABLE``: the
+        ground-station side refuses them first, and so does the flight computer)."""
         if mode not in REQUESTABLE:
             return f"{mode.name} is the vehicle's own verdict, never a request"
-        if mode == Mode.ENGAGED and self.mode != Mode.ENGAGED and self.engage_refusal:
-            return self.engage_refusal
-        return ""
+        if mode != Mode.ENGAGED or self.mode == Mode.ENGAGED:
+            return ""
+        if self.mode == Mode.FAILSAFE:
+            return (f"FAILSAFE ({self.failsafe_reason or 'sensors or actuator link'}) re-engages by itself "
+                    "after FS_RECOVER_N good frames")
+        if not self.sensors_healthy:
+            return "no good sensor frames: nothing to fly the loop on"
+        return self.engage_refusal
 
 
 @dataclass(frozen=True)

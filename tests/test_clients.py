@@ -153,6 +153,25 @@ def test_mavproxy_sets_modes_by_name_arms_and_sets_parameters(tmp_path):
                 break
             time.sleep(0.25)
         assert shown[-1] == 7.5, shown
+        console.send("param show FS_TIMEOUT_MS")  # an INT32, bytewise: the module has MAVProxy decode it
+        assert console.expect("FS_TIMEOUT_MS ").split()[-1] == "100"
+        console.send("param set FS_TIMEOUT_MS 150")
+        shown = []
+        for _ in range(20):
+            console.send("param show FS_TIMEOUT_MS")
+            shown.append(console.expect("FS_TIMEOUT_MS ").split()[-1])
+            if shown[-1] == "150":
+                break
+            time.sleep(0.25)
+        assert shown[-1] == "150", shown
+        saved = tmp_path / "saved.parm"
+        console.send(f"param save {saved}")
+        console.expect("Saved")
+        from autopilot.param_file import read_param_file
+        from autopilot.params import PARAM_BY_NAME
+
+        stored = read_param_file(saved, PARAM_BY_NAME)  # what `pitchloop autopilot --params` would read
+        assert (stored["FS_TIMEOUT_MS"], stored["WD_ENABLE"], stored["PTCH_LAMBDA"]) == (150.0, 1.0, 7.5)
         console.send("disarm")
         console.expect("DISARMED")
     finally:

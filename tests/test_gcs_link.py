@@ -50,7 +50,8 @@ class Rig:
                  rates_hz: dict[str, float] | None = None, vehicle: VehicleState | None = None,
                  wall_clock_s=time.time, params: ParamTable | None = None) -> None:
         self.params = params if params is not None else ParamTable()
-        self.vehicle = vehicle if vehicle is not None else VehicleState()
+        # the default vehicle stands by with good sensor frames: an ENGAGED request would fly
+        self.vehicle = vehicle if vehicle is not None else VehicleState(sensors_healthy=True)
         self.vlink = Link("udpin:127.0.0.1:0", 1, 1)
         self.port = self.vlink.conn.port.getsockname()[1]
         self.gs = GroundStation(self.vlink, self.params, self.vehicle, rates_hz, require_signed,
@@ -127,6 +128,7 @@ def flying_vehicle(controller: str = "hybrid") -> VehicleState:
 # --- HEARTBEAT, SYS_STATUS, telemetry -------------------------------------------------------
 
 def test_heartbeat_and_sys_status_fields(rig):
+    rig.vehicle.sensors_healthy = False  # no sensor frame yet
     rig.gs.publish(rig.now_s)
     hb = rig.wait_for("HEARTBEAT")[0]
     assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, 1)
@@ -649,7 +651,8 @@ def test_mode_acks_out_of_lost_control_say_what_the_flight_computer_will_do():
     """ENGAGED before a loss of control has cleared: TEMPORARILY_REJECTED (a later try may pass);
     FAILSAFE: DENIED (never a request); STANDBY: ACCEPTED. Each valid request still reaches the
     flight computer, which refuses it with the reason in a STATUSTEXT."""
-    vehicle = VehicleState(mode=Mode.LOST_CONTROL, engage_refusal="0.6 of 2 s with the loop off")
+    vehicle = VehicleState(mode=Mode.LOST_CONTROL, engage_refusal="0.6 of 2 s with the loop off",
+                           sensors_healthy=True)
     r = Rig(vehicle=vehicle)
     try:
         flag = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED

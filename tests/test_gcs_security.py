@@ -172,7 +172,8 @@ def _heartbeat_and_ack(gcs: Link, command: int, deadline_s: float = 10.0):
 
 
 def test_autopilot_process_takes_control_only_from_gcs_sysid():
-    """``pitchloop autopilot --gcs-sysid 254`` as an OS process: 255 is refused, 254 engages."""
+    """``pitchloop autopilot --gcs-sysid 254`` as an OS process: 255 is refused, 254 is obeyed (a request for
+    STANDBY: with no simulator there is nothing to engage on)."""
     gcs_port = free_udp_port()
     gcs = Link(f"udpin:127.0.0.1:{gcs_port}", GCS_SYS, GCS_COMP)
     ap = subprocess.Popen([sys.executable, "-m", "tools.cli", "autopilot", "--sim",
@@ -182,15 +183,19 @@ def test_autopilot_process_takes_control_only_from_gcs_sysid():
         deadline = time.monotonic() + 10.0
         while not any(m.get_type() == "HEARTBEAT" for m in gcs.recv_all()) and time.monotonic() < deadline:
             gcs.wait(0.05)
-        engage = gcs.mav.command_long_encode(1, 1, M.MAV_CMD_DO_SET_MODE, 0, CUSTOM, custom_mode(Mode.ENGAGED),
+        standby = gcs.mav.command_long_encode(1, 1, M.MAV_CMD_DO_SET_MODE, 0, CUSTOM, custom_mode(Mode.STANDBY),
                                              0, 0, 0, 0, 0)
-        gcs.send(engage)
+        gcs.send(standby)
         ack, hb = _heartbeat_and_ack(gcs, M.MAV_CMD_DO_SET_MODE)
         assert ack.result == M.MAV_RESULT_DENIED and hb.custom_mode == custom_mode(Mode.STANDBY)
         gcs.mav.srcSystem = 254
-        gcs.send(engage)
+        gcs.send(standby)
         ack, hb = _heartbeat_and_ack(gcs, M.MAV_CMD_DO_SET_MODE)
-        assert ack.result == M.MAV_RESULT_ACCEPTED and hb.custom_mode == custom_mode(Mode.ENGAGED)
+        assert ack.result == M.MAV_RESULT_ACCEPTED and hb.custom_mode == custom_mode(Mode.STANDBY)
+        # an arm with no sensor frame ever: not armable, so refused (a later try may pass), still STANDBY
+        gcs.send(gcs.mav.command_long_encode(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+        ack, hb = _heartbeat_and_ack(gcs, M.MAV_CMD_COMPONENT_ARM_DISARM)
+        assert ack.result == M.MAV_RESULT_TEMPORARILY_REJECTED and hb.custom_mode == custom_mode(Mode.STANDBY)
     finally:
         stop_child(ap)
         gcs.close()

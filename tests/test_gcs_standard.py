@@ -105,3 +105,56 @@ def test_sys_status_claims_only_what_the_vehicle_has(rig):
     rig.vehicle.rate_sensors = False  # q from the differentiators: no gyro on board
     st = sys_status(rig)
     assert not (st.onboard_control_sensors_present | st.onboard_control_sensors_health) & GYRO
+
+
+@pytest.mark.parametrize("mode, healthy, result", [
+    (Mode.STANDBY, False, M.MAV_RESULT_TEMPORARILY_REJECTED),  # no sensor frame: nothing to fly on
+    (Mode.FAILSAFE, True, M.MAV_RESULT_TEMPORARILY_REJECTED),  # its own recovery must not be skipped
+    (Mode.STANDBY, True, M.MAV_RESULT_ACCEPTED)])
+def test_an_arm_is_refused_whenever_the_vehicle_says_it_is_not_armable(rig, mode, healthy, result):
+    rig.vehicle.mode, rig.vehicle.sensors_healthy = mode, healthy
+    assert rig.vehicle.armable == (result == M.MAV_RESULT_ACCEPTED)
+    rig.send(rig.client.mav.command_long_encode(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+    assert rig.wait_for("COMMAND_ACK")[0].result == result
+    assert [bool(r.refused) for r in rig.requests] == [result != M.MAV_RESULT_ACCEPTED]
+
+
+def test_an_interval_beyond_int32_is_refused_and_never_reported(rig):
+    """MESSAGE_INTERVAL's interval_us is an int32: 3e9 us was accepted, and a GET then stopped the process."""
+    send = rig.client.mav.command_long_encode
+    rig.send(send(1, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, M.MAVLINK_MSG_ID_ATTITUDE, 3e9, 0, 0, 0, 0, 0))
+    rig.send(send(1, 1, M.MAV_CMD_GET_MESSAGE_INTERVAL, 0, M.MAVLINK_MSG_ID_ATTITUDE, 0, 0, 0, 0, 0, 0))
+    acks = rig.wait_for("COMMAND_ACK", 2)
+    assert [a.result for a in acks] == [M.MAV_RESULT_DENIED, M.MAV_RESULT_ACCEPTED]
+    assert rig.wait_for("MESSAGE_INTERVAL")[0].interval_us == 100_000
+    with pytest.raises(ValueError, match="0 \\(off\\) or in"):
+        rig.gs.telemetry.set_rate("ATTITUDE", 0.0004)  # `--rate ATTITUDE=0.0004`: 2.5e9 us
+
+
+def test_a_handlers_error_is_counted_and_said_not_raised(rig, monkeypatch):
+    def broken(msg):
+        raise RuntimeError("boom")
+
+    monkeypatch.setitem(rig.gs._handlers, "PARAM_REQUEST_READ", broken)
+    rig.send(rig.client.mav.param_request_read_encode(1, 1, b"PTCH_LAMBDA", -1))
+    text = "".join(t.text for t in rig.wait_for("STATUSTEXT", 2))  # 50-character chunks
+    assert text == "PARAM_REQUEST_READ not answered: RuntimeError: boom"
+    assert rig.vehicle.counters["gcs_handler_errors"] == 1
+
+
+def test_a_mode_request_needs_base_mode_to_be_a_uint8_of_flags(rig):
+    for base in (-1.0, 257.0, 1.0):
+        rig.send(rig.client.mav.command_long_encode(1, 1, M.MAV_CMD_DO_SET_MODE, 0, base, custom_mode(Mode.STANDBY),
+                                                    0, 0, 0, 0, 0))
+    assert [a.result for a in rig.wait_for("COMMAND_ACK", 3)] == [M.MAV_RESULT_DENIED] * 2 + [M.MAV_RESULT_ACCEPTED]
+
+
+def test_a_param_set_of_a_type_a_float_field_cannot_carry_or_with_junk_bytes_is_refused(rig):
+    import struct
+    junk = struct.unpack("<f", bytes([1, 0, 0, 0x40]))[0]  # UINT8 1 with a stray high byte
+    rig.send(rig.client.mav.param_set_encode(1, 1, b"FS_TIMEOUT_MS", 130.0, M.MAV_PARAM_TYPE_INT64))
+    rig.send(rig.client.mav.param_set_encode(1, 1, b"WD_ENABLE", junk, M.MAV_PARAM_TYPE_UINT8))
+    rig.send(rig.client.mav.param_set_encode(1, 1, b"FS_TIMEOUT_MS", 130.0, 0))
+    texts = [t.text for t in rig.wait_for("STATUSTEXT", 3)]
+    assert rig.params["FS_TIMEOUT_MS"] == 100.0 and rig.params["WD_ENABLE"] == 1.0
+    assert rig.vehicle.counters["gcs_param_rejected"] == 3, texts

@@ -1,6 +1,13 @@
-"""A MAVProxy module that names pitchloop's modes: ``mavproxy.py --load-module tools.mavproxy_pitchloop``
-(or ``module load tools.mavproxy_pitchloop`` at MAVProxy's prompt), with pitchloop installed where
-MAVProxy runs.
+"""A MAVProxy module for pitchloop vehicles: their mode names, and their integer parameters read and set
+bytewise. ``mavproxy.py --load-module tools.mavproxy_pitchloop`` (or ``module load
+tools.mavproxy_pitchloop`` at MAVProxy's prompt), with pitchloop installed where MAVProxy runs.
+
+Parameters: the vehicle encodes INT32 parameters bytewise (AUTOPILOT_VERSION's PARAM_ENCODE_BYTEWISE),
+which MAVProxy 1.8.75 decodes only for PX4 (``mavproxy_param.py``, ``handle_px4_param_value``, by the
+autopilot its parameter state remembers from component 1's HEARTBEAT). After each HEARTBEAT of a
+pitchloop vehicle this module has that state remember PX4 for it, so ``param show``, ``param set``
+(typed INT32, bytewise) and ``param save``/``load`` see the integers themselves: without it they show
+an integer's bytes (100 as 1.4e-43) and ``param save`` writes them as 0.
 
 Why a module: MAVProxy 1.8.75 takes mode names only from pymavlink's tables by MAV_TYPE
 (``mavproxy_mode.py``: ``self.master.mode_mapping()``), ArduPlane's for a fixed wing, and does not
@@ -17,7 +24,7 @@ from __future__ import annotations
 from MAVProxy.modules.lib import mp_module
 from pymavlink import mavutil
 
-from autopilot.modes import pymavlink_mode_names
+from autopilot.modes import mode_from_custom, pymavlink_mode_names
 
 
 def add_mode_names() -> dict[int, str]:
@@ -33,10 +40,33 @@ def add_mode_names() -> dict[int, str]:
     return table
 
 
+def is_pitchloop(msg) -> bool:
+    """A pitchloop vehicle's HEARTBEAT: a generic fixed wing in one of pitchloop's custom modes, from component 1."""
+    m = mavutil.mavlink
+    return (msg.get_srcComponent() == 1 and msg.type == m.MAV_TYPE_FIXED_WING
+            and msg.autopilot == m.MAV_AUTOPILOT_GENERIC and mode_from_custom(msg.custom_mode) is not None)
+
+
 class PitchloopModule(mp_module.MPModule):
     def __init__(self, mpstate) -> None:
-        super().__init__(mpstate, "pitchloop", "pitchloop's mode names")
+        super().__init__(mpstate, "pitchloop", "pitchloop's mode names and bytewise integer parameters")
         add_mode_names()
+        self.vehicles: set[tuple[int, int]] = set()
+        """(system, component) of the pitchloop vehicles heard."""
+
+    def mavlink_packet(self, m) -> None:
+        source = (m.get_srcSystem(), m.get_srcComponent())
+        kind = m.get_type()
+        if kind == "HEARTBEAT" and is_pitchloop(m):
+            self.vehicles.add(source)
+        if source not in self.vehicles or kind not in ("HEARTBEAT", "PARAM_VALUE"):
+            return
+        # Loaded with --load-module, this module sees each packet before the param module (which then
+        # takes the HEARTBEAT's autopilot again), loaded at the prompt after it: so both, each time.
+        params = next((mod for mod, _ in self.mpstate.modules if mod.name == "param"), None)
+        state = getattr(params, "pstate", {}).get(source)
+        if state is not None:
+            state.autopilot_type_by_sysid[source[0]] = mavutil.mavlink.MAV_AUTOPILOT_PX4
 
 
 def init(mpstate) -> PitchloopModule:

@@ -29,6 +29,7 @@ from autopilot.vehicle import SetAttitudeTarget, SetMode, VehicleState
 from autopilot.wire.link import MAVLINK, Link
 
 M = MAVLINK
+INT32_MAX = 2**31 - 1
 
 Request = SetMode | SetAttitudeTarget
 """What a ground-station message can ask of the vehicle; the flight computer decides."""
@@ -75,8 +76,8 @@ def mode_from(base_mode: float, requested: float) -> Mode | None:
     ENGAGED (``autopilot/modes.py``): FAILSAFE and LOST_CONTROL are the vehicle's verdicts, never a
     request, and a number the vehicle has no mode for is refused."""
     base, custom = _int_param(base_mode), _int_param(requested)
-    if base is None or custom is None or not base & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-        return None
+    if base is None or custom is None or not 0 <= base <= 255 or not base & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        return None  # base_mode is a uint8 of MAV_MODE_FLAG bits
     mode = mode_from_custom(custom)
     return mode if mode in REQUESTABLE else None
 
@@ -174,7 +175,7 @@ class CommandProtocol:
         if msg_id in BEAT_IDS:
             keeps = interval in (0, int(HEARTBEAT_PERIOD_S * 1e6))
             return (M.MAV_RESULT_ACCEPTED if keeps else M.MAV_RESULT_DENIED), [], None
-        if msg_id not in TELEMETRY_IDS or interval is None or interval < -1:
+        if msg_id not in TELEMETRY_IDS or interval is None or not -1 <= interval <= INT32_MAX:
             return M.MAV_RESULT_DENIED, [], None
         name = TELEMETRY_IDS[msg_id]
         if interval == 0:

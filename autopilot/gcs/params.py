@@ -68,6 +68,10 @@ which the float32 -> double -> float32 of pymavlink's packing quiets, changing t
 integer range of the table is inside (``tests/test_params_wire.py``)."""
 
 
+SET_TYPES = frozenset({M.MAV_PARAM_TYPE_REAL32, *INTEGER_TYPES})
+"""The MAV_PARAM_TYPEs a PARAM_SET may carry: a 64-bit value does not fit its float field."""
+
+
 def int_to_wire(value: float) -> float:
     """An INT32 value as PARAM_VALUE's float field carries it bytewise: the float whose bytes are the integer's."""
     v = int(value)
@@ -77,10 +81,14 @@ def int_to_wire(value: float) -> float:
 
 
 def wire_to_int(x: float, kind: int) -> int:
-    """The integer a bytewise float field of MAV_PARAM_TYPE ``kind`` carries."""
+    """The integer a bytewise float field of MAV_PARAM_TYPE ``kind`` carries; ValueError when the bytes
+    beyond a short type's are not zero (not that type's encoding)."""
     raw = struct.pack("<f", x)
     fmt = INTEGER_TYPES[kind]
-    return struct.unpack(fmt, raw[:struct.calcsize(fmt)])[0]
+    size = struct.calcsize(fmt)
+    if any(raw[size:]):
+        raise ValueError(f"a {size}-byte integer with bytes beyond it ({raw.hex()}): not bytewise")
+    return struct.unpack(fmt, raw[:size])[0]
 
 
 def wire_value(x: float, kind: int, bytewise: bool = True) -> float:
@@ -145,8 +153,14 @@ class ParamProtocol:
             self.vehicle.count("gcs_param_unknown")
             self.statustext(M.MAV_SEVERITY_WARNING, f"PARAM_SET: unknown parameter {name!r}")
             return
-        value = wire_value(msg.param_value, msg.param_type)
         try:
+            if msg.param_type not in SET_TYPES:
+                raise ValueError(f"{name}: param_type {msg.param_type} is not one a float field carries "
+                                 "(REAL32 or an 8 to 32-bit integer)")
+            try:
+                value = wire_value(msg.param_value, msg.param_type)
+            except ValueError as e:
+                raise ValueError(f"{name}: {e}") from None
             stored = self.params.set(name, value)
         except (KeyError, ValueError) as e:
             self.vehicle.count("gcs_param_rejected")

@@ -12,7 +12,8 @@ caller, which decides; the station only reads ``VehicleState`` and writes the
 Each received message goes through, in order: our own echo (dropped), counting, the
 connect warning to a new peer, addressed-to-us, the signing policy
 (``autopilot.gcs.signing``), the rate limits (``autopilot.gcs.limits``), control authority,
-then its protocol's handler. A call of ``handle`` takes at most ``MESSAGES_PER_POLL`` messages.
+then its protocol's handler. A call of ``handle`` takes at most ``MESSAGES_PER_POLL`` messages, and a
+handler's error is counted (``gcs_handler_errors``) and said, never raised into the flight computer.
 
 Control: requests that change the flight (``CONTROL_TYPES``, and every command but
 the read-only ``READ_ONLY_COMMANDS``) are taken only from the system ids in
@@ -168,7 +169,12 @@ class GroundStation:
         if handler is None:
             self.vehicle.count(f"gcs_ignored_{kind}")
             return None
-        return handler(msg)
+        try:
+            return handler(msg)
+        except Exception as exc:  # noqa: BLE001 - one request's fault must never stop the flight computer
+            self.vehicle.count("gcs_handler_errors")
+            self.statustext(M.MAV_SEVERITY_ERROR, f"{kind} not answered: {type(exc).__name__}: {exc}")
+            return None
 
     def may_control(self, msg) -> bool:
         """False for a request that would change the flight from a system id not in ``gcs_sysids``."""

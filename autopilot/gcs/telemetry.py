@@ -37,6 +37,8 @@ DEFAULT_RATES_HZ: dict[str, float] = {
 """Telemetry rates [Hz]; override per message with ``rates_hz`` (0 disables). EXTENDED_SYS_STATE is
 off until a ground station sets its interval (MAVSDK does)."""
 MAX_RATE_HZ = 100.0
+MIN_RATE_HZ = 1e6 / (2**31 - 1)
+"""The slowest rate but 0 (off): MESSAGE_INTERVAL's interval_us is an int32 (2147 s)."""
 UNIX_2020_S = 1_577_836_800.0
 
 TELEMETRY_IDS: dict[int, str] = {
@@ -151,8 +153,9 @@ class Telemetry:
         if name not in DEFAULT_RATES_HZ:
             raise ValueError(f"telemetry rate for unknown message {name!r}; one of {', '.join(DEFAULT_RATES_HZ)}")
         r = float(rate_hz)
-        if not math.isfinite(r) or not 0.0 <= r <= MAX_RATE_HZ:
-            raise ValueError(f"telemetry rate of {name} must be in [0, {MAX_RATE_HZ:g}] Hz, got {rate_hz!r}")
+        if not math.isfinite(r) or not (r == 0.0 or MIN_RATE_HZ <= r <= MAX_RATE_HZ):
+            raise ValueError(f"telemetry rate of {name} must be 0 (off) or in [{MIN_RATE_HZ:.2g}, {MAX_RATE_HZ:g}] Hz, "
+                             f"got {rate_hz!r}")
         self.rates_hz[name] = r
         self._next_due.pop(name, None)
 
