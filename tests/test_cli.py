@@ -133,6 +133,21 @@ def test_a_closed_stdout_pipe_ends_the_command_quietly():
     assert proc.returncode == 0
 
 
+@pytest.mark.system
+def test_a_closed_stdout_pipe_ends_a_command_printing_through_rich_quietly_too():
+    """rich's console ends the process with 1 on a broken pipe; `report --check | head -1` would read as a failed
+    check: the command line ends it as any closed pipe, 0 and no message."""
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    try:
+        proc = subprocess.run([sys.executable, "-m", "tools.cli", "simulate", "--runs", "1"], stdout=write_end,
+                              stderr=subprocess.PIPE, timeout=120)
+    finally:
+        os.close(write_end)
+    assert proc.returncode == 0, proc.stderr
+    assert b"Traceback" not in proc.stderr
+
+
 def _actions(parser: argparse.ArgumentParser, command: str = "pitchloop"):
     """(command, action) for every option and positional of the parser and of its sub-commands."""
     for action in parser._actions:

@@ -86,6 +86,25 @@ def test_only_the_requestable_modes_numbers_are_taken(rig):
     assert rig.requests == [SetMode(Mode.STANDBY), SetMode(Mode.ENGAGED)]
 
 
+def test_the_mode_map_is_merged_into_a_users_own_and_never_overwrites_it(tmp_path):
+    import json
+
+    from tools.modes import write_custom_mode_map
+
+    path = tmp_path / "custom_mode_map.json"
+    path.write_text(json.dumps({"2": {"0": "MYMODE"}, "1": {"50": "CUSTOM50"}}))
+    written = json.loads(write_custom_mode_map(path).read_text())
+    assert written["2"] == {"0": "MYMODE"}
+    assert written["1"]["50"] == "CUSTOM50" and written["1"]["101"] == "ENGAGED" and written["1"]["5"] == "FBWA"
+    path.write_text(json.dumps({"1": {"101": "CRUISE"}}))
+    with pytest.raises(ValueError, match="101"):
+        write_custom_mode_map(path)
+    path.write_text("{not json")
+    with pytest.raises(ValueError, match="not overwritten"):
+        write_custom_mode_map(path)
+    assert path.read_text() == "{not json"
+
+
 @pytest.mark.system
 def test_the_pymavlink_mode_map_names_pitchloop_and_keeps_arduplane(tmp_path):
     """pymavlink reads ~/.pymavlink/custom_mode_map.json at import: a fresh interpreter with HOME

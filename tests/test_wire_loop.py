@@ -176,6 +176,25 @@ def test_ctrl_c_on_the_demo_stops_both_children(tmp_path):
 
 
 @pytest.mark.system
+def test_a_kill_of_the_demo_alone_stops_both_children(tmp_path):
+    """SIGTERM to the demo's process only (`kill PID`): it stops its children before it ends (143)."""
+    import os
+    import signal
+
+    proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "demo", "--speed", "1", "--out", str(tmp_path / "d")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    deadline = time.monotonic() + 60
+    while not (tmp_path / "d" / "true_state.csv").exists() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(30) == 143
+    time.sleep(0.5)
+    with pytest.raises(ProcessLookupError):
+        os.killpg(proc.pid, 0)  # no process of the group is left
+
+
+@pytest.mark.system
 def test_demo_refuses_an_unknown_point_before_starting_a_child(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "tools.cli", "demo", "--point", "zz", "--out", str(tmp_path / "d")],
                           capture_output=True, text=True, timeout=120)

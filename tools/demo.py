@@ -19,6 +19,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -144,9 +145,24 @@ def run_demo(out: Path, setup: FlightSetup, *, speed: float | None = None, realt
                              "params.parm", *(f"autopilot-gcs{i}.tlog" for i in range(len(gcs_links)))])}
 
 
+@contextlib.contextmanager
+def _terminated_exits():
+    """While flying: SIGTERM raises SystemExit(143), so the ``finally`` that stops the children runs
+    (the default action would end the demo and leave them running). Only the main thread may set it."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def _fly_children(out: Path, sim_cmd: list[str], ap_cmd: list[str], timeout_s: float) -> None:
-    """Run the sim and the autopilot until the sim ends; DemoError if either fails."""
-    with open(out / "sim.log", "w") as sim_err, open(out / "autopilot.log", "w") as ap_err:
+    """Run the sim and the autopilot until the sim ends; DemoError if either fails. A SIGTERM to the
+    demo (``kill``) stops both children too, as Ctrl-C does, then ends the demo with 143."""
+    with open(out / "sim.log", "w") as sim_err, open(out / "autopilot.log", "w") as ap_err, _terminated_exits():
         sim = subprocess.Popen(sim_cmd, stderr=sim_err)
         ap = subprocess.Popen(ap_cmd, stderr=ap_err)
         try:

@@ -11,13 +11,19 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 
+class _Console(Console):
+    def on_broken_pipe(self) -> None:
+        """A closed stdout is the command line's to end quietly (``tools.cli.main``), not rich's exit 1."""
+        raise BrokenPipeError
+
+
 def console() -> Console:
     """The console every command prints its tables to (stdout, as print() would).
 
     Off a terminal (a pipe, a log file) rich would assume 80 columns and cut wide tables'
     cells; there it is 200 wide so every figure is printed whole.
     """
-    return Console(file=sys.stdout, width=None if sys.stdout.isatty() else 200)
+    return _Console(file=sys.stdout, width=None if sys.stdout.isatty() else 200)
 
 
 @contextmanager

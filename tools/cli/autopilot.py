@@ -56,7 +56,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="ground-station link (repeatable)")
     p.add_argument("--rate", action="append", type=options.telemetry_rate, metavar="MSG=HZ",
                    help="telemetry rate of one message on the ground-station links, 0 off (repeatable): ATTITUDE, "
-                        "VFR_HUD, ATTITUDE_TARGET, SERVO_OUTPUT_RAW, NAMED_VALUE_FLOAT")
+                        "VFR_HUD, ATTITUDE_TARGET, SERVO_OUTPUT_RAW, NAMED_VALUE_FLOAT, "
+                        "EXTENDED_SYS_STATE (default off)")
     p.add_argument("--gcs-key", metavar="FILE", help="MAVLink 2 signing key: 32 bytes, or a passphrase")
     options.add_gcs_sysid_argument(p)
     p.add_argument("--controller", choices=CONTROLLERS, default="hybrid",

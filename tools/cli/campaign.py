@@ -91,7 +91,8 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     flown = summary["flown"]
     failed = [r for r in rows if r.get("error")]
     (args.out / "results.json").write_text(json.dumps(summary, indent=1) + "\n")
-    print(f"{len(rows)} cells ({flown} flown, the others from the cache) in {wall_s:.1f} s; "
+    cached = len(rows) - flown
+    print(f"{len(rows)} cells ({flown} flown, {cached} from the cache) in {wall_s:.1f} s; "
           f"results in {args.out / 'results.csv'} and results.json")
     for r in failed[:10]:
         print(f"FAILED {r['family']} / {r['level']} / {r['controller']} / {r['point']}: {r['error']}")

@@ -16,6 +16,7 @@ from autopilot.loop.command_profiles import PROFILES
 from autopilot.loop.pitch_loop import CONTROLLERS
 from sim_bridge.bridge import read_true_log
 from tools.demo import DemoError, plot_true_log, run_demo
+from tools.metrics import WINDOW_S
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -34,7 +35,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
         mode += ", no rate sensors"
     print(f"pitchloop demo: point {rec['id']} (p {rec['p_psf']:.0f} psf, M {rec['mach']:.2f}), {args.controller}, "
           f"{mode}, {rec['frames']} frames in {wall:.2f} s wall (start-up included)")
-    print(f"  RMS theta error, t in [5, 10] s: {m['rms_error_deg']['mean']:.4f} deg   "
+    window = f"t in [{WINDOW_S[0]:g}, {min(WINDOW_S[1], args.duration):g}] s"
+    print(f"  RMS theta error, {window}: {m['rms_error_deg']['mean']:.4f} deg   "
           f"max {m['max_error_deg']['mean']:.4f} deg")
     print(f"  RMS q error:                     {m['q_rms_error_deg_s']['mean']:.4f} deg/s")
     print(f"  servo reversals:                 {m['servo_reversals_per_s']['mean']:.2f} /s")
