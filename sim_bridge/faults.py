@@ -15,11 +15,14 @@ give the nominal world to the bit (each fault is skipped, not applied as a no-op
 - ``static_bias_pa``, ``pitot_bias_pa``: port errors (``Sensors``);
 - ``servo_step_scale``, ``servo_stop_scale``: a larger step, a longer stop on reversal;
 - ``servo_move_interval``: at most one step per that many 512 Hz samples (a rate limit).
+
+``faults_from_items`` builds one from (NAME, VALUE) pairs (``--fault NAME=VALUE``, parsed in
+``tools/cli/options.py``), ``fault_argv`` gives back the options of a ``WorldFaults``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
@@ -79,6 +82,23 @@ class WorldFaults:
 
 
 NOMINAL = WorldFaults()
+FAULT_NAMES = tuple(f.name for f in fields(WorldFaults))
+
+
+def faults_from_items(items) -> WorldFaults:
+    """The ``WorldFaults`` of (NAME, VALUE) pairs, the last of a name winning (ValueError for a value
+    out of its range); ``servo_move_interval`` is a whole number when its value is one."""
+    items = dict(items or [])
+    if "servo_move_interval" in items:
+        items["servo_move_interval"] = int(items["servo_move_interval"]) if float(
+            items["servo_move_interval"]).is_integer() else items["servo_move_interval"]
+    return replace(NOMINAL, **items)
+
+
+def fault_argv(faults: WorldFaults) -> list[str]:
+    """The ``--fault`` options of the fields that differ from nominal (``repr`` keeps every float's bits)."""
+    return [arg for f in fields(WorldFaults) if getattr(faults, f.name) != getattr(NOMINAL, f.name)
+            for arg in ("--fault", f"{f.name}={getattr(faults, f.name)!r}")]
 
 
 def _point_model(point: FlightPoint, n_runs: int) -> tuple[np.ndarray, np.ndarray]:

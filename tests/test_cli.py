@@ -15,6 +15,7 @@ import pytest
 
 from sim_bridge import envelope
 from tools import cli, demo, simulate
+from tools.cli.options import setup_from_args
 
 
 def test_simulate_writes_json_and_png(tmp_path, capsys):
@@ -117,6 +118,7 @@ def test_version_says_plainly_when_pitchloop_is_not_installed(monkeypatch):
     assert cli.version_text().startswith("pitchloop: version unknown (not installed")
 
 
+@pytest.mark.system
 def test_a_closed_stdout_pipe_ends_the_command_quietly():
     """`pitchloop points | head -1`: the reader is gone before the first write (its end of the pipe is
     closed), so every write fails; the command stops with no message and no traceback."""
@@ -129,6 +131,21 @@ def test_a_closed_stdout_pipe_ends_the_command_quietly():
         os.close(write_end)
     assert proc.stderr == b""
     assert proc.returncode == 0
+
+
+@pytest.mark.system
+def test_a_closed_stdout_pipe_ends_a_command_printing_through_rich_quietly_too():
+    """rich's console ends the process with 1 on a broken pipe; `report --check | head -1` would read as a failed
+    check: the command line ends it as any closed pipe, 0 and no message."""
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    try:
+        proc = subprocess.run([sys.executable, "-m", "tools.cli", "simulate", "--runs", "1"], stdout=write_end,
+                              stderr=subprocess.PIPE, timeout=120)
+    finally:
+        os.close(write_end)
+    assert proc.returncode == 0, proc.stderr
+    assert b"Traceback" not in proc.stderr
 
 
 def _actions(parser: argparse.ArgumentParser, command: str = "pitchloop"):
@@ -149,6 +166,7 @@ def test_every_option_of_every_command_has_help():
     assert missing == []
 
 
+@pytest.mark.system
 def test_demo_passes_each_gcs_sysid_to_the_autopilot_as_its_own_option_takes_it(tmp_path, monkeypatch):
     started = {}
 
@@ -165,6 +183,7 @@ def test_demo_passes_each_gcs_sysid_to_the_autopilot_as_its_own_option_takes_it(
     assert "--gcs-sysid" not in started["autopilot"]  # none given: the autopilot's default
 
 
+@pytest.mark.system
 def test_demo_lists_exactly_the_files_it_wrote(tmp_path, capsys):
     out = tmp_path / "demo"
     out.mkdir()
@@ -178,6 +197,7 @@ def test_demo_lists_exactly_the_files_it_wrote(tmp_path, capsys):
             "summary.json"} <= set(listed)
 
 
+@pytest.mark.system
 def test_campaign_prints_its_verdict_per_family(tmp_path, capsys):
     assert cli.main(["campaign", "--quick", "--runs", "1", "--in-process", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
@@ -202,7 +222,7 @@ def test_simulate_plot_shows_the_whole_tracking_error(monkeypatch, tmp_path):
     from tools import plots
 
     args = cli.build_parser().parse_args(["simulate", "--runs", "4"])
-    result = simulate._run(envelope.get_point("a"), args, simulate.default_schedule(args))
+    result = setup_from_args(args).fly(args.runs)
     figures = []
     monkeypatch.setattr(plots.plt, "close", figures.append)
     plots.plot_run(result, tmp_path / "a.png")

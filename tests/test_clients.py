@@ -43,6 +43,7 @@ async def until(read, ok, timeout_s: float = 10.0):
     return value
 
 
+@pytest.mark.system
 def test_mavsdk_with_its_defaults_discovers_reads_arms_and_sets_parameters(tmp_path):
     mavsdk = pytest.importorskip("mavsdk")
     from mavsdk.asyncio.mavsdk import Mavsdk
@@ -124,6 +125,7 @@ class Console:
                 self.seen.append(self.lines.get(timeout=0.1))
 
 
+@pytest.mark.system
 def test_mavproxy_sets_modes_by_name_arms_and_sets_parameters(tmp_path):
     pytest.importorskip("MAVProxy")
     mavproxy = Path(sys.executable).with_name("mavproxy.py")
@@ -167,8 +169,8 @@ def test_mavproxy_sets_modes_by_name_arms_and_sets_parameters(tmp_path):
         saved = tmp_path / "saved.parm"
         console.send(f"param save {saved}")
         console.expect("Saved")
-        from autopilot.param_file import read_param_file
         from autopilot.params import PARAM_BY_NAME
+        from autopilot.vehicle.param_file import read_param_file
 
         stored = read_param_file(saved, PARAM_BY_NAME)  # what `pitchloop autopilot --params` would read
         assert (stored["FS_TIMEOUT_MS"], stored["WD_ENABLE"], stored["PTCH_LAMBDA"]) == (150.0, 1.0, 7.5)

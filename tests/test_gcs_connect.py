@@ -7,10 +7,10 @@ import argparse
 import pytest
 from test_gcs_link import Rig, flying_vehicle
 
-from autopilot.modes import Mode
-from autopilot.process import telemetry_rate
-from autopilot.vehicle import SetMode
+from autopilot.vehicle.modes import Mode
+from autopilot.vehicle.state import SetMode
 from autopilot.wire.link import MAVLINK as M
+from tools.cli.options import telemetry_rate
 
 
 @pytest.fixture
@@ -86,6 +86,26 @@ def test_only_the_requestable_modes_numbers_are_taken(rig):
     assert rig.requests == [SetMode(Mode.STANDBY), SetMode(Mode.ENGAGED)]
 
 
+def test_the_mode_map_is_merged_into_a_users_own_and_never_overwrites_it(tmp_path):
+    import json
+
+    from tools.modes import write_custom_mode_map
+
+    path = tmp_path / "custom_mode_map.json"
+    path.write_text(json.dumps({"2": {"0": "MYMODE"}, "1": {"50": "CUSTOM50"}}))
+    written = json.loads(write_custom_mode_map(path).read_text())
+    assert written["2"] == {"0": "MYMODE"}
+    assert written["1"]["50"] == "CUSTOM50" and written["1"]["101"] == "ENGAGED" and written["1"]["5"] == "FBWA"
+    path.write_text(json.dumps({"1": {"101": "CRUISE"}}))
+    with pytest.raises(ValueError, match="101"):
+        write_custom_mode_map(path)
+    path.write_text("{not json")
+    with pytest.raises(ValueError, match="not overwritten"):
+        write_custom_mode_map(path)
+    assert path.read_text() == "{not json"
+
+
+@pytest.mark.system
 def test_the_pymavlink_mode_map_names_pitchloop_and_keeps_arduplane(tmp_path):
     """pymavlink reads ~/.pymavlink/custom_mode_map.json at import: a fresh interpreter with HOME
     pointing at the written map names custom mode 101 ENGAGED and 5 still FBWA."""
@@ -126,7 +146,7 @@ def test_a_mode_change_is_announced_at_once_not_at_the_next_beat(rig):
 def test_one_heartbeat_for_every_link_says_the_mode_its_status_and_armed(mode, status, armed):
     """The sim link's heartbeat is the ground station's (it said ACTIVE and the old numbers before)."""
     from autopilot.gcs.telemetry import vehicle_heartbeat
-    from autopilot.vehicle import VehicleState
+    from autopilot.vehicle.state import VehicleState
 
     hb = vehicle_heartbeat(VehicleState(mode=mode))
     assert hb.custom_mode == 100 + int(mode) and hb.system_status == status

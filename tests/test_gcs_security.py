@@ -22,9 +22,9 @@ from test_gcs_link import GCS_COMP, GCS_SYS, KEY, Rig, attitude_target, ftp_requ
 from autopilot.gcs.signing import SIGNED_ONLY_IDS, unsigned_control_warning
 from autopilot.gcs.station import CONTROL_TYPES, DEFAULT_GCS_SYSIDS, GroundStation
 from autopilot.gcs.telemetry import DEFAULT_RATES_HZ
-from autopilot.modes import Mode, custom_mode
 from autopilot.params import PARAM_SPECS, ParamTable
-from autopilot.vehicle import SetAttitudeTarget, SetMode, VehicleState
+from autopilot.vehicle.modes import Mode, custom_mode
+from autopilot.vehicle.state import SetAttitudeTarget, SetMode, VehicleState
 from autopilot.wire import signing
 from autopilot.wire.link import MAVLINK as M
 from autopilot.wire.link import Link
@@ -171,6 +171,7 @@ def _heartbeat_and_ack(gcs: Link, command: int, deadline_s: float = 10.0):
     raise AssertionError("no COMMAND_ACK and HEARTBEAT from the autopilot")
 
 
+@pytest.mark.system
 def test_autopilot_process_takes_control_only_from_gcs_sysid():
     """``pitchloop autopilot --gcs-sysid 254`` as an OS process: 255 is refused, 254 is obeyed (a request for
     STANDBY: with no simulator there is nothing to engage on)."""

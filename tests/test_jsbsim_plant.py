@@ -1,5 +1,6 @@
 """The JSBSim plant: its trim, repeatable flights, the two-process demo bit for bit, and the
-command line that chooses it (``sim_bridge/plant_choice.py``, ``tools/schedule_choice.py``).
+command line that chooses it (``tools/cli/options.py``, ``sim_bridge/plant_choice.py``,
+``tools/schedule_choice.py``).
 
 Real JSBSim throughout (a 6 s flight takes a few tenths of a second in process). The gain
 schedule is a file made here in the ``pitchloop design`` format, with an airframe default of
@@ -17,18 +18,19 @@ import sys
 import numpy as np
 import pytest
 
-import autopilot.scheduler
+import autopilot.loop.scheduler
 from autopilot.core.scenario import Scenario
+from autopilot.loop.scheduler import GainSchedule, load_schedule
 from autopilot.params import ParamTable, schedule_specs
-from autopilot.scheduler import GainSchedule, load_schedule
 from autopilot.wire.frames import ActuatorCommand, command_to_control, control_to_command
 from sim_bridge.bridge import read_true_log
 from sim_bridge.envelope import FlightPoint
 from sim_bridge.jsbsim_plant import JsbsimPlant, JsbsimPoint
-from sim_bridge.plant_choice import add_plant_arguments, describe, plant_argv, point_from_args
+from sim_bridge.plant_choice import describe, plant_argv
 from sim_bridge.servo import SERVO_RATE_HZ
 from sim_bridge.world import SimWorld
 from tools import cli
+from tools.cli.options import add_plant_arguments, point_from_args
 from tools.closed_loop import run_closed_loop
 from tools.schedule_choice import design_points
 
@@ -165,6 +167,7 @@ def test_noisy_runs_of_one_flight_differ(schedule):
 # --------------------------------------------------------------------------- two processes
 
 
+@pytest.mark.system
 def test_demo_over_udp_is_bit_identical_to_the_in_process_run(tmp_path, schedule_file, schedule):
     out = tmp_path / "demo"
     proc = subprocess.run([sys.executable, "-m", "tools.cli", "demo", "--plant", "jsbsim", "--aircraft", "T38",
@@ -267,7 +270,7 @@ def test_a_condition_jsbsim_cannot_trim_is_one_line(tmp_path, capsys, schedule_f
 
 
 def test_no_shipped_schedule_for_the_aircraft_names_pitchloop_design(tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr(autopilot.scheduler, "SCHEDULES_DIR", tmp_path)  # nothing ships
+    monkeypatch.setattr(autopilot.loop.scheduler, "SCHEDULES_DIR", tmp_path)  # nothing ships
     assert cli.main(["simulate", "--plant", "jsbsim"]) == 2
     line = _one_line_error(capsys, "pitchloop simulate: error: no gain schedule ships for the T38")
     assert "`pitchloop design`" in line and "--schedule FILE" in line
@@ -275,7 +278,7 @@ def test_no_shipped_schedule_for_the_aircraft_names_pitchloop_design(tmp_path, m
 
 def test_the_shipped_schedule_named_after_the_aircraft_is_the_default(tmp_path, monkeypatch, capsys):
     _design_file(tmp_path / "T38.json")
-    monkeypatch.setattr(autopilot.scheduler, "SCHEDULES_DIR", tmp_path)
+    monkeypatch.setattr(autopilot.loop.scheduler, "SCHEDULES_DIR", tmp_path)
     out = tmp_path / "rec.json"
     assert cli.main(["simulate", "--plant", "jsbsim", "--duration", "5", "--json", str(out)]) == 0
     assert json.loads(out.read_text())["id"] == POINT.id
@@ -307,7 +310,7 @@ def test_envelope_with_jsbsim_flies_the_design_files_points(tmp_path, schedule_f
 
 def test_envelope_with_jsbsim_needs_a_design_file(tmp_path, capsys):
     plain = tmp_path / "plain.json"
-    plain.write_text(json.dumps(autopilot.scheduler.PAPER_SCHEDULE.to_json()))
+    plain.write_text(json.dumps(autopilot.loop.scheduler.PAPER_SCHEDULE.to_json()))
     for schedule in ("levant2000", str(plain)):
         assert cli.main(["envelope", "--plant", "jsbsim", "--schedule", schedule, "--runs", "1"]) == 2
         _one_line_error(capsys, "pitchloop envelope: error:")

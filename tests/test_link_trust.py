@@ -14,13 +14,14 @@ import socket
 import threading
 
 import numpy as np
+import pytest
 from loop_harness import PtyNullModem, fly, free_udp_port
 
 from autopilot.core.scenario import Scenario
-from autopilot.modes import Mode
+from autopilot.loop.pitch_loop import PitchLoop
 from autopilot.params import ParamTable
-from autopilot.pitch_loop import PitchLoop
-from autopilot.process import FlightComputer
+from autopilot.vehicle.flight_computer import FlightComputer
+from autopilot.vehicle.modes import Mode
 from autopilot.wire.frames import ActuatorCommand, SensorFrame
 from autopilot.wire.link import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, MAVLINK, Link
 from autopilot.wire.sim_link import (
@@ -277,6 +278,7 @@ class _LossyProxy:
         self.back.close()
 
 
+@pytest.mark.system
 def test_lockstep_through_20_percent_loss_each_way_flies_the_same_flight_without_failsafe(tmp_path):
     scenario = Scenario(duration_s=4.0)
     clean = fly(tmp_path / "clean", scenario=scenario)

@@ -27,6 +27,7 @@ from autopilot.wire.link import GCS_SYSTEM_ID, Link
 from autopilot.wire.link import MAVLINK as M
 from autopilot.wire.tlog import TlogWriter
 from tools.cli import main
+from tools.cli.monitor import run_monitor
 from tools.demo import stop_child
 from tools.monitor import (
     DASH,
@@ -36,7 +37,6 @@ from tools.monitor import (
     fmt_deg,
     fmt_num,
     render,
-    run_monitor,
     sparkline,
 )
 
@@ -99,6 +99,7 @@ def live_loop(tmp_path):
         gcs.close()
 
 
+@pytest.mark.system
 def test_live_loop_shows_the_mode_pitch_command_and_sigma_the_loop_sent(live_loop):
     gcs, tlog_path = live_loop
     state = MonitorState()
@@ -403,6 +404,7 @@ def test_empty_and_truncated_tlogs_give_a_message_not_a_traceback(tmp_path, caps
     assert "truncated" in out and "end of tlog" in out
 
 
+@pytest.mark.system
 def test_ctrl_c_exits_cleanly():
     port = free_udp_port()
     proc = subprocess.Popen([*EXE, "monitor", f"udpin:127.0.0.1:{port}"],

@@ -15,9 +15,9 @@ from pathlib import Path
 import pytest
 from test_gcs_end_to_end import flying  # noqa: F401, F811 - the fixture: sim + autopilot processes and a GCS link
 
-from autopilot.param_file import parse_param_text
 from autopilot.param_region import REGION_FILE, from_unit, region_rules, region_violation, to_unit
 from autopilot.params import PARAM_BY_NAME, PARAM_SPECS, ParamTable, schedule_specs
+from autopilot.vehicle.param_file import parse_param_text
 from tools.cli import main
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -199,13 +199,14 @@ def test_forced_through_the_set_trips_lost_control_in_flight_within_3_s_of_the_o
     assert 0.0 < trips[0][0] - start_s <= 3.0, (start_s, trips)
 
 
+@pytest.mark.system
 def test_a_ground_station_cannot_set_the_combination_on_a_real_flight_over_udp(flying):  # noqa: F811
     """PARAM_SET one value at a time from a pymavlink ground station, the autopilot and simulator as
     processes: the step that would leave the region is refused (echoed unchanged, STATUSTEXT why), and
     the flight goes on ENGAGED with its tracking unchanged."""
     from test_gcs_end_to_end import _wait
 
-    from autopilot.modes import Mode, custom_mode
+    from autopilot.vehicle.modes import Mode, custom_mode
     from autopilot.wire.link import MAVLINK
 
     gcs, _ = flying

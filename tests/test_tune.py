@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from autopilot.param_file import read_param_file
 from autopilot.params import PARAM_BY_NAME, ParamTable
+from autopilot.vehicle.param_file import read_param_file
 from tools.cli import main
 from tools.tune import read_objective, region_map, tuned_names, values_of
 from tools.tuning_report import held_out_front, pareto_front, region_place, write_tuning_doc
@@ -17,6 +17,7 @@ QUICK = {"format": "pitchloop-objective-1", "families": {"gust": 1.0}, "reversal
          "train": {"points": ["a"], "seeds": [1], "runs": 2}, "test": {"points": ["b"], "seeds": [2], "runs": 2}}
 
 
+@pytest.mark.system
 def test_a_quick_tune_on_a_local_cluster_writes_a_valid_set_no_worse_than_the_defaults_and_resumes(tmp_path):
     """Two generations of a population of 14 (the hybrid law's 14 parameters) on a real LocalCluster:
     every set tried is inside the validated region, the defaults are in the first population, so the best

@@ -11,10 +11,10 @@ import pytest
 from loop_harness import PtyNullModem, fly, free_udp_port
 
 from autopilot.core.scenario import Scenario
-from autopilot.modes import Mode
+from autopilot.loop.pitch_loop import PitchLoop
 from autopilot.params import ParamTable
-from autopilot.pitch_loop import PitchLoop
-from autopilot.process import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, FlightComputer
+from autopilot.vehicle.flight_computer import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, FlightComputer
+from autopilot.vehicle.modes import Mode
 from autopilot.wire.frames import command_to_control, control_to_command
 from autopilot.wire.link import Link
 from autopilot.wire.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID, decode_actuator_frame, sensor_frame_messages
@@ -90,6 +90,7 @@ def test_serial_link_over_a_pty_pair_completes_the_paper_scenario(tmp_path):
     assert run.stats.frames == Scenario().n_frames + 1
 
 
+@pytest.mark.system
 def test_real_time_loop_with_20_percent_drops_each_way_holds_at_point_a(tmp_path):
     run = fly(tmp_path, point="a", seed=2, realtime=True, drop=0.2, scenario=Scenario(duration_s=6.0))
     # 385 frames with a 20 % chance each: far more than 30 are dropped each way (binomial mean 77).
@@ -144,6 +145,7 @@ def test_failsafe_on_stale_sensors_servo_neutral_then_recovers_after_good_frames
         ap.close()
 
 
+@pytest.mark.system
 def test_demo_runs_both_processes_over_udp_and_exits_cleanly(tmp_path):
     out = tmp_path / "demo"
     proc = subprocess.run([sys.executable, "-m", "tools.cli", "demo", "--point", "a", "--out", str(out)],
@@ -154,6 +156,7 @@ def test_demo_runs_both_processes_over_udp_and_exits_cleanly(tmp_path):
         assert (out / name).stat().st_size > 0, name
 
 
+@pytest.mark.system
 def test_ctrl_c_on_the_demo_stops_both_children(tmp_path):
     """SIGINT to the demo's process group (what a terminal's Ctrl-C does) leaves nothing running."""
     import os
@@ -172,6 +175,26 @@ def test_ctrl_c_on_the_demo_stops_both_children(tmp_path):
         os.killpg(proc.pid, 0)  # no process of the group is left
 
 
+@pytest.mark.system
+def test_a_kill_of_the_demo_alone_stops_both_children(tmp_path):
+    """SIGTERM to the demo's process only (`kill PID`): it stops its children before it ends (143)."""
+    import os
+    import signal
+
+    proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "demo", "--speed", "1", "--out", str(tmp_path / "d")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    deadline = time.monotonic() + 60
+    while not (tmp_path / "d" / "true_state.csv").exists() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(30) == 143
+    time.sleep(0.5)
+    with pytest.raises(ProcessLookupError):
+        os.killpg(proc.pid, 0)  # no process of the group is left
+
+
+@pytest.mark.system
 def test_demo_refuses_an_unknown_point_before_starting_a_child(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "tools.cli", "demo", "--point", "zz", "--out", str(tmp_path / "d")],
                           capture_output=True, text=True, timeout=120)
@@ -181,6 +204,7 @@ def test_demo_refuses_an_unknown_point_before_starting_a_child(tmp_path):
     assert not (tmp_path / "d").exists()
 
 
+@pytest.mark.system
 def test_demo_reports_a_child_that_dies(tmp_path):
     """An autopilot that cannot start (a ground-station link it refuses) is reported in one
     line with the child's own error, exit code 1."""

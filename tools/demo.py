@@ -1,9 +1,8 @@
-"""``pitchloop demo``: the closed loop over UDP with both processes real, the README's main job.
-
-Starts ``pitchloop sim`` and ``pitchloop autopilot`` as two OS processes talking
-MAVLink over loopback UDP, flies the paper scenario, then reads the bridge's
-true-state log and prints the tracking metrics, writes the plot and keeps both
-processes' tlogs. A child that dies is reported; none is left running.
+"""The demo's flight (``run_demo``): the closed loop over UDP with both processes real, the README's
+main job. It starts ``pitchloop sim`` and ``pitchloop autopilot`` as two OS processes talking MAVLink
+over loopback UDP, flies the paper scenario, reads the bridge's true-state log into the tracking
+metrics and keeps both processes' tlogs (``plot_true_log`` draws it). A child that dies is a
+``DemoError``; none is left running. ``pitchloop demo`` prints it all (``tools/cli/demo.py``).
 
 The flight ends cleanly: after its last frame the simulator says so on the sim link, the
 autopilot goes to STANDBY (not FAILSAFE) and, once the link has been quiet for ``EXIT_IDLE_S``,
@@ -15,34 +14,24 @@ the modes, SYS_STATUS, ATTITUDE, VFR_HUD, ...): the log to give ``replay play``.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
-import json
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
 import numpy as np
 
-from autopilot.core import cli_args
-from autopilot.core.scenario import Scenario
-from autopilot.param_file import flight_params, write_param_file
-from autopilot.params import ParamTable, schedule_specs
-from autopilot.pitch_loop import CONTROLLERS
-from autopilot.scheduler import load_schedule
+from autopilot.vehicle.param_file import write_param_file
 from sim_bridge.bridge import read_true_log
-from sim_bridge.disturbances import add_noise_argument
-from sim_bridge.envelope import get_point
-from sim_bridge.plant_choice import PlantPoint, add_plant_arguments, check_bias, plant_argv, plant_name, point_from_args
 from sim_bridge.servo import SERVO_RATE_HZ
 from sim_bridge.world import make_plant
+from tools.flight_setup import FlightSetup
 from tools.metrics import compute_metrics
-from tools.mode_script import ModeStep, ScriptedPilot, mode_step
-from tools.schedule_choice import add_schedule_argument, check_schedule_airframe, plant_schedule, schedule_choice
-from tools.simulate import duration_s_arg
+from tools.mode_script import ModeStep, ScriptedPilot
 
 EXIT_IDLE_S = 2.0
 """The autopilot exits when the sim link has been quiet this long after the last frame: long
@@ -80,6 +69,11 @@ def stop_child(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
             proc.wait()
 
 
+def gcs_sysid_argv(ids: list[int] | None) -> list[str]:
+    """The ``pitchloop autopilot`` arguments that give it these ``--gcs-sysid`` ids (none: its default)."""
+    return [arg for i in ids or () for arg in ("--gcs-sysid", str(i))]
+
+
 def gcs_urls(gcs: list[str] | None) -> list[str]:
     """The autopilot's ground-station links: those asked for, else one ``udpin`` on loopback that
     nobody has to listen on, so that ``GCS_TLOG`` records what a ground station would have seen."""
@@ -91,59 +85,44 @@ def _last_line(path: Path) -> str:
     return lines[-1].strip() if lines else ""
 
 
-def _check_flyable(point: PlantPoint, bias: float, schedule: str) -> None:
-    """Refuse before any child starts what the children would refuse after start-up."""
-    check_bias(plant_name(point), bias)
-    load_schedule(schedule)  # a schedule the autopilot could not read
-    check_schedule_airframe(schedule, point)
-    make_plant(point, 1.0 / SERVO_RATE_HZ, 1)  # a JSBSim condition that does not trim
+def run_demo(out: Path, setup: FlightSetup, *, speed: float | None = None, realtime: bool = False,
+             drop: float = 0.0, gcs: list[str] | None = None, serial: tuple[str, str] | None = None,
+             timeout_s: float = 600.0, mode_steps: list[ModeStep] | None = None,
+             gcs_sysids: list[int] | None = None) -> dict:
+    """Fly ``setup`` over loopback UDP (or a serial pair) as two processes; return the summary record.
 
-
-def run_demo(out: Path, point: PlantPoint | str = "a", controller: str = "hybrid", seed: int = 0,
-             noise: str = "paper-mc", speed: float | None = None, realtime: bool = False, drop: float = 0.0,
-             bias: float = 0.0, gcs: list[str] | None = None, serial: tuple[str, str] | None = None,
-             timeout_s: float = 600.0, rate_sensors: bool = True, schedule: str | None = None,
-             duration_s: float = 10.0, mode_steps: list[ModeStep] | None = None,
-             params: ParamTable | None = None, gcs_sysids: list[int] | None = None) -> dict:
-    """Fly the paper scenario over loopback UDP (or a serial pair); return the summary record.
-
-    ``point``: a Delilah id or a point (``sim_bridge.plant_choice``); ``schedule``: the
-    autopilot's ``--schedule`` (default: the plant's own, see tools/schedule_choice.py);
-    ``mode_steps``: modes a scripted ground station asks for during the flight (``tools.mode_script``);
-    ``params``: the table to fly, written to ``out/params.parm`` as the autopilot's store (the
-    ground station's changes land there, never in the file the table came from); ``gcs_sysids``: the
-    autopilot's ``--gcs-sysid`` ids (None: its default). The record's ``files`` are the names of the
-    files the flight wrote in ``out``: the children's logs and tlogs, the true-state log and the store.
+    The simulator flies ``setup.sim_argv()``, the autopilot ``setup.autopilot_argv()`` with the
+    parameter table written to ``out/params.parm`` as its store (the ground station's changes land
+    there, never in the file the table came from): in lockstep the true-state log is
+    ``setup.fly()``'s, bit for bit. ``mode_steps``: modes a scripted ground station asks for
+    during the flight (``tools.mode_script``); ``gcs_sysids``: the autopilot's ``--gcs-sysid`` ids
+    (None: its default). The record's ``files`` are the names of the files the flight wrote in
+    ``out``: the children's logs and tlogs, the true-state log and the store.
     """
     if drop and not realtime:
         raise ValueError(f"--drop {drop:g} needs --realtime: the lockstep loses no frames")
     if speed is not None and realtime:
         raise ValueError(f"--speed {speed:g} paces the lockstep and would be ignored with --realtime (1x real time)")
+    duration_s = setup.scenario.duration_s
     late = [step for step in mode_steps or () if step.at_s >= duration_s]
     if late:
         raise ValueError(f"--mode-at {late[0].at_s:g}={late[0].mode.name} is not in the flight: it ends at "
                          f"--duration {duration_s:g} s")
-    p = get_point(point) if isinstance(point, str) else point
-    schedule = plant_schedule(p) if schedule is None else schedule
-    _check_flyable(p, bias, schedule)
+    p = setup.point
+    make_plant(p, 1.0 / SERVO_RATE_HZ, 1)  # a JSBSim condition that does not trim: refused before any child starts
     out.mkdir(parents=True, exist_ok=True)
     port = free_udp_port()
     sim_url, ap_url = (f"udpin:127.0.0.1:{port}", f"udpout:127.0.0.1:{port}") if serial is None else serial
     exe = [sys.executable, "-m", "tools.cli"]
-    sim_cmd = [*exe, "sim", "--listen", sim_url, *plant_argv(p), "--seed", str(seed), "--noise", noise,
-               "--bias", repr(bias), "--duration", repr(duration_s), "--true-log", str(out / "true_state.csv"),
+    sim_cmd = [*exe, "sim", "--listen", sim_url, *setup.sim_argv(), "--true-log", str(out / "true_state.csv"),
                "--tlog", str(out / "sim.tlog"), "--truth"]
     if realtime:
         sim_cmd += ["--realtime", "--drop", repr(drop)]
     elif speed:
         sim_cmd += ["--speed", repr(speed)]
-    ap_cmd = [*exe, "autopilot", "--sim", ap_url, "--controller", controller, "--schedule", schedule,
-              "--tlog-dir", str(out), "--exit-idle", repr(EXIT_IDLE_S), *cli_args.gcs_sysid_argv(gcs_sysids)]
-    if not rate_sensors:
-        ap_cmd.append("--no-rate-sensors")
-    if params is not None:
-        write_param_file(out / "params.parm", params)
-        ap_cmd += ["--params", str(out / "params.parm")]
+    write_param_file(out / "params.parm", setup.params)
+    ap_cmd = [*exe, "autopilot", "--sim", ap_url, *setup.autopilot_argv(), "--params", str(out / "params.parm"),
+              "--tlog-dir", str(out), "--exit-idle", repr(EXIT_IDLE_S), *gcs_sysid_argv(gcs_sysids)]
     gcs_links = gcs_urls(gcs)
     pilot_port = free_udp_port()
     if mode_steps:
@@ -153,7 +132,7 @@ def run_demo(out: Path, point: PlantPoint | str = "a", controller: str = "hybrid
     with ScriptedPilot(f"udpin:127.0.0.1:{pilot_port}", mode_steps) if mode_steps else contextlib.nullcontext():
         _fly_children(out, sim_cmd, ap_cmd, timeout_s)
     log = read_true_log(out / "true_state.csv")
-    metrics = true_log_metrics(log, Scenario().engage_s)
+    metrics = true_log_metrics(log, setup.scenario.engage_s)
     summary = metrics.summary()
     diverged = summary.pop("diverged_runs")
     events = [line.removeprefix("autopilot: ").strip() for line in (out / "autopilot.log").read_text().splitlines()
@@ -163,13 +142,27 @@ def run_demo(out: Path, point: PlantPoint | str = "a", controller: str = "hybrid
             "autopilot_modes": events,
             "stale_commands": int(np.count_nonzero(log["command_frame"] != log["frame"] * 1000 // 64)),
             "files": sorted(["sim.log", "autopilot.log", "true_state.csv", "sim.tlog", "autopilot-sim.tlog",
-                             *(f"autopilot-gcs{i}.tlog" for i in range(len(gcs_links))),
-                             *(["params.parm"] if params is not None else [])])}
+                             "params.parm", *(f"autopilot-gcs{i}.tlog" for i in range(len(gcs_links)))])}
+
+
+@contextlib.contextmanager
+def _terminated_exits():
+    """While flying: SIGTERM raises SystemExit(143), so the ``finally`` that stops the children runs
+    (the default action would end the demo and leave them running). Only the main thread may set it."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _fly_children(out: Path, sim_cmd: list[str], ap_cmd: list[str], timeout_s: float) -> None:
-    """Run the sim and the autopilot until the sim ends; DemoError if either fails."""
-    with open(out / "sim.log", "w") as sim_err, open(out / "autopilot.log", "w") as ap_err:
+    """Run the sim and the autopilot until the sim ends; DemoError if either fails. A SIGTERM to the
+    demo (``kill``) stops both children too, as Ctrl-C does, then ends the demo with 143."""
+    with open(out / "sim.log", "w") as sim_err, open(out / "autopilot.log", "w") as ap_err, _terminated_exits():
         sim = subprocess.Popen(sim_cmd, stderr=sim_err)
         ap = subprocess.Popen(ap_cmd, stderr=ap_err)
         try:
@@ -217,82 +210,3 @@ def plot_true_log(log: dict[str, np.ndarray], path: Path, title: str) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
-
-
-def demo_params(args: argparse.Namespace) -> ParamTable | None:
-    """``--params FILE|NAME`` under ``--param``, judged as the autopilot judges them; None when neither is given."""
-    if args.params is None and not args.param:
-        return None
-    schedule = schedule_choice(args)
-    return flight_params(args.params, args.param, schedule_specs(schedule), schedule)[0]
-
-
-def cmd_demo(args: argparse.Namespace) -> int:
-    out = Path(args.out)
-    t0 = time.monotonic()
-    try:
-        rec = run_demo(out, point_from_args(args), args.controller, args.seed, args.noise, args.speed,
-                       args.realtime, args.drop, args.bias, args.gcs, rate_sensors=not args.no_rate_sensors,
-                       schedule=schedule_choice(args), duration_s=args.duration, mode_steps=args.mode_at,
-                       params=demo_params(args), gcs_sysids=args.gcs_sysid)
-    except DemoError as exc:
-        print(f"pitchloop demo: error: {exc}", file=sys.stderr)
-        return 1
-    wall = time.monotonic() - t0
-    m = rec["metrics"]
-    mode = "real time" if args.realtime else (f"lockstep {args.speed:g}x" if args.speed else "lockstep, unpaced")
-    if args.no_rate_sensors:
-        mode += ", no rate sensors"
-    print(f"pitchloop demo: point {rec['id']} (p {rec['p_psf']:.0f} psf, M {rec['mach']:.2f}), {args.controller}, "
-          f"{mode}, {rec['frames']} frames in {wall:.2f} s wall (start-up included)")
-    print(f"  RMS theta error, t in [5, 10] s: {m['rms_error_deg']['mean']:.4f} deg   "
-          f"max {m['max_error_deg']['mean']:.4f} deg")
-    print(f"  RMS q error:                     {m['q_rms_error_deg_s']['mean']:.4f} deg/s")
-    print(f"  servo reversals:                 {m['servo_reversals_per_s']['mean']:.2f} /s")
-    conv = m["convergence_time_s"]["mean"]
-    print(f"  convergence time:                {'never' if conv is None else f'{conv:.3f} s'} after engagement")
-    print(f"  diverged: {'YES' if rec['diverged_runs'] else 'no'}")
-    for event in rec["autopilot_modes"]:
-        print(f"  autopilot: {event}")
-    if args.mode_at:
-        print(f"  (the metrics above count the flight as one engagement from 2 s; per mode segment: "
-              f"pitchloop report {out / 'autopilot-sim.tlog'})")
-    plot_true_log(read_true_log(out / "true_state.csv"), out / "demo.png",
-                  f"pitchloop demo over UDP: point {rec['id']}, {args.controller}")
-    (out / "summary.json").write_text(json.dumps(rec, indent=2) + "\n")
-    wrote = sorted(name for name in {*rec["files"], "demo.png", "summary.json"} if (out / name).exists())
-    print(f"  wrote in {out}: {', '.join(wrote)}")
-    return 1 if rec["diverged_runs"] else 0
-
-
-def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("demo", help="fly the paper scenario with the bridge and the autopilot as two processes")
-    add_plant_arguments(p)
-    add_schedule_argument(p)
-    p.add_argument("--controller", choices=CONTROLLERS, default="hybrid",
-                   help="the autopilot's pitch control law (default hybrid: the paper's hybrid 2-sliding law)")
-    p.add_argument("--seed", type=cli_args.non_negative_int, default=0,
-                   help="seed of the simulator's sensor noise (default 0)")
-    add_noise_argument(p)
-    p.add_argument("--no-rate-sensors", action="store_true",
-                   help="the autopilot estimates q and dtheta_c/dt (the paper's primary problem)")
-    p.add_argument("--bias", type=cli_args.finite_float, default=0.0, metavar="RAD_S2",
-                   help="pitching-moment bias on dq/dt (Delilah plant only)")
-    p.add_argument("--duration", type=duration_s_arg, default=10.0,
-                   help="scenario length [s], at least to the start of the metric window")
-    p.add_argument("--speed", type=cli_args.positive_float, help="pace the lockstep at N x real time (default unpaced)")
-    p.add_argument("--realtime", action="store_true", help="free-running real time instead of lockstep")
-    p.add_argument("--drop", type=cli_args.fraction, default=0.0, help="real time: fraction of frames dropped each way")
-    p.add_argument("--gcs", action="append", metavar="URL",
-                   help="also serve a ground station, e.g. udpout:127.0.0.1:14550")
-    cli_args.add_gcs_sysid_argument(p)
-    p.add_argument("--mode-at", action="append", type=mode_step, metavar="T=MODE",
-                   help="a scripted ground station asks for MODE (STANDBY, ENGAGED) at T s of flight, as "
-                        "`mode STANDBY` in MAVProxy would (repeatable)")
-    p.add_argument("--params", metavar="FILE|NAME",
-                   help="fly this parameter file or shipped set (tuned-hybrid, tuned-pid; MAVProxy's format), "
-                        "copied to OUT/params.parm as the autopilot's store")
-    p.add_argument("--param", action="append", metavar="NAME=VALUE",
-                   help="set a parameter for this flight (over --params); repeatable")
-    p.add_argument("--out", default="out/demo", help="folder for tlogs, true-state log, plot, summary")
-    p.set_defaults(func=cmd_demo)

@@ -24,7 +24,7 @@ from __future__ import annotations
 from MAVProxy.modules.lib import mp_module
 from pymavlink import mavutil
 
-from autopilot.modes import mode_from_custom, pymavlink_mode_names
+from autopilot.vehicle.modes import mode_from_custom, pymavlink_mode_names
 
 
 def add_mode_names() -> dict[int, str]:

@@ -1,6 +1,8 @@
-"""``pitchloop modes``: the flight computer's modes, and pymavlink's custom mode map for them.
+"""The flight computer's modes as ``pitchloop modes`` lists them (``mode_lines``), and pymavlink's
+custom mode map for them (``custom_mode_map``, ``write_custom_mode_map``); the command is
+``tools/cli/modes.py``'s.
 
-pymavlink names a fixed wing's custom modes from ArduPlane's table (``autopilot/modes.py``), and
+pymavlink names a fixed wing's custom modes from ArduPlane's table (``autopilot/vehicle/modes.py``), and
 extends that table from ``~/.pymavlink/custom_mode_map.json`` when the file exists. ``--pymavlink-map
 FILE`` writes that file: ArduPlane's fixed-wing modes as pymavlink has them, plus pitchloop's (100
 and up, numbers no ArduPlane mode uses), so MAVProxy and mavlogdump show both kinds of vehicle by
@@ -10,45 +12,62 @@ MAVProxy can have the names without the file: ``--load-module tools.mavproxy_pit
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 from pathlib import Path
 
-from autopilot.modes import REQUESTABLE, Mode, custom_mode, pymavlink_mode_names
+from autopilot.vehicle.modes import REQUESTABLE, Mode, custom_mode, pymavlink_mode_names
 
 DEFAULT_MAP = Path("~/.pymavlink/custom_mode_map.json")
 
 
-def custom_mode_map() -> dict[str, dict[str, str]]:
-    """{"MAV_TYPE": {"custom_mode": "NAME"}}: pymavlink's fixed-wing names with pitchloop's beside them."""
+def custom_mode_map(existing: dict | None = None) -> dict[str, dict[str, str]]:
+    """{"MAV_TYPE": {"custom_mode": "NAME"}}: pymavlink's fixed-wing names with pitchloop's beside them,
+    merged into ``existing`` (a map already in the file: its other vehicle types and names are kept;
+    ValueError where it gives one of pitchloop's numbers another name)."""
     from pymavlink import mavutil
 
-    fixed_wing = mavutil.mavlink.MAV_TYPE_FIXED_WING
-    names = dict(mavutil.AP_MAV_TYPE_MODE_MAP_DEFAULT.get(fixed_wing, {}))
-    clash = set(names) & set(pymavlink_mode_names())
+    fixed_wing = str(mavutil.mavlink.MAV_TYPE_FIXED_WING)
+    ours = {str(k): v for k, v in pymavlink_mode_names().items()}
+    arduplane = {str(k): v for k, v in mavutil.AP_MAV_TYPE_MODE_MAP_DEFAULT.get(int(fixed_wing), {}).items()}
+    clash = set(arduplane) & set(ours)
     if clash:
         raise ValueError(f"custom modes {sorted(clash)} are ArduPlane's too: pitchloop's would hide them")
-    names.update(pymavlink_mode_names())
-    return {str(fixed_wing): {str(k): v for k, v in sorted(names.items())}}
+    out = {str(t): {str(k): str(v) for k, v in names.items()} for t, names in (existing or {}).items()}
+    theirs = out.get(fixed_wing, {})
+    taken = {k: theirs[k] for k in ours if k in theirs and theirs[k] != ours[k]}
+    if taken:
+        raise ValueError(f"the map already names custom modes {taken} of a fixed wing otherwise: pitchloop's "
+                         f"{', '.join(f'{k} {ours[k]}' for k in taken)} would replace them; edit the file")
+    out[fixed_wing] = dict(sorted({**arduplane, **theirs, **ours}.items(), key=lambda kv: int(kv[0])))
+    return out
 
 
-def cmd_modes(args: argparse.Namespace) -> int:
+def mode_lines() -> list[str]:
+    """One line per flight mode: its custom mode number, its name, and who may enter it."""
+    lines = []
     for m in Mode:
         how = "a ground station may ask for it" if m in REQUESTABLE else "entered by the vehicle only"
-        print(f"{custom_mode(m):4d} {m.name:<13} {how}")
-    if args.pymavlink_map:
-        path = args.pymavlink_map.expanduser()
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(custom_mode_map(), indent=1) + "\n")
-        os.replace(tmp, path)
-        print(f"pymavlink custom mode map written to {path}")
-    return 0
+        lines.append(f"{custom_mode(m):4d} {m.name:<13} {how}")
+    return lines
 
 
-def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("modes", help="list the flight modes; write pymavlink's custom mode map for MAVProxy")
-    p.add_argument("--pymavlink-map", type=Path, nargs="?", const=DEFAULT_MAP, metavar="FILE",
-                   help=f"write the custom mode map (default {DEFAULT_MAP}, where pymavlink reads it)")
-    p.set_defaults(func=cmd_modes)
+def write_custom_mode_map(path: Path) -> Path:
+    """Merge ``custom_mode_map()`` into the map at ``path`` (``~`` expanded; created if absent) and write it
+    atomically; returns the path written. A file that is not a JSON object of objects is refused, not
+    overwritten."""
+    path = path.expanduser()
+    existing = None
+    if path.exists():
+        try:
+            existing = json.loads(path.read_text())
+        except (UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise ValueError(f"{path} is not valid JSON ({e}): fix or move it, it is not overwritten") from None
+        if not isinstance(existing, dict) or not all(isinstance(v, dict) for v in existing.values()):
+            raise ValueError(f"{path} is not pymavlink's map of MAV_TYPE to {{mode: name}}: it is not overwritten")
+    merged = custom_mode_map(existing)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(merged, indent=1) + "\n")
+    os.replace(tmp, path)
+    return path

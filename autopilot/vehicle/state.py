@@ -8,8 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from autopilot.modes import REQUESTABLE, Mode
-from autopilot.pitch_loop import LoopStatus
+from autopilot.loop.pitch_loop import LoopStatus
+from autopilot.vehicle.modes import REQUESTABLE, Mode
 
 
 @dataclass
@@ -48,8 +48,8 @@ class VehicleState:
         answer the COMMAND_ACK and the flight computer both give. ENGAGED waits for good sensor
         frames, for FAILSAFE's own recovery (``FS_RECOVER_N`` good frames: an arm must not skip it)
         and while a loss of control has not cleared; a request for ENGAGED while engaged changes
-        nothing. FAILSAFE and LOST_CONTROL are never requests (``autopilot.modes.REQUESTABLE``: the
-        ground-station side refuses them first, and so does the flight computer)."""
+        nothing. FAILSAFE and LOST_CONTROL are never requests (``autopilot.vehicle.modes.REQUESTABLE``:
+        the ground-station side refuses them first, and so does the flight computer)."""
         if mode not in REQUESTABLE:
             return f"{mode.name} is the vehicle's own verdict, never a request"
         if mode != Mode.ENGAGED or self.mode == Mode.ENGAGED:
