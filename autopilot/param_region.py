@@ -1,7 +1,7 @@
 """The validated region of the flight parameters: which combinations of in-range values may fly.
 
 Each parameter's range was measured one at a time (docs/parameters.md); values each within
-range can still fly badly together (issue 19: ten in-range values gave a 10 deg limit cycle).
+range can still fly badly together (ten in-range values once gave a 10 deg limit cycle).
 So each law's parameters are also checked as one point. In normalised coordinates
 
     z = 0 at the default, +1 at the range's upper end, -1 at its lower end

@@ -62,7 +62,7 @@ class ControlStatus:
     @property
     def terms(self) -> dict[str, object]:
         """The law's own quantities by name. Made when read: telemetry reads them at 10 Hz,
-        the loop writes a status every frame (docs/benchmarks.md, issue 9)."""
+        the loop writes a status every frame (docs/benchmarks.md)."""
         return dict(zip(self.term_names, self.term_values, strict=True))
 
 
