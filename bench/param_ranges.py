@@ -51,7 +51,7 @@ compared with, so both see the same noise. Step 5 confirms the result with the
 This is a benchmark, not a test: nothing here asserts. It writes the JSON that
 ``tools/params_doc.py`` turns into the "How the ranges were found" section of
 ``docs/parameters.md``; ``autopilot/params.py`` is then edited by hand to the ranges
-it proposes (``tests/test_param_ranges.py`` checks that they agree).
+it proposes (``tests/autopilot/test_param_ranges.py`` checks that they agree).
 """
 
 from __future__ import annotations

@@ -70,7 +70,7 @@ class Plant:
     Two spellings of one update, row i of x <- Ad x + Bd u summed left to right
     (x1..x5, then v, bias, gust): ``step`` on arrays, ``_run_one`` on Python floats
     for a single run with float inputs. IEEE multiplies and adds in the same order give
-    the same bits (tests/test_world_fast_path.py checks it). On that path the state is
+    the same bits (tests/sim_bridge/test_world_fast_path.py checks it). On that path the state is
     kept as five floats and ``x`` is built from them when it is read.
     """
 

@@ -192,7 +192,7 @@ def _servo_inputs(u_rad: float, du_rad_s: float) -> list[float]:
     """``ActuatorCommand(u_rad, du_rad_s).at(tau)`` at the substep times, for finite floats.
 
     The same ramp and clip on Python floats (for non-NaN x, ops.clip(x, -L, L) is x inside
-    (-L, L), else the bound) at a fraction of numpy's cost; tests/test_world_fast_path.py
+    (-L, L), else the bound) at a fraction of numpy's cost; tests/sim_bridge/test_world_fast_path.py
     checks it against ``at``.
     """
     hi = SERVO_LIMIT_RAD

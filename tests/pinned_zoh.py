@@ -9,7 +9,7 @@ numbers are the same on every x86-64 CPU and a golden digest can be compared bit
 ``data/zoh_pinned.json`` holds, per flight point, the exact inputs (A, B, dt) and the
 outputs (Ad, Bd) of ``zoh``, every number as ``float.hex``. They were computed with
 ``OPENBLAS_CORETYPE=Haswell`` (numpy 2.4.6, scipy-openblas 0.3.31): the kernel the golden
-digests of tests/test_world_fast_path.py were recorded with. To regenerate (only together
+digests of tests/sim_bridge/test_world_fast_path.py were recorded with. To regenerate (only together
 with an intended change of the plant's numbers, and the digests with it):
 
     OPENBLAS_CORETYPE=Haswell python tests/pinned_zoh.py

@@ -33,3 +33,10 @@ def test_every_data_file_beside_the_code_is_package_data():
     data = [p for p in _files() if p.suffix != ".py"]
     assert {ROOT / "autopilot/schedules/T38.json", ROOT / "tools/objectives/default.json"} <= set(data)
     assert [p.relative_to(ROOT).as_posix() for p in data if p not in declared] == []
+
+
+def test_every_folder_of_tests_is_on_pytests_path():
+    """Tests mirror the code's folders and import shared rigs by name: a new folder must join the list."""
+    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["pytest"]["ini_options"]["pythonpath"])
+    folders = {p.parent.relative_to(ROOT).as_posix() for p in (ROOT / "tests").rglob("test_*.py")}
+    assert folders <= listed and "tests" in listed

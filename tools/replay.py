@@ -83,7 +83,7 @@ PITCHLOOP_TYPES = ("SCALED_PRESSURE", "ATTITUDE", "HIL_ACTUATOR_CONTROLS", "HEAR
 """What a pitchloop refly reads (HEARTBEAT: the names of the modes between engagements).
 VFR_HUD (airspeed, alt, climb) is display data the pitch loop never reads (its air data comes
 from SCALED_PRESSURE), so it is not used and the decoder's frames carry NaN there;
-tests/test_refly.py checks that the loop's commands ignore those fields."""
+tests/tools/logs/test_refly.py checks that the loop's commands ignore those fields."""
 PROBE_RECORDS = 20_000
 """Records read first to decide what the log is (pitchloop or foreign, which systems)."""
 PENDING_MAX = 64

@@ -65,7 +65,7 @@ BYTEWISE_SAFE = 1 << 22
 """Integers of magnitude below 2^22 pass bytewise through a Python float: the float32 bit patterns of
 some others are signalling NaNs (0xFF800001-0xFFBFFFFF: -8388607 to -4194305; 0x7F800001-0x7FBFFFFF),
 which the float32 -> double -> float32 of pymavlink's packing quiets, changing the integer. Every
-integer range of the table is inside (``tests/test_params_wire.py``)."""
+integer range of the table is inside (``tests/autopilot/gcs/test_params_wire.py``)."""
 
 
 SET_TYPES = frozenset({M.MAV_PARAM_TYPE_REAL32, *INTEGER_TYPES})

@@ -10,7 +10,7 @@ AVAILABLE_MODES_MONITOR 437, still in ``development`` and so not in ``ardupilotm
 vehicle answers, and ``ardupilotmega`` whole: ``common`` plus ArduPilot's own messages (SENSOR_OFFSETS 150,
 MEMINFO 152, AHRS 163, SIMSTATE 164, HWSTATUS 165, WIND 168, RANGEFINDER 173, AHRS2 178,
 BATTERY2 181, AHRS3 182, EKF_STATUS_REPORT 193, ...), with the same id, fields and CRC_EXTRA
-for every message of ``ardupilotmega`` (checked by ``tests/test_ardupilot_log.py``), so a log of
+for every message of ``ardupilotmega`` (checked by ``tests/tools/logs/test_ardupilot_log.py``), so a log of
 an ArduPilot vehicle reads with none of its messages unknown, as do logs of PX4 and the other
 vendors whose dialects ``all`` includes.
 """

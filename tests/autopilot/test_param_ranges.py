@@ -4,7 +4,7 @@ The ranges in ``autopilot/params.py`` come from ``python -m bench.param_ranges``
 ``docs/param_ranges.json``): 20-run Monte Carlo searches at points a and b, ends 80 % of
 the way to the measured limit and kept only where the mean RMS error stays <= 1.5 x
 nominal. These tests guard the result with one run per case (seed 0): the one-run float
-path gives the same numbers as a run of the vectorised Monte Carlo (tests/test_closed_loop.py),
+path gives the same numbers as a run of the vectorised Monte Carlo (tests/tools/test_closed_loop.py),
 and costs a tenth of it, so each end of each range can be flown at a and b in the time budget.
 """
 
@@ -13,10 +13,10 @@ from __future__ import annotations
 import functools
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
+from paths import ROOT
 
 from autopilot.param_region import from_unit, region_rules, to_unit
 from autopilot.params import FLIGHT_PARAM_NAMES, PARAM_BY_NAME, ParamTable
@@ -24,7 +24,7 @@ from sim_bridge.envelope import get_point
 from tools import cli
 from tools.closed_loop import run_closed_loop
 
-RANGES_JSON = Path(__file__).resolve().parent.parent / "docs" / "param_ranges.json"
+RANGES_JSON = ROOT / "docs" / "param_ranges.json"
 FLIGHT = FLIGHT_PARAM_NAMES
 POINTS = ("a", "b")
 FAIL_RATIO = 2.0

@@ -19,10 +19,10 @@ import time
 from pathlib import Path
 
 import pytest
+from paths import ROOT
 
 from tools.demo import free_udp_port, stop_child
 
-ROOT = Path(__file__).resolve().parents[1]
 DEMO_S = 25.0
 """Flight time of the demo: long enough for every step, the clients' connect sequences included."""
 

@@ -10,18 +10,17 @@ from __future__ import annotations
 
 import ast
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 from law_inputs import law_inputs
+from paths import ROOT
 
 from autopilot.laws import LAWS, make_law
 from autopilot.laws.base import ControlStatus, PitchLaw
 from autopilot.loop.pitch_loop import CONTROLLERS, PitchLoop
 from autopilot.params import ParamTable
 
-ROOT = Path(__file__).resolve().parent.parent
 DT = 1.0 / 64.0
 NAME_MAX = 10  # NAMED_VALUE_FLOAT name length
 # A short flight of samples: tracking errors of both signs, one sample at sigma = 0.

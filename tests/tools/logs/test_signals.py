@@ -9,6 +9,7 @@ import math
 import ardupilot_log
 import numpy as np
 import pytest
+from paths import ROOT
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
 from autopilot.vehicle.modes import Mode, custom_mode
@@ -226,13 +227,12 @@ def test_report_and_refly_without_plot_do_not_import_matplotlib(plane_flight):
     import os
     import subprocess
     import sys
-    from pathlib import Path
 
     code = ("import sys; from tools import cli; "
             f"assert cli.main(['report', {str(plane_flight)!r}]) == 0; "
             f"assert cli.main(['replay', 'refly', {str(plane_flight)!r}]) == 0; "
             "sys.exit(3 if 'matplotlib' in sys.modules else 0)")
-    root = Path(__file__).resolve().parents[1]
+    root = ROOT
     env = {**os.environ, "PYTHONPATH": str(root)}
     assert subprocess.run([sys.executable, "-c", code], capture_output=True, cwd=root, env=env).returncode == 0
 

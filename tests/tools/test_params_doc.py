@@ -1,9 +1,10 @@
-from pathlib import Path
+
+from paths import ROOT
 
 from autopilot.params import PARAM_SPECS, ParamTable
 from tools.params_doc import parameters_markdown
 
-DOC = Path(__file__).resolve().parent.parent / "docs" / "parameters.md"
+DOC = ROOT / "docs" / "parameters.md"
 
 
 def test_docs_parameters_md_is_generated_from_the_table():

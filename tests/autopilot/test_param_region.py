@@ -10,9 +10,9 @@ from __future__ import annotations
 import json
 import math
 import time
-from pathlib import Path
 
 import pytest
+from paths import ROOT
 from test_gcs_end_to_end import flying  # noqa: F401, F811 - the fixture: sim + autopilot processes and a GCS link
 
 from autopilot.param_region import REGION_FILE, from_unit, region_rules, region_violation, to_unit
@@ -20,7 +20,6 @@ from autopilot.params import PARAM_BY_NAME, PARAM_SPECS, ParamTable, schedule_sp
 from autopilot.vehicle.param_file import parse_param_text
 from tools.cli import main
 
-ROOT = Path(__file__).resolve().parent.parent
 OSCILLATING_SET = {"PTCH_LAMBDA": 4.1, "PTCH_ST_LAMBDA": 0.069, "PTCH_MU": 0.23, "PTCH_R1_B2": 0.076,
                    "PTCH_R1_GAMMA": 0.0, "PTCH_R2_B0": 0.0, "PTCH_R2_B1": 0.0, "PTCH_R2_B2": 0.0,
                    "PTCH_U_MAX": 0.446, "PTCH_K1_SCALE": 2.4}
