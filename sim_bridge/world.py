@@ -99,7 +99,7 @@ class SimWorld:
         self.log: TrueLog | None = TrueLog() if keep_log else None
         if x0 is not None:
             self.plant.reset(x0)
-        self._prev_x3 = self._x3()
+        self._prev_height_deviation_ft = self._height_deviation_ft()
         self._climb_ft_s = np.zeros(n_runs)
         theta, q = self.plant.theta_rad, self.plant.q_rad_s
         self.sensors.record(theta, q)
@@ -110,7 +110,7 @@ class SimWorld:
     def time_s(self) -> float:
         return frame_time_us(self.frame_index) / 1e6
 
-    def _x3(self):
+    def _height_deviation_ft(self):
         """Height deviation x3 [ft]: a float for one run, else a copy of the (n_runs,) column."""
         x3 = self.plant.columns()[2]
         return x3 if self.n_runs == 1 else x3.copy()
@@ -163,9 +163,9 @@ class SimWorld:
         gust = _NO_GUST if self.gust is no_gust else [self.gust(t0 + tau) for tau in _TAU_LIST]
         pitch = self.plant.run(v, self.bias_rad_s2, gust)
         self.sensors.record_many(pitch)
-        x3 = self._x3()
-        self._climb_ft_s = (x3 - self._prev_x3) * FRAME_RATE_HZ
-        self._prev_x3 = x3
+        x3 = self._height_deviation_ft()
+        self._climb_ft_s = (x3 - self._prev_height_deviation_ft) * FRAME_RATE_HZ
+        self._prev_height_deviation_ft = x3
         self.frame_index += 1
         theta, q = pitch[-1]
         self._pitch = (theta, q)

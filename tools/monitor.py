@@ -69,7 +69,6 @@ from tools.logs.signals import (
     servo_channel,
 )
 
-M = MAVLINK
 DEFAULT_LINK = "udpin:0.0.0.0:14550"
 
 DASH = "—"
@@ -133,7 +132,7 @@ def _call(msg: Any, method: str) -> Any:
 def _enum_name(enum: str, value: int | None, prefix: str) -> str:
     if value is None:
         return DASH
-    entry = M.enums.get(enum, {}).get(value)
+    entry = MAVLINK.enums.get(enum, {}).get(value)
     if entry is None:
         return str(value)
     name = entry.name
@@ -475,7 +474,7 @@ class MonitorState:
     def armed(self) -> bool | None:
         hb = self.heartbeat
         base = None if hb is None else hb.value.get("base_mode")
-        return None if base is None else bool(base & M.MAV_MODE_FLAG_SAFETY_ARMED)
+        return None if base is None else bool(base & MAVLINK.MAV_MODE_FLAG_SAFETY_ARMED)
 
     def failsafe_text(self, now_s: float) -> tuple[str, str]:
         """(text, style) of the failsafe state."""
@@ -487,7 +486,7 @@ class MonitorState:
         status = hb.value.get("system_status")
         if self.is_pitchloop and mode_from_custom(hb.value.get("custom_mode", -1)) == Mode.FAILSAFE:
             return "FAILSAFE" + (f": {self.failsafe_reason}" if self.failsafe_reason else ""), "bold red"
-        if status in (M.MAV_STATE_CRITICAL, M.MAV_STATE_EMERGENCY):
+        if status in (MAVLINK.MAV_STATE_CRITICAL, MAVLINK.MAV_STATE_EMERGENCY):
             return f"system {_enum_name('MAV_STATE', status, 'MAV_STATE_')}", "bold red"
         return "none", "green"
 
@@ -815,7 +814,8 @@ class LiveSource:
         if now >= self._next_heartbeat:
             # A ground station's heartbeat: a vehicle on ``udpin`` only answers peers it has heard.
             with contextlib.suppress(OSError):
-                self.link.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
+                self.link.send(MAVLINK.MAVLink_heartbeat_message(MAVLINK.MAV_TYPE_GCS, MAVLINK.MAV_AUTOPILOT_INVALID,
+                                                                 0, 0, 0, 3))
             self._next_heartbeat = now + 1.0
         self.link.wait(timeout_s)
         t = self.clock()

@@ -464,7 +464,7 @@ class _PitchloopRefly:
 
 
 # --- foreign tlogs: resampled ----------------------------------------------------------------
-class _Held:
+class _HeldSamples:
     """One source's samples (t_us, value), for zero-order hold at tick times, streaming."""
 
     __slots__ = ("samples", "ended", "seen")
@@ -536,7 +536,7 @@ class _ForeignRefly:
         wanted = {"attitude", "pressure" if self.use_press else "hud", "command", "target",
                   *(["mode"] if self.by_mode else [])}
         self.decoder = SignalDecoder({k: v for k, v in self.sources.items() if k in wanted}, self.channel)
-        self.held = {name: _Held() for name in ("attitude", "air", "command", "target", "mode")}
+        self.held = {name: _HeldSamples() for name in ("attitude", "air", "command", "target", "mode")}
         self.required = [self.held["attitude"], self.held["air"]]
         self.required += [self.held[k] for k in ("command", "target", "mode") if k in self.decoder.sources]
         self.loop = opts.make_loop()

@@ -86,7 +86,7 @@ def isfinite(x) -> bool | np.ndarray:
     return np.isfinite(x) if isinstance(x, _ARRAY) else math.isfinite(x)
 
 
-def like(value: float, template: Num) -> Num:
+def shaped_like(value: float, template: Num) -> Num:
     """``value`` broadcast to the shape of ``template`` (a float stays a float)."""
     if isinstance(template, _ARRAY):
         return np.full(template.shape, value, dtype=float)

@@ -13,8 +13,6 @@ from collections.abc import Callable, Sequence
 from autopilot.vehicle.state import VehicleState
 from autopilot.wire.link import MAVLINK, Link
 
-M = MAVLINK
-
 # Payload header: seq u16, session u8, opcode u8, size u8, req_opcode u8, burst_complete u8, padding u8, offset u32.
 FTP_HEADER = struct.Struct("<HBBBBBBI")
 FTP_PAYLOAD_LEN = 251
@@ -49,6 +47,6 @@ class FtpProtocol:
     def on_request(self, msg) -> None:
         opcode = msg.payload[3] if len(msg.payload) > 3 else 0
         error = FTP_ERR_FILE_NOT_FOUND if opcode in FTP_PATH_OPCODES else FTP_ERR_FAIL
-        self.link.send(M.MAVLink_file_transfer_protocol_message(
+        self.link.send(MAVLINK.MAVLink_file_transfer_protocol_message(
             0, msg.get_srcSystem(), msg.get_srcComponent(), ftp_nak_payload(msg.payload, error)))
         self.vehicle.count("gcs_ftp_nak")

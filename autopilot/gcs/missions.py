@@ -12,8 +12,6 @@ from collections.abc import Callable
 
 from autopilot.wire.link import MAVLINK, Link
 
-M = MAVLINK
-
 
 class MissionProtocol:
     """MISSION_REQUEST_LIST, MISSION_COUNT (an upload) and MISSION_CLEAR_ALL, each answered for its mission_type."""
@@ -29,18 +27,18 @@ class MissionProtocol:
         return {"MISSION_COUNT": self.refuse, "MISSION_CLEAR_ALL": self.refuse}
 
     def on_request_list(self, msg) -> None:
-        self.link.send(M.MAVLink_mission_count_message(msg.get_srcSystem(), msg.get_srcComponent(), 0,
+        self.link.send(MAVLINK.MAVLink_mission_count_message(msg.get_srcSystem(), msg.get_srcComponent(), 0,
                                                        msg.mission_type))
 
     def on_upload(self, msg) -> None:
-        self._ack(msg, M.MAV_MISSION_UNSUPPORTED)
+        self._ack(msg, MAVLINK.MAV_MISSION_UNSUPPORTED)
 
     def on_clear_all(self, msg) -> None:
-        self._ack(msg, M.MAV_MISSION_ACCEPTED)
+        self._ack(msg, MAVLINK.MAV_MISSION_ACCEPTED)
 
     def refuse(self, msg) -> None:
-        self._ack(msg, M.MAV_MISSION_DENIED)
+        self._ack(msg, MAVLINK.MAV_MISSION_DENIED)
 
     def _ack(self, msg, result: int) -> None:
-        self.link.send(M.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(), result,
+        self.link.send(MAVLINK.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(), result,
                                                      msg.mission_type))

@@ -26,8 +26,6 @@ from autopilot.params import ParamTable
 from autopilot.vehicle.state import VehicleState
 from autopilot.wire.link import MAVLINK, Link
 
-M = MAVLINK
-
 
 def decode_param_id(raw: bytes | bytearray | str) -> str:
     """A param_id as sent: bytes or str, NUL-terminated or NUL-padded, any case -> canonical name."""
@@ -52,11 +50,12 @@ def wire_to_value(x: float) -> float:
 def param_type(integer: bool) -> int:
     """The MAV_PARAM_TYPE a parameter travels as: INT32 for counts, times in ms and switches, REAL32
     for the rest (INT32 holds every integer range in the table)."""
-    return M.MAV_PARAM_TYPE_INT32 if integer else M.MAV_PARAM_TYPE_REAL32
+    return MAVLINK.MAV_PARAM_TYPE_INT32 if integer else MAVLINK.MAV_PARAM_TYPE_REAL32
 
 
-INTEGER_TYPES = {M.MAV_PARAM_TYPE_UINT8: "<B", M.MAV_PARAM_TYPE_INT8: "<b", M.MAV_PARAM_TYPE_UINT16: "<H",
-                 M.MAV_PARAM_TYPE_INT16: "<h", M.MAV_PARAM_TYPE_UINT32: "<I", M.MAV_PARAM_TYPE_INT32: "<i"}
+INTEGER_TYPES = {MAVLINK.MAV_PARAM_TYPE_UINT8: "<B", MAVLINK.MAV_PARAM_TYPE_INT8: "<b",
+                 MAVLINK.MAV_PARAM_TYPE_UINT16: "<H", MAVLINK.MAV_PARAM_TYPE_INT16: "<h",
+                 MAVLINK.MAV_PARAM_TYPE_UINT32: "<I", MAVLINK.MAV_PARAM_TYPE_INT32: "<i"}
 """Integer MAV_PARAM_TYPEs -> their struct format: under PARAM_ENCODE_BYTEWISE the value is in the
 first bytes of the float field, little-endian (the 64-bit types do not fit a PARAM_SET)."""
 
@@ -68,7 +67,7 @@ which the float32 -> double -> float32 of pymavlink's packing quiets, changing t
 integer range of the table is inside (``tests/autopilot/gcs/test_params_wire.py``)."""
 
 
-SET_TYPES = frozenset({M.MAV_PARAM_TYPE_REAL32, *INTEGER_TYPES})
+SET_TYPES = frozenset({MAVLINK.MAV_PARAM_TYPE_REAL32, *INTEGER_TYPES})
 """The MAV_PARAM_TYPEs a PARAM_SET may carry: a 64-bit value does not fit its float field."""
 
 
@@ -124,7 +123,7 @@ class ParamProtocol:
         names = list(self.params)
         v = self.params[name] if value is None else value
         integer = self.params.spec(name).integer
-        return M.MAVLink_param_value_message(name.encode("ascii"), int_to_wire(v) if integer else v,
+        return MAVLINK.MAVLink_param_value_message(name.encode("ascii"), int_to_wire(v) if integer else v,
                                              param_type(integer), len(names), names.index(name))
 
     def on_request_list(self, msg) -> None:
@@ -151,7 +150,7 @@ class ParamProtocol:
         if name not in self.params:
             # No PARAM_VALUE can name a parameter that does not exist; say why instead.
             self.vehicle.count("gcs_param_unknown")
-            self.statustext(M.MAV_SEVERITY_WARNING, f"PARAM_SET: unknown parameter {name!r}")
+            self.statustext(MAVLINK.MAV_SEVERITY_WARNING, f"PARAM_SET: unknown parameter {name!r}")
             return
         try:
             if msg.param_type not in SET_TYPES:
@@ -165,14 +164,14 @@ class ParamProtocol:
         except (KeyError, ValueError) as e:
             self.vehicle.count("gcs_param_rejected")
             self.link.send(self.param_value(name))
-            self.statustext(M.MAV_SEVERITY_WARNING, f"PARAM_SET rejected: {e.args[0] if e.args else e}")
+            self.statustext(MAVLINK.MAV_SEVERITY_WARNING, f"PARAM_SET rejected: {e.args[0] if e.args else e}")
             return
         self.vehicle.count("gcs_param_set")
         self.link.send(self.param_value(name))
         if stored != value:
             # An integer parameter keeps the whole number (ArduPilot's cast); say so, since the
             # sender compares the echo with what it sent and reports a mismatch without a reason.
-            self.statustext(M.MAV_SEVERITY_NOTICE, f"{name} is a whole number: {value:g} stored as {stored:g}")
+            self.statustext(MAVLINK.MAV_SEVERITY_NOTICE, f"{name} is a whole number: {value:g} stored as {stored:g}")
 
     def refuse_set(self, msg) -> None:
         """The protocol's answer to a PARAM_SET from a station that may not control: PARAM_VALUE with

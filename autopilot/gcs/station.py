@@ -42,8 +42,6 @@ from autopilot.vehicle.state import VehicleState
 from autopilot.wire.link import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, MAVLINK, Link
 from autopilot.wire.statustext import StatusTexts
 
-M = MAVLINK
-
 DEFAULT_GCS_SYSIDS = frozenset({245, 255})
 """Ground-station system ids allowed to control by default: MAVSDK's (245), MAVProxy's and
 QGroundControl's (255), so that each works with its defaults."""
@@ -52,8 +50,8 @@ CONTROL_TYPES = frozenset({"PARAM_SET", "COMMAND_LONG", "COMMAND_INT", "SET_MODE
                            "MISSION_COUNT", "MISSION_CLEAR_ALL"})
 """Messages that can change the flight: taken only from ``gcs_sysids`` (commands: see ``READ_ONLY_COMMANDS``)."""
 
-READ_ONLY_COMMANDS = frozenset({M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
-                                M.MAV_CMD_GET_MESSAGE_INTERVAL})
+READ_ONLY_COMMANDS = frozenset({MAVLINK.MAV_CMD_REQUEST_MESSAGE, MAVLINK.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+                                MAVLINK.MAV_CMD_GET_MESSAGE_INTERVAL})
 """Commands answered for any system id: they only read. Every other command needs control
 (SET_MESSAGE_INTERVAL too: it could silence the controlling station's telemetry)."""
 
@@ -112,7 +110,7 @@ class GroundStation:
             assert not (handlers.keys() & self._handlers.keys()), "two protocols handle one message"
             self._handlers.update(handlers)
             self._refusals.update(refusals)
-        assert set(self._refusals) == CONTROL_TYPES == {M.mavlink_map[i].msgname for i in SIGNED_ONLY_IDS}
+        assert set(self._refusals) == CONTROL_TYPES == {MAVLINK.mavlink_map[i].msgname for i in SIGNED_ONLY_IDS}
 
     # --- input -------------------------------------------------------------------
     def handle(self, now_s: float, budget: int = MESSAGES_PER_POLL) -> list[Request]:
@@ -173,7 +171,7 @@ class GroundStation:
             return handler(msg)
         except Exception as exc:  # noqa: BLE001 - one request's fault must never stop the flight computer
             self.vehicle.count("gcs_handler_errors")
-            self.statustext(M.MAV_SEVERITY_ERROR, f"{kind} not answered: {type(exc).__name__}: {exc}")
+            self.statustext(MAVLINK.MAV_SEVERITY_ERROR, f"{kind} not answered: {type(exc).__name__}: {exc}")
             return None
 
     def may_control(self, msg) -> bool:
@@ -186,7 +184,7 @@ class GroundStation:
     def _warn_new_peer(self, system: int) -> None:
         if self.connect_warning and system not in self._warned:
             self._warned.add(system)
-            self.statustext(M.MAV_SEVERITY_WARNING, self.connect_warning)
+            self.statustext(MAVLINK.MAV_SEVERITY_WARNING, self.connect_warning)
 
     # --- output --------------------------------------------------------------------------
     def statustext(self, severity: int, text: str) -> None:

@@ -23,8 +23,6 @@ from autopilot.vehicle.state import VehicleState
 from autopilot.wire.frames import command_to_pwm_us
 from autopilot.wire.link import MAVLINK, Link
 
-M = MAVLINK
-
 HEARTBEAT_PERIOD_S = 1.0
 DEFAULT_RATES_HZ: dict[str, float] = {
     "ATTITUDE": 10.0,
@@ -42,16 +40,17 @@ MIN_RATE_HZ = 1e6 / (2**31 - 1)
 UNIX_2020_S = 1_577_836_800.0
 
 TELEMETRY_IDS: dict[int, str] = {
-    M.MAVLINK_MSG_ID_ATTITUDE: "ATTITUDE",
-    M.MAVLINK_MSG_ID_VFR_HUD: "VFR_HUD",
-    M.MAVLINK_MSG_ID_ATTITUDE_TARGET: "ATTITUDE_TARGET",
-    M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: "SERVO_OUTPUT_RAW",
-    M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: "NAMED_VALUE_FLOAT",
-    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: "EXTENDED_SYS_STATE",
+    MAVLINK.MAVLINK_MSG_ID_ATTITUDE: "ATTITUDE",
+    MAVLINK.MAVLINK_MSG_ID_VFR_HUD: "VFR_HUD",
+    MAVLINK.MAVLINK_MSG_ID_ATTITUDE_TARGET: "ATTITUDE_TARGET",
+    MAVLINK.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: "SERVO_OUTPUT_RAW",
+    MAVLINK.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: "NAMED_VALUE_FLOAT",
+    MAVLINK.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: "EXTENDED_SYS_STATE",
 }
 
-BEAT_IDS = frozenset({M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_SYSTEM_TIME,
-                      M.MAVLINK_MSG_ID_CURRENT_MODE, M.MAVLINK_MSG_ID_AVAILABLE_MODES_MONITOR})
+BEAT_IDS = frozenset({MAVLINK.MAVLINK_MSG_ID_HEARTBEAT, MAVLINK.MAVLINK_MSG_ID_SYS_STATUS,
+                      MAVLINK.MAVLINK_MSG_ID_SYSTEM_TIME, MAVLINK.MAVLINK_MSG_ID_CURRENT_MODE,
+                      MAVLINK.MAVLINK_MSG_ID_AVAILABLE_MODES_MONITOR})
 """The messages sent at 1 Hz and on each mode change (``Telemetry._beat``)."""
 
 NAME_MAX = 10  # NAMED_VALUE_FLOAT name length
@@ -61,24 +60,24 @@ NAME_MAX = 10  # NAMED_VALUE_FLOAT name length
 # are the sensor frame's; attitude stabilisation is the pitch loop, motor outputs the servo command,
 # the pre-arm check whether an arm would engage the loop (``VehicleState.armable``). No
 # accelerometer, magnetometer, GPS or position estimate: never claimed.
-SENSOR_BITS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-               | M.MAV_SYS_STATUS_SENSOR_DIFFERENTIAL_PRESSURE | M.MAV_SYS_STATUS_AHRS)
-PRESENT_BITS = (SENSOR_BITS | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-                | M.MAV_SYS_STATUS_PREARM_CHECK)
+SENSOR_BITS = (MAVLINK.MAV_SYS_STATUS_SENSOR_3D_GYRO | MAVLINK.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+               | MAVLINK.MAV_SYS_STATUS_SENSOR_DIFFERENTIAL_PRESSURE | MAVLINK.MAV_SYS_STATUS_AHRS)
+PRESENT_BITS = (SENSOR_BITS | MAVLINK.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+                | MAVLINK.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | MAVLINK.MAV_SYS_STATUS_PREARM_CHECK)
 
-SYSTEM_STATUS = {Mode.STANDBY: M.MAV_STATE_STANDBY, Mode.ENGAGED: M.MAV_STATE_ACTIVE,
-                 Mode.FAILSAFE: M.MAV_STATE_CRITICAL, Mode.LOST_CONTROL: M.MAV_STATE_CRITICAL}
+SYSTEM_STATUS = {Mode.STANDBY: MAVLINK.MAV_STATE_STANDBY, Mode.ENGAGED: MAVLINK.MAV_STATE_ACTIVE,
+                 Mode.FAILSAFE: MAVLINK.MAV_STATE_CRITICAL, Mode.LOST_CONTROL: MAVLINK.MAV_STATE_CRITICAL}
 
 
 def vehicle_heartbeat(v: VehicleState):
     """The vehicle's HEARTBEAT, the same on every link: mode as custom_mode, armed while ENGAGED."""
-    base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    base = MAVLINK.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     if v.hil:
-        base |= M.MAV_MODE_FLAG_HIL_ENABLED
+        base |= MAVLINK.MAV_MODE_FLAG_HIL_ENABLED
     if v.mode == Mode.ENGAGED:
-        base |= M.MAV_MODE_FLAG_SAFETY_ARMED
-    return M.MAVLink_heartbeat_message(M.MAV_TYPE_FIXED_WING, M.MAV_AUTOPILOT_GENERIC, base, custom_mode(v.mode),
-                                       SYSTEM_STATUS[Mode(v.mode)], 3)
+        base |= MAVLINK.MAV_MODE_FLAG_SAFETY_ARMED
+    return MAVLINK.MAVLink_heartbeat_message(MAVLINK.MAV_TYPE_FIXED_WING, MAVLINK.MAV_AUTOPILOT_GENERIC, base,
+                                             custom_mode(v.mode), SYSTEM_STATUS[Mode(v.mode)], 3)
 
 
 def available_modes(index: int = 0) -> list:
@@ -89,9 +88,9 @@ def available_modes(index: int = 0) -> list:
     if not 0 <= index <= len(modes):
         return []
     chosen = modes if index == 0 else [modes[index - 1]]
-    return [M.MAVLink_available_modes_message(
-        len(modes), modes.index(m) + 1, M.MAV_STANDARD_MODE_NON_STANDARD, custom_mode(m),
-        0 if m in REQUESTABLE else M.MAV_MODE_PROPERTY_NOT_USER_SELECTABLE, m.name.encode("ascii"))
+    return [MAVLINK.MAVLink_available_modes_message(
+        len(modes), modes.index(m) + 1, MAVLINK.MAV_STANDARD_MODE_NON_STANDARD, custom_mode(m),
+        0 if m in REQUESTABLE else MAVLINK.MAV_MODE_PROPERTY_NOT_USER_SELECTABLE, m.name.encode("ascii"))
         for m in chosen]
 
 
@@ -99,7 +98,7 @@ AVAILABLE_MODES_SEQ = 0
 """AVAILABLE_MODES_MONITOR's sequence: the set of modes never changes in flight."""
 
 
-def _f(x) -> float:
+def _float_or_nan(x) -> float:
     """A telemetry value as a float (NaN when it is not a scalar)."""
     try:
         return float(x)
@@ -107,7 +106,7 @@ def _f(x) -> float:
         return float("nan")
 
 
-def _ms(t_s: float) -> int:
+def _uint32_ms(t_s: float) -> int:
     return int(max(t_s, 0.0) * 1000.0) & 0xFFFFFFFF
 
 
@@ -135,11 +134,11 @@ class Telemetry:
             "EXTENDED_SYS_STATE": self._extended_sys_state,
         }
         self._beat: dict[int, Callable[[], object]] = {
-            M.MAVLINK_MSG_ID_HEARTBEAT: self.heartbeat,
-            M.MAVLINK_MSG_ID_SYS_STATUS: self.sys_status,
-            M.MAVLINK_MSG_ID_SYSTEM_TIME: self.system_time,
-            M.MAVLINK_MSG_ID_CURRENT_MODE: self.current_mode,
-            M.MAVLINK_MSG_ID_AVAILABLE_MODES_MONITOR: self.available_modes_monitor,
+            MAVLINK.MAVLINK_MSG_ID_HEARTBEAT: self.heartbeat,
+            MAVLINK.MAVLINK_MSG_ID_SYS_STATUS: self.sys_status,
+            MAVLINK.MAVLINK_MSG_ID_SYSTEM_TIME: self.system_time,
+            MAVLINK.MAVLINK_MSG_ID_CURRENT_MODE: self.current_mode,
+            MAVLINK.MAVLINK_MSG_ID_AVAILABLE_MODES_MONITOR: self.available_modes_monitor,
         }
         """The messages of the 1 Hz beat, sent on each mode change too."""
         assert set(self._beat) == BEAT_IDS
@@ -205,7 +204,7 @@ class Telemetry:
         """Telemetry timestamps: the loop's sensor time when there is one, else time since the first publish."""
         loop = self.vehicle.loop
         if loop is not None:
-            return _f(loop.time_s)
+            return _float_or_nan(loop.time_s)
         if now_s is None or self._t0_s is None:
             return 0.0
         return now_s - self._t0_s
@@ -216,66 +215,71 @@ class Telemetry:
 
     def sys_status(self):
         v = self.vehicle
-        present = PRESENT_BITS if v.rate_sensors else PRESENT_BITS & ~M.MAV_SYS_STATUS_SENSOR_3D_GYRO
+        present = PRESENT_BITS if v.rate_sensors else PRESENT_BITS & ~MAVLINK.MAV_SYS_STATUS_SENSOR_3D_GYRO
         health = present
         if not v.sensors_healthy:
             health &= ~SENSOR_BITS
         if v.mode in (Mode.FAILSAFE, Mode.LOST_CONTROL):
-            health &= ~M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+            health &= ~MAVLINK.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
         if not v.armable:
-            health &= ~M.MAV_SYS_STATUS_PREARM_CHECK
+            health &= ~MAVLINK.MAV_SYS_STATUS_PREARM_CHECK
         c = self.link.counters
         received = c.rx_messages + c.rx_bad
         drop_c_pct = int(round(10000 * c.rx_bad / received)) if received else 0
         # No fence, but MAVProxy (like ArduPilot's own SYS_STATUS) reads a clear GEOFENCE health
         # bit as a breach whether or not a fence is present: report the fence healthy.
-        health |= M.MAV_SYS_STATUS_GEOFENCE
+        health |= MAVLINK.MAV_SYS_STATUS_GEOFENCE
         shed = min(v.counters.get("gcs_shed", 0), 0xFFFF)  # errors_count1: requests over their rate, not answered
-        return M.MAVLink_sys_status_message(present, present, health, 0, 0xFFFF, -1, -1,
+        return MAVLINK.MAVLink_sys_status_message(present, present, health, 0, 0xFFFF, -1, -1,
                                             drop_c_pct, min(c.rx_bad, 0xFFFF), shed, 0, 0, 0)
 
     def current_mode(self):
         """CURRENT_MODE: the mode as HEARTBEAT's custom_mode, and the one last asked for (0: none yet)."""
         v = self.vehicle
         intended = custom_mode(v.intended_mode) if v.intended_mode is not None else 0
-        return M.MAVLink_current_mode_message(M.MAV_STANDARD_MODE_NON_STANDARD, custom_mode(v.mode), intended)
+        return MAVLINK.MAVLink_current_mode_message(MAVLINK.MAV_STANDARD_MODE_NON_STANDARD, custom_mode(v.mode),
+                                                    intended)
 
     def available_modes_monitor(self):
-        return M.MAVLink_available_modes_monitor_message(AVAILABLE_MODES_SEQ)
+        return MAVLINK.MAVLink_available_modes_monitor_message(AVAILABLE_MODES_SEQ)
 
     def system_time(self):
         """SYSTEM_TIME: the host's Unix time (0 if it reads before 2020: a clock never set) and the boot time."""
         unix_s = self.wall_clock_s()
         unix_us = int(unix_s * 1e6) if math.isfinite(unix_s) and unix_s > UNIX_2020_S else 0
-        return M.MAVLink_system_time_message(unix_us, _ms(self._time_s(None)))
+        return MAVLINK.MAVLink_system_time_message(unix_us, _uint32_ms(self._time_s(None)))
 
     # --- telemetry builders: each returns the messages to send ([] when there is nothing) -------
     def _attitude(self, t_s: float) -> list:
         loop = self.vehicle.loop
         if loop is None:
             return []
-        return [M.MAVLink_attitude_message(_ms(t_s), 0.0, _f(loop.theta_rad), 0.0, 0.0, _f(loop.q_rad_s), 0.0)]
+        return [MAVLINK.MAVLink_attitude_message(_uint32_ms(t_s), 0.0, _float_or_nan(loop.theta_rad), 0.0, 0.0,
+                                           _float_or_nan(loop.q_rad_s), 0.0)]
 
     def _vfr_hud(self, t_s: float) -> list:
         loop = self.vehicle.loop
         if loop is None:
             return []
-        tas = _f(loop.air.true_airspeed_m_s)
-        return [M.MAVLink_vfr_hud_message(tas, tas, 0, 0, pressure_altitude_m(_f(loop.air.static_pa)), 0.0)]
+        tas = _float_or_nan(loop.air.true_airspeed_m_s)
+        altitude_m = pressure_altitude_m(_float_or_nan(loop.air.static_pa))
+        return [MAVLINK.MAVLink_vfr_hud_message(tas, tas, 0, 0, altitude_m, 0.0)]
 
     def _attitude_target(self, t_s: float) -> list:
         loop = self.vehicle.loop
         if loop is None:
             return []
-        mask = (M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE | M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
-                | M.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE)
-        return [M.MAVLink_attitude_target_message(_ms(t_s), mask, quaternion_from_pitch(_f(loop.theta_c_rad)),
-                                                  0.0, _f(loop.dtheta_c_rad_s), 0.0, 0.0)]
+        mask = (MAVLINK.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+                | MAVLINK.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
+                | MAVLINK.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE)
+        return [MAVLINK.MAVLink_attitude_target_message(_uint32_ms(t_s), mask,
+                                                  quaternion_from_pitch(_float_or_nan(loop.theta_c_rad)),
+                                                  0.0, _float_or_nan(loop.dtheta_c_rad_s), 0.0, 0.0)]
 
     def _servo_output_raw(self, t_s: float) -> list:
         # Channel 2 is the stabiliser (as on the sim link); unused channels report 0 (= not in use).
         t_us = int(max(t_s, 0.0) * 1e6) & 0xFFFFFFFF
-        return [M.MAVLink_servo_output_raw_message(t_us, 0, 0, command_to_pwm_us(self.vehicle.u_rad),
+        return [MAVLINK.MAVLink_servo_output_raw_message(t_us, 0, 0, command_to_pwm_us(self.vehicle.u_rad),
                                                    0, 0, 0, 0, 0, 0)]
 
     def named_values(self) -> dict[str, float]:
@@ -287,13 +291,14 @@ class Telemetry:
             return {}
         out = dict(loop.controller.terms) if loop.controller is not None else {}
         out.update(K1=loop.gains.K1, K2=loop.gains.K2, p_psf=loop.air.p_psf, mach=loop.air.mach)
-        return {name: _f(value) for name, value in out.items()}
+        return {name: _float_or_nan(value) for name, value in out.items()}
 
     def _extended_sys_state(self, t_s: float) -> list:
         """Not a VTOL, and no landing detector: both states UNDEFINED, as MAVLink says for those."""
-        return [M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED, M.MAV_LANDED_STATE_UNDEFINED)]
+        return [MAVLINK.MAVLink_extended_sys_state_message(MAVLINK.MAV_VTOL_STATE_UNDEFINED,
+                                                           MAVLINK.MAV_LANDED_STATE_UNDEFINED)]
 
     def _named_values(self, t_s: float) -> list:
-        ms = _ms(t_s)
-        return [M.MAVLink_named_value_float_message(ms, name.encode("ascii")[:NAME_MAX], value)
+        ms = _uint32_ms(t_s)
+        return [MAVLINK.MAVLink_named_value_float_message(ms, name.encode("ascii")[:NAME_MAX], value)
                 for name, value in self.named_values().items()]

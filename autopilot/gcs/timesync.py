@@ -15,8 +15,6 @@ from collections.abc import Callable
 
 from autopilot.wire.link import MAVLINK, Link
 
-M = MAVLINK
-
 
 class TimesyncProtocol:
     """TIMESYNC requests answered with ``wall_clock_s`` (Unix time [s])."""
@@ -34,9 +32,10 @@ class TimesyncProtocol:
     def on_timesync(self, msg) -> None:
         if msg.tc1 != 0:
             return
-        self.link.send(M.MAVLink_timesync_message(int(self.wall_clock_s() * 1e9), msg.ts1))
+        self.link.send(MAVLINK.MAVLink_timesync_message(int(self.wall_clock_s() * 1e9), msg.ts1))
 
     def on_ping(self, msg) -> None:
         if msg.target_system != 0 or msg.target_component != 0:
             return
-        self.link.send(M.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()))
+        self.link.send(MAVLINK.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(),
+                                                    msg.get_srcComponent()))

@@ -210,7 +210,7 @@ class RobustDifferentiator:
         tau = require_in_range("dt_s", dt_s, *DT_RANGE_S, "s")
         n = self.order
         if not self._z:
-            zero = ops.like(0.0, f)
+            zero = ops.shaped_like(0.0, f)
             self._z = (f + zero,) + (zero,) * n
             self._last = (f, zero, self._z)
             return self._z

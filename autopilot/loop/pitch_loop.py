@@ -116,7 +116,7 @@ class PitchLoop:
         # A non-finite sample is replaced by the last good one for the laws' state (so one bad
         # sample cannot poison u_dyn or a differentiator), and the output holds the last safe command.
         # Without rate sensors the rate field is not read, so a dead gyro does not stop the loop.
-        q_field = frame.pitchspeed_rad_s if self.rate_estimator is None else ops.like(0.0, frame.pitch_rad)
+        q_field = frame.pitchspeed_rad_s if self.rate_estimator is None else ops.shaped_like(0.0, frame.pitch_rad)
         raw = (frame.pitch_rad, q_field, frame.press_abs_hpa, frame.press_diff_hpa, frame.temperature_k)
         ok = ops.isfinite(raw[0])
         for value in raw[1:]:
@@ -125,7 +125,7 @@ class PitchLoop:
             # One vehicle, one bad sample: nothing is stepped; the servo holds its last safe command,
             # and the next good sample's dt runs from the last good one (the estimators see it so).
             self._prev_ms = prev_ms
-            hold = ActuatorCommand(self._u_safe, ops.like(0.0, self._u_safe))
+            hold = ActuatorCommand(self._u_safe, ops.shaped_like(0.0, self._u_safe))
             if self.status is not None:
                 self.status = dataclasses.replace(self.status, time_s=t, dt_s=dt, command=hold)
             return hold
@@ -152,7 +152,7 @@ class PitchLoop:
             self._cmd_bound = self._opened(ops.maximum(cmax, self._cmd_bound - rmax * dt), cmax)
         self._engaged = engaged
         if not engaged:
-            self._u_safe = ops.like(0.0, theta)
+            self._u_safe = ops.shaped_like(0.0, theta)
             out = ActuatorCommand(self._u_safe, self._u_safe)
             self.status = LoopStatus(t, dt, False, theta, q, theta, 0.0 * theta, 0.0 * theta, air, gains,
                                      None, out)

@@ -63,9 +63,9 @@ from tools.logs.reader import (
     is_vehicle_heartbeat,
 )
 
-M = MAVLINK
-ARMED = M.MAV_MODE_FLAG_SAFETY_ARMED
-HOLDS_ATTITUDE = M.MAV_MODE_FLAG_STABILIZE_ENABLED | M.MAV_MODE_FLAG_GUIDED_ENABLED | M.MAV_MODE_FLAG_AUTO_ENABLED
+ARMED = MAVLINK.MAV_MODE_FLAG_SAFETY_ARMED
+HOLDS_ATTITUDE = (MAVLINK.MAV_MODE_FLAG_STABILIZE_ENABLED | MAVLINK.MAV_MODE_FLAG_GUIDED_ENABLED
+                  | MAVLINK.MAV_MODE_FLAG_AUTO_ENABLED)
 """base_mode flags that say the autopilot, not the pilot, holds the attitude."""
 PILOT_MODES = frozenset({"MANUAL", "ACRO", "TRAINING"})
 """Modes in which the pilot, not an attitude loop, flies the pitch, whatever base_mode says
@@ -88,15 +88,15 @@ REBOOT_BACK_US = 1_000_000
 # --- vehicle types ---------------------------------------------------------------------------
 def _mav_types(*names: str) -> frozenset[int]:
     """The MAV_TYPE values of these names the dialect has (MAVLink renamed some VTOL types)."""
-    return frozenset(getattr(M, "MAV_TYPE_" + n) for n in names if hasattr(M, "MAV_TYPE_" + n))
+    return frozenset(getattr(MAVLINK, "MAV_TYPE_" + n) for n in names if hasattr(MAVLINK, "MAV_TYPE_" + n))
 
 
 VTOL_TYPES = _mav_types("VTOL_DUOROTOR", "VTOL_QUADROTOR", "VTOL_TILTROTOR", "VTOL_RESERVED2", "VTOL_RESERVED3",
                         "VTOL_RESERVED4", "VTOL_RESERVED5", "VTOL_TAILSITTER_DUOROTOR", "VTOL_TAILSITTER_QUADROTOR",
                         "VTOL_FIXEDROTOR", "VTOL_TAILSITTER", "VTOL_TILTWING")
 """MAV_TYPE_VTOL_* 19-25 by their names old and new: wings that also hover (not the gyrodyne, a rotorcraft)."""
-FIXED_WING_TYPES = VTOL_TYPES | {M.MAV_TYPE_FIXED_WING}
-UNSAID_TYPES = frozenset({M.MAV_TYPE_GENERIC})
+FIXED_WING_TYPES = VTOL_TYPES | {MAVLINK.MAV_TYPE_FIXED_WING}
+UNSAID_TYPES = frozenset({MAVLINK.MAV_TYPE_GENERIC})
 """A type that says nothing of the airframe: judged as a fixed wing, as a log without a HEARTBEAT is."""
 HOVER_MODES = frozenset(n for n, name in mavutil.mode_mapping_apm.items() if name.startswith("Q"))
 """ArduPlane's Q-modes (QSTABILIZE 17 .. QACRO 23, from pymavlink's table): a quadplane on its lift motors."""
@@ -138,7 +138,7 @@ class VehicleType:
 
     def hovers_in(self, custom_mode: int | None) -> bool:
         """A quadplane's Q-mode: ArduPilot on a fixed wing or VTOL in one of ``HOVER_MODES``."""
-        return (self.mav_type in FIXED_WING_TYPES and self.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA
+        return (self.mav_type in FIXED_WING_TYPES and self.autopilot == MAVLINK.MAV_AUTOPILOT_ARDUPILOTMEGA
                 and custom_mode in HOVER_MODES)
 
     def not_judged(self, custom_mode: int | None) -> str:
@@ -168,7 +168,7 @@ class FlightMode:
 
 def is_pitchloop_heartbeat(autopilot: int | None, custom_mode: int | None) -> bool:
     """pitchloop's HEARTBEAT: MAV_AUTOPILOT_GENERIC with one of its custom modes (autopilot/vehicle/modes.py)."""
-    return (autopilot == M.MAV_AUTOPILOT_GENERIC and custom_mode is not None
+    return (autopilot == MAVLINK.MAV_AUTOPILOT_GENERIC and custom_mode is not None
             and mode_from_custom(custom_mode) is not None)
 
 
@@ -177,12 +177,12 @@ def mode_name(mav_type: int, autopilot: int, base_mode: int, custom_mode: int) -
     or ``custom N`` where it has none."""
     if is_pitchloop_heartbeat(autopilot, custom_mode):
         return mode_from_custom(custom_mode).name
-    hb = M.MAVLink_heartbeat_message(mav_type, autopilot, base_mode, custom_mode, 0, 3)
+    hb = MAVLINK.MAVLink_heartbeat_message(mav_type, autopilot, base_mode, custom_mode, 0, 3)
     try:
         name = str(mavutil.mode_string_v10(hb))
     except Exception:  # noqa: BLE001 - pymavlink's tables raise on odd types; a name is a nicety
         name = ""
-    if name.startswith("Mode(") and autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA and mav_type in VTOL_TYPES:
+    if name.startswith("Mode(") and autopilot == MAVLINK.MAV_AUTOPILOT_ARDUPILOTMEGA and mav_type in VTOL_TYPES:
         name = mavutil.mode_mapping_apm.get(custom_mode, name)  # pymavlink's table has VTOL 19-21 only
     return f"custom {custom_mode}" if not name or name.startswith("Mode(") else name
 
@@ -583,10 +583,10 @@ class SignalDecoder:
 
     @staticmethod
     def _attitude_target(msg, t_us: int, wanted: list[str], out: list[Sample]) -> None:
-        if msg.type_mask & M.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
+        if msg.type_mask & MAVLINK.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
             return
         pitch = pitch_from_quaternion(msg.q)
-        ignore_rate = msg.type_mask & M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+        ignore_rate = msg.type_mask & MAVLINK.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
         rate = 0.0 if ignore_rate else float(msg.body_pitch_rate)
         if pitch is not None and math.isfinite(rate):
             out.append((t_us, "target", (pitch, rate)))
