@@ -1,5 +1,5 @@
 """The robustness campaign's two timings: the full default grid from an empty cache, then again
-with the cache in place (issue 11: <= 30 min and <= 1 min on the 2-core machine).
+with the cache in place (targets: <= 30 min and <= 1 min on the 2-core machine).
 
 Each invocation is a fresh ``pitchloop campaign`` process (its LocalCluster included), timed by
 wall clock from outside. Run from the repository root (about 20 min):

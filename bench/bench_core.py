@@ -1,4 +1,4 @@
-"""Core speed benchmark (issue 2): Monte Carlo wall time and scalar controller step latency.
+"""Core speed benchmark: Monte Carlo wall time and scalar controller step latency.
 
     python bench/bench_core.py [--repeat N] [--json FILE]
 
@@ -15,13 +15,13 @@ Measures
   (c) one ``PitchLoop.step`` on float ``SensorFrame``s (air data + schedule +
       differentiator + controller), recorded from the same flights: median over all
       frames and over the engaged frames only;
-  (d) without rate sensors (issue 9): the controller step of that mode, i.e. what replaces
+  (d) without rate sensors: the controller step of that mode, i.e. what replaces
       the two rate sensors plus the law, ``DifferentiatorRate.step`` (q from theta) +
       the command differentiator's step (dtheta_c/dt from theta_c) + ``Hybrid.step``,
       timed together per engaged frame on floats recorded from no-rate-sensor flights;
       and (c) again in that mode.
 
-Targets: (a) runs=100 <= 2 s wall (issue 2); (b) and (d) median <= 20 us (issues 2, 9).
+Targets: (a) runs=100 <= 2 s wall; (b) and (d) median <= 20 us.
 This is a benchmark, not a test: nothing here asserts; the verdict is printed.
 It does not change OPENBLAS_CORETYPE or any thread setting; it reports what it found.
 """

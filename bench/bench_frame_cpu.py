@@ -1,4 +1,4 @@
-"""CPU a lockstep frame costs both ends together, measured in one process (issue 8).
+"""CPU a lockstep frame costs both ends together, measured in one process.
 
 The bridge and the flight computer run in this one thread over real loopback UDP, one frame
 each in turn, so ``process_time`` over N frames is the CPU of a frame without the scheduling

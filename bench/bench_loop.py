@@ -1,4 +1,4 @@
-"""Benchmark of the MAVLink loop (issue 3): lockstep speed and real-time latency and jitter.
+"""Benchmark of the MAVLink loop: lockstep speed and real-time latency and jitter.
 
 The autopilot runs as its own OS process (`pitchloop autopilot`); the bridge runs in this
 process so it can time every frame. Loopback UDP.

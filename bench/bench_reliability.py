@@ -1,4 +1,4 @@
-"""Reliability benchmark (issue 8, item 10): fuzzed datagrams on the sim link and the GCS link
+"""Reliability benchmark: fuzzed datagrams on the sim link and the GCS link
 against a flying loop, and what they cost.
 
 The autopilot is a real subprocess (``python -m tools.cli autopilot``); the bridge runs here, in
@@ -19,8 +19,8 @@ Run from the repository root (so the worktree's packages are imported):
 
     python -m bench.bench_reliability [--datagrams 1000000] [--duration 120] [--seed 1]
         [--links sim,gcs] [--out out/bench_reliability] [--json FILE]
-    python -m bench.bench_reliability --case flood     # issue 21: a 5,000/s PARAM_REQUEST_LIST flood
-    python -m bench.bench_reliability --case restart   # issue 21: a lockstep simulator, then an autopilot,
+    python -m bench.bench_reliability --case flood     # a 5,000/s PARAM_REQUEST_LIST flood
+    python -m bench.bench_reliability --case restart   # a lockstep simulator, then an autopilot,
                                                        # killed and replaced mid-flight
 
 (the two cases: ``bench/reliability_cases.py``).

@@ -1,4 +1,4 @@
-"""Benchmark of tlog replay (issue 4): refly throughput and memory on a one-hour 64 Hz flight.
+"""Benchmark of tlog replay: refly throughput and memory on a one-hour 64 Hz flight.
 
 The long tlog is made the way the two processes make one, only faster than real time: a 10 s
 flight at point a is flown in process (SimWorld + PitchLoop), its 641 sensor frames are

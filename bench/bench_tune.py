@@ -1,5 +1,5 @@
 """A tuning run's two timings on the default objective and budget: from an empty cache, then again with
-the cache in place (issue 20: <= 30 min and <= 1 min for one law on Delilah, 2 cores).
+the cache in place (targets: <= 30 min and <= 1 min for one law on Delilah, 2 cores).
 
 Each invocation is a fresh ``pitchloop tune`` process (its LocalCluster included), timed by wall clock
 from outside; the held-out test is part of the run. Run from the repository root (about 25 min a law):

@@ -1,4 +1,4 @@
-"""Parameter ranges that mean something (issue 8): how far each flight parameter can move.
+"""Parameter ranges that mean something: how far each flight parameter can move.
 
     python -m bench.param_ranges [--runs 1] [--confirm-runs 20] [--seed 0] [--jobs 2] [--json docs/param_ranges.json]
 
@@ -8,7 +8,7 @@ Every evaluation is one call of the in-process runner, exactly what
 paper scenario (10 s, engaged at 1 s, ramp to 2 deg), ``paper-mc`` noise, no bias, no
 gust. The mode follows the parameter: ``PID_*`` fly ``--controller pid``, ``DIFF_*``
 fly the hybrid law with ``--no-rate-sensors`` (the differentiators only run then), and the
-PID on the same estimates, whose diverged runs count too (issue 9),
+PID on the same estimates, whose diverged runs count too (it must keep control on them),
 ``PTCH_RELAY_GAIN`` flies ``--controller relay`` (the only law that reads it), every
 other ``PTCH_*`` flies the hybrid law with rate sensors. ``FS_*`` are not flight
 parameters and are left alone.
@@ -24,7 +24,7 @@ compared with, so both see the same noise. Step 5 confirms the result with the
 2. **One-at-a-time limits** at the search points (a and b). A value *fails* when
    any run diverges (|e| > 10 deg after engagement, ``tools/metrics.py``) or the mean
    RMS error reaches 2 x nominal. Each side of each parameter: the search limit (the
-   table's range before issue 8, ``SEARCH_LIMITS``) is tried first; if it passes, it is
+   table's original ranges, ``SEARCH_LIMITS``) is tried first; if it passes, it is
    the measured limit. Otherwise the value is doubled (halved) from the default until it
    fails (at most 10 halvings toward a zero limit), then the last pass / first fail
    bracket is bisected 3 times in log scale (about 9 % apart at the end). The measured
@@ -99,8 +99,8 @@ SEARCH_LIMITS: dict[str, tuple[float, float]] = {
     "PID_RATE_FF": (0.0, 5.0), "PID_IMAX": (0.0, 0.446), "PID_REF_EAS": (50.0, 400.0),
     "PID_SCALE_MIN": (0.05, 1.0), "PID_SCALE_MAX": (1.0, 5.0),
 }
-"""The table's ranges before issue 8: how far the search may go (the PTCH_U_MAX and
-relay ends, 0.446 rad, are the servo's travel)."""
+"""The table's original ranges (before they were measured): how far the search may go (the
+PTCH_U_MAX and relay ends, 0.446 rad, are the servo's travel)."""
 
 PAIRS: tuple[tuple[str, str], ...] = (
     ("PTCH_MU", "PTCH_ST_LAMBDA"), ("PTCH_K1_SCALE", "PTCH_K2_SCALE"), ("PTCH_LAMBDA", "PTCH_K1_SCALE"),
@@ -187,8 +187,8 @@ def _fly(point_id: str, controller: str, rate_sensors: bool, overrides: Mapping[
 def evaluate(point_id: str, mode: str, overrides: Mapping[str, float], settings: Settings) -> dict:
     """One Monte Carlo call: mean RMS error [deg] and diverged runs.
 
-    Without rate sensors the PID flies the same estimates too (issue 9): its runs count toward
-    the diverged runs, so a differentiator setting that loses the PID is refused, while the RMS
+    Without rate sensors the PID flies the same estimates too (and must keep control): its runs count
+    toward the diverged runs, so a differentiator setting that loses the PID is refused, while the RMS
     criterion stays the hybrid law's."""
     controller, rate_sensors = MODES[mode]
     summary = _fly(point_id, controller, rate_sensors, overrides, settings)

@@ -1,4 +1,4 @@
-"""The coupled validity region of the flight parameters (issue 19): measured, fitted, validated.
+"""The coupled validity region of the flight parameters: measured, fitted, validated.
 
     python -m bench.param_region [--train 1024] [--validate 2048] [--rounds 3] [--jobs 2] [--seed 0]
 
@@ -25,7 +25,7 @@ flown samples under ``out/param_region/`` (.npz).
    again, ``--rounds`` - 1 times (the edge is where a fit is least sure, and the probes look there).
 5. **Validate** the last fit on ``--validate`` fresh samples it accepts (an independent scramble,
    never fitted on), and count the runs that lose control, exceed 3 x and exceed 10 x the nominal
-   RMS error (a run over 10 x without a loss-of-control verdict is what issue 19 forbids). The
+   RMS error (a run over 10 x without a loss-of-control verdict must not happen). The
    cost: the share of the box the rule accepts (``box_share``).
 6. **Calibrate**, if that sample holds such a run: it becomes the calibration set, the region
    shrinks (the weights divided by ``CALIBRATE`` x the lowest score of such a run) and another
@@ -67,7 +67,7 @@ MARGIN = 1.25
 PROBE = 512
 """Accepted samples flown in each round before the last, to refine the fit (hybrid; pid 1/2, diff 1/4)."""
 REPORT_RATIO = 10.0
-"""Issue 19's bound: no accepted run over this multiple of nominal without a loss-of-control verdict."""
+"""The bound: no accepted run over this multiple of nominal without a loss-of-control verdict."""
 CALIBRATE = 0.97
 """If the last round's probes (never fitted on) hold a run over ``REPORT_RATIO`` without a verdict,
 the region shrinks (every weight divided by c) so that the lowest such score, times this, becomes

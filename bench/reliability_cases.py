@@ -1,4 +1,4 @@
-"""Two cases of ``bench/bench_reliability.py`` (issue 21): a ground-station flood during a real-time
+"""Two cases of ``bench/bench_reliability.py``: a ground-station flood during a real-time
 flight, and a lockstep simulator killed and replaced mid-flight.
 
 ``flood``: the paper scenario at point a in real time (``tools.demo.run_demo``, the two processes),

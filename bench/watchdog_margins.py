@@ -7,7 +7,7 @@ every controller, command profile and disturbance), the runner's per-frame trace
 largest |theta - theta_c| once WD_ALLOW_MS has passed since engagement (where WD_ERR_MAX
 counts), the largest inside that convergence allowance (what the allowance is for), and the
 largest |theta| after engagement (WD_PITCH_MAX counts from engagement); the watchdog is stepped
-over each run's trace as the flight computer would step it. Then the issue's probe,
+over each run's trace as the flight computer would step it. Then the probe,
 PTCH_K1_SCALE=10: when the bounds are first exceeded, when the watchdog trips, and the longest
 stretch the error stays beyond WD_ERR_MAX after the allowance (what a timer reset whenever the
 condition clears would need).
@@ -147,13 +147,13 @@ def nominal_cases(runs: int, params: ParamTable):
 OSCILLATING_SET = {"PTCH_LAMBDA": 4.1, "PTCH_ST_LAMBDA": 0.069, "PTCH_MU": 0.23, "PTCH_R1_B2": 0.076,
                    "PTCH_R1_GAMMA": 0.0, "PTCH_R2_B0": 0.0, "PTCH_R2_B1": 0.0, "PTCH_R2_B2": 0.0,
                    "PTCH_U_MAX": 0.446, "PTCH_K1_SCALE": 2.4}
-"""Issue 19's set: every value within its range, together a limit cycle of about 10 deg RMS at a."""
+"""An in-range set: every value within its range, together a limit cycle of about 10 deg RMS at a."""
 
 
 def probe_cases(runs: int):
-    """The probes, flown 30 s (a limit cycle builds up): PTCH_K1_SCALE=10 (issue 8) and issue 19's
-    in-range set that oscillates, at a and b; and the PID on a servo with a quarter of its top rate
-    at h30-m70 (the campaign's worst cell of that level)."""
+    """The probes, flown 30 s (a limit cycle builds up): PTCH_K1_SCALE=10 (once accepted; it
+    diverged every run) and the in-range set that oscillates, at a and b; and the PID on a servo
+    with a quarter of its top rate at h30-m70 (the campaign's worst cell of that level)."""
     for label, values in (("PTCH_K1_SCALE=10", {"PTCH_K1_SCALE": 10.0}), ("issue-19 set", OSCILLATING_SET)):
         for pid in "ab":
             params = SearchTable(values)  # outside the validated region, on purpose

@@ -39,7 +39,7 @@ def demo_recording(tmp_path_factory) -> Path:
 def standby_flight(tmp_path_factory) -> Path:
     """A 40 s demo flight (point a, seed 0, lockstep at 4x real time) that a scripted ground station
     puts in STANDBY at t = 15 s and ENGAGED again at t = 20 s, as `mode STANDBY` and `mode ENGAGED`
-    in MAVProxy would: the flight of issue 12's acceptance, shortened from 300 s."""
+    in MAVProxy would: the acceptance flight of the mode switch, shortened from 300 s."""
     from autopilot.core.scenario import Scenario
     from autopilot.vehicle.modes import Mode
     from sim_bridge.envelope import get_point

@@ -1,4 +1,4 @@
-"""Parameter ranges that mean something (issue 8): every value the table accepts flies.
+"""Parameter ranges that mean something: every value the table accepts flies.
 
 The ranges in ``autopilot/params.py`` come from ``python -m bench.param_ranges`` (its JSON is
 ``docs/param_ranges.json``): 20-run Monte Carlo searches at points a and b, ends 80 % of
@@ -60,7 +60,7 @@ def nominal_rms_deg(point_id: str, mode: str) -> float:
 
 def test_k1_scale_10_is_refused_with_one_line_naming_parameter_range_and_value(capsys):
     spec = PARAM_BY_NAME["PTCH_K1_SCALE"]
-    assert spec.hi < 10.0  # 10 diverged 20 of 20 runs at point a (RMS 21.5 deg) before issue 8
+    assert spec.hi < 10.0  # 10 diverged 20 of 20 runs at point a (RMS 21.5 deg) when the table still accepted it
     rc = cli.main(["simulate", "--point", "a", "--runs", "20", "--param", "PTCH_K1_SCALE=10"])
     err = capsys.readouterr().err
     assert rc == 2
@@ -88,7 +88,7 @@ def test_each_end_of_the_range_flies_one_at_a_time_at_a_and_b(name):
             rms, diverged = fly(point_id, mode, {name: value})
             assert diverged == 0, (name, value, point_id)
             assert rms < FAIL_RATIO * nominal_rms_deg(point_id, mode), (name, value, point_id, rms)
-            if mode == "hybrid-diff":  # the PID flies the same estimates and must keep control (issue 9)
+            if mode == "hybrid-diff":  # the PID flies the same estimates and must keep control
                 assert fly(point_id, "pid-diff", {name: value})[1] == 0, (name, value, point_id)
 
 

@@ -1,6 +1,6 @@
-"""The validated region of the flight parameters: the rule, where it is enforced, and the issue's set.
+"""The validated region of the flight parameters: the rule, where it is enforced, and an oscillating set.
 
-Issue 19's set: every value within its one-at-a-time range, together a limit cycle of about 10 deg
+That set: every value within its one-at-a-time range, together a limit cycle of about 10 deg
 RMS at point a. It must be refused from a ground station, the command line and a parameter file,
 and, forced through with ``--allow-unvalidated``, be caught by the loss-of-control watchdog.
 """

@@ -1,4 +1,4 @@
-"""Issue 8's acceptance flight: the two real processes in lockstep paced at 1 x; during the flight
+"""The lockstep reliability acceptance flight: the two real processes in lockstep paced at 1 x; during the flight
 one datagram holding the byte 0xFD reaches the simulator's port and the autopilot is stopped
 (SIGSTOP) for 300 ms. The true-state log must be identical, byte for byte, to the undisturbed
 flight's: a stray byte costs no frame, and a stalled flight computer is no outage in lockstep.

@@ -1,5 +1,5 @@
 """Hostile inputs around airframes: schedule files, their airframe parameters, a schedule for
-the wrong aircraft, the report's and design's options (issue 10's review). Real components
+the wrong aircraft, the report's and design's options. Real components
 throughout, no JSBSim flight longer than a couple of seconds.
 
 The project rule every test here leans on: bad input gets a clear one-line error (the

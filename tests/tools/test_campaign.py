@@ -104,7 +104,7 @@ def test_unknown_names_are_refused_by_the_parser(text, capsys):
 
 
 def test_bias_two_at_point_a_loses_no_hybrid_run():
-    """The issue's case: 2 rad/s^2 at point a, 20 runs (23 deg of pitch at engagement)."""
+    """The campaign's hard case: 2 rad/s^2 at point a, 20 runs (23 deg of pitch at engagement)."""
     rec = run_cell({"point": {"plant": "delilah", "id": "a"}, "controller": "hybrid", "runs": 20, "seed": 0,
                     "setup": {"bias_rad_s2": 2.0}})
     assert rec["error"] == "" and rec["diverged"] == 0

@@ -1,4 +1,4 @@
-"""Review of the robustness campaign (issue 11): defects found, each pinned by a test."""
+"""Review of the robustness campaign: defects found, each pinned by a test."""
 
 from __future__ import annotations
 
@@ -197,7 +197,7 @@ def test_a_law_with_a_parameter_file_is_its_own_controller_keyed_by_the_values(t
     doc = json.loads((out / "results.json").read_text())
     rows = {r["controller"]: r for r in doc["rows"]}
     assert set(rows) == {"hybrid", "hybrid@k1"} and rows["hybrid"]["key"] != rows["hybrid@k1"]["key"]
-    # The paper's gains against K1 x 2.4 in this gust (issue 20: 0.077 deg at a over 20 runs).
+    # The paper's gains against K1 x 2.4 in this gust (measured: 0.077 deg at a over 20 runs).
     assert rows["hybrid@k1"]["rms_mean"] < 0.5 * rows["hybrid"]["rms_mean"]
     assert main(argv) == 0 and json.loads((out / "results.json").read_text())["flown"] == 0
     k1.write_text("PTCH_K1_SCALE 2.0\n")

@@ -1,5 +1,5 @@
 """Wrong command-line input: exit code 2 and one line naming the option, never a traceback or a
-silent accept (issue 8, item 8, the tools' commands). Run through ``tools.cli.main``."""
+silent accept (the tools' commands). Run through ``tools.cli.main``."""
 
 from __future__ import annotations
 

@@ -100,7 +100,7 @@ def test_no_rate_sensors_does_not_diverge(point):
 @pytest.mark.parametrize("point", [POINT_A, POINT_B], ids=["a", "b"])
 @pytest.mark.parametrize("controller", ["hybrid", "pid"])
 def test_without_rate_sensors_tracking_is_within_a_tenth_of_a_degree(point, controller):
-    # Issue 9: the primary problem (no q, no dtheta_c/dt measured) within 0.10 deg RMS at a and b;
+    # Required: the primary problem (no q, no dtheta_c/dt measured) within 0.10 deg RMS at a and b;
     # the 100-run means are 0.0186 / 0.0467 deg for hybrid (docs/results.md).
     r = run_closed_loop(point, runs=1, seed=2, controller=controller, rate_sensors=False)
     assert not r.metrics.diverged.any()

@@ -1,4 +1,4 @@
-"""pitchloop tune (issue 20): one procedure for every law, on the campaign's engine."""
+"""pitchloop tune: one procedure for every law, on the campaign's engine."""
 
 from __future__ import annotations
 

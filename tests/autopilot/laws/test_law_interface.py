@@ -1,4 +1,4 @@
-"""One interface for every law (issue 9): ``reset()``, ``step(inputs, dt_s)``, one ``ControlStatus``.
+"""One interface for every law: ``reset()``, ``step(inputs, dt_s)``, one ``ControlStatus``.
 
 Every registered law is stepped here with the same ``ControlInputs`` and must report the same
 record type; the pitch loop gets its law from the registry. The flight computer's and the

@@ -1,4 +1,4 @@
-"""Faults the no-rate-sensor mode must survive (review of issue 9; each failed before its fix).
+"""Faults the no-rate-sensor mode must survive (found in review; each failed before its fix).
 
 - a gyro that is absent or failed (NaN pitchspeed) must not stop a loop that does not use it;
 - a rejected pitch sample must not shorten the dt the rate estimator is given next;

@@ -255,7 +255,7 @@ def test_engaged_beyond_the_command_bound_the_command_ramps_in_from_the_measured
 
 
 def test_a_two_rad_s2_bias_at_point_a_is_flown_without_loss_of_control():
-    """Issue 11: with the bias the pitch at engagement is 23 deg; the command ramps in from it."""
+    """A 2 rad/s^2 bias: the pitch at engagement is 23 deg; the command ramps in from it."""
     from sim_bridge.envelope import get_point
     from tools.closed_loop import run_closed_loop
 

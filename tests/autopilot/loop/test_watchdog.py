@@ -211,7 +211,7 @@ def _fly(point_id: str, scenario: Scenario, bias_rad_s2: float = 0.0, seed: int 
 
 
 def test_closed_loop_a_bias_beyond_the_controls_authority_trips_within_a_second():
-    # PTCH_K1_SCALE=10 (the issue's probe) depends on that parameter's range; a pitching-moment bias
+    # PTCH_K1_SCALE=10 (the watchdog's first probe) depends on that parameter's range; a pitching-moment bias
     # depends on no parameter. The law keeps |u| <= PTCH_U_MAX = 0.209 rad (eq. 15); at point a that
     # is H[4] * 0.209 = 4.86 rad/s^2 of pitch acceleration, so a 10 rad/s^2 bias leaves at least
     # 5.1 rad/s^2 uncancelled: from trim (theta 7.1 deg), 1/2 * 5.1 * t^2 reaches the 30 deg pitch
@@ -290,8 +290,8 @@ def test_the_flight_computer_goes_to_lost_control_with_a_critical_text_and_a_neu
 
 
 def test_an_engaged_request_every_250_ms_does_not_keep_a_lost_loop_from_tripping():
-    """ENGAGED while engaged changes nothing: the watchdog's timer is not reset (issue 19: a request
-    every 250 ms kept a 22 deg error flying)."""
+    """ENGAGED while engaged changes nothing: the watchdog's timer is not reset (a request
+    every 250 ms once kept a 22 deg error flying)."""
     from test_link_trust import _Wire
 
     from autopilot.vehicle.modes import Mode

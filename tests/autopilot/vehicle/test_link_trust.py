@@ -1,4 +1,4 @@
-"""The sim link believes only its paired peer, and bad input costs no good frame (issue 8).
+"""The sim link believes only its paired peer, and bad input costs no good frame.
 
 Each defect a probe found is pinned here with the numbers it failed with:
 - one 0xFD datagram swallowed the next ~265 bytes (the lockstep bridge stalled ~1 s);

@@ -50,7 +50,7 @@ def test_mode_changes_are_in_the_sim_tlog_and_the_simulators_log(demo_recording)
     assert "sim: autopilot [6]: mode ENGAGED: scenario engagement at t = 2.000 s" in sim_log
 
 
-# --- the end of the flight and the ground station's log (issue 12, item 6) --------------------
+# --- the end of the flight and the ground station's log ----------------------------------
 def _heartbeats(path, sysid: int = 1) -> list:
     log = mavutil.mavlink_connection(str(path))
     out = []
