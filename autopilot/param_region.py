@@ -1,26 +1,8 @@
 """The validated region of the flight parameters: which combinations of in-range values may fly.
 
-Each parameter's range was measured one at a time (docs/parameters.md); values each within
-range can still fly badly together (ten in-range values once gave a 10 deg limit cycle).
-So each law's parameters are also checked as one point. In normalised coordinates
-
-    z = 0 at the default, +1 at the range's upper end, -1 at its lower end
-
-(logarithmic on a side whose ends are both positive, linear on a side that reaches 0), a
-combination of a group is accepted when its score
-
-    s(z) = sum_i  a_i * max(z_i, 0) + b_i * max(-z_i, 0)  <=  1
-
-with measured weights 0 <= a_i, b_i <= 1 (``autopilot/param_region.json``, written by
-``python -m bench.param_region``; docs/parameters.md gives the weights and what they cost).
-Weights of at most 1 keep every single range end valid, as measured; together the terms
-cut the corners of the box where the sampled combinations lost control or tracked worse
-than 3 x nominal. The region is convex in z and contains the defaults.
-
-The rule holds for the box it was measured in, and judges in its coordinates: a scheduled
-law's range an airframe file narrows (within Delilah's) is still judged; a group with a
-per-airframe range of its own (``airframe_specs``, the T-38's PID) is checked against its
-ranges only.
+Values each within range can still fly badly together, so each law's parameters are also
+scored as one point against measured weights (``autopilot/param_region.json``).
+Details: docs/design_notes.md, section "Module notes: autopilot/param_region.py".
 """
 
 from __future__ import annotations

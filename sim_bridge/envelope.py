@@ -1,52 +1,8 @@
 """Delilah linear pitch-plane models: the paper's points a and b, and a 42-point envelope grid.
 
-Levant et al. (2000), section III: the decoy is described by 42 linearisations
-
-    d/dt [x1 x2 x3 theta q]^T = G [x1 x2 x3 theta q]^T + H u
-
-x1, x2 body velocity components [ft/s] (x2 positive down the body z axis), x3 height [ft],
-theta pitch [rad], q pitch rate [rad/s], u stabiliser angle [rad]. All states are deviations
-from trim. The paper prints only two of them, points a and b; ``POINT_A`` and ``POINT_B``
-hold those matrices exactly as restated in ``shared/spec/paper-digest.md`` section 2.
-
-THE OTHER 40 POINTS ARE A RECONSTRUCTION, NOT PAPER DATA. The paper does not publish them.
-``grid_points()`` substitutes a Mach x altitude grid (altitudes 0..30000 ft in 6000 ft
-steps, Mach 0.40..0.85 in 0.05 steps, kept where 200 <= p <= 900 psf in the ISA; exactly 42
-points) whose matrices ``synthesise()`` builds from a and b by similarity scaling:
-
-1. Every entry is written as ``entry = s(h, M) * c(M)``: a flight-condition scale ``s``
-   times a Mach-dependent coefficient ``c``. The scales, per entry (1-based g_ij, h_i):
-
-   - aerodynamic force/moment derivatives w.r.t. x1, x2, q (g11 g12 g21 g22 g51 g52 g55):
-     ``rho*V`` (a derivative of 1/2 rho V^2 S C w.r.t. a velocity is rho V S C);
-   - control derivatives (h1 h2 h5): dynamic pressure ``p``;
-   - height derivatives (g13 g23 g53): the inverse density scale height
-     ``-(1/rho) d(rho)/dh`` (at fixed speed an aerodynamic force changes with height only
-     through density; at point a, g23 = 0.001 ~ g0 / 31,000 ft is exactly this term);
-   - g54 (a moment proportional to attitude, physically odd, see the digest): ``p``,
-     like any aerodynamic moment; it is 1e-5 at a, so this choice hardly matters;
-   - gravity and kinematic entries, rebuilt from the trim pitch theta0 and airspeed V:
-     g14 ~ g0 cos(theta0), g24 ~ g0 sin(theta0) (printed as -g cos, -g sin), g15 ~ V sin(theta0)
-     (-W0), g25 ~ V cos(theta0) (+U0), and the h-dot row g31 ~ sin(theta0),
-     g32 ~ cos(theta0), g34 ~ V; g45 = 1 and the structural zeros stay as they are.
-
-   For the gravity/kinematic entries ``c`` is therefore the ratio of the printed entry to
-   its ideal flight-mechanics value: about 1 (the printed V sits 0.55 % below the ISA true
-   airspeed at both a and b, and the printed g sin(theta0) terms are off by rounding), so the
-   published quirks are carried smoothly across the grid instead of being thrown away.
-2. The trim pitch scales with 1/p: ``theta0 = c_theta(M) / p`` (trim lift coefficient
-   ~ W / (p S)); theta0 at a and b is ``asin(g31)`` as the digest prescribes.
-3. Each coefficient is interpolated linearly in Mach between M = 0.40 (from a) and 0.85
-   (from b); outside [0.40, 0.85] it is clamped at the nearer end (extrapolating two points
-   could flip signs of small derivatives), while the scales still follow (h, M).
-4. Scales use the ISA at the given altitude (density, speed of sound, static pressure;
-   ``p = 0.7 P_s M^2``). They only ever enter as ratios, so their units cancel.
-
-Implementation: with t the Mach weight, entry = (1 - t) e_a (s / s_a) + t e_b (s / s_b),
-which is algebraically s * [(1 - t) c_a + t c_b] with c_a = e_a / s_a. At a's condition
-s / s_a is 1.0 exactly and t = 0, so a's G and H come back bit for bit; the same for b.
-All 42 grid points are open-loop stable (largest eigenvalue real part about -5e-4 1/s,
-the slow height mode at h06-m85).
+Points a and b are the paper's matrices; the other 40 are a reconstruction (similarity scaling
+of a and b over a Mach x altitude grid), not paper data.
+Details: docs/envelope.md, section "Module notes: sim_bridge/envelope.py".
 """
 
 from __future__ import annotations

@@ -1,23 +1,8 @@
 """What a faulty world does differently: the plant's own model, sensor errors, a weaker servo.
 
-The flight computer is not told: its schedule still reads p and Mach and assumes the paper's
-models, which is the point of the robustness campaign (``tools/campaign.py``). Nominal values
-give the nominal world to the bit (each fault is skipped, not applied as a no-op arithmetic).
-
-- ``h_scale``: the control column H times this (control effectiveness against what K1 = 44/h5
-  of the schedule assumes);
-- ``g_spread``: each aerodynamic entry of G (the derivatives with respect to x1, x2, x3 in the
-  force rows and every entry of the moment row) times 1 + U(-g_spread, g_spread), drawn per run;
-  the gravity and kinematic entries (g14, g15, g24, g25, the h-dot and theta-dot rows) are
-  flight mechanics, not aerodynamics, and stay;
-- ``extra_delay_s``: added to both sensor delays (theta 0.016 s, q 0.005 s);
-- ``noise_scale``: the pitch and rate errors times this;
-- ``static_bias_pa``, ``pitot_bias_pa``: port errors (``Sensors``);
-- ``servo_step_scale``, ``servo_stop_scale``: a larger step, a longer stop on reversal;
-- ``servo_move_interval``: at most one step per that many 512 Hz samples (a rate limit).
-
-``faults_from_items`` builds one from (NAME, VALUE) pairs (``--fault NAME=VALUE``, parsed in
-``tools/cli/options.py``), ``fault_argv`` gives back the options of a ``WorldFaults``.
+``WorldFaults`` is what the robustness campaign varies; nominal values give the nominal world
+to the bit.
+Details: docs/design_notes.md, section "Module notes: sim_bridge/faults.py".
 """
 
 from __future__ import annotations

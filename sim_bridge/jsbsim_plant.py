@@ -1,28 +1,8 @@
 """A nonlinear 6-DOF airframe on JSBSim behind the same servo, sensors and sim link.
 
-JSBSim (the flight-dynamics engine of FlightGear and ArduPilot SITL) flies one of its
-shipped aircraft, trimmed for level flight at the requested altitude and Mach, at the
-servo's 512 Hz. ``JsbsimPlant`` has the linear ``Plant``'s interface, so ``SimWorld``,
-the bridge and the in-process runner step it unchanged.
-
-Mapping between the two worlds (docs/jsbsim.md):
-
-- The stepper servo's output v [rad] (its travel +/-0.446 rad) moves the elevator away
-  from its trim: ``fcs/elevator-cmd-norm = -v / 0.446``, on top of the trim JSBSim found
-  (``fcs/pitch-trim-cmd-norm``). The sign makes positive v pitch the nose up, as the
-  paper's u does (h5 > 0); JSBSim's positive elevator is trailing edge down. The
-  aircraft's own FCS then shapes and clips it (for the T-38: the pitch-feel gain with
-  Mach and the asymmetric stabilator range).
-- The plant's ``x`` is the paper's deviation state about the trim: [u - u0, w - w0
-  (body axes, w positive down), h - h0, theta - theta0, q]; ``theta_rad`` is the true
-  absolute pitch.
-- Axes the pitch loop does not fly are held by ``HeldAxes``, stepped at the 64 Hz frame
-  rate: a wing leveller, a yaw damper and an auto-throttle that holds the trim Mach.
-- A gust (ft/s, along body x2) is a downward wind ``atmosphere/wind-down-fps``: the same
-  thing to small pitch angles. A pitching-moment bias has no input in JSBSim's aircraft
-  files, so it is refused.
-- The terrain is put 10,000 ft below sea level so that the grid's sea-level points fly in
-  free air, as the paper's air-launched decoy does.
+``JsbsimPlant`` has the linear ``Plant``'s interface, so ``SimWorld``, the bridge and the
+in-process runner step it unchanged.
+Details: docs/jsbsim.md, section "Module notes: sim_bridge/jsbsim_plant.py".
 """
 
 from __future__ import annotations

@@ -1,23 +1,7 @@
-"""The vehicle's sensors at 64 Hz (paper section III and V), vectorised over runs.
-
-Pitch and pitch rate are read from a 512 Hz history of the true state with the
-paper's delays (theta 0.016 s, q 0.005 s; linear interpolation between history
-samples), then noise is added and the values pass through float32 as on the wire.
-Air data (static and impact pressure, static temperature) follow the simulated
-altitude and speed through the ISA atmosphere.
-
-Noise profiles:
-- ``paper-mc``: the Monte Carlo runs of section V: theta error first-order
-  Gauss-Markov, sigma 0.01 deg, correlation time 2 s; q error white, sigma 0.1 deg/s.
-- ``bounded``: the design bounds of section III: |theta error| <= 0.1 deg,
-  |q error| <= 0.02 rad/s, uniform.
-- ``none``.
-
-For a single run the history holds Python floats and ``measure`` computes on floats
-(the atmosphere and air-data maths are written once, for floats and arrays, through
-``autopilot.core.ops``), then rounds all float32 fields in one struct call, and the frame
-holds Python floats (and an int temperature): the same IEEE operations as the array
-path, so the same bits, at a fraction of numpy's per-call cost.
+"""The vehicle's sensors at 64 Hz (paper section III and V), vectorised over runs: delayed,
+noisy pitch and pitch rate (``paper-mc``, ``bounded`` or no noise) and air data through the ISA,
+rounded through float32 as on the wire.
+Details: docs/design_notes.md, section "Module notes: sim_bridge/sensors.py".
 """
 
 from __future__ import annotations

@@ -1,25 +1,7 @@
-"""The Delilah stepper servo (paper section III), vectorised over runs.
-
-A chain of effects applied at every 512 Hz input sample, in this order:
-1. required direction d = sign(u - v); inside half a step of u it is 0 (no move
-   brings v closer to u by more than it overshoots), and for a non-finite u it is 0 (hold);
-2. reversal: if d is non-zero and opposite to the last non-zero direction, a stop
-   of 1/32 s (16 samples, this sample counted) starts, or restarts if one is running;
-3. move: unless stopped, v moves one step of 0.2 deg (0.0035 rad) in direction d;
-4. saturation: |v| stays within the travel of 0.446 rad (whole steps: 127 steps, 0.4445 rad).
-v is kept as an integer step count so it never drifts off the step grid.
-
-A faulty servo (the robustness campaign's, ``sim_bridge/faults.py``) may take larger steps, stop
-longer on a reversal, or move at most once every ``move_interval`` samples: a rate limit of
-step x 512 / move_interval rad/s (a stepper losing torque). The nominal servo moves every sample.
-
-``sample`` applies one sample to every run (numpy, any n_runs). ``run`` applies a
-frame's worth of samples; for one run with Python-float commands it steps the same
-chain on Python ints in a tight loop (``_run_one``), which gives the same steps,
-directions, stops and reversal counts as ``sample``: the logic is integer, and the
-only float operations (u - steps*step, compared with half a step) are the same IEEE
-operations on both paths. A non-finite command (NaN, inf) has no direction on either
-path: the servo holds.
+"""The Delilah stepper servo (paper section III), vectorised over runs: 0.2 deg steps at
+512 Hz, a 1/32 s stop on each reversal, saturation at 0.446 rad, kept as an integer
+step count.
+Details: docs/design_notes.md, section "Module notes: sim_bridge/servo.py".
 """
 
 from __future__ import annotations

@@ -1,23 +1,7 @@
 """The robustness campaign on Dask distributed, cached and streamed: the grid of cells
 (``campaign_grid``), the engine that flies them (``engine``), the cache and the streamed results
-(``ResultStore``, ``run_campaign``) and their summary (``campaign_summary``). ``pitchloop campaign``
-parses the selection and prints the verdict in ``tools/cli/campaign.py``.
-
-Every cell of the grid (``tools/campaign_grid.py``) is a task. By default a ``LocalCluster`` of
-one single-threaded worker process per core runs them; ``--scheduler tcp://HOST:PORT`` sends them
-to an existing cluster instead (its workers need pitchloop installed, the same version).
-``--in-process`` flies the same cells through the same ``run_cell`` in this process, one after
-the other, for debugging (with ``--families``, ``--points``, ``--levels`` to pick one).
-
-Cache: a finished cell is stored as ``OUT/cache/KEY.json``, KEY a hash of the cell's spec (point,
-controller, runs, seed, setup) and of the code that flies it (every ``.py`` file of
-``autopilot/`` and ``sim_bridge/``, the schedules, the runner and the metrics): a re-run flies only
-what is missing or what a code change made stale, and an interrupted campaign resumes. A cell
-that failed is reported, not cached.
-
-Results stream as cells finish to ``OUT/results.csv`` (one row per family, level, controller and
-point; cached rows first), and at the end to ``OUT/results.json`` with the grid's description.
-``--doc`` then writes ``docs/robustness.md`` and its figures from them (``tools/campaign_report.py``).
+(``ResultStore``, ``run_campaign``) and their summary (``campaign_summary``).
+Details: docs/design_notes.md, section "Module notes: tools/campaign.py".
 """
 
 from __future__ import annotations

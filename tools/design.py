@@ -1,24 +1,7 @@
 """The paper's gain-scheduling method carried to another airframe (``pitchloop design`` parses and
 prints in ``tools/cli/design.py``): trim and linearise a grid (``design_grid``, ``trim_models``),
 fit the schedule (``jsbsim_design``, ``delilah_design``), plot the fit (``plot_design``).
-
-For each point of an altitude x Mach grid (kept where the ISA dynamic pressure lies in
-the paper's 200..900 psf): trim for level flight, linearise about the trim by central
-finite differences into the paper's five-state form
-
-    d/dt [x1 x2 x3 theta q] = G [x1 x2 x3 theta q] + H v
-
-(x1, x2 body-axis velocities u, w [ft/s], w positive down; x3 height [ft]; v the servo
-output [rad]), check the model (stability, short-period and phugoid modes), compute the
-per-model gains by the proportionality principle (``autopilot.loop.scheduler.model_gains``:
-K1 = 44/h5, K2 from the bound on du_eq/dt, as the paper derived them for Delilah), and fit
-the basis of (19)-(20) to them by least squares. The output file holds the schedule
-(``pitchloop autopilot --schedule FILE``) and every model, gain and residual.
-
-The poles of the basis follow the paper's proportions: p_pole = 0.4 p_min (80 psf for
-200 psf) and M_pole = M_max + 0.25 (1.1 for 0.85). ``--aircraft delilah`` runs the same
-pipeline on the 42 linear Delilah models (the plant is linear, so the finite differences
-give back G and H to rounding, and K1 = 44/h5 per model).
+Details: docs/jsbsim.md, section "Module notes: tools/design.py".
 """
 
 from __future__ import annotations

@@ -1,22 +1,7 @@
 """A MAVProxy module for pitchloop vehicles: their mode names, and their integer parameters read and set
 bytewise. ``mavproxy.py --load-module tools.mavproxy_pitchloop`` (or ``module load
 tools.mavproxy_pitchloop`` at MAVProxy's prompt), with pitchloop installed where MAVProxy runs.
-
-Parameters: the vehicle encodes INT32 parameters bytewise (AUTOPILOT_VERSION's PARAM_ENCODE_BYTEWISE),
-which MAVProxy 1.8.75 decodes only for PX4 (``mavproxy_param.py``, ``handle_px4_param_value``, by the
-autopilot its parameter state remembers from component 1's HEARTBEAT). After each HEARTBEAT of a
-pitchloop vehicle this module has that state remember PX4 for it, so ``param show``, ``param set``
-(typed INT32, bytewise) and ``param save``/``load`` see the integers themselves: without it they show
-an integer's bytes (100 as 1.4e-43) and ``param save`` writes them as 0.
-
-Why a module: MAVProxy 1.8.75 takes mode names only from pymavlink's tables by MAV_TYPE
-(``mavproxy_mode.py``: ``self.master.mode_mapping()``), ArduPlane's for a fixed wing, and does not
-read the standard modes protocol (AVAILABLE_MODES) the vehicle answers. Loaded, this module adds
-STANDBY, ENGAGED, FAILSAFE and LOST_CONTROL (custom modes 100-103) beside ArduPlane's names in that
-MAVProxy's memory, so ``mode STANDBY`` and ``mode ENGAGED`` work and heartbeats show the names;
-nothing is written to disk (``pitchloop modes --pymavlink-map`` writes the same names to pymavlink's
-file instead, for every pymavlink tool). ArduPlane's names stay, and the vehicle refuses them
-(``mode MANUAL`` is custom mode 0: DENIED).
+Details: docs/gcs.md, section "Module notes: tools/mavproxy_pitchloop.py".
 """
 
 from __future__ import annotations

@@ -1,40 +1,7 @@
 """The live dashboard of one vehicle on a MAVLink link or tlog that ``pitchloop monitor LINK`` shows:
 its state, its screen and the session that feeds it (``MonitorSession``); the command is
 ``tools/cli/monitor.py``'s.
-
-Two layers, as everywhere in pitchloop:
-
-- ``MonitorState`` is pure: ``feed(msg, now_s)`` takes any decoded MAVLink message and
-  the time it was received; nothing reads a clock or a socket. It never raises on a
-  message it does not expect or on missing, non-finite or malformed fields, so an
-  ArduPilot or PX4 vehicle shows what it sends and "—" for the rest.
-- ``render(state, now_s)`` turns the state into a rich renderable (a ``Group`` of
-  panels and tables); ``MonitorSession`` opens the link through ``autopilot.wire.link.Link``
-  (as a ground station: sysid 255, compid 190) or plays the tlog, and feeds the state; the
-  command (``tools/cli/monitor.py``) redraws it with ``rich.live.Live`` on a terminal.
-
-Which vehicle: ``--sysid N``, or else the first HEARTBEAT that looks like a vehicle
-(``tools.logs.reader.is_vehicle_heartbeat``: not a ground station, gimbal, ADS-B receiver,
-onboard computer or other peripheral, autopilot not ``MAV_AUTOPILOT_INVALID``; with ``--sysid``
-an invalid autopilot is accepted). Everything shown comes from that system id. Its HEARTBEAT's
-type and autopilot say whether a fixed-wing pitch loop can fly it (``tools.logs.signals.VehicleType``):
-a quadplane in a Q-mode hovers, and a vehicle that is no fixed wing has no elevator read. With no
-vehicle HEARTBEAT ``NO_VEHICLE_S`` after the start (on the source's clock), the screen says so, and
-what it did hear.
-
-Losses, per (sysid, compid) as pymavlink's ``mavloss`` and ``mavutil`` (``mav_loss``,
-``packet_loss``) count them: MAVLink gives every packet of a (sysid, compid) stream a sequence
-number, one byte, incremented per packet sent; a received packet whose sequence is not the last
-one + 1 (mod 256) follows a gap of ``(seq - last - 1) mod 256`` lost packets, and a source's loss
-is lost / (received + lost). A SiK radio's own packets (51/68) are left out, as pymavlink leaves
-them out. The type of a lost packet cannot be known, so there is no loss per message type: the
-monitor once charged each gap to the type received after it and showed "HEARTBEAT 100 lost 46.9 %"
-on a link that lost 4.8 %, all its gaps falling before HEARTBEATs. Two differences from mavloss,
-both on purpose: the same sequence number twice is a duplicate, not 255 losses; and ids the
-dialect does not know count as received (they used a sequence number), where mavloss, which skips
-them, counts them as lost. Undecodable data does not count. Messages are decoded with the
-project's dialect (``autopilot.wire.dialect``), so an ArduPilot vehicle's own messages are named
-and counted, not unknown.
+Details: docs/user_guide.md, section "Module notes: tools/monitor.py".
 """
 
 from __future__ import annotations

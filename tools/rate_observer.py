@@ -1,58 +1,8 @@
 """A model-based pitch-rate observer: a steady-state Kalman filter on one linear model.
 
-The engineering alternative to Levant's differentiator (``autopilot/loop/rate_estimate.py``):
-the same ``PitchRateEstimator`` interface, but q comes from the linear model of a flight
-point (G, H of ``sim_bridge/envelope.py``) corrected by the measured pitch. It lives in
-``tools`` because it needs the plant model, which the flight computer does not have
-(``autopilot`` may not import ``sim_bridge``); it is a comparison, not flown.
-
-Model, sampled at the frame period T = 1/64 s (the sample period belongs to the system):
-
-    [x; d][k+1] = Ad [x; d][k] + Bd u[k]   (exact ZOH of dx/dt = G x + H u + e5 d, u held over the frame)
-    d[k+1]      = d[k] + w_d                (pitching-moment disturbance on dq/dt [rad/s^2], a random walk)
-    b[k+1]      = phi b[k] + w_b            (the pitch sensor's Gauss-Markov error)
-    m[k+1]      = c' [x; d][k]              (one-frame delay register)
-    y[k]        = theta0 + m[k] + b[k] + v[k]   (the measured pitch, absolute)
-
-with x = [x1 ft/s, x2 ft/s, x3 ft, theta rad, q rad/s] the deviations from the model's trim
-theta0 = asin(g31). The states in order: x1, x2, x3, theta, q, d, b, then the delay register.
-
-- **Input.** u is the servo *command* of the previous frame (``u_prev_rad``), held over the
-  frame (ZOH). The real surface angle v is the stepper servo's output (``sim_bridge/servo.py``):
-  it follows u in 0.2 deg steps at up to 1.79 rad/s, stops 1/32 s at each reversal, and during
-  the frame the command itself ramps by du_dyn * tau, which the interface does not pass. So
-  v - u is modelled as white input noise of ``servo_sigma_rad`` (one servo step, 0.0035 rad, by
-  default: the closed loops measure a frame-to-frame std of v - u of 0.002-0.005 rad), entering
-  through H like the input itself; what is not white in it, the disturbance state takes.
-- **Disturbance.** d is a constant pitching moment on dq/dt (a random walk of intensity
-  ``disturbance_rw_rad_s2``), so a structural bias (``--bias``), a wrong control power and
-  the servo's mean lag do not bias q. Its default, 0.2 rad/s^2 of change per second, is the
-  moment a 30 % model error misses during the paper's manoeuvre (30 % of h5 = 23 rad/s^2/rad
-  times the ~0.01 rad the command moves in the ramp at point a, 0.07 rad/s^2, plus 30 % of
-  Mq = -0.6 1/s times q = 0.06 rad/s, within about a second); ``bench/rate_observer.py``
-  measures 0.05 to 1.
-- **Delay.** The pitch sample is ``delay_s`` (0.016 s) old: n = round(delay/T) frames (1 here)
-  of delay register, and the residual r = delay - n T (0.375 ms) by c' = row theta of
-  expm(-A r) (the state r before the frame instant, the input over r ignored). The estimate
-  of x[k] is then the filtered state itself: no forward prediction, and the cross-covariance
-  between the delayed and the current state carries the correction. (Predicting a delayed
-  estimate forward by the model gives the same estimate for a linear model; the register
-  keeps the filter one ordinary Kalman filter.)
-- **Measurement noise.** The sensor's error (``sim_bridge/sensors.py``, the paper's Monte Carlo)
-  is first-order Gauss-Markov, sigma 0.01 deg with a 2 s correlation time: from frame to frame
-  it moves by 2.2e-5 rad only, so it is a state (b), not white noise; white noise of 0.01 deg
-  would tell the filter that the frame-to-frame differences, which carry q, are about ten times
-  noisier than they are. The white part left, ``theta_white_rad`` (1e-6 rad), covers the sensor's
-  linear interpolation of its 512 Hz history (up to (1/512)^2/8 |d2theta/dt2| ~ 5e-7 rad) and
-  the float32 wire (~4e-9 rad); ``theta_gm_tau_s=0`` folds the GM error into white noise instead.
-
-The constant gain K solves the filter's discrete algebraic Riccati equation
-(``scipy.linalg.solve_discrete_are``). A step is predict, innovate, correct,
-s' = F s + B u; s = s' + K (y - theta0 - C s'); q = s[4], folded into one product
-s = [(I - K C) F, (I - K C) B, K] [s; u; y - theta0]. Floats and (runs,) arrays alike: the
-state is (n_states,) or (n_states, runs). Non-finite pitch: that run's step is a prediction
-only; a non-finite command counts as 0; both are clipped to their physical ranges first, so a
-finite input cannot overflow the (stable) filter.
+The engineering alternative to Levant's differentiator, with the same ``PitchRateEstimator``
+interface; in ``tools`` because it needs the plant model. A comparison, not flown.
+Details: docs/primary_problem.md, section "Module notes: tools/rate_observer.py".
 """
 
 from __future__ import annotations

@@ -1,37 +1,7 @@
 """Recorded flights flown again: ``refly`` re-runs the controller on a tlog (``ReflyOptions`` in,
 ``ReflyResult`` out, per mode segment); ``pitchloop replay refly`` parses and prints in
 ``tools/cli/replay.py``.
-
-``refly`` feeds the recorded sensor messages through a ``PitchLoop`` offline, as fast as it
-can, and compares its commands with the recorded ones, per mode segment of the flight.
-
-- A **pitchloop tlog** (``autopilot-sim.tlog`` or ``sim.tlog``: sensor frames from the
-  simulator, system 2, answered by HIL_ACTUATOR_CONTROLS from the autopilot): frames are
-  built by the autopilot's own ``SensorFrameDecoder``; each frame is stepped engaged or not as
-  the recorded answer's SAFETY_ARMED mode flag says (the answer is the HIL_ACTUATOR_CONTROLS
-  with ``time_usec == time_boot_ms * 1000``); the re-flown controls[1..4] go through the same
-  float32 encoding and must equal the recorded ones bit for bit.
-- A **foreign tlog** (another autopilot, any rate): ATTITUDE and SCALED_PRESSURE (or VFR_HUD
-  airspeed and altitude through the ISA) are resampled to 64 Hz by zero-order hold on the
-  vehicle's boot clock, the controller engages at ``--engage-at`` or where the vehicle's
-  HEARTBEAT says a pitch loop flies (``tools.logs.signals``), and what pitchloop would have
-  commanded is set beside what was flown (HIL_ACTUATOR_CONTROLS, or SERVO_OUTPUT_RAW on the
-  elevator's channel with its PWM range and reversal).
-
-Every message is decoded through the log layer (``tools.logs``). The result is given for the
-whole log and for each segment (a stretch in one mode: ``tools.logs.signals.segments``).
-What the log is (pitchloop or foreign, which vehicle) is decided from its first 20,000
-records; a foreign log is then scanned whole for its senders and arming time. The exit code
-is 0 when the comparison is written; ``--check`` makes it 1 when a pitchloop log is not
-re-flown bit for bit, or a foreign segment misses ``--max-rms-diff-deg``.
-
-Only fixed-wing flight is re-flown and compared (``tools.logs.signals.VehicleType``, from the
-vehicle's HEARTBEAT): a quadplane's Q-modes are hover/VTOL segments, stepped but never engaged;
-a vehicle that is not a fixed wing (a copter, rover, boat, submarine, ...) is not re-flown at
-all. The result says what was not judged and why (``not_judged``); with nothing else to judge,
-``--check`` has nothing to fail.
-
-``pitchloop replay play`` plays a tlog back onto a link (``tools/replay_play.py``).
+Details: docs/user_guide.md, section "Module notes: tools/replay.py".
 """
 
 from __future__ import annotations

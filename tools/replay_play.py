@@ -1,21 +1,7 @@
 """A recorded flight played back onto a link, headless (``play``; ``pitchloop replay play TLOG --out
-LINK`` parses and prints in ``tools/cli/replay.py``).
-
-Only the vehicle's own messages are played (records whose source system is the vehicle:
-in an autopilot's tlog that is what it sent, not what it received), every one of them, as the
-raw recorded packets (sequence numbers and signatures intact): the messages of the project's
-dialect (``autopilot.wire.dialect``, ardupilotmega: an ArduPilot log's own messages are known)
-and, raw, those of ids no dialect here knows (a well-framed record is passed on, not dropped;
-``scan`` reports their ids), at the recorded timing or ``--speed``
-times faster. ``--seek``/``--until`` choose a window by time offset from the log's start;
-``--pause-at T --pause-for S`` holds the playback S seconds when it reaches offset T. A
-ground station or ``pitchloop monitor`` on the other end sees the flight as it was.
-
-The pace is the records' host-clock gaps, each judged: a gap longer than ``--max-gap`` (default the
-log's own plausible bound, ``plausible_gap_s``) or negative (a clock that stepped, or one damaged
-timestamp) is not waited, and is counted and reported; so the playback never waits longer than the
-log's span, and one record moved by 10^6 s costs nothing. Offsets (``--seek``, ``--until``,
-``--pause-at``) are along that judged timeline.
+LINK`` parses and prints in ``tools/cli/replay.py``): the vehicle's own packets, raw, at the
+recorded (judged) timing or faster.
+Details: docs/user_guide.md, section "Module notes: tools/replay_play.py".
 """
 
 from __future__ import annotations

@@ -1,36 +1,7 @@
 """A recorded flight cut into mode segments, each engaged one with its metrics (``build_report``:
 ``ReportOptions`` in, ``FlightReport`` out; ``pitchloop report TLOG`` parses and prints in
 ``tools/cli/report.py``).
-
-The log is read once through the log layer (``tools.logs.signals``): which message each
-quantity comes from is chosen from the log and printed, and every series is put on one
-timeline (the true-state frames of a pitchloop sim-link log, else the ATTITUDE samples) by
-zero-order hold on the sender's boot clock; times are seconds from the first sample.
-
-- theta, q: the true state (SIM_STATE) when the log has it, else the measured ATTITUDE.
-- servo v: ACTUATOR_OUTPUT_STATUS when present, else the command.
-- theta_c, dtheta_c/dt and the command u: see ``choose_sources``; a SERVO_OUTPUT_RAW command
-  is read on the elevator's channel with its PWM range and reversal from the log's parameters
-  (SERVOn_FUNCTION, _MIN, _TRIM, _MAX, _REVERSED), or from the flags.
-- sigma, K1, K2, p, Mach: NAMED_VALUE_FLOAT when the log has them, else recomputed (air data
-  by ``autopilot.core.air_data``, K1, K2 by the schedule, sigma by eq. (12)).
-
-**Segments.** The flight is cut where the vehicle's mode or engagement changes
-(``tools.logs.signals.segments``). Each engaged segment gets the tracking metrics (``tools/metrics.py``) with the
-window measured from the segment's start (default: the paper scenario's [5, 10] s hold, which
-is [3, 8] s after its engagement at 2 s), the loss-of-control verdict of the watchdog rule
-over the segment, and the time its (p, M) lay outside the gain schedule's envelope (the gains
-were clamped there: a vehicle on the ground, or flying outside the envelope).
-
-**Vehicle type.** Pitch metrics apply to fixed-wing flight only (``tools.logs.signals.VehicleType``,
-from the vehicle's HEARTBEAT). A quadplane's Q-modes are hover/VTOL segments, never engaged. A
-vehicle that is not a fixed wing (a copter, rover, boat, submarine, ...) has no segment judged,
-and its outputs and pressure are not read as an elevator and air data. The report says what it
-did not judge and why (``not_judged``).
-
-**Exit code.** 0 when the report is written; ``--check`` makes it 1 when an engaged segment
-lost control or misses ``--max-rms-deg`` / ``--max-error-deg``, or when no segment has metrics
-(unless no segment was engaged and some were set aside as not judged: nothing to fail).
+Details: docs/user_guide.md, section "Module notes: tools/report.py".
 """
 
 from __future__ import annotations

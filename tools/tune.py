@@ -1,33 +1,7 @@
 """One tuning procedure for every law (``tune``, ``held_out_report``; ``pitchloop tune`` parses and
 prints in ``tools/cli/tune.py``): the objective file, differential evolution over the validated region,
 campaign cells as evaluations, a test on held-out seeds.
-
-The same objective, budget, conditions and seeds for each law:
-
-- **Objective** (``--objective FILE``, default ``tools/objectives/default.json``, a small JSON file
-  to copy and edit): the campaign's families at their harshest level and the undisturbed scenario
-  (``nominal``), on the training points and seeds. A candidate's cost is the weighted mean over
-  these terms of its RMS e relative to the paper's hybrid law on the same cell (one reference for
-  every law, so the costs of two laws compare), plus ``reversal_weight`` per servo reversal per
-  second (chattering), plus ``LIMIT_WEIGHT`` per unit of excess where a term's worst cell is above
-  the file's ``limits`` (a specification, in deg of mean RMS e); a run lost anywhere costs ``LOST_COST``.
-- **Budget**: ``--population`` sets a generation and ``--maxiter`` generations, the same for every
-  law whatever its number of parameters.
-- **Search**: ``scipy.optimize.differential_evolution`` over the box of the normalised
-  coordinates of ``autopilot/param_region.py`` (0 the default, +/-1 the range ends), mapped onto
-  the validated region (``region_map``), the defaults in its first population; a generation is
-  evaluated at once.
-- **Evaluations** are campaign cells on the campaign's engine (a Dask LocalCluster by default,
-  ``--scheduler``), cached in ``OUT/cache`` by their values: a rerun with the same seed and objective
-  takes every evaluation from the cache and resumes where an interrupted run stopped.
-- **Train and test apart**: the search sees only the training points and seeds; the result is then
-  flown on every point of the aircraft (Delilah's 42, the T-38's eight) with the objective's test
-  seeds (``--no-test`` skips it). ``--doc`` writes ``docs/tuning.md`` from the runs
-  (``tools/tuning_report.py``).
-
-The law's parameters: the PID's group of the region for ``pid``, the sliding laws' (``PTCH_*``)
-for the others. The output is a parameter file (``--write``) that ``--params`` and the campaign's
-``--controllers LAW@FILE`` take.
+Details: docs/design_notes.md, section "Module notes: tools/tune.py".
 """
 
 from __future__ import annotations

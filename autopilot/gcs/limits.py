@@ -1,23 +1,8 @@
 """How much ground-station work one link may cause: a budget per poll and rate limits per request.
 
-The control loop comes first (``autopilot.vehicle.flight_computer``): the sensor frame is read and answered
-before any ground-station message, and a poll handles at most ``MESSAGES_PER_POLL`` messages of a
-link (the rest wait in the socket, or in the station's queue when one datagram held more).
-
-Every answered request kind is metered by token buckets (``RequestLimiter``), so what a stranger's
-flood costs is bounded and the vehicle cannot be used as an amplifier aimed at another address:
-
-- per sender (its claimed system id) and kind, with a higher rate for the system ids that may
-  steer (``gcs_sysids``) than for the others;
-- per link and kind, whoever sends, since a system id is only claimed: many claimed ids in one
-  datagram still share the link's bucket.
-
-A request over its rate is dropped unanswered and counted (``gcs_shed_KIND``, and in SYS_STATUS
-``errors_count1``). Lists are the costly kinds: a PARAM_REQUEST_LIST is answered with every
-parameter (36 PARAM_VALUEs, about 1.9 kB, for a 14-byte request), so one per 10 s from a sender
-that may not steer (a watching ground station still gets its list) and one a second from one that
-may. Everything else (one reply or none) gets rates no ground station comes near. No clock of its
-own: the caller passes ``now_s``.
+The control loop comes first; every answered request kind is metered by token buckets
+(``RequestLimiter``) per sender and per link, so a flood's cost is bounded and no amplifier.
+Details: docs/gcs.md, section "Module notes: autopilot/gcs/limits.py".
 """
 
 from __future__ import annotations

@@ -1,18 +1,7 @@
-"""The MAVLink parameter protocol (https://mavlink.io/en/services/parameter.html) over the ``ParamTable``.
-
-PARAM_REQUEST_LIST sends every parameter, PARAM_REQUEST_READ one (by name or index),
-PARAM_SET writes one through the table's validation and echoes the stored value.
-
-The encoding is the protocol's recommended one, ``PARAM_ENCODE_BYTEWISE`` (AUTOPILOT_VERSION
-says so): an INT32 parameter's float field carries the integer's four bytes. That is what a
-client does with a MAV_AUTOPILOT_GENERIC vehicle in MAVSDK (``mavlink_parameter_client.cpp``:
-bitwise unless the autopilot is ArduPilot) and QGroundControl (the generic firmware plugin
-leaves ``ParameterManager``'s union as it is); float parameters are the same under either
-encoding. MAVProxy (``mavproxy_param.py``) decodes bytewise only for PX4 and sends every
-PARAM_SET typed REAL32 with the value itself, so a PARAM_SET is read by the type it carries:
-INT32 (or another integer type) bytewise, REAL32 as the value, which an integer parameter
-then keeps the whole number of, as ArduPilot casts it (a STATUSTEXT says so). MAVProxy still
-shows an integer parameter's echo as its bytes: docs/gcs.md, "Parameters and clients".
+"""The MAVLink parameter protocol (https://mavlink.io/en/services/parameter.html) over the ``ParamTable``:
+PARAM_REQUEST_LIST, PARAM_REQUEST_READ and PARAM_SET, with bytewise encoding of INT32 values
+(and a REAL32 PARAM_SET read as the value, as MAVProxy sends it).
+Details: docs/gcs.md, section "Module notes: autopilot/gcs/params.py".
 """
 
 from __future__ import annotations

@@ -1,20 +1,8 @@
 """Signing policy of a ground-station link: which messages must be signed, and where unsigned control is unsafe.
 
-With ``require_signed`` the caller sets up MAVLink 2 signing on the link with
-``allow_unsigned=station.signing.allow_unsigned``. pymavlink 2.4.50 then raises
-``MAVError("Invalid signature")`` inside ``MAVLink.decode`` for a rejected packet;
-with ``robust_parsing`` (as ``Link`` sets it) the parser turns that into a BAD_DATA
-message, which ``Link.recv_all`` counts in ``rx_bad`` and drops, so a rejected
-packet never reaches the station. The callback is also consulted for packets whose
-signature is wrong or replayed, not only for unsigned ones. The station asks
-``SigningPolicy.refuses`` again for every message, so nothing unsigned of the
-signed-only types is acted on even if the link was not set up for signing. ``Link``
-parses with ``autopilot.wire.signing.VerifyingMAVLink``, which verifies a signature
-before it records the packet's timestamp (pymavlink records it first).
-
-Without signing, control is accepted from any peer that claims an allowed system id
-(``autopilot.gcs.station``): ``unsigned_control_warning`` says when a link is
-reachable from beyond this host.
+``SigningPolicy.refuses`` is asked for every message; ``unsigned_control_warning`` says when a
+link that accepts unsigned control is reachable from beyond this host.
+Details: docs/gcs.md, section "Module notes: autopilot/gcs/signing.py".
 """
 
 from __future__ import annotations

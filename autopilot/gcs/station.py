@@ -1,26 +1,8 @@
 """One ground-station link: the dispatch of what it receives to the protocol handlers, and who may control.
 
-No sockets of its own, no threads, no clock: the flight-computer process calls
-``handle(now_s)`` to drain the link and answer the protocols (parameters, commands and
-modes, mission, FTP, timesync), and ``publish(now_s)`` to send HEARTBEAT, SYS_STATUS and
-telemetry at their rates; ``now_s`` is a monotonic clock value the caller passes.
-Requests that change the vehicle (``SetMode``, ``SetAttitudeTarget``) are returned to the
-caller, which decides; the station only reads ``VehicleState`` and writes the
-``ParamTable`` through its validation. The message contract as built is tabulated in
-``docs/gcs.md``.
-
-Each received message goes through, in order: our own echo (dropped), counting, the
-connect warning to a new peer, addressed-to-us, the signing policy
-(``autopilot.gcs.signing``), the rate limits (``autopilot.gcs.limits``), control authority,
-then its protocol's handler. A call of ``handle`` takes at most ``MESSAGES_PER_POLL`` messages, and a
-handler's error is counted (``gcs_handler_errors``) and said, never raised into the flight computer.
-
-Control: requests that change the flight (``CONTROL_TYPES``, and every command but
-the read-only ``READ_ONLY_COMMANDS``) are taken only from the system ids in
-``gcs_sysids`` (default 245 and 255); others are refused as MAVLink says (each protocol's
-``refusals``) and counted in ``gcs_denied_sysid``. A system id is no authentication:
-anyone can claim one, so a link reachable from beyond this host needs signing
-(``autopilot.gcs.signing.unsigned_control_warning``).
+No sockets, threads or clock of its own: the flight computer calls ``handle(now_s)`` and
+``publish(now_s)``; requests that change the vehicle are returned to it.
+Details: docs/gcs.md, section "Module notes: autopilot/gcs/station.py".
 """
 
 from __future__ import annotations

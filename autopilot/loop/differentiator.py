@@ -1,40 +1,8 @@
 """Levant's robust exact differentiator of arbitrary order, discretised without lag.
 
-Continuous form (Levant 2003, non-recursive): for an input f with |f^(n+1)| <= L,
-
-    dz_j/dt = -kappa_j L^((j+1)/(n+1)) psi_j(z_0 - f) + z_{j+1},     j = 0..n,  z_{n+1} = 0,
-    psi_j(e) = |e|^((n-j)/(n+1)) sign(e),   psi_n(e) = Sign(e) (set-valued at 0),
-
-and z_j -> f^(j) in finite time; under noise of magnitude eps the error is
-|z_j - f^(j)| ~ L^(j/(n+1)) eps^((n+1-j)/(n+1)).
-
-Sampling at steps tau (one form for both discretisations here): with c_j = -k_j psi_j(e),
-k_j = kappa_j L^((j+1)/(n+1)) and M(tau) a transition of the chain of integrators,
-z_j <- sum_m c_m tau^m z_{j+m},
-
-    z(t_i) = M(tau) [ z(t_{i-1}) + tau c(e) ],   a = (M z(t_{i-1}))_0 - f(t_i) the prediction error.
-
-- ``implicit`` (the default; Brogliato, Acary and Polyakov's implicit discretisation of
-  sliding modes, as Carvajal-Rubio et al. and Mojallizadeh et al. apply it to differentiators):
-  backward Euler on the chain, M = (I - tau A)^-1 (c_m = 1), and e is the error *after* the
-  step, e = z_0(t_i) - f(t_i), solved exactly from e = a - sum_j tau^(j+1) k_j psi_j(e). For
-  |a| <= tau^(n+1) k_n the solution is e = 0 with Sign(e) = a / (tau^(n+1) k_n); otherwise
-  r = |e|^(1/(n+1)) is the one positive root of a polynomial with positive coefficients (Newton
-  from an upper bound). The discontinuous term then takes its set value instead of +-k_n: no
-  numerical chattering. Inside that band (e = 0 at every sample) the states are the backward
-  differences of f over tau^m, and the output is mapped to derivatives at t_i by
-  tau D = -ln(1 - nabla) (``_backward_difference_map``): with a constant step, a polynomial of
-  degree n is then followed exactly to rounding, and a constant input gives derivative
-  estimates at the rounding floor. In the band the estimate does not depend on L; L acts on
-  transients, where it bounds how fast the estimate may move.
-- ``explicit``: homogeneous explicit Euler with Taylor terms (M = Phi(tau), c_m = 1/m!, as in
-  Livne and Levant's 2014 discretisation), with the correction driven by the prediction error
-  a against f(t_i) rather than by the last sample's error. The same homogeneous accuracy
-  |z_j - f^(j)| <= mu_j L tau^(n+1-j) without noise, but the top term chatters by +-k_n tau.
-
-No lag: the estimate returned by ``step(f(t_i), dt_s)`` belongs to t_i and uses f(t_i)
-(``dt_s`` is t_i - t_{i-1}). Floats and run arrays alike, through ``autopilot.core.ops``,
-with identical bits; L may change every step (gain scheduling) and may be a run array.
+``RobustDifferentiator`` estimates f and its first n derivatives from samples of f, implicit (the
+default, no numerical chattering) or explicit; floats and run arrays give identical bits.
+Details: docs/primary_problem.md, section "Module notes: autopilot/loop/differentiator.py".
 """
 
 from __future__ import annotations

@@ -1,37 +1,8 @@
 """Loss-of-control watchdog: one frame in, one verdict out, no I/O, no clock.
 
-This is the project's one definition of loss of control. The flight computer trips on it;
-``tools/metrics.py`` steps the same watchdog, at its default parameters, over a run's true
-state and calls a run on which it trips "diverged", and the campaign counts those.
-
-While the loop is engaged the watchdog watches three conditions on each sensor frame:
-- |theta - theta_c| > WD_ERR_MAX (10 deg), once WD_ALLOW_MS (2 s, the convergence
-  allowance) has passed since engagement: the error a law has not brought down by then;
-- the RMS of theta - theta_c over the last WD_RMS_TAU_MS (2 s, an exponentially weighted
-  mean square counted from the allowance's end) > WD_RMS_MAX (5 deg):
-  a sustained oscillation (a limit cycle) whose peaks need not stay beyond WD_ERR_MAX half the
-  time, which the leaky timer of the first bound alone never catches;
-- |theta| > WD_PITCH_MAX (30 deg), from engagement: the state has left the small-perturbation
-  models the law is designed on (sin 30 deg is 4.5 % from 30 deg in radians and cos 30 deg
-  13 % from 1).
-A non-finite theta or theta_c counts as a violation (the flight computer rejects non-finite
-frames before this stage, so one here means something upstream is broken: fail safe).
-
-The time a bound has held is a leaky timer in sensor time: the interval from one frame to the
-next counts up if a bound was exceeded at the earlier frame and down (not below zero) if none
-was. A violation sustained from frame t0 trips at the first violating frame with
-t - t0 >= WD_TIME_MS, as a reset-on-clear timer would, and a divergent oscillation also trips.
-The RMS bound weighs error energy: a large error passes it quickly (a 15.7 deg error 0.20 s
-after the allowance, 28.6 deg in 62 ms) and then holds it while the window remembers, so a short
-excursion that large trips, through the same WD_TIME_MS. The allowance of an engagement is the
-WD_ALLOW_MS it began with: raising it in flight does not switch the bounds off.
-Measured margins of every bound: docs/watchdog.md (bench/watchdog_margins.py).
-
-Once tripped the watchdog stays tripped until ``reset()`` (a ground station re-engaging, once
-``cleared`` says the cause has gone). Not engaged, or WD_ENABLE = 0, nothing counts and nothing
-new trips; the engagement's timer, mean square and allowance rest, and are dropped only once the
-loop has been off for the clearing time: a shorter break (STANDBY then ENGAGED, a failsafe)
-resumes the engagement, so that re-engaging buys a lost loop no new allowance.
+The project's one definition of loss of control: the flight computer trips on it and
+``tools/metrics.py`` calls a run on which it trips "diverged".
+Details: docs/watchdog.md, section "Module notes: autopilot/loop/watchdog.py".
 """
 
 from __future__ import annotations

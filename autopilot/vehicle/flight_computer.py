@@ -1,29 +1,7 @@
-"""The flight computer (``FlightComputer``), and ``open_flight_computer``, which builds the one that
-``pitchloop autopilot`` runs (``tools/cli/autopilot.py``) from plain values. It answers every sensor
-frame on the sim link with an actuator frame, runs the modes (standby / engaged / failsafe) and serves
-any number of ground-station links. Clocks live here only: the sensor timestamps for the control law
-and, in lockstep, the failsafe; the wall clock for telemetry rates and a free-running simulator's failsafe.
-
-Failsafe (FS_TIMEOUT_MS, FS_RECOVER_N):
-- no good sensor frame for FS_TIMEOUT_MS: of sensor time always (frames that come but are
-  refused), and of wall time unless the simulator says it runs in lockstep (a lockstep
-  world stands still while the autopilot is stalled, so a stall is not an outage);
-- the servo report says the servo applies a command more than FS_TIMEOUT_MS old: the
-  autopilot-to-simulator direction is lost;
-- in FAILSAFE every answer is neutral; the simulator's own command timeout puts its servo
-  at neutral when no answer reaches it at all;
-- loss of control (the watchdog, ``autopilot/loop/watchdog.py``): LOST_CONTROL, servo neutral, left only
-  by a ground station's mode command, and for ENGAGED only once the cause has cleared;
-- a simulator silent for PEER_SILENCE_S of wall time (nothing at all arrives; in lockstep too): FAILSAFE,
-  servo neutral, and the next frame is taken whatever its clock: a new simulator (its clock from 0)
-  starts a new flight (STANDBY, the loop reset, engaged by the scenario again), an old one that resumes
-  in sequence recovers as from any failsafe;
-- the end of the simulation (the simulator's HEARTBEAT after its last frame,
-  ``autopilot.wire.sim_link``) is not a failure: the autopilot goes to STANDBY;
-- re-engaged after FS_RECOVER_N consecutive good frames (no refused frame, no gap longer
-  than the timeout, the servo report fresh); every transition goes to stderr, to the sim
-  link (so its tlog and the simulator's log hold it) and to every ground station.
-A resend of the frame last answered gets the same answer again, not a second step.
+"""The flight computer (``FlightComputer``) and ``open_flight_computer``, which builds the one that
+``pitchloop autopilot`` runs: it answers every sensor frame with an actuator frame, runs the modes
+(standby / engaged / failsafe, with the failsafe rules) and serves the ground-station links.
+Details: docs/sim_link.md, section "Module notes: autopilot/vehicle/flight_computer.py".
 """
 
 from __future__ import annotations

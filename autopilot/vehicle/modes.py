@@ -1,35 +1,7 @@
-"""Flight-computer modes, reported as HEARTBEAT custom_mode.
-
-| custom_mode | mode         | servo                 | system_status | armed |
-|-------------|--------------|-----------------------|---------------|-------|
-| 100         | STANDBY      | neutral (0 rad)       | STANDBY       | no    |
-| 101         | ENGAGED      | pitch loop            | ACTIVE        | yes   |
-| 102         | FAILSAFE     | neutral (0 rad)       | CRITICAL      | no    |
-| 103         | LOST_CONTROL | neutral (0 rad)       | CRITICAL      | no    |
-
-Why 100 and up: pymavlink (so MAVProxy, mavlogdump) names a fixed wing's custom modes from
-ArduPlane's table whatever its autopilot, where 0-3 are MANUAL, CIRCLE, STABILIZE, TRAINING:
-pitchloop's ENGAGED showed as CIRCLE. Numbers no ArduPlane mode uses show as "Mode(101)"
-without configuration, and by pitchloop's names once pymavlink's custom mode map holds them
-(``pitchloop modes --pymavlink-map``, docs/gcs.md); ArduPlane's own names stay as they are
-beside them. The numbers of before (0-3) are not modes any more: a request with them (ArduPlane's
-MANUAL, CIRCLE, STABILIZE, TRAINING, which MAVProxy sends by those names) is refused.
-
-Clients that read the standard modes protocol (AVAILABLE_MODES, CURRENT_MODE) get the names and
-which modes may be requested from the vehicle itself (``autopilot.gcs.modes_protocol``):
-STANDBY and ENGAGED may; FAILSAFE and LOST_CONTROL are the vehicle's own verdicts, never a
-ground station's request.
-
-LOST_CONTROL is entered when the loss-of-control watchdog (``autopilot.loop.watchdog``) trips
-while ENGAGED, and is left only by a ground-station mode command; unlike FAILSAFE it never
-recovers by itself. An ENGAGED request re-engages (and resets the watchdog) only once the
-trip's cause has cleared (``LossOfControlWatchdog.cleared``; until then it is answered
-TEMPORARILY_REJECTED, with the reason in a STATUSTEXT); an ENGAGED request while engaged
-changes nothing. Neutral stabiliser is the safe
-output because every open-loop linear model of the envelope (points a, b and the 42 grid
-points of ``sim_bridge.envelope``) has all its eigenvalues in the left half-plane: with the
-servo at 0 rad the airframe returns to trim, whereas the loop that lost control is the
-thing driving it away (docs/watchdog.md).
+"""Flight-computer modes, reported as HEARTBEAT custom_mode (STANDBY 100, ENGAGED 101,
+FAILSAFE 102, LOST_CONTROL 103), with their servo output, system status and arming.
+Numbered from 100 so pymavlink never names them as ArduPlane's modes.
+Details: docs/gcs.md, section "Module notes: autopilot/vehicle/modes.py".
 """
 
 from __future__ import annotations

@@ -1,40 +1,8 @@
 """Parameters kept in a file across restarts (``pitchloop autopilot --params FILE``).
 
-The format is MAVProxy's (pymavlink ``mavparm``): one ``NAME VALUE`` a line, ``#`` starts a
-comment (also after a value), blank lines are ignored, and ``NAME,VALUE`` (Mission Planner's
-export) is read too. So a file MAVProxy wrote with ``param save FILE`` loads here, and a file
-written here loads in MAVProxy with ``param load FILE`` (which is PARAM_SETs to the vehicle).
-
-Values are read at float32 precision, the precision they travel at (``_number``).
-Reading is strict: the file is the vehicle's own parameter store, so a line that is not
-``NAME VALUE``, names no parameter, or holds a value outside the parameter's range stops the
-start with ``FILE:LINE: why`` instead of flying a half-read set (MAVProxy's ``param load``
-can skip such a line because the vehicle it sends to still has a complete set). Names in
-any case; a line for a parameter given twice: the last one counts, as MAVProxy's loader does.
-A missing file is an empty store: the defaults fly and the first accepted change creates it.
-Its values together must lie in the validated region (``autopilot/param_region.py``): the file
-is judged whole, whatever the order of its lines. MAVProxy's ``param load`` is one PARAM_SET a
-line, each judged as the combination it makes, so a file valid as a whole can be refused part
-way when a line raises a term before another line lowers one. The score is a sum of one term
-per parameter, so a second ``param load`` of a valid file takes the lines the first refused
-(every lowered term is in by then); or give it at start with ``--params``.
-
-Shipped sets (``pitchloop tune``'s results) are named instead of a path: ``--params
-tuned-hybrid``. Each airframe has its own: Delilah's (the paper's schedule) in
-``autopilot/param_sets/``, a shipped airframe's in ``autopilot/param_sets/AIRCRAFT/``, chosen by
-the schedule flown. A path that exists wins over a name; a shipped set is read, never written.
-
-Writing is atomic (a temporary file in the same directory, flushed to disk, then
-``os.replace``), so a crash or a power cut leaves the old file or the new one, never half of one.
-A write killed part way leaves its temporary file; the store removes such leftovers at start.
-
-A file written here tells that it was written whole: its first line is ``HEADER`` and its last
-``# end: N parameters, crc32 XXXXXXXX`` (the count of its NAME VALUE lines and the CRC-32 of every
-byte before that line; comments, so MAVProxy still loads it). A file that begins with ``HEADER``
-but lacks that end line, or whose count or CRC disagrees, is refused with the line where it
-breaks off: a value cut short (``2.4`` -> ``2``) is not flown. A file from elsewhere (MAVProxy's
-``param save``, by hand, or the header of earlier versions) has no end line and is read line by
-line as before. At most ``MAX_FILE_BYTES``, a regular file: checked before a byte is read.
+MAVProxy's ``NAME VALUE`` format, read strictly and whole, judged against the validated region,
+written atomically with a checked end line; shipped sets are named, never written.
+Details: docs/gcs.md, section "Module notes: autopilot/vehicle/param_file.py".
 """
 
 from __future__ import annotations

@@ -1,20 +1,8 @@
 """A MAVLink 2 link (UDP, serial or tlog) with explicit dialect, ids, tlog and counters.
 
-Every process here opens its links through ``Link``: the dialect is the project's one
-(``autopilot.wire.dialect``: pymavlink's ``all``, a superset of ``ardupilotmega`` and ``common``) for
-MAVLink 2, chosen in code (never through the MAVLINK20 environment variable); the source
-system and component are set explicitly; both directions are recorded to the tlog; garbage,
-truncated and bad-CRC input is counted, not raised.
-
-pymavlink frames and checks every packet; this module decides only where its parser
-starts again, so that bad input costs no good frame:
-- on a datagram link each datagram is parsed on its own: a partial frame left at its end
-  is dropped (``rx_partial``), never joined to the next datagram;
-- a candidate frame that fails its CRC (or its length) is rescanned from its second byte
-  (``rx_resync``), so an inserted or corrupted byte costs at most the frame it lands in,
-  not the ~265 bytes its false length field would claim;
-- a UDP server (``udpin:``) replies only to addresses that sent a valid message from an
-  accepted peer (``peers``), so a stray datagram cannot redirect or fan out its output.
+pymavlink frames and checks every packet; this module decides where its parser starts again,
+so that bad input is counted, not raised, and costs no good frame.
+Details: docs/sim_link.md, section "Module notes: autopilot/wire/link.py".
 """
 
 from __future__ import annotations

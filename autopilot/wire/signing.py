@@ -1,24 +1,8 @@
 """MAVLink 2 signature checking that verifies before it remembers.
 
-pymavlink 2.4.50's ``MAVLink.check_signature`` stores a packet's timestamp as the
-stream's newest *before* comparing the signature. One forged packet (any key, the
-genuine station's link id, system and component, a timestamp years ahead) then makes
-every genuine packet look like a replay until the genuine clock catches up: a lock-out
-that needs no key. ``VerifyingMAVLink`` is pymavlink's parser with that one method
-replaced by ``check_signature`` below, which follows the MAVLink signing spec
-(https://mavlink.io/en/guide/message_signing.html) in this order:
-
-1. the signature: the first 6 bytes of SHA-256(secret key + packet up to the
-   signature's own 6 bytes) must equal the packet's; a mismatch is rejected with no
-   state touched;
-2. replay: on a known stream (link id, system id, component id) the timestamp must
-   be newer than the stream's last; a new stream may be at most one minute behind
-   our own timestamp;
-3. only then is the stream's timestamp recorded, and our own outgoing timestamp
-   raised to it if it is ahead (as pymavlink and the spec do).
-
-A correctly signed packet far ahead of our clock is accepted (the spec sets no upper
-bound): only a holder of the key can send one.
+``VerifyingMAVLink`` is pymavlink's parser with ``check_signature`` replaced, so that one forged
+packet cannot record a future timestamp and lock the genuine station out as replays.
+Details: docs/gcs.md, section "Module notes: autopilot/wire/signing.py".
 """
 
 from __future__ import annotations

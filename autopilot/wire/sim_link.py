@@ -1,25 +1,8 @@
 """The sim-link contract, both directions: the one place that encodes and decodes it.
 
-Bridge -> autopilot, one datagram per 64 Hz frame:
-  [HEARTBEAT]                          the simulator's, at 1 Hz of sensor time: custom_mode bit 0 = lockstep
-after the last frame, one datagram:
-  HEARTBEAT                            system_status MAV_STATE_POWEROFF: the simulation has ended, no
-                                       frame follows; the autopilot stands by (not a sensor failure)
-  [SERVO_OUTPUT_RAW]                   servo report at 10 Hz of sensor time: which command the servo applies
-  SCALED_PRESSURE                      static and impact pressure, temperature
-  [VFR_HUD]                            display data at 4 Hz of sensor time
-  ATTITUDE                             pitch, pitch rate, time_boot_ms: completes the frame
-then, only with ``--truth``, a second datagram: SIM_STATE, ACTUATOR_OUTPUT_STATUS (the truth,
-for logs; the autopilot ignores it, and answers the frame before it reads it).
-Autopilot -> bridge, one datagram answering each frame:
-  HIL_ACTUATOR_CONTROLS                time_usec = the answered frame's time_boot_ms * 1000, controls[] below
-  [SERVO_OUTPUT_RAW]                   PWM for display, at 10 Hz of sensor time
-  [STATUSTEXT]                         the autopilot's mode changes and failsafes (the bridge logs them)
-
-Only the paired peer is believed: sensor frames from the simulator's system and component id,
-with ``time_boot_ms`` strictly increasing by a plausible step; actuator frames from the
-autopilot's ids, answering a frame the bridge has sent. Everything refused is counted by reason.
-MAVLink floats are float32: ``autopilot.wire.frames`` rounds every value the same way in process.
+Which messages make a sensor frame and an actuator frame, and which peer is believed;
+the message-by-message layout is tabulated in docs/sim_link.md.
+Details: docs/sim_link.md, section "Module notes: autopilot/wire/sim_link.py".
 """
 
 from __future__ import annotations

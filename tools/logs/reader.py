@@ -1,41 +1,6 @@
-"""A streaming tlog reader: records in file order with their time and source, and a diagnosis.
-
-A tlog record is an 8-byte big-endian uint64 (microseconds since the Unix epoch) then one
-raw MAVLink 1 or 2 packet, signature included (``docs/`` and ``autopilot/wire/tlog.py``). That
-timestamp is the only thing this module reads itself. Everything MAVLink (where a packet
-ends, its CRC with CRC_EXTRA, its flags, its decoding into a message object) is pymavlink's
-``MAVLink`` parser, fed exactly the bytes it asks for (``bytes_needed()`` then
-``parse_char()``), as ``mavutil.mavlogfile`` feeds it, without mavfile's per-message
-bookkeeping. The file is read into an in-memory buffer in large chunks (1 MiB), so it
-streams and memory does not grow with the file.
-
-The parser runs with ``robust_parsing`` on, and its verdicts are the diagnosis: a
-``MAVLink_bad_data`` (bad CRC, bad marker, bad flags, a packet it cannot decode) is bad data;
-a ``MAVLink_unknown`` is a record with an id the dialect does not know, counted (and skipped,
-unless ``unknown=True`` asks for it raw, for forwarding; pymavlink cannot check its CRC, so it
-must at least be followed by a plausible record). The dialect is the project's one
-(``autopilot.wire.dialect``: ``ardupilotmega``), so an ArduPilot log's own messages are known.
-Running out of bytes inside a record at the end of the file is a truncation, reported with
-the byte offset where the cut record starts. Resynchronisation after bad data is pymavlink's
-(the next MAVLink start marker) plus the container's own check: a record's timestamp must
-fall within a day of the previous good one (the first one in [2000, 2100)), which is what tells
-a real record start from a marker byte inside garbage. A record whose timestamp fails that check
-but whose packet pymavlink verifies (a known id, its CRC good) and which a plausible record
-follows is kept, since the host clock is what lies, not the packet (``_judge_clock``): if the next
-record's time is near this one's, the host clock stepped (or was set before 2000), and the reader
-follows it (``clock_steps``); if the next is near the previous good time, this one timestamp is
-damaged and the record is stamped with the previous good time, in its place in the file
-(``time_implausible``). Nothing in a damaged file raises.
-
-Every record is decoded by pymavlink whatever the ``types`` filter asks for (that is what
-framing by pymavlink costs: about 20 us a record here, ``docs/benchmarks.md``). Signed
-packets are read with their CRC checked; their signatures are not verified (the reader has
-no key, and pymavlink only checks signatures when it has one).
-
-Why not ``mavutil.mavlink_connection(path)``: for a ``.tlog`` it returns ``mavmmaplog``,
-which indexes the whole file on open (offset lists that grow with the file) and stops
-silently at a truncated record. The messages yielded here are the pymavlink message
-objects ``MAVLink.decode`` builds (``get_type()``, ``get_srcSystem()``, ``_timestamp``).
+"""A streaming tlog reader: records in file order with their time and source, and a diagnosis
+of what in the file is damaged or implausible.
+Details: docs/user_guide.md, section "Module notes: tools/logs/reader.py".
 """
 
 from __future__ import annotations

@@ -1,42 +1,7 @@
 """Named signals from MAVLink messages: the one place the tools decode a vehicle's flight.
 
-``report``, ``replay refly`` and the monitor all read a flight through this module, from a
-tlog (``tools.logs.reader``) or a live link alike: ``choose_sources`` picks, from a log's
-summary, which message of which system each signal is read from (and says so in words);
-``SignalDecoder`` turns each message into ``(time_us, signal, value)`` samples on the sender's
-boot clock; ``segments`` cuts a flight where its mode or engagement changes.
-
-Signals (name: value, from which message):
-
-- ``attitude``: (pitch rad, pitch rate rad/s), measured; ATTITUDE.
-- ``truth``: (pitch rad, pitch rate rad/s), the true state; SIM_STATE (a pitchloop sim-link log).
-- ``pressure``: (press_abs hPa, press_diff hPa, temperature cdegC); SCALED_PRESSURE.
-- ``hud``: (airspeed m/s, alt m, climb m/s); VFR_HUD.
-- ``command``: stabiliser command u rad (None: channel unused); HIL_ACTUATOR_CONTROLS
-  controls[1], or SERVO_OUTPUT_RAW on the stabiliser's channel through its ``PwmMap``.
-- ``pwm``: that channel's PWM us; SERVO_OUTPUT_RAW.
-- ``target``: (theta_c rad, dtheta_c/dt rad/s); HIL_ACTUATOR_CONTROLS controls[3..4] of a
-  pitchloop log, ATTITUDE_TARGET, or NAV_CONTROLLER_OUTPUT (rate 0).
-- ``servo``: servo position v rad; ACTUATOR_OUTPUT_STATUS actuator[0].
-- ``mode``: ``FlightMode`` (name, armed, engaged), sent when it changes; HEARTBEAT, and in a
-  pitchloop sim-link log each actuator frame's SAFETY_ARMED flag, which marks engagement per frame.
-- ``sigma``, ``K1``, ``K2``, ``p_psf``, ``mach``: floats; NAMED_VALUE_FLOAT of those names.
-- ``param``: (name, value); PARAM_VALUE.
-
-Engagement: a pitchloop vehicle (HEARTBEAT autopilot GENERIC with a pitchloop custom mode) is
-engaged in ENGAGED; any other vehicle while it is armed in a mode whose base_mode says the
-autopilot holds the attitude (STABILIZE, GUIDED or AUTO enabled: ArduPilot's FBWA, CRUISE,
-AUTO, RTL, ..., not MANUAL), which is when its own pitch loop flies; never in MANUAL, ACRO or
-TRAINING, where the pilot flies the pitch (``PILOT_MODES``). The vehicle's mode is read from one
-component: the first of the system whose HEARTBEAT says it is a vehicle (not a companion
-computer, gimbal or camera, ``is_vehicle_heartbeat``).
-
-Vehicle type: a pitch loop's metrics apply to fixed-wing flight only (``VehicleType``, from the
-HEARTBEAT's ``type`` and ``autopilot``). A fixed wing or a VTOL (MAV_TYPE_VTOL_*) is judged in its
-fixed-wing modes; a quadplane's Q-modes (ArduPlane's QSTABILIZE .. QACRO, pymavlink's
-``mode_mapping_apm``) are hover/VTOL flight, never engaged pitch control; a copter, rover, boat,
-submarine or any other type is not a fixed-wing pitch loop at all, and nothing of it is judged.
-Each mode says why it is not judged (``FlightMode.not_judged``), and so does each segment.
+``report``, ``replay refly`` and the monitor all read a flight through this module.
+Details: docs/user_guide.md, section "Module notes: tools/logs/signals.py".
 """
 
 from __future__ import annotations
