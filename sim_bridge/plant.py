@@ -1,17 +1,7 @@
-"""The Delilah linear pitch plant, exactly discretised and vectorised over Monte Carlo runs.
-
-Continuous model (paper section III, plus the two disturbances the paper names):
-
-    dx/dt = G x + H v + e5 * bias + g_w * w_gust
-
-x = [x1 ft/s, x2 ft/s, x3 ft, theta rad, q rad/s], deviations from trim;
-v the stabiliser angle actually reached by the servo [rad]; bias a pitching-moment bias
-[rad/s^2] on dq/dt (structural asymmetry from manufacturing tolerances, section V);
-w_gust a gust velocity along the body x2 axis [ft/s] (the paper's future work).
-
-Discretisation is an exact zero-order hold: the stepper servo's output is piecewise
-constant between its 512 Hz samples, so with inputs held over each step the update
-x[k+1] = Ad x[k] + Bd u[k] is the exact solution, not an approximation.
+"""The Delilah linear pitch plant, exactly discretised and vectorised over Monte Carlo runs:
+dx/dt = G x + H v + e5 * bias + g_w * w_gust, updated by an exact zero-order hold at the
+servo's 512 Hz.
+Details: docs/design_notes.md, section "Module notes: sim_bridge/plant.py".
 """
 
 from __future__ import annotations

@@ -1,20 +1,8 @@
 """The robustness campaign's grid: scenario families, their levels, and one cell's run.
 
-A cell is one Monte Carlo (``tools/closed_loop.py``, ``runs`` runs vectorised) of one controller
-at one flight point under one level of one family. Its ``spec`` is plain JSON (what the cache is
-keyed by, what a Dask worker receives); ``run_cell(spec)`` flies it, in this process or on a
-worker, and returns its record. A level's ``setup`` names what differs from the paper's scenario:
-
-- ``bias_rad_s2``: a pitching-moment bias on dq/dt;
-- ``gust``: a 1-cosine vertical gust {"amplitude_ft_s", "length_s"}, from t = 6 s (in the metric
-  window [5, 10] s);
-- ``turbulence``: Dryden vertical turbulence, "light", "moderate" or "severe" (MIL-F-8785C);
-- ``faults``: ``sim_bridge.faults.WorldFaults`` fields (model error, sensors, servo);
-- ``rate_sensors``: false for the paper's primary problem (q and dtheta_c/dt estimated);
-- ``profile``: a command profile other than the paper's.
-
-The same setup in two families (each family's nominal level) is the same cell: one key, flown once.
-Every cell of a campaign shares one seed, so controllers and levels meet the same noise records.
+A cell is one Monte Carlo of one controller at one flight point under one level of one family;
+its ``spec`` is plain JSON and ``run_cell(spec)`` flies it, here or on a Dask worker.
+Details: docs/design_notes.md, section "Module notes: tools/campaign_grid.py".
 """
 
 from __future__ import annotations

@@ -1,19 +1,7 @@
-"""Tracking metrics, defined once and used by simulate, envelope, demo, report and the tests.
-
-e = theta_true - theta_c and e_q = q_true - dtheta_c/dt at the 64 Hz frame instants.
-- ``rms_error_deg``, ``max_error_deg``: over t in [5, 10] s (the hold after the paper's ramp);
-- ``q_rms_error_deg_s``: the same for e_q;
-- ``servo_reversals_per_s``: sign changes of the servo's direction of motion (non-zero
-  differences of its output v at 64 Hz) per second in that window;
-- ``convergence_time_s``: time after engagement from which |e| < 0.1 deg holds to the end
-  (None if it never does);
-- a run has ``diverged`` (lost control) if the flight computer's loss-of-control watchdog
-  (``autopilot/loop/watchdog.py``, at its default parameters), stepped over the run's true theta and
-  theta_c, trips: |e| > 10 deg, or the RMS of e over 2 s > 5 deg (a sustained oscillation), after
-  the 2 s convergence allowance, or |theta| > 30 deg, held for 0.5 s on its leaky timer; or if e
-  is ever non-finite. One definition for the metrics, the campaign and the watchdog;
-- ``estimate_rms_error``: the RMS of an estimate against its truth over the same window (the
-  differentiator's own error without rate sensors: q and dtheta_c/dt as the law saw them).
+"""Tracking metrics, defined once and used by simulate, envelope, demo, report and the tests:
+RMS and largest error over the hold, servo reversals, convergence time, estimate errors, and
+``diverged`` (the loss-of-control watchdog stepped over a run's true trace).
+Details: docs/design_notes.md, section "Module notes: tools/metrics.py".
 """
 
 from __future__ import annotations

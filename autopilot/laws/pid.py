@@ -1,18 +1,8 @@
 """An ArduPilot-style pitch PID baseline (the shape of APM_Control's AP_PitchController).
 
-Angle error / time constant -> desired pitch rate (plus the command's own rate as
-feed-forward), then a rate PID with feed-forward. Gains are for the reference
-equivalent airspeed PID_REF_EAS and are scaled by (EAS_ref/EAS)^2, clamped to
-[PID_SCALE_MIN, PID_SCALE_MAX]. Control effectiveness grows with dynamic pressure p,
-and EAS = sqrt(2 p / rho0), so the scaler is p_ref/p at every altitude: this is what
-ArduPilot does (speed_scaler = SCALING_SPEED / EAS). A scaler on true airspeed would
-follow p only at sea level. The integrator is clamped to +/-PID_IMAX and frozen while
-the output saturates (anti-windup). Positive u pitches the nose up (h5 > 0 in every
-Delilah model).
-
-The angle loop's rate error is minus a sliding variable (12) with Lambda = 1/PID_TCONST:
-rate_dem - q = -[(theta - theta_c)/PID_TCONST + (q - dtheta_c)], so the status reports
-sigma = q - rate_dem, as comparable with the sliding laws' sigma as the two laws are.
+Angle loop to a rate PID with feed-forward, gains scaled by (EAS_ref/EAS)^2 as ArduPilot
+scales them, integrator clamped and frozen while the output saturates.
+Details: docs/pid_baseline.md, section "Module notes: autopilot/laws/pid.py".
 """
 
 from __future__ import annotations

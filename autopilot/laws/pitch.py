@@ -1,19 +1,7 @@
-"""The flown pitch laws of Levant et al. (2000), eqs. (12)-(18), and their relatives.
-
-One class per law, all sharing the sliding variable (12) and the scheduled gains K1, K2
-passed in from outside (the scheduler decides them, as in ArduPilot's APM_Control the
-caller passes the airspeed scaler):
-
-- ``Hybrid``         eqs. (13)-(15): u = u_func + u_dyn, the controller that flew.
-- ``SuperTwisting``  eq. (6) on the pitch problem: the same without the mu rate term
-                     and without the r2 sign(Dsigma) twisting term.
-- ``Twisting``       eq. (7) on the pitch problem: only u_dyn, no continuous term.
-- ``Relay``          eq. (2): u = -K1 * PTCH_RELAY_GAIN * sign(sigma).
-
-The four differ only in which terms of (2), (13)-(15) they keep, so they share one ``step``
-and say so in class constants: no law is looked up by its name while flying. State is
-floats (a flight computer) or arrays with a run axis (Monte Carlo); the arithmetic goes
-through ``autopilot.core.ops`` so both give identical bits.
+"""The flown pitch laws of Levant et al. (2000), eqs. (12)-(18), and their relatives:
+``Hybrid`` (the controller that flew), ``SuperTwisting``, ``Twisting`` and ``Relay``, one
+``step`` sharing the sliding variable (12) and the scheduled gains K1, K2.
+Details: docs/equations.md, section "Module notes: autopilot/laws/pitch.py".
 """
 
 from __future__ import annotations
