@@ -7,6 +7,7 @@ Details: docs/design_notes.md, section "Module notes: tools/campaign_grid.py".
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import time
@@ -17,11 +18,11 @@ import numpy as np
 from autopilot.core.scenario import Scenario
 from autopilot.loop.scheduler import PAPER_SCHEDULE, load_schedule
 from autopilot.params import ParamTable, schedule_specs
-from sim_bridge.disturbances import BlockGust, DrydenGust, OneMinusCosineGust, no_gust
+from sim_bridge.disturbances import OneMinusCosineGust
 from sim_bridge.envelope import get_point, grid_points
 from sim_bridge.faults import SHARED_FIELDS, WorldFaults
 from sim_bridge.jsbsim_plant import JsbsimPoint
-from tools.closed_loop import run_closed_loop
+from tools.flight_setup import FlightSetup, fly_blocks
 from tools.schedule_choice import design_points
 
 GUST_START_S = 6.0
@@ -235,15 +236,27 @@ def cells(families: tuple[Family, ...], controllers: tuple[str | Flown, ...], ru
     return out
 
 
-def _gust(setup: dict, point, runs: int, seed: int, duration_s: float):
-    if "gust" in setup:
-        g = setup["gust"]
-        return OneMinusCosineGust(float(g["amplitude_ft_s"]), GUST_START_S, float(g["length_s"]))
-    if "turbulence" in setup:
-        # the turbulence records' own stream: not the sensors' (seed) nor the model error's
-        return DrydenGust(setup["turbulence"], point.altitude_ft, point.airspeed_ft_s, duration_s, runs,
-                          np.random.SeedSequence(seed, spawn_key=(2,)).generate_state(1)[0])
-    return no_gust
+def setup_of(spec: dict) -> FlightSetup:
+    """The flight a cell's spec describes: its point, law and parameters on the airframe's own schedule,
+    its scenario's profile, and the level's bias, gust or turbulence and faults."""
+    setup = spec["setup"]
+    point = point_from_spec(spec["point"])
+    schedule_name = JSBSIM_AIRCRAFT if isinstance(point, JsbsimPoint) else PAPER_SCHEDULE.name
+    g = setup.get("gust")
+    return FlightSetup(
+        point, law=spec["controller"], rate_sensors=bool(setup.get("rate_sensors", True)),
+        schedule_name=schedule_name, params=ParamTable(spec.get("params", {}), specs=schedule_specs(schedule_name)),
+        scenario=Scenario(profile=setup.get("profile", "paper")), seed=int(spec["seed"]),
+        bias_rad_s2=float(setup.get("bias_rad_s2", 0.0)),
+        gust=OneMinusCosineGust(float(g["amplitude_ft_s"]), GUST_START_S, float(g["length_s"])) if g else None,
+        turbulence=None if g else setup.get("turbulence"), faults=WorldFaults(**setup.get("faults", {})),
+        schedule=_schedule(schedule_name))
+
+
+@functools.cache
+def _schedule(name: str):
+    """A shipped schedule, read once per process (a campaign sets up thousands of cells)."""
+    return load_schedule(name)
 
 
 def batch_key(spec: dict) -> str:
@@ -305,23 +318,10 @@ def run_cell(spec: dict) -> dict:
 def _fly(specs: list[dict]) -> list[dict]:
     for spec in specs:
         _check(spec)
-    first = specs[0]
-    setup0 = first["setup"]
-    point = point_from_spec(first["point"])
-    m, seed = int(first["runs"]), int(first["seed"])
-    scenario = Scenario(profile=setup0.get("profile", "paper"))
-    schedule_name = JSBSIM_AIRCRAFT if isinstance(point, JsbsimPoint) else PAPER_SCHEDULE.name
-    gusts = [_gust(s["setup"], point, m, seed, scenario.duration_s) for s in specs]
-    bias = [float(s["setup"].get("bias_rad_s2", 0.0)) for s in specs]
-    faults = tuple(WorldFaults(**s["setup"].get("faults", {})) for s in specs)
-    result = run_closed_loop(
-        point, runs=m * len(specs), seed=seed, controller=first["controller"],
-        bias_rad_s2=bias[0] if len(specs) == 1 else np.repeat(np.array(bias), m),
-        gust=gusts[0] if len(specs) == 1 else (no_gust if all(g is no_gust for g in gusts) else BlockGust(gusts, m)),
-        rate_sensors=bool(setup0.get("rate_sensors", True)), scenario=scenario,
-        params=ParamTable(first.get("params", {}), specs=schedule_specs(schedule_name)),
-        schedule=load_schedule(schedule_name),
-        faults=faults if len(specs) > 1 else faults[0])
+    setups = [setup_of(spec) for spec in specs]
+    m = int(specs[0]["runs"])
+    point = setups[0].point
+    result = fly_blocks(setups, m)
     records = []
     for i in range(len(specs)):
         block = result.metrics.select(slice(i * m, (i + 1) * m))

@@ -2,20 +2,24 @@
 
 One value holds the plant point, the law and its rate sensors, the gain schedule (read and
 checked once), the parameter table, the scenario, the sensor noise and its seed, and the
-world's disturbances (bias, gust, faults); ``fly`` flies it in-process; ``sim_argv`` and
+world's disturbances (bias, gust or turbulence, faults); ``fly`` flies it in-process, ``fly_blocks``
+several of one world side by side (the campaign's cells); ``sim_argv`` and
 ``autopilot_argv`` are the two processes' options that fly the same flight over a link
 (``tools/demo.py``), bit for bit. The command line builds one in ``tools/cli/options.py``.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+
+import numpy as np
 
 from autopilot.core.scenario import Scenario
 from autopilot.loop.scheduler import GainSchedule, load_schedule
 from autopilot.params import ParamTable
-from sim_bridge.disturbances import OneMinusCosineGust, gust_argv, no_gust
-from sim_bridge.faults import NOMINAL, WorldFaults, fault_argv
+from sim_bridge.disturbances import BlockGust, DrydenGust, OneMinusCosineGust, gust_argv, no_gust
+from sim_bridge.faults import NOMINAL, SHARED_FIELDS, WorldFaults, fault_argv
 from sim_bridge.plant_choice import PlantPoint, check_bias, plant_argv, plant_name
 from tools.closed_loop import RunResult, run_closed_loop
 from tools.schedule_choice import check_schedule_airframe, plant_schedule
@@ -34,6 +38,8 @@ class FlightSetup:
     seed: int = 0
     bias_rad_s2: float = 0.0
     gust: OneMinusCosineGust | None = None
+    turbulence: str | None = None
+    """Dryden turbulence (light, moderate, severe): one record per run, from the seed's own stream."""
     faults: WorldFaults = NOMINAL
     schedule: GainSchedule | None = field(default=None, repr=False, compare=False)
     """The schedule ``schedule_name`` names, loaded once (``__post_init__``; ``dataclasses.replace``
@@ -49,13 +55,29 @@ class FlightSetup:
 
     def fly(self, runs: int = 1, on_frame=None) -> RunResult:
         """Fly the setup in-process, ``runs`` Monte Carlo runs at once."""
-        return run_closed_loop(self.point, runs=runs, seed=self.seed, controller=self.law, noise=self.noise,
-                               bias_rad_s2=self.bias_rad_s2, gust=self.gust or no_gust,
-                               rate_sensors=self.rate_sensors, scenario=self.scenario, params=self.params,
-                               on_frame=on_frame, schedule=self.schedule, faults=self.faults)
+        return fly_blocks((self,), runs, on_frame)
+
+    def gust_model(self, runs: int) -> Callable:
+        """The vertical gust of the world, as ``SimWorld`` takes it: the 1-cosine gust, ``runs`` Dryden
+        records (their own stream: not the sensors' (seed) nor the model error's), or none."""
+        if self.gust is not None:
+            return self.gust
+        if self.turbulence is not None:
+            return DrydenGust(self.turbulence, self.point.altitude_ft, self.point.airspeed_ft_s,
+                              self.scenario.duration_s, runs,
+                              np.random.SeedSequence(self.seed, spawn_key=(2,)).generate_state(1)[0])
+        return no_gust
+
+    def world_key(self) -> tuple:
+        """What setups flown as blocks of one world must share (``fly_blocks``)."""
+        params = tuple((name, self.params[name]) for name in self.params)
+        return (self.point, self.law, self.rate_sensors, self.schedule_name, params, self.scenario, self.noise,
+                self.seed, tuple(getattr(self.faults, f) for f in SHARED_FIELDS))
 
     def sim_argv(self) -> list[str]:
         """``pitchloop sim``'s options for this flight's world (``repr`` keeps every float's bits)."""
+        if self.turbulence is not None:
+            raise ValueError("the simulator process flies no Dryden turbulence: fly it in-process")
         return [*plant_argv(self.point), "--seed", str(self.seed), "--noise", self.noise,
                 "--bias", repr(self.bias_rad_s2), "--duration", repr(self.scenario.duration_s),
                 *gust_argv(self.gust), *fault_argv(self.faults)]
@@ -65,3 +87,24 @@ class FlightSetup:
         goes in a file (the demo writes it as the autopilot's store)."""
         argv = ["--controller", self.law, "--schedule", self.schedule_name, "--profile", self.scenario.profile]
         return argv if self.rate_sensors else [*argv, "--no-rate-sensors"]
+
+
+def fly_blocks(setups: Sequence[FlightSetup], runs: int, on_frame=None) -> RunResult:
+    """Fly setups that share one world (``FlightSetup.world_key``: the point, law, parameters, scenario,
+    noise, seed and the faults a world shares) as equal blocks of ``runs`` runs side by side: block i
+    flies what ``setups[i].fly(runs)`` would, each its own bias, gust and faults."""
+    first = setups[0]
+    if any(s.world_key() != first.world_key() for s in setups[1:]):
+        raise ValueError("setups flown as blocks of one world must share its point, law, parameters, scenario, "
+                         "noise, seed and shared faults")
+    if len(setups) == 1:
+        bias, gust, faults = first.bias_rad_s2, first.gust_model(runs), first.faults
+    else:
+        bias = np.repeat(np.array([s.bias_rad_s2 for s in setups]), runs)
+        gusts = [s.gust_model(runs) for s in setups]
+        gust = no_gust if all(g is no_gust for g in gusts) else BlockGust(gusts, runs)
+        faults = tuple(s.faults for s in setups)
+    return run_closed_loop(first.point, runs=runs * len(setups), seed=first.seed, controller=first.law,
+                           noise=first.noise, bias_rad_s2=bias, gust=gust, rate_sensors=first.rate_sensors,
+                           scenario=first.scenario, params=first.params, on_frame=on_frame,
+                           schedule=first.schedule, faults=faults)
