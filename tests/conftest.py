@@ -37,9 +37,10 @@ def demo_recording(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def standby_flight(tmp_path_factory) -> Path:
-    """A 40 s demo flight (point a, seed 0, lockstep at 4x real time) that a scripted ground station
+    """A 30 s demo flight (point a, seed 0, lockstep at 4x real time) that a scripted ground station
     puts in STANDBY at t = 15 s and ENGAGED again at t = 20 s, as `mode STANDBY` and `mode ENGAGED`
-    in MAVProxy would: the acceptance flight of the mode switch, shortened from 300 s."""
+    in MAVProxy would: the acceptance flight of the mode switch, shortened from 300 s (the second
+    engagement keeps the whole metric window, [3, 8] s of the segment)."""
     from autopilot.core.scenario import Scenario
     from autopilot.vehicle.modes import Mode
     from sim_bridge.envelope import get_point
@@ -48,6 +49,6 @@ def standby_flight(tmp_path_factory) -> Path:
     from tools.mode_script import ModeStep
 
     out = tmp_path_factory.mktemp("standby")
-    run_demo(out, FlightSetup(get_point("a"), scenario=Scenario(duration_s=40.0)), speed=4.0,
+    run_demo(out, FlightSetup(get_point("a"), scenario=Scenario(duration_s=30.0)), speed=4.0,
              mode_steps=[ModeStep(15.0, Mode.STANDBY), ModeStep(20.0, Mode.ENGAGED)])
     return out
