@@ -177,11 +177,8 @@ def test_mavproxy_sets_modes_by_name_arms_and_sets_parameters(tmp_path):
         console.send("disarm")
         console.expect("DISARMED")
     finally:
-        console.proc.terminate()
-        try:
-            console.proc.wait(10)
-        except subprocess.TimeoutExpired:
-            console.proc.kill()
+        console.proc.kill()  # a client: nothing of its own to save (its tlog is not asserted on)
+        console.proc.wait(10)
         stop_child(demo)
     log = (tmp_path / "demo" / "autopilot.log").read_text()
     assert "mode STANDBY: ground station command" in log and "mode ENGAGED: ground station command" in log
