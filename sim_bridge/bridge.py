@@ -1,16 +1,7 @@
-"""The simulator at the far end of the sim link (``pitchloop sim`` runs one: ``sim_bridge/process.py``).
-
-Lockstep: send frame k, wait for the HIL_ACTUATOR_CONTROLS that answers it (matched
-by time_usec), advance 1/64 s, repeat; optionally paced to N x real time. The result
-does not depend on the pacing. A frame not answered within ``resend_s`` is sent again,
-whole: the autopilot answers a resend with the answer it gave, so loss costs time, not
-the result. Free-running real time: advance on the wall clock at 64 Hz with whatever
-command arrived last, as hardware would, optionally dropping frames in each direction
-to test the autopilot's robustness; a command older than ``command_timeout_ms`` of
-simulated time is not held: the servo goes to neutral, as a servo whose PWM stops would.
-
-The true state (not only what the sensors say) is written to a CSV log, flushed at
-least once a second; floats are written with repr, so they read back bit for bit.
+"""The simulator at the far end of the sim link (``pitchloop sim`` runs one: ``sim_bridge/process.py``):
+lockstep (result independent of pacing and of resent frames) or free-running real time at 64 Hz
+with optional frame drops; the true state is written to a CSV log, bit for bit.
+Details: docs/sim_link.md, section "Module notes: sim_bridge/bridge.py".
 """
 
 from __future__ import annotations

@@ -1,15 +1,7 @@
-"""The demo's flight (``run_demo``): the closed loop over UDP with both processes real, the README's
-main job. It starts ``pitchloop sim`` and ``pitchloop autopilot`` as two OS processes talking MAVLink
-over loopback UDP, flies the paper scenario, reads the bridge's true-state log into the tracking
-metrics and keeps both processes' tlogs (``plot_true_log`` draws it). A child that dies is a
-``DemoError``; none is left running. ``pitchloop demo`` prints it all (``tools/cli/demo.py``).
-
-The flight ends cleanly: after its last frame the simulator says so on the sim link, the
-autopilot goes to STANDBY (not FAILSAFE) and, once the link has been quiet for ``EXIT_IDLE_S``,
-exits by itself, so its last heartbeat on every link says STANDBY. The autopilot always serves
-at least one ground-station link (``udpin`` on loopback when ``--gcs`` gives none: nobody has to
-listen), so ``autopilot-gcs0.tlog`` always holds what a ground station would show (HEARTBEAT with
-the modes, SYS_STATUS, ATTITUDE, VFR_HUD, ...): the log to give ``replay play``.
+"""The demo's flight (``run_demo``): ``pitchloop sim`` and ``pitchloop autopilot`` as two OS processes
+over loopback UDP MAVLink fly the paper scenario, the README's main job; it reads the bridge's
+true-state log into tracking metrics, keeps both tlogs, and ends cleanly with both in STANDBY.
+Details: docs/user_guide.md, section "Module notes: tools/demo.py".
 """
 
 from __future__ import annotations

@@ -1,15 +1,7 @@
 """A scripted ground station (``ScriptedPilot``): asks the vehicle for modes at given flight times
-(``ModeStep``; ``--mode-at T=MODE`` is parsed in ``tools/cli/options.py``).
-
-``pitchloop demo --mode-at 150=STANDBY --mode-at 160=ENGAGED`` flies a standby and a re-engage
-the way a pilot would from MAVProxy (``mode STANDBY``): a SET_MODE from system 255 over its own
-ground-station link. The flight time is the vehicle's, read from its ATTITUDE ``time_boot_ms``,
-so a step happens at the same point of the flight however fast the lockstep runs, within the
-telemetry's period: the script asks for ATTITUDE at ``ATTITUDE_HZ`` (MAV_CMD_SET_MESSAGE_INTERVAL,
-as a ground station sets its stream rates), 0.08 s of flight at 4 x real time, and the
-request's round trip. A request is repeated every
-``RETRY_S`` of wall time until the vehicle's HEARTBEAT shows the mode, as a ground station
-repeats an unanswered command.
+(``ModeStep``; ``--mode-at T=MODE``), as a pilot would from MAVProxy, timed on the vehicle's
+ATTITUDE ``time_boot_ms`` and repeated until the HEARTBEAT shows the mode.
+Details: docs/user_guide.md, section "Module notes: tools/mode_script.py".
 """
 
 from __future__ import annotations

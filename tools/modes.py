@@ -1,13 +1,7 @@
 """The flight computer's modes as ``pitchloop modes`` lists them (``mode_lines``), and pymavlink's
-custom mode map for them (``custom_mode_map``, ``write_custom_mode_map``); the command is
-``tools/cli/modes.py``'s.
-
-pymavlink names a fixed wing's custom modes from ArduPlane's table (``autopilot/vehicle/modes.py``), and
-extends that table from ``~/.pymavlink/custom_mode_map.json`` when the file exists. ``--pymavlink-map
-FILE`` writes that file: ArduPlane's fixed-wing modes as pymavlink has them, plus pitchloop's (100
-and up, numbers no ArduPlane mode uses), so MAVProxy and mavlogdump show both kinds of vehicle by
-name and MAVProxy's ``mode`` lists them and sets STANDBY and ENGAGED (the vehicle refuses the others).
-MAVProxy can have the names without the file: ``--load-module tools.mavproxy_pitchloop``.
+custom mode map for them (``custom_mode_map``, ``write_custom_mode_map``) so MAVProxy and
+mavlogdump name pitchloop's modes; the command is ``tools/cli/modes.py``'s.
+Details: docs/user_guide.md, section "Module notes: tools/modes.py".
 """
 
 from __future__ import annotations

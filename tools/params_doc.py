@@ -1,12 +1,7 @@
-"""The parameter table's documents (``pitchloop params`` writes them, ``tools/cli/params.py``): the
-Markdown of docs/parameters.md, and the metadata files ground stations load: ArduPilot's
-``apm.pdef.xml`` format (MAVProxy's ``param set_xml_filepath FILE``, then ``param help NAME``) and the
-MAVLink component-metadata parameter JSON that QGroundControl reads (``COMP_METADATA_TYPE_PARAMETER``, v1).
-
-Both are written from the one table in ``autopilot/params.py``; their layouts were read from
-ArduPilot's ``Tools/autotest/param_metadata`` emitters, MAVProxy's
-``MAVProxy/modules/lib/param_help.py`` (how it reads the XML), the MAVLink
-``component_metadata/parameter.schema.json`` and QGroundControl's ``CompInfoParam::setJson``.
+"""The parameter table's documents (``pitchloop params`` writes them): the Markdown of
+docs/parameters.md, ArduPilot's ``apm.pdef.xml`` and the MAVLink component-metadata parameter
+JSON, all from the one table in ``autopilot/params.py``.
+Details: docs/design_notes.md, section "Module notes: tools/params_doc.py".
 """
 
 from __future__ import annotations

@@ -1,12 +1,7 @@
-"""Air-data computer: Mach, dynamic pressure, true and equivalent airspeed from pressures.
-
-Subsonic isentropic (Saint-Venant) relations for a pitot-static system:
-    q_c / P_s = (1 + (gamma-1)/2 M^2)^(gamma/(gamma-1)) - 1
-    p = gamma/2 P_s M^2 = 0.7 P_s M^2          (dynamic pressure, the paper's p)
-    V = M sqrt(gamma R T_s)                    (true airspeed)
-    EAS = sqrt(2 p / rho0) = V sqrt(rho/rho0)  (equivalent airspeed, rho0 the ISA sea-level density)
-The functions take floats or run arrays; pow and sqrt go through ``autopilot.core.ops``
-so in-process and over-the-wire runs compute identical bits.
+"""Air-data computer: Mach, dynamic pressure, true and equivalent airspeed from pressures,
+by the subsonic isentropic (Saint-Venant) pitot-static relations, on floats or run arrays
+through ``autopilot.core.ops`` so in-process and over-the-wire runs compute identical bits.
+Details: docs/equations.md, section "Module notes: autopilot/core/air_data.py".
 """
 
 from __future__ import annotations

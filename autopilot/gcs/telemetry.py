@@ -1,13 +1,7 @@
-"""What a ground station is sent unasked: HEARTBEAT, SYS_STATUS, SYSTEM_TIME, CURRENT_MODE and
-AVAILABLE_MODES_MONITOR at 1 Hz and on each mode change, and the loop's telemetry (ATTITUDE,
-VFR_HUD, ATTITUDE_TARGET, SERVO_OUTPUT_RAW, NAMED_VALUE_FLOAT; EXTENDED_SYS_STATE when asked for)
-at per-message rates; the same builders answer MAV_CMD_REQUEST_MESSAGE, and AVAILABLE_MODES
-(the standard modes protocol) names the modes.
-
-No clock of its own: ``publish(now_s)`` takes the caller's monotonic time for the rate
-timers; timestamps in the messages are the loop's sensor time (``VehicleState.loop``), or
-the time since the first ``publish`` before any frame; SYSTEM_TIME's Unix time is the
-``wall_clock_s`` passed in. Loop telemetry exists only once the pitch loop has run a frame.
+"""What a ground station is sent unasked: HEARTBEAT, SYS_STATUS, SYSTEM_TIME, the modes and the
+loop's telemetry at their rates, with the same builders answering MAV_CMD_REQUEST_MESSAGE;
+no clock of its own (``publish(now_s)`` takes the caller's time).
+Details: docs/gcs.md, section "Module notes: autopilot/gcs/telemetry.py".
 """
 
 from __future__ import annotations

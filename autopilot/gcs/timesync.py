@@ -1,12 +1,6 @@
-"""The MAVLink timesync protocol (https://mavlink.io/en/services/timesync.html) and PING, the answering side.
-
-A TIMESYNC request (tc1 = 0) is answered with our time in tc1 [ns] and the request's ts1, as
-MAVProxy's ``ping`` uses it; an answer (tc1 != 0) is someone else's round trip, not ours
-to answer. Our time is the flight computer's wall clock, passed in (no GPS).
-
-A PING request (target system and component 0: everyone) is answered with its time_usec and
-seq, addressed to its sender, as the message's definition says; a PING addressed to someone
-is an answer, not ours to answer.
+"""The MAVLink timesync protocol and PING, the answering side: requests are answered with the
+flight computer's wall clock (passed in), answers (someone else's round trip) are not.
+Details: docs/gcs.md, section "Module notes: autopilot/gcs/timesync.py".
 """
 
 from __future__ import annotations

@@ -1,13 +1,7 @@
-"""The one interface every pitch law has: what it is given, what it reports, how it is stepped.
-
-As PX4's ``ECL_Controller::control_attitude(dt, ctl_data)`` takes one input record and
-ArduPilot's controllers fill one ``AP_PIDInfo``, every law here is stepped as
-``law.step(inputs, dt_s) -> u_rad`` with one ``ControlInputs`` and leaves one ``ControlStatus``
-in ``law.status``. The pitch loop, telemetry, the monitor and replay read that record and
-never ask which law wrote it.
-
-Values are Python floats (one vehicle) or numpy arrays with a run axis (Monte Carlo); the
-laws compute through ``autopilot.core.ops`` so both give identical bits.
+"""The one interface every pitch law has: what it is given, what it reports, how it is stepped
+(``law.step(inputs, dt_s) -> u_rad`` with one ``ControlInputs``, one ``ControlStatus`` left in
+``law.status``), so the loop, telemetry, monitor and replay never ask which law wrote it.
+Details: docs/equations.md, section "Module notes: autopilot/laws/base.py".
 """
 
 from __future__ import annotations

@@ -1,15 +1,7 @@
-"""Gain scheduling of K1, K2 on dynamic pressure and Mach (paper eqs. 19-20).
-
-Proportionality principle (section IV): K1 scales with sup|u_eq|, K2 with
-sup|du_eq/dt|. Per model this gives K1 = 44/h5 and the K2 formula below; the
-flight computer uses least-squares fits of those per-model gains on the basis of
-(19)-(20) from measured (p, M). The basis is singular at p = p_pole and M = M_pole
-(80 psf and 1.1 in the paper), so (p, M) is clamped to the design envelope of the
-schedule and the clamping is reported.
-
-A ``GainSchedule`` is that basis with its coefficients and envelope: the paper's fit
-(``PAPER_SCHEDULE``, the default) or one that ``pitchloop design`` wrote for another
-airframe (``load_schedule``).
+"""Gain scheduling of K1, K2 on dynamic pressure and Mach (paper eqs. 19-20): a ``GainSchedule``
+is the fitted basis with its coefficients and design envelope (``PAPER_SCHEDULE`` or one
+``pitchloop design`` wrote, ``load_schedule``); (p, M) is clamped to it and the clamping reported.
+Details: docs/equations.md, section "Module notes: autopilot/loop/scheduler.py".
 """
 
 from __future__ import annotations

@@ -1,15 +1,7 @@
-"""The typed records that cross the sim link, in wire units and wire precision.
-
-A sensor frame is what ATTITUDE + SCALED_PRESSURE (+ VFR_HUD at display rate) carry;
-an actuator frame what HIL_ACTUATOR_CONTROLS carries. MAVLink floats are float32, so every
-value is rounded to float32 here: the in-process runner and the MAVLink link then
-hand the controller the very same numbers.
-
-The records built every frame (here, and AirData, ScheduledGains, ControlInputs, ControlStatus,
-LoopStatus, ActuatorFrame) are slotted dataclasses, not frozen ones: a frozen dataclass
-pays an ``object.__setattr__`` per field (about 2.3 us for eight fields against 0.5 us),
-and the lockstep loop builds nine a frame. Treat them as values: nothing mutates one after
-it is built (``dataclasses.replace`` makes a changed copy).
+"""The typed records that cross the sim link, in wire units and wire precision (float32), so the
+in-process runner and the MAVLink link hand the controller the very same numbers; per-frame
+records are slotted, not frozen, dataclasses, treated as values.
+Details: docs/sim_link.md, section "Module notes: autopilot/wire/frames.py".
 """
 
 from __future__ import annotations
