@@ -1,12 +1,7 @@
-"""``FlightSetup``: what to fly, resolved once, for every way of flying it.
-
-One value holds the plant point, the law and its rate sensors, the gain schedule (read and
-checked once), the parameter table, the scenario, the sensor noise and its seed, and the
-world's disturbances (bias, gust or turbulence, faults); ``fly`` flies it in-process, ``fly_blocks``
-several of one world side by side (the campaign's cells); ``sim_argv`` and
-``autopilot_argv`` are the two processes' options that fly the same flight over a link
-(``tools/demo.py``), bit for bit. The command line builds one in ``tools/cli/options.py``.
-"""
+"""``FlightSetup``: what to fly, resolved once (plant, law, schedule, parameters, scenario, noise, disturbances),
+for every way of flying it: ``fly`` in process, ``fly_blocks`` for cells of one world side by side (the
+campaign, the tuner), ``sim_argv``/``autopilot_argv`` for the demo's two processes, bit for bit. The command
+line builds one in ``tools/cli/options.py``, the campaign in ``tools/campaign_grid.setup_of``."""
 
 from __future__ import annotations
 
