@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import signal
 import subprocess
 import sys
 import time
@@ -156,42 +158,39 @@ def test_demo_runs_both_processes_over_udp_and_exits_cleanly(tmp_path):
         assert (out / name).stat().st_size > 0, name
 
 
-@pytest.mark.system
-def test_ctrl_c_on_the_demo_stops_both_children(tmp_path):
-    """SIGINT to the demo's process group (what a terminal's Ctrl-C does) leaves nothing running."""
-    import os
-    import signal
-
+def _demo_in_flight(tmp_path) -> subprocess.Popen:
+    """A paced demo in its own process group, once its flight has been logging for a second."""
     proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "demo", "--speed", "1", "--out", str(tmp_path / "d")],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
     deadline = time.monotonic() + 60
     while not (tmp_path / "d" / "true_state.csv").exists() and time.monotonic() < deadline:
         time.sleep(0.1)
     time.sleep(1.0)
-    os.killpg(proc.pid, signal.SIGINT)
-    proc.wait(30)
+    return proc
+
+
+def _nothing_left_of(proc: subprocess.Popen) -> None:
     time.sleep(0.5)
     with pytest.raises(ProcessLookupError):
         os.killpg(proc.pid, 0)  # no process of the group is left
+
+
+@pytest.mark.system
+def test_ctrl_c_on_the_demo_stops_both_children(tmp_path):
+    """SIGINT to the demo's process group (what a terminal's Ctrl-C does) leaves nothing running."""
+    proc = _demo_in_flight(tmp_path)
+    os.killpg(proc.pid, signal.SIGINT)
+    proc.wait(30)
+    _nothing_left_of(proc)
 
 
 @pytest.mark.system
 def test_a_kill_of_the_demo_alone_stops_both_children(tmp_path):
     """SIGTERM to the demo's process only (`kill PID`): it stops its children before it ends (143)."""
-    import os
-    import signal
-
-    proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "demo", "--speed", "1", "--out", str(tmp_path / "d")],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
-    deadline = time.monotonic() + 60
-    while not (tmp_path / "d" / "true_state.csv").exists() and time.monotonic() < deadline:
-        time.sleep(0.1)
-    time.sleep(1.0)
+    proc = _demo_in_flight(tmp_path)
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(30) == 143
-    time.sleep(0.5)
-    with pytest.raises(ProcessLookupError):
-        os.killpg(proc.pid, 0)  # no process of the group is left
+    _nothing_left_of(proc)
 
 
 @pytest.mark.system
