@@ -64,13 +64,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="the autopilot's pitch control law (default hybrid: the paper's hybrid 2-sliding law)")
     p.add_argument("--seed", type=options.non_negative_int, default=0,
                    help="seed of the simulator's sensor noise (default 0)")
-    options.add_noise_argument(p)
     p.add_argument("--no-rate-sensors", action="store_true",
                    help="the autopilot estimates q and dtheta_c/dt (the paper's primary problem)")
-    p.add_argument("--bias", type=options.finite_float, default=0.0, metavar="RAD_S2",
-                   help="pitching-moment bias on dq/dt (Delilah plant only)")
-    options.add_gust_arguments(p)
-    options.add_fault_arguments(p)
+    options.add_world_arguments(p)
     p.add_argument("--profile", choices=PROFILES, default="paper", help="pitch command profile")
     p.add_argument("--duration", type=options.duration_s, default=10.0,
                    help="scenario length [s], at least to the start of the metric window")

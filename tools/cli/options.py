@@ -264,6 +264,16 @@ def add_fault_arguments(parser: argparse.ArgumentParser) -> None:
                              + " (sim_bridge/faults.py; e.g. servo_stop_scale=4, h_scale=0.5)")
 
 
+def add_world_arguments(parser: argparse.ArgumentParser) -> None:
+    """The simulated world's options, one group for ``simulate``, ``envelope``, ``demo`` and ``sim``: the
+    sensor noise, the pitching-moment bias, the 1-cosine gust and the faults."""
+    add_noise_argument(parser)
+    parser.add_argument("--bias", type=finite_float, default=0.0, metavar="RAD_S2",
+                        help="pitching-moment bias on dq/dt [rad/s^2] (Delilah plant only)")
+    add_gust_arguments(parser)
+    add_fault_arguments(parser)
+
+
 def faults_from_args(args: argparse.Namespace) -> WorldFaults:
     """The ``WorldFaults`` the ``--fault`` options give (ValueError for a value out of its range)."""
     return faults_from_items(getattr(args, "fault", None))

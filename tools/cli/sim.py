@@ -48,11 +48,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     options.add_plant_arguments(p)
     p.add_argument("--seed", type=options.non_negative_int, default=0,
                    help="seed of the sensor noise and, in real time, of the dropped frames (default 0)")
-    options.add_noise_argument(p)
-    p.add_argument("--bias", type=options.finite_float, default=0.0, metavar="RAD_S2",
-                   help="pitching-moment bias on dq/dt (Delilah plant only)")
-    options.add_gust_arguments(p)
-    options.add_fault_arguments(p)
+    options.add_world_arguments(p)
     p.add_argument("--duration", type=options.positive_float, default=10.0,
                    help="simulated time to fly [s]; then the bridge tells the autopilot and exits (default 10)")
     p.add_argument("--realtime", action="store_true", help="free-running at 64 Hz on the wall clock")

@@ -30,11 +30,7 @@ def _add_run_options(p: argparse.ArgumentParser, runs_default: int, json_help: s
                    help="pitch control law (default hybrid: the paper's hybrid 2-sliding law)")
     p.add_argument("--no-rate-sensors", action="store_true",
                    help="q and dtheta_c/dt from differentiators (the paper's primary problem)")
-    options.add_noise_argument(p)
-    p.add_argument("--bias", type=options.finite_float, default=0.0, metavar="RAD_S2",
-                   help="pitching-moment bias on dq/dt [rad/s^2]")
-    options.add_gust_arguments(p)
-    options.add_fault_arguments(p)
+    options.add_world_arguments(p)
     p.add_argument("--profile", choices=PROFILES, default="paper", help="pitch command profile")
     p.add_argument("--duration", type=options.duration_s, default=10.0,
                    help=f"scenario length [s], at least to the start of the metric window ({WINDOW_S[0]:g} s)")
