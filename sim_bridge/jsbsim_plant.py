@@ -160,6 +160,9 @@ class Airframe:
         self._wind_down = nodes.get_node("atmosphere/wind-down-fps")
         self._theta = nodes.get_node("attitude/theta-rad")
         self._q = nodes.get_node("velocities/q-rad_sec")
+        self._state_nodes = tuple(nodes.get_node(name).get_double_value for name in (
+            "velocities/u-fps", "velocities/w-fps", "position/h-sl-ft", "attitude/theta-rad", "velocities/q-rad_sec",
+            "velocities/vt-fps"))
 
     def set_state(self, x_dev) -> None:
         """Start from the trim plus a paper deviation state [du, dw, dh, dtheta, q] (wings level)."""
@@ -195,10 +198,9 @@ class Airframe:
 
     def state(self) -> tuple[float, float, float, float, float]:
         """The paper's deviation state [u - u0, w - w0, h - h0, theta - theta0, q]."""
-        fdm, t = self.fdm, self.trim
-        return (fdm["velocities/u-fps"] - t.u_ft_s, fdm["velocities/w-fps"] - t.w_ft_s,
-                fdm["position/h-sl-ft"] - t.h_ft, fdm["attitude/theta-rad"] - t.theta_rad,
-                fdm["velocities/q-rad_sec"])
+        t = self.trim
+        u, w, h, theta, q, _ = self._state_nodes
+        return u() - t.u_ft_s, w() - t.w_ft_s, h() - t.h_ft, theta() - t.theta_rad, q()
 
     def run(self, v_rad, gust_ft_s) -> list[tuple[float, float]]:
         """One frame: the held axes once, then each servo sample; (theta, q) after each."""
@@ -220,7 +222,8 @@ class Airframe:
 
     def air_state(self) -> tuple[float, float]:
         """(altitude above sea level [ft], true airspeed [ft/s])."""
-        return self.fdm["position/h-sl-ft"], self.fdm["velocities/vt-fps"]
+        nodes = self._state_nodes
+        return nodes[2](), nodes[5]()
 
 
 @contextlib.contextmanager
@@ -325,8 +328,10 @@ class JsbsimPlant:
 
     def run(self, v_rad, bias_rad_s2, gust_ft_s) -> list[tuple]:
         """Each servo sample of a frame in turn; (theta, q) after each (floats for one run)."""
-        if np.any(np.asarray(bias_rad_s2) != 0.0):
+        if (bias_rad_s2 != 0.0) if type(bias_rad_s2) is float else np.any(np.asarray(bias_rad_s2) != 0.0):
             raise ValueError("a pitching-moment bias has no input on the JSBSim plant")
+        if self.n_runs == 1 and type(v_rad) is list and all(type(g) is float for g in gust_ft_s):
+            return self.airframes[0].run(v_rad, gust_ft_s)  # a frame of one run on floats: no arrays
         # (samples, n_runs): a gust the same for every run (a float per sample) or one per run (turbulence)
         gusts = np.asarray([np.broadcast_to(np.asarray(g, dtype=np.float64), (self.n_runs,)) for g in gust_ft_s])
         if self.n_runs == 1:

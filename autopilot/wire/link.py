@@ -43,6 +43,8 @@ class LinkCounters:
     rx_bad: int = 0
     """BAD_DATA verdicts of pymavlink's parser (bad prefix, CRC, signature, length)."""
     tx_messages: int = 0
+    tx_errors: int = 0
+    """Datagrams the socket refused to send (mavutil drops them silently)."""
     rx_rejected: int = 0
     rx_datagrams: int = 0
     rx_partial: int = 0
@@ -90,14 +92,30 @@ def wait_readable(fds: list[int], timeout_s: float, spin_s: float = 0.0) -> bool
     return bool(select.select(fds, [], [], max(timeout_s, 0.0))[0])
 
 
-class _Collect:
-    """Stands in for the connection while a batch is packed."""
+def _settled_peer(udp: mavutil.mavudp):
+    """The one address mavutil's ``write`` would send to without changing anything (a ``udpin`` server
+    with one client; ``udpout`` once its destination is resolved), else None."""
+    if udp.udp_server:
+        clients = udp.clients
+        if len(clients) == 1:
+            for address in clients:
+                return address
+        return None
+    if not udp.broadcast and udp.destination_addr[0] == udp.resolved_destination_addr:
+        return udp.destination_addr
+    return None
 
-    def __init__(self, parts: list[bytes]) -> None:
-        self.parts = parts
+
+class _Collect:
+    """Stands in for the connection while a batch is packed; one per link, its list reused."""
+
+    __slots__ = ("parts",)
+
+    def __init__(self) -> None:
+        self.parts: list[bytes] = []
 
     def write(self, buf: bytes) -> None:
-        self.parts.append(bytes(buf))
+        self.parts.append(buf)
 
 
 class Link:
@@ -128,6 +146,7 @@ class Link:
         self._wait_fds: list[int] | None = None
         self.peers = frozenset(peers) if peers is not None else None
         self._udp = self.conn if isinstance(self.conn, mavutil.mavudp) else None
+        self._collect = _Collect()
 
     # --- signing -------------------------------------------------------------
     def setup_signing(self, key: bytes, allow_unsigned=None) -> None:
@@ -154,33 +173,40 @@ class Link:
 
     # --- I/O -------------------------------------------------------------------
     def send(self, msg) -> None:
-        self._keep_signing_time()
-        self.mav.send(msg)
-        self.counters.tx_messages += 1
-        if self.tlog is not None:
-            self.tlog.write(msg.get_msgbuf())
+        self.send_many((msg,))
 
     def send_many(self, msgs) -> None:
-        """Send several messages as one write (one UDP datagram): a frame's messages cost one
-        system call and one wake-up of the peer instead of one each. pymavlink still packs
-        every message (sequence numbers, signing); only the writes are joined."""
-        if len(msgs) == 1:
-            self.send(msgs[0])
-            return
+        """Send messages as one write (one UDP datagram): a frame's messages cost one system call
+        and one wake-up of the peer instead of one each. pymavlink packs every message (sequence
+        numbers, signing) into a reused list; only the writes are joined."""
         self._keep_signing_time()
-        parts: list[bytes] = []
-        collect = _Collect(parts)
-        real, self.mav.file = self.mav.file, collect
+        mav = self.mav
+        parts = self._collect.parts
+        parts.clear()
+        real, mav.file = mav.file, self._collect
         try:
             for msg in msgs:
-                self.mav.send(msg)
+                mav.send(msg)
         finally:
-            self.mav.file = real
-        self.conn.write(b"".join(parts))
+            mav.file = real
+        self._write(parts[0] if len(parts) == 1 else b"".join(parts))
         self.counters.tx_messages += len(parts)
         if self.tlog is not None:
             for part in parts:
                 self.tlog.write(part)
+
+    def _write(self, data: bytes) -> None:
+        """One write to the connection. UDP with its peer settled goes straight to ``sendto``, where
+        mavutil's ``write`` would send it; a send error is counted (mavutil drops it silently)."""
+        udp = self._udp
+        address = _settled_peer(udp) if udp is not None else None
+        if address is None:
+            self.conn.write(data)
+            return
+        try:
+            udp.port.sendto(data, address)
+        except OSError:
+            self.counters.tx_errors += 1
 
     def fileno(self) -> int | None:
         port = getattr(self.conn, "port", None)
