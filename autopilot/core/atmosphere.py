@@ -51,7 +51,13 @@ def temperature_k(altitude_m):
 
 
 def static_pressure_pa(altitude_m):
-    """ISA static pressure; floats or run arrays (pow/exp through ``ops`` for exact agreement)."""
+    """ISA static pressure; floats or run arrays (pow/exp through ``ops`` for exact agreement).
+    A float takes only its own layer's branch: the value ``where`` would pick, not computed twice."""
+    if type(altitude_m) is float:
+        if altitude_m <= TROPOPAUSE_M:
+            return P0_PA * math.pow(ops.maximum(T0_K - LAPSE_K_M * altitude_m, T_TROPOPAUSE_K) / T0_K, _EXPONENT)
+        return P_TROPOPAUSE_PA * math.exp(
+            -units.G0_M_S2 * ops.maximum(altitude_m - TROPOPAUSE_M, 0.0) / (R_AIR_J_KG_K * T_TROPOPAUSE_K))
     tropo = P0_PA * ops.power(ops.maximum(T0_K - LAPSE_K_M * altitude_m, T_TROPOPAUSE_K) / T0_K,
                               _EXPONENT)
     strato = P_TROPOPAUSE_PA * ops.exp(

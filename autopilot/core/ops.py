@@ -57,6 +57,10 @@ def maximum(a: Num, b: Num) -> Num:
 
 
 def clip(x: Num, lo: float, hi: float) -> Num:
+    """maximum(lo, minimum(x, hi)); on three floats spelled out inline (the same comparisons)."""
+    if type(x) is float and type(lo) is float and type(hi) is float:
+        m = x if x != x or x <= hi else hi
+        return lo if lo != lo or lo >= m else m
     return maximum(lo, minimum(x, hi))
 
 

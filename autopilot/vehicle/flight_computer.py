@@ -344,18 +344,19 @@ class FlightComputer:
         if self._fds is None:
             self._fds = [fd for fd in (link.fileno() for link in [self.sim, *(g.link for g in self.gcs)])
                          if fd is not None]
-        if any(g.queued for g in self.gcs):
+        gcs = self.gcs
+        if gcs and any(g.queued for g in gcs):
             timeout_s = 0.0
         if self._fds:
             wait_readable(self._fds, timeout_s, self._spin_s)
         now = time.monotonic()
-        feed = self.decoder.feed
+        feed, on_event = self.decoder.feed, self.on_event
         for msgs in self.sim.recv_reads():  # answers each frame before reading on
             for msg in msgs:
                 event = feed(msg)
                 if event is not None:
-                    self.on_event(event, time.monotonic())
-        for g in self.gcs:  # a bounded share of each station's traffic (autopilot.gcs.limits)
+                    on_event(event, time.monotonic())
+        for g in gcs:  # a bounded share of each station's traffic (autopilot.gcs.limits)
             for request in g.handle(now):
                 self.apply(request)
         if self.param_store is not None:
@@ -367,7 +368,7 @@ class FlightComputer:
                                      sensor_foreign=d.foreign, sensor_duplicates=d.duplicates,
                                      sensor_out_of_sequence=d.out_of_sequence,
                                      sim_bad_packets=self.sim.counters.rx_bad)
-        for g in self.gcs:
+        for g in gcs:
             g.publish(now)
             g.link.flush_log()
         self.sim.flush_log()

@@ -67,6 +67,7 @@ class SensorFrame:
 
 COMMAND_RATE_MAX_RAD_S = 50.0
 """Bound on the commanded ramp rate within a frame (far above anything the laws produce)."""
+_RATE_MAX = COMMAND_RATE_MAX_RAD_S / SERVO_LIMIT_RAD
 
 
 @dataclass(slots=True)  # per-frame record, not frozen: see autopilot/wire/frames.py
@@ -83,9 +84,11 @@ class ActuatorCommand:
 
     def to_controls(self):
         """(controls[1], controls[2]): both normalised by SERVO_LIMIT_RAD and float32-rounded."""
-        rate_max = COMMAND_RATE_MAX_RAD_S / SERVO_LIMIT_RAD
-        return (command_to_control(self.u_rad),
-                to_float32(ops.clip(self.du_rad_s / SERVO_LIMIT_RAD, -rate_max, rate_max)))
+        u, rate = self.u_rad, self.du_rad_s
+        if type(u) is float and type(rate) is float:  # one struct call for both, as command_to_control rounds
+            return floats_to_float32((ops.clip(u / SERVO_LIMIT_RAD, -1.0, 1.0),
+                                      ops.clip(rate / SERVO_LIMIT_RAD, -_RATE_MAX, _RATE_MAX)))
+        return command_to_control(u), to_float32(ops.clip(rate / SERVO_LIMIT_RAD, -_RATE_MAX, _RATE_MAX))
 
     @classmethod
     def from_controls(cls, control_u, control_rate) -> ActuatorCommand:
