@@ -347,15 +347,20 @@ class FlightComputer:
         gcs = self.gcs
         if gcs and any(g.queued for g in gcs):
             timeout_s = 0.0
-        if self._fds:
+        if not gcs:
+            self.sim.wait(timeout_s, self._spin_s)
+        elif self._fds:
             wait_readable(self._fds, timeout_s, self._spin_s)
         now = time.monotonic()
         feed, on_event = self.decoder.feed, self.on_event
+        frames = self.decoder.stats.frames
         for msgs in self.sim.recv_reads():  # answers each frame before reading on
             for msg in msgs:
                 event = feed(msg)
                 if event is not None:
                     on_event(event, time.monotonic())
+            if self.decoder.stats.frames != frames:
+                break  # a new frame answered: what follows is the next poll's (one frame a poll)
         for g in gcs:  # a bounded share of each station's traffic (autopilot.gcs.limits)
             for request in g.handle(now):
                 self.apply(request)

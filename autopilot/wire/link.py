@@ -147,6 +147,8 @@ class Link:
         self.peers = frozenset(peers) if peers is not None else None
         self._udp = self.conn if isinstance(self.conn, mavutil.mavudp) else None
         self._collect = _Collect()
+        self._pending: tuple[bytes, object] | None = None
+        """A datagram ``wait`` read while spinning, not parsed yet."""
 
     # --- signing -------------------------------------------------------------
     def setup_signing(self, key: bytes, allow_unsigned=None) -> None:
@@ -222,7 +224,11 @@ class Link:
 
         With ``spin_s``, poll without sleeping for up to that long first: when the peer answers
         within microseconds (an unpaced lockstep loop), this saves the cost of going to sleep
-        and being woken: 35 us a frame for the two ends together (40 x -> 44 x real time)."""
+        and being woken: 35 us a frame for the two ends together (40 x -> 44 x real time). A UDP
+        link spins by reading: the datagram that ends the spin is kept for the next read, so it
+        costs one system call, not a select and then a read."""
+        if self._pending is not None:
+            return True
         fds = self._wait_fds
         if fds is None:
             fd = self.fileno()
@@ -230,7 +236,27 @@ class Link:
         if not fds:
             time.sleep(timeout_s)
             return True
+        if spin_s > 0.0 and self._udp is not None:
+            end = time.perf_counter() + min(spin_s, timeout_s)
+            while True:
+                if self._read_ahead():
+                    return True
+                if time.perf_counter() >= end:
+                    break
+            spin_s = 0.0
         return wait_readable(fds, timeout_s, spin_s)
+
+    def _read_ahead(self) -> bool:
+        """One non-blocking read kept for ``read_once``; True if it found something (or failed, which
+        ``read_once`` meets again and counts)."""
+        try:
+            data, sender = self._read()
+        except OSError:
+            return True
+        if not data:
+            return False
+        self._pending = (data, sender)
+        return True
 
     def recv_all(self, limit: int = 1000) -> list:
         """Every complete message available now (non-blocking); see ``recv_reads``."""
@@ -256,11 +282,16 @@ class Link:
 
     def read_once(self) -> list | None:
         """One read's complete messages ([] when it held none), or None when nothing waits."""
-        try:
-            data, sender = self._read()
-        except OSError:
-            self.counters.rx_bad += 1
-            return []
+        pending = self._pending
+        if pending is not None:
+            self._pending = None
+            data, sender = pending
+        else:
+            try:
+                data, sender = self._read()
+            except OSError:
+                self.counters.rx_bad += 1
+                return []
         if not data:
             return None
         good = self._parse(data)
