@@ -131,9 +131,7 @@ class OneThreadLoop:
         bridge = self.bridge
         frame = bridge._send_frame()
         self.fc.poll(0.0)
-        self.sim.wait(0.01)
-        bridge._take_commands(frame.time_boot_ms)
-        self.world.advance(bridge._latest.command)
+        self.world.advance(bridge._await_answer(frame).command)  # as Bridge.run's lockstep frame
 
     def close(self) -> None:
         self.sim.close()
