@@ -4,7 +4,9 @@ Alternated, ``--repeat`` times, on this machine in this run:
 
 - **floor**: bare pymavlink, one thread, two sockets on loopback: ATTITUDE + SCALED_PRESSURE one
   way in one datagram, HIL_ACTUATOR_CONTROLS back, the sim link's dialect and MAVLink 2, each
-  message built, packed (``pack``) and parsed (``parse_buffer``, one call a datagram);
+  message built, packed (``pack``) and parsed (``parse_buffer``, one call a datagram); the
+  verdict's floor. A second floor adds the sim link's display-rate messages at their rates
+  (HEARTBEAT, VFR_HUD, SERVO_OUTPUT_RAW both ways), so that it carries every message the frame does;
 - **frame**: pitchloop's lockstep frame, both ends in this one thread over loopback UDP (the
   bridge with its world and the flight computer with its pitch loop, as ``pitchloop sim`` and
   ``pitchloop autopilot`` run them), for Delilah's point a and for the T-38 on JSBSim;
@@ -41,7 +43,14 @@ from autopilot.params import ParamTable, schedule_specs
 from autopilot.vehicle.flight_computer import FlightComputer
 from autopilot.wire.dialect import MAVLINK
 from autopilot.wire.link import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, Link
-from autopilot.wire.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID
+from autopilot.wire.sim_link import (
+    SIM_COMPONENT_ID,
+    SIM_HEARTBEAT_RATE_HZ,
+    SIM_HUD_RATE_HZ,
+    SIM_SERVO_RAW_RATE_HZ,
+    SIM_SYSTEM_ID,
+    SensorTimeRate,
+)
 from bench.provenance import git_rev
 from sim_bridge.bridge import Bridge
 from sim_bridge.jsbsim_plant import Airframe
@@ -76,9 +85,13 @@ def interleaved_cpu_us(steps: dict[str, Callable[[], None]], frames: int, chunk:
 
 
 class Floor:
-    """Bare pymavlink ping-pong of the sim link's three per-frame messages, one thread."""
+    """Bare pymavlink ping-pong of the sim link's per-frame messages, one thread.
 
-    def __init__(self) -> None:
+    ``display``: also its display-rate messages at their rates, as the sim link sends them (the
+    simulator's HEARTBEAT 1 Hz, VFR_HUD 4 Hz, SERVO_OUTPUT_RAW 10 Hz each way), so that the
+    floor carries every message the frame does."""
+
+    def __init__(self, display: bool = False) -> None:
         self.sim_sock, self.ap_sock = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
         for s in (self.sim_sock, self.ap_sock):
             s.bind(("127.0.0.1", 0))
@@ -86,20 +99,34 @@ class Floor:
         self.sim = MAVLINK.MAVLink(None, srcSystem=SIM_SYSTEM_ID, srcComponent=SIM_COMPONENT_ID)
         self.ap = MAVLINK.MAVLink(None, srcSystem=AUTOPILOT_SYSTEM_ID, srcComponent=AUTOPILOT_COMPONENT_ID)
         self.sim.robust_parsing = self.ap.robust_parsing = True
+        self.display = display
+        self.rates = {name: SensorTimeRate(hz) for name, hz in (
+            ("heartbeat", SIM_HEARTBEAT_RATE_HZ), ("hud", SIM_HUD_RATE_HZ), ("servo", SIM_SERVO_RAW_RATE_HZ),
+            ("ap_servo", SIM_SERVO_RAW_RATE_HZ))}
         self.k = 0
 
     def step(self) -> None:
         self.k += 1
         ms = self.k * 1000 // 64
         sim, ap = self.sim, self.ap
-        data = (MAVLINK.MAVLink_scaled_pressure_message(ms, 800.0 + 1e-3 * (self.k % 100), 50.0, 1500, 0).pack(sim)
-                + MAVLINK.MAVLink_attitude_message(ms, 0.0, 0.01, 0.0, 0.0, 0.001, 0.0).pack(sim))
-        self.sim_sock.sendto(data, self.ap_addr)
+        msgs = []
+        if self.display:
+            if self.rates["heartbeat"].due(ms):
+                msgs.append(MAVLINK.MAVLink_heartbeat_message(0, 8, 32, 1, 4, 3))
+            if self.rates["servo"].due(ms):
+                msgs.append(MAVLINK.MAVLink_servo_output_raw_message(ms * 1000, 0, *([1500] * 8)))
+        msgs.append(MAVLINK.MAVLink_scaled_pressure_message(ms, 800.0 + 1e-3 * (self.k % 100), 50.0, 1500, 0))
+        if self.display and self.rates["hud"].due(ms):
+            msgs.append(MAVLINK.MAVLink_vfr_hud_message(200.0, 200.0, 0, 0, 3000.0, 0.1))
+        msgs.append(MAVLINK.MAVLink_attitude_message(ms, 0.0, 0.01, 0.0, 0.0, 0.001, 0.0))
+        self.sim_sock.sendto(b"".join(m.pack(sim) for m in msgs), self.ap_addr)
         attitude = ap.parse_buffer(self.ap_sock.recvfrom(65535)[0])[-1]
         controls = [0.0] * 16
         controls[1] = attitude.pitch
-        self.ap_sock.sendto(MAVLINK.MAVLink_hil_actuator_controls_message(
-            attitude.time_boot_ms * 1000, controls, 0, 1).pack(ap), self.sim_addr)
+        answer = [MAVLINK.MAVLink_hil_actuator_controls_message(attitude.time_boot_ms * 1000, controls, 0, 1)]
+        if self.display and self.rates["ap_servo"].due(ms):
+            answer.append(MAVLINK.MAVLink_servo_output_raw_message(ms * 1000, 0, *([1500] * 8)))
+        self.ap_sock.sendto(b"".join(m.pack(ap) for m in answer), self.sim_addr)
         sim.parse_buffer(self.sim_sock.recvfrom(65535)[0])
 
     def close(self) -> None:
@@ -167,21 +194,24 @@ def two_process_wall_us(short_s: float = 2.0, long_s: float = 32.0) -> float:
 def measure(repeat: int, frames: int, processes: bool = True) -> dict:
     loops = {"delilah": OneThreadLoop("delilah", frames * (repeat + 1)),
              "t38": OneThreadLoop("jsbsim", frames * (repeat + 1))}
-    floor, hot = Floor(), JsbsimHotLoop()
+    floor, display_floor, hot = Floor(), Floor(display=True), JsbsimHotLoop()
     runs: list[dict[str, float]] = []
     try:
         for _ in range(repeat):
-            r = interleaved_cpu_us({"floor_us": floor.step, "frame_us": loops["delilah"].step,
-                                    "t38_frame_us": loops["t38"].step, "jsbsim_hot_us": hot.step}, frames)
+            r = interleaved_cpu_us({"floor_us": floor.step, "display_floor_us": display_floor.step,
+                                    "frame_us": loops["delilah"].step, "t38_frame_us": loops["t38"].step,
+                                    "jsbsim_hot_us": hot.step}, frames)
             if processes:
                 r["two_process_wall_us"] = two_process_wall_us()
             r["frame_ratio"] = r["frame_us"] / r["floor_us"]
+            r["display_floor_ratio"] = r["frame_us"] / r["display_floor_us"]
             r["t38_ratio"] = r["t38_frame_us"] / (r["frame_us"] + r["jsbsim_hot_us"])
             runs.append(r)
             print("  " + ", ".join(f"{k} {v:.2f}" if k.endswith("ratio") else f"{k} {v:.1f}" for k, v in r.items()),
                   flush=True)
     finally:
         floor.close()
+        display_floor.close()
         for loop in loops.values():
             loop.close()
     median = {k: float(np.median([r[k] for r in runs])) for k in runs[0]}
@@ -203,6 +233,8 @@ def main() -> int:
     print(f"floor (bare pymavlink) {m['floor_us']:.1f} us a frame; pitchloop's one-thread frame {m['frame_us']:.1f} us "
           f"= {m['frame_ratio']:.2f} x the floor (goal <= {FRAME_GOAL:g}: "
           f"{'pass' if m['frame_ratio'] <= FRAME_GOAL else 'fail'})")
+    print(f"  the floor with the display-rate messages too {m['display_floor_us']:.1f} us: the frame is "
+          f"{m['display_floor_ratio']:.2f} x that")
     print(f"T-38 frame {m['t38_frame_us']:.1f} us; JSBSim's hot loop {m['jsbsim_hot_us']:.1f} us; "
           f"{m['t38_ratio']:.2f} x (Delilah's frame + the hot loop) (goal <= {T38_GOAL:g}: "
           f"{'pass' if m['t38_ratio'] <= T38_GOAL else 'fail'})")
