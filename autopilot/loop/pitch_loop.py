@@ -78,6 +78,8 @@ class PitchLoop:
                                rate_estimator if rate_estimator is not None else DifferentiatorRate(self.params))
         self._cmd_diff = command_differentiator if command_differentiator is not None else RobustDifferentiator(order=1)
         self.status: LoopStatus | None = None
+        self._version = -1
+        """The parameter table's version the command limits were read at (read again when it changes)."""
         self.reset()
 
     def reset(self) -> None:
@@ -118,9 +120,8 @@ class PitchLoop:
         # Without rate sensors the rate field is not read, so a dead gyro does not stop the loop.
         q_field = frame.pitchspeed_rad_s if self.rate_estimator is None else ops.shaped_like(0.0, frame.pitch_rad)
         raw = (frame.pitch_rad, q_field, frame.press_abs_hpa, frame.press_diff_hpa, frame.temperature_k)
-        ok = ops.isfinite(raw[0])
-        for value in raw[1:]:
-            ok = ok & ops.isfinite(value)
+        isfinite = ops.isfinite
+        ok = isfinite(raw[0]) & isfinite(raw[1]) & isfinite(raw[2]) & isfinite(raw[3]) & isfinite(raw[4])
         if ok is False:
             # One vehicle, one bad sample: nothing is stepped; the servo holds its last safe command,
             # and the next good sample's dt runs from the last good one (the estimators see it so).
@@ -139,7 +140,10 @@ class PitchLoop:
         gains = self.schedule.gains(air.p_psf, air.mach)
         q = q_meas if self.rate_estimator is None else self.rate_estimator.step(theta, self._u_safe, gains, dt)
 
-        cmax, rmax = self.params["PTCH_CMD_MAX"], self.params["PTCH_CMD_RATE"]
+        if self._version != self.params.version:
+            self._version = self.params.version
+            self._cmd_limits = (self.params["PTCH_CMD_MAX"], self.params["PTCH_CMD_RATE"])
+        cmax, rmax = self._cmd_limits
         if engaged and not self._engaged:
             self.law.reset()
             self.profile.start(theta, t)
