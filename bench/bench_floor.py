@@ -186,8 +186,8 @@ def two_process_wall_us(short_s: float = 2.0, long_s: float = 32.0) -> float:
     """Wall time of a lockstep frame with the autopilot as its own process (start-up cancels)."""
     from bench.bench_loop import fly
 
-    wall_short, _ = fly(short_s, realtime=False)
-    wall_long, _ = fly(long_s, realtime=False)
+    wall_short, _ = fly(short_s, realtime=False, log=lambda text: None)
+    wall_long, _ = fly(long_s, realtime=False, log=lambda text: None)
     return 1e6 * (wall_long - wall_short) / ((long_s - short_s) * 64)
 
 

@@ -28,14 +28,15 @@ from sim_bridge.world import SimWorld
 from tools.demo import free_udp_port
 
 
-def fly(duration_s: float, realtime: bool, cpu: dict | None = None, truth: bool = False) -> tuple[float, Bridge]:
+def fly(duration_s: float, realtime: bool, cpu: dict | None = None, truth: bool = False,
+        log=print) -> tuple[float, Bridge]:
     port = free_udp_port()
     ap = subprocess.Popen([sys.executable, "-m", "tools.cli", "autopilot", "--sim", f"udpout:127.0.0.1:{port}"],
                           stderr=subprocess.DEVNULL)
     link = Link(f"udpin:127.0.0.1:{port}", SIM_SYSTEM_ID, SIM_COMPONENT_ID)
     scenario = Scenario(duration_s=duration_s)
     world = SimWorld(get_point("a"), 1, "paper-mc", 0, x0=scenario.initial_state()[None, :], keep_log=False)
-    bridge = Bridge(link, world, scenario, realtime=realtime, send_truth=truth, keep_timing=True, log=print)
+    bridge = Bridge(link, world, scenario, realtime=realtime, send_truth=truth, keep_timing=True, log=log)
     try:
         bridge.wait_for_autopilot(30.0)
         t0, c0 = time.perf_counter(), time.process_time()
