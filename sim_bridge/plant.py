@@ -150,20 +150,6 @@ class Plant:
         """Pitch rate [rad/s], shape (n_runs,)."""
         return self.x[:, _Q]
 
-    @property
-    def theta_trim_rad(self) -> float:
-        return self._theta_trim_rad
-
-    def float_rows(self) -> tuple[tuple[float, ...], ...] | None:
-        """Row i of the update as Python floats, Ad[i, 0..4] then Bd[i, 0..2], for a single run with the
-        point's model (None otherwise: the array path)."""
-        return self._rows if self._n_runs == 1 else None
-
-    def set_float_state(self, x: tuple[float, float, float, float, float]) -> None:
-        """The single run's state x1..x5 as floats, from a float loop (``x`` is built from them when read)."""
-        self._x = None
-        self._x_one = x
-
     def air_state(self) -> tuple:
         """(altitude [ft], airspeed [ft/s]): the trim's plus x3 and x1 (floats for one run, else arrays)."""
         x = self.columns()
@@ -246,7 +232,8 @@ class Plant:
             x4 = x0 * a40 + x1 * a41 + x2 * a42 + x3 * a43 + x4 * a44 + v * b40 + c4 + g * b42
             x0, x1, x2, x3 = y0, y1, y2, y3
             append((trim + x3, x4))
-        self.set_float_state((x0, x1, x2, x3, x4))
+        self._x = None
+        self._x_one = (x0, x1, x2, x3, x4)
         return out
 
 

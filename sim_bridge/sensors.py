@@ -83,10 +83,6 @@ class Sensors:
         """Append one 512 Hz sample of the true pitch and pitch rate (arrays, or floats for one run)."""
         self._history.append((self._stored(theta_rad), self._stored(q_rad_s)))
 
-    def record_floats(self, samples: list[tuple[float, float]]) -> None:
-        """``record`` each (theta, q) pair of a single run's float samples in turn."""
-        self._history.extend(samples)
-
     def record_many(self, samples: list[tuple]) -> None:
         """``record`` each (theta, q) pair of ``samples`` in turn."""
         if self.n_runs == 1:

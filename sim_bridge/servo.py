@@ -84,29 +84,14 @@ class StepperServo:
             v = [float(self.sample(u)[0]) for u in u_rad]
         return v
 
-    def float_state(self) -> tuple[int, int, int] | None:
-        """(steps, last direction, stop samples left) as Python ints for a single run the float
-        loop models (every step, no rate limit); None otherwise."""
-        if self.n_runs != 1 or self.move_interval > 1:
+    def _run_one(self, u_rad: Sequence[float]) -> list[float] | None:
+        """``sample`` for one run on Python numbers, effect by effect in the same order (1-4)."""
+        if self.move_interval > 1:
             return None
-        top = self.max_steps
+        top, step, stop_samples = self.max_steps, self.step_rad, self.stop_samples
         steps, last, stop_left = self.steps.item(), self.last_direction.item(), self.stop_left.item()
         if not (-top <= steps <= top and -1 <= last <= 1 and stop_left >= 0):
             return None
-        return steps, last, stop_left
-
-    def set_float_state(self, steps: int, last: int, stop_left: int, reversals: int) -> None:
-        """The state a float loop ended in, ``reversals`` more reversals counted."""
-        self.steps[0], self.last_direction[0], self.stop_left[0] = steps, last, stop_left
-        self.reversals[0] += reversals
-
-    def _run_one(self, u_rad: Sequence[float]) -> list[float] | None:
-        """``sample`` for one run on Python numbers, effect by effect in the same order (1-4)."""
-        state = self.float_state()
-        if state is None:
-            return None
-        steps, last, stop_left = state
-        top, step, stop_samples = self.max_steps, self.step_rad, self.stop_samples
         half, reversals, v = 0.5 * step, 0, []
         for u in u_rad:
             if type(u) is not float:
@@ -124,5 +109,6 @@ class StepperServo:
             elif -top <= steps + d <= top:  # 3, 4 (steps is within the travel: clip = do not move)
                 steps += d
             v.append(steps * step)
-        self.set_float_state(steps, last, stop_left, reversals)
+        self.steps[0], self.last_direction[0], self.stop_left[0] = steps, last, stop_left
+        self.reversals[0] += reversals
         return v

@@ -149,84 +149,27 @@ class SimWorld:
     def advance(self, command: ActuatorCommand) -> None:
         """Apply the frame's command (floats or per-run arrays) for 1/64 s and step to the next frame."""
         u0, du = self._command(command)
+        t0 = self.time_s
         log = self.log
-        gust = _NO_GUST if self.gust is no_gust else [self.gust(self.time_s + tau) for tau in _TAU_LIST]
-        one = type(u0) is float
-        if log is not None:
-            log.u_rad.append(u0 if one else u0.copy())
-        done = self._one_pass(u0, du, gust) if one else None
-        if done is not None:
-            theta, q, v_last = done
+        if type(u0) is float:
+            if log is not None:
+                log.u_rad.append(u0)
+            u = _servo_inputs(u0, du)
         else:
-            u = _servo_inputs(u0, du) if one else ActuatorCommand(u0, du).at(_TAUS[:, None])  # (substeps, n_runs)
-            v = self.servo.run(u)
-            pitch = self.plant.run(v, self.bias_rad_s2, gust)
-            self.sensors.record_many(pitch)
-            theta, q = pitch[-1]
-            v_last = v[-1]
+            if log is not None:
+                log.u_rad.append(u0.copy())
+            u = ActuatorCommand(u0, du).at(_TAUS[:, None])  # (substeps, n_runs)
+        v = self.servo.run(u)
+        gust = _NO_GUST if self.gust is no_gust else [self.gust(t0 + tau) for tau in _TAU_LIST]
+        pitch = self.plant.run(v, self.bias_rad_s2, gust)
+        self.sensors.record_many(pitch)
         x3 = self._height_deviation_ft()
         self._climb_ft_s = (x3 - self._prev_height_deviation_ft) * FRAME_RATE_HZ
         self._prev_height_deviation_ft = x3
         self.frame_index += 1
+        theta, q = pitch[-1]
         self._pitch = (theta, q)
-        if log is not None:
-            self._log_frame(theta, q if type(q) is float else q.copy(), v_last)
-
-    def _one_pass(self, u0: float, du: float, gust: list) -> tuple[float, float, float] | None:
-        """A single run's frame in one pass over its servo samples: the ramp and clip of
-        ``_servo_inputs``, the servo's effects 1-4 (``StepperServo._run_one``) and the plant's rows
-        (``Plant._run_one``), each sum in the same order, so the bits are theirs, without a list
-        and a call per stage. Returns (theta, q, v) after the last sample, or None, nothing
-        changed, where those float loops would not run (a JSBSim airframe, a model per run, a
-        rate-limited servo, a bias or gust that is not a number)."""
-        plant = self.plant
-        rows = plant.float_rows() if type(plant) is Plant else None
-        state = self.servo.float_state() if rows is not None else None
-        bias = self.bias_rad_s2
-        if state is None or not isinstance(bias, (float, int)) or (
-                gust is not _NO_GUST and not all(type(g) is float for g in gust)):
-            return None
-        (a00, a01, a02, a03, a04, b00, b01, b02), (a10, a11, a12, a13, a14, b10, b11, b12), \
-            (a20, a21, a22, a23, a24, b20, b21, b22), (a30, a31, a32, a33, a34, b30, b31, b32), \
-            (a40, a41, a42, a43, a44, b40, b41, b42) = rows
-        servo = self.servo
-        steps, last, stop_left = state
-        top, step, stop_samples = servo.max_steps, servo.step_rad, servo.stop_samples
-        half, reversals = 0.5 * step, 0
-        hi = SERVO_LIMIT_RAD
-        lo = -hi
-        x0, x1, x2, x3, x4 = plant.columns()
-        bias = float(bias)
-        c0, c1, c2, c3, c4 = bias * b01, bias * b11, bias * b21, bias * b31, bias * b41
-        trim = plant.theta_trim_rad
-        pitch = []
-        append = pitch.append
-        for tau, g in zip(_TAU_LIST, gust, strict=True):
-            x = u0 + du * tau
-            u = x if lo < x < hi else (hi if x > 0.0 else lo)
-            gap = u - steps * step
-            d = 0 if not abs(gap) < _INF or abs(gap) < half else (1 if gap > 0.0 else -1)
-            if d != 0:
-                if d == -last:
-                    stop_left = stop_samples
-                    reversals += 1
-                last = d
-            if stop_left != 0:
-                stop_left -= 1
-            elif -top <= steps + d <= top:
-                steps += d
-            v = steps * step
-            y0 = x0 * a00 + x1 * a01 + x2 * a02 + x3 * a03 + x4 * a04 + v * b00 + c0 + g * b02
-            y1 = x0 * a10 + x1 * a11 + x2 * a12 + x3 * a13 + x4 * a14 + v * b10 + c1 + g * b12
-            y2 = x0 * a20 + x1 * a21 + x2 * a22 + x3 * a23 + x4 * a24 + v * b20 + c2 + g * b22
-            y3 = x0 * a30 + x1 * a31 + x2 * a32 + x3 * a33 + x4 * a34 + v * b30 + c3 + g * b32
-            x4 = x0 * a40 + x1 * a41 + x2 * a42 + x3 * a43 + x4 * a44 + v * b40 + c4 + g * b42
-            x0, x1, x2, x3 = y0, y1, y2, y3
-            append((trim + x3, x4))
-        servo.set_float_state(steps, last, stop_left, reversals)
-        plant.set_float_state((x0, x1, x2, x3, x4))
-        self.sensors.record_floats(pitch)
-        return trim + x3, x4, v
+        self._log_frame(theta, q if type(q) is float else q.copy(), v[-1])
 
     def true_state(self) -> tuple[float, float, tuple[float, ...], float]:
         """Run 0's true theta [rad], q [rad/s], deviation state x (5 values) and servo output v
@@ -243,7 +186,6 @@ _TAUS = np.arange(SUBSTEPS) / SERVO_RATE_HZ
 """Substep times within a frame, j / 512 s."""
 _TAU_LIST = _TAUS.tolist()
 _NO_GUST = [no_gust(0.0)] * SUBSTEPS
-_INF = math.inf
 
 
 def _servo_inputs(u_rad: float, du_rad_s: float) -> list[float]:
