@@ -158,3 +158,168 @@ def estimate_rms_error(time_s: np.ndarray, estimate: np.ndarray, truth: np.ndarr
     win = (t >= window_s[0] - 1e-9) & (t <= window_s[1] + 1e-9)
     err = np.atleast_2d(estimate)[:, win] - np.atleast_2d(truth)[:, win]
     return _rms_rows(err)
+
+
+# --- the same metrics, streamed ------------------------------------------------------------------
+class ExactSum:
+    """A running sum of floats that ends as ``math.fsum`` of all of them would (the same exact
+    partials, Shewchuk's algorithm, kept as the values come): a streamed mean square is then the
+    array one to the last bit. ``value()`` raises OverflowError where fsum would (the exact sum of
+    finite values beyond float64); a NaN or inf gives NaN or inf, as in fsum."""
+
+    __slots__ = ("_partials", "_special", "_overflow")
+
+    def __init__(self) -> None:
+        self._partials: list[float] = []
+        self._special = 0.0
+        self._overflow = False
+
+    def add(self, values: list[float]) -> None:
+        partials = self._partials
+        for x in values:
+            given = x
+            i = 0
+            for y in partials:
+                if abs(x) < abs(y):
+                    x, y = y, x
+                hi = x + y
+                lo = y - (hi - x)
+                if lo:
+                    partials[i] = lo
+                    i += 1
+                x = hi
+            del partials[i:]
+            if x:
+                if math.isfinite(x):
+                    partials.append(x)
+                elif math.isfinite(given):
+                    self._overflow = True
+                else:  # fsum keeps NaN and inf apart and starts its partials again
+                    self._special += given
+                    partials.clear()
+
+    def value(self) -> float:
+        if self._overflow:
+            raise OverflowError("intermediate overflow in the exact sum")
+        if self._special:
+            return self._special
+        return math.fsum(self._partials)
+
+
+class RunningMetrics:
+    """``compute_metrics`` of one run, its samples fed in blocks as they come: the same definitions
+    kept as exact running sums (``ExactSum``), the window's extremes and the last sample's state
+    (servo direction, convergence, the watchdog), so a trace of any length takes constant memory.
+    Every step is the array computation's, element by element, so the metrics equal
+    ``compute_metrics`` of the whole arrays exactly."""
+
+    def __init__(self, engage_s: float, window_s: tuple[float, float] = WINDOW_S) -> None:
+        self.engage_s, self.window_s = engage_s, window_s
+        self._e2, self._eq2 = ExactSum(), ExactSum()
+        self.window_samples = 0
+        self._win_t = (math.nan, math.nan)
+        self._max_abs_e = -math.inf
+        self._v_prev: float | None = None
+        self._sign = 0.0
+        self._reversals = 0
+        self._finite = True
+        self._watchdog = LossOfControlWatchdog()
+        self._counted_from_s = engage_s + PARAM_BY_NAME["WD_ALLOW_MS"].default / 1000.0 - 1e-9
+        self._lost, self._peak_rad = False, 0.0
+        self._t_engaged: float | None = None
+        self._any_bad = self._bad_last = False
+        self._after_bad_s = math.nan
+        self.last_t_s = math.nan
+
+    def add(self, time_s: np.ndarray, theta_rad: np.ndarray, theta_c_rad: np.ndarray, q_rad_s: np.ndarray,
+            dtheta_c_rad_s: np.ndarray, v_rad: np.ndarray) -> None:
+        """The next samples, 1-D arrays in time order."""
+        t = np.asarray(time_s, dtype=float)
+        if not t.size:
+            return
+        e_deg = np.degrees(theta_rad - theta_c_rad)
+        abs_e = np.abs(e_deg)
+        win = (t >= self.window_s[0] - 1e-9) & (t <= self.window_s[1] + 1e-9)
+        engaged = t >= self.engage_s - 1e-9
+        if win.any():
+            self._window(t[win], e_deg[win], np.degrees(q_rad_s - dtheta_c_rad_s)[win], abs_e[win], v_rad[win])
+        self._finite = self._finite and bool(np.isfinite(e_deg).all())
+        if not self._lost:
+            self._watch(t, theta_rad, theta_c_rad, engaged)
+        self._converge(t, engaged & (abs_e >= CONVERGED_DEG), engaged)
+        self.last_t_s = float(t[-1])
+
+    def _window(self, t: np.ndarray, e_deg: np.ndarray, eq_deg: np.ndarray, abs_e: np.ndarray,
+                v: np.ndarray) -> None:
+        self._win_t = (t[0] if not self.window_samples else self._win_t[0], t[-1])
+        self.window_samples += t.size
+        self._e2.add((e_deg**2).tolist())
+        self._eq2.add((eq_deg**2).tolist())
+        m = float(abs_e.max())
+        self._max_abs_e = m if math.isnan(m) or m > self._max_abs_e else self._max_abs_e  # NaN stays
+        seq = v if self._v_prev is None else np.concatenate(([self._v_prev], v))
+        d = np.sign(np.diff(seq))
+        turns = d[d != 0]
+        if self._sign != 0:
+            turns = np.concatenate(([self._sign], turns))
+        self._reversals += int(np.count_nonzero(turns[1:] == -turns[:-1]))
+        if turns.size:
+            self._sign = float(turns[-1])
+        self._v_prev = float(v[-1])
+
+    def _watch(self, t: np.ndarray, theta: np.ndarray, theta_c: np.ndarray, engaged: np.ndarray) -> None:
+        """``watch_runs``, stepped on: the default watchdog over the engaged samples, up to a trip."""
+        watchdog, peak, counted_from_s = self._watchdog, self._peak_rad, self._counted_from_s
+        for ti, th, thc, on in zip(t.tolist(), theta.tolist(), theta_c.tolist(), engaged.tolist(), strict=True):
+            if not on:
+                continue
+            status = watchdog.step(ti, th, thc, True)
+            if ti >= counted_from_s and status.rms_rad > peak:
+                peak = status.rms_rad
+            if status.tripped:
+                self._lost = True
+                break
+        self._peak_rad = peak
+
+    def _converge(self, t: np.ndarray, bad: np.ndarray, engaged: np.ndarray) -> None:
+        """The time after the last engaged sample with |e| >= CONVERGED_DEG (none yet if it is the last)."""
+        if self._t_engaged is None and engaged.any():
+            self._t_engaged = float(t[engaged][0])
+        if self._bad_last:
+            self._after_bad_s, self._bad_last = float(t[0]), False
+        idx = np.flatnonzero(bad)
+        if idx.size:
+            self._any_bad = True
+            last = int(idx[-1])
+            self._bad_last = last + 1 == t.size
+            if not self._bad_last:
+                self._after_bad_s = float(t[last + 1])
+
+    def result(self) -> Metrics:
+        """The metrics of the samples so far (ValueError if none lies in the window)."""
+        if not self.window_samples:
+            raise ValueError(f"no samples in the metric window {self.window_s} s")
+        span = self._win_t[1] - self._win_t[0]
+        if not self._any_bad:
+            conv = 0.0
+        elif self._bad_last:
+            conv = math.nan
+        else:
+            conv = self._after_bad_s - self._t_engaged
+        return Metrics(
+            rms_error_deg=np.array([math.sqrt(_mean_of(self._e2, self.window_samples))]),
+            max_error_deg=np.array([self._max_abs_e]),
+            q_rms_error_deg_s=np.array([math.sqrt(_mean_of(self._eq2, self.window_samples))]),
+            servo_reversals_per_s=np.array([self._reversals / span if span > 0 else 0.0]),
+            convergence_time_s=np.array([conv]),
+            diverged=np.array([self._lost or not self._finite]),
+            error_rms_peak_deg=np.degrees(np.array([self._peak_rad])),
+        )
+
+
+def _mean_of(total: ExactSum, n: int) -> float:
+    """``_exact_mean`` of streamed values: inf if their sum overflows."""
+    try:
+        return total.value() / n
+    except OverflowError:
+        return math.inf

@@ -55,29 +55,46 @@ def _finish(fig, axes, title: str, path: str | Path) -> Path:
     return out
 
 
+def _trace(a, tl, name: str, scale=None, step: bool = False, **style) -> None:
+    """One series of a report's timeline (``tools.plot_timeline``): its samples while the timeline
+    holds them all, else each column's minimum and maximum joined by one line (drawn at a pixel a
+    column, that is the trace at the plot's resolution, every peak in it)."""
+    scale = scale or (lambda x: x)
+    if tl.exact:
+        t, y = tl.time_s, scale(tl.values(name))
+        if step:
+            a.step(t, y, where="post", **style)
+        else:
+            a.plot(t, y, **style)
+        return
+    t = np.repeat(tl.time_s, 2)
+    y = np.column_stack((scale(tl.lo(name)), scale(tl.hi(name)))).ravel()
+    a.plot(t, y, **style)
+
+
 def plot_review(rep, path: str | Path) -> Path:
     """``report``: pitch and command, rate, stabiliser command and servo, sigma, K1/K2 (clamped
     time hatched), over the flight, with the mode bands."""
-    t, d, o = rep.time_s, np.degrees, rep.series
+    tl, d = rep.timeline, np.degrees
     fig, ax = plt.subplots(5, 1, figsize=(10, 12), sharex=True)
     shade_segments(ax, [s.segment for s in rep.segments])
-    ax[0].plot(t, d(o["theta_rad"]), lw=1.0, label="theta")
-    ax[0].plot(t, d(o["theta_c_rad"]), "--", lw=1.0, label="theta_c")
+    _trace(ax[0], tl, "theta_rad", d, lw=1.0, label="theta")
+    _trace(ax[0], tl, "theta_c_rad", d, ls="--", lw=1.0, label="theta_c")
     ax[0].set_ylabel("pitch [deg]")
-    ax[1].plot(t, d(o["q_rad_s"]), lw=0.8, label="q")
-    ax[1].plot(t, d(o["dtheta_c_rad_s"]), "--", lw=0.8, label="dtheta_c/dt")
+    _trace(ax[1], tl, "q_rad_s", d, lw=0.8, label="q")
+    _trace(ax[1], tl, "dtheta_c_rad_s", d, ls="--", lw=0.8, label="dtheta_c/dt")
     ax[1].set_ylabel("pitch rate [deg/s]")
-    ax[2].plot(t, d(o["u_rad"]), lw=0.8, label="command u")
-    ax[2].step(t, d(o["v_rad"]), where="post", lw=0.7, label="servo v")
+    _trace(ax[2], tl, "u_rad", d, lw=0.8, label="command u")
+    _trace(ax[2], tl, "v_rad", d, step=True, lw=0.7, label="servo v")
     ax[2].set_ylabel("stabiliser [deg]")
-    ax[3].plot(t, o["sigma"], color="C2", lw=0.8, label="sigma")
+    _trace(ax[3], tl, "sigma", color="C2", lw=0.8, label="sigma")
     ax[3].set_ylabel("sigma [rad/s]")
-    ax[4].plot(t, o["K1"], lw=1.0, label="K1")
-    ax[4].plot(t, o["K2"], lw=1.0, label="K2")
+    _trace(ax[4], tl, "K1", lw=1.0, label="K1")
+    _trace(ax[4], tl, "K2", lw=1.0, label="K2")
     ax[4].set_ylabel("gains")
-    clamped = o["clamped"]
+    clamped = tl.any("clamped")
     if clamped.any():
-        ax[4].fill_between(t, 0, 1, where=clamped, transform=ax[4].get_xaxis_transform(), facecolor="none",
+        ax[4].fill_between(tl.time_s, 0, 1, where=clamped, transform=ax[4].get_xaxis_transform(), facecolor="none",
                            hatch="///", edgecolor="C3", lw=0, label="schedule clamped")
     return _finish(fig, ax, review_title(rep), path)
 

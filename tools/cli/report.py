@@ -30,8 +30,7 @@ def _fmt(x: float | None, spec: str = ".4g") -> str:
 
 def print_report(rep: FlightReport) -> None:
     print(f"report {rep.path}: {rep.kind} tlog, vehicle {rep.vehicle_reason}, {rep.vehicle_type.describe()}")
-    span = rep.time_s[-1] - rep.time_s[0]
-    print(f"  {rep.time_s.size} samples over {span:.2f} s, {len(rep.segments)} segments, "
+    print(f"  {rep.samples} samples over {rep.duration_s:.2f} s, {len(rep.segments)} segments, "
           f"{len(rep.engaged)} engaged; metric window t in [{rep.window_s[0]:g}, {rep.window_s[1]:g}] s of each")
     for name, how in rep.sources.items():
         print(f"  {name}: {how}")

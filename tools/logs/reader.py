@@ -287,11 +287,13 @@ class TlogReader:
     work), when ``types`` is None: what a forwarder needs to pass every record on.
     ``bytes_consumed`` can be read during iteration for a progress bar. ``chunk_bytes``: how
     much is read from the file at a time (at least four of the longest records).
+    ``max_records``: stop after that many records (a probe of the file's start; the last is
+    counted, not yielded, as in ``scan``).
     """
 
     def __init__(self, path: str | Path, types: Iterable[str] | None = None,
                  sysids: Iterable[int] | None = None, chunk_bytes: int = CHUNK_BYTES,
-                 unknown: bool = False) -> None:
+                 unknown: bool = False, max_records: int | None = None) -> None:
         self.path = Path(path)
         if not self.path.is_file():
             raise TlogError(f"{self.path}: no such file")
@@ -302,7 +304,7 @@ class TlogReader:
         self.chunk_bytes = max(int(chunk_bytes), 4 * MAX_RECORD_BYTES)
         self.summary = TlogSummary(str(self.path), size_bytes=os.path.getsize(self.path))
         self._info: dict[int, SystemInfo] = {}
-        self._max_records: int | None = None
+        self._max_records = max_records
 
     @property
     def bytes_consumed(self) -> int:
@@ -313,12 +315,13 @@ class TlogReader:
 
     def scan(self, max_records: int | None = None) -> TlogSummary:
         """Read the file (or its first ``max_records`` records) without yielding; return the summary."""
-        self._max_records = max_records
+        given = self._max_records
+        self._max_records = max_records if max_records is not None else given
         try:
             for _ in self._records(yield_msgs=False):
                 pass
         finally:
-            self._max_records = None
+            self._max_records = given
         return self.summary
 
     # --- the record loop ---------------------------------------------------------------------

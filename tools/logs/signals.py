@@ -269,17 +269,32 @@ def param_value(msg, autopilot: int | None = None) -> float:
     return float(wire_to_int(x, msg.param_type))
 
 
+class ParamLog:
+    """The last value of each parameter one system sent (PARAM_VALUE), decoded for its ``autopilot``
+    (``param_value``), kept as the messages come (``values``)."""
+
+    def __init__(self, sysid: int, autopilot: int | None = None) -> None:
+        self.sysid, self.autopilot = sysid, autopilot
+        self.values: dict[str, float] = {}
+
+    def add(self, msg) -> None:
+        """A PARAM_VALUE (of any system: only ``sysid``'s count)."""
+        if msg.get_srcSystem() != self.sysid:
+            return
+        name = msg.param_id
+        name = name.decode("ascii", "replace") if isinstance(name, bytes) else str(name)
+        value = param_value(msg, self.autopilot)
+        if math.isfinite(value):
+            self.values[name.rstrip("\x00")] = value
+
+
 def log_params(path, sysid: int, autopilot: int | None = None) -> dict[str, float]:
     """The last value of each parameter ``sysid`` sent in the log (PARAM_VALUE), decoded for its
     ``autopilot`` (``param_value``)."""
-    out: dict[str, float] = {}
+    params = ParamLog(sysid, autopilot)
     for _, msg in TlogReader(path, types=("PARAM_VALUE",), sysids=(sysid,)):
-        name = msg.param_id
-        name = name.decode("ascii", "replace") if isinstance(name, bytes) else str(name)
-        value = param_value(msg, autopilot)
-        if math.isfinite(value):
-            out[name.rstrip("\x00")] = value
-    return out
+        params.add(msg)
+    return params.values
 
 
 # --- which message each signal comes from -----------------------------------------------------------

@@ -23,7 +23,7 @@ from tools.logs.signals import (
 )
 from tools.metrics import compute_metrics
 from tools.replay import ReflyOptions, refly
-from tools.report import build_report
+from tools.report import ReportOptions, build_report
 
 ENGAGED_AT_S = ((2.0, 2.0), (20.0, 20.6))
 """Where the two engaged segments start: the scenario's 2 s exactly; the script's 20 s of flight
@@ -61,13 +61,13 @@ def test_report_of_the_sim_link_log_has_two_engaged_segments_and_no_loss_of_cont
 def test_the_window_is_measured_from_each_segments_start(standby_flight):
     """The same hold after each engagement, [3, 8] s of the segment: the second segment's metrics are
     those of its own samples on a clock that starts at its engagement."""
-    rep = build_report(standby_flight / "autopilot-sim.tlog")
-    assert rep.window_s == (3.0, 8.0)
+    rep = build_report(standby_flight / "autopilot-sim.tlog", ReportOptions(plot_columns=1 << 16))  # every sample
+    assert rep.window_s == (3.0, 8.0) and rep.timeline.exact
     seg = rep.engaged[1].segment
     sl = slice(seg.first, seg.stop)
-    o = rep.series
-    ref = compute_metrics(rep.time_s[sl] - seg.start_s, o["theta_rad"][sl], o["theta_c_rad"][sl], o["q_rad_s"][sl],
-                          o["dtheta_c_rad_s"][sl], o["v_rad"][sl], 0.0, (3.0, 8.0)).summary()
+    o = {name: rep.timeline.values(name) for name in ("theta_rad", "theta_c_rad", "q_rad_s", "dtheta_c_rad_s", "v_rad")}
+    ref = compute_metrics(rep.timeline.time_s[sl] - seg.start_s, o["theta_rad"][sl], o["theta_c_rad"][sl],
+                          o["q_rad_s"][sl], o["dtheta_c_rad_s"][sl], o["v_rad"][sl], 0.0, (3.0, 8.0)).summary()
     got = rep.engaged[1].metrics.summary()
     assert got == ref
     assert got["convergence_time_s"]["mean"] < 5.0  # from the re-engagement, not from the log's start

@@ -65,12 +65,12 @@ def test_report_metrics_equal_the_in_process_metrics_of_float32_traces(demo_reco
     ref = compute_metrics(r.time_s, f32(r.theta_rad), f32(r.theta_c_rad), f32(r.q_rad_s), f32(r.dtheta_c_rad_s),
                           f32(r.v_rad), r.scenario.engage_s).summary()
     rep = build_report(demo_recording / "autopilot-sim.tlog")
-    assert np.array_equal(rep.time_s, r.time_s)
+    assert rep.timeline.exact and np.array_equal(rep.timeline.time_s, r.time_s)
     [segment] = rep.engaged
     got = segment.metrics.summary()
     for name in METRIC_NAMES:
         assert got[name]["mean"] == ref[name]["mean"], name
-    s = rep.series
+    s = {name: rep.timeline.values(name) for name in ("engaged", "sigma", "p_psf", "mach", "K1", "K2")}
     engaged = s["engaged"]
     assert np.isfinite(s["sigma"][engaged]).all() and np.isnan(s["sigma"][~engaged]).all()
     assert np.all((s["p_psf"] > 195.0) & (s["p_psf"] < 230.0)) and np.all(abs(s["mach"] - 0.4) < 0.02)
@@ -184,7 +184,7 @@ def test_report_check_of_an_ardusub_log_passes_and_says_it_judged_nothing(flight
     assert rec["sources"]["command u, servo v, p, Mach, K1, K2, sigma"].startswith(f"not read: {SUB_WHY}")
     assert "command u" not in rec["sources"] and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     rep = build_report(flights["sub"])
-    assert all(np.isnan(rep.series[k]).all() for k in ("u_rad", "v_rad", "p_psf", "mach", "K1", "sigma"))
+    assert all(np.isnan(rep.timeline.values(k)).all() for k in ("u_rad", "v_rad", "p_psf", "mach", "K1", "sigma"))
     rc, rec, out, _ = _report(capsys, tmp_path, str(flights["sub"]), "--engage-at", "5", "--check")
     assert rc == 0 and rec["engaged_segments"] == 0 and rec["segments"][1]["not_judged"] == SUB_WHY
 

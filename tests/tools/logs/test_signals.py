@@ -106,12 +106,12 @@ def test_an_arduplane_flight_is_reported_per_segment_with_exit_0(plane_flight, t
 
 def test_the_logs_reversal_gives_the_command_its_sign(plane_flight):
     rep = build_report(plane_flight)
-    u, theta, theta_c = rep.series["u_rad"], rep.series["theta_rad"], rep.series["theta_c_rad"]
+    u, theta, theta_c = (rep.timeline.values(name) for name in ("u_rad", "theta_rad", "theta_c_rad"))
     ok = np.isfinite(u)
     expected = np.clip(-2.0 * (theta - theta_c), -SERVO_LIMIT_RAD, SERVO_LIMIT_RAD)
     # PWM = 1500 - 400 us x u / 0.446 rad, read back through SERVO2_MIN/TRIM/MAX/REVERSED: 1 us steps
     assert np.max(np.abs(u[ok] - expected[ok])) <= SERVO_LIMIT_RAD / 400 / 2 + 1e-12
-    flipped = build_report(plane_flight, ReportOptions(servo=ServoFlags(reversed=True))).series["u_rad"]
+    flipped = build_report(plane_flight, ReportOptions(servo=ServoFlags(reversed=True))).timeline.values("u_rad")
     assert np.allclose(flipped[ok], -u[ok])
 
 
