@@ -12,7 +12,9 @@ Each measurement runs in a fresh child process, so its peak RSS (``ru_maxrss``) 
 the import-only child gives the baseline. ``tracemalloc`` (a separate child: it slows Python
 down) gives the peak of Python allocations during refly.
 
-    python bench/bench_replay.py [--hours 1] [--tlog FILE] [--regenerate] [--json FILE]
+    python bench/bench_replay.py [--hours 1 | --minutes 5] [--tlog FILE] [--regenerate] [--json FILE]
+
+``generate`` (and ``ensure_tlog``) also makes the logs of ``bench/bench_report.py``.
 """
 
 from __future__ import annotations
@@ -32,6 +34,8 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 DEFAULT_TLOG = Path("/tmp/pitchloop-bench/refly-1h.tlog")
+SHORT_TLOG = Path("/tmp/pitchloop-bench/refly-5min.tlog")
+"""The same flight for 5 minutes (``--minutes 5``): what a long log's figures are compared with."""
 KINDS = ("scan", "reader-refly-types", "reader-all", "pymavlink-parse", "pymavlink-decode", "mavlogfile",
          "mavlink_connection")
 REFERENCE_RECORDS = 200_000
@@ -117,6 +121,14 @@ def generate(path: Path, hours: float) -> dict:
     writer.close()
     return {"path": str(path), "frames": n_frames, "bytes": path.stat().st_size,
             "generate_s": time.perf_counter() - t0}
+
+
+def ensure_tlog(path: Path, hours: float, regenerate: bool = False) -> dict | None:
+    """Generate the ``hours``-long log at ``path`` unless a file is there already (``regenerate``:
+    anyway); returns what ``generate`` wrote, None if the file was kept."""
+    if not regenerate and path.is_file() and path.stat().st_size > 0:
+        return None
+    return generate(path, hours)
 
 
 # --- children: one measurement each, in a fresh process ----------------------------------------
@@ -218,6 +230,7 @@ def run_child(kind: str, path: Path) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--hours", type=float, default=1.0)
+    ap.add_argument("--minutes", type=float, help="the log's length in minutes instead of --hours")
     ap.add_argument("--tlog", type=Path, default=DEFAULT_TLOG)
     ap.add_argument("--regenerate", action="store_true")
     ap.add_argument("--repeat", type=int, default=3, help="refly runs (best and median reported)")
@@ -227,6 +240,8 @@ def main() -> int:
     if args.child:
         print(json.dumps(child(args.child, str(args.tlog))))
         return 0
+    if args.minutes is not None:
+        args.hours = args.minutes / 60.0
     frames = round(args.hours * 3600 * 64)
     info = None
     if args.regenerate or not args.tlog.is_file():

@@ -57,6 +57,13 @@ TARGET_MAX_AGE_S = 1.0
 """The tracking error pairs an ATTITUDE with the latest ATTITUDE_TARGET at most this old."""
 MAX_PARAMS = 512
 """SERVOn_* / RCn_* parameters kept for the elevator's PWM map (a vehicle inventing names cannot grow it)."""
+MAX_RATE_TIMES = 4096
+"""Distinct arrival times a stream keeps for its rate (arrivals at one time share one): a stream
+faster than this over the rate window, or a replayed log whose clock stalls, cannot grow the state."""
+MAX_TREND = 4096
+"""Tracking errors kept for the trend, the latest (the window holds fewer unless the clock stalls)."""
+MAX_STREAMS = 1024
+"""(sysid, compid, message type) streams counted; garbage inventing ids cannot grow the table."""
 SPARK_BLOCKS = "▁▂▃▄▅▆▇█"
 
 PITCHLOOP_NAMES = ("sigma", "u_func", "u_dyn", "K1", "K2", "p_psf", "mach")
@@ -163,23 +170,40 @@ class SourceLoss:
 
 @dataclass
 class StreamStats:
-    """Per (sysid, compid, message type): count and arrival times in the rate window."""
+    """Per (sysid, compid, message type): count and arrival times in the rate window, as [time,
+    arrivals] (at most ``MAX_RATE_TIMES`` of them: beyond, the oldest two count as one, at the
+    later time)."""
 
     count: int = 0
     first_s: float | None = None
     times: deque = field(default_factory=deque)
+    in_window: int = 0
+    """Arrivals held in ``times``."""
+
+    def add(self, now_s: float) -> None:
+        """One arrival at ``now_s`` (the clock ``feed`` is given: it never runs backwards)."""
+        self.count += 1
+        self.in_window += 1
+        times = self.times
+        if times and times[-1][0] == now_s:
+            times[-1][1] += 1
+            return
+        times.append([now_s, 1])
+        if len(times) > MAX_RATE_TIMES:
+            oldest = times.popleft()
+            times[0][1] += oldest[1]
 
     def rate_hz(self, now_s: float, window_s: float) -> float | None:
-        while self.times and self.times[0] < now_s - window_s:
-            self.times.popleft()
+        while self.times and self.times[0][0] < now_s - window_s:
+            self.in_window -= self.times.popleft()[1]
         if self.first_s is None:
             return None
         span = now_s - self.first_s
         if span >= window_s:
-            return len(self.times) / window_s
-        if len(self.times) < 2 or span <= 0.0:
+            return self.in_window / window_s
+        if self.in_window < 2 or span <= 0.0:
             return None
-        return (len(self.times) - 1) / span
+        return (self.in_window - 1) / span
 
 
 @dataclass
@@ -217,8 +241,10 @@ class MonitorState:
         self.named: dict[str, Sample] = {}
         self.statustext: deque[StatusLine] = deque(maxlen=statustext_lines)
         self.failsafe_reason = ""
-        self.trend: deque[tuple[float, float]] = deque()
+        self.trend: deque[tuple[float, float]] = deque(maxlen=MAX_TREND)
         self.streams: dict[tuple[int, int, str], StreamStats] = {}
+        self.untracked = 0
+        """Messages of streams beyond ``MAX_STREAMS``, not counted per stream."""
         self.loss: dict[tuple[int, int], SourceLoss] = {}
         self.non_vehicles: dict[tuple[int, int], int | None] = {}
         """HEARTBEATs heard that are not the vehicle's: (sysid, compid) -> their MAV_TYPE (``MAX_HEARD`` kept)."""
@@ -261,11 +287,13 @@ class MonitorState:
         if seq is not None and (sysid, compid) != RADIO_SOURCE:
             self.loss.setdefault((sysid, compid), SourceLoss()).add(seq)
         stats = self.streams.get((sysid, compid, kind))
-        if stats is None:
+        if stats is None and len(self.streams) < MAX_STREAMS:
             stats = self.streams[(sysid, compid, kind)] = StreamStats(first_s=now_s)
-        stats.count += 1
-        stats.times.append(now_s)
-        stats.rate_hz(now_s, self.rate_window_s)  # prunes the window
+        if stats is not None:
+            stats.add(now_s)
+            stats.rate_hz(now_s, self.rate_window_s)  # prunes the window
+        else:
+            self.untracked += 1
 
         if kind == "HEARTBEAT" and self.vehicle_compid is None:
             self._maybe_choose_vehicle(msg, sysid, compid)
@@ -667,6 +695,8 @@ def _messages_panel(state: MonitorState, now_s: float) -> Panel:
                                                   [:6]))
     if state.bad_data:
         notes.append(f"undecodable: {state.bad_data}")
+    if state.untracked:
+        notes.append(f"{state.untracked} messages beyond {MAX_STREAMS} streams, not counted per stream")
     duplicates = state.total_loss().duplicates
     if duplicates:
         notes.append(f"{plural(duplicates, 'duplicate')} (a sequence number again): not lost")

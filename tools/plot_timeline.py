@@ -6,11 +6,30 @@ plot), as flight-review tools draw a long log. The envelope holds every sample: 
 from __future__ import annotations
 
 from collections.abc import Iterable
+from dataclasses import dataclass
 
 import numpy as np
 
 PLOT_COLUMNS = 2000
 """Columns of a report's plot timeline: more than the 800 pixels of the plot's width at 80 dpi."""
+
+
+@dataclass(frozen=True)
+class Columns:
+    """Columns of a timeline as a plot draws them: each one's first time and its extremes."""
+
+    time_s: np.ndarray
+    low: dict[str, np.ndarray]
+    high: dict[str, np.ndarray]
+
+    def lo(self, name: str) -> np.ndarray:
+        return self.low[name]
+
+    def hi(self, name: str) -> np.ndarray:
+        return self.high[name]
+
+    def any(self, flag: str) -> np.ndarray:
+        return self.high[flag] > 0.5
 
 
 class MinMaxTimeline:
@@ -145,3 +164,17 @@ class MinMaxTimeline:
                              "use lo() and hi(), or more columns")
         v = self.hi(name)
         return v > 0.5 if name in self.flags else v
+
+    def pixel_columns(self, n: int) -> Columns:
+        """The columns merged into at most ``n`` of equal time (a plot's pixel columns): the
+        plot's work and memory then depend on its width, not on the log's length."""
+        t = self.time_s
+        names = self.names + self.flags
+        if t.size <= n:
+            return Columns(t, {k: self.lo(k) for k in names}, {k: self.hi(k) for k in names})
+        span = float(self.end_s[-1] - t[0])
+        idx = np.clip(((t - t[0]) / span * n).astype(np.int64) if span > 0 else np.zeros(t.size, np.int64), 0, n - 1)
+        idx = np.maximum.accumulate(idx)  # a column earlier than the one before (a clock that went back) joins it
+        starts = np.flatnonzero(np.diff(idx, prepend=-1))
+        return Columns(t[starts], {k: np.fmin.reduceat(self.lo(k), starts) for k in names},
+                       {k: np.fmax.reduceat(self.hi(k), starts) for k in names})

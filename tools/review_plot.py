@@ -24,6 +24,10 @@ LABEL_MIN_WIDTH = 0.02
 """The narrowest mode band labelled, as a fraction of the flight."""
 TITLE_SEGMENTS = 6
 """Engaged segments named in the report plot's title (the table has them all)."""
+DPI = 80
+REVIEW_WIDTH_IN = 10.0
+PIXEL_COLUMNS = int(REVIEW_WIDTH_IN * DPI)
+"""A decimated timeline is drawn at one column per pixel of the figure's width."""
 
 
 def shade_segments(axes: Sequence, segments: Sequence[Segment]) -> None:
@@ -50,15 +54,15 @@ def _finish(fig, axes, title: str, path: str | Path) -> Path:
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     out = Path(path)
-    fig.savefig(out, dpi=80)
+    fig.savefig(out, dpi=DPI)
     plt.close(fig)
     return out
 
 
 def _trace(a, tl, name: str, scale=None, step: bool = False, **style) -> None:
     """One series of a report's timeline (``tools.plot_timeline``): its samples while the timeline
-    holds them all, else each column's minimum and maximum joined by one line (drawn at a pixel a
-    column, that is the trace at the plot's resolution, every peak in it)."""
+    holds them all, else each pixel column's minimum and maximum joined by one line: the trace at
+    the plot's resolution, every peak in it."""
     scale = scale or (lambda x: x)
     if tl.exact:
         t, y = tl.time_s, scale(tl.values(name))
@@ -67,8 +71,9 @@ def _trace(a, tl, name: str, scale=None, step: bool = False, **style) -> None:
         else:
             a.plot(t, y, **style)
         return
-    t = np.repeat(tl.time_s, 2)
-    y = np.column_stack((scale(tl.lo(name)), scale(tl.hi(name)))).ravel()
+    cols = tl.pixel_columns(PIXEL_COLUMNS)
+    t = np.repeat(cols.time_s, 2)
+    y = np.column_stack((scale(cols.lo(name)), scale(cols.hi(name)))).ravel()
     a.plot(t, y, **style)
 
 
@@ -76,7 +81,7 @@ def plot_review(rep, path: str | Path) -> Path:
     """``report``: pitch and command, rate, stabiliser command and servo, sigma, K1/K2 (clamped
     time hatched), over the flight, with the mode bands."""
     tl, d = rep.timeline, np.degrees
-    fig, ax = plt.subplots(5, 1, figsize=(10, 12), sharex=True)
+    fig, ax = plt.subplots(5, 1, figsize=(REVIEW_WIDTH_IN, 12), sharex=True)
     shade_segments(ax, [s.segment for s in rep.segments])
     _trace(ax[0], tl, "theta_rad", d, lw=1.0, label="theta")
     _trace(ax[0], tl, "theta_c_rad", d, ls="--", lw=1.0, label="theta_c")
@@ -92,10 +97,11 @@ def plot_review(rep, path: str | Path) -> Path:
     _trace(ax[4], tl, "K1", lw=1.0, label="K1")
     _trace(ax[4], tl, "K2", lw=1.0, label="K2")
     ax[4].set_ylabel("gains")
-    clamped = tl.any("clamped")
+    cols = tl if tl.exact else tl.pixel_columns(PIXEL_COLUMNS)
+    clamped = cols.any("clamped")
     if clamped.any():
-        ax[4].fill_between(tl.time_s, 0, 1, where=clamped, transform=ax[4].get_xaxis_transform(), facecolor="none",
-                           hatch="///", edgecolor="C3", lw=0, label="schedule clamped")
+        ax[4].fill_between(cols.time_s, 0, 1, where=clamped, transform=ax[4].get_xaxis_transform(),
+                           facecolor="none", hatch="///", edgecolor="C3", lw=0, label="schedule clamped")
     return _finish(fig, ax, review_title(rep), path)
 
 
@@ -121,7 +127,7 @@ def plot_refly_review(result, path: str | Path) -> Path:
         raise ValueError("nothing to plot: no frames were re-flown")
     t = np.asarray(tr.time_s)
     rec, new = np.degrees(np.asarray(tr.recorded_u_rad)), np.degrees(np.asarray(tr.reflown_u_rad))
-    fig, ax = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+    fig, ax = plt.subplots(3, 1, figsize=(REVIEW_WIDTH_IN, 8), sharex=True)
     shade_segments(ax, [s.segment for s in result.segments])
     ax[0].plot(t, rec, label="recorded command", lw=1.4)
     ax[0].plot(t, new, "--", label="re-flown command", lw=0.9)
