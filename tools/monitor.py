@@ -171,14 +171,16 @@ class SourceLoss:
 @dataclass
 class StreamStats:
     """Per (sysid, compid, message type): count and arrival times in the rate window, as [time,
-    arrivals] (at most ``MAX_RATE_TIMES`` of them: beyond, the oldest two count as one, at the
-    later time)."""
+    arrivals] (the latest ``MAX_RATE_TIMES`` of them: a window cut shorter by that bound gives the
+    rate over what it holds)."""
 
     count: int = 0
     first_s: float | None = None
     times: deque = field(default_factory=deque)
     in_window: int = 0
     """Arrivals held in ``times``."""
+    cut_s: float | None = None
+    """The latest arrival time dropped for the bound, not for age."""
 
     def add(self, now_s: float) -> None:
         """One arrival at ``now_s`` (the clock ``feed`` is given: it never runs backwards)."""
@@ -190,14 +192,16 @@ class StreamStats:
             return
         times.append([now_s, 1])
         if len(times) > MAX_RATE_TIMES:
-            oldest = times.popleft()
-            times[0][1] += oldest[1]
+            self.cut_s, dropped = times.popleft()
+            self.in_window -= dropped
 
     def rate_hz(self, now_s: float, window_s: float) -> float | None:
         while self.times and self.times[0][0] < now_s - window_s:
             self.in_window -= self.times.popleft()[1]
         if self.first_s is None:
             return None
+        if self.cut_s is not None and now_s - window_s < self.cut_s < now_s:
+            return self.in_window / (now_s - self.cut_s)  # the arrivals after the cut, over their span
         span = now_s - self.first_s
         if span >= window_s:
             return self.in_window / window_s

@@ -135,3 +135,86 @@ def test_empty_window_is_an_error():
     with pytest.raises(ValueError, match="no samples in the metric window"):
         compute_metrics(T[:100], np.zeros(100), np.zeros(100), np.zeros(100), np.zeros(100), np.zeros(100),
                         ENGAGE_S)
+
+
+# --- the same metrics, streamed (report's per-segment running metrics) ---------------------------
+def _blocks(n: int, rng) -> list[slice]:
+    """``range(n)`` cut at random places, single samples and empty blocks included."""
+    cuts = np.sort(rng.integers(0, n + 1, size=12))
+    edges = [0, *cuts.tolist(), n]
+    return [slice(a, b) for a, b in zip(edges[:-1], edges[1:], strict=True)]
+
+
+def _trace(rng, n: int = 1500, nan_at: int | None = None):
+    t = np.arange(n) / 64.0 + rng.uniform(-0.003, 0.003, n)  # a jittery clock, 23 s
+    theta_c = 0.03 + 0.01 * np.sin(t)
+    theta = theta_c + np.radians(0.3) * np.exp(-t / 4.0) * np.cos(5.0 * t) + rng.normal(0.0, 2e-4, n)
+    q = rng.normal(0.0, 0.01, n)
+    dtheta_c = 0.01 * np.cos(t)
+    v = np.round(rng.normal(0.0, 0.02, n), 3)  # repeated values: steps of no direction
+    if nan_at is not None:
+        theta[nan_at] = np.nan
+    return t, theta, theta_c, q, dtheta_c, v
+
+
+@pytest.mark.parametrize(("seed", "nan_at", "window_s"), [(0, None, (3.0, 8.0)), (1, None, (0.0, 30.0)),
+                                                          (2, 400, (3.0, 8.0)), (3, 1400, (5.0, 6.0))])
+def test_running_metrics_fed_in_blocks_equal_the_array_metrics_of_the_same_samples(seed, nan_at, window_s):
+    """RunningMetrics is compute_metrics streamed: exact sums (fsum's partials) for the RMS, and each
+    other step element by element the array one's, so they agree to the bit, NaN included."""
+    from tools.metrics import RunningMetrics
+
+    rng = np.random.default_rng(seed)
+    t, theta, theta_c, q, dtheta_c, v = _trace(rng, nan_at=nan_at)
+    ref = compute_metrics(t, theta, theta_c, q, dtheta_c, v, 0.0, window_s)
+    run = RunningMetrics(0.0, window_s)
+    for sl in _blocks(t.size, rng):
+        run.add(t[sl], theta[sl], theta_c[sl], q[sl], dtheta_c[sl], v[sl])
+    got = run.result()
+    for name in ref.__dataclass_fields__:
+        assert np.array_equal(getattr(got, name), getattr(ref, name), equal_nan=True), name
+    assert got.summary() == ref.summary() or nan_at is not None
+
+
+def test_running_metrics_see_a_loss_of_control_and_a_window_without_samples():
+    from tools.metrics import RunningMetrics
+
+    t = np.arange(2000) / 64.0
+    theta = np.radians(12.0) * np.sin(0.5 * t)  # +-12 deg about a command of 0: beyond WD_ERR_MAX, it trips
+    args = (t, theta, np.zeros_like(t), np.zeros_like(t), np.zeros_like(t), np.zeros_like(t))
+    run = RunningMetrics(0.0, (3.0, 8.0))
+    for k in range(0, t.size, 100):
+        run.add(*(a[k:k + 100] for a in args))
+    ref = compute_metrics(*args, 0.0, (3.0, 8.0))
+    assert ref.diverged[0] and run.result().diverged[0]
+    assert run.result().error_rms_peak_deg[0] == ref.error_rms_peak_deg[0]
+    empty = RunningMetrics(0.0, (100.0, 101.0))
+    empty.add(*args)
+    with pytest.raises(ValueError, match="no samples in the metric window"):
+        empty.result()
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_exact_running_sum_is_fsum_of_all_its_values(seed):
+    from tools.metrics import ExactSum
+
+    rng = np.random.default_rng(seed)
+    values = (rng.normal(size=3000) * 10.0 ** rng.integers(-20, 20, size=3000)).tolist()
+    total = ExactSum()
+    for k in range(0, len(values), 257):
+        total.add(values[k:k + 257])
+    assert total.value() == math.fsum(values)
+
+
+def test_the_exact_running_sum_keeps_fsums_nan_inf_and_overflow():
+    from tools.metrics import ExactSum
+
+    for values in ([1.0, math.nan, 2.0], [1.0, math.inf, 2.0], [math.inf, 3.0, math.nan]):
+        total = ExactSum()
+        total.add(values)
+        assert math.isnan(total.value()) == math.isnan(math.fsum(values)) and (
+            math.isnan(total.value()) or total.value() == math.fsum(values))
+    total = ExactSum()
+    total.add([1e308, 1e308])
+    with pytest.raises(OverflowError):
+        total.value()

@@ -303,6 +303,24 @@ def test_rates_over_the_sliding_window():
     assert state.streams[(1, 1, "ATTITUDE")].rate_hz(30.0, 5.0) == 0.0  # silent for 20 s
 
 
+def test_a_replayed_log_whose_clock_stalls_or_races_keeps_the_monitor_bounded():
+    """A log played back gives the monitor its recorded times: 20,000 messages at one time (a clock
+    that stalled) or at 4 kHz kept every arrival in the rate window and every error in the trend."""
+    from tools.monitor import MAX_RATE_TIMES, MAX_TREND, StreamStats
+
+    plane = Vehicle()
+    msgs = decode([plane.pack(attitude()) for _ in range(20)])
+    state = feed_all(MonitorState(), ((msgs[i % 20], 100.0) for i in range(20_000)))
+    stats = state.streams[(1, 1, "ATTITUDE")]
+    assert stats.count == 20_000 and len(stats.times) == 1 and len(state.trend) <= MAX_TREND
+    fast = StreamStats(first_s=0.0)
+    for k in range(40_000):
+        fast.add(k / 4000.0)  # 4 kHz for 10 s: 20,000 arrivals in the 5 s window
+        fast.rate_hz(k / 4000.0, 5.0)
+    assert len(fast.times) <= MAX_RATE_TIMES
+    assert fast.rate_hz(10.0, 5.0) == pytest.approx(4000.0, rel=0.01)
+
+
 # --- (4) garbage and unexpected input ----------------------------------------------------------
 def raw_frame(msg_id: int, payload: bytes, seq: int = 0, sysid: int = 1, compid: int = 1) -> bytes:
     """A MAVLink 2 frame with a valid CRC around an arbitrary payload (random field values)."""

@@ -212,3 +212,63 @@ def test_a_fixed_wing_without_metrics_still_fails_the_check(flights, capsys, tmp
     an ArduPlane's engaged FBWA and AUTO with no metrics (a window past their end) still fail."""
     rc, _, out, _ = _report(capsys, tmp_path, str(flights["plane"]), "--check", "--window", "100", "101")
     assert rc == 1 and "check: FAIL: no engaged segment has metrics" in out
+
+
+# --- streaming: bounded memory, the same report ----------------------------------------------------
+PLOTTED = ("theta_rad", "q_rad_s", "theta_c_rad", "dtheta_c_rad_s", "u_rad", "v_rad", "sigma", "p_psf", "mach", "K1",
+           "K2")
+
+
+def test_a_log_far_longer_than_the_plots_columns_keeps_a_bounded_timeline_whose_envelope_holds_every_sample(
+        demo_recording):
+    """641 frames on 32 columns: the timeline is at most 32 columns of min/max, each series' largest
+    and smallest sample are its columns' extremes, and the report itself does not change."""
+    from tools.report import ReportOptions
+
+    path = demo_recording / "autopilot-sim.tlog"
+    exact = build_report(path)
+    small = build_report(path, ReportOptions(plot_columns=32))
+    tl = small.timeline
+    assert exact.timeline.exact and not tl.exact and tl.columns <= 32 and tl.per_column >= 641 / 32
+    assert small.samples == exact.samples == FRAMES and small.to_dict() == exact.to_dict()
+    for name in PLOTTED:
+        values = exact.timeline.values(name)
+        assert np.nanmax(tl.hi(name)) == np.nanmax(values) and np.nanmin(tl.lo(name)) == np.nanmin(values), name
+    assert tl.any("engaged").any() and not tl.any("clamped").any()
+
+
+@pytest.mark.parametrize("log", ["autopilot-sim.tlog", "autopilot-gcs0.tlog"])
+def test_a_probe_too_short_to_see_the_sources_gives_the_report_of_the_whole_file(demo_recording, monkeypatch, log):
+    """The first pass chooses the vehicle and sources from the file's first records; the whole file's
+    summary at the end of the pass decides, and the file is read again when it chose otherwise."""
+    import tools.report as report
+
+    path = demo_recording / log
+    whole = build_report(path).to_dict()
+    monkeypatch.setattr(report, "PROBE_RECORDS", 3)
+    assert build_report(path).to_dict() == whole
+
+
+def test_the_clamped_time_is_the_exact_sum_of_its_samples_dt():
+    """A segment's time outside the schedule's envelope is summed exactly (math.fsum's partials, as
+    the samples come); before, numpy summed the whole array pairwise, whose relative error on n
+    positive terms is below about log2(n) x 1.1e-16 (2e-15 for n = 10^5, a half-hour flight at 64 Hz).
+    So the two agree within 1e-12 relative, far below the 0.01 s the report prints."""
+    import math
+
+    from tools.logs.signals import Segment
+    from tools.report import _segment_report
+
+    rng = np.random.default_rng(1)
+    n = 100_000
+    dt = rng.uniform(0.014, 0.017, n)
+    t_s = np.concatenate(([0.0], np.cumsum(dt)[:-1]))
+    clamped = rng.random(n) < 0.7
+    out = {"theta_rad": np.full(n, 0.05), "q_rad_s": np.zeros(n), "theta_c_rad": np.full(n, 0.05),
+           "dtheta_c_rad_s": np.zeros(n), "v_rad": np.zeros(n), "dt_s": dt, "clamped": clamped,
+           "clamp_p_low": clamped, **{k: np.zeros(n, dtype=bool) for k in ("clamp_p_high", "clamp_m_low",
+                                                                            "clamp_m_high")}}
+    rep = _segment_report(Segment(0, "FBWA", True, 0.0, float(t_s[-1]), 0, n), t_s, out, (3.0, 8.0), False)
+    assert rep.clamped_s == math.fsum(dt[clamped].tolist())
+    assert rep.clamped_s == pytest.approx(float(dt[clamped].sum()), rel=1e-12, abs=0.0)
+    assert rep.clamped_why == "p below the schedule's envelope"
