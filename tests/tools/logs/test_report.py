@@ -220,10 +220,12 @@ PLOTTED = ("theta_rad", "q_rad_s", "theta_c_rad", "dtheta_c_rad_s", "u_rad", "v_
 
 
 def test_a_log_far_longer_than_the_plots_columns_keeps_a_bounded_timeline_whose_envelope_holds_every_sample(
-        demo_recording):
+        demo_recording, tmp_path):
     """641 frames on 32 columns: the timeline is at most 32 columns of min/max, each series' largest
-    and smallest sample are its columns' extremes, and the report itself does not change."""
+    and smallest sample are its columns' extremes, the report itself does not change, and the plot
+    draws the envelope."""
     from tools.report import ReportOptions
+    from tools.review_plot import plot_review
 
     path = demo_recording / "autopilot-sim.tlog"
     exact = build_report(path)
@@ -235,6 +237,7 @@ def test_a_log_far_longer_than_the_plots_columns_keeps_a_bounded_timeline_whose_
         values = exact.timeline.values(name)
         assert np.nanmax(tl.hi(name)) == np.nanmax(values) and np.nanmin(tl.lo(name)) == np.nanmin(values), name
     assert tl.any("engaged").any() and not tl.any("clamped").any()
+    assert plot_review(small, tmp_path / "r.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.mark.parametrize("log", ["autopilot-sim.tlog", "autopilot-gcs0.tlog"])
