@@ -65,12 +65,12 @@ def test_report_metrics_equal_the_in_process_metrics_of_float32_traces(demo_reco
     ref = compute_metrics(r.time_s, f32(r.theta_rad), f32(r.theta_c_rad), f32(r.q_rad_s), f32(r.dtheta_c_rad_s),
                           f32(r.v_rad), r.scenario.engage_s).summary()
     rep = build_report(demo_recording / "autopilot-sim.tlog")
-    assert np.array_equal(rep.time_s, r.time_s)
+    assert rep.timeline.exact and np.array_equal(rep.timeline.time_s, r.time_s)
     [segment] = rep.engaged
     got = segment.metrics.summary()
     for name in METRIC_NAMES:
         assert got[name]["mean"] == ref[name]["mean"], name
-    s = rep.series
+    s = {name: rep.timeline.values(name) for name in ("engaged", "sigma", "p_psf", "mach", "K1", "K2")}
     engaged = s["engaged"]
     assert np.isfinite(s["sigma"][engaged]).all() and np.isnan(s["sigma"][~engaged]).all()
     assert np.all((s["p_psf"] > 195.0) & (s["p_psf"] < 230.0)) and np.all(abs(s["mach"] - 0.4) < 0.02)
@@ -184,7 +184,7 @@ def test_report_check_of_an_ardusub_log_passes_and_says_it_judged_nothing(flight
     assert rec["sources"]["command u, servo v, p, Mach, K1, K2, sigma"].startswith(f"not read: {SUB_WHY}")
     assert "command u" not in rec["sources"] and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     rep = build_report(flights["sub"])
-    assert all(np.isnan(rep.series[k]).all() for k in ("u_rad", "v_rad", "p_psf", "mach", "K1", "sigma"))
+    assert all(np.isnan(rep.timeline.values(k)).all() for k in ("u_rad", "v_rad", "p_psf", "mach", "K1", "sigma"))
     rc, rec, out, _ = _report(capsys, tmp_path, str(flights["sub"]), "--engage-at", "5", "--check")
     assert rc == 0 and rec["engaged_segments"] == 0 and rec["segments"][1]["not_judged"] == SUB_WHY
 
@@ -212,3 +212,66 @@ def test_a_fixed_wing_without_metrics_still_fails_the_check(flights, capsys, tmp
     an ArduPlane's engaged FBWA and AUTO with no metrics (a window past their end) still fail."""
     rc, _, out, _ = _report(capsys, tmp_path, str(flights["plane"]), "--check", "--window", "100", "101")
     assert rc == 1 and "check: FAIL: no engaged segment has metrics" in out
+
+
+# --- streaming: bounded memory, the same report ----------------------------------------------------
+PLOTTED = ("theta_rad", "q_rad_s", "theta_c_rad", "dtheta_c_rad_s", "u_rad", "v_rad", "sigma", "p_psf", "mach", "K1",
+           "K2")
+
+
+def test_a_log_far_longer_than_the_plots_columns_keeps_a_bounded_timeline_whose_envelope_holds_every_sample(
+        demo_recording, tmp_path):
+    """641 frames on 32 columns: the timeline is at most 32 columns of min/max, each series' largest
+    and smallest sample are its columns' extremes, the report itself does not change, and the plot
+    draws the envelope."""
+    from tools.report import ReportOptions
+    from tools.review_plot import plot_review
+
+    path = demo_recording / "autopilot-sim.tlog"
+    exact = build_report(path)
+    small = build_report(path, ReportOptions(plot_columns=32))
+    tl = small.timeline
+    assert exact.timeline.exact and not tl.exact and tl.columns <= 32 and tl.per_column >= 641 / 32
+    assert small.samples == exact.samples == FRAMES and small.to_dict() == exact.to_dict()
+    for name in PLOTTED:
+        values = exact.timeline.values(name)
+        assert np.nanmax(tl.hi(name)) == np.nanmax(values) and np.nanmin(tl.lo(name)) == np.nanmin(values), name
+    assert tl.any("engaged").any() and not tl.any("clamped").any()
+    assert plot_review(small, tmp_path / "r.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("log", ["autopilot-sim.tlog", "autopilot-gcs0.tlog"])
+def test_a_probe_too_short_to_see_the_sources_gives_the_report_of_the_whole_file(demo_recording, monkeypatch, log):
+    """The first pass chooses the vehicle and sources from the file's first records; the whole file's
+    summary at the end of the pass decides, and the file is read again when it chose otherwise."""
+    import tools.report as report
+
+    path = demo_recording / log
+    whole = build_report(path).to_dict()
+    monkeypatch.setattr(report, "PROBE_RECORDS", 3)
+    assert build_report(path).to_dict() == whole
+
+
+def test_the_clamped_time_is_the_exact_sum_of_its_samples_dt():
+    """A segment's time outside the schedule's envelope is summed exactly (math.fsum's partials, as
+    the samples come); before, numpy summed the whole array pairwise, whose relative error on n
+    positive terms is below about log2(n) x 1.1e-16 (2e-15 for n = 10^5, a half-hour flight at 64 Hz).
+    So the two agree within 1e-12 relative, far below the 0.01 s the report prints."""
+    import math
+
+    from tools.logs.signals import Segment
+    from tools.report import _segment_report
+
+    rng = np.random.default_rng(1)
+    n = 100_000
+    dt = rng.uniform(0.014, 0.017, n)
+    t_s = np.concatenate(([0.0], np.cumsum(dt)[:-1]))
+    clamped = rng.random(n) < 0.7
+    out = {"theta_rad": np.full(n, 0.05), "q_rad_s": np.zeros(n), "theta_c_rad": np.full(n, 0.05),
+           "dtheta_c_rad_s": np.zeros(n), "v_rad": np.zeros(n), "dt_s": dt, "clamped": clamped,
+           "clamp_p_low": clamped, **{k: np.zeros(n, dtype=bool) for k in ("clamp_p_high", "clamp_m_low",
+                                                                            "clamp_m_high")}}
+    rep = _segment_report(Segment(0, "FBWA", True, 0.0, float(t_s[-1]), 0, n), t_s, out, (3.0, 8.0), False)
+    assert rep.clamped_s == math.fsum(dt[clamped].tolist())
+    assert rep.clamped_s == pytest.approx(float(dt[clamped].sum()), rel=1e-12, abs=0.0)
+    assert rep.clamped_why == "p below the schedule's envelope"
