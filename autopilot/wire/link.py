@@ -44,7 +44,8 @@ class LinkCounters:
     """BAD_DATA verdicts of pymavlink's parser (bad prefix, CRC, signature, length)."""
     tx_messages: int = 0
     tx_errors: int = 0
-    """Datagrams the socket refused to send (mavutil drops them silently)."""
+    """Datagrams the socket refused on the direct ``sendto`` path (a settled UDP peer); writes through
+    mavutil (a first ``udpout`` write, a server with several clients) drop an error silently, as before."""
     rx_rejected: int = 0
     rx_datagrams: int = 0
     rx_partial: int = 0
@@ -247,11 +248,12 @@ class Link:
         return wait_readable(fds, timeout_s, spin_s)
 
     def _read_ahead(self) -> bool:
-        """One non-blocking read kept for ``read_once``; True if it found something (or failed, which
-        ``read_once`` meets again and counts)."""
+        """One non-blocking read kept for ``read_once``; True if it found something, or failed (counted
+        as ``read_once`` counts a failed read: the caller then reads and finds what is there)."""
         try:
             data, sender = self._read()
         except OSError:
+            self.counters.rx_bad += 1
             return True
         if not data:
             return False
@@ -373,6 +375,7 @@ class Link:
             self.tlog.flush_if_due()
 
     def close(self) -> None:
+        self._pending = None
         try:
             self.conn.close()
         finally:

@@ -149,3 +149,42 @@ def test_autopilot_polls_only_while_frames_come_right_after_its_answers(pair):
     assert fc._spin_s == LOCKSTEP_SPIN_S
     fc.on_frame(frame, fc._answered_wall + 0.0156)  # real time or paced: a frame period later
     assert fc._spin_s == 0.0
+
+
+def test_a_spinning_wait_keeps_the_datagram_it_read_for_the_next_read_once(pair):
+    world = SimWorld(get_point("a"), 1, "none", 0)
+    assert not pair.autopilot.wait(0.002, spin_s=0.001)  # nothing sent: the spin and the wait time out
+    for _ in range(2):
+        pair.bridge.send_many(sensor_frame_messages(world.sensor_frame(), hud=False))
+        world.advance(ActuatorCommand(0.0, 0.0))
+    assert pair.autopilot.wait(2.0, spin_s=LOCKSTEP_SPIN_S)
+    assert pair.autopilot.wait(0.0, spin_s=LOCKSTEP_SPIN_S)  # a kept datagram is still readable, not read twice
+    got = []
+    while len(got) < 4 and pair.autopilot.wait(2.0, spin_s=LOCKSTEP_SPIN_S):
+        got += [(m.get_type(), getattr(m, "time_boot_ms", None)) for m in pair.autopilot.recv_all()]
+    assert got == [("SCALED_PRESSURE", 0), ("ATTITUDE", 0), ("SCALED_PRESSURE", 15), ("ATTITUDE", 15)]
+    c = pair.autopilot.counters
+    assert (c.rx_datagrams, c.rx_messages, c.rx_bad) == (2, 4, 0)
+    assert pair.autopilot.read_once() is None
+
+
+def test_a_poll_answers_one_frame_and_leaves_the_next_datagram_to_the_next_poll(pair):
+    world = SimWorld(get_point("a"), 1, "none", 0)
+    params = ParamTable()
+    fc = FlightComputer(pair.autopilot, PitchLoop(params), Scenario(), params)
+    for _ in range(3):
+        pair.bridge.send_many(sensor_frame_messages(world.sensor_frame(), hud=False))
+        world.advance(ActuatorCommand(0.0, 0.0))
+    answered = []
+    deadline = time.monotonic() + 5.0
+    while len(answered) < 3 and time.monotonic() < deadline:
+        before = fc.decoder.stats.frames
+        fc.poll(0.05)
+        assert fc.decoder.stats.frames - before <= 1
+        if fc.decoder.stats.frames != before:
+            answered.append(fc.decoder.stats.frames)
+    assert answered == [1, 2, 3]
+    answers = []
+    while len(answers) < 3 and pair.bridge.wait(2.0):
+        answers += [m.time_usec // 1000 for m in pair.bridge.recv_all() if m.get_type() == "HIL_ACTUATOR_CONTROLS"]
+    assert answers == [0, 15, 31]
