@@ -4,8 +4,9 @@ Two pitchloop tlogs made by ``bench/bench_replay.py``'s generator (the two proce
 senders, real pymavlink encoding, 64 Hz, 7 records a frame): one hour and five minutes. For
 each, in fresh child processes, alternated and repeated (median of ``--repeat``):
 
-- ``report``: what ``pitchloop report TLOG --plot FILE`` calls, ``build_report`` then
-  ``plot_review`` (matplotlib imported, the figure drawn and saved);
+- ``report``: the command, ``python -m tools.cli report TLOG --plot FILE --json FILE`` as its own
+  process (``pitchloop report``: the front door imported, the figure drawn and saved), its peak RSS
+  from ``wait4``;
 - ``bare``: ``mavutil.mavlink_connection(path)`` and a ``recv_match()`` loop to the end, the
   issue's "bare pymavlink read", what pymavlink's documentation shows for reading a log (for a
   ``.tlog`` it returns ``mavmmaplog``, which indexes the file on open);
@@ -13,8 +14,8 @@ each, in fresh child processes, alternated and repeated (median of ``--repeat``)
   reader, for reference.
 
 Each child reports its peak RSS (``ru_maxrss``); the parent times the whole child process, start-up
-and imports included, and the child its own work. An import-only child (the report's imports and
-matplotlib) gives the memory baseline.
+and imports included, and the child its own work. ``pitchloop --version`` (the front door's imports)
+gives the memory baseline.
 
     python bench/bench_report.py [--repeat 3] [--regenerate] [--json FILE]
 """
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import resource
@@ -50,19 +52,7 @@ TIME_RATIO_LIMIT = 2.0
 def child(kind: str, path: str) -> dict:
     out: dict = {"kind": kind}
     t0 = time.perf_counter()
-    if kind in ("report", "baseline"):
-        from tools.report import build_report
-        from tools.review_plot import plot_review
-
-        out["import_s"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        if kind == "report":
-            rep = build_report(path)
-            with tempfile.TemporaryDirectory() as tmp:
-                plot_review(rep, Path(tmp) / "report.png")
-            out.update(samples=rep.samples, columns=rep.timeline.columns, per_column=rep.timeline.per_column,
-                       records=rep.summary.records, engaged=len(rep.engaged))
-    elif kind in ("bare", "mavlogfile"):
+    if kind in ("bare", "mavlogfile"):
         from pymavlink import mavutil
 
         out["import_s"] = time.perf_counter() - t0
@@ -79,7 +69,33 @@ def child(kind: str, path: str) -> dict:
     return out
 
 
+def run_command(args: list[str]) -> tuple[float, float]:
+    """``pitchloop ARGS`` as its own process (``python -m tools.cli``): wall time [s] and peak RSS [MiB]."""
+    t0 = time.perf_counter()
+    proc = subprocess.Popen([sys.executable, "-m", "tools.cli", *args], stdout=subprocess.DEVNULL, cwd=ROOT)
+    _, status, usage = os.wait4(proc.pid, 0)
+    seconds = time.perf_counter() - t0
+    if os.waitstatus_to_exitcode(status) != 0:
+        raise SystemExit(f"pitchloop {' '.join(args)} exited {os.waitstatus_to_exitcode(status)}")
+    return seconds, usage.ru_maxrss / 1024.0
+
+
+def run_report(path: Path) -> dict:
+    """``pitchloop report TLOG --plot FILE --json FILE``: wall time, peak RSS and what it read."""
+    with tempfile.TemporaryDirectory() as tmp:
+        seconds, rss = run_command(["report", str(path), "--plot", str(Path(tmp) / "report.png"),
+                                    "--json", str(Path(tmp) / "report.json")])
+        rep = json.loads((Path(tmp) / "report.json").read_text())
+    return {"kind": "report", "process_s": seconds, "work_s": math.nan, "rss_peak_mib": rss,
+            "samples": rep["samples"], "records": rep["log"]["records"], "engaged": rep["engaged_segments"]}
+
+
 def run_child(kind: str, path: Path) -> dict:
+    if kind == "report":
+        return run_report(path)
+    if kind == "baseline":  # the front door's imports: what every command starts from
+        seconds, rss = run_command(["--version"])
+        return {"kind": kind, "process_s": seconds, "rss_peak_mib": rss}
     t0 = time.perf_counter()
     res = subprocess.run([sys.executable, __file__, "--child", kind, "--tlog", str(path)], capture_output=True,
                          text=True, check=True, cwd=ROOT)
@@ -132,11 +148,11 @@ def main() -> int:
         report[name] = measure(path, max(1, args.repeat))
     report["machine"]["load_after"] = os.getloadavg()
     base = report["baseline"]["rss_peak_mib"]
-    print(f"imports alone (tools.report, matplotlib): peak RSS {base:.0f} MiB")
+    print(f"pitchloop --version (the front door's imports): peak RSS {base:.0f} MiB")
     for name, _, _ in LOGS:
         r = report[name]
         print(f"{name} ({r['bytes'] / 2**20:.1f} MiB, {r['runs']['report'][0]['records']} records): "
-              f"report {r['report']['process_s']:.1f} s (work {r['report']['work_s']:.1f} s), "
+              f"report {r['report']['process_s']:.1f} s, "
               f"peak RSS {r['report']['rss_peak_mib']:.0f} MiB; bare read {r['bare']['process_s']:.1f} s "
               f"(RSS {r['bare']['rss_peak_mib']:.0f} MiB); mavlogfile {r['mavlogfile']['process_s']:.1f} s; "
               f"report / bare {r['time_report_over_bare']:.2f}, / mavlogfile {r['time_report_over_mavlogfile']:.2f}")

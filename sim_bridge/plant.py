@@ -9,7 +9,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import scipy.linalg
 
 from autopilot.core.validation import require_in_range
 from sim_bridge.envelope import N_STATES, FlightPoint
@@ -44,6 +43,8 @@ def _input_matrix(G: np.ndarray, H: np.ndarray) -> np.ndarray:
 
 def zoh(A: np.ndarray, B: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
     """Exact zero-order-hold discretisation: expm([[A, B], [0, 0]] dt) = [[Ad, Bd], [0, I]]."""
+    import scipy.linalg  # here, not at the top: the commands that read logs never load scipy (docs/benchmarks.md)
+
     n, m = B.shape
     M = np.zeros((n + m, n + m))
     M[:n, :n] = A

@@ -13,8 +13,6 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import differential_evolution
-from scipy.stats import qmc
 
 from autopilot.laws import LAWS
 from autopilot.loop.scheduler import PAPER_SCHEDULE
@@ -277,6 +275,8 @@ def first_population(size: int, dims: int, seed: int) -> np.ndarray:
     """Differential evolution's first population: the defaults (0), then a scrambled Halton sample of the box."""
     if size < 5:
         raise ValueError(f"--population {size}: differential evolution needs at least 5")
+    from scipy.stats import qmc  # here, not at the top: scipy.stats costs every other command 30 MB
+
     rest = qmc.scale(qmc.Halton(dims, seed=seed).random(size - 1), -np.ones(dims), np.ones(dims))
     return np.vstack([np.zeros(dims), rest])
 
@@ -312,6 +312,8 @@ def tune(law: str, objective: dict, out: Path, submitter, *, population: int, ma
             for z, r in zip(zs, results, strict=True):
                 history.append({"z": [round(float(x), 6) for x in z], **r})
             return [r["cost"] for r in results]
+
+        from scipy.optimize import differential_evolution  # here: see first_population
 
         res = differential_evolution(  # atol < 0: the whole budget, even when every cost is the same
             lambda u: math.nan, [(-1.0, 1.0)] * len(names), maxiter=maxiter, seed=seed,
