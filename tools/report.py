@@ -594,7 +594,7 @@ def build_report(path: str | Path, opts: ReportOptions | None = None) -> FlightR
         else:
             present = _expected(final, None)
         plan, complete = final, True
-    raise RuntimeError(f"{path}: the report's sources did not settle in {MAX_PASSES} passes")
+    raise ValueError(f"{path}: the report's sources did not settle in {MAX_PASSES} passes")
 
 
 def _params_after(path: Path, run: _Pass) -> Callable[[int, int | None], dict[str, float]]:
