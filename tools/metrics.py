@@ -131,13 +131,29 @@ def watch_runs(time_s: np.ndarray, theta_rad: np.ndarray, theta_c_rad: np.ndarra
     once the convergence allowance has passed, up to the trip)."""
     times = np.asarray(time_s, dtype=float).tolist()
     engaged = [t >= engage_s - 1e-9 for t in times]
-    counted_from_s = engage_s + PARAM_BY_NAME["WD_ALLOW_MS"].default / 1000.0 - 1e-9
     n = np.atleast_2d(theta_rad).shape[0]
     lost, peak_rad = np.zeros(n, dtype=bool), np.zeros(n)
     for r, (theta, theta_c) in enumerate(zip(np.atleast_2d(theta_rad).tolist(),
                                              np.atleast_2d(theta_c_rad).tolist(), strict=True)):
-        watchdog = LossOfControlWatchdog()
-        peak = 0.0
+        watch = _Watch(engage_s)
+        watch.step(times, theta, theta_c, engaged)
+        lost[r], peak_rad[r] = watch.lost, watch.peak_rad
+    return lost, np.degrees(peak_rad)
+
+
+class _Watch:
+    """One run's default watchdog over its engaged samples, fed in one go or block by block, up to a
+    trip: whether it tripped, and the largest windowed RMS of e [rad] once the allowance has passed."""
+
+    def __init__(self, engage_s: float) -> None:
+        self.watchdog = LossOfControlWatchdog()
+        self.counted_from_s = engage_s + PARAM_BY_NAME["WD_ALLOW_MS"].default / 1000.0 - 1e-9
+        self.lost, self.peak_rad = False, 0.0
+
+    def step(self, times: list[float], theta: list[float], theta_c: list[float], engaged: list[bool]) -> None:
+        if self.lost:
+            return
+        watchdog, peak, counted_from_s = self.watchdog, self.peak_rad, self.counted_from_s
         for t, th, thc, on in zip(times, theta, theta_c, engaged, strict=True):
             if not on:
                 continue
@@ -145,10 +161,9 @@ def watch_runs(time_s: np.ndarray, theta_rad: np.ndarray, theta_c_rad: np.ndarra
             if t >= counted_from_s and status.rms_rad > peak:
                 peak = status.rms_rad
             if status.tripped:
-                lost[r] = True
+                self.lost = True
                 break
-        peak_rad[r] = peak
-    return lost, np.degrees(peak_rad)
+        self.peak_rad = peak
 
 
 def estimate_rms_error(time_s: np.ndarray, estimate: np.ndarray, truth: np.ndarray,
@@ -223,9 +238,7 @@ class RunningMetrics:
         self._sign = 0.0
         self._reversals = 0
         self._finite = True
-        self._watchdog = LossOfControlWatchdog()
-        self._counted_from_s = engage_s + PARAM_BY_NAME["WD_ALLOW_MS"].default / 1000.0 - 1e-9
-        self._lost, self._peak_rad = False, 0.0
+        self._watch = _Watch(engage_s)
         self._t_engaged: float | None = None
         self._any_bad = self._bad_last = False
         self._after_bad_s = math.nan
@@ -244,8 +257,8 @@ class RunningMetrics:
         if win.any():
             self._window(t[win], e_deg[win], np.degrees(q_rad_s - dtheta_c_rad_s)[win], abs_e[win], v_rad[win])
         self._finite = self._finite and bool(np.isfinite(e_deg).all())
-        if not self._lost:
-            self._watch(t, theta_rad, theta_c_rad, engaged)
+        if not self._watch.lost:
+            self._watch.step(t.tolist(), theta_rad.tolist(), theta_c_rad.tolist(), engaged.tolist())
         self._converge(t, engaged & (abs_e >= CONVERGED_DEG), engaged)
         self.last_t_s = float(t[-1])
 
@@ -266,20 +279,6 @@ class RunningMetrics:
         if turns.size:
             self._sign = float(turns[-1])
         self._v_prev = float(v[-1])
-
-    def _watch(self, t: np.ndarray, theta: np.ndarray, theta_c: np.ndarray, engaged: np.ndarray) -> None:
-        """``watch_runs``, stepped on: the default watchdog over the engaged samples, up to a trip."""
-        watchdog, peak, counted_from_s = self._watchdog, self._peak_rad, self._counted_from_s
-        for ti, th, thc, on in zip(t.tolist(), theta.tolist(), theta_c.tolist(), engaged.tolist(), strict=True):
-            if not on:
-                continue
-            status = watchdog.step(ti, th, thc, True)
-            if ti >= counted_from_s and status.rms_rad > peak:
-                peak = status.rms_rad
-            if status.tripped:
-                self._lost = True
-                break
-        self._peak_rad = peak
 
     def _converge(self, t: np.ndarray, bad: np.ndarray, engaged: np.ndarray) -> None:
         """The time after the last engaged sample with |e| >= CONVERGED_DEG (none yet if it is the last)."""
@@ -312,8 +311,8 @@ class RunningMetrics:
             q_rms_error_deg_s=np.array([math.sqrt(_mean_of(self._eq2, self.window_samples))]),
             servo_reversals_per_s=np.array([self._reversals / span if span > 0 else 0.0]),
             convergence_time_s=np.array([conv]),
-            diverged=np.array([self._lost or not self._finite]),
-            error_rms_peak_deg=np.degrees(np.array([self._peak_rad])),
+            diverged=np.array([self._watch.lost or not self._finite]),
+            error_rms_peak_deg=np.degrees(np.array([self._watch.peak_rad])),
         )
 
 
