@@ -343,15 +343,6 @@ class _SegmentRun:
                          f"[{w0:g}, {last_s:.2f}] s only")
 
 
-def _segment_report(seg: Segment, t_s: np.ndarray, out: dict[str, np.ndarray], window_s: tuple[float, float],
-                    truth: bool) -> SegmentReport:
-    """One segment's report from whole arrays (``out`` as a pass computes them), its samples fed at once."""
-    run = _SegmentRun(seg.index, FlightMode(seg.mode, seg.engaged, seg.engaged, seg.not_judged), seg.first,
-                      seg.start_s, window_s)
-    run.add(slice(seg.first, seg.stop), t_s, out)
-    return run.report(seg.end_s, truth)
-
-
 class _Pass:
     """One streaming pass over the log with a plan: messages -> named samples (``SignalDecoder``)
     -> one timeline (``HoldAligner``) -> per block the derived series, the plot's bounded

@@ -121,18 +121,28 @@ def test_empty_tlog_exits_2(capsys, tmp_path):
     assert rc == 2 and rec == {} and "pitchloop report: error:" in err and "empty file (0 bytes)" in err
 
 
+def _segment_report(seg, t_s, out, window_s, truth):
+    """One segment's report from whole arrays (``out`` as a report's pass computes them), fed at once."""
+    from tools.logs.signals import FlightMode
+    from tools.report import _SegmentRun
+
+    run = _SegmentRun(seg.index, FlightMode(seg.mode, seg.engaged, seg.engaged, seg.not_judged), seg.first,
+                      seg.start_s, window_s)
+    run.add(slice(seg.first, seg.stop), t_s, out)
+    return run.report(seg.end_s, truth)
+
+
 def test_a_segment_whose_pitch_is_all_nan_has_no_metrics_not_a_loss_of_control():
     """An ATTITUDE of NaN throughout an engaged segment was reported as 'lost control: YES',
     0 reversals/s and a 0 s convergence: verdicts from no measurement."""
-    from tools.logs.signals import Segment
-    from tools.report import _segment_report
-
     t_s = np.arange(0.0, 20.0, 0.02)
     n = t_s.size
     out = {"theta_rad": np.full(n, np.nan), "q_rad_s": np.full(n, np.nan), "theta_c_rad": np.full(n, 0.05),
            "dtheta_c_rad_s": np.zeros(n), "v_rad": np.zeros(n), "dt_s": np.full(n, 0.02),
            **{k: np.zeros(n, dtype=bool) for k in ("clamped", "clamp_p_low", "clamp_p_high", "clamp_m_low",
                                                     "clamp_m_high")}}
+    from tools.logs.signals import Segment
+
     rep = _segment_report(Segment(0, "FBWA", True, 0.0, float(t_s[-1]), 0, n), t_s, out, (3.0, 8.0), False)
     assert rep.metrics is None and "no finite pitch" in rep.note
     out["theta_rad"] = np.full(n, 0.05)
@@ -143,15 +153,14 @@ def test_a_segment_whose_pitch_is_all_nan_has_no_metrics_not_a_loss_of_control()
 def test_metrics_of_a_segment_that_ends_inside_the_window_say_the_window_was_cut_short():
     """A 4 s STABILIZE segment of a real ArduCopter log had its metrics labelled 't in [3, 8] s of
     the segment' though they came from [3, 3.49] s: half a second presented as the window."""
-    from tools.logs.signals import Segment
-    from tools.report import _segment_report
-
     t_s = np.arange(0.0, 4.0, 0.02)
     n = t_s.size
     out = {"theta_rad": np.full(n, 0.05), "q_rad_s": np.zeros(n), "theta_c_rad": np.full(n, 0.05),
            "dtheta_c_rad_s": np.zeros(n), "v_rad": np.zeros(n), "dt_s": np.full(n, 0.02),
            **{k: np.zeros(n, dtype=bool) for k in ("clamped", "clamp_p_low", "clamp_p_high", "clamp_m_low",
                                                     "clamp_m_high")}}
+    from tools.logs.signals import Segment
+
     rep = _segment_report(Segment(0, "FBWA", True, 0.0, 4.0, 0, n), t_s, out, (3.0, 8.0), False)
     assert rep.metrics is not None and "cut short" in rep.note and "[3, 3.98] s only" in rep.note
     assert "cut short" not in _segment_report(Segment(0, "FBWA", True, 0.0, 4.0, 0, n), t_s, out, (1.0, 3.5),
@@ -259,9 +268,6 @@ def test_the_clamped_time_is_the_exact_sum_of_its_samples_dt():
     So the two agree within 1e-12 relative, far below the 0.01 s the report prints."""
     import math
 
-    from tools.logs.signals import Segment
-    from tools.report import _segment_report
-
     rng = np.random.default_rng(1)
     n = 100_000
     dt = rng.uniform(0.014, 0.017, n)
@@ -271,6 +277,8 @@ def test_the_clamped_time_is_the_exact_sum_of_its_samples_dt():
            "dtheta_c_rad_s": np.zeros(n), "v_rad": np.zeros(n), "dt_s": dt, "clamped": clamped,
            "clamp_p_low": clamped, **{k: np.zeros(n, dtype=bool) for k in ("clamp_p_high", "clamp_m_low",
                                                                             "clamp_m_high")}}
+    from tools.logs.signals import Segment
+
     rep = _segment_report(Segment(0, "FBWA", True, 0.0, float(t_s[-1]), 0, n), t_s, out, (3.0, 8.0), False)
     assert rep.clamped_s == math.fsum(dt[clamped].tolist())
     assert rep.clamped_s == pytest.approx(float(dt[clamped].sum()), rel=1e-12, abs=0.0)
