@@ -160,9 +160,9 @@ class Airframe:
         self._wind_down = nodes.get_node("atmosphere/wind-down-fps")
         self._theta = nodes.get_node("attitude/theta-rad")
         self._q = nodes.get_node("velocities/q-rad_sec")
-        self._state_nodes = tuple(nodes.get_node(name).get_double_value for name in (
-            "velocities/u-fps", "velocities/w-fps", "position/h-sl-ft", "attitude/theta-rad", "velocities/q-rad_sec",
-            "velocities/vt-fps"))
+        u, w, h, vt = (nodes.get_node(name).get_double_value for name in (
+            "velocities/u-fps", "velocities/w-fps", "position/h-sl-ft", "velocities/vt-fps"))
+        self._state_nodes = (u, w, h, self._theta.get_double_value, self._q.get_double_value, vt)
 
     def set_state(self, x_dev) -> None:
         """Start from the trim plus a paper deviation state [du, dw, dh, dtheta, q] (wings level)."""
