@@ -39,7 +39,9 @@ PRESSURE_MAX_AGE_MS = 200
 MAX_FRAME_STEP_MS = 250
 """A sensor frame more than this after the last one (16 frames; more than the failsafe timeout)
 is implausible: the simulator restarted, the link was out, or a spoofer. It is refused until
-RESYNC_FRAMES such frames in a row, each in sequence with the one before, establish the new clock."""
+RESYNC_FRAMES such frames in a row, each in sequence with the one before, establish the new clock,
+or one older frame sent RESYNC_FRAMES times with nothing of the old clock between (a lockstep
+simulator restarted, waiting at its new clock): a new simulator."""
 RESYNC_FRAMES = 32
 
 # Plausible physical ranges, far wider than the envelope: a value outside is a bad sensor.
@@ -215,6 +217,8 @@ class SensorFrameDecoder:
         self._seen_ms: int | None = None
         self._contest: int | None = None
         self._resync: list[int] = []
+        self._waiting: tuple[int, int] | None = None
+        """(t_ms, copies): one frame older than the clock, resent with nothing of the old clock between."""
         self._fresh = False
         self.restarted = False
         """The frame just taken came after ``expect_new_peer`` on a clock not in sequence with the
@@ -264,19 +268,22 @@ class SensorFrameDecoder:
         # sequence (taken or refused for a bad field: a sensor bad for a while is not a jump).
         if last is None or (t_ms > last and t_ms - self._seen_ms <= MAX_FRAME_STEP_MS):
             self._resync.clear()
+            self._waiting = None
             return None
         if t_ms == last:
+            self._waiting = None  # the old clock's simulator is there, resending
             return "duplicate"
         if self._fresh:
-            self._resync.clear()
-            self._prev_ms = self._last_ms = self._seen_ms = None
-            self._contest = None
-            self.restarted = True
-            self.stats.resyncs += 1
-            self.stats.refuse("time_boot_ms of a new simulator, after silence")
-            return None
+            return self._new_simulator("time_boot_ms of a new simulator, after silence")
         if self._contested(t_ms):
             return None
+        if t_ms < last:
+            # A lockstep simulator restarted within the silence window waits at its new clock and
+            # resends that frame; its own ids keep the link alive, so no silence ever says it is new.
+            copies = self._waiting[1] + 1 if self._waiting and self._waiting[0] == t_ms else 1
+            self._waiting = (t_ms, copies)
+            if copies >= RESYNC_FRAMES:
+                return self._new_simulator("time_boot_ms of a new simulator, its frame resent")
         chain = self._resync
         if chain and 0 < t_ms - chain[-1] <= MAX_FRAME_STEP_MS:
             chain.append(t_ms)
@@ -288,6 +295,17 @@ class SensorFrameDecoder:
             self.stats.refuse("time_boot_ms re-established after a jump")
             return None
         return "time_boot_ms went back" if t_ms < last else "time_boot_ms jumped ahead"
+
+    def _new_simulator(self, why: str) -> None:
+        """Take the frame as the first of a new simulator (a new boot): the old sequence forgotten."""
+        self._resync.clear()
+        self._waiting = None
+        self._prev_ms = self._last_ms = self._seen_ms = None
+        self._contest = None
+        self.restarted = True
+        self.stats.resyncs += 1
+        self.stats.refuse(why)
+        return None
 
     def _contested(self, t_ms: int) -> bool:
         """A frame between the last two accepted ones, sent again: the last one accepted was an

@@ -179,6 +179,34 @@ def test_a_new_clock_is_believed_only_after_a_run_of_consistent_frames():
     assert decoder.stats.resyncs == 1 and isinstance(results[-1], SensorFrame)
 
 
+def test_a_lockstep_simulator_restarted_at_once_is_flown_from_its_resent_first_frame():
+    """A simulator restarted within the silence window waits at its new clock and resends that frame:
+    its ids keep the link alive, so no silence says it is new. RESYNC_FRAMES copies, with nothing of
+    the old clock between them, make it a new simulator (before, its resends were refused for ever)."""
+    decoder = SensorFrameDecoder()
+    for k in range(1, 64):
+        assert isinstance(_feed(decoder, 16 * k), SensorFrame)
+    copies = [_feed(decoder, 0) for _ in range(RESYNC_FRAMES)]
+    assert copies[:-1] == [None] * (RESYNC_FRAMES - 1)
+    assert isinstance(copies[-1], SensorFrame) and copies[-1].time_boot_ms == 0 and decoder.restarted
+    assert decoder.reject_reasons["time_boot_ms went back"] == RESYNC_FRAMES - 1
+    assert decoder.stats.resyncs == 1
+    assert isinstance(_feed(decoder, 15), SensorFrame)  # and its flight goes on from there
+
+
+def test_a_stale_frame_resent_while_the_old_clock_resends_too_is_never_taken():
+    """The old simulator still there (its frame resent as a lockstep simulator does while it waits):
+    a replayed older frame, however often copied, does not start a new flight."""
+    decoder = SensorFrameDecoder()
+    for k in range(1, 64):
+        assert isinstance(_feed(decoder, 16 * k), SensorFrame)
+    for _ in range(4):
+        assert [_feed(decoder, 512) for _ in range(RESYNC_FRAMES - 1)] == [None] * (RESYNC_FRAMES - 1)
+        assert _feed(decoder, 16 * 63) == Duplicate(16 * 63)
+    assert not decoder.restarted and decoder.stats.resyncs == 0
+    assert isinstance(_feed(decoder, 16 * 64), SensorFrame)
+
+
 def test_a_frame_with_a_bad_field_is_rejected_and_does_not_move_the_sequence():
     decoder = SensorFrameDecoder()
     assert isinstance(_feed(decoder, 16), SensorFrame)
@@ -381,6 +409,29 @@ def test_lockstep_failsafe_runs_on_the_sensor_clock_neutral_then_n_consecutive_g
         assert w.frame(t := t + 16) != 0.0
         assert w.fc.vehicle.mode == Mode.ENGAGED
         assert any(text.startswith("mode FAILSAFE: no good sensor frame") for text in w.texts)
+    finally:
+        w.close()
+
+
+def test_a_simulator_restarted_at_once_is_flown_as_a_new_flight_by_the_flight_computer():
+    w = _Wire()
+    try:
+        for k in range(1, 21):
+            w.frame(16 * k)
+        assert w.fc.vehicle.mode == Mode.ENGAGED
+        frame = w.world.sensor_frame()
+        frame.time_boot_ms = 0
+        answered = []
+        for _ in range(RESYNC_FRAMES):  # the new simulator's first frame, resent while it waits
+            w.sim.send_many([sim_heartbeat_message(True), *sensor_frame_messages(frame)])
+            w.fc.poll(0.5)
+            answered += [f.answered_ms for m in w.sim.recv_all() if (f := decode_actuator_frame(m)) is not None]
+        assert answered == [0]  # refused until its last copy, then answered once
+        assert "new simulator: a new flight" in w.texts
+        assert w.fc.vehicle.mode == Mode.ENGAGED  # engaged again by the scenario, on the new clock
+        frames = w.fc.decoder.stats.frames
+        w.frame(16)  # the new flight goes on (``frame`` returns once 16 is answered)
+        assert w.fc.decoder.stats.frames == frames + 1
     finally:
         w.close()
 
