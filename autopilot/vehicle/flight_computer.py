@@ -348,9 +348,11 @@ class FlightComputer:
         if gcs and any(g.queued for g in gcs):
             timeout_s = 0.0
         if not gcs:
-            self.sim.wait(timeout_s, self._spin_s)
-        elif self._fds:
-            wait_readable(self._fds, timeout_s, self._spin_s)
+            readable = self.sim.wait(timeout_s, self._spin_s)
+        else:
+            readable = bool(self._fds) and wait_readable(self._fds, timeout_s, self._spin_s)
+        if not readable:
+            self._spin_s = 0.0  # nothing came in time: sleep while waiting until frames come back promptly
         now = time.monotonic()
         feed, on_event = self.decoder.feed, self.on_event
         frames = self.decoder.stats.frames

@@ -23,7 +23,7 @@ from autopilot.params import ParamTable
 from autopilot.vehicle.flight_computer import FlightComputer
 from autopilot.vehicle.modes import Mode
 from autopilot.wire.frames import ActuatorCommand, SensorFrame
-from autopilot.wire.link import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, MAVLINK, Link
+from autopilot.wire.link import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID, LOCKSTEP_SPIN_S, MAVLINK, Link
 from autopilot.wire.sim_link import (
     MAX_FRAME_STEP_MS,
     RESYNC_FRAMES,
@@ -432,6 +432,28 @@ def test_a_simulator_restarted_at_once_is_flown_as_a_new_flight_by_the_flight_co
         frames = w.fc.decoder.stats.frames
         w.frame(16)  # the new flight goes on (``frame`` returns once 16 is answered)
         assert w.fc.decoder.stats.frames == frames + 1
+    finally:
+        w.close()
+
+
+def test_a_flight_computer_left_idle_after_a_lockstep_flight_sleeps_instead_of_spinning():
+    """Frames answered back to back make the poll spin (LOCKSTEP_SPIN_S) for the next one; once a
+    poll finds nothing in its whole timeout, the ones after it sleep (before, every idle poll spun
+    3 ms of its 5, on a 2-core machine)."""
+    w = _Wire()
+    try:
+        spins = []
+        for k in range(1, 21):
+            w.frame(16 * k)
+            spins.append(w.fc._spin_s)
+        assert max(spins) == LOCKSTEP_SPIN_S
+        w.fc.poll(0.005)  # the simulator has stopped: nothing comes
+        assert w.fc._spin_s == 0.0
+        spins = []
+        for k in range(21, 41):  # each sent right after the answer to the one before: spinning again
+            w.frame(16 * k)
+            spins.append(w.fc._spin_s)
+        assert max(spins) == LOCKSTEP_SPIN_S
     finally:
         w.close()
 
