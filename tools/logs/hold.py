@@ -76,8 +76,9 @@ class _Held:
             self.t, self.v = [self.t[i] for i in order], [self.v[i] for i in order]
             self.in_order = True
 
-    def at(self, t_us: np.ndarray) -> np.ndarray | list:
-        """The latest sample at or before each time, then forget the samples before the last time."""
+    def at(self, t_us: np.ndarray, keep_us: int) -> np.ndarray | list:
+        """The latest sample at or before each time, then forget the samples no later query needs:
+        those at or before ``keep_us`` (no later query is earlier), the last of them held."""
         if not self.t:
             return np.full(t_us.size, self.held_v) if self.numeric else [self.held_v] * t_us.size
         self._sort()
@@ -90,7 +91,7 @@ class _Held:
         else:
             values = [self.held_v, *self.v]
             out = [values[i] for i in idx.tolist()]
-        self._consume(int(np.searchsorted(pending, t_us.max(), side="right")))
+        self._consume(int(np.searchsorted(pending, keep_us, side="right")))
         return out
 
     def _consume(self, n: int) -> None:
@@ -173,15 +174,25 @@ class HoldAligner:
     def _resolve(self, final: bool) -> None:
         n = self._ready(final)
         q = self._queue
+        # A base sample still to come is later than this (it is logged less than reorder_us after
+        # the latest base sample); at the end none is.
+        coming_us = None if final else self._base.max_t - self.reorder_us
         while n > 0:
             k = min(n, self.block)
             t_us = np.fromiter((q.popleft() for _ in range(k)), dtype=np.int64, count=k)
+            # What the base samples after this block (waiting, or to come) may still ask for is kept:
+            # a base sample logged late, earlier than this block's last, is held from its own time.
+            keep_us = int(t_us.max())
+            if q:
+                keep_us = min(keep_us, min(q))
+            if coming_us is not None:
+                keep_us = min(keep_us, coming_us)
             values, objects = {}, {}
             for name, s in self._series.items():
                 if s.numeric:
-                    values[name] = s.at(t_us)
+                    values[name] = s.at(t_us, keep_us)
                 else:
-                    objects[name] = s.at(t_us)
+                    objects[name] = s.at(t_us, keep_us)
             self.on_block(HeldBlock(t_us, values, objects))
             n -= k
         self._next_try = len(q) + self.block

@@ -67,3 +67,36 @@ def test_a_series_whose_clock_runs_far_ahead_is_held_in_bounded_memory():
         assert len(aligner._series["ahead"].t) <= MAX_PENDING and len(aligner._queue) <= MAX_PENDING
     aligner.finish()
     assert sum(b.t_us.size for b in blocks) == 3 * MAX_PENDING
+
+
+def test_a_base_sample_logged_late_is_held_at_its_own_time_across_a_block():
+    """A 50 Hz base whose every 7th sample is logged 0.8 s late (a link that reorders), beside a
+    series in order: each late base sample, and the series at it, are the samples at its own time.
+    Before, a block consumed every sample up to its last time, so a late base sample resolved in the
+    next block was held at a later sample of the base and of the series (17 and 17 of 4000 here)."""
+    n, late_after = 4000, 40
+    log: list[tuple[str, int, float]] = []
+    late: dict[int, int] = {}
+    for k in range(n):
+        log.append(("x", k * 20_000 + 5, float(k)))
+        if k % 7 == 3:
+            late[k + late_after] = k
+        else:
+            log.append(("base", k * 20_000, float(k)))
+        if k in late:
+            j = late.pop(k)
+            log.append(("base", j * 20_000, float(j)))
+    blocks = []
+    aligner = HoldAligner("base", ("base", "x"), on_block=blocks.append)
+    for name, t, v in log:
+        aligner.add(name, t, v)
+    aligner.finish()
+    got_t = np.concatenate([b.t_us for b in blocks])
+    assert got_t.size == n - len(late) and len(blocks) >= 3
+    assert np.count_nonzero(np.diff(got_t) < 0) == (n - late_after) // 7 + 1  # each late one steps back
+    for name in ("base", "x"):
+        got = np.concatenate([b.values[name] for b in blocks])
+        ref = _array_hold([(t, v) for s, t, v in log if s == name], got_t)
+        assert np.array_equal(got, ref, equal_nan=True), name
+    base = np.concatenate([b.values["base"] for b in blocks])
+    assert np.array_equal(base, got_t / 20_000)  # every base sample holds its own value

@@ -283,3 +283,56 @@ def test_the_clamped_time_is_the_exact_sum_of_its_samples_dt():
     assert rep.clamped_s == math.fsum(dt[clamped].tolist())
     assert rep.clamped_s == pytest.approx(float(dt[clamped].sum()), rel=1e-12, abs=0.0)
     assert rep.clamped_why == "p below the schedule's envelope"
+
+
+def _reordering_link_log(path, late_every: int | None, rate_hz: float = 200.0, duration_s: float = 30.0) -> None:
+    """A vehicle without HEARTBEAT (one segment, taken as engaged) at ``rate_hz``: ATTITUDE,
+    NAV_CONTROLLER_OUTPUT and SERVO_OUTPUT_RAW each frame; with ``late_every``, every such frame's
+    three records are logged 100 frames (0.5 s) late, as a link that reorders delivers them."""
+    import struct
+
+    from pymavlink.dialects.v20 import ardupilotmega as apm
+
+    mav = apm.MAVLink(None, srcSystem=1, srcComponent=1)
+    out, late = bytearray(), {}
+    n, t0_us = int(duration_s * rate_hz), 1_700_000_000 * 10**6
+    for k in range(n):
+        t_s = k / rate_hz
+        ms = int(round(t_s * 1000))
+        theta_c = math.radians(3.0)
+        theta = theta_c + math.radians(0.4) * math.sin(1.3 * t_s) + math.radians(0.05) * math.sin(37.0 * t_s)
+        pwm = 1500 + int(round(400 * math.sin(0.9 * t_s)))
+        frame = b"".join(bytes(m.pack(mav)) for m in (
+            apm.MAVLink_attitude_message(ms, 0.0, theta, 0.0, 0.0, 0.0, 0.0),
+            apm.MAVLink_nav_controller_output_message(0.0, math.degrees(theta_c), 0, 0, 0, 0.0, 0.0, 0.0),
+            apm.MAVLink_servo_output_raw_message(ms * 1000, 0, 1500, pwm, 1500, 1500, 1500, 1500, 1500, 1500)))
+        logged = [late.pop(k)] if k in late else []
+        if late_every and k % late_every == 1 and k + 100 < n:
+            late[k + 100] = frame
+        else:
+            logged.insert(0, frame)
+        for f in logged:
+            i = 0
+            while i < len(f):  # each packet with the time it is logged at
+                size = 12 + f[i + 1]
+                out += struct.pack(">Q", t0_us + int(t_s * 1e6)) + f[i:i + size]
+                i += size
+    path.write_bytes(bytes(out))
+
+
+def test_a_link_that_reorders_frames_by_half_a_second_gives_the_in_order_logs_rms_and_max(tmp_path):
+    """Every 9th frame logged 0.5 s late (within the hold's 1 s reordering allowance): each sample
+    is still held at its own time, so the window's RMS e (an exact sum) and max e are those of the
+    log in order, to the bit. Before, a late ATTITUDE resolved in the block after the one that had
+    passed its time took the pitch and command of that block's last sample instead."""
+    in_order, reordered = tmp_path / "in_order.tlog", tmp_path / "reordered.tlog"
+    _reordering_link_log(in_order, None)
+    _reordering_link_log(reordered, 9)
+    ref, got = build_report(in_order), build_report(reordered)
+    assert got.summary.records == ref.summary.records == 3 * 6000
+    assert got.summary.time_backwards == 0 and got.samples == ref.samples == 6000
+    [r], [g] = ref.engaged, got.engaged
+    assert r.metrics is not None and g.metrics is not None
+    mr, mg = r.metrics_dict(), g.metrics_dict()
+    assert mr["rms_error_deg"] > 0.1
+    assert mg["rms_error_deg"] == mr["rms_error_deg"] and mg["max_error_deg"] == mr["max_error_deg"]
