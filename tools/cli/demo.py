@@ -6,7 +6,6 @@ beside the children's logs; exit code 1 when a child failed or a run diverged.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -15,6 +14,7 @@ import tools.cli.options as options
 from autopilot.loop.command_profiles import PROFILES
 from autopilot.loop.pitch_loop import CONTROLLERS
 from sim_bridge.bridge import read_true_log
+from tools.cli.json_out import write_json
 from tools.demo import DemoError, plot_true_log, run_demo
 from tools.metrics import WINDOW_S
 
@@ -50,7 +50,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
               f"pitchloop report {out / 'autopilot-sim.tlog'})")
     plot_true_log(read_true_log(out / "true_state.csv"), out / "demo.png",
                   f"pitchloop demo over UDP: point {rec['id']}, {args.controller}")
-    (out / "summary.json").write_text(json.dumps(rec, indent=2) + "\n")
+    write_json(out / "summary.json", rec)
     wrote = sorted(name for name in {*rec["files"], "demo.png", "summary.json"} if (out / name).exists())
     print(f"  wrote in {out}: {', '.join(wrote)}")
     return 1 if rec["diverged_runs"] else 0

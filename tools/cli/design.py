@@ -6,7 +6,6 @@ design file and plot it writes.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from collections.abc import Sequence
@@ -19,6 +18,7 @@ import tools.cli.options as options
 from autopilot.loop.scheduler import BASIS_TERMS
 from sim_bridge.envelope import ENVELOPE_P_PSF
 from sim_bridge.jsbsim_plant import AIRCRAFT
+from tools.cli.json_out import write_json
 from tools.design import (
     DEFAULT_ALTITUDES_FT,
     DEFAULT_MACHS,
@@ -84,7 +84,7 @@ def cmd_design(args: argparse.Namespace) -> int:
         record = jsbsim_design(models, untrimmed, points[0].aircraft, (args.p_range or ENVELOPE_P_PSF)[0])
     print_design(record)
     if args.json:
-        args.json.write_text(json.dumps(record, indent=1) + "\n")
+        write_json(args.json, record, indent=1)
         print(f"schedule and models written to {args.json} (load with --schedule {args.json})")
     if args.plot:
         plot_design(record, args.plot)

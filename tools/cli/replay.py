@@ -6,7 +6,6 @@ link (``tools.replay_play``). Options, progress bar, tables, JSON, plot and ``--
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -20,6 +19,7 @@ from autopilot.loop.scheduler import PAPER_SCHEDULE
 from autopilot.params import parse_overrides, schedule_specs
 from autopilot.wire.link import GCS_COMPONENT_ID, GCS_SYSTEM_ID, Link
 from autopilot.wire.sim_link import SIM_SYSTEM_ID
+from tools.cli.json_out import write_json
 from tools.logs.reader import TlogSummary, choose_system, log_warnings, scan
 from tools.logs.signals import check_passed
 from tools.progress import console, progress
@@ -103,7 +103,7 @@ def cmd_refly(args: argparse.Namespace) -> int:
     _warn_log(result.summary, "replay refly")
     print_refly(result)
     if args.json:
-        Path(args.json).write_text(json.dumps(result.to_dict(), indent=2) + "\n")
+        write_json(args.json, result.to_dict())
         print(f"JSON written to {args.json}")
     if args.plot:
         from tools.review_plot import plot_refly_review  # matplotlib: imported for --plot only

@@ -6,9 +6,7 @@ JSON and flight-review plot it writes, and ``--check``'s verdict (exit code 1 wh
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-from pathlib import Path
 
 from rich import box
 from rich.table import Table
@@ -17,6 +15,7 @@ import tools.cli.options as options
 from autopilot.loop.scheduler import PAPER_SCHEDULE
 from autopilot.params import parse_overrides, schedule_specs
 from autopilot.wire.sim_link import SIM_SYSTEM_ID
+from tools.cli.json_out import write_json
 from tools.logs.reader import log_warnings
 from tools.logs.signals import check_passed
 from tools.metrics import SEGMENT_WINDOW_S
@@ -72,7 +71,7 @@ def cmd_report(args: argparse.Namespace) -> int:
         print(line, file=sys.stderr)
     print_report(rep)
     if args.json:
-        Path(args.json).write_text(json.dumps(rep.to_dict(), indent=2) + "\n")
+        write_json(args.json, rep.to_dict())
         print(f"JSON written to {args.json}")
     if args.plot:
         from tools.review_plot import plot_review  # matplotlib: 2 s of import a report without --plot spares

@@ -6,7 +6,6 @@ write; the exit code is 1 when a run diverged.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +16,7 @@ import tools.cli.options as options
 from autopilot.loop.command_profiles import PROFILES
 from autopilot.loop.pitch_loop import CONTROLLERS
 from sim_bridge.envelope import get_point, grid_points
+from tools.cli.json_out import write_json
 from tools.metrics import WINDOW_S
 from tools.progress import console, progress
 from tools.simulate import envelope_points, fly_envelope, point_record
@@ -72,7 +72,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     rec = point_record(point, result)
     print_point(rec)
     if args.json:
-        args.json.write_text(json.dumps(rec, indent=2) + "\n")
+        write_json(args.json, rec)
     if args.plot:
         from tools.plots import plot_run
 
@@ -101,7 +101,7 @@ def cmd_envelope(args: argparse.Namespace) -> int:
     print(f"{len(records)} points: worst mean RMS e {means.max():.4f} deg at {worst['id']}, "
           f"median {np.median(means):.4f} deg, diverged runs {sum(r['diverged_runs'] for r in records)}")
     if args.json:
-        args.json.write_text(json.dumps({"points": records}, indent=2) + "\n")
+        write_json(args.json, {"points": records})
     if args.plot:
         from tools.plots import plot_envelope
 

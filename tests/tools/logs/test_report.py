@@ -336,3 +336,35 @@ def test_a_link_that_reorders_frames_by_half_a_second_gives_the_in_order_logs_rm
     mr, mg = r.metrics_dict(), g.metrics_dict()
     assert mr["rms_error_deg"] > 0.1
     assert mg["rms_error_deg"] == mr["rms_error_deg"] and mg["max_error_deg"] == mr["max_error_deg"]
+
+
+def _strict(text: str) -> dict:
+    def refuse(constant: str):
+        raise ValueError(f"not JSON: {constant}")
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_the_json_of_a_window_holding_an_infinite_pitch_is_strict_json_with_null_for_it(capsys, tmp_path):
+    """JSON has no infinity or NaN: jq and browsers refuse Python's ``Infinity``. A log whose metric
+    window holds one inf pitch (a glitched sensor) gives null where the figure is not finite."""
+    import struct
+
+    from pymavlink.dialects.v20 import ardupilotmega as apm
+
+    mav = apm.MAVLink(None, srcSystem=1, srcComponent=1)
+    out, t0_us = bytearray(), 1_700_000_000 * 10**6
+    for k in range(50 * 12):
+        t_s = k / 50.0
+        theta = math.inf if k == 50 * 7 else math.radians(3.0) + math.radians(0.2) * math.sin(1.3 * t_s)
+        for m in (apm.MAVLink_attitude_message(k * 20, 0.0, theta, 0.0, 0.0, 0.0, 0.0),
+                  apm.MAVLink_nav_controller_output_message(0.0, 3.0, 0, 0, 0, 0.0, 0.0, 0.0),
+                  apm.MAVLink_servo_output_raw_message(k * 20_000, 0, *([1500] * 8))):
+            out += struct.pack(">Q", t0_us + k * 20_000) + bytes(m.pack(mav))
+    log = tmp_path / "inf.tlog"
+    log.write_bytes(bytes(out))
+    rc, _, _, _ = _report(capsys, tmp_path, str(log))
+    assert rc == 0
+    text = (tmp_path / "report.json").read_text()
+    assert "Infinity" not in text and "NaN" not in text
+    doc = _strict(text)
+    assert None in [v for seg in doc["segments"] for v in (seg.get("metrics") or {}).values()], doc["segments"]
