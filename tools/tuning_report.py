@@ -125,7 +125,7 @@ def _plot_front(fronts: dict[str, list[dict]], weights: dict[str, float], title:
     plt.close(fig)
 
 
-def _family_verdict(campaign: dict | None, a: str, b: str,
+def family_verdict(campaign: dict | None, a: str, b: str,
                     objectives: tuple[dict, ...] = ()) -> tuple[list[str], list[str]]:
     """Per family of the campaign, tuned law a against tuned law b: mean RMS e over (level, point)
     cells, cells won, runs lost, mean reversals; then the counts. And the families b wins.
@@ -337,7 +337,7 @@ def write_tuning_doc(docs: dict[str, dict], fronts: dict[str, list[dict]], campa
                 out.append(f"| {name} | {spec.default:g} | {d['best'].get(name, spec.default):g} | {z:+.2f} | "
                            f"{f'{share:.0%}' if score is not None else '-'} |")
             out.append("")
-    verdict, b_wins = _family_verdict(campaign, "hybrid@tuned-hybrid", "pid@tuned-pid",
+    verdict, b_wins = family_verdict(campaign, "hybrid@tuned-hybrid", "pid@tuned-pid",
                                       tuple(d["objective"] for d in docs.values()))  # an airframe's laws: alike
     out += ["## Verdict per family", "",
             "From the campaign's rows, every level of every family at every point (seed 0, 20 runs a cell): the "

@@ -148,7 +148,7 @@ def test_a_t38_objective_with_a_delilah_family_or_point_is_refused(tmp_path):
 
 
 def test_the_verdict_counts_families_by_mean_rms_and_says_why_the_pid_wins_one():
-    from tools.tuning_report import _family_verdict, _why_lost
+    from tools.tuning_report import _why_lost, family_verdict
 
     def row(fam, level, point, c, rms, rev=10.0, lost=0):
         return {"family": fam, "level": level, "series": "", "point": point, "controller": c, "rms_mean": rms,
@@ -161,7 +161,7 @@ def test_the_verdict_counts_families_by_mean_rms_and_says_why_the_pid_wins_one()
         [row("bias", "nominal", p, a, 0.02, rev=8.0) for p in ("x", "y")] + \
         [row("bias", "nominal", p, b, 0.03, rev=12.0) for p in ("x", "y")]
     campaign = {"rows": rows, "families": [{"name": "gust", "title": "Gust"}, {"name": "bias", "title": "Bias"}]}
-    lines, pid_wins = _family_verdict(campaign, a, b)
+    lines, pid_wins = family_verdict(campaign, a, b)
     text = "\n".join(lines)
     assert pid_wins == ["gust"]  # 0.11 mean against 0.065, though the hybrid wins the nominal cells
     assert "| Gust | 0.110 | 0.0650 | tuned PID | 2 / 2 |" in text and "lost tuned hybrid / tuned PID" in text
@@ -174,15 +174,15 @@ def test_the_verdict_counts_families_by_mean_rms_and_says_why_the_pid_wins_one()
 
 
 def test_the_verdict_says_whether_the_search_flew_a_cell_where_the_tuned_set_loses_runs():
-    from tools.tuning_report import _family_verdict
+    from tools.tuning_report import family_verdict
 
     a, b = "hybrid@tuned-hybrid", "pid@tuned-pid"
     rows = [{"family": "servo", "level": "stop x4", "series": "stop", "point": p, "controller": c, "rms_mean": 0.1,
              "rev_per_s": 9.0, "diverged": 3 if c == a else 0, "runs": 20} for p in ("a", "b") for c in (a, b)]
     campaign = {"rows": rows, "families": [{"name": "servo", "title": "Servo faults"}]}
     objective = {"families": {"servo:stop x4": 1.0}, "train": {"points": ["a"], "seeds": [1], "runs": 4}}
-    text = "\n".join(_family_verdict(campaign, a, b, (objective,))[0])
+    text = "\n".join(family_verdict(campaign, a, b, (objective,))[0])
     assert "servo / stop x4 at a (3 of 20: a cell the search flew (on its own seeds))" in text
     assert "servo / stop x4 at b (3 of 20: a level the search flew, not at this point)" in text
     other = {"families": {"servo": 1.0}, "train": {"points": ["a"], "seeds": [1], "runs": 4}}
-    assert "a level the search never flew" in "\n".join(_family_verdict(campaign, a, b, (other,))[0])
+    assert "a level the search never flew" in "\n".join(family_verdict(campaign, a, b, (other,))[0])
