@@ -11,6 +11,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from pymavlink import mavutil
 
 from autopilot.wire.link import Link
 from tools.logs.reader import iter_records
@@ -33,6 +34,10 @@ class PlayStats:
 MIN_GAP_S = 5.0
 """The default bound is never below this: a 1 Hz HEARTBEAT (every log's slowest message), late, or a few lost."""
 GAP_SAMPLE = 10_000
+WAIT_SLICE_S = 0.1
+"""The longest single sleep. A wait is slept in slices: between them a UDP server (``udpin``) reads what
+its clients sent, which is how it learns where to send; and a wait of any length (a tiny ``--speed``,
+a long ``--pause-for``) stays within what ``time.sleep`` accepts."""
 
 
 def plausible_gap_s(path: str, sysid: int) -> float:
@@ -61,12 +66,41 @@ def check_options(speed: float, seek_s: float, until_s: float | None, pause_at_s
         raise ValueError(f"--pause-for {pause_for_s:g} needs --pause-at: there is no pause to hold")
 
 
+def serves(link: Link) -> bool:
+    """The link is a UDP server (``udpin``): it sends only to the clients it has heard from."""
+    return isinstance(link.conn, mavutil.mavudp) and bool(link.conn.udp_server)
+
+
+def wait_for_client(link: Link) -> None:
+    """Block until a UDP server link has heard from a client (what it reads is dropped)."""
+    while not link.conn.clients:
+        link.wait(WAIT_SLICE_S)
+        link.recv_all()
+
+
+def _wait_until(deadline: float, link: Link, server: bool, sleep, clock) -> None:
+    """Sleep until ``clock()`` reaches ``deadline``, in slices of at most ``WAIT_SLICE_S``; a UDP server
+    reads its clients' packets between them."""
+    while True:
+        left = deadline - clock()
+        if not left > 0:
+            return
+        sleep(min(left, WAIT_SLICE_S))
+        if server:
+            link.recv_all()
+
+
 def play(path: str, link: Link, sysid: int, speed: float = 1.0, seek_s: float = 0.0,
          until_s: float | None = None, pause_at_s: float | None = None, pause_for_s: float = 0.0,
          max_gap_s: float | None = None, sleep=time.sleep, clock=time.monotonic) -> PlayStats:
     """Send ``sysid``'s recorded packets from offset ``seek_s`` to ``until_s`` at ``speed`` x, each gap
-    between records waited only if it is in [0, ``max_gap_s``] (default ``plausible_gap_s``)."""
+    between records waited only if it is in [0, ``max_gap_s``] (default ``plausible_gap_s``).
+
+    On a UDP server link (``udpin``) the playback starts when a client has sent a packet (before that
+    the server has nowhere to send), and it goes on reading what clients send, so one that connects
+    later gets the rest."""
     check_options(speed, seek_s, until_s, pause_at_s, pause_for_s, max_gap_s)
+    server = serves(link)
     bound_s = plausible_gap_s(path, sysid) if max_gap_s is None else max_gap_s
     stats = PlayStats()
     prev_s: float | None = None
@@ -89,14 +123,14 @@ def play(path: str, link: Link, sysid: int, speed: float = 1.0, seek_s: float = 
         if until_s is not None and offset > until_s:
             break
         if t_wall0 is None:
+            if server:
+                wait_for_client(link)
             t_wall0, t_off0 = clock(), offset
         if not paused and offset >= pause_at_s:
             paused = True
-            sleep(pause_for_s)
+            _wait_until(clock() + pause_for_s, link, server, sleep, clock)
             t_wall0 += pause_for_s
-        delay = t_wall0 + (offset - t_off0) / speed - clock()
-        if delay > 0:
-            sleep(delay)
+        _wait_until(t_wall0 + (offset - t_off0) / speed, link, server, sleep, clock)
         link.conn.write(msg.get_msgbuf())
         link.counters.tx_messages += 1
         stats.sent += 1

@@ -24,7 +24,7 @@ from tools.logs.reader import TlogSummary, choose_system, log_warnings, scan
 from tools.logs.signals import check_passed
 from tools.progress import console, progress
 from tools.replay import ReflyOptions, ReflyResult, refly
-from tools.replay_play import check_options, play
+from tools.replay_play import check_options, play, serves
 
 
 def _warn_log(summary: TlogSummary | None, command: str) -> None:
@@ -130,6 +130,9 @@ def cmd_play(args: argparse.Namespace) -> int:
     print(f"replay play: {args.tlog}: vehicle {why}; {mine} of its messages "
           f"over {summary.duration_s:.1f} s, to {args.out} at {args.speed:g}x", file=sys.stderr, flush=True)
     link = Link(args.out, GCS_SYSTEM_ID, GCS_COMPONENT_ID)
+    if serves(link):
+        print(f"replay play: {args.out} is a UDP server: waiting for a client to send it a packet (a ground "
+              "station's HEARTBEAT), then playing", file=sys.stderr, flush=True)
     try:
         stats = play(args.tlog, link, sysid, args.speed, args.seek, args.until, args.pause_at, args.pause_for,
                      args.max_gap)

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import select
+import signal
 import socket
+import subprocess
+import sys
 import threading
 import time
 
@@ -207,3 +210,65 @@ def test_a_gap_beyond_the_bound_is_played_at_once_and_reported(demo_recording, t
     rc = cli.main(["replay", "play", str(stepped), "--out", f"udpout:127.0.0.1:{free_udp_port()}",
                    "--speed", "50"])
     assert rc == 0 and "1 gaps longer than the bound" in capsys.readouterr().err
+
+
+def test_a_udpin_server_waits_for_its_client_and_sends_it_every_message(demo_recording):
+    """``--out udpin:``: the server learns where to send from what a client sends. The client (a
+    ground station's socket) speaks only after the playback has started, and still gets every one of
+    the vehicle's packets, in order. Before the fix ``play`` never read its link, so it sent nothing
+    at all while counting every message as sent."""
+    path = demo_recording / "autopilot-gcs0.tlog"
+    recorded = [pkt for _, pkt in _recorded(path)]
+    port = free_udp_port()
+    server = Link(f"udpin:127.0.0.1:{port}", 255, 190)
+    result: list = []
+    player = threading.Thread(target=lambda: result.append(play(str(path), server, sysid=1, speed=20.0)),
+                              daemon=True)
+    player.start()
+    client = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    client.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+    client.bind(("127.0.0.1", 0))
+    heartbeat = MAVLINK.MAVLink(None, srcSystem=255, srcComponent=190).heartbeat_encode(
+        MAVLINK.MAV_TYPE_GCS, MAVLINK.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    datagrams: list[bytes] = []
+    try:
+        while player.is_alive() or select.select([client], [], [], 0.2)[0]:
+            client.sendto(heartbeat.pack(MAVLINK.MAVLink(None, 255, 190)), ("127.0.0.1", port))
+            while select.select([client], [], [], 0.05)[0]:
+                datagrams.append(client.recv(65536))
+    finally:
+        player.join()
+        server.close()
+        client.close()
+    parser = MAVLINK.MAVLink(None)
+    got = [bytes(m.get_msgbuf()) for data in datagrams for m in parser.parse_buffer(data) or []]
+    assert len(recorded) > 100  # not vacuous: the demo's ground-station log holds about 500 packets
+    assert result[0].sent == len(recorded)
+    assert got == recorded
+
+
+def test_a_tiny_speed_waits_without_overflowing_and_ctrl_c_stops_it(demo_recording):
+    """``--speed 1e-300`` is a finite speed > 0, so it is accepted: the second packet is due some
+    1e297 s after the first. That wait used to go to ``time.sleep`` whole, which raised
+    OverflowError (a traceback, exit code 1); now it is slept in slices like any wait, and Ctrl-C
+    ends it (exit code 130, one line, no traceback). The interrupt is sent once the first packet
+    has arrived, so the playback is in that wait."""
+    listener = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    listener.bind(("127.0.0.1", 0))
+    port = listener.getsockname()[1]
+    proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "replay", "play",
+                             str(demo_recording / "autopilot-gcs0.tlog"), "--out", f"udpout:127.0.0.1:{port}",
+                             "--speed", "1e-300"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert select.select([listener], [], [], 120.0)[0], "no packet from the playback"
+        first = listener.recv(65536)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        listener.close()
+    assert first[0] == MAVLINK.PROTOCOL_MARKER_V2
+    assert "Traceback" not in err and "OverflowError" not in err
+    assert proc.returncode == 130 and "interrupted" in err
