@@ -517,7 +517,7 @@ class _ForeignRefly:
         self.origin_us: int | None = None
         self.k = 0
         self.last_att_us: int | None = None
-        self.counters = {"no_air": 0, "gaps": 0}
+        self.counters = {"no_air": 0, "gaps": 0, "bad_command": 0}
         self.reject_reasons: dict[str, int] = {}
 
     def _describe(self, vehicle: int) -> None:
@@ -576,8 +576,13 @@ class _ForeignRefly:
             if math.isfinite(airspeed) and math.isfinite(alt):
                 self.held["air"].add(t_us, (*_isa_pressures(airspeed, min(max(alt, -1000.0), 20000.0)),
                                             airspeed, alt, climb))
-        elif name == "command" or name == "mode":
-            self.held[name].add(t_us, value)
+        elif name == "command":
+            if value is not None and not math.isfinite(value):
+                self.counters["bad_command"] += 1
+                value = None  # no recorded command there: its ticks are not compared
+            self.held["command"].add(t_us, value)
+        elif name == "mode":
+            self.held["mode"].add(t_us, value)
         elif name == "target" and all(math.isfinite(v) for v in value):
             self.held["target"].add(t_us, value)
         return False
@@ -683,6 +688,9 @@ class _ForeignRefly:
         if c["gaps"]:
             r.notes.append(f"{c['gaps']} gaps over {GAP_RESTART_S:g} s or clock jumps: the 64 Hz grid "
                            "restarted there")
+        if c["bad_command"]:
+            r.notes.append(f"{c['bad_command']} recorded commands not finite (NaN or inf): the ticks that hold "
+                           "them are not compared")
         if c["no_air"]:
             r.notes.append(f"{c['no_air']} ticks before the first air-data sample were skipped")
         if r.rejected_frames:

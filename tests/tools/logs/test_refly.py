@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import struct
 
 import ardupilot_log
 import pytest
@@ -262,3 +263,55 @@ def test_refly_of_a_quadplane_compares_its_fixed_wing_segments_only(flights, cap
     assert rec["compared"] == sum(g["compared"] for g in rec["segments"]) == rec["engaged_frames"]
     assert rec["not_judged"][0].startswith("3 segments (QSTABILIZE, QHOVER, QLAND; ")
     assert "QLAND (not judged)" in out
+
+
+def _hil_vehicle_log(path, bad_command: float | None) -> None:
+    """A foreign vehicle (system 1, ArduPlane FBWA, armed) that sends its own HIL_ACTUATOR_CONTROLS:
+    20 s at 50 Hz of ATTITUDE and the command u = 0.01 sin(t), VFR_HUD at 10 Hz. ``bad_command``
+    replaces the five commands of t = 15.00 .. 15.08 s."""
+    from pymavlink.dialects.v20 import ardupilotmega as apm
+
+    mav = apm.MAVLink(None, srcSystem=1, srcComponent=1)
+    out = bytearray()
+
+    def put(ms: int, msg) -> None:
+        out.extend(struct.pack(">Q", int(ardupilot_log.T0_S * 1e6) + ms * 1000) + bytes(msg.pack(mav)))
+        mav.seq = (mav.seq + 1) % 256
+
+    armed = (apm.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | apm.MAV_MODE_FLAG_STABILIZE_ENABLED
+             | apm.MAV_MODE_FLAG_SAFETY_ARMED)
+    for k in range(1000):
+        ms = 20 * k
+        t = ms / 1000.0
+        if k % 50 == 0:
+            put(ms, apm.MAVLink_heartbeat_message(apm.MAV_TYPE_FIXED_WING, apm.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                                  armed, 5, apm.MAV_STATE_ACTIVE, 3))
+        put(ms, apm.MAVLink_attitude_message(ms, 0.0, math.radians(3 * math.sin(0.5 * t)), 0.0, 0.0,
+                                             math.radians(1.5 * math.cos(0.5 * t)), 0.0))
+        if k % 5 == 0:
+            put(ms, apm.MAVLink_vfr_hud_message(40.0, 40.0, 0, 50, 1000.0, 0.0))
+        controls = [0.0] * 16
+        controls[CONTROL_U] = bad_command if bad_command is not None and 750 <= k < 755 else 0.01 * math.sin(t)
+        put(ms, apm.MAVLink_hil_actuator_controls_message(ms * 1000, controls, 0, 0))
+    path.write_bytes(bytes(out))
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf])
+def test_a_non_finite_recorded_command_is_not_compared_and_cannot_pass_the_check(capsys, tmp_path, bad):
+    """Five NaN (or inf) commands of a foreign log were compared: the RMS became NaN (inf), and NaN
+    passed ``--max-rms-diff-deg`` (NaN > bound is False). Now the ticks that hold them are left out
+    and said so, and the rest is compared as in the same log with those commands finite."""
+    clean, damaged = tmp_path / "clean.tlog", tmp_path / "damaged.tlog"
+    _hil_vehicle_log(clean, None)
+    _hil_vehicle_log(damaged, bad)
+    rc, ref, _, _ = _run(capsys, tmp_path, str(clean))
+    assert rc == 0 and ref["kind"] == "foreign" and ref["compared"] == ref["engaged_frames"] == 1280
+    rc, rec, out, _ = _run(capsys, tmp_path, str(damaged))
+    # The commands of 15.00 .. 15.08 s hold until the next at 15.10 s: the ticks k / 64 s in
+    # [15.00, 15.10), k = 960 .. 966, seven of them.
+    assert rec["engaged_frames"] == 1280 and rec["compared"] == 1280 - 7
+    assert "5 recorded commands not finite" in out
+    assert math.isfinite(rec["diff_rms_deg"]) and math.isfinite(rec["correlation"])
+    bound = 0.5 * rec["diff_rms_deg"]
+    rc, _, out, _ = _run(capsys, tmp_path, str(damaged), "--max-rms-diff-deg", f"{bound:.6g}")
+    assert rc == 1 and "check: FAIL: segment 0 (FBWA): RMS difference" in out
