@@ -21,6 +21,7 @@ from autopilot.loop.command_profiles import make_profile
 from autopilot.loop.pitch_loop import CONTROLLERS, PitchLoop
 from autopilot.loop.scheduler import PAPER_SCHEDULE, load_schedule
 from autopilot.params import ParamTable, schedule_specs
+from autopilot.vehicle.flight_computer import PEER_SILENCE_S
 from autopilot.wire.frames import SERVO_LIMIT_RAD, SensorFrame, to_float32
 from autopilot.wire.link import MAVLINK
 from autopilot.wire.sim_link import (
@@ -32,6 +33,7 @@ from autopilot.wire.sim_link import (
     SIM_SYSTEM_ID,
     Rejected,
     SensorFrameDecoder,
+    SimulationEnded,
 )
 from tools.logs.reader import TlogReader, TlogSummary, choose_system, require_records, scan
 from tools.logs.signals import (
@@ -330,15 +332,29 @@ class _PitchloopRefly:
         """Refused frames: the autopilot answered them with a held command without stepping its loop."""
         self.last_us = -1
         self.windowed = opts.start_s is not None or opts.end_s is not None
+        self.offset_s = 0.0
+        """Added to a frame's flight time: 0 in the first flight, then where each new simulator's
+        flight starts on the log's timeline (the flights follow each other, as ``report`` has them)."""
+        self.last_sim_s: float | None = None
+        """Log time of the simulator's latest message (the autopilot's silence clock)."""
+        self.last_flight_s: float | None = None
+        """The latest sensor frame's flight time on that timeline."""
+        self.new_flights = 0
 
     def run(self, reader: TlogReader, on_progress: Callable[[int], None] | None) -> None:
         answer_cls = MAVLINK_HIL
-        for _, msg in reader:
+        sim = self.opts.sim_sysid
+        for log_s, msg in reader:
             if msg.__class__ is answer_cls:
                 self._answer(msg)
-            elif msg.get_type() == "HEARTBEAT":
+                continue
+            if msg.get_srcSystem() == sim:
+                self._sim_alive(log_s)
+            if msg.get_type() == "HEARTBEAT":
                 self._mode_from(msg)
-            elif self._sensor(msg):
+                if msg.get_srcSystem() == sim and self.decoder.feed(msg).__class__ is SimulationEnded:
+                    self.decoder.expect_new_peer()  # as the autopilot does: the next frame may be a new flight
+            elif self._sensor(msg, log_s):
                 break
             elif on_progress is not None and not self.result.frames % 256:
                 on_progress(reader.bytes_consumed)
@@ -351,18 +367,46 @@ class _PitchloopRefly:
         for _, _, mode in self.modes.decode(msg):
             self.mode = mode
 
-    def _sensor(self, msg) -> bool:
+    def _sim_alive(self, log_s: float) -> None:
+        """A message of the simulator at log time ``log_s``: after a silence longer than the
+        autopilot's ``PEER_SILENCE_S`` it, too, took the next frame as a possible new simulator."""
+        last, self.last_sim_s = self.last_sim_s, log_s
+        if last is not None and log_s - last > PEER_SILENCE_S:
+            self.decoder.expect_new_peer()
+
+    def _new_flight(self, frame: SensorFrame) -> None:
+        """A new simulator, its clock from 0 (``SensorFrameDecoder.restarted``): as the autopilot
+        (``FlightComputer._new_flight``), the loop starts over in STANDBY; the old flight's frames
+        still waiting for an answer get none, and the new flight's times run on one frame after the
+        last of the flight before."""
+        self.decoder.restarted = False
+        for old in self.pending:
+            self._unanswered(old)
+        self.pending.clear()
+        self.held.clear()
+        self.last_us = -1
+        self.loop.reset()
+        self.mode = FlightMode("STANDBY", False, False)
+        self.new_flights += 1
+        if self.last_flight_s is not None:
+            self.offset_s = self.last_flight_s + 1.0 / FRAME_RATE_HZ - frame.time_s
+
+    def _sensor(self, msg, log_s: float) -> bool:
         """A sensor message; True when the window has ended."""
         frame = self.decoder.feed(msg)
         if frame.__class__ is not SensorFrame:  # nothing, a resend, or a refused frame: not stepped
             if frame.__class__ is Rejected:
                 self.held.append(frame.time_boot_ms * 1000)
             return False
+        if self.decoder.restarted:
+            self._new_flight(frame)
+        t_s = frame.time_s + self.offset_s
+        self.last_flight_s = t_s
         if self.windowed:
             end_s = self.opts.end_s
-            if end_s is not None and frame.time_s > end_s + 1e-9:
+            if end_s is not None and t_s > end_s + 1e-9:
                 return True
-            if not self.opts.in_window(frame.time_s):
+            if not self.opts.in_window(t_s):
                 return False
         self.pending.append(frame)
         if len(self.pending) > PENDING_MAX:
@@ -372,7 +416,7 @@ class _PitchloopRefly:
     def _unanswered(self, frame: SensorFrame) -> None:
         """A frame the autopilot stepped whose answer is not in the log: stepped, not compared."""
         self.loop.step(frame, self.mode.engaged)
-        self.log.at(frame.time_s, self.mode)
+        self.log.at(frame.time_s + self.offset_s, self.mode)
         self.result.frames += 1
         self.result.unanswered += 1
 
@@ -405,7 +449,8 @@ class _PitchloopRefly:
         s = self.loop.status
         c_u, c_rate = command.to_controls()
         theta_c, dtheta_c = s.theta_c_rad, s.dtheta_c_rad_s
-        segment = self.log.at(frame.time_s, self.mode)
+        t_s = frame.time_s + self.offset_s
+        segment = self.log.at(t_s, self.mode)
         if _PACK4(c_u, c_rate, theta_c, dtheta_c) != _PACK4(*recorded):
             r.mismatches += 1
             segment.mismatches += 1
@@ -416,7 +461,7 @@ class _PitchloopRefly:
         segment.stats.add(x, y)
         self.log.whole.add(x, y)
         if self.traces is not None:
-            self.traces.add(frame.time_s, x, y, float(frame.pitch_rad), float(theta_c), engaged)
+            self.traces.add(t_s, x, y, float(frame.pitch_rad), float(theta_c), engaged)
 
     def _finish(self) -> None:
         r = self.result
@@ -426,6 +471,10 @@ class _PitchloopRefly:
             reasons = ", ".join(f"{k} x{v}" for k, v in sorted(self.decoder.reject_reasons.items()))
             r.notes.append(f"{self.decoder.stats.rejected} sensor frames rejected by the decoder ({reasons}), "
                            "as the autopilot would")
+        if self.new_flights:
+            r.notes.append(f"{self.new_flights} new simulator(s) (its clock from 0, after the simulation ended or "
+                           f"a silence over {PEER_SILENCE_S:g} s): the loop started over, as the autopilot's; "
+                           "flight times run on from the flight before")
         if r.unanswered:
             r.notes.append(f"{r.unanswered} frames had no recorded answer: stepped with the previous "
                            "engagement, not compared")

@@ -16,6 +16,7 @@ from test_tlog_reader import (
     RECORDS,
     UNKNOWN_ID,
     cut_mid_record,
+    record_offsets,
     records_and_messages,
     with_second_vehicle,
     with_unknown_ids,
@@ -315,3 +316,43 @@ def test_a_non_finite_recorded_command_is_not_compared_and_cannot_pass_the_check
     bound = 0.5 * rec["diff_rms_deg"]
     rc, _, out, _ = _run(capsys, tmp_path, str(damaged), "--max-rms-diff-deg", f"{bound:.6g}")
     assert rc == 1 and "check: FAIL: segment 0 (FBWA): RMS difference" in out
+
+
+def _two_flights(src, dst, end_heartbeat: bool) -> None:
+    """The demo's autopilot-sim.tlog twice, the second copy 3 s of log time after the first: what the
+    autopilot records when a second simulator flies the same flight after the first one ended (its
+    clock from 0, answered by a loop started over). ``end_heartbeat=False`` drops the simulator's
+    "simulation ended" HEARTBEATs, as when it is killed: the autopilot then goes by the silence."""
+    from autopilot.wire.sim_link import SIM_ENDED_STATE, SIM_SYSTEM_ID
+
+    data = src.read_bytes()
+    offsets = record_offsets(data) + [len(data)]
+    records = []
+    for at, end in zip(offsets, offsets[1:], strict=False):
+        msg = MAVLINK.MAVLink(None).parse_char(data[at + 8:end])
+        ended = (msg.get_type() == "HEARTBEAT" and msg.get_srcSystem() == SIM_SYSTEM_ID
+                 and msg.system_status == SIM_ENDED_STATE)
+        if end_heartbeat or not ended:
+            records.append((struct.unpack_from(">Q", data, at)[0], data[at + 8:end]))
+    span_us = records[-1][0] - records[0][0] + 3_000_000
+    dst.write_bytes(b"".join(struct.pack(">Q", t + shift) + pkt for shift in (0, span_us) for t, pkt in records))
+
+
+@pytest.mark.parametrize("end_heartbeat", [True, False], ids=["simulation-ended", "simulator-killed"])
+def test_a_second_simulator_in_the_log_is_a_new_flight_reflown_bit_for_bit(demo_recording, capsys, tmp_path,
+                                                                          end_heartbeat):
+    """The autopilot takes a simulator whose clock starts again, after "simulation ended" or a
+    silence, as a new flight and starts its loop over. refly did not: the new flight's answers
+    (time_usec back at the start) were dropped as resends, its frames stepped on the old loop
+    state and counted unanswered, and ``--check`` passed on the first flight alone. Now both
+    flights are re-flown and compared, bit for bit, the second's times after the first's."""
+    two = tmp_path / "two.tlog"
+    _two_flights(demo_recording / "autopilot-sim.tlog", two, end_heartbeat)
+    rc, rec, out, err = _run(capsys, tmp_path, str(two), "--check")
+    assert rc == 0, out + err
+    assert rec["frames"] == rec["compared"] == 2 * FRAMES and rec["mismatches"] == 0
+    assert rec["engaged_frames"] == 2 * ENGAGED and rec["unanswered"] == 0 and rec["unmatched_answers"] == 0
+    second = 10.0 + 1 / 64  # the first flight's last frame is at 10 s; the second starts a frame later
+    assert [(g["mode"], g["start_s"], g["frames"]) for g in rec["segments"]] == [
+        ("STANDBY", 0.0, 128), ("ENGAGED", 2.0, ENGAGED), ("STANDBY", second, 128), ("ENGAGED", second + 2.0, ENGAGED)]
+    assert "1 new simulator(s)" in out
