@@ -25,9 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from autopilot.params import PARAM_BY_NAME, ParamTable
-from tools.campaign import ResultStore, campaign_grid, campaign_summary, engine, run_campaign
+from tools.campaign import ResultStore, campaign_grid, campaign_summary, engine, flown_of, run_campaign
 from tools.campaign_grid import FAMILY_BY_NAME, Flown, cells
-from tools.cli.options import controllers as parse_controllers
 from tools.tuning_report import family_verdict
 
 K1_SWEEP = (1.0, 1.3, 1.6, 1.9, 2.2, 2.4)
@@ -153,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--doc", type=Path, default=DOC, help=f"the page to write (default {DOC})")
     args = ap.parse_args(argv)
 
-    shipped = parse_controllers("hybrid@tuned-hybrid,pid@tuned-pid")
+    shipped = (flown_of("hybrid@tuned-hybrid"), flown_of("pid@tuned-pid"))
     sweep = swept()
     region = {f.label: in_region(f) for f in sweep}
     levels = defaultdict(tuple)

@@ -18,6 +18,10 @@ import warnings
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
+from autopilot.loop.pitch_loop import CONTROLLERS
+from autopilot.loop.scheduler import PAPER_SCHEDULE
+from autopilot.params import PARAM_BY_NAME, schedule_specs
+from autopilot.vehicle.param_file import flight_params, shipped_set, shipped_sets
 from tools.campaign_grid import (
     DEFAULT_CONTROLLERS,
     FAMILIES,
@@ -265,6 +269,28 @@ def dask_client(scheduler: str | None, workers: int) -> Iterator:
     with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
                       silence_logs=logging.CRITICAL) as cluster, Client(cluster) as client:
         yield client
+
+
+def flown_of(item: str) -> Flown:
+    """``LAW``, ``LAW@FILE`` (a parameter file, MAVProxy's format, judged by the validated region) or
+    ``LAW@NAME`` (a shipped set: the T-38's family flies the T-38's set of that name where one ships):
+    that law flown with those values, named LAW@STEM in the results. ValueError says what is wrong."""
+    law, _, path = item.partition("@")
+    if law not in CONTROLLERS:
+        raise ValueError(f"unknown controller {law!r}: choose from {', '.join(CONTROLLERS)}")
+    if not path:
+        return Flown(law)
+    try:
+        _, values = flight_params(path, None, PARAM_BY_NAME, PAPER_SCHEDULE.name)
+        jsbsim = (flight_params(path, None, schedule_specs(JSBSIM_AIRCRAFT), JSBSIM_AIRCRAFT)[1]
+                  if shipped_set(path, JSBSIM_AIRCRAFT) else None)
+    except ValueError as e:
+        raise ValueError(f"{item}: {e}") from None
+    shipped = shipped_set(path, PAPER_SCHEDULE.name) is not None
+    # a file is named by its stem, unless that is a shipped set's name: then by its path
+    label = f"{law}@{path}" if not shipped and Path(path).stem in shipped_sets() else f"{law}@{Path(path).stem}"
+    return Flown(law, tuple(sorted(values.items())), label, item,
+                 None if jsbsim is None else tuple(sorted(jsbsim.items())))
 
 
 def engine(stack: contextlib.ExitStack, in_process: bool, scheduler: str | None,

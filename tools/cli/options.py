@@ -13,16 +13,14 @@ import contextlib
 import math
 import os
 from collections.abc import Callable, Iterable
-from pathlib import Path
 from typing import NoReturn
 
 from autopilot.core.scenario import Scenario
 from autopilot.gcs.telemetry import DEFAULT_RATES_HZ, MAX_RATE_HZ
-from autopilot.loop.pitch_loop import CONTROLLERS
 from autopilot.loop.scheduler import PAPER_SCHEDULE
-from autopilot.params import PARAM_BY_NAME, schedule_specs
+from autopilot.params import schedule_specs
 from autopilot.vehicle.modes import MODE_BY_NAME, REQUESTABLE
-from autopilot.vehicle.param_file import flight_params, shipped_set, shipped_sets
+from autopilot.vehicle.param_file import flight_params
 from sim_bridge.disturbances import OneMinusCosineGust, no_gust
 from sim_bridge.envelope import point_ids as envelope_point_ids
 from sim_bridge.faults import FAULT_NAMES, WorldFaults, faults_from_items
@@ -38,8 +36,7 @@ from sim_bridge.plant_choice import (
     plant_point,
 )
 from sim_bridge.sensors import NOISE_PROFILES
-from tools.campaign import engine
-from tools.campaign_grid import JSBSIM_AIRCRAFT, Flown
+from tools.campaign import engine, flown_of
 from tools.flight_setup import FlightSetup
 from tools.logs.signals import ServoFlags
 from tools.metrics import WINDOW_S
@@ -403,30 +400,15 @@ def point_ids(text: str) -> tuple[str, ...]:
 
 
 def controllers(text: str):
-    """``LAW`` or ``LAW@FILE`` (a parameter file, MAVProxy's format, judged by the validated region)
-    or ``LAW@NAME`` (a shipped set: the T-38's family flies the T-38's set of that name where one
-    ships), comma-separated: that law flown with those values, named LAW@STEM in the results."""
+    """Comma-separated controllers, each as ``tools.campaign.flown_of`` reads it."""
     out = []
     for item in (x.strip() for x in text.split(",")):
         if not item:
             continue
-        law, _, path = item.partition("@")
-        if law not in CONTROLLERS:
-            raise argparse.ArgumentTypeError(f"unknown controller {law!r}: choose from {', '.join(CONTROLLERS)}")
-        if not path:
-            out.append(Flown(law))
-            continue
         try:
-            _, values = flight_params(path, None, PARAM_BY_NAME, PAPER_SCHEDULE.name)
-            jsbsim = (flight_params(path, None, schedule_specs(JSBSIM_AIRCRAFT), JSBSIM_AIRCRAFT)[1]
-                      if shipped_set(path, JSBSIM_AIRCRAFT) else None)
+            out.append(flown_of(item))
         except ValueError as e:
-            raise argparse.ArgumentTypeError(f"{item}: {e}") from None
-        shipped = shipped_set(path, PAPER_SCHEDULE.name) is not None
-        # a file is named by its stem, unless that is a shipped set's name: then by its path
-        label = f"{law}@{path}" if not shipped and Path(path).stem in shipped_sets() else f"{law}@{Path(path).stem}"
-        out.append(Flown(law, tuple(sorted(values.items())), label, item,
-                         None if jsbsim is None else tuple(sorted(jsbsim.items()))))
+            raise argparse.ArgumentTypeError(str(e)) from None
     if not out:
         raise argparse.ArgumentTypeError("no controller given")
     names = [c.name for c in out]
