@@ -6,6 +6,7 @@ link (``tools.replay_play``). Options, progress bar, tables, JSON, plot and ``--
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from pathlib import Path
 
@@ -133,13 +134,23 @@ def cmd_play(args: argparse.Namespace) -> int:
     if serves(link):
         print(f"replay play: {args.out} is a UDP server: waiting for a client to send it a packet (a ground "
               "station's HEARTBEAT), then playing", file=sys.stderr, flush=True)
+    stopping: list[int] = []
+
+    def stop(signum, _frame) -> None:
+        stopping.append(signum)
+        raise KeyboardInterrupt
+
+    # Ctrl-C and a kill end the playback alike, even where SIGINT came ignored (a background job)
+    previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         stats = play(args.tlog, link, sysid, args.speed, args.seek, args.until, args.pause_at, args.pause_for,
                      args.max_gap)
     except KeyboardInterrupt:
         print("replay play: interrupted", file=sys.stderr)
-        return 130
+        return 128 + (stopping[0] if stopping else signal.SIGINT)
     finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
         link.close()
     span = (stats.last_offset_s or 0.0) - (stats.first_offset_s or 0.0)
     if stats.gaps_skipped or stats.gaps_backwards:

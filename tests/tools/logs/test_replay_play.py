@@ -247,22 +247,25 @@ def test_a_udpin_server_waits_for_its_client_and_sends_it_every_message(demo_rec
     assert got == recorded
 
 
-def test_a_tiny_speed_waits_without_overflowing_and_ctrl_c_stops_it(demo_recording):
+@pytest.mark.parametrize("sig, rc", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_tiny_speed_waits_without_overflowing_and_ctrl_c_or_a_kill_stops_it(demo_recording, sig, rc):
     """``--speed 1e-300`` is a finite speed > 0, so it is accepted: the second packet is due some
     1e297 s after the first. That wait used to go to ``time.sleep`` whole, which raised
     OverflowError (a traceback, exit code 1); now it is slept in slices like any wait, and Ctrl-C
-    ends it (exit code 130, one line, no traceback). The interrupt is sent once the first packet
-    has arrived, so the playback is in that wait."""
+    or SIGTERM ends it (exit code 128 + the signal, one line, no traceback), also when the process
+    started with SIGINT ignored, as a background job's does (CI ran it so, and it never stopped).
+    The signal is sent once the first packet has arrived, so the playback is in that wait."""
     listener = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     listener.bind(("127.0.0.1", 0))
     port = listener.getsockname()[1]
     proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "replay", "play",
                              str(demo_recording / "autopilot-gcs0.tlog"), "--out", f"udpout:127.0.0.1:{port}",
-                             "--speed", "1e-300"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             "--speed", "1e-300"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     try:
         assert select.select([listener], [], [], 120.0)[0], "no packet from the playback"
         first = listener.recv(65536)
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(sig)
         out, err = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
@@ -271,4 +274,4 @@ def test_a_tiny_speed_waits_without_overflowing_and_ctrl_c_stops_it(demo_recordi
         listener.close()
     assert first[0] == MAVLINK.PROTOCOL_MARKER_V2
     assert "Traceback" not in err and "OverflowError" not in err
-    assert proc.returncode == 130 and "interrupted" in err
+    assert proc.returncode == rc and "interrupted" in err
