@@ -7,6 +7,7 @@ import os
 import select
 import threading
 import tty
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from autopilot.core.scenario import Scenario
@@ -31,9 +32,12 @@ class LoopRun:
 
 
 class PtyNullModem:
-    """Two pseudo-terminals whose masters are cross-connected: a serial cable in software."""
+    """Two pseudo-terminals whose masters are cross-connected: a serial cable in software.
+    ``line(data, to_dev2)`` (optional) is the wire's fault: it returns what arrives of each chunk
+    read from one end (``to_dev2``: travelling from ``dev1`` to ``dev2``)."""
 
-    def __init__(self) -> None:
+    def __init__(self, line: Callable[[bytes, bool], bytes] | None = None) -> None:
+        self._line = line
         self.m1, s1 = os.openpty()
         self.m2, s2 = os.openpty()
         for fd in (s1, s2):
@@ -53,6 +57,8 @@ class PtyNullModem:
                     data = os.read(fd, 4096)
                 except OSError:
                     continue
+                if self._line is not None:
+                    data = self._line(data, fd == self.m1)
                 os.write(peer[fd], data)
 
     def close(self) -> None:

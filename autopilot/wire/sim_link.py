@@ -43,6 +43,8 @@ RESYNC_FRAMES such frames in a row, each in sequence with the one before, establ
 or one older frame sent RESYNC_FRAMES times with nothing of the old clock between (a lockstep
 simulator restarted, waiting at its new clock): a new simulator."""
 RESYNC_FRAMES = 32
+PRESSURE_LOST = "SCALED_PRESSURE of the frame lost: waiting for its resend"
+"""Lockstep: a frame taken only with its own pressure, so the flight does not depend on lost messages."""
 
 # Plausible physical ranges, far wider than the envelope: a value outside is a bad sensor.
 FIELD_RANGES = {
@@ -218,6 +220,8 @@ class SensorFrameDecoder:
         self._contest: int | None = None
         self._resync: list[int] = []
         self._waiting: tuple[int, int] | None = None
+        self._incomplete_ms: int | None = None
+        """A lockstep frame whose own SCALED_PRESSURE did not come: its next copy is judged by age."""
         """(t_ms, copies): one frame older than the clock, resent with nothing of the old clock between."""
         self._fresh = False
         self.restarted = False
@@ -337,6 +341,15 @@ class SensorFrameDecoder:
         # intruder's) cannot push the genuine frames out; its resend is judged, and answered, again.
         self._seen_ms = t_ms if self._seen_ms is None else max(self._seen_ms, t_ms)
         p = self._pressure
+        if p is not None and p.time_boot_ms != t_ms and self.lockstep and self._incomplete_ms != t_ms:
+            # Its own SCALED_PRESSURE was lost (a serial line loses messages one by one): a lockstep
+            # bridge resends the frame whole, so wait for that copy rather than fly this one on an
+            # older pressure (the flight would depend on the line's noise). A second copy without
+            # it is judged by the age rule below, so a frame is delayed by one resend at most.
+            self._incomplete_ms = t_ms
+            self.stats.incomplete += 1
+            self.stats.refuse(PRESSURE_LOST)
+            return None
         if p is None or not 0 <= t_ms - p.time_boot_ms <= PRESSURE_MAX_AGE_MS:
             self.stats.incomplete += 1
             self.stats.refuse("no SCALED_PRESSURE for the frame")

@@ -92,6 +92,50 @@ def test_serial_link_over_a_pty_pair_completes_the_paper_scenario(tmp_path):
     assert run.stats.frames == Scenario().n_frames + 1
 
 
+class _LosePressure:
+    """A serial line that corrupts one byte of every 5th SCALED_PRESSURE the simulator sends (its CRC
+    then fails), leaving the rest of the frame, ATTITUDE included, intact: on a serial line a frame's
+    messages are lost one by one, never as one datagram."""
+
+    HEADER = bytes([SIM_SYSTEM_ID, SIM_COMPONENT_ID, 29, 0, 0])  # sysid, compid, msgid 29 (24 bits)
+
+    def __init__(self) -> None:
+        self.seen = self.corrupted = 0
+
+    def __call__(self, data: bytes, to_autopilot: bool) -> bytes:
+        if not to_autopilot:
+            return data
+        out = bytearray(data)
+        i = out.find(self.HEADER)
+        while i >= 5:
+            if out[i - 5] == 0xFD:
+                self.seen += 1
+                if self.seen % 5 == 0:
+                    out[i + 5] ^= 0xFF  # the first payload byte
+                    self.corrupted += 1
+            i = out.find(self.HEADER, i + 1)
+        return bytes(out)
+
+
+def test_lockstep_serial_flight_that_loses_pressure_messages_is_the_flight_without_loss(tmp_path):
+    """A frame whose SCALED_PRESSURE was lost on the line is not flown on the last frame's pressure
+    (16 ms older, so different air data and gains): in lockstep the autopilot waits for the bridge's
+    whole resend, and the flight is bit for bit the in-process one."""
+    line = _LosePressure()
+    modem = PtyNullModem(line)
+    try:
+        run = fly(tmp_path, point="a", seed=1, urls=(f"{modem.dev1},115200", f"{modem.dev2},115200"))
+    finally:
+        modem.close()
+    # 641 frames: every 5th pressure is lost, so about 128 frames wait for a resend (its copy may be hit too)
+    assert line.corrupted >= 100
+    assert run.fc.decoder.stats.reasons["SCALED_PRESSURE of the frame lost: waiting for its resend"] >= 100
+    assert run.stats.resends >= 100
+    _assert_same_trajectory(run.log, run_closed_loop(get_point("a"), runs=1, seed=1))
+    assert run.stats.frames == Scenario().n_frames + 1
+    assert run.fc.vehicle.counters["sensor_rejected"] == 0
+
+
 @pytest.mark.system
 def test_real_time_loop_with_20_percent_drops_each_way_holds_at_point_a(tmp_path):
     run = fly(tmp_path, point="a", seed=2, realtime=True, drop=0.2, scenario=Scenario(duration_s=6.0))
