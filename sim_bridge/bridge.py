@@ -39,7 +39,12 @@ TRUE_LOG_COLUMNS = ("frame", "time_s", "theta_rad", "q_rad_s", "x1_ft_s", "x2_ft
                     "v_rad", "u_rad", "du_rad_s", "theta_c_rad", "dtheta_c_rad_s", "command_frame")
 HELLO_TIMEOUT_S = 30.0
 RESEND_S = 0.02
-"""Lockstep: send a frame again when its answer has not come in this long (a round trip is 0.2-0.5 ms)."""
+"""Lockstep: send a frame again when its answer has not come in this long (a round trip is 0.2-0.5 ms);
+the floor of the resend interval, which follows the measured round trip (``ResendTimer``)."""
+RESEND_MAX_S = 0.05
+"""The longest resend interval: ten resends within the autopilot's 0.5 s silence limit (PEER_SILENCE_S in
+autopilot/vehicle/flight_computer.py). The resends are the simulator's sign of life while it waits: at
+0.1 s, five datagrams lost in a row on a link losing 20 % each way made a silence failsafe."""
 ANSWER_TIMEOUT_S = 10.0
 COMMAND_TIMEOUT_MS = 100
 """Real time: a command answering a frame older than this (simulated time) is not held: neutral."""
@@ -97,6 +102,35 @@ def read_true_log(path: str | Path) -> dict[str, np.ndarray]:
     return {name: np.array([float(r[i]) for r in data]) for i, name in enumerate(header)}
 
 
+class ResendTimer:
+    """How long the lockstep bridge waits for an answer before it resends a frame: TCP's smoothed round
+    trip and deviation (RFC 6298), the wait their mean + 4 deviations, between ``floor_s`` and
+    ``ceiling_s``. Each frame's round trip counts from its first copy, resent or not (a line slower than
+    the floor would otherwise have every frame resent and never measure one). On a slow line (a serial
+    link at 57600 baud: a 27 ms round trip) a fixed 20 ms resend put a copy of every frame on the line
+    behind the frame itself, and each copy's answer behind the answer: the line filled with copies and
+    lockstep ran at a third of its speed. On a fast link the wait stays at the floor."""
+
+    __slots__ = ("floor_s", "ceiling_s", "wait_s", "_srtt_s", "_rttvar_s")
+
+    def __init__(self, floor_s: float = RESEND_S, ceiling_s: float = RESEND_MAX_S) -> None:
+        self.floor_s, self.ceiling_s = floor_s, max(floor_s, ceiling_s)
+        self.wait_s = floor_s
+        self._srtt_s: float | None = None
+        self._rttvar_s = 0.0
+
+    def answered(self, round_trip_s: float) -> None:
+        """A frame answered this long after its first copy was sent."""
+        srtt = self._srtt_s
+        if srtt is None:
+            srtt, var = round_trip_s, 0.5 * round_trip_s
+        else:
+            var = 0.75 * self._rttvar_s + 0.25 * abs(srtt - round_trip_s)
+            srtt = 0.875 * srtt + 0.125 * round_trip_s
+        self._srtt_s, self._rttvar_s = srtt, var
+        self.wait_s = min(max(self.floor_s, srtt + 4.0 * var), self.ceiling_s)
+
+
 class Bridge:
     """Runs one scenario on ``world`` against the autopilot at the other end of ``link``."""
 
@@ -126,6 +160,7 @@ class Bridge:
         self.autopilot_ids = autopilot_ids
         self.command_timeout_ms = command_timeout_ms
         self.resend_s, self.answer_timeout_s = resend_s, answer_timeout_s
+        self.resend_timer = ResendTimer(resend_s)
         self.keep_timing = keep_timing
         self._sent: tuple[int, float] | None = None
         self._hud_rate = SensorTimeRate(SIM_HUD_RATE_HZ)
@@ -239,14 +274,16 @@ class Bridge:
 
     def _await_answer(self, frame) -> ActuatorFrame:
         want = frame.time_boot_ms * 1000
-        now = time.monotonic()
+        timer = self.resend_timer
+        sent = now = time.monotonic()
         deadline = now + self.answer_timeout_s
-        next_resend = now + self.resend_s
+        next_resend = now + timer.wait_s
         while True:
             if self.link.wait(max(0.0, min(0.01, next_resend - now)), self._spin_s):
                 self._take_commands(frame.time_boot_ms)
                 latest = self._latest
                 if latest is not None and latest.time_usec == want:
+                    timer.answered(time.monotonic() - sent)
                     return latest
             now = time.monotonic()
             if now >= deadline:
@@ -256,7 +293,7 @@ class Bridge:
                 for datagram in self._frame_msgs:
                     self.link.send_many(datagram)
                 self.stats.resends += 1
-                next_resend = now + self.resend_s
+                next_resend = now + timer.wait_s
 
     def run(self) -> BridgeStats:
         """Fly the scenario. Frame k's true-log row is written after frame k + 1 is sent, while

@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import select
 import threading
+import time
 import tty
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -64,6 +65,51 @@ class PtyNullModem:
     def close(self) -> None:
         self._stop = True
         self._thread.join()
+        for fd in (self.m1, self.m2, *self._slaves):
+            os.close(fd)
+
+
+class SlowSerialLine:
+    """A null modem of two ptys carrying ``bytes_per_s`` each way, full duplex, as a UART at that
+    rate (10 bits a byte): one relay thread per direction, and bytes the receiver has no room for
+    are lost (an overrun), so a writer is slowed by the line, never blocked by a reader that lags."""
+
+    def __init__(self, bytes_per_s: float) -> None:
+        self.bytes_per_s = bytes_per_s
+        self.m1, s1 = os.openpty()
+        self.m2, s2 = os.openpty()
+        for fd in (s1, s2):
+            tty.setraw(fd)
+        for fd in (self.m1, self.m2):
+            os.set_blocking(fd, False)
+        self.dev1, self.dev2 = os.ttyname(s1), os.ttyname(s2)
+        self._slaves = (s1, s2)
+        self.overrun = 0
+        self._stop = False
+        self._threads = [threading.Thread(target=self._relay, args=pair, daemon=True)
+                         for pair in ((self.m1, self.m2), (self.m2, self.m1))]
+        for t in self._threads:
+            t.start()
+
+    def _relay(self, src: int, dst: int) -> None:
+        chunk = max(1, int(self.bytes_per_s * 0.002))  # 2 ms of the line at a time
+        while not self._stop:
+            if not select.select([src], [], [], 0.05)[0]:
+                continue
+            try:
+                data = os.read(src, chunk)
+            except OSError:
+                continue
+            time.sleep(len(data) / self.bytes_per_s)
+            try:
+                self.overrun += len(data) - os.write(dst, data)
+            except BlockingIOError:
+                self.overrun += len(data)
+
+    def close(self) -> None:
+        self._stop = True
+        for t in self._threads:
+            t.join()
         for fd in (self.m1, self.m2, *self._slaves):
             os.close(fd)
 

@@ -50,8 +50,8 @@ from autopilot.wire.tlog import TlogWriter
 
 PEER_SILENCE_S = 0.5
 """Nothing at all from the simulator's ids for this long of wall time: it is gone. A live lockstep bridge
-resends the frame it waits on every 20 ms (``sim_bridge.bridge.RESEND_S``), a real-time one sends 64
-frames a second, so 0.5 s is 25 resends missed. In lockstep this is the failsafe's only wall-clock
+resends the frame it waits on every 20-50 ms (``sim_bridge.bridge.RESEND_S``, ``RESEND_MAX_S``), a real-time
+one sends 64 frames a second, so 0.5 s is 10 to 25 resends missed. In lockstep this is the failsafe's only wall-clock
 bound (a stall of the autopilot costs the world nothing, but a dead simulator must not leave the
 servo at its last command); in either mode the next frame, whatever its clock, starts a new flight."""
 POLL_GAP_S = 0.05

@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 import pytest
-from loop_harness import PtyNullModem, fly, free_udp_port
+from loop_harness import PtyNullModem, SlowSerialLine, fly, free_udp_port
 
 from autopilot.core.scenario import Scenario
 from autopilot.loop.pitch_loop import PitchLoop
@@ -134,6 +134,24 @@ def test_lockstep_serial_flight_that_loses_pressure_messages_is_the_flight_witho
     _assert_same_trajectory(run.log, run_closed_loop(get_point("a"), runs=1, seed=1))
     assert run.stats.frames == Scenario().n_frames + 1
     assert run.fc.vehicle.counters["sensor_rejected"] == 0
+
+
+def test_lockstep_over_a_57600_baud_line_resends_few_frames_and_flies_the_same_flight(tmp_path):
+    """At 57600 baud (5760 bytes/s) a frame (about 62 bytes) and its answer (about 93) take at least 27 ms
+    on the line, more than the 20 ms resend floor: a fixed 20 ms timer resent every frame (and the copies
+    queued behind it). The resend interval follows the measured round trip, so only the first frames,
+    before it is measured, are resent."""
+    modem = SlowSerialLine(5760.0)
+    short = Scenario(duration_s=2.5)
+    try:
+        run = fly(tmp_path, point="a", seed=1, scenario=short,
+                  urls=(f"{modem.dev1},57600", f"{modem.dev2},57600"))
+    finally:
+        modem.close()
+    assert run.stats.frames == short.n_frames + 1
+    assert run.stats.resends < run.stats.frames / 4
+    assert run.fc.vehicle.mode != Mode.FAILSAFE and run.fc.vehicle.counters.get("mode_failsafe", 0) == 0
+    _assert_same_trajectory(run.log, run_closed_loop(get_point("a"), runs=1, seed=1, scenario=short))
 
 
 @pytest.mark.system
