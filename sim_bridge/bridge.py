@@ -32,6 +32,7 @@ from autopilot.wire.sim_link import (
     sim_heartbeat_message,
     true_state_messages,
 )
+from autopilot.wire.statustext import StatusTextJoiner
 from autopilot.wire.tlog import SecondFlusher
 from sim_bridge.world import SimWorld
 
@@ -167,6 +168,7 @@ class Bridge:
         self._heartbeat_rate = SensorTimeRate(SIM_HEARTBEAT_RATE_HZ)
         self._report_rate = SensorTimeRate(SIM_SERVO_RAW_RATE_HZ)
         self._frame_msgs: list = []
+        self._texts = StatusTextJoiner()
         self._spin_s = LOCKSTEP_SPIN_S if not realtime and speed is None else 0.0
 
     def _drop(self) -> bool:
@@ -215,8 +217,9 @@ class Bridge:
         if (msg.get_srcSystem(), msg.get_srcComponent()) != self.autopilot_ids:
             return
         self.stats.autopilot_texts += 1
-        text = msg.text if isinstance(msg.text, str) else bytes(msg.text).split(b"\0", 1)[0].decode("ascii", "replace")
-        self.log(f"autopilot [{msg.severity}]: {text.rstrip(chr(0))}")
+        text = self._texts.feed(msg)  # a long text comes in 50-byte chunks: log it whole, on one line
+        if text is not None:
+            self.log(f"autopilot [{msg.severity}]: {text}")
 
     def wait_for_autopilot(self, timeout_s: float = HELLO_TIMEOUT_S) -> None:
         """udpin only replies to a peer that spoke first: wait for the autopilot's first message."""

@@ -36,3 +36,30 @@ class StatusTexts:
             self._text_id = self._text_id % 0xFFFF + 1
             text_id = self._text_id
         return [MAVLINK.MAVLink_statustext_message(severity, chunk, text_id, seq) for seq, chunk in enumerate(chunks)]
+
+
+class StatusTextJoiner:
+    """The receiving side of one sender: chunks of a multi-chunk text (same nonzero id, chunk_seq 0, 1, ...)
+    joined into the text, which ends with a chunk shorter than 50 bytes (or at MAX_CHUNKS: a lost end
+    chunk does not hold a text back for ever)."""
+
+    MAX_CHUNKS = 5
+
+    def __init__(self) -> None:
+        self._id: int | None = None
+        self._parts: list[str] = []
+
+    def feed(self, msg) -> str | None:
+        """The whole text once its last chunk has come, else None."""
+        chunk = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("ascii", "replace")
+        chunk = chunk.split("\0", 1)[0]
+        text_id = getattr(msg, "id", 0) or 0
+        if text_id == 0:
+            return chunk
+        if text_id != self._id or getattr(msg, "chunk_seq", 0) == 0:
+            self._id, self._parts = text_id, []
+        self._parts.append(chunk)
+        if len(chunk) < STATUSTEXT_CHUNK or len(self._parts) >= self.MAX_CHUNKS:
+            text, self._id, self._parts = "".join(self._parts), None, []
+            return text
+        return None

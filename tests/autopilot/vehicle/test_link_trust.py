@@ -539,3 +539,27 @@ def test_the_simulators_end_of_flight_puts_the_autopilot_in_standby_not_failsafe
         assert w.fc.vehicle.mode == Mode.STANDBY and "mode_failsafe" not in w.fc.vehicle.counters
     finally:
         w.close()
+
+
+def test_the_bridge_logs_a_long_autopilot_text_whole_on_one_line():
+    """A text over 50 bytes crosses the link in chunks (STATUSTEXT id, chunk_seq): the simulator's log
+    holds it as the autopilot said it, not cut into two lines mid-word."""
+    from autopilot.wire.statustext import StatusTexts
+    from sim_bridge.bridge import Bridge
+
+    _, server, client = _udp_pair()
+    lines: list[str] = []
+    try:
+        bridge = Bridge(server, SimWorld(get_point("a"), 1, "none", 0), Scenario(), log=lines.append)
+        long_text = "mode FAILSAFE: actuator link lost: the servo applies a command 375 ms old"
+        texts = StatusTexts()
+        client.send_many(texts.messages(2, long_text))  # 73 bytes: two chunks
+        client.send_many(texts.messages(6, "mode STANDBY: simulation ended"))
+        client.send_many(texts.messages(4, "x" * 100))  # exactly two full chunks and an empty one
+        while len(lines) < 3 and server.wait(2.0):
+            bridge._take_commands()
+        assert lines == [f"autopilot [2]: {long_text}", "autopilot [6]: mode STANDBY: simulation ended",
+                         f"autopilot [4]: {'x' * 100}"]
+    finally:
+        server.close()
+        client.close()
