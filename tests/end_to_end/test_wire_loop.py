@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 import pytest
-from loop_harness import PtyNullModem, fly, free_udp_port
+from loop_harness import PtyNullModem, SlowSerialLine, fly, free_udp_port
 
 from autopilot.core.scenario import Scenario
 from autopilot.loop.pitch_loop import PitchLoop
@@ -90,6 +90,68 @@ def test_serial_link_over_a_pty_pair_completes_the_paper_scenario(tmp_path):
     result = run_closed_loop(get_point("a"), runs=1, seed=1)
     _assert_same_trajectory(run.log, result)
     assert run.stats.frames == Scenario().n_frames + 1
+
+
+class _LosePressure:
+    """A serial line that corrupts one byte of every 5th SCALED_PRESSURE the simulator sends (its CRC
+    then fails), leaving the rest of the frame, ATTITUDE included, intact: on a serial line a frame's
+    messages are lost one by one, never as one datagram."""
+
+    HEADER = bytes([SIM_SYSTEM_ID, SIM_COMPONENT_ID, 29, 0, 0])  # sysid, compid, msgid 29 (24 bits)
+
+    def __init__(self) -> None:
+        self.seen = self.corrupted = 0
+
+    def __call__(self, data: bytes, to_autopilot: bool) -> bytes:
+        if not to_autopilot:
+            return data
+        out = bytearray(data)
+        i = out.find(self.HEADER)
+        while i >= 5:
+            if out[i - 5] == 0xFD:
+                self.seen += 1
+                if self.seen % 5 == 0:
+                    out[i + 5] ^= 0xFF  # the first payload byte
+                    self.corrupted += 1
+            i = out.find(self.HEADER, i + 1)
+        return bytes(out)
+
+
+def test_lockstep_serial_flight_that_loses_pressure_messages_is_the_flight_without_loss(tmp_path):
+    """A frame whose SCALED_PRESSURE was lost on the line is not flown on the last frame's pressure
+    (16 ms older, so different air data and gains): in lockstep the autopilot waits for the bridge's
+    whole resend, and the flight is bit for bit the in-process one."""
+    line = _LosePressure()
+    modem = PtyNullModem(line)
+    try:
+        run = fly(tmp_path, point="a", seed=1, urls=(f"{modem.dev1},115200", f"{modem.dev2},115200"))
+    finally:
+        modem.close()
+    # 641 frames: every 5th pressure is lost, so about 128 frames wait for a resend (its copy may be hit too)
+    assert line.corrupted >= 100
+    assert run.fc.decoder.stats.reasons["SCALED_PRESSURE of the frame lost: waiting for its resend"] >= 100
+    assert run.stats.resends >= 100
+    _assert_same_trajectory(run.log, run_closed_loop(get_point("a"), runs=1, seed=1))
+    assert run.stats.frames == Scenario().n_frames + 1
+    assert run.fc.vehicle.counters["sensor_rejected"] == 0
+
+
+def test_lockstep_over_a_57600_baud_line_resends_few_frames_and_flies_the_same_flight(tmp_path):
+    """At 57600 baud (5760 bytes/s) a frame (about 62 bytes) and its answer (about 93) take at least 27 ms
+    on the line, more than the 20 ms resend floor: a fixed 20 ms timer resent every frame (and the copies
+    queued behind it). The resend interval follows the measured round trip, so only the first frames,
+    before it is measured, are resent."""
+    modem = SlowSerialLine(5760.0)
+    short = Scenario(duration_s=2.5)
+    try:
+        run = fly(tmp_path, point="a", seed=1, scenario=short,
+                  urls=(f"{modem.dev1},57600", f"{modem.dev2},57600"))
+    finally:
+        modem.close()
+    assert run.stats.frames == short.n_frames + 1
+    assert run.stats.resends < run.stats.frames / 4
+    assert run.fc.vehicle.mode != Mode.FAILSAFE and run.fc.vehicle.counters.get("mode_failsafe", 0) == 0
+    _assert_same_trajectory(run.log, run_closed_loop(get_point("a"), runs=1, seed=1, scenario=short))
 
 
 @pytest.mark.system
