@@ -220,9 +220,9 @@ class SensorFrameDecoder:
         self._contest: int | None = None
         self._resync: list[int] = []
         self._waiting: tuple[int, int] | None = None
+        """(t_ms, copies): one frame older than the clock, resent with nothing of the old clock between."""
         self._incomplete_ms: int | None = None
         """A lockstep frame whose own SCALED_PRESSURE did not come: its next copy is judged by age."""
-        """(t_ms, copies): one frame older than the clock, resent with nothing of the old clock between."""
         self._fresh = False
         self.restarted = False
         """The frame just taken came after ``expect_new_peer`` on a clock not in sequence with the
