@@ -217,7 +217,10 @@ class Bridge:
         if (msg.get_srcSystem(), msg.get_srcComponent()) != self.autopilot_ids:
             return
         self.stats.autopilot_texts += 1
-        text = self._texts.feed(msg)  # a long text comes in 50-byte chunks: log it whole, on one line
+        chunk = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("ascii", "replace")
+        # a long text comes in 50-byte chunks: log it whole, on one line
+        text = self._texts.feed(self.autopilot_ids, getattr(msg, "id", 0) or 0, getattr(msg, "chunk_seq", 0) or 0,
+                                chunk.split("\0", 1)[0])
         if text is not None:
             self.log(f"autopilot [{msg.severity}]: {text}")
 

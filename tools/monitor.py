@@ -25,6 +25,7 @@ from autopilot.vehicle.modes import Mode, mode_from_custom
 from autopilot.wire.frames import SERVO_LIMIT_RAD
 from autopilot.wire.link import GCS_COMPONENT_ID, GCS_SYSTEM_ID, MAVLINK, Link
 from autopilot.wire.sim_link import CONTROL_U
+from autopilot.wire.statustext import StatusTextJoiner
 from tools.logs.reader import enum_name, is_vehicle_heartbeat, iter_records
 from tools.logs.signals import (
     SignalDecoder,
@@ -260,7 +261,7 @@ class MonitorState:
         self.errors = 0
         self.notes: list[str] = []
         """Remarks of the shell (e.g. a damaged tlog), shown under the title."""
-        self._chunks: dict[tuple[int, int, int], tuple[int, list[str]]] = {}
+        self._texts = StatusTextJoiner()
         self._signals: SignalDecoder | None = None
         self._signals_key: tuple[int | None, bool] | None = None
         self._params: dict[str, float] = {}
@@ -404,24 +405,10 @@ class MonitorState:
         severity = _int(getattr(msg, "severity", None))
         severity = 6 if severity is None else max(0, min(7, severity))
         chunk = _text(getattr(msg, "text", ""))
-        text_id = _int(getattr(msg, "id", 0)) or 0
-        if text_id == 0:
-            self._add_status(now_s, severity, chunk)
-            return
-        # Multi-chunk text (MAVLink 2): same id, chunk_seq 0, 1, ...; a chunk shorter than 50 ends it.
-        key = (self.vehicle_sysid or 0, compid, text_id)
-        seq = _int(getattr(msg, "chunk_seq", 0)) or 0
-        _, parts = self._chunks.get(key, (severity, []))
-        if seq == 0:
-            parts = []
-        parts.append(chunk)
-        if len(chunk) < 50 or len(parts) >= 5:
-            self._chunks.pop(key, None)
-            self._add_status(now_s, severity, "".join(parts))
-        else:
-            if len(self._chunks) >= 16:
-                self._chunks.clear()
-            self._chunks[key] = (severity, parts)
+        text = self._texts.feed((self.vehicle_sysid or 0, compid), _int(getattr(msg, "id", 0)) or 0,
+                                _int(getattr(msg, "chunk_seq", 0)) or 0, chunk)
+        if text is not None:
+            self._add_status(now_s, severity, text)
 
     def _add_status(self, now_s: float, severity: int, text: str) -> None:
         self.statustext.append(StatusLine(now_s, severity, text))

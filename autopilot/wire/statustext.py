@@ -39,27 +39,29 @@ class StatusTexts:
 
 
 class StatusTextJoiner:
-    """The receiving side of one sender: chunks of a multi-chunk text (same nonzero id, chunk_seq 0, 1, ...)
-    joined into the text, which ends with a chunk shorter than 50 bytes (or at MAX_CHUNKS: a lost end
-    chunk does not hold a text back for ever)."""
+    """The receiving side: chunks of a multi-chunk text (MAVLink 2: one nonzero id per text, chunk_seq 0,
+    1, ...) joined into the text, which ends with a chunk shorter than 50 bytes (or at MAX_CHUNKS: a lost
+    end chunk does not hold a text back for ever). Texts of several senders, or interleaved, are kept
+    apart by (sender, id); at most MAX_PENDING are waiting, so a sender inventing ids grows nothing."""
 
     MAX_CHUNKS = 5
+    MAX_PENDING = 16
 
     def __init__(self) -> None:
-        self._id: int | None = None
-        self._parts: list[str] = []
+        self._parts: dict[tuple, list[str]] = {}
 
-    def feed(self, msg) -> str | None:
-        """The whole text once its last chunk has come, else None."""
-        chunk = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("ascii", "replace")
-        chunk = chunk.split("\0", 1)[0]
-        text_id = getattr(msg, "id", 0) or 0
-        if text_id == 0:
+    def feed(self, sender: tuple, text_id: int, chunk_seq: int, chunk: str) -> str | None:
+        """The whole text once its last chunk has come (a text of id 0 is whole), else None.
+        ``chunk``: the chunk's text, decoded and cut at its first NUL by the caller."""
+        if not text_id:
             return chunk
-        if text_id != self._id or getattr(msg, "chunk_seq", 0) == 0:
-            self._id, self._parts = text_id, []
-        self._parts.append(chunk)
-        if len(chunk) < STATUSTEXT_CHUNK or len(self._parts) >= self.MAX_CHUNKS:
-            text, self._id, self._parts = "".join(self._parts), None, []
-            return text
+        key = (sender, text_id)
+        parts = [] if chunk_seq == 0 else self._parts.get(key, [])
+        parts.append(chunk)
+        if len(chunk) < STATUSTEXT_CHUNK or len(parts) >= self.MAX_CHUNKS:
+            self._parts.pop(key, None)
+            return "".join(parts)
+        if key not in self._parts and len(self._parts) >= self.MAX_PENDING:
+            self._parts.clear()
+        self._parts[key] = parts
         return None
