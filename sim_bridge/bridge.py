@@ -156,6 +156,7 @@ class Bridge:
         self.send_truth = send_truth
         self.stats = BridgeStats()
         self.log = log
+        link.on_device_event = lambda severity, text: log(text)
         self.actuators = ActuatorFrameDecoder(*autopilot_ids)
         self.stats.refused = self.actuators.stats.reasons
         self.autopilot_ids = autopilot_ids

@@ -69,6 +69,65 @@ class PtyNullModem:
             os.close(fd)
 
 
+class ReplugNullModem:
+    """A null modem whose second end can be unplugged and plugged in again, as a USB serial adapter:
+    ``dev2`` is a symlink (as udev's /dev/serial/by-id names are) to a pseudo-terminal that ``unplug``
+    hangs up and removes, and ``replug`` makes anew. While unplugged, what ``dev1`` sends is lost."""
+
+    def __init__(self, dev2: str) -> None:
+        self.m1, s1 = os.openpty()
+        tty.setraw(s1)
+        self.dev1, self.dev2 = os.ttyname(s1), dev2
+        self._s1 = s1
+        self._m2: int | None = None
+        self._s2: int | None = None
+        self._lock = threading.Lock()
+        self.replug()
+        self._stop = False
+        self._thread = threading.Thread(target=self._relay, daemon=True)
+        self._thread.start()
+
+    def unplug(self) -> None:
+        with self._lock:
+            os.close(self._m2)
+            os.close(self._s2)
+            os.unlink(self.dev2)
+            self._m2 = self._s2 = None
+
+    def replug(self) -> None:
+        with self._lock:
+            self._m2, self._s2 = os.openpty()
+            tty.setraw(self._s2)
+            os.symlink(os.ttyname(self._s2), self.dev2)
+
+    def _relay(self) -> None:
+        while not self._stop:
+            fds = [self.m1] if self._m2 is None else [self.m1, self._m2]
+            try:  # not under the lock, which ``unplug`` would otherwise wait long for
+                ready = select.select(fds, [], [], 0.02)[0]
+            except (OSError, ValueError):  # an end closed by ``unplug`` meanwhile
+                continue
+            with self._lock:
+                for fd in ready:
+                    if fd not in (self.m1, self._m2):
+                        continue
+                    try:
+                        data = os.read(fd, 4096)
+                    except OSError:
+                        continue
+                    peer = self._m2 if fd == self.m1 else self.m1
+                    if peer is not None:
+                        os.write(peer, data)
+
+    def close(self) -> None:
+        self._stop = True
+        self._thread.join()
+        if self._m2 is not None:
+            self.unplug()
+        os.close(self.m1)
+        os.close(self._s1)
+
+
 class SlowSerialLine:
     """A null modem of two ptys carrying ``bytes_per_s`` each way, full duplex, as a UART at that
     rate (10 bits a byte): one relay thread per direction, and bytes the receiver has no room for

@@ -23,7 +23,7 @@ from rich.text import Text
 from autopilot.loop.scheduler import ENVELOPE_MACH, ENVELOPE_P_PSF
 from autopilot.vehicle.modes import Mode, mode_from_custom
 from autopilot.wire.frames import SERVO_LIMIT_RAD
-from autopilot.wire.link import GCS_COMPONENT_ID, GCS_SYSTEM_ID, MAVLINK, Link
+from autopilot.wire.link import GCS_COMPONENT_ID, GCS_SYSTEM_ID, MAVLINK, REOPEN_S, Link
 from autopilot.wire.sim_link import CONTROL_U
 from autopilot.wire.statustext import StatusTextJoiner
 from tools.logs.reader import enum_name, is_vehicle_heartbeat, iter_records
@@ -794,6 +794,7 @@ class LiveSource:
 
     def __init__(self, url: str, clock: Callable[[], float] = time.monotonic) -> None:
         self.link = Link(url, GCS_SYSTEM_ID, GCS_COMPONENT_ID, name="monitor")
+        self.url = url
         self.clock = clock
         self._next_heartbeat = -math.inf
 
@@ -808,6 +809,12 @@ class LiveSource:
         self.link.wait(timeout_s)
         t = self.clock()
         return [(m, t) for m in self.link.recv_all()]
+
+    def problems(self) -> list[str]:
+        """What is wrong with the link itself now (a serial device unplugged)."""
+        if self.link.device_lost:
+            return [f"serial device {self.url} lost: opening it again every {REOPEN_S:g} s"]
+        return []
 
     def close(self) -> None:
         self.link.close()
@@ -923,8 +930,11 @@ class MonitorSession:
 
     def screen(self, final: bool = False) -> RenderableType:
         source = self.source
-        if isinstance(source, TlogSource) and source.finished:
-            self.state.notes = [f"end of tlog at {source.elapsed_s():.1f} s", *source.problems()]
+        if isinstance(source, TlogSource):
+            if source.finished:
+                self.state.notes = [f"end of tlog at {source.elapsed_s():.1f} s", *source.problems()]
+        else:
+            self.state.notes = source.problems()
         return render(self.state, source.clock(), self.url if final else self.title)
 
     def close(self) -> None:

@@ -106,6 +106,8 @@ class FlightComputer:
         self._servo_raw_rate = SensorTimeRate(SIM_SERVO_RAW_RATE_HZ)
         self._texts = StatusTexts()
         self.watchdog = LossOfControlWatchdog(params)
+        for link in (sim, *(g.link for g in self.gcs)):
+            link.on_device_event = self._device_event
 
     # --- events ---------------------------------------------------------------
     def say(self, severity: str, text: str) -> None:
@@ -114,6 +116,11 @@ class FlightComputer:
         self.sim.send_many(self._texts.messages(SEVERITY[severity], text))
         for g in self.gcs:
             g.statustext(SEVERITY[severity], text)
+
+    def _device_event(self, severity: str, text: str) -> None:
+        """A serial device lost or open again: its descriptor left or joined the poll set."""
+        self._fds = None
+        self.say(severity, text)
 
     def set_mode(self, mode: Mode, why: str) -> None:
         if mode == self.vehicle.mode:
@@ -350,7 +357,7 @@ class FlightComputer:
         if not gcs:
             readable = self.sim.wait(timeout_s, self._spin_s)
         else:
-            readable = bool(self._fds) and wait_readable(self._fds, timeout_s, self._spin_s)
+            readable = wait_readable(self._fds, timeout_s, self._spin_s)  # none open: it sleeps
         if not readable:
             self._spin_s = 0.0  # nothing came in time: sleep while waiting until frames come back promptly
         now = time.monotonic()

@@ -7,10 +7,11 @@ Details: docs/sim_link.md, section "Module notes: autopilot/wire/link.py".
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import select
 import time
-from collections.abc import Collection, Iterator
+from collections.abc import Callable, Collection, Iterator
 from dataclasses import dataclass
 
 from pymavlink import mavutil
@@ -31,6 +32,8 @@ RECV_BYTES = 4096
 """Largest serial read per call."""
 DATAGRAM_BYTES = 65535
 """Largest UDP datagram: read whole, so a datagram is never split across reads."""
+REOPEN_S = 0.5
+"""How often a serial device that failed (unplugged, hung up) is opened again."""
 _MAGIC = (MAVLINK.PROTOCOL_MARKER_V1, MAVLINK.PROTOCOL_MARKER_V2)
 _FRESH_EXPECTED_LENGTH = MAVLINK.HEADER_LEN_V1 + 2
 _UNKNOWN = MAVLINK.MAVLink_unknown
@@ -54,14 +57,22 @@ class LinkCounters:
     """Rejected candidate frames rescanned from their second byte."""
     rx_stray_datagrams: int = 0
     """Datagrams with no valid message from an accepted peer (their sender is not replied to)."""
+    device_lost: int = 0
+    """Times the serial device failed (a read or write error: unplugged, hung up) and was closed."""
+    device_reopened: int = 0
 
 
-def parse_url(url: str) -> str:
-    """pymavlink connection strings; ``DEV,BAUD`` (``/dev/ttyUSB0,921600``) for serial devices."""
-    if "," in url and not url.startswith(("udp", "tcp")):
-        dev, baud = url.rsplit(",", 1)
-        return f"{dev}:{int(baud)}"
-    return url
+def serial_device(url: str) -> tuple[str, int] | None:
+    """``DEV,BAUD`` (``/dev/ttyUSB0,921600``, any path to a serial device; also ``/dev/...:BAUD``) as
+    (device, baud); None for the pymavlink connection strings (``udpin:``, ``tcp:``, a log file)."""
+    sep = "," if "," in url else ":" if url.startswith("/dev/") and ":" in url else None
+    if sep is None or url.startswith(("udp", "tcp")):
+        return None
+    dev, baud = url.rsplit(sep, 1)
+    try:
+        return dev, int(baud)
+    except ValueError:
+        raise ValueError(f"serial link {url!r}: its baud must be an integer") from None
 
 
 def load_signing_key(path: str) -> bytes:
@@ -128,11 +139,7 @@ class Link:
         sender's address (None: any valid message does)."""
         self.url = url
         self.name = name or url
-        device = parse_url(url)
-        baud = 115200
-        if ":" in device and device.startswith("/dev/"):
-            device, b = device.rsplit(":", 1)
-            baud = int(b)
+        device, baud = serial_device(url) or (url, 115200)
         self.conn = mavutil.mavlink_connection(device, baud=baud, source_system=source_system,
                                                source_component=source_component, autoreconnect=False)
         # MAVLink 2, chosen here: replace the encoder/decoder pymavlink picked from its globals.
@@ -150,6 +157,15 @@ class Link:
         self._collect = _Collect()
         self._pending: tuple[bytes, object] | None = None
         """A datagram ``wait`` read while spinning, not parsed yet."""
+        self._serial = self.conn.port if isinstance(self.conn, mavutil.mavserial) else None
+        """The pyserial port of a serial link (None otherwise)."""
+        self._reopen_at: float | None = None
+        """While the serial device is lost: when it is next opened again (monotonic s)."""
+        self._episode = ""
+        """"lost" or "open again" once said and no byte read since: a device that keeps failing
+        right after it opens says each only once (else a broken line would say so twice a second)."""
+        self.on_device_event: Callable[[str, str], None] | None = None
+        """Told (severity, text) when the serial device is lost and when it is open again."""
 
     # --- signing -------------------------------------------------------------
     def setup_signing(self, key: bytes, allow_unsigned=None) -> None:
@@ -202,6 +218,9 @@ class Link:
         """One write to the connection. UDP with its peer settled goes straight to ``sendto``, where
         mavutil's ``write`` would send it; a send error is counted (mavutil drops it silently)."""
         udp = self._udp
+        if udp is None and self._serial is not None:
+            self._write_serial(data)
+            return
         address = _settled_peer(udp) if udp is not None else None
         if address is None:
             self.conn.write(data)
@@ -211,7 +230,58 @@ class Link:
         except OSError:
             self.counters.tx_errors += 1
 
+    def _write_serial(self, data: bytes) -> None:
+        """A write to the serial device; while it is lost the bytes are dropped and counted."""
+        if self._reopen_at is not None:
+            self.counters.tx_errors += 1
+            return
+        try:
+            self._serial.write(data)
+        except OSError as e:  # pyserial's SerialException is an OSError
+            self.counters.tx_errors += 1
+            self._lose(f"write failed: {e}")
+
+    @property
+    def device_lost(self) -> bool:
+        """The serial device failed and is closed; it is opened again every ``REOPEN_S``."""
+        return self._reopen_at is not None
+
+    def _lose(self, why: str) -> None:
+        """Close a serial device that failed: reading it again would fail at once, forever."""
+        self.counters.device_lost += 1
+        self._reopen_at = time.monotonic() + REOPEN_S
+        self._wait_fds = None
+        self._reset_parser()
+        with contextlib.suppress(OSError):
+            self._serial.close()
+        if not self._episode:
+            self._episode = "lost"
+            self._tell("critical", f"{self.name} link: serial device {self._serial.port} lost ({why}); "
+                                   f"opening it again every {REOPEN_S:g} s")
+
+    def _reopen(self) -> bool:
+        """Open the lost serial device again (pyserial keeps its settings); True if it opened."""
+        self._reopen_at = time.monotonic() + REOPEN_S
+        try:
+            self._serial.open()
+        except (OSError, ValueError):
+            return False
+        self._reopen_at = None
+        self._wait_fds = None
+        self.conn.fd = self._serial.fileno()
+        self.counters.device_reopened += 1
+        if self._episode == "lost":
+            self._episode = "open again"
+            self._tell("info", f"{self.name} link: serial device {self._serial.port} open again")
+        return True
+
+    def _tell(self, severity: str, text: str) -> None:
+        if self.on_device_event is not None:
+            self.on_device_event(severity, text)
+
     def fileno(self) -> int | None:
+        if self._reopen_at is not None:
+            return None
         port = getattr(self.conn, "port", None)
         if port is not None and hasattr(port, "fileno"):
             try:
@@ -230,6 +300,9 @@ class Link:
         costs one system call, not a select and then a read."""
         if self._pending is not None:
             return True
+        if self._reopen_at is not None:
+            time.sleep(max(0.0, min(timeout_s, self._reopen_at - time.monotonic())))
+            return time.monotonic() >= self._reopen_at and self._reopen()
         fds = self._wait_fds
         if fds is None:
             fd = self.fileno()
@@ -289,13 +362,19 @@ class Link:
             self._pending = None
             data, sender = pending
         else:
+            if self._reopen_at is not None and (time.monotonic() < self._reopen_at or not self._reopen()):
+                return None
             try:
                 data, sender = self._read()
-            except OSError:
+            except OSError as e:
+                if self._serial is not None:
+                    self._lose(f"read failed: {e}")
+                    return None
                 self.counters.rx_bad += 1
                 return []
         if not data:
             return None
+        self._episode = ""
         good = self._parse(data)
         if self._udp is not None:
             self._end_datagram(good, sender)

@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 import pytest
-from loop_harness import PtyNullModem, SlowSerialLine, fly, free_udp_port
+from loop_harness import PtyNullModem, ReplugNullModem, SlowSerialLine, fly, free_udp_port
 
 from autopilot.core.scenario import Scenario
 from autopilot.loop.pitch_loop import PitchLoop
@@ -24,6 +24,7 @@ from sim_bridge.envelope import get_point
 from sim_bridge.world import SimWorld
 from tools.closed_loop import run_closed_loop
 from tools.demo import true_log_metrics
+from tools.logs.reader import iter_records, scan
 
 # In-process against over-the-wire, bit for bit, through the plant's expm-derived matrices:
 # CI runs this module again under a second BLAS kernel (.ci/run).
@@ -276,3 +277,92 @@ def test_demo_reports_a_child_that_dies(tmp_path):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("pitchloop demo: error: autopilot exited early with code 2 "
                                                    "(pitchloop autopilot: error: argument --gcs:"), proc.stderr
+
+
+def test_unplugged_serial_sim_link_fails_safe_says_so_and_flies_again_when_plugged_back(tmp_path):
+    """The simulator's USB serial adapter is pulled out mid-flight and put back: the autopilot says the
+    device is lost, fails safe on the silence (servo neutral), sleeps instead of spinning on the dead
+    device, opens it again when it returns, and engages again after FS_RECOVER_N good frames."""
+    modem = ReplugNullModem(str(tmp_path / "ttyUSB0"))
+    sim = Link(f"{modem.dev1},115200", SIM_SYSTEM_ID, SIM_COMPONENT_ID)
+    ap = Link(f"{modem.dev2},115200", AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, name="sim")
+    params = ParamTable()
+    texts: list[str] = []
+    fc = FlightComputer(ap, PitchLoop(params), Scenario(), params, log=texts.append)
+    world = SimWorld(get_point("a"), 1, "none", 0, x0=Scenario().initial_state()[None, :])
+
+    def exchange() -> float:
+        sim.send_many(sensor_frame_messages(world.sensor_frame()))
+        for _ in range(100):
+            fc.poll(0.02)
+            frames = [f for f in (decode_actuator_frame(m) for m in sim.recv_all()) if f is not None]
+            if frames:
+                world.advance(frames[-1].command)
+                return float(frames[-1].command.u_rad)
+        raise AssertionError("no answer to a frame in 2 s")
+
+    try:
+        for _ in range(200):
+            exchange()
+        assert fc.vehicle.mode == Mode.ENGAGED
+        modem.unplug()
+        cpu0 = time.process_time()
+        end = time.monotonic() + 1.5
+        while time.monotonic() < end:
+            sim.send_many(sensor_frame_messages(world.sensor_frame()))  # lost on the unplugged line
+            fc.poll(0.005)
+        cpu_s = time.process_time() - cpu0
+        assert fc.vehicle.mode == Mode.FAILSAFE and fc.vehicle.u_rad == 0.0
+        assert any("simulator silent" in t and "link lost" in t for t in texts)
+        assert ap.counters.device_lost == 1 and ap.counters.rx_bad == 0
+        assert cpu_s < 0.75  # about 1.5 s of CPU when it spun on the dead device
+        lost = [t for t in texts if "serial device" in t]
+        assert len(lost) == 1 and f"{modem.dev2} lost" in lost[0]
+
+        modem.replug()
+        for _ in range(100):  # opening a device flushes its input: frames before that are lost
+            fc.poll(0.02)
+            if not ap.device_lost:
+                break
+        u = [exchange() for _ in range(60)]
+        assert ap.counters.device_reopened == 1
+        assert any(t == f"sim link: serial device {modem.dev2} open again" for t in texts)
+        assert fc.vehicle.mode == Mode.ENGAGED
+        assert u[0] == 0.0 and u[-1] != 0.0  # neutral until it engaged again
+    finally:
+        sim.close()
+        ap.close()
+        modem.close()
+
+
+@pytest.mark.system
+def test_sigterm_to_the_sim_closes_its_logs_with_every_frame_flown(tmp_path):
+    """`kill PID` of `pitchloop sim` mid-flight: exit 143 with a line that says so, and the true-state log
+    and the tlog closed whole (no row cut short, nothing held in a buffer lost), as Ctrl-C does."""
+    port = free_udp_port()
+    exe = [sys.executable, "-m", "tools.cli"]
+    ap = subprocess.Popen([*exe, "autopilot", "--sim", f"udpout:127.0.0.1:{port}", "--exit-idle", "5"],
+                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    true_log, tlog = tmp_path / "true_state.csv", tmp_path / "sim.tlog"
+    sim = subprocess.Popen([*exe, "sim", "--listen", f"udpin:127.0.0.1:{port}", "--realtime", "--duration", "60",
+                            "--true-log", str(true_log), "--tlog", str(tlog)],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not (true_log.exists() and true_log.stat().st_size > 0) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(1.5)
+        sim.send_signal(signal.SIGTERM)
+        assert sim.wait(30) == 143
+        assert "terminated (SIGTERM); logs closed" in sim.stderr.read()
+    finally:
+        for proc in (sim, ap):
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    rows = true_log.read_text().splitlines()
+    header = rows[0].split(",")
+    assert len(rows) > 64 and all(len(r.split(",")) == len(header) for r in rows[1:])
+    assert scan(tlog).problems() == []
+    # Every frame of a row was sent, and logged, before the row was written: the tlog's buffer reached the file.
+    assert sum(1 for _ in iter_records(tlog, types=["ATTITUDE"])) >= len(rows) - 1

@@ -5,7 +5,9 @@ link: its options, and its log lines and final counts on stderr, each prefixed `
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 from pathlib import Path
 
 import tools.cli.options as options
@@ -19,11 +21,22 @@ def _log(text: str) -> None:
     print(f"sim: {text}", file=sys.stderr, flush=True)
 
 
+class _TerminatedError(Exception):
+    """SIGTERM (``kill PID``, a service manager's stop): unwinds the flight so that the link, its tlog
+    and the true-state log are closed with all they hold, as Ctrl-C does."""
+
+
+def _terminate(signum, _frame) -> None:
+    raise _TerminatedError
+
+
 def cmd_sim(args: argparse.Namespace) -> int:
     check_pacing(args.realtime, args.speed, args.drop)
     point = options.point_from_args(args)
     scenario = Scenario(profile="paper", duration_s=args.duration)
     gust = options.gust_from_args(args)
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _terminate) if main_thread else None
     try:
         run = run_sim(args.listen, point, scenario, seed=args.seed, noise=args.noise, bias_rad_s2=args.bias,
                       gust=gust, faults=options.faults_from_args(args), realtime=args.realtime,
@@ -32,6 +45,12 @@ def cmd_sim(args: argparse.Namespace) -> int:
     except BridgeError as exc:
         _log(f"error: {exc}")
         return 1
+    except _TerminatedError:
+        _log("terminated (SIGTERM); logs closed")
+        return 128 + signal.SIGTERM
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
     stats, loop_s = run.stats, run.loop_s
     print(f"sim: {stats.frames} frames in {loop_s:.3f} s ({run.simulated_s / max(loop_s, 1e-9):.1f} x real time), "
           f"{stats.commands} commands, dropped {stats.sent_dropped} sent / "

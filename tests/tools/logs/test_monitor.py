@@ -17,7 +17,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
-from loop_harness import free_udp_port
+from loop_harness import ReplugNullModem, free_udp_port
 from pymavlink.generator import mavcrc
 from rich.console import Console
 
@@ -32,6 +32,7 @@ from tools.demo import stop_child
 from tools.monitor import (
     DASH,
     NO_VEHICLE_S,
+    MonitorSession,
     MonitorState,
     feed_all,
     fmt_deg,
@@ -377,6 +378,34 @@ def test_monitor_command_headless_with_duration_prints_one_screen(capsys):
     assert time.monotonic() - t0 >= 0.3
     out = capsys.readouterr().out
     assert "pitchloop monitor" in out and re.search(r"mode\s+" + DASH, out)
+
+
+def test_a_monitor_on_an_unplugged_serial_device_says_so_until_it_is_plugged_back(tmp_path):
+    """A telemetry radio pulled out: the screen says the device is lost (not only "no vehicle"), and the
+    monitor opens the device again by itself when it is back."""
+    modem = ReplugNullModem(str(tmp_path / "ttyUSB0"))
+    session = MonitorSession(f"{modem.dev2},57600", refresh_hz=20.0)
+    console = Console(record=True, width=160, file=io.StringIO())
+
+    def text() -> str:
+        console.print(session.screen())
+        return console.export_text()
+
+    try:
+        session.pump_period()
+        assert "serial device" not in text()
+        modem.unplug()
+        for _ in range(10):
+            session.pump_period()
+        assert f"serial device {modem.dev2},57600 lost: opening it again every 0.5 s" in text()
+        modem.replug()
+        for _ in range(20):
+            session.pump_period()
+        assert "serial device" not in text()
+        assert session.source.link.counters.device_reopened == 1
+    finally:
+        session.close()
+        modem.close()
 
 
 def write_tlog(path: Path, span_s: float = 0.6, n: int = 13) -> None:
