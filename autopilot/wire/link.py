@@ -8,8 +8,10 @@ Details: docs/sim_link.md, section "Module notes: autopilot/wire/link.py".
 from __future__ import annotations
 
 import contextlib
+import errno
 import hashlib
 import select
+import socket
 import time
 from collections.abc import Callable, Collection, Iterator
 from dataclasses import dataclass
@@ -159,8 +161,17 @@ class Link:
         """A datagram ``wait`` read while spinning, not parsed yet."""
         self._serial = self.conn.port if isinstance(self.conn, mavutil.mavserial) else None
         """The pyserial port of a serial link (None otherwise)."""
+        self._tcp_addr = self.conn.destination_addr if isinstance(self.conn, mavutil.mavtcp) else None
+        """The (host, port) a ``tcp:`` link connects to (None otherwise)."""
+        self._tcpin = self.conn if isinstance(self.conn, mavutil.mavtcpin) else None
+        """A ``tcpin:`` server (one client at a time, as pymavlink's)."""
+        self._connecting: socket.socket | None = None
+        """A TCP connection started again (non-blocking), not yet established."""
+        self._device = (f"serial device {self._serial.port}" if self._serial is not None else
+                        f"TCP connection to {self._tcp_addr[0]}:{self._tcp_addr[1]}" if self._tcp_addr else "")
+        """What a lost serial device or TCP connection is called in what the link says ("": neither)."""
         self._reopen_at: float | None = None
-        """While the serial device is lost: when it is next opened again (monotonic s)."""
+        """While the device (or TCP connection) is lost: when it is next opened again (monotonic s)."""
         self._episode = ""
         """"lost" or "open again" once said and no byte read since: a device that keeps failing
         right after it opens says each only once (else a broken line would say so twice a second)."""
@@ -218,8 +229,8 @@ class Link:
         """One write to the connection. UDP with its peer settled goes straight to ``sendto``, where
         mavutil's ``write`` would send it; a send error is counted (mavutil drops it silently)."""
         udp = self._udp
-        if udp is None and self._serial is not None:
-            self._write_serial(data)
+        if udp is None and self._device:
+            self._write_device(data)
             return
         address = _settled_peer(udp) if udp is not None else None
         if address is None:
@@ -230,50 +241,85 @@ class Link:
         except OSError:
             self.counters.tx_errors += 1
 
-    def _write_serial(self, data: bytes) -> None:
-        """A write to the serial device; while it is lost the bytes are dropped and counted."""
+    def _write_device(self, data: bytes) -> None:
+        """A write to the serial device or TCP socket; while it is lost the bytes are dropped and counted."""
         if self._reopen_at is not None:
             self.counters.tx_errors += 1
             return
         try:
-            self._serial.write(data)
+            if self._serial is not None:
+                self._serial.write(data)
+            elif self.conn.port.send(data) < len(data):  # a full socket buffer: the peer's parser resyncs
+                self.counters.tx_errors += 1
+        except BlockingIOError:
+            self.counters.tx_errors += 1
         except OSError as e:  # pyserial's SerialException is an OSError
             self.counters.tx_errors += 1
             self._lose(f"write failed: {e}")
 
     @property
     def device_lost(self) -> bool:
-        """The serial device failed and is closed; it is opened again every ``REOPEN_S``."""
+        """The serial device (or TCP connection) failed and is closed; it is opened again every ``REOPEN_S``."""
         return self._reopen_at is not None
 
     def _lose(self, why: str) -> None:
-        """Close a serial device that failed: reading it again would fail at once, forever."""
+        """Close a device that failed: reading it again would fail at once, forever (and pymavlink's TCP
+        reader would print a line each time)."""
         self.counters.device_lost += 1
         self._reopen_at = time.monotonic() + REOPEN_S
         self._wait_fds = None
         self._reset_parser()
         with contextlib.suppress(OSError):
-            self._serial.close()
+            (self._serial if self._serial is not None else self.conn.port).close()
         if not self._episode:
             self._episode = "lost"
-            self._tell("critical", f"{self.name} link: serial device {self._serial.port} lost ({why}); "
-                                   f"opening it again every {REOPEN_S:g} s")
+            again = "opening it" if self._serial is not None else "connecting"
+            self._tell("critical", f"{self.name} link: {self._device} lost ({why}); {again} again every {REOPEN_S:g} s")
 
     def _reopen(self) -> bool:
-        """Open the lost serial device again (pyserial keeps its settings); True if it opened."""
+        """Open the lost device again (pyserial keeps its settings; TCP connects anew without blocking the
+        loop: the connection started is taken up by a later call); True if it is open."""
         self._reopen_at = time.monotonic() + REOPEN_S
-        try:
-            self._serial.open()
-        except (OSError, ValueError):
-            return False
+        if self._serial is not None:
+            try:
+                self._serial.open()
+            except (OSError, ValueError):
+                return False
+            fd = self._serial.fileno()
+        else:
+            sock = self._tcp_connected()
+            if sock is None:
+                return False
+            self.conn.port = sock
+            fd = sock.fileno()
         self._reopen_at = None
         self._wait_fds = None
-        self.conn.fd = self._serial.fileno()
+        self.conn.fd = fd
         self.counters.device_reopened += 1
         if self._episode == "lost":
             self._episode = "open again"
-            self._tell("info", f"{self.name} link: serial device {self._serial.port} open again")
+            self._tell("info", f"{self.name} link: {self._device} "
+                               f"{'open' if self._serial is not None else 'connected'} again")
         return True
+
+    def _tcp_connected(self) -> socket.socket | None:
+        """The TCP connection started by an earlier call once it is established; else start one (None)."""
+        sock = self._connecting
+        if sock is not None:
+            if not select.select([], [sock], [], 0.0)[1]:
+                return None  # still connecting
+            self._connecting = None
+            if sock.getsockopt(socket.SOL_SOCKET, socket.SO_ERROR) == 0:
+                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                return sock
+            sock.close()
+        sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        sock.setblocking(False)
+        if sock.connect_ex(self._tcp_addr) not in (0, errno.EINPROGRESS):
+            sock.close()
+            return None
+        self._connecting = sock
+        return None
 
     def _tell(self, severity: str, text: str) -> None:
         if self.on_device_event is not None:
@@ -367,8 +413,8 @@ class Link:
             try:
                 data, sender = self._read()
             except OSError as e:
-                if self._serial is not None:
-                    self._lose(f"read failed: {e}")
+                if self._device:
+                    self._lose(f"read failed: {e}" if self._serial is not None else str(e) or type(e).__name__)
                     return None
                 self.counters.rx_bad += 1
                 return []
@@ -387,12 +433,53 @@ class Link:
     def _read(self) -> tuple[bytes, object]:
         udp = self._udp
         if udp is None:
+            if self._tcp_addr is not None:
+                return self._read_tcp(), None
+            if self._tcpin is not None:
+                return self._read_tcpin(), None
             return self.conn.recv(RECV_BYTES), None
         try:
             return udp.port.recvfrom(DATAGRAM_BYTES)
         except (BlockingIOError, InterruptedError, ConnectionRefusedError):
             # Refused: an ICMP answer to an earlier send (the peer is not up yet); nothing to read.
             return b"", None
+
+    def _read_tcp(self) -> bytes:
+        """The bytes waiting on the TCP socket (not through mavtcp's ``recv``, which prints on a closed
+        connection and, not reconnecting, leaves it readable for ever); OSError when it is closed."""
+        try:
+            data = self.conn.port.recv(RECV_BYTES)
+        except (BlockingIOError, InterruptedError):
+            return b""
+        if not data:
+            raise ConnectionResetError("closed by the peer")
+        return data
+
+    def _read_tcpin(self) -> bytes:
+        """The bytes of a ``tcpin:`` server's client, accepting one if there is none. A client that closes
+        is let go, so the next can connect (mavtcpin kept reading the closed socket, for ever)."""
+        server = self._tcpin
+        if server.port is None:
+            try:
+                port, address = server.listen.accept()
+            except (BlockingIOError, InterruptedError):
+                return b""
+            port.setblocking(False)
+            port.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            server.port, server.fd, self._wait_fds = port, port.fileno(), None
+            self._tell("info", f"{self.name} link: TCP client {address[0]}:{address[1]} connected")
+        try:
+            data = server.port.recv(RECV_BYTES)
+        except (BlockingIOError, InterruptedError):
+            return b""
+        except OSError:
+            data = b""
+        if not data:
+            server.port.close()
+            server.port, server.fd, self._wait_fds = None, server.listen.fileno(), None
+            self._reset_parser()
+            self._tell("warning", f"{self.name} link: TCP client gone; listening for the next")
+        return data
 
     def _parse(self, data: bytes) -> list:
         """pymavlink's verdicts on one read; a rejected candidate frame is rescanned from its second byte."""
@@ -455,6 +542,9 @@ class Link:
 
     def close(self) -> None:
         self._pending = None
+        if self._connecting is not None:
+            self._connecting.close()
+            self._connecting = None
         try:
             self.conn.close()
         finally:

@@ -1,0 +1,198 @@
+"""A serial device that goes away (an unplugged USB adapter, a hung-up line) or a TCP peer that closes,
+and comes back: the link closes it, says so once, sleeps instead of spinning on the failing read, and
+opens it again."""
+
+from __future__ import annotations
+
+import socket
+import time
+
+from loop_harness import ReplugNullModem
+
+from autopilot.vehicle.flight_computer import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID
+from autopilot.wire.dialect import MAVLINK
+from autopilot.wire.link import GCS_COMPONENT_ID, GCS_SYSTEM_ID, REOPEN_S, Link
+from autopilot.wire.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID
+
+
+def _heartbeat(link: Link):
+    return link.mav.heartbeat_encode(MAVLINK.MAV_TYPE_FIXED_WING, MAVLINK.MAV_AUTOPILOT_GENERIC, 0, 0, 0)
+
+
+def _received(link: Link, timeout_s: float = 2.0) -> list:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        link.wait(0.02)
+        got = link.recv_all()
+        if got:
+            return got
+    return []
+
+
+def _poll_for(link: Link, seconds: float) -> None:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        link.wait(0.01)
+        link.recv_all()
+
+
+def test_unplugged_serial_device_is_closed_said_once_and_reopened_when_it_returns(tmp_path):
+    modem = ReplugNullModem(str(tmp_path / "ttyUSB0"))
+    far = Link(f"{modem.dev1},115200", SIM_SYSTEM_ID, SIM_COMPONENT_ID, name="far")
+    near = Link(f"{modem.dev2},115200", AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, name="sim")
+    events: list[tuple[str, str]] = []
+    near.on_device_event = lambda severity, text: events.append((severity, text))
+    try:
+        far.send(_heartbeat(far))
+        assert [m.get_type() for m in _received(near)] == ["HEARTBEAT"]
+
+        modem.unplug()
+        cpu0 = time.process_time()
+        _poll_for(near, 3 * REOPEN_S)
+        cpu_s = time.process_time() - cpu0
+        assert near.device_lost
+        # One loss, not a failed read counted as bad data on every poll (the old link counted
+        # 660,000 in 3 s and spun at 66 % CPU); the reopen attempts while the device is absent say nothing.
+        assert near.counters.device_lost == 1 and near.counters.rx_bad == 0
+        assert len(events) == 1 and events[0][0] == "critical"
+        assert "serial device" in events[0][1] and "lost" in events[0][1] and "again every 0.5 s" in events[0][1]
+        # 1.5 s of polling a lost device sleeps: a spinning loop would take about 1.5 s of CPU.
+        assert cpu_s < 0.5
+        near.send(_heartbeat(near))  # dropped and counted, not raised
+        assert near.counters.tx_errors == 1
+
+        modem.replug()
+        _poll_for(near, 2 * REOPEN_S)
+        assert not near.device_lost and near.counters.device_reopened == 1
+        assert events[1] == ("info", f"sim link: serial device {modem.dev2} open again")
+        far.send(_heartbeat(far))
+        assert [m.get_type() for m in _received(near)] == ["HEARTBEAT"]
+        near.send(_heartbeat(near))
+        assert [m.get_type() for m in _received(far)] == ["HEARTBEAT"]
+        assert len(events) == 2
+    finally:
+        near.close()
+        far.close()
+        modem.close()
+
+
+def test_a_second_loss_after_traffic_resumed_is_said_again(tmp_path):
+    """Each loss the user can act on is said: after bytes came through again, a new loss is new news."""
+    modem = ReplugNullModem(str(tmp_path / "ttyACM0"))
+    far = Link(f"{modem.dev1},115200", SIM_SYSTEM_ID, SIM_COMPONENT_ID)
+    near = Link(f"{modem.dev2},115200", AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, name="gcs0")
+    events: list[str] = []
+    near.on_device_event = lambda severity, text: events.append(text)
+    try:
+        for _ in range(2):
+            modem.unplug()
+            _poll_for(near, REOPEN_S)
+            modem.replug()
+            _poll_for(near, 2 * REOPEN_S)
+            far.send(_heartbeat(far))
+            assert _received(near)
+        assert near.counters.device_lost == 2 and near.counters.device_reopened == 2
+        assert [("lost" in t, "open again" in t) for t in events] == [(True, False), (False, True)] * 2
+    finally:
+        near.close()
+        far.close()
+        modem.close()
+
+
+def free_tcp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _listener(port: int = 0) -> socket.socket:
+    srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    srv.bind(("127.0.0.1", port))
+    srv.listen(1)
+    return srv
+
+
+def _accepted(srv: socket.socket, link: Link, seconds: float) -> socket.socket:
+    """The link's connection to ``srv``, accepted while the link polls (its reconnect does not block)."""
+    srv.setblocking(False)
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        try:
+            conn, _ = srv.accept()
+            return conn
+        except BlockingIOError:
+            link.wait(0.01)
+            link.recv_all()
+    raise AssertionError("the link did not connect")
+
+
+def test_a_tcp_peer_that_closes_is_said_once_and_connected_to_again_without_spinning(capsys):
+    """ArduPilot SITL's TCP port 5760 stopped and started again: pymavlink's TCP reader printed "EOF on TCP
+    socket" and returned at once on every read of the closed socket, for ever (115,000 lines and a spinning
+    core a second); the link closes it, says so once and connects again every 0.5 s, never blocking a poll."""
+    srv = _listener()
+    port = srv.getsockname()[1]
+    link = Link(f"tcp:127.0.0.1:{port}", GCS_SYSTEM_ID, GCS_COMPONENT_ID, name="gcs0")
+    events: list[tuple[str, str]] = []
+    link.on_device_event = lambda severity, text: events.append((severity, text))
+    peer = MAVLINK.MAVLink(None, srcSystem=AUTOPILOT_SYSTEM_ID, srcComponent=AUTOPILOT_COMPONENT_ID)
+    heartbeat = MAVLINK.MAVLink_heartbeat_message(MAVLINK.MAV_TYPE_FIXED_WING, MAVLINK.MAV_AUTOPILOT_GENERIC,
+                                                  0, 0, 0, 3)
+    try:
+        conn = _accepted(srv, link, 2.0)
+        conn.sendall(heartbeat.pack(peer))
+        assert [m.get_type() for m in _received(link)] == ["HEARTBEAT"]
+        conn.close()
+        srv.close()  # nothing listens: every reconnect is refused
+        cpu0 = time.process_time()
+        _poll_for(link, 3 * REOPEN_S)
+        cpu_s = time.process_time() - cpu0
+        assert link.device_lost and link.counters.device_lost == 1 and link.counters.rx_bad == 0
+        assert events == [("critical", f"gcs0 link: TCP connection to 127.0.0.1:{port} lost (closed by the peer); "
+                                       "connecting again every 0.5 s")]
+        assert cpu_s < 0.5
+        link.send(_heartbeat(link))
+        assert link.counters.tx_errors == 1
+
+        srv = _listener(port)
+        conn = _accepted(srv, link, 3.0)
+        _poll_for(link, 2 * REOPEN_S)
+        assert not link.device_lost and events[1] == ("info", f"gcs0 link: TCP connection to 127.0.0.1:{port} "
+                                                              "connected again")
+        conn.sendall(heartbeat.pack(peer))
+        assert [m.get_type() for m in _received(link)] == ["HEARTBEAT"]
+        link.send(_heartbeat(link))
+        conn.settimeout(2.0)
+        assert conn.recv(4096)[:1] == b"\xfd"  # a MAVLink 2 frame
+        conn.close()
+        assert "EOF on TCP" not in capsys.readouterr().out
+    finally:
+        link.close()
+        srv.close()
+
+
+def test_a_tcpin_server_lets_a_client_that_closed_go_and_serves_the_next():
+    """`--gcs tcpin:...` (a vehicle's TCP port, as SITL's 5760): pymavlink's server kept reading the first
+    client's closed socket, so no second ground station could ever connect."""
+    port = free_tcp_port()
+    link = Link(f"tcpin:127.0.0.1:{port}", AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, name="gcs0")
+    events: list[str] = []
+    link.on_device_event = lambda severity, text: events.append(text)
+    gcs = MAVLINK.MAVLink(None, srcSystem=GCS_SYSTEM_ID, srcComponent=GCS_COMPONENT_ID)
+    heartbeat = MAVLINK.MAVLink_heartbeat_message(MAVLINK.MAV_TYPE_GCS, MAVLINK.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
+    try:
+        for _ in range(2):
+            client = socket.create_connection(("127.0.0.1", port), timeout=2.0)
+            client.sendall(heartbeat.pack(gcs))
+            assert [m.get_type() for m in _received(link)] == ["HEARTBEAT"]
+            link.send(_heartbeat(link))
+            assert client.recv(4096)[:1] == b"\xfd"
+            client.close()
+            _poll_for(link, 0.2)
+        assert [t.startswith("gcs0 link: TCP client 127.0.0.1:") and t.endswith(" connected") for t in events] \
+            == [True, False] * 2
+        assert events[1] == events[3] == "gcs0 link: TCP client gone; listening for the next"
+        assert link.counters.rx_bad == 0
+    finally:
+        link.close()
