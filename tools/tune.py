@@ -241,6 +241,7 @@ class Evaluator:
         finally:
             store.close()
         self.flown_cells += len({r["key"] for r in rows if not r["cached"]})
+        _check_flown(rows)
         ref = {(r["family"], r["level"], r["point"], r["seed"]): r for r in rows
                if r["controller"] == REFERENCE.label}
         weights = self.objective["families"]
@@ -250,8 +251,10 @@ class Evaluator:
             failed = [r for r in mine if r.get("error") or r.get("diverged")]
             ratios: dict[str, list[float]] = {}
             for r in mine:
+                if r.get("error") or r["rms_mean"] is None:
+                    continue
                 base = ref[(r["family"], r["level"], r["point"], r["seed"])]
-                if not r.get("error") and r["rms_mean"] is not None and base["rms_mean"]:
+                if base["rms_mean"]:
                     ratios.setdefault(self.term(r), []).append(r["rms_mean"] / base["rms_mean"])
             rel = {fam: float(np.mean(v)) for fam, v in ratios.items()}
             rev = float(np.mean([r["rev_per_s"] for r in mine if r.get("rev_per_s") is not None] or [math.inf]))
@@ -269,6 +272,24 @@ class Evaluator:
                         "lost": runs_lost, "failed_cells": len(failed)})
         self.evaluations += len(sets)
         return out
+
+
+class CellsNotFlownError(ValueError):
+    """Cells the engine could not fly (a worker died or runs other code; the reference failed): no cost
+    can be told from them, so the search stops; the same command resumes from the cache."""
+
+
+def _check_flown(rows: list[dict]) -> None:
+    """A worker's failure is not the candidate's (it would be scored as losing every run), and without
+    the reference's RMS e no candidate has a cost."""
+    broken = [r for r in rows if str(r.get("error") or "").startswith("worker:")]
+    if broken:
+        raise CellsNotFlownError(f"{len(broken)} cells not flown ({broken[0]['error']}); run the same "
+                                 "command again to resume from the cache")
+    ref_failed = [r for r in rows if r["controller"] == REFERENCE.label and r.get("error")]
+    if ref_failed:
+        raise CellsNotFlownError(f"the reference (the hybrid law at its defaults) failed in {len(ref_failed)} "
+                                 f"cells ({ref_failed[0]['error']}): no candidate can be scored against it")
 
 
 def first_population(size: int, dims: int, seed: int) -> np.ndarray:

@@ -186,3 +186,21 @@ def test_the_verdict_says_whether_the_search_flew_a_cell_where_the_tuned_set_los
     assert "servo / stop x4 at b (3 of 20: a level the search flew, not at this point)" in text
     other = {"families": {"servo": 1.0}, "train": {"points": ["a"], "seeds": [1], "runs": 4}}
     assert "a level the search never flew" in "\n".join(family_verdict(campaign, a, b, (other,))[0])
+
+
+def test_cells_a_worker_could_not_fly_stop_the_search_instead_of_scoring_the_candidate_as_lost():
+    """A worker that died or runs other code (the source edited during a tune) yields "worker:" error
+    records: scored, they made every candidate look as if it lost all its runs, and a reference cell's
+    error ended the tune in a bare KeyError. The search stops with the reason; a rerun resumes."""
+    from tools.tune import REFERENCE, CellsNotFlownError, _check_flown
+
+    def row(controller: str, error: str = "") -> dict:
+        return {"controller": controller, "family": "jsbsim", "level": "nominal", "point": "", "seed": 1,
+                "error": error, "rms_mean": None if error else 0.01}
+
+    _check_flown([row(REFERENCE.label), row("candidate 0"), row("candidate 1", "JsbsimError: cannot trim")])
+    worker = "worker: RuntimeError: its code (fingerprint 0123456789ab) is not this client's (ba9876543210)"
+    with pytest.raises(CellsNotFlownError, match="1 cells not flown .*fingerprint.*run the same command again"):
+        _check_flown([row(REFERENCE.label), row("candidate 0", worker)])
+    with pytest.raises(CellsNotFlownError, match="the reference .* failed in 1 cells .*cannot trim"):
+        _check_flown([row(REFERENCE.label, "JsbsimError: cannot trim"), row("candidate 0")])
