@@ -10,6 +10,7 @@ plant is chosen in ``tools/schedule_choice.py`` (the schedules belong to the fli
 
 from __future__ import annotations
 
+from autopilot.core.validation import require_in_range
 from sim_bridge.envelope import FlightPoint, get_point
 from sim_bridge.jsbsim_plant import JsbsimPoint
 
@@ -60,8 +61,15 @@ def plant_name(point: PlantPoint) -> str:
     return "jsbsim" if isinstance(point, JsbsimPoint) else "delilah"
 
 
+BIAS_MAX_RAD_S2 = 20.0
+"""Largest pitching-moment bias on dq/dt: 10 x the campaign's harshest (+2) and 4 x the law's whole
+authority at point a (4.9 rad/s^2); beyond it a flight is no test of anything, and a bias of 1e300
+overflowed the simulator's float32 messages."""
+
+
 def check_bias(plant: str, bias_rad_s2: float) -> None:
-    """A pitching-moment bias has no input on a JSBSim aircraft: refuse it up front."""
+    """A bias within +-BIAS_MAX_RAD_S2, and none on a JSBSim aircraft (it has no such input): refused up front."""
+    require_in_range("--bias", bias_rad_s2, -BIAS_MAX_RAD_S2, BIAS_MAX_RAD_S2, "rad/s^2")
     if plant == "jsbsim" and bias_rad_s2 != 0.0:
         raise ValueError(f"--bias {bias_rad_s2:g}: a pitching-moment bias has no input on the JSBSim "
                          "plant: fly it with --plant delilah")

@@ -33,6 +33,9 @@ OBJECTIVE_FORMAT = "pitchloop-objective-1"
 LOST_COST = 1e6
 """The cost of a candidate that loses a run, times 1 + the share of runs lost (a cell that failed
 counts all its runs): any set that keeps control is better, and of two that lose, the one losing fewer."""
+MAX_RUNS = 1000
+"""Largest runs a cell of an objective: the held-out test flies 20, and 1000 already makes a tune of
+hours; a billion was taken, and failed every cell."""
 LIMIT_WEIGHT = 10.0
 """The cost of a term's worst point over its limit (``limits``), per unit of the excess ratio: 1 % over costs 0.1."""
 NOMINAL = "nominal"
@@ -138,10 +141,11 @@ def read_objective(path: Path) -> dict:
         sec = obj.get(part)
         ok = isinstance(sec, dict) and isinstance(sec.get("seeds"), list) and sec["seeds"] \
             and all(isinstance(x, int) and not isinstance(x, bool) and x >= 0 for x in sec["seeds"]) \
-            and isinstance(sec.get("runs"), int) and not isinstance(sec["runs"], bool) and sec["runs"] >= 1
+            and isinstance(sec.get("runs"), int) and not isinstance(sec["runs"], bool) \
+            and 1 <= sec["runs"] <= MAX_RUNS
         if not ok:
             raise ValueError(f"--objective {path}: \"{part}\" needs \"seeds\" (a list of integers >= 0) and "
-                             "\"runs\" (an integer >= 1)")
+                             f"\"runs\" (an integer in 1..{MAX_RUNS})")
         if "points" in sec:
             points = sec["points"]
             if not isinstance(points, list) or not points:
@@ -274,9 +278,10 @@ class Evaluator:
         return out
 
 
-class CellsNotFlownError(ValueError):
+class CellsNotFlownError(RuntimeError):
     """Cells the engine could not fly (a worker died or runs other code; the reference failed): no cost
-    can be told from them, so the search stops; the same command resumes from the cache."""
+    can be told from them, so the search stops; the same command resumes from the cache. Not a
+    ValueError: scipy's differential evolution would take it for a faulty map and raise its own."""
 
 
 def _check_flown(rows: list[dict]) -> None:

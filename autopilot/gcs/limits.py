@@ -11,6 +11,9 @@ from dataclasses import dataclass
 
 MESSAGES_PER_POLL = 64
 """Ground-station messages a link may have handled per poll: at ~50 us each, 3 ms of a 15.6 ms frame."""
+BYTES_PER_POLL = 8192
+"""Bytes a link may have read per poll (one datagram more may end past it): garbage costs pymavlink's
+parser about 0.15 us a byte, so 1-2 ms; 1.6 MB/s at 200 polls a second, far above any ground station."""
 
 
 @dataclass(frozen=True)

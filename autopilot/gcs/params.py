@@ -98,6 +98,9 @@ class ParamProtocol:
         self.params = params
         self.vehicle = vehicle
         self.statustext = statustext
+        self._told_version = params.version
+        self._told = dict(params.items())
+        """The values this link has been told (by an echo or an announcement) as of ``_told_version``."""
 
     def handlers(self) -> dict[str, Callable[[object], None]]:
         return {"PARAM_REQUEST_LIST": self.on_request_list, "PARAM_REQUEST_READ": self.on_request_read,
@@ -157,10 +160,25 @@ class ParamProtocol:
             return
         self.vehicle.count("gcs_param_set")
         self.link.send(self.param_value(name))
+        self._told[name] = self.params[name]
         if stored != value:
             # An integer parameter keeps the whole number (ArduPilot's cast); say so, since the
             # sender compares the echo with what it sent and reports a mismatch without a reason.
             self.statustext(MAVLINK.MAV_SEVERITY_NOTICE, f"{name} is a whole number: {value:g} stored as {stored:g}")
+
+    def announce_changes(self) -> None:
+        """PARAM_VALUE of each parameter changed since this link was last told, by another link's
+        PARAM_SET or anything else: every station sees a change, as ArduPilot's and PX4's send it on
+        every channel (a second station would otherwise show, and may write back, the old value)."""
+        params = self.params
+        if params.version == self._told_version:
+            return
+        self._told_version = params.version
+        for name, value in params.items():
+            if self._told.get(name) != value:
+                self._told[name] = value
+                self.link.send(self.param_value(name))
+                self.vehicle.count("gcs_param_announced")
 
     def refuse_set(self, msg) -> None:
         """The protocol's answer to a PARAM_SET from a station that may not control: PARAM_VALUE with

@@ -13,7 +13,7 @@ from collections.abc import Callable, Iterable, Mapping
 
 from autopilot.gcs.commands_modes import CommandProtocol, Request
 from autopilot.gcs.ftp import FtpProtocol
-from autopilot.gcs.limits import MESSAGES_PER_POLL, RequestLimiter
+from autopilot.gcs.limits import BYTES_PER_POLL, MESSAGES_PER_POLL, RequestLimiter
 from autopilot.gcs.missions import MissionProtocol
 from autopilot.gcs.params import ParamProtocol
 from autopilot.gcs.signing import SIGNED_ONLY_IDS, SigningPolicy
@@ -97,13 +97,17 @@ class GroundStation:
     # --- input -------------------------------------------------------------------
     def handle(self, now_s: float, budget: int = MESSAGES_PER_POLL) -> list[Request]:
         """Handle up to ``budget`` messages of the link (the queued ones first), from at most ``budget``
-        reads, answer the protocol requests among them, and return the vehicle requests."""
+        reads and about ``BYTES_PER_POLL`` bytes, answer the protocol requests among them, and return the
+        vehicle requests."""
         requests: list[Request] = []
         queued = self._queued
         reads = 0
+        counters = self.link.counters
+        bytes_end = counters.rx_bytes + BYTES_PER_POLL
         while budget > 0:
             if not queued:
-                if reads == budget:  # datagrams of nothing valid cost a read each: bounded too
+                # datagrams of nothing valid cost a read each, garbage its parse: both bounded too
+                if reads == budget or counters.rx_bytes >= bytes_end:
                     break
                 read = self.link.read_once()
                 if read is None:
@@ -129,12 +133,21 @@ class GroundStation:
             self.vehicle.count("gcs_own_echo")
             return None
         self.last_heard_s = now_s
-        self.vehicle.count("gcs_rx_unknown" if kind.startswith("UNKNOWN_") else f"gcs_rx_{kind}")
+        if kind.startswith("UNKNOWN_"):
+            # An id the dialect does not know (its CRC unchecked): nothing answers it, and a counter or a
+            # rate bucket per id would let a sender of made-up ids grow memory without bound.
+            self.vehicle.count("gcs_rx_unknown")
+            return None
+        self.vehicle.count(f"gcs_rx_{kind}")
         self._warn_new_peer(msg.get_srcSystem())
         if not addressed_to_us(msg):
             self.vehicle.count("gcs_not_for_us")
             return None
         if self.signing.refuses(msg):
+            return None
+        handler = self._handlers.get(kind)
+        if handler is None:  # nothing to answer, so nothing to meter (no bucket per kind heard)
+            self.vehicle.count(f"gcs_ignored_{kind}")
             return None
         sender = msg.get_srcSystem()
         if not self.limiter.allow(kind, sender, sender in self.gcs_sysids, now_s):
@@ -144,10 +157,6 @@ class GroundStation:
         if not self.may_control(msg):
             self.vehicle.count("gcs_denied_sysid")
             self._refusals[kind](msg)
-            return None
-        handler = self._handlers.get(kind)
-        if handler is None:
-            self.vehicle.count(f"gcs_ignored_{kind}")
             return None
         try:
             return handler(msg)
@@ -176,5 +185,6 @@ class GroundStation:
 
     def publish(self, now_s: float) -> None:
         """HEARTBEAT, SYS_STATUS and SYSTEM_TIME at 1 Hz and on each mode change, telemetry at its
-        rates (``Telemetry``); call it often (e.g. each poll)."""
+        rates (``Telemetry``), and a parameter another link changed; call it often (e.g. each poll)."""
+        self.param_protocol.announce_changes()
         self.telemetry.publish(now_s)

@@ -21,6 +21,11 @@ SCHEDULES_DIR = Path(__file__).resolve().parent.parent / "schedules"
 """Schedules shipped with pitchloop, loadable by name (``T38`` is ``schedules/T38.json``)."""
 
 
+GAIN_MAX = 1e4
+"""Largest K1 and K2 a schedule may give: 500 x the shipped schedules' largest (18, the T-38's). A
+coefficient of 1e41 gave gains no float32 telemetry field holds and crashed the flight computer."""
+
+
 @dataclass(slots=True)  # per-frame record, not frozen: see autopilot/wire/frames.py
 class ScheduledGains:
     """K1, K2 and whether the inputs had to be clamped to the envelope."""
@@ -85,6 +90,9 @@ class GainSchedule:
         if not (np.all(np.isfinite(g.K1) & (g.K1 > 0.0)) and np.all(np.isfinite(g.K2) & (g.K2 > 0.0))):
             raise ValueError(f"schedule {self.name!r}: K1 and K2 must be > 0 over the whole envelope "
                              f"(min K1 {g.K1.min():.4g}, min K2 {g.K2.min():.4g})")
+        if not (g.K1.max() <= GAIN_MAX and g.K2.max() <= GAIN_MAX):
+            raise ValueError(f"schedule {self.name!r}: K1 and K2 must be at most {GAIN_MAX:g} over the whole "
+                             f"envelope (max K1 {g.K1.max():.4g}, max K2 {g.K2.max():.4g})")
 
     def gains(self, p_psf, mach) -> ScheduledGains:
         """K1, K2 at (p, M) clamped to the envelope (floats or arrays)."""

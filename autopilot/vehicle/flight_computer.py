@@ -374,7 +374,7 @@ class FlightComputer:
             for request in g.handle(now):
                 self.apply(request)
         if self.param_store is not None:
-            self.param_store.sync(now)  # an accepted PARAM_SET is on disk before the next poll
+            self.param_store.sync(now)  # an accepted PARAM_SET goes to the writer thread at once
         now = time.monotonic()
         self.check_failsafe(now)
         d = self.decoder.stats

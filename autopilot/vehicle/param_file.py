@@ -13,6 +13,7 @@ import os
 import re
 import stat
 import tempfile
+import threading
 import zlib
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -194,8 +195,11 @@ def format_param_file(params: Mapping[str, float], integer: Callable[[str], bool
 
 def write_param_file(path: str | Path, table: ParamTable) -> None:
     """Write every parameter of ``table`` to ``path`` atomically."""
-    p = Path(path)
-    text = format_param_file(table, lambda name: table.spec(name).integer)
+    _write_atomically(Path(path), format_param_file(table, lambda name: table.spec(name).integer))
+
+
+def _write_atomically(p: Path, text: str) -> None:
+    """``text`` to ``p`` through a synced temporary file renamed over it: the file is the old or the new."""
     try:
         mode = p.stat().st_mode & 0o777  # keep the file's permissions (mkstemp's are 0600)
     except FileNotFoundError:
@@ -220,11 +224,15 @@ SAVE_RETRY_S = 1.0
 class ParamStore:
     """Saves ``table`` to ``path`` whenever it has changed (``table.version``) since the last save.
 
-    The flight computer calls ``sync(now_s)`` once a poll, after the ground stations' PARAM_SETs: an
-    accepted change is on disk within one poll (5 ms). A failed write never stops the flight: it is
-    reported through ``report(severity, text)`` (the flight computer's: stderr, every ground
-    station's STATUSTEXT) and tried again every SAVE_RETRY_S until it succeeds, which is reported
-    too. A write killed part way leaves a temporary file: removed when the store opens.
+    The flight computer calls ``sync(now_s)`` once a poll, after the ground stations' PARAM_SETs. The
+    write (a synced temporary file renamed over the old one: 4-13 ms on ext4, more on an SD card) is a
+    writer thread's, so it never costs the loop a frame: ``sync`` only formats the text of a new
+    version and hands it over, and takes back what finished. An accepted change is on disk a write
+    later; changes made meanwhile are written together, the latest values. A failed write never stops
+    the flight: it is reported through ``report(severity, text)`` (the flight computer's: stderr, every
+    ground station's STATUSTEXT) and tried again every SAVE_RETRY_S until it succeeds, which is
+    reported too. ``close`` waits for the last write. A write killed part way leaves a temporary file:
+    removed when the store opens.
     """
 
     def __init__(self, path: str | Path, table: ParamTable,
@@ -239,6 +247,14 @@ class ParamStore:
         """Why the last save failed (None: the file holds the table, or will at the next change)."""
         self._retry_s = -math.inf
         self._reported = -1
+        self._in_flight: int | None = None
+        """The version the writer holds (None: it is idle)."""
+        self._job: tuple[int, str] | None = None
+        self._result: tuple[int, str | None] | None = None
+        """(version, why it failed or None) of the write that finished, for the next ``sync``."""
+        self._cond = threading.Condition()
+        self._thread: threading.Thread | None = None
+        self._closed = False
         self.removed_temporaries = self._remove_temporaries()
 
     def _remove_temporaries(self) -> int:
@@ -251,16 +267,31 @@ class ParamStore:
         return n
 
     def sync(self, now_s: float) -> bool:
-        """Save if changed (and, after a failure, once SAVE_RETRY_S has passed); True when a save happened."""
+        """Take back the write that finished (reported if it failed, or succeeded after failures) and hand a
+        changed table to the writer (after a failure, once SAVE_RETRY_S has passed); True when a save finished."""
+        with self._cond:
+            result, self._result = self._result, None
+            if result is not None:
+                self._in_flight = None
+        saved = result is not None and self._finished(*result, now_s)
         version = self.table.version
-        if version == self.saved_version or (version == self._reported and now_s < self._retry_s):
-            return False  # a new change is tried at once; only the retries of one wait
-        try:
-            write_param_file(self.path, self.table)
-        except OSError as e:
+        if self._in_flight is not None or self._closed or version == self.saved_version \
+                or (version == self._reported and now_s < self._retry_s):
+            return saved  # a new change is tried at once; only the retries of one wait
+        text = format_param_file(self.table, lambda name: self.table.spec(name).integer)
+        with self._cond:
+            self._in_flight = version
+            self._job = (version, text)
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._write_loop, name="param-store", daemon=True)
+                self._thread.start()
+            self._cond.notify_all()
+        return saved
+
+    def _finished(self, version: int, why: str | None, now_s: float) -> bool:
+        if why is not None:
             self.failures += 1
             self._retry_s = now_s + SAVE_RETRY_S
-            why = e.strerror or str(e)
             if self.failing != why or self._reported != version:  # each new change hears it, not each retry
                 self._reported = version
                 self.report("error", f"parameters NOT stored in {self.path}: {why}; in force until exit, "
@@ -273,3 +304,37 @@ class ParamStore:
             self.report("notice", f"parameters stored in {self.path} after {self.failures} failed saves")
             self.failing = None
         return True
+
+    def _write_loop(self) -> None:
+        while True:
+            with self._cond:
+                while self._job is None and not self._closed:
+                    self._cond.wait()
+                if self._job is None:
+                    return
+                (version, text), self._job = self._job, None
+            try:
+                _write_atomically(self.path, text)
+                why = None
+            except OSError as e:
+                why = e.strerror or str(e)
+            with self._cond:
+                self._result = (version, why)
+                self._cond.notify_all()
+
+    def settle(self, timeout_s: float = 10.0) -> bool:
+        """Wait until the writer has finished what it holds (True), at most ``timeout_s``; the next
+        ``sync`` takes the result."""
+        with self._cond:
+            return self._cond.wait_for(lambda: self._in_flight is None or self._result is not None, timeout_s)
+
+    def close(self, now_s: float = math.inf, timeout_s: float = 10.0) -> None:
+        """Write what has changed (failures reported as ever) and stop the writer: at exit."""
+        self.sync(now_s)
+        self.settle(timeout_s)
+        self.sync(now_s)
+        with self._cond:
+            self._closed = True
+            self._cond.notify_all()
+        if self._thread is not None:
+            self._thread.join(timeout_s)

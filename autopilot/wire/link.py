@@ -12,6 +12,7 @@ import errno
 import hashlib
 import select
 import socket
+import struct
 import time
 from collections.abc import Callable, Collection, Iterator
 from dataclasses import dataclass
@@ -34,6 +35,20 @@ RECV_BYTES = 4096
 """Largest serial read per call."""
 DATAGRAM_BYTES = 65535
 """Largest UDP datagram: read whole, so a datagram is never split across reads."""
+DATAGRAM_PARSE_BYTES = 4096
+"""Of one datagram, the bytes given to the parser; the rest is dropped (``rx_oversize``). A datagram
+is a few MAVLink frames (at most 280 bytes each; a lockstep frame with ``--truth`` about 500 bytes),
+and pymavlink's parser walks garbage a byte at a time in Python: 65,000 bytes of it cost 0.4 s, a
+stall of the control loop that any sender could cause with one datagram."""
+RESYNCS_PER_READ = 16
+"""Rejected candidate frames rescanned per read (a datagram, or the serial bytes waiting); past it
+the rest of the read is dropped: each costs a candidate's decode, and a read of 0xFD bytes is all
+candidates. A corrupted byte on a serial line costs one or two."""
+UDP_CLIENTS_MAX = 8
+"""Addresses a UDP server (``udpin:``) sends to; every message goes to each, so more would let any
+host that sends one valid message multiply what the loop sends (1000 of them failed it safe)."""
+UDP_CLIENT_TIMEOUT_S = 10.0
+"""A UDP client silent this long is no longer sent to (mavutil's ``timeout``; it keeps the last one)."""
 REOPEN_S = 0.5
 """How often a serial device that failed (unplugged, hung up) is opened again."""
 _MAGIC = (MAVLINK.PROTOCOL_MARKER_V1, MAVLINK.PROTOCOL_MARKER_V2)
@@ -48,17 +63,28 @@ class LinkCounters:
     rx_bad: int = 0
     """BAD_DATA verdicts of pymavlink's parser (bad prefix, CRC, signature, length)."""
     tx_messages: int = 0
+    tx_unpackable: int = 0
+    """Messages not sent: a field held a value its type cannot (a float beyond float32, an int out of
+    range); dropped and counted rather than raised into the loop that sent them."""
     tx_errors: int = 0
     """Datagrams the socket refused on the direct ``sendto`` path (a settled UDP peer); writes through
     mavutil (a first ``udpout`` write, a server with several clients) drop an error silently, as before."""
     rx_rejected: int = 0
+    rx_bytes: int = 0
+    """Bytes read (of a datagram, at most ``DATAGRAM_PARSE_BYTES`` count)."""
     rx_datagrams: int = 0
     rx_partial: int = 0
     """Datagrams that ended inside a frame: the partial frame was dropped, not carried over."""
     rx_resync: int = 0
     """Rejected candidate frames rescanned from their second byte."""
+    rx_oversize: int = 0
+    """Datagrams longer than ``DATAGRAM_PARSE_BYTES``: the rest was dropped unparsed."""
+    rx_dropped_reads: int = 0
+    """Reads whose rest was dropped after ``RESYNCS_PER_READ`` rejected candidates."""
     rx_stray_datagrams: int = 0
     """Datagrams with no valid message from an accepted peer (their sender is not replied to)."""
+    rx_clients_refused: int = 0
+    """Datagrams of a new sender not taken as a UDP client: the table of ``UDP_CLIENTS_MAX`` was full."""
     device_lost: int = 0
     """Times the serial device failed (a read or write error: unplugged, hung up) and was closed."""
     device_reopened: int = 0
@@ -104,6 +130,12 @@ def wait_readable(fds: list[int], timeout_s: float, spin_s: float = 0.0) -> bool
             if time.perf_counter() >= end:
                 break
     return bool(select.select(fds, [], [], max(timeout_s, 0.0))[0])
+
+
+def _next_magic(buf: bytes | bytearray, start: int) -> int:
+    """Where the next MAVLink start byte (v2 0xFD, v1 0xFE) is in ``buf`` from ``start``; -1 if none."""
+    v2, v1 = buf.find(b"\xfd", start), buf.find(b"\xfe", start)
+    return v1 if v2 < 0 else v2 if v1 < 0 else min(v1, v2)
 
 
 def _settled_peer(udp: mavutil.mavudp):
@@ -156,6 +188,10 @@ class Link:
         self._wait_fds: list[int] | None = None
         self.peers = frozenset(peers) if peers is not None else None
         self._udp = self.conn if isinstance(self.conn, mavutil.mavudp) else None
+        if self._udp is not None and self._udp.udp_server:
+            self._udp.timeout = UDP_CLIENT_TIMEOUT_S
+        self._signed_clients: set = set()
+        """UDP clients heard with a validly signed message (kept when the client table is full)."""
         self._collect = _Collect()
         self._pending: tuple[bytes, object] | None = None
         """A datagram ``wait`` read while spinning, not parsed yet."""
@@ -216,9 +252,14 @@ class Link:
         real, mav.file = mav.file, self._collect
         try:
             for msg in msgs:
-                mav.send(msg)
+                try:
+                    mav.send(msg)
+                except (struct.error, OverflowError):  # a field its type cannot hold (1e41 in a float32)
+                    self.counters.tx_unpackable += 1
         finally:
             mav.file = real
+        if not parts:
+            return
         self._write(parts[0] if len(parts) == 1 else b"".join(parts))
         self.counters.tx_messages += len(parts)
         if self.tlog is not None:
@@ -421,6 +462,10 @@ class Link:
         if not data:
             return None
         self._episode = ""
+        if len(data) > DATAGRAM_PARSE_BYTES and self._udp is not None:
+            self.counters.rx_oversize += 1
+            data = data[:DATAGRAM_PARSE_BYTES]
+        self.counters.rx_bytes += len(data)
         good = self._parse(data)
         if self._udp is not None:
             self._end_datagram(good, sender)
@@ -482,9 +527,17 @@ class Link:
         return data
 
     def _parse(self, data: bytes) -> list:
-        """pymavlink's verdicts on one read; a rejected candidate frame is rescanned from its second byte."""
+        """pymavlink's verdicts on one read; a rejected candidate frame is rescanned from its second byte,
+        at most ``RESYNCS_PER_READ`` times a read."""
         mav = self.mav
         good = []
+        resyncs = 0
+        start = _next_magic(data, 0) if mav.buf_len() == 0 else 0
+        if start != 0:  # garbage before the first frame, skipped at C speed (pymavlink walks it in Python)
+            self.counters.rx_bad += 1
+            if start < 0:
+                return good
+            data = data[start:]
         try:
             msg = mav.parse_char(data)
             while msg is not None:
@@ -495,10 +548,24 @@ class Link:
                     raw = msg.data
                     # A frame refused for its signature was intact (its CRC held): nothing to rescan.
                     if len(raw) > 1 and raw[0] in _MAGIC and msg.reason != "Invalid signature":
-                        mav.buf = bytearray(raw[1:]) + mav.buf[mav.buf_index:]
-                        mav.buf_index = 0
+                        resyncs += 1
+                        if resyncs > RESYNCS_PER_READ:
+                            self.counters.rx_dropped_reads += 1
+                            self._reset_parser()
+                            break
+                        if mav.buf_index == 0:  # the parser emptied its buffer with the candidate
+                            mav.buf = bytearray(raw[1:])
+                        else:  # the candidate's bytes are still there, just behind the index
+                            mav.buf_index -= len(raw) - 1
                         mav.expected_length = _FRESH_EXPECTED_LENGTH
                         self.counters.rx_resync += 1
+                        nxt = _next_magic(mav.buf, mav.buf_index)
+                        if nxt != mav.buf_index:  # the bytes up to the next magic byte: as pymavlink's "Bad prefix"
+                            self.counters.rx_bad += 1
+                            if nxt < 0:
+                                self._reset_parser()
+                                break
+                            mav.buf_index = nxt
                 msg = mav.parse_char(b"")
         except Exception:  # noqa: BLE001 - a malformed packet must never stop the process
             self.counters.rx_bad += 1
@@ -530,11 +597,32 @@ class Link:
             c.rx_stray_datagrams += 1
             return
         if udp.udp_server:
-            if sender not in udp.clients:
-                udp.clients.add(sender)
-                udp.clients_last_alive[sender] = time.time()
+            if sender not in udp.clients and not self._room_for(udp, m._signed):
+                c.rx_clients_refused += 1
+                return
+            udp.clients.add(sender)
+            udp.clients_last_alive[sender] = time.time()  # mavutil's write forgets one silent for ``timeout``
+            if m._signed:
+                self._signed_clients.add(sender)
         elif udp.broadcast:
             udp.last_address = sender
+
+    def _room_for(self, udp: mavutil.mavudp, signed: bool) -> bool:
+        """Whether a new UDP client may join (at most ``UDP_CLIENTS_MAX``; every message goes to each): on a
+        signed link a validly signed sender takes the place of the unsigned one heard longest ago."""
+        clients = udp.clients
+        if len(clients) < UDP_CLIENTS_MAX:
+            return True
+        if not (signed and self._signing_key is not None):
+            return False
+        self._signed_clients &= clients
+        unsigned = [a for a in clients if a not in self._signed_clients]
+        if not unsigned:
+            return False
+        oldest = min(unsigned, key=lambda a: udp.clients_last_alive.get(a, 0.0))
+        clients.discard(oldest)
+        udp.clients_last_alive.pop(oldest, None)
+        return True
 
     def flush_log(self) -> None:
         if self.tlog is not None:

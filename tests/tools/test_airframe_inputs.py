@@ -155,13 +155,17 @@ def test_design_for_delilah_refuses_grid_options_it_ignores(capsys):
 
 
 def test_a_servo_command_from_a_hostile_schedule_stays_in_range():
-    """Guard rail for the above (passes today): a finite but absurd schedule (K1 ~ 1e297)
-    still gives the servo finite commands within its travel."""
+    """A finite but absurd schedule (K1 ~ 1e297) is refused: its gains overflowed the float32
+    telemetry and crashed the flight computer. The largest it accepts (GAIN_MAX everywhere) still
+    gives the servo finite commands within its travel."""
     from autopilot.loop.pitch_loop import PitchLoop
+    from autopilot.loop.scheduler import GAIN_MAX
     from sim_bridge.envelope import get_point
     from sim_bridge.world import SimWorld
 
-    sched = GainSchedule("absurd", (1e300, 0.0, 0.0, 0.0, 1.0), (1.0, 0.0, 0.0, 0.0, 1.0))
+    with pytest.raises(ValueError, match="at most 10000"):
+        GainSchedule("absurd", (1e300, 0.0, 0.0, 0.0, 1.0), (1.0, 0.0, 0.0, 0.0, 1.0))
+    sched = GainSchedule("largest", (0.0, 0.0, 0.0, 0.0, GAIN_MAX), (0.0, 0.0, 0.0, 0.0, GAIN_MAX))
     world = SimWorld(get_point("a"), 1, "none", 0)
     loop = PitchLoop(schedule=sched)
     for k in range(64 * 3):

@@ -15,12 +15,15 @@ LINK = "udpout:127.0.0.1:9"  # never opened: every case is refused before any I/
 
 # (argv, the option, the offending value as typed, the allowed range as the message states it)
 REFUSED = [
-    (["simulate", "--bias", "nan"], "--bias", "nan", "a finite number"),
-    (["simulate", "--bias", "inf"], "--bias", "inf", "a finite number"),
-    (["simulate", "--bias=-inf"], "--bias", "-inf", "a finite number"),  # "--bias -inf" reads as an option
-    (["simulate", "--bias", "abc"], "--bias", "abc", "a finite number"),
-    (["demo", "--bias", "nan"], "--bias", "nan", "a finite number"),
-    (["demo", "--bias", "inf"], "--bias", "inf", "a finite number"),
+    (["simulate", "--bias", "nan"], "--bias", "nan", "a number in [-20, 20]"),
+    (["simulate", "--bias", "inf"], "--bias", "inf", "a number in [-20, 20]"),
+    (["simulate", "--bias=-inf"], "--bias", "-inf", "a number in [-20, 20]"),  # "--bias -inf" reads as an option
+    (["simulate", "--bias", "abc"], "--bias", "abc", "a number in [-20, 20]"),
+    (["demo", "--bias", "nan"], "--bias", "nan", "a number in [-20, 20]"),
+    (["demo", "--bias", "inf"], "--bias", "inf", "a number in [-20, 20]"),
+    # 1e300 overflowed the simulator's float32 SIM_STATE and crashed the bridge mid-flight
+    (["demo", "--bias", "1e300"], "--bias", "1e300", "a number in [-20, 20]"),
+    (["simulate", "--bias", "-20.5"], "--bias", "-20.5", "a number in [-20, 20]"),
     (["simulate", "--runs", "0"], "--runs", "0", "a whole number >= 1"),
     (["simulate", "--runs", "-2"], "--runs", "-2", "a whole number >= 1"),
     (["envelope", "--runs", "0"], "--runs", "0", "a whole number >= 1"),
@@ -158,3 +161,39 @@ def test_helpers_accept_their_boundaries_and_refuse_just_beyond():
                         (options.float_in(0.0, 1.0, lo_open=True), "0")]:
         with pytest.raises(argparse.ArgumentTypeError, match=f"got {text!r}"):
             parse(text)
+
+
+@pytest.mark.parametrize("argv", [
+    ["monitor", "udpin:0.0.0.0:99999", "--duration", "1"],
+    ["replay", "play", "x.tlog", "--out", "udpout:127.0.0.1:99999"],
+])
+def test_a_port_out_of_range_is_refused_as_an_argument_not_a_traceback(argv, capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(argv)
+    assert exc.value.code == 2
+    assert "must be a whole number in 1..65535, got '99999'" in _one_line(capsys.readouterr().err)
+
+
+def test_a_file_to_write_in_a_missing_directory_is_refused_before_any_work(tmp_path, capsys):
+    """It was found after the flight (or the whole tune), and what came after it was not written either."""
+    for argv in (["simulate", "--json", str(tmp_path / "no" / "s.json")],
+                 ["tune", "--law", "pid", "--write", str(tmp_path / "no" / "x.parm")],
+                 ["report", "x.tlog", "--plot", str(tmp_path)]):
+        with pytest.raises(SystemExit) as exc:
+            cli.main(argv)
+        assert exc.value.code == 2
+        assert "no directory" in (line := _one_line(capsys.readouterr().err)) or "is a directory" in line
+
+
+def test_an_output_that_is_the_input_is_refused_and_the_input_kept(tmp_path, capsys):
+    """`report X.tlog --json X.tlog` replaced the flight log with 3 kB of JSON."""
+    log = tmp_path / "flight.tlog"
+    log.write_bytes(b"\x00" * 64)
+    params = tmp_path / "p.parm"
+    params.write_text("PTCH_LAMBDA 6\n")
+    for argv, what in ((["report", str(log), "--json", str(log)], "the tlog"),
+                       (["replay", "refly", str(log), "--plot", str(log)], "the tlog"),
+                       (["simulate", "--params", str(params), "--json", str(params)], "--params")):
+        assert cli.main(argv) == 2
+        assert f"is the file of {what}: it would be overwritten" in _one_line(capsys.readouterr().err)
+    assert log.read_bytes() == b"\x00" * 64 and params.read_text() == "PTCH_LAMBDA 6\n"

@@ -67,6 +67,8 @@ def test_the_region_map_takes_the_whole_box_into_the_region_and_keeps_the_defaul
     ({"families": {"gust": -1.0}}, "positive number"),
     ({"test": {"seeds": [1], "runs": 2}}, "must not be training seeds"),
     ({"format": "other"}, "not a pitchloop-objective-1 file"),
+    ({"train": {"points": ["a"], "seeds": [1], "runs": 10**9}}, r"an integer in 1\.\.1000"),
+    ({"test": {"seeds": [2], "runs": 0}}, r"an integer in 1\.\.1000"),
 ])
 def test_a_bad_objective_file_is_refused_with_the_reason(tmp_path, change, message):
     obj = tmp_path / "bad.json"

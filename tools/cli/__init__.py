@@ -25,7 +25,7 @@ from tools.cli import (
     simulate,
     tune,
 )
-from tools.cli.options import OneLineArgumentParser
+from tools.cli.options import OneLineArgumentParser, check_outputs_spare_inputs
 
 
 def version_text() -> str:
@@ -71,6 +71,7 @@ def _stdout_closed() -> int:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        check_outputs_spare_inputs(args)
         rc = int(args.func(args) or 0)
         sys.stdout.flush()  # a closed pipe is found here, not at exit where it cannot be caught
         return rc
@@ -79,6 +80,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, KeyError, OSError) as exc:
         name = " ".join(filter(None, (args.command, getattr(args, "replay_command", None))))
         print(f"pitchloop {name}: error: {exc}", file=sys.stderr)
+        return 2
+    except MemoryError:
+        print(f"pitchloop {args.command}: error: not enough memory for this run (fewer --runs?)", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"pitchloop {args.command}: interrupted", file=sys.stderr)

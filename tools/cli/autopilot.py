@@ -39,6 +39,8 @@ def cmd_autopilot(args: argparse.Namespace) -> int:
     try:
         fc.run(lambda: stop["flag"], args.exit_idle)
     finally:
+        if fc.param_store is not None:
+            fc.param_store.close()  # the last change on disk before the links go (a failure is said)
         for link in [fc.sim, *(g.link for g in fc.gcs)]:
             link.close()
     c = fc.vehicle.counters

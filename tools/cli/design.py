@@ -9,7 +9,6 @@ import argparse
 import math
 import sys
 from collections.abc import Sequence
-from pathlib import Path
 
 from rich import box
 from rich.table import Table
@@ -102,6 +101,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"grid Mach numbers (default {DEFAULT_MACHS[0]:g} to {DEFAULT_MACHS[-1]:g} in 0.05 steps)")
     p.add_argument("--p-range", type=options.positive_float, nargs=2,
                    metavar=("LO", "HI"), help="dynamic-pressure limits of the grid [psf] (the paper's 200 900)")
-    p.add_argument("--json", type=Path, metavar="FILE", help="write the design: schedule, models, gains, residuals")
-    p.add_argument("--plot", type=Path, metavar="FILE", help="per-model gains against the fit")
+    p.add_argument("--json", type=options.output_file, metavar="FILE",
+                   help="write the design: schedule, models, gains, residuals")
+    p.add_argument("--plot", type=options.output_file, metavar="FILE", help="per-model gains against the fit")
     p.set_defaults(func=cmd_design)

@@ -72,7 +72,7 @@ def cmd_monitor(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("monitor", help="live terminal dashboard of a vehicle on a MAVLink link or tlog")
-    p.add_argument("link", nargs="?", default=DEFAULT_LINK,
+    p.add_argument("link", nargs="?", default=DEFAULT_LINK, type=options.link_or_log,
                    help=f"pymavlink connection string, DEV,BAUD for a serial device, or a .tlog file "
                         f"(default {DEFAULT_LINK})")
     p.add_argument("--sysid", type=options.sysid, help="vehicle system id (default: the first vehicle HEARTBEAT)")

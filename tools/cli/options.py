@@ -13,6 +13,7 @@ import contextlib
 import math
 import os
 from collections.abc import Callable, Iterable
+from pathlib import Path
 from typing import NoReturn
 
 from autopilot.core.scenario import Scenario
@@ -26,6 +27,7 @@ from sim_bridge.envelope import point_ids as envelope_point_ids
 from sim_bridge.faults import FAULT_NAMES, WorldFaults, faults_from_items
 from sim_bridge.jsbsim_plant import AIRCRAFT, ALTITUDE_FT, MACH
 from sim_bridge.plant_choice import (
+    BIAS_MAX_RAD_S2,
     DEFAULT_AIRCRAFT,
     DEFAULT_ALTITUDE_FT,
     DEFAULT_MACH,
@@ -154,13 +156,53 @@ def link_url(text: str) -> str:
             raise argparse.ArgumentTypeError(f"must be SCHEME:HOST:PORT, got {text!r}")
         port(port_text)
         return text
+    dev, sep, baud = text.rpartition(",")
+    if sep and dev:  # any path to a serial device (a /dev/serial/by-id link, a pty's name)
+        int_in(1)(baud)
+        return text
     if text.startswith(("/dev/", "COM")):
-        dev, sep, baud = text.partition(",")
-        if sep:
-            int_in(1)(baud)
         return text
     raise argparse.ArgumentTypeError(
         f"must be udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or a serial DEV,BAUD, got {text!r}")
+
+
+def output_file(text: str) -> Path:
+    """An argparse ``type``: a file to write, refused before any work when it cannot be one (its
+    directory missing, or a directory itself) rather than after a run whose result is then lost."""
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r} is a directory, not a file to write")
+    parent = path.resolve().parent
+    if not parent.is_dir():
+        raise argparse.ArgumentTypeError(f"no directory {str(parent)!r} to write {path.name!r} in")
+    return path
+
+
+OUTPUTS = ("json", "plot", "write")
+"""The arguments that name a file a command writes."""
+INPUTS = ("tlog", "params", "schedule", "objective", "link")
+"""The arguments that name a file a command reads."""
+
+
+def check_outputs_spare_inputs(args: argparse.Namespace) -> None:
+    """ValueError when a file to write is one the command reads (``report X.tlog --json X.tlog`` replaced
+    the flight log with its summary), or two outputs are one file."""
+    outputs = [(name, Path(v)) for name in OUTPUTS if (v := getattr(args, name, None))]
+    inputs = [(name, Path(v)) for name in INPUTS if isinstance(v := getattr(args, name, None), str | Path)]
+    for i, (out_name, out) in enumerate(outputs):
+        for in_name, path in [*inputs, *outputs[i + 1:]]:
+            same = out.resolve() == path.resolve() or (out.exists() and path.exists() and os.path.samefile(out, path))
+            if same:
+                raise ValueError(f"--{out_name} {out} is the file of "
+                                 f"{'--' + in_name if in_name != 'tlog' else 'the tlog'}: it would be overwritten")
+
+
+def link_or_log(text: str) -> str:
+    """An argparse ``type``: a ``link_url``, or a log file to read (an existing file, or a name with a
+    log's suffix, whose absence the reader reports)."""
+    if text.lower().endswith((".tlog", ".mavlink", ".raw")) or Path(text).is_file():
+        return text
+    return link_url(text)
 
 
 duration_s = float_in(WINDOW_S[0], 24 * 3600.0)
@@ -265,8 +307,9 @@ def add_world_arguments(parser: argparse.ArgumentParser) -> None:
     """The simulated world's options, one group for ``simulate``, ``envelope``, ``demo`` and ``sim``: the
     sensor noise, the pitching-moment bias, the 1-cosine gust and the faults."""
     add_noise_argument(parser)
-    parser.add_argument("--bias", type=finite_float, default=0.0, metavar="RAD_S2",
-                        help="pitching-moment bias on dq/dt [rad/s^2] (Delilah plant only)")
+    parser.add_argument("--bias", type=float_in(-BIAS_MAX_RAD_S2, BIAS_MAX_RAD_S2), default=0.0, metavar="RAD_S2",
+                        help=f"pitching-moment bias on dq/dt [rad/s^2], at most {BIAS_MAX_RAD_S2:g} either way "
+                             "(Delilah plant only)")
     add_gust_arguments(parser)
     add_fault_arguments(parser)
 

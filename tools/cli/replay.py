@@ -164,7 +164,8 @@ def cmd_play(args: argparse.Namespace) -> int:
 def _add_play(replay_sub: argparse._SubParsersAction) -> None:
     p = replay_sub.add_parser("play", help="play a tlog's vehicle messages onto a link at the recorded timing")
     p.add_argument("tlog", help="a .tlog file; only the vehicle's own records are played")
-    p.add_argument("--out", required=True, metavar="LINK", help="e.g. udpout:127.0.0.1:14550")
+    p.add_argument("--out", required=True, metavar="LINK", type=options.link_url,
+                   help="e.g. udpout:127.0.0.1:14550")
     p.add_argument("--speed", type=options.positive_float, default=1.0, help="times faster than recorded")
     p.add_argument("--sysid", type=options.sysid,
                    help="the vehicle to play (default: the autopilot, or the only vehicle)")
@@ -218,8 +219,9 @@ def _add_refly(sub: argparse._SubParsersAction) -> None:
                         "or misses --max-rms-diff-deg")
     p.add_argument("--max-rms-diff-deg", type=options.positive_float, metavar="DEG",
                    help="(implies --check) bound on each engaged segment's RMS command difference")
-    p.add_argument("--json", metavar="FILE", help="write the result as JSON")
-    p.add_argument("--plot", metavar="FILE", help="plot recorded vs re-flown command and pitch, with the mode bands")
+    p.add_argument("--json", type=options.output_file, metavar="FILE", help="write the result as JSON")
+    p.add_argument("--plot", type=options.output_file, metavar="FILE",
+                   help="plot recorded vs re-flown command and pitch, with the mode bands")
     p.set_defaults(func=cmd_refly)
 
 

@@ -113,6 +113,6 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="(implies --check) bound on each engaged segment's RMS e")
     p.add_argument("--max-error-deg", type=options.positive_float, metavar="DEG",
                    help="(implies --check) bound on each engaged segment's max e")
-    p.add_argument("--json", metavar="FILE", help="write the summary as JSON")
-    p.add_argument("--plot", metavar="FILE", help="write the flight-review plot")
+    p.add_argument("--json", type=options.output_file, metavar="FILE", help="write the summary as JSON")
+    p.add_argument("--plot", type=options.output_file, metavar="FILE", help="write the flight-review plot")
     p.set_defaults(func=cmd_report)

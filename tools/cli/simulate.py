@@ -6,7 +6,6 @@ write; the exit code is 1 when a run diverged.
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 import numpy as np
 from rich import box
@@ -43,8 +42,8 @@ def _add_run_options(p: argparse.ArgumentParser, runs_default: int, json_help: s
                    help="fly a combination of in-range values outside the validated region "
                         "(docs/parameters.md); the loss-of-control watchdog still judges the runs")
     options.add_schedule_argument(p)
-    p.add_argument("--json", type=Path, metavar="FILE", help=json_help)
-    p.add_argument("--plot", type=Path, metavar="FILE", help=plot_help)
+    p.add_argument("--json", type=options.output_file, metavar="FILE", help=json_help)
+    p.add_argument("--plot", type=options.output_file, metavar="FILE", help=plot_help)
 
 
 def _fmt(v: float | None, spec: str = ".4f") -> str:

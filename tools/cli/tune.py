@@ -15,7 +15,16 @@ from autopilot.loop.pitch_loop import CONTROLLERS
 from tools.campaign import ROOT
 from tools.cli.campaign import warn_cache
 from tools.progress import progress
-from tools.tune import AIRFRAMES, held_out_report, objective_for, run_name, tune, tuned_runs, write_tuning
+from tools.tune import (
+    AIRFRAMES,
+    CellsNotFlownError,
+    held_out_report,
+    objective_for,
+    run_name,
+    tune,
+    tuned_runs,
+    write_tuning,
+)
 
 
 def cmd_tune_doc(args: argparse.Namespace) -> int:
@@ -43,11 +52,14 @@ def cmd_tune(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     with contextlib.ExitStack() as stack:
         sub = options.engine_from_args(stack, args)  # one cluster for the whole search
-        result = tune(args.law, objective, out, sub, population=args.population, maxiter=args.maxiter,
-                      seed=args.seed, log=print, progress=progress, warn=warn_cache)
-        if not args.no_test:
-            result["test"] = held_out_report(args.law, result["best"], objective, out, sub, progress=progress,
-                                             warn=warn_cache)
+        try:
+            result = tune(args.law, objective, out, sub, population=args.population, maxiter=args.maxiter,
+                          seed=args.seed, log=print, progress=progress, warn=warn_cache)
+            if not args.no_test:
+                result["test"] = held_out_report(args.law, result["best"], objective, out, sub, progress=progress,
+                                                 warn=warn_cache)
+        except CellsNotFlownError as exc:
+            raise ValueError(str(exc)) from None
         result["objective_file"] = str(path)
     write = write_tuning(result, objective, out, args.write)
     print(f"best {args.law} set ({len(result['best'])} parameters off their defaults) written to {write}; "
@@ -77,7 +89,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=options.non_negative_int, default=0, help="the search's seed")
     p.add_argument("--out", type=Path, default=Path("out/tune"), metavar="DIR",
                    help="cache and results, in DIR/LAW or DIR/AIRCRAFT-LAW (default out/tune)")
-    p.add_argument("--write", type=Path, default=None, metavar="FILE",
+    p.add_argument("--write", type=options.output_file, default=None, metavar="FILE",
                    help="the tuned parameter file (default DIR/LAW/tuned-LAW.parm)")
     p.add_argument("--no-test", action="store_true", help="skip the test on all points and the test seeds")
     p.add_argument("--doc", action="store_true",

@@ -16,6 +16,7 @@ from test_gcs_link import Rig
 
 from autopilot.gcs.limits import LINK_RATES, MESSAGES_PER_POLL, SENDER_RATES, RequestLimiter
 from autopilot.params import ParamTable
+from autopilot.wire.link import RESYNCS_PER_READ
 
 STRANGER = 77
 
@@ -140,3 +141,63 @@ def test_datagrams_of_garbage_are_bounded_per_poll_too(rig):
         assert rig.vlink.counters.rx_datagrams - before == MESSAGES_PER_POLL  # 192 waiting: the bound, not the queue
     finally:
         junk.close()
+
+
+def _drain(rig, datagrams: int) -> None:
+    """Handle polls until the link has read ``datagrams`` more datagrams."""
+    want = rig.vlink.counters.rx_datagrams + datagrams
+    deadline = time.monotonic() + 30.0
+    while rig.vlink.counters.rx_datagrams < want and time.monotonic() < deadline:
+        rig.gs.handle(rig.now_s)
+    assert rig.vlink.counters.rx_datagrams == want
+
+
+def test_one_datagram_of_garbage_costs_a_bounded_parse_not_a_frame(rig):
+    """One 65,000-byte datagram of 0xFD bytes cost pymavlink's parser (each byte a candidate frame,
+    the rest of the datagram copied for each rescan) 0.4 s, and failed an armed vehicle safe: every
+    byte of such a datagram past DATAGRAM_PARSE_BYTES is dropped, at most RESYNCS_PER_READ candidates
+    of a read are rescanned, and runs of garbage are skipped at C speed. 40 hostile datagrams cost a few
+    ms of CPU now (20 s before); the bound is 25 x that, for a loaded machine, and far below before."""
+    import random
+
+    rng = random.Random(1)
+    junk = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    junk.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 22)
+    datagrams = [b"\xfd" * 65000, bytes(rng.randrange(256) for _ in range(65000)), b"\xfe" * 1400,
+                 bytes(rng.randrange(256) for _ in range(1400))] * 10
+    try:
+        cpu0 = time.process_time()
+        for d in datagrams:
+            junk.sendto(d, ("127.0.0.1", rig.port))
+            _drain(rig, 1)
+        cpu_s = time.process_time() - cpu0
+    finally:
+        junk.close()
+    c = rig.vlink.counters
+    assert c.rx_oversize == 20 and c.rx_resync <= RESYNCS_PER_READ * len(datagrams)
+    assert cpu_s < 0.5
+    rig.send(rig.client.mav.param_request_read_encode(1, 1, b"PTCH_LAMBDA", -1))
+    assert rig.pump(lambda: any(m.get_type() == "PARAM_VALUE" for m in rig.received))
+
+
+def _unknown_id_frame(msgid: int, seq: int) -> bytes:
+    """A MAVLink 2 frame of an id no dialect has (pymavlink cannot check its CRC, so any CRC passes)."""
+    payload = b"\x01\x02\x03"
+    return bytes([0xFD, len(payload), 0, 0, seq & 0xFF, STRANGER, 190]) + msgid.to_bytes(3, "little") \
+        + payload + b"\x00\x00"
+
+
+def test_made_up_message_ids_grow_no_counter_and_no_rate_bucket(rig):
+    """A sender of new unknown ids each frame grew the autopilot by 6.5 MB/s (a counter and two token
+    buckets per id, never freed): unknown ids are counted in one counter and metered by none."""
+    junk = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for i in range(2000):
+            junk.sendto(_unknown_id_frame(0x800000 + i, i), ("127.0.0.1", rig.port))
+            if i % 100 == 99:
+                _drain(rig, 100)
+    finally:
+        junk.close()
+    assert rig.vehicle.counters["gcs_rx_unknown"] == 2000
+    assert not [k for k in rig.vehicle.counters if "UNKNOWN" in k]
+    assert len(rig.gs.limiter._senders) <= 1 and len(rig.gs.limiter._link) <= 1  # the rig's own hello at most

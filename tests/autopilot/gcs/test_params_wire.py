@@ -37,6 +37,7 @@ from autopilot.vehicle.param_file import (
     read_param_file,
     write_param_file,
 )
+from autopilot.vehicle.state import VehicleState
 from autopilot.wire.link import MAVLINK as M
 from autopilot.wire.link import Link
 from tools import cli
@@ -290,16 +291,24 @@ def test_a_failed_save_is_reported_retried_and_does_not_raise(tmp_path):
     table = ParamTable()
     logged: list[tuple[str, str]] = []
     store = ParamStore(tmp_path / "gone" / "p.parm", table, lambda severity, text: logged.append((severity, text)))
+
+    def sync(now_s: float) -> bool:
+        """A poll that hands a write over, the writer's time, and the poll that takes its result."""
+        store.sync(now_s)
+        assert store.settle()
+        return store.sync(now_s)
+
     table.set("PTCH_LAMBDA", 8.0)
-    assert store.sync(0.0) is False and logged[0][0] == "error" and "NOT stored" in logged[0][1]
-    assert store.sync(0.5) is False and store.failures == 1  # a retry waits SAVE_RETRY_S
-    assert store.sync(1.0) is False and store.failures == 2 and len(logged) == 1  # retried, not said again
+    assert sync(0.0) is False and logged[0][0] == "error" and "NOT stored" in logged[0][1]
+    assert sync(0.5) is False and store.failures == 1  # a retry waits SAVE_RETRY_S
+    assert sync(1.0) is False and store.failures == 2 and len(logged) == 1  # retried, not said again
     table.set("PTCH_LAMBDA", 8.5)
-    assert store.sync(1.1) is False and len(logged) == 2  # a new change is tried at once, and said
+    assert sync(1.1) is False and len(logged) == 2  # a new change is tried at once, and said
     (tmp_path / "gone").mkdir()
-    assert store.sync(2.2) is True and logged[-1][0] == "notice" and "stored" in logged[-1][1]
+    assert sync(2.2) is True and logged[-1][0] == "notice" and "stored" in logged[-1][1]
     assert read_param_file(tmp_path / "gone" / "p.parm")["PTCH_LAMBDA"] == 8.5
-    assert store.sync(3.0) is False  # nothing new to save
+    assert sync(3.0) is False  # nothing new to save
+    store.close()
 
 
 class Vehicle:
@@ -322,6 +331,7 @@ class Vehicle:
         assert len(self.rig.of("PARAM_VALUE")) > before
 
     def close(self) -> None:
+        self.fc.param_store.close()  # as `pitchloop autopilot` does at exit
         self.rig.close()
         self.sim.close()
 
@@ -335,7 +345,7 @@ def test_parameters_persist_across_two_flight_computers(tmp_path):
         first.set("PTCH_MU", 99.0)  # refused: not saved, not changed
     finally:
         first.close()
-    assert first.fc.param_store.saves == 2
+    assert first.fc.param_store.saves in (1, 2)  # two changes: two writes, or one if the second came during the first
     second = Vehicle(path)
     try:
         assert (second.params["PTCH_LAMBDA"], second.params["FS_TIMEOUT_MS"], second.params["PTCH_MU"]) == (
@@ -391,3 +401,27 @@ def test_metadata_for_a_schedule_carries_its_airframes_ranges(tmp_path):
                                                                specs["PID_RATE_P"].hi)
     htree = mavproxy_help_tree(parameters_xml(list(specs.values())).encode())
     assert str(htree["PID_RATE_P"].field) == f"{specs['PID_RATE_P'].lo:g} {specs['PID_RATE_P'].hi:g}"
+
+
+def test_a_parameter_set_on_one_ground_station_link_is_announced_on_the_others_once():
+    """QGroundControl on one --gcs link, MAVProxy on another: a change made by one is sent to the other
+    (ArduPilot and PX4 send it on every channel), and the setter hears its echo once, not twice."""
+    params = ParamTable()
+    vehicle = VehicleState(sensors_healthy=True)
+    a, b = Rig(params=params, vehicle=vehicle), Rig(params=params, vehicle=vehicle)
+
+    def values(rig: Rig, name: str) -> list[float]:
+        return [m.param_value for m in rig.received
+                if m.get_type() == "PARAM_VALUE" and m.param_id == name]
+
+    try:
+        a.send(a.client.mav.param_set_encode(1, 1, b"PTCH_LAMBDA", 6.5, M.MAV_PARAM_TYPE_REAL32))
+        assert a.pump(lambda: values(a, "PTCH_LAMBDA"), publish=True)
+        assert b.pump(lambda: values(b, "PTCH_LAMBDA"), publish=True)
+        a.pump(lambda: False, timeout_s=0.3, publish=True)
+        b.pump(lambda: False, timeout_s=0.3, publish=True)
+        assert values(a, "PTCH_LAMBDA") == values(b, "PTCH_LAMBDA") == [6.5]
+        assert vehicle.counters["gcs_param_announced"] == 1
+    finally:
+        a.close()
+        b.close()

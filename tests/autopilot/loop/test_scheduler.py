@@ -133,6 +133,9 @@ def test_paper_schedule_is_the_fits_19_20_to_the_bit():
     ({"p_range_psf": (900.0, 200.0)}, "empty envelope"),
     ({"k2": (1.0, float("nan"), 0.0, 0.0, 1.0)}, "finite"),
     ({"k1": (1.0, 2.0)}, "5 coefficients"),
+    # gains no float32 telemetry field holds: the flight computer crashed sending them
+    ({"k1": (1e41, 0.0, 0.0, 0.0, 1.0)}, "at most 10000 over the whole envelope"),
+    ({"k2": (0.0, 0.0, 0.0, 0.0, 2e4)}, "at most 10000"),
 ])
 def test_a_schedule_that_could_fly_wrong_gains_is_refused(change, message):
     import dataclasses

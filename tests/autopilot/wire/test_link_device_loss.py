@@ -11,7 +11,7 @@ from loop_harness import ReplugNullModem
 
 from autopilot.vehicle.flight_computer import AUTOPILOT_COMPONENT_ID, AUTOPILOT_SYSTEM_ID
 from autopilot.wire.dialect import MAVLINK
-from autopilot.wire.link import GCS_COMPONENT_ID, GCS_SYSTEM_ID, REOPEN_S, Link
+from autopilot.wire.link import GCS_COMPONENT_ID, GCS_SYSTEM_ID, REOPEN_S, UDP_CLIENTS_MAX, Link
 from autopilot.wire.sim_link import SIM_COMPONENT_ID, SIM_SYSTEM_ID
 
 
@@ -196,3 +196,53 @@ def test_a_tcpin_server_lets_a_client_that_closed_go_and_serves_the_next():
         assert link.counters.rx_bad == 0
     finally:
         link.close()
+
+
+def test_a_udp_server_sends_to_at_most_its_client_table_and_a_signed_station_displaces_an_unsigned_one():
+    """Every sender of one valid message became a client sent every message for ever: 1000 of them
+    failed the flight safe, signing or not. The table holds UDP_CLIENTS_MAX; a full table refuses a new
+    unsigned sender, and a validly signed one takes the place of the unsigned client heard longest ago."""
+    key = bytes(range(32))
+    server = Link("udpin:127.0.0.1:0", AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID)
+    server.setup_signing(key, allow_unsigned=lambda mav, msgid: True)
+    port = server.conn.port.getsockname()[1]
+    strangers = [Link(f"udpout:127.0.0.1:{port}", 100 + i, 1) for i in range(UDP_CLIENTS_MAX + 4)]
+    station = Link(f"udpout:127.0.0.1:{port}", GCS_SYSTEM_ID, GCS_COMPONENT_ID)
+    station.setup_signing(key)
+    try:
+        for s in strangers:
+            s.send(_heartbeat(s))
+            assert _received(server)
+        assert len(server.conn.clients) == UDP_CLIENTS_MAX
+        assert server.counters.rx_clients_refused == 4
+        def address(link: Link) -> tuple[str, int]:
+            return "127.0.0.1", link.conn.port.getsockname()[1]
+
+        first = address(strangers[0])
+        station.send(_heartbeat(station))
+        assert _received(server)
+        clients = server.conn.clients
+        assert len(clients) == UDP_CLIENTS_MAX and address(station) in clients
+        assert first not in clients  # the unsigned client heard longest ago
+        server.send(_heartbeat(server))
+        assert _received(station)
+        heard = [bool(_received(s, 0.3)) for s in strangers]
+        assert heard == [False] + [True] * (UDP_CLIENTS_MAX - 1) + [False] * 4
+    finally:
+        for link in (server, station, *strangers):
+            link.close()
+
+
+def test_a_message_with_a_field_its_type_cannot_hold_is_dropped_and_counted_the_rest_sent():
+    """A gain of 1e41 in NAMED_VALUE_FLOAT (float32) raised OverflowError out of the send, and the
+    flight computer died mid-flight: the message is dropped and counted, the others go."""
+    rx = Link("udpin:127.0.0.1:0", GCS_SYSTEM_ID, GCS_COMPONENT_ID)
+    tx = Link(f"udpout:127.0.0.1:{rx.conn.port.getsockname()[1]}", AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID)
+    try:
+        tx.send_many([MAVLINK.MAVLink_named_value_float_message(0, b"K1", 1e41), _heartbeat(tx),
+                      MAVLINK.MAVLink_servo_output_raw_message(0, 0, 70000, *([1500] * 7))])
+        assert tx.counters.tx_unpackable == 2 and tx.counters.tx_messages == 1
+        assert [m.get_type() for m in _received(rx)] == ["HEARTBEAT"]
+    finally:
+        rx.close()
+        tx.close()
