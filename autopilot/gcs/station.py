@@ -95,15 +95,19 @@ class GroundStation:
         assert set(self._refusals) == CONTROL_TYPES == {MAVLINK.mavlink_map[i].msgname for i in SIGNED_ONLY_IDS}
 
     # --- input -------------------------------------------------------------------
-    def handle(self, now_s: float, budget: int = MESSAGES_PER_POLL) -> list[Request]:
+    def handle(self, now_s: float, budget: int = MESSAGES_PER_POLL,
+               frame_waiting: Callable[[], bool] | None = None) -> list[Request]:
         """Handle up to ``budget`` messages of the link (the queued ones first), from at most ``budget``
         reads and about ``BYTES_PER_POLL`` bytes, answer the protocol requests among them, and return the
-        vehicle requests."""
+        vehicle requests. ``frame_waiting``: asked before each message; True stops here (the rest waits
+        for the next poll), so that a sensor frame that came meanwhile is answered first: a real-time
+        simulator takes the answer 2 ms after its frame, less than a budget's worth of requests takes."""
         requests: list[Request] = []
         queued = self._queued
         reads = 0
         counters = self.link.counters
         bytes_end = counters.rx_bytes + BYTES_PER_POLL
+        start_budget = budget
         while budget > 0:
             if not queued:
                 # datagrams of nothing valid cost a read each, garbage its parse: both bounded too
@@ -115,6 +119,8 @@ class GroundStation:
                 reads += 1
                 queued.extend(read)
                 continue
+            if frame_waiting is not None and budget < start_budget and frame_waiting():
+                break  # one message a poll at least: a busy sim link never starves the station
             budget -= 1
             request = self._dispatch(queued.popleft(), now_s)
             if request is not None:

@@ -117,6 +117,10 @@ class FlightComputer:
         for g in self.gcs:
             g.statustext(SEVERITY[severity], text)
 
+    def _frame_waiting(self) -> bool:
+        """The sim link has input (a sensor frame, likely): ground-station work stops for it."""
+        return self.sim.wait(0.0)
+
     def _device_event(self, severity: str, text: str) -> None:
         """A serial device lost or open again: its descriptor left or joined the poll set."""
         self._fds = None
@@ -370,8 +374,8 @@ class FlightComputer:
                     on_event(event, time.monotonic())
             if self.decoder.stats.frames != frames:
                 break  # a new frame answered: what follows is the next poll's (one frame a poll)
-        for g in gcs:  # a bounded share of each station's traffic (autopilot.gcs.limits)
-            for request in g.handle(now):
+        for g in gcs:  # a bounded share of each station's traffic (autopilot.gcs.limits), a new frame first
+            for request in g.handle(now, frame_waiting=self._frame_waiting):
                 self.apply(request)
         if self.param_store is not None:
             self.param_store.sync(now)  # an accepted PARAM_SET goes to the writer thread at once

@@ -179,8 +179,10 @@ def test_shipped_names_are_case_blind_and_a_directory_is_not_a_schedule(tmp_path
     assert load_schedule("t38").name == "T38"
     with pytest.raises(ValueError, match="a directory"):
         load_schedule(tmp_path)
-    assert cli.main(["design", "--aircraft", "delilah", "--json", str(tmp_path)]) == 2
-    _one_line_error(capsys, "pitchloop design: error:")
+    with pytest.raises(SystemExit) as exc:  # refused as an argument, before the design is made
+        cli.main(["design", "--aircraft", "delilah", "--json", str(tmp_path)])
+    assert exc.value.code == 2
+    _one_line_error(capsys, "pitchloop design: error: argument --json:")
 
 
 def test_airframe_files_cannot_reach_failsafe_or_watchdog_or_widen_a_scheduled_laws_range():

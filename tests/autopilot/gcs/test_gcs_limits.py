@@ -7,6 +7,7 @@ The limiter is stepped with explicit times; the station runs over real loopback 
 
 from __future__ import annotations
 
+import select
 import socket
 import time
 
@@ -201,3 +202,28 @@ def test_made_up_message_ids_grow_no_counter_and_no_rate_bucket(rig):
     assert rig.vehicle.counters["gcs_rx_unknown"] == 2000
     assert not [k for k in rig.vehicle.counters if "UNKNOWN" in k]
     assert len(rig.gs.limiter._senders) <= 1 and len(rig.gs.limiter._link) <= 1  # the rig's own hello at most
+
+
+def test_a_sensor_frame_waiting_stops_the_stations_work_after_one_message(rig):
+    """A flood within the rate limits (64 messages a poll, ~3 ms) made a real-time simulator, which takes
+    the answer 2 ms after its frame, find 30-42 % of its frames unanswered: a frame waiting on the sim
+    link stops the station's work, which goes on at the next poll (one message a poll at least)."""
+    sim_rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sim_rx.bind(("127.0.0.1", 0))
+    try:
+        mav = rig.client.mav
+        rig.client.conn.write(b"".join(mav.param_request_read_encode(1, 1, b"", i % 10).pack(mav) for i in range(40)))
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM).sendto(b"frame", sim_rx.getsockname())
+        time.sleep(0.05)
+
+        def frame_waiting() -> bool:
+            return bool(select.select([sim_rx], [], [], 0.0)[0])
+
+        before = rig.vehicle.counters.get("gcs_rx_PARAM_REQUEST_READ", 0)
+        rig.gs.handle(rig.now_s, frame_waiting=frame_waiting)
+        assert rig.vehicle.counters.get("gcs_rx_PARAM_REQUEST_READ", 0) - before == 1 and rig.gs.queued
+        sim_rx.recv(100)  # the frame answered
+        rig.gs.handle(rig.now_s, frame_waiting=frame_waiting)
+        assert rig.vehicle.counters["gcs_rx_PARAM_REQUEST_READ"] - before == 40 and not rig.gs.queued
+    finally:
+        sim_rx.close()

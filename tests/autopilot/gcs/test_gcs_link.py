@@ -460,14 +460,31 @@ def ftp_request(seq: int, session: int, opcode: int, data: bytes = b"") -> bytes
 
 
 def test_ftp_nak(rig):
+    """A file asked for is NAKed FILE_NOT_FOUND, anything else FAIL; ending sessions (TerminateSession,
+    ResetSessions, which MAVProxy sends first) is ACKed, as ArduPilot and PX4 do: there is none to end."""
     rig.send(rig.client.mav.file_transfer_protocol_encode(0, 1, 1, ftp_request(41, 3, 4, b"@PARAM/param.pck")))
+    rig.send(rig.client.mav.file_transfer_protocol_encode(0, 1, 1, ftp_request(50, 0, 9, b"/x")))  # CreateDirectory
     rig.send(rig.client.mav.file_transfer_protocol_encode(0, 1, 1, ftp_request(42, 0, 2)))  # ResetSessions
-    replies = rig.wait_for("FILE_TRANSFER_PROTOCOL", 2)
-    for reply, (seq, session, req, error) in zip(replies, [(42, 3, 4, 10), (43, 0, 2, 1)], strict=True):
-        assert (reply.target_system, reply.target_component) == (GCS_SYS, GCS_COMP)
-        head = FTP_HEADER.unpack(bytes(reply.payload[:12]))
-        assert head[:5] == (seq, session, 129, 1, req)
-        assert reply.payload[12] == error
+    rig.send(rig.client.mav.file_transfer_protocol_encode(0, 1, 1, ftp_request(44, 3, 1)))  # TerminateSession
+    replies = rig.wait_for("FILE_TRANSFER_PROTOCOL", 4)
+    heads = [FTP_HEADER.unpack(bytes(r.payload[:12]))[:5] for r in replies]
+    assert all((r.target_system, r.target_component) == (GCS_SYS, GCS_COMP) for r in replies)
+    assert heads == [(42, 3, 129, 1, 4), (51, 0, 129, 1, 9), (43, 0, 128, 0, 2), (45, 3, 128, 0, 1)]
+    assert [replies[0].payload[12], replies[1].payload[12]] == [10, 1]
+
+
+def test_mission_requests_are_each_answered_so_no_ground_station_waits_for_a_time_out(rig):
+    mav = rig.client.mav
+    rig.send(mav.mission_count_encode(1, 1, 0, M.MAV_MISSION_TYPE_MISSION))  # an empty upload: ArduPilot's clear
+    rig.send(mav.mission_count_encode(1, 1, 3, M.MAV_MISSION_TYPE_MISSION))
+    rig.send(mav.mission_request_int_encode(1, 1, 0, M.MAV_MISSION_TYPE_MISSION))
+    rig.send(mav.mission_item_int_encode(1, 1, 0, 0, 16, 0, 1, 0, 0, 0, 0, 0, 0, 0, M.MAV_MISSION_TYPE_MISSION))
+    acks = rig.wait_for("MISSION_ACK", 4)
+    assert [a.type for a in acks] == [M.MAV_MISSION_ACCEPTED, M.MAV_MISSION_UNSUPPORTED,
+                                      M.MAV_MISSION_INVALID_SEQUENCE, M.MAV_MISSION_UNSUPPORTED]
+    rig.send(mav.mission_set_current_encode(1, 1, 2))
+    current = rig.wait_for("MISSION_CURRENT")[0]
+    assert (current.seq, current.total, current.mission_state) == (0, 0, M.MISSION_STATE_NO_MISSION)
 
 
 def test_ftp_with_pymavlink_client_fails_at_once():
