@@ -171,6 +171,8 @@ class CommandProtocol:
         messages (HEARTBEAT, SYS_STATUS, ...) keep 1 Hz: asking for that (or the default) is
         accepted, any other interval DENIED; a message the vehicle does not send is DENIED."""
         msg_id, interval = _int_param(param1), _int_param(param2)
+        if interval == INT32_MAX + 1:
+            interval = INT32_MAX  # the largest interval a sender can mean: 2^31 - 1 travels as float32 2^31
         if msg_id in BEAT_IDS:
             keeps = interval in (0, int(HEARTBEAT_PERIOD_S * 1e6))
             return (MAVLINK.MAV_RESULT_ACCEPTED if keeps else MAVLINK.MAV_RESULT_DENIED), [], None

@@ -532,9 +532,10 @@ class Link:
         mav = self.mav
         good = []
         resyncs = 0
-        start = _next_magic(data, 0) if mav.buf_len() == 0 else 0
-        if start != 0:  # garbage before the first frame, skipped at C speed (pymavlink walks it in Python)
+        if data[0] not in _MAGIC and mav.buf_len() == 0:
+            # garbage before the first frame, skipped at C speed (pymavlink walks it in Python)
             self.counters.rx_bad += 1
+            start = _next_magic(data, 0)
             if start < 0:
                 return good
             data = data[start:]

@@ -262,6 +262,10 @@ def test_set_message_interval(rig):
     rig.send(rig.client.mav.command_long_encode(1, 1, M.MAV_CMD_GET_MESSAGE_INTERVAL, 0,
                                                 M.MAVLINK_MSG_ID_ATTITUDE, 0, 0, 0, 0, 0, 0))
     assert rig.wait_for("MESSAGE_INTERVAL")[0].interval_us == 500000
+    # INT32_MAX, the largest interval (once an hour and more), reaches the vehicle as float32 2^31
+    rig.send(rig.client.mav.command_long_encode(1, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                                M.MAVLINK_MSG_ID_ATTITUDE, 2**31 - 1, 0, 0, 0, 0, 0))
+    assert rig.wait_for("COMMAND_ACK", 2)[1].result == M.MAV_RESULT_ACCEPTED
 
 
 # --- STATUSTEXT ----------------------------------------------------------------------------
