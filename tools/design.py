@@ -115,6 +115,22 @@ def fit_schedule(models: Sequence[Model], name: str, source: str,
     return schedule, K
 
 
+def fit_warnings(models: Sequence[Model]) -> list[str]:
+    """What the fit's residuals cannot show: a fit of few models more than the basis has terms passes
+    through them whatever lies between, and models on one altitude or one Mach leave most of the
+    envelope's (p, M) rectangle, over which the schedule is declared, without a model."""
+    out = []
+    n, terms = len(models), len(BASIS_TERMS)
+    if n < 2 * terms:
+        out.append(f"{n} models for the {terms} coefficients of each gain: the fit's residual (at {n - terms} "
+                   f"degrees of freedom) says little of the schedule between them; give at least {2 * terms}")
+    for axis, values in (("altitude", {m.point.altitude_ft for m in models}), ("Mach", {m.point.mach for m in models})):
+        if len(values) == 1:
+            out.append(f"every model at one {axis}: the schedule is declared over a (p, M) rectangle that "
+                       "has models only along one curve of it")
+    return out
+
+
 def design(models: Sequence[Model], name: str, source: str, p_min_psf: float) -> dict:
     """The design record: schedule, per-model gains, modes and residuals of the fit."""
     bad = [m.point.id for m in models if not m.point.H[4] > 0.0]
@@ -135,6 +151,7 @@ def design(models: Sequence[Model], name: str, source: str, p_min_psf: float) ->
             "K1": float(K[i, 0]), "K2": float(K[i, 1]),
             "K1_fit": float(fit.K1[i]), "K2_fit": float(fit.K2[i]),
         })
+    warnings = fit_warnings(models)
     rel1 = np.array([r["K1_fit"] / r["K1"] - 1.0 for r in records])
     rel2 = np.array([r["K2_fit"] / r["K2"] - 1.0 for r in records])
     return {"format": DESIGN_FORMAT, "aircraft": name, "schedule": schedule.to_json(), "points": records,
@@ -142,7 +159,7 @@ def design(models: Sequence[Model], name: str, source: str, p_min_psf: float) ->
                     "K1_rms_rel_residual": float(np.sqrt(np.mean(rel1 ** 2))),
                     "K2_max_rel_residual": float(np.max(np.abs(rel2))),
                     "K2_rms_rel_residual": float(np.sqrt(np.mean(rel2 ** 2)))},
-            "unstable_models": [r["id"] for r in records if not r["stable"]],
+            "unstable_models": [r["id"] for r in records if not r["stable"]], "warnings": warnings,
             "method": {"state_steps": list(STATE_STEPS), "servo_step_rad": SERVO_STEP_RAD,
                        "p_pole_fraction": P_POLE_FRACTION, "mach_pole_margin": MACH_POLE_MARGIN}}
 

@@ -14,7 +14,7 @@ from autopilot.params import ParamTable, airframe_specs, schedule_specs
 from sim_bridge.envelope import grid_points
 from sim_bridge.jsbsim_plant import JsbsimError, JsbsimPoint
 from tools.cli import main
-from tools.design import DELILAH, delilah_check, delilah_models, design, grid, jsbsim_model
+from tools.design import DELILAH, delilah_check, delilah_models, design, fit_warnings, grid, jsbsim_model
 
 # The fit is a LAPACK least-squares solve and the modes come from eigvals: run again under
 # another OpenBLAS kernel (.ci/run); every assertion has a tolerance, none compares bits.
@@ -101,6 +101,7 @@ def test_design_cli_writes_a_schedule_the_autopilot_loads(tmp_path, capsys):
         assert k1 == pytest.approx(r["K1_fit"], rel=1e-12)
         assert k1 == pytest.approx(r["K1"], rel=0.15)
     assert "residual max" in capsys.readouterr().out
+    assert len(record["warnings"]) == 1 and "7 models for the 5 coefficients" in record["warnings"][0]
     assert set(record["params"]) == {"PID_RATE_P", "PID_RATE_I", "PID_RATE_D", "PID_RATE_FF", "PID_REF_EAS"}
     assert "pitchloop tune --law pid --aircraft T38" in record["params_source"]
     ParamTable(None, schedule_specs(out))  # the PID's airframe ranges load with the schedule
@@ -147,3 +148,14 @@ def test_design_gives_an_airframe_the_pids_ranges_scaled_by_its_control_power():
         assert params[name]["hi"] == pytest.approx(PARAM_BY_NAME[name].hi * 10.4, rel=1e-3)
     assert params["PID_REF_EAS"]["default"] == record["params"]["PID_REF_EAS"]["default"]
     ParamTable(None, airframe_specs(params))  # a table the autopilot takes
+
+
+def test_a_fit_its_residuals_cannot_check_is_said():
+    """Five T-38 models at one altitude fitted the five coefficients exactly ("residual 0.00 %") and the
+    schedule claimed p 209-677 psf x M 0.5-0.9, mostly without a model: the design says both."""
+    models = delilah_models()
+    assert fit_warnings(models) == []  # 42 models over 7 altitudes and 6 Mach numbers
+    one_altitude = [m for m in models if m.point.altitude_ft == models[0].point.altitude_ft]
+    warnings = fit_warnings(one_altitude)
+    assert len(warnings) == 2 and f"{len(one_altitude)} models for the 5 coefficients" in warnings[0]
+    assert "every model at one altitude" in warnings[1]

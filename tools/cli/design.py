@@ -68,8 +68,6 @@ def _warn(text: str) -> None:
 
 
 def cmd_design(args: argparse.Namespace) -> int:
-    if args.json is not None and args.json.is_dir():
-        raise ValueError(f"--json {args.json}: a directory, not a file")
     if args.aircraft.lower() == DELILAH:
         given = [flag for flag, value in (("--altitudes", args.altitudes), ("--machs", args.machs),
                                            ("--p-range", args.p_range)) if value is not None]
@@ -82,6 +80,8 @@ def cmd_design(args: argparse.Namespace) -> int:
             models, untrimmed = trim_models(points, advance, _warn)
         record = jsbsim_design(models, untrimmed, points[0].aircraft, (args.p_range or ENVELOPE_P_PSF)[0])
     print_design(record)
+    for warning in record["warnings"]:
+        _warn(warning)
     if args.json:
         write_json(args.json, record, indent=1)
         print(f"schedule and models written to {args.json} (load with --schedule {args.json})")
