@@ -107,7 +107,8 @@ class FlightComputer:
         self._texts = StatusTexts()
         self.watchdog = LossOfControlWatchdog(params)
         for link in (sim, *(g.link for g in self.gcs)):
-            link.on_device_event = self._device_event
+            link.on_device_event = self.say
+            link.on_fd_change = self._forget_fds
 
     # --- events ---------------------------------------------------------------
     def say(self, severity: str, text: str) -> None:
@@ -121,10 +122,10 @@ class FlightComputer:
         """The sim link has input (a sensor frame, likely): ground-station work stops for it."""
         return self.sim.wait(0.0)
 
-    def _device_event(self, severity: str, text: str) -> None:
-        """A serial device lost or open again: its descriptor left or joined the poll set."""
+    def _forget_fds(self) -> None:
+        """A link's descriptor changed (a device lost or open again, a TCP client come or gone): the poll
+        set is made anew at the next poll, never select()ed with a closed descriptor."""
         self._fds = None
-        self.say(severity, text)
 
     def set_mode(self, mode: Mode, why: str) -> None:
         if mode == self.vehicle.mode:

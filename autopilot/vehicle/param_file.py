@@ -330,9 +330,10 @@ class ParamStore:
 
     def close(self, now_s: float = math.inf, timeout_s: float = 10.0) -> None:
         """Write what has changed (failures reported as ever) and stop the writer: at exit."""
-        self.sync(now_s)
-        self.settle(timeout_s)
-        self.sync(now_s)
+        for _ in range(2):  # the change written, then what a retry or a change meanwhile handed over
+            self.sync(now_s)
+            self.settle(timeout_s)
+        self.sync(now_s)  # takes the last result: reported as ever
         with self._cond:
             self._closed = True
             self._cond.notify_all()

@@ -46,9 +46,12 @@ the rest of the read is dropped: each costs a candidate's decode, and a read of 
 candidates. A corrupted byte on a serial line costs one or two."""
 UDP_CLIENTS_MAX = 8
 """Addresses a UDP server (``udpin:``) sends to; every message goes to each, so more would let any
-host that sends one valid message multiply what the loop sends (1000 of them failed it safe)."""
+host that sends one valid message multiply what the loop sends (1000 of them failed it safe). A new
+sender takes the place of the client heard longest ago."""
 UDP_CLIENT_TIMEOUT_S = 10.0
 """A UDP client silent this long is no longer sent to (mavutil's ``timeout``; it keeps the last one)."""
+CONNECT_TIMEOUT_S = 5.0
+"""How long a TCP connect started again may take before it is started anew."""
 REOPEN_S = 0.5
 """How often a serial device that failed (unplugged, hung up) is opened again."""
 _MAGIC = (MAVLINK.PROTOCOL_MARKER_V1, MAVLINK.PROTOCOL_MARKER_V2)
@@ -84,7 +87,9 @@ class LinkCounters:
     rx_stray_datagrams: int = 0
     """Datagrams with no valid message from an accepted peer (their sender is not replied to)."""
     rx_clients_refused: int = 0
-    """Datagrams of a new sender not taken as a UDP client: the table of ``UDP_CLIENTS_MAX`` was full."""
+    """Datagrams of a new unsigned sender not taken as a UDP client: a signed link's table was full of signed ones."""
+    rx_clients_replaced: int = 0
+    """UDP clients dropped from a full table for a new sender (the one heard longest ago)."""
     device_lost: int = 0
     """Times the serial device failed (a read or write error: unplugged, hung up) and was closed."""
     device_reopened: int = 0
@@ -93,7 +98,7 @@ class LinkCounters:
 def serial_device(url: str) -> tuple[str, int] | None:
     """``DEV,BAUD`` (``/dev/ttyUSB0,921600``, any path to a serial device; also ``/dev/...:BAUD``) as
     (device, baud); None for the pymavlink connection strings (``udpin:``, ``tcp:``, a log file)."""
-    sep = "," if "," in url else ":" if url.startswith("/dev/") and ":" in url else None
+    sep = "," if "," in url else ":" if url.startswith("/dev/") and url.rpartition(":")[2].isdigit() else None
     if sep is None or url.startswith(("udp", "tcp")):
         return None
     dev, baud = url.rsplit(sep, 1)
@@ -213,6 +218,10 @@ class Link:
         right after it opens says each only once (else a broken line would say so twice a second)."""
         self.on_device_event: Callable[[str, str], None] | None = None
         """Told (severity, text) when the serial device is lost and when it is open again."""
+        self.on_fd_change: Callable[[], None] | None = None
+        """Called whenever ``fileno()`` changes (a device lost or opened again, said or not; a tcpin client
+        come or gone): an owner that polls the descriptor must take the new one."""
+        self._connect_deadline = 0.0
 
     # --- signing -------------------------------------------------------------
     def setup_signing(self, key: bytes, allow_unsigned=None) -> None:
@@ -308,10 +317,10 @@ class Link:
         reader would print a line each time)."""
         self.counters.device_lost += 1
         self._reopen_at = time.monotonic() + REOPEN_S
-        self._wait_fds = None
         self._reset_parser()
         with contextlib.suppress(OSError):
             (self._serial if self._serial is not None else self.conn.port).close()
+        self._fd_changed()
         if not self._episode:
             self._episode = "lost"
             again = "opening it" if self._serial is not None else "connecting"
@@ -334,21 +343,29 @@ class Link:
             self.conn.port = sock
             fd = sock.fileno()
         self._reopen_at = None
-        self._wait_fds = None
         self.conn.fd = fd
         self.counters.device_reopened += 1
+        self._fd_changed()
         if self._episode == "lost":
             self._episode = "open again"
             self._tell("info", f"{self.name} link: {self._device} "
                                f"{'open' if self._serial is not None else 'connected'} again")
-        return True
+        return self._reopen_at is None  # the text said on this link may have found it gone again
+
+    def _fd_changed(self) -> None:
+        self._wait_fds = None
+        if self.on_fd_change is not None:
+            self.on_fd_change()
 
     def _tcp_connected(self) -> socket.socket | None:
         """The TCP connection started by an earlier call once it is established; else start one (None)."""
         sock = self._connecting
-        if sock is not None:
-            if not select.select([], [sock], [], 0.0)[1]:
+        if sock is not None and not select.select([], [sock], [], 0.0)[1]:
+            if time.monotonic() < self._connect_deadline:
                 return None  # still connecting
+            sock.close()  # a host that never answers: start again rather than wait out the kernel's retries
+            self._connecting = sock = None
+        if sock is not None:
             self._connecting = None
             if sock.getsockopt(socket.SOL_SOCKET, socket.SO_ERROR) == 0:
                 sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
@@ -360,6 +377,7 @@ class Link:
             sock.close()
             return None
         self._connecting = sock
+        self._connect_deadline = time.monotonic() + CONNECT_TIMEOUT_S
         return None
 
     def _tell(self, severity: str, text: str) -> None:
@@ -511,7 +529,8 @@ class Link:
                 return b""
             port.setblocking(False)
             port.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            server.port, server.fd, self._wait_fds = port, port.fileno(), None
+            server.port, server.fd = port, port.fileno()
+            self._fd_changed()
             self._tell("info", f"{self.name} link: TCP client {address[0]}:{address[1]} connected")
         try:
             data = server.port.recv(RECV_BYTES)
@@ -521,7 +540,8 @@ class Link:
             data = b""
         if not data:
             server.port.close()
-            server.port, server.fd, self._wait_fds = None, server.listen.fileno(), None
+            server.port, server.fd = None, server.listen.fileno()
+            self._fd_changed()
             self._reset_parser()
             self._tell("warning", f"{self.name} link: TCP client gone; listening for the next")
         return data
@@ -609,20 +629,27 @@ class Link:
             udp.last_address = sender
 
     def _room_for(self, udp: mavutil.mavudp, signed: bool) -> bool:
-        """Whether a new UDP client may join (at most ``UDP_CLIENTS_MAX``; every message goes to each): on a
-        signed link a validly signed sender takes the place of the unsigned one heard longest ago."""
+        """Whether a new UDP client may join: at most ``UDP_CLIENTS_MAX`` (every message goes to each), so a
+        new sender takes the place of the client heard longest ago (a station whose NAT moved it to a new
+        port, one whose address table was filled by others); on a signed link an unsigned client's place
+        first, and an unsigned sender takes no signed client's place (refused)."""
         clients = udp.clients
         if len(clients) < UDP_CLIENTS_MAX:
             return True
-        if not (signed and self._signing_key is not None):
-            return False
-        self._signed_clients &= clients
-        unsigned = [a for a in clients if a not in self._signed_clients]
-        if not unsigned:
-            return False
-        oldest = min(unsigned, key=lambda a: udp.clients_last_alive.get(a, 0.0))
+        pool = clients
+        if self._signing_key is not None:
+            self._signed_clients &= clients
+            pool = [a for a in clients if a not in self._signed_clients]
+            if not pool:
+                if not signed:
+                    return False
+                pool = clients
+        alive = udp.clients_last_alive
+        oldest = min(pool, key=lambda a: alive.get(a, 0.0))
         clients.discard(oldest)
-        udp.clients_last_alive.pop(oldest, None)
+        alive.pop(oldest, None)
+        self._signed_clients.discard(oldest)
+        self.counters.rx_clients_replaced += 1
         return True
 
     def flush_log(self) -> None:

@@ -108,3 +108,17 @@ def test_temporary_files_of_killed_saves_are_removed_when_the_store_opens(tmp_pa
     store = ParamStore(path, ParamTable(), lambda severity, text: None)
     assert store.removed_temporaries == 3
     assert sorted(p.name for p in tmp_path.iterdir()) == [".other.parm.x.tmp"]
+
+
+def test_closing_the_store_reports_the_failure_of_its_last_write():
+    """At exit the store writes what changed and waits: a change made while a write was in flight is
+    written by close, and its failure is said like any other (the writer's last result was dropped)."""
+    table = ParamTable()
+    said: list[tuple[str, str]] = []
+    store = ParamStore(f"{UNWRITABLE}/pitchloop.parm", table, lambda severity, text: said.append((severity, text)))
+    table.set("PTCH_LAMBDA", 8.0)
+    store.sync(0.0)  # handed to the writer
+    table.set("PTCH_LAMBDA", 8.5)  # while it writes
+    store.close()
+    assert store.failures == 2 and [s for s, _ in said] == ["error", "error"]
+    assert all("NOT stored" in text for _, text in said)

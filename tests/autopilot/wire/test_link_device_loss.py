@@ -198,38 +198,56 @@ def test_a_tcpin_server_lets_a_client_that_closed_go_and_serves_the_next():
         link.close()
 
 
-def test_a_udp_server_sends_to_at_most_its_client_table_and_a_signed_station_displaces_an_unsigned_one():
+def _address(link: Link) -> tuple[str, int]:
+    return "127.0.0.1", link.conn.port.getsockname()[1]
+
+
+def test_a_udp_server_sends_to_at_most_its_client_table_and_a_new_sender_takes_the_oldest_place():
     """Every sender of one valid message became a client sent every message for ever: 1000 of them
-    failed the flight safe, signing or not. The table holds UDP_CLIENTS_MAX; a full table refuses a new
-    unsigned sender, and a validly signed one takes the place of the unsigned client heard longest ago."""
+    failed the flight safe. The table holds UDP_CLIENTS_MAX; a new sender takes the place of the client
+    heard longest ago, so a station whose NAT gives it a new port each time, or one that comes to a
+    table others filled, is answered (a sender refused a place was still obeyed, and blind)."""
+    server = Link("udpin:127.0.0.1:0", AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID)
+    port = server.conn.port.getsockname()[1]
+    senders = [Link(f"udpout:127.0.0.1:{port}", 100 + i, 1) for i in range(UDP_CLIENTS_MAX + 4)]
+    try:
+        for s in senders:
+            s.send(_heartbeat(s))
+            assert _received(server)
+        assert server.conn.clients == {_address(s) for s in senders[4:]}
+        assert server.counters.rx_clients_replaced == 4 and server.counters.rx_clients_refused == 0
+        server.send(_heartbeat(server))
+        assert [bool(_received(s, 0.3)) for s in senders] == [False] * 4 + [True] * UDP_CLIENTS_MAX
+    finally:
+        for link in (server, *senders):
+            link.close()
+
+
+def test_on_a_signed_link_a_signed_station_is_never_displaced_by_an_unsigned_sender():
     key = bytes(range(32))
     server = Link("udpin:127.0.0.1:0", AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID)
     server.setup_signing(key, allow_unsigned=lambda mav, msgid: True)
     port = server.conn.port.getsockname()[1]
-    strangers = [Link(f"udpout:127.0.0.1:{port}", 100 + i, 1) for i in range(UDP_CLIENTS_MAX + 4)]
-    station = Link(f"udpout:127.0.0.1:{port}", GCS_SYSTEM_ID, GCS_COMPONENT_ID)
-    station.setup_signing(key)
+    unsigned = Link(f"udpout:127.0.0.1:{port}", 100, 1)
+    signed = [Link(f"udpout:127.0.0.1:{port}", GCS_SYSTEM_ID, GCS_COMPONENT_ID) for _ in range(UDP_CLIENTS_MAX + 1)]
+    for s in signed:
+        s.setup_signing(key)
     try:
-        for s in strangers:
+        unsigned.send(_heartbeat(unsigned))
+        assert _received(server)
+        for s in signed[:UDP_CLIENTS_MAX]:
             s.send(_heartbeat(s))
             assert _received(server)
-        assert len(server.conn.clients) == UDP_CLIENTS_MAX
-        assert server.counters.rx_clients_refused == 4
-        def address(link: Link) -> tuple[str, int]:
-            return "127.0.0.1", link.conn.port.getsockname()[1]
-
-        first = address(strangers[0])
-        station.send(_heartbeat(station))
+        # the unsigned client, though heard first, made way for the eighth signed station
+        assert server.conn.clients == {_address(s) for s in signed[:UDP_CLIENTS_MAX]}
+        unsigned.send(_heartbeat(unsigned))
         assert _received(server)
-        clients = server.conn.clients
-        assert len(clients) == UDP_CLIENTS_MAX and address(station) in clients
-        assert first not in clients  # the unsigned client heard longest ago
-        server.send(_heartbeat(server))
-        assert _received(station)
-        heard = [bool(_received(s, 0.3)) for s in strangers]
-        assert heard == [False] + [True] * (UDP_CLIENTS_MAX - 1) + [False] * 4
+        assert server.counters.rx_clients_refused == 1 and _address(unsigned) not in server.conn.clients
+        signed[-1].send(_heartbeat(signed[-1]))  # a signed newcomer: the signed station heard longest ago goes
+        assert _received(server)
+        assert server.conn.clients == {_address(s) for s in signed[1:]}
     finally:
-        for link in (server, station, *strangers):
+        for link in (server, unsigned, *signed):
             link.close()
 
 
@@ -246,3 +264,64 @@ def test_a_message_with_a_field_its_type_cannot_hold_is_dropped_and_counted_the_
     finally:
         rx.close()
         tx.close()
+
+
+def test_a_ground_station_link_that_fails_again_unannounced_never_leaves_a_closed_descriptor_polled():
+    """A TCP ground station that connects, stays silent for 1.2 s and closes, again and again: from the
+    second loss on nothing is said (no byte came between), and the flight computer kept select()ing the
+    closed descriptor: EBADF, and `pitchloop autopilot` exited. Every change of a link's descriptor now
+    renews the poll set, which after each poll holds only descriptors the links have."""
+    import threading
+
+    from autopilot.core.scenario import Scenario
+    from autopilot.gcs.station import GroundStation
+    from autopilot.loop.pitch_loop import PitchLoop
+    from autopilot.params import ParamTable
+    from autopilot.vehicle.flight_computer import FlightComputer
+    from autopilot.vehicle.state import VehicleState
+
+    srv = _listener()
+    srv.settimeout(0.2)
+    port = srv.getsockname()[1]
+    done = threading.Event()
+
+    def silent_station() -> None:
+        while not done.is_set():
+            try:
+                conn, _ = srv.accept()
+            except OSError:
+                continue
+            done.wait(1.2)
+            conn.close()
+
+    params, vehicle = ParamTable(), VehicleState()
+    sim = Link("udpin:127.0.0.1:0", AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, name="sim")
+    gcs = Link(f"tcp:127.0.0.1:{port}", AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, name="gcs0")
+    texts: list[str] = []
+    fc = FlightComputer(sim, PitchLoop(params), Scenario(), params, [GroundStation(gcs, params, vehicle)],
+                        vehicle, log=texts.append)
+    thread = threading.Thread(target=silent_station, daemon=True)
+    thread.start()
+    try:
+        end = time.monotonic() + 5.0
+        while time.monotonic() < end and gcs.counters.device_lost < 3:
+            fc.poll(0.005)
+            assert set(fc._fds or ()) <= {sim.fileno(), gcs.fileno()}
+        assert gcs.counters.device_lost >= 3 and gcs.counters.device_reopened >= 2
+        assert sum("lost" in t for t in texts) == 1  # said once: no byte came between the losses
+    finally:
+        done.set()
+        thread.join()
+        srv.close()
+        sim.close()
+        gcs.close()
+
+
+def test_serial_device_names_with_colons_are_whole_names_unless_a_baud_follows():
+    from autopilot.wire.link import serial_device
+
+    by_path = "/dev/serial/by-path/pci-0000:00:14.0-usb-0:1.0-port0"
+    assert serial_device(by_path) is None  # the device itself, at the default baud
+    assert serial_device(f"{by_path},921600") == (by_path, 921600)
+    assert serial_device("/dev/ttyUSB0:57600") == ("/dev/ttyUSB0", 57600)
+    assert serial_device("udpin:0.0.0.0:14550") is None
