@@ -29,6 +29,8 @@ class PlayStats:
     """Records earlier than the one before (a clock stepped back, or a damaged timestamp): played at once."""
     skipped_s: float = 0.0
     """The time the skipped gaps claimed (not waited)."""
+    timeline_s: float = 0.0
+    """How far the vehicle's records reached along the judged timeline (what ``--seek`` counts in)."""
 
 
 MIN_GAP_S = 5.0
@@ -138,4 +140,5 @@ def play(path: str, link: Link, sysid: int, speed: float = 1.0, seek_s: float = 
             stats.first_offset_s = offset
         stats.last_offset_s = offset
     stats.wall_s = clock() - t_wall0 if t_wall0 is not None else 0.0
+    stats.timeline_s = offset
     return stats

@@ -328,7 +328,9 @@ def tune(law: str, objective: dict, out: Path, submitter, *, population: int, ma
     history: list[dict] = []
     per_eval = len(ev._grid([Flown(law)])) // 2
     total = population * (maxiter + 1)
-    with progress(f"tune {law}: up to {total} sets x {per_eval} cells", total * per_eval, "cells") as advance:
+    # each generation's batch also carries the reference's cells (flown once, then read from the cache)
+    with progress(f"tune {law}: up to {total} sets x {per_eval} cells", (total + maxiter + 1) * per_eval,
+                  "cells") as advance:
         to_region = (region_map(names) if judged(names, specs, PARAM_BY_NAME)
                      else (lambda u: np.clip(u, -1.0, 1.0)))
 

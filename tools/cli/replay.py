@@ -158,6 +158,9 @@ def cmd_play(args: argparse.Namespace) -> int:
               f"{stats.gaps_skipped} gaps longer than the bound ({stats.skipped_s:.3g} s in all) and "
               f"{stats.gaps_backwards} steps back were played at once (--max-gap sets the bound)", file=sys.stderr)
     print(f"replay play: sent {stats.sent} messages covering {span:.2f} s of the log in {stats.wall_s:.2f} s")
+    if not stats.sent and args.seek > stats.timeline_s:
+        print(f"pitchloop replay play: error: --seek {args.seek:g} s is past the end of the vehicle's records "
+              f"({stats.timeline_s:.2f} s along the log, long gaps skipped)", file=sys.stderr)
     return 0 if stats.sent else 1
 
 

@@ -275,3 +275,21 @@ def test_a_tiny_speed_waits_without_overflowing_and_ctrl_c_or_a_kill_stops_it(de
     assert first[0] == MAVLINK.PROTOCOL_MARKER_V2
     assert "Traceback" not in err and "OverflowError" not in err
     assert proc.returncode == rc and "interrupted" in err
+
+
+def test_a_seek_past_the_end_of_the_log_says_so(demo_recording, capsys):
+    """It exited 1 with only "sent 0 messages": the error says where the log ends."""
+    from tools.cli import main
+
+    path = demo_recording / "autopilot-sim.tlog"
+    listener = Listener()
+    try:
+        assert main(["replay", "play", str(path), "--out", f"udpout:127.0.0.1:{listener.port}",
+                     "--seek", "1000"]) == 1
+    finally:
+        listener.close()
+    err = capsys.readouterr().err
+    assert "error: --seek 1000 s is past the end of the vehicle's records (" in err
+    span = float(err.split("records (")[1].split(" s along")[0])
+    recorded = _recorded(path)
+    assert span == pytest.approx(recorded[-1][0] - recorded[0][0], abs=0.01)
