@@ -512,6 +512,10 @@ class _HeldSamples:
         return s[0][1] if s and s[0][0] <= t_us else None
 
 
+VFR_ALT_M = (-1000.0, 20000.0)
+"""The altitudes a VFR_HUD sample's air data is taken at (the ISA's troposphere and lower stratosphere)."""
+
+
 def _isa_pressures(airspeed_m_s: float, alt_m: float) -> tuple[float, float, float]:
     """(press_abs hPa, press_diff hPa, temperature cdegC) at ``alt_m`` in the ISA, airspeed taken as TAS."""
     static_pa = atmosphere.static_pressure_pa(alt_m)
@@ -566,7 +570,7 @@ class _ForeignRefly:
         self.origin_us: int | None = None
         self.k = 0
         self.last_att_us: int | None = None
-        self.counters = {"no_air": 0, "gaps": 0, "bad_command": 0}
+        self.counters = {"no_air": 0, "gaps": 0, "bad_command": 0, "vfr_clamped": 0}
         self.reject_reasons: dict[str, int] = {}
 
     def _describe(self, vehicle: int) -> None:
@@ -623,8 +627,10 @@ class _ForeignRefly:
         elif name == "hud":
             airspeed, alt, climb = value
             if math.isfinite(airspeed) and math.isfinite(alt):
-                self.held["air"].add(t_us, (*_isa_pressures(airspeed, min(max(alt, -1000.0), 20000.0)),
-                                            airspeed, alt, climb))
+                kept = min(max(alt, VFR_ALT_M[0]), VFR_ALT_M[1])
+                if kept != alt or airspeed < 0.0:
+                    self.counters["vfr_clamped"] += 1
+                self.held["air"].add(t_us, (*_isa_pressures(airspeed, kept), airspeed, alt, climb))
         elif name == "command":
             if value is not None and not math.isfinite(value):
                 self.counters["bad_command"] += 1
@@ -740,6 +746,10 @@ class _ForeignRefly:
         if c["bad_command"]:
             r.notes.append(f"{c['bad_command']} recorded commands not finite (NaN or inf): the ticks that hold "
                            "them are not compared")
+        if c["vfr_clamped"]:
+            lo, hi = VFR_ALT_M
+            r.notes.append(f"{c['vfr_clamped']} VFR_HUD samples outside the ISA's {lo:g} to {hi:g} m or with a "
+                           "negative airspeed: their air data is that of the nearest altitude, or of no airspeed")
         if c["no_air"]:
             r.notes.append(f"{c['no_air']} ticks before the first air-data sample were skipped")
         if r.rejected_frames:

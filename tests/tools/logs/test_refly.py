@@ -266,7 +266,7 @@ def test_refly_of_a_quadplane_compares_its_fixed_wing_segments_only(flights, cap
     assert "QLAND (not judged)" in out
 
 
-def _hil_vehicle_log(path, bad_command: float | None) -> None:
+def _hil_vehicle_log(path, bad_command: float | None, hud_alt_m: float = 1000.0) -> None:
     """A foreign vehicle (system 1, ArduPlane FBWA, armed) that sends its own HIL_ACTUATOR_CONTROLS:
     20 s at 50 Hz of ATTITUDE and the command u = 0.01 sin(t), VFR_HUD at 10 Hz. ``bad_command``
     replaces the five commands of t = 15.00 .. 15.08 s."""
@@ -290,7 +290,7 @@ def _hil_vehicle_log(path, bad_command: float | None) -> None:
         put(ms, apm.MAVLink_attitude_message(ms, 0.0, math.radians(3 * math.sin(0.5 * t)), 0.0, 0.0,
                                              math.radians(1.5 * math.cos(0.5 * t)), 0.0))
         if k % 5 == 0:
-            put(ms, apm.MAVLink_vfr_hud_message(40.0, 40.0, 0, 50, 1000.0, 0.0))
+            put(ms, apm.MAVLink_vfr_hud_message(40.0, 40.0, 0, 50, hud_alt_m, 0.0))
         controls = [0.0] * 16
         controls[CONTROL_U] = bad_command if bad_command is not None and 750 <= k < 755 else 0.01 * math.sin(t)
         put(ms, apm.MAVLink_hil_actuator_controls_message(ms * 1000, controls, 0, 0))
@@ -356,3 +356,14 @@ def test_a_second_simulator_in_the_log_is_a_new_flight_reflown_bit_for_bit(demo_
     assert [(g["mode"], g["start_s"], g["frames"]) for g in rec["segments"]] == [
         ("STANDBY", 0.0, 128), ("ENGAGED", 2.0, ENGAGED), ("STANDBY", second, 128), ("ENGAGED", second + 2.0, ENGAGED)]
     assert "1 new simulator(s)" in out
+
+
+def test_vfr_hud_air_data_outside_the_isa_range_is_said_not_clamped_silently(capsys, tmp_path):
+    """An altitude of -100 km flew as the ISA's -1000 m, with nothing said: the result equalled a sane log's."""
+    sane, odd = tmp_path / "sane.tlog", tmp_path / "odd.tlog"
+    _hil_vehicle_log(sane, None)
+    _hil_vehicle_log(odd, None, hud_alt_m=-100_000.0)
+    _, _, out, _ = _run(capsys, tmp_path, str(sane), "--air-data", "vfr")
+    assert "VFR_HUD samples outside" not in out
+    rc, _, out, _ = _run(capsys, tmp_path, str(odd), "--air-data", "vfr")
+    assert rc == 0 and "200 VFR_HUD samples outside the ISA's -1000 to 20000 m" in out
