@@ -654,6 +654,12 @@ def scan(path: str | Path, max_records: int | None = None) -> TlogSummary:
     return TlogReader(path, types=()).scan(max_records)
 
 
+MAX_BACKWARDS_SHARE = 0.25
+"""Records stamped earlier than the one before, as a share of a log's, past which the log is refused: a
+reversed or shuffled file (a half or all of them) gave segments of negative length, and a 10 s flight
+"over 3134 s", with exit 0. A clock stepped back, or every ninth frame logged late, is a few per cent."""
+
+
 def require_records(summary: TlogSummary) -> None:
     """Raise ``TlogError`` with a clear message when the file holds nothing usable."""
     name = summary.path
@@ -662,6 +668,11 @@ def require_records(summary: TlogSummary) -> None:
     if not summary.records:
         extra = "; " + "; ".join(summary.problems()) if summary.problems() else ""
         raise TlogError(f"{name}: no MAVLink records in {summary.size_bytes} bytes{extra}")
+    back, n = summary.time_backwards, summary.records
+    if n >= 20 and back > MAX_BACKWARDS_SHARE * n:
+        raise TlogError(f"{name}: {back} of {n} records are stamped earlier than the one before: the records' "
+                        "order, and so the flight's timeline, cannot be told, and no figure is made of it (a log "
+                        "whose clock steps back now and then is read, with a warning)")
 
 
 def choose_system(summary: TlogSummary, sysid: int | None = None,

@@ -8,7 +8,7 @@ import math
 import ardupilot_log
 import numpy as np
 import pytest
-from test_tlog_reader import FRAMES, cut_mid_record
+from test_tlog_reader import FRAMES, cut_mid_record, record_offsets
 
 from sim_bridge.envelope import get_point
 from tools import cli
@@ -368,3 +368,24 @@ def test_the_json_of_a_window_holding_an_infinite_pitch_is_strict_json_with_null
     assert "Infinity" not in text and "NaN" not in text
     doc = _strict(text)
     assert None in [v for seg in doc["segments"] for v in (seg.get("metrics") or {}).values()], doc["segments"]
+
+
+@pytest.mark.parametrize("order", ["reversed", "shuffled"])
+def test_a_log_whose_records_are_out_of_order_is_refused_not_reported(demo_recording, capsys, tmp_path, order):
+    """The demo's tlog with its records reversed gave segments of negative length, and shuffled a 10 s
+    flight "over 3134 s", both with exit 0: the order cannot be told, so report and refly refuse it."""
+    import random
+
+    data = (demo_recording / "autopilot-sim.tlog").read_bytes()
+    offsets = record_offsets(data) + [len(data)]
+    records = [data[a:b] for a, b in zip(offsets, offsets[1:], strict=False)]
+    if order == "reversed":
+        records.reverse()
+    else:
+        random.Random(3).shuffle(records)
+    bad = tmp_path / f"{order}.tlog"
+    bad.write_bytes(b"".join(records))
+    for argv in (["report", str(bad)], ["replay", "refly", str(bad)]):
+        assert cli.main(argv) == 2
+        err = capsys.readouterr().err
+        assert "records are stamped earlier than the one before" in err and "Traceback" not in err
