@@ -87,7 +87,8 @@ class LinkCounters:
     rx_stray_datagrams: int = 0
     """Datagrams with no valid message from an accepted peer (their sender is not replied to)."""
     rx_clients_refused: int = 0
-    """Datagrams of a new unsigned sender not taken as a UDP client: a signed link's table was full of signed ones."""
+    """New clients not taken: on a signed UDP link an unsigned sender when the table is full of signed
+    ones; on ``tcpin:`` a second connection while a client is served (closed at once)."""
     rx_clients_replaced: int = 0
     """UDP clients dropped from a full table for a new sender (the one heard longest ago)."""
     device_lost: int = 0
@@ -222,6 +223,7 @@ class Link:
         """Called whenever ``fileno()`` changes (a device lost or opened again, said or not; a tcpin client
         come or gone): an owner that polls the descriptor must take the new one."""
         self._connect_deadline = 0.0
+        self._said_refused = False
 
     # --- signing -------------------------------------------------------------
     def setup_signing(self, key: bytes, allow_unsigned=None) -> None:
@@ -531,7 +533,10 @@ class Link:
             port.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             server.port, server.fd = port, port.fileno()
             self._fd_changed()
+            self._said_refused = False
             self._tell("info", f"{self.name} link: TCP client {address[0]}:{address[1]} connected")
+        else:
+            self._refuse_waiting(server)
         try:
             data = server.port.recv(RECV_BYTES)
         except (BlockingIOError, InterruptedError):
@@ -545,6 +550,21 @@ class Link:
             self._reset_parser()
             self._tell("warning", f"{self.name} link: TCP client gone; listening for the next")
         return data
+
+    def _refuse_waiting(self, server: mavutil.mavtcpin) -> None:
+        """A second client while one is served is closed at once: its requests would otherwise wait in the
+        kernel's backlog and be acted on whenever the first client leaves, minutes or hours later. Said
+        once while the first client stays (a client may retry every second)."""
+        try:
+            extra, address = server.listen.accept()
+        except (BlockingIOError, InterruptedError):
+            return
+        extra.close()
+        self.counters.rx_clients_refused += 1
+        if not self._said_refused:
+            self._said_refused = True
+            self._tell("warning", f"{self.name} link: TCP client {address[0]}:{address[1]} refused: "
+                                  "one client at a time")
 
     def _parse(self, data: bytes) -> list:
         """pymavlink's verdicts on one read; a rejected candidate frame is rescanned from its second byte,

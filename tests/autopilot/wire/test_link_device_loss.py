@@ -4,6 +4,7 @@ opens it again."""
 
 from __future__ import annotations
 
+import contextlib
 import socket
 import time
 
@@ -325,3 +326,37 @@ def test_serial_device_names_with_colons_are_whole_names_unless_a_baud_follows()
     assert serial_device(f"{by_path},921600") == (by_path, 921600)
     assert serial_device("/dev/ttyUSB0:57600") == ("/dev/ttyUSB0", 57600)
     assert serial_device("udpin:0.0.0.0:14550") is None
+
+
+def test_a_second_tcpin_client_is_closed_at_once_not_served_when_the_first_leaves():
+    """While one client is served, a second one's connection sat in the kernel's backlog and its requests
+    were acted on whenever the first left (4 s later in the review; it could be hours): it is closed at
+    once, said once, and the first client is served on."""
+    port = free_tcp_port()
+    link = Link(f"tcpin:127.0.0.1:{port}", AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, name="gcs0")
+    events: list[str] = []
+    link.on_device_event = lambda severity, text: events.append(text)
+    gcs = MAVLINK.MAVLink(None, srcSystem=GCS_SYSTEM_ID, srcComponent=GCS_COMPONENT_ID)
+    heartbeat = MAVLINK.MAVLink_heartbeat_message(MAVLINK.MAV_TYPE_GCS, MAVLINK.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
+    first = socket.create_connection(("127.0.0.1", port), timeout=2.0)
+    try:
+        first.sendall(heartbeat.pack(gcs))
+        assert [m.get_type() for m in _received(link)] == ["HEARTBEAT"]
+        for _ in range(2):
+            late = socket.create_connection(("127.0.0.1", port), timeout=2.0)
+            late.sendall(heartbeat.pack(gcs))  # a request that must never be acted on
+            _poll_for(link, 0.2)
+            # closed by the vehicle: an end of stream, or a reset (its request was never read)
+            with contextlib.suppress(ConnectionResetError):
+                assert late.recv(4096) == b""
+            late.close()
+        assert link.counters.rx_clients_refused == 2 and link.counters.rx_messages == 1
+        assert sum("refused: one client at a time" in t for t in events) == 1
+        first.sendall(heartbeat.pack(gcs))
+        assert [m.get_type() for m in _received(link)] == ["HEARTBEAT"]
+        first.close()
+        _poll_for(link, 0.3)
+        assert link.counters.rx_messages == 2  # nothing of the refused clients came after the first left
+    finally:
+        first.close()
+        link.close()
