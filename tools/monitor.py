@@ -26,7 +26,7 @@ from autopilot.wire.frames import SERVO_LIMIT_RAD
 from autopilot.wire.link import GCS_COMPONENT_ID, GCS_SYSTEM_ID, MAVLINK, REOPEN_S, Link
 from autopilot.wire.sim_link import CONTROL_U
 from autopilot.wire.statustext import StatusTextJoiner
-from tools.logs.reader import enum_name, is_vehicle_heartbeat, iter_records
+from tools.logs.reader import enum_name, is_log_path, is_vehicle_heartbeat, iter_records
 from tools.logs.signals import (
     SignalDecoder,
     VehicleType,
@@ -783,10 +783,6 @@ def render(state: MonitorState, now_s: float, title: str = "") -> RenderableType
 
 
 # --- the shell: sources, the live loop, the command ---------------------------------------------
-def is_log_path(url: str) -> bool:
-    return url.lower().endswith((".tlog", ".mavlink", ".raw")) or os.path.isfile(url)
-
-
 class LiveSource:
     """A UDP, TCP or serial link; the clock is ``clock`` (the monotonic wall clock unless a test gives one)."""
 

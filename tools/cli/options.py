@@ -40,6 +40,7 @@ from sim_bridge.plant_choice import (
 from sim_bridge.sensors import NOISE_PROFILES
 from tools.campaign import engine, flown_of
 from tools.flight_setup import FlightSetup
+from tools.logs.reader import is_log_path
 from tools.logs.signals import ServoFlags
 from tools.metrics import WINDOW_S
 from tools.mode_script import ModeStep
@@ -200,9 +201,7 @@ def check_outputs_spare_inputs(args: argparse.Namespace) -> None:
 def link_or_log(text: str) -> str:
     """An argparse ``type``: a ``link_url``, or a log file to read (an existing file, or a name with a
     log's suffix, whose absence the reader reports)."""
-    if text.lower().endswith((".tlog", ".mavlink", ".raw")) or Path(text).is_file():
-        return text
-    return link_url(text)
+    return text if is_log_path(text) else link_url(text)
 
 
 duration_s = float_in(WINDOW_S[0], 24 * 3600.0)

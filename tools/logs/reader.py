@@ -646,6 +646,12 @@ def iter_records(path: str | Path, types: Iterable[str] | None = None, sysids: I
     yield from reader
 
 
+def is_log_path(url: str) -> bool:
+    """Whether a connection string names a log file to read (an existing file, or a log's suffix) rather
+    than a link."""
+    return url.lower().endswith((".tlog", ".mavlink", ".raw")) or os.path.isfile(url)
+
+
 def scan(path: str | Path, max_records: int | None = None) -> TlogSummary:
     """Counts, systems, span and damage of a tlog (or of its first ``max_records`` records).
 

@@ -173,19 +173,32 @@ def test_a_tcp_peer_that_closes_is_said_once_and_connected_to_again_without_spin
         srv.close()
 
 
-def test_a_tcpin_server_lets_a_client_that_closed_go_and_serves_the_next():
-    """`--gcs tcpin:...` (a vehicle's TCP port, as SITL's 5760): pymavlink's server kept reading the first
-    client's closed socket, so no second ground station could ever connect."""
+_GCS = MAVLINK.MAVLink(None, srcSystem=GCS_SYSTEM_ID, srcComponent=GCS_COMPONENT_ID)
+
+
+def _gcs_heartbeat() -> bytes:
+    """A ground station's HEARTBEAT, packed as it goes on the wire."""
+    return MAVLINK.MAVLink_heartbeat_message(MAVLINK.MAV_TYPE_GCS, MAVLINK.MAV_AUTOPILOT_INVALID,
+                                             0, 0, 0, 3).pack(_GCS)
+
+
+def _tcpin_server() -> tuple[int, Link, list[str]]:
+    """A ``tcpin:`` link on a free loopback port, and the list its device events go to."""
     port = free_tcp_port()
     link = Link(f"tcpin:127.0.0.1:{port}", AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, name="gcs0")
     events: list[str] = []
     link.on_device_event = lambda severity, text: events.append(text)
-    gcs = MAVLINK.MAVLink(None, srcSystem=GCS_SYSTEM_ID, srcComponent=GCS_COMPONENT_ID)
-    heartbeat = MAVLINK.MAVLink_heartbeat_message(MAVLINK.MAV_TYPE_GCS, MAVLINK.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
+    return port, link, events
+
+
+def test_a_tcpin_server_lets_a_client_that_closed_go_and_serves_the_next():
+    """`--gcs tcpin:...` (a vehicle's TCP port, as SITL's 5760): pymavlink's server kept reading the first
+    client's closed socket, so no second ground station could ever connect."""
+    port, link, events = _tcpin_server()
     try:
         for _ in range(2):
             client = socket.create_connection(("127.0.0.1", port), timeout=2.0)
-            client.sendall(heartbeat.pack(gcs))
+            client.sendall(_gcs_heartbeat())
             assert [m.get_type() for m in _received(link)] == ["HEARTBEAT"]
             link.send(_heartbeat(link))
             assert client.recv(4096)[:1] == b"\xfd"
@@ -332,19 +345,14 @@ def test_a_second_tcpin_client_is_closed_at_once_not_served_when_the_first_leave
     """While one client is served, a second one's connection sat in the kernel's backlog and its requests
     were acted on whenever the first left (4 s later in the review; it could be hours): it is closed at
     once, said once, and the first client is served on."""
-    port = free_tcp_port()
-    link = Link(f"tcpin:127.0.0.1:{port}", AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, name="gcs0")
-    events: list[str] = []
-    link.on_device_event = lambda severity, text: events.append(text)
-    gcs = MAVLINK.MAVLink(None, srcSystem=GCS_SYSTEM_ID, srcComponent=GCS_COMPONENT_ID)
-    heartbeat = MAVLINK.MAVLink_heartbeat_message(MAVLINK.MAV_TYPE_GCS, MAVLINK.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
+    port, link, events = _tcpin_server()
     first = socket.create_connection(("127.0.0.1", port), timeout=2.0)
     try:
-        first.sendall(heartbeat.pack(gcs))
+        first.sendall(_gcs_heartbeat())
         assert [m.get_type() for m in _received(link)] == ["HEARTBEAT"]
         for _ in range(2):
             late = socket.create_connection(("127.0.0.1", port), timeout=2.0)
-            late.sendall(heartbeat.pack(gcs))  # a request that must never be acted on
+            late.sendall(_gcs_heartbeat())  # a request that must never be acted on
             _poll_for(link, 0.2)
             # closed by the vehicle: an end of stream, or a reset (its request was never read)
             with contextlib.suppress(ConnectionResetError):
@@ -352,7 +360,7 @@ def test_a_second_tcpin_client_is_closed_at_once_not_served_when_the_first_leave
             late.close()
         assert link.counters.rx_clients_refused == 2 and link.counters.rx_messages == 1
         assert sum("refused: one client at a time" in t for t in events) == 1
-        first.sendall(heartbeat.pack(gcs))
+        first.sendall(_gcs_heartbeat())
         assert [m.get_type() for m in _received(link)] == ["HEARTBEAT"]
         first.close()
         _poll_for(link, 0.3)
