@@ -1,5 +1,5 @@
 """One tuning procedure for every law (``tune``, ``held_out_report``; ``pitchloop tune`` parses and
-prints in ``tools/cli/tune.py``): the objective file, differential evolution over the validated region,
+prints in ``tools/cli/tune.py``): the objective file, CMA-ES over the validated region from the defaults,
 campaign cells as evaluations, a test on held-out seeds.
 Details: docs/design_notes.md, section "Module notes: tools/tune.py".
 """
@@ -40,6 +40,10 @@ LIMIT_WEIGHT = 10.0
 """The cost of a term's worst point over its limit (``limits``), per unit of the excess ratio: 1 % over costs 0.1."""
 NOMINAL = "nominal"
 """The objective's name for the paper's scenario itself, undisturbed: the nominal level every family shares."""
+SIGMA0 = 0.3
+"""CMA-ES's first step size in normalised coordinates (the range's ends at +/-1): its first generation
+spreads about a third of the way from the defaults, where the validated region is."""
+MIN_POPULATION = 4
 REFERENCE = Flown("hybrid", (), "reference")
 """What every law's RMS e is measured against: the hybrid law at its defaults (on Delilah, the paper's)."""
 
@@ -281,7 +285,7 @@ class Evaluator:
 class CellsNotFlownError(RuntimeError):
     """Cells the engine could not fly (a worker died or runs other code; the reference failed): no cost
     can be told from them, so the search stops; the same command resumes from the cache. Not a
-    ValueError: scipy's differential evolution would take it for a faulty map and raise its own."""
+    ValueError: a caller that catches the objective's errors would take it for a bad objective."""
 
 
 def _check_flown(rows: list[dict]) -> None:
@@ -297,14 +301,10 @@ def _check_flown(rows: list[dict]) -> None:
                                  f"cells ({ref_failed[0]['error']}): no candidate can be scored against it")
 
 
-def first_population(size: int, dims: int, seed: int) -> np.ndarray:
-    """Differential evolution's first population: the defaults (0), then a scrambled Halton sample of the box."""
-    if size < 5:
-        raise ValueError(f"--population {size}: differential evolution needs at least 5")
-    from scipy.stats import qmc  # here, not at the top: scipy.stats costs every other command 30 MB
-
-    rest = qmc.scale(qmc.Halton(dims, seed=seed).random(size - 1), -np.ones(dims), np.ones(dims))
-    return np.vstack([np.zeros(dims), rest])
+def check_population(size: int) -> None:
+    """CMA-ES ranks a generation and recombines its better half: at least 4 sets a generation."""
+    if size < MIN_POPULATION:
+        raise ValueError(f"--population {size}: CMA-ES needs at least {MIN_POPULATION} sets a generation")
 
 
 @contextlib.contextmanager
@@ -316,40 +316,42 @@ def no_progress(description: str, total: int, unit: str = "") -> Iterator[Callab
 def tune(law: str, objective: dict, out: Path, submitter, *, population: int, maxiter: int, seed: int,
          log: Callable[[str], None] = lambda text: None, progress=no_progress,
          warn: Callable[[str], None] | None = None) -> dict:
-    """Differential evolution over the law's parameters in the validated region; the best set and the history.
+    """CMA-ES (``cmaes``) over the law's parameters in the validated region, from the defaults; the best
+    set flown and the history.
 
     The budget is counted in parameter sets, the same for every law whatever its number of parameters:
-    ``population`` sets a generation, ``maxiter`` generations after the first. ``log``: the outcome's
-    lines; ``progress(description, total, unit)``: a context giving ``advance(n)`` over the cells;
-    ``warn``: the cache's refused records."""
+    ``population`` sets a generation, ``maxiter`` generations after the first; the defaults are the first
+    generation's first set. ``log``: the outcome's lines; ``progress(description, total, unit)``: a context
+    giving ``advance(n)`` over the cells; ``warn``: the cache's refused records."""
+    check_population(population)
+    from cmaes import CMA  # here, not at the top: only the tuner needs it
+
     names = tuned_names(law)
     specs = airframe_specs(objective.get("aircraft", "delilah"))
     ev = Evaluator.of(law, objective, "train", out, submitter, warn)
     history: list[dict] = []
     per_eval = len(ev._grid([Flown(law)])) // 2
     total = population * (maxiter + 1)
+    dims = len(names)
+    to_region = (region_map(names) if judged(names, specs, PARAM_BY_NAME)
+                 else (lambda u: np.clip(u, -1.0, 1.0)))
+    search = CMA(mean=np.zeros(dims), sigma=SIGMA0, bounds=np.tile([-1.0, 1.0], (dims, 1)), seed=seed,
+                 population_size=population)
     # each generation's batch also carries the reference's cells (flown once, then read from the cache)
     with progress(f"tune {law}: up to {total} sets x {per_eval} cells", (total + maxiter + 1) * per_eval,
                   "cells") as advance:
-        to_region = (region_map(names) if judged(names, specs, PARAM_BY_NAME)
-                     else (lambda u: np.clip(u, -1.0, 1.0)))
-
-        def evaluate(func, us) -> list[float]:
+        for generation in range(maxiter + 1):
+            us = [search.ask() for _ in range(population)]
+            if generation == 0:
+                us[0] = np.zeros(dims)
             zs = [to_region(u) for u in us]
             results = ev.costs([values_of(names, z, specs) for z in zs], advance)
             for z, r in zip(zs, results, strict=True):
-                history.append({"z": [round(float(x), 6) for x in z], **r})
-            return [r["cost"] for r in results]
-
-        from scipy.optimize import differential_evolution  # here: see first_population
-
-        res = differential_evolution(  # atol < 0: the whole budget, even when every cost is the same
-            lambda u: math.nan, [(-1.0, 1.0)] * len(names), maxiter=maxiter, seed=seed,
-            init=first_population(population, len(names), seed), workers=evaluate, updating="deferred",
-            polish=False, tol=0.0, atol=-1.0)
-    best = values_of(names, to_region(res.x), specs)
-    ParamTable(best, specs=specs)  # inside the validated region, or the error says why
+                history.append({"z": [round(float(x), 6) for x in z], "generation": generation, **r})
+            search.tell([(u, r["cost"]) for u, r in zip(us, results, strict=True)])
     ranked = sorted(history, key=lambda h: h["cost"])
+    best = ranked[0]["values"]
+    ParamTable(best, specs=specs)  # inside the validated region, or the error says why
     defaults = next((h["cost"] for h in history if not h["values"]), math.nan)
     log(f"{ev.evaluations} sets ({ev.flown_cells} cells flown, the rest from the cache); "
         f"best cost {ranked[0]['cost']:.4f} (the defaults: {defaults:.4f})")
@@ -359,8 +361,8 @@ def tune(law: str, objective: dict, out: Path, submitter, *, population: int, ma
     return {"law": law, "aircraft": objective.get("aircraft", "delilah"), "names": list(names), "best": best,
             "best_cost": ranked[0]["cost"], "history": history,
             "evaluations": ev.evaluations, "flown_cells": ev.flown_cells,
-            "de": {"population": population, "maxiter": maxiter, "seed": seed, "nit": int(res.nit),
-                   "nfev": int(res.nfev)}}
+            "search": {"optimizer": "CMA-ES", "population": population, "maxiter": maxiter, "seed": seed,
+                       "sigma0": SIGMA0, "generations": maxiter + 1}}
 
 
 def held_out_report(law: str, best: dict[str, float], objective: dict, out: Path, submitter, *,
@@ -405,7 +407,7 @@ def tuned_runs(out: Path, laws: tuple[str, ...]) -> dict[str, dict]:
     docs = {r: json.loads((out / r / "tune.json").read_text()) for r in runs}
     for aircraft in AIRFRAMES:
         mine = {r: d for r, d in docs.items() if d.get("aircraft", "delilah") == aircraft}
-        alike = {json.dumps([d["objective"], {k: d["de"][k] for k in ("population", "maxiter", "seed")}],
+        alike = {json.dumps([d["objective"], {k: d["search"][k] for k in ("population", "maxiter", "seed")}],
                             sort_keys=True) for d in mine.values()}
         if len(alike) > 1:
             raise ValueError(f"--doc: the {aircraft} runs in {out} ({', '.join(mine)}) were not tuned with the "

@@ -246,11 +246,13 @@ def write_tuning_doc(docs: dict[str, dict], fronts: dict[str, list[dict]], campa
         "every law, so the costs of two laws compare. Plus `reversal_weight` per servo reversal per second "
         "(chattering). A set that loses a run costs 10^6 x (1 + the share lost): any set that keeps control is "
         f"better. Terms: `{NOMINAL}`, the undisturbed scenario; a family, at its harshest level; `FAMILY:LEVEL`.",
-        "- **Search**: `scipy.optimize.differential_evolution` over the law's parameters in normalised coordinates "
-        "(0 the default, +/-1 the ends of the range), the box mapped onto the validated region where the region "
-        "judges the group, so every set tried may be set on the vehicle. The defaults are in the first population. "
-        "The budget is counted in sets, the same for every law: `--population` a generation, `--maxiter` "
-        "generations after the first.",
+        "- **Search**: CMA-ES (the `cmaes` library) over the law's parameters in normalised coordinates "
+        "(0 the default, +/-1 the ends of the range), started at the defaults, the box mapped onto the validated "
+        "region where the region judges the group, so every set tried may be set on the vehicle. The defaults are "
+        "the first set flown. The budget is counted in sets, the same for every law: `--population` a generation, "
+        "`--maxiter` generations after the first. CMA-ES replaced `scipy.optimize.differential_evolution`, whose "
+        "best set after the same 120 sets cost 1.6 x CMA-ES's on the hybrid law's Delilah objective "
+        "(docs/design_notes.md).",
         "- **Train and test apart**: the search flies only the training points and seeds; every figure here is "
         "from the test seeds at every point, or from the campaign (seed 0).",
         "",
@@ -290,7 +292,7 @@ def write_tuning_doc(docs: dict[str, dict], fronts: dict[str, list[dict]], campa
             n_points = len(train.get("points") or ()) or len(airframe_points(aircraft))
             cells = d["evaluations"] * len(weights) * n_points * len(train["seeds"])
             out.append(f"| {NAMES.get(d['law'], d['law'])} | {len(d['names'])} | {d['evaluations']} "
-                       f"({d['de']['population']} x {d['de']['nit'] + 1}) | {cells} | {d['best_cost']:.4f} "
+                       f"({d['search']['population']} x {d['search']['generations']}) | {cells} | {d['best_cost']:.4f} "
                        f"| {defaults:.4f} | {tc} | {tl} |")
         out += ["", "### RMS e against chattering", "",
                 f"Each law's training front (the sets no other beats on both), up to {FRONT_SETS} of them spread "

@@ -10,7 +10,7 @@ import pytest
 from autopilot.params import PARAM_BY_NAME, ParamTable
 from autopilot.vehicle.param_file import read_param_file
 from tools.cli import main
-from tools.tune import read_objective, region_map, tuned_names, values_of
+from tools.tune import check_population, read_objective, region_map, tuned_names, values_of
 from tools.tuning_report import held_out_front, pareto_front, region_place, write_tuning_doc
 
 QUICK = {"format": "pitchloop-objective-1", "families": {"gust": 1.0}, "reversal_weight": 0.01,
@@ -20,7 +20,7 @@ QUICK = {"format": "pitchloop-objective-1", "families": {"gust": 1.0}, "reversal
 @pytest.mark.system
 def test_a_quick_tune_on_a_local_cluster_writes_a_valid_set_no_worse_than_the_defaults_and_resumes(tmp_path):
     """Two generations of a population of 14 (the hybrid law's 14 parameters) on a real LocalCluster:
-    every set tried is inside the validated region, the defaults are in the first population, so the best
+    every set tried is inside the validated region, the defaults are the first set flown, so the best
     costs at most theirs; the file is one --params takes; a rerun takes every cell from the cache."""
     obj = tmp_path / "quick.json"
     obj.write_text(json.dumps(QUICK))
@@ -29,9 +29,12 @@ def test_a_quick_tune_on_a_local_cluster_writes_a_valid_set_no_worse_than_the_de
     assert main(argv) == 0
     doc = json.loads((tmp_path / "out" / "hybrid" / "tune.json").read_text())
     assert doc["evaluations"] == 28 and len(doc["history"]) == 28 and doc["flown_cells"] > 0
-    defaults = next(h for h in doc["history"] if not h["values"])
+    assert doc["search"]["optimizer"] == "CMA-ES" and doc["search"]["generations"] == 2
+    assert [h["generation"] for h in doc["history"]] == [0] * 14 + [1] * 14
+    defaults = doc["history"][0]  # CMA-ES starts at the defaults, and flies them first
+    assert defaults["values"] == {}
     assert min(h["cost"] for h in doc["history"] if h["values"] == doc["best"]) == doc["best_cost"]
-    assert doc["best_cost"] <= defaults["cost"]  # the defaults are in the first population
+    assert doc["best_cost"] <= defaults["cost"]
     for h in doc["history"]:
         ParamTable(h["values"])  # every set tried is inside the validated region
     best = read_param_file(tmp_path / "out" / "hybrid" / "tuned-hybrid.parm")
@@ -49,6 +52,12 @@ def test_a_quick_tune_on_a_local_cluster_writes_a_valid_set_no_worse_than_the_de
     assert "- Test: b; seeds [2]" in text and "No campaign of the tuned sets yet" in text
     score, terms = region_place("hybrid", doc["best"])
     assert score <= 1.0 + 1e-4 and f"Region score {score:.3f}" in text
+
+
+def test_a_population_too_small_for_cma_es_is_refused_with_the_reason():
+    check_population(4)
+    with pytest.raises(ValueError, match="--population 3: CMA-ES needs at least 4"):
+        check_population(3)
 
 
 def test_the_region_map_takes_the_whole_box_into_the_region_and_keeps_the_defaults():

@@ -73,7 +73,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("tune", help="tune a law's parameters in the validated region: differential evolution "
+    p = sub.add_parser("tune", help="tune a law's parameters in the validated region: CMA-ES from the defaults "
                                     "over campaign cells (Dask, cached), then a test on the held-out seeds")
     p.add_argument("--law", choices=CONTROLLERS, help="the law to tune")
     p.add_argument("--aircraft", choices=AIRFRAMES, default="delilah",
@@ -82,10 +82,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--objective", type=Path, default=None, metavar="FILE",
                    help="the objective (JSON: families and weights, reversal weight, train and test sets; default "
                         "tools/objectives/default.json, for the T-38 tools/objectives/T38.json)")
-    p.add_argument("--population", type=options.positive_int, default=24,
-                   help="parameter sets a generation, the same for every law (default 24, at least 5)")
-    p.add_argument("--maxiter", type=options.non_negative_int, default=4,
-                   help="generations after the first (default 4: 120 sets)")
+    p.add_argument("--population", type=options.positive_int, default=12,
+                   help="parameter sets a CMA-ES generation, the same for every law (default 12, at least 4)")
+    p.add_argument("--maxiter", type=options.non_negative_int, default=9,
+                   help="generations after the first (default 9: 120 sets)")
     p.add_argument("--seed", type=options.non_negative_int, default=0, help="the search's seed")
     p.add_argument("--out", type=Path, default=Path("out/tune"), metavar="DIR",
                    help="cache and results, in DIR/LAW or DIR/AIRCRAFT-LAW (default out/tune)")
