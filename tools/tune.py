@@ -405,10 +405,15 @@ def tuned_runs(out: Path, laws: tuple[str, ...]) -> dict[str, dict]:
     if not runs:
         raise ValueError(f"--doc: no tuning run in {out}/LAW/tune.json: run `pitchloop tune --law hybrid` first")
     docs = {r: json.loads((out / r / "tune.json").read_text()) for r in runs}
+    older = [r for r, d in docs.items() if "search" not in d]
+    if older:
+        raise ValueError(f"--doc: {', '.join(older)} in {out} were tuned by an older pitchloop (differential "
+                         "evolution, not CMA-ES): tune them again")
     for aircraft in AIRFRAMES:
         mine = {r: d for r, d in docs.items() if d.get("aircraft", "delilah") == aircraft}
-        alike = {json.dumps([d["objective"], {k: d["search"][k] for k in ("population", "maxiter", "seed")}],
-                            sort_keys=True) for d in mine.values()}
+        budget = ("optimizer", "population", "maxiter", "seed")
+        alike = {json.dumps([d["objective"], {k: d["search"][k] for k in budget}], sort_keys=True)
+                 for d in mine.values()}
         if len(alike) > 1:
             raise ValueError(f"--doc: the {aircraft} runs in {out} ({', '.join(mine)}) were not tuned with the "
                              "same objective and budget: tune them again alike")

@@ -10,7 +10,7 @@ import pytest
 from autopilot.params import PARAM_BY_NAME, ParamTable
 from autopilot.vehicle.param_file import read_param_file
 from tools.cli import main
-from tools.tune import check_population, read_objective, region_map, tuned_names, values_of
+from tools.tune import check_population, read_objective, region_map, tuned_names, tuned_runs, values_of
 from tools.tuning_report import held_out_front, pareto_front, region_place, write_tuning_doc
 
 QUICK = {"format": "pitchloop-objective-1", "families": {"gust": 1.0}, "reversal_weight": 0.01,
@@ -215,3 +215,19 @@ def test_cells_a_worker_could_not_fly_stop_the_search_instead_of_scoring_the_can
         _check_flown([row(REFERENCE.label), row("candidate 0", worker)])
     with pytest.raises(CellsNotFlownError, match="the reference .* failed in 1 cells .*cannot trim"):
         _check_flown([row(REFERENCE.label, "JsbsimError: cannot trim"), row("candidate 0")])
+
+
+def test_the_doc_refuses_runs_of_an_older_search_or_of_another_budget(tmp_path):
+    run = {"aircraft": "delilah", "objective": QUICK, "search": {"optimizer": "CMA-ES", "population": 12,
+                                                                 "maxiter": 9, "seed": 0}}
+    for law, doc in (("hybrid", run), ("pid", {**run, "search": {**run["search"], "population": 24}})):
+        (tmp_path / law).mkdir()
+        (tmp_path / law / "tune.json").write_text(json.dumps(doc))
+    with pytest.raises(ValueError, match="were not tuned with the same objective and budget"):
+        tuned_runs(tmp_path, ("hybrid", "pid"))
+    (tmp_path / "pid" / "tune.json").write_text(json.dumps(run))
+    assert set(tuned_runs(tmp_path, ("hybrid", "pid"))) == {"hybrid", "pid"}
+    older = {k: v for k, v in run.items() if k != "search"} | {"de": {"population": 24, "maxiter": 4, "seed": 0}}
+    (tmp_path / "pid" / "tune.json").write_text(json.dumps(older))
+    with pytest.raises(ValueError, match="pid in .* were tuned by an older pitchloop"):
+        tuned_runs(tmp_path, ("hybrid", "pid"))
