@@ -1,7 +1,8 @@
 """Where the hybrid law's tuning stops: K1 and K2 swept at every point against the tuned PID.
 
-The tuner's search (``pitchloop tune``) found a hybrid set that leads in 9 of 12 families with an
-undisturbed worst point of 0.0278 deg. This study asks whether a better search could do more:
+The tuner's search (``pitchloop tune``, CMA-ES) found a hybrid set that leads in 9 of 12 families with an
+undisturbed worst point of 0.0247 deg (differential evolution's, before it: 9 of 12, 0.0278 deg). This study
+asks whether a better search could do more:
 it flies the law at the defaults with PTCH_K1_SCALE swept over its range, at PTCH_K2_SCALE 1
 and at its lower end, on the held-out seed at every Delilah point, in the cells that decide
 (the gust's and the turbulence's harshest levels, the servo's 1/8 s stop, the undisturbed
