@@ -120,5 +120,7 @@ def test_closing_the_store_reports_the_failure_of_its_last_write():
     store.sync(0.0)  # handed to the writer
     table.set("PTCH_LAMBDA", 8.5)  # while it writes
     store.close()
-    assert store.failures == 2 and [s for s, _ in said] == ["error", "error"]
+    # v1 fails, v2 fails and is tried once more at close (its retry is due at once): 3 failures, each
+    # version said once, whatever the writer's speed (it was 2 or 3 as the writer won the race or not)
+    assert store.failures == 3 and [s for s, _ in said] == ["error", "error"]
     assert all("NOT stored" in text for _, text in said)
