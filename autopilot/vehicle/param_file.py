@@ -330,7 +330,7 @@ class ParamStore:
 
     def close(self, now_s: float = math.inf, timeout_s: float = 10.0) -> None:
         """Write what has changed (failures reported as ever) and stop the writer: at exit. The write in
-        flight is waited for first, so what close does (and counts) does not hang on the writer's speed."""
+        flight is waited for first, so what close does (and counts) does not depend on the writer's speed."""
         self.settle(timeout_s)
         for _ in range(2):  # the change written, then what a retry or a change meanwhile handed over
             self.sync(now_s)
